@@ -1,0 +1,21 @@
+# Real JIGSAWS (+ COMPASS context, + released video features). Point root at the folder that
+# holds <Task>/ (e.g. ../shared/data/JIGSAWS) and compass_root at the COMPASS checkout.
+name: jigsaws
+root: ???
+compass_root: null
+task: Suturing
+# Roots of released video-feature files, one per modality (null: not available).
+video:
+  vres: null
+  vspatial: null
+  vseg: null
+# Largest video/kinematics length difference (frames) fixed by truncating to the shorter.
+video_tolerance: 5
+classes: [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
+source:
+  _target_: surgact.data.jigsaws.JigsawsSource
+  root: ${data.root}
+  task: ${data.task}
+  compass_root: ${data.compass_root}
+  video: ${data.video}
+  video_tolerance: ${data.video_tolerance}

@@ -1,0 +1,3 @@
+# Feature group c (paper notation: C)
+name: c
+parts: [c]

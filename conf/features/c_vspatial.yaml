@@ -1,0 +1,3 @@
+# Feature group c_vspatial (paper notation: C + VSPATIAL)
+name: c_vspatial
+parts: [c, vspatial]

@@ -1,0 +1,3 @@
+# Feature group k14_c (paper notation: K14 + C)
+name: k14_c
+parts: [k14, c]

@@ -1,0 +1,3 @@
+# Feature group k14_g (paper notation: K14 + G)
+name: k14_g
+parts: [k14, g]

@@ -1,0 +1,3 @@
+# Feature group k14_vres (paper notation: K14 + VRES)
+name: k14_vres
+parts: [k14, vres]

@@ -1,0 +1,3 @@
+# Feature group k38 (paper notation: K38)
+name: k38
+parts: [k38]

@@ -1,0 +1,3 @@
+# Feature group vres (paper notation: VRES)
+name: vres
+parts: [vres]

@@ -1,0 +1,3 @@
+# Feature group vseg (paper notation: VSEG)
+name: vseg
+parts: [vseg]

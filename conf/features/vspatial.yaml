@@ -1,0 +1,3 @@
+# Feature group vspatial (paper notation: VSPATIAL)
+name: vspatial
+parts: [vspatial]

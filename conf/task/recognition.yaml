@@ -1,0 +1,13 @@
+# Gesture recognition: a label for every frame of each 1 s window (30 frames at 30 Hz).
+name: recognition
+datamodule:
+  _target_: surgact.data.datamodule.LOUODataModule
+  _partial_: true
+  task: recognition
+  window: 30
+  # Training-window stride in frames: 30 = tumbling, smaller = overlapping (strided) windows.
+  train_stride: 30
+  batch_size: 10
+  # Validation split from the training users: trial (last trial of each) | user | none.
+  val: trial
+  num_workers: 0

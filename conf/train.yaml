@@ -1,0 +1,29 @@
+# surgact: the composition root. `python train.py <group>=<option> <key>=<value> ...`
+defaults:
+  - data: synthetic
+  - features: k14_c
+  - task: recognition
+  - model: ${task}
+  - trainer: default
+  - callbacks: default
+  - logger: default
+  - _self_
+
+# all | one user letter (e.g. B) | a list, e.g. "[B,C]"
+fold: all
+seed: 0
+# Where results, checkpoints and TensorBoard logs go (Hydra's run dir by default).
+output_dir: ${hydra:runtime.output_dir}
+# Inference-time measurement: windows timed at batch 1 after training (0 to skip).
+latency_windows: 200
+# A figure per test trial in TensorBoard.
+figures: true
+
+hydra:
+  run:
+    dir: outputs/${task.name}/${data.name}/${features.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${task.name}_${features.name}
+  job:
+    chdir: false

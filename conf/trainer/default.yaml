@@ -1,0 +1,9 @@
+_target_: lightning.Trainer
+max_epochs: 20
+accelerator: cpu
+devices: 1
+deterministic: true
+log_every_n_steps: 10
+enable_progress_bar: true
+enable_model_summary: false
+num_sanity_val_steps: 0

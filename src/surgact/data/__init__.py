@@ -1,0 +1,1 @@
+"""Data: files -> Trials -> features -> windows -> folds -> DataModule."""

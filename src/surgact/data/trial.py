@@ -1,0 +1,43 @@
+"""The Trial: one recorded demonstration, all modalities aligned frame by frame at 30 Hz."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+FPS = 30
+UNLABELED = 0  # gesture id for frames outside every transcript segment
+
+
+@dataclass
+class Trial:
+    """One trial of one user.
+
+    Attributes:
+        name: JIGSAWS trial name, e.g. ``Suturing_B001``.
+        user: the user (subject) letter, e.g. ``B``.
+        kinematics: ``[T, 76]`` float array in the JIGSAWS column order (see ``jigsaws.COLUMNS``).
+        gestures: ``[T]`` int array of gesture ids (``k`` for ``Gk``), ``UNLABELED`` (0) where
+            no transcript segment covers the frame.
+        context: ``[T, 5]`` int array of COMPASS states, or ``None`` when not loaded.
+        video: modality name (``vres``, ``vspatial``, ``vseg``) -> ``[T, D]`` float array.
+        skill: JIGSAWS skill level (``N``, ``I``, ``E``) when known.
+        sources: modality -> the file it was read from (for error messages and check-data).
+    """
+
+    name: str
+    user: str
+    kinematics: np.ndarray
+    gestures: np.ndarray
+    context: np.ndarray | None = None
+    video: dict[str, np.ndarray] = field(default_factory=dict)
+    skill: str | None = None
+    sources: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.kinematics.shape[0])
+
+    def labeled_mask(self) -> np.ndarray:
+        return self.gestures != UNLABELED

@@ -1,0 +1,25 @@
+"""Errors raised for bad input: one line, naming the file or setting and the problem."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class SurgactError(Exception):
+    """Base of every error surgact raises on purpose (bad data, bad config)."""
+
+
+class DataError(SurgactError, ValueError):
+    """A data file or folder is missing or malformed.
+
+    The message always starts with the offending path so that a user can open it directly.
+    """
+
+    def __init__(self, path: str | Path | None, problem: str) -> None:
+        self.path = None if path is None else Path(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}" if self.path is not None else problem)
+
+
+class ConfigError(SurgactError, ValueError):
+    """A configuration value is unknown or inconsistent (names the setting)."""

@@ -1,0 +1,57 @@
+"""Figures for TensorBoard: gesture timelines (paper Fig. 3) and trajectories (paper Fig. 2)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.colors import ListedColormap  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+
+def timeline_figure(
+    target: np.ndarray, pred: np.ndarray, class_names: Sequence[str], title: str, fps: float = 30
+) -> Figure:
+    """Three bars over time: ground truth, prediction, and the frames where they differ."""
+    n_classes = len(class_names)
+    cmap = ListedColormap(plt.get_cmap("tab20")(np.linspace(0, 1, 20))[:n_classes])
+    fig, axes = plt.subplots(3, 1, figsize=(12, 2.6), sharex=True)
+    extent = (0, len(target) / fps, 0, 1)
+    for ax, row, label in ((axes[0], target, "truth"), (axes[1], pred, "predicted")):
+        ax.imshow(row[None, :], aspect="auto", cmap=cmap, vmin=-0.5, vmax=n_classes - 0.5,
+                  interpolation="nearest", extent=extent)
+        ax.set_yticks([])
+        ax.set_ylabel(label, rotation=0, ha="right", va="center")
+    errors = (target != pred).astype(float)
+    axes[2].imshow(errors[None, :], aspect="auto", cmap="Reds", vmin=0, vmax=1,
+                   interpolation="nearest", extent=extent)
+    axes[2].set_yticks([])
+    axes[2].set_ylabel("errors", rotation=0, ha="right", va="center")
+    axes[2].set_xlabel("time (s)")
+    handles = [plt.Rectangle((0, 0), 1, 1, color=cmap(i)) for i in range(n_classes)]
+    fig.legend(handles, class_names, ncol=n_classes, loc="upper center", fontsize=7, frameon=False)
+    fig.suptitle(title, y=0.02, fontsize=9)
+    fig.tight_layout(rect=(0, 0.05, 1, 0.88))
+    return fig
+
+
+def trajectory_figure(
+    true: np.ndarray, pred: np.ndarray, names: Sequence[str], title: str, fps: float = 10
+) -> Figure:
+    """Predicted vs true coordinates over time, one panel per coordinate (values in mm)."""
+    fig, axes = plt.subplots(len(names), 1, figsize=(10, 2.0 * len(names)), sharex=True)
+    axes = np.atleast_1d(axes)
+    time = np.arange(len(true)) / fps
+    for i, (ax, name) in enumerate(zip(axes, names, strict=True)):
+        ax.plot(time, true[:, i], label="true", lw=1.2)
+        ax.plot(time, pred[:, i], label="predicted", lw=1.0, alpha=0.8)
+        ax.set_ylabel(f"{name} (mm)")
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,31 @@
+"""Inference time of one 1 s window at batch 1."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+
+@torch.inference_mode()
+def measure_latency(
+    fn: Callable[[], object], n_runs: int = 200, warmup: int = 10
+) -> dict[str, float]:
+    """Call ``fn`` repeatedly; return mean / p50 / p90 / p99 wall time in milliseconds."""
+    for _ in range(warmup):
+        fn()
+    times = np.empty(n_runs)
+    for i in range(n_runs):
+        start = time.perf_counter()
+        fn()
+        times[i] = (time.perf_counter() - start) * 1e3
+    return {
+        "mean_ms": float(times.mean()),
+        "p50_ms": float(np.percentile(times, 50)),
+        "p90_ms": float(np.percentile(times, 90)),
+        "p99_ms": float(np.percentile(times, 99)),
+        "n_runs": n_runs,
+        "threads": torch.get_num_threads(),
+    }

@@ -1,0 +1,134 @@
+"""Gesture recognition: TCN transform -> transformer encoder -> per-frame gesture logits."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import lightning as L
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torchmetrics.classification import MulticlassAccuracy
+
+from surgact.errors import ConfigError
+from surgact.models.encoder import SinusoidalPositions, noam_lambda, transformer_encoder
+from surgact.models.tcn import TemporalConvTransform
+
+SCORING = ("frame", "window")
+
+
+class GestureRecognizer(nn.Module):
+    """``[B, T, D]`` features -> ``[B, T, C]`` logits (frame scoring) or ``[B, C]`` (window)."""
+
+    def __init__(
+        self,
+        in_dim: int,
+        n_classes: int,
+        d_model: int = 60,
+        n_layers: int = 3,
+        n_heads: int = 2,
+        ff_dim: int = 128,
+        dropout: float = 0.1,
+        tcn_channels: Sequence[int] = (64, 64),
+        kernel_size: int = 5,
+        pool_kernel: int = 3,
+        pool_stride: int = 1,
+        scoring: str = "frame",
+    ) -> None:
+        super().__init__()
+        if scoring not in SCORING:
+            raise ConfigError(f"model.scoring={scoring!r}: choose one of {SCORING}")
+        self.scoring = scoring
+        self.tcn = TemporalConvTransform(
+            in_dim, tcn_channels, d_model, kernel_size, pool_kernel, pool_stride, dropout
+        )
+        self.positions = SinusoidalPositions(d_model)
+        self.encoder = transformer_encoder(d_model, n_layers, n_heads, ff_dim, dropout)
+        self.head = nn.Linear(d_model, n_classes)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        length = x.shape[1]
+        h = self.encoder(self.positions(self.tcn(x)))
+        if self.scoring == "window":
+            return self.head(h.max(dim=1).values)
+        if h.shape[1] != length:  # strided pooling: bring the sequence back to frame rate
+            h = F.interpolate(h.transpose(1, 2), size=length, mode="nearest").transpose(1, 2)
+        return self.head(h)
+
+
+def window_majority(labels: torch.Tensor, n_classes: int) -> torch.Tensor:
+    """The most frequent label of each window ``[B, T] -> [B]`` (ties: the smallest class)."""
+    return F.one_hot(labels, n_classes).sum(dim=1).argmax(dim=1)
+
+
+class RecognitionModule(L.LightningModule):
+    """Lightning wrapper: cross-entropy per frame (or per window), Adam + Noam schedule."""
+
+    def __init__(
+        self,
+        in_dim: int,
+        n_classes: int,
+        d_model: int = 60,
+        n_layers: int = 3,
+        n_heads: int = 2,
+        ff_dim: int = 128,
+        dropout: float = 0.1,
+        tcn_channels: Sequence[int] = (64, 64),
+        kernel_size: int = 5,
+        pool_kernel: int = 3,
+        pool_stride: int = 1,
+        scoring: str = "frame",
+        lr_factor: float = 1.0,
+        warmup_steps: int = 400,
+        weight_decay: float = 0.0,
+        meta: dict | None = None,
+    ) -> None:
+        super().__init__()
+        # meta (features, classes, fold, scaler) travels in the checkpoint for safe reuse.
+        self.save_hyperparameters()
+        self.net = GestureRecognizer(
+            in_dim, n_classes, d_model, n_layers, n_heads, ff_dim, dropout,
+            list(tcn_channels), kernel_size, pool_kernel, pool_stride, scoring,
+        )
+        self.n_classes = n_classes
+        self.val_acc = MulticlassAccuracy(n_classes, average="micro")
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+    def _loss(self, logits: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        if self.net.scoring == "window":
+            return F.cross_entropy(logits, window_majority(y, self.n_classes))
+        return F.cross_entropy(logits.reshape(-1, self.n_classes), y.reshape(-1))
+
+    def frame_predictions(self, x: torch.Tensor) -> torch.Tensor:
+        """Class index per frame ``[B, T]``; window scoring repeats the window's label."""
+        logits = self(x)
+        if self.net.scoring == "window":
+            return logits.argmax(-1, keepdim=True).expand(-1, x.shape[1])
+        return logits.argmax(-1)
+
+    def training_step(self, batch: tuple[torch.Tensor, torch.Tensor], _: int) -> torch.Tensor:
+        x, y = batch
+        loss = self._loss(self(x), y)
+        self.log("train/loss", loss, on_step=False, on_epoch=True, prog_bar=True)
+        return loss
+
+    def validation_step(self, batch: tuple[torch.Tensor, torch.Tensor], _: int) -> None:
+        x, y = batch
+        self.log("val/loss", self._loss(self(x), y), on_epoch=True, prog_bar=True)
+        self.val_acc(self.frame_predictions(x).reshape(-1), y.reshape(-1))
+        self.log("val/acc", self.val_acc, on_epoch=True, prog_bar=True)
+
+    def predict_step(self, batch: tuple[torch.Tensor, ...], _: int) -> torch.Tensor:
+        return self.frame_predictions(batch[0])
+
+    def configure_optimizers(self):
+        hp = self.hparams
+        optimizer = torch.optim.Adam(
+            self.parameters(), lr=1.0, betas=(0.9, 0.98), eps=1e-9, weight_decay=hp.weight_decay
+        )
+        schedule = torch.optim.lr_scheduler.LambdaLR(
+            optimizer, noam_lambda(hp.d_model, hp.warmup_steps, hp.lr_factor)
+        )
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": schedule, "interval": "step"}}

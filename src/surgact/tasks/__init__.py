@@ -1,0 +1,1 @@
+"""Per-task fold runners: train on a fold, restore the validation-chosen model, evaluate."""

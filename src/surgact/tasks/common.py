@@ -1,0 +1,95 @@
+"""What both tasks do per fold: build loggers, callbacks and the Trainer, fit, restore the best."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.loggers import Logger, TensorBoardLogger
+from omegaconf import DictConfig, OmegaConf
+
+from surgact.metrics import segmentation_metrics
+
+log = logging.getLogger(__name__)
+
+
+def build_trainer(cfg: DictConfig, fold_dir: Path, user: str) -> tuple[L.Trainer, list[Logger]]:
+    """A Trainer whose loggers write under ``<output_dir>/<logger>/fold_<user>``."""
+    loggers = [
+        instantiate(c, version=f"fold_{user}") for c in (cfg.get("logger") or {}).values() if c
+    ]
+    callbacks = []
+    for c in (cfg.get("callbacks") or {}).values():
+        if not c:
+            continue
+        if c["_target_"].endswith("ModelCheckpoint"):
+            callbacks.append(instantiate(c, dirpath=str(fold_dir / "checkpoints")))
+        else:
+            callbacks.append(instantiate(c))
+    trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks)
+    return trainer, loggers
+
+
+def fit_and_restore_best(
+    trainer: L.Trainer, module: L.LightningModule, datamodule: L.LightningDataModule
+) -> tuple[L.LightningModule, dict[str, Any]]:
+    """Fit, then reload the checkpoint chosen on validation loss (training users only).
+
+    Without a validation split (``val: none``) the last epoch is kept. Returns the model in eval
+    mode and a description of the choice (epoch, checkpoint path, monitored score).
+    """
+    trainer.fit(module, datamodule=datamodule)
+    checkpoint = next((c for c in trainer.callbacks if isinstance(c, ModelCheckpoint)), None)
+    choice: dict[str, Any] = {"epochs_run": trainer.current_epoch, "selected": "last"}
+    if checkpoint is not None and checkpoint.best_model_path:
+        state = torch.load(checkpoint.best_model_path, map_location="cpu", weights_only=False)
+        module.load_state_dict(state["state_dict"])
+        choice = {
+            "epochs_run": trainer.current_epoch,
+            "selected": "best_val",
+            "monitor": checkpoint.monitor,
+            "best_score": float(checkpoint.best_model_score),
+            "best_epoch": int(state["epoch"]),
+            "checkpoint": checkpoint.best_model_path,
+        }
+    module.eval()
+    return module, choice
+
+
+def score_sequences(
+    predictions: dict[str, np.ndarray], targets: dict[str, np.ndarray]
+) -> dict[str, float]:
+    """Accuracy, edit and F1@k pooled over the trials of one fold (percent)."""
+    metrics = segmentation_metrics()
+    for name, target in targets.items():
+        metrics.update(torch.as_tensor(predictions[name]), torch.as_tensor(target))
+    return {k: float(v) for k, v in metrics.compute().items()}
+
+
+def log_final(
+    loggers: list[Logger], cfg: DictConfig, metrics: dict[str, float], figures: dict[str, Any]
+) -> None:
+    """Test metrics as TensorBoard hparams metrics, and the per-trial figures."""
+    params = {
+        "features": cfg.features.name,
+        "task": cfg.task.name,
+        "data": cfg.data.name,
+        "seed": cfg.seed,
+        **{f"model.{k}": str(v) for k, v in OmegaConf.to_container(cfg.model).items()
+           if not k.startswith("_")},
+    }
+    for logger in loggers:
+        if isinstance(logger, TensorBoardLogger):
+            logger.log_hyperparams(params, {f"test/{k}": v for k, v in metrics.items()})
+            for tag, fig in figures.items():
+                logger.experiment.add_figure(tag, fig)
+            logger.experiment.flush()
+        else:
+            logger.log_metrics({f"test/{k}": v for k, v in metrics.items()})
+            logger.save()

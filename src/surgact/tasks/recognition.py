@@ -1,0 +1,93 @@
+"""Recognition on one fold: train, pick the epoch on validation, score the stitched test trials."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+from surgact.data.datamodule import LOUODataModule
+from surgact.data.trial import Trial
+from surgact.figures import timeline_figure
+from surgact.latency import measure_latency
+from surgact.tasks.common import build_trainer, fit_and_restore_best, log_final, score_sequences
+
+
+def build_datamodule(cfg: DictConfig, trials: list[Trial], user: str) -> LOUODataModule:
+    dm = instantiate(cfg.task.datamodule)(
+        trials=trials,
+        parts=list(cfg.features.parts),
+        classes=list(cfg.data.classes),
+        test_user=user,
+        seed=cfg.seed,
+    )
+    dm.setup("fit")
+    return dm
+
+
+def checkpoint_meta(cfg: DictConfig, dm: LOUODataModule, data_hash: str) -> dict[str, Any]:
+    """What a checkpoint must carry to be reused safely (end-to-end prediction, streaming)."""
+    assert dm.scaler is not None
+    return {
+        "task": "recognition",
+        "features": list(cfg.features.parts),
+        "classes": list(cfg.data.classes),
+        "test_user": dm.test_user,
+        "train_trials": list(dm.fold.train),
+        "val_trials": list(dm.fold.val),
+        "data_hash": data_hash,
+        "scaler_mean": dm.scaler.mean_.tolist(),
+        "scaler_scale": dm.scaler.scale_.tolist(),
+        "window": dm.window,
+    }
+
+
+def run_fold(
+    cfg: DictConfig, trials: list[Trial], user: str, fold_dir: Path, data_hash: str
+) -> dict[str, Any]:
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    dm = build_datamodule(cfg, trials, user)
+    module = instantiate(cfg.model)(
+        in_dim=dm.n_features, n_classes=len(dm.classes), meta=checkpoint_meta(cfg, dm, data_hash)
+    )
+    trainer, loggers = build_trainer(cfg, fold_dir, user)
+    module, choice = fit_and_restore_best(trainer, module, dm)
+
+    with torch.inference_mode():
+        outputs = [module.frame_predictions(x) for x, _ in dm.test_dataloader()]
+    stitched = dm.stitch_test(torch.cat(outputs).numpy())
+    targets = {t.name: t.labels for t in dm.test_trials}
+    metrics = score_sequences(stitched, targets)
+
+    if cfg.latency_windows:
+        example = dm.test_set.tensors[0][:1]
+        timing = measure_latency(lambda: module(example), n_runs=int(cfg.latency_windows))
+        metrics["ms_per_window"] = timing["p50_ms"]
+
+    names = [f"G{g}" for g in dm.classes]
+    figures = {}
+    if cfg.figures:
+        for name, target in targets.items():
+            figures[f"timeline/{name}"] = timeline_figure(
+                target, stitched[name], names, f"{name} ({cfg.features.name})"
+            )
+    log_final(loggers, cfg, metrics, figures)
+    for fig in figures.values():
+        plt.close(fig)
+    return {
+        "test_user": user,
+        "metrics": metrics,
+        "model_selection": choice,
+        "fold": {"train": list(dm.fold.train), "val": list(dm.fold.val), "test": list(dm.fold.test)},
+        "predictions": {
+            name: {"pred": stitched[name].tolist(), "target": targets[name].tolist()}
+            for name in targets
+        },
+        "classes": [int(c) for c in dm.classes],
+    }

@@ -1,0 +1,34 @@
+"""The Hydra entry point: ``python train.py`` (repo root) or the ``surgact-train`` script."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+from surgact.errors import SurgactError
+
+CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+
+
+@hydra.main(config_path=CONFIG_DIR, config_name="train", version_base="1.3")
+def _main(cfg: DictConfig) -> float | None:
+    from surgact.experiment import run
+
+    try:
+        results = run(cfg)
+    except SurgactError as error:  # bad data or config: one clear line, no traceback
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)
+    acc = results["summary"].get("acc")
+    return None if acc is None else acc["mean"]
+
+
+def main() -> None:
+    _main()
+
+
+if __name__ == "__main__":
+    main()
