@@ -30,12 +30,12 @@ def fold_runner(task: str):
     return run_fold
 
 
-def load_data(cfg: DictConfig) -> tuple[list, str]:
-    """Load every trial with the modalities the feature group needs, and the data hash."""
+def load_data(cfg: DictConfig) -> tuple[Any, set[str], list, str]:
+    """The source, the modalities the feature group needs, every trial, and the data hash."""
     modalities = modalities_for(list(cfg.features.parts))
     source = instantiate(cfg.data.source)
     trials = source.load(modalities)
-    return trials, source.fingerprint(modalities)
+    return source, modalities, trials, source.fingerprint(modalities)
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
@@ -43,9 +43,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     started = time.time()
     out = Path(cfg.output_dir)
     run_fold = fold_runner(cfg.task.name)
-    trials, data_hash = load_data(cfg)
+    source, modalities, trials, data_hash = load_data(cfg)
+    per_fold_data = getattr(source, "needs_fold", lambda _: False)(modalities)
     users = resolve_fold_users(trials, cfg.fold)
-    log.info("%d trials of users %s; folds: %s", len(trials), sorted({t.user for t in trials}), users)
+    log.info(
+        "%d trials of users %s; folds: %s", len(trials), sorted({t.user for t in trials}), users
+    )
 
     header = {
         "config": OmegaConf.to_container(cfg, resolve=True),
@@ -56,6 +59,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     for user in users:
         log.info("fold %s: testing on user %s", users.index(user) + 1, user)
         fold_dir = out / "folds" / f"fold_{user}"
+        if per_fold_data:  # e.g. V_Seg PCA fit without this fold's test user
+            trials = source.load(modalities, fold=user)
         result = run_fold(cfg, trials, user, fold_dir, data_hash)
         write_json_atomic(out / "folds" / f"fold_{user}.json", {**header, **result})
         per_fold[user] = result["metrics"]

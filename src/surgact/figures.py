@@ -22,13 +22,27 @@ def timeline_figure(
     fig, axes = plt.subplots(3, 1, figsize=(12, 2.6), sharex=True)
     extent = (0, len(target) / fps, 0, 1)
     for ax, row, label in ((axes[0], target, "truth"), (axes[1], pred, "predicted")):
-        ax.imshow(row[None, :], aspect="auto", cmap=cmap, vmin=-0.5, vmax=n_classes - 0.5,
-                  interpolation="nearest", extent=extent)
+        ax.imshow(
+            row[None, :],
+            aspect="auto",
+            cmap=cmap,
+            vmin=-0.5,
+            vmax=n_classes - 0.5,
+            interpolation="nearest",
+            extent=extent,
+        )
         ax.set_yticks([])
         ax.set_ylabel(label, rotation=0, ha="right", va="center")
     errors = (target != pred).astype(float)
-    axes[2].imshow(errors[None, :], aspect="auto", cmap="Reds", vmin=0, vmax=1,
-                   interpolation="nearest", extent=extent)
+    axes[2].imshow(
+        errors[None, :],
+        aspect="auto",
+        cmap="Reds",
+        vmin=0,
+        vmax=1,
+        interpolation="nearest",
+        extent=extent,
+    )
     axes[2].set_yticks([])
     axes[2].set_ylabel("errors", rotation=0, ha="right", va="center")
     axes[2].set_xlabel("time (s)")

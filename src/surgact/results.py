@@ -15,7 +15,15 @@ from typing import Any
 
 import numpy as np
 
-LIBRARIES = ("torch", "lightning", "hydra-core", "omegaconf", "torchmetrics", "scikit-learn", "numpy")
+LIBRARIES = (
+    "torch",
+    "lightning",
+    "hydra-core",
+    "omegaconf",
+    "torchmetrics",
+    "scikit-learn",
+    "numpy",
+)
 
 
 def git_commit() -> dict[str, Any]:
@@ -27,7 +35,10 @@ def git_commit() -> dict[str, Any]:
         ).stdout.strip()
         dirty = subprocess.run(
             ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=here, capture_output=True, text=True, check=True,
+            cwd=here,
+            capture_output=True,
+            text=True,
+            check=True,
         ).stdout.strip()
         return {"commit": commit, "dirty": bool(dirty)}
     except (OSError, subprocess.CalledProcessError):

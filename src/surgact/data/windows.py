@@ -70,3 +70,17 @@ def forecast_starts(n_steps: int, obs: int, pred: int, stride: int) -> np.ndarra
     if n_steps < obs + pred:
         return np.zeros(0, dtype=np.int64)
     return np.arange(0, n_steps - obs - pred + 1, stride, dtype=np.int64)
+
+
+def forecast_eval_starts(n_steps: int, obs: int, pred: int) -> np.ndarray:
+    """Evaluation pairs whose prediction windows tile steps ``obs .. n_steps-1`` of a trial.
+
+    Stride ``pred``; when steps remain after the last full pair, one more pair ends at the last
+    step. Pair ``s`` predicts steps ``s+obs .. s+obs+pred-1``, i.e. indices ``s .. s+pred-1`` of
+    the scored timeline (which starts at step ``obs``), so :func:`stitch` with these starts and
+    ``n_steps - obs`` frames puts the predictions back, each step scored once.
+    """
+    starts = forecast_starts(n_steps, obs, pred, pred)
+    if len(starts) and starts[-1] + obs + pred < n_steps:
+        starts = np.append(starts, n_steps - obs - pred)
+    return starts

@@ -87,8 +87,18 @@ class RecognitionModule(L.LightningModule):
         # meta (features, classes, fold, scaler) travels in the checkpoint for safe reuse.
         self.save_hyperparameters()
         self.net = GestureRecognizer(
-            in_dim, n_classes, d_model, n_layers, n_heads, ff_dim, dropout,
-            list(tcn_channels), kernel_size, pool_kernel, pool_stride, scoring,
+            in_dim,
+            n_classes,
+            d_model,
+            n_layers,
+            n_heads,
+            ff_dim,
+            dropout,
+            list(tcn_channels),
+            kernel_size,
+            pool_kernel,
+            pool_stride,
+            scoring,
         )
         self.n_classes = n_classes
         self.val_acc = MulticlassAccuracy(n_classes, average="micro")

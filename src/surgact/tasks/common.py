@@ -81,8 +81,11 @@ def log_final(
         "task": cfg.task.name,
         "data": cfg.data.name,
         "seed": cfg.seed,
-        **{f"model.{k}": str(v) for k, v in OmegaConf.to_container(cfg.model).items()
-           if not k.startswith("_")},
+        **{
+            f"model.{k}": str(v)
+            for k, v in OmegaConf.to_container(cfg.model).items()
+            if not k.startswith("_")
+        },
     }
     for logger in loggers:
         if isinstance(logger, TensorBoardLogger):

@@ -7,7 +7,6 @@ from typing import Any
 
 import lightning as L
 import matplotlib.pyplot as plt
-import numpy as np
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
@@ -84,7 +83,11 @@ def run_fold(
         "test_user": user,
         "metrics": metrics,
         "model_selection": choice,
-        "fold": {"train": list(dm.fold.train), "val": list(dm.fold.val), "test": list(dm.fold.test)},
+        "fold": {
+            "train": list(dm.fold.train),
+            "val": list(dm.fold.val),
+            "test": list(dm.fold.test),
+        },
         "predictions": {
             name: {"pred": stitched[name].tolist(), "target": targets[name].tolist()}
             for name in targets

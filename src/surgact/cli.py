@@ -1,0 +1,48 @@
+"""``surgact <command> ...``: one console script for every tool of the framework.
+
+Each command lives in its own module and exposes ``main(argv)``; this file only dispatches, so
+importing it stays cheap and a command's heavy imports load only when it runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+from surgact.errors import SurgactError
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "train": ("surgact.train", "run an experiment (Hydra overrides follow, as for train.py)"),
+    "extract": ("surgact.extract", "extract video features: resnet | seg-pca"),
+}
+
+
+def usage() -> str:
+    lines = ["usage: surgact <command> [args...]", "", "commands:"]
+    lines += [f"  {name:<12} {help_}" for name, (_, help_) in COMMANDS.items()]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage())
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"surgact: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    if name == "train":  # Hydra reads sys.argv itself
+        sys.argv = [f"surgact {name}", *rest]
+        module.main()
+        return 0
+    try:
+        return int(module.main(rest) or 0)
+    except SurgactError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,139 @@
+"""COMPASS context labels for JIGSAWS trials: trial-name mapping and the context-file parser.
+
+COMPASS (Hutchinson et al., IJCARS 2023) renames the JIGSAWS trials: subject letters B..I become
+``S02``..``S09`` and trial numbers ``001``..``005`` become ``T01``..``T05``, so
+``Suturing_B001`` is ``Suturing_S02_T01``. Context files live at
+``<compass_root>/Datasets/dV/<Task>/transcriptions/<Task>_S<ss>_T<tt>.txt`` and hold one row
+every 10 frames: ``frame left_holding left_contact right_holding right_contact needle_state``.
+Frames are 0-based (frame ``f`` is kinematics row ``f``); each row's state holds until the next.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from surgact.errors import DataError
+
+CONTEXT_NAMES = ("left_holding", "left_contact", "right_holding", "right_contact", "needle_state")
+N_CONTEXT = len(CONTEXT_NAMES)
+ROW_STEP = 10  # one context row every 10 frames
+
+# Values found in (and documented for) the Suturing context labels: 0 nothing, 2 needle,
+# 3 thread, 4 tissue; needle_state 0 out of tissue, 1 touching tissue, 2 in tissue.
+# (COMPASS uses 1 for objects of other tasks, e.g. blocks; it never occurs in Suturing.)
+HOLD_CONTACT_STATES = frozenset({0, 2, 3, 4})
+NEEDLE_STATES = frozenset({0, 1, 2})
+ALLOWED_STATES: tuple[frozenset[int], ...] = (HOLD_CONTACT_STATES,) * 4 + (NEEDLE_STATES,)
+
+SUBJECTS = "BCDEFGHI"  # JIGSAWS subject letters; COMPASS S02..S09 in this order
+_JIGSAWS_NAME = re.compile(r"^(?P<task>.+)_(?P<user>[A-Z])(?P<trial>\d{3})$")
+_COMPASS_NAME = re.compile(r"^(?P<task>.+)_S(?P<subject>\d{2})_T(?P<trial>\d{2})$")
+
+
+def jigsaws_to_compass(name: str) -> str:
+    """``Suturing_B001`` -> ``Suturing_S02_T01``; DataError for a name outside B..I / 001..099."""
+    m = _JIGSAWS_NAME.match(name)
+    if m is None or m["user"] not in SUBJECTS or not 1 <= int(m["trial"]) <= 99:
+        raise DataError(None, f"not a JIGSAWS trial name (<Task>_<B..I><NNN>): {name!r}")
+    subject = SUBJECTS.index(m["user"]) + 2
+    return f"{m['task']}_S{subject:02d}_T{int(m['trial']):02d}"
+
+
+def compass_to_jigsaws(name: str) -> str:
+    """``Suturing_S02_T01`` -> ``Suturing_B001``; DataError for a subject outside S02..S09."""
+    m = _COMPASS_NAME.match(name)
+    if m is None or not 2 <= int(m["subject"]) <= 1 + len(SUBJECTS) or int(m["trial"]) < 1:
+        raise DataError(None, f"not a COMPASS trial name (<Task>_S02..S09_T<tt>): {name!r}")
+    user = SUBJECTS[int(m["subject"]) - 2]
+    return f"{m['task']}_{user}{int(m['trial']):03d}"
+
+
+def context_dir(compass_root: str | Path, task: str) -> Path:
+    """The folder holding the context files of ``task``."""
+    return Path(compass_root) / "Datasets" / "dV" / task / "transcriptions"
+
+
+def context_path(compass_root: str | Path, task: str, trial_name: str) -> Path:
+    """Expected context file of a JIGSAWS-named trial."""
+    return context_dir(compass_root, task) / f"{jigsaws_to_compass(trial_name)}.txt"
+
+
+def _parse_rows(path: Path, text: str) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """Parse and validate rows; returns frames ``[R]``, states ``[R, 5]``, 1-based line numbers."""
+    frames: list[int] = []
+    states: list[list[int]] = []
+    line_nos: list[int] = []
+    for line_no, line in enumerate(text.splitlines(), start=1):
+        tokens = line.split()
+        if not tokens:
+            continue
+        if len(tokens) != 1 + N_CONTEXT:
+            raise DataError(
+                path,
+                f"line {line_no}: expected 6 columns (frame + {N_CONTEXT} states), "
+                f"got {len(tokens)}",
+            )
+        try:
+            values = [int(t) for t in tokens]
+        except ValueError:
+            bad = line.strip()
+            raise DataError(path, f"line {line_no}: non-integer value in {bad!r}") from None
+        frame, row = values[0], values[1:]
+        if frames and frame <= frames[-1]:
+            kind = "duplicate" if frame == frames[-1] else "unsorted"
+            raise DataError(
+                path, f"line {line_no}: {kind} frame {frame} (previous row is frame {frames[-1]})"
+            )
+        if frames and frame != frames[-1] + ROW_STEP:
+            raise DataError(
+                path,
+                f"line {line_no}: frame {frame} leaves a gap (expected one row every "
+                f"{ROW_STEP} frames, next is {frames[-1] + ROW_STEP})",
+            )
+        for name, value, allowed in zip(CONTEXT_NAMES, row, ALLOWED_STATES, strict=True):
+            if value not in allowed:
+                raise DataError(
+                    path,
+                    f"line {line_no}: {name} = {value} is not a known state "
+                    f"(allowed {sorted(allowed)})",
+                )
+        frames.append(frame)
+        states.append(row)
+        line_nos.append(line_no)
+    if not frames:
+        raise DataError(path, "context file has no rows")
+    return np.asarray(frames, np.int64), np.asarray(states, np.int64), line_nos
+
+
+def read_context(path: str | Path, n_frames: int) -> np.ndarray:
+    """Read a COMPASS context file, forward-filled to ``[n_frames, 5]`` int64.
+
+    Rows past the kinematics end are validated, then ignored. Raises DataError (file + line) on a
+    wrong column count, a non-integer value, an unsorted/duplicate/skipped frame or an unknown
+    state; and when the first row is not frame 0 or the last row is more than 10 frames before the
+    kinematics end.
+    """
+    path = Path(path)
+    if n_frames < 1:
+        raise DataError(path, f"cannot align context to {n_frames} kinematic frames")
+    try:
+        text = path.read_bytes().decode("ascii")
+    except FileNotFoundError:
+        raise DataError(path, "context file not found") from None
+    except UnicodeDecodeError as err:
+        raise DataError(path, f"not an ASCII text file ({err})") from None
+    frames, states, line_nos = _parse_rows(path, text)
+    if frames[0] != 0:
+        raise DataError(path, f"line {line_nos[0]}: first row is frame {frames[0]}, expected 0")
+    last = int(frames[-1])
+    if last < n_frames - ROW_STEP:
+        raise DataError(
+            path,
+            f"context rows end at frame {last} but the kinematics have {n_frames} frames "
+            f"(rows must cover them to within {ROW_STEP} frames)",
+        )
+    idx = np.searchsorted(frames, np.arange(n_frames), side="right") - 1
+    return states[idx]

@@ -1,0 +1,190 @@
+"""Gesture + trajectory prediction: transformer encoder-decoder with two heads (paper III-C).
+
+Encoder: the observed features ``[B, obs, D]`` -> linear projection to ``d_model`` + sinusoidal
+positions -> transformer encoder (no TCN transform). Decoder (non-autoregressive, one pass):
+its input sequence is ``obs + pred`` tokens. Observed token ``t`` = projection of the raw
+(normalized) input features at ``t`` + embedding of the observed gesture at ``t``; future token
+``k`` = a learned query for horizon ``k`` + projection of [last observed features, embedding of
+the last observed gesture]. Positions run on over both parts. The decoder self-attends over the
+whole sequence (everything in it is observed, so no mask is needed) and cross-attends to the
+encoder output (memory). The heads read the ``pred`` future tokens. Why: the decoder sees the
+gestures and raw features of every observed step (not just a summary), the future tokens start
+from the most recent state, and all steps come out of one forward pass (real-time friendly, no
+exposure bias from feeding back its own predictions).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import lightning as L
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torchmetrics.classification import MulticlassAccuracy
+
+from surgact.models.encoder import SinusoidalPositions, noam_lambda, transformer_encoder
+
+TARGET_MODES = ("offset", "absolute")
+
+
+class GesturePredictor(nn.Module):
+    """``(x_obs [B, obs, D], g_obs [B, obs])`` -> ``(logits [B, pred, C], y [B, pred, 6])``."""
+
+    def __init__(
+        self,
+        in_dim: int,
+        n_classes: int,
+        pred: int = 10,
+        use_gestures: bool = True,
+        d_model: int = 64,
+        enc_layers: int = 2,
+        enc_heads: int = 4,
+        dec_layers: int = 2,
+        dec_heads: int = 4,
+        ff_dim: int = 128,
+        dropout: float = 0.1,
+        n_coords: int = 6,
+    ) -> None:
+        super().__init__()
+        self.pred = pred
+        self.use_gestures = use_gestures
+        self.input_proj = nn.Linear(in_dim, d_model)
+        self.positions = SinusoidalPositions(d_model)
+        self.encoder = transformer_encoder(d_model, enc_layers, enc_heads, ff_dim, dropout)
+        self.raw_proj = nn.Linear(in_dim, d_model)
+        self.gesture_emb = nn.Embedding(n_classes, d_model) if use_gestures else None
+        self.queries = nn.Parameter(torch.randn(pred, d_model) * 0.02)
+        self.state_proj = nn.Linear(in_dim + (d_model if use_gestures else 0), d_model)
+        layer = nn.TransformerDecoderLayer(
+            d_model, dec_heads, dim_feedforward=ff_dim, dropout=dropout, batch_first=True
+        )
+        self.decoder = nn.TransformerDecoder(layer, dec_layers)
+        self.gesture_head = nn.Linear(d_model, n_classes)
+        self.trajectory_head = nn.Linear(d_model, n_coords)
+
+    def forward(
+        self, x_obs: torch.Tensor, g_obs: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        memory = self.encoder(self.positions(self.input_proj(x_obs)))
+        observed = self.raw_proj(x_obs)
+        state = [x_obs[:, -1]]
+        if self.gesture_emb is not None:
+            if g_obs is None:
+                raise ValueError("this model uses observed gestures: pass g_obs")
+            emb = self.gesture_emb(g_obs)
+            observed = observed + emb
+            state.append(emb[:, -1])
+        future = self.queries.unsqueeze(0) + self.state_proj(torch.cat(state, -1)).unsqueeze(1)
+        tokens = self.positions(torch.cat([observed, future], dim=1))
+        h = self.decoder(tokens, memory)[:, -self.pred :]
+        return self.gesture_head(h), self.trajectory_head(h)
+
+
+class PredictionModule(L.LightningModule):
+    """Multitask loss ``CE + traj_weight * cumulative L2``; Adam + the Noam schedule.
+
+    The cumulative L2 is the squared error of the normalized regression target summed over the
+    ``pred`` steps and 6 coordinates of a window, averaged over windows. ``target_*`` undo the
+    DataModule's target normalization so that :meth:`predict_positions` returns metres.
+    """
+
+    def __init__(
+        self,
+        in_dim: int,
+        n_classes: int,
+        obs: int = 10,
+        pred: int = 10,
+        use_gestures: bool = True,
+        target_mode: str = "offset",
+        target_mean: Sequence[float] = (0.0,) * 6,
+        target_std: Sequence[float] = (1.0,) * 6,
+        d_model: int = 64,
+        enc_layers: int = 2,
+        enc_heads: int = 4,
+        dec_layers: int = 2,
+        dec_heads: int = 4,
+        ff_dim: int = 128,
+        dropout: float = 0.1,
+        traj_weight: float = 0.05,
+        lr_factor: float = 1.0,
+        warmup_steps: int = 400,
+        weight_decay: float = 0.0,
+        meta: dict | None = None,
+    ) -> None:
+        super().__init__()
+        if target_mode not in TARGET_MODES:
+            raise ValueError(f"target_mode={target_mode!r}: choose one of {TARGET_MODES}")
+        # meta (features, classes, fold, scalers) travels in the checkpoint for safe reuse.
+        self.save_hyperparameters()
+        self.net = GesturePredictor(
+            in_dim, n_classes, pred, use_gestures, d_model, enc_layers, enc_heads,
+            dec_layers, dec_heads, ff_dim, dropout,
+        )  # fmt: skip
+        self.n_classes = n_classes
+        self.register_buffer("target_mean", torch.tensor(list(target_mean), dtype=torch.float32))
+        self.register_buffer("target_std", torch.tensor(list(target_std), dtype=torch.float32))
+        self.val_acc = MulticlassAccuracy(n_classes, average="micro")
+
+    def forward(
+        self, x_obs: torch.Tensor, g_obs: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.net(x_obs, g_obs)
+
+    def to_metres(self, y: torch.Tensor, pos_obs: torch.Tensor) -> torch.Tensor:
+        """Normalized regression output ``[B, pred, 6]`` -> positions in metres."""
+        positions = y * self.target_std + self.target_mean
+        if self.hparams.target_mode == "offset":
+            positions = positions + pos_obs[:, -1:, :]
+        return positions
+
+    def predict_positions(
+        self, x_obs: torch.Tensor, g_obs: torch.Tensor, pos_obs: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Class index per future step ``[B, pred]`` and positions in metres ``[B, pred, 6]``."""
+        logits, y = self(x_obs, g_obs)
+        return logits.argmax(-1), self.to_metres(y, pos_obs)
+
+    def _losses(self, batch: Sequence[torch.Tensor]) -> dict[str, torch.Tensor]:
+        x_obs, g_obs, g_fut, y_fut = batch[:4]
+        logits, y = self(x_obs, g_obs)
+        ce = F.cross_entropy(logits.reshape(-1, self.n_classes), g_fut.reshape(-1))
+        l2 = ((y - y_fut) ** 2).sum(dim=(1, 2)).mean()
+        return {
+            "loss": ce + self.hparams.traj_weight * l2,
+            "ce": ce,
+            "l2": l2,
+            "logits": logits,
+            "y": y,
+        }
+
+    def training_step(self, batch: Sequence[torch.Tensor], _: int) -> torch.Tensor:
+        out = self._losses(batch)
+        self.log("train/loss", out["loss"], on_step=False, on_epoch=True, prog_bar=True)
+        self.log("train/ce", out["ce"], on_step=False, on_epoch=True)
+        self.log("train/l2", out["l2"], on_step=False, on_epoch=True)
+        return out["loss"]
+
+    def validation_step(self, batch: Sequence[torch.Tensor], _: int) -> None:
+        out = self._losses(batch)
+        self.log("val/loss", out["loss"], on_epoch=True, prog_bar=True)
+        self.log("val/ce", out["ce"], on_epoch=True)
+        self.log("val/l2", out["l2"], on_epoch=True)
+        self.val_acc(out["logits"].argmax(-1).reshape(-1), batch[2].reshape(-1))
+        self.log("val/acc", self.val_acc, on_epoch=True, prog_bar=True)
+        metres = self.to_metres(out["y"], batch[4])
+        rmse_mm = torch.sqrt(((metres - batch[5]) ** 2).mean()) * 1000.0
+        self.log("val/rmse_mm", rmse_mm, on_epoch=True)
+
+    def predict_step(self, batch: Sequence[torch.Tensor], _: int) -> tuple[torch.Tensor, ...]:
+        return self.predict_positions(batch[0], batch[1], batch[4])
+
+    def configure_optimizers(self):
+        hp = self.hparams
+        optimizer = torch.optim.Adam(
+            self.parameters(), lr=1.0, betas=(0.9, 0.98), eps=1e-9, weight_decay=hp.weight_decay
+        )
+        schedule = torch.optim.lr_scheduler.LambdaLR(
+            optimizer, noam_lambda(hp.d_model, hp.warmup_steps, hp.lr_factor)
+        )
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": schedule, "interval": "step"}}

@@ -1,0 +1,370 @@
+"""Prediction on one fold: gestures + tool-tip trajectories of the next second, with baselines.
+
+Gesture source (``task.gestures``): ``gt`` feeds the ground-truth observed gestures everywhere;
+``recognized`` (end to end) trains and validates on ground truth and, at test time, feeds the
+gestures that the recognition model *of the same fold* produced for the test trials (30 Hz
+recognition on the labeled frames, stitched, then downsampled exactly like the ground truth).
+Training on ground truth is the paper's end-to-end evaluation; recognized labels of training
+trials would come from a model trained on those very trials (near perfect, so no more realistic).
+
+Scoring: per test trial, the 10 Hz steps ``obs .. S-1`` (every step that has a full second of
+past), each predicted by exactly one evaluation window; gesture metrics per trial on that
+timeline, trajectory errors pooled over the same steps. Baselines are scored on the same steps
+from the same windows (and the same observed gestures as the model).
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from surgact.data import forecast, windows
+from surgact.data.datamodule import LOUODataModule, prepare_trials
+from surgact.data.features import GESTURE_PART
+from surgact.data.trial import Trial
+from surgact.errors import ConfigError
+from surgact.figures import timeline_figure, trajectory_figure
+from surgact.latency import measure_latency
+from surgact.metrics import TrajectoryErrors
+from surgact.tasks.common import build_trainer, fit_and_restore_best, log_final, score_sequences
+
+log = logging.getLogger(__name__)
+
+GESTURE_SOURCES = ("gt", "recognized")
+RIGHT_TOOL_XZ = (3, 5)  # columns x2, z2 of trajectory_targets (right tool)
+
+
+# ----- the recognition model of the same fold (end-to-end mode) --------------------------------
+def recognition_parts(parts: list[str]) -> list[str]:
+    """Frame features of a prediction group: its parts without ``g``."""
+    return [p for p in parts if p != GESTURE_PART]
+
+
+def recognition_dir(cfg: DictConfig) -> Path:
+    """Folder holding ``fold_<user>/checkpoints/best.ckpt`` of the recognition runs."""
+    configured = cfg.task.get("recognition", {}).get("dir")
+    if configured:
+        return Path(configured)
+    name = "_".join(recognition_parts(list(cfg.features.parts)))
+    return Path(cfg.output_dir) / "recognition" / name / "folds"
+
+
+def recognition_checkpoint(cfg: DictConfig, user: str) -> Path:
+    return recognition_dir(cfg) / f"fold_{user}" / "checkpoints" / "best.ckpt"
+
+
+def check_recognition_meta(
+    meta: dict[str, Any] | None,
+    path: Path,
+    parts: list[str],
+    classes: list[int],
+    user: str,
+    data_hash: str,
+    test_trials: list[str],
+) -> None:
+    """Refuse a recognition checkpoint of another fold, feature set, class set or dataset."""
+
+    def refuse(problem: str) -> None:
+        raise ConfigError(f"recognition checkpoint {path}: {problem}; refusing to use it")
+
+    if not meta:
+        refuse("no surgact meta (features, classes, fold) in it")
+    if meta.get("task") != "recognition":
+        refuse(f"it is a {meta.get('task')!r} checkpoint, not a recognition one")
+    if list(meta.get("features", [])) != parts:
+        refuse(f"trained on features {meta.get('features')}, this run needs {parts}")
+    if [int(c) for c in meta.get("classes", [])] != classes:
+        refuse(f"trained on classes {meta.get('classes')}, this run uses {classes}")
+    if meta.get("test_user") != user:
+        refuse(f"it belongs to fold {meta.get('test_user')!r}, this is fold {user!r}")
+    seen = set(meta.get("train_trials", [])) | set(meta.get("val_trials", []))
+    if seen & set(test_trials):
+        refuse(f"it was trained on test trial(s) {sorted(seen & set(test_trials))}")
+    if meta.get("data_hash") != data_hash:
+        refuse(f"trained on data {str(meta.get('data_hash'))[:12]}, this data is {data_hash[:12]}")
+
+
+def recognition_config(cfg: DictConfig, out_dir: Path) -> DictConfig:
+    """The current config with the recognition task / model groups and the frame features."""
+    from surgact.train import CONFIG_DIR
+
+    rec = cfg.task.get("recognition", {})
+    base = OmegaConf.to_container(cfg, resolve=False)
+    conf = Path(CONFIG_DIR)
+    base["task"] = OmegaConf.load(conf / "task" / f"{rec.get('task', 'recognition')}.yaml")
+    base["model"] = OmegaConf.load(conf / "model" / f"{rec.get('model', 'recognition')}.yaml")
+    parts = recognition_parts(list(cfg.features.parts))
+    base["features"] = {"name": "_".join(parts), "parts": parts}
+    base["output_dir"] = str(out_dir)
+    return OmegaConf.create(base)
+
+
+def ensure_recognition_checkpoint(
+    cfg: DictConfig, trials: list[Trial], user: str, data_hash: str
+) -> tuple[Path, bool]:
+    """The fold's recognition checkpoint; trains it first when missing. Returns (path, trained)."""
+    path = recognition_checkpoint(cfg, user)
+    if path.is_file():
+        return path, False
+    from surgact.results import write_json_atomic
+    from surgact.tasks import recognition
+
+    folds = recognition_dir(cfg)
+    rec_cfg = recognition_config(cfg, folds.parent)
+    log.info(
+        "training recognition model for fold %s first (features %s) -> %s",
+        user, rec_cfg.features.name, path,
+    )  # fmt: skip
+    result = recognition.run_fold(rec_cfg, trials, user, folds / f"fold_{user}", data_hash)
+    write_json_atomic(folds / f"fold_{user}.json", result)
+    saved = result["model_selection"].get("checkpoint")
+    if not saved or not Path(saved).is_file():
+        raise ConfigError(
+            f"recognition for fold {user} kept no checkpoint (is task.datamodule.val none?): "
+            f"end-to-end prediction needs {path}"
+        )
+    if Path(saved).resolve() != path.resolve():
+        shutil.copyfile(saved, path)
+    return path, True
+
+
+@torch.inference_mode()
+def recognize(
+    module: L.LightningModule, meta: dict[str, Any], trials: list[Trial], classes: list[int]
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """30 Hz recognized class indices (and ground truth) of every labeled frame per trial."""
+    mean, scale = np.asarray(meta["scaler_mean"]), np.asarray(meta["scaler_scale"])
+    size = int(meta["window"])
+    recognized, truth = {}, {}
+    for t in prepare_trials(trials, list(meta["features"]), classes):
+        if len(t.labels) < size:
+            continue  # too short for prediction too (obs + pred steps > one recognition window)
+        features = ((t.features - mean) / scale).astype(np.float32)
+        starts = windows.eval_starts(len(t.labels), size)
+        labels = module.frame_predictions(torch.from_numpy(windows.cut(features, starts, size)))
+        recognized[t.name] = windows.stitch(labels.numpy(), starts, len(t.labels))
+        truth[t.name] = t.labels
+    return recognized, truth
+
+
+def recognized_gestures(
+    cfg: DictConfig, trials: list[Trial], user: str, data_hash: str
+) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Recognized gestures of the test user's trials by the same fold's recognition model."""
+    from surgact.models.recognition import RecognitionModule
+
+    path, trained = ensure_recognition_checkpoint(cfg, trials, user, data_hash)
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    meta = state.get("hyper_parameters", {}).get("meta")
+    parts = recognition_parts(list(cfg.features.parts))
+    classes = [int(c) for c in cfg.data.classes]
+    test = [t for t in trials if t.user == user]
+    check_recognition_meta(meta, path, parts, classes, user, data_hash, [t.name for t in test])
+    module = RecognitionModule.load_from_checkpoint(path, map_location="cpu").eval()
+    recognized, truth = recognize(module, meta, test, classes)
+    rec_metrics = score_sequences(recognized, truth)
+    info = {"checkpoint": str(path), "trained_now": trained, "test_metrics": rec_metrics}
+    log.info("fold %s: recognized test gestures with %s (acc %.1f)", user, path, rec_metrics["acc"])
+    return recognized, info
+
+
+# ----- the prediction fold -----------------------------------------------------------------------
+def build_datamodule(
+    cfg: DictConfig, trials: list[Trial], user: str, observed: dict[str, np.ndarray] | None
+) -> LOUODataModule:
+    dm = instantiate(cfg.task.datamodule)(
+        trials=trials,
+        parts=list(cfg.features.parts),
+        classes=list(cfg.data.classes),
+        test_user=user,
+        seed=cfg.seed,
+        test_observed_gestures=observed,
+    )
+    if dm.task != "prediction":
+        raise ConfigError("task=prediction needs task.datamodule.task: prediction")
+    dm.setup("fit")
+    return dm
+
+
+def checkpoint_meta(
+    cfg: DictConfig, dm: LOUODataModule, data_hash: str, source: str, rec: dict[str, Any]
+) -> dict[str, Any]:
+    assert dm.scaler is not None and dm.target_scaler is not None
+    return {
+        "task": "prediction",
+        "features": list(cfg.features.parts),
+        "classes": list(cfg.data.classes),
+        "test_user": dm.test_user,
+        "train_trials": list(dm.fold.train),
+        "val_trials": list(dm.fold.val),
+        "data_hash": data_hash,
+        "scaler_mean": dm.scaler.mean_.tolist(),
+        "scaler_scale": dm.scaler.scale_.tolist(),
+        "downsample": dm.downsample,
+        "obs": dm.obs,
+        "pred": dm.pred,
+        "gestures": source,
+        "recognition_checkpoint": rec.get("checkpoint"),
+    }
+
+
+def trajectory_metrics(
+    pred: dict[str, np.ndarray], true: dict[str, np.ndarray]
+) -> dict[str, float]:
+    """RMSE / MAE (mm) and MAPE (%) per coordinate, pooled over every scored step."""
+    errors = TrajectoryErrors()
+    for name, target in true.items():
+        errors.update(torch.as_tensor(pred[name]), torch.as_tensor(target))
+    return {k: float(v) for k, v in errors.compute().items()}
+
+
+@torch.inference_mode()
+def window_outputs(module: L.LightningModule, dm: LOUODataModule) -> dict[str, np.ndarray]:
+    """Model and baseline outputs of every test window, in loader order."""
+    gestures, positions, g_obs, pos_obs = [], [], [], []
+    for batch in dm.test_dataloader():
+        g, p = module.predict_positions(batch[0], batch[1], batch[4])
+        gestures.append(g)
+        positions.append(p)
+        g_obs.append(batch[1])
+        pos_obs.append(batch[4])
+    g_obs_np = torch.cat(g_obs).numpy()
+    pos_obs_np = torch.cat(pos_obs).numpy()
+    return {
+        "gestures": torch.cat(gestures).numpy(),
+        "positions": torch.cat(positions).numpy(),
+        "last": forecast.baseline_last_gesture(g_obs_np, dm.pred),
+        "still": forecast.baseline_still(pos_obs_np, dm.pred),
+        "cv": forecast.baseline_constant_velocity(pos_obs_np, dm.pred),
+    }
+
+
+def score(dm: LOUODataModule, outputs: dict[str, np.ndarray]) -> tuple[dict[str, float], dict]:
+    """Metrics of the model and the baselines on the stitched test timelines."""
+    stitched = {k: dm.stitch_test(v) for k, v in outputs.items()}
+    labels = {t.name: t.labels for t in dm.test_trials}
+    true_pos = {t.name: t.positions for t in dm.test_trials}
+    model_g = score_sequences(stitched["gestures"], labels)
+    model_t = trajectory_metrics(stitched["positions"], true_pos)
+    last = score_sequences(stitched["last"], labels)
+    still = trajectory_metrics(stitched["still"], true_pos)
+    cv = trajectory_metrics(stitched["cv"], true_pos)
+    metrics = {**model_g}
+    # headline columns first (the results table shows the first ones)
+    for key, value in (
+        ("rmse_mean", model_t["rmse_mean"]),
+        ("baseline_last_acc", last["acc"]),
+        ("baseline_still_rmse_mean", still["rmse_mean"]),
+        ("baseline_cv_rmse_mean", cv["rmse_mean"]),
+    ):
+        metrics[key] = value
+    metrics.update({k: v for k, v in model_t.items() if k != "rmse_mean"})
+    metrics.update({f"baseline_last_{k}": v for k, v in last.items()})
+    for prefix, values in (("baseline_still_", still), ("baseline_cv_", cv)):
+        metrics.update({prefix + k: v for k, v in values.items() if k != "mape_excluded"})
+    return metrics, stitched
+
+
+def fold_figures(
+    cfg: DictConfig, dm: LOUODataModule, stitched: dict, names: list[str]
+) -> dict[str, Any]:
+    figures = {}
+    cols = list(RIGHT_TOOL_XZ)
+    for t in dm.test_trials:
+        title = f"{t.name} ({cfg.features.name}, {cfg.task.get('gestures', 'gt')} gestures)"
+        figures[f"trajectory/{t.name}"] = trajectory_figure(
+            t.positions[:, cols] * 1000.0,
+            stitched["positions"][t.name][:, cols] * 1000.0,
+            ["x2 (right tool)", "z2 (right tool)"],
+            title,
+            fps=30 / dm.downsample,
+        )
+        figures[f"timeline/{t.name}"] = timeline_figure(
+            t.labels, stitched["gestures"][t.name], names, title, fps=30 / dm.downsample
+        )
+    return figures
+
+
+def run_fold(
+    cfg: DictConfig, trials: list[Trial], user: str, fold_dir: Path, data_hash: str
+) -> dict[str, Any]:
+    source = cfg.task.get("gestures", "gt")
+    if source not in GESTURE_SOURCES:
+        raise ConfigError(f"task.gestures={source!r}: choose one of {GESTURE_SOURCES}")
+    if source == "recognized" and GESTURE_PART not in cfg.features.parts:
+        raise ConfigError(
+            f"task.gestures=recognized needs the observed gestures as input: features "
+            f"{cfg.features.name} has no 'g' part (use e.g. features=k14_g)"
+        )
+    observed, rec_info = None, {}
+    if source == "recognized":
+        observed, rec_info = recognized_gestures(cfg, trials, user, data_hash)
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    dm = build_datamodule(cfg, trials, user, observed)
+    ts = dm.target_scaler
+    module = instantiate(cfg.model)(
+        in_dim=dm.n_features,
+        n_classes=len(dm.classes),
+        obs=dm.obs,
+        pred=dm.pred,
+        use_gestures=GESTURE_PART in cfg.features.parts,
+        target_mode=ts.mode,
+        target_mean=ts.mean.tolist(),
+        target_std=ts.std.tolist(),
+        meta=checkpoint_meta(cfg, dm, data_hash, source, rec_info),
+    )
+    trainer, loggers = build_trainer(cfg, fold_dir, user)
+    module, choice = fit_and_restore_best(trainer, module, dm)
+
+    metrics, stitched = score(dm, window_outputs(module, dm))
+    if cfg.latency_windows:
+        x, g = dm.test_set.tensors[0][:1], dm.test_set.tensors[1][:1]
+        timing = measure_latency(lambda: module(x, g), n_runs=int(cfg.latency_windows))
+        head = dict(list(metrics.items())[:5])  # acc, edit, f1@10/25/50 stay first
+        metrics = {**head, "ms_per_window": timing["p50_ms"], **metrics}
+    if rec_info:
+        metrics["recognition_acc"] = rec_info["test_metrics"]["acc"]
+
+    names = [f"G{g}" for g in dm.classes]
+    figures = fold_figures(cfg, dm, stitched, names) if cfg.figures else {}
+    log_final(loggers, cfg, metrics, figures)
+    for fig in figures.values():
+        plt.close(fig)
+    return {
+        "test_user": user,
+        "metrics": metrics,
+        "model_selection": choice,
+        "fold": {
+            "train": list(dm.fold.train),
+            "val": list(dm.fold.val),
+            "test": list(dm.fold.test),
+            "test_scored": [t.name for t in dm.test_trials],
+        },
+        "gestures": source,
+        "recognition": rec_info,
+        "scoring": {
+            "rate_hz": 30 / dm.downsample,
+            "obs": dm.obs,
+            "pred": dm.pred,
+            "scored_steps": f"downsampled steps {dm.obs}..end of each test trial",
+        },
+        "predictions": {
+            t.name: {
+                "pred": stitched["gestures"][t.name].tolist(),
+                "target": t.labels.tolist(),
+                "positions_pred_mm": (stitched["positions"][t.name] * 1000.0).round(3).tolist(),
+                "positions_true_mm": (t.positions * 1000.0).round(3).tolist(),
+            }
+            for t in dm.test_trials
+        },
+        "classes": [int(c) for c in dm.classes],
+    }

@@ -1,0 +1,104 @@
+import numpy as np
+import pytest
+from factories import make_dataset, make_trial
+
+from surgact.data.datamodule import LOUODataModule
+from surgact.data.folds import make_fold, resolve_fold_users
+from surgact.errors import ConfigError, DataError
+
+CLASSES = [1, 2, 3]
+
+
+def test_louo_fold_keeps_the_test_user_out_of_train_and_validation():
+    trials = make_dataset("BCDE", 3)
+    for user in "BCDE":
+        fold = make_fold(trials, user, "trial")
+        assert all(name.split("_")[1][0] == user for name in fold.test)
+        assert len(fold.test) == 3
+        assert not any(name.split("_")[1][0] == user for name in fold.train + fold.val)
+        assert set(fold.train).isdisjoint(fold.val)
+        assert len(fold.train) + len(fold.val) + len(fold.test) == len(trials)
+
+
+def test_val_strategies():
+    trials = make_dataset("BCD", 3)
+    by_trial = make_fold(trials, "B", "trial")
+    assert by_trial.val == ("Suturing_C003", "Suturing_D003")
+    by_user = make_fold(trials, "B", "user")
+    assert by_user.val == ("Suturing_C001", "Suturing_C002", "Suturing_C003")
+    assert make_fold(trials, "B", "none").val == ()
+    with pytest.raises(ConfigError, match="datamodule.val"):
+        make_fold(trials, "B", "random")
+
+
+def test_unknown_fold_user_is_a_config_error():
+    trials = make_dataset("BC", 2)
+    with pytest.raises(ConfigError, match="fold=.*Z"):
+        resolve_fold_users(trials, "Z")
+    assert resolve_fold_users(trials, "all") == ["B", "C"]
+    assert resolve_fold_users(trials, "C") == ["C"]
+
+
+def _datamodule(trials, user="B", **kwargs):
+    dm = LOUODataModule(trials, ["k14"], CLASSES, user, **kwargs)
+    dm.setup()
+    return dm
+
+
+def test_no_test_user_window_in_training_or_validation():
+    trials = make_dataset("BCD", 3)
+    dm = _datamodule(trials, "C")
+    # user offset is encoded in the features: C's raw mean is 2, B 1, D 3
+    raw = {t.name: t.kinematics[:, 38:41].mean() for t in trials}
+    assert all(abs(raw[n] - 2.0) < 0.3 for n in dm.fold.test)
+    assert not set(dm.fold.test) & set(dm.fold.train + dm.fold.val)
+    n_train_frames = sum(120 for _ in dm.fold.train)
+    assert len(dm.train_set) == n_train_frames // 30
+
+
+def test_scaler_is_fit_on_training_split_only():
+    trials = make_dataset("BCD", 3)
+    dm = _datamodule(trials, "B")
+    train = [t for t in trials if t.name in dm.fold.train]
+    from surgact.data.jigsaws import K14
+
+    expected = np.concatenate([t.kinematics[:, list(K14)] for t in train]).mean(0)
+    np.testing.assert_allclose(dm.scaler.mean_, expected, rtol=1e-5)
+    # changing the test user's data does not change the scaler
+    changed = [
+        make_trial(t.name, 120, [(0, 120, 1)], seed=99, offset=100.0) if t.user == "B" else t
+        for t in trials
+    ]
+    dm2 = _datamodule(changed, "B")
+    np.testing.assert_array_equal(dm.scaler.mean_, dm2.scaler.mean_)
+    np.testing.assert_array_equal(dm.scaler.scale_, dm2.scaler.scale_)
+
+
+def test_unlabeled_frames_are_excluded_and_test_windows_stitch_back():
+    trials = make_dataset("BC", 2, n_frames=100)
+    trials[0].gestures[:7] = 0  # unlabeled head
+    dm = _datamodule(trials, "B", val="none")
+    lengths = {t.name: t.n_frames for t in dm.test_trials}
+    assert lengths == {"Suturing_B001": 93, "Suturing_B002": 100}
+    labels = np.concatenate([y.numpy() for _, y in dm.test_dataloader()])
+    stitched = dm.stitch_test(labels)
+    for t in dm.test_trials:
+        np.testing.assert_array_equal(stitched[t.name], t.labels)
+
+
+def test_strided_training_windows():
+    trials = make_dataset("BC", 2, n_frames=120)
+    dm = _datamodule(trials, "B", val="none", train_stride=10)
+    assert len(dm.train_set) == 2 * len(range(0, 120 - 30 + 1, 10))
+
+
+def test_unknown_gesture_and_short_trial_are_data_errors():
+    trials = make_dataset("BC", 2)
+    trials[1].gestures[5] = 7
+    trials[1].sources["gestures"] = "transcriptions/Suturing_B002.txt"
+    with pytest.raises(DataError, match="Suturing_B002.txt.*G7"):
+        _datamodule(trials)
+    short = make_dataset("BC", 2)
+    short[2] = make_trial("Suturing_C001", 20, [(0, 20, 1)])
+    with pytest.raises(DataError, match="fewer than one window"):
+        _datamodule(short)
