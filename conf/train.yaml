@@ -18,6 +18,10 @@ output_dir: ${hydra:runtime.output_dir}
 latency_windows: 200
 # A figure per test trial in TensorBoard.
 figures: true
+# Reuse finished folds found in output_dir (same config and data hash); redo the others.
+resume: true
+# torch intra-op threads (null: torch's default). 1 is fastest for these small models.
+threads: 1
 
 hydra:
   run:

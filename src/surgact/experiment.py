@@ -2,22 +2,61 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
+import shutil
 import time
 from pathlib import Path
 from typing import Any
 
+import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from surgact.data.features import modalities_for
 from surgact.data.folds import resolve_fold_users
-from surgact.errors import ConfigError
+from surgact.errors import ConfigError, SurgactError
 from surgact.results import format_table, provenance, summarize, write_json_atomic
 
 log = logging.getLogger(__name__)
 
 METRIC_ORDER = ("acc", "edit", "f1@10", "f1@25", "f1@50", "ms_per_window")
+# Settings that do not change a fold's result: a finished fold is reused across them.
+NOT_IN_CONFIG_KEY = ("output_dir", "fold", "figures", "threads")
+
+
+class ResumeError(SurgactError):
+    """An output folder holds results of another configuration or data."""
+
+
+def config_key(cfg: DictConfig) -> str:
+    """Hash of the resolved config minus the settings in ``NOT_IN_CONFIG_KEY``."""
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(resolved, dict)
+    kept = {k: v for k, v in resolved.items() if k not in NOT_IN_CONFIG_KEY}
+    return hashlib.sha256(json.dumps(kept, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def finished_fold(path: Path, key: str, data_hash: str) -> dict[str, Any] | None:
+    """The result of a finished fold at ``path`` if it matches this config and data.
+
+    A missing file means "not done" (an interrupted fold never writes one: results are
+    written atomically at the end of the fold). A file of another config or data is refused
+    rather than overwritten.
+    """
+    if not path.is_file():
+        return None
+    try:
+        result = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise ResumeError(f"{path}: unreadable fold result ({error}); move it away") from None
+    if result.get("config_key") != key or result.get("data_hash") != data_hash:
+        raise ResumeError(
+            f"{path}: this output folder holds results of another config or data "
+            "(config_key/data_hash differ); choose a new output_dir"
+        )
+    return result
 
 
 def fold_runner(task: str):
@@ -41,6 +80,8 @@ def load_data(cfg: DictConfig) -> tuple[Any, set[str], list, str]:
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Run every requested fold, write per-fold and aggregate results, print the table."""
     started = time.time()
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
     out = Path(cfg.output_dir)
     run_fold = fold_runner(cfg.task.name)
     source, modalities, trials, data_hash = load_data(cfg)
@@ -50,8 +91,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "%d trials of users %s; folds: %s", len(trials), sorted({t.user for t in trials}), users
     )
 
+    key = config_key(cfg)
     header = {
         "config": OmegaConf.to_container(cfg, resolve=True),
+        "config_key": key,
         "data_hash": data_hash,
         "provenance": provenance(),
     }
@@ -59,10 +102,20 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     for user in users:
         log.info("fold %s: testing on user %s", users.index(user) + 1, user)
         fold_dir = out / "folds" / f"fold_{user}"
+        fold_file = out / "folds" / f"fold_{user}.json"
+        done = finished_fold(fold_file, key, data_hash) if cfg.resume else None
+        if done is not None:
+            log.info("fold %s: finished result found in %s, reused", user, fold_file)
+            per_fold[user] = done["metrics"]
+            continue
+        if fold_file.exists():
+            raise ResumeError(f"{fold_file}: exists and resume=false; choose a new output_dir")
+        if fold_dir.exists():  # leftovers of an interrupted attempt: never a result
+            shutil.rmtree(fold_dir / "checkpoints", ignore_errors=True)
         if per_fold_data:  # e.g. V_Seg PCA fit without this fold's test user
             trials = source.load(modalities, fold=user)
         result = run_fold(cfg, trials, user, fold_dir, data_hash)
-        write_json_atomic(out / "folds" / f"fold_{user}.json", {**header, **result})
+        write_json_atomic(fold_file, {**header, **result})
         per_fold[user] = result["metrics"]
 
     summary = summarize(per_fold)
