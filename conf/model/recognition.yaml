@@ -1,6 +1,7 @@
 # TCN feature transform -> transformer encoder -> linear head (paper Section III).
 _target_: surgact.models.recognition.RecognitionModule
 _partial_: true  # in_dim and n_classes come from the data
+_convert_: all
 d_model: 60
 n_layers: 3
 n_heads: 2

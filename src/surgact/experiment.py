@@ -51,6 +51,8 @@ def finished_fold(path: Path, key: str, data_hash: str) -> dict[str, Any] | None
         result = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as error:
         raise ResumeError(f"{path}: unreadable fold result ({error}); move it away") from None
+    if not isinstance(result, dict):
+        raise ResumeError(f"{path}: not a fold result (expected a JSON object); move it away")
     if result.get("config_key") != key or result.get("data_hash") != data_hash:
         raise ResumeError(
             f"{path}: this output folder holds results of another config or data "
@@ -59,7 +61,11 @@ def finished_fold(path: Path, key: str, data_hash: str) -> dict[str, Any] | None
     return result
 
 
+TASKS = ("recognition", "prediction")
+
+
 def fold_runner(task: str):
+    """The task's ``run_fold`` (imported late: it pulls in Lightning)."""
     if task == "recognition":
         from surgact.tasks.recognition import run_fold
     elif task == "prediction":
@@ -83,8 +89,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     out = Path(cfg.output_dir)
-    run_fold = fold_runner(cfg.task.name)
+    if cfg.task.name not in TASKS:
+        raise ConfigError(f"task.name={cfg.task.name!r}: choose one of {TASKS}")
     source, modalities, trials, data_hash = load_data(cfg)
+    run_fold = fold_runner(cfg.task.name)
     per_fold_data = getattr(source, "needs_fold", lambda _: False)(modalities)
     users = resolve_fold_users(trials, cfg.fold)
     log.info(

@@ -15,6 +15,8 @@ CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 @hydra.main(config_path=CONFIG_DIR, config_name="train", version_base="1.3")
 def _main(cfg: DictConfig) -> float | None:
+    from lightning.pytorch.utilities.exceptions import SIGTERMException
+
     from surgact.experiment import run
 
     try:
@@ -22,6 +24,12 @@ def _main(cfg: DictConfig) -> float | None:
     except SurgactError as error:  # bad data or config: one clear line, no traceback
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
+    except SIGTERMException:  # Lightning turns SIGTERM into a code-less SystemExit
+        print(
+            "error: received SIGTERM; finished folds are kept, rerun the same command to resume",
+            file=sys.stderr,
+        )
+        sys.exit(143)
     acc = results["summary"].get("acc")
     return None if acc is None else acc["mean"]
 

@@ -1,0 +1,351 @@
+"""``surgact check-data``: validate a JIGSAWS (+ COMPASS, + video features) root before a sweep.
+
+Every trial is checked with the same readers training uses (``surgact.data.jigsaws``,
+``compass``, ``video``); problems are collected per trial instead of stopping at the first one.
+Prints a per-trial table, the problems, and what is missing (trials without kinematics or
+transcript, modalities not configured). Exit status: 0 when every usable trial is clean, 1 when
+problems were found, 2 on usage errors (bad arguments, a root that does not exist).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from surgact.data import compass, jigsaws
+from surgact.data.jigsaws import JigsawsSource
+from surgact.data.source import VIDEO_MODALITIES
+from surgact.data.trial import UNLABELED
+from surgact.errors import DataError, SurgactError
+
+SUTURING_CLASSES = (1, 2, 3, 4, 5, 6, 8, 9, 10, 11)  # as conf/data/jigsaws.yaml
+MOD_COLUMNS = ("kin", "ctx", *VIDEO_MODALITIES)
+
+
+@dataclass
+class TrialReport:
+    """What check-data found for one trial (a transcript in the transcriptions folder)."""
+
+    name: str
+    user: str
+    skill: str = "-"
+    frames: int | None = None
+    labeled: int | None = None
+    segments: int | None = None
+    gestures: list[int] = field(default_factory=list)
+    context: str = "-"
+    modalities: dict[str, str] = field(default_factory=dict)  # column -> yes | - | n/c
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def usable(self) -> bool:
+        """Transcript and kinematics both present (the loader would use this trial)."""
+        return self.modalities.get("kin") == "yes"
+
+
+@dataclass
+class DataReport:
+    trials: list[TrialReport]
+    notes: list[str]  # missing things that are not errors (named, not counted as problems)
+    problems: list[str]  # problems not tied to one trial
+
+    @property
+    def n_problems(self) -> int:
+        return len(self.problems) + sum(len(t.problems) for t in self.trials)
+
+
+def _segments(path: Path) -> int:
+    return sum(1 for line in path.read_text(errors="replace").splitlines() if line.split())
+
+
+def _context_rows(path: Path) -> tuple[int, int]:
+    """Number of rows and the last row's frame of an already validated context file."""
+    rows = [line.split() for line in path.read_text().splitlines() if line.split()]
+    return len(rows), int(rows[-1][0])
+
+
+def _check_video(
+    report: TrialReport,
+    modality: str,
+    root: Path,
+    files: dict[str | None, Path | None],
+    n_frames: int | None,
+    tolerance: int,
+) -> None:
+    """Read the trial's feature file(s) of one modality (one per V_Seg fold, if any)."""
+    from surgact.data.video import FORMATS, read_video_features
+
+    missing = [fold for fold, path in files.items() if path is None]
+    if missing:
+        where = root if missing == [None] else ", ".join(f"fold_{f}" for f in missing)
+        report.problems.append(f"no {modality} feature file under {root} ({where})")
+        report.modalities[modality] = "-"
+        return
+    report.modalities[modality] = "yes"
+    for path in files.values():
+        assert path is not None
+        try:
+            rows = read_video_features(modality, path).shape[0]
+        except SurgactError as error:
+            report.problems.append(str(error))
+            continue
+        if n_frames is not None and abs(rows - n_frames) > tolerance:
+            report.problems.append(
+                f"{path}: {modality} has {rows} frames at 30 Hz ({rows // FORMATS[modality].repeat}"
+                f" rows) but the kinematics have {n_frames}: differ by more than "
+                f"data.video_tolerance={tolerance}"
+            )
+
+
+def check_trial(
+    source: JigsawsSource,
+    name: str,
+    meta: dict[str, tuple[str, float]],
+    classes: Sequence[int],
+    window: int,
+) -> TrialReport:
+    """Kinematics, transcript and context of one trial; every problem found is recorded."""
+    report = TrialReport(name=name, user=name.rsplit("_", 1)[1][0])
+    report.skill = meta[name][0] if name in meta else "-"
+    kin_path, tr_path = source.kinematics_path(name), source.transcript_path(name)
+    report.modalities = {c: "n/c" for c in MOD_COLUMNS}
+    report.modalities["kin"] = "yes" if kin_path.is_file() else "-"
+    cpath = None
+    if source.compass_root is not None:
+        cpath = compass.context_path(source.compass_root, source.task, name)
+        report.modalities["ctx"] = "yes" if cpath.is_file() else "-"
+    if not kin_path.is_file():
+        return report
+    try:
+        report.frames = int(jigsaws.read_kinematics(kin_path).shape[0])
+    except SurgactError as error:
+        report.problems.append(str(error))
+    if report.frames is not None:
+        try:
+            labels = jigsaws.read_transcript(tr_path, report.frames)
+            report.segments = _segments(tr_path)
+            report.labeled = int((labels != UNLABELED).sum())
+            report.gestures = sorted(set(np.unique(labels).tolist()) - {UNLABELED})
+            unknown = [g for g in report.gestures if g not in classes]
+            if unknown:
+                report.problems.append(
+                    f"{tr_path}: gesture(s) {[f'G{g}' for g in unknown]} are not classes of the "
+                    f"task ({', '.join(f'G{c}' for c in classes)})"
+                )
+            if report.labeled < window:
+                report.problems.append(
+                    f"{tr_path}: {report.labeled} labeled frames, fewer than one window ({window})"
+                )
+        except SurgactError as error:
+            report.problems.append(str(error))
+    if meta and name not in meta:  # a missing meta file is one note, not 38 problems
+        report.problems.append(f"{source.meta_path}: no row for {name} (skill unknown)")
+    if cpath is not None:
+        if not cpath.is_file():
+            report.problems.append(f"{cpath}: context file for trial {name} not found")
+        elif report.frames is not None:
+            try:
+                compass.read_context(cpath, report.frames)
+                rows, last = _context_rows(cpath)
+                covered = min(report.frames, last + compass.ROW_STEP)
+                report.context = f"{rows}/{covered}"
+            except SurgactError as error:
+                report.problems.append(str(error))
+    return report
+
+
+def check_root(
+    source: JigsawsSource,
+    classes: Sequence[int] = SUTURING_CLASSES,
+    window: int = 30,
+) -> DataReport:
+    """Validate every trial of ``source``; raises DataError only when the root does not exist."""
+    if not source.root.is_dir():
+        raise DataError(source.root, "JIGSAWS data root not found")
+    notes: list[str] = []
+    problems: list[str] = []
+    pattern = re.compile(rf"^{re.escape(source.task)}_([A-Z])(\d{{3}})$")
+    tdir = source.task_dir / "transcriptions"
+    kdir = source.kinematics_path("x").parent
+    if not source.task_dir.is_dir():
+        problems.append(
+            f"{source.task_dir}: task folder {source.task!r} not found in the data root"
+        )
+        return DataReport([], notes, problems)
+    if not tdir.is_dir():
+        problems.append(f"{tdir}: transcriptions folder not found")
+        return DataReport([], notes, problems)
+    meta: dict[str, tuple[str, float]] = {}
+    if source.meta_path.is_file():
+        try:
+            meta = jigsaws.read_meta(source.meta_path)
+        except SurgactError as error:
+            problems.append(str(error))
+    else:
+        notes.append(f"{source.meta_path}: meta file not found (skill levels unknown)")
+    names = sorted(p.stem for p in tdir.glob("*.txt") if pattern.match(p.stem))
+    for path in sorted(tdir.glob("*.txt")):
+        if not pattern.match(path.stem):
+            notes.append(f"{path}: not a {source.task} trial name (ignored)")
+    if source.compass_root is not None:
+        cdir = compass.context_dir(source.compass_root, source.task)
+        if not cdir.is_dir():
+            problems.append(f"{cdir}: COMPASS context folder not found (check --compass-root)")
+            source.compass_root = None
+    trials = [check_trial(source, n, meta, classes, window) for n in names]
+
+    for t in trials:
+        if not t.usable:
+            notes.append(
+                f"{t.name}: transcript but no kinematics ({source.kinematics_path(t.name)}); "
+                "skipped by the loader"
+            )
+    kin_names = sorted(p.stem for p in kdir.glob("*.txt")) if kdir.is_dir() else []
+    for name in kin_names:
+        if name not in names and pattern.match(name):
+            official = "listed in the meta file" if name in meta else "not an official trial"
+            notes.append(f"{name}: kinematics but no transcript (ignored, {official})")
+    if not kdir.is_dir():
+        problems.append(f"{kdir}: kinematics folder not found")
+    for name in sorted(set(meta) - set(names)):
+        notes.append(f"{name}: in the meta file but no transcript")
+    usable = [t for t in trials if t.usable]
+    users_all = sorted({t.user for t in trials})
+    for user in users_all:
+        if not any(t.user == user and not t.problems for t in usable):
+            problems.append(f"user {user}: no usable trial (LOUO would lose this user)")
+    if not usable:
+        problems.append(f"{tdir}: no usable trial (transcript + kinematics) found")
+    if source.compass_root is None:
+        notes.append("context (c): not configured (--compass-root not given)")
+    _check_videos(source, usable, notes, problems)
+    return DataReport(trials, notes, problems)
+
+
+def _check_videos(
+    source: JigsawsSource, usable: list[TrialReport], notes: list[str], problems: list[str]
+) -> None:
+    """Resolve and read every configured video modality of the usable trials."""
+    from surgact.data.video import video_files, vseg_folds
+
+    names = [t.name for t in usable]
+    for modality in VIDEO_MODALITIES:
+        root = source.video.get(modality)
+        if not root:
+            notes.append(f"{modality}: not configured (--{modality} DIR not given)")
+            continue
+        root = Path(root)
+        if not root.is_dir():
+            for t in usable:
+                t.modalities[modality] = "-"
+            problems.append(f"{root}: {modality} feature root does not exist")
+            continue
+        folds: list[str | None] = list(vseg_folds(root)) if modality == "vseg" else []
+        per_fold = {f: video_files(modality, root, names, fold=f) for f in folds or [None]}
+        for t in usable:
+            files = {f: found[t.name] for f, found in per_fold.items()}
+            _check_video(t, modality, root, files, t.frames, source.video_tolerance)
+        missing = [t.name for t in usable if t.modalities[modality] != "yes"]
+        if missing:
+            notes.append(f"{modality}: feature files missing for {len(missing)} trial(s) in {root}")
+
+
+def _gesture_list(ids: Sequence[int]) -> str:
+    return ",".join(str(g) for g in ids) if ids else "-"
+
+
+def _status(t: TrialReport) -> str:
+    if not t.usable:
+        return "skipped (no kinematics)"
+    return "ok" if not t.problems else f"{len(t.problems)} problem(s)"
+
+
+def format_report(report: DataReport) -> str:
+    """The per-trial table, then problems and missing things."""
+    head = (
+        "trial",
+        "user",
+        "skill",
+        "frames",
+        "labeled",
+        "segs",
+        "gestures (G)",
+        "ctx rows/frames",
+    )
+    rows = [
+        (
+            t.name.rsplit("_", 1)[1],
+            t.user,
+            t.skill,
+            "-" if t.frames is None else str(t.frames),
+            "-" if t.labeled is None else str(t.labeled),
+            "-" if t.segments is None else str(t.segments),
+            _gesture_list(t.gestures),
+            t.context,
+            *(t.modalities.get(c, "n/c") for c in MOD_COLUMNS),
+            _status(t),
+        )
+        for t in report.trials
+    ]
+    head = (*head, *MOD_COLUMNS, "status")
+    widths = [max(len(str(r[i])) for r in [head, *rows]) for i in range(len(head))]
+    lines = [
+        "  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)) for r in [head, *rows]
+    ]
+    usable = [t for t in report.trials if t.usable]
+    clean = [t for t in usable if not t.problems]
+    lines.append("")
+    lines.append(
+        f"{len(report.trials)} transcripts, {len(usable)} usable trials, {len(clean)} clean, "
+        f"{report.n_problems} problem(s)"
+    )
+    if report.problems or any(t.problems for t in report.trials):
+        lines.append("problems:")
+        lines += [f"  {p}" for p in report.problems]
+        lines += [f"  {t.name}: {p}" for t in report.trials for p in t.problems]
+    if report.notes:
+        lines.append("missing / not checked:")
+        lines += [f"  {n}" for n in report.notes]
+    return "\n".join(lines)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="surgact check-data", description=__doc__.split("\n")[0])
+    p.add_argument("--root", required=True, help="JIGSAWS root (the folder containing <Task>/)")
+    p.add_argument("--compass-root", help="COMPASS root (containing Datasets/dV)")
+    p.add_argument("--task", default="Suturing")
+    for m in VIDEO_MODALITIES:
+        p.add_argument(f"--{m}", metavar="DIR", help=f"folder of per-trial {m} features")
+    p.add_argument("--video-tolerance", type=int, default=5)
+    p.add_argument("--window", type=int, default=30, help="frames per window (W_obs)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the check; 0 clean, 1 problems, 2 usage error."""
+    try:
+        args = parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    except SystemExit as exit_:
+        return int(exit_.code or 0)
+    video = {m: getattr(args, m) for m in VIDEO_MODALITIES}
+    source = JigsawsSource(
+        args.root, args.task, args.compass_root, video=video, video_tolerance=args.video_tolerance
+    )
+    classes = SUTURING_CLASSES if args.task == "Suturing" else tuple(sorted(jigsaws.GESTURES))
+    try:
+        report = check_root(source, classes, args.window)
+    except SurgactError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(format_report(report))
+    return 1 if report.n_problems else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,408 @@
+"""Embedded default dataset: a deterministic generator of JIGSAWS-like Suturing trials.
+
+Gestures follow a Markov grammar over G1..G6, G8..G11 (the Suturing loop G2 -> G3 -> G6 -> G4);
+kinematics (76 columns, metres, 30 Hz) move towards gesture- and user-specific targets with
+minimum-jerk profiles; COMPASS-like context follows the gestures with lag and label noise; the
+video stand-ins are fixed random projections of a noisy gesture/context/kinematics latent.
+Nothing here is real data: it exists so that the whole pipeline runs without a download.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Collection
+from dataclasses import dataclass
+
+import numpy as np
+
+from surgact.data.source import MODALITIES, VIDEO_MODALITIES
+from surgact.data.trial import FPS, UNLABELED, Trial
+from surgact.errors import ConfigError
+
+GENERATOR_VERSION = "synthetic-suturing-v1"
+GESTURES = (1, 2, 3, 4, 5, 6, 8, 9, 10, 11)
+VIDEO_WIDTHS = {"vres": 2048, "vspatial": 128, "vseg": 128}
+CONTEXT_VALUES = ((0, 2, 3, 4),) * 4 + ((0, 1, 2),)
+JIGSAWS_SKILL = {"B": "N", "C": "I", "D": "E", "E": "E", "F": "I", "G": "N", "H": "N", "I": "N"}
+END = 11  # the terminal gesture (dropping the suture, moving to the end points)
+
+# Markov chain between segments; G11 is reachable from G6 / G9 once the trial is long enough.
+START_PROBS = {1: 0.8, 5: 0.2}
+TRANSITIONS: dict[int, dict[int, float]] = {
+    1: {5: 1.0},
+    5: {8: 0.7, 2: 0.3},
+    8: {2: 0.9, 3: 0.1},
+    2: {3: 0.95, 6: 0.05},
+    3: {6: 0.93, 8: 0.07},
+    6: {4: 0.85, 9: 0.1, 10: 0.05},
+    4: {2: 0.92, 8: 0.05, 10: 0.03},
+    9: {4: 0.85, 2: 0.15},
+    10: {6: 0.5, 2: 0.5},
+    11: {},
+}
+ENDS_FROM = (6, 9)
+ALLOWED_TRANSITIONS = {
+    g: set(n) | ({END} if g in ENDS_FROM else set()) for g, n in TRANSITIONS.items()
+}
+RARE = (8, 9, 10)  # gestures novices do more often
+RARE_FACTOR = {"N": 1.6, "I": 1.0, "E": 0.6}
+SPEED = {"N": 1.15, "I": 1.0, "E": 0.85}
+# Mean segment duration in seconds (shorter than JIGSAWS so that a trial has ~3 throws in 50 s).
+MEAN_DURATION_S = {1: 1.5, 2: 2.0, 3: 4.5, 4: 2.5, 5: 2.0, 6: 2.8, 8: 3.0, 9: 2.0, 10: 3.5, 11: 3.5}
+
+# Context phases per gesture: (fraction of the segment, (L_hold, L_contact, R_hold, R_contact,
+# needle)). 0 nothing, 2 needle, 3 thread, 4 tissue; needle 0 out, 1 touching, 2 in tissue.
+CONTEXT_PHASES: dict[int, list[tuple[float, tuple[int, ...]]]] = {
+    0: [(0.0, (0, 0, 0, 0, 0))],
+    1: [(0.0, (0, 0, 0, 0, 0)), (0.75, (0, 0, 2, 2, 0))],
+    5: [(0.0, (0, 0, 2, 2, 0))],
+    8: [(0.0, (0, 0, 2, 2, 0)), (0.3, (2, 2, 2, 2, 0)), (0.8, (0, 0, 2, 2, 0))],
+    2: [(0.0, (0, 0, 2, 2, 0)), (0.7, (0, 0, 2, 2, 1))],
+    3: [(0.0, (0, 4, 2, 2, 1)), (0.15, (0, 4, 2, 2, 2))],
+    6: [(0.0, (0, 0, 2, 2, 2)), (0.15, (2, 2, 2, 2, 2)), (0.3, (2, 2, 0, 0, 2)),
+        (0.6, (2, 2, 0, 0, 0))],
+    4: [(0.0, (2, 2, 0, 0, 0)), (0.5, (2, 2, 2, 2, 0)), (0.8, (0, 0, 2, 2, 0))],
+    9: [(0.0, (2, 2, 0, 0, 0)), (0.3, (2, 2, 3, 3, 0)), (0.85, (2, 2, 0, 0, 0))],
+    10: [(0.0, (2, 2, 0, 0, 0)), (0.2, (3, 3, 0, 0, 0)), (0.8, (2, 2, 0, 0, 0))],
+    11: [(0.0, (2, 2, 0, 0, 0)), (0.3, (0, 0, 0, 0, 0))],
+}
+# Row of each gesture id (0 = unlabeled/rest) in the per-gesture tables.
+NOISE_BANK_ROWS = 3000
+GROW = {g: i for i, g in enumerate((0, *GESTURES))}
+PSM_CENTER = np.array([[0.02, 0.03, -0.09], [-0.03, 0.04, -0.10]])  # left, right arm (m)
+# Video stand-in recipe: weights of gesture / context / kinematics signal and of the noise.
+VIDEO_RECIPE = {  # (gesture, context, kinematics, latent noise, iid noise, latent dim)
+    "vspatial": (0.4, 0.2, 0.2, 1.0, 0.3, 24),
+    "vres": (0.25, 0.2, 0.2, 1.0, 0.5, 32),
+    "vseg": (0.06, 0.2, 0.3, 1.0, 0.8, 16),
+}
+
+
+@dataclass(frozen=True)
+class _Library:
+    """Per-gesture motion primitives, shared by all users: rows follow ``GROW``."""
+
+    target: np.ndarray  # [11, 2, 6] pos offset (m) + Euler angles (rad) per arm
+    osc: np.ndarray  # [11, 2, 6] oscillation amplitude
+    cycles: np.ndarray  # [11] oscillation cycles per segment
+
+
+@dataclass(frozen=True)
+class _Style:
+    """One user's way of operating."""
+
+    skill: str
+    center: np.ndarray  # [2, 3]
+    delta: np.ndarray  # [11, 2, 6] user-specific change of every gesture target
+    amp: float
+    speed: float
+    noise: float  # smooth positional noise std (m)
+    grip_open: np.ndarray  # [2]
+    grip_closed: np.ndarray  # [2]
+    master_scale: float
+
+
+def _minjerk(n: int) -> tuple[np.ndarray, np.ndarray]:
+    tau = (np.arange(n) + 1.0) / n
+    return tau, tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+
+
+def _smooth_noise(rng: np.random.Generator, n: int, d: int, sigma: float) -> np.ndarray:
+    """Gaussian-filtered white noise with unit std per column."""
+    half = int(3 * sigma) + 1
+    k = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
+    k /= np.sqrt((k**2).sum())
+    white = rng.standard_normal((n + 2 * half, d))
+    return np.stack([np.convolve(white[:, j], k, mode="valid") for j in range(d)], axis=1)
+
+
+def _euler_to_matrix(a: np.ndarray) -> np.ndarray:
+    """``[T, 3]`` roll/pitch/yaw -> ``[T, 3, 3]`` rotation ``Rz @ Ry @ Rx``."""
+    cr, sr = np.cos(a[:, 0]), np.sin(a[:, 0])
+    cp, sp = np.cos(a[:, 1]), np.sin(a[:, 1])
+    cy, sy = np.cos(a[:, 2]), np.sin(a[:, 2])
+    r = np.empty((a.shape[0], 3, 3))
+    r[:, 0] = np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=1)
+    r[:, 1] = np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=1)
+    r[:, 2] = np.stack([-sp, cp * sr, cp * cr], axis=1)
+    return r
+
+
+def _arm_block(pos: np.ndarray, rot: np.ndarray, grip: np.ndarray) -> np.ndarray:
+    """19 JIGSAWS columns of one arm; velocities are the frame differences of pos / rot."""
+    vel = np.diff(pos, axis=0, prepend=pos[:1]) * FPS
+    vel[0] = vel[1]
+    w = np.einsum("tij,tkj->tik", np.diff(rot, axis=0, prepend=rot[:1]), rot)
+    omega = 0.5 * np.stack([w[:, 2, 1] - w[:, 1, 2], w[:, 0, 2] - w[:, 2, 0],
+                            w[:, 1, 0] - w[:, 0, 1]], axis=1) * FPS
+    omega[0] = omega[1]
+    return np.concatenate([pos, rot.reshape(-1, 9), vel, omega, grip[:, None]], axis=1)
+
+
+class SyntheticSource:
+    """Deterministic JIGSAWS-like Suturing trials (the default dataset, no download needed).
+
+    ``difficulty`` scales every source of variability (user style, jitter, noise, context label
+    noise, video noise): 1.0 gives a learnable but not trivially separable problem.
+    """
+
+    def __init__(
+        self,
+        seed: int = 0,
+        users: str = "BCDEFGHI",
+        trials_per_user: tuple[int, int] = (4, 5),
+        mean_duration_s: float = 50.0,
+        difficulty: float = 1.0,
+        pre_post_frames: tuple[int, int] = (10, 60),
+    ) -> None:
+        lo, hi = (int(v) for v in trials_per_user)
+        if not users or len(set(users)) != len(users) or not users.isalpha():
+            raise ConfigError(f"synthetic.users must be distinct letters, got {users!r}")
+        if not 1 <= lo <= hi <= 999:
+            raise ConfigError(f"synthetic.trials_per_user must be 1 <= lo <= hi, got {(lo, hi)}")
+        if mean_duration_s < 10 or difficulty < 0:
+            raise ConfigError("synthetic.mean_duration_s must be >= 10 and difficulty >= 0")
+        self.seed = int(seed)
+        self.users = users
+        self.trials_per_user = (lo, hi)
+        self.mean_duration_s = float(mean_duration_s)
+        self.difficulty = float(difficulty)
+        self.pre_post_frames = (int(pre_post_frames[0]), int(pre_post_frames[1]))
+        self._fingerprints: dict[tuple[str, ...], str] = {}
+        self._video_cache: dict[str, tuple[np.ndarray, ...]] = {}
+
+    # ----- public API ---------------------------------------------------------------------
+    def settings(self) -> dict[str, object]:
+        """Every setting the generated data depends on."""
+        return {"version": GENERATOR_VERSION, "seed": self.seed, "users": self.users,
+                "trials_per_user": list(self.trials_per_user),
+                "mean_duration_s": self.mean_duration_s, "difficulty": self.difficulty,
+                "pre_post_frames": list(self.pre_post_frames)}
+
+    def load(self, modalities: Collection[str] = ("kinematics",)) -> list[Trial]:
+        """Generate all trials; context / video are filled only when requested."""
+        mods = self._check(modalities)
+        lib = self._library()
+        trials: list[Trial] = []
+        for ui, user in enumerate(self.users):
+            style = self._style(ui, user)
+            n_trials = int(self._rng(23, ui).integers(self.trials_per_user[0],
+                                                      self.trials_per_user[1] + 1))
+            for ti in range(n_trials):
+                trials.append(self._trial(lib, style, ui, user, ti, mods))
+        return trials
+
+    def fingerprint(self, modalities: Collection[str] = ("kinematics",)) -> str:
+        """sha256 of the generator settings and of every generated array."""
+        mods = self._check(modalities)
+        if mods not in self._fingerprints:
+            h = hashlib.sha256(json.dumps({**self.settings(), "modalities": list(mods)},
+                                          sort_keys=True).encode())
+            for tr in self.load(mods):
+                h.update(tr.name.encode())
+                arrays = [tr.kinematics, tr.gestures, tr.context]
+                arrays += [tr.video[m] for m in sorted(tr.video)]
+                for a in arrays:
+                    if a is not None:
+                        h.update(np.ascontiguousarray(a).tobytes())
+            self._fingerprints[mods] = h.hexdigest()
+        return self._fingerprints[mods]
+
+    # ----- internals ----------------------------------------------------------------------
+    @staticmethod
+    def _check(modalities: Collection[str]) -> tuple[str, ...]:
+        if isinstance(modalities, str):
+            modalities = (modalities,)
+        unknown = sorted(set(modalities) - set(MODALITIES))
+        if unknown:
+            raise ConfigError(f"unknown modalities {unknown}; known: {list(MODALITIES)}")
+        return tuple(m for m in MODALITIES if m in modalities or m == "kinematics")
+
+    def _rng(self, *key: int) -> np.random.Generator:
+        return np.random.default_rng(np.random.SeedSequence([self.seed, *key]))
+
+    def _library(self) -> _Library:
+        rng = self._rng(7)
+        target = np.concatenate([rng.normal(0, 0.012, (11, 2, 3)),
+                                 rng.normal(0, 0.35, (11, 2, 3))], axis=2)
+        target[GROW[0]] = 0.0
+        target[GROW[3], 1, 3] += 1.0  # needle driving: wrist roll of the right arm
+        osc = np.concatenate([rng.normal(0, 0.004, (11, 2, 3)),
+                              rng.normal(0, 0.1, (11, 2, 3))], axis=2)
+        osc[GROW[0]] = 0.0
+        return _Library(target, osc, rng.integers(1, 4, 11))
+
+    def _style(self, ui: int, user: str) -> _Style:
+        rng, d = self._rng(11, ui), self.difficulty
+        skill = JIGSAWS_SKILL.get(user, "NIE"[ui % 3]) if self.users == "BCDEFGHI" \
+            else "NIE"[ui % 3]
+        delta = np.concatenate([rng.normal(0, 0.008 * d, (11, 2, 3)),
+                                rng.normal(0, 0.15 * d, (11, 2, 3))], axis=2)
+        return _Style(
+            skill=skill,
+            center=PSM_CENTER + rng.normal(0, 0.012 * d, (2, 3)),
+            delta=delta,
+            amp=float(rng.uniform(1 - 0.25 * min(d, 2), 1 + 0.25 * min(d, 2))),
+            speed=SPEED[skill] * float(rng.uniform(0.93, 1.07)),
+            noise=0.0015 * d * (1.3 if skill == "N" else 1.0) * float(rng.uniform(0.8, 1.25)),
+            grip_open=rng.uniform(0.6, 1.1, 2),
+            grip_closed=rng.uniform(-0.35, 0.0, 2),
+            master_scale=float(rng.uniform(2.5, 3.5)),
+        )
+
+    def _sequence(self, rng: np.random.Generator, style: _Style) -> list[tuple[int, int]]:
+        """Gesture segments ``(gesture, n_frames)`` following the grammar."""
+        # the loop stops at the first G6/G9 after target_s; the tail adds ~13 s on average
+        total_s = self.mean_duration_s * style.speed * float(rng.lognormal(0.0, 0.1))
+        target_s = max(total_s - 13.0, 5.0)
+        g = int(rng.choice(list(START_PROBS), p=list(START_PROBS.values())))
+        seq, elapsed = [], 0.0
+        while True:
+            dur = MEAN_DURATION_S[g] * style.speed * float(rng.gamma(6.0, 1.0 / 6.0))
+            seq.append((g, max(int(round(dur * FPS)), 8)))
+            elapsed += dur
+            if g == END:
+                return seq
+            if g in ENDS_FROM and elapsed >= target_s:
+                g = END
+                continue
+            nxt = TRANSITIONS[g]
+            w = np.array([p * (RARE_FACTOR[style.skill] if n in RARE else 1.0)
+                          for n, p in nxt.items()])
+            g = int(rng.choice(list(nxt), p=w / w.sum()))
+
+    def _trial(self, lib: _Library, style: _Style, ui: int, user: str, ti: int,
+               mods: tuple[str, ...]) -> Trial:
+        rng, d = self._rng(13, ui, ti), self.difficulty
+        lo, hi = self.pre_post_frames
+        segs = [(0, int(rng.integers(lo, hi + 1)))] + self._sequence(rng, style)
+        segs.append((0, int(rng.integers(lo, hi + 1))))
+        lens = np.array([n for _, n in segs])
+        bounds = np.concatenate([[0], np.cumsum(lens)])
+        n = int(bounds[-1])
+        gestures = np.repeat([g for g, _ in segs], lens).astype(np.int64)
+        gestures[: bounds[1]] = UNLABELED
+        gestures[bounds[-2]:] = UNLABELED
+
+        # context: true change times (drive the grippers) and lagged, noisy labels
+        times, states = [], []
+        for (g, ln), s in zip(segs, bounds[:-1], strict=True):
+            for frac, st in CONTEXT_PHASES[g]:
+                times.append(s + frac * ln)
+                states.append(st)
+        times_a, states_a = np.array(times), np.array(states, dtype=np.int64)
+        frames = np.arange(n)
+        true_ctx = states_a[np.searchsorted(times_a, frames, side="right") - 1]
+        lagged = np.maximum.accumulate(np.maximum(times_a + rng.normal(3, 6 * d, len(times_a)), 0))
+        lagged[0] = 0.0
+        ctx = states_a[np.searchsorted(lagged, frames, side="right") - 1]
+        rows = ctx[::10].copy()  # COMPASS: one row per 10 frames, forward-filled
+        flips = rng.random(rows.shape) < 0.04 * d
+        for j, vals in enumerate(CONTEXT_VALUES):
+            rows[flips[:, j], j] = rng.choice(vals, int(flips[:, j].sum()))
+        context = np.repeat(rows, 10, axis=0)[:n]
+
+        # kinematics: minimum-jerk moves towards per-segment targets plus oscillations
+        site = np.zeros(3)
+        path = np.empty((n, 2, 6))
+        prev = style.delta[GROW[0]].copy()
+        for (g, ln), s in zip(segs, bounds[:-1], strict=True):
+            if g == 2:
+                site = site + np.array([0.006, rng.normal(0, 0.001), 0.0])
+            r = GROW[g]
+            tgt = (lib.target[r] + style.delta[r]) * np.r_[[style.amp] * 3, [1.0] * 3]
+            tgt = tgt + np.concatenate([rng.normal(0, 0.005 * d, (2, 3)),
+                                        rng.normal(0, 0.1 * d, (2, 3))], axis=1)
+            tgt[:, :3] += site if g != 0 else 0.0
+            tau, m = _minjerk(ln)
+            bump = np.sin(2 * np.pi * lib.cycles[r] * tau) * np.sin(np.pi * tau) ** 2
+            osc = lib.osc[r] * style.amp * rng.uniform(0.6, 1.4)
+            path[s:s + ln] = prev + (tgt - prev) * m[:, None, None] + osc * bump[:, None, None]
+            prev = tgt
+        noise = _smooth_noise(rng, n, 12, 6.0).reshape(n, 2, 6)
+        path[..., :3] += style.center + noise[..., :3] * style.noise
+        path[..., 3:] += noise[..., 3:] * 0.05 * d
+        held = np.stack([true_ctx[:, 0] != 0, true_ctx[:, 2] != 0], axis=1)
+        grip = np.where(held, style.grip_closed, style.grip_open)
+        k = np.exp(-0.5 * (np.arange(-12, 13) / 4.0) ** 2)
+        k /= k.sum()
+        grip = np.stack([np.convolve(np.pad(grip[:, a], 12, mode="edge"), k, "valid")
+                         for a in range(2)], axis=1)
+        grip += _smooth_noise(rng, n, 2, 3.0) * 0.04 * d
+
+        blocks = []
+        for a in range(2):  # masters: scaled, rotated copies of the patient-side motion
+            mrot = _euler_to_matrix(path[:, a, 3:] + np.array([0.2, -0.3, 1.4]))
+            mpos = (path[:, a, :3] - style.center[a]) * style.master_scale
+            mpos = mpos @ _euler_to_matrix(np.array([[0.0, 0.0, np.pi / 2]]))[0].T
+            mpos += np.array([[-0.1, -0.05, -0.02], [0.1, -0.05, -0.02]])[a]
+            mpos += _smooth_noise(rng, n, 3, 4.0) * 0.001
+            mgrip = 0.9 * grip[:, a] + 0.3 + _smooth_noise(rng, n, 1, 3.0)[:, 0] * 0.03
+            blocks.append(_arm_block(mpos, mrot, mgrip))
+        for a in range(2):
+            prot = _euler_to_matrix(path[:, a, 3:] + np.array([0.0, 0.6, 0.0]))
+            blocks.append(_arm_block(path[:, a, :3], prot, grip[:, a]))
+        kin = np.round(np.concatenate(blocks, axis=1), 8)
+
+        name = f"Suturing_{user}{ti + 1:03d}"
+        tag = f"synthetic:{GENERATOR_VERSION}:seed={self.seed}"
+        trial = Trial(name=name, user=user, kinematics=kin, gestures=gestures,
+                      skill=style.skill, sources={"kinematics": tag, "gestures": tag})
+        if "context" in mods:
+            trial.context = context
+            trial.sources["context"] = tag
+        for mod in VIDEO_MODALITIES:
+            if mod in mods:
+                trial.video[mod] = self._video(mod, ui, ti, gestures, context, kin)
+                trial.sources[mod] = tag
+        return trial
+
+    def _video(self, mod: str, ui: int, ti: int, gestures: np.ndarray, context: np.ndarray,
+               kin: np.ndarray) -> np.ndarray:
+        """A video-feature stand-in: fixed random projection of a noisy low-dim latent."""
+        a_g, a_c, a_k, b_lat, b_iid, dim = VIDEO_RECIPE[mod]
+        mi, width, d = VIDEO_MODALITIES.index(mod), VIDEO_WIDTHS[mod], self.difficulty
+        w_g, w_c, w_k, proj, bias, bank = self._video_params(mod)
+        user_off = self._rng(29, mi, ui).standard_normal(dim)
+        rng = self._rng(31, mi, ui, ti)
+        n = len(gestures)
+
+        onehot = np.zeros((n, 11))
+        onehot[np.arange(n), [GROW[int(g)] for g in gestures]] = 1.0
+        kern = np.exp(-0.5 * (np.arange(-15, 16) / 5.0) ** 2)
+        kern /= kern.sum()
+        soft = np.stack([np.convolve(np.pad(onehot[:, j], 15, mode="edge"), kern, "valid")
+                         for j in range(11)], axis=1)
+        c_hot = np.concatenate([context[:, j:j + 1] == np.array(v)
+                                for j, v in enumerate(CONTEXT_VALUES)], axis=1).astype(float)
+        k14 = kin[:, [38, 39, 40, 50, 51, 52, 56, 57, 58, 59, 69, 70, 71, 75]]
+        k14 = (k14 - k14.mean(axis=0)) / (k14.std(axis=0) + 1e-9)
+        lat_noise = (_smooth_noise(rng, n, dim, 8.0) + 0.6 * rng.standard_normal(dim)
+                     + 0.6 * user_off)
+        z = a_g * soft @ w_g + a_c * c_hot @ w_c + a_k * k14 @ w_k + b_lat * d * lat_noise
+        feats = z.astype(np.float32) @ proj
+        feats += bias
+        if mod == "vres":
+            np.maximum(feats, 0.0, out=feats)  # ResNet pooled features are non-negative
+        elif mod == "vseg":
+            feats *= (1.0 / np.sqrt(1.0 + np.arange(width, dtype=np.float32) / 8.0))
+        # iid noise: rows drawn from a fixed bank (much cheaper than fresh normals for 2048 wide)
+        feats += bank[rng.integers(0, len(bank), n)]
+        return feats
+
+    def _video_params(self, mod: str) -> tuple[np.ndarray, ...]:
+        """Fixed per-modality weights, projection, bias and scaled iid-noise bank (cached)."""
+        if mod not in self._video_cache:
+            _, _, _, _, b_iid, dim = VIDEO_RECIPE[mod]
+            width = VIDEO_WIDTHS[mod]
+            fixed = self._rng(19, VIDEO_MODALITIES.index(mod))
+            w_g = fixed.standard_normal((11, dim))
+            w_c = fixed.standard_normal((19, dim)) / np.sqrt(5)
+            w_k = fixed.standard_normal((14, dim)) / np.sqrt(14)
+            proj = (fixed.standard_normal((dim, width)) / np.sqrt(dim)).astype(np.float32)
+            bias = fixed.normal(0, 0.3, width).astype(np.float32)
+            bank = fixed.standard_normal((NOISE_BANK_ROWS, width), dtype=np.float32)
+            bank *= np.float32(b_iid * self.difficulty)
+            self._video_cache[mod] = (w_g, w_c, w_k, proj, bias, bank)
+        return self._video_cache[mod]

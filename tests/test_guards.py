@@ -1,0 +1,165 @@
+"""Reproducibility, interruption and leakage guards (issue 7, items 2-4), on tiny synthetic runs.
+
+One tiny experiment (3 users x 2 short trials, fold B, 3 epochs, CPU) is trained once per module
+and compared with a second identical run, a run whose test user's data were changed, and a
+``python train.py`` run that is killed in the middle of its second fold and started again.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import DictConfig
+
+from surgact.checkpoints import load_recognition_checkpoint
+from surgact.experiment import load_data, run
+from surgact.tasks.recognition import run_fold
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = [
+    "++data.source.users=BCD",
+    "++data.source.trials_per_user=[2,2]",
+    "++data.source.mean_duration_s=10",
+    "trainer.max_epochs=3",
+    "trainer.enable_progress_bar=false",
+    "latency_windows=0",
+    "figures=false",
+    "~logger",
+]
+LIBRARIES = ("python", "torch", "lightning", "hydra-core", "omegaconf", "numpy", "torchmetrics")
+
+
+def make_cfg(out: Path, *overrides: str) -> DictConfig:
+    with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
+        return compose("train", [*TINY, "fold=B", f"output_dir={out}", *overrides])
+
+
+def read(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text())
+
+
+@pytest.fixture(scope="module")
+def first(tmp_path_factory: pytest.TempPathFactory) -> tuple[DictConfig, Path, dict[str, Any]]:
+    out = tmp_path_factory.mktemp("first")
+    cfg = make_cfg(out)
+    return cfg, out, run(cfg)
+
+
+# -- reproducibility ------------------------------------------------------------------------------
+def test_same_seed_and_config_give_identical_results(first, tmp_path: Path) -> None:
+    _, out, a = first
+    b = run(make_cfg(tmp_path))
+    assert a["per_fold"] == b["per_fold"] and a["per_fold"]["B"]["acc"] > 0
+    assert (a["config_key"], a["data_hash"]) == (b["config_key"], b["data_hash"])
+    fa, fb = read(out / "folds/fold_B.json"), read(tmp_path / "folds/fold_B.json")
+    assert fa["predictions"] == fb["predictions"]
+    sel_a, sel_b = fa["model_selection"], fb["model_selection"]
+    assert (sel_a["best_epoch"], sel_a["best_score"]) == (sel_b["best_epoch"], sel_b["best_score"])
+
+
+def test_results_record_config_commit_versions_and_data_hash(first) -> None:
+    _, out, _ = first
+    for path in (out / "results.json", out / "folds/fold_B.json"):
+        result = read(path)
+        config = result["config"]
+        assert config["seed"] == 0 and config["trainer"]["max_epochs"] == 3
+        assert config["output_dir"] == str(out) and "${" not in json.dumps(config)  # resolved
+        assert len(result["data_hash"]) == 64 and len(result["config_key"]) == 64
+        git = result["provenance"]["git"]
+        assert set(git) == {"commit", "dirty"} and len(git["commit"]) in (40, len("unknown"))
+        versions = result["provenance"]["versions"]
+        assert all(versions.get(lib) not in (None, "not installed") for lib in LIBRARIES)
+
+
+# -- leakage --------------------------------------------------------------------------------------
+def test_fold_result_never_trains_or_validates_on_the_test_user(first) -> None:
+    _, out, _ = first
+    fold = read(out / "folds/fold_B.json")
+    users = {name: name.split("_")[1][0] for part in fold["fold"].values() for name in part}
+    assert {users[n] for n in fold["fold"]["test"]} == {"B"}
+    assert "B" not in {users[n] for n in fold["fold"]["train"] + fold["fold"]["val"]}
+    train_users = {users[n] for n in fold["fold"]["train"]}
+    assert fold["fold"]["val"] and {users[n] for n in fold["fold"]["val"]} <= train_users
+    selection = fold["model_selection"]
+    assert selection["selected"] == "best_val" and selection["monitor"] == "val/loss"
+    assert 0 <= selection["best_epoch"] < 3
+    assert set(fold["predictions"]) == set(fold["fold"]["test"])
+
+
+def test_checkpoint_meta_matches_the_fold(first) -> None:
+    cfg, out, _ = first
+    fold = read(out / "folds/fold_B.json")
+    expect = {
+        "test_user": "B",
+        "features": list(cfg.features.parts),
+        "classes": list(cfg.data.classes),
+        "data_hash": fold["data_hash"],
+        "train_trials": fold["fold"]["train"],
+        "val_trials": fold["fold"]["val"],
+    }
+    module = load_recognition_checkpoint(fold["model_selection"]["checkpoint"], expect)
+    assert module.hparams.meta["test_user"] == "B"
+
+
+def test_test_user_data_do_not_change_training_or_model_selection(first, tmp_path: Path) -> None:
+    """Replace every frame of the test user: scaler, chosen epoch and val score stay the same."""
+    cfg, out, _ = first
+    _, _, trials, data_hash = load_data(cfg)
+    rng = np.random.default_rng(1)
+    for t in trials:
+        if t.user == "B":
+            t.kinematics = (rng.normal(size=t.kinematics.shape) * 0.05).astype(np.float32)
+            t.context = rng.choice([0, 2], size=t.context.shape)
+    changed = run_fold(cfg, trials, "B", tmp_path / "fold_B", data_hash)
+    original = read(out / "folds/fold_B.json")
+    for key in ("best_epoch", "best_score", "epochs_run"):
+        assert changed["model_selection"][key] == original["model_selection"][key], key
+    assert changed["fold"] == original["fold"]
+    assert changed["predictions"] != original["predictions"]  # the change did reach the test
+
+
+# -- interruption ---------------------------------------------------------------------------------
+def test_killed_run_resumes_with_every_fold_once(tmp_path: Path) -> None:
+    """SIGKILL during fold C (after fold B's result), then the same command again."""
+    run_dir = tmp_path / "run"
+    folds = run_dir / "folds"
+    command = [sys.executable, str(REPO / "train.py"), *TINY, "trainer.max_epochs=6",
+               "fold=[B,C]", f"hydra.run.dir={run_dir}"]  # fmt: skip
+    proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 240
+    while not (folds / "fold_C" / "checkpoints").exists():  # fold C's first epoch is done
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f"run ended before fold C started: {proc.stderr.read().decode()[-2000:]}")
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL
+    fold_b = folds / "fold_B.json"
+    assert fold_b.is_file() and not (folds / "fold_C.json").exists()
+    assert not (run_dir / "results.json").exists()
+    b_bytes, b_mtime = fold_b.read_bytes(), fold_b.stat().st_mtime_ns
+    # what a kill during the atomic write of fold C's result would leave behind
+    stale = folds / ".fold_C.json.interrupted.tmp"
+    stale.write_text('{"metrics": {"acc": 99.9')
+
+    again = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "fold B: finished result found" in (run_dir / "train.log").read_text()
+    assert (fold_b.read_bytes(), fold_b.stat().st_mtime_ns) == (b_bytes, b_mtime)
+    assert sorted(p.name for p in folds.glob("fold_*.json")) == ["fold_B.json", "fold_C.json"]
+    results = read(run_dir / "results.json")
+    assert results["folds"] == ["B", "C"]
+    assert results["per_fold"]["B"] == read(fold_b)["metrics"]
+    assert results["per_fold"]["C"] == read(folds / "fold_C.json")["metrics"]
+    assert results["per_fold"]["C"]["acc"] != 99.9
