@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import lightning as L
@@ -11,8 +11,13 @@ import torch
 from sklearn.preprocessing import StandardScaler
 from torch.utils.data import DataLoader, TensorDataset
 
-from surgact.data import windows
-from surgact.data.features import GESTURE_PART, frame_features, validate_parts
+from surgact.data import forecast, windows
+from surgact.data.features import (
+    GESTURE_PART,
+    frame_features,
+    trajectory_targets,
+    validate_parts,
+)
 from surgact.data.folds import Fold, make_fold
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError, DataError
@@ -29,6 +34,7 @@ class PreparedTrial:
     features: np.ndarray  # [T, D] float32 (normalized once the fold's scaler is fit)
     labels: np.ndarray  # [T] int64 class indices
     source: str  # file the trial came from, for messages
+    positions: np.ndarray | None = None  # [T, 6] raw tool-tip positions (metres), not normalized
 
 
 @dataclass
@@ -39,6 +45,7 @@ class TestTrial:
     starts: np.ndarray
     n_frames: int
     labels: np.ndarray  # [n_frames] class indices on the (task's) timeline
+    positions: np.ndarray | None = None  # prediction: [n_frames, 6] true positions (metres)
 
 
 def prepare_trials(
@@ -56,12 +63,15 @@ def prepare_trials(
         if unknown:
             raise DataError(
                 source,
-                f"gesture(s) {['G%d' % g for g in unknown]} not in data.classes "
-                f"{['G%d' % g for g in classes]}",
+                f"gesture(s) {[f'G{g}' for g in unknown]} not in data.classes "
+                f"{[f'G{g}' for g in classes]}",
             )
         labels = np.array([class_index[g] for g in gestures.tolist()], dtype=np.int64)
         features = frame_features(trial, frame_parts)[keep]
-        prepared.append(PreparedTrial(trial.name, trial.user, features, labels, str(source)))
+        positions = trajectory_targets(trial)[keep]
+        prepared.append(
+            PreparedTrial(trial.name, trial.user, features, labels, str(source), positions)
+        )
     return prepared
 
 
@@ -71,6 +81,21 @@ class LOUODataModule(L.LightningDataModule):
     The scaler is fit on the training split only (never on validation or test users' frames).
     Recognition: windows of ``window`` frames at 30 Hz, training stride ``train_stride``
     (= ``window`` for tumbling), tumbling evaluation windows stitched back per trial.
+
+    Prediction (see ``surgact.data.forecast``): each trial's labeled frames are downsampled by
+    ``downsample`` (30 -> 10 Hz), then cut into pairs of ``obs`` observed steps followed by the
+    ``pred`` steps to predict; training pairs every ``train_stride`` steps, validation and test
+    pairs every ``pred`` steps (plus one ending at the trial's end). Batches are
+    ``forecast.FIELDS``: observed features ``[B, obs, D]``, observed gestures ``[B, obs]``,
+    future gestures ``[B, pred]``, normalized regression targets ``[B, pred, 6]``, observed and
+    future tool-tip positions in metres ``[B, obs, 6]`` / ``[B, pred, 6]``. ``target_scaler``
+    (training pairs only) normalizes the targets: ``offset`` = future position minus the last
+    observed one, ``absolute`` = the position. The scored timeline of a test trial is its 10 Hz
+    steps ``obs .. S-1`` (the first ``obs`` steps have no past to predict them from), each
+    predicted by exactly one window (``stitch_test``). ``test_observed_gestures`` (trial name ->
+    30 Hz class indices of its labeled frames, e.g. recognized ones) replaces the ground-truth
+    observed gestures of the test trials only; targets stay ground truth. Trials too short for
+    ``obs + pred`` steps are skipped with a warning (``DataError`` if a user loses them all).
     """
 
     def __init__(
@@ -86,6 +111,11 @@ class LOUODataModule(L.LightningDataModule):
         val: str = "trial",
         seed: int = 0,
         num_workers: int = 0,
+        downsample: int = 3,
+        obs: int = 10,
+        pred: int = 10,
+        trajectory_target: str = "offset",
+        test_observed_gestures: Mapping[str, np.ndarray] | None = None,
     ) -> None:
         super().__init__()
         if task not in TASKS:
@@ -98,6 +128,19 @@ class LOUODataModule(L.LightningDataModule):
         self.batch_size = batch_size
         self.seed = seed
         self.num_workers = num_workers
+        self.downsample = int(downsample)
+        self.obs = int(obs)
+        self.pred = int(pred)
+        if trajectory_target not in forecast.TARGET_MODES:
+            raise ConfigError(
+                f"datamodule.trajectory_target={trajectory_target!r}: "
+                f"choose one of {forecast.TARGET_MODES}"
+            )
+        self.trajectory_target = trajectory_target
+        self.test_observed_gestures = (
+            None if test_observed_gestures is None else dict(test_observed_gestures)
+        )
+        self.target_scaler: forecast.TargetScaler | None = None
         self.fold: Fold = make_fold(trials, test_user, val)
         self._trials = {t.name: t for t in trials}
         self.scaler: StandardScaler | None = None
@@ -117,6 +160,10 @@ class LOUODataModule(L.LightningDataModule):
         train = self._prepared(self.fold.train)
         val = self._prepared(self.fold.val)
         test = self._prepared(self.fold.test)
+        if self.task == "prediction":
+            self._setup_prediction(train, val, test)
+            self._built = True
+            return
         for t in (*train, *val, *test):
             if len(t.labels) < self.window:
                 raise DataError(
@@ -132,6 +179,44 @@ class LOUODataModule(L.LightningDataModule):
         self.test_set, self.test_trials = self._recognition_eval_set(test)
         self._built = True
 
+    def _setup_prediction(
+        self,
+        train: list[PreparedTrial],
+        val: list[PreparedTrial],
+        test: list[PreparedTrial],
+    ) -> None:
+        factor, obs, pred = self.downsample, self.obs, self.pred
+        train, val, test = (
+            forecast.drop_short(split, factor, obs, pred) for split in (train, val, test)
+        )
+        self.scaler = StandardScaler().fit(np.concatenate([t.features for t in train]))
+        for t in (*train, *val, *test):
+            t.features = self.scaler.transform(t.features).astype(np.float32)
+        override = self.test_observed_gestures
+        if override is not None:
+            missing = [t.name for t in test if t.name not in override]
+            if missing:
+                raise ConfigError(
+                    f"test_observed_gestures: no gestures for test trial(s) {missing}"
+                )
+        train_ft = [forecast.downsample_trial(t, factor) for t in train]
+        val_ft = [forecast.downsample_trial(t, factor) for t in val]
+        test_ft = [
+            forecast.downsample_trial(t, factor, None if override is None else override[t.name])
+            for t in test
+        ]
+        train_pairs = forecast.build_pairs(train_ft, obs, pred, self.train_stride)
+        self.target_scaler = forecast.TargetScaler.fit(train_pairs, self.trajectory_target)
+        self.train_set = forecast.to_dataset(train_pairs, self.target_scaler)
+        val_pairs = forecast.build_pairs(val_ft, obs, pred, None)
+        self.val_set = forecast.to_dataset(val_pairs, self.target_scaler) if val_ft else None
+        test_pairs = forecast.build_pairs(test_ft, obs, pred, None)
+        self.test_set = forecast.to_dataset(test_pairs, self.target_scaler)
+        self.test_trials = [
+            TestTrial(t.name, p["starts"], len(t.labels) - obs, t.labels[obs:], t.positions[obs:])
+            for t, p in zip(test_ft, test_pairs, strict=True)
+        ]
+
     @property
     def n_features(self) -> int:
         return int(self.train_set.tensors[0].shape[-1])
@@ -142,7 +227,9 @@ class LOUODataModule(L.LightningDataModule):
             starts = windows.train_starts(len(t.labels), self.window, stride)
             xs.append(windows.cut(t.features, starts, self.window))
             ys.append(windows.cut(t.labels, starts, self.window))
-        return TensorDataset(torch.from_numpy(np.concatenate(xs)), torch.from_numpy(np.concatenate(ys)))
+        return TensorDataset(
+            torch.from_numpy(np.concatenate(xs)), torch.from_numpy(np.concatenate(ys))
+        )
 
     def _recognition_eval_set(
         self, trials: Sequence[PreparedTrial]
@@ -153,7 +240,9 @@ class LOUODataModule(L.LightningDataModule):
             xs.append(windows.cut(t.features, starts, self.window))
             ys.append(windows.cut(t.labels, starts, self.window))
             index.append(TestTrial(t.name, starts, len(t.labels), t.labels))
-        dataset = TensorDataset(torch.from_numpy(np.concatenate(xs)), torch.from_numpy(np.concatenate(ys)))
+        dataset = TensorDataset(
+            torch.from_numpy(np.concatenate(xs)), torch.from_numpy(np.concatenate(ys))
+        )
         return dataset, index
 
     def _loader(self, dataset: TensorDataset, shuffle: bool) -> DataLoader:

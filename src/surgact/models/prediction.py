@@ -11,6 +11,13 @@ encoder output (memory). The heads read the ``pred`` future tokens. Why: the dec
 gestures and raw features of every observed step (not just a summary), the future tokens start
 from the most recent state, and all steps come out of one forward pass (real-time friendly, no
 exposure bias from feeding back its own predictions).
+
+Persistence skip (``persistence_init``, with observed gestures only): the gesture logits get
+``w * one_hot(last observed gesture)`` added, ``w`` learned (initialized to
+``persistence_init``; 0 disables it). Gestures last seconds, so "the gesture continues" is the
+right prior; the network learns the transitions on top of it instead of first having to learn
+to copy its input. The trajectory counterpart is the ``offset`` target of the DataModule
+(an output of zero means "the tool stays where it is").
 """
 
 from __future__ import annotations
@@ -45,6 +52,7 @@ class GesturePredictor(nn.Module):
         ff_dim: int = 128,
         dropout: float = 0.1,
         n_coords: int = 6,
+        persistence_init: float = 2.0,
     ) -> None:
         super().__init__()
         self.pred = pred
@@ -62,6 +70,12 @@ class GesturePredictor(nn.Module):
         self.decoder = nn.TransformerDecoder(layer, dec_layers)
         self.gesture_head = nn.Linear(d_model, n_classes)
         self.trajectory_head = nn.Linear(d_model, n_coords)
+        self.n_classes = n_classes
+        self.persistence = (
+            nn.Parameter(torch.tensor(float(persistence_init)))
+            if use_gestures and persistence_init
+            else None
+        )
 
     def forward(
         self, x_obs: torch.Tensor, g_obs: torch.Tensor | None = None
@@ -78,7 +92,11 @@ class GesturePredictor(nn.Module):
         future = self.queries.unsqueeze(0) + self.state_proj(torch.cat(state, -1)).unsqueeze(1)
         tokens = self.positions(torch.cat([observed, future], dim=1))
         h = self.decoder(tokens, memory)[:, -self.pred :]
-        return self.gesture_head(h), self.trajectory_head(h)
+        logits = self.gesture_head(h)
+        if self.persistence is not None:
+            last = F.one_hot(g_obs[:, -1], self.n_classes).to(logits.dtype)
+            logits = logits + self.persistence * last.unsqueeze(1)
+        return logits, self.trajectory_head(h)
 
 
 class PredictionModule(L.LightningModule):
@@ -106,6 +124,7 @@ class PredictionModule(L.LightningModule):
         dec_heads: int = 4,
         ff_dim: int = 128,
         dropout: float = 0.1,
+        persistence_init: float = 2.0,
         traj_weight: float = 0.05,
         lr_factor: float = 1.0,
         warmup_steps: int = 400,
@@ -119,7 +138,7 @@ class PredictionModule(L.LightningModule):
         self.save_hyperparameters()
         self.net = GesturePredictor(
             in_dim, n_classes, pred, use_gestures, d_model, enc_layers, enc_heads,
-            dec_layers, dec_heads, ff_dim, dropout,
+            dec_layers, dec_heads, ff_dim, dropout, persistence_init=persistence_init,
         )  # fmt: skip
         self.n_classes = n_classes
         self.register_buffer("target_mean", torch.tensor(list(target_mean), dtype=torch.float32))

@@ -160,16 +160,16 @@ def recognized_gestures(
     cfg: DictConfig, trials: list[Trial], user: str, data_hash: str
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Recognized gestures of the test user's trials by the same fold's recognition model."""
-    from surgact.models.recognition import RecognitionModule
+    from surgact.checkpoints import load_recognition_checkpoint
 
     path, trained = ensure_recognition_checkpoint(cfg, trials, user, data_hash)
-    state = torch.load(path, map_location="cpu", weights_only=False)
-    meta = state.get("hyper_parameters", {}).get("meta")
     parts = recognition_parts(list(cfg.features.parts))
     classes = [int(c) for c in cfg.data.classes]
     test = [t for t in trials if t.user == user]
+    # one-line errors for a corrupt file or weights that do not fit; meta checked below
+    module = load_recognition_checkpoint(path)
+    meta = dict(module.hparams.get("meta") or {}) or None
     check_recognition_meta(meta, path, parts, classes, user, data_hash, [t.name for t in test])
-    module = RecognitionModule.load_from_checkpoint(path, map_location="cpu").eval()
     recognized, truth = recognize(module, meta, test, classes)
     rec_metrics = score_sequences(recognized, truth)
     info = {"checkpoint": str(path), "trained_now": trained, "test_metrics": rec_metrics}

@@ -1,0 +1,30 @@
+# Gesture + trajectory prediction: from 1 s observed (10 steps at 10 Hz) to the next 1 s.
+name: prediction
+# Observed gestures fed to the model: gt (ground truth) | recognized (end to end: the
+# recognition model of the same fold labels the test trials' observation windows; training and
+# validation always use ground truth).
+gestures: gt
+recognition:
+  # Folder with fold_<user>/checkpoints/best.ckpt of recognition runs on the prediction group's
+  # frame features (parts minus g). null: <output_dir>/recognition/<those parts>/folds; a missing
+  # checkpoint is trained there first. Point it at a recognition run's folds/ to reuse it.
+  dir: null
+  # Config groups composed into the recognition config when it has to be trained.
+  task: recognition
+  model: recognition
+datamodule:
+  _target_: surgact.data.datamodule.LOUODataModule
+  _partial_: true
+  task: prediction
+  # 30 Hz -> 10 Hz: keep every 3rd labeled frame.
+  downsample: 3
+  obs: 10
+  pred: 10
+  # Training-pair stride in 10 Hz steps (evaluation pairs always use stride pred).
+  train_stride: 2
+  batch_size: 10
+  # Validation split from the training users: trial | user | none.
+  val: trial
+  # Regression target: offset (from the last observed position) | absolute (position).
+  trajectory_target: offset
+  num_workers: 0

@@ -1,0 +1,183 @@
+"""Prediction windows: 30 -> 10 Hz trials, (observation, prediction) pairs, target scaling.
+
+A pair starting at 10 Hz step ``s`` observes steps ``s .. s+obs-1`` (features and gestures) and
+targets steps ``s+obs .. s+obs+pred-1`` (gestures and tool-tip positions): the target starts
+right after the observation window. Every array here is on the downsampled (10 Hz) timeline.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.utils.data import TensorDataset
+
+from surgact.data import windows
+from surgact.errors import ConfigError, DataError
+
+# Order of the tensors in every prediction batch.
+FIELDS = ("x_obs", "g_obs", "g_fut", "y_fut", "pos_obs", "pos_fut")
+TARGET_MODES = ("offset", "absolute")
+
+
+@dataclass
+class ForecastTrial:
+    """One trial at 10 Hz: inputs, gesture targets and raw tool-tip positions (metres)."""
+
+    name: str
+    user: str
+    features: np.ndarray  # [S, D] float32, normalized
+    labels: np.ndarray  # [S] int64 ground-truth class indices (targets)
+    observed: np.ndarray  # [S] int64 class indices given as observed gestures (gt or recognized)
+    positions: np.ndarray  # [S, 6] float32 tool-tip positions, metres
+    source: str
+
+
+def n_steps(n_frames: int, factor: int) -> int:
+    """Length of a ``n_frames`` sequence after :func:`windows.downsample` by ``factor``."""
+    return -(-n_frames // factor)
+
+
+def downsample_trial(prepared, factor: int, observed: np.ndarray | None = None) -> ForecastTrial:
+    """A ``PreparedTrial`` (30 Hz, labeled frames) -> :class:`ForecastTrial`.
+
+    ``observed`` (30 Hz class indices, same length as the trial) replaces the ground truth as
+    the observed-gesture input; it is downsampled exactly like the ground truth.
+    """
+    if prepared.positions is None:
+        raise ValueError(f"{prepared.name}: prepared trial has no tool-tip positions")
+    if observed is None:
+        observed = prepared.labels
+    elif len(observed) != len(prepared.labels):
+        raise DataError(
+            prepared.source,
+            f"{prepared.name}: {len(observed)} observed gestures for {len(prepared.labels)} frames",
+        )
+    return ForecastTrial(
+        name=prepared.name,
+        user=prepared.user,
+        features=windows.downsample(prepared.features, factor),
+        labels=windows.downsample(prepared.labels, factor),
+        observed=windows.downsample(np.asarray(observed, dtype=np.int64), factor),
+        positions=windows.downsample(prepared.positions, factor),
+        source=prepared.source,
+    )
+
+
+def drop_short(prepared: Sequence, factor: int, obs: int, pred: int) -> list:
+    """Skip (with a warning naming it) every trial with fewer than ``obs + pred`` 10 Hz steps.
+
+    Raises ``DataError`` when some user is left without any trial.
+    """
+    kept, dropped = [], []
+    for t in prepared:
+        steps = n_steps(len(t.labels), factor)
+        if steps < obs + pred:
+            warnings.warn(
+                f"{t.name}: {steps} steps after downsampling by {factor}, fewer than "
+                f"obs + pred = {obs + pred}; skipping it (source {t.source})",
+                stacklevel=2,
+            )
+            dropped.append(t)
+        else:
+            kept.append(t)
+    left = {t.user for t in kept}
+    for user in sorted({t.user for t in dropped} - left):
+        names = [t.name for t in dropped if t.user == user]
+        raise DataError(
+            dropped[0].source if dropped else None,
+            f"no trial of user {user} is long enough for obs + pred = {obs + pred} steps at "
+            f"1/{factor} of the frame rate (too short: {names})",
+        )
+    return kept
+
+
+def pair_arrays(t: ForecastTrial, starts: np.ndarray, obs: int, pred: int) -> dict[str, np.ndarray]:
+    """The raw (un-normalized targets) arrays of the pairs starting at ``starts``."""
+    future = starts + obs
+    return {
+        "x_obs": windows.cut(t.features, starts, obs),
+        "g_obs": windows.cut(t.observed, starts, obs),
+        "g_fut": windows.cut(t.labels, future, pred),
+        "pos_obs": windows.cut(t.positions, starts, obs),
+        "pos_fut": windows.cut(t.positions, future, pred),
+    }
+
+
+def regression_target(pos_fut: np.ndarray, pos_obs: np.ndarray, mode: str) -> np.ndarray:
+    """Un-normalized regression target: future positions, or offsets from the last observed."""
+    if mode == "absolute":
+        return pos_fut
+    if mode == "offset":
+        return pos_fut - pos_obs[:, -1:, :]
+    raise ConfigError(f"datamodule.trajectory_target={mode!r}: choose one of {TARGET_MODES}")
+
+
+@dataclass
+class TargetScaler:
+    """Per-coordinate mean / std of the regression target, fit on training pairs only."""
+
+    mode: str
+    mean: np.ndarray  # [6]
+    std: np.ndarray  # [6]
+
+    @classmethod
+    def fit(cls, pairs: Sequence[Mapping[str, np.ndarray]], mode: str) -> TargetScaler:
+        values = np.concatenate(
+            [regression_target(p["pos_fut"], p["pos_obs"], mode) for p in pairs]
+        ).reshape(-1, 6)
+        std = values.std(axis=0)
+        return cls(mode, values.mean(axis=0), np.where(std > 1e-12, std, 1.0))
+
+    def transform(self, pos_fut: np.ndarray, pos_obs: np.ndarray) -> np.ndarray:
+        target = regression_target(pos_fut, pos_obs, self.mode)
+        return ((target - self.mean) / self.std).astype(np.float32)
+
+
+def build_pairs(
+    trials: Sequence[ForecastTrial], obs: int, pred: int, stride: int | None
+) -> list[dict[str, np.ndarray]]:
+    """Pairs of every trial: training starts every ``stride`` steps, or evaluation starts
+    (:func:`windows.forecast_eval_starts`) when ``stride`` is None. Adds ``starts``."""
+    out = []
+    for t in trials:
+        n = len(t.labels)
+        if stride is None:
+            starts = windows.forecast_eval_starts(n, obs, pred)
+        else:
+            starts = windows.forecast_starts(n, obs, pred, stride)
+        out.append({**pair_arrays(t, starts, obs, pred), "starts": starts})
+    return out
+
+
+def to_dataset(pairs: Sequence[Mapping[str, np.ndarray]], scaler: TargetScaler) -> TensorDataset:
+    """Concatenate pairs into a TensorDataset whose tensors follow :data:`FIELDS`."""
+    cat = {k: np.concatenate([p[k] for p in pairs]) for k in ("x_obs", "g_obs", "g_fut",
+                                                               "pos_obs", "pos_fut")}
+    cat["y_fut"] = scaler.transform(cat["pos_fut"], cat["pos_obs"])
+    tensors = []
+    for name in FIELDS:
+        value = cat[name]
+        dtype = np.int64 if name in ("g_obs", "g_fut") else np.float32
+        tensors.append(torch.from_numpy(np.ascontiguousarray(value, dtype=dtype)))
+    return TensorDataset(*tensors)
+
+
+def baseline_last_gesture(g_obs: np.ndarray, pred: int) -> np.ndarray:
+    """Naive gestures ``[N, pred]``: the last observed gesture continues."""
+    return np.repeat(g_obs[:, -1:], pred, axis=1)
+
+
+def baseline_still(pos_obs: np.ndarray, pred: int) -> np.ndarray:
+    """Naive trajectory ``[N, pred, 6]``: the tool stays at its last observed position."""
+    return np.repeat(pos_obs[:, -1:, :], pred, axis=1)
+
+
+def baseline_constant_velocity(pos_obs: np.ndarray, pred: int) -> np.ndarray:
+    """Naive trajectory ``[N, pred, 6]``: the last observed step's displacement repeats."""
+    velocity = pos_obs[:, -1, :] - pos_obs[:, -2, :]
+    steps = np.arange(1, pred + 1, dtype=pos_obs.dtype)[None, :, None]
+    return pos_obs[:, -1:, :] + steps * velocity[:, None, :]

@@ -1,0 +1,216 @@
+"""Prediction: 10 Hz windows, end-to-end gesture source safety, trajectory metrics, a short run."""
+
+from __future__ import annotations
+
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+from surgact.data import forecast, windows
+from surgact.data.datamodule import LOUODataModule
+from surgact.data.features import modalities_for
+from surgact.data.trial import Trial
+from surgact.errors import ConfigError, DataError
+from surgact.tasks import prediction
+
+REPO = Path(__file__).resolve().parents[1]
+CLASSES = [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
+SMALL_DATA = [
+    "++data.source.users=BCD",
+    "++data.source.trials_per_user=[2,2]",
+    "++data.source.mean_duration_s=30",
+]
+
+
+def indexed_trial(name: str, n_frames: int) -> Trial:
+    """Every kinematic column holds the frame index; the class index at 10 Hz step s is s % 10."""
+    frames = np.arange(n_frames, dtype=np.float32)
+    kinematics = np.repeat(frames[:, None], 76, axis=1)
+    gestures = np.array([CLASSES[(f // 3) % 10] for f in range(n_frames)], dtype=np.int64)
+    return Trial(name=name, user=name.split("_")[1][0], kinematics=kinematics, gestures=gestures)
+
+
+def indexed_dm(trials: list[Trial], **kwargs) -> LOUODataModule:
+    dm = LOUODataModule(
+        trials, ["k14", "g"], CLASSES, "B", task="prediction", train_stride=1, val="none", **kwargs
+    )
+    dm.setup("fit")
+    return dm
+
+
+def test_downsampling_and_window_alignment():
+    trials = [indexed_trial(f"Suturing_{u}001", 95) for u in "BCD"]
+    dm = indexed_dm(trials)
+    x, g_obs, g_fut, _, pos_obs, pos_fut = dm.train_set.tensors
+    # 95 frames -> 32 steps (frames 0, 3, ..., 93); pairs need 20 steps: starts 0..12
+    assert forecast.n_steps(95, 3) == 32 == len(windows.downsample(np.arange(95), 3))
+    assert len(x) == 2 * 13
+    for i in range(13):
+        steps = np.arange(i, i + 20)
+        assert np.allclose(pos_obs[i, :, 0].numpy(), 3 * steps[:10])
+        assert np.allclose(pos_fut[i, :, 0].numpy(), 3 * steps[10:])  # right after the obs
+        assert g_obs[i].tolist() == (steps[:10] % 10).tolist()
+        assert g_fut[i].tolist() == (steps[10:] % 10).tolist()
+        raw = dm.scaler.inverse_transform(x[i].numpy())
+        assert np.allclose(raw[:, 0], 3 * steps[:10], atol=1e-3)
+
+
+def test_eval_windows_tile_the_scored_timeline_once():
+    trials = [indexed_trial(f"Suturing_{u}001", 95) for u in "BCD"]
+    dm = indexed_dm(trials)
+    (test,) = dm.test_trials
+    assert windows.forecast_eval_starts(32, 10, 10).tolist() == [0, 10, 12]
+    assert test.n_frames == 22 and test.starts.tolist() == [0, 10, 12]
+    _, _, g_fut, _, _, pos_fut = dm.test_set.tensors
+    stitched = dm.stitch_test(g_fut.numpy())[test.name]
+    assert stitched.tolist() == (np.arange(10, 32) % 10).tolist()  # steps obs .. S-1
+    assert np.allclose(dm.stitch_test(pos_fut.numpy())[test.name][:, 0], 3 * np.arange(10, 32))
+
+
+def test_targets_normalized_with_training_statistics_only():
+    lengths = {"B": 300, "C": 95, "D": 95}
+    trials = [indexed_trial(f"Suturing_{u}001", n) for u, n in lengths.items()]
+    dm = indexed_dm(trials, trajectory_target="absolute")
+    pos = dm.train_set.tensors[5][..., 0].numpy()
+    assert np.isclose(dm.target_scaler.mean[0], pos.mean(), atol=1e-3)  # not the long test trial
+    y = dm.train_set.tensors[3].numpy()
+    assert abs(y.mean()) < 1e-4
+
+
+def test_observed_gesture_override_applies_to_test_trials_only():
+    trials = [indexed_trial(f"Suturing_{u}001", 95) for u in "BCD"]
+    dm = indexed_dm(trials, test_observed_gestures={"Suturing_B001": np.full(95, 7)})
+    assert (dm.test_set.tensors[1] == 7).all()
+    assert not (dm.train_set.tensors[1] == 7).all()
+    assert (dm.test_set.tensors[2] != 7).any()  # targets stay ground truth
+
+
+def test_short_trials_are_skipped_with_a_warning_or_fail():
+    trials = [indexed_trial(f"Suturing_{u}001", 95) for u in "BCD"]
+    trials.append(indexed_trial("Suturing_C002", 50))  # 17 steps < obs + pred
+    with pytest.warns(UserWarning, match="Suturing_C002"):
+        dm = indexed_dm(trials)
+    assert len(dm.train_set) == 2 * 13
+    trials[1] = indexed_trial("Suturing_C001", 40)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(DataError, match="user C"):
+            indexed_dm(trials)
+
+
+def test_baselines_and_trajectory_metrics_on_a_linear_trajectory():
+    v = np.array([1, -2, 3, 0.5, 0, -1], dtype=np.float64) * 1e-3  # metres per step
+    path = np.arange(40)[:, None] * v[None, :] + 0.0503
+    starts = windows.forecast_eval_starts(40, 10, 10)
+    pos_obs, pos_fut = windows.cut(path, starts, 10), windows.cut(path, starts + 10, 10)
+    cv = forecast.baseline_constant_velocity(pos_obs, 10)
+    still = forecast.baseline_still(pos_obs, 10)
+    assert np.allclose(cv, pos_fut)
+    truth = {"t": windows.stitch(pos_fut, starts, 30)}
+    errors = prediction.trajectory_metrics({"t": windows.stitch(cv, starts, 30)}, truth)
+    assert errors["rmse_mean"] == pytest.approx(0.0, abs=1e-6)
+    errors = prediction.trajectory_metrics({"t": windows.stitch(still, starts, 30)}, truth)
+    k = np.arange(1, 11)  # every tiled window sees horizons 1..10
+    assert errors["rmse_x1"] == pytest.approx(1.0 * np.sqrt((k**2).mean()), rel=1e-5)  # mm
+    assert errors["mae_z1"] == pytest.approx(3.0 * k.mean(), rel=1e-5)
+    ape = (2.0e-3 * k) / np.abs(0.0503 - 2e-3 * (9 + k + 10 * np.arange(3)[:, None]))
+    assert errors["mape_y1"] == pytest.approx(100 * ape.mean(), rel=1e-5)
+    last = forecast.baseline_last_gesture(np.array([[1, 2, 3]]), 4)
+    assert last.tolist() == [[3, 3, 3, 3]]
+
+
+def make_cfg(tmp_path: Path, *overrides: str):
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        return compose(
+            "train",
+            overrides=[
+                f"output_dir={tmp_path}",
+                "task=prediction",
+                "fold=B",
+                "trainer.enable_progress_bar=false",
+                "latency_windows=5",
+                "logger.csv=null",
+                *SMALL_DATA,
+                *overrides,
+            ],
+        )
+
+
+def load(cfg) -> tuple[list[Trial], str]:
+    """Trials and data hash of a composed config."""
+    source = instantiate(cfg.data.source)
+    modalities = modalities_for(list(cfg.features.parts))
+    return source.load(modalities), source.fingerprint(modalities)
+
+
+def test_recognition_meta_mismatch_is_refused():
+    meta = {
+        "task": "recognition", "features": ["k14"], "classes": CLASSES, "test_user": "B",
+        "train_trials": ["Suturing_C001"], "val_trials": [], "data_hash": "abc",
+    }  # fmt: skip
+    args = (Path("r.ckpt"), ["k14"], CLASSES, "B", "abc", ["Suturing_B001"])
+    prediction.check_recognition_meta(meta, *args)
+    for key, value, message in (
+        ("features", ["k14", "c"], "features"),
+        ("classes", CLASSES[:-1], "classes"),
+        ("test_user", "C", "fold 'C'"),
+        ("data_hash", "def", "data"),
+        ("train_trials", ["Suturing_B001"], "test trial"),
+    ):
+        with pytest.raises(ConfigError, match=message):
+            prediction.check_recognition_meta({**meta, key: value}, *args)
+
+
+def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog):
+    from surgact.experiment import run
+
+    cfg = make_cfg(
+        tmp_path, "features=k14_g", "task.gestures=recognized", "trainer.max_epochs=1",
+        "figures=false", "task.datamodule.train_stride=5",
+    )  # fmt: skip
+    with caplog.at_level("INFO"):
+        results = run(cfg)
+    assert "training recognition model for fold B first" in caplog.text
+    ckpt = tmp_path / "recognition" / "k14" / "folds" / "fold_B" / "checkpoints" / "best.ckpt"
+    assert ckpt.is_file()
+    assert "recognition_acc" in results["per_fold"]["B"]
+    trials, data_hash = load(cfg)
+    # a checkpoint of another fold, put where fold C's would be, is refused
+    other = ckpt.parents[2] / "fold_C" / "checkpoints" / "best.ckpt"
+    other.parent.mkdir(parents=True)
+    shutil.copyfile(ckpt, other)
+    with pytest.raises(ConfigError, match="fold 'B', this is fold 'C'"):
+        prediction.recognized_gestures(cfg, trials, "C", data_hash)
+    # a checkpoint of another feature set is refused (k14_g_c needs recognition on k14 + c)
+    cfg_c = make_cfg(
+        tmp_path, "features=k14_g_c", "task.gestures=recognized",
+        f"task.recognition.dir={ckpt.parents[2]}",
+    )  # fmt: skip
+    trials_c, hash_c = load(cfg_c)
+    with pytest.raises(ConfigError, match="features"):
+        prediction.recognized_gestures(cfg_c, trials_c, "B", hash_c)
+
+
+def test_short_run_beats_the_naive_baselines(tmp_path):
+    from surgact.experiment import run
+
+    torch.manual_seed(0)
+    cfg = make_cfg(
+        tmp_path, "features=k14_g", "trainer.max_epochs=3", "task.datamodule.train_stride=2",
+        "task.datamodule.val=user", "model.warmup_steps=100", "model.lr_factor=0.2",
+        "model.traj_weight=0.01", "++data.source.users=BCDEFG", "++data.source.mean_duration_s=25",
+    )  # fmt: skip
+    metrics = run(cfg)["per_fold"]["B"]
+    assert metrics["acc"] >= metrics["baseline_last_acc"]
+    assert metrics["rmse_mean"] < metrics["baseline_still_rmse_mean"]
+    for key in ("ms_per_window", "rmse_x2", "mae_z2", "mape_x1", "baseline_cv_rmse_mean",
+                "baseline_last_f1@50", "baseline_still_mae_y1"):
+        assert np.isfinite(metrics[key])
+    assert (tmp_path / "results.json").is_file()
+    assert list((tmp_path / "tensorboard").rglob("events.out.tfevents.*"))
