@@ -1,0 +1,333 @@
+"""Benchmarks (scripts, not tests): ``python -m surgact.bench latency|train|data ...``.
+
+- ``latency``: time of one 1 s window at batch 1, p50/p90/p99, for recognition, prediction and
+  both (one fused graph), on eager / TorchScript / ONNX Runtime, per feature group; ``stream``
+  adds the streaming API's whole window (normalization, buffers, fused graph). Models are
+  built from ``conf/model/*.yaml`` with random weights (latency depends on shapes only), or
+  taken from a trained run with ``--run DIR --fold U``.
+- ``train``: seconds per epoch and training windows per second for one fold (``--row``: the
+  wall time of every fold of the row instead).
+- ``data``: time to parse the whole task from text (there is no cache to load from yet).
+
+Each prints a table and writes JSON (``--out``), with the CPU model, thread count and load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from surgact.data.features import KINEMATIC_PARTS
+from surgact.export import (
+    BACKENDS,
+    PipelineGraph,
+    PredictionGraph,
+    RecognitionGraph,
+    bind,
+    example_inputs,
+)
+from surgact.latency import measure_latency
+from surgact.results import library_versions, write_json_atomic
+
+GROUPS = ("k14", "k14_c", "k14_vspatial", "k76", "k14_vres")
+# Widths of the non-kinematic parts (video widths as in the embedded synthetic dataset).
+PART_WIDTHS = {"c": 5, "vres": 2048, "vspatial": 128, "vseg": 128}
+
+
+def machine() -> dict[str, Any]:
+    """CPU model, core count, torch threads, load average and library versions."""
+    model = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    versions = library_versions()
+    try:
+        import onnxruntime
+
+        versions["onnxruntime"] = onnxruntime.__version__
+    except ImportError:
+        versions["onnxruntime"] = "not installed"
+    return {
+        "cpu": model,
+        "cores": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+        "load_average": list(os.getloadavg()),
+        "versions": versions,
+    }
+
+
+# ----- latency -----------------------------------------------------------------------------------
+def _model_kwargs(name: str, cls: type) -> dict[str, Any]:
+    """Architecture settings of ``conf/model/<name>.yaml`` that ``cls`` accepts."""
+    from omegaconf import OmegaConf
+
+    from surgact.train import CONFIG_DIR
+
+    conf = OmegaConf.to_container(OmegaConf.load(Path(CONFIG_DIR) / "model" / f"{name}.yaml"))
+    accepted = set(inspect.signature(cls).parameters) - {"in_dim", "n_classes"}
+    return {k: v for k, v in conf.items() if k in accepted}
+
+
+def group_graphs(group: str, n_classes: int = 10, seed: int = 0) -> tuple[dict, int]:
+    """Random-weight graphs of a feature group (``k14_c`` = parts k14, c) and its width."""
+    from surgact.models.prediction import GesturePredictor
+    from surgact.models.recognition import GestureRecognizer
+
+    parts = [p for p in group.split("_") if p != "g"]
+    in_dim = sum(len(KINEMATIC_PARTS[p]) if p in KINEMATIC_PARTS else PART_WIDTHS[p] for p in parts)
+    torch.manual_seed(seed)
+    rec_kw = _model_kwargs("recognition", GestureRecognizer)
+    rec_net = GestureRecognizer(in_dim, n_classes, **rec_kw)
+    pred_net = GesturePredictor(in_dim, n_classes, **_model_kwargs("prediction", GesturePredictor))
+    rec = RecognitionGraph(rec_net, 30).eval()
+    pred = PredictionGraph(pred_net, torch.zeros(6), torch.ones(6), True, obs=10).eval()
+    return {"recognition": rec, "prediction": pred, "both": PipelineGraph(rec, pred, 3)}, in_dim
+
+
+def timed(fn, n_runs: int, warmup: int = 20) -> dict[str, float]:
+    """Wall-clock percentiles of ``fn()`` (as ``surgact.latency``) plus the thread's CPU time
+    per call: on a loaded machine the wall time includes waiting for a core, CPU time does not.
+    """
+    stats = measure_latency(fn, n_runs=n_runs, warmup=warmup)
+    cpu = np.empty(n_runs)
+    with torch.inference_mode():
+        for i in range(n_runs):
+            start = time.thread_time_ns()
+            fn()
+            cpu[i] = (time.thread_time_ns() - start) / 1e6
+    return {**stats, "cpu_p50_ms": float(np.percentile(cpu, 50))}
+
+
+def _stream_ms(graphs: dict, in_dim: int, backend: str, windows: int) -> dict[str, float]:
+    """Per-window time of the streaming API (push of the window's last frame) on random data."""
+    from surgact.stream import StreamingPipeline, percentiles
+
+    rec_meta = {
+        "features": ["bench"],
+        "classes": list(range(10)),
+        "window": 30,
+        "scaler_mean": [0.0] * in_dim,
+        "scaler_scale": [1.0] * in_dim,
+        "test_user": "-",
+    }
+    pred_meta = {**rec_meta, "downsample": 3, "obs": 10, "pred": 10}  # fmt: skip
+    pipe = StreamingPipeline(
+        graphs["recognition"], rec_meta, graphs["prediction"], pred_meta, backend, threads=None
+    )
+    rng = np.random.default_rng(0)
+    frames = rng.standard_normal((30 * (windows + 5), in_dim), dtype=np.float32)
+    positions = rng.standard_normal((len(frames), 6), dtype=np.float32)
+    ms = []
+    for i in range(len(frames)):
+        result = pipe.push({"features": frames[i], "positions": positions[i]})
+        if result is not None:
+            ms.append(result.ms)
+    return percentiles(ms[5:])
+
+
+def bench_latency(
+    groups: list[str],
+    backends: list[str],
+    n_runs: int = 300,
+    threads: int = 1,
+    run: str | None = None,
+    fold: str | None = None,
+) -> dict[str, Any]:
+    """Latency rows ``{group, model, backend, p50_ms, p90_ms, p99_ms, mean_ms}``."""
+    torch.set_num_threads(threads)
+    if run:
+        from surgact.stream import StreamingPipeline
+
+        pipe = StreamingPipeline.from_run(run, str(fold), threads=threads)
+        named = {"recognition": "recognition", "prediction": "prediction", "pipeline": "both"}
+        sets = {"+".join(pipe.parts): ({named[k]: g for k, g in pipe.graphs().items()},
+                                      pipe.in_dim)}  # fmt: skip
+    else:
+        sets = {g: group_graphs(g) for g in groups}
+    rows = []
+    for group, (graphs, in_dim) in sets.items():
+        for backend in backends:
+            for model, graph in graphs.items():
+                buffers = example_inputs(graph, in_dim)
+                fn = bind(graph, backend, buffers)
+                stats = timed(fn, n_runs)
+                rows.append({"group": group, "model": model, "backend": backend, **stats})
+            if {"recognition", "prediction"} <= set(graphs):
+                stats = _stream_ms(graphs, in_dim, backend, max(10, n_runs // 10))
+                rows.append({"group": group, "model": "stream", "backend": backend, **stats})
+    return {"kind": "latency", "machine": machine(), "threads": threads, "rows": rows}
+
+
+# ----- training ----------------------------------------------------------------------------------
+class _EpochTimer:
+    """Lightning callback: wall time of every epoch and of its training batches."""
+
+    def __new__(cls):  # defined lazily so importing bench does not import Lightning
+        import lightning as L
+
+        class Timer(L.Callback):
+            def __init__(self) -> None:
+                self.epochs: list[float] = []
+                self.train: list[float] = []
+
+            def on_train_epoch_start(self, trainer, module) -> None:
+                self._start = time.perf_counter()
+                self._train_end = None
+
+            def on_validation_epoch_start(self, trainer, module) -> None:
+                if trainer.training or trainer.state.fn == "fit":
+                    self._train_end = time.perf_counter()
+
+            def on_train_epoch_end(self, trainer, module) -> None:
+                end = time.perf_counter()
+                self.epochs.append(end - self._start)
+                self.train.append((self._train_end or end) - self._start)
+
+        return Timer()
+
+
+def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
+    """Train one fold (or, with ``row``, every fold) with Hydra ``overrides``; time it."""
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    from surgact import experiment
+    from surgact.tasks import recognition
+    from surgact.train import CONFIG_DIR
+
+    out = tempfile.mkdtemp(prefix="surgact-bench-")
+    base = [f"output_dir={out}", "~logger", "figures=false", "latency_windows=0",
+            "trainer.enable_progress_bar=false"]  # fmt: skip
+    with initialize_config_dir(str(Path(CONFIG_DIR).resolve()), version_base=None):
+        cfg = compose("train", overrides=base + overrides)
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
+    started = time.perf_counter()
+    _, _, trials, _ = experiment.load_data(cfg)
+    load_s = time.perf_counter() - started
+    if row:
+        result = experiment.run(cfg)
+        return {"kind": "train_row", "machine": machine(), "overrides": overrides,
+                "wall_time_s": time.perf_counter() - started, "load_s": load_s,
+                "folds": result["folds"]}  # fmt: skip
+    if cfg.task.name != "recognition":
+        raise SystemExit("bench train times the recognition task (task=recognition)")
+    from surgact.data.folds import resolve_fold_users
+
+    user = resolve_fold_users(trials, cfg.fold)[0]
+    dm = recognition.build_datamodule(cfg, trials, user)
+    module = instantiate(cfg.model)(in_dim=dm.n_features, n_classes=len(dm.classes))
+    timer = _EpochTimer()
+    trainer = instantiate(cfg.trainer, logger=False, callbacks=[timer],
+                          enable_checkpointing=False)  # fmt: skip
+    trainer.fit(module, datamodule=dm)
+    n_windows = len(dm.train_set)
+    epochs, train = np.asarray(timer.epochs), np.asarray(timer.train)
+    return {
+        "kind": "train",
+        "machine": machine(),
+        "overrides": overrides,
+        "fold": user,
+        "train_windows": n_windows,
+        "epochs": len(epochs),
+        "data_load_s": load_s,
+        "s_per_epoch": float(np.median(epochs)),
+        "s_per_epoch_train_only": float(np.median(train)),
+        "windows_per_s": float(n_windows / np.median(train)),
+        "per_epoch_s": epochs.tolist(),
+    }
+
+
+# ----- data --------------------------------------------------------------------------------------
+def bench_data(root: str, compass_root: str | None, parts: list[str], repeats: int = 3) -> dict:
+    """Seconds to parse the whole task from its text files (median of ``repeats``)."""
+    from surgact.data.features import modalities_for
+    from surgact.data.jigsaws import JigsawsSource
+
+    modalities = modalities_for(parts)
+    times, n = [], 0
+    for _ in range(repeats):
+        started = time.perf_counter()
+        n = len(JigsawsSource(root=root, compass_root=compass_root).load(modalities))
+        times.append(time.perf_counter() - started)
+    return {
+        "kind": "data",
+        "machine": machine(),
+        "modalities": sorted(modalities),
+        "trials": n,
+        "parse_s": float(np.median(times)),
+        "parse_runs_s": times,
+        "cache_s": None,
+        "note": "surgact.data.jigsaws has no cache yet: parse time only",
+    }
+
+
+# ----- command line ------------------------------------------------------------------------------
+def table(report: dict[str, Any]) -> str:
+    m = report["machine"]
+    head = f"{m['cpu']} | {m['cores']} cores | load {m['load_average'][0]:.2f}"
+    if report["kind"] != "latency":
+        keys = [k for k, v in report.items() if isinstance(v, (int, float)) and k != "machine"]
+        return head + "\n" + "\n".join(f"{k:<24} {report[k]:.4g}" for k in keys)
+    lines = [
+        head,
+        f"threads {report['threads']}; ms per 1 s window at batch 1",
+        f"{'group':<14}{'model':<13}{'backend':<13}{'p50':>8}{'p90':>8}{'p99':>8}{'cpu p50':>9}",
+    ]
+    for r in report["rows"]:
+        lines.append(f"{r['group']:<14}{r['model']:<13}{r['backend']:<13}"
+                     f"{r['p50_ms']:8.3f}{r['p90_ms']:8.3f}{r['p99_ms']:8.3f}"
+                     f"{r.get('cpu_p50_ms', float('nan')):9.3f}")  # fmt: skip
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="surgact bench", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="kind", required=True)
+    lat = sub.add_parser("latency")
+    lat.add_argument("--groups", default=",".join(GROUPS))
+    lat.add_argument("--backends", default=",".join(BACKENDS))
+    lat.add_argument("--n", type=int, default=300, help="timed windows per row")
+    lat.add_argument("--threads", type=int, default=1)
+    lat.add_argument("--run", default=None, help="time a trained run's models instead")
+    lat.add_argument("--fold", default=None)
+    tr = sub.add_parser("train")
+    tr.add_argument("--row", action="store_true", help="time every fold of the row")
+    tr.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. fold=B features=k14")
+    da = sub.add_parser("data")
+    da.add_argument("--root", required=True, help="folder holding <Task>/ (JIGSAWS)")
+    da.add_argument("--compass-root", default=None)
+    da.add_argument("--parts", default="k14")
+    da.add_argument("--repeats", type=int, default=3)
+    for p in (lat, tr, da):
+        p.add_argument("--out", default=None, help="JSON file (default bench_<kind>.json)")
+    args = parser.parse_args(argv)
+    if args.kind == "latency":
+        report = bench_latency(args.groups.split(","), args.backends.split(","), args.n,
+                               args.threads, args.run, args.fold)  # fmt: skip
+    elif args.kind == "train":
+        report = bench_train(args.overrides, args.row)
+    else:
+        report = bench_data(args.root, args.compass_root, args.parts.split("_"), args.repeats)
+    print(table(report))
+    out = args.out or f"bench_{args.kind}.json"
+    write_json_atomic(out, report)
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,364 @@
+"""Export of trained models to TorchScript and ONNX, and the ONNX Runtime inference path.
+
+Three inference graphs wrap the trained networks (inputs are *normalized* features; the fitted
+normalizers stay outside, in numpy, so that the stream normalizes exactly like the offline
+evaluation):
+
+- :class:`RecognitionGraph`: window ``x [B, W, D]`` -> ``logits [B, W, C]``, ``classes [B, W]``;
+- :class:`PredictionGraph`: ``x_obs [B, obs, D]``, ``g_obs [B, obs]``, ``pos_last [B, 6]`` ->
+  future ``logits [B, pred, C]``, ``classes [B, pred]``, ``positions [B, pred, 6]`` (metres);
+- :class:`PipelineGraph`: both in one call; the prediction model observes the recognized
+  classes of the window, downsampled like the offline evaluation (``classes[:, ::downsample]``).
+
+Every graph can run as ``eager`` (``torch.inference_mode``), ``torchscript`` (traced and frozen)
+or ``onnx`` (ONNX Runtime, one intra-op thread, all graph optimizations) through
+:func:`make_runner`: a callable from numpy inputs to numpy outputs.
+
+``surgact export --run DIR --fold B --out DIR`` writes the graphs of a run's fold to files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from surgact.errors import ConfigError
+
+BACKENDS = ("eager", "torchscript", "onnx")
+OPSET = 17
+Runner = Callable[..., tuple[np.ndarray, ...]]
+
+
+class RecognitionGraph(nn.Module):
+    """Normalized window ``[B, W, D]`` -> ``(logits [B, W, C], classes [B, W])``."""
+
+    input_names = ("x",)
+    output_names = ("logits", "classes")
+
+    def __init__(self, net: nn.Module, window: int = 30) -> None:
+        super().__init__()
+        self.net = net
+        self.window = int(window)
+        self.window_scoring = getattr(net, "scoring", "frame") == "window"
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        logits = self.net(x)
+        if self.window_scoring:  # one label per window, repeated on every frame
+            logits = logits.unsqueeze(1).expand(-1, x.shape[1], -1)
+        return logits, logits.argmax(-1)
+
+
+class PredictionGraph(nn.Module):
+    """``(x_obs, g_obs, pos_last)`` -> future ``(logits, classes, positions in metres)``.
+
+    Positions are computed as in ``PredictionModule.to_metres``: de-normalized regression output,
+    plus the last observed position for the ``offset`` target.
+    """
+
+    input_names = ("x_obs", "g_obs", "pos_last")
+    output_names = ("logits", "classes", "positions")
+
+    def __init__(
+        self,
+        net: nn.Module,
+        target_mean: torch.Tensor,
+        target_std: torch.Tensor,
+        offset: bool,
+        obs: int = 10,
+    ) -> None:
+        super().__init__()
+        self.net = net
+        self.obs = int(obs)
+        self.n_classes = int(net.gesture_head.out_features)
+        self.use_gestures = bool(getattr(net, "use_gestures", True))
+        self.offset = offset
+        self.register_buffer("target_mean", target_mean.detach().clone().float())
+        self.register_buffer("target_std", target_std.detach().clone().float())
+
+    def forward(
+        self, x_obs: torch.Tensor, g_obs: torch.Tensor, pos_last: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        logits, y = self.net(x_obs, g_obs if self.use_gestures else None)
+        positions = y * self.target_std + self.target_mean
+        if self.offset:
+            positions = positions + pos_last.unsqueeze(1)
+        return logits, logits.argmax(-1), positions
+
+
+class PipelineGraph(nn.Module):
+    """Recognition then prediction of one window in a single call.
+
+    Inputs: ``x [B, W, D]`` (normalized with the recognition normalizer), ``x_obs [B, obs, D]``
+    (the window downsampled, normalized with the prediction normalizer), ``pos_last [B, 6]``.
+    """
+
+    input_names = ("x", "x_obs", "pos_last")
+    output_names = ("logits", "classes", "future_logits", "future_classes", "positions")
+
+    def __init__(self, recognition: RecognitionGraph, prediction: PredictionGraph, downsample: int):
+        super().__init__()
+        if recognition.window != prediction.obs * int(downsample):
+            raise ConfigError(
+                f"streaming needs the recognition window ({recognition.window} frames) to be the "
+                f"prediction's observation ({prediction.obs} steps x {downsample})"
+            )
+        self.recognition = recognition
+        self.prediction = prediction
+        self.downsample = int(downsample)
+
+    def forward(
+        self, x: torch.Tensor, x_obs: torch.Tensor, pos_last: torch.Tensor
+    ) -> tuple[torch.Tensor, ...]:
+        logits, classes = self.recognition(x)
+        g_obs = classes[:, :: self.downsample]
+        f_logits, f_classes, positions = self.prediction(x_obs, g_obs, pos_last)
+        return logits, classes, f_logits, f_classes, positions
+
+
+# ----- loading trained checkpoints -------------------------------------------------------------
+def checkpoint_meta(path: str | Path) -> dict[str, Any]:
+    """The surgact meta (features, classes, fold, normalizer, windows) of a checkpoint."""
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    meta = state.get("hyper_parameters", {}).get("meta")
+    if not meta:
+        raise ConfigError(f"checkpoint {path}: no surgact meta in it (not a surgact run?)")
+    return dict(meta)
+
+
+def load_recognition(path: str | Path) -> tuple[RecognitionGraph, dict[str, Any]]:
+    """The recognition graph (eval mode) and meta of a recognition checkpoint."""
+    from surgact.models.recognition import RecognitionModule
+
+    meta = checkpoint_meta(path)
+    if meta.get("task") != "recognition":
+        raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not recognition")
+    module = RecognitionModule.load_from_checkpoint(path, map_location="cpu", weights_only=False)
+    return RecognitionGraph(module.net, int(meta.get("window", 30))).eval(), meta
+
+
+def load_prediction(path: str | Path) -> tuple[PredictionGraph, dict[str, Any]]:
+    """The prediction graph (eval mode) and meta of a prediction checkpoint."""
+    from surgact.models.prediction import PredictionModule
+
+    meta = checkpoint_meta(path)
+    if meta.get("task") != "prediction":
+        raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not prediction")
+    module = PredictionModule.load_from_checkpoint(path, map_location="cpu", weights_only=False)
+    offset = module.hparams.target_mode == "offset"
+    graph = PredictionGraph(
+        module.net, module.target_mean, module.target_std, offset, int(module.hparams.obs)
+    ).eval()
+    return graph, meta
+
+
+def example_inputs(graph: nn.Module, in_dim: int, batch: int = 1, seed: int = 0) -> tuple:
+    """Random numpy inputs of the right shapes and dtypes for ``graph``."""
+    rng = np.random.default_rng(seed)
+
+    def features(steps: int) -> np.ndarray:
+        return rng.standard_normal((batch, steps, in_dim), dtype=np.float32)
+
+    def positions() -> np.ndarray:
+        return rng.standard_normal((batch, 6), dtype=np.float32) * np.float32(0.05)
+
+    if isinstance(graph, PipelineGraph):
+        return features(graph.recognition.window), features(graph.prediction.obs), positions()
+    if isinstance(graph, PredictionGraph):
+        g_obs = rng.integers(0, graph.n_classes, size=(batch, graph.obs), dtype=np.int64)
+        return features(graph.obs), g_obs, positions()
+    return (features(graph.window),)
+
+
+# ----- exporters -------------------------------------------------------------------------------
+def _tensors(inputs: Sequence[np.ndarray]) -> tuple[torch.Tensor, ...]:
+    return tuple(torch.from_numpy(np.ascontiguousarray(a)) for a in inputs)
+
+
+def to_torchscript(graph: nn.Module, inputs: Sequence[np.ndarray]) -> torch.jit.ScriptModule:
+    """Trace ``graph`` on ``inputs`` and freeze it (weights folded in as constants)."""
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        traced = torch.jit.trace(graph.eval(), _tensors(inputs), check_trace=False)
+        return torch.jit.freeze(traced)
+
+
+def to_onnx(
+    graph: nn.Module, inputs: Sequence[np.ndarray], path: str | Path | None = None
+) -> bytes:
+    """ONNX model of ``graph`` (dynamic batch axis; TorchScript-based exporter, opset 17)."""
+    names_in, names_out = list(graph.input_names), list(graph.output_names)
+    dynamic = {name: {0: "batch"} for name in (*names_in, *names_out)}
+    buffer = io.BytesIO()
+    # With grad enabled the encoder layers skip their fused fast path, which has no ONNX op.
+    with torch.inference_mode(False), torch.enable_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            graph.eval(),
+            _tensors(inputs),
+            buffer,
+            input_names=names_in,
+            output_names=names_out,
+            dynamic_axes=dynamic,
+            opset_version=OPSET,
+            dynamo=False,
+        )
+    data = buffer.getvalue()
+    if path is not None:
+        Path(path).write_bytes(data)
+    return data
+
+
+class OnnxRunner:
+    """ONNX Runtime session for batch-1 streaming: 1 intra-op thread, all graph optimizations.
+
+    Inputs the exporter pruned (e.g. ``g_obs`` of a model without observed gestures) are not
+    fed. Calling it with numpy arrays (in the graph's input order) returns the outputs.
+    """
+
+    def __init__(self, model: bytes | str | Path, threads: int = 1) -> None:
+        try:
+            import onnxruntime as ort
+        except ImportError:  # pragma: no cover - depends on the optional extra
+            raise ConfigError(
+                "the onnx backend needs onnxruntime: pip install 'surgact[export]'"
+            ) from None
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        source = str(model) if isinstance(model, (str, Path)) else model
+        self.session = ort.InferenceSession(source, options, providers=["CPUExecutionProvider"])
+        self.inputs = [i.name for i in self.session.get_inputs()]
+
+    def bound(
+        self, names: Sequence[str], buffers: Sequence[np.ndarray]
+    ) -> Callable[[], tuple[np.ndarray, ...]]:
+        """A zero-argument runner over preallocated buffers (I/O binding by pointer: no copy,
+        no allocation per call). The caller fills ``buffers`` in place; the returned output
+        arrays are reused by the next call."""
+        first = self(*buffers, names=names)
+        outputs = tuple(np.empty_like(o) for o in first)
+        binding = self.session.io_binding()
+        for name, buf in zip(names, buffers, strict=True):
+            if name in self.inputs:
+                if not buf.flags.c_contiguous:
+                    raise ValueError(f"input {name}: buffer must be C-contiguous")
+                binding.bind_input(name, "cpu", 0, buf.dtype, list(buf.shape), buf.ctypes.data)
+        for meta, out in zip(self.session.get_outputs(), outputs, strict=True):
+            binding.bind_output(meta.name, "cpu", 0, out.dtype, list(out.shape), out.ctypes.data)
+        session = self.session
+
+        def run() -> tuple[np.ndarray, ...]:
+            session.run_with_iobinding(binding)
+            return outputs
+
+        return run
+
+    def __call__(self, *arrays: np.ndarray, names: Sequence[str] = ()) -> tuple[np.ndarray, ...]:
+        names = names or self.inputs
+        feeds = {n: a for n, a in zip(names, arrays, strict=False) if n in self.inputs}
+        return tuple(self.session.run(None, feeds))
+
+
+def make_runner(graph: nn.Module, backend: str, inputs: Sequence[np.ndarray]) -> Runner:
+    """A callable ``(*numpy inputs) -> tuple of numpy outputs`` for ``graph`` on ``backend``.
+
+    ``inputs`` are example inputs (for tracing / export); the runner accepts any batch size.
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend={backend!r}: choose one of {BACKENDS}")
+    if backend == "onnx":
+        runner = OnnxRunner(to_onnx(graph, inputs))
+        names = tuple(graph.input_names)
+        return lambda *arrays: runner(*arrays, names=names)
+    module: Callable[..., Any] = (
+        graph.eval() if backend == "eager" else to_torchscript(graph, inputs)
+    )
+
+    def run(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+        with torch.inference_mode():
+            out = module(*(torch.from_numpy(a) for a in arrays))
+        return tuple(o.numpy() for o in out)
+
+    return run
+
+
+def bind(
+    graph: nn.Module, backend: str, buffers: Sequence[np.ndarray]
+) -> Callable[[], tuple[np.ndarray, ...]]:
+    """A zero-argument runner of ``graph`` reading its inputs from ``buffers``, which the caller
+    fills in place (the streaming path: no tensor or dict built per call)."""
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend={backend!r}: choose one of {BACKENDS}")
+    if backend == "onnx":
+        return OnnxRunner(to_onnx(graph, buffers)).bound(graph.input_names, buffers)
+    module: Callable[..., Any] = (
+        graph.eval() if backend == "eager" else to_torchscript(graph, buffers)
+    )
+    tensors = tuple(torch.from_numpy(b) for b in buffers)
+
+    def run() -> tuple[np.ndarray, ...]:
+        with torch.inference_mode():
+            out = module(*tensors)
+        return tuple(o.numpy() for o in out)
+
+    return run
+
+
+def parity(graph: nn.Module, inputs: Sequence[np.ndarray]) -> dict[str, dict[str, float]]:
+    """Largest absolute difference of every output, torchscript / onnx against eager."""
+    reference = make_runner(graph, "eager", inputs)(*inputs)
+    report = {}
+    for backend in ("torchscript", "onnx"):
+        outputs = make_runner(graph, backend, inputs)(*inputs)
+        report[backend] = {
+            name: float(np.abs(o.astype(np.float64) - r.astype(np.float64)).max(initial=0.0))
+            for name, o, r in zip(graph.output_names, outputs, reference, strict=True)
+        }
+    return report
+
+
+# ----- exporting a run -------------------------------------------------------------------------
+def export_run(run_dir: str | Path, fold: str, out: str | Path) -> dict[str, Any]:
+    """Write the fold's graphs as ``<name>.pt`` (TorchScript) and ``<name>.onnx``, plus
+    ``meta.json`` (normalizers, features, windows) and the parity against eager."""
+    from surgact.stream import StreamingPipeline
+
+    pipe = StreamingPipeline.from_run(run_dir, fold, backend="eager")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    report: dict[str, Any] = {"meta": pipe.describe(), "files": [], "parity": {}}
+    for name, graph in pipe.graphs().items():
+        inputs = pipe.example_inputs(name, batch=4)
+        to_torchscript(graph, inputs).save(str(out / f"{name}.pt"))
+        to_onnx(graph, inputs, out / f"{name}.onnx")
+        report["files"] += [f"{name}.pt", f"{name}.onnx"]
+        report["parity"][name] = parity(graph, inputs)
+    (out / "meta.json").write_text(json.dumps(report, indent=2))
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="surgact export", description=__doc__.split("\n")[0])
+    parser.add_argument("--run", required=True, help="output_dir of a training run")
+    parser.add_argument("--fold", required=True, help="test user of the fold, e.g. B")
+    parser.add_argument("--out", required=True, help="folder for the exported files")
+    args = parser.parse_args(argv)
+    report = export_run(args.run, args.fold, args.out)
+    for name, backends in report["parity"].items():
+        for backend, diffs in backends.items():
+            worst = max(diffs.values())
+            print(f"{name:<12} {backend:<12} max |diff| vs eager {worst:.2e}")
+    print(f"wrote {', '.join(report['files'])} and meta.json to {args.out}")
+    return 0

@@ -1,0 +1,475 @@
+"""``surgact report RESULTS_DIR``: the paper's Tables I-III beside ours, from a results folder.
+
+A *cell* is one (row, seed, fold) result: a ``folds/fold_<U>.json`` written by
+:mod:`surgact.experiment` (or, when only a ``results.json`` is left, its ``per_fold`` entry). A
+*row* is (task, feature group, observed-gesture source, data set); its cells over folds give our
+mean ± std, and over seeds the spread of the per-seed means. The paper's numbers come from
+``paper_results.json`` beside this module.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from surgact.errors import SurgactError
+
+PAPER_FILE = Path(__file__).with_name("paper_results.json")
+FORMATS = ("md", "csv", "tex")
+GESTURE_METRICS = ("acc", "edit", "f1@10", "f1@25", "f1@50")
+BASELINE_COLUMNS = (
+    "acc",
+    "baseline_last_acc",
+    "edit",
+    "baseline_last_edit",
+    "rmse_mean",
+    "baseline_still_rmse_mean",
+    "baseline_cv_rmse_mean",
+    "recognition_acc",
+)
+
+
+class ReportError(SurgactError):
+    """A results folder that cannot be reported (empty, mixed data, clashing cells)."""
+
+
+@dataclass(frozen=True)
+class RowKey:
+    task: str
+    features: str
+    gestures: str | None
+    data: str
+
+    @property
+    def name(self) -> str:
+        return self.features + (f" ({self.gestures})" if self.gestures else "")
+
+
+@dataclass
+class Cell:
+    """One (row, seed, fold) result."""
+
+    row: RowKey
+    seed: int
+    fold: str
+    metrics: dict[str, float | None]
+    data_hash: str
+    config_key: str
+    path: Path
+
+
+@dataclass
+class Row:
+    """All cells of one row: ``folds[seed][user] -> metrics``."""
+
+    key: RowKey
+    data_hash: str
+    folds: dict[int, dict[str, dict[str, float | None]]] = field(default_factory=dict)
+    paths: dict[tuple[int, str], Path] = field(default_factory=dict)
+
+    def stat(self, metric: str) -> dict[str, float] | None:
+        """mean, std over folds (averaged over seeds), seed_std, n_folds, n_seeds of a metric."""
+        means, stds, counts = [], [], []
+        for per_fold in self.folds.values():
+            values = [float(m[metric]) for m in per_fold.values() if m.get(metric) is not None]
+            if not values:
+                continue
+            mean = sum(values) / len(values)
+            var = sum((v - mean) ** 2 for v in values) / (len(values) - 1) if len(values) > 1 else 0
+            means.append(mean)
+            stds.append(math.sqrt(var))
+            counts.append(len(values))
+        if not means:
+            return None
+        grand = sum(means) / len(means)
+        seed_var = (
+            sum((m - grand) ** 2 for m in means) / (len(means) - 1) if len(means) > 1 else 0.0
+        )
+        return {
+            "mean": grand,
+            "std": sum(stds) / len(stds),
+            "seed_std": math.sqrt(seed_var),
+            "n_folds": min(counts),
+            "n_seeds": len(means),
+        }
+
+
+@dataclass
+class Table:
+    """A rendered table: string cells for Markdown / LaTeX, long-format records for CSV."""
+
+    name: str
+    title: str
+    columns: list[str]
+    rows: list[list[str]]
+    records: list[dict[str, Any]]
+
+
+def load_paper() -> dict[str, Any]:
+    return json.loads(PAPER_FILE.read_text())
+
+
+# ----- reading a results folder -------------------------------------------------------------------
+def _row_key(header: dict[str, Any]) -> tuple[RowKey, int]:
+    config = header["config"]
+    task = str(config.get("task", {}).get("name", header.get("task", "?")))
+    gestures = config["task"].get("gestures", "gt") if task == "prediction" else None
+    features = str(config.get("features", {}).get("name", header.get("features", "?")))
+    key = RowKey(task, features, gestures, str(config.get("data", {}).get("name", "?")))
+    return key, int(config.get("seed", 0))
+
+
+def _read(path: Path) -> dict[str, Any] | None:
+    try:
+        result = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise ReportError(f"{path}: unreadable result ({error})") from None
+    # recognition helpers trained inside an end-to-end prediction run carry no header: skip
+    return result if isinstance(result, dict) and "config_key" in result else None
+
+
+def find_cells(root: str | Path) -> list[Cell]:
+    """Every cell under ``root``: fold files first, then folds only a results.json still lists."""
+    root = Path(root)
+    if not root.is_dir():
+        raise ReportError(f"{root}: no such results folder")
+    cells: list[Cell] = []
+    seen: set[tuple[Path, str]] = set()
+    for path in sorted(root.rglob("fold_*.json")):
+        result = _read(path) if path.parent.name == "folds" else None
+        if result is None:
+            continue
+        key, seed = _row_key(result)
+        fold = str(result.get("test_user", path.stem.removeprefix("fold_")))
+        metrics, data_hash, config_key = (
+            result["metrics"],
+            result["data_hash"],
+            result["config_key"],
+        )
+        cells.append(Cell(key, seed, fold, metrics, data_hash, config_key, path))
+        seen.add((path.parent.parent, fold))
+    for path in sorted(root.rglob("results.json")):
+        result = _read(path)
+        if result is None:
+            continue
+        key, seed = _row_key(result)
+        for fold, metrics in result.get("per_fold", {}).items():
+            if (path.parent, fold) not in seen:
+                cells.append(
+                    Cell(key, seed, fold, metrics, result["data_hash"], result["config_key"], path)
+                )
+    return cells
+
+
+def collect_rows(cells: list[Cell]) -> dict[RowKey, Row]:
+    """Group cells into rows; refuse mixed data hashes, clashing configs and duplicate cells."""
+    rows: dict[RowKey, Row] = {}
+    keys: dict[tuple[RowKey, int], tuple[str, Path]] = {}
+    for cell in cells:
+        row = rows.setdefault(cell.row, Row(cell.row, cell.data_hash))
+        if cell.data_hash != row.data_hash:
+            first = next(iter(row.paths.values()), cell.path)
+            raise ReportError(
+                f"row {cell.row.name} ({cell.row.data}) mixes results of different data: "
+                f"{first} has data hash {row.data_hash[:12]}, {cell.path} has "
+                f"{cell.data_hash[:12]}; report each data set from its own folder"
+            )
+        known = keys.setdefault((cell.row, cell.seed), (cell.config_key, cell.path))
+        if known[0] != cell.config_key:
+            raise ReportError(
+                f"row {cell.row.name}, seed {cell.seed}: {known[1]} and {cell.path} were run "
+                "with different configs; keep one of them in the folder"
+            )
+        per_fold = row.folds.setdefault(cell.seed, {})
+        if cell.fold in per_fold and per_fold[cell.fold] != cell.metrics:
+            raise ReportError(
+                f"row {cell.row.name}, seed {cell.seed}, fold {cell.fold}: two different results "
+                f"({row.paths[(cell.seed, cell.fold)]} and {cell.path})"
+            )
+        per_fold[cell.fold] = cell.metrics
+        row.paths.setdefault((cell.seed, cell.fold), cell.path)
+    return rows
+
+
+# ----- tables ------------------------------------------------------------------------------------
+def _fmt(value: float | None, digits: int = 1) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+def _ours(stat: dict[str, float] | None, digits: int) -> str:
+    if stat is None:
+        return "–"
+    text = f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+    return text + (f" (seeds ± {stat['seed_std']:.{digits}f})" if stat["n_seeds"] > 1 else "")
+
+
+def _compare(
+    table: str, row: Row | None, label: str, metrics: list[tuple[str, str, float | None, int]]
+) -> tuple[list[str], list[dict[str, Any]]]:
+    """A cell "ours / paper (Δ)" per (column, metric, paper value, digits), and CSV records."""
+    cells, records = [label], []
+    for column, metric, paper, digits in metrics:
+        stat = row.stat(metric) if row else None
+        diff = None if stat is None or paper is None else stat["mean"] - paper
+        ours = _ours(stat, digits)
+        if paper is not None:
+            delta = "" if diff is None else f" ({diff:+.{digits}f})"
+            ours += f" / {_fmt(paper, digits)}{delta}"
+        cells.append(ours)
+        stats = stat or dict.fromkeys(("mean", "std", "seed_std", "n_folds", "n_seeds"))
+        record = {"table": table, "row": label, "column": column, "metric": metric}
+        records.append({**record, **stats, "paper": paper, "diff": diff})
+    return cells, records
+
+
+def _header(columns: list[str]) -> list[str]:
+    return ["features", *columns]
+
+
+def _rows_for(rows: dict[RowKey, Row], task: str, gestures: str | None) -> dict[str, Row]:
+    return {k.features: r for k, r in rows.items() if k.task == task and k.gestures == gestures}
+
+
+def _extra(found: dict[str, Row], paper_rows: dict[str, Any]) -> list[str]:
+    return [name for name in sorted(found) if name not in paper_rows]
+
+
+def table1(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
+    spec = paper["table1"]
+    found = _rows_for(rows, "recognition", None)
+    cols = ["acc", "edit", "f1@10", "f1@25", "f1@50", "ms"]
+    out, records = [], []
+    for name in [n for n in spec["rows"] if n in found] + _extra(found, spec["rows"]):
+        p = spec["rows"].get(name, {})
+        metrics = [
+            (c, m, p.get(m), 2 if m == "ms_per_window" else 1)
+            for c, m in zip(cols, spec["metrics"], strict=True)
+        ]
+        cells, recs = _compare("table1", found.get(name), name, metrics)
+        out.append(cells)
+        records += recs
+    return Table("table1", spec["title"], _header(cols), out, records)
+
+
+def table2(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
+    spec = paper["table2"]
+    by_source = {g: _rows_for(rows, "prediction", g) for g in spec["gesture_sources"]}
+    names = set().union(*by_source.values())
+    cols = [f"{g} {m}" for g in spec["gesture_sources"] for m in spec["metrics"]] + ["ms"]
+    out, records = [], []
+    order = [n for n in spec["rows"] if n in names] + _extra(dict.fromkeys(names), spec["rows"])
+    for name in order:
+        p = spec["rows"].get(name, {})
+        cells = [name]
+        for g in spec["gesture_sources"]:
+            metrics = [(f"{g} {m}", m, p.get(g, {}).get(m), 1) for m in spec["metrics"]]
+            c, recs = _compare("table2", by_source[g].get(name), name, metrics)
+            cells += c[1:]
+            records += recs
+        timed = by_source["gt"].get(name) or by_source["recognized"].get(name)
+        ms = [("ms", "ms_per_window", p.get("ms_per_window"), 2)]
+        c, recs = _compare("table2", timed, name, ms)
+        out.append(cells + c[1:])
+        records += recs
+    return Table("table2", spec["title"], _header(cols), out, records)
+
+
+def table3(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
+    spec = paper["table3"]
+    found = _rows_for(rows, "prediction", spec["gestures"])
+    out, records = [], []
+    for name in [n for n in spec["rows"] if n in found] + _extra(found, spec["rows"]):
+        p = spec["rows"].get(name, {})
+        for error in spec["errors"]:
+            metrics = [(c, f"{error}_{c}", p.get(f"{error}_{c}"), 2) for c in spec["coordinates"]]
+            cells, recs = _compare("table3", found.get(name), f"{name} {error.upper()}", metrics)
+            out.append(cells)
+            records += recs
+    return Table("table3", spec["title"], _header(spec["coordinates"]), out, records)
+
+
+def baselines(rows: dict[RowKey, Row]) -> Table:
+    """The model next to the naive prediction baselines (last gesture, still, constant velocity)."""
+    out, records = [], []
+    for key in sorted((k for k in rows if k.task == "prediction"), key=lambda k: k.name):
+        cells = [key.name]
+        for metric in BASELINE_COLUMNS:
+            stat = rows[key].stat(metric)
+            cells.append(_ours(stat, 2))
+            records.append(
+                {"table": "baselines", "row": key.name, "metric": metric, **(stat or {})}
+            )
+        out.append(cells)
+    title = "Prediction: model vs naive baselines (last observed gesture; still; constant velocity)"
+    return Table("baselines", title, ["features (gestures)", *BASELINE_COLUMNS], out, records)
+
+
+def per_fold_tables(rows: dict[RowKey, Row]) -> list[Table]:
+    """One table per row and seed: folds x headline metrics."""
+    tables = []
+    for key in sorted(rows, key=lambda k: (k.task, k.name)):
+        for seed, per_fold in sorted(rows[key].folds.items()):
+            first = next(iter(per_fold.values()))
+            metrics = [m for m in (*GESTURE_METRICS, "ms_per_window", "rmse_mean") if m in first]
+            body, records = [], []
+            for user in sorted(per_fold):
+                body.append([user] + [_fmt(per_fold[user].get(m), 2) for m in metrics])
+                where = dict(table="per_fold", task=key.task, row=key.name, seed=seed, fold=user)
+                records += [{**where, "metric": m, "value": per_fold[user].get(m)} for m in metrics]
+            title = f"{key.task} {key.name} [{key.data}] seed {seed}: per fold"
+            tables.append(Table("per_fold", title, ["fold", *metrics], body, records))
+    return tables
+
+
+@dataclass
+class Report:
+    root: Path
+    rows: dict[RowKey, Row]
+    tables: list[Table]
+    per_fold: list[Table]
+
+
+def build_report(root: str | Path) -> Report:
+    """Read every result under ``root`` and build the tables (refuses empty or mixed folders)."""
+    cells = find_cells(root)
+    if not cells:
+        raise ReportError(f"{root}: no results (folds/fold_*.json or results.json) found")
+    rows = collect_rows(cells)
+    paper = load_paper()
+    datasets = sorted({k.data for k in rows})
+    tables = []
+    for data in datasets:  # one set of tables per data set (real vs embedded never mixed)
+        subset = {k: r for k, r in rows.items() if k.data == data}
+        for table in (table1(subset, paper), table2(subset, paper), table3(subset, paper)):
+            tables.append(table)
+        tables.append(baselines(subset))
+        for table in tables[-4:]:
+            table.title += f" [data: {data}]"
+            table.name += f"_{data}" if len(datasets) > 1 else ""
+    tables = [t for t in tables if t.rows]
+    return Report(Path(root), rows, tables, per_fold_tables(rows))
+
+
+# ----- helpers for notebooks ---------------------------------------------------------------------
+def fold_result(report: Report, key: RowKey, seed: int, fold: str) -> dict[str, Any]:
+    """The full fold JSON of a cell (predictions included)."""
+    return json.loads(report.rows[key].paths[(seed, fold)].read_text())
+
+
+def user_skills(config: dict[str, Any]) -> dict[str, str]:
+    """User letter -> skill level (N/I/E) of the run's data set.
+
+    Real JIGSAWS: from the meta file (``read_meta``); other sources (the embedded synthetic
+    data): from the trials the source generates.
+    """
+    data = config["data"]
+    if data.get("name") == "jigsaws":
+        from surgact.data.jigsaws import read_meta
+
+        meta = read_meta(Path(data["root"]) / data["task"] / f"meta_file_{data['task']}.txt")
+        return {name.rsplit("_", 1)[-1][0]: skill for name, (skill, _) in sorted(meta.items())}
+    from hydra.utils import instantiate
+
+    trials = instantiate(data["source"]).load(("kinematics",))
+    return {t.user: t.skill for t in trials if t.skill}
+
+
+# ----- rendering ---------------------------------------------------------------------------------
+def to_markdown(table: Table) -> str:
+    lines = [f"### {table.title}", "", "| " + " | ".join(table.columns) + " |"]
+    lines.append("|" + "|".join("---" for _ in table.columns) + "|")
+    lines += ["| " + " | ".join(row) + " |" for row in table.rows]
+    return "\n".join(lines) + "\n"
+
+
+def _tex_escape(text: str) -> str:
+    for a, b in (
+        ("\\", r"\textbackslash{}"),
+        ("_", r"\_"),
+        ("%", r"\%"),
+        ("&", r"\&"),
+        ("#", r"\#"),
+        ("±", r"$\pm$"),
+        ("Δ", r"$\Delta$"),
+        ("–", "--"),
+    ):
+        text = text.replace(a, b)
+    return text
+
+
+def to_latex(table: Table) -> str:
+    spec = "l" + "c" * (len(table.columns) - 1)
+    lines = [r"\begin{table*}[t]", r"\centering", f"\\caption{{{_tex_escape(table.title)}}}"]
+    lines += [r"\resizebox{\textwidth}{!}{%", f"\\begin{{tabular}}{{{spec}}}", r"\toprule"]
+    lines += [" & ".join(_tex_escape(c) for c in table.columns) + r" \\", r"\midrule"]
+    lines += [" & ".join(_tex_escape(c) for c in row) + r" \\" for row in table.rows]
+    lines += [r"\bottomrule", r"\end{tabular}}", r"\end{table*}"]
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(records: list[dict[str, Any]]) -> str:
+    import csv
+    import io
+
+    fields = list(dict.fromkeys(k for r in records for k in r))
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(records)
+    return buffer.getvalue()
+
+
+def render_markdown(report: Report) -> str:
+    hashes = sorted({f"{k.task}/{k.name}: {r.data_hash[:12]}" for k, r in report.rows.items()})
+    note = (
+        "Cells: ours (mean ± std over LOUO folds; with several seeds the mean over seeds and the "
+        "std of the per-seed means) / the paper's value (ours − paper)."
+    )
+    parts = [f"# surgact results: {report.root}", "", note, ""]
+    parts += [to_markdown(t) for t in report.tables]
+    parts += ["## Per fold", ""] + [to_markdown(t) for t in report.per_fold]
+    parts += ["## Data hashes", "", *(f"- {h}" for h in hashes), ""]
+    return "\n".join(parts)
+
+
+def write_report(report: Report, out: str | Path, formats: tuple[str, ...] = FORMATS) -> list[Path]:
+    """Write report.md, report.tex and one CSV per table (+ per_fold.csv) into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    if "md" in formats:
+        written.append(out / "report.md")
+        written[-1].write_text(render_markdown(report))
+    if "tex" in formats:
+        written.append(out / "report.tex")
+        written[-1].write_text("\n".join(to_latex(t) for t in [*report.tables, *report.per_fold]))
+    if "csv" in formats:
+        for table in report.tables:
+            written.append(out / f"{table.name}.csv")
+            written[-1].write_text(to_csv(table.records))
+        written.append(out / "per_fold.csv")
+        written[-1].write_text(to_csv([r for t in report.per_fold for r in t.records]))
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="surgact report", description=__doc__.split("\n")[0])
+    parser.add_argument("results_dir", help="folder with results.json / folds/fold_*.json below it")
+    parser.add_argument("--out", help="write report.md / report.tex / *.csv into this folder")
+    parser.add_argument("--format", default="md,csv,tex", help="comma list of md, csv, tex")
+    args = parser.parse_args(argv)
+    formats = tuple(f.strip() for f in args.format.split(",") if f.strip())
+    unknown = sorted(set(formats) - set(FORMATS))
+    if unknown:
+        raise ReportError(f"--format: unknown {unknown}; choose from {list(FORMATS)}")
+    report = build_report(args.results_dir)
+    if args.out:
+        for path in write_report(report, args.out, formats):
+            print(path)
+    else:
+        print(render_markdown(report))
+    return 0

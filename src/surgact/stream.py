@@ -1,0 +1,519 @@
+"""Streaming inference: push synchronized 30 Hz frames, get a result per 1 s tumbling window.
+
+    pipe = StreamingPipeline.from_run("outputs/...", "B", backend="onnx")
+    for frame in frames:            # raw (unnormalized) frame features, frame_features order
+        result = pipe.push(frame)   # None until a window of ``pipe.window`` frames completes
+        if result is not None:
+            result.gestures, result.future_gestures, result.future_positions, result.ms
+    tail = pipe.flush()             # the recording ended: the offline evaluation's tail window
+
+Window ``k`` holds frames ``kW .. kW+W-1`` of the stream. Recognition labels all its frames; the
+prediction model (when the run has one) observes the window downsampled like the offline
+evaluation (frames ``kW, kW+3, ...``, their recognized gestures and the tool-tip position of
+the last observed step) and predicts the next second at 10 Hz. The fold's fitted normalizers
+come from the checkpoints' meta and are applied in numpy exactly like the offline evaluation.
+
+Buffers are preallocated: a frame is copied into a row of a 2-window ring, a completed window
+is normalized into fixed input arrays and run through one bound graph (see
+``surgact.export.bind``); nothing is allocated per frame. ``flush`` runs the window aligned to
+the last frame, which the offline evaluation adds when frames remain after the last full
+window: a live stream cannot know that window until the recording stops.
+
+``surgact stream --run DIR --fold B --trial Suturing_B001`` replays a recorded trial (see
+``surgact.replay``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from surgact.data import jigsaws
+from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS
+from surgact.errors import ConfigError
+from surgact.export import (
+    PipelineGraph,
+    PredictionGraph,
+    RecognitionGraph,
+    bind,
+    example_inputs,
+    load_prediction,
+    load_recognition,
+)
+
+
+@dataclass
+class WindowResult:
+    """The output of one completed window."""
+
+    index: int  # window number k (the first window of the stream is 0)
+    start: int  # stream index of its first frame
+    gestures: np.ndarray  # [W] class indices, one per frame of the window
+    gesture_ids: np.ndarray  # [W] gesture ids (k of Gk)
+    ms: float  # time from the window's last push to the result, milliseconds
+    future_gestures: np.ndarray | None = None  # [pred] class indices of the next second, 10 Hz
+    future_positions: np.ndarray | None = None  # [pred, 6] tool-tip positions, metres
+    tail: bool = False  # from flush(): ``gestures`` covers only the frames after the last window
+
+
+def fold_checkpoint(run_dir: str | Path, fold: str) -> Path:
+    return Path(run_dir) / "folds" / f"fold_{fold}" / "checkpoints" / "best.ckpt"
+
+
+def run_header(run_dir: str | Path, fold: str) -> dict[str, Any]:
+    """Resolved config and data hash of a run (the fold JSON's header, else ``results.json``)."""
+    for path in (Path(run_dir) / "folds" / f"fold_{fold}.json", Path(run_dir) / "results.json"):
+        if path.is_file():
+            header = json.loads(path.read_text())
+            if header.get("config"):
+                return header
+    raise ConfigError(f"{run_dir}: no results.json or folds/fold_{fold}.json with a config")
+
+
+def recognition_checkpoint_of(run_dir: Path, fold: str, meta: Mapping[str, Any]) -> Path:
+    """Where a prediction run's recognition checkpoint of ``fold`` lives."""
+    candidates = []
+    if meta.get("recognition_checkpoint"):
+        candidates.append(Path(meta["recognition_checkpoint"]))
+    try:
+        task = run_header(run_dir, fold)["config"].get("task", {})
+        if (task.get("recognition") or {}).get("dir"):
+            candidates.append(Path(task["recognition"]["dir"]) / f"fold_{fold}" / "checkpoints"
+                              / "best.ckpt")  # fmt: skip
+    except ConfigError:
+        pass
+    name = "_".join(p for p in meta["features"] if p != GESTURE_PART)
+    candidates.append(fold_checkpoint(run_dir / "recognition" / name, fold))
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise ConfigError(
+        f"prediction run {run_dir}: no recognition checkpoint for fold {fold} (looked at "
+        f"{[str(c) for c in candidates]}); pass recognition_run= the recognition run's folder"
+    )
+
+
+class StreamingPipeline:
+    """Recognition (+ optional prediction) of 1 s tumbling windows from a stream of frames."""
+
+    def __init__(
+        self,
+        recognition: RecognitionGraph,
+        rec_meta: Mapping[str, Any],
+        prediction: PredictionGraph | None = None,
+        pred_meta: Mapping[str, Any] | None = None,
+        backend: str = "eager",
+        threads: int | None = 1,
+    ) -> None:
+        if threads:
+            torch.set_num_threads(int(threads))
+        self.backend = backend
+        self.rec_meta, self.pred_meta = dict(rec_meta), dict(pred_meta or {})
+        self.parts = [str(p) for p in rec_meta["features"]]
+        self.classes = np.asarray([int(c) for c in rec_meta["classes"]], dtype=np.int64)
+        self.window = W = int(rec_meta["window"])
+        self._rec_mean = np.asarray(rec_meta["scaler_mean"], dtype=np.float64)
+        self._rec_scale = np.asarray(rec_meta["scaler_scale"], dtype=np.float64)
+        self.in_dim = D = len(self._rec_mean)
+        self._pos_index = self._position_columns()
+        self._raw = np.zeros((2 * W, D), dtype=np.float32)  # ring of two windows
+        self._pos = np.zeros((2 * W, 6), dtype=np.float32)
+        self._x = np.zeros((1, W, D), dtype=np.float32)
+        self.recognition, self.prediction = recognition, prediction
+        self.pipeline: PipelineGraph | None = None
+        self._offsets: list[tuple[str, int, int]] | None = None
+        self.checkpoints: dict[str, Path] = {}
+        if prediction is not None:
+            self._check_prediction(self.pred_meta)
+            self.downsample = int(self.pred_meta["downsample"])
+            self.obs = int(self.pred_meta["obs"])
+            self._pred_mean = np.asarray(self.pred_meta["scaler_mean"], dtype=np.float64)
+            self._pred_scale = np.asarray(self.pred_meta["scaler_scale"], dtype=np.float64)
+            self._x_obs = np.zeros((1, self.obs, D), dtype=np.float32)
+            self._pos_last = np.zeros((1, 6), dtype=np.float32)
+            self.pipeline = PipelineGraph(recognition, prediction, self.downsample).eval()
+            self._run = bind(self.pipeline, backend, (self._x, self._x_obs, self._pos_last))
+        else:
+            self._run = bind(recognition, backend, (self._x,))
+        self.reset()
+
+    # ----- construction ---------------------------------------------------------------------
+    @classmethod
+    def from_checkpoints(
+        cls,
+        recognition: str | Path,
+        prediction: str | Path | None = None,
+        backend: str = "eager",
+        threads: int | None = 1,
+    ) -> StreamingPipeline:
+        rec, rec_meta = load_recognition(recognition)
+        pred, pred_meta = load_prediction(prediction) if prediction else (None, None)
+        pipe = cls(rec, rec_meta, pred, pred_meta, backend, threads)
+        pipe.checkpoints = {"recognition": Path(recognition)}
+        if prediction:
+            pipe.checkpoints["prediction"] = Path(prediction)
+        return pipe
+
+    @classmethod
+    def from_run(
+        cls,
+        run_dir: str | Path,
+        fold: str,
+        backend: str = "eager",
+        threads: int | None = 1,
+        prediction: bool = True,
+        recognition_run: str | Path | None = None,
+    ) -> StreamingPipeline:
+        """Load fold ``fold`` of a recognition run, or of a prediction run together with its
+        recognition checkpoint (``recognition_run`` overrides where that one is looked for).
+        ``prediction=False`` streams recognition only."""
+        run_dir = Path(run_dir)
+        path = fold_checkpoint(run_dir, fold)
+        if not path.is_file():
+            raise ConfigError(f"{path}: no checkpoint (did fold {fold} of this run finish?)")
+        from surgact.export import checkpoint_meta
+
+        meta = checkpoint_meta(path)
+        if meta.get("task") == "recognition":
+            return cls.from_checkpoints(path, None, backend, threads)
+        if recognition_run is not None:
+            rec_path = fold_checkpoint(recognition_run, fold)
+        else:
+            rec_path = recognition_checkpoint_of(run_dir, fold, meta)
+        return cls.from_checkpoints(rec_path, path if prediction else None, backend, threads)
+
+    def _check_prediction(self, meta: Mapping[str, Any]) -> None:
+        parts = [p for p in meta["features"] if p != GESTURE_PART]
+        problems = []
+        if parts != self.parts:
+            problems.append(f"frame features {parts} vs recognition {self.parts}")
+        if meta.get("test_user") != self.rec_meta.get("test_user"):
+            problems.append(f"fold {meta.get('test_user')} vs {self.rec_meta.get('test_user')}")
+        if [int(c) for c in meta["classes"]] != self.classes.tolist():
+            problems.append("different classes")
+        if problems:
+            raise ConfigError("prediction / recognition checkpoints differ: " + "; ".join(problems))
+
+    def _position_columns(self) -> np.ndarray | None:
+        """Indices of the 6 tool-tip positions in the feature vector, if it holds them."""
+        where: dict[int, int] = {}
+        offset = 0
+        for part in self.parts:
+            if part in KINEMATIC_PARTS:
+                for i, col in enumerate(KINEMATIC_PARTS[part]):
+                    where.setdefault(col, offset + i)
+                offset += len(KINEMATIC_PARTS[part])
+            else:
+                break  # widths of later parts are unknown here; kinematic parts come first
+        if all(c in where for c in jigsaws.TOOLTIP_POSITIONS):
+            return np.asarray([where[c] for c in jigsaws.TOOLTIP_POSITIONS], dtype=np.int64)
+        return None
+
+    # ----- streaming ------------------------------------------------------------------------
+    @property
+    def has_prediction(self) -> bool:
+        return self.pipeline is not None
+
+    def reset(self) -> None:
+        """Forget every pushed frame (start of a new recording)."""
+        self.n_frames = 0
+        self.n_windows = 0
+
+    def push(self, frame: Mapping[str, np.ndarray] | np.ndarray) -> WindowResult | None:
+        """Add one synchronized frame; return the window's result when it completes.
+
+        ``frame`` is the raw feature vector ``[D]`` (the run's parts concatenated, in
+        ``frame_features`` order, unnormalized), or a dict with ``features`` (that vector) or
+        one entry per part (``k14``, ``c``, ``vspatial``, ...), plus ``positions`` (the 6
+        tool-tip positions, metres) when predicting from features that do not hold them.
+        """
+        started = time.perf_counter()
+        W = self.window
+        row = (self.n_windows % 2) * W + self.n_frames % W
+        if isinstance(frame, np.ndarray):
+            self._raw[row] = frame
+            positions = None
+        else:
+            positions = self._fill(row, frame)
+        if self.pipeline is not None:
+            if positions is not None:
+                self._pos[row] = positions
+            elif self._pos_index is not None:
+                np.take(self._raw[row], self._pos_index, out=self._pos[row])
+            else:
+                raise ConfigError("prediction needs the tool-tip 'positions' in every frame")
+        self.n_frames += 1
+        if self.n_frames % W:
+            return None
+        return self._window(row + 1 - W, started)
+
+    def _fill(self, row: int, frame: Mapping[str, np.ndarray]) -> np.ndarray | None:
+        if "features" in frame:
+            self._raw[row] = frame["features"]
+        else:
+            if self._offsets is None:  # widths of the parts, from the first frame
+                missing = [p for p in self.parts if p not in frame]
+                if missing:
+                    raise ConfigError(f"frame has no {missing} entry (parts {self.parts})")
+                ends = np.cumsum([np.asarray(frame[p]).size for p in self.parts]).tolist()
+                if ends[-1] != self.in_dim:
+                    raise ConfigError(f"frame parts hold {ends[-1]} values, not {self.in_dim}")
+                self._offsets = list(zip(self.parts, [0, *ends[:-1]], ends, strict=True))
+            for part, a, b in self._offsets:
+                self._raw[row, a:b] = frame[part]
+        return frame.get("positions")
+
+    def _window(self, base: int, started: float) -> WindowResult:
+        raw = self._raw[base : base + self.window]
+        x = self._x[0]
+        np.subtract(raw, self._rec_mean, out=x)  # as StandardScaler.transform: float32 in place
+        np.divide(x, self._rec_scale, out=x)
+        future_g = future_p = None
+        if self.pipeline is not None:
+            xo = self._x_obs[0]
+            np.subtract(raw[:: self.downsample], self._pred_mean, out=xo)
+            np.divide(xo, self._pred_scale, out=xo)
+            self._pos_last[0] = self._pos[base + (self.obs - 1) * self.downsample]
+            _, classes, _, f_classes, positions = self._run()
+            future_g, future_p = f_classes[0].copy(), positions[0].copy()
+        else:
+            _, classes = self._run()
+        gestures = classes[0].copy()
+        result = WindowResult(
+            index=self.n_windows,
+            start=self.n_frames - self.window,
+            gestures=gestures,
+            gesture_ids=self.classes[gestures],
+            ms=(time.perf_counter() - started) * 1e3,
+            future_gestures=future_g,
+            future_positions=future_p,
+        )
+        self.n_windows += 1
+        return result
+
+    def flush(self) -> WindowResult | None:
+        """The window ending at the last pushed frame, when frames remain after the last full
+        window (as the offline evaluation's tail window); ``gestures`` holds the labels of
+        those remaining frames only. None when nothing remains or no full window was seen."""
+        W, left = self.window, self.n_frames % self.window
+        if left == 0 or self.n_frames < W:
+            return None
+        started = time.perf_counter()
+        current = (self.n_windows % 2) * W
+        previous = W - current
+        last = np.concatenate([self._raw[previous + left : previous + W],
+                               self._raw[current : current + left]])  # fmt: skip
+        x = self._x[0]
+        np.subtract(last, self._rec_mean, out=x)
+        np.divide(x, self._rec_scale, out=x)
+        graph = self.recognition if self.pipeline is None else self.pipeline.recognition
+        with torch.inference_mode():
+            _, classes = graph(torch.from_numpy(self._x))
+        gestures = classes[0, W - left :].numpy().copy()
+        return WindowResult(
+            index=self.n_windows,
+            start=self.n_frames - left,
+            gestures=gestures,
+            gesture_ids=self.classes[gestures],
+            ms=(time.perf_counter() - started) * 1e3,
+            tail=True,
+        )
+
+    # ----- export / benchmark helpers -------------------------------------------------------
+    def graphs(self) -> dict[str, torch.nn.Module]:
+        """The inference graphs of this pipeline by name."""
+        out: dict[str, torch.nn.Module] = {"recognition": self.recognition}
+        if self.pipeline is not None and self.prediction is not None:
+            out["prediction"] = self.prediction
+            out["pipeline"] = self.pipeline
+        return out
+
+    def example_inputs(self, name: str, batch: int = 1) -> tuple[np.ndarray, ...]:
+        return example_inputs(self.graphs()[name], self.in_dim, batch)
+
+    def describe(self) -> dict[str, Any]:
+        """Features, classes, windows and normalizers: what a deployment needs besides graphs."""
+        keys = ("features", "classes", "test_user", "window", "scaler_mean", "scaler_scale")
+        info: dict[str, Any] = {"recognition": {k: self.rec_meta.get(k) for k in keys}}
+        if self.pred_meta:
+            keys_p = (*keys[:4], "downsample", "obs", "pred", "scaler_mean", "scaler_scale")
+            info["prediction"] = {k: self.pred_meta.get(k) for k in keys_p}
+            info["positions_from_features"] = self._pos_index is not None
+        return info
+
+
+# ----- replaying a recorded trial (``surgact stream``) -----------------------------------------
+def load_trial(run_dir: str | Path, fold: str, trial: str) -> tuple[np.ndarray, np.ndarray]:
+    """Raw features ``[n, D]`` and tool-tip positions ``[n, 6]`` of a recorded trial's labeled
+    frames (the offline evaluation's timeline), loaded through the run's data config."""
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from surgact.data.datamodule import prepare_trials
+    from surgact.data.features import modalities_for
+
+    header = run_header(run_dir, fold)
+    config = header["config"]
+    parts = list(config["features"]["parts"])
+    source = instantiate(OmegaConf.create(config["data"]["source"]))
+    modalities = modalities_for(parts)
+    if header.get("data_hash") and source.fingerprint(modalities) != header["data_hash"]:
+        raise ConfigError(
+            f"{run_dir}: its data changed since training (data hash differs): a replay would "
+            "not reproduce the offline evaluation"
+        )
+    if getattr(source, "needs_fold", lambda _: False)(modalities):
+        trials = source.load(modalities, fold=fold)
+    else:
+        trials = source.load(modalities)
+    match = [t for t in trials if t.name == trial]
+    if not match:
+        names = sorted(t.name for t in trials if t.user == fold)
+        raise ConfigError(f"no trial {trial!r} in the run's data (fold {fold} trials: {names})")
+    frame_parts = [p for p in parts if p != GESTURE_PART]
+    prepared = prepare_trials(match, frame_parts, config["data"]["classes"])[0]
+    assert prepared.positions is not None
+    return prepared.features, prepared.positions
+
+
+def replay(
+    pipe: StreamingPipeline, features: np.ndarray, positions: np.ndarray, realtime: bool = False
+) -> tuple[list[WindowResult], WindowResult | None]:
+    """Push every frame (at 30 Hz when ``realtime``); return the window results and the tail."""
+    pipe.reset()
+    results, t0 = [], time.perf_counter()
+    for i in range(len(features)):
+        if realtime:
+            time.sleep(max(0.0, t0 + i / 30.0 - time.perf_counter()))
+        result = pipe.push({"features": features[i], "positions": positions[i]})
+        if result is not None:
+            results.append(result)
+    return results, pipe.flush()
+
+
+def percentiles(ms: list[float]) -> dict[str, float]:
+    a = np.asarray(ms, dtype=float)
+    if not len(a):
+        return {}
+    stats = {f"p{q}_ms": float(np.percentile(a, q)) for q in (50, 90, 99)}
+    return {**stats, "mean_ms": float(a.mean()), "max_ms": float(a.max()), "n": len(a)}
+
+
+def agreement(
+    pipe: StreamingPipeline,
+    trial: str,
+    results: list[WindowResult],
+    tail: WindowResult | None,
+    run_dir: str | Path,
+) -> dict[str, Any]:
+    """Stream vs offline evaluation (the fold JSONs' stitched predictions) of the same trial."""
+    fold = str(pipe.rec_meta["test_user"])
+    rec_json = pipe.checkpoints["recognition"].parents[2] / f"fold_{fold}.json"
+    offline = np.asarray(json.loads(rec_json.read_text())["predictions"][trial]["pred"])
+    stream = np.concatenate([r.gestures for r in results]) if results else np.zeros(0, int)
+    n = len(stream)
+    report: dict[str, Any] = {
+        "frames": int(len(offline)),
+        "full_window_frames": n,
+        "full_window_matches": int((stream == offline[:n]).sum()),
+        "tail_frames": int(len(offline) - n),
+        "tail_matches": int((tail.gestures == offline[n:]).sum()) if tail else 0,
+        "offline_recognition": str(rec_json),
+    }
+    report["gestures_match"] = report["full_window_matches"] == n
+    if pipe.has_prediction and "prediction" in pipe.checkpoints:
+        entry = json.loads((Path(run_dir) / "folds" / f"fold_{fold}.json").read_text())
+        report["prediction"] = prediction_agreement(pipe, results, entry, trial, len(offline))
+    return report
+
+
+def prediction_agreement(
+    pipe: StreamingPipeline, results: list[WindowResult], entry: dict, trial: str, n: int
+) -> dict[str, Any]:
+    """Future gestures / positions of every window that the offline evaluation also predicts
+    from the same observation (its pair starting at that window's first step)."""
+    if trial not in entry.get("predictions", {}):
+        return {"compared_windows": 0, "note": f"{trial} not scored by the prediction run"}
+    offline = entry["predictions"][trial]
+    g_off = np.asarray(offline["pred"])
+    p_off = np.asarray(offline["positions_pred_mm"], dtype=float)
+    obs, pred = pipe.obs, len(results[0].future_gestures) if results else 0
+    steps = -(-n // pipe.downsample)
+    compared = g_match = 0
+    worst_mm = 0.0
+    for r in results:
+        s = r.index * obs
+        if s % pred or s + obs + pred > steps:
+            continue  # no offline pair from this observation (trial end, or another stride)
+        compared += 1
+        g_match += int((r.future_gestures == g_off[s : s + pred]).all())
+        diff = np.abs(r.future_positions * 1000.0 - p_off[s : s + pred]).max()
+        worst_mm = max(worst_mm, float(diff))
+    return {
+        "compared_windows": compared,
+        "gesture_windows_match": g_match,
+        "max_position_diff_mm": worst_mm,  # offline positions are rounded to 0.001 mm
+        "offline_gestures": entry.get("gestures"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    from surgact.results import write_json_atomic
+
+    parser = argparse.ArgumentParser(prog="surgact stream", description=__doc__.split("\n")[0])
+    parser.add_argument("--run", required=True, help="output_dir of a recognition/prediction run")
+    parser.add_argument("--fold", required=True, help="test user of the fold, e.g. B")
+    parser.add_argument("--trial", required=True, help="trial to replay, e.g. Suturing_B001")
+    parser.add_argument("--backend", default="eager", choices=("eager", "torchscript", "onnx"))
+    parser.add_argument("--realtime", action="store_true", help="pace the frames at 30 Hz")
+    parser.add_argument("--recognition-run", default=None, help="recognition run to pair with")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", default=None, help="write the report as JSON here")
+    args = parser.parse_args(argv)
+    pipe = StreamingPipeline.from_run(
+        args.run, args.fold, args.backend, args.threads, recognition_run=args.recognition_run
+    )
+    features, positions = load_trial(args.run, args.fold, args.trial)
+    results, tail = replay(pipe, features, positions, args.realtime)
+    report = {
+        "trial": args.trial,
+        "backend": args.backend,
+        "threads": torch.get_num_threads(),
+        "prediction": pipe.has_prediction,
+        "latency": percentiles([r.ms for r in results]),
+        "agreement": agreement(pipe, args.trial, results, tail, args.run),
+    }
+    lat, agr = report["latency"], report["agreement"]
+    print(f"{args.trial}: {len(features)} frames, {len(results)} windows, backend {args.backend}"
+          f"{' (+prediction)' if pipe.has_prediction else ''}")  # fmt: skip
+    if lat:
+        print("latency per window (ms): " + "  ".join(f"{k[:-3]} {lat[k]:.3f}"
+              for k in ("p50_ms", "p90_ms", "p99_ms", "max_ms")))  # fmt: skip
+    print(
+        f"gestures vs offline: {agr['full_window_matches']}/{agr['full_window_frames']} frames "
+        f"of full windows match; tail (flush) {agr['tail_matches']}/{agr['tail_frames']}"
+    )
+    if "prediction" in agr:
+        p = agr["prediction"]
+        print(
+            f"prediction vs offline: {p.get('gesture_windows_match', 0)}/"
+            f"{p['compared_windows']} windows' gestures match, max position diff "
+            f"{p.get('max_position_diff_mm', float('nan')):.4f} mm "
+            f"(offline observed gestures: {p.get('offline_gestures')})"
+        )
+    if args.out:
+        write_json_atomic(args.out, report)
+    return 0 if agr["gestures_match"] else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

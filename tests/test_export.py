@@ -1,0 +1,109 @@
+"""Exported models (TorchScript, ONNX Runtime) equal eager within 1e-5; the bench functions run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from sklearn.preprocessing import StandardScaler
+
+from surgact import bench
+from surgact.data import windows
+from surgact.data.datamodule import prepare_trials
+from surgact.data.jigsaws import JigsawsSource
+from surgact.export import (
+    PipelineGraph,
+    PredictionGraph,
+    RecognitionGraph,
+    bind,
+    example_inputs,
+    make_runner,
+    parity,
+)
+from surgact.models.prediction import GesturePredictor
+from surgact.models.recognition import GestureRecognizer
+
+pytest.importorskip("onnxruntime")
+TOL = 1e-5
+CLASSES = [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
+
+
+def graphs(in_dim: int, use_gestures: bool = True, scoring: str = "frame") -> dict:
+    torch.manual_seed(0)
+    net = GestureRecognizer(
+        in_dim, 10, d_model=16, n_layers=2, ff_dim=32, tcn_channels=[16], scoring=scoring
+    )
+    rec = RecognitionGraph(net).eval()
+    net = GesturePredictor(in_dim, 10, use_gestures=use_gestures, d_model=16, enc_layers=1,
+                           dec_layers=1, ff_dim=32)  # fmt: skip
+    pred = PredictionGraph(net, torch.rand(6), torch.rand(6) + 0.5, True).eval()
+    return {"recognition": rec, "prediction": pred, "pipeline": PipelineGraph(rec, pred, 3)}
+
+
+def assert_parity(graph: torch.nn.Module, inputs: tuple) -> None:
+    for backend, diffs in parity(graph, inputs).items():
+        assert max(diffs.values()) <= TOL, (backend, diffs)
+
+
+def test_parity_random_inputs() -> None:
+    for graph in graphs(14).values():  # batch 3: the exported batch axis is dynamic
+        assert_parity(graph, example_inputs(graph, 14, batch=3, seed=1))
+
+
+def test_parity_variants() -> None:
+    """Window scoring, and a prediction model without observed gestures (pruned input)."""
+    assert_parity(graphs(19, scoring="window")["recognition"], example_inputs(
+        graphs(19)["recognition"], 19))  # fmt: skip
+    pred = graphs(19, use_gestures=False)["prediction"]
+    assert_parity(pred, example_inputs(pred, 19, batch=3))
+
+
+def test_parity_real_windows(jigsaws_mini: Path) -> None:
+    source = JigsawsSource(root=str(jigsaws_mini / "JIGSAWS"),
+                           compass_root=str(jigsaws_mini / "COMPASS"))  # fmt: skip
+    trials = prepare_trials(source.load({"kinematics", "context"}), ["k14", "c"], CLASSES)
+    scaler = StandardScaler().fit(np.concatenate([t.features for t in trials]))
+    cut = []
+    for t in trials:
+        x = scaler.transform(t.features).astype(np.float32)
+        cut.append(windows.cut(x, windows.eval_starts(len(x), 30), 30))
+    x = np.ascontiguousarray(np.concatenate(cut))
+    g = graphs(x.shape[-1])  # the pipeline's outputs include the recognition ones
+    positions = np.concatenate([t.positions[:1] for t in trials])
+    pos_last = np.resize(positions, (len(x), 6)).astype(np.float32)
+    x_obs = np.ascontiguousarray(x[:, ::3])
+    assert_parity(g["pipeline"], (x, x_obs, pos_last))
+
+
+@pytest.mark.parametrize("backend", ["torchscript", "onnx"])
+def test_bound_runner_reads_buffers_in_place(backend: str) -> None:
+    graph = graphs(14)["pipeline"]
+    buffers = tuple(np.zeros_like(a) for a in example_inputs(graph, 14))
+    run = bind(graph, backend, buffers)
+    reference = make_runner(graph, "eager", buffers)
+    for seed in range(3):
+        for buf, new in zip(buffers, example_inputs(graph, 14, seed=seed), strict=True):
+            buf[...] = new
+        got, want = run(), reference(*buffers)
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_allclose(a, b, atol=TOL)
+
+
+def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
+    report = bench.bench_latency(["k14"], ["eager", "onnx"], n_runs=3)
+    models = {(r["model"], r["backend"]) for r in report["rows"]}
+    assert ("both", "onnx") in models and ("stream", "eager") in models
+    assert "ms per 1 s window" in bench.table(report) and report["machine"]["cores"]
+    data = bench.bench_data(str(jigsaws_mini / "JIGSAWS"), None, ["k14"], repeats=1)
+    assert data["trials"] == 4 and data["cache_s"] is None
+    train = bench.bench_train([
+        "data=jigsaws", f"data.root={jigsaws_mini / 'JIGSAWS'}", "features=k14", "fold=E",
+        "trainer.max_epochs=1", "model.d_model=16", "model.n_layers=1", "model.ff_dim=32",
+        "model.tcn_channels=[16]",
+    ])  # fmt: skip
+    assert train["epochs"] == 1 and train["windows_per_s"] > 0
+    assert bench.main(["data", "--root", str(jigsaws_mini / "JIGSAWS"), "--repeats", "1",
+                       "--out", str(tmp_path / "d.json")]) == 0  # fmt: skip
+    assert (tmp_path / "d.json").is_file()

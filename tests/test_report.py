@@ -1,0 +1,189 @@
+"""``surgact report``: tables beside the paper, seeds, refusals, and the results notebook."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from surgact.cli import main as cli_main
+from surgact.report import ReportError, build_report, load_paper, user_skills
+
+REPO = Path(__file__).resolve().parents[1]
+SOURCE = {"_target_": "surgact.data.synthetic.SyntheticSource", "seed": 0, "users": "BCD",
+          "trials_per_user": [1, 1], "mean_duration_s": 10.0}  # fmt: skip
+COORDS = ("x1", "y1", "z1", "x2", "y2", "z2")
+
+
+def metrics_for(task: str, base: float) -> dict[str, float]:
+    metrics = {m: base + i for i, m in enumerate(("acc", "edit", "f1@10", "f1@25", "f1@50"))}
+    metrics["ms_per_window"] = 0.5 + base / 100
+    if task == "prediction":
+        for error, scale in (("rmse", 1.0), ("mae", 0.8), ("mape", 2.0)):
+            metrics.update({f"{error}_{c}": scale * (base / 10 + i) for i, c in enumerate(COORDS)})
+        metrics.update(rmse_mean=base / 10, baseline_last_acc=base - 5, baseline_cv_rmse_mean=9.0)
+    return metrics
+
+
+def write_cell(
+    root: Path, task: str, features: str, user: str, base: float, *, gestures: str = "gt",
+    seed: int = 0, data_hash: str = "d" * 64, config_key: str | None = None,
+) -> Path:  # fmt: skip
+    """A fold JSON as surgact.experiment writes it (with a short prediction timeline)."""
+    task_cfg = {"name": task, **({"gestures": gestures} if task == "prediction" else {})}
+    config = {"task": task_cfg, "features": {"name": features}, "seed": seed,
+              "data": {"name": "synthetic", "source": SOURCE}}  # fmt: skip
+    labels = [0, 0, 1, 1, 2, 2, 2, 3]
+    pred = {"pred": labels[1:] + [3], "target": labels}
+    if task == "prediction":
+        track = [[float(t + i) for i in range(6)] for t in range(len(labels))]
+        pred.update(positions_true_mm=track, positions_pred_mm=[[v + 1 for v in p] for p in track])
+    result = {
+        "config": config,
+        "config_key": config_key or f"{task}-{features}-{gestures}-{seed}",
+        "data_hash": data_hash,
+        "test_user": user,
+        "metrics": metrics_for(task, base),
+        "predictions": {f"Suturing_{user}001": pred},
+        "classes": [1, 2, 3, 4],
+        **({"scoring": {"rate_hz": 10.0}} if task == "prediction" else {}),
+    }
+    sub = f"{features}/{gestures}" if task == "prediction" else features
+    path = root / sub / f"seed_{seed}" / "folds" / f"fold_{user}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result))
+    return path
+
+
+@pytest.fixture
+def results(tmp_path: Path) -> Path:
+    """Table I rows k14 / k14_c (2 seeds for k14), Table II/III row k14_g_c, on folds B, C."""
+    root = tmp_path / "results"
+    for user, base in (("B", 70.0), ("C", 74.0)):
+        write_cell(root, "recognition", "k14", user, base)
+        write_cell(root, "recognition", "k14", user, base + 2, seed=1)
+        write_cell(root, "recognition", "k14_c", user, base + 4)
+        for gestures in ("gt", "recognized"):
+            write_cell(root, "prediction", "k14_g_c", user, base + 10, gestures=gestures)
+    # a recognition helper inside an end-to-end run (no header): not a cell
+    helper = root / "k14_g_c/recognized/seed_0/recognition/k14_c/folds/fold_B.json"
+    helper.parent.mkdir(parents=True)
+    helper.write_text(json.dumps({"test_user": "B", "metrics": {"acc": 1.0}}))
+    return root
+
+
+def test_tables_beside_the_paper(results: Path) -> None:
+    report = build_report(results)
+    assert [t.name for t in report.tables] == ["table1", "table2", "table3", "baselines"]
+    paper = load_paper()
+    t1 = next(t for t in report.tables if t.name == "table1")
+    assert [r[0] for r in t1.rows] == ["k14", "k14_c"]  # the paper's order
+    acc = next(r for r in t1.records if r["row"] == "k14_c" and r["metric"] == "acc")
+    assert acc["mean"] == pytest.approx(76.0) and acc["std"] == pytest.approx(2.8284, abs=1e-3)
+    assert acc["paper"] == paper["table1"]["rows"]["k14_c"]["acc"] == 78.6
+    assert acc["diff"] == pytest.approx(76.0 - 78.6) and acc["n_folds"] == 2
+    assert t1.rows[1][1] == "76.0 ± 2.8 / 78.6 (-2.6)"
+    # two seeds of k14: mean over seeds of the fold means, and the seed spread
+    k14 = next(r for r in t1.records if r["row"] == "k14" and r["metric"] == "acc")
+    assert k14["mean"] == pytest.approx(73.0) and k14["n_seeds"] == 2
+    assert k14["seed_std"] == pytest.approx(2**0.5)
+    assert "(seeds ± 1.4)" in t1.rows[0][1]
+    t2 = next(t for t in report.tables if t.name == "table2")
+    rec = next(r for r in t2.records if r["column"] == "recognized acc")
+    assert rec["mean"] == pytest.approx(82.0) and rec["paper"] == 85.5
+    ms = next(r for r in t2.records if r["metric"] == "ms_per_window")
+    assert ms["paper"] == 0.89
+    t3 = next(t for t in report.tables if t.name == "table3")
+    assert [r[0] for r in t3.rows] == ["k14_g_c RMSE", "k14_g_c MAE", "k14_g_c MAPE"]
+    mape = next(r for r in t3.records if r["metric"] == "mape_z2")
+    assert mape["mean"] == pytest.approx(2 * (8.2 + 5)) and mape["paper"] == 11.26
+    base = next(t for t in report.tables if t.name == "baselines")
+    assert [r[0] for r in base.rows] == ["k14_g_c (gt)", "k14_g_c (recognized)"]
+    assert base.rows[0][2] == "77.00 ± 2.83"  # baseline_last_acc
+    titles = {t.title.split(":")[0] for t in report.per_fold}
+    assert titles == {
+        "recognition k14 [synthetic] seed 0",
+        "recognition k14 [synthetic] seed 1",
+        "recognition k14_c [synthetic] seed 0",
+        "prediction k14_g_c (gt) [synthetic] seed 0",
+        "prediction k14_g_c (recognized) [synthetic] seed 0",
+    }
+
+
+def test_cli_writes_markdown_csv_and_latex(results: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    assert cli_main(["report", str(results), "--out", str(out), "--format", "md,csv,tex"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["baselines.csv", "per_fold.csv", "report.md", "report.tex", "table1.csv",
+                     "table2.csv", "table3.csv"]  # fmt: skip
+    rows = list(csv.DictReader((out / "per_fold.csv").open()))
+    cell = json.loads((results / "k14_c/seed_0/folds/fold_C.json").read_text())
+    value = next(
+        r for r in rows if r["row"] == "k14_c" and r["fold"] == "C" and r["metric"] == "acc"
+    )
+    assert float(value["value"]) == cell["metrics"]["acc"]
+    table1 = list(csv.DictReader((out / "table1.csv").open()))
+    assert {r["row"] for r in table1} == {"k14", "k14_c"}
+    assert r"\begin{tabular}" in (out / "report.tex").read_text()
+    assert "| k14_c | 76.0 ± 2.8 / 78.6 (-2.6)" in (out / "report.md").read_text()
+    assert cli_main(["report", str(results)]) == 0
+    assert "Table I" in capsys.readouterr().out
+
+
+def test_refuses_mixed_data_hashes(results: Path, capsys) -> None:
+    write_cell(results, "recognition", "k14_c", "D", 50.0, data_hash="e" * 64)
+    with pytest.raises(ReportError, match="mixes results of different data"):
+        build_report(results)
+    assert cli_main(["report", str(results)]) == 2
+    assert "different data" in capsys.readouterr().err
+
+
+def test_refuses_empty_folders_and_clashing_configs(tmp_path: Path, results: Path) -> None:
+    (tmp_path / "nothing").mkdir()
+    with pytest.raises(ReportError, match="no results"):
+        build_report(tmp_path / "nothing")
+    with pytest.raises(ReportError, match="no such results folder"):
+        build_report(tmp_path / "missing")
+    write_cell(results / "copy", "recognition", "k14_c", "B", 10.0, config_key="other")
+    with pytest.raises(ReportError, match="different configs"):
+        build_report(results)
+
+
+def test_results_json_without_fold_files(tmp_path: Path) -> None:
+    fold = write_cell(tmp_path, "recognition", "k14", "B", 70.0)
+    header = json.loads(fold.read_text())
+    summary = {"per_fold": {"B": header["metrics"], "C": metrics_for("recognition", 72.0)}}
+    (fold.parents[1] / "results.json").write_text(json.dumps({**header, **summary}))
+    fold.unlink()
+    row = next(iter(build_report(tmp_path).rows.values()))
+    assert sorted(row.folds[0]) == ["B", "C"] and row.stat("acc")["mean"] == pytest.approx(71.0)
+
+
+def test_user_skills_of_the_synthetic_data() -> None:
+    assert user_skills({"data": {"name": "synthetic", "source": SOURCE}}) == {
+        "B": "N", "C": "I", "D": "E"
+    }  # fmt: skip
+
+
+def test_user_skills_of_jigsaws_from_the_meta_file(jigsaws_mini: Path) -> None:
+    root = jigsaws_mini / "JIGSAWS"
+    skills = user_skills({"data": {"name": "jigsaws", "root": str(root), "task": "Suturing"}})
+    assert skills and set(skills.values()) <= {"N", "I", "E"}
+
+
+def test_results_notebook_executes(results: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    nbformat = pytest.importorskip("nbformat", reason="pip install nbformat nbclient ipykernel")
+    nbclient = pytest.importorskip("nbclient", reason="pip install nbclient ipykernel")
+    pytest.importorskip("ipykernel", reason="pip install ipykernel")
+    nb = nbformat.read(REPO / "notebooks" / "results.ipynb", as_version=4)
+    monkeypatch.setenv("SURGACT_RESULTS", str(results))
+    where = {"metadata": {"path": str(REPO / "notebooks")}}
+    nbclient.NotebookClient(nb, timeout=120, kernel_name="python3", resources=where).execute()
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
+    assert not [o for o in outputs if o.output_type == "error"]
+    images = [o for o in outputs if "image/png" in o.get("data", {})]
+    assert len(images) == 4 + 2 + 1  # a timeline per row, 2 trajectories, skill plot
+    text = "".join(o.get("data", {}).get("text/markdown", "") for o in outputs)
+    assert "Table I" in text and "| recognition k14_c | C | I |" in text

@@ -1,0 +1,100 @@
+"""Streaming API: a tiny run trained on the mini fixture, replayed frame by frame, must give the
+offline evaluation's stitched predictions (recognition and, end to end, prediction)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+
+from surgact import experiment
+from surgact.stream import StreamingPipeline, agreement, load_trial, main, replay
+from surgact.train import CONFIG_DIR
+
+FOLD, TRIAL = "E", "Suturing_E003"  # training users B (B002 = validation) and C
+TINY = ["trainer.max_epochs=1", "trainer.enable_progress_bar=false", "~logger",
+        "figures=false", "latency_windows=0", f"fold={FOLD}", "data=jigsaws"]  # fmt: skip
+
+
+def _run(overrides: list[str]) -> None:
+    with initialize_config_dir(str(Path(CONFIG_DIR).resolve()), version_base=None):
+        experiment.run(compose("train", overrides=TINY + overrides))
+
+
+@pytest.fixture(scope="session")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A recognition run (k14) and an end-to-end prediction run (k14_g) reusing it."""
+    root = Path(__file__).resolve().parent / "fixtures" / "jigsaws_mini" / "JIGSAWS"
+    out = tmp_path_factory.mktemp("stream_runs")
+    rec, pred = out / "rec", out / "pred"
+    _run([f"data.root={root}", "features=k14", f"output_dir={rec}", "model.d_model=16",
+          "model.n_layers=1", "model.ff_dim=32", "model.tcn_channels=[16]"])  # fmt: skip
+    _run([f"data.root={root}", "task=prediction", "features=k14_g",
+          "task.gestures=recognized", f"task.recognition.dir={rec / 'folds'}",
+          f"output_dir={pred}", "model.d_model=16", "model.enc_layers=1",
+          "model.dec_layers=1", "model.ff_dim=32"])  # fmt: skip
+    return {"rec": rec, "pred": pred}
+
+
+@pytest.mark.parametrize("backend", ["eager", "torchscript", "onnx"])
+def test_recognition_stream_matches_offline(runs: dict[str, Path], backend: str) -> None:
+    if backend == "onnx":
+        pytest.importorskip("onnxruntime")
+    pipe = StreamingPipeline.from_run(runs["rec"], FOLD, backend=backend)
+    assert not pipe.has_prediction
+    features, positions = load_trial(runs["rec"], FOLD, TRIAL)
+    results, tail = replay(pipe, features, positions)
+    report = agreement(pipe, TRIAL, results, tail, runs["rec"])
+    assert report["full_window_frames"] == len(features) // 30 * 30 > 0
+    assert report["full_window_matches"] == report["full_window_frames"]
+    assert report["tail_frames"] == len(features) % 30
+    assert report["tail_matches"] == report["tail_frames"]
+    assert all(r.ms > 0 and len(r.gestures) == 30 for r in results)
+
+
+@pytest.mark.parametrize("backend", ["eager", "onnx"])
+def test_prediction_stream_matches_offline(runs: dict[str, Path], backend: str) -> None:
+    if backend == "onnx":
+        pytest.importorskip("onnxruntime")
+    pipe = StreamingPipeline.from_run(runs["pred"], FOLD, backend=backend)
+    assert pipe.has_prediction
+    features, positions = load_trial(runs["pred"], FOLD, TRIAL)
+    results, tail = replay(pipe, features, positions)
+    report = agreement(pipe, TRIAL, results, tail, runs["pred"])
+    assert report["gestures_match"] and report["tail_matches"] == report["tail_frames"]
+    pred = report["prediction"]
+    assert pred["offline_gestures"] == "recognized"
+    assert pred["compared_windows"] >= 2
+    assert pred["gesture_windows_match"] == pred["compared_windows"]
+    assert pred["max_position_diff_mm"] < 2e-3  # offline positions are rounded to 1 um
+    first = results[0]
+    assert first.future_gestures.shape == (10,) and first.future_positions.shape == (10, 6)
+
+
+def test_push_forms_and_windows(runs: dict[str, Path]) -> None:
+    pipe = StreamingPipeline.from_run(runs["pred"], FOLD)
+    features, positions = load_trial(runs["pred"], FOLD, TRIAL)
+    as_arrays = [pipe.push(f) for f in features[:60]]  # k14 holds the tool-tip positions
+    assert [i for i, r in enumerate(as_arrays) if r is not None] == [29, 59]
+    assert pipe.flush() is None  # nothing left after the last full window
+    pipe.reset()
+    frames = zip(features[:60], positions[:60], strict=True)
+    as_dicts = [pipe.push({"k14": f, "positions": p}) for f, p in frames]
+    for a, b in zip([r for r in as_arrays if r], [r for r in as_dicts if r], strict=True):
+        np.testing.assert_array_equal(a.gestures, b.gestures)
+        np.testing.assert_array_equal(a.future_gestures, b.future_gestures)
+        np.testing.assert_allclose(a.future_positions, b.future_positions, atol=1e-6)
+    classes = json.loads((runs["rec"] / "folds" / f"fold_{FOLD}.json").read_text())["classes"]
+    assert set(as_dicts[29].gesture_ids.tolist()) <= set(classes)
+
+
+def test_prediction_off_and_cli(runs: dict[str, Path], capsys: pytest.CaptureFixture) -> None:
+    pipe = StreamingPipeline.from_run(runs["pred"], FOLD, prediction=False)
+    assert not pipe.has_prediction
+    code = main(["--run", str(runs["pred"]), "--fold", FOLD, "--trial", TRIAL])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "frames of full windows match" in out and "prediction vs offline" in out
