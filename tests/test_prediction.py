@@ -180,6 +180,14 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
     ckpt = tmp_path / "recognition" / "k14" / "folds" / "fold_B" / "checkpoints" / "best.ckpt"
     assert ckpt.is_file()
     assert "recognition_acc" in results["per_fold"]["B"]
+    # the same model scored with ground-truth observed gestures equals the gt-mode run
+    gt_cfg = make_cfg(
+        tmp_path / "gt", "features=k14_g", "task.gestures=gt", "trainer.max_epochs=1",
+        "figures=false", "task.datamodule.train_stride=5",
+    )  # fmt: skip
+    gt_fold = run(gt_cfg)["per_fold"]["B"]
+    for key in ("acc", "edit", "f1@50", "rmse_mean"):
+        assert results["per_fold"]["B"][f"gt_{key}"] == pytest.approx(gt_fold[key], abs=1e-6)
     trials, data_hash = load(cfg)
     # a checkpoint of another fold, put where fold C's would be, is refused
     other = ckpt.parents[2] / "fold_C" / "checkpoints" / "best.ckpt"

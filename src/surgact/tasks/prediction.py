@@ -294,6 +294,10 @@ def fold_figures(
     return figures
 
 
+# Metrics of an end-to-end run that are also reported with ground-truth observed gestures.
+GT_VIEW_KEYS = ("acc", "edit", "f1@10", "f1@25", "f1@50", "rmse_mean", "mae_mean")
+
+
 def run_fold(
     cfg: DictConfig, trials: list[Trial], user: str, fold_dir: Path, data_hash: str
 ) -> dict[str, Any]:
@@ -333,6 +337,11 @@ def run_fold(
         metrics = {**head, "ms_per_window": timing["p50_ms"], **metrics}
     if rec_info:
         metrics["recognition_acc"] = rec_info["test_metrics"]["acc"]
+        # The model was trained on ground-truth gestures either way: score it with them too,
+        # so one end-to-end run gives both settings of the paper's Table II.
+        gt_dm = build_datamodule(cfg, trials, user, None)
+        gt_metrics, _ = score(gt_dm, window_outputs(module, gt_dm))
+        metrics.update({f"gt_{k}": gt_metrics[k] for k in GT_VIEW_KEYS})
 
     names = [f"G{g}" for g in dm.classes]
     figures = fold_figures(cfg, dm, stitched, names) if cfg.figures else {}
