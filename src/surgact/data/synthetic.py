@@ -73,9 +73,9 @@ GROW = {g: i for i, g in enumerate((0, *GESTURES))}
 PSM_CENTER = np.array([[0.02, 0.03, -0.09], [-0.03, 0.04, -0.10]])  # left, right arm (m)
 # Video stand-in recipe: weights of gesture / context / kinematics signal and of the noise.
 VIDEO_RECIPE = {  # (gesture, context, kinematics, latent noise, iid noise, latent dim)
-    "vspatial": (0.4, 0.2, 0.2, 1.0, 0.3, 24),
-    "vres": (0.25, 0.2, 0.2, 1.0, 0.5, 32),
-    "vseg": (0.06, 0.2, 0.3, 1.0, 0.8, 16),
+    "vspatial": (0.6, 0.3, 0.2, 1.0, 0.3, 24),
+    "vres": (0.4, 0.25, 0.2, 1.0, 0.5, 32),
+    "vseg": (0.28, 0.4, 0.3, 1.0, 0.8, 16),
 }
 
 

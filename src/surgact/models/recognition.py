@@ -11,7 +11,7 @@ from torch import nn
 from torchmetrics.classification import MulticlassAccuracy
 
 from surgact.errors import ConfigError
-from surgact.models.encoder import SinusoidalPositions, noam_lambda, transformer_encoder
+from surgact.models.encoder import SinusoidalPositions, adam_with_noam, transformer_encoder
 from surgact.models.tcn import TemporalConvTransform
 
 SCORING = ("frame", "window")
@@ -135,10 +135,6 @@ class RecognitionModule(L.LightningModule):
 
     def configure_optimizers(self):
         hp = self.hparams
-        optimizer = torch.optim.Adam(
-            self.parameters(), lr=1.0, betas=(0.9, 0.98), eps=1e-9, weight_decay=hp.weight_decay
+        return adam_with_noam(
+            self.parameters(), hp.d_model, hp.warmup_steps, hp.lr_factor, hp.weight_decay
         )
-        schedule = torch.optim.lr_scheduler.LambdaLR(
-            optimizer, noam_lambda(hp.d_model, hp.warmup_steps, hp.lr_factor)
-        )
-        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": schedule, "interval": "step"}}
