@@ -97,7 +97,7 @@ def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
     assert ("both", "onnx") in models and ("stream", "eager") in models
     assert "ms per 1 s window" in bench.table(report) and report["machine"]["cores"]
     data = bench.bench_data(str(jigsaws_mini / "JIGSAWS"), None, ["k14"], repeats=1)
-    assert data["trials"] == 4 and data["cache_s"] is None
+    assert data["trials"] == 4 and data["cache_s"] > 0 and data["parse_s"] > 0
     train = bench.bench_train([
         "data=jigsaws", f"data.root={jigsaws_mini / 'JIGSAWS'}", "features=k14", "fold=E",
         "trainer.max_epochs=1", "model.d_model=16", "model.n_layers=1", "model.ff_dim=32",

@@ -11,7 +11,8 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from surgact import experiment
-from surgact.stream import StreamingPipeline, agreement, load_trial, main, replay
+from surgact.replay import agreement, load_trial, main, replay
+from surgact.stream import StreamingPipeline
 from surgact.train import CONFIG_DIR
 
 FOLD, TRIAL = "E", "Suturing_E003"  # training users B (B002 = validation) and C

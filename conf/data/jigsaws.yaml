@@ -12,6 +12,9 @@ video:
 # Largest video/kinematics length difference (frames) fixed by truncating to the shorter.
 video_tolerance: 5
 classes: [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
+# Folder caching the parsed kinematics (one .npy per trial, keyed by file path/size/mtime) to
+# skip re-parsing the text files on every load; null parses every time. Never changes results.
+cache_dir: null
 source:
   _target_: surgact.data.jigsaws.JigsawsSource
   root: ${data.root}
@@ -19,3 +22,4 @@ source:
   compass_root: ${data.compass_root}
   video: ${data.video}
   video_tolerance: ${data.video_tolerance}
+  cache_dir: ${data.cache_dir}

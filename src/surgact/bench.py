@@ -7,7 +7,8 @@
   taken from a trained run with ``--run DIR --fold U``.
 - ``train``: seconds per epoch and training windows per second for one fold (``--row``: the
   wall time of every fold of the row instead).
-- ``data``: time to parse the whole task from text (there is no cache to load from yet).
+- ``data``: time to load the whole task parsing its text files vs. from the kinematics parse
+  cache (``surgact.data.cache``).
 
 Each prints a table and writes JSON (``--out``), with the CPU model, thread count and load.
 """
@@ -252,26 +253,46 @@ def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
 
 
 # ----- data --------------------------------------------------------------------------------------
-def bench_data(root: str, compass_root: str | None, parts: list[str], repeats: int = 3) -> dict:
-    """Seconds to parse the whole task from its text files (median of ``repeats``)."""
+def bench_data(
+    root: str,
+    compass_root: str | None,
+    parts: list[str],
+    repeats: int = 3,
+    cache_dir: str | None = None,
+) -> dict:
+    """Seconds to load the whole task parsing the text files vs. with the kinematics parse
+    cache (median of ``repeats``); ``cache_dir`` defaults to a fresh temporary folder, filled
+    by a first timed load (``cache_fill_s``) before the cached loads are timed."""
     from surgact.data.features import modalities_for
     from surgact.data.jigsaws import JigsawsSource
 
     modalities = modalities_for(parts)
-    times, n = [], 0
-    for _ in range(repeats):
+
+    def load(cache: str | None) -> float:
+        nonlocal n
         started = time.perf_counter()
-        n = len(JigsawsSource(root=root, compass_root=compass_root).load(modalities))
-        times.append(time.perf_counter() - started)
+        n = len(JigsawsSource(root, compass_root=compass_root, cache_dir=cache).load(modalities))
+        return time.perf_counter() - started
+
+    n = 0
+    parse = [load(None) for _ in range(repeats)]
+    with tempfile.TemporaryDirectory(prefix="surgact-cache-") as tmp:
+        cache = cache_dir or tmp
+        fill = load(cache)
+        cached = [load(cache) for _ in range(repeats)]
+    parse_s, cache_s = float(np.median(parse)), float(np.median(cached))
     return {
         "kind": "data",
         "machine": machine(),
         "modalities": sorted(modalities),
         "trials": n,
-        "parse_s": float(np.median(times)),
-        "parse_runs_s": times,
-        "cache_s": None,
-        "note": "surgact.data.jigsaws has no cache yet: parse time only",
+        "parse_s": parse_s,
+        "parse_runs_s": parse,
+        "cache_fill_s": fill,
+        "cache_s": cache_s,
+        "cache_runs_s": cached,
+        "speedup": parse_s / cache_s,
+        "note": "cache_s: kinematics from the .npy cache; transcripts, meta and context parsed",
     }
 
 
@@ -312,6 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     da.add_argument("--compass-root", default=None)
     da.add_argument("--parts", default="k14")
     da.add_argument("--repeats", type=int, default=3)
+    da.add_argument("--cache-dir", default=None, help="parse cache (default: a temporary one)")
     for p in (lat, tr, da):
         p.add_argument("--out", default=None, help="JSON file (default bench_<kind>.json)")
     args = parser.parse_args(argv)
@@ -321,7 +343,8 @@ def main(argv: list[str] | None = None) -> int:
     elif args.kind == "train":
         report = bench_train(args.overrides, args.row)
     else:
-        report = bench_data(args.root, args.compass_root, args.parts.split("_"), args.repeats)
+        report = bench_data(args.root, args.compass_root, args.parts.split("_"), args.repeats,
+                            args.cache_dir)  # fmt: skip
     print(table(report))
     out = args.out or f"bench_{args.kind}.json"
     write_json_atomic(out, report)

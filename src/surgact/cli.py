@@ -16,7 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "extract": ("surgact.extract", "extract video features: resnet | seg-pca"),
     "report": ("surgact.report", "Tables I-III, ours beside the paper, from a results folder"),
     "check-data": ("surgact.check_data", "validate a JIGSAWS/COMPASS data root, per-trial summary"),
-    "stream": ("surgact.stream", "replay a recorded trial through the streaming API"),
+    "stream": ("surgact.replay", "replay a recorded trial through the streaming API"),
     "export": ("surgact.export", "export a run's models to TorchScript and ONNX"),
     "bench": ("surgact.bench", "benchmarks: latency | train | data"),
 }

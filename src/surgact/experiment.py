@@ -23,7 +23,14 @@ log = logging.getLogger(__name__)
 
 METRIC_ORDER = ("acc", "edit", "f1@10", "f1@25", "f1@50", "ms_per_window")
 # Settings that do not change a fold's result: a finished fold is reused across them.
-NOT_IN_CONFIG_KEY = ("output_dir", "fold", "figures", "threads")
+NOT_IN_CONFIG_KEY = (
+    "output_dir",
+    "fold",
+    "figures",
+    "threads",
+    "data.cache_dir",
+    "data.source.cache_dir",
+)
 
 
 class ResumeError(SurgactError):
@@ -31,11 +38,17 @@ class ResumeError(SurgactError):
 
 
 def config_key(cfg: DictConfig) -> str:
-    """Hash of the resolved config minus the settings in ``NOT_IN_CONFIG_KEY``."""
+    """Hash of the resolved config minus the (dotted) settings in ``NOT_IN_CONFIG_KEY``."""
     resolved = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(resolved, dict)
-    kept = {k: v for k, v in resolved.items() if k not in NOT_IN_CONFIG_KEY}
-    return hashlib.sha256(json.dumps(kept, sort_keys=True, default=str).encode()).hexdigest()
+    for dotted in NOT_IN_CONFIG_KEY:
+        *parents, leaf = dotted.split(".")
+        node: Any = resolved
+        for part in parents:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.pop(leaf, None)
+    return hashlib.sha256(json.dumps(resolved, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def finished_fold(path: Path, key: str, data_hash: str) -> dict[str, Any] | None:

@@ -17,9 +17,9 @@ from pathlib import Path
 from typing import Any
 
 from surgact.errors import SurgactError
+from surgact.report_render import FORMATS, render_markdown, write_report
 
 PAPER_FILE = Path(__file__).with_name("paper_results.json")
-FORMATS = ("md", "csv", "tex")
 GESTURE_METRICS = ("acc", "edit", "f1@10", "f1@25", "f1@50")
 BASELINE_COLUMNS = (
     "acc",
@@ -376,84 +376,6 @@ def user_skills(config: dict[str, Any]) -> dict[str, str]:
 
     trials = instantiate(data["source"]).load(("kinematics",))
     return {t.user: t.skill for t in trials if t.skill}
-
-
-# ----- rendering ---------------------------------------------------------------------------------
-def to_markdown(table: Table) -> str:
-    lines = [f"### {table.title}", "", "| " + " | ".join(table.columns) + " |"]
-    lines.append("|" + "|".join("---" for _ in table.columns) + "|")
-    lines += ["| " + " | ".join(row) + " |" for row in table.rows]
-    return "\n".join(lines) + "\n"
-
-
-def _tex_escape(text: str) -> str:
-    for a, b in (
-        ("\\", r"\textbackslash{}"),
-        ("_", r"\_"),
-        ("%", r"\%"),
-        ("&", r"\&"),
-        ("#", r"\#"),
-        ("±", r"$\pm$"),
-        ("Δ", r"$\Delta$"),
-        ("–", "--"),
-    ):
-        text = text.replace(a, b)
-    return text
-
-
-def to_latex(table: Table) -> str:
-    spec = "l" + "c" * (len(table.columns) - 1)
-    lines = [r"\begin{table*}[t]", r"\centering", f"\\caption{{{_tex_escape(table.title)}}}"]
-    lines += [r"\resizebox{\textwidth}{!}{%", f"\\begin{{tabular}}{{{spec}}}", r"\toprule"]
-    lines += [" & ".join(_tex_escape(c) for c in table.columns) + r" \\", r"\midrule"]
-    lines += [" & ".join(_tex_escape(c) for c in row) + r" \\" for row in table.rows]
-    lines += [r"\bottomrule", r"\end{tabular}}", r"\end{table*}"]
-    return "\n".join(lines) + "\n"
-
-
-def to_csv(records: list[dict[str, Any]]) -> str:
-    import csv
-    import io
-
-    fields = list(dict.fromkeys(k for r in records for k in r))
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(records)
-    return buffer.getvalue()
-
-
-def render_markdown(report: Report) -> str:
-    hashes = sorted({f"{k.task}/{k.name}: {r.data_hash[:12]}" for k, r in report.rows.items()})
-    note = (
-        "Cells: ours (mean ± std over LOUO folds; with several seeds the mean over seeds and the "
-        "std of the per-seed means) / the paper's value (ours − paper)."
-    )
-    parts = [f"# surgact results: {report.root}", "", note, ""]
-    parts += [to_markdown(t) for t in report.tables]
-    parts += ["## Per fold", ""] + [to_markdown(t) for t in report.per_fold]
-    parts += ["## Data hashes", "", *(f"- {h}" for h in hashes), ""]
-    return "\n".join(parts)
-
-
-def write_report(report: Report, out: str | Path, formats: tuple[str, ...] = FORMATS) -> list[Path]:
-    """Write report.md, report.tex and one CSV per table (+ per_fold.csv) into ``out``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    if "md" in formats:
-        written.append(out / "report.md")
-        written[-1].write_text(render_markdown(report))
-    if "tex" in formats:
-        written.append(out / "report.tex")
-        written[-1].write_text("\n".join(to_latex(t) for t in [*report.tables, *report.per_fold]))
-    if "csv" in formats:
-        for table in report.tables:
-            written.append(out / f"{table.name}.csv")
-            written[-1].write_text(to_csv(table.records))
-        written.append(out / "per_fold.csv")
-        written[-1].write_text(to_csv([r for t in report.per_fold for r in t.records]))
-    return written
 
 
 def main(argv: list[str] | None = None) -> int:

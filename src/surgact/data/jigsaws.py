@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from surgact.data import compass
+from surgact.data.cache import ArrayCache
 from surgact.data.source import MODALITIES, VIDEO_MODALITIES
 from surgact.data.trial import UNLABELED, Trial
 from surgact.errors import ConfigError, DataError
@@ -223,6 +224,8 @@ class JigsawsSource:
         compass_root: COMPASS root (containing ``Datasets/dV``); needed for ``context``.
         video: video modality -> feature folder (handed to ``surgact.data.video.attach_video``).
         video_tolerance: frames by which video features may differ in length from kinematics.
+        cache_dir: folder caching the parsed kinematics as ``.npy`` (``surgact.data.cache``);
+            None parses the text files every time. Results and fingerprints do not depend on it.
 
     The trial list comes from the transcriptions folder; a kinematics file without a transcript
     is ignored, a transcript without kinematics is skipped with a warning.
@@ -235,12 +238,15 @@ class JigsawsSource:
         compass_root: str | None = None,
         video: dict[str, str | None] | None = None,
         video_tolerance: int = 5,
+        cache_dir: str | None = None,
     ) -> None:
         self.root = Path(root)
         self.task = task
         self.compass_root = None if compass_root is None else Path(compass_root)
         self.video = dict(video or {})
         self.video_tolerance = video_tolerance
+        self.cache_dir = None if cache_dir is None else Path(cache_dir)
+        self._cache = None if cache_dir is None else ArrayCache(cache_dir, N_COLUMNS)
         self._name = re.compile(rf"^{re.escape(task)}_([A-Z])(\d{{3}})$")
 
     # -- layout ---------------------------------------------------------------------------
@@ -327,7 +333,8 @@ class JigsawsSource:
         trials: list[Trial] = []
         for name in names:
             kin_path, tr_path = self.kinematics_path(name), self.transcript_path(name)
-            kin = read_kinematics(kin_path)
+            kin = (read_kinematics(kin_path) if self._cache is None
+                   else self._cache.load(kin_path, read_kinematics))  # fmt: skip
             trial = Trial(
                 name=name,
                 user=self._name.match(name).group(1),  # type: ignore[union-attr]

@@ -1,0 +1,118 @@
+"""On-disk cache of parsed per-trial arrays (the JIGSAWS kinematics text files).
+
+An entry is ``<cache_dir>/<key>.npy`` where ``key`` is the sha256 of the source file's absolute
+path, size and modification time (ns) plus a format tag: editing, replacing or touching the
+source gives a new key, so a stale entry is never read. Entries are written atomically (a
+temporary file in the cache folder, then ``os.replace``); an unreadable or implausible entry is
+ignored and rewritten. The cache only saves parsing time: what it returns is exactly what the
+parser returned, and data fingerprints are always computed from the source files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+# Bump when the parser's output changes (dtype, layout, validation): old entries are then unused.
+FORMAT = "surgact-kinematics-v1"
+
+
+def _stat_key(path: Path) -> tuple[str, int, int] | None:
+    """(absolute path, size, mtime_ns) of ``path``; None when it cannot be stat-ed."""
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return str(path.resolve()), st.st_size, st.st_mtime_ns
+
+
+def _digest(stat: tuple[str, int, int]) -> str:
+    return hashlib.sha256(f"{FORMAT}\0{stat[0]}\0{stat[1]}\0{stat[2]}".encode()).hexdigest()
+
+
+def cache_key(path: str | Path) -> str | None:
+    """The cache key of a source file (None when the file cannot be stat-ed)."""
+    stat = _stat_key(Path(path))
+    return None if stat is None else _digest(stat)
+
+
+class ArrayCache:
+    """Parsed arrays of source files, stored as ``.npy`` under ``root``.
+
+    Args:
+        root: cache folder (created on the first write).
+        n_columns: expected width of every cached ``[T, n_columns]`` float32 array; an entry of
+            another shape or dtype, or holding non-finite values, is treated as corrupt.
+    """
+
+    def __init__(self, root: str | Path, n_columns: int) -> None:
+        self.root = Path(root)
+        self.n_columns = n_columns
+
+    def entry(self, path: str | Path) -> Path | None:
+        """Where the entry of ``path`` lives (None when the source cannot be stat-ed)."""
+        key = cache_key(path)
+        return None if key is None else self.root / f"{key}.npy"
+
+    def _valid(self, array: np.ndarray) -> bool:
+        return (
+            array.dtype == np.float32
+            and array.ndim == 2
+            and array.shape[0] > 0
+            and array.shape[1] == self.n_columns
+            and bool(np.isfinite(array).all())
+        )
+
+    def read(self, entry: Path) -> np.ndarray | None:
+        """The cached array at ``entry``, or None when it is missing, unreadable or invalid."""
+        try:
+            array = np.load(entry, allow_pickle=False)
+        except (OSError, ValueError, EOFError):
+            return None  # missing, or corrupt (truncated, not .npy, ...): reparsed and rewritten
+        if not isinstance(array, np.ndarray) or not self._valid(array):
+            return None
+        return array
+
+    def write(self, entry: Path, array: np.ndarray) -> None:
+        """Store ``array`` at ``entry`` atomically; a failure only warns (the cache is optional)."""
+        tmp: str | None = None
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=self.root, prefix=f".{entry.stem[:16]}-", suffix=".tmp")
+            with os.fdopen(fd, "wb") as fh:
+                np.save(fh, array, allow_pickle=False)
+            os.replace(tmp, entry)
+            tmp = None
+        except OSError as error:
+            warnings.warn(f"{entry}: could not write cache entry ({error})", stacklevel=3)
+        finally:
+            if tmp is not None:
+                try:
+                    os.unlink(tmp)
+                except OSError:
+                    pass
+
+    def load(self, path: str | Path, parse: Callable[[Path], np.ndarray]) -> np.ndarray:
+        """``parse(path)``, from the cache when its entry matches the file's path/size/mtime.
+
+        The parser's errors propagate (nothing is cached for them). An entry is written only
+        when the file did not change while it was parsed.
+        """
+        path = Path(path)
+        before = _stat_key(path)
+        if before is None:
+            return parse(path)  # missing source: the parser reports it
+        entry = self.root / f"{_digest(before)}.npy"
+        cached = self.read(entry)
+        if cached is not None:
+            return cached
+        array = parse(path)
+        if _stat_key(path) == before:
+            self.write(entry, array)
+        return array

@@ -1,0 +1,184 @@
+"""Replay a recorded trial through the streaming API and compare it with the offline evaluation.
+
+    surgact stream --run DIR --fold B --trial Suturing_B001 [--backend onnx] [--realtime]
+
+The trial is loaded through the run's own data config (its data hash must still match), pushed
+frame by frame into a ``surgact.stream.StreamingPipeline`` and flushed; the per-window latency
+and the agreement of the streamed gestures (and, for a prediction run, future gestures and
+positions) with the fold JSONs' stitched offline predictions are printed (``--out``: JSON).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from surgact.data.features import GESTURE_PART
+from surgact.errors import ConfigError
+from surgact.stream import StreamingPipeline, WindowResult, percentiles, run_header
+
+
+def load_trial(run_dir: str | Path, fold: str, trial: str) -> tuple[np.ndarray, np.ndarray]:
+    """Raw features ``[n, D]`` and tool-tip positions ``[n, 6]`` of a recorded trial's labeled
+    frames (the offline evaluation's timeline), loaded through the run's data config."""
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from surgact.data.datamodule import prepare_trials
+    from surgact.data.features import modalities_for
+
+    header = run_header(run_dir, fold)
+    config = header["config"]
+    parts = list(config["features"]["parts"])
+    source = instantiate(OmegaConf.create(config["data"]["source"]))
+    modalities = modalities_for(parts)
+    if header.get("data_hash") and source.fingerprint(modalities) != header["data_hash"]:
+        raise ConfigError(
+            f"{run_dir}: its data changed since training (data hash differs): a replay would "
+            "not reproduce the offline evaluation"
+        )
+    if getattr(source, "needs_fold", lambda _: False)(modalities):
+        trials = source.load(modalities, fold=fold)
+    else:
+        trials = source.load(modalities)
+    match = [t for t in trials if t.name == trial]
+    if not match:
+        names = sorted(t.name for t in trials if t.user == fold)
+        raise ConfigError(f"no trial {trial!r} in the run's data (fold {fold} trials: {names})")
+    frame_parts = [p for p in parts if p != GESTURE_PART]
+    prepared = prepare_trials(match, frame_parts, config["data"]["classes"])[0]
+    assert prepared.positions is not None
+    return prepared.features, prepared.positions
+
+
+def replay(
+    pipe: StreamingPipeline, features: np.ndarray, positions: np.ndarray, realtime: bool = False
+) -> tuple[list[WindowResult], WindowResult | None]:
+    """Push every frame (at 30 Hz when ``realtime``); return the window results and the tail."""
+    pipe.reset()
+    results, t0 = [], time.perf_counter()
+    for i in range(len(features)):
+        if realtime:
+            time.sleep(max(0.0, t0 + i / 30.0 - time.perf_counter()))
+        result = pipe.push({"features": features[i], "positions": positions[i]})
+        if result is not None:
+            results.append(result)
+    return results, pipe.flush()
+
+
+def agreement(
+    pipe: StreamingPipeline,
+    trial: str,
+    results: list[WindowResult],
+    tail: WindowResult | None,
+    run_dir: str | Path,
+) -> dict[str, Any]:
+    """Stream vs offline evaluation (the fold JSONs' stitched predictions) of the same trial."""
+    fold = str(pipe.rec_meta["test_user"])
+    rec_json = pipe.checkpoints["recognition"].parents[2] / f"fold_{fold}.json"
+    offline = np.asarray(json.loads(rec_json.read_text())["predictions"][trial]["pred"])
+    stream = np.concatenate([r.gestures for r in results]) if results else np.zeros(0, int)
+    n = len(stream)
+    report: dict[str, Any] = {
+        "frames": int(len(offline)),
+        "full_window_frames": n,
+        "full_window_matches": int((stream == offline[:n]).sum()),
+        "tail_frames": int(len(offline) - n),
+        "tail_matches": int((tail.gestures == offline[n:]).sum()) if tail else 0,
+        "offline_recognition": str(rec_json),
+    }
+    report["gestures_match"] = report["full_window_matches"] == n
+    if pipe.has_prediction and "prediction" in pipe.checkpoints:
+        entry = json.loads((Path(run_dir) / "folds" / f"fold_{fold}.json").read_text())
+        report["prediction"] = prediction_agreement(pipe, results, entry, trial, len(offline))
+    return report
+
+
+def prediction_agreement(
+    pipe: StreamingPipeline, results: list[WindowResult], entry: dict, trial: str, n: int
+) -> dict[str, Any]:
+    """Future gestures / positions of every window that the offline evaluation also predicts
+    from the same observation (its pair starting at that window's first step)."""
+    if trial not in entry.get("predictions", {}):
+        return {"compared_windows": 0, "note": f"{trial} not scored by the prediction run"}
+    offline = entry["predictions"][trial]
+    g_off = np.asarray(offline["pred"])
+    p_off = np.asarray(offline["positions_pred_mm"], dtype=float)
+    obs, pred = pipe.obs, len(results[0].future_gestures) if results else 0
+    steps = -(-n // pipe.downsample)
+    compared = g_match = 0
+    worst_mm = 0.0
+    for r in results:
+        s = r.index * obs
+        if s % pred or s + obs + pred > steps:
+            continue  # no offline pair from this observation (trial end, or another stride)
+        compared += 1
+        g_match += int((r.future_gestures == g_off[s : s + pred]).all())
+        diff = np.abs(r.future_positions * 1000.0 - p_off[s : s + pred]).max()
+        worst_mm = max(worst_mm, float(diff))
+    return {
+        "compared_windows": compared,
+        "gesture_windows_match": g_match,
+        "max_position_diff_mm": worst_mm,  # offline positions are rounded to 0.001 mm
+        "offline_gestures": entry.get("gestures"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    from surgact.results import write_json_atomic
+
+    parser = argparse.ArgumentParser(prog="surgact stream", description=__doc__.split("\n")[0])
+    parser.add_argument("--run", required=True, help="output_dir of a recognition/prediction run")
+    parser.add_argument("--fold", required=True, help="test user of the fold, e.g. B")
+    parser.add_argument("--trial", required=True, help="trial to replay, e.g. Suturing_B001")
+    parser.add_argument("--backend", default="eager", choices=("eager", "torchscript", "onnx"))
+    parser.add_argument("--realtime", action="store_true", help="pace the frames at 30 Hz")
+    parser.add_argument("--recognition-run", default=None, help="recognition run to pair with")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", default=None, help="write the report as JSON here")
+    args = parser.parse_args(argv)
+    pipe = StreamingPipeline.from_run(
+        args.run, args.fold, args.backend, args.threads, recognition_run=args.recognition_run
+    )
+    features, positions = load_trial(args.run, args.fold, args.trial)
+    results, tail = replay(pipe, features, positions, args.realtime)
+    report = {
+        "trial": args.trial,
+        "backend": args.backend,
+        "threads": torch.get_num_threads(),
+        "prediction": pipe.has_prediction,
+        "latency": percentiles([r.ms for r in results]),
+        "agreement": agreement(pipe, args.trial, results, tail, args.run),
+    }
+    lat, agr = report["latency"], report["agreement"]
+    print(f"{args.trial}: {len(features)} frames, {len(results)} windows, backend {args.backend}"
+          f"{' (+prediction)' if pipe.has_prediction else ''}")  # fmt: skip
+    if lat:
+        print("latency per window (ms): " + "  ".join(f"{k[:-3]} {lat[k]:.3f}"
+              for k in ("p50_ms", "p90_ms", "p99_ms", "max_ms")))  # fmt: skip
+    print(
+        f"gestures vs offline: {agr['full_window_matches']}/{agr['full_window_frames']} frames "
+        f"of full windows match; tail (flush) {agr['tail_matches']}/{agr['tail_frames']}"
+    )
+    if "prediction" in agr:
+        p = agr["prediction"]
+        print(
+            f"prediction vs offline: {p.get('gesture_windows_match', 0)}/"
+            f"{p['compared_windows']} windows' gestures match, max position diff "
+            f"{p.get('max_position_diff_mm', float('nan')):.4f} mm "
+            f"(offline observed gestures: {p.get('offline_gestures')})"
+        )
+    if args.out:
+        write_json_atomic(args.out, report)
+    return 0 if agr["gestures_match"] else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

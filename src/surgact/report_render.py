@@ -1,0 +1,94 @@
+"""Rendering of ``surgact.report`` tables: Markdown, LaTeX and long-format CSV, and the files
+``surgact report --out`` writes (report.md, report.tex, one CSV per table + per_fold.csv)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from surgact.report import Report, Table
+
+FORMATS = ("md", "csv", "tex")
+
+
+def to_markdown(table: Table) -> str:
+    """A Markdown section: ``### title`` and a pipe table."""
+    lines = [f"### {table.title}", "", "| " + " | ".join(table.columns) + " |"]
+    lines.append("|" + "|".join("---" for _ in table.columns) + "|")
+    lines += ["| " + " | ".join(row) + " |" for row in table.rows]
+    return "\n".join(lines) + "\n"
+
+
+def _tex_escape(text: str) -> str:
+    """Escape LaTeX specials and spell out ±, Δ and the en dash."""
+    for a, b in (
+        ("\\", r"\textbackslash{}"),
+        ("_", r"\_"),
+        ("%", r"\%"),
+        ("&", r"\&"),
+        ("#", r"\#"),
+        ("±", r"$\pm$"),
+        ("Δ", r"$\Delta$"),
+        ("–", "--"),
+    ):
+        text = text.replace(a, b)
+    return text
+
+
+def to_latex(table: Table) -> str:
+    """A booktabs ``table*`` (resized to the text width)."""
+    spec = "l" + "c" * (len(table.columns) - 1)
+    lines = [r"\begin{table*}[t]", r"\centering", f"\\caption{{{_tex_escape(table.title)}}}"]
+    lines += [r"\resizebox{\textwidth}{!}{%", f"\\begin{{tabular}}{{{spec}}}", r"\toprule"]
+    lines += [" & ".join(_tex_escape(c) for c in table.columns) + r" \\", r"\midrule"]
+    lines += [" & ".join(_tex_escape(c) for c in row) + r" \\" for row in table.rows]
+    lines += [r"\bottomrule", r"\end{tabular}}", r"\end{table*}"]
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(records: list[dict[str, Any]]) -> str:
+    """Long-format CSV of records; the columns are the union of their keys, in order seen."""
+    import csv
+    import io
+
+    fields = list(dict.fromkeys(k for r in records for k in r))
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=fields, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(records)
+    return buffer.getvalue()
+
+
+def render_markdown(report: Report) -> str:
+    """The whole report as one Markdown document (tables, per fold, data hashes)."""
+    hashes = sorted({f"{k.task}/{k.name}: {r.data_hash[:12]}" for k, r in report.rows.items()})
+    note = (
+        "Cells: ours (mean ± std over LOUO folds; with several seeds the mean over seeds and the "
+        "std of the per-seed means) / the paper's value (ours − paper)."
+    )
+    parts = [f"# surgact results: {report.root}", "", note, ""]
+    parts += [to_markdown(t) for t in report.tables]
+    parts += ["## Per fold", ""] + [to_markdown(t) for t in report.per_fold]
+    parts += ["## Data hashes", "", *(f"- {h}" for h in hashes), ""]
+    return "\n".join(parts)
+
+
+def write_report(report: Report, out: str | Path, formats: tuple[str, ...] = FORMATS) -> list[Path]:
+    """Write report.md, report.tex and one CSV per table (+ per_fold.csv) into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    if "md" in formats:
+        written.append(out / "report.md")
+        written[-1].write_text(render_markdown(report))
+    if "tex" in formats:
+        written.append(out / "report.tex")
+        written[-1].write_text("\n".join(to_latex(t) for t in [*report.tables, *report.per_fold]))
+    if "csv" in formats:
+        for table in report.tables:
+            written.append(out / f"{table.name}.csv")
+            written[-1].write_text(to_csv(table.records))
+        written.append(out / "per_fold.csv")
+        written[-1].write_text(to_csv([r for t in report.per_fold for r in t.records]))
+    return written
