@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+import matplotlib.pyplot as plt
 import numpy as np
 import torch
 from hydra.utils import instantiate
@@ -72,10 +73,15 @@ def score_sequences(
     return {k: float(v) for k, v in metrics.compute().items()}
 
 
+def fold_split(dm: Any) -> dict[str, list[str]]:
+    """The trial names of a fold, as recorded in its result file."""
+    return {"train": list(dm.fold.train), "val": list(dm.fold.val), "test": list(dm.fold.test)}
+
+
 def log_final(
     loggers: list[Logger], cfg: DictConfig, metrics: dict[str, float], figures: dict[str, Any]
 ) -> None:
-    """Test metrics as TensorBoard hparams metrics, and the per-trial figures."""
+    """Test metrics as TensorBoard hparams metrics, and the per-trial figures (then closed)."""
     params = {
         "features": cfg.features.name,
         "task": cfg.task.name,
@@ -96,3 +102,5 @@ def log_final(
         else:
             logger.log_metrics({f"test/{k}": v for k, v in metrics.items()})
             logger.save()
+    for fig in figures.values():
+        plt.close(fig)

@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
-import matplotlib.pyplot as plt
 import numpy as np
 import torch
 from hydra.utils import instantiate
@@ -35,7 +34,13 @@ from surgact.errors import ConfigError
 from surgact.figures import timeline_figure, trajectory_figure
 from surgact.latency import measure_latency
 from surgact.metrics import TrajectoryErrors
-from surgact.tasks.common import build_trainer, fit_and_restore_best, log_final, score_sequences
+from surgact.tasks.common import (
+    build_trainer,
+    fit_and_restore_best,
+    fold_split,
+    log_final,
+    score_sequences,
+)
 
 log = logging.getLogger(__name__)
 
@@ -346,18 +351,11 @@ def run_fold(
     names = [f"G{g}" for g in dm.classes]
     figures = fold_figures(cfg, dm, stitched, names) if cfg.figures else {}
     log_final(loggers, cfg, metrics, figures)
-    for fig in figures.values():
-        plt.close(fig)
     return {
         "test_user": user,
         "metrics": metrics,
         "model_selection": choice,
-        "fold": {
-            "train": list(dm.fold.train),
-            "val": list(dm.fold.val),
-            "test": list(dm.fold.test),
-            "test_scored": [t.name for t in dm.test_trials],
-        },
+        "fold": {**fold_split(dm), "test_scored": [t.name for t in dm.test_trials]},
         "gestures": source,
         "recognition": rec_info,
         "scoring": {

@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
-import matplotlib.pyplot as plt
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
@@ -15,7 +14,13 @@ from surgact.data.datamodule import LOUODataModule
 from surgact.data.trial import Trial
 from surgact.figures import timeline_figure
 from surgact.latency import measure_latency
-from surgact.tasks.common import build_trainer, fit_and_restore_best, log_final, score_sequences
+from surgact.tasks.common import (
+    build_trainer,
+    fit_and_restore_best,
+    fold_split,
+    log_final,
+    score_sequences,
+)
 
 
 def build_datamodule(cfg: DictConfig, trials: list[Trial], user: str) -> LOUODataModule:
@@ -77,17 +82,11 @@ def run_fold(
                 target, stitched[name], names, f"{name} ({cfg.features.name})"
             )
     log_final(loggers, cfg, metrics, figures)
-    for fig in figures.values():
-        plt.close(fig)
     return {
         "test_user": user,
         "metrics": metrics,
         "model_selection": choice,
-        "fold": {
-            "train": list(dm.fold.train),
-            "val": list(dm.fold.val),
-            "test": list(dm.fold.test),
-        },
+        "fold": fold_split(dm),
         "predictions": {
             name: {"pred": stitched[name].tolist(), "target": targets[name].tolist()}
             for name in targets
