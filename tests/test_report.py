@@ -84,7 +84,7 @@ def test_tables_beside_the_paper(results: Path) -> None:
     assert acc["mean"] == pytest.approx(76.0) and acc["std"] == pytest.approx(2.8284, abs=1e-3)
     assert acc["paper"] == paper["table1"]["rows"]["k14_c"]["acc"] == 78.6
     assert acc["diff"] == pytest.approx(76.0 - 78.6) and acc["n_folds"] == 2
-    assert t1.rows[1][1] == "76.0 ± 2.8 / 78.6 (-2.6)"
+    assert t1.rows[1][1] == "76.0 ± 2.8 (n=2) / 78.6 (-2.6)"  # 2 of 8 folds
     # two seeds of k14: mean over seeds of the fold means, and the seed spread
     k14 = next(r for r in t1.records if r["row"] == "k14" and r["metric"] == "acc")
     assert k14["mean"] == pytest.approx(73.0) and k14["n_seeds"] == 2
@@ -101,7 +101,7 @@ def test_tables_beside_the_paper(results: Path) -> None:
     assert mape["mean"] == pytest.approx(2 * (8.2 + 5)) and mape["paper"] == 11.26
     base = next(t for t in report.tables if t.name == "baselines")
     assert [r[0] for r in base.rows] == ["k14_g_c (gt)", "k14_g_c (recognized)"]
-    assert base.rows[0][2] == "77.00 ± 2.83"  # baseline_last_acc
+    assert base.rows[0][2] == "77.00 ± 2.83 (n=2)"  # baseline_last_acc
     titles = {t.title.split(":")[0] for t in report.per_fold}
     assert titles == {
         "recognition k14 [synthetic] seed 0",
@@ -127,7 +127,7 @@ def test_cli_writes_markdown_csv_and_latex(results: Path, tmp_path: Path, capsys
     table1 = list(csv.DictReader((out / "table1.csv").open()))
     assert {r["row"] for r in table1} == {"k14", "k14_c"}
     assert r"\begin{tabular}" in (out / "report.tex").read_text()
-    assert "| k14_c | 76.0 ± 2.8 / 78.6 (-2.6)" in (out / "report.md").read_text()
+    assert "| k14_c | 76.0 ± 2.8 (n=2) / 78.6 (-2.6)" in (out / "report.md").read_text()
     assert cli_main(["report", str(results)]) == 0
     assert "Table I" in capsys.readouterr().out
 
@@ -187,3 +187,20 @@ def test_results_notebook_executes(results: Path, monkeypatch: pytest.MonkeyPatc
     assert len(images) == 4 + 2 + 1  # a timeline per row, 2 trajectories, skill plot
     text = "".join(o.get("data", {}).get("text/markdown", "") for o in outputs)
     assert "Table I" in text and "| recognition k14_c | C | I |" in text
+
+
+def test_table2_gt_column_from_an_end_to_end_run(tmp_path: Path) -> None:
+    """With only a recognized run, its gt_* scores fill the ground-truth column, marked '*'."""
+    root = tmp_path / "results"
+    for user, base in (("B", 70.0), ("C", 74.0)):
+        path = write_cell(root, "prediction", "k14_g", user, base, gestures="recognized")
+        result = json.loads(path.read_text())
+        result["metrics"]["gt_acc"] = base + 5
+        path.write_text(json.dumps(result))
+    t2 = next(t for t in build_report(root).tables if t.name == "table2")
+    gt_acc = next(r for r in t2.records if r["column"] == "gt acc")
+    assert gt_acc["metric"] == "gt_acc" and gt_acc["mean"] == pytest.approx(77.0)
+    assert t2.rows[0][1].endswith(" *")
+    # a metric the run lacks stays empty, never invented
+    gt_edit = next(r for r in t2.records if r["column"] == "gt edit")
+    assert gt_edit["mean"] is None

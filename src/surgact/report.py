@@ -196,6 +196,9 @@ def collect_rows(cells: list[Cell]) -> dict[RowKey, Row]:
 
 
 # ----- tables ------------------------------------------------------------------------------------
+LOUO_FOLDS = 8  # users B..I
+
+
 def _fmt(value: float | None, digits: int = 1) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
 
@@ -204,6 +207,8 @@ def _ours(stat: dict[str, float] | None, digits: int) -> str:
     if stat is None:
         return "–"
     text = f"{stat['mean']:.{digits}f} ± {stat['std']:.{digits}f}"
+    if stat["n_folds"] < LOUO_FOLDS:  # a partial row must not pass for a full one
+        text += f" (n={stat['n_folds']})"
     return text + (f" (seeds ± {stat['seed_std']:.{digits}f})" if stat["n_seeds"] > 1 else "")
 
 
@@ -266,9 +271,14 @@ def table2(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
         p = spec["rows"].get(name, {})
         cells = [name]
         for g in spec["gesture_sources"]:
-            metrics = [(f"{g} {m}", m, p.get(g, {}).get(m), 1) for m in spec["metrics"]]
-            c, recs = _compare("table2", by_source[g].get(name), name, metrics)
-            cells += c[1:]
+            row, prefix, mark = by_source[g].get(name), "", ""
+            e2e = by_source["recognized"].get(name)
+            if row is None and g == "gt" and e2e is not None and e2e.stat("gt_acc") is not None:
+                # the end-to-end run also scored its model with ground-truth gestures
+                row, prefix, mark = e2e, "gt_", " *"
+            metrics = [(f"{g} {m}", prefix + m, p.get(g, {}).get(m), 1) for m in spec["metrics"]]
+            c, recs = _compare("table2", row, name, metrics)
+            cells += [cell + mark for cell in c[1:]]
             records += recs
         timed = by_source["gt"].get(name) or by_source["recognized"].get(name)
         ms = [("ms", "ms_per_window", p.get("ms_per_window"), 2)]

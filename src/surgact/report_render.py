@@ -65,7 +65,10 @@ def render_markdown(report: Report) -> str:
     hashes = sorted({f"{k.task}/{k.name}: {r.data_hash[:12]}" for k, r in report.rows.items()})
     note = (
         "Cells: ours (mean ± std over LOUO folds; with several seeds the mean over seeds and the "
-        "std of the per-seed means) / the paper's value (ours − paper)."
+        "std of the per-seed means) / the paper's value (ours − paper). (n=K): only K folds "
+        "finished. *: Table II ground-truth column taken from the end-to-end run, whose model "
+        "(always trained on ground-truth gestures) is also scored with ground-truth observed "
+        "gestures (its gt_* metrics)."
     )
     parts = [f"# surgact results: {report.root}", "", note, ""]
     parts += [to_markdown(t) for t in report.tables]
