@@ -300,7 +300,10 @@ def fold_figures(
 
 
 # Metrics of an end-to-end run that are also reported with ground-truth observed gestures.
-GT_VIEW_KEYS = ("acc", "edit", "f1@10", "f1@25", "f1@50", "rmse_mean", "mae_mean")
+GT_VIEW_KEYS = (
+    "acc", "edit", "f1@10", "f1@25", "f1@50", "rmse_mean", "mae_mean",
+    "baseline_last_acc", "baseline_last_edit", "baseline_last_f1@10", "baseline_last_f1@50",
+)  # fmt: skip
 
 
 def run_fold(
