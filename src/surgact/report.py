@@ -305,9 +305,14 @@ def table3(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
 def baselines(rows: dict[RowKey, Row]) -> Table:
     """The model next to the naive prediction baselines (last gesture, still, constant velocity)."""
     out, records = [], []
-    for key in sorted((k for k in rows if k.task == "prediction"), key=lambda k: k.name):
+    keys = sorted((k for k in rows if k.task == "prediction"), key=lambda k: k.name)
+    # end-to-end runs also score model and baseline with ground-truth observed gestures
+    extra = [f"gt_{m}" for m in ("acc", "baseline_last_acc", "edit", "baseline_last_edit")]
+    extra = [m for m in extra if any(rows[k].stat(m) for k in keys)]
+    columns = [*BASELINE_COLUMNS, *extra]
+    for key in keys:
         cells = [key.name]
-        for metric in BASELINE_COLUMNS:
+        for metric in columns:
             stat = rows[key].stat(metric)
             cells.append(_ours(stat, 2))
             records.append(
@@ -315,7 +320,7 @@ def baselines(rows: dict[RowKey, Row]) -> Table:
             )
         out.append(cells)
     title = "Prediction: model vs naive baselines (last observed gesture; still; constant velocity)"
-    return Table("baselines", title, ["features (gestures)", *BASELINE_COLUMNS], out, records)
+    return Table("baselines", title, ["features (gestures)", *columns], out, records)
 
 
 def per_fold_tables(rows: dict[RowKey, Row]) -> list[Table]:
