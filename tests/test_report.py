@@ -202,7 +202,7 @@ def test_table2_gt_column_from_an_end_to_end_run(tmp_path: Path) -> None:
     t2 = next(t for t in report.tables if t.name == "table2")
     base_table = next(t for t in report.tables if t.name == "baselines")
     assert base_table.columns[-2:] == ["gt_acc", "gt_baseline_last_acc"]
-    assert base_table.rows[0][-1].startswith("78.00")
+    assert base_table.rows[0][-1].startswith("76.00")  # (74 + 78) / 2
     gt_acc = next(r for r in t2.records if r["column"] == "gt acc")
     assert gt_acc["metric"] == "gt_acc" and gt_acc["mean"] == pytest.approx(77.0)
     assert t2.rows[0][1].endswith(" *")
