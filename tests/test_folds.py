@@ -102,3 +102,20 @@ def test_unknown_gesture_and_short_trial_are_data_errors():
     short[2] = make_trial("Suturing_C001", 20, [(0, 20, 1)])
     with pytest.raises(DataError, match="fewer than one window"):
         _datamodule(short)
+
+
+def test_eval_batch_size_changes_speed_not_predictions():
+    import torch
+
+    from surgact.models.recognition import RecognitionModule
+
+    trials = make_dataset("BC", 2, n_frames=300)
+    torch.manual_seed(0)
+    model = RecognitionModule(in_dim=14, n_classes=3).eval()
+    outputs = []
+    for size in (10, 256):
+        dm = _datamodule(trials, "B", val="none", eval_batch_size=size)
+        with torch.inference_mode():
+            outputs.append(torch.cat([model(x) for x, _ in dm.test_dataloader()]))
+    torch.testing.assert_close(outputs[0], outputs[1], atol=1e-5, rtol=1e-5)
+    assert torch.equal(outputs[0].argmax(-1), outputs[1].argmax(-1))

@@ -30,6 +30,8 @@ NOT_IN_CONFIG_KEY = (
     "threads",
     "data.cache_dir",
     "data.source.cache_dir",
+    "task.datamodule.eval_batch_size",
+    "task.datamodule.num_workers",
 )
 
 

@@ -108,6 +108,7 @@ class LOUODataModule(L.LightningDataModule):
         window: int = 30,
         train_stride: int = 30,
         batch_size: int = 10,
+        eval_batch_size: int = 256,
         val: str = "trial",
         seed: int = 0,
         num_workers: int = 0,
@@ -126,6 +127,8 @@ class LOUODataModule(L.LightningDataModule):
         self.window = window
         self.train_stride = train_stride
         self.batch_size = batch_size
+        # Validation/test batches only run the model in eval mode: size changes speed, not results
+        self.eval_batch_size = eval_batch_size
         self.seed = seed
         self.num_workers = num_workers
         self.downsample = int(downsample)
@@ -246,10 +249,11 @@ class LOUODataModule(L.LightningDataModule):
         return dataset, index
 
     def _loader(self, dataset: TensorDataset, shuffle: bool) -> DataLoader:
+        """Shuffled training batches of ``batch_size``; evaluation ones of ``eval_batch_size``."""
         generator = torch.Generator().manual_seed(self.seed) if shuffle else None
         return DataLoader(
             dataset,
-            batch_size=self.batch_size,
+            batch_size=self.batch_size if shuffle else self.eval_batch_size,
             shuffle=shuffle,
             generator=generator,
             num_workers=self.num_workers,
