@@ -19,7 +19,7 @@ def timeline_figure(
     """Three bars over time: ground truth, prediction, and the frames where they differ."""
     n_classes = len(class_names)
     cmap = ListedColormap(plt.get_cmap("tab20")(np.linspace(0, 1, 20))[:n_classes])
-    fig, axes = plt.subplots(3, 1, figsize=(12, 2.6), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(12, 3.0), sharex=True)
     extent = (0, len(target) / fps, 0, 1)
     for ax, row, label in ((axes[0], target, "truth"), (axes[1], pred, "predicted")):
         ax.imshow(
@@ -47,9 +47,9 @@ def timeline_figure(
     axes[2].set_ylabel("errors", rotation=0, ha="right", va="center")
     axes[2].set_xlabel("time (s)")
     handles = [plt.Rectangle((0, 0), 1, 1, color=cmap(i)) for i in range(n_classes)]
-    fig.legend(handles, class_names, ncol=n_classes, loc="upper center", fontsize=7, frameon=False)
-    fig.suptitle(title, y=0.02, fontsize=9)
-    fig.tight_layout(rect=(0, 0.05, 1, 0.88))
+    fig.suptitle(title, fontsize=9)
+    fig.legend(handles, class_names, ncol=n_classes, loc="lower center", fontsize=7, frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 0.95))
     return fig
 
 
