@@ -23,6 +23,8 @@ datamodule:
   # Training-pair stride in 10 Hz steps (evaluation pairs always use stride pred).
   train_stride: 2
   batch_size: 10
+  # Validation/test batch size (eval mode only: affects speed, not results).
+  eval_batch_size: 256
   # Validation split from the training users: trial | user | none.
   val: trial
   # Regression target: offset (from the last observed position) | absolute (position).

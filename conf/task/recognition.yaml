@@ -8,6 +8,8 @@ datamodule:
   # Training-window stride in frames: 30 = tumbling, smaller = overlapping (strided) windows.
   train_stride: 30
   batch_size: 10
+  # Validation/test batch size (eval mode only: affects speed, not results).
+  eval_batch_size: 256
   # Validation split from the training users: trial (last trial of each) | user | none.
   val: trial
   num_workers: 0
