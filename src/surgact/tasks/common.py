@@ -73,6 +73,25 @@ def score_sequences(
     return {k: float(v) for k, v in metrics.compute().items()}
 
 
+def checkpoint_meta(cfg: DictConfig, dm: Any, data_hash: str, task: str) -> dict[str, Any]:
+    """What every checkpoint carries to be reused safely: features, classes, fold, normalizer.
+
+    Checked on reuse (end-to-end prediction, streaming, ``surgact.checkpoints``).
+    """
+    assert dm.scaler is not None
+    return {
+        "task": task,
+        "features": list(cfg.features.parts),
+        "classes": list(cfg.data.classes),
+        "test_user": dm.test_user,
+        "train_trials": list(dm.fold.train),
+        "val_trials": list(dm.fold.val),
+        "data_hash": data_hash,
+        "scaler_mean": dm.scaler.mean_.tolist(),
+        "scaler_scale": dm.scaler.scale_.tolist(),
+    }
+
+
 def fold_split(dm: Any) -> dict[str, list[str]]:
     """The trial names of a fold, as recorded in its result file."""
     return {"train": list(dm.fold.train), "val": list(dm.fold.val), "test": list(dm.fold.test)}

@@ -36,6 +36,7 @@ from surgact.latency import measure_latency
 from surgact.metrics import TrajectoryErrors
 from surgact.tasks.common import (
     build_trainer,
+    checkpoint_meta,
     fit_and_restore_best,
     fold_split,
     log_final,
@@ -200,20 +201,12 @@ def build_datamodule(
     return dm
 
 
-def checkpoint_meta(
+def prediction_meta(
     cfg: DictConfig, dm: LOUODataModule, data_hash: str, source: str, rec: dict[str, Any]
 ) -> dict[str, Any]:
-    assert dm.scaler is not None and dm.target_scaler is not None
+    assert dm.target_scaler is not None
     return {
-        "task": "prediction",
-        "features": list(cfg.features.parts),
-        "classes": list(cfg.data.classes),
-        "test_user": dm.test_user,
-        "train_trials": list(dm.fold.train),
-        "val_trials": list(dm.fold.val),
-        "data_hash": data_hash,
-        "scaler_mean": dm.scaler.mean_.tolist(),
-        "scaler_scale": dm.scaler.scale_.tolist(),
+        **checkpoint_meta(cfg, dm, data_hash, "prediction"),
         "downsample": dm.downsample,
         "obs": dm.obs,
         "pred": dm.pred,
@@ -332,7 +325,7 @@ def run_fold(
         target_mode=ts.mode,
         target_mean=ts.mean.tolist(),
         target_std=ts.std.tolist(),
-        meta=checkpoint_meta(cfg, dm, data_hash, source, rec_info),
+        meta=prediction_meta(cfg, dm, data_hash, source, rec_info),
     )
     trainer, loggers = build_trainer(cfg, fold_dir, user)
     module, choice = fit_and_restore_best(trainer, module, dm)

@@ -16,6 +16,7 @@ from surgact.figures import timeline_figure
 from surgact.latency import measure_latency
 from surgact.tasks.common import (
     build_trainer,
+    checkpoint_meta,
     fit_and_restore_best,
     fold_split,
     log_final,
@@ -35,30 +36,15 @@ def build_datamodule(cfg: DictConfig, trials: list[Trial], user: str) -> LOUODat
     return dm
 
 
-def checkpoint_meta(cfg: DictConfig, dm: LOUODataModule, data_hash: str) -> dict[str, Any]:
-    """What a checkpoint must carry to be reused safely (end-to-end prediction, streaming)."""
-    assert dm.scaler is not None
-    return {
-        "task": "recognition",
-        "features": list(cfg.features.parts),
-        "classes": list(cfg.data.classes),
-        "test_user": dm.test_user,
-        "train_trials": list(dm.fold.train),
-        "val_trials": list(dm.fold.val),
-        "data_hash": data_hash,
-        "scaler_mean": dm.scaler.mean_.tolist(),
-        "scaler_scale": dm.scaler.scale_.tolist(),
-        "window": dm.window,
-    }
-
-
 def run_fold(
     cfg: DictConfig, trials: list[Trial], user: str, fold_dir: Path, data_hash: str
 ) -> dict[str, Any]:
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     dm = build_datamodule(cfg, trials, user)
     module = instantiate(cfg.model)(
-        in_dim=dm.n_features, n_classes=len(dm.classes), meta=checkpoint_meta(cfg, dm, data_hash)
+        in_dim=dm.n_features,
+        n_classes=len(dm.classes),
+        meta={**checkpoint_meta(cfg, dm, data_hash, "recognition"), "window": dm.window},
     )
     trainer, loggers = build_trainer(cfg, fold_dir, user)
     module, choice = fit_and_restore_best(trainer, module, dm)
