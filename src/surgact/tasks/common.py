@@ -63,14 +63,20 @@ def fit_and_restore_best(
     return module, choice
 
 
+def score_trials(
+    metric: Any, predictions: dict[str, np.ndarray], targets: dict[str, np.ndarray]
+) -> dict[str, float]:
+    """Update a torchmetrics metric (or collection) once per trial, then compute it."""
+    for name, target in targets.items():
+        metric.update(torch.as_tensor(predictions[name]), torch.as_tensor(target))
+    return {k: float(v) for k, v in metric.compute().items()}
+
+
 def score_sequences(
     predictions: dict[str, np.ndarray], targets: dict[str, np.ndarray]
 ) -> dict[str, float]:
     """Accuracy, edit and F1@k pooled over the trials of one fold (percent)."""
-    metrics = segmentation_metrics()
-    for name, target in targets.items():
-        metrics.update(torch.as_tensor(predictions[name]), torch.as_tensor(target))
-    return {k: float(v) for k, v in metrics.compute().items()}
+    return score_trials(segmentation_metrics(), predictions, targets)
 
 
 def checkpoint_meta(cfg: DictConfig, dm: Any, data_hash: str, task: str) -> dict[str, Any]:

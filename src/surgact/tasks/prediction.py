@@ -41,6 +41,7 @@ from surgact.tasks.common import (
     fold_split,
     log_final,
     score_sequences,
+    score_trials,
 )
 
 log = logging.getLogger(__name__)
@@ -219,10 +220,7 @@ def trajectory_metrics(
     pred: dict[str, np.ndarray], true: dict[str, np.ndarray]
 ) -> dict[str, float]:
     """RMSE / MAE (mm) and MAPE (%) per coordinate, pooled over every scored step."""
-    errors = TrajectoryErrors()
-    for name, target in true.items():
-        errors.update(torch.as_tensor(pred[name]), torch.as_tensor(target))
-    return {k: float(v) for k, v in errors.compute().items()}
+    return score_trials(TrajectoryErrors(), pred, true)
 
 
 @torch.inference_mode()
