@@ -99,3 +99,29 @@ def test_prediction_off_and_cli(runs: dict[str, Path], capsys: pytest.CaptureFix
     out = capsys.readouterr().out
     assert code == 0, out
     assert "frames of full windows match" in out and "prediction vs offline" in out
+
+
+def test_export_run_writes_files_that_match_eager(runs: dict[str, Path], tmp_path: Path) -> None:
+    pytest.importorskip("onnxruntime")
+    import torch
+
+    from surgact.export import OnnxRunner
+    from surgact.export import main as export_main
+
+    out = tmp_path / "exported"
+    assert export_main(["--run", str(runs["pred"]), "--fold", FOLD, "--out", str(out)]) == 0
+    report = json.loads((out / "meta.json").read_text())
+    assert set(report["parity"]) == {"recognition", "prediction", "pipeline"}
+    for name, backends in report["parity"].items():
+        assert set(backends) == {"torchscript", "onnx", "onnx_static"}
+        assert max(max(d.values()) for d in backends.values()) <= 1e-5, (name, backends)
+        for suffix in (".pt", ".onnx", ".b1.onnx"):
+            assert (out / f"{name}{suffix}").is_file()
+    # The batch-1 file runs the streaming window: same gestures as the eager pipeline.
+    pipe = StreamingPipeline.from_run(runs["pred"], FOLD, backend="eager")
+    inputs = pipe.example_inputs("pipeline", batch=1)
+    with torch.no_grad():
+        want = pipe.graphs()["pipeline"](*(torch.from_numpy(a) for a in inputs))
+    got = OnnxRunner(out / "pipeline.b1.onnx")(*inputs, names=("x", "x_obs", "pos_last"))
+    np.testing.assert_array_equal(got[1], want[1].numpy())
+    np.testing.assert_allclose(got[4], want[4].numpy(), atol=1e-5)
