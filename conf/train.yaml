@@ -22,6 +22,9 @@ figures: true
 resume: true
 # torch intra-op threads (null: torch's default). 1 is fastest for these small models.
 threads: 1
+# Folds trained at once, each in its own process (one per core is fastest). Results do not depend
+# on it; only the ms_per_window column does (it is timed while other folds train).
+fold_workers: 1
 
 hydra:
   run:

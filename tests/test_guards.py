@@ -163,3 +163,77 @@ def test_killed_run_resumes_with_every_fold_once(tmp_path: Path) -> None:
     assert results["per_fold"]["B"] == read(fold_b)["metrics"]
     assert results["per_fold"]["C"] == read(folds / "fold_C.json")["metrics"]
     assert results["per_fold"]["C"]["acc"] != 99.9
+
+
+# -- folds in worker processes --------------------------------------------------------------------
+def test_parallel_folds_give_the_sequential_results(first, tmp_path: Path) -> None:
+    _, out, _ = first
+    sequential = run(make_cfg(tmp_path / "seq", "fold=[B,C]"))
+    parallel = run(make_cfg(tmp_path / "par", "fold=[B,C]", "fold_workers=2"))
+    assert parallel["folds"] == ["B", "C"] and list(parallel["per_fold"]) == ["B", "C"]
+    assert parallel["per_fold"] == sequential["per_fold"]
+    assert parallel["config_key"] == sequential["config_key"]  # fold_workers is not in the key
+    for user in "BC":
+        a = read(tmp_path / f"seq/folds/fold_{user}.json")
+        b = read(tmp_path / f"par/folds/fold_{user}.json")
+        assert a["predictions"] == b["predictions"] and a["fold"] == b["fold"]
+    # and a sequential resume reuses the folds the workers finished
+    again = run(make_cfg(tmp_path / "par", "fold=[B,C]"))
+    assert again["per_fold"] == parallel["per_fold"]
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc (Linux)")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_killed_parallel_run_stops_its_workers_and_resumes(tmp_path: Path, sig: int) -> None:
+    run_dir = tmp_path / "run"
+    folds = run_dir / "folds"
+    command = [sys.executable, str(REPO / "train.py"), *TINY, "trainer.max_epochs=10",
+               "fold=[B,C,D]", "fold_workers=2", f"hydra.run.dir={run_dir}"]  # fmt: skip
+    proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 240
+    while not list(folds.glob("fold_*/checkpoints")):  # a worker finished an epoch
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f"run ended before training: {proc.stderr.read().decode()[-2000:]}")
+        time.sleep(0.05)
+    workers = [p for p in _children(proc.pid) if _alive(p)]
+    assert workers, "no worker processes found"
+    proc.send_signal(sig)
+    proc.wait(timeout=60)
+    proc.stderr.close()
+    assert proc.returncode == (143 if sig == signal.SIGTERM else -signal.SIGKILL)
+    deadline = time.monotonic() + 30
+    while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in workers), "workers outlived the run"
+    assert not (run_dir / "results.json").exists()
+    finished = {p.name for p in folds.glob("fold_*.json")}
+
+    again = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=400)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert sorted(p.name for p in folds.glob("fold_*.json")) == [
+        "fold_B.json", "fold_C.json", "fold_D.json"]  # fmt: skip
+    log_text = (run_dir / "train.log").read_text()
+    for name in finished:
+        assert f"fold {name[5]}: finished result found" in log_text
+    assert read(run_dir / "results.json")["folds"] == ["B", "C", "D"]

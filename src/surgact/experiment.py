@@ -17,7 +17,9 @@ from omegaconf import DictConfig, OmegaConf
 from surgact.data.features import modalities_for
 from surgact.data.folds import resolve_fold_users
 from surgact.errors import ConfigError, SurgactError
+from surgact.fold_pool import FoldJob, run_parallel
 from surgact.results import format_table, provenance, summarize, write_json_atomic
+from surgact.tasks import TASKS, fold_runner
 
 log = logging.getLogger(__name__)
 
@@ -26,6 +28,7 @@ METRIC_ORDER = ("acc", "edit", "f1@10", "f1@25", "f1@50", "ms_per_window")
 NOT_IN_CONFIG_KEY = (
     "output_dir",
     "fold",
+    "fold_workers",
     "figures",
     "threads",
     "data.cache_dir",
@@ -76,20 +79,6 @@ def finished_fold(path: Path, key: str, data_hash: str) -> dict[str, Any] | None
     return result
 
 
-TASKS = ("recognition", "prediction")
-
-
-def fold_runner(task: str):
-    """The task's ``run_fold`` (imported late: it pulls in Lightning)."""
-    if task == "recognition":
-        from surgact.tasks.recognition import run_fold
-    elif task == "prediction":
-        from surgact.tasks.prediction import run_fold
-    else:
-        raise ConfigError(f"task.name={task!r}: choose recognition or prediction")
-    return run_fold
-
-
 def load_data(cfg: DictConfig) -> tuple[Any, set[str], list, str]:
     """The source, the modalities the feature group needs, every trial, and the data hash."""
     modalities = modalities_for(list(cfg.features.parts))
@@ -122,8 +111,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         "provenance": provenance(),
     }
     per_fold: dict[str, dict[str, float]] = {}
+    todo: list[FoldJob] = []
     for user in users:
-        log.info("fold %s: testing on user %s", users.index(user) + 1, user)
         fold_dir = out / "folds" / f"fold_{user}"
         fold_file = out / "folds" / f"fold_{user}.json"
         done = finished_fold(fold_file, key, data_hash) if cfg.resume else None
@@ -135,11 +124,24 @@ def run(cfg: DictConfig) -> dict[str, Any]:
             raise ResumeError(f"{fold_file}: exists and resume=false; choose a new output_dir")
         if fold_dir.exists():  # leftovers of an interrupted attempt: never a result
             shutil.rmtree(fold_dir / "checkpoints", ignore_errors=True)
-        if per_fold_data:  # e.g. V_Seg PCA fit without this fold's test user
-            trials = source.load(modalities, fold=user)
-        result = run_fold(cfg, trials, user, fold_dir, data_hash)
-        write_json_atomic(fold_file, {**header, **result})
+        todo.append((user, fold_dir, None if per_fold_data else trials))
+
+    def finished(user: str, result: dict[str, Any]) -> None:
+        write_json_atomic(out / "folds" / f"fold_{user}.json", {**header, **result})
         per_fold[user] = result["metrics"]
+        log.info("fold %s: done (%d of %d)", user, len(per_fold), len(users))
+
+    workers = int(cfg.get("fold_workers") or 1)
+    if workers > 1 and len(todo) > 1:
+        log.info("training %d folds, %d at a time in worker processes", len(todo), workers)
+        run_parallel(cfg, todo, data_hash, workers, finished)
+    else:
+        for user, fold_dir, fold_trials in todo:
+            log.info("fold %s: testing on user %s", users.index(user) + 1, user)
+            if fold_trials is None:  # e.g. V_Seg PCA fit without this fold's test user
+                fold_trials = source.load(modalities, fold=user)
+            finished(user, run_fold(cfg, fold_trials, user, fold_dir, data_hash))
+    per_fold = {user: per_fold[user] for user in users}  # fold order, however they finished
 
     summary = summarize(per_fold)
     columns = [c for c in METRIC_ORDER if c in summary] + [
