@@ -107,3 +107,25 @@ def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
     assert bench.main(["data", "--root", str(jigsaws_mini / "JIGSAWS"), "--repeats", "1",
                        "--out", str(tmp_path / "d.json")]) == 0  # fmt: skip
     assert (tmp_path / "d.json").is_file()
+
+
+def test_compact_layers_compute_what_the_torch_layers_compute() -> None:
+    """Export-form transformer stacks: same outputs (2 decoder layers: the last keeps only the
+    ``pred`` tokens the heads read); layers configured otherwise are left untouched."""
+    from surgact.export_layers import CompactDecoder, CompactEncoder, compact
+
+    torch.manual_seed(3)
+    net = GesturePredictor(14, 10, d_model=16, enc_layers=2, dec_layers=2, ff_dim=32)
+    graph = PredictionGraph(net, torch.rand(6), torch.rand(6) + 0.5, True).eval()
+    small = compact(graph)
+    assert isinstance(small.net.encoder, CompactEncoder)
+    assert isinstance(small.net.decoder, CompactDecoder) and small.net.decoder.keep == net.pred
+    inputs = [torch.from_numpy(a) for a in example_inputs(graph, 14, batch=2)]
+    with torch.no_grad():
+        for want, got in zip(graph(*inputs), small(*inputs), strict=True):
+            torch.testing.assert_close(got, want, atol=1e-6, rtol=1e-5)
+    pre_norm = torch.nn.TransformerEncoder(
+        torch.nn.TransformerEncoderLayer(16, 2, 32, batch_first=True, norm_first=True), 1,
+        enable_nested_tensor=False)  # fmt: skip
+    holder = torch.nn.Sequential(pre_norm)
+    assert isinstance(compact(holder)[0], torch.nn.TransformerEncoder)

@@ -32,6 +32,7 @@ import torch
 from torch import nn
 
 from surgact.errors import ConfigError
+from surgact.export_layers import compact
 
 BACKENDS = ("eager", "torchscript", "onnx")
 OPSET = 17
@@ -197,7 +198,8 @@ def to_onnx(
     path: str | Path | None = None,
     dynamic_batch: bool = True,
 ) -> bytes:
-    """ONNX model of ``graph`` (TorchScript-based exporter, opset 17).
+    """ONNX model of ``graph`` (TorchScript-based exporter, opset 17), its transformer layers
+    in export form (:func:`surgact.export_layers.compact`).
 
     ``dynamic_batch=False`` fixes every shape to those of ``inputs``: ONNX Runtime then folds
     the exporter's shape arithmetic (``Shape``/``Gather``/``Concat`` chains feeding each
@@ -206,8 +208,9 @@ def to_onnx(
     """
     names_in, names_out = list(graph.input_names), list(graph.output_names)
     dynamic = {name: {0: "batch"} for name in (*names_in, *names_out)} if dynamic_batch else None
+    graph = compact(graph)  # the same arithmetic in fewer ONNX nodes (surgact.export_layers)
     buffer = io.BytesIO()
-    # With grad enabled the encoder layers skip their fused fast path, which has no ONNX op.
+    # With grad enabled, layers left as they are skip their fused fast path (no ONNX op).
     with torch.inference_mode(False), torch.enable_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         torch.onnx.export(
@@ -226,8 +229,14 @@ def to_onnx(
     return data
 
 
+# Measured slower at these sizes (hidden 60-64, batch 1): the fused SkipLayerNormalization kernel
+# costs more than the LayerNormalization + Add it replaces (docs/PERFORMANCE.md).
+DISABLED_ORT_OPTIMIZERS = ("SkipLayerNormFusion",)
+
+
 class OnnxRunner:
-    """ONNX Runtime session for batch-1 streaming: 1 intra-op thread, all graph optimizations.
+    """ONNX Runtime session for batch-1 streaming: 1 intra-op thread, all graph optimizations
+    but ``DISABLED_ORT_OPTIMIZERS``.
 
     Inputs the exporter pruned (e.g. ``g_obs`` of a model without observed gestures) are not
     fed. Calling it with numpy arrays (in the graph's input order) returns the outputs.
@@ -247,7 +256,12 @@ class OnnxRunner:
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         source = str(model) if isinstance(model, (str, Path)) else model
-        self.session = ort.InferenceSession(source, options, providers=["CPUExecutionProvider"])
+        self.session = ort.InferenceSession(
+            source,
+            options,
+            providers=["CPUExecutionProvider"],
+            disabled_optimizers=list(DISABLED_ORT_OPTIMIZERS),
+        )
         self.inputs = [i.name for i in self.session.get_inputs()]
 
     def bound(

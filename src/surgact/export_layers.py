@@ -1,0 +1,153 @@
+"""Export-only forms of the transformer layers: the same weights and arithmetic as
+``nn.TransformerEncoderLayer`` / ``nn.TransformerDecoderLayer`` (post-norm, ReLU, no masks, as
+surgact builds them), written so that the ONNX graph stays small.
+
+Why: at batch 1 most of a window's ONNX Runtime time is per-node cost, not arithmetic.
+``nn.MultiheadAttention`` traces into a sequence-first layout (a transpose in and out of every
+attention) with per-head reshapes and squeezes the optimizer cannot remove, and every linear
+layer on ``[B, T, E]`` becomes Reshape-Gemm-Reshape. Here the stacks work on token rows
+``[B*T, E]`` (each linear layer is one Gemm) and split the heads with one Reshape, Transpose and
+Split. The decoder form also skips work nobody reads: the prediction heads use the last ``pred``
+tokens only, so the last decoder layer computes those (attending over all tokens).
+
+:func:`compact` returns a copy of a graph with every such stack replaced; a layer configured
+otherwise (pre-norm, another activation) is left as it is. ``tests/test_export.py`` checks the
+exported outputs against the eager model.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class _Attention(nn.Module):
+    """Multi-head attention with ``nn.MultiheadAttention``'s parameters, on token rows: inputs
+    and output are ``[B * T, E]`` (2-D, so every projection is one plain ``Gemm``)."""
+
+    def __init__(self, mha: nn.MultiheadAttention) -> None:
+        super().__init__()
+        self.heads = mha.num_heads
+        self.dim = mha.embed_dim
+        self.scale = 1.0 / math.sqrt(self.dim // self.heads)
+        self.in_weight, self.in_bias = mha.in_proj_weight, mha.in_proj_bias
+        self.out = mha.out_proj
+
+    def _heads(self, rows: torch.Tensor, batch: int, n: int) -> list[torch.Tensor]:
+        """``[B*T, n*E]`` -> ``n`` tensors ``[B, heads, T, E/heads]`` (one Reshape, one
+        Transpose and one Split in the graph)."""
+        shape = (batch, rows.shape[0] // batch, n * self.heads, self.dim // self.heads)
+        heads = rows.reshape(shape).transpose(1, 2)
+        return list(heads.split(self.heads, dim=1)) if n > 1 else [heads]
+
+    def forward(self, query: torch.Tensor, source: torch.Tensor, batch: int) -> torch.Tensor:
+        e = self.dim
+        if query is source:
+            q, k, v = self._heads(F.linear(query, self.in_weight, self.in_bias), batch, 3)
+        else:
+            (q,) = self._heads(F.linear(query, self.in_weight[:e], self.in_bias[:e]), batch, 1)
+            k, v = self._heads(F.linear(source, self.in_weight[e:], self.in_bias[e:]), batch, 2)
+        weights = torch.softmax((q * self.scale) @ k.transpose(-1, -2), dim=-1)
+        return self.out((weights @ v).transpose(1, 2).reshape(query.shape[0], e))
+
+
+def _supported(layer: nn.Module) -> bool:
+    attn = layer.self_attn
+    return (
+        not layer.norm_first
+        and layer.activation is F.relu
+        and attn.batch_first
+        and attn._qkv_same_embed_dim
+        and attn.in_proj_bias is not None
+    )
+
+
+class _EncoderLayer(nn.Module):
+    def __init__(self, layer: nn.TransformerEncoderLayer) -> None:
+        super().__init__()
+        self.attn = _Attention(layer.self_attn)
+        self.norm1, self.norm2 = layer.norm1, layer.norm2
+        self.linear1, self.linear2 = layer.linear1, layer.linear2
+
+    def forward(self, rows: torch.Tensor, batch: int) -> torch.Tensor:
+        rows = self.norm1(rows + self.attn(rows, rows, batch))
+        return self.norm2(rows + self.linear2(F.relu(self.linear1(rows))))
+
+
+class _DecoderLayer(nn.Module):
+    def __init__(self, layer: nn.TransformerDecoderLayer) -> None:
+        super().__init__()
+        self.self_attn = _Attention(layer.self_attn)
+        self.cross_attn = _Attention(layer.multihead_attn)
+        self.norm1, self.norm2, self.norm3 = layer.norm1, layer.norm2, layer.norm3
+        self.linear1, self.linear2 = layer.linear1, layer.linear2
+
+    def forward(
+        self, rows: torch.Tensor, memory: torch.Tensor, batch: int, keep: int = 0
+    ) -> torch.Tensor:
+        """Token rows ``[B*T, E]`` -> ``[B*T, E]``; ``keep`` > 0: rows of the last ``keep``
+        tokens of each sequence only (``[B*keep, E]``; they attend to all)."""
+        query = rows
+        if keep:
+            e = rows.shape[1]
+            query = rows.reshape(batch, -1, e)[:, -keep:].reshape(batch * keep, e)
+        h = self.norm1(query + self.self_attn(query, rows, batch))  # query is rows: one qkv
+        h = self.norm2(h + self.cross_attn(h, memory, batch))
+        return self.norm3(h + self.linear2(F.relu(self.linear1(h))))
+
+
+class CompactEncoder(nn.Module):
+    """Drop-in for ``nn.TransformerEncoder`` (called as ``encoder(x)``)."""
+
+    def __init__(self, encoder: nn.TransformerEncoder) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(_EncoderLayer(layer) for layer in encoder.layers)
+        self.norm = encoder.norm
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, t, e = x.shape
+        rows = x.reshape(b * t, e)
+        for layer in self.layers:
+            rows = layer(rows, b)
+        rows = rows if self.norm is None else self.norm(rows)
+        return rows.reshape(b, t, e)
+
+
+class CompactDecoder(nn.Module):
+    """Drop-in for ``nn.TransformerDecoder`` (``decoder(x, memory)``); with ``keep`` > 0 the
+    output holds the last ``keep`` tokens only."""
+
+    def __init__(self, decoder: nn.TransformerDecoder, keep: int = 0) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(_DecoderLayer(layer) for layer in decoder.layers)
+        self.norm = decoder.norm
+        self.keep = int(keep)
+
+    def forward(self, x: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
+        b, _, e = x.shape
+        rows, memory_rows = x.reshape(-1, e), memory.reshape(-1, e)
+        last = len(self.layers) - 1
+        for i, layer in enumerate(self.layers):
+            rows = layer(rows, memory_rows, b, self.keep if i == last else 0)
+        rows = rows if self.norm is None else self.norm(rows)
+        return rows.reshape(b, -1, e)
+
+
+def compact(graph: nn.Module) -> nn.Module:
+    """A copy of ``graph`` (eval mode) with its transformer stacks in export form.
+
+    A decoder whose owner has a ``pred`` attribute (the prediction network, whose heads read
+    its last ``pred`` tokens) computes only those in its last layer.
+    """
+    graph = copy.deepcopy(graph).eval()
+    for owner in list(graph.modules()):
+        for name, child in list(owner.named_children()):
+            if isinstance(child, nn.TransformerEncoder) and all(map(_supported, child.layers)):
+                setattr(owner, name, CompactEncoder(child))
+            elif isinstance(child, nn.TransformerDecoder) and all(map(_supported, child.layers)):
+                setattr(owner, name, CompactDecoder(child, keep=getattr(owner, "pred", 0)))
+    return graph.eval()
