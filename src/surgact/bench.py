@@ -37,7 +37,7 @@ from surgact.export import (
     example_inputs,
 )
 from surgact.latency import measure_latency
-from surgact.results import library_versions, write_json_atomic
+from surgact.results import git_commit, library_versions, write_json_atomic
 
 GROUPS = ("k14", "k14_c", "k14_vspatial", "k76", "k14_vres")
 # Widths of the non-kinematic parts (video widths as in the embedded synthetic dataset).
@@ -45,7 +45,7 @@ PART_WIDTHS = {"c": 5, "vres": 2048, "vspatial": 128, "vseg": 128}
 
 
 def machine() -> dict[str, Any]:
-    """CPU model, core count, torch threads, load average and library versions."""
+    """CPU model, core count, torch threads, load average, library versions, git commit."""
     model = platform.processor() or "unknown"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -67,6 +67,7 @@ def machine() -> dict[str, Any]:
         "torch_threads": torch.get_num_threads(),
         "load_average": list(os.getloadavg()),
         "versions": versions,
+        "git": git_commit(),
     }
 
 
@@ -217,13 +218,14 @@ def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     started = time.perf_counter()
-    _, _, trials, _ = experiment.load_data(cfg)
+    _, _, trials, data_hash = experiment.load_data(cfg)
     load_s = time.perf_counter() - started
     if row:
         result = experiment.run(cfg)
         return {"kind": "train_row", "machine": machine(), "overrides": overrides,
                 "wall_time_s": time.perf_counter() - started, "load_s": load_s,
-                "folds": result["folds"]}  # fmt: skip
+                "folds": result["folds"], "data_hash": data_hash,
+                "summary": result["summary"]}  # fmt: skip
     if cfg.task.name != "recognition":
         raise SystemExit("bench train times the recognition task (task=recognition)")
     from surgact.data.folds import resolve_fold_users
@@ -242,6 +244,7 @@ def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
         "machine": machine(),
         "overrides": overrides,
         "fold": user,
+        "data_hash": data_hash,
         "train_windows": n_windows,
         "epochs": len(epochs),
         "data_load_s": load_s,
@@ -281,9 +284,11 @@ def bench_data(
         fill = load(cache)
         cached = [load(cache) for _ in range(repeats)]
     parse_s, cache_s = float(np.median(parse)), float(np.median(cached))
+    data_hash = JigsawsSource(root, compass_root=compass_root).fingerprint(modalities)
     return {
         "kind": "data",
         "machine": machine(),
+        "data_hash": data_hash,
         "modalities": sorted(modalities),
         "trials": n,
         "parse_s": parse_s,
