@@ -92,9 +92,10 @@ def test_bound_runner_reads_buffers_in_place(backend: str) -> None:
 
 
 def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
-    report = bench.bench_latency(["k14"], ["eager", "onnx"], n_runs=3)
+    report = bench.bench_latency(["k14"], ["eager", "onnx"], n_runs=3, ladder=True)
     models = {(r["model"], r["backend"]) for r in report["rows"]}
     assert ("both", "onnx") in models and ("stream", "eager") in models
+    assert {("both", label) for label, _, _ in bench.LADDER} <= models
     assert "ms per 1 s window" in bench.table(report) and report["machine"]["cores"]
     data = bench.bench_data(str(jigsaws_mini / "JIGSAWS"), None, ["k14"], repeats=1)
     assert data["trials"] == 4 and data["cache_s"] > 0 and data["parse_s"] > 0

@@ -147,8 +147,10 @@ def bench_latency(
     threads: int = 1,
     run: str | None = None,
     fold: str | None = None,
+    ladder: bool = False,
 ) -> dict[str, Any]:
-    """Latency rows ``{group, model, backend, p50_ms, p90_ms, p99_ms, mean_ms}``."""
+    """Latency rows ``{group, model, backend, p50_ms, p90_ms, p99_ms, mean_ms}``; ``ladder``
+    adds the fused graph through each ONNX export step of ``LADDER``."""
     torch.set_num_threads(threads)
     if run:
         from surgact.stream import StreamingPipeline
@@ -170,7 +172,32 @@ def bench_latency(
             if {"recognition", "prediction"} <= set(graphs):
                 stats = _stream_ms(graphs, in_dim, backend, max(10, n_runs // 10))
                 rows.append({"group": group, "model": "stream", "backend": backend, **stats})
+    if ladder:
+        for group, (graphs, in_dim) in sets.items():
+            if "both" in graphs:
+                rows += onnx_ladder(group, graphs["both"], in_dim, n_runs)
     return {"kind": "latency", "machine": machine(), "threads": threads, "rows": rows}
+
+
+# What each ONNX export change bought: (label, dynamic batch axis, export-form layers).
+LADDER = (
+    ("onnx: dynamic batch, traced layers", True, False),
+    ("onnx: static shapes, traced layers", False, False),
+    ("onnx: static shapes, export layers", False, True),
+)
+
+
+def onnx_ladder(group: str, graph: Any, in_dim: int, n_runs: int) -> list[dict[str, Any]]:
+    """The fused graph timed through each step of ``LADDER`` (the last is the default path)."""
+    from surgact.export import OnnxRunner, to_onnx
+
+    rows = []
+    for label, dynamic, layers in LADDER:
+        buffers = example_inputs(graph, in_dim)
+        model = to_onnx(graph, buffers, dynamic_batch=dynamic, export_layers=layers)
+        fn = OnnxRunner(model).bound(graph.input_names, buffers)
+        rows.append({"group": group, "model": "both", "backend": label, **timed(fn, n_runs)})
+    return rows
 
 
 # ----- training ----------------------------------------------------------------------------------
@@ -311,10 +338,10 @@ def table(report: dict[str, Any]) -> str:
     lines = [
         head,
         f"threads {report['threads']}; ms per 1 s window at batch 1",
-        f"{'group':<14}{'model':<13}{'backend':<13}{'p50':>8}{'p90':>8}{'p99':>8}{'cpu p50':>9}",
+        f"{'group':<14}{'model':<13}{'backend':<37}{'p50':>8}{'p90':>8}{'p99':>8}{'cpu p50':>9}",
     ]
     for r in report["rows"]:
-        lines.append(f"{r['group']:<14}{r['model']:<13}{r['backend']:<13}"
+        lines.append(f"{r['group']:<14}{r['model']:<13}{r['backend']:<37}"
                      f"{r['p50_ms']:8.3f}{r['p90_ms']:8.3f}{r['p99_ms']:8.3f}"
                      f"{r.get('cpu_p50_ms', float('nan')):9.3f}")  # fmt: skip
     return "\n".join(lines)
@@ -330,6 +357,7 @@ def main(argv: list[str] | None = None) -> int:
     lat.add_argument("--threads", type=int, default=1)
     lat.add_argument("--run", default=None, help="time a trained run's models instead")
     lat.add_argument("--fold", default=None)
+    lat.add_argument("--ladder", action="store_true", help="also time each ONNX export step")
     tr = sub.add_parser("train")
     tr.add_argument("--row", action="store_true", help="time every fold of the row")
     tr.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. fold=B features=k14")
@@ -344,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.kind == "latency":
         report = bench_latency(args.groups.split(","), args.backends.split(","), args.n,
-                               args.threads, args.run, args.fold)  # fmt: skip
+                               args.threads, args.run, args.fold, args.ladder)  # fmt: skip
     elif args.kind == "train":
         report = bench_train(args.overrides, args.row)
     else:

@@ -197,9 +197,10 @@ def to_onnx(
     inputs: Sequence[np.ndarray],
     path: str | Path | None = None,
     dynamic_batch: bool = True,
+    export_layers: bool = True,
 ) -> bytes:
     """ONNX model of ``graph`` (TorchScript-based exporter, opset 17), its transformer layers
-    in export form (:func:`surgact.export_layers.compact`).
+    in export form (:func:`surgact.export_layers.compact`; ``export_layers=False``: as traced).
 
     ``dynamic_batch=False`` fixes every shape to those of ``inputs``: ONNX Runtime then folds
     the exporter's shape arithmetic (``Shape``/``Gather``/``Concat`` chains feeding each
@@ -208,7 +209,8 @@ def to_onnx(
     """
     names_in, names_out = list(graph.input_names), list(graph.output_names)
     dynamic = {name: {0: "batch"} for name in (*names_in, *names_out)} if dynamic_batch else None
-    graph = compact(graph)  # the same arithmetic in fewer ONNX nodes (surgact.export_layers)
+    if export_layers:  # the same arithmetic in fewer ONNX nodes (surgact.export_layers)
+        graph = compact(graph)
     buffer = io.BytesIO()
     # With grad enabled, layers left as they are skip their fused fast path (no ONNX op).
     with torch.inference_mode(False), torch.enable_grad(), warnings.catch_warnings():
