@@ -21,6 +21,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
 from surgact.checkpoints import load_recognition_checkpoint
+from surgact.errors import ConfigError
 from surgact.experiment import load_data, run
 from surgact.tasks.recognition import run_fold
 
@@ -180,6 +181,13 @@ def test_parallel_folds_give_the_sequential_results(first, tmp_path: Path) -> No
     # and a sequential resume reuses the folds the workers finished
     again = run(make_cfg(tmp_path / "par", "fold=[B,C]"))
     assert again["per_fold"] == parallel["per_fold"]
+
+
+@pytest.mark.parametrize("value", ["0", "two"])
+def test_fold_workers_must_be_a_positive_count(tmp_path: Path, value: str) -> None:
+    with pytest.raises(ConfigError, match="fold_workers"):
+        run(make_cfg(tmp_path, f"fold_workers={value}"))
+    assert not (tmp_path / "folds").exists()  # refused before anything was written
 
 
 def _children(pid: int) -> list[int]:

@@ -95,6 +95,10 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     out = Path(cfg.output_dir)
     if cfg.task.name not in TASKS:
         raise ConfigError(f"task.name={cfg.task.name!r}: choose one of {TASKS}")
+    workers = cfg.get("fold_workers", 1)
+    workers = 1 if workers is None else workers
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"fold_workers={workers!r}: a positive number of processes")
     source, modalities, trials, data_hash = load_data(cfg)
     run_fold = fold_runner(cfg.task.name)
     per_fold_data = getattr(source, "needs_fold", lambda _: False)(modalities)
@@ -131,7 +135,6 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         per_fold[user] = result["metrics"]
         log.info("fold %s: done (%d of %d)", user, len(per_fold), len(users))
 
-    workers = int(cfg.get("fold_workers") or 1)
     if workers > 1 and len(todo) > 1:
         log.info("training %d folds, %d at a time in worker processes", len(todo), workers)
         run_parallel(cfg, todo, data_hash, workers, finished)
