@@ -95,7 +95,7 @@ def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
     report = bench.bench_latency(["k14"], ["eager", "onnx"], n_runs=3, ladder=True)
     models = {(r["model"], r["backend"]) for r in report["rows"]}
     assert ("both", "onnx") in models and ("stream", "eager") in models
-    assert {("both", label) for label, _, _ in bench.LADDER} <= models
+    assert {("both", step[0]) for step in bench.LADDER} <= models
     assert "ms per 1 s window" in bench.table(report) and report["machine"]["cores"]
     data = bench.bench_data(str(jigsaws_mini / "JIGSAWS"), None, ["k14"], repeats=1)
     assert data["trials"] == 4 and data["cache_s"] > 0 and data["parse_s"] > 0
@@ -125,6 +125,13 @@ def test_compact_layers_compute_what_the_torch_layers_compute() -> None:
     with torch.no_grad():
         for want, got in zip(graph(*inputs), small(*inputs), strict=True):
             torch.testing.assert_close(got, want, atol=1e-6, rtol=1e-5)
+    single = compact(graph, single=True)  # the batch-1 form
+    one = [torch.from_numpy(a) for a in example_inputs(graph, 14, batch=1)]
+    with torch.no_grad():
+        for want, got in zip(graph(*one), single(*one), strict=True):
+            torch.testing.assert_close(got, want, atol=1e-6, rtol=1e-5)
+        with pytest.raises(ValueError, match="batch"):
+            single(*inputs)
     pre_norm = torch.nn.TransformerEncoder(
         torch.nn.TransformerEncoderLayer(16, 2, 32, batch_first=True, norm_first=True), 1,
         enable_nested_tensor=False)  # fmt: skip

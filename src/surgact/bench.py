@@ -179,22 +179,26 @@ def bench_latency(
     return {"kind": "latency", "machine": machine(), "threads": threads, "rows": rows}
 
 
-# What each ONNX export change bought: (label, dynamic batch axis, export-form layers).
+# What each ONNX export change bought: (label, dynamic batch axis, transformer layers as
+# traced | export form with batched attention | export form with the batch-1 attention).
 LADDER = (
-    ("onnx: dynamic batch, traced layers", True, False),
-    ("onnx: static shapes, traced layers", False, False),
-    ("onnx: static shapes, export layers", False, True),
+    ("onnx: dynamic batch, traced layers", True, "traced"),
+    ("onnx: static shapes, traced layers", False, "traced"),
+    ("onnx: static, export layers (batched)", False, "batched"),
+    ("onnx: static, export layers (batch 1)", False, "single"),
 )
 
 
 def onnx_ladder(group: str, graph: Any, in_dim: int, n_runs: int) -> list[dict[str, Any]]:
     """The fused graph timed through each step of ``LADDER`` (the last is the default path)."""
     from surgact.export import OnnxRunner, to_onnx
+    from surgact.export_layers import compact
 
     rows = []
     for label, dynamic, layers in LADDER:
         buffers = example_inputs(graph, in_dim)
-        model = to_onnx(graph, buffers, dynamic_batch=dynamic, export_layers=layers)
+        form = compact(graph) if layers == "batched" else graph
+        model = to_onnx(form, buffers, dynamic_batch=dynamic, export_layers=layers == "single")
         fn = OnnxRunner(model).bound(graph.input_names, buffers)
         rows.append({"group": group, "model": "both", "backend": label, **timed(fn, n_runs)})
     return rows

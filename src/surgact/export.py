@@ -210,7 +210,8 @@ def to_onnx(
     names_in, names_out = list(graph.input_names), list(graph.output_names)
     dynamic = {name: {0: "batch"} for name in (*names_in, *names_out)} if dynamic_batch else None
     if export_layers:  # the same arithmetic in fewer ONNX nodes (surgact.export_layers)
-        graph = compact(graph)
+        single = not dynamic_batch and all(a.shape[0] == 1 for a in inputs)
+        graph = compact(graph, single=single)
     buffer = io.BytesIO()
     # With grad enabled, layers left as they are skip their fused fast path (no ONNX op).
     with torch.inference_mode(False), torch.enable_grad(), warnings.catch_warnings():

@@ -7,8 +7,10 @@ Why: at batch 1 most of a window's ONNX Runtime time is per-node cost, not arith
 attention) with per-head reshapes and squeezes the optimizer cannot remove, and every linear
 layer on ``[B, T, E]`` becomes Reshape-Gemm-Reshape. Here the stacks work on token rows
 ``[B*T, E]`` (each linear layer is one Gemm) and split the heads with one Reshape, Transpose and
-Split. The decoder form also skips work nobody reads: the prediction heads use the last ``pred``
-tokens only, so the last decoder layer computes those (attending over all tokens).
+Split; at batch 1 (the streaming path) the projections are computed transposed instead, which
+lands the heads in place with no Transpose until they are merged. The decoder form also skips
+work nobody reads: the prediction heads use the last ``pred`` tokens only, so the last decoder
+layer computes those (attending over all tokens).
 
 :func:`compact` returns a copy of a graph with every such stack replaced; a layer configured
 otherwise (pre-norm, another activation) is left as it is. ``tests/test_export.py`` checks the
@@ -27,10 +29,16 @@ from torch import nn
 
 class _Attention(nn.Module):
     """Multi-head attention with ``nn.MultiheadAttention``'s parameters, on token rows: inputs
-    and output are ``[B * T, E]`` (2-D, so every projection is one plain ``Gemm``)."""
+    and output are ``[B * T, E]`` (2-D, so every projection is one plain ``Gemm``).
 
-    def __init__(self, mha: nn.MultiheadAttention) -> None:
+    ``single`` (batch 1 only): the projections compute ``W @ rows^T``, whose rows are already
+    head-major (``[heads, E/heads, T]`` after a free reshape), and the score and value products
+    read them transposed, so the heads need no Transpose on the way in (one on the way out).
+    """
+
+    def __init__(self, mha: nn.MultiheadAttention, single: bool = False) -> None:
         super().__init__()
+        self.single = single
         self.heads = mha.num_heads
         self.dim = mha.embed_dim
         self.scale = 1.0 / math.sqrt(self.dim // self.heads)
@@ -44,7 +52,29 @@ class _Attention(nn.Module):
         heads = rows.reshape(shape).transpose(1, 2)
         return list(heads.split(self.heads, dim=1)) if n > 1 else [heads]
 
+    def _columns(self, rows: torch.Tensor, part: slice, n: int) -> list[torch.Tensor]:
+        """Rows ``[T, E]`` -> ``n`` tensors ``[heads, E/heads, T]`` (a Gemm, a Split)."""
+        weight, bias = self.in_weight[part], self.in_bias[part]
+        columns = torch.addmm(bias.unsqueeze(1), weight, rows.t())  # [n*E, T]
+        heads = columns.reshape(n * self.heads, self.dim // self.heads, rows.shape[0])
+        return list(heads.split(self.heads, dim=0)) if n > 1 else [heads]
+
+    def _single(self, query: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
+        e = self.dim
+        if query is source:
+            q, k, v = self._columns(query, slice(None), 3)
+        else:
+            (q,) = self._columns(query, slice(0, e), 1)
+            k, v = self._columns(source, slice(e, None), 2)
+        weights = torch.softmax((q.transpose(1, 2) * self.scale) @ k, dim=-1)  # [heads, T, S]
+        merged = (weights @ v.transpose(1, 2)).transpose(0, 1).reshape(query.shape[0], e)
+        return self.out(merged)
+
     def forward(self, query: torch.Tensor, source: torch.Tensor, batch: int) -> torch.Tensor:
+        if self.single:
+            if batch != 1:
+                raise ValueError("single-sequence attention got a batch of several")
+            return self._single(query, source)
         e = self.dim
         if query is source:
             q, k, v = self._heads(F.linear(query, self.in_weight, self.in_bias), batch, 3)
@@ -67,9 +97,9 @@ def _supported(layer: nn.Module) -> bool:
 
 
 class _EncoderLayer(nn.Module):
-    def __init__(self, layer: nn.TransformerEncoderLayer) -> None:
+    def __init__(self, layer: nn.TransformerEncoderLayer, single: bool) -> None:
         super().__init__()
-        self.attn = _Attention(layer.self_attn)
+        self.attn = _Attention(layer.self_attn, single)
         self.norm1, self.norm2 = layer.norm1, layer.norm2
         self.linear1, self.linear2 = layer.linear1, layer.linear2
 
@@ -79,10 +109,10 @@ class _EncoderLayer(nn.Module):
 
 
 class _DecoderLayer(nn.Module):
-    def __init__(self, layer: nn.TransformerDecoderLayer) -> None:
+    def __init__(self, layer: nn.TransformerDecoderLayer, single: bool) -> None:
         super().__init__()
-        self.self_attn = _Attention(layer.self_attn)
-        self.cross_attn = _Attention(layer.multihead_attn)
+        self.self_attn = _Attention(layer.self_attn, single)
+        self.cross_attn = _Attention(layer.multihead_attn, single)
         self.norm1, self.norm2, self.norm3 = layer.norm1, layer.norm2, layer.norm3
         self.linear1, self.linear2 = layer.linear1, layer.linear2
 
@@ -103,9 +133,9 @@ class _DecoderLayer(nn.Module):
 class CompactEncoder(nn.Module):
     """Drop-in for ``nn.TransformerEncoder`` (called as ``encoder(x)``)."""
 
-    def __init__(self, encoder: nn.TransformerEncoder) -> None:
+    def __init__(self, encoder: nn.TransformerEncoder, single: bool = False) -> None:
         super().__init__()
-        self.layers = nn.ModuleList(_EncoderLayer(layer) for layer in encoder.layers)
+        self.layers = nn.ModuleList(_EncoderLayer(layer, single) for layer in encoder.layers)
         self.norm = encoder.norm
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -121,9 +151,9 @@ class CompactDecoder(nn.Module):
     """Drop-in for ``nn.TransformerDecoder`` (``decoder(x, memory)``); with ``keep`` > 0 the
     output holds the last ``keep`` tokens only."""
 
-    def __init__(self, decoder: nn.TransformerDecoder, keep: int = 0) -> None:
+    def __init__(self, decoder: nn.TransformerDecoder, keep: int = 0, single: bool = False) -> None:
         super().__init__()
-        self.layers = nn.ModuleList(_DecoderLayer(layer) for layer in decoder.layers)
+        self.layers = nn.ModuleList(_DecoderLayer(layer, single) for layer in decoder.layers)
         self.norm = decoder.norm
         self.keep = int(keep)
 
@@ -137,17 +167,19 @@ class CompactDecoder(nn.Module):
         return rows.reshape(b, -1, e)
 
 
-def compact(graph: nn.Module) -> nn.Module:
+def compact(graph: nn.Module, single: bool = False) -> nn.Module:
     """A copy of ``graph`` (eval mode) with its transformer stacks in export form.
 
     A decoder whose owner has a ``pred`` attribute (the prediction network, whose heads read
-    its last ``pred`` tokens) computes only those in its last layer.
+    its last ``pred`` tokens) computes only those in its last layer. ``single``: the batch-1
+    attention form (the copy then accepts batch 1 only).
     """
     graph = copy.deepcopy(graph).eval()
     for owner in list(graph.modules()):
         for name, child in list(owner.named_children()):
             if isinstance(child, nn.TransformerEncoder) and all(map(_supported, child.layers)):
-                setattr(owner, name, CompactEncoder(child))
+                setattr(owner, name, CompactEncoder(child, single))
             elif isinstance(child, nn.TransformerDecoder) and all(map(_supported, child.layers)):
-                setattr(owner, name, CompactDecoder(child, keep=getattr(owner, "pred", 0)))
+                keep = getattr(owner, "pred", 0)
+                setattr(owner, name, CompactDecoder(child, keep, single))
     return graph.eval()
