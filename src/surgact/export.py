@@ -204,8 +204,9 @@ def to_onnx(
 
     ``dynamic_batch=False`` fixes every shape to those of ``inputs``: ONNX Runtime then folds
     the exporter's shape arithmetic (``Shape``/``Gather``/``Concat`` chains feeding each
-    ``Reshape``) into constants, which removes about 60 % of the optimized graph's nodes and a
-    quarter of the batch-1 latency. The streaming path uses it (its buffers never change shape).
+    ``Reshape``) into constants, which removes about 60 % of the optimized graph's nodes and
+    about 40 % of the batch-1 latency (docs/PERFORMANCE.md). The streaming path uses it (its
+    buffers never change shape).
     """
     names_in, names_out = list(graph.input_names), list(graph.output_names)
     dynamic = {name: {0: "batch"} for name in (*names_in, *names_out)} if dynamic_batch else None
