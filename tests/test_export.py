@@ -75,6 +75,8 @@ def test_parity_real_windows(jigsaws_mini: Path) -> None:
     pos_last = np.resize(positions, (len(x), 6)).astype(np.float32)
     x_obs = np.ascontiguousarray(x[:, ::3])
     assert_parity(g["pipeline"], (x, x_obs, pos_last))
+    for i in (0, len(x) // 2):  # batch 1: the static export is the batch-1 graph forms
+        assert_parity(g["pipeline"], (x[i : i + 1], x_obs[i : i + 1], pos_last[i : i + 1]))
 
 
 @pytest.mark.parametrize("backend", ["torchscript", "onnx"])
@@ -89,6 +91,24 @@ def test_bound_runner_reads_buffers_in_place(backend: str) -> None:
         got, want = run(), reference(*buffers)
         for a, b in zip(got, want, strict=True):
             np.testing.assert_allclose(a, b, atol=TOL)
+
+
+def test_bound_runner_keeps_its_buffers_alive() -> None:
+    """The ONNX binding reads raw pointers: the runner must hold the buffers it was given."""
+    import gc
+    import weakref
+
+    from surgact.export import OnnxRunner, to_onnx
+
+    graph = graphs(14)["recognition"]
+    buffers = example_inputs(graph, 14)
+    want = make_runner(graph, "eager", buffers)(*buffers)
+    run = OnnxRunner(to_onnx(graph, buffers, dynamic_batch=False)).bound(graph.input_names, buffers)
+    alive = weakref.ref(buffers[0])
+    del buffers
+    gc.collect()
+    assert alive() is not None
+    np.testing.assert_allclose(run()[0], want[0], atol=TOL)
 
 
 def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
@@ -137,3 +157,56 @@ def test_compact_layers_compute_what_the_torch_layers_compute() -> None:
         enable_nested_tensor=False)  # fmt: skip
     holder = torch.nn.Sequential(pre_norm)
     assert isinstance(compact(holder)[0], torch.nn.TransformerEncoder)
+
+
+def _form_variants() -> dict[str, torch.nn.Module]:
+    torch.manual_seed(5)
+    deep = GesturePredictor(14, 10, d_model=16, enc_layers=2, dec_layers=3, ff_dim=32)
+    plain = GesturePredictor(14, 10, d_model=16, enc_layers=1, dec_layers=2, ff_dim=32,
+                             persistence_init=0.0)  # fmt: skip
+    return {
+        **graphs(14),
+        "window scoring": graphs(14, scoring="window")["recognition"],
+        "no gestures": graphs(14, use_gestures=False)["prediction"],
+        "deep": PredictionGraph(deep, torch.rand(6), torch.rand(6) + 0.5, True).eval(),
+        "no skip, absolute": PredictionGraph(plain, torch.rand(6), torch.rand(6) + 0.5,
+                                             False).eval(),  # fmt: skip
+    }
+
+
+@pytest.mark.parametrize("name", list(_form_variants()))
+def test_batch1_forms_compute_what_the_graphs_compute(name: str) -> None:
+    """The batch-1 graph forms (weights folded, rows throughout) equal the graphs, eager and
+    as the static ONNX export; a batch of several is refused."""
+    from surgact.export_forms import PredictionForm, RecognitionForm, export_form
+
+    graph = _form_variants()[name]
+    form = export_form(graph, single=True)
+    parts = [form.recognition, form.prediction] if isinstance(graph, PipelineGraph) else [form]
+    assert all(isinstance(p, (RecognitionForm, PredictionForm)) for p in parts)
+    for seed in range(3):
+        inputs = example_inputs(graph, 14, seed=seed)
+        with torch.no_grad():
+            got = form(*(torch.from_numpy(a) for a in inputs))
+            want = graph(*(torch.from_numpy(a) for a in inputs))
+        for a, b in zip(got, want, strict=True):
+            torch.testing.assert_close(a, b, atol=TOL, rtol=0)
+        diffs = parity(graph, inputs, backends=["onnx_static"])["onnx_static"]
+        assert max(diffs.values()) <= TOL, diffs
+    with pytest.raises(ValueError, match="batch of 2"), torch.no_grad():
+        form(*(torch.from_numpy(a) for a in example_inputs(graph, 14, batch=2)))
+
+
+def test_unsupported_graphs_keep_the_layer_forms() -> None:
+    """A strided TCN (its output is interpolated back to frame rate) has no batch-1 form: the
+    export keeps the graph with its layers in export form, and stays exact."""
+    from surgact.export_forms import export_form
+    from surgact.export_layers import CompactEncoder
+
+    torch.manual_seed(0)
+    net = GestureRecognizer(14, 10, d_model=16, n_layers=1, ff_dim=32, tcn_channels=[16],
+                            pool_stride=2)  # fmt: skip
+    graph = RecognitionGraph(net).eval()
+    form = export_form(graph, single=True)
+    assert isinstance(form, RecognitionGraph) and isinstance(form.net.encoder, CompactEncoder)
+    assert_parity(graph, example_inputs(graph, 14))

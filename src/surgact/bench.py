@@ -179,13 +179,14 @@ def bench_latency(
     return {"kind": "latency", "machine": machine(), "threads": threads, "rows": rows}
 
 
-# What each ONNX export change bought: (label, dynamic batch axis, transformer layers as
-# traced | export form with batched attention | export form with the batch-1 attention).
+# What each ONNX export change bought: (label, dynamic batch axis, form: as traced | layer
+# forms with batched attention | layer forms with the batch-1 attention | batch-1 graph forms).
 LADDER = (
     ("onnx: dynamic batch, traced layers", True, "traced"),
     ("onnx: static shapes, traced layers", False, "traced"),
     ("onnx: static, export layers (batched)", False, "batched"),
     ("onnx: static, export layers (batch 1)", False, "single"),
+    ("onnx: static, batch-1 graph forms", False, "graph"),
 )
 
 
@@ -195,10 +196,11 @@ def onnx_ladder(group: str, graph: Any, in_dim: int, n_runs: int) -> list[dict[s
     from surgact.export_layers import compact
 
     rows = []
-    for label, dynamic, layers in LADDER:
+    for label, dynamic, form in LADDER:
         buffers = example_inputs(graph, in_dim)
-        form = compact(graph) if layers == "batched" else graph
-        model = to_onnx(form, buffers, dynamic_batch=dynamic, export_layers=layers == "single")
+        model_graph = {"batched": compact(graph), "single": compact(graph, single=True)}
+        model = to_onnx(model_graph.get(form, graph), buffers, dynamic_batch=dynamic,
+                        export_forms=form == "graph")  # fmt: skip
         fn = OnnxRunner(model).bound(graph.input_names, buffers)
         rows.append({"group": group, "model": "both", "backend": label, **timed(fn, n_runs)})
     return rows

@@ -1,14 +1,7 @@
 """Export of trained models to TorchScript and ONNX, and the ONNX Runtime inference path.
 
-Three inference graphs wrap the trained networks (inputs are *normalized* features; the fitted
-normalizers stay outside, in numpy, so that the stream normalizes exactly like the offline
-evaluation):
-
-- :class:`RecognitionGraph`: window ``x [B, W, D]`` -> ``logits [B, W, C]``, ``classes [B, W]``;
-- :class:`PredictionGraph`: ``x_obs [B, obs, D]``, ``g_obs [B, obs]``, ``pos_last [B, 6]`` ->
-  future ``logits [B, pred, C]``, ``classes [B, pred]``, ``positions [B, pred, 6]`` (metres);
-- :class:`PipelineGraph`: both in one call; the prediction model observes the recognized
-  classes of the window, downsampled like the offline evaluation (``classes[:, ::downsample]``).
+The inference graphs (:mod:`surgact.graphs`: recognition, prediction, and both in one call)
+wrap the trained networks; inputs are normalized features.
 
 Every graph can run as ``eager`` (``torch.inference_mode``), ``torchscript`` (traced and frozen)
 or ``onnx`` (ONNX Runtime, one intra-op thread, all graph optimizations) through
@@ -32,97 +25,12 @@ import torch
 from torch import nn
 
 from surgact.errors import ConfigError
-from surgact.export_layers import compact
+from surgact.export_forms import export_form
+from surgact.graphs import PipelineGraph, PredictionGraph, RecognitionGraph
 
 BACKENDS = ("eager", "torchscript", "onnx")
 OPSET = 17
 Runner = Callable[..., tuple[np.ndarray, ...]]
-
-
-class RecognitionGraph(nn.Module):
-    """Normalized window ``[B, W, D]`` -> ``(logits [B, W, C], classes [B, W])``."""
-
-    input_names = ("x",)
-    output_names = ("logits", "classes")
-
-    def __init__(self, net: nn.Module, window: int = 30) -> None:
-        super().__init__()
-        self.net = net
-        self.window = int(window)
-        self.window_scoring = getattr(net, "scoring", "frame") == "window"
-
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        logits = self.net(x)
-        if self.window_scoring:  # one label per window, repeated on every frame
-            logits = logits.unsqueeze(1).expand(-1, x.shape[1], -1)
-        return logits, logits.argmax(-1)
-
-
-class PredictionGraph(nn.Module):
-    """``(x_obs, g_obs, pos_last)`` -> future ``(logits, classes, positions in metres)``.
-
-    Positions are computed as in ``PredictionModule.to_metres``: de-normalized regression output,
-    plus the last observed position for the ``offset`` target.
-    """
-
-    input_names = ("x_obs", "g_obs", "pos_last")
-    output_names = ("logits", "classes", "positions")
-
-    def __init__(
-        self,
-        net: nn.Module,
-        target_mean: torch.Tensor,
-        target_std: torch.Tensor,
-        offset: bool,
-        obs: int = 10,
-    ) -> None:
-        super().__init__()
-        self.net = net
-        self.obs = int(obs)
-        self.n_classes = int(net.gesture_head.out_features)
-        self.use_gestures = bool(getattr(net, "use_gestures", True))
-        self.offset = offset
-        self.register_buffer("target_mean", target_mean.detach().clone().float())
-        self.register_buffer("target_std", target_std.detach().clone().float())
-
-    def forward(
-        self, x_obs: torch.Tensor, g_obs: torch.Tensor, pos_last: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        logits, y = self.net(x_obs, g_obs if self.use_gestures else None)
-        positions = y * self.target_std + self.target_mean
-        if self.offset:
-            positions = positions + pos_last.unsqueeze(1)
-        return logits, logits.argmax(-1), positions
-
-
-class PipelineGraph(nn.Module):
-    """Recognition then prediction of one window in a single call.
-
-    Inputs: ``x [B, W, D]`` (normalized with the recognition normalizer), ``x_obs [B, obs, D]``
-    (the window downsampled, normalized with the prediction normalizer), ``pos_last [B, 6]``.
-    """
-
-    input_names = ("x", "x_obs", "pos_last")
-    output_names = ("logits", "classes", "future_logits", "future_classes", "positions")
-
-    def __init__(self, recognition: RecognitionGraph, prediction: PredictionGraph, downsample: int):
-        super().__init__()
-        if recognition.window != prediction.obs * int(downsample):
-            raise ConfigError(
-                f"streaming needs the recognition window ({recognition.window} frames) to be the "
-                f"prediction's observation ({prediction.obs} steps x {downsample})"
-            )
-        self.recognition = recognition
-        self.prediction = prediction
-        self.downsample = int(downsample)
-
-    def forward(
-        self, x: torch.Tensor, x_obs: torch.Tensor, pos_last: torch.Tensor
-    ) -> tuple[torch.Tensor, ...]:
-        logits, classes = self.recognition(x)
-        g_obs = classes[:, :: self.downsample]
-        f_logits, f_classes, positions = self.prediction(x_obs, g_obs, pos_last)
-        return logits, classes, f_logits, f_classes, positions
 
 
 # ----- loading trained checkpoints -------------------------------------------------------------
@@ -197,10 +105,11 @@ def to_onnx(
     inputs: Sequence[np.ndarray],
     path: str | Path | None = None,
     dynamic_batch: bool = True,
-    export_layers: bool = True,
+    export_forms: bool = True,
 ) -> bytes:
-    """ONNX model of ``graph`` (TorchScript-based exporter, opset 17), its transformer layers
-    in export form (:func:`surgact.export_layers.compact`; ``export_layers=False``: as traced).
+    """ONNX model of ``graph`` (TorchScript-based exporter, opset 17) in export form
+    (:func:`surgact.export_forms.export_form`: the batch-1 graph forms for static batch-1
+    inputs, else the transformer layers' export form; ``export_forms=False``: as traced).
 
     ``dynamic_batch=False`` fixes every shape to those of ``inputs``: ONNX Runtime then folds
     the exporter's shape arithmetic (``Shape``/``Gather``/``Concat`` chains feeding each
@@ -210,9 +119,9 @@ def to_onnx(
     """
     names_in, names_out = list(graph.input_names), list(graph.output_names)
     dynamic = {name: {0: "batch"} for name in (*names_in, *names_out)} if dynamic_batch else None
-    if export_layers:  # the same arithmetic in fewer ONNX nodes (surgact.export_layers)
+    if export_forms:  # the same arithmetic in fewer ONNX nodes
         single = not dynamic_batch and all(a.shape[0] == 1 for a in inputs)
-        graph = compact(graph, single=single)
+        graph = export_form(graph, single=single)
     buffer = io.BytesIO()
     # With grad enabled, layers left as they are skip their fused fast path (no ONNX op).
     with torch.inference_mode(False), torch.enable_grad(), warnings.catch_warnings():
@@ -289,6 +198,10 @@ class OnnxRunner:
         def run() -> tuple[np.ndarray, ...]:
             session.run_with_iobinding(binding)
             return outputs
+
+        # The binding holds raw pointers: the runner keeps the buffers alive (freed memory
+        # would be read as garbage, silently).
+        run.buffers = tuple(buffers)  # type: ignore[attr-defined]
 
         return run
 

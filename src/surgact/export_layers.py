@@ -32,8 +32,9 @@ class _Attention(nn.Module):
     and output are ``[B * T, E]`` (2-D, so every projection is one plain ``Gemm``).
 
     ``single`` (batch 1 only): the projections compute ``W @ rows^T``, whose rows are already
-    head-major (``[heads, E/heads, T]`` after a free reshape), and the score and value products
-    read them transposed, so the heads need no Transpose on the way in (one on the way out).
+    head-major (``[heads, E/heads, T]`` after a free reshape); the score and value products
+    read them transposed and leave the heads merged as ``[E, T]`` columns, which the output
+    projection reads transposed: no Transpose node at all.
     """
 
     def __init__(self, mha: nn.MultiheadAttention, single: bool = False) -> None:
@@ -52,23 +53,27 @@ class _Attention(nn.Module):
         heads = rows.reshape(shape).transpose(1, 2)
         return list(heads.split(self.heads, dim=1)) if n > 1 else [heads]
 
-    def _columns(self, rows: torch.Tensor, part: slice, n: int) -> list[torch.Tensor]:
+    def columns(self, rows: torch.Tensor, part: slice, n: int) -> list[torch.Tensor]:
         """Rows ``[T, E]`` -> ``n`` tensors ``[heads, E/heads, T]`` (a Gemm, a Split)."""
         weight, bias = self.in_weight[part], self.in_bias[part]
         columns = torch.addmm(bias.unsqueeze(1), weight, rows.t())  # [n*E, T]
         heads = columns.reshape(n * self.heads, self.dim // self.heads, rows.shape[0])
         return list(heads.split(self.heads, dim=0)) if n > 1 else [heads]
 
+    def attend(self, q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """Batch-1 attention of head-major columns ``[heads, E/heads, T|S]`` -> rows ``[T, E]``."""
+        weights = torch.softmax((q.transpose(1, 2) * self.scale) @ k, dim=-1)  # [heads, T, S]
+        merged = (v @ weights.transpose(1, 2)).reshape(self.dim, q.shape[2])  # [E, T]
+        return torch.addmm(self.out.bias, merged.t(), self.out.weight.t())
+
     def _single(self, query: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
         e = self.dim
         if query is source:
-            q, k, v = self._columns(query, slice(None), 3)
+            q, k, v = self.columns(query, slice(None), 3)
         else:
-            (q,) = self._columns(query, slice(0, e), 1)
-            k, v = self._columns(source, slice(e, None), 2)
-        weights = torch.softmax((q.transpose(1, 2) * self.scale) @ k, dim=-1)  # [heads, T, S]
-        merged = (weights @ v.transpose(1, 2)).transpose(0, 1).reshape(query.shape[0], e)
-        return self.out(merged)
+            (q,) = self.columns(query, slice(0, e), 1)
+            k, v = self.columns(source, slice(e, None), 2)
+        return self.attend(q, k, v)
 
     def forward(self, query: torch.Tensor, source: torch.Tensor, batch: int) -> torch.Tensor:
         if self.single:
@@ -127,6 +132,20 @@ class _DecoderLayer(nn.Module):
             query = rows.reshape(batch, -1, e)[:, -keep:].reshape(batch * keep, e)
         h = self.norm1(query + self.self_attn(query, rows, batch))  # query is rows: one qkv
         h = self.norm2(h + self.cross_attn(h, memory, batch))
+        return self.norm3(h + self.linear2(F.relu(self.linear1(h))))
+
+    def single(
+        self, rows: torch.Tensor, memory_k: torch.Tensor, memory_v: torch.Tensor, keep: int = 0
+    ) -> torch.Tensor:
+        """Batch-1 form on rows ``[T, E]``, given the memory's keys and values (head-major
+        columns, computed once for all layers); ``keep`` > 0: the last ``keep`` rows only."""
+        q, k, v = self.self_attn.columns(rows, slice(None), 3)
+        query = rows
+        if keep:  # all rows' keys and values, the kept rows' queries
+            query, q = rows[-keep:], q[:, :, -keep:]
+        h = self.norm1(query + self.self_attn.attend(q, k, v))
+        (q,) = self.cross_attn.columns(h, slice(0, self.cross_attn.dim), 1)
+        h = self.norm2(h + self.cross_attn.attend(q, memory_k, memory_v))
         return self.norm3(h + self.linear2(F.relu(self.linear1(h))))
 
 

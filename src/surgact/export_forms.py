@@ -1,0 +1,218 @@
+"""Batch-1 export forms of the inference graphs: the streaming path's ONNX models.
+
+At batch 1 an ONNX Runtime run costs about 1.5 us per node whatever the node does, so these
+forms compute what :class:`~surgact.graphs.RecognitionGraph` and
+:class:`~surgact.graphs.PredictionGraph` compute in fewer nodes. They work on token rows
+``[T, E]`` from input to output (no batch axis to add and drop around every linear layer) with
+the batch-1 layer forms of :mod:`surgact.export_layers`, and fold into the weights what can be
+computed once:
+
+- the sinusoidal positions of the observed tokens go into the biases of the input and raw
+  projections, which become one Gemm together with the state projection's feature part;
+- the state projection's gesture part is a table lookup (embedding table @ its weights);
+- the decoder layers' cross-attention keys and values of the memory are one Gemm;
+- both heads are one Gemm, the target de-normalization is folded into the trajectory head,
+  and the persistence skip is a lookup of the head's bias by the last observed gesture.
+
+:func:`export_form` returns a copy of a graph with every supported graph replaced (others keep
+the layer forms of :func:`~surgact.export_layers.compact`). ``tests/test_export.py`` checks
+the forms against the eager graphs.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from surgact.export_layers import _DecoderLayer, _EncoderLayer, _supported, compact
+from surgact.graphs import PredictionGraph, RecognitionGraph
+
+
+def _frozen(t: torch.Tensor) -> torch.Tensor:
+    return t.detach().clone().float()
+
+
+def _one(batch: int) -> None:
+    if batch != 1:
+        raise ValueError(f"the batch-1 export form got a batch of {batch}")
+
+
+def _conv2d(layers: nn.Sequential) -> nn.Sequential | None:
+    """The TCN's Conv1d / ReLU / MaxPool1d stack as the same layers in 2-D on ``[B, C, 1, T]``
+    (1 x k kernels), for ONNX Runtime's blocked-channel (NCHWc) convolutions, which it only
+    uses for 2-D convolutions; None if the stack holds anything else."""
+    converted: list[nn.Module] = []
+    for m in layers:
+        if isinstance(m, nn.Conv1d) and m.groups == 1 and m.padding_mode == "zeros":
+            conv = nn.Conv2d(m.in_channels, m.out_channels, (1, m.kernel_size[0]),
+                             stride=(1, m.stride[0]), padding=(0, m.padding[0]),
+                             dilation=(1, m.dilation[0]), bias=m.bias is not None)  # fmt: skip
+            conv.weight = nn.Parameter(m.weight.detach().unsqueeze(2).clone())
+            if m.bias is not None:
+                conv.bias = nn.Parameter(m.bias.detach().clone())
+            converted.append(conv)
+        elif isinstance(m, nn.MaxPool1d) and m.dilation == 1 and not m.ceil_mode:
+            pool = [v if isinstance(v, int) else v[0] for v in (m.kernel_size, m.stride, m.padding)]
+            converted.append(nn.MaxPool2d((1, pool[0]), (1, pool[1]), (0, pool[2])))
+        elif isinstance(m, nn.ReLU):
+            converted.append(nn.ReLU())
+        elif not isinstance(m, nn.Dropout):  # dropout: identity in eval mode
+            return None
+    return nn.Sequential(*converted)
+
+
+class RecognitionForm(nn.Module):
+    """Batch-1 form of a :class:`RecognitionGraph` (TCN, encoder rows, head; same I/O)."""
+
+    input_names, output_names = RecognitionGraph.input_names, RecognitionGraph.output_names
+
+    def __init__(self, graph: RecognitionGraph) -> None:
+        super().__init__()
+        net = graph.net
+        self.window, self.window_scoring = graph.window, graph.window_scoring
+        self.tcn = _conv2d(net.tcn.layers)
+        self.register_buffer("positions", _frozen(net.positions.table[: graph.window]))
+        self.layers = nn.ModuleList(_EncoderLayer(layer, True) for layer in net.encoder.layers)
+        self.norm, self.head = net.encoder.norm, net.head
+
+    @staticmethod
+    def supports(graph: nn.Module) -> bool:
+        """A frame-rate TCN (strides 1) of known layers, and supported encoder layers."""
+        if not isinstance(graph, RecognitionGraph) or _conv2d(graph.net.tcn.layers) is None:
+            return False
+        steps = [m for m in graph.net.tcn.layers if isinstance(m, (nn.Conv1d, nn.MaxPool1d))]
+        strides = [m.stride if isinstance(m.stride, int) else m.stride[0] for m in steps]
+        return all(s == 1 for s in strides) and all(map(_supported, graph.net.encoder.layers))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        _one(x.shape[0])
+        h = self.tcn(x.transpose(1, 2).unsqueeze(2))  # [1, E, 1, W]: frames on the last axis
+        rows = h.reshape(h.shape[1], h.shape[3]).t() + self.positions
+        for layer in self.layers:
+            rows = layer(rows, 1)
+        rows = rows if self.norm is None else self.norm(rows)
+        if self.window_scoring:  # one label per window, repeated on every frame
+            logits = self.head(rows.amax(0, keepdim=True)).unsqueeze(1).expand(1, x.shape[1], -1)
+        else:
+            logits = torch.addmm(self.head.bias, rows, self.head.weight.t()).unsqueeze(0)
+        return logits, logits.argmax(-1)
+
+
+class PredictionForm(nn.Module):
+    """Batch-1 form of a :class:`PredictionGraph` (same inputs, outputs and arithmetic)."""
+
+    input_names, output_names = PredictionGraph.input_names, PredictionGraph.output_names
+
+    def __init__(self, graph: PredictionGraph) -> None:
+        super().__init__()
+        net = graph.net
+        self.obs, self.pred, self.offset = graph.obs, int(net.pred), graph.offset
+        self.use_gestures = graph.use_gestures
+        self.n_classes = graph.n_classes
+        self.dim = e = int(net.input_proj.out_features)
+        d = int(net.input_proj.in_features)
+        layers = list(net.decoder.layers)
+        self.heads = int(layers[0].multihead_attn.num_heads)
+        table = net.positions.table
+        pos_obs, pos_future = table[: self.obs], table[self.obs : self.obs + self.pred]
+        state_w = net.state_proj.weight
+        std, mean = graph.target_std, graph.target_mean
+        traj = net.trajectory_head
+        self.persist = net.persistence is not None
+        with torch.no_grad():
+            constants = {
+                # input, raw and state (feature part) projections of the observed features
+                "front_w": torch.cat([net.input_proj.weight, net.raw_proj.weight, state_w[:, :d]]),
+                "front_b": torch.cat([net.input_proj.bias + pos_obs, net.raw_proj.bias + pos_obs,
+                                      torch.zeros(self.obs, e)], dim=1),  # fmt: skip
+                "future": net.queries + pos_future + net.state_proj.bias,
+                "head_w": torch.cat([net.gesture_head.weight, traj.weight * std[:, None]]),
+                "head_b": torch.cat([net.gesture_head.bias, traj.bias * std + mean]),
+                "memory_w": torch.cat([la.multihead_attn.in_proj_weight[e:] for la in layers]),
+                "memory_b": torch.cat([la.multihead_attn.in_proj_bias[e:] for la in layers]),
+            }
+            if self.persist:  # head bias + w * one_hot(gesture): one row per gesture
+                skip = torch.eye(self.n_classes) * net.persistence
+                constants["head_b"] = constants["head_b"] + F.pad(skip, (0, len(std)))
+            if self.use_gestures:
+                constants["emb"] = net.gesture_emb.weight
+                constants["state_table"] = net.gesture_emb.weight @ state_w[:, d:].t()
+        for name, value in constants.items():
+            self.register_buffer(name, _frozen(value))
+        self.encoder = nn.ModuleList(_EncoderLayer(layer, True) for layer in net.encoder.layers)
+        self.decoder = nn.ModuleList(_DecoderLayer(layer, True) for layer in layers)
+        self.encoder_norm, self.decoder_norm = net.encoder.norm, net.decoder.norm
+
+    @staticmethod
+    def supports(graph: nn.Module) -> bool:
+        if not isinstance(graph, PredictionGraph):
+            return False
+        layers = [*graph.net.encoder.layers, *graph.net.decoder.layers]
+        return all(map(_supported, layers))
+
+    def _memory_heads(self, memory: torch.Tensor) -> list[torch.Tensor]:
+        """Keys and values of the memory for every decoder layer: one Gemm, one Split."""
+        columns = torch.addmm(self.memory_b.unsqueeze(1), self.memory_w, memory.t())
+        heads = columns.reshape(2 * len(self.decoder) * self.heads, -1, memory.shape[0])
+        return list(heads.split(self.heads, dim=0))
+
+    def forward(
+        self, x_obs: torch.Tensor, g_obs: torch.Tensor, pos_last: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        _one(x_obs.shape[0])
+        rows = x_obs.reshape(self.obs, -1)
+        front = torch.addmm(self.front_b, rows, self.front_w.t())
+        source, observed, state = front.split(self.dim, dim=1)
+        state, head_b = state[-1], self.head_b
+        if self.use_gestures:
+            gestures = g_obs.reshape(self.obs)
+            last = gestures[-1]
+            observed = observed + F.embedding(gestures, self.emb)
+            state = state + self.state_table[last]
+            head_b = head_b[last] if self.persist else head_b
+        tokens = torch.cat([observed, self.future + state])
+        for layer in self.encoder:
+            source = layer(source, 1)
+        memory = source if self.encoder_norm is None else self.encoder_norm(source)
+        memory_heads = self._memory_heads(memory)
+        last_layer = len(self.decoder) - 1
+        for i, layer in enumerate(self.decoder):
+            keys, values = memory_heads[2 * i], memory_heads[2 * i + 1]
+            tokens = layer.single(tokens, keys, values, self.pred if i == last_layer else 0)
+        h = tokens if self.decoder_norm is None else self.decoder_norm(tokens)
+        out = torch.addmm(head_b, h, self.head_w.t()).unsqueeze(0)  # [1, pred, C + 6]
+        logits, positions = out.split([self.n_classes, out.shape[2] - self.n_classes], dim=2)
+        if self.offset:
+            positions = positions + pos_last.unsqueeze(1)
+        return logits, logits.argmax(-1), positions
+
+
+FORMS = (RecognitionForm, PredictionForm)
+
+
+def _form(module: nn.Module) -> nn.Module | None:
+    for form in FORMS:
+        if form.supports(module):
+            return form(module).eval()
+    return None
+
+
+def export_form(graph: nn.Module, single: bool = False) -> nn.Module:
+    """A copy of ``graph`` (eval mode) in export form: with ``single`` (batch 1 only), every
+    supported inference graph in it (or ``graph`` itself) replaced by its batch-1 form; the
+    transformer stacks left over in the layer forms of :func:`surgact.export_layers.compact`.
+    """
+    graph = copy.deepcopy(graph).eval()
+    if single:
+        whole = _form(graph)
+        if whole is not None:
+            return whole
+        for owner in list(graph.modules()):
+            for name, child in list(owner.named_children()):
+                form = _form(child)
+                if form is not None:
+                    setattr(owner, name, form)
+    return compact(graph, single=single)
