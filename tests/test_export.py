@@ -184,13 +184,15 @@ def test_batch1_forms_compute_what_the_graphs_compute(name: str) -> None:
     form = export_form(graph, single=True)
     parts = [form.recognition, form.prediction] if isinstance(graph, PipelineGraph) else [form]
     assert all(isinstance(p, (RecognitionForm, PredictionForm)) for p in parts)
+    conv1d = export_form(graph, single=True, conv2d=False)  # the benchmark ladder's step
     for seed in range(3):
         inputs = example_inputs(graph, 14, seed=seed)
         with torch.no_grad():
-            got = form(*(torch.from_numpy(a) for a in inputs))
             want = graph(*(torch.from_numpy(a) for a in inputs))
-        for a, b in zip(got, want, strict=True):
-            torch.testing.assert_close(a, b, atol=TOL, rtol=0)
+            for candidate in (form, conv1d):
+                got = candidate(*(torch.from_numpy(a) for a in inputs))
+                for a, b in zip(got, want, strict=True):
+                    torch.testing.assert_close(a, b, atol=TOL, rtol=0)
         diffs = parity(graph, inputs, backends=["onnx_static"])["onnx_static"]
         assert max(diffs.values()) <= TOL, diffs
     with pytest.raises(ValueError, match="batch of 2"), torch.no_grad():

@@ -180,26 +180,30 @@ def bench_latency(
 
 
 # What each ONNX export change bought: (label, dynamic batch axis, form: as traced | layer
-# forms with batched attention | layer forms with the batch-1 attention | batch-1 graph forms).
+# forms with batched attention | layer forms with the batch-1 attention | batch-1 graph forms,
+# with the TCN's 1-D convolutions | and as 2-D convolutions, the default).
 LADDER = (
     ("onnx: dynamic batch, traced layers", True, "traced"),
     ("onnx: static shapes, traced layers", False, "traced"),
     ("onnx: static, export layers (batched)", False, "batched"),
     ("onnx: static, export layers (batch 1)", False, "single"),
-    ("onnx: static, batch-1 graph forms", False, "graph"),
+    ("onnx: static, batch-1 graph forms, Conv1d", False, "graph1d"),
+    ("onnx: static, batch-1 graph forms, Conv2d", False, "graph"),
 )
 
 
 def onnx_ladder(group: str, graph: Any, in_dim: int, n_runs: int) -> list[dict[str, Any]]:
     """The fused graph timed through each step of ``LADDER`` (the last is the default path)."""
     from surgact.export import OnnxRunner, to_onnx
+    from surgact.export_forms import export_form
     from surgact.export_layers import compact
 
+    forms = {"batched": compact(graph), "single": compact(graph, single=True),
+             "graph1d": export_form(graph, single=True, conv2d=False)}  # fmt: skip
     rows = []
     for label, dynamic, form in LADDER:
         buffers = example_inputs(graph, in_dim)
-        model_graph = {"batched": compact(graph), "single": compact(graph, single=True)}
-        model = to_onnx(model_graph.get(form, graph), buffers, dynamic_batch=dynamic,
+        model = to_onnx(forms.get(form, graph), buffers, dynamic_batch=dynamic,
                         export_forms=form == "graph")  # fmt: skip
         fn = OnnxRunner(model).bound(graph.input_names, buffers)
         rows.append({"group": group, "model": "both", "backend": label, **timed(fn, n_runs)})

@@ -69,11 +69,12 @@ class RecognitionForm(nn.Module):
 
     input_names, output_names = RecognitionGraph.input_names, RecognitionGraph.output_names
 
-    def __init__(self, graph: RecognitionGraph) -> None:
+    def __init__(self, graph: RecognitionGraph, conv2d: bool = True) -> None:
         super().__init__()
         net = graph.net
         self.window, self.window_scoring = graph.window, graph.window_scoring
-        self.tcn = _conv2d(net.tcn.layers)
+        self.conv2d = conv2d  # False: the TCN as it is (to time what the 2-D kernels buy)
+        self.tcn = _conv2d(net.tcn.layers) if conv2d else net.tcn.layers
         self.register_buffer("positions", _frozen(net.positions.table[: graph.window]))
         self.layers = nn.ModuleList(_EncoderLayer(layer, True) for layer in net.encoder.layers)
         self.norm, self.head = net.encoder.norm, net.head
@@ -89,8 +90,9 @@ class RecognitionForm(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         _one(x.shape[0])
-        h = self.tcn(x.transpose(1, 2).unsqueeze(2))  # [1, E, 1, W]: frames on the last axis
-        rows = h.reshape(h.shape[1], h.shape[3]).t() + self.positions
+        h = x.transpose(1, 2)  # [1, D, W]
+        h = self.tcn(h.unsqueeze(2) if self.conv2d else h)  # [1, E, (1,) W]
+        rows = h.reshape(h.shape[1], h.shape[-1]).t() + self.positions
         for layer in self.layers:
             rows = layer(rows, 1)
         rows = rows if self.norm is None else self.norm(rows)
@@ -190,29 +192,28 @@ class PredictionForm(nn.Module):
         return logits, logits.argmax(-1), positions
 
 
-FORMS = (RecognitionForm, PredictionForm)
-
-
-def _form(module: nn.Module) -> nn.Module | None:
-    for form in FORMS:
-        if form.supports(module):
-            return form(module).eval()
+def _form(module: nn.Module, conv2d: bool) -> nn.Module | None:
+    if RecognitionForm.supports(module):
+        return RecognitionForm(module, conv2d).eval()
+    if PredictionForm.supports(module):
+        return PredictionForm(module).eval()
     return None
 
 
-def export_form(graph: nn.Module, single: bool = False) -> nn.Module:
+def export_form(graph: nn.Module, single: bool = False, conv2d: bool = True) -> nn.Module:
     """A copy of ``graph`` (eval mode) in export form: with ``single`` (batch 1 only), every
     supported inference graph in it (or ``graph`` itself) replaced by its batch-1 form; the
     transformer stacks left over in the layer forms of :func:`surgact.export_layers.compact`.
+    ``conv2d=False`` keeps the recognition TCN's 1-D convolutions (for the benchmark ladder).
     """
     graph = copy.deepcopy(graph).eval()
     if single:
-        whole = _form(graph)
+        whole = _form(graph, conv2d)
         if whole is not None:
             return whole
         for owner in list(graph.modules()):
             for name, child in list(owner.named_children()):
-                form = _form(child)
+                form = _form(child, conv2d)
                 if form is not None:
                     setattr(owner, name, form)
     return compact(graph, single=single)
