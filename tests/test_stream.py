@@ -92,13 +92,21 @@ def test_push_forms_and_windows(runs: dict[str, Path]) -> None:
     assert set(as_dicts[29].gesture_ids.tolist()) <= set(classes)
 
 
-def test_prediction_off_and_cli(runs: dict[str, Path], capsys: pytest.CaptureFixture) -> None:
+def test_prediction_off_and_cli(
+    runs: dict[str, Path], capsys: pytest.CaptureFixture, tmp_path: Path
+) -> None:
     pipe = StreamingPipeline.from_run(runs["pred"], FOLD, prediction=False)
     assert not pipe.has_prediction
-    code = main(["--run", str(runs["pred"]), "--fold", FOLD, "--trial", TRIAL])
+    report = tmp_path / "replay.json"
+    args = ["--run", str(runs["pred"]), "--fold", FOLD, "--trial", TRIAL, "--out", str(report)]
+    code = main(args)
     out = capsys.readouterr().out
     assert code == 0, out
     assert "frames of full windows match" in out and "prediction vs offline" in out
+    written = json.loads(report.read_text())  # what it ran on: run, checkpoints, data, commit
+    assert written["agreement"]["gestures_match"] and written["data_hash"]
+    assert written["machine"]["git"]["commit"] and set(written["checkpoints"]) == {
+        "recognition", "prediction"}  # fmt: skip
 
 
 def test_export_run_writes_files_that_match_eager(runs: dict[str, Path], tmp_path: Path) -> None:

@@ -149,8 +149,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     features, positions = load_trial(args.run, args.fold, args.trial)
     results, tail = replay(pipe, features, positions, args.realtime)
+    from surgact.bench import machine
+
     report = {
         "trial": args.trial,
+        "run": str(args.run),
+        "fold": args.fold,
+        "checkpoints": {k: str(v) for k, v in pipe.checkpoints.items()},
+        "data_hash": run_header(args.run, args.fold).get("data_hash"),
+        "machine": machine(),  # CPU, load, library versions, git commit
         "backend": args.backend,
         "threads": torch.get_num_threads(),
         "prediction": pipe.has_prediction,
