@@ -11,6 +11,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from surgact import experiment
+from surgact.errors import ConfigError
 from surgact.replay import agreement, load_trial, main, replay
 from surgact.stream import StreamingPipeline
 from surgact.train import CONFIG_DIR
@@ -117,8 +118,14 @@ def test_export_run_writes_files_that_match_eager(runs: dict[str, Path], tmp_pat
     from surgact.export import main as export_main
 
     out = tmp_path / "exported"
-    assert export_main(["--run", str(runs["pred"]), "--fold", FOLD, "--out", str(out)]) == 0
+    args = ["--run", str(runs["pred"]), "--fold", FOLD, "--out", str(out)]
+    assert export_main(args) == 0
     report = json.loads((out / "meta.json").read_text())
+    before = (out / "pipeline.b1.onnx").stat().st_mtime_ns
+    with pytest.raises(ConfigError, match="already holds"):  # nothing written is replaced
+        export_main(args)
+    assert (out / "pipeline.b1.onnx").stat().st_mtime_ns == before
+    assert export_main([*args, "--overwrite"]) == 0
     assert set(report["parity"]) == {"recognition", "prediction", "pipeline"}
     for name, backends in report["parity"].items():
         assert set(backends) == {"torchscript", "onnx", "onnx_static"}
