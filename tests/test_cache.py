@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from surgact.data import jigsaws
+from surgact.data import jigsaws, jigsaws_format
 from surgact.data.cache import ArrayCache, cache_key
-from surgact.data.jigsaws import N_COLUMNS, JigsawsSource
+from surgact.data.jigsaws import JigsawsSource
+from surgact.data.jigsaws_format import N_COLUMNS
 from surgact.errors import DataError
 
 K, KC = ["kinematics"], ["kinematics", "context"]
@@ -92,7 +93,7 @@ def test_edit_invalidates_entry(data: Path, tmp_path: Path) -> None:
     os.utime(kin, ns=(st.st_atime_ns, st.st_mtime_ns + 5_000_000_000))
     assert kin.stat().st_size == len(text) and cache_key(kin) != old_key
     edited = src.load(K)[0].kinematics
-    np.testing.assert_array_equal(edited, jigsaws.read_kinematics(kin))
+    np.testing.assert_array_equal(edited, jigsaws_format.read_kinematics(kin))
     assert not np.array_equal(edited, first)
     assert (cache / f"{cache_key(kin)}.npy").is_file()
     _assert_same(_source(data, None).load(K), _source(data, cache).load(K))
@@ -133,14 +134,14 @@ def test_parse_errors_are_not_cached(data: Path, tmp_path: Path) -> None:
 def test_missing_source_and_unwritable_cache(tmp_path: Path) -> None:
     cache = ArrayCache(tmp_path / "cache", N_COLUMNS)
     with pytest.raises(DataError, match="kinematics file not found"):
-        cache.load(tmp_path / "missing.txt", jigsaws.read_kinematics)
+        cache.load(tmp_path / "missing.txt", jigsaws_format.read_kinematics)
     blocker = tmp_path / "file"
     blocker.write_text("x")
     src = tmp_path / "k.txt"
     src.write_text(" ".join(["0.5"] * N_COLUMNS) + "\n")
     with pytest.warns(UserWarning, match="could not write cache entry"):
-        out = ArrayCache(blocker / "sub", N_COLUMNS).load(src, jigsaws.read_kinematics)
-    np.testing.assert_array_equal(out, jigsaws.read_kinematics(src))
+        out = ArrayCache(blocker / "sub", N_COLUMNS).load(src, jigsaws_format.read_kinematics)
+    np.testing.assert_array_equal(out, jigsaws_format.read_kinematics(src))
 
 
 def test_cache_dir_does_not_change_the_config_key(tmp_path):

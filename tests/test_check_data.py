@@ -138,3 +138,23 @@ def test_real_data_all_38_clean(shared_data: Path, capsys: pytest.CaptureFixture
     for modality in ("vres", "vspatial", "vseg"):
         assert f"{modality}: not configured" in out
     assert sum(1 for line in out.splitlines() if line.rstrip().endswith(" ok")) == 38
+
+
+def test_vspatial_split_copies(
+    mini_copy: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Differing V_Spatial copies across split folders are a problem until each fold's split is
+    given; then every split folder is checked."""
+    savemat = pytest.importorskip("scipy.io").savemat
+    vspatial = tmp_path / "vspatial"
+    names = ["Suturing_B001", "Suturing_B002", "Suturing_C005", "Suturing_E003"]
+    for k, split in enumerate(("Split_1", "Split_2", "Split_3")):
+        (vspatial / split).mkdir(parents=True)
+        for name in names:
+            values = np.full((67, 128), float(k))
+            savemat(str(vspatial / split / f"{name}_capture1.mat"), {"A": values})
+    assert main(args(mini_copy, "--vspatial", str(vspatial))) == 1
+    assert "differing copies" in capsys.readouterr().out
+    splits = "B=Split_1,C=Split_2,E=Split_3"
+    assert main(args(mini_copy, "--vspatial", str(vspatial), "--vspatial-splits", splits)) == 0
+    assert main(args(mini_copy, "--vspatial", str(vspatial), "--vspatial-splits", "B")) == 2

@@ -60,7 +60,7 @@ def test_scaler_is_fit_on_training_split_only():
     trials = make_dataset("BCD", 3)
     dm = _datamodule(trials, "B")
     train = [t for t in trials if t.name in dm.fold.train]
-    from surgact.data.jigsaws import K14
+    from surgact.data.jigsaws_format import K14
 
     expected = np.concatenate([t.kinematics[:, list(K14)] for t in train]).mean(0)
     np.testing.assert_allclose(dm.scaler.mean_, expected, rtol=1e-5)

@@ -11,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from surgact.data import jigsaws
-from surgact.data.jigsaws import COLUMNS, K14, K38, K76, TOOLTIP_POSITIONS, JigsawsSource
+from surgact.data import jigsaws_format
+from surgact.data.jigsaws import JigsawsSource
+from surgact.data.jigsaws_format import COLUMNS, K14, K38, K76, TOOLTIP_POSITIONS
 from surgact.data.trial import UNLABELED
 from surgact.errors import ConfigError, DataError
 
@@ -31,7 +32,7 @@ def source(root: Path, **kw: object) -> JigsawsSource:
 
 # -- column map ---------------------------------------------------------------------------------
 def test_column_map() -> None:
-    assert jigsaws.N_COLUMNS == len(COLUMNS) == len(set(COLUMNS)) == 76
+    assert jigsaws_format.N_COLUMNS == len(COLUMNS) == len(set(COLUMNS)) == 76
     assert K76 == tuple(range(76)) and K38 == tuple(range(38, 76))
     assert COLUMNS[0] == "mtm_left_pos_x" and COLUMNS[19] == "mtm_right_pos_x"
     assert COLUMNS[38] == "psm_left_pos_x" and COLUMNS[57] == "psm_right_pos_x"
@@ -48,16 +49,16 @@ def test_column_map() -> None:
     ]
     assert k14[7:] == [n.replace("left", "right") for n in k14[:7]]
     assert TOOLTIP_POSITIONS == (38, 39, 40, 57, 58, 59)
-    assert jigsaws.TRAJECTORY_NAMES == ("x1", "y1", "z1", "x2", "y2", "z2")
-    assert jigsaws.column_index("psm_right_pos_z") == 59
+    assert jigsaws_format.TRAJECTORY_NAMES == ("x1", "y1", "z1", "x2", "y2", "z2")
+    assert jigsaws_format.column_index("psm_right_pos_z") == 59
     with pytest.raises(ConfigError):
-        jigsaws.column_index("psm_middle_pos_x")
+        jigsaws_format.column_index("psm_middle_pos_x")
 
 
 # -- parsers on the fixture ---------------------------------------------------------------------
 def test_read_kinematics(jigsaws_mini: Path) -> None:
     path = jigsaws_mini / KIN / "Suturing_B001.txt"
-    kin = jigsaws.read_kinematics(path)
+    kin = jigsaws_format.read_kinematics(path)
     assert kin.shape == (200, 76) and kin.dtype == np.float32
     first = [float(v) for v in path.read_text().splitlines()[0].split()]
     np.testing.assert_array_equal(kin[0], np.asarray(first, np.float32))
@@ -69,24 +70,24 @@ def test_read_transcript_is_one_based(jigsaws_mini: Path) -> None:
     path = jigsaws_mini / TRS / "Suturing_B002.txt"
     first = path.read_text().splitlines()[0].split()
     assert first == ["5", "78", "G1"]
-    g = jigsaws.read_transcript(path, 200)
+    g = jigsaws_format.read_transcript(path, 200)
     assert g.shape == (200,) and g.dtype == np.int64
     assert (g[:4] == UNLABELED).all() and g[4] == 1 and g[77] == 1
     assert g[78] == 5 and g[199] == 5
-    b001 = jigsaws.read_transcript(jigsaws_mini / TRS / "Suturing_B001.txt", 210)
+    b001 = jigsaws_format.read_transcript(jigsaws_mini / TRS / "Suturing_B001.txt", 210)
     assert (b001[:79] == UNLABELED).all() and (b001[79:200] == 1).all()
     assert (b001[200:] == UNLABELED).all()
 
 
 def test_read_transcript_allowed_set(jigsaws_mini: Path) -> None:
     path = jigsaws_mini / TRS / "Suturing_C005.txt"  # G1, G5, G8
-    jigsaws.read_transcript(path, 200, gestures={1, 5, 8})
+    jigsaws_format.read_transcript(path, 200, gestures={1, 5, 8})
     with pytest.raises(DataError, match="line 3: unknown gesture label 'G8'"):
-        jigsaws.read_transcript(path, 200, gestures={1, 5})
+        jigsaws_format.read_transcript(path, 200, gestures={1, 5})
 
 
 def test_read_meta(jigsaws_mini: Path) -> None:
-    meta = jigsaws.read_meta(jigsaws_mini / TASK / "meta_file_Suturing.txt")
+    meta = jigsaws_format.read_meta(jigsaws_mini / TASK / "meta_file_Suturing.txt")
     assert meta == {
         "Suturing_B001": ("N", 13.0),
         "Suturing_B002": ("N", 17.0),
@@ -151,7 +152,7 @@ def test_video_is_delegated(jigsaws_mini: Path, monkeypatch: pytest.MonkeyPatch)
     calls: list[tuple[str, str, int]] = []
 
     def fake(trials: list, modality: str, root: str, *, tolerance: int = 5, **_: object) -> None:
-        calls.append((modality, root, tolerance))
+        calls.append((modality, str(root), tolerance))
         for t in trials:
             t.video[modality] = np.zeros((t.n_frames, 3), np.float32)
 
@@ -169,7 +170,7 @@ KC = ["kinematics", "context"]
 def test_read_kinematics_missing(tmp_path: Path) -> None:
     path = tmp_path / "Suturing_B001.txt"
     with pytest.raises(DataError, match="kinematics file not found") as err:
-        jigsaws.read_kinematics(path)
+        jigsaws_format.read_kinematics(path)
     assert str(path) in str(err.value)
 
 

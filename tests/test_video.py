@@ -70,13 +70,17 @@ def test_vspatial_split_layout_and_hold(tmp_path: Path) -> None:
     assert trials[1].sources["vspatial"].endswith("Suturing_C002_capture2.mat")
 
 
-def test_vspatial_differing_copies_warn(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+def test_vspatial_differing_copies_are_refused_identical_ones_read(tmp_path: Path) -> None:
+    """Copies of a trial that differ between split folders come from different split CNNs:
+    refused (the fix is named); identical copies are read from the first path."""
     save_mat(tmp_path / "Split_1" / "Suturing_B001_capture1.mat", rows(10, 128, 0))
     save_mat(tmp_path / "Split_2" / "Suturing_B001_capture1.mat", rows(10, 128, 1))
     trials = [make_trial("Suturing_B001", 30)]
-    with caplog.at_level(logging.WARNING, logger="surgact.data.video"):
+    with pytest.raises(ConfigError, match=r"differing copies.*Split_1, Split_2.*vspatial_splits"):
         attach_video(trials, "vspatial", tmp_path)
-    assert "differing copies" in caplog.text
+    assert "vspatial" not in trials[0].video  # nothing changed
+    save_mat(tmp_path / "Split_2" / "Suturing_B001_capture1.mat", rows(10, 128, 0))
+    attach_video(trials, "vspatial", tmp_path)
     assert "Split_1" in trials[0].sources["vspatial"]
 
 

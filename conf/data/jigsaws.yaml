@@ -9,6 +9,10 @@ video:
   vres: null
   vspatial: null
   vseg: null
+# V_Spatial split folder of each held-out user, e.g. {B: Split_1, C: Split_2, ...}: each split's
+# CNN was trained without one user, so a fold must read the split of its test user (the
+# release's split lists name each split's test trials). null: the root has one copy per trial.
+vspatial_splits: null
 # Largest video/kinematics length difference (frames) fixed by truncating to the shorter.
 video_tolerance: 5
 classes: [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
@@ -23,3 +27,4 @@ source:
   video: ${data.video}
   video_tolerance: ${data.video_tolerance}
   cache_dir: ${data.cache_dir}
+  vspatial_splits: ${data.vspatial_splits}

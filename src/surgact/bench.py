@@ -255,7 +255,7 @@ def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     started = time.perf_counter()
-    _, _, trials, data_hash = experiment.load_data(cfg)
+    source, modalities, trials, data_hash = experiment.load_data(cfg)
     load_s = time.perf_counter() - started
     if row:
         result = experiment.run(cfg)
@@ -268,6 +268,7 @@ def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
     from surgact.data.folds import resolve_fold_users
 
     user = resolve_fold_users(trials, cfg.fold)[0]
+    trials = experiment.fold_trials(source, modalities, trials, user)
     dm = recognition.build_datamodule(cfg, trials, user)
     module = instantiate(cfg.model)(in_dim=dm.n_features, n_classes=len(dm.classes))
     timer = _EpochTimer()

@@ -1,6 +1,6 @@
 """``surgact check-data``: validate a JIGSAWS (+ COMPASS, + video features) root before a sweep.
 
-Every trial is checked with the same readers training uses (``surgact.data.jigsaws``,
+Every trial is checked with the same readers training uses (``surgact.data.jigsaws_format``,
 ``compass``, ``video``); problems are collected per trial instead of stopping at the first one.
 Prints a per-trial table, the problems, and what is missing (trials without kinematics or
 transcript, modalities not configured). Exit status: 0 when every usable trial is clean, 1 when
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from surgact.data import compass, jigsaws
+from surgact.data import compass, jigsaws_format
 from surgact.data.jigsaws import JigsawsSource
 from surgact.data.source import VIDEO_MODALITIES
 from surgact.data.trial import UNLABELED
@@ -123,12 +123,12 @@ def check_trial(
     if not kin_path.is_file():
         return report
     try:
-        report.frames = int(jigsaws.read_kinematics(kin_path).shape[0])
+        report.frames = int(jigsaws_format.read_kinematics(kin_path).shape[0])
     except SurgactError as error:
         report.problems.append(str(error))
     if report.frames is not None:
         try:
-            labels = jigsaws.read_transcript(tr_path, report.frames)
+            labels = jigsaws_format.read_transcript(tr_path, report.frames)
             report.segments = _segments(tr_path)
             report.labeled = int((labels != UNLABELED).sum())
             report.gestures = sorted(set(np.unique(labels).tolist()) - {UNLABELED})
@@ -184,7 +184,7 @@ def check_root(
     meta: dict[str, tuple[str, float]] = {}
     if source.meta_path.is_file():
         try:
-            meta = jigsaws.read_meta(source.meta_path)
+            meta = jigsaws_format.read_meta(source.meta_path)
         except SurgactError as error:
             problems.append(str(error))
     else:
@@ -246,8 +246,16 @@ def _check_videos(
                 t.modalities[modality] = "-"
             problems.append(f"{root}: {modality} feature root does not exist")
             continue
-        folds: list[str | None] = list(vseg_folds(root)) if modality == "vseg" else []
-        per_fold = {f: video_files(modality, root, names, fold=f) for f in folds or [None]}
+        try:
+            if modality == "vspatial" and source.vspatial_splits:  # each fold's split folder
+                splits = source.vspatial_splits
+                per_fold = {u: video_files(modality, root / d, names) for u, d in splits.items()}
+            else:
+                folds: list[str | None] = list(vseg_folds(root)) if modality == "vseg" else []
+                per_fold = {f: video_files(modality, root, names, fold=f) for f in folds or [None]}
+        except SurgactError as error:  # e.g. differing V_Spatial copies and no split map
+            problems.append(str(error))
+            continue
         for t in usable:
             files = {f: found[t.name] for f, found in per_fold.items()}
             _check_video(t, modality, root, files, t.frames, source.video_tolerance)
@@ -322,6 +330,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--task", default="Suturing")
     for m in VIDEO_MODALITIES:
         p.add_argument(f"--{m}", metavar="DIR", help=f"folder of per-trial {m} features")
+    p.add_argument("--vspatial-splits", metavar="B=Split_1,...", default=None,
+                   help="V_Spatial split folder of each held-out user (data.vspatial_splits)")
     p.add_argument("--video-tolerance", type=int, default=5)
     p.add_argument("--window", type=int, default=30, help="frames per window (W_obs)")
     return p
@@ -334,10 +344,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exit_:
         return int(exit_.code or 0)
     video = {m: getattr(args, m) for m in VIDEO_MODALITIES}
-    source = JigsawsSource(
-        args.root, args.task, args.compass_root, video=video, video_tolerance=args.video_tolerance
+    pairs = [p.split("=", 1) for p in (args.vspatial_splits or "").split(",") if p]
+    if any(len(p) != 2 for p in pairs):
+        print(f"error: --vspatial-splits {args.vspatial_splits!r}: expected B=Split_1,C=Split_2",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    try:
+        source = JigsawsSource(args.root, args.task, args.compass_root, video=video,
+                               video_tolerance=args.video_tolerance,
+                               vspatial_splits=dict(pairs) or None)  # fmt: skip
+    except SurgactError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    classes = (
+        SUTURING_CLASSES if args.task == "Suturing" else tuple(sorted(jigsaws_format.GESTURES))
     )
-    classes = SUTURING_CLASSES if args.task == "Suturing" else tuple(sorted(jigsaws.GESTURES))
     try:
         report = check_root(source, classes, args.window)
     except SurgactError as error:

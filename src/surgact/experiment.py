@@ -80,11 +80,25 @@ def finished_fold(path: Path, key: str, data_hash: str) -> dict[str, Any] | None
 
 
 def load_data(cfg: DictConfig) -> tuple[Any, set[str], list, str]:
-    """The source, the modalities the feature group needs, every trial, and the data hash."""
-    modalities = modalities_for(list(cfg.features.parts))
+    """The source, the modalities the feature group needs, every trial, and the data hash.
+
+    Modalities the source stores per LOUO fold (``fold_modalities``: e.g. a V_Seg PCA fit
+    without the test user) are left out of these trials: each fold loads them with its test
+    user (:func:`fold_trials`).
+    """
+    modalities = set(modalities_for(list(cfg.features.parts)))
     source = instantiate(cfg.data.source)
-    trials = source.load(modalities)
+    per_fold = set(getattr(source, "fold_modalities", lambda _: [])(modalities))
+    trials = source.load(modalities - per_fold)
     return source, modalities, trials, source.fingerprint(modalities)
+
+
+def fold_trials(source: Any, modalities: set[str], trials: list, user: str) -> list:
+    """The trials a fold trains and tests on: ``trials``, or, when a modality is stored per
+    fold, every trial loaded again with ``user`` as the held-out user."""
+    if getattr(source, "needs_fold", lambda _: False)(modalities):
+        return source.load(modalities, fold=user)
+    return trials
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
@@ -139,11 +153,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         log.info("training %d folds, %d at a time in worker processes", len(todo), workers)
         run_parallel(cfg, todo, data_hash, workers, finished)
     else:
-        for user, fold_dir, fold_trials in todo:
+        for user, fold_dir, shared in todo:
             log.info("fold %s: testing on user %s", users.index(user) + 1, user)
-            if fold_trials is None:  # e.g. V_Seg PCA fit without this fold's test user
-                fold_trials = source.load(modalities, fold=user)
-            finished(user, run_fold(cfg, fold_trials, user, fold_dir, data_hash))
+            if shared is None:  # e.g. V_Seg PCA fit without this fold's test user
+                shared = fold_trials(source, modalities, trials, user)
+            finished(user, run_fold(cfg, shared, user, fold_dir, data_hash))
     per_fold = {user: per_fold[user] for user in users}  # fold order, however they finished
 
     summary = summarize(per_fold)

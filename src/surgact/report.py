@@ -383,7 +383,7 @@ def user_skills(config: dict[str, Any]) -> dict[str, str]:
     """
     data = config["data"]
     if data.get("name") == "jigsaws":
-        from surgact.data.jigsaws import read_meta
+        from surgact.data.jigsaws_format import read_meta
 
         meta = read_meta(Path(data["root"]) / data["task"] / f"meta_file_{data['task']}.txt")
         return {name.rsplit("_", 1)[-1][0]: skill for name, (skill, _) in sorted(meta.items())}

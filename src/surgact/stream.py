@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from surgact.data import jigsaws
+from surgact.data import jigsaws_format
 from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS
 from surgact.errors import ConfigError
 from surgact.export import (
@@ -212,8 +212,8 @@ class StreamingPipeline:
                 offset += len(KINEMATIC_PARTS[part])
             else:
                 break  # widths of later parts are unknown here; kinematic parts come first
-        if all(c in where for c in jigsaws.TOOLTIP_POSITIONS):
-            return np.asarray([where[c] for c in jigsaws.TOOLTIP_POSITIONS], dtype=np.int64)
+        if all(c in where for c in jigsaws_format.TOOLTIP_POSITIONS):
+            return np.asarray([where[c] for c in jigsaws_format.TOOLTIP_POSITIONS], dtype=np.int64)
         return None
 
     # ----- streaming ------------------------------------------------------------------------

@@ -11,15 +11,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from surgact.data import jigsaws
+from surgact.data import jigsaws_format
 from surgact.data.source import VIDEO_MODALITIES
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 
 KINEMATIC_PARTS: dict[str, tuple[int, ...]] = {
-    "k76": jigsaws.K76,
-    "k38": jigsaws.K38,
-    "k14": jigsaws.K14,
+    "k76": jigsaws_format.K76,
+    "k38": jigsaws_format.K38,
+    "k14": jigsaws_format.K14,
 }
 FRAME_PARTS = (*KINEMATIC_PARTS, "c", *VIDEO_MODALITIES)
 GESTURE_PART = "g"
@@ -73,4 +73,6 @@ def frame_features(trial: Trial, parts: Sequence[str]) -> np.ndarray:
 
 def trajectory_targets(trial: Trial) -> np.ndarray:
     """``[T, 6]`` tool-tip positions in metres: left x, y, z then right x, y, z."""
-    return trial.kinematics[:, list(jigsaws.TOOLTIP_POSITIONS)].astype(np.float32, copy=False)
+    return trial.kinematics[:, list(jigsaws_format.TOOLTIP_POSITIONS)].astype(
+        np.float32, copy=False
+    )

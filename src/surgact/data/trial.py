@@ -17,7 +17,7 @@ class Trial:
     Attributes:
         name: JIGSAWS trial name, e.g. ``Suturing_B001``.
         user: the user (subject) letter, e.g. ``B``.
-        kinematics: ``[T, 76]`` float array in the JIGSAWS column order (see ``jigsaws.COLUMNS``).
+        kinematics: ``[T, 76]`` float array, JIGSAWS column order (``jigsaws_format.COLUMNS``).
         gestures: ``[T]`` int array of gesture ids (``k`` for ``Gk``), ``UNLABELED`` (0) where
             no transcript segment covers the frame.
         context: ``[T, 5]`` int array of COMPASS states, or ``None`` when not loaded.

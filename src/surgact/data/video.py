@@ -7,9 +7,12 @@ from the data. Rows are time in every format.
     Spatial CNN features of Lea et al. (2016), one MATLAB ``.mat`` file per trial holding the
     ``[T, 128]`` matrix in variable ``A`` at 10 Hz. The release is organised in split folders
     (``<root>/Split_1/...``); the root is searched recursively for a file whose stem is
-    ``<Task>_<U><NNN>_capture1`` or ``..._capture2`` (capture1 preferred). When a trial appears in
-    several folders the first path in sorted order is taken; if those copies differ in content a
-    warning is logged (the copies are then features of different split models).
+    ``<Task>_<U><NNN>_capture1`` or ``..._capture2`` (capture1 preferred). Each split's CNN was
+    trained without that split's test user, so when a trial's copies differ between split
+    folders the features of a LOUO fold must come from the split that held out its test user:
+    ``JigsawsSource(vspatial_splits={user: split folder})`` (``data.vspatial_splits``) gives
+    that map, and differing copies without it are refused (a copy from another split would come
+    from a CNN trained on the test user). Identical copies are read from the first path.
 ``vres``
     ResNet50 features, ``<root>/<Task>_<U><NNN>_Left.npy`` or ``..._Right.npy``, ``[T, 2048]`` at
     30 Hz (one row per video frame). The preferred camera is tried first, then the other one.
@@ -147,13 +150,13 @@ def _resolve(
             if index is not None:
                 paths = index.get(fname, [])
                 if len(paths) > 1 and len({_digest(p) for p in paths}) > 1:
-                    logger.warning(
-                        "%s: %d differing copies of %s under %s; using the first, %s",
-                        modality,
-                        len(paths),
-                        fname,
-                        folder,
-                        paths[0],
+                    where = ", ".join(p.parent.relative_to(folder).as_posix() for p in paths)
+                    raise ConfigError(
+                        f"{folder}: {len(paths)} differing copies of {fname} ({where}): features "
+                        "of different split CNNs, each trained without one user. Give the split "
+                        "of each fold's test user, data.vspatial_splits={B: Split_1, ...} (the "
+                        "release's split lists name each split's test trials), or point "
+                        "data.video.vspatial at one split folder"
                     )
                 path = paths[0] if paths else None
             else:
