@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from surgact.export_layers import _DecoderLayer, _EncoderLayer, _supported, compact
+from surgact.export_layers import DecoderLayerForm, EncoderLayerForm, compact, supported_layer
 from surgact.graphs import PredictionGraph, RecognitionGraph
 
 
@@ -76,7 +76,7 @@ class RecognitionForm(nn.Module):
         self.conv2d = conv2d  # False: the TCN as it is (to time what the 2-D kernels buy)
         self.tcn = _conv2d(net.tcn.layers) if conv2d else net.tcn.layers
         self.register_buffer("positions", _frozen(net.positions.table[: graph.window]))
-        self.layers = nn.ModuleList(_EncoderLayer(layer, True) for layer in net.encoder.layers)
+        self.layers = nn.ModuleList(EncoderLayerForm(layer, True) for layer in net.encoder.layers)
         self.norm, self.head = net.encoder.norm, net.head
 
     @staticmethod
@@ -86,7 +86,7 @@ class RecognitionForm(nn.Module):
             return False
         steps = [m for m in graph.net.tcn.layers if isinstance(m, (nn.Conv1d, nn.MaxPool1d))]
         strides = [m.stride if isinstance(m.stride, int) else m.stride[0] for m in steps]
-        return all(s == 1 for s in strides) and all(map(_supported, graph.net.encoder.layers))
+        return all(s == 1 for s in strides) and all(map(supported_layer, graph.net.encoder.layers))
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         _one(x.shape[0])
@@ -144,8 +144,8 @@ class PredictionForm(nn.Module):
                 constants["state_table"] = net.gesture_emb.weight @ state_w[:, d:].t()
         for name, value in constants.items():
             self.register_buffer(name, _frozen(value))
-        self.encoder = nn.ModuleList(_EncoderLayer(layer, True) for layer in net.encoder.layers)
-        self.decoder = nn.ModuleList(_DecoderLayer(layer, True) for layer in layers)
+        self.encoder = nn.ModuleList(EncoderLayerForm(layer, True) for layer in net.encoder.layers)
+        self.decoder = nn.ModuleList(DecoderLayerForm(layer, True) for layer in layers)
         self.encoder_norm, self.decoder_norm = net.encoder.norm, net.decoder.norm
 
     @staticmethod
@@ -153,7 +153,7 @@ class PredictionForm(nn.Module):
         if not isinstance(graph, PredictionGraph):
             return False
         layers = [*graph.net.encoder.layers, *graph.net.decoder.layers]
-        return all(map(_supported, layers))
+        return all(map(supported_layer, layers))
 
     def _memory_heads(self, memory: torch.Tensor) -> list[torch.Tensor]:
         """Keys and values of the memory for every decoder layer: one Gemm, one Split."""

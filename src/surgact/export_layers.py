@@ -90,7 +90,7 @@ class _Attention(nn.Module):
         return self.out((weights @ v).transpose(1, 2).reshape(query.shape[0], e))
 
 
-def _supported(layer: nn.Module) -> bool:
+def supported_layer(layer: nn.Module) -> bool:
     attn = layer.self_attn
     return (
         not layer.norm_first
@@ -101,7 +101,7 @@ def _supported(layer: nn.Module) -> bool:
     )
 
 
-class _EncoderLayer(nn.Module):
+class EncoderLayerForm(nn.Module):
     def __init__(self, layer: nn.TransformerEncoderLayer, single: bool) -> None:
         super().__init__()
         self.attn = _Attention(layer.self_attn, single)
@@ -113,7 +113,7 @@ class _EncoderLayer(nn.Module):
         return self.norm2(rows + self.linear2(F.relu(self.linear1(rows))))
 
 
-class _DecoderLayer(nn.Module):
+class DecoderLayerForm(nn.Module):
     def __init__(self, layer: nn.TransformerDecoderLayer, single: bool) -> None:
         super().__init__()
         self.self_attn = _Attention(layer.self_attn, single)
@@ -154,7 +154,7 @@ class CompactEncoder(nn.Module):
 
     def __init__(self, encoder: nn.TransformerEncoder, single: bool = False) -> None:
         super().__init__()
-        self.layers = nn.ModuleList(_EncoderLayer(layer, single) for layer in encoder.layers)
+        self.layers = nn.ModuleList(EncoderLayerForm(layer, single) for layer in encoder.layers)
         self.norm = encoder.norm
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -172,7 +172,7 @@ class CompactDecoder(nn.Module):
 
     def __init__(self, decoder: nn.TransformerDecoder, keep: int = 0, single: bool = False) -> None:
         super().__init__()
-        self.layers = nn.ModuleList(_DecoderLayer(layer, single) for layer in decoder.layers)
+        self.layers = nn.ModuleList(DecoderLayerForm(layer, single) for layer in decoder.layers)
         self.norm = decoder.norm
         self.keep = int(keep)
 
@@ -196,9 +196,12 @@ def compact(graph: nn.Module, single: bool = False) -> nn.Module:
     graph = copy.deepcopy(graph).eval()
     for owner in list(graph.modules()):
         for name, child in list(owner.named_children()):
-            if isinstance(child, nn.TransformerEncoder) and all(map(_supported, child.layers)):
+            stack = isinstance(child, (nn.TransformerEncoder, nn.TransformerDecoder))
+            if not stack or not all(map(supported_layer, child.layers)):
+                continue
+            if isinstance(child, nn.TransformerEncoder):
                 setattr(owner, name, CompactEncoder(child, single))
-            elif isinstance(child, nn.TransformerDecoder) and all(map(_supported, child.layers)):
+            else:
                 keep = getattr(owner, "pred", 0)
                 setattr(owner, name, CompactDecoder(child, keep, single))
     return graph.eval()
