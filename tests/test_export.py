@@ -111,6 +111,19 @@ def test_bound_runner_keeps_its_buffers_alive() -> None:
     np.testing.assert_allclose(run()[0], want[0], atol=TOL)
 
 
+def test_flush_denormals_sets_and_clears_the_thread_flags() -> None:
+    """The streaming runners compute with denormals flushed (they slow trained attention down)
+    and leave the thread as it was by default."""
+    from surgact.export import flush_denormals
+
+    if not torch.set_flush_denormal(False):
+        pytest.skip("this CPU cannot flush denormals")
+    tiny = torch.tensor([1e-39])  # a float32 denormal
+    with flush_denormals():
+        assert (tiny * 1.0).item() == 0.0
+    assert (tiny * 1.0).item() > 0.0
+
+
 def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
     report = bench.bench_latency(["k14"], ["eager", "onnx"], n_runs=3, ladder=True)
     models = {(r["model"], r["backend"]) for r in report["rows"]}

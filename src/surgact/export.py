@@ -16,7 +16,8 @@ import argparse
 import io
 import json
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -168,6 +169,7 @@ class OnnxRunner:
         options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        options.add_session_config_entry("session.set_denormal_as_zero", "1")  # pool threads
         source = str(model) if isinstance(model, (str, Path)) else model
         self.session = ort.InferenceSession(
             source,
@@ -182,7 +184,8 @@ class OnnxRunner:
     ) -> Callable[[], tuple[np.ndarray, ...]]:
         """A zero-argument runner over preallocated buffers (I/O binding by pointer: no copy,
         no allocation per call). The caller fills ``buffers`` in place; the returned output
-        arrays are reused by the next call."""
+        arrays are reused by the next call. Runs with denormals flushed (:func:`flush_denormals`).
+        """
         first = self(*buffers, names=names)
         outputs = tuple(np.empty_like(o) for o in first)
         binding = self.session.io_binding()
@@ -196,7 +199,8 @@ class OnnxRunner:
         session = self.session
 
         def run() -> tuple[np.ndarray, ...]:
-            session.run_with_iobinding(binding)
+            with flush_denormals():
+                session.run_with_iobinding(binding)
             return outputs
 
         # The binding holds raw pointers: the runner keeps the buffers alive (freed memory
@@ -238,7 +242,8 @@ def bind(
     graph: nn.Module, backend: str, buffers: Sequence[np.ndarray]
 ) -> Callable[[], tuple[np.ndarray, ...]]:
     """A zero-argument runner of ``graph`` reading its inputs from ``buffers``, which the caller
-    fills in place (the streaming path: no tensor or dict built per call)."""
+    fills in place (the streaming path: no tensor or dict built per call). Every backend runs
+    with denormals flushed (:func:`flush_denormals`)."""
     if backend not in BACKENDS:
         raise ConfigError(f"backend={backend!r}: choose one of {BACKENDS}")
     if backend == "onnx":  # fixed buffers: shapes can be static
@@ -250,11 +255,28 @@ def bind(
     tensors = tuple(torch.from_numpy(b) for b in buffers)
 
     def run() -> tuple[np.ndarray, ...]:
-        with torch.inference_mode():
+        with torch.inference_mode(), flush_denormals():
             out = module(*tensors)
         return tuple(o.numpy() for o in out)
 
     return run
+
+
+@contextmanager
+def flush_denormals() -> Iterator[None]:
+    """Flush denormal floats to zero (FTZ/DAZ) on this thread for the block, then clear it.
+
+    Why: trained attention is peaked, so softmax probabilities underflow into denormals, which
+    x86 cores process through slow microcode; on the trained k14 models that cost ~20 % of a
+    window (docs/PERFORMANCE.md). Values below 1.2e-38 becoming 0 changes no output measurably.
+    ONNX Runtime computes on the calling thread at one intra-op thread; its pool threads get
+    the same setting from the session option ``session.set_denormal_as_zero``.
+    """
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
 
 
 PARITY_BACKENDS = ("torchscript", "onnx", "onnx_static")
