@@ -153,11 +153,11 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         log.info("training %d folds, %d at a time in worker processes", len(todo), workers)
         run_parallel(cfg, todo, data_hash, workers, finished)
     else:
-        for user, fold_dir, shared in todo:
+        for user, fold_dir, given in todo:
             log.info("fold %s: testing on user %s", users.index(user) + 1, user)
-            if shared is None:  # e.g. V_Seg PCA fit without this fold's test user
-                shared = fold_trials(source, modalities, trials, user)
-            finished(user, run_fold(cfg, shared, user, fold_dir, data_hash))
+            # None: per-fold data, e.g. a V_Seg PCA fit without this fold's test user
+            data = given if given is not None else fold_trials(source, modalities, trials, user)
+            finished(user, run_fold(cfg, data, user, fold_dir, data_hash))
     per_fold = {user: per_fold[user] for user in users}  # fold order, however they finished
 
     summary = summarize(per_fold)

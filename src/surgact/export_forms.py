@@ -1,8 +1,9 @@
 """Batch-1 export forms of the inference graphs: the streaming path's ONNX models.
 
-At batch 1 an ONNX Runtime run costs about 1.5 us per node whatever the node does, so these
-forms compute what :class:`~surgact.graphs.RecognitionGraph` and
-:class:`~surgact.graphs.PredictionGraph` compute in fewer nodes. They work on token rows
+At batch 1 every ONNX Runtime node is small, so how many there are matters beside the
+arithmetic (each costs ~0.3-0.5 us of dispatch, docs/PERFORMANCE.md). These forms compute what
+:class:`~surgact.graphs.RecognitionGraph` and :class:`~surgact.graphs.PredictionGraph` compute
+in fewer nodes. They work on token rows
 ``[T, E]`` from input to output (no batch axis to add and drop around every linear layer) with
 the batch-1 layer forms of :mod:`surgact.export_layers`, and fold into the weights what can be
 computed once:

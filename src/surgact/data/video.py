@@ -155,8 +155,7 @@ def _resolve(
                         f"{folder}: {len(paths)} differing copies of {fname} ({where}): features "
                         "of different split CNNs, each trained without one user. Give the split "
                         "of each fold's test user, data.vspatial_splits={B: Split_1, ...} (the "
-                        "release's split lists name each split's test trials), or point "
-                        "data.video.vspatial at one split folder"
+                        "release's split lists name each split's test trials)"
                     )
                 path = paths[0] if paths else None
             else:
