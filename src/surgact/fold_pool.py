@@ -53,13 +53,14 @@ def _train_fold(args: tuple[DictConfig, FoldJob, str]) -> tuple[str, dict[str, A
     from hydra.utils import instantiate
 
     from surgact.data.features import modalities_for
+    from surgact.experiment import fold_trials  # lazy: experiment imports this module
     from surgact.tasks import fold_runner
 
     cfg, (user, fold_dir, trials), data_hash = args
     log.info("fold %s: testing on user %s (worker process %d)", user, user, os.getpid())
     if trials is None:
-        modalities = modalities_for(list(cfg.features.parts))
-        trials = instantiate(cfg.data.source).load(modalities, fold=user)
+        modalities = set(modalities_for(list(cfg.features.parts)))
+        trials = fold_trials(instantiate(cfg.data.source), modalities, [], user)
     return user, fold_runner(cfg.task.name)(cfg, trials, user, fold_dir, data_hash)
 
 
