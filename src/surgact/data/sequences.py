@@ -6,6 +6,7 @@ The sequence mode of one LOUO fold for models with long causal context
 random crops of ``chunk`` frames (``chunk: null``: whole trials), drawn afresh every epoch;
 validation and test trials are whole (batch 1). The model labels every frame of a test trial
 once, on the trial's own timeline, so its per-frame outputs are the stitched timeline.
+With ``task="context"`` (``model=context_stream``) the labels are the COMPASS states ``[T, 5]``.
 
 ``onehot_context``: the COMPASS columns are category codes, not quantities; they are left
 unscaled (scaler mean 0, scale 1) and listed in ``categorical`` for the model to one-hot.
@@ -50,10 +51,11 @@ class TrialCrops(Dataset):
 
 
 def pad_batch(batch: list[tuple[torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pad sequences at the end (features 0, labels ``IGNORE``): causal models are unaffected."""
+    """Pad sequences at the end (features 0, labels ``IGNORE``, ``[T]`` or ``[T, V]``): causal
+    models are unaffected."""
     length = max(len(y) for _, y in batch)
     xs = torch.zeros(len(batch), length, batch[0][0].shape[1])
-    ys = torch.full((len(batch), length), IGNORE, dtype=torch.long)
+    ys = torch.full((len(batch), length, *batch[0][1].shape[1:]), IGNORE, dtype=torch.long)
     for i, (x, y) in enumerate(batch):
         xs[i, : len(y)], ys[i, : len(y)] = x, y
     return xs, ys
@@ -81,8 +83,10 @@ class SequenceDataModule(LOUODataModule):
         eval_batch_size: int | None = None,
         protocol: str = "louo",
     ) -> None:
-        if task != "recognition":
-            raise ConfigError(f"SequenceDataModule is for task=recognition (got {task!r})")
+        if task not in ("recognition", "context"):
+            raise ConfigError(
+                f"SequenceDataModule is for task=recognition or context (got {task!r})"
+            )
         if chunk is not None and chunk < window:
             raise ConfigError(f"datamodule.chunk={chunk}: at least one window ({window}) or null")
         super().__init__(

@@ -157,8 +157,15 @@ def recognition_class(path: str | Path, meta: Mapping[str, Any] | None) -> type:
 
 
 def load_context_checkpoint(path: str | Path) -> ContextModule:
-    """The ``ContextModule`` of a checkpoint, in eval mode (its meta is checked by the caller:
-    ``surgact.experiment.tasks.inferred_context.check_context_meta``)."""
+    """The context LightningModule of a checkpoint (the class its meta ``module`` names, e.g.
+    ``ContextStreamModule``; none named: ``ContextModule``), in eval mode. Its meta is checked by
+    the caller: ``surgact.experiment.tasks.inferred_context.check_context_meta``."""
+    from hydra.utils import get_class
+
     from surgact.models.context import ContextModule
 
-    return load_module(ContextModule, path)
+    state = read_checkpoint(path)
+    name = str((dict(state["hyper_parameters"]).get("meta") or {}).get("module") or "")
+    if name and not name.startswith("surgact.models."):
+        raise ConfigError(f"checkpoint {path}: module {name!r} is not a surgact model")
+    return load_module(get_class(name) if name else ContextModule, path, state)

@@ -11,6 +11,10 @@ Streaming contract (``streaming_graph``): ``graph(features[1, W, F], *state) -> 
 trial's tumbling windows in order (W = ``lookahead``), then the remaining frames, if any, as one
 last call with W = their number (< ``lookahead``); with ``lookahead=0`` any W works (e.g. 1 per
 frame). The logits equal the offline ``forward`` over the whole trial (test_recognition_stream).
+
+``n_classes`` may be a list of class counts: the logits are then one block per output variable
+(e.g. the COMPASS states of ``model=context_stream``), side by side, and a later stage refines
+each block's own softmax.
 """
 
 from __future__ import annotations
@@ -91,7 +95,7 @@ class StreamRecognizer(nn.Module):
     def __init__(
         self,
         in_dim: int,
-        n_classes: int,
+        n_classes: int | Sequence[int],
         backbone: str = "tcn",
         channels: int = 64,
         n_layers: int = 10,
@@ -106,6 +110,11 @@ class StreamRecognizer(nn.Module):
         relative_columns: Sequence[int] = (),
     ) -> None:
         super().__init__()
+        # output blocks: one of n_classes, or one per variable (a list of class counts)
+        self.blocks = (
+            [int(n_classes)] if isinstance(n_classes, int) else [int(k) for k in n_classes]
+        )
+        n_classes = sum(self.blocks)
         if backbone not in BACKBONES:
             raise ConfigError(f"model.backbone={backbone!r}: choose one of {BACKBONES}")
         if lookahead < 0 or n_stages < 1:
@@ -140,11 +149,17 @@ class StreamRecognizer(nn.Module):
         h = self.in_dropout(self.inputs(x)).transpose(1, 2)
         outputs: list[torch.Tensor] = []
         for i, stage in enumerate(self.stages):
-            h, logits = stage(h if i == 0 else F.softmax(outputs[-1], dim=1))
+            h, logits = stage(h if i == 0 else self.probabilities(outputs[-1]))
             outputs.append(logits)
         if self.refiner is not None:
             outputs.append(self.refiner(h, self.lookahead))
         return [o.transpose(1, 2) for o in outputs]
+
+    def probabilities(self, logits: torch.Tensor) -> torch.Tensor:
+        """The softmax of each output block of ``[B, C, T]`` logits (a later stage's input)."""
+        if len(self.blocks) == 1:
+            return F.softmax(logits, dim=1)
+        return torch.cat([F.softmax(b, dim=1) for b in logits.split(self.blocks, dim=1)], dim=1)
 
     def initial_state(self) -> tuple[torch.Tensor, ...]:
         first = self.origin.initial_state(1) if self.origin is not None else []
@@ -167,7 +182,7 @@ class StreamRecognizer(nn.Module):
         logits = h
         for i, stage in enumerate(self.stages):
             n = len(stage.initial_state(1))
-            stage_in = h if i == 0 else F.softmax(logits, dim=1)
+            stage_in = h if i == 0 else self.probabilities(logits)
             h, logits, s = stage.step(stage_in, state[offset : offset + n])
             new_state += s
             offset += n

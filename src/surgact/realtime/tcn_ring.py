@@ -43,6 +43,8 @@ def _stages(net: nn.Module) -> list[nn.Module] | None:
         return None
     if getattr(net, "origin", None) is not None:  # relative_positions: its state is not a ring
         return None
+    if len(getattr(net, "blocks", ())) > 1:  # several output blocks: a softmax per block
+        return None
     for stage in stages:
         if not all(hasattr(stage, a) for a in ("inp", "layers", "out")):
             return None  # e.g. a GRU stage

@@ -16,10 +16,12 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import Logger, MLFlowLogger, TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
+from surgact.data.sequences import SequenceDataModule
 from surgact.experiment.checkpoints import read_checkpoint
 from surgact.experiment.output import clear_fold_logs
 from surgact.metrics import segmentation_metrics, window_metrics
 from surgact.utils.figures import timeline_figure
+from surgact.utils.latency import measure_latency
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +83,19 @@ def fit_and_restore_best(
         }
     module.eval()
     return module, choice
+
+
+def window_latency(module: L.LightningModule, dm: Any, n_runs: int) -> float:
+    """p50 ms of one 1 s window at batch 1 (a stateful model, on whole trials: one streaming
+    step)."""
+    if isinstance(dm, SequenceDataModule):
+        graph = module.net.streaming_graph().eval()
+        window = torch.from_numpy(dm.test_sequences[0].features[None, : graph.window])
+        state = graph.initial_state()
+        with torch.inference_mode():
+            return measure_latency(lambda: graph(window, *state), n_runs=n_runs)["p50_ms"]
+    example = dm.test_set.tensors[0][:1]
+    return measure_latency(lambda: module(example), n_runs=n_runs)["p50_ms"]
 
 
 def score_trials(

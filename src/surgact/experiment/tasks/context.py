@@ -4,7 +4,9 @@ features a live system has (kinematics, video), trained on the fold's training u
 Same protocol as gesture recognition: validation trials of the training users choose the epoch,
 test trials are cut into tumbling 1 s windows and stitched back, the scored frames are those
 inside the gesture transcript (the timeline every other task uses). Metrics per state variable:
-accuracy, macro-F1, edit score (``surgact.metrics.ContextMetrics``), and their means.
+accuracy, macro-F1, edit score (``surgact.metrics.ContextMetrics``), and their means. A
+sequence model (``model=context_stream``, ``SequenceDataModule``) labels whole trials from their
+first frame instead of windows; its scored frames are the same.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from omegaconf import DictConfig
 
 from surgact.data import windows
 from surgact.data.compass import CONTEXT_CLASSES, CONTEXT_NAMES, Classes, context_indices
-from surgact.data.datamodule import LOUODataModule, prepare_trials
+from surgact.data.datamodule import LOUODataModule, PreparedTrial, prepare_trials
+from surgact.data.sequences import SequenceDataModule
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 from surgact.experiment.tasks.common import (
@@ -30,9 +33,10 @@ from surgact.experiment.tasks.common import (
     fold_split,
     log_final,
     score_trials,
+    window_latency,
 )
 from surgact.metrics import ContextMetrics
-from surgact.utils.latency import measure_latency
+from surgact.models.context_stream import ContextStreamModule
 
 
 def context_metrics(classes: Classes = CONTEXT_CLASSES) -> ContextMetrics:
@@ -86,11 +90,49 @@ def recognize_context(
             raise ConfigError(
                 f"{t.name}: {len(t.labels)} labeled frames, fewer than one context window ({size})"
             )
-        features = ((t.features - mean) / scale).astype(np.float32)
-        starts = windows.eval_starts(len(t.labels), size)
-        states = module.frame_predictions(torch.from_numpy(windows.cut(features, starts, size)))
+        t.features = ((t.features - mean) / scale).astype(np.float32)
+        out.update(trial_states(module, [t], size))
+    return out
+
+
+@torch.inference_mode()
+def trial_states(
+    module: L.LightningModule, trials: list[PreparedTrial], window: int
+) -> dict[str, np.ndarray]:
+    """State class indices ``[T, 5]`` of normalized trials: a sequence model over each whole
+    trial, a window model over its tumbling windows (plus the tail window), stitched."""
+    out = {}
+    for t in trials:
+        if isinstance(module, ContextStreamModule):
+            out[t.name] = module.frame_predictions(torch.from_numpy(t.features)[None])[0].numpy()
+            continue
+        starts = windows.eval_starts(len(t.labels), window)
+        states = module.frame_predictions(torch.from_numpy(windows.cut(t.features, starts, window)))
         out[t.name] = windows.stitch(states.numpy(), starts, len(t.labels))
     return out
+
+
+def validation_metrics(module: L.LightningModule, dm: LOUODataModule) -> dict[str, float]:
+    """``val_acc``, ``val_f1``, ``val_edit`` of the restored model on the validation trials of
+    the training users, scored like the test trials (empty without validation trials)."""
+    if not dm.val_trials:
+        return {}
+    if isinstance(dm, SequenceDataModule):
+        predictions = trial_states(module, dm.val_trials, dm.window)
+    else:
+        with torch.inference_mode():
+            outputs = [module.frame_predictions(x) for x, _ in dm.val_eval_dataloader()]
+        predictions = dm.stitch_val(torch.cat(outputs).numpy())
+    scores = score_states(predictions, {t.name: t.labels for t in dm.val_trials},
+                          dm.context_classes)  # fmt: skip
+    return {f"val_{k}": scores[k] for k in ("acc", "f1", "edit")}
+
+
+def state_counts(dm: LOUODataModule) -> list[list[int]]:
+    """Training frames per state of each variable (for a class-balanced loss)."""
+    labels = np.concatenate([t.labels for t in dm.train_set.trials])
+    return [np.bincount(labels[:, j], minlength=len(c)).tolist()
+            for j, c in enumerate(dm.context_classes)]  # fmt: skip
 
 
 def run_fold(
@@ -98,6 +140,15 @@ def run_fold(
 ) -> dict[str, Any]:
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     dm = build_datamodule(cfg, trials, user)
+    sequences = isinstance(dm, SequenceDataModule)
+    extra = {}
+    if sequences:  # what the sequence model needs to know about its inputs and targets
+        extra = {
+            "categorical": dm.categorical,
+            "position_columns": dm.position_columns,
+            "class_counts": state_counts(dm),
+            "val_metrics": context_metrics(dm.context_classes),
+        }
     module = instantiate(cfg.model)(
         in_dim=dm.n_features,
         n_states=[len(c) for c in dm.context_classes],
@@ -107,19 +158,22 @@ def run_fold(
             "context_names": list(CONTEXT_NAMES),
             "context_classes": [list(c) for c in dm.context_classes],
         },
+        **extra,
     )
     trainer, loggers = build_trainer(cfg, fold_dir, user)
     module, choice = fit_and_restore_best(trainer, module, dm)
 
-    with torch.inference_mode():
-        outputs = [module.frame_predictions(x) for x, _ in dm.test_dataloader()]
-    stitched = dm.stitch_test(torch.cat(outputs).numpy())
+    if sequences:
+        stitched = trial_states(module, dm.test_sequences, dm.window)
+    else:
+        with torch.inference_mode():
+            outputs = [module.frame_predictions(x) for x, _ in dm.test_dataloader()]
+        stitched = dm.stitch_test(torch.cat(outputs).numpy())
     targets = {t.name: t.labels for t in dm.test_trials}
     metrics = score_states(stitched, targets, dm.context_classes)
+    metrics.update(validation_metrics(module, dm))
     if cfg.latency_windows:
-        example = dm.test_set.tensors[0][:1]
-        timing = measure_latency(lambda: module(example), n_runs=int(cfg.latency_windows))
-        metrics["ms_per_window"] = timing["p50_ms"]
+        metrics["ms_per_window"] = window_latency(module, dm, int(cfg.latency_windows))
     log_final(loggers, cfg, metrics, {})
     return {
         "test_user": user,

@@ -19,12 +19,12 @@ from surgact.experiment.tasks.common import (
     fit_and_restore_best,
     recognition_result,
     score_sequences,
+    window_latency,
 )
 from surgact.experiment.tasks.inferred_context import record as record_context
 from surgact.experiment.tasks.inferred_context import with_inferred_context
 from surgact.experiment.tasks.stream_eval import choose_decoder, trial_probabilities
 from surgact.metrics import segmentation_metrics
-from surgact.utils.latency import measure_latency
 
 
 def build_datamodule(cfg: DictConfig, trials: list[Trial], user: str) -> LOUODataModule:
@@ -38,18 +38,6 @@ def build_datamodule(cfg: DictConfig, trials: list[Trial], user: str) -> LOUODat
     )
     dm.setup("fit")
     return dm
-
-
-def window_latency(module: L.LightningModule, dm: LOUODataModule, n_runs: int) -> float:
-    """p50 ms of one 1 s window at batch 1 (a stateful model: one streaming step)."""
-    if isinstance(dm, SequenceDataModule):
-        graph = module.net.streaming_graph().eval()
-        window = torch.from_numpy(dm.test_sequences[0].features[None, : graph.window])
-        state = graph.initial_state()
-        with torch.inference_mode():
-            return measure_latency(lambda: graph(window, *state), n_runs=n_runs)["p50_ms"]
-    example = dm.test_set.tensors[0][:1]
-    return measure_latency(lambda: module(example), n_runs=n_runs)["p50_ms"]
 
 
 def validation_metrics(module: L.LightningModule, dm: LOUODataModule) -> dict[str, float]:

@@ -1,0 +1,110 @@
+"""model=context_stream: the streaming recognizer with one output block per COMPASS state
+variable; streaming parity, its data, its loss weights, a short task=context run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from surgact.data.compass import context_indices
+from surgact.data.sequences import IGNORE, SequenceDataModule, pad_batch
+from surgact.data.synthetic import SyntheticSource
+from surgact.experiment.checkpoints import load_context_checkpoint
+from surgact.experiment.loop import run
+from surgact.models.context_stream import ContextStreamModule, balanced_weights
+from surgact.models.recognition_stream import stream_trial
+
+REPO = Path(__file__).resolve().parents[1]
+STATES = [4, 4, 4, 4, 3]
+SMALL = [
+    "data.source.users=BCDE",
+    "data.source.trials_per_user=[3,3]",
+    "data.source.mean_duration_s=40",
+    "figures=false",
+]
+
+
+def make_module(lookahead: int, backbone: str = "tcn") -> ContextStreamModule:
+    torch.manual_seed(0)
+    module = ContextStreamModule(
+        6, STATES, backbone=backbone, channels=8, n_layers=4, gru_hidden=8, lookahead=lookahead,
+        refine_hidden=8,
+    )  # fmt: skip
+    return module.eval()
+
+
+@pytest.mark.parametrize("backbone", ["tcn", "gru"])
+@pytest.mark.parametrize("lookahead", [30, 0])
+def test_streaming_windows_reproduce_the_offline_states(lookahead, backbone) -> None:
+    module = make_module(lookahead, backbone)
+    x = torch.randn(97, 6, generator=torch.Generator().manual_seed(1))  # 3 windows + 7 frames
+    with torch.no_grad():
+        offline = module(x[None])[0]
+        streamed = stream_trial(module.net.streaming_graph(), x)
+        states = module.frame_predictions(x[None])[0]
+    assert offline.shape == streamed.shape == (97, sum(STATES))
+    torch.testing.assert_close(streamed, offline, atol=1e-5, rtol=1e-5)
+    blocks = streamed.split(STATES, dim=-1)
+    assert torch.equal(states, torch.stack([b.argmax(-1) for b in blocks], dim=-1))
+
+
+def test_later_stages_refine_each_variables_own_softmax() -> None:
+    net = make_module(30).net
+    probs = net.probabilities(torch.randn(2, sum(STATES), 11))
+    sums = torch.stack([b.sum(1) for b in probs.split(STATES, dim=1)])
+    torch.testing.assert_close(sums, torch.ones(len(STATES), 2, 11))
+
+
+def test_class_weights_balance_the_seen_states() -> None:
+    w = balanced_weights([90, 10, 0], power=1.0)
+    assert w[2] == 0 and w[1] == pytest.approx(9 * w[0]) and w[:2].mean() == pytest.approx(1.0)
+    torch.testing.assert_close(balanced_weights([90, 10], 0.0), torch.ones(2))
+
+
+def test_sequence_datamodule_of_context_targets_and_padding() -> None:
+    trials = SyntheticSource(users="BCD", trials_per_user=(2, 2), mean_duration_s=30).load(
+        ["kinematics", "context"]
+    )
+    classes = sorted({int(g) for t in trials for g in np.unique(t.gestures) if g})
+    dm = SequenceDataModule(trials, ["k14"], classes, "B", task="context", chunk=60)
+    dm.setup("fit")
+    test = dm.test_sequences[0]
+    trial = next(t for t in trials if t.name == test.name)
+    assert test.labels.shape == (trial.labeled_mask().sum(), 5)
+    np.testing.assert_array_equal(test.labels, context_indices(trial.context[trial.labeled_mask()]))
+    x, y = next(iter(dm.train_dataloader()))
+    assert x.shape[1:] == (60, 14) and y.shape[1:] == (60, 5)
+    xs, ys = pad_batch([(torch.ones(3, 2), torch.zeros(3, 5, dtype=torch.long)),
+                        (torch.ones(5, 2), torch.ones(5, 5, dtype=torch.long))])  # fmt: skip
+    assert ys.shape == (2, 5, 5) and (ys[0, 3:] == IGNORE).all() and not xs[0, 3:].any()
+
+
+def test_short_context_stream_run_beats_the_majority_state(tmp_path) -> None:
+    overrides = [
+        *SMALL, "task=context", "model=context_stream", "features=k14", "fold=B",
+        "trainer.max_epochs=6", "model.channels=16", "model.n_layers=6", "model.class_balance=0.5",
+        "task.datamodule.chunk=600", "task.datamodule.batch_size=2", "latency_windows=3",
+        f"output_dir={tmp_path}",
+    ]  # fmt: skip
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=overrides)
+    results = run(cfg)
+    fold = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
+    metrics = results["per_fold"]["B"]
+    target = np.concatenate([np.array(p["target"]) for p in fold["predictions"].values()])
+    pred = np.concatenate([np.array(p["pred"]) for p in fold["predictions"].values()])
+    assert pred.shape == target.shape and target.shape[1] == 5
+    majority = np.mean([np.bincount(target[:, j]).max() / len(target) for j in range(5)]) * 100
+    assert metrics["acc"] > majority + 5, f"acc {metrics['acc']:.1f}, majority {majority:.1f}"
+    for key in ("f1", "edit", "val_acc", "val_f1", "val_edit", "ms_per_window"):
+        assert key in metrics
+    assert fold["model_selection"]["monitor"] == "val/score"
+    module = load_context_checkpoint(fold["model_selection"]["checkpoint"])
+    assert isinstance(module, ContextStreamModule)  # the checkpoint names its class
+    assert module.hparams["meta"]["task"] == "context"
+    assert sum(module.hparams["class_counts"][0]) > 0  # the training frames' states
