@@ -14,6 +14,7 @@ from hydra import compose, initialize_config_dir
 from surgact.data.compass import context_indices
 from surgact.data.sequences import IGNORE, SequenceDataModule, pad_batch
 from surgact.data.synthetic import SyntheticSource
+from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import load_context_checkpoint
 from surgact.experiment.loop import run
 from surgact.models.context_stream import ContextStreamModule, balanced_weights
@@ -108,3 +109,32 @@ def test_short_context_stream_run_beats_the_majority_state(tmp_path) -> None:
     assert isinstance(module, ContextStreamModule)  # the checkpoint names its class
     assert module.hparams["meta"]["task"] == "context"
     assert sum(module.hparams["class_counts"][0]) > 0  # the training frames' states
+
+
+def test_k14_ci_with_the_streaming_context_recognizer(tmp_path) -> None:
+    ctx = ["trainer.max_epochs=3", "model.channels=8", "model.n_layers=4",
+           "task.datamodule.chunk=600"]  # fmt: skip
+    overrides = [
+        *SMALL, "features=k14_ci", "fold=B", "trainer.max_epochs=1", "latency_windows=0",
+        "task.context.model=context_stream", "task.context.inner_folds=2",
+        f"task.context.overrides=[{','.join(repr(o) for o in ctx)}]",
+    ]  # fmt: skip
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=[*overrides, f"output_dir={tmp_path / 'first'}"])
+        window = compose("train", overrides=[*overrides[:-3], "task.context.inner_folds=2",
+                                             f"task.context.dir={tmp_path}/first/context/k14/folds",
+                                             f"output_dir={tmp_path / 'window'}"])  # fmt: skip
+    assert window.task.context.model == "context"
+    results = run(cfg)
+    fold = json.loads((tmp_path / "first" / "folds" / "fold_B.json").read_text())
+    for inner in [fold["context"], *fold["context"]["inner"].values()]:
+        module = load_context_checkpoint(inner["checkpoint"])
+        assert isinstance(module, ContextStreamModule)  # the streaming model labelled them
+        assert module.hparams["channels"] == 8  # task.context.overrides applied
+    context_fold = json.loads(Path(fold["context"]["checkpoint"]).parents[1].with_suffix(".json")
+                              .read_text())  # fmt: skip
+    assert context_fold["model_selection"]["epochs_run"] == 3
+    assert 0 < results["per_fold"]["B"]["context_acc"] <= 100
+    # the window model's run refuses the streaming model's checkpoints
+    with pytest.raises(ConfigError, match="task.context.model builds"):
+        run(window)

@@ -46,6 +46,7 @@ def settings(cfg: DictConfig) -> dict[str, Any]:
         "task": given.get("task", "context"),
         "model": given.get("model", "context"),
         "inner_folds": given.get("inner_folds"),
+        "overrides": [str(o) for o in given.get("overrides") or []],
     }
 
 
@@ -67,17 +68,26 @@ def inner_groups(train_users: list[str], inner_folds: int | None) -> list[list[s
 
 
 def context_config(cfg: DictConfig, out_dir: Path) -> DictConfig:
-    """The current config with the context task / model groups and the recognizer's features."""
+    """The current config with the context task / model groups and the recognizer's features.
+
+    A model option of the global package (``model=context_stream``: it also sets the trainer's
+    epochs, the checkpoint monitor and the task's data module) brings those settings too; then
+    ``task.context.overrides`` (dotlist, e.g. ``[trainer.max_epochs=30]``) apply."""
     from surgact.config import CONFIG_DIR
 
     s = settings(cfg)
     base = OmegaConf.to_container(cfg, resolve=False)
     conf = Path(CONFIG_DIR)
     base["task"] = OmegaConf.load(conf / "task" / f"{s['task']}.yaml")
-    base["model"] = OmegaConf.load(conf / "model" / f"{s['model']}.yaml")
+    model = OmegaConf.load(conf / "model" / f"{s['model']}.yaml")
     base["features"] = {"name": "_".join(s["features"]), "parts": s["features"]}
     base["output_dir"] = str(out_dir)
-    return OmegaConf.create(base)
+    if "_target_" in model:
+        base["model"] = model
+        return OmegaConf.merge(OmegaConf.create(base), OmegaConf.from_dotlist(s["overrides"]))
+    base["model"] = model.model
+    extra = OmegaConf.masked_copy(model, [k for k in model if k != "model"])
+    return OmegaConf.merge(OmegaConf.create(base), extra, OmegaConf.from_dotlist(s["overrides"]))
 
 
 def check_context_meta(
@@ -87,9 +97,11 @@ def check_context_meta(
     user: str,
     data_hash: str,
     forbidden: list[str],
+    module: str | None = None,
 ) -> None:
-    """Refuse a context checkpoint of another task, feature set, fold or data, or one that was
-    trained or validated on a ``forbidden`` trial (those it labels and the outer test user's)."""
+    """Refuse a context checkpoint of another task, model (``module``: its LightningModule class,
+    when given), feature set, fold or data, or one that was trained or validated on a
+    ``forbidden`` trial (those it labels and the outer test user's)."""
 
     def refuse(problem: str) -> None:
         raise ConfigError(f"context checkpoint {path}: {problem}; refusing to use it")
@@ -98,6 +110,8 @@ def check_context_meta(
         refuse("no surgact meta (features, fold) in it")
     if meta.get("task") != "context":
         refuse(f"it is a {meta.get('task')!r} checkpoint, not a context one")
+    if module and meta.get("module", module) != module:
+        refuse(f"it is a {meta.get('module')} model, task.context.model builds {module}")
     if list(meta.get("features", [])) != parts:
         refuse(f"trained on features {meta.get('features')}, this run needs {parts}")
     if meta.get("test_user") != user:
@@ -126,8 +140,8 @@ def _labels(
 
     path = fold_dir / "checkpoints" / "best.ckpt"
     trained = not path.is_file()
+    ctx_cfg = context_config(cfg, fold_dir.parent)
     if trained:
-        ctx_cfg = context_config(cfg, fold_dir.parent)
         log.info("training context model %s first (features %s)", path, ctx_cfg.features.name)
         result = context.run_fold(ctx_cfg, trials, test_user, fold_dir, data_hash)
         write_json_atomic(fold_dir.with_suffix(".json"), result)
@@ -140,7 +154,8 @@ def _labels(
     meta = dict(module.hparams.get("meta") or {}) or None
     parts = settings(cfg)["features"]
     forbidden = sorted({t.name for t in labeled} | set(unseen))
-    check_context_meta(meta, path, parts, test_user, data_hash, forbidden)
+    target = str(ctx_cfg.model.get("_target_", ""))
+    check_context_meta(meta, path, parts, test_user, data_hash, forbidden, target)
     classes = [int(c) for c in cfg.data.classes]
     states = context.recognize_context(module, meta, labeled, classes)
     truth = {t.name: context.true_states(t) for t in labeled if t.context is not None}
