@@ -138,3 +138,51 @@ def test_k14_ci_with_the_streaming_context_recognizer(tmp_path) -> None:
     # the window model's run refuses the streaming model's checkpoints
     with pytest.raises(ConfigError, match="task.context.model builds"):
         run(window)
+
+
+def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(tmp_path) -> None:
+    from surgact.data.features import frame_features
+    from surgact.experiment.tasks.context import recognize_context
+    from surgact.realtime.context_stream import ContextStreamingPipeline, StatefulContextGraph
+
+    ctx = ["trainer.max_epochs=2", "model.channels=8", "model.n_layers=4",
+           "task.datamodule.chunk=600"]  # fmt: skip
+    overrides = [
+        *SMALL, "features=k14_ci", "fold=B", "trainer.max_epochs=1", "latency_windows=0",
+        "task.context.model=context_stream", "task.context.inner_folds=2",
+        f"task.context.overrides=[{','.join(repr(o) for o in ctx)}]", f"output_dir={tmp_path}",
+    ]  # fmt: skip
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        run(compose("train", overrides=overrides))
+    fold = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
+    source = SyntheticSource(users="BCDE", trials_per_user=(3, 3), mean_duration_s=40)
+    trials = {t.name: t for t in source.load(["kinematics", "context"])}
+    backends = ["eager"]
+    try:
+        import onnxruntime  # noqa: F401
+
+        backends.append("onnx")
+    except ImportError:
+        pass
+    for backend in backends:
+        pipe = ContextStreamingPipeline.from_run(tmp_path, "B", backend)
+        assert isinstance(pipe.context, StatefulContextGraph)
+        module = load_context_checkpoint(pipe.checkpoints["context"])
+        for name in sorted(fold["predictions"])[:2]:  # two trials: the state is reset between
+            trial = trials[name]
+            offline = recognize_context(module, pipe.ctx_meta, [trial], pipe.ctx_meta["classes"])
+            pipe.reset()
+            gestures, states = [], []
+            for frame in frame_features(trial, ["k14"])[trial.labeled_mask()]:
+                result = pipe.push(frame)
+                if result is not None:
+                    gestures.append(result.gestures)
+                    states.append(result.context)
+            tail = pipe.flush()
+            if tail is not None:
+                gestures.append(tail.gestures)
+                states.append(tail.context)
+            assert len(np.unique(offline[name], axis=0)) > 1  # the states change along the trial
+            np.testing.assert_array_equal(np.concatenate(states), offline[name], err_msg=backend)
+            expected = fold["predictions"][name]["pred"]
+            np.testing.assert_array_equal(np.concatenate(gestures), expected, err_msg=backend)

@@ -11,6 +11,11 @@ them. That is the offline evaluation's order: ``ci`` of a window's frames comes 
 ``flush`` runs the context recognizer on the window ending at the last frame, labels the frames
 after the last full window with it (as the offline tail window), then the gesture tail window.
 
+A streaming context recognizer (``task.context.model=context_stream``) runs as
+:class:`StatefulContextGraph`: its state (the causal past) is carried from window to window
+(``reset`` for a new trial), and ``flush`` labels the frames after the last full window with one
+shorter step, as the offline evaluation does.
+
 Windowed (non-stateful) gesture recognizers only; the ``ci`` part must follow only kinematic
 parts or be the last part (every ``*_ci*`` group of ``conf/features``).
 """
@@ -30,6 +35,7 @@ from surgact.data.compass import CONTEXT_WIDTH
 from surgact.data.features import INFERRED_CONTEXT_PART, KINEMATIC_PARTS
 from surgact.errors import ConfigError
 from surgact.realtime.export import bind
+from surgact.realtime.stateful import StateRunner
 from surgact.realtime.stream import StreamingPipeline, WindowResult
 
 
@@ -48,11 +54,33 @@ class ContextGraph(nn.Module):
             self.register_buffer(f"codes_{j}", torch.arange(k), persistent=False)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        blocks = torch.split(self.net(x), self.n_states, dim=-1)
+        return self.states(self.net(x))
+
+    def states(self, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-variable logits ``[B, W, sum(n_states)]`` -> ``(states, one_hot)``."""
+        blocks = torch.split(logits, self.n_states, dim=-1)
         states = [b.argmax(-1) for b in blocks]
         hot = [(s.unsqueeze(-1) == getattr(self, f"codes_{j}")).float()
                for j, s in enumerate(states)]  # fmt: skip
         return torch.stack(states, dim=-1), torch.cat(hot, dim=-1)
+
+
+class StatefulContextGraph(ContextGraph):
+    """A streaming context recognizer's step: ``(x [1, W, D], *state) -> (states, one_hot,
+    *new_state)`` (``net``: its ``streaming_graph()``)."""
+
+    def __init__(self, net: nn.Module, n_states: Sequence[int], window: int = 30) -> None:
+        super().__init__(net, n_states, window)
+        names = list(net.state_names())
+        self.input_names = ("x_ctx", *names)
+        self.output_names = ("states", "one_hot", *(f"next_{n}" for n in names))
+
+    def initial_state(self) -> tuple[torch.Tensor, ...]:
+        return self.net.initial_state()
+
+    def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        logits, *new_state = self.net(x, *state)
+        return (*self.states(logits), *new_state)
 
 
 def load_context(path: str | Path) -> tuple[ContextGraph, dict[str, Any]]:
@@ -63,8 +91,11 @@ def load_context(path: str | Path) -> tuple[ContextGraph, dict[str, Any]]:
     meta = dict(module.hparams.get("meta") or {})
     if meta.get("task") != "context":
         raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not context")
-    graph = ContextGraph(module.net, module.n_states, int(meta.get("window", 30)))
-    return graph.eval(), meta
+    window = int(meta.get("window", 30))
+    if hasattr(module.net, "streaming_graph"):  # model=context_stream: the state is carried
+        stateful = StatefulContextGraph(module.net.streaming_graph(), module.n_states, window)
+        return stateful.eval(), meta
+    return ContextGraph(module.net, module.n_states, window).eval(), meta
 
 
 def ci_columns(parts: Sequence[str], in_dim: int) -> tuple[int, int]:
@@ -118,7 +149,9 @@ class ContextStreamingPipeline:
         self._raw = np.zeros((2 * W, D), dtype=np.float32)  # ring of two windows, as inner's
         self._full = np.zeros(inner.in_dim, dtype=np.float32)
         self._x = np.zeros((1, W, D), dtype=np.float32)
-        self._run = bind(context, backend, (self._x,))
+        self.stateful = isinstance(context, StatefulContextGraph)
+        self._state = StateRunner(context, backend, (self._x,)) if self.stateful else None
+        self._run = self._state or bind(context, backend, (self._x,))
         self.checkpoints = dict(inner.checkpoints)
 
     @classmethod
@@ -140,6 +173,8 @@ class ContextStreamingPipeline:
 
     def reset(self) -> None:
         self.inner.reset()
+        if self._state is not None:
+            self._state.reset()
 
     def _context(self, window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x = self._x[0]
@@ -147,6 +182,15 @@ class ContextStreamingPipeline:
         np.divide(x, self._scale, out=x)
         states, hot = self._run()
         return states[0], hot[0]
+
+    @torch.inference_mode()
+    def _tail_step(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The stateful recognizer on the last ``left < W`` frames (once per trial: eager)."""
+        assert self._state is not None
+        x = torch.from_numpy(((frames - self._mean) / self._scale).astype(np.float32))[None]
+        state = [torch.from_numpy(s) for s in self._state.state]
+        states, hot, *_ = self.context(x, *state)
+        return states[0].numpy(), hot[0].numpy()
 
     def push(self, frame: np.ndarray, positions: np.ndarray | None = None) -> WindowResult | None:
         """Add one frame (the context inputs ``[D]``, raw; ``positions`` when the features hold no
@@ -180,13 +224,17 @@ class ContextStreamingPipeline:
             return None
         started = time.perf_counter()
         current = (inner.n_windows % 2) * W
-        previous = W - current
-        last = np.concatenate([self._raw[previous + left : previous + W],
-                               self._raw[current : current + left]])  # fmt: skip
-        states, hot = self._context(last)
-        inner._raw[current : current + left, self.a : self.b] = hot[W - left :]
+        if self._state is not None:  # one shorter step from the carried state (offline's tail)
+            states, hot = self._tail_step(self._raw[current : current + left])
+        else:
+            previous = W - current
+            last = np.concatenate([self._raw[previous + left : previous + W],
+                                   self._raw[current : current + left]])  # fmt: skip
+            states, hot = self._context(last)
+            states, hot = states[W - left :], hot[W - left :]
+        inner._raw[current : current + left, self.a : self.b] = hot
         result = inner.flush()
         assert result is not None
-        result.context = states[W - left :].copy()
+        result.context = states.copy()
         result.ms = (time.perf_counter() - started) * 1e3
         return result
