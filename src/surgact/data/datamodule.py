@@ -111,8 +111,9 @@ class LOUODataModule(L.LightningDataModule):
     observed one, ``absolute`` = the position. The scored timeline of a test trial is its 10 Hz
     steps ``obs .. S-1`` (the first ``obs`` steps have no past to predict them from), each
     predicted by exactly one window (``stitch_test``). ``test_observed_gestures`` (trial name ->
-    30 Hz class indices of its labeled frames, e.g. recognized ones) replaces the ground-truth
-    observed gestures of the test trials only; targets stay ground truth. Trials too short for
+    30 Hz class indices of its labeled frames, or ``forecast.WindowGestures``: labels per
+    observation window, e.g. recognized ones) replaces the ground-truth observed gestures of the
+    test trials only; targets stay ground truth. Trials too short for
     ``obs + pred`` steps are skipped with a warning (``DataError`` if a user loses them all).
     """
 
@@ -134,7 +135,7 @@ class LOUODataModule(L.LightningDataModule):
         obs: int = 10,
         pred: int = 10,
         trajectory_target: str = "offset",
-        test_observed_gestures: Mapping[str, np.ndarray] | None = None,
+        test_observed_gestures: Mapping[str, np.ndarray | forecast.WindowGestures] | None = None,
         protocol: str = "louo",
     ) -> None:
         super().__init__()

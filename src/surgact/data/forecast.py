@@ -10,6 +10,12 @@ trial up to ``e``: ``elapsed`` (steps since the current observed gesture began, 
 and ``past`` (the labels of the :data:`PAST_SEGMENTS` segments before the current one, the most
 recent first, ``-1`` where the trial has fewer). ``g_cur`` is the *ground-truth* gesture at ``e``
 (for the change-aware scores, never a model input).
+
+Observed gestures given per observation window (:class:`WindowGestures`, e.g. recognized window
+by window in end-to-end runs) replace a test trial's observed sequence in its evaluation pairs:
+pair ``s`` observes the labels given to its own span of frames ``factor*s .. factor*(s+obs)-1``
+(:func:`eval_spans`), and its history is the trial's causal timeline before the span followed by
+those labels, so nothing a pair observes depends on a frame after its observation span.
 """
 
 from __future__ import annotations
@@ -44,6 +50,31 @@ class ForecastTrial:
     observed: np.ndarray  # [S] int64 class indices given as observed gestures (gt or recognized)
     positions: np.ndarray  # [S, 6] float32 tool-tip positions, metres
     source: str
+    # [N, obs] observed gestures of each evaluation pair (:class:`WindowGestures`), or None
+    observed_windows: np.ndarray | None = None
+
+
+@dataclass
+class WindowGestures:
+    """Observed gestures of one trial given window by window (30 Hz class indices).
+
+    ``windows[i]`` labels the frames of the observation span ``i`` of :func:`eval_spans`, from
+    those frames and the past only. ``timeline`` labels every frame; a pair's history reads it
+    before the pair's span only, so a frame's label there may use frames up to (not after) the
+    end of any span that follows it (tumbling windows from the trial's start, as long as a
+    window is no longer than a span).
+    """
+
+    timeline: np.ndarray  # [T]
+    windows: np.ndarray  # [N, obs * factor]
+    starts: np.ndarray  # [N] first frame of each span
+
+
+def eval_spans(n_frames: int, factor: int, obs: int, pred: int) -> tuple[np.ndarray, int]:
+    """First frames (30 Hz) and length of the observation spans of a trial's evaluation pairs
+    (:func:`windows.forecast_eval_starts` on the downsampled timeline)."""
+    starts = windows.forecast_eval_starts(n_steps(n_frames, factor), obs, pred)
+    return starts * factor, obs * factor
 
 
 def n_steps(n_frames: int, factor: int) -> int:
@@ -51,14 +82,21 @@ def n_steps(n_frames: int, factor: int) -> int:
     return -(-n_frames // factor)
 
 
-def downsample_trial(prepared, factor: int, observed: np.ndarray | None = None) -> ForecastTrial:
+def downsample_trial(
+    prepared, factor: int, observed: np.ndarray | WindowGestures | None = None
+) -> ForecastTrial:
     """A ``PreparedTrial`` (30 Hz, labeled frames) -> :class:`ForecastTrial`.
 
-    ``observed`` (30 Hz class indices, same length as the trial) replaces the ground truth as
-    the observed-gesture input; it is downsampled exactly like the ground truth.
+    ``observed`` (30 Hz class indices, same length as the trial, or :class:`WindowGestures`)
+    replaces the ground truth as the observed-gesture input; it is downsampled exactly like the
+    ground truth.
     """
     if prepared.positions is None:
         raise ValueError(f"{prepared.name}: prepared trial has no tool-tip positions")
+    per_window = None
+    if isinstance(observed, WindowGestures):
+        per_window = np.asarray(observed.windows, dtype=np.int64)[:, ::factor]
+        observed = observed.timeline
     if observed is None:
         observed = prepared.labels
     elif len(observed) != len(prepared.labels):
@@ -74,6 +112,7 @@ def downsample_trial(prepared, factor: int, observed: np.ndarray | None = None) 
         observed=windows.downsample(np.asarray(observed, dtype=np.int64), factor),
         positions=windows.downsample(prepared.positions, factor),
         source=prepared.source,
+        observed_windows=per_window,
     )
 
 
@@ -127,13 +166,37 @@ def first_change(future: torch.Tensor, current: torch.Tensor) -> torch.Tensor:
     return torch.where(future != current[:, None], index, later).min(dim=1).values
 
 
-def pair_arrays(t: ForecastTrial, starts: np.ndarray, obs: int, pred: int) -> dict[str, np.ndarray]:
-    """The raw (un-normalized targets) arrays of the pairs starting at ``starts``."""
+def window_history(
+    t: ForecastTrial, starts: np.ndarray, g_obs: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`gesture_history` of each pair from the timeline before it and its own labels."""
+    obs = g_obs.shape[1]
+    history = [
+        gesture_history(np.concatenate([t.observed[:s], labels]), np.array([s + obs - 1]))
+        for s, labels in zip(starts, g_obs, strict=True)
+    ]
+    if not history:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, PAST_SEGMENTS), dtype=np.int64)
+    return np.concatenate([h[0] for h in history]), np.concatenate([h[1] for h in history])
+
+
+def pair_arrays(
+    t: ForecastTrial, starts: np.ndarray, obs: int, pred: int, per_window: bool = False
+) -> dict[str, np.ndarray]:
+    """The raw (un-normalized targets) arrays of the pairs starting at ``starts``; with
+    ``per_window``, the observed gestures are ``t.observed_windows`` (one row per start)."""
     future = starts + obs
-    elapsed, past = gesture_history(t.observed, future - 1)
+    if per_window:
+        g_obs = t.observed_windows
+        if g_obs is None or g_obs.shape != (len(starts), obs):
+            raise ValueError(f"{t.name}: observed gestures for {len(starts)} windows needed")
+        elapsed, past = window_history(t, starts, g_obs)
+    else:
+        g_obs = windows.cut(t.observed, starts, obs)
+        elapsed, past = gesture_history(t.observed, future - 1)
     return {
         "x_obs": windows.cut(t.features, starts, obs),
-        "g_obs": windows.cut(t.observed, starts, obs),
+        "g_obs": g_obs,
         "g_fut": windows.cut(t.labels, future, pred),
         "pos_obs": windows.cut(t.positions, starts, obs),
         "pos_fut": windows.cut(t.positions, future, pred),
@@ -185,7 +248,8 @@ def build_pairs(
             starts = windows.forecast_eval_starts(n, obs, pred)
         else:
             starts = windows.forecast_starts(n, obs, pred, stride)
-        out.append({**pair_arrays(t, starts, obs, pred), "starts": starts})
+        per_window = stride is None and t.observed_windows is not None
+        out.append({**pair_arrays(t, starts, obs, pred, per_window), "starts": starts})
     return out
 
 

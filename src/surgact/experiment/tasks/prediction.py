@@ -2,8 +2,9 @@
 
 Gesture source (``task.gestures``): ``gt`` feeds the ground-truth observed gestures everywhere;
 ``recognized`` (end to end) trains and validates on ground truth and, at test time, feeds the
-gestures that the recognition model *of the same fold* produced for the test trials (30 Hz
-recognition on the labeled frames, stitched, then downsampled exactly like the ground truth).
+gestures that the recognition model *of the same fold* produced for the test trials: each
+observation window labeled at 30 Hz from its own frames and the past only
+(``window_recognition``), then downsampled exactly like the ground truth.
 Training on ground truth is the paper's end-to-end evaluation; recognized labels of training
 trials would come from a model trained on those very trials (near perfect, so no more realistic).
 
@@ -23,15 +24,13 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
-import numpy as np
-import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from surgact.data import windows
-from surgact.data.datamodule import LOUODataModule, prepare_trials
+from surgact.data.datamodule import LOUODataModule
 from surgact.data.features import GESTURE_PART
 from surgact.data.folds import PROTOCOLS
+from surgact.data.forecast import WindowGestures
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 from surgact.experiment.tasks.common import (
@@ -50,6 +49,7 @@ from surgact.experiment.tasks.forecast_scores import (
 )
 from surgact.experiment.tasks.inferred_context import record as record_context
 from surgact.experiment.tasks.inferred_context import with_inferred_context
+from surgact.experiment.tasks.window_recognition import observed_accuracy, recognize_windows
 from surgact.utils.figures import timeline_figure, trajectory_figure
 from surgact.utils.latency import measure_latency
 
@@ -173,34 +173,11 @@ def ensure_recognition_checkpoint(
     return path, True
 
 
-@torch.inference_mode()
-def recognize(
-    module: L.LightningModule, meta: dict[str, Any], trials: list[Trial], classes: list[int]
-) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """30 Hz recognized class indices (and ground truth) of every labeled frame per trial."""
-    mean, scale = np.asarray(meta["scaler_mean"]), np.asarray(meta["scaler_scale"])
-    size = int(meta["window"])
-    recognized, truth = {}, {}
-    for t in prepare_trials(trials, list(meta["features"]), classes):
-        if len(t.labels) < size:
-            continue  # too short for prediction too (obs + pred steps > one recognition window)
-        features = ((t.features - mean) / scale).astype(np.float32)
-        if callable(getattr(getattr(module, "net", None), "streaming_graph", None)):
-            # a stateful recognizer labels a trial whole, as its own evaluation does
-            whole = module.frame_predictions(torch.from_numpy(features)[None])
-            recognized[t.name] = whole[0].numpy()
-        else:
-            starts = windows.eval_starts(len(t.labels), size)
-            labels = module.frame_predictions(torch.from_numpy(windows.cut(features, starts, size)))
-            recognized[t.name] = windows.stitch(labels.numpy(), starts, len(t.labels))
-        truth[t.name] = t.labels
-    return recognized, truth
-
-
 def recognized_gestures(
     cfg: DictConfig, trials: list[Trial], user: str, data_hash: str
-) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Recognized gestures of the fold's test trials by the same fold's recognition model."""
+) -> tuple[dict[str, WindowGestures], dict[str, Any]]:
+    """Recognized gestures of the fold's test trials by the same fold's recognition model, each
+    observation window labeled from its own frames and the past (``window_recognition``)."""
     from surgact.experiment.checkpoints import load_recognition_checkpoint
 
     path, trained = ensure_recognition_checkpoint(cfg, trials, user, data_hash)
@@ -214,16 +191,22 @@ def recognized_gestures(
     check_recognition_meta(
         meta, path, parts, classes, user, data_hash, [t.name for t in test], protocol
     )
-    recognized, truth = recognize(module, meta, test, classes)
-    rec_metrics = score_sequences(recognized, truth)
+    dm_cfg = cfg.task.datamodule
+    factor, obs, pred = int(dm_cfg.downsample), int(dm_cfg.obs), int(dm_cfg.pred)
+    recognized, truth = recognize_windows(module, meta, test, classes, factor, obs, pred)
+    rec_metrics = score_sequences({k: v.timeline for k, v in recognized.items()}, truth)
+    rec_metrics["observed_acc"] = observed_accuracy(recognized, truth)
     info = {"checkpoint": str(path), "trained_now": trained, "test_metrics": rec_metrics}
-    log.info("fold %s: recognized test gestures with %s (acc %.1f)", user, path, rec_metrics["acc"])
+    log.info(
+        "fold %s: recognized test gestures with %s (acc %.1f; in the observation windows %.1f)",
+        user, path, rec_metrics["acc"], rec_metrics["observed_acc"],
+    )  # fmt: skip
     return recognized, info
 
 
 # ----- the prediction fold -----------------------------------------------------------------------
 def build_datamodule(
-    cfg: DictConfig, trials: list[Trial], user: str, observed: dict[str, np.ndarray] | None
+    cfg: DictConfig, trials: list[Trial], user: str, observed: dict[str, WindowGestures] | None
 ) -> LOUODataModule:
     dm = instantiate(cfg.task.datamodule)(
         trials=trials,
@@ -330,6 +313,7 @@ def run_fold(
     metrics.update(ctx_metrics)
     if rec_info:
         metrics["recognition_acc"] = rec_info["test_metrics"]["acc"]
+        metrics["recognition_observed_acc"] = rec_info["test_metrics"]["observed_acc"]
         # The model was trained on ground-truth gestures either way: score it with them too,
         # so one end-to-end run gives both settings of the paper's Table II.
         gt_dm = build_datamodule(cfg, trials, user, None)

@@ -1,0 +1,140 @@
+"""End-to-end observed gestures: the fold's recognizer labels each observation window itself.
+
+A prediction pair observes a span of frames (1 s: ``obs`` steps at 10 Hz); in end-to-end mode
+its observed gestures are what the recognizer outputs for exactly that span at the span's last
+frame, never labels that a later frame informed (``forecast.eval_spans``):
+
+- a window model (``model=recognition``): applied to the span's own frames (tumbling windows of
+  its size inside the span, the last one aligned to the span's end);
+- a stateful model (``model=recognition_stream``): its causal state after the trial's whole past
+  up to the span's first frame, then its streaming steps over the span (its in-window lookahead
+  refines the span's frames together, as in its own streaming evaluation).
+
+Each trial's ``timeline`` (read only before a span, for the gesture history) is the recognizer's
+own offline labeling: tumbling windows from the trial's first frame, or the whole trial. The
+stream model's labels are its raw per-frame argmax (no online decoder: its lag would reach past
+the span's end).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+
+from surgact.data import windows
+from surgact.data.datamodule import PreparedTrial, prepare_trials
+from surgact.data.forecast import WindowGestures, eval_spans
+from surgact.data.trial import Trial
+from surgact.errors import ConfigError
+
+
+def is_stateful(module: L.LightningModule) -> bool:
+    return callable(getattr(getattr(module, "net", None), "streaming_graph", None))
+
+
+def window_size(module: L.LightningModule, meta: dict[str, Any]) -> int:
+    """Frames the recognizer labels together: its window, or its lookahead (stream; 0: none)."""
+    if is_stateful(module):
+        return int(module.net.lookahead)
+    return int(meta["window"])
+
+
+def timeline(module: L.LightningModule, features: np.ndarray, size: int) -> np.ndarray:
+    """Class indices ``[T]`` of a trial as the recognizer's own evaluation labels it."""
+    x = torch.from_numpy(features)
+    if is_stateful(module):
+        return module.frame_predictions(x[None])[0].numpy()
+    starts = windows.eval_starts(len(features), size)
+    labels = module.frame_predictions(torch.from_numpy(windows.cut(features, starts, size)))
+    return windows.stitch(labels.numpy(), starts, len(features))
+
+
+def window_model_spans(
+    module: L.LightningModule, features: np.ndarray, starts: np.ndarray, length: int, size: int
+) -> np.ndarray:
+    """``[N, length]`` labels of the spans, each from its own frames only."""
+    offsets = windows.eval_starts(length, size)
+    index = (starts[:, None] + offsets[None, :]).reshape(-1)
+    cut = torch.from_numpy(windows.cut(features, index, size))
+    labels = module.frame_predictions(cut).numpy().reshape(len(starts), len(offsets), size)
+    return np.stack([windows.stitch(v, offsets, length) for v in labels]).astype(np.int64)
+
+
+def stateful_spans(
+    module: L.LightningModule, features: np.ndarray, starts: np.ndarray, length: int
+) -> np.ndarray:
+    """``[N, length]`` labels of the spans (in increasing start order): the carried state of
+    the frames before each span, then the span in steps of the model's lookahead."""
+    graph = module.net.streaming_graph().eval()
+    chunk = int(module.net.lookahead) or length
+    x = torch.from_numpy(features)[None]
+    state, done, out = graph.initial_state(), 0, []
+    for start in (int(s) for s in starts):
+        if start > done:  # advance the carried state over the frames before this span
+            _, *state = graph(x[:, done:start], *state)
+            done = start
+        span_state, labels = state, []
+        for a in range(start, start + length, chunk):
+            logits, *span_state = graph(x[:, a : min(a + chunk, start + length)], *span_state)
+            labels.append(logits[0].argmax(-1))
+        out.append(torch.cat(labels).numpy())
+    return np.stack(out).astype(np.int64) if out else np.zeros((0, length), dtype=np.int64)
+
+
+def normalized_trials(
+    meta: dict[str, Any], trials: list[Trial], classes: list[int]
+) -> list[PreparedTrial]:
+    """The trials on the recognizer's features, scaled with its training-split scaler."""
+    mean, scale = np.asarray(meta["scaler_mean"]), np.asarray(meta["scaler_scale"])
+    prepared = prepare_trials(trials, list(meta["features"]), classes)
+    for t in prepared:
+        t.features = ((t.features - mean) / scale).astype(np.float32)
+    return prepared
+
+
+@torch.inference_mode()
+def recognize_windows(
+    module: L.LightningModule,
+    meta: dict[str, Any],
+    trials: list[Trial],
+    classes: list[int],
+    factor: int,
+    obs: int,
+    pred: int,
+) -> tuple[dict[str, WindowGestures], dict[str, np.ndarray]]:
+    """Recognized observed gestures of every trial (per observation window, and the timeline),
+    with the ground-truth class indices of its labeled frames."""
+    size = window_size(module, meta)
+    length = obs * factor
+    if size > length:
+        raise ConfigError(
+            f"task.datamodule: an observation window of obs * downsample = {length} frames is "
+            f"shorter than the recognizer's window of {size} frames; it cannot be labeled alone"
+        )
+    recognized, truth = {}, {}
+    for t in normalized_trials(meta, trials, classes):
+        if len(t.labels) < max(size, 1):
+            continue  # too short for prediction too (obs + pred steps > one recognition window)
+        starts, _ = eval_spans(len(t.labels), factor, obs, pred)
+        if is_stateful(module):
+            spans = stateful_spans(module, t.features, starts, length)
+        else:
+            spans = window_model_spans(module, t.features, starts, length, size)
+        recognized[t.name] = WindowGestures(timeline(module, t.features, size), spans, starts)
+        truth[t.name] = t.labels
+    return recognized, truth
+
+
+def observed_accuracy(
+    recognized: dict[str, WindowGestures], truth: dict[str, np.ndarray]
+) -> float:
+    """Accuracy (%) of the recognized labels the pairs observe (every span frame, 30 Hz)."""
+    hits, total = 0, 0
+    for name, observed in recognized.items():
+        target = windows.cut(truth[name], observed.starts, observed.windows.shape[1])
+        hits += int((observed.windows == target).sum())
+        total += target.size
+    return 100.0 * hits / max(total, 1)

@@ -1,0 +1,145 @@
+"""End to end without leaks: each observation window is recognized from its own frames and the
+past only, for a window model and for the streaming recognizer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from surgact.data.datamodule import LOUODataModule
+from surgact.data.trial import Trial
+from surgact.errors import ConfigError
+from surgact.experiment.tasks.window_recognition import (
+    observed_accuracy,
+    recognize_windows,
+    timeline,
+)
+from surgact.models.recognition_stream import StreamRecognitionModule
+
+CLASSES = [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
+META = {"scaler_mean": [0.0] * 14, "scaler_scale": [1.0] * 14, "window": 30, "features": ["k14"]}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread (what runs use): small models on a shared machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def label_of(frame):
+    return (frame // 7) % 10
+
+
+class LastFrameRecognizer(torch.nn.Module):
+    """A window model that labels its whole window from the window's LAST frame (``label_of``
+    its value, the frame index in the trials below): a label that depends on the latest frame."""
+
+    def frame_predictions(self, x: torch.Tensor) -> torch.Tensor:
+        label = label_of(x[:, -1, 0].round().long())
+        return label[:, None].expand(-1, x.shape[1])
+
+
+def indexed_trial(name: str, n_frames: int) -> Trial:
+    frames = np.arange(n_frames, dtype=np.float32)
+    gestures = np.array([CLASSES[(f // 3) % 10] for f in range(n_frames)], dtype=np.int64)
+    return Trial(name, name.split("_")[1][0], np.repeat(frames[:, None], 76, axis=1), gestures)
+
+
+def noise_trial(name: str, n_frames: int, seed: int = 0) -> Trial:
+    rng = np.random.default_rng(seed)
+    kinematics = rng.normal(size=(n_frames, 76)).astype(np.float32)
+    gestures = np.array(CLASSES)[(np.arange(n_frames) // 90) % 10]
+    return Trial(name, name.split("_")[1][0], kinematics, gestures)
+
+
+def changed_after(trial: Trial, frame: int) -> Trial:
+    """The trial with every frame from ``frame`` on changed (the future of a window)."""
+    kinematics = trial.kinematics.copy()
+    kinematics[frame:] += 21.0  # label_of moves by 3 classes
+    return Trial(trial.name, trial.user, kinematics, trial.gestures)
+
+
+def stream_module(seed: int = 0) -> StreamRecognitionModule:
+    torch.manual_seed(seed)
+    module = StreamRecognitionModule(14, 10, channels=8, n_layers=3, lookahead=30, meta=META)
+    return module.eval()
+
+
+@pytest.mark.parametrize("pred", [5, 10, 20])  # windows every 15 / 30 / 60 frames
+@pytest.mark.parametrize("model", ["window", "stream"])
+def test_no_observed_label_uses_a_frame_after_its_window(model, pred):
+    module = LastFrameRecognizer() if model == "window" else stream_module()
+    make = indexed_trial if model == "window" else noise_trial
+    trial = make("Suturing_B001", 300)
+    recognized, _ = recognize_windows(module, META, [trial], CLASSES, 3, 10, pred)
+    seen = recognized[trial.name]
+    assert seen.windows.shape == (len(seen.starts), 30)
+    assert len(np.unique(seen.windows)) > 1  # labels that vary, so a change would show
+    for i, start in enumerate(seen.starts):
+        end = int(start) + 30  # first frame after the observation window
+        later = recognize_windows(module, META, [changed_after(trial, end)], CLASSES, 3, 10, pred)
+        assert (later[0][trial.name].windows[i] == seen.windows[i]).all(), (i, start)
+        if model == "window" and i + 1 < len(seen.starts):  # the next window does see it
+            assert (later[0][trial.name].windows[i + 1] != seen.windows[i + 1]).any()
+
+
+def test_tumbling_labels_would_leak_and_window_labels_do_not():
+    """The recognizer above, labeled the old way (tumbling 1 s windows from the trial start),
+    gives a 0.5 s-horizon pair labels from up to 1 s after its window; per window it does not."""
+    trial = indexed_trial("Suturing_B001", 400)
+    recognized, truth = recognize_windows(LastFrameRecognizer(), META, [trial], CLASSES, 3, 10, 5)
+    seen = recognized[trial.name]
+    start = int(seen.starts[1])  # 15: the window covers frames 15..44
+    assert start == 15
+    features = trial.kinematics[:, :14]
+    old = timeline(LastFrameRecognizer(), features, 30)[start : start + 30]
+    assert old[-1] == label_of(59)  # frames 30..44 labeled from frame 59: 0.5 s in the future
+    assert (seen.windows[1] == label_of(44)).all()  # from the window's own last frame
+    # the recognizer's labels of a window all come from its last frame: right on 1 of 10 steps
+    assert 0 < observed_accuracy(recognized, truth) < 100
+
+
+@pytest.mark.parametrize("model", ["window", "stream"])
+def test_the_datamodule_observes_the_window_labels_and_their_causal_history(model):
+    module = LastFrameRecognizer() if model == "window" else stream_module()
+    make = indexed_trial if model == "window" else noise_trial
+    trials = [make(f"Suturing_{u}001", 400) for u in "BCD"]
+    recognized, _ = recognize_windows(module, META, trials[:1], CLASSES, 3, 10, 5)
+
+    def test_tensors(data: list[Trial]):
+        observed, _ = recognize_windows(module, META, data[:1], CLASSES, 3, 10, 5)
+        dm = LOUODataModule(data, ["k14", "g"], CLASSES, "B", task="prediction", pred=5,
+                            val="none", test_observed_gestures=observed)  # fmt: skip
+        dm.setup("fit")
+        return [dm.test_set.tensors[i] for i in (1, 7, 8)]  # g_obs, elapsed, past
+
+    g_obs, elapsed, past = test_tensors(trials)
+    windows = recognized[trials[0].name].windows
+    assert (g_obs.numpy() == windows[:, ::3]).all()
+    for i in (2, 7, len(windows) - 2):
+        end = int(recognized[trials[0].name].starts[i]) + 30
+        g2, e2, p2 = test_tensors([changed_after(trials[0], end), *trials[1:]])
+        assert (g2[i] == g_obs[i]).all() and e2[i] == elapsed[i] and (p2[i] == past[i]).all()
+
+
+def test_stream_window_labels_match_its_own_evaluation_on_aligned_windows():
+    """With 1 s horizons the windows start every 30 frames, where the model's own offline
+    evaluation (whole trial, tumbling lookahead from frame 0) labels the same frames: the same
+    labels, so the carried state holds the trial's whole past."""
+    module, trial = stream_module(0), noise_trial("Suturing_B001", 400, seed=3)
+    recognized, _ = recognize_windows(module, META, [trial], CLASSES, 3, 10, 10)
+    seen = recognized[trial.name]
+    assert len(np.unique(seen.timeline)) > 1  # the random model's labels vary
+    for start, labels in zip(seen.starts[:-1], seen.windows[:-1], strict=True):
+        assert start % 30 == 0
+        assert (labels == seen.timeline[start : start + 30]).all()
+
+
+def test_a_window_shorter_than_the_recognizers_is_refused():
+    with pytest.raises(ConfigError, match="obs \\* downsample = 15 frames"):
+        recognize_windows(LastFrameRecognizer(), META, [indexed_trial("Suturing_B001", 200)],
+                          CLASSES, 3, 5, 5)  # fmt: skip
