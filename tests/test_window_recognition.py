@@ -3,6 +3,8 @@ past only, for a window model and for the streaming recognizer."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -143,3 +145,42 @@ def test_a_window_shorter_than_the_recognizers_is_refused():
     with pytest.raises(ConfigError, match="obs \\* downsample = 15 frames"):
         recognize_windows(LastFrameRecognizer(), META, [indexed_trial("Suturing_B001", 200)],
                           CLASSES, 3, 5, 5)  # fmt: skip
+
+
+def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
+    """task.recognition.model=recognition_stream: the sub-run composes the stream model's global
+    settings (sequence data module, val/score selection), trains it per fold, the prediction run
+    observes its window labels; the checkpoint is reused, and refused for another model."""
+    from test_prediction import load, make_cfg
+
+    from surgact.experiment.loop import run
+    from surgact.experiment.tasks import prediction
+
+    cfg = make_cfg(
+        tmp_path, "features=k14_g", "task.gestures=recognized", "trainer.max_epochs=1",
+        "figures=false", "task.datamodule.train_stride=5",
+        "task.recognition.model=recognition_stream", "+task.recognition.trainer.max_epochs=2",
+    )  # fmt: skip
+    rec_cfg = prediction.recognition_config(cfg, tmp_path / "rec")
+    assert rec_cfg.task.datamodule._target_.endswith("SequenceDataModule")
+    assert rec_cfg.callbacks.model_checkpoint.monitor == "val/score"
+    assert rec_cfg.trainer.max_epochs == 2 and rec_cfg.model.decoder == "auto"
+    assert rec_cfg.features.parts == ["k14"]
+    results = run(cfg)["per_fold"]["B"]
+    folds = tmp_path / "recognition" / "k14_recognition_stream" / "folds"
+    ckpt = folds / "fold_B" / "checkpoints" / "best.ckpt"
+    assert ckpt.is_file()
+    record = json.loads((folds / "fold_B.json").read_text())
+    assert record["model_selection"]["epochs_run"] == 2
+    assert record["config"]["model"]["_target_"].endswith("StreamRecognitionModule")
+    assert 0 <= results["recognition_observed_acc"] <= 100
+    assert results["recognition_acc"] == pytest.approx(record["metrics"]["acc"], abs=1e-6)
+    # a second run reuses it (nothing trained), from its own folder or a given one
+    trials, data_hash = load(cfg)
+    observed, info = prediction.recognized_gestures(cfg, trials, "B", data_hash)
+    assert not info["trained_now"] and info["checkpoint"] == str(ckpt)
+    # the window model asked for, the stream checkpoint given: refused
+    window = make_cfg(tmp_path / "w", "features=k14_g", "task.gestures=recognized",
+                      f"task.recognition.dir={folds}")  # fmt: skip
+    with pytest.raises(ConfigError, match="StreamRecognitionModule model, task.recognition"):
+        prediction.recognized_gestures(window, trials, "B", data_hash)

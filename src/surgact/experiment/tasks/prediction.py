@@ -72,9 +72,23 @@ def recognition_dir(cfg: DictConfig) -> Path:
 
 
 def own_recognition_dir(cfg: DictConfig) -> Path:
-    """This run's own recognition folder (``<output_dir>/recognition/<parts>/folds``)."""
+    """This run's own recognition folder: ``<output_dir>/recognition/<parts>/folds``, or
+    ``<parts>_<model>`` for a ``task.recognition.model`` other than ``recognition``."""
     name = "_".join(recognition_parts(list(cfg.features.parts)))
+    model = str(cfg.task.get("recognition", {}).get("model", "recognition"))
+    if model != "recognition":
+        name = f"{name}_{model}"
     return Path(cfg.output_dir) / "recognition" / name / "folds"
+
+
+def recognition_model_file(cfg: DictConfig) -> Path:
+    from surgact.config import CONFIG_DIR
+
+    name = str(cfg.task.get("recognition", {}).get("model", "recognition"))
+    path = Path(CONFIG_DIR) / "model" / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"task.recognition.model={name!r}: no {path}")
+    return path
 
 
 def recognition_checkpoint(cfg: DictConfig, user: str, folds: Path | None = None) -> Path:
@@ -90,9 +104,10 @@ def check_recognition_meta(
     data_hash: str,
     test_trials: list[str],
     protocol: str = "louo",
+    module: str | None = None,
 ) -> None:
-    """Refuse a recognition checkpoint of another fold, protocol, feature set, class set or
-    dataset."""
+    """Refuse a recognition checkpoint of another fold, protocol, feature set, class set,
+    dataset or (``module``: the class ``task.recognition.model`` builds) model."""
 
     def refuse(problem: str) -> None:
         raise ConfigError(f"recognition checkpoint {path}: {problem}; refusing to use it")
@@ -114,21 +129,39 @@ def check_recognition_meta(
         refuse(f"it was trained on test trial(s) {sorted(seen & set(test_trials))}")
     if meta.get("data_hash") != data_hash:
         refuse(f"trained on data {str(meta.get('data_hash'))[:12]}, this data is {data_hash[:12]}")
+    have = meta.get("module") or "surgact.models.recognition.RecognitionModule"
+    if module is not None and have != module:
+        refuse(f"it is a {have} model, task.recognition.model builds a {module}")
 
 
 def recognition_config(cfg: DictConfig, out_dir: Path) -> DictConfig:
-    """The current config with the recognition task / model groups and the frame features."""
+    """The current config with the recognition task / model groups and the frame features.
+
+    A model group in Hydra's global package (``# @package _global_``, e.g. recognition_stream)
+    also sets its trainer, callbacks and ``task.datamodule``, merged in Hydra's order (task, then
+    model); ``task.recognition.trainer`` (if given) is merged over the trainer last."""
     from surgact.config import CONFIG_DIR
 
     rec = cfg.task.get("recognition", {})
     base = OmegaConf.to_container(cfg, resolve=False)
-    conf = Path(CONFIG_DIR)
-    base["task"] = OmegaConf.load(conf / "task" / f"{rec.get('task', 'recognition')}.yaml")
-    base["model"] = OmegaConf.load(conf / "model" / f"{rec.get('model', 'recognition')}.yaml")
+    task_file = Path(CONFIG_DIR) / "task" / f"{rec.get('task', 'recognition')}.yaml"
+    base["task"] = OmegaConf.load(task_file)
+    model_file = recognition_model_file(cfg)
+    model = OmegaConf.load(model_file)
+    head = model_file.read_text().lstrip().splitlines()[:1]
     parts = recognition_parts(list(cfg.features.parts))
     base["features"] = {"name": "_".join(parts), "parts": parts}
     base["output_dir"] = str(out_dir)
-    return OmegaConf.create(base)
+    if head and head[0].replace(" ", "") == "#@package_global_":
+        base["model"] = OmegaConf.to_container(model.model, resolve=False)
+        others = {k: v for k, v in OmegaConf.to_container(model).items() if k != "model"}
+        merged = OmegaConf.merge(OmegaConf.create(base), others)
+    else:
+        base["model"] = model
+        merged = OmegaConf.create(base)
+    if rec.get("trainer"):
+        merged.trainer = OmegaConf.merge(merged.trainer, rec.trainer)
+    return merged
 
 
 def ensure_recognition_checkpoint(
@@ -188,8 +221,9 @@ def recognized_gestures(
     # one-line errors for a corrupt file or weights that do not fit; meta checked below
     module = load_recognition_checkpoint(path)
     meta = dict(module.hparams.get("meta") or {}) or None
+    target = str(recognition_config(cfg, Path(cfg.output_dir)).model._target_)
     check_recognition_meta(
-        meta, path, parts, classes, user, data_hash, [t.name for t in test], protocol
+        meta, path, parts, classes, user, data_hash, [t.name for t in test], protocol, target
     )
     dm_cfg = cfg.task.datamodule
     factor, obs, pred = int(dm_cfg.downsample), int(dm_cfg.obs), int(dm_cfg.pred)
