@@ -31,9 +31,10 @@ model:
   # validation trials: none | hysteresis (min duration, 0 or k-1 frames of lag) | hmm (zero lag)
   # | auto (the hysteresis and hmm candidates together)
   decoder: auto
-# Sized for the shared 2-core machine (docs/LOG_recognition.md): 6 epochs of one crop per trial.
+# 30 epochs of two 60 s crops per training trial (docs/LOG_recognition.md: 6 epochs of one crop
+# left validation accuracy 15 points lower; validation picks epochs 11-25 of 30).
 trainer:
-  max_epochs: 6
+  max_epochs: 30
 # model selection on the validation trials of the training users: accuracy, edit and F1@10 together
 callbacks:
   model_checkpoint:
@@ -47,6 +48,6 @@ task:
     _target_: surgact.data.sequences.SequenceDataModule
     # training crops of this many frames (null: whole trials), drawn afresh every epoch
     chunk: 1800
-    chunks_per_trial: 1
+    chunks_per_trial: 2
     batch_size: 4
     onehot_context: true
