@@ -201,6 +201,16 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
     gt_fold = run(gt_cfg)["per_fold"]["B"]
     for key in ("acc", "edit", "f1@50", "rmse_mean"):
         assert results["per_fold"]["B"][f"gt_{key}"] == pytest.approx(gt_fold[key], abs=1e-6)
+    # end to end again, scoring the gt run's models (task.model_dir) instead of training: the
+    # same numbers; a run whose model settings differ is refused
+    reuse = ("features=k14_g", "task.gestures=recognized", "trainer.max_epochs=1", "figures=false",
+             "task.datamodule.train_stride=5", f"task.model_dir={tmp_path / 'gt' / 'folds'}",
+             f"task.recognition.dir={ckpt.parents[2]}")  # fmt: skip
+    reused = run(make_cfg(tmp_path / "reused", *reuse))["per_fold"]["B"]
+    for key in ("acc", "gt_acc", "edit", "rmse_mean", "change_acc", "baseline_last_acc"):
+        assert reused[key] == pytest.approx(results["per_fold"]["B"][key], abs=1e-6)
+    with pytest.raises(ConfigError, match="model="):
+        run(make_cfg(tmp_path / "refused", *reuse, "model.d_model=32"))
     trials, data_hash = load(cfg)
     # a checkpoint of another fold, put where fold C's would be, is refused
     other = ckpt.parents[2] / "fold_C" / "checkpoints" / "best.ckpt"

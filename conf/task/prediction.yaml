@@ -17,6 +17,11 @@ recognition:
   # Trainer settings merged over the recognition run's last (e.g. {max_epochs: 3}); null: the
   # model group's own (recognition_stream: 6 epochs), else this run's trainer.
   trainer: null
+# Folder of a finished prediction run's folds (fold_<user>/checkpoints/best.ckpt + fold_<user>.json):
+# score its chosen models instead of training (the model always trains on ground truth, so a
+# gt run's models serve an end-to-end run); refused unless model, trainer, callbacks, datamodule,
+# features, classes, seed, fold split and data match. null: train.
+model_dir: null
 datamodule:
   _target_: surgact.data.datamodule.LOUODataModule
   _partial_: true

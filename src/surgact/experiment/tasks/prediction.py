@@ -49,6 +49,7 @@ from surgact.experiment.tasks.forecast_scores import (
 )
 from surgact.experiment.tasks.inferred_context import record as record_context
 from surgact.experiment.tasks.inferred_context import with_inferred_context
+from surgact.experiment.tasks.prediction_reuse import reused_model
 from surgact.experiment.tasks.window_recognition import observed_accuracy, recognize_windows
 from surgact.utils.figures import timeline_figure, trajectory_figure
 from surgact.utils.latency import measure_latency
@@ -320,19 +321,22 @@ def run_fold(
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     dm = build_datamodule(cfg, trials, user, observed)
     ts = dm.target_scaler
-    module = instantiate(cfg.model)(
-        in_dim=dm.n_features,
-        n_classes=len(dm.classes),
-        obs=dm.obs,
-        pred=dm.pred,
-        use_gestures=GESTURE_PART in cfg.features.parts,
-        target_mode=ts.mode,
-        target_mean=ts.mean.tolist(),
-        target_std=ts.std.tolist(),
-        meta={**prediction_meta(cfg, dm, data_hash, source, rec_info), **ctx_meta},
-    )
     trainer, loggers = build_trainer(cfg, fold_dir, user)
-    module, choice = fit_and_restore_best(trainer, module, dm)
+    if cfg.task.get("model_dir"):  # a finished run's models (trained on ground truth too)
+        module, choice = reused_model(cfg, Path(cfg.task.model_dir), user, dm, data_hash)
+    else:
+        module = instantiate(cfg.model)(
+            in_dim=dm.n_features,
+            n_classes=len(dm.classes),
+            obs=dm.obs,
+            pred=dm.pred,
+            use_gestures=GESTURE_PART in cfg.features.parts,
+            target_mode=ts.mode,
+            target_mean=ts.mean.tolist(),
+            target_std=ts.std.tolist(),
+            meta={**prediction_meta(cfg, dm, data_hash, source, rec_info), **ctx_meta},
+        )
+        module, choice = fit_and_restore_best(trainer, module, dm)
 
     metrics, stitched = score(dm, window_outputs(module, dm))
     validation = validation_scores(module, dm)
