@@ -25,7 +25,7 @@ model:
   smooth_weight: 0.15
   smooth_tau: 4.0
   # cross-entropy class weights (count / mean count) ** -class_balance per variable (0: none)
-  class_balance: 0.0
+  class_balance: 0.5
   relative_positions: false
   aug_noise: 0.0
   aug_scale: 0.0

@@ -4,7 +4,8 @@
   both (one fused graph), on eager / torch.export / AOTInductor / ONNX Runtime, per feature
   group (AOTInductor compiles each graph first, about a minute each); ``stream`` adds the
   streaming API's whole window (normalization, buffers, fused graph); a group with
-  ``ci`` (e.g. ``k14_ci``) adds ``stream+context``: the live pipeline kinematics -> context ->
+  ``ci`` (e.g. ``k14_ci``) adds ``stream+context`` (the window context recognizer) and
+  ``stream+context_stream`` (the streaming one): the live pipeline kinematics -> context ->
   gestures -> forecast (``surgact.realtime.context_stream``) per window. Models are
   built from ``conf/model/*.yaml`` with random weights (latency depends on shapes only), or
   taken from a trained run with ``--run DIR --fold U``.
@@ -81,11 +82,12 @@ def group_graphs(group: str, n_classes: int = 10, seed: int = 0) -> tuple[dict, 
 
 
 def _stream_ms(
-    graphs: dict, in_dim: int, backend: str, windows: int, parts: list[str] | None = None
+    graphs: dict, in_dim: int, backend: str, windows: int, parts: list[str] | None = None,
+    context: str = "context",
 ) -> dict[str, float]:
     """Per-window time of the streaming API (push of the window's last frame) on random data;
     with ``parts`` holding ``ci``, of the live pipeline with a random-weight context recognizer
-    in front (frames are the context inputs only)."""
+    of ``model=<context>`` in front (frames are the context inputs only)."""
     from surgact.realtime.stream import StreamingPipeline
 
     rec_meta = {
@@ -102,15 +104,14 @@ def _stream_ms(
     )
     push: Any = lambda frame, pos: pipe.push({"features": frame, "positions": pos})  # noqa: E731
     if parts and "ci" in parts:
-        from surgact.models.recognition import GestureRecognizer
-        from surgact.realtime.context_stream import ContextGraph, ContextStreamingPipeline
+        from surgact.realtime.context_stream import ContextStreamingPipeline
+        from surgact.realtime.stream_bench import random_context_graph
 
         in_dim -= PART_WIDTHS["ci"]
-        net = GestureRecognizer(in_dim, 19, **_model_kwargs("context", GestureRecognizer))
         ctx_meta = {**rec_meta, "features": [p for p in parts if p != "ci"],
                     "scaler_mean": [0.0] * in_dim, "scaler_scale": [1.0] * in_dim}  # fmt: skip
-        live = ContextStreamingPipeline(ContextGraph(net, [4, 4, 4, 4, 3]).eval(), ctx_meta,
-                                        pipe, backend)  # fmt: skip
+        graph = random_context_graph(in_dim, context, _model_kwargs)
+        live = ContextStreamingPipeline(graph, ctx_meta, pipe, backend)
         push = live.push
     rng = np.random.default_rng(0)
     frames = rng.standard_normal((30 * (windows + 5), in_dim), dtype=np.float32)
@@ -177,10 +178,10 @@ def bench_latency(
             if {"recognition", "prediction"} <= set(graphs):
                 stats = _stream_ms(graphs, in_dim, backend, max(10, n_runs // 10))
                 rows.append({"group": group, "model": "stream", "backend": backend, **stats})
-                if "ci" in group.split("_"):
+                for ctx in ("context", "context_stream") if "ci" in group.split("_") else ():
                     parts = [p for p in group.split("_") if p != "g"]
-                    stats = _stream_ms(graphs, in_dim, backend, max(10, n_runs // 10), parts)
-                    rows.append({"group": group, "model": "stream+context", "backend": backend,
+                    stats = _stream_ms(graphs, in_dim, backend, max(10, n_runs // 10), parts, ctx)
+                    rows.append({"group": group, "model": f"stream+{ctx}", "backend": backend,
                                  **stats})  # fmt: skip
     if ladder:
         for group, (graphs, in_dim) in sets.items():

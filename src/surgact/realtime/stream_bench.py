@@ -43,6 +43,24 @@ def random_stream_graph(
     return StatefulRecognitionGraph(net.eval(), 30).eval()
 
 
+def random_context_graph(in_dim: int, model: str, settings_of: Any, seed: int = 0) -> nn.Module:
+    """A random-weight context recognizer of ``model=<model>`` (``context``: the 1 s window
+    model; ``context_stream``: the stateful one) as the live pipeline runs it; ``settings_of(name,
+    cls)`` gives the network's settings of ``conf/model/<name>.yaml``."""
+    from surgact.data.compass import CONTEXT_CLASSES
+    from surgact.models.recognition import GestureRecognizer
+    from surgact.models.recognition_stream import StreamRecognizer
+    from surgact.realtime.context_stream import ContextGraph, StatefulContextGraph
+
+    states = [len(c) for c in CONTEXT_CLASSES]
+    torch.manual_seed(seed)
+    if model == "context_stream":
+        net = StreamRecognizer(in_dim, states, **settings_of(model, StreamRecognizer)).eval()
+        return StatefulContextGraph(net.streaming_graph(), states).eval()
+    net = GestureRecognizer(in_dim, sum(states), **settings_of("context", GestureRecognizer))
+    return ContextGraph(net, states).eval()
+
+
 def random_rows(
     sets: dict[str, tuple[dict[str, int], nn.Module]],
     settings: dict[str, Any],
