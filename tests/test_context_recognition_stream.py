@@ -186,3 +186,12 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(tmp
             np.testing.assert_array_equal(np.concatenate(states), offline[name], err_msg=backend)
             expected = fold["predictions"][name]["pred"]
             np.testing.assert_array_equal(np.concatenate(gestures), expected, err_msg=backend)
+
+
+def test_bench_times_the_live_pipeline_with_either_context_recognizer() -> None:
+    from surgact import bench
+
+    report = bench.bench_latency(["k14_ci"], ["eager"], n_runs=3)
+    rows = {r["model"]: r for r in report["rows"]}
+    for model in ("stream+context", "stream+context_stream"):
+        assert rows[model]["p50_ms"] > 0, model
