@@ -2,7 +2,8 @@
 # has, per LOUO fold. One job = one feature group; each runs all 8 folds into
 #   multirun/context/<data.name>/<features>/seed_<seed>/
 # Its folds/fold_<U>/checkpoints are the fold models that label the test trials of the ci rows
-# (pass task.context.dir=multirun/context/<data.name>/k14/seed_0/folds to reuse them there).
+# (pass task.context.dir=multirun/context/<data.name>/k14/seed_0/folds to reuse them there; the ci
+# rows' default recognizer is model=context_stream: give it here too, or task.context.model=context).
 #   python train.py -m --config-dir sweeps --config-name context_recognition
 defaults:
   - train

@@ -116,15 +116,17 @@ def test_k14_ci_with_the_streaming_context_recognizer(tmp_path) -> None:
            "task.datamodule.chunk=600"]  # fmt: skip
     overrides = [
         *SMALL, "features=k14_ci", "fold=B", "trainer.max_epochs=1", "latency_windows=0",
-        "task.context.model=context_stream", "task.context.inner_folds=2",
-        f"task.context.overrides=[{','.join(repr(o) for o in ctx)}]",
+        "task.context.inner_folds=2",
     ]  # fmt: skip
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[*overrides, f"output_dir={tmp_path / 'first'}"])
-        window = compose("train", overrides=[*overrides[:-3], "task.context.inner_folds=2",
-                                             f"task.context.dir={tmp_path}/first/context/k14/folds",
-                                             f"output_dir={tmp_path / 'window'}"])  # fmt: skip
-    assert window.task.context.model == "context"
+        cfg = compose("train", overrides=[
+            *overrides, f"task.context.overrides=[{','.join(repr(o) for o in ctx)}]",
+            f"output_dir={tmp_path / 'first'}"])  # fmt: skip
+        window = compose("train", overrides=[
+            *overrides, "task.context.model=context",
+            f"task.context.dir={tmp_path}/first/context/k14/folds",
+            f"output_dir={tmp_path / 'window'}"])  # fmt: skip
+    assert cfg.task.context.model == "context_stream"  # the default recognizer of ci
     results = run(cfg)
     fold = json.loads((tmp_path / "first" / "folds" / "fold_B.json").read_text())
     for inner in [fold["context"], *fold["context"]["inner"].values()]:
@@ -146,11 +148,11 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(tmp
     from surgact.realtime.context_stream import ContextStreamingPipeline, StatefulContextGraph
 
     ctx = ["trainer.max_epochs=2", "model.channels=8", "model.n_layers=4",
-           "task.datamodule.chunk=600"]  # fmt: skip
+           "task.datamodule.chunk=600", "model.class_balance=0"]  # fmt: skip
     overrides = [
         *SMALL, "features=k14_ci", "fold=B", "trainer.max_epochs=1", "latency_windows=0",
-        "task.context.model=context_stream", "task.context.inner_folds=2",
-        f"task.context.overrides=[{','.join(repr(o) for o in ctx)}]", f"output_dir={tmp_path}",
+        "task.context.inner_folds=2", f"output_dir={tmp_path}",
+        f"task.context.overrides=[{','.join(repr(o) for o in ctx)}]",
     ]  # fmt: skip
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         run(compose("train", overrides=overrides))

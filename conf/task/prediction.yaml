@@ -52,9 +52,9 @@ context:
   # Inner folds over the training users: null = one per training user, or a number of groups.
   inner_folds: null
   # Config groups composed into the context config when a recognizer has to be trained
-  # (model: context = the 1 s window model | context_stream = the streaming one, whose option
-  # also sets its epochs, checkpoint monitor and data module).
+  # (model: context_stream = the streaming one, whose option also sets its epochs, checkpoint
+  # monitor and data module | context = the 1 s window model, trained with this run's trainer).
   task: context
-  model: context
+  model: context_stream
   # Settings of the context config applied last (dotlist), e.g. ["trainer.max_epochs=30"].
   overrides: []
