@@ -139,6 +139,17 @@ def test_baselines_and_trajectory_metrics_on_a_linear_trajectory():
     assert last.tolist() == [[3, 3, 3, 3]]
 
 
+def test_change_gate_keeps_the_observed_gesture_below_its_threshold():
+    outputs = {
+        "gestures": np.array([[1, 2], [3, 3], [4, 5]]),
+        "last": np.array([[0, 0], [0, 0], [9, 9]]),
+        "p_change": np.array([0.2, 0.6, 0.9]),
+    }
+    assert forecast_scores.gated(outputs, 0.5).tolist() == [[0, 0], [3, 3], [4, 5]]
+    assert (forecast_scores.gated(outputs, 1.0) == outputs["last"]).all()
+    assert (forecast_scores.gated(outputs, 0.0) == outputs["gestures"]).all()
+
+
 def make_cfg(tmp_path: Path, *overrides: str):
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         return compose(
@@ -211,6 +222,17 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
         assert reused[key] == pytest.approx(results["per_fold"]["B"][key], abs=1e-6)
     with pytest.raises(ConfigError, match="model="):
         run(make_cfg(tmp_path / "refused", *reuse, "model.d_model=32"))
+    # the change gate: threshold 1 keeps the observed gesture everywhere (= persistence); auto
+    # chooses on validation, so its validation accuracy is at least the model's and persistence's
+    always = run(make_cfg(tmp_path / "gate1", *reuse, "task.change_gate=1.0"))["per_fold"]["B"]
+    assert always["gated_acc"] == pytest.approx(always["baseline_last_acc"], abs=1e-6)
+    assert always["acc"] == pytest.approx(reused["acc"], abs=1e-6)  # the model, ungated
+    auto = run(make_cfg(tmp_path / "auto", *reuse, "task.change_gate=auto"))["per_fold"]["B"]
+    assert auto["change_gate"] in forecast_scores.GATE_GRID and "gt_gated_acc" in auto
+    val = json.loads((tmp_path / "auto" / "folds" / "fold_B.json").read_text())["validation"]
+    assert val["gated_acc"] >= max(val["acc"], val["baseline_last_acc"]) - 1e-9
+    with pytest.raises(ConfigError, match="change_gate"):
+        run(make_cfg(tmp_path / "bad", *reuse, "task.change_gate=2"))
     trials, data_hash = load(cfg)
     # a checkpoint of another fold, put where fold C's would be, is refused
     other = ckpt.parents[2] / "fold_C" / "checkpoints" / "best.ckpt"

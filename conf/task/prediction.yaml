@@ -17,6 +17,11 @@ recognition:
   # Trainer settings merged over the recognition run's last (e.g. {max_epochs: 3}); null: the
   # model group's own (recognition_stream: 6 epochs), else this run's trainer.
   trainer: null
+# Change gate: keep "the last observed gesture continues" for a window unless the model's
+# probability that its future leaves that gesture exceeds this threshold (scored as gated_*,
+# beside the ungated model): null (off) | a number in [0, 1] | auto (chosen per fold on the
+# validation pairs' window accuracy, training users only).
+change_gate: null
 # Folder of a finished prediction run's folds (fold_<user>/checkpoints/best.ckpt + fold_<user>.json):
 # score its chosen models instead of training (the model always trains on ground truth, so a
 # gt run's models serve an end-to-end run); refused unless model, trainer, callbacks, datamodule,

@@ -18,6 +18,7 @@ import torch
 
 from surgact.data import forecast
 from surgact.data.datamodule import LOUODataModule
+from surgact.errors import ConfigError
 from surgact.experiment.tasks.common import score_sequences, score_trials
 from surgact.metrics import TrajectoryErrors, TransitionScores
 
@@ -36,17 +37,21 @@ def window_outputs(
     """Model and baseline outputs of every test window (or of ``loader``'s), in loader order,
     with the windows' true futures (``target``) and ground-truth current gestures (``current``)."""
     keep = {"g_obs": 1, "target": 2, "pos_obs": 4, "current": 6}
-    gestures, positions, kept = [], [], {k: [] for k in keep}
+    gestures, positions, change, kept = [], [], [], {k: [] for k in keep}
     for batch in dm.test_dataloader() if loader is None else loader:
-        g, p = module.predict_positions(batch[0], batch[1], batch[4], history_of(batch))
-        gestures.append(g)
-        positions.append(p)
+        logits, y = module(batch[0], batch[1], history_of(batch))
+        gestures.append(logits.argmax(-1))
+        positions.append(module.to_metres(y, batch[4]))
+        # the model's probability that the future leaves the last observed gesture
+        last = batch[1][:, -1:, None].expand(-1, logits.shape[1], 1)
+        change.append((1.0 - logits.softmax(-1).gather(-1, last).squeeze(-1)).amax(1))
         for name, index in keep.items():
             kept[name].append(batch[index])
     windows_ = {k: torch.cat(v).numpy() for k, v in kept.items()}
     return {
         "gestures": torch.cat(gestures).numpy(),
         "positions": torch.cat(positions).numpy(),
+        "p_change": torch.cat(change).numpy(),
         "last": forecast.baseline_last_gesture(windows_["g_obs"], dm.pred),
         "still": forecast.baseline_still(windows_["pos_obs"], dm.pred),
         "cv": forecast.baseline_constant_velocity(windows_["pos_obs"], dm.pred),
@@ -55,14 +60,49 @@ def window_outputs(
     }
 
 
-def validation_scores(module: L.LightningModule, dm: LOUODataModule) -> dict[str, float]:
-    """Window accuracy and change-aware scores of the chosen model and of "the last observed
-    gesture continues" on the validation pairs (training users only): what model choices use."""
+def gated(outputs: dict[str, np.ndarray], threshold: float) -> np.ndarray:
+    """The change gate: the model's gestures where its change probability exceeds
+    ``threshold``, else "the last observed gesture continues" (whole windows)."""
+    return np.where(outputs["p_change"][:, None] > threshold, outputs["gestures"], outputs["last"])
+
+
+GATE_GRID = np.round(np.arange(0.0, 1.0001, 0.05), 2)
+
+
+def change_gate(
+    setting: Any, module: L.LightningModule, dm: LOUODataModule
+) -> float | None:
+    """``task.change_gate``: null (off), a threshold, or ``auto``: the threshold of
+    :data:`GATE_GRID` with the best window accuracy on the validation pairs (training users;
+    ties: the lower one)."""
+    if setting is None:
+        return None
+    if setting != "auto":
+        if not isinstance(setting, (int, float)) or not 0.0 <= float(setting) <= 1.0:
+            raise ConfigError(f"task.change_gate={setting!r}: null, auto or a number in [0, 1]")
+        return float(setting)
+    if dm.val_set is None:
+        raise ConfigError("task.change_gate=auto chooses on validation: set task.datamodule.val")
+    outputs = window_outputs(module, dm, dm.val_dataloader())
+    acc = [float((gated(outputs, t) == outputs["target"]).mean()) for t in GATE_GRID]
+    return float(GATE_GRID[int(np.argmax(acc))])
+
+
+def validation_scores(
+    module: L.LightningModule, dm: LOUODataModule, gate: float | None = None
+) -> dict[str, float]:
+    """Window accuracy and change-aware scores of the chosen model (and, with a change gate,
+    of the gated model: ``gated_*``) and of "the last observed gesture continues" on the
+    validation pairs (training users only): what model choices use."""
     if dm.val_set is None:
         return {}
     outputs = window_outputs(module, dm, dm.val_dataloader())
     out = {}
-    for prefix, key in (("", "gestures"), ("baseline_last_", "last")):
+    kinds = [("", "gestures"), ("baseline_last_", "last")]
+    if gate is not None:
+        outputs["gated"] = gated(outputs, gate)
+        kinds.append(("gated_", "gated"))
+    for prefix, key in kinds:
         acc = float((outputs[key] == outputs["target"]).mean() * 100.0)
         step_ms = 1000.0 * dm.downsample / 30
         out.update({f"{prefix}acc": acc, **{
@@ -76,7 +116,7 @@ def history_of(batch: Sequence[torch.Tensor]) -> dict[str, torch.Tensor]:
     return {"elapsed": batch[7], "past": batch[8]}
 
 
-WINDOW_ONLY = ("target", "current")  # window_outputs entries that are not stitched
+WINDOW_ONLY = ("target", "current", "p_change")  # window_outputs entries that are not stitched
 
 
 def transition_metrics(
@@ -88,9 +128,14 @@ def transition_metrics(
     return {k: float(v) for k, v in metric.compute().items()}
 
 
-def score(dm: LOUODataModule, outputs: dict[str, np.ndarray]) -> tuple[dict[str, float], dict]:
+def score(
+    dm: LOUODataModule, outputs: dict[str, np.ndarray], gate: float | None = None
+) -> tuple[dict[str, float], dict]:
     """Metrics of the model and the baselines: on the stitched test timelines, and the
-    change-aware scores (``surgact.metrics.transitions``) on the test windows."""
+    change-aware scores (``surgact.metrics.transitions``) on the test windows; with a change
+    gate, also those of the gated model (``gated_*``, threshold ``change_gate``)."""
+    if gate is not None:
+        outputs = {**outputs, "gated": gated(outputs, gate)}
     stitched = {k: dm.stitch_test(v) for k, v in outputs.items() if k not in WINDOW_ONLY}
     labels = {t.name: t.labels for t in dm.test_trials}
     true_pos = {t.name: t.positions for t in dm.test_trials}
@@ -121,4 +166,9 @@ def score(dm: LOUODataModule, outputs: dict[str, np.ndarray]) -> tuple[dict[str,
     metrics.update({f"baseline_last_{k}": v for k, v in last_c.items()})
     for prefix, values in (("baseline_still_", still), ("baseline_cv_", cv)):
         metrics.update({prefix + k: v for k, v in values.items() if k != "mape_excluded"})
+    if gate is not None:
+        metrics["change_gate"] = gate
+        gated_g = score_sequences(stitched["gated"], labels)
+        gated_c = transition_metrics(outputs, "gated", step_ms)
+        metrics.update({f"gated_{k}": v for k, v in {**gated_g, **gated_c}.items()})
     return metrics, stitched

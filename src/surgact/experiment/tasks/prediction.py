@@ -42,6 +42,7 @@ from surgact.experiment.tasks.common import (
     score_sequences,
 )
 from surgact.experiment.tasks.forecast_scores import (
+    change_gate,
     history_of,
     score,
     validation_scores,
@@ -299,6 +300,7 @@ GT_VIEW_KEYS = (
     "change_acc", "changed_acc", "change_time_err_ms", "baseline_last_change_acc",
     "baseline_last_change_time_err_ms",
 )  # fmt: skip
+GATED_VIEW_KEYS = ("acc", "edit", "f1@10", "change_acc", "changed_acc", "change_time_err_ms")
 
 
 def run_fold(
@@ -338,8 +340,9 @@ def run_fold(
         )
         module, choice = fit_and_restore_best(trainer, module, dm)
 
-    metrics, stitched = score(dm, window_outputs(module, dm))
-    validation = validation_scores(module, dm)
+    gate = change_gate(cfg.task.get("change_gate"), module, dm)  # chosen on validation
+    metrics, stitched = score(dm, window_outputs(module, dm), gate)
+    validation = validation_scores(module, dm, gate)
     if cfg.latency_windows:
         first = [t[:1] for t in dm.test_set.tensors]
         history = history_of(first)
@@ -355,8 +358,9 @@ def run_fold(
         # The model was trained on ground-truth gestures either way: score it with them too,
         # so one end-to-end run gives both settings of the paper's Table II.
         gt_dm = build_datamodule(cfg, trials, user, None)
-        gt_metrics, _ = score(gt_dm, window_outputs(module, gt_dm))
-        metrics.update({f"gt_{k}": gt_metrics[k] for k in GT_VIEW_KEYS})
+        gt_metrics, _ = score(gt_dm, window_outputs(module, gt_dm), gate)
+        gated_keys = [f"gated_{k}" for k in GATED_VIEW_KEYS] if gate is not None else []
+        metrics.update({f"gt_{k}": gt_metrics[k] for k in (*GT_VIEW_KEYS, *gated_keys)})
 
     names = [f"G{g}" for g in dm.classes]
     figures = fold_figures(cfg, dm, stitched, names) if cfg.figures else {}
