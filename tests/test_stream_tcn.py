@@ -108,6 +108,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     _run([*data, *SMALL, f"output_dir={out / 'window'}"])
     _run([*data, *SMALL, "model.lookahead=0", f"output_dir={out / 'frame'}"])
     _run([*data, "task=prediction", "features=k14_g_c", "task.gestures=recognized",
+          "task.recognition.model=recognition_stream",
           f"task.recognition.dir={out / 'window' / 'folds'}", f"output_dir={out / 'pred'}",
           "model.d_model=16", "model.enc_layers=1", "model.dec_layers=1", "model.ff_dim=32"])
     return {"window": out / "window", "frame": out / "frame", "pred": out / "pred"}
