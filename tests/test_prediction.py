@@ -87,6 +87,25 @@ def test_eval_windows_tile_the_scored_timeline_once():
     assert np.allclose(dm.stitch_test(pos_fut.numpy())[test.name][:, 0], 3 * np.arange(10, 32))
 
 
+def test_val_user_holds_out_one_training_user_for_validation():
+    """task.datamodule.val=user (the one fold builder): the validation pairs, on which the
+    epoch and the change gate are chosen, are the evaluation windows of the training user after
+    the test user (C), and that user trains nothing; the test user stays out of both."""
+    lengths = {"B": 95, "C": 125, "D": 155, "E": 185}  # 32 / 42 / 52 / 62 steps at 10 Hz
+    trials = [indexed_trial(f"Suturing_{u}001", n) for u, n in lengths.items()]
+    dm = LOUODataModule(
+        trials, ["k14", "g"], CLASSES, "B", task="prediction", train_stride=1, val="user"
+    )
+    dm.setup("fit")
+    assert dm.fold.val == ("Suturing_C001",) and dm.fold.train == ("Suturing_D001", "Suturing_E001")
+    pos_val = dm.val_set.tensors[5][..., 0].numpy()  # raw future positions = frame indices
+    assert len(pos_val) == len(windows.forecast_eval_starts(42, 10, 10))
+    assert pos_val.max() == 3 * 41  # C's last step: no other user's frames
+    pos_train = dm.train_set.tensors[5][..., 0].numpy()
+    assert len(pos_train) == (52 - 19) + (62 - 19)  # D and E, every start
+    assert pos_train.max() == 3 * 61
+
+
 def test_targets_normalized_with_training_statistics_only():
     lengths = {"B": 300, "C": 95, "D": 95}
     trials = [indexed_trial(f"Suturing_{u}001", n) for u, n in lengths.items()]
