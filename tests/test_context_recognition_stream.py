@@ -61,6 +61,33 @@ def test_later_stages_refine_each_variables_own_softmax() -> None:
     torch.testing.assert_close(sums, torch.ones(len(STATES), 2, 11))
 
 
+@pytest.mark.parametrize("backend", ["eager", "onnx"])
+def test_ring_form_of_the_context_step_equals_the_contract_graph(backend: str) -> None:
+    if backend == "onnx":
+        pytest.importorskip("onnxruntime")
+    from surgact.realtime import tcn_ring
+    from surgact.realtime.context_stream import StatefulContextGraph, ring_runner
+    from surgact.realtime.stateful import StateRunner
+
+    torch.manual_seed(0)
+    module = ContextStreamModule(6, STATES, channels=8, n_layers=7, refine_hidden=8).eval()
+    graph = StatefulContextGraph(module.net.streaming_graph(), STATES).eval()
+    x = np.zeros((1, 30, 6), dtype=np.float32)
+    ring, plain = ring_runner(graph, backend, (x,)), StateRunner(graph, "eager", (x,))
+    assert isinstance(ring, tcn_ring.RingRunner) and ring.form.n_far == 4  # d 32, 64; 2 stages
+    rng = np.random.default_rng(0)
+    changed = 0
+    for _ in range(40):  # 1200 frames: the rings (64 and 128 frames) wrap many times
+        x[0] = rng.standard_normal((30, 6))
+        (states, hot), (want_states, want_hot) = ring(), plain()
+        np.testing.assert_array_equal(states, want_states)
+        np.testing.assert_array_equal(hot, want_hot)
+        changed += len(np.unique(states[0], axis=0)) > 1
+    assert changed > 5  # the states move within windows: the comparison is not of constants
+    for got, want in zip(ring.contract_state(), plain.state, strict=True):
+        np.testing.assert_allclose(got.numpy(), want, atol=1e-5)
+
+
 def test_class_weights_balance_the_seen_states() -> None:
     w = balanced_weights([90, 10, 0], power=1.0)
     assert w[2] == 0 and w[1] == pytest.approx(9 * w[0]) and w[:2].mean() == pytest.approx(1.0)
@@ -146,8 +173,10 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(tmp
     from surgact.data.features import frame_features
     from surgact.experiment.tasks.context import recognize_context
     from surgact.realtime.context_stream import ContextStreamingPipeline, StatefulContextGraph
+    from surgact.realtime.tcn_ring import RingRunner
 
-    ctx = ["trainer.max_epochs=2", "model.channels=8", "model.n_layers=4",
+    # 6 layers: dilation 32 >= the 1 s window, so the context step runs the ring form
+    ctx = ["trainer.max_epochs=2", "model.channels=8", "model.n_layers=6",
            "task.datamodule.chunk=600", "model.class_balance=0"]  # fmt: skip
     overrides = [
         *SMALL, "features=k14_ci", "fold=B", "trainer.max_epochs=1", "latency_windows=0",
@@ -169,6 +198,7 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(tmp
     for backend in backends:
         pipe = ContextStreamingPipeline.from_run(tmp_path, "B", backend)
         assert isinstance(pipe.context, StatefulContextGraph)
+        assert isinstance(pipe._state, RingRunner) and pipe._state.form.n_far == 2
         module = load_context_checkpoint(pipe.checkpoints["context"])
         for name in sorted(fold["predictions"])[:2]:  # two trials: the state is reset between
             trial = trials[name]

@@ -32,9 +32,12 @@ TINY = ["trainer.max_epochs=1", "trainer.enable_progress_bar=false", "~logger", 
 CATEGORICAL = [[14, [0.0, 1.0, 2.0]], [15, [0.0, 1.0]]]  # one-hot columns, as k14_c gives them
 
 
-def net(lookahead: int, n_layers: int = 6, seed: int = 0) -> StreamRecognizer:
+def net(
+    lookahead: int, n_layers: int = 6, seed: int = 0, classes: int | list[int] = 10
+) -> StreamRecognizer:
+    """``classes``: a list of class counts: one output block each (``model=context_stream``)."""
     torch.manual_seed(seed)
-    return StreamRecognizer(16, 10, channels=16, n_layers=n_layers, lookahead=lookahead,
+    return StreamRecognizer(16, classes, channels=16, n_layers=n_layers, lookahead=lookahead,
                             categorical=CATEGORICAL).eval()  # fmt: skip
 
 
@@ -46,10 +49,11 @@ def frames(n: int, seed: int = 0) -> np.ndarray:
 
 @pytest.mark.parametrize("backend", ["eager", "onnx"])
 @pytest.mark.parametrize("lookahead", [30, 0])
-def test_ring_form_equals_the_contract_graph(backend: str, lookahead: int) -> None:
+@pytest.mark.parametrize("classes", [10, [4, 4, 4, 4, 3]], ids=["one block", "five blocks"])
+def test_ring_form_equals_the_contract_graph(backend: str, lookahead: int, classes) -> None:
     if backend == "onnx":
         pytest.importorskip("onnxruntime")
-    model = net(lookahead)
+    model = net(lookahead, classes=classes)
     graph = StatefulRecognitionGraph(model, 30)
     assert tcn_ring.supports(model)
     form = tcn_ring.TCNRingForm(model, graph.window).eval()

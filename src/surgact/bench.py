@@ -85,7 +85,8 @@ def _stream_ms(
     graphs: dict, in_dim: int, backend: str, windows: int, parts: list[str] | None = None,
     context: str = "context",
 ) -> dict[str, float]:
-    """Per-window time of the streaming API (push of the window's last frame) on random data;
+    """Per-window time of the streaming API (push of the window's last frame: wall percentiles
+    and the thread's CPU time) on random data;
     with ``parts`` holding ``ci``, of the live pipeline with a random-weight context recognizer
     of ``model=<context>`` in front (frames are the context inputs only)."""
     from surgact.realtime.stream import StreamingPipeline
@@ -116,12 +117,14 @@ def _stream_ms(
     rng = np.random.default_rng(0)
     frames = rng.standard_normal((30 * (windows + 5), in_dim), dtype=np.float32)
     positions = rng.standard_normal((len(frames), 6), dtype=np.float32)
-    ms = []
+    ms, cpu = [], []
     for i in range(len(frames)):
+        started = time.thread_time_ns()
         result = push(frames[i], positions[i])
         if result is not None:
             ms.append(result.ms)
-    return percentiles(ms[5:])
+            cpu.append((time.thread_time_ns() - started) / 1e6)
+    return {**percentiles(ms[5:]), "cpu_p50_ms": float(np.median(cpu[5:]))}
 
 
 def bench_stream(

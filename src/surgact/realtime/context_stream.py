@@ -14,7 +14,10 @@ after the last full window with it (as the offline tail window), then the gestur
 A streaming context recognizer (``task.context.model=context_stream``) runs as
 :class:`StatefulContextGraph`: its state (the causal past) is carried from window to window
 (``reset`` for a new trial), and ``flush`` labels the frames after the last full window with one
-shorter step, as the offline evaluation does.
+shorter step, as the offline evaluation does. A causal TCN (the default) steps through its ring
+form (:mod:`surgact.realtime.tcn_ring`, as the gesture recognizer: the past of the long-dilation
+layers in numpy rings, not concatenated and sliced per call); the tail step runs the contract
+graph from the state the rings rebuild.
 
 Windowed (non-stateful) gesture recognizers only; the ``ci`` part must follow only kinematic
 parts or be the last part (every ``*_ci*`` group of ``conf/features``).
@@ -34,6 +37,7 @@ from torch import nn
 from surgact.data.compass import CONTEXT_WIDTH
 from surgact.data.features import INFERRED_CONTEXT_PART, KINEMATIC_PARTS
 from surgact.errors import ConfigError
+from surgact.realtime import tcn_ring
 from surgact.realtime.export import bind
 from surgact.realtime.stateful import StateRunner
 from surgact.realtime.stream import StreamingPipeline, WindowResult
@@ -81,6 +85,40 @@ class StatefulContextGraph(ContextGraph):
     def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
         logits, *new_state = self.net(x, *state)
         return (*self.states(logits), *new_state)
+
+
+class RingContextGraph(ContextGraph):
+    """A streaming context recognizer's step through the TCN ring form
+    (:class:`~surgact.realtime.tcn_ring.TCNRingForm`, as ``recognition`` for
+    :class:`~surgact.realtime.tcn_ring.RingRunner`): ``(x [1, W, D], far_past, *near) ->
+    (states, one_hot, far_inputs, *next_near)``: the states of :class:`StatefulContextGraph`."""
+
+    def __init__(self, form: tcn_ring.TCNRingForm, n_states: Sequence[int]) -> None:
+        super().__init__(form, n_states, form.window)
+        self.recognition = form
+        self.input_names = ("x_ctx", *form.state_names)
+        self.output_names = ("states", "one_hot", *form.output_names[2:])
+
+    def initial_state(self) -> tuple[torch.Tensor, ...]:
+        return self.net.initial_state()
+
+    def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        logits, _, *rest = self.net(x, *state)
+        return (*self.states(logits), *rest)
+
+
+def ring_runner(
+    context: StatefulContextGraph, backend: str, inputs: Sequence[np.ndarray]
+) -> StateRunner:
+    """The runner of a streaming context recognizer's step: the ring form when the network is
+    a TCN it knows (:func:`surgact.realtime.tcn_ring.supports`), else the contract graph."""
+    net = getattr(context.net, "net", context.net)  # the StreamRecognizer of its StreamingGraph
+    if tcn_ring.supports(net):
+        form = tcn_ring.TCNRingForm(net, context.window).eval()
+        if form.n_far:
+            graph = RingContextGraph(form, context.n_states).eval()
+            return tcn_ring.RingRunner(graph, backend, inputs)
+    return StateRunner(context, backend, inputs)
 
 
 def load_context(path: str | Path) -> tuple[ContextGraph, dict[str, Any]]:
@@ -150,7 +188,7 @@ class ContextStreamingPipeline:
         self._full = np.zeros(inner.in_dim, dtype=np.float32)
         self._x = np.zeros((1, W, D), dtype=np.float32)
         self.stateful = isinstance(context, StatefulContextGraph)
-        self._state = StateRunner(context, backend, (self._x,)) if self.stateful else None
+        self._state = ring_runner(context, backend, (self._x,)) if self.stateful else None
         self._run = self._state or bind(context, backend, (self._x,))
         self.checkpoints = dict(inner.checkpoints)
 
@@ -188,7 +226,8 @@ class ContextStreamingPipeline:
         """The stateful recognizer on the last ``left < W`` frames (once per trial: eager)."""
         assert self._state is not None
         x = torch.from_numpy(((frames - self._mean) / self._scale).astype(np.float32))[None]
-        state = [torch.from_numpy(s) for s in self._state.state]
+        contract = getattr(self._state, "contract_state", None)
+        state = contract() if contract else [torch.from_numpy(s) for s in self._state.state]
         states, hot, *_ = self.context(x, *state)
         return states[0].numpy(), hot[0].numpy()
 

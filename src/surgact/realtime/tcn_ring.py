@@ -15,7 +15,10 @@ the past kept in numpy ring buffers that are never copied:
   concatenated state (at most ``(k-1) * W`` frames);
 - each frame works on rows ``[W, C]`` (every 1x1 convolution is one Gemm), and the residual
   layers' biases are folded forward (the rings hold the inputs minus the constant sum of the
-  biases before them), so a far layer is two Gemms.
+  biases before them), so a far layer is two Gemms;
+- a network with several output blocks (``model=context_stream``: one per COMPASS variable)
+  feeds each later stage the softmax of each block, as
+  :class:`~surgact.models.recognition_stream.StreamRecognizer` does.
 
 :class:`RingRunner` runs it over fixed buffers like :class:`~surgact.realtime.stateful.StateRunner`
 (which it extends: the near states ping-pong) and rebuilds the contract's state on demand
@@ -42,8 +45,6 @@ def _stages(net: nn.Module) -> list[nn.Module] | None:
     if stages is None or not hasattr(net, "inputs"):
         return None
     if getattr(net, "origin", None) is not None:  # relative_positions: its state is not a ring
-        return None
-    if len(getattr(net, "blocks", ())) > 1:  # several output blocks: a softmax per block
         return None
     for stage in stages:
         if not all(hasattr(stage, a) for a in ("inp", "layers", "out")):
@@ -72,6 +73,8 @@ class TCNRingForm(nn.Module):
         super().__init__()
         self.W = W = int(window)
         self.inputs = net.inputs
+        blocks = [int(b) for b in getattr(net, "blocks", ())]
+        self.blocks = blocks if len(blocks) > 1 else None  # several outputs: a softmax each
         self.lookahead = int(getattr(net, "lookahead", 0))
         stages = _stages(net)
         assert stages is not None
@@ -138,7 +141,7 @@ class TCNRingForm(nn.Module):
         logits = rows
         for s, flags in enumerate(self.plan):
             w_in, b_in = self.stage_in[s]
-            h = (rows if s == 0 else F.softmax(logits, dim=1)) @ w_in + b_in
+            h = (rows if s == 0 else self._probabilities(logits)) @ w_in + b_in
             if not all(flags):
                 hc = h.T.unsqueeze(0)
                 for _ in range(flags.count(False)):
@@ -161,6 +164,12 @@ class TCNRingForm(nn.Module):
         logits = logits.unsqueeze(0)
         new = torch.cat(far_out, 0) if far_out else rows[:0, :0]
         return (logits, logits.argmax(-1), new, *next_near)
+
+    def _probabilities(self, logits: torch.Tensor) -> torch.Tensor:
+        """A later stage's input: the softmax of each output block of rows ``[W, C]``."""
+        if self.blocks is None:
+            return F.softmax(logits, dim=1)
+        return torch.cat([F.softmax(b, dim=1) for b in logits.split(self.blocks, dim=1)], 1)
 
 
 def _linear(conv: nn.Conv1d) -> tuple[torch.Tensor, torch.Tensor]:
