@@ -95,16 +95,21 @@ class RingContextGraph(ContextGraph):
 
     def __init__(self, form: tcn_ring.TCNRingForm, n_states: Sequence[int]) -> None:
         super().__init__(form, n_states, form.window)
+        if form.blocks != self.n_states:
+            raise ConfigError(f"ring form of blocks {form.blocks} for states {self.n_states}")
         self.recognition = form
         self.input_names = ("x_ctx", *form.state_names)
         self.output_names = ("states", "one_hot", *form.output_names[2:])
+        self.register_buffer("codes", torch.arange(form.width), persistent=False)
 
     def initial_state(self) -> tuple[torch.Tensor, ...]:
         return self.net.initial_state()
 
     def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        logits, _, *rest = self.net(x, *state)
-        return (*self.states(logits), *rest)
+        padded, new, next_near = self.net.step(x, *state)  # [W, V * width]: blocks side by side
+        states = padded.reshape(1, padded.shape[0], len(self.n_states), -1).argmax(-1)
+        hot = (states.unsqueeze(-1) == self.codes).float().flatten(2)  # [1, W, V * width]
+        return (states, hot.index_select(2, self.net.slots), new, *next_near)
 
 
 def ring_runner(

@@ -18,7 +18,9 @@ the past kept in numpy ring buffers that are never copied:
   biases before them), so a far layer is two Gemms;
 - a network with several output blocks (``model=context_stream``: one per COMPASS variable)
   feeds each later stage the softmax of each block, as
-  :class:`~surgact.models.recognition_stream.StreamRecognizer` does.
+  :class:`~surgact.models.recognition_stream.StreamRecognizer` does, with the blocks padded to
+  one width inside the graph (one Softmax for all; ``step`` returns the padded logits, from
+  which the context graph takes every block's argmax at once).
 
 :class:`RingRunner` runs it over fixed buffers like :class:`~surgact.realtime.stateful.StateRunner`
 (which it extends: the near states ping-pong) and rebuilds the contract's state on demand
@@ -38,6 +40,7 @@ from torch import nn
 from surgact.realtime.stateful import StateRunner
 
 MAX_INDEX_TABLE = 4_000_000  # entries of the precomputed ring index tables
+PAD_LOGIT = -1e30  # the logit of a padding column of the padded output blocks (probability 0)
 
 
 def _stages(net: nn.Module) -> list[nn.Module] | None:
@@ -75,6 +78,7 @@ class TCNRingForm(nn.Module):
         self.inputs = net.inputs
         blocks = [int(b) for b in getattr(net, "blocks", ())]
         self.blocks = blocks if len(blocks) > 1 else None  # several outputs: a softmax each
+        self.width = max(blocks, default=0)  # of each block in the padded logits (_pad_blocks)
         self.lookahead = int(getattr(net, "lookahead", 0))
         stages = _stages(net)
         assert stages is not None
@@ -118,6 +122,8 @@ class TCNRingForm(nn.Module):
             (w1, b1), (w2, b2) = _linear(convs[0]), _linear(convs[1])
             b1 = b1 + total.repeat(3) @ w1  # the refiner reads the last stage's true inputs
             self.refine = (w1, b1, w2, b2)
+        if self.blocks is not None:
+            self._pad_blocks()
         self.last_bias = total
         self.state_names = ["far_past", *(f"near{i}" for i in range(len(near)))]
         self.input_names = ("x", *self.state_names)
@@ -130,6 +136,16 @@ class TCNRingForm(nn.Module):
         return tuple(torch.zeros(1, self.C, c) for c in self.near_context)
 
     def forward(self, x: torch.Tensor, past: torch.Tensor, *near: torch.Tensor):
+        logits, new, next_near = self.step(x, past, *near)
+        if self.blocks is not None:
+            logits = logits.index_select(1, self.slots)
+        logits = logits.unsqueeze(0)
+        return (logits, logits.argmax(-1), new, *next_near)
+
+    def step(
+        self, x: torch.Tensor, past: torch.Tensor, *near: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+        """``(logits [W, C] (padded blocks: [W, V * width]), far_inputs, next_near)``."""
         rows = self.inputs(x)[0]  # [W, F']
         far_out: list[torch.Tensor] = []
         next_near: list[torch.Tensor] = []
@@ -161,15 +177,41 @@ class TCNRingForm(nn.Module):
             window = torch.cat([h, h[-1:].expand(length, -1),
                                 h.mean(0, keepdim=True).expand(length, -1)], dim=1)  # fmt: skip
             logits = torch.relu(window @ w1 + b1) @ w2 + b2
-        logits = logits.unsqueeze(0)
         new = torch.cat(far_out, 0) if far_out else rows[:0, :0]
-        return (logits, logits.argmax(-1), new, *next_near)
+        return logits, new, next_near
 
     def _probabilities(self, logits: torch.Tensor) -> torch.Tensor:
         """A later stage's input: the softmax of each output block of rows ``[W, C]``."""
         if self.blocks is None:
             return F.softmax(logits, dim=1)
-        return torch.cat([F.softmax(b, dim=1) for b in logits.split(self.blocks, dim=1)], 1)
+        padded = logits.reshape(logits.shape[0], len(self.blocks), self.width)
+        return F.softmax(padded, dim=2).reshape(logits.shape)
+
+    def _pad_blocks(self) -> None:
+        """Lay several output blocks out at a common ``width`` (``[W, V, width]``): one Softmax
+        (a later stage's input) or ArgMax (the states) for all blocks instead of one per block.
+        A padding column's logit is ``PAD_LOGIT`` (its probability 0: the softmax and argmax of
+        each block are unchanged) and feeds a later stage through zero weights."""
+        slots = [j * self.width + c for j, k in enumerate(self.blocks) for c in range(k)]
+        self.register_buffer("slots", torch.tensor(slots), persistent=False)
+        size = len(self.blocks) * self.width
+
+        def columns(weight: torch.Tensor, bias: torch.Tensor) -> tuple[torch.Tensor, ...]:
+            w = weight.new_zeros(weight.shape[0], size)
+            w[:, slots] = weight
+            b = bias.new_full((size,), PAD_LOGIT)
+            b[slots] = bias
+            return w, b
+
+        self.stage_out = [columns(*wb) for wb in self.stage_out]
+        for s in range(1, len(self.stage_in)):  # later stages read the padded probabilities
+            w, b = self.stage_in[s]
+            rows = w.new_zeros(size, w.shape[1])
+            rows[slots] = w
+            self.stage_in[s] = (rows, b)
+        if self.refine is not None:
+            w1, b1, w2, b2 = self.refine
+            self.refine = (w1, b1, *columns(w2, b2))
 
 
 def _linear(conv: nn.Conv1d) -> tuple[torch.Tensor, torch.Tensor]:
@@ -218,7 +260,8 @@ class RingRunner(StateRunner):
 
     def _gather(self) -> None:
         flat = self.past.reshape(-1, self.form.C)
-        np.take(self.ring, self._read[self._phase], axis=0, out=flat)
+        # mode="clip": the indices are in range by construction, and "raise" buffers ``out``
+        np.take(self.ring, self._read[self._phase], axis=0, out=flat, mode="clip")
 
     def __call__(self) -> tuple[np.ndarray, ...]:
         outputs = super().__call__()
