@@ -191,3 +191,33 @@ def test_bench_rows_of_the_stream_model(runs: dict[str, Path]) -> None:
     trained = bench.bench_latency([], ["eager"], n_runs=3, run=str(runs["frame"]), fold=FOLD)
     assert [r["model"] for r in trained["rows"]][-1] == "stream W=1: API window"
     assert "stream W=1: API push" in bench.table(trained)
+
+
+def test_the_fused_ring_graph_exports_the_batch_1_forms(monkeypatch) -> None:
+    """The ring form's gathered past is ``[far layers, W, (k-1) C]``: its first axis is not the
+    batch, and the fused call must still get the prediction graph's batch-1 form."""
+    pytest.importorskip("onnxruntime")
+    from surgact import bench
+    from surgact.models.prediction import GesturePredictor
+    from surgact.realtime import export
+    from surgact.realtime.export_forms import PredictionForm
+    from surgact.realtime.graphs import PredictionGraph, StatefulPipelineGraph
+
+    built: list[torch.nn.Module] = []
+    real = export.export_form
+
+    def spy(graph, *args, **kwargs):
+        built.append(real(graph, *args, **kwargs))
+        return built[-1]
+
+    monkeypatch.setattr(export, "export_form", spy)
+    form = tcn_ring.TCNRingForm(net(30), 30).eval()
+    torch.manual_seed(0)
+    predictor = GesturePredictor(16, 10, **bench._model_kwargs("prediction", GesturePredictor))
+    prediction = PredictionGraph(predictor.eval(), torch.zeros(6), torch.ones(6), True, obs=10)
+    fused = StatefulPipelineGraph(form, prediction, 3).eval()
+    x = frames(30)[None]
+    runner = tcn_ring.RingRunner(fused, "onnx", (x, np.ascontiguousarray(x[:, ::3]),
+                                                 np.zeros((1, 6), np.float32)))  # fmt: skip
+    assert runner.past.shape[0] == 2 and len(built) == 1
+    assert isinstance(built[0].prediction, PredictionForm)

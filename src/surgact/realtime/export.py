@@ -174,6 +174,7 @@ def to_onnx(
     path: str | Path | None = None,
     dynamic_batch: bool = True,
     export_forms: bool = True,
+    single: bool | None = None,
 ) -> bytes:
     """ONNX model of ``graph`` (TorchScript-based exporter, opset 17) in export form
     (:func:`surgact.realtime.export_forms.export_form`: the batch-1 graph forms for static batch-1
@@ -183,15 +184,19 @@ def to_onnx(
     the exporter's shape arithmetic (``Shape``/``Gather``/``Concat`` chains feeding each
     ``Reshape``) into constants, which removes about 60 % of the optimized graph's nodes and
     about 40 % of the batch-1 latency (docs/PERFORMANCE.md). The streaming path uses it (its
-    buffers never change shape).
+    buffers never change shape). ``single``: whether the inputs are one batch-1 example (the
+    batch-1 graph forms); by default, whether every input's first axis is 1 (a stateful step is
+    batch 1 whatever its state's first axes: :class:`~surgact.realtime.stateful.StateRunner`
+    says so).
     """
     names_in, names_out = list(graph.input_names), list(graph.output_names)
     dynamic = {name: {0: "batch"} for name in (*names_in, *names_out)} if dynamic_batch else None
     if dynamic_batch and hasattr(graph, "dynamic_axes"):  # stateful graphs: batch 1, own axes
         dynamic = graph.dynamic_axes
     if export_forms:  # the same arithmetic in fewer ONNX nodes
-        single = not dynamic_batch and all(a.shape[0] == 1 for a in inputs)
-        graph = export_form(graph, single=single)
+        if single is None:
+            single = all(a.shape[0] == 1 for a in inputs)
+        graph = export_form(graph, single=single and not dynamic_batch)
     buffer = io.BytesIO()
     # With grad enabled, layers left as they are skip their fused fast path (no ONNX op).
     with torch.inference_mode(False), torch.enable_grad(), warnings.catch_warnings():

@@ -75,8 +75,10 @@ class StateRunner:
         """Two I/O bindings of one static-shape session: set 0 -> set 1 and set 1 -> set 0,
         sharing the input and output buffers."""
         names = tuple(self.graph.input_names)
+        # batch 1: the batch-1 graph forms, also where a state's first axis is not the batch
+        # (the ring form's gathered past: [far layers, W, (k-1) C])
         runner = OnnxRunner(to_onnx(self.graph, (*self.inputs, *self._sets[0]),
-                                    dynamic_batch=False))  # fmt: skip
+                                    dynamic_batch=False, single=True))  # fmt: skip
         first = runner(*self.inputs, *self._sets[0], names=names)
         outputs = tuple(np.empty_like(o) for o in first[: len(first) - self.n_state])
         session, out_meta = runner.session, runner.session.get_outputs()
