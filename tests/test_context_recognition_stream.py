@@ -169,7 +169,12 @@ def test_k14_ci_with_the_streaming_context_recognizer(tmp_path) -> None:
         run(window)
 
 
-def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(tmp_path) -> None:
+@pytest.mark.parametrize("gesture_model", ["window model", "stream model"])
+def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(
+    tmp_path, gesture_model: str
+) -> None:
+    """Context (ring form) -> gestures (the window model, or ``model=recognition_stream`` in its
+    fused ring form), replayed like the offline evaluation."""
     from surgact.data.features import frame_features
     from surgact.experiment.tasks.context import recognize_context
     from surgact.realtime.context_stream import ContextStreamingPipeline, StatefulContextGraph
@@ -183,6 +188,9 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(tmp
         "task.context.inner_folds=2", f"output_dir={tmp_path}",
         f"task.context.overrides=[{','.join(repr(o) for o in ctx)}]",
     ]  # fmt: skip
+    if gesture_model == "stream model":
+        overrides += ["model=recognition_stream", "model.channels=8", "model.n_layers=6",
+                      "task.datamodule.chunk=600", "trainer.max_epochs=2"]  # fmt: skip
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         run(compose("train", overrides=overrides))
     fold = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
@@ -199,6 +207,7 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(tmp
         pipe = ContextStreamingPipeline.from_run(tmp_path, "B", backend)
         assert isinstance(pipe.context, StatefulContextGraph)
         assert isinstance(pipe._state, RingRunner) and pipe._state.form.n_far == 2
+        assert isinstance(pipe.inner._run, RingRunner) == (gesture_model == "stream model")
         module = load_context_checkpoint(pipe.checkpoints["context"])
         for name in sorted(fold["predictions"])[:2]:  # two trials: the state is reset between
             trial = trials[name]
@@ -227,3 +236,14 @@ def test_bench_times_the_live_pipeline_with_either_context_recognizer() -> None:
     rows = {r["model"]: r for r in report["rows"]}
     for model in ("stream+context", "stream+context_stream"):
         assert rows[model]["p50_ms"] > 0, model
+
+
+def test_bench_times_the_live_pipeline_with_the_stream_gesture_recognizer() -> None:
+    from surgact import bench
+
+    report = bench.bench_latency(["k14_ci"], ["eager"], n_runs=3, model="recognition_stream")
+    rows = {r["model"]: r for r in report["rows"]}
+    live = rows["stream W=30: live context+rec+pred (ring)"]
+    assert live["n"] == 20 and live["p50_ms"] > 0 and live["cpu_p50_ms"] > 0
+    # more than the gesture + forecast window alone: the context step runs in front of it
+    assert live["cpu_p50_ms"] > rows["stream W=30: API window+pred"]["cpu_p50_ms"]

@@ -140,7 +140,7 @@ def bench_stream(
         return trained_rows(pipe, backends, n_runs)
     kwargs = _model_kwargs("recognition_stream", StreamRecognizer)
     sets = {g: (_widths(g), group_graphs(g)[0]["prediction"]) for g in groups}
-    return random_rows(sets, kwargs, backends, n_runs)
+    return random_rows(sets, kwargs, backends, n_runs, _model_kwargs)
 
 
 def bench_latency(

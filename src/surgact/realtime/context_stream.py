@@ -19,8 +19,11 @@ form (:mod:`surgact.realtime.tcn_ring`, as the gesture recognizer: the past of t
 layers in numpy rings, not concatenated and sliced per call); the tail step runs the contract
 graph from the state the rings rebuild.
 
-Windowed (non-stateful) gesture recognizers only; the ``ci`` part must follow only kinematic
-parts or be the last part (every ``*_ci*`` group of ``conf/features``).
+The gesture recognizer is a window model or a stateful one with the 1 s window
+(``model=recognition_stream``: one fused ring-form call per window after the context's), not
+one with ``lookahead=0`` (its frames need their context before the window ends). The ``ci``
+part must follow only kinematic parts or be the last part (every ``*_ci*`` group of
+``conf/features``).
 """
 
 from __future__ import annotations
@@ -168,8 +171,9 @@ class ContextStreamingPipeline:
         inner: StreamingPipeline,
         backend: str = "eager",
     ) -> None:
-        if inner.stateful:
-            raise ConfigError("inferred-context streaming takes windowed gesture recognizers")
+        if inner.step != inner.window:
+            raise ConfigError("inferred-context streaming labels whole windows: a gesture "
+                              "recognizer with lookahead=0 needs each frame's context first")
         self.inner, self.ctx_meta, self.context = inner, dict(ctx_meta), context
         self.window = W = inner.window
         self.a, self.b = ci_columns(inner.parts, inner.in_dim)
@@ -264,7 +268,8 @@ class ContextStreamingPipeline:
         from the context window ending at the last frame."""
         W, inner = self.window, self.inner
         left = inner.n_frames % W
-        if left == 0 or inner.n_frames < W:
+        carried = self._state is not None and inner.stateful  # no earlier window needed
+        if left == 0 or (inner.n_frames < W and not carried):
             return None
         started = time.perf_counter()
         current = (inner.n_windows % 2) * W

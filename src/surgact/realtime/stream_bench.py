@@ -66,9 +66,12 @@ def random_rows(
     settings: dict[str, Any],
     backends: list[str],
     n_runs: int,
+    settings_of: Any = None,
 ) -> list[dict[str, Any]]:
     """Rows of random-weight recognizers per group (``sets``: group -> part widths and a
-    prediction graph), with the 1 s window and ``lookahead=0``."""
+    prediction graph), with the 1 s window and ``lookahead=0``; a group with the inferred
+    context ``ci`` adds the live pipeline's row (:func:`live_row`, a random
+    ``model=context_stream`` of ``settings_of`` as in :func:`random_context_graph`)."""
     rows = []
     for backend in backends:
         for group, (widths, prediction) in sets.items():
@@ -76,7 +79,53 @@ def random_rows(
                 graph = random_stream_graph(widths, {**settings, "lookahead": lookahead})
                 rows += stream_rows(group, graph, prediction, sum(widths.values()), backend,
                                     n_runs)  # fmt: skip
+                if "ci" in widths and lookahead and settings_of is not None:
+                    context = random_context_graph(sum(widths.values()) - widths["ci"],
+                                                   "context_stream", settings_of)  # fmt: skip
+                    rows.append(live_row(group, widths, graph, prediction, context, backend,
+                                         max(20, n_runs // 10)))  # fmt: skip
     return rows
+
+
+def live_row(
+    group: str,
+    widths: dict[str, int],
+    recognition: StatefulRecognitionGraph,
+    prediction: nn.Module | None,
+    context: nn.Module,
+    backend: str,
+    windows: int,
+) -> dict[str, Any]:
+    """The live pipeline's window (``ContextStreamingPipeline``: the context step, its one-hot
+    into the ``ci`` columns, then the fused gesture + forecast call) on random frames of the
+    context inputs, identity normalizers: wall percentiles of the pushes that complete a window
+    (the first 5 windows warm up) and their CPU time."""
+    from surgact.realtime.context_stream import ContextStreamingPipeline
+
+    full, parts = sum(widths.values()), list(widths)
+    width = full - widths["ci"]
+    meta = {"features": parts, "classes": list(range(10)), "window": 30,
+            "scaler_mean": [0.0] * full, "scaler_scale": [1.0] * full,
+            "test_user": "-"}  # fmt: skip
+    pred_meta = {**meta, "downsample": 3, "obs": 10, "pred": 10} if prediction else None
+    inner = StreamingPipeline(recognition, meta, prediction, pred_meta, backend, threads=None)
+    ctx_meta = {**meta, "features": [p for p in parts if p != "ci"],
+                "scaler_mean": [0.0] * width, "scaler_scale": [1.0] * width}  # fmt: skip
+    live = ContextStreamingPipeline(context, ctx_meta, inner, backend)
+    rng = np.random.default_rng(2)
+    frames = rng.standard_normal((30 * (windows + 5), width), dtype=np.float32)
+    positions = rng.standard_normal((len(frames), 6), dtype=np.float32)
+    given = inner._pos_index is None and prediction is not None  # positions beside the frame
+    ms, cpu = [], []
+    for i in range(len(frames)):
+        started = time.thread_time_ns()
+        result = live.push(frames[i], positions[i] if given else None)
+        if result is not None and i >= 150:
+            ms.append(result.ms)
+            cpu.append((time.thread_time_ns() - started) / 1e6)
+    what = "+pred" if prediction is not None else ""
+    return {"group": group, "model": f"stream W=30: live context+rec{what} (ring)",
+            "backend": backend, **percentiles(ms), "cpu_p50_ms": float(np.median(cpu))}
 
 
 def trained_rows(pipe: StreamingPipeline, backends: list[str], n_runs: int) -> list[dict]:
