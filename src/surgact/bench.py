@@ -85,8 +85,7 @@ def _stream_ms(
     graphs: dict, in_dim: int, backend: str, windows: int, parts: list[str] | None = None,
     context: str = "context",
 ) -> dict[str, float]:
-    """Per-window time of the streaming API (push of the window's last frame: wall percentiles
-    and the thread's CPU time) on random data;
+    """Per-window wall and CPU time of the streaming API (push of the window's last frame);
     with ``parts`` holding ``ci``, of the live pipeline with a random-weight context recognizer
     of ``model=<context>`` in front (frames are the context inputs only)."""
     from surgact.realtime.stream import StreamingPipeline
@@ -99,10 +98,9 @@ def _stream_ms(
         "scaler_scale": [1.0] * in_dim,
         "test_user": "-",
     }
-    pred_meta = {**rec_meta, "downsample": 3, "obs": 10, "pred": 10}  # fmt: skip
-    pipe = StreamingPipeline(
-        graphs["recognition"], rec_meta, graphs["prediction"], pred_meta, backend, threads=None
-    )
+    pred_meta = {**rec_meta, "downsample": 3, "obs": 10, "pred": 10}
+    pipe = StreamingPipeline(graphs["recognition"], rec_meta, graphs["prediction"], pred_meta,
+                             backend, threads=None)  # fmt: skip
     push: Any = lambda frame, pos: pipe.push({"features": frame, "positions": pos})  # noqa: E731
     if parts and "ci" in parts:
         from surgact.realtime.context_stream import ContextStreamingPipeline
@@ -120,8 +118,7 @@ def _stream_ms(
     ms, cpu = [], []
     for i in range(len(frames)):
         started = time.thread_time_ns()
-        result = push(frames[i], positions[i])
-        if result is not None:
+        if (result := push(frames[i], positions[i])) is not None:
             ms.append(result.ms)
             cpu.append((time.thread_time_ns() - started) / 1e6)
     return {**percentiles(ms[5:]), "cpu_p50_ms": float(np.median(cpu[5:]))}

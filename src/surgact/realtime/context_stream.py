@@ -170,7 +170,10 @@ class ContextStreamingPipeline:
         ctx_meta: Mapping[str, Any],
         inner: StreamingPipeline,
         backend: str = "eager",
+        ring: bool = True,
     ) -> None:
+        """``ring=False``: a streaming context recognizer steps through its contract graph even
+        where the ring form applies (to time what the ring form buys)."""
         if inner.step != inner.window:
             raise ConfigError("inferred-context streaming labels whole windows: a gesture "
                               "recognizer with lookahead=0 needs each frame's context first")
@@ -197,7 +200,12 @@ class ContextStreamingPipeline:
         self._full = np.zeros(inner.in_dim, dtype=np.float32)
         self._x = np.zeros((1, W, D), dtype=np.float32)
         self.stateful = isinstance(context, StatefulContextGraph)
-        self._state = ring_runner(context, backend, (self._x,)) if self.stateful else None
+        if not self.stateful:
+            self._state = None
+        elif ring:
+            self._state = ring_runner(context, backend, (self._x,))
+        else:
+            self._state = StateRunner(context, backend, (self._x,))
         self._run = self._state or bind(context, backend, (self._x,))
         self.checkpoints = dict(inner.checkpoints)
 
