@@ -244,6 +244,7 @@ def test_bench_times_the_live_pipeline_with_the_stream_gesture_recognizer() -> N
     report = bench.bench_latency(["k14_ci"], ["eager"], n_runs=3, model="recognition_stream")
     rows = {r["model"]: r for r in report["rows"]}
     live = rows["stream W=30: live context+rec+pred (ring)"]
-    assert live["n"] == 20 and live["p50_ms"] > 0 and live["cpu_p50_ms"] > 0
+    contract = rows["stream W=30: live context+rec+pred (context: contract graph)"]
+    assert live["n"] == contract["n"] >= 20 and live["p50_ms"] > 0 and contract["p50_ms"] > 0
     # more than the gesture + forecast window alone: the context step runs in front of it
     assert live["cpu_p50_ms"] > rows["stream W=30: API window+pred"]["cpu_p50_ms"]

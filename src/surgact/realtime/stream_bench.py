@@ -24,6 +24,8 @@ from surgact.realtime.stateful import StateRunner
 from surgact.realtime.stream import StreamingPipeline
 from surgact.utils.latency import percentiles, timed
 
+BLOCK = 600  # frames (20 windows) per block of an interleaved A/B
+
 
 def random_stream_graph(
     widths: dict[str, int], settings: dict[str, Any], n_classes: int = 10, seed: int = 0
@@ -82,12 +84,12 @@ def random_rows(
                 if "ci" in widths and lookahead and settings_of is not None:
                     context = random_context_graph(sum(widths.values()) - widths["ci"],
                                                    "context_stream", settings_of)  # fmt: skip
-                    rows.append(live_row(group, widths, graph, prediction, context, backend,
-                                         max(20, n_runs // 10)))  # fmt: skip
+                    rows += live_rows(group, widths, graph, prediction, context, backend,
+                                      max(20, n_runs // 10))  # fmt: skip
     return rows
 
 
-def live_row(
+def live_rows(
     group: str,
     widths: dict[str, int],
     recognition: StatefulRecognitionGraph,
@@ -95,11 +97,13 @@ def live_row(
     context: nn.Module,
     backend: str,
     windows: int,
-) -> dict[str, Any]:
+) -> list[dict[str, Any]]:
     """The live pipeline's window (``ContextStreamingPipeline``: the context step, its one-hot
     into the ``ci`` columns, then the fused gesture + forecast call) on random frames of the
-    context inputs, identity normalizers: wall percentiles of the pushes that complete a window
-    (the first 5 windows warm up) and their CPU time."""
+    context inputs, identity normalizers, with the context step in its ring form and,
+    interleaved with it in blocks of ``BLOCK`` frames, through the contract graph
+    (``ring=False``; the same states): wall percentiles of the pushes that complete a window
+    (but each block's first two) and their CPU time."""
     from surgact.realtime.context_stream import ContextStreamingPipeline
 
     full, parts = sum(widths.values()), list(widths)
@@ -108,24 +112,35 @@ def live_row(
             "scaler_mean": [0.0] * full, "scaler_scale": [1.0] * full,
             "test_user": "-"}  # fmt: skip
     pred_meta = {**meta, "downsample": 3, "obs": 10, "pred": 10} if prediction else None
-    inner = StreamingPipeline(recognition, meta, prediction, pred_meta, backend, threads=None)
     ctx_meta = {**meta, "features": [p for p in parts if p != "ci"],
                 "scaler_mean": [0.0] * width, "scaler_scale": [1.0] * width}  # fmt: skip
-    live = ContextStreamingPipeline(context, ctx_meta, inner, backend)
+    pipes = {ring: ContextStreamingPipeline(context, ctx_meta, StreamingPipeline(
+        recognition, meta, prediction, pred_meta, backend, threads=None), backend, ring)
+        for ring in (True, False)}  # fmt: skip
     rng = np.random.default_rng(2)
-    frames = rng.standard_normal((30 * (windows + 5), width), dtype=np.float32)
+    blocks = -(-(windows + 1) // (BLOCK // 30 - 2))  # enough to time ``windows`` windows each
+    frames = rng.standard_normal((BLOCK * blocks, width), dtype=np.float32)
     positions = rng.standard_normal((len(frames), 6), dtype=np.float32)
-    given = inner._pos_index is None and prediction is not None  # positions beside the frame
-    ms, cpu = [], []
-    for i in range(len(frames)):
-        started = time.thread_time_ns()
-        result = live.push(frames[i], positions[i] if given else None)
-        if result is not None and i >= 150:
-            ms.append(result.ms)
-            cpu.append((time.thread_time_ns() - started) / 1e6)
+    given = pipes[True].inner._pos_index is None and prediction is not None
+    ms: dict[bool, list[float]] = {True: [], False: []}
+    cpu: dict[bool, list[float]] = {True: [], False: []}
+    states: dict[bool, list[np.ndarray]] = {True: [], False: []}
+    for block in range(0, len(frames), BLOCK):  # blocks of windows, alternating A and B
+        for ring, live in pipes.items():
+            for i in range(block, min(block + BLOCK, len(frames))):
+                started = time.thread_time_ns()
+                result = live.push(frames[i], positions[i] if given else None)
+                if result is None:
+                    continue
+                states[ring].append(result.context)
+                if i - block >= 60:  # each block's first two windows warm the caches up
+                    ms[ring].append(result.ms)
+                    cpu[ring].append((time.thread_time_ns() - started) / 1e6)
+    assert np.array_equal(np.stack(states[True]), np.stack(states[False]))
     what = "+pred" if prediction is not None else ""
-    return {"group": group, "model": f"stream W=30: live context+rec{what} (ring)",
-            "backend": backend, **percentiles(ms), "cpu_p50_ms": float(np.median(cpu))}
+    return [{"group": group, "backend": backend, "cpu_p50_ms": float(np.median(cpu[ring])),
+             "model": f"stream W=30: live context+rec{what} ({kind})", **percentiles(ms[ring])}
+            for ring, kind in ((True, "ring"), (False, "context: contract graph"))]  # fmt: skip
 
 
 def trained_rows(pipe: StreamingPipeline, backends: list[str], n_runs: int) -> list[dict]:
