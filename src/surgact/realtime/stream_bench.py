@@ -92,14 +92,15 @@ def random_rows(
 def live_rows(
     group: str,
     widths: dict[str, int],
-    recognition: StatefulRecognitionGraph,
+    recognition: nn.Module,
     prediction: nn.Module | None,
     context: nn.Module,
     backend: str,
     windows: int,
 ) -> list[dict[str, Any]]:
     """The live pipeline's window (``ContextStreamingPipeline``: the context step, its one-hot
-    into the ``ci`` columns, then the fused gesture + forecast call) on random frames of the
+    into the ``ci`` columns, then the fused gesture + forecast call of ``recognition``, stateful
+    or a window model) on random frames of the
     context inputs, identity normalizers, with the context step in its ring form and,
     interleaved with it in blocks of ``BLOCK`` frames, through the contract graph
     (``ring=False``; the same states): wall percentiles of the pushes that complete a window
