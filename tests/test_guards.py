@@ -246,3 +246,37 @@ def test_killed_parallel_run_stops_its_workers_and_resumes(tmp_path: Path, sig: 
     for name in finished:
         assert f"fold {name[5]}: finished result found" in log_text
     assert read(run_dir / "results.json")["folds"] == ["B", "C", "D"]
+
+
+def test_a_worker_loading_its_own_trials_loads_what_the_task_needs(tmp_path, monkeypatch) -> None:
+    """A fold whose trials the worker loads itself (per-fold modalities) gets the same
+    modalities as the main process: for task=context, the COMPASS states (its labels)."""
+    import hydra.utils
+
+    from surgact.experiment import fold_pool, tasks
+
+    seen: dict[str, Any] = {}
+
+    def fake_runner(task: str, model: str | None):
+        def run_fold(cfg, trials, user, fold_dir, data_hash):
+            seen["context"] = [t.context is not None for t in trials]
+            return {}
+
+        return run_fold
+
+    class PerFoldSource:  # the synthetic source, as if a modality were stored per fold
+        def __init__(self, source: Any) -> None:
+            self.source = source
+
+        def needs_fold(self, modalities) -> bool:
+            return True
+
+        def load(self, modalities, fold=None):
+            return self.source.load(modalities)
+
+    real = hydra.utils.instantiate
+    monkeypatch.setattr(hydra.utils, "instantiate", lambda c, **kw: PerFoldSource(real(c, **kw)))
+    monkeypatch.setattr(tasks, "fold_runner", fake_runner)
+    cfg = make_cfg(tmp_path, "task=context", "model=context", "features=k14")
+    fold_pool._train_fold((cfg, ("B", tmp_path, None), "hash"))
+    assert seen["context"] and all(seen["context"])

@@ -11,6 +11,16 @@ from surgact.data.features import modalities_for
 from surgact.data.jigsaws_tasks import check_classes
 
 
+def needed_modalities(cfg: DictConfig) -> set[str]:
+    """The modalities a run loads: its feature group's, plus the COMPASS context where the states
+    are the labels (``task=context``). The one place both the main process and a fold worker
+    that loads its own trials (per-fold modalities) ask."""
+    modalities = set(modalities_for(list(cfg.features.parts)))
+    if cfg.task.name == "context":
+        modalities.add("context")
+    return modalities
+
+
 def load_data(cfg: DictConfig) -> tuple[Any, set[str], list, str]:
     """The source, the modalities the feature group needs, every trial, and the data hash.
 
@@ -20,9 +30,7 @@ def load_data(cfg: DictConfig) -> tuple[Any, set[str], list, str]:
     without the test user) are left out of these trials: each fold loads them with its test
     user (:func:`fold_trials`).
     """
-    modalities = set(modalities_for(list(cfg.features.parts)))
-    if cfg.task.name == "context":  # the annotated states are its labels
-        modalities.add("context")
+    modalities = needed_modalities(cfg)
     source = instantiate(cfg.data.source)
     per_fold = set(getattr(source, "fold_modalities", lambda _: [])(modalities))
     trials = source.load(modalities - per_fold)
