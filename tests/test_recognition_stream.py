@@ -191,3 +191,32 @@ def test_short_training_run_learns(tmp_path):
     assert fold["decoder"]["chosen"]["kind"] == "hmm" and len(fold["decoder"]["validation"]) == 8
     for key in ("decoded_acc", "decoded_edit", "decoded_f1@10", "decoder_lag_ms"):
         assert key in results["per_fold"]["B"]
+
+
+def test_without_validation_the_last_epoch_and_a_fixed_decoder_are_kept(tmp_path):
+    base = [
+        "model=recognition_stream", "fold=B", "trainer.max_epochs=3", "features=k14",
+        "data.source.users=BCD", "data.source.trials_per_user=[2,2]",
+        "data.source.mean_duration_s=30", "latency_windows=0", "figures=false",
+        "model.channels=8", "model.n_layers=3", "task.datamodule.chunk=300",
+        "task.datamodule.val=none",
+    ]  # fmt: skip
+
+    def compose_run(out: Path, *extra: str):
+        with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+            return run(compose("train", overrides=[*base, *extra, f"output_dir={out}"]))
+
+    decoder = ["model.decoder=hysteresis", "model.decoder_params={k: 10, lag: 9}"]
+    results = compose_run(tmp_path / "fixed", *decoder)
+    fold = json.loads((tmp_path / "fixed" / "folds" / "fold_B.json").read_text())
+    assert fold["fold"]["val"] == [] and len(fold["fold"]["train"]) == 4  # every C, D trial
+    choice = fold["model_selection"]
+    assert (choice["epochs_run"], choice["selected"]) == (3, "last")
+    assert choice["checkpoint"].endswith("fold_B/checkpoints/best.ckpt")  # reusable
+    assert fold["decoder"]["chosen"] == {"kind": "hysteresis", "params": {"k": 10, "lag": 9},
+                                         "lag_ms": pytest.approx(300.0)}  # fmt: skip
+    assert results["per_fold"]["B"]["decoder_lag_ms"] == pytest.approx(300.0)
+    with pytest.raises(ConfigError, match="decoder_params"):  # a choice needs validation
+        compose_run(tmp_path / "auto")
+    with pytest.raises(ConfigError, match="takes \\['k', 'lag'\\]"):
+        compose_run(tmp_path / "bad", "model.decoder=hysteresis", "model.decoder_params={k: 10}")

@@ -31,6 +31,9 @@ model:
   # validation trials: none | hysteresis (min duration, 0 or k-1 frames of lag) | hmm (zero lag)
   # | auto (the hysteresis and hmm candidates together)
   decoder: auto
+  # fixed decoder parameters instead of a choice on validation, e.g. {k: 30, lag: 29} for
+  # decoder=hysteresis (needed with task.datamodule.val=none: no validation trials)
+  decoder_params: null
 # 30 epochs of two 60 s crops per training trial (docs/LOG_recognition.md: 6 epochs of one crop
 # left validation accuracy 15 points lower; validation picks epochs 11-25 of 30).
 trainer:

@@ -73,6 +73,9 @@ class GestureGrammar:
         return cls(counts / counts.sum(1, keepdims=True), mean_length, frames / frames.sum())
 
 
+PARAMETERS = {"none": set(), "hysteresis": {"k", "lag"}, "hmm": {"duration", "sharpness"}}
+
+
 @dataclass
 class Decoder:
     """A causal decoder and its parameters; ``decode(probs [T, C]) -> labels [T]``."""
@@ -86,6 +89,12 @@ class Decoder:
             raise ConfigError(f"model.decoder={self.kind!r}: choose one of {DECODERS}")
         if self.kind == "hmm" and self.grammar is None:
             raise ConfigError("the hmm decoder needs the gesture grammar of the training trials")
+        wanted = PARAMETERS[self.kind]
+        if set(self.params) != wanted:
+            raise ConfigError(
+                f"model.decoder_params={dict(self.params)}: decoder {self.kind} takes "
+                f"{sorted(wanted) or 'no parameters'}"
+            )
 
     @property
     def lag_frames(self) -> int:

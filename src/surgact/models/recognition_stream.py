@@ -267,6 +267,7 @@ class StreamRecognitionModule(L.LightningModule):
         aug_noise: float = 0.0,
         aug_scale: float = 0.0,
         decoder: str = "none",
+        decoder_params: dict | None = None,
         relative_positions: bool = False,
         position_columns: Sequence[int] = (),
         meta: dict | None = None,
@@ -274,7 +275,8 @@ class StreamRecognitionModule(L.LightningModule):
     ) -> None:
         """``val_metrics``: per-trial segmental metrics for validation (the fold runner passes
         ``surgact.metrics.segmentation_metrics()``; default: frame accuracy only). ``decoder``:
-        the online decoder the fold runner chooses on validation (``surgact.models.decoding``)."""
+        the online decoder the fold runner chooses on validation (``surgact.models.decoding``),
+        or fixes to ``decoder_params``."""
         super().__init__()
         self.save_hyperparameters(ignore=["val_metrics"])
         self.net = StreamRecognizer(

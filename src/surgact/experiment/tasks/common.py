@@ -36,15 +36,23 @@ def build_loggers(cfg: DictConfig, user: str) -> list[Logger]:
     return loggers
 
 
-def build_trainer(cfg: DictConfig, fold_dir: Path, user: str) -> tuple[L.Trainer, list[Logger]]:
-    """A Trainer with the fold's loggers (:func:`build_loggers`) and callbacks."""
+def build_trainer(
+    cfg: DictConfig, fold_dir: Path, user: str, validated: bool = True
+) -> tuple[L.Trainer, list[Logger]]:
+    """A Trainer with the fold's loggers (:func:`build_loggers`) and callbacks.
+
+    ``validated=False`` (no validation split, ``task.datamodule.val=none``): nothing monitors a
+    validation metric: no early stopping, and the checkpoint holds the last epoch."""
     loggers = build_loggers(cfg, user)
     callbacks = []
     for c in (cfg.get("callbacks") or {}).values():
         if not c:
             continue
         if c["_target_"].endswith("ModelCheckpoint"):
-            callbacks.append(instantiate(c, dirpath=str(fold_dir / "checkpoints")))
+            last = {} if validated else {"monitor": None}
+            callbacks.append(instantiate(c, dirpath=str(fold_dir / "checkpoints"), **last))
+        elif not validated and str(c.get("monitor", "")).startswith("val/"):
+            continue
         else:
             callbacks.append(instantiate(c))
     trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks)
@@ -70,7 +78,9 @@ def fit_and_restore_best(
     trainer.fit(module, datamodule=datamodule)
     checkpoint = next((c for c in trainer.callbacks if isinstance(c, ModelCheckpoint)), None)
     choice: dict[str, Any] = {"epochs_run": trainer.current_epoch, "selected": "last"}
-    if checkpoint is not None and checkpoint.best_model_path:
+    if checkpoint is not None and checkpoint.best_model_path and checkpoint.monitor is None:
+        choice["checkpoint"] = checkpoint.best_model_path  # the last epoch's, kept for reuse
+    elif checkpoint is not None and checkpoint.best_model_path:
         state = read_checkpoint(checkpoint.best_model_path)  # weights_only=True
         module.load_state_dict(state["state_dict"])
         choice = {

@@ -160,7 +160,7 @@ def run_fold(
         },
         **extra,
     )
-    trainer, loggers = build_trainer(cfg, fold_dir, user)
+    trainer, loggers = build_trainer(cfg, fold_dir, user, validated=dm.val_set is not None)
     module, choice = fit_and_restore_best(trainer, module, dm)
 
     if sequences:

@@ -323,7 +323,7 @@ def run_fold(
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     dm = build_datamodule(cfg, trials, user, observed)
     ts = dm.target_scaler
-    trainer, loggers = build_trainer(cfg, fold_dir, user)
+    trainer, loggers = build_trainer(cfg, fold_dir, user, validated=dm.val_set is not None)
     if cfg.task.get("model_dir"):  # a finished run's models (trained on ground truth too)
         module, choice = reused_model(cfg, Path(cfg.task.model_dir), user, dm, data_hash)
     else:

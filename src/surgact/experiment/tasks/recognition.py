@@ -85,7 +85,7 @@ def run_fold(
         },
         **extra,
     )
-    trainer, loggers = build_trainer(cfg, fold_dir, user)
+    trainer, loggers = build_trainer(cfg, fold_dir, user, validated=dm.val_set is not None)
     module, choice = fit_and_restore_best(trainer, module, dm)
 
     targets = {t.name: t.labels for t in dm.test_trials}
@@ -94,7 +94,8 @@ def run_fold(
         probs = trial_probabilities(module, dm.test_sequences)
         stitched = {name: p.argmax(1) for name, p in probs.items()}
         metrics = {**score_sequences(stitched, targets, window=dm.window), **ctx_metrics}
-        decoder, tried = choose_decoder(str(cfg.model.get("decoder", "none")), module, dm)
+        kind, params = str(cfg.model.get("decoder", "none")), cfg.model.get("decoder_params")
+        decoder, tried = choose_decoder(kind, module, dm, params)
         if decoder.kind != "none":
             decoded = {name: decoder.decode(p) for name, p in probs.items()}
             scores = score_sequences(decoded, targets, window=dm.window)

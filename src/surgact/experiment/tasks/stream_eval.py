@@ -15,6 +15,7 @@ import torch
 
 from surgact.data.datamodule import PreparedTrial
 from surgact.data.sequences import SequenceDataModule
+from surgact.errors import ConfigError
 from surgact.metrics import segmentation_metrics
 from surgact.models.decoding import Decoder, GestureGrammar, candidate_decoders
 
@@ -38,13 +39,24 @@ def selection_score(predictions: dict[str, np.ndarray], targets: dict[str, np.nd
 
 
 def choose_decoder(
-    kind: str, module: Any, dm: SequenceDataModule
+    kind: str, module: Any, dm: SequenceDataModule, params: dict | None = None
 ) -> tuple[Decoder, list[dict[str, Any]]]:
-    """The candidate of ``kind`` scoring best on the validation trials, and every score."""
+    """The candidate of ``kind`` scoring best on the validation trials, and every score.
+
+    ``params`` (``model.decoder_params``) fixes the decoder's parameters instead: no choice,
+    what a run without validation trials (``task.datamodule.val=none``) needs."""
     grammar = GestureGrammar.fit([t.labels for t in dm.train_set.trials], len(dm.classes))
+    if params:
+        return Decoder(kind, dict(params), grammar), []
     candidates = candidate_decoders(kind, grammar)
-    if len(candidates) == 1 or not dm.val_trials:
+    if len(candidates) == 1:
         return candidates[0], []
+    if not dm.val_trials:
+        raise ConfigError(
+            f"model.decoder={kind} is chosen on validation trials, and task.datamodule.val=none "
+            "leaves none: give its parameters (e.g. model.decoder=hysteresis "
+            "'model.decoder_params={k: 30, lag: 29}') or model.decoder=none"
+        )
     probs = trial_probabilities(module, dm.val_trials)
     targets = {t.name: t.labels for t in dm.val_trials}
     scored = []
