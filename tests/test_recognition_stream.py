@@ -172,6 +172,7 @@ def test_short_training_run_learns(tmp_path):
         "data.source.users=BCDE", "data.source.trials_per_user=[3,3]",
         "data.source.mean_duration_s=40", "latency_windows=3", "figures=false",
         "model.channels=16", "model.n_layers=6", "model.decoder=hmm", "model.lr=0.005",
+        "model.decoder_params=null", "task.datamodule.val=trial",
         "task.datamodule.chunk=600", "task.datamodule.batch_size=2",
         "task.datamodule.chunks_per_trial=2",
         f"output_dir={tmp_path}",
@@ -217,6 +218,6 @@ def test_without_validation_the_last_epoch_and_a_fixed_decoder_are_kept(tmp_path
                                          "lag_ms": pytest.approx(300.0)}  # fmt: skip
     assert results["per_fold"]["B"]["decoder_lag_ms"] == pytest.approx(300.0)
     with pytest.raises(ConfigError, match="decoder_params"):  # a choice needs validation
-        compose_run(tmp_path / "auto")
+        compose_run(tmp_path / "auto", "model.decoder=auto", "model.decoder_params=null")
     with pytest.raises(ConfigError, match="takes \\['k', 'lag'\\]"):
-        compose_run(tmp_path / "bad", "model.decoder=hysteresis", "model.decoder_params={k: 10}")
+        compose_run(tmp_path / "bad", "+model.decoder_params.width=3")

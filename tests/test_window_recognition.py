@@ -149,7 +149,7 @@ def test_a_window_shorter_than_the_recognizers_is_refused():
 
 def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
     """task.recognition.model=recognition_stream: the sub-run composes the stream model's global
-    settings (sequence data module, val/score selection), trains it per fold, the prediction run
+    settings (sequence data module, its validation and decoder settings), trains it per fold, the prediction run
     observes its window labels; the checkpoint is reused, and refused for another model."""
     from test_prediction import load, make_cfg
 
@@ -164,7 +164,8 @@ def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
     rec_cfg = prediction.recognition_config(cfg, tmp_path / "rec")
     assert rec_cfg.task.datamodule._target_.endswith("SequenceDataModule")
     assert rec_cfg.callbacks.model_checkpoint.monitor == "val/score"
-    assert rec_cfg.trainer.max_epochs == 2 and rec_cfg.model.decoder == "auto"
+    assert rec_cfg.trainer.max_epochs == 2 and rec_cfg.model.decoder == "hysteresis"
+    assert rec_cfg.task.datamodule.val == "none"  # the stream model's own data settings
     assert rec_cfg.features.parts == ["k14"]
     results = run(cfg)["per_fold"]["B"]
     folds = tmp_path / "recognition" / "k14_recognition_stream" / "folds"

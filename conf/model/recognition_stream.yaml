@@ -30,15 +30,18 @@ model:
   # online segment decoding after the model (surgact.models.decoding), parameters chosen on the
   # validation trials: none | hysteresis (min duration, 0 or k-1 frames of lag) | hmm (zero lag)
   # | auto (the hysteresis and hmm candidates together)
-  decoder: auto
-  # fixed decoder parameters instead of a choice on validation, e.g. {k: 30, lag: 29} for
-  # decoder=hysteresis (needed with task.datamodule.val=none: no validation trials)
-  decoder_params: null
+  # Default: hysteresis k = 30 with 29 frames of relabelling lag, fixed (decoder_params), the
+  # choice validation made in 24 of 24 record folds and 26 of 30 probe folds (LOG_recognition.md);
+  # with validation trials (task.datamodule.val=trial|user) decoder_params=null searches the grid.
+  decoder: hysteresis
+  decoder_params: {k: 30, lag: 29}
 # 30 epochs of two 60 s crops per training trial (docs/LOG_recognition.md: 6 epochs of one crop
-# left validation accuracy 15 points lower; validation picks epochs 11-25 of 30).
+# left validation accuracy 15 points lower), the last epoch kept: trained on every trial of the
+# training users (task.datamodule.val=none below). On unseen validation users the last epoch
+# scored as the chosen one (80.2 vs 80.3) while 22 instead of 28 training trials cost 3-7 points.
 trainer:
   max_epochs: 30
-# model selection on the validation trials of the training users: accuracy, edit and F1@10 together
+# model selection, with validation trials (val=trial|user): accuracy, edit and F1@10 together
 callbacks:
   model_checkpoint:
     monitor: val/score
@@ -52,5 +55,7 @@ task:
     # training crops of this many frames (null: whole trials), drawn afresh every epoch
     chunk: 1800
     chunks_per_trial: 2
+    # every training trial trains (no validation split; the last epoch is kept): trial|user|none
+    val: none
     batch_size: 4
     onehot_context: true
