@@ -117,7 +117,7 @@ def test_short_context_stream_run_beats_the_majority_state(tmp_path) -> None:
         *SMALL, "task=context", "model=context_stream", "features=k14", "fold=B",
         "trainer.max_epochs=6", "model.channels=16", "model.n_layers=6", "model.class_balance=0.5",
         "task.datamodule.chunk=600", "task.datamodule.batch_size=2", "latency_windows=3",
-        f"output_dir={tmp_path}",
+        "task.datamodule.val=trial", f"output_dir={tmp_path}",
     ]  # fmt: skip
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=overrides)
@@ -182,7 +182,8 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(
 
     # 6 layers: dilation 32 >= the 1 s window, so the context step runs the ring form
     ctx = ["trainer.max_epochs=2", "model.channels=8", "model.n_layers=6",
-           "task.datamodule.chunk=600", "model.class_balance=0"]  # fmt: skip
+           "task.datamodule.chunk=600", "model.class_balance=0",
+           "task.datamodule.val=trial"]  # fmt: skip
     overrides = [
         *SMALL, "features=k14_ci", "fold=B", "trainer.max_epochs=1", "latency_windows=0",
         "task.context.inner_folds=2", f"output_dir={tmp_path}",
