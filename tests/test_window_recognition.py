@@ -149,8 +149,9 @@ def test_a_window_shorter_than_the_recognizers_is_refused():
 
 def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
     """task.recognition.model=recognition_stream: the sub-run composes the stream model's global
-    settings (sequence data module, its validation and decoder settings), trains it per fold, the prediction run
-    observes its window labels; the checkpoint is reused, and refused for another model."""
+    settings (sequence data module, its validation and decoder settings), trains it per fold,
+    the prediction run observes its window labels; the checkpoint is reused, and refused for
+    another model."""
     from test_prediction import load, make_cfg
 
     from surgact.experiment.loop import run
