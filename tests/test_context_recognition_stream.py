@@ -3,6 +3,7 @@ variable; streaming parity, its data, its loss weights, a short task=context run
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -66,7 +67,8 @@ def test_ring_form_of_the_context_step_equals_the_contract_graph(backend: str) -
     if backend == "onnx":
         pytest.importorskip("onnxruntime")
     from surgact.realtime import tcn_ring
-    from surgact.realtime.context_stream import StatefulContextGraph, ring_runner
+    from surgact.realtime.context_stream import StatefulContextGraph, frame_forms, ring_runner
+    from surgact.realtime.export import bind
     from surgact.realtime.stateful import StateRunner
 
     torch.manual_seed(0)
@@ -75,6 +77,11 @@ def test_ring_form_of_the_context_step_equals_the_contract_graph(backend: str) -
     x = np.zeros((1, 30, 6), dtype=np.float32)
     ring, plain = ring_runner(graph, backend, (x,)), StateRunner(graph, "eager", (x,))
     assert isinstance(ring, tcn_ring.RingRunner) and ring.form.n_far == 4  # d 32, 64; 2 stages
+    frame_graph, window_graph = frame_forms(graph)  # the causal stages frame by frame
+    x1, h = np.zeros((1, 1, 6), dtype=np.float32), np.zeros((1, 30, 8), dtype=np.float32)
+    frames = tcn_ring.RingRunner(frame_graph, backend, (x1,))
+    refine = bind(window_graph, backend, (h,))
+    assert frames.form.n_far == 14  # every layer of both stages
     rng = np.random.default_rng(0)
     changed = 0
     for _ in range(40):  # 1200 frames: the rings (64 and 128 frames) wrap many times
@@ -82,6 +89,12 @@ def test_ring_form_of_the_context_step_equals_the_contract_graph(backend: str) -
         (states, hot), (want_states, want_hot) = ring(), plain()
         np.testing.assert_array_equal(states, want_states)
         np.testing.assert_array_equal(hot, want_hot)
+        for k in range(30):
+            x1[0, 0] = x[0, k]
+            h[0, k] = frames()[0][0]
+        by_frame, by_frame_hot = refine()
+        np.testing.assert_array_equal(by_frame, want_states)
+        np.testing.assert_array_equal(by_frame_hot, want_hot)
         changed += len(np.unique(states[0], axis=0)) > 1
     assert changed > 5  # the states move within windows: the comparison is not of constants
     for got, want in zip(ring.contract_state(), plain.state, strict=True):
@@ -177,7 +190,11 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(
     fused ring form), replayed like the offline evaluation."""
     from surgact.data.features import frame_features
     from surgact.experiment.tasks.context import recognize_context
-    from surgact.realtime.context_stream import ContextStreamingPipeline, StatefulContextGraph
+    from surgact.realtime.context_stream import (
+        CONTEXT_MODES,
+        ContextStreamingPipeline,
+        StatefulContextGraph,
+    )
     from surgact.realtime.tcn_ring import RingRunner
 
     # 6 layers: dilation 32 >= the 1 s window, so the context step runs the ring form
@@ -204,10 +221,14 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(
         backends.append("onnx")
     except ImportError:
         pass
-    for backend in backends:
-        pipe = ContextStreamingPipeline.from_run(tmp_path, "B", backend)
+    for backend, mode in itertools.product(backends, CONTEXT_MODES):
+        pipe = ContextStreamingPipeline.from_run(tmp_path, "B", backend, mode=mode)
         assert isinstance(pipe.context, StatefulContextGraph)
-        assert isinstance(pipe._state, RingRunner) and pipe._state.form.n_far == 2
+        if mode == "contract":
+            assert not isinstance(pipe._state, RingRunner)
+        else:  # frames: every layer of the causal stages far at W = 1; ring: dilation 32 only
+            assert isinstance(pipe._state, RingRunner)
+            assert pipe._state.form.n_far == {"frames": 12, "ring": 2}[mode]
         assert isinstance(pipe.inner._run, RingRunner) == (gesture_model == "stream model")
         module = load_context_checkpoint(pipe.checkpoints["context"])
         for name in sorted(fold["predictions"])[:2]:  # two trials: the state is reset between
@@ -225,9 +246,10 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(
                 gestures.append(tail.gestures)
                 states.append(tail.context)
             assert len(np.unique(offline[name], axis=0)) > 1  # the states change along the trial
-            np.testing.assert_array_equal(np.concatenate(states), offline[name], err_msg=backend)
+            what = f"{backend}, {mode}"
+            np.testing.assert_array_equal(np.concatenate(states), offline[name], err_msg=what)
             expected = fold["predictions"][name]["pred"]
-            np.testing.assert_array_equal(np.concatenate(gestures), expected, err_msg=backend)
+            np.testing.assert_array_equal(np.concatenate(gestures), expected, err_msg=what)
 
 
 def test_bench_times_the_live_pipeline_with_either_context_recognizer() -> None:
@@ -244,8 +266,10 @@ def test_bench_times_the_live_pipeline_with_the_stream_gesture_recognizer() -> N
 
     report = bench.bench_latency(["k14_ci"], ["eager"], n_runs=3, model="recognition_stream")
     rows = {r["model"]: r for r in report["rows"]}
-    live = rows["stream W=30: live context+rec+pred (ring)"]
-    contract = rows["stream W=30: live context+rec+pred (context: contract graph)"]
-    assert live["n"] == contract["n"] >= 20 and live["p50_ms"] > 0 and contract["p50_ms"] > 0
+    name = "stream W=30: live context+rec+pred (context: {})"
+    live = {mode: rows[name.format(mode)] for mode in ("frames", "ring", "contract")}
+    assert live["frames"]["n"] == live["contract"]["n"] >= 20
+    assert all(r["p50_ms"] > 0 and r["states_differing"] == 0 for r in live.values())
     # more than the gesture + forecast window alone: the context step runs in front of it
-    assert live["cpu_p50_ms"] > rows["stream W=30: API window+pred"]["cpu_p50_ms"]
+    assert live["ring"]["cpu_p50_ms"] > rows["stream W=30: API window+pred"]["cpu_p50_ms"]
+    assert rows[name.format("frames") + ", push within a window"]["n"] > 500

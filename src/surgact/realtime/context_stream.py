@@ -45,6 +45,8 @@ from surgact.realtime.export import bind
 from surgact.realtime.stateful import StateRunner
 from surgact.realtime.stream import StreamingPipeline, WindowResult
 
+CONTEXT_MODES = ("frames", "ring", "contract")  # how a streaming context recognizer steps
+
 
 class ContextGraph(nn.Module):
     """Normalized window ``[B, W, D]`` -> ``(states [B, W, V], one_hot [B, W, sum(n_states)])``."""
@@ -110,9 +112,49 @@ class RingContextGraph(ContextGraph):
 
     def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
         padded, new, next_near = self.net.step(x, *state)  # [W, V * width]: blocks side by side
+        return (*self.padded_states(padded), new, *next_near)
+
+    def padded_states(self, padded: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Padded logits ``[L, V * width]`` -> ``(states [1, L, V], one_hot [1, L, 19])``."""
         states = padded.reshape(1, padded.shape[0], len(self.n_states), -1).argmax(-1)
-        hot = (states.unsqueeze(-1) == self.codes).float().flatten(2)  # [1, W, V * width]
-        return (states, hot.index_select(2, self.net.slots), new, *next_near)
+        hot = (states.unsqueeze(-1) == self.codes).float().flatten(2)  # [1, L, V * width]
+        return states, hot.index_select(2, self.net.slots)
+
+
+class FrameContextGraph(nn.Module):
+    """The causal stages of a streaming context recognizer over one frame, in the ring form at
+    ``W = 1`` (every layer's past taps lie before the frame): ``(x [1, 1, D], far_past) ->
+    (h [1, C], far_inputs)``; :class:`WindowContextGraph` labels a window of these features."""
+
+    def __init__(self, form: tcn_ring.TCNRingForm) -> None:
+        super().__init__()
+        if form.W != 1 or form.near_context:
+            raise ConfigError("the frame form runs one frame with every layer's past in rings")
+        self.recognition = form
+        self.input_names = ("x_ctx", *form.state_names)
+        self.output_names = ("h", *form.output_names[2:])
+
+    def initial_state(self) -> tuple[torch.Tensor, ...]:
+        return self.recognition.initial_state()
+
+    def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        h, _, new, next_near = self.recognition.backbone(x, *state)
+        return (h, new, *next_near)
+
+
+class WindowContextGraph(RingContextGraph):
+    """The lookahead refiner over a window of :class:`FrameContextGraph` features: ``h [1, L, C]
+    -> (states [1, L, V], one_hot [1, L, 19])``, any ``L`` up to the window."""
+
+    input_names = ("h_window",)
+    output_names = ("states", "one_hot")
+
+    def __init__(self, form: tcn_ring.TCNRingForm, n_states: Sequence[int]) -> None:
+        super().__init__(form, n_states)
+        self.input_names, self.output_names = WindowContextGraph.input_names, ("states", "one_hot")
+
+    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # type: ignore[override]
+        return self.padded_states(self.net.refined(h[0]))
 
 
 def ring_runner(
@@ -127,6 +169,19 @@ def ring_runner(
             graph = RingContextGraph(form, context.n_states).eval()
             return tcn_ring.RingRunner(graph, backend, inputs)
     return StateRunner(context, backend, inputs)
+
+
+def frame_forms(
+    context: StatefulContextGraph,
+) -> tuple[FrameContextGraph, WindowContextGraph] | None:
+    """A streaming context recognizer split for ``mode="frames"``: its causal stages for one
+    frame and its lookahead refiner for a window (None: no TCN with a refiner the ring form
+    knows)."""
+    net = getattr(context.net, "net", context.net)
+    if not tcn_ring.supports(net) or not getattr(net, "lookahead", 0):
+        return None
+    form = tcn_ring.TCNRingForm(net, 1).eval()
+    return FrameContextGraph(form).eval(), WindowContextGraph(form, context.n_states).eval()
 
 
 def load_context(path: str | Path) -> tuple[ContextGraph, dict[str, Any]]:
@@ -170,10 +225,14 @@ class ContextStreamingPipeline:
         ctx_meta: Mapping[str, Any],
         inner: StreamingPipeline,
         backend: str = "eager",
-        ring: bool = True,
+        mode: str = "frames",
     ) -> None:
-        """``ring=False``: a streaming context recognizer steps through its contract graph even
-        where the ring form applies (to time what the ring form buys)."""
+        """``mode`` of a streaming context recognizer: ``frames``: its causal stages run each
+        frame as it arrives (the ring form at ``W = 1``), its lookahead refiner the completed
+        window; ``ring``: one ring-form call per window; ``contract``: one contract-graph call
+        per window (the same states; ``ring`` and ``contract`` to time what each form buys)."""
+        if mode not in CONTEXT_MODES:
+            raise ConfigError(f"mode={mode!r}: choose one of {CONTEXT_MODES}")
         if inner.step != inner.window:
             raise ConfigError("inferred-context streaming labels whole windows: a gesture "
                               "recognizer with lookahead=0 needs each frame's context first")
@@ -200,21 +259,33 @@ class ContextStreamingPipeline:
         self._full = np.zeros(inner.in_dim, dtype=np.float32)
         self._x = np.zeros((1, W, D), dtype=np.float32)
         self.stateful = isinstance(context, StatefulContextGraph)
-        if not self.stateful:
-            self._state = None
-        elif ring:
-            self._state = ring_runner(context, backend, (self._x,))
+        self._state: StateRunner | None = None  # the carried state (a frame's, or a window's)
+        self._h: np.ndarray | None = None  # mode "frames": the window's causal features
+        staged = frame_forms(context) if self.stateful and mode == "frames" else None
+        if staged is not None:
+            self._frame_x = np.zeros((1, 1, D), dtype=np.float32)
+            self._state = tcn_ring.RingRunner(staged[0], backend, (self._frame_x,))
+            self._h = np.zeros((1, W, staged[0].recognition.C), dtype=np.float32)
+            self._window_graph = staged[1]
+            self._run = bind(staged[1], backend, (self._h,))
+        elif self.stateful:
+            runner = StateRunner if mode == "contract" else ring_runner
+            self._state = self._run = runner(context, backend, (self._x,))
         else:
-            self._state = StateRunner(context, backend, (self._x,))
-        self._run = self._state or bind(context, backend, (self._x,))
+            self._run = bind(context, backend, (self._x,))
         self.checkpoints = dict(inner.checkpoints)
 
     @classmethod
     def from_run(
-        cls, run_dir: str | Path, fold: str, backend: str = "eager", threads: int | None = 1
+        cls,
+        run_dir: str | Path,
+        fold: str,
+        backend: str = "eager",
+        threads: int | None = 1,
+        mode: str = "frames",
     ) -> ContextStreamingPipeline:
         """Fold ``fold`` of a ``ci`` recognition or prediction run, with its context model (the
-        ``context_checkpoint`` its checkpoints name)."""
+        ``context_checkpoint`` its checkpoints name); ``mode`` as in the constructor."""
         inner = StreamingPipeline.from_run(run_dir, fold, backend, threads)
         path = inner.pred_meta.get("context_checkpoint") or inner.rec_meta.get(
             "context_checkpoint"
@@ -222,7 +293,7 @@ class ContextStreamingPipeline:
         if not path:
             raise ConfigError(f"{run_dir}: fold {fold} checkpoints name no context_checkpoint")
         context, meta = load_context(path)
-        pipe = cls(context, meta, inner, backend)
+        pipe = cls(context, meta, inner, backend, mode)
         pipe.checkpoints["context"] = Path(path)
         return pipe
 
@@ -260,8 +331,16 @@ class ContextStreamingPipeline:
         full[: self.a] = frame[: self.a]
         full[self.b :] = frame[self.a :]
         states = None
+        if self._h is not None:  # mode "frames": this frame through the causal stages now
+            x1 = self._frame_x[0, 0]
+            np.subtract(frame, self._mean, out=x1)
+            np.divide(x1, self._scale, out=x1)
+            self._h[0, k] = self._state()[0][0]
         if k == W - 1:  # the window is complete: its context first, into the ci columns
-            states, hot = self._context(self._raw[base : base + W])
+            if self._h is not None:
+                states, hot = (out[0] for out in self._run())
+            else:
+                states, hot = self._context(self._raw[base : base + W])
             inner._raw[base : base + W - 1, self.a : self.b] = hot[:-1]
             full[self.a : self.b] = hot[-1]
         item = full if positions is None else {"features": full, "positions": positions}
@@ -281,7 +360,11 @@ class ContextStreamingPipeline:
             return None
         started = time.perf_counter()
         current = (inner.n_windows % 2) * W
-        if self._state is not None:  # one shorter step from the carried state (offline's tail)
+        if self._h is not None:  # the refiner over the frames after the last full window
+            with torch.inference_mode():
+                out = self._window_graph(torch.from_numpy(self._h[:, :left].copy()))
+            states, hot = (o[0].numpy() for o in out)
+        elif self._state is not None:  # one shorter step from the carried state (offline's tail)
             states, hot = self._tail_step(self._raw[current : current + left])
         else:
             previous = W - current

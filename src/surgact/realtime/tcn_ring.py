@@ -146,6 +146,14 @@ class TCNRingForm(nn.Module):
         self, x: torch.Tensor, past: torch.Tensor, *near: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
         """``(logits [W, C] (padded blocks: [W, V * width]), far_inputs, next_near)``."""
+        h, logits, new, next_near = self.backbone(x, past, *near)
+        return (logits if self.refine is None else self.refined(h)), new, next_near
+
+    def backbone(
+        self, x: torch.Tensor, past: torch.Tensor, *near: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+        """The causal stages: ``(h [W, C]`` (the last stage's features, minus ``last_bias``),
+        its logits, far_inputs, next_near)``; every frame's row depends on it and the past only."""
         rows = self.inputs(x)[0]  # [W, F']
         far_out: list[torch.Tensor] = []
         next_near: list[torch.Tensor] = []
@@ -154,7 +162,7 @@ class TCNRingForm(nn.Module):
             contrib = torch.baddbmm(self.far_bias, past, self.far_weight)  # [far, W, C]
             taps = contrib.reshape(-1, self.C).split(self.W)
         f = n = 0
-        logits = rows
+        logits = h = rows
         for s, flags in enumerate(self.plan):
             w_in, b_in = self.stage_in[s]
             h = (rows if s == 0 else self._probabilities(logits)) @ w_in + b_in
@@ -171,14 +179,18 @@ class TCNRingForm(nn.Module):
                 h = h + z @ self.mix[f]
                 f += 1
             logits = h @ self.stage_out[s][0] + self.stage_out[s][1]
-        if self.refine is not None:
-            w1, b1, w2, b2 = self.refine
-            length = h.shape[0]
-            window = torch.cat([h, h[-1:].expand(length, -1),
-                                h.mean(0, keepdim=True).expand(length, -1)], dim=1)  # fmt: skip
-            logits = torch.relu(window @ w1 + b1) @ w2 + b2
         new = torch.cat(far_out, 0) if far_out else rows[:0, :0]
-        return logits, new, next_near
+        return h, logits, new, next_near
+
+    def refined(self, h: torch.Tensor) -> torch.Tensor:
+        """The lookahead refiner's logits of one window of ``backbone`` features ``[L, C]``
+        (any ``L`` up to the lookahead; padded blocks as :meth:`step`)."""
+        assert self.refine is not None
+        w1, b1, w2, b2 = self.refine
+        length = h.shape[0]
+        window = torch.cat([h, h[-1:].expand(length, -1),
+                            h.mean(0, keepdim=True).expand(length, -1)], dim=1)  # fmt: skip
+        return torch.relu(window @ w1 + b1) @ w2 + b2
 
     def _probabilities(self, logits: torch.Tensor) -> torch.Tensor:
         """A later stage's input: the softmax of each output block of rows ``[W, C]``."""
