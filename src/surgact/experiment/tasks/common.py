@@ -55,7 +55,8 @@ def build_trainer(
             continue
         else:
             callbacks.append(instantiate(c))
-    trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks)
+    no_val = {} if validated else {"limit_val_batches": 0}  # no empty validation loop
+    trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks, **no_val)
     return trainer, loggers
 
 
