@@ -21,6 +21,7 @@ from surgact.realtime.graphs import StatefulRecognitionGraph
 from surgact.realtime.replay import agreement, load_trial, main, replay
 from surgact.realtime.stateful import StateRunner, example_windows
 from surgact.realtime.stream import StreamingPipeline
+from surgact.realtime.stream_frames import FrameStepper
 
 # TorchScript is deprecated: no torch.jit deprecation may come out of these paths.
 pytestmark = pytest.mark.filterwarnings("error::DeprecationWarning:torch.jit")
@@ -85,17 +86,22 @@ def test_stream_of_the_model_matches_its_offline_labels(lookahead: int, backbone
     graph = StatefulRecognitionGraph(model, 30)
     meta = {"features": ["k14", "c"], "classes": list(range(1, 11)), "window": 30,
             "scaler_mean": [0.0] * 16, "scaler_scale": [1.0] * 16, "test_user": "B"}  # fmt: skip
-    pipe = StreamingPipeline(graph, meta, backend="eager" if backbone == "tcn" else "onnx")
-    assert isinstance(pipe._run, tcn_ring.RingRunner) == (backbone == "tcn")
-    for n in (437, 90):
-        raw = frames(n, n)
-        with torch.inference_mode():
-            want = model(torch.from_numpy(raw)[None])[-1][0].argmax(-1).numpy()
-        pipe.reset()
-        results = [r for f in raw if (r := pipe.push(f)) is not None]
-        tail = pipe.flush()
-        got = np.concatenate([r.gestures for r in results] + ([tail.gestures] if tail else []))
-        np.testing.assert_array_equal(got, want)
+    for by_frame in (True, False) if backbone == "tcn" and lookahead else (True,):
+        pipe = StreamingPipeline(graph, meta, backend="eager" if backbone == "tcn" else "onnx",
+                                 frames=by_frame)  # fmt: skip
+        if by_frame and backbone == "tcn" and lookahead:  # the causal stages frame by frame
+            assert isinstance(pipe._run, FrameStepper)
+        else:
+            assert isinstance(pipe._run, tcn_ring.RingRunner) == (backbone == "tcn")
+        for n in (437, 90):
+            raw = frames(n, n)
+            with torch.inference_mode():
+                want = model(torch.from_numpy(raw)[None])[-1][0].argmax(-1).numpy()
+            pipe.reset()
+            results = [r for f in raw if (r := pipe.push(f)) is not None]
+            tail = pipe.flush()
+            got = np.concatenate([r.gestures for r in results] + ([tail.gestures] if tail else []))
+            np.testing.assert_array_equal(got, want)
 
 
 def _run(overrides: list[str]) -> None:
@@ -142,16 +148,22 @@ def test_end_to_end_prediction_replay_matches_offline(runs: dict[str, Path], bac
     the stream fuses both graphs (ring form + prediction) and must give the same futures."""
     if backend == "onnx":
         pytest.importorskip("onnxruntime")
-    pipe = StreamingPipeline.from_run(runs["pred"], FOLD, backend=backend)
-    assert pipe.stateful and pipe.has_prediction and isinstance(pipe._run, tcn_ring.RingRunner)
+    by_frame = StreamingPipeline.from_run(runs["pred"], FOLD, backend=backend)
+    assert by_frame.stateful and by_frame.has_prediction
+    assert isinstance(by_frame._run, FrameStepper)  # the default: the causal stages per frame
+    by_window = StreamingPipeline(by_frame.recognition, by_frame.rec_meta, by_frame.prediction,
+                                  by_frame.pred_meta, backend, frames=False)  # fmt: skip
+    by_window.checkpoints = by_frame.checkpoints
+    assert isinstance(by_window._run, tcn_ring.RingRunner)  # one fused ring call per window
     features, positions = load_trial(runs["pred"], FOLD, TRIAL)
-    results, tail = replay(pipe, features, positions)
-    report = agreement(pipe, TRIAL, results, tail, runs["pred"])
-    assert report["gestures_match"] and report["tail_matches"] == report["tail_frames"]
-    pred = report["prediction"]
-    assert pred["offline_gestures"] == "recognized" and pred["compared_windows"] >= 2
-    assert pred["gesture_windows_match"] == pred["compared_windows"]
-    assert pred["max_position_diff_mm"] < 2e-3  # offline positions are rounded to 1 um
+    for pipe in (by_frame, by_window):
+        results, tail = replay(pipe, features, positions)
+        report = agreement(pipe, TRIAL, results, tail, runs["pred"])
+        assert report["gestures_match"] and report["tail_matches"] == report["tail_frames"]
+        pred = report["prediction"]
+        assert pred["offline_gestures"] == "recognized" and pred["compared_windows"] >= 2
+        assert pred["gesture_windows_match"] == pred["compared_windows"]
+        assert pred["max_position_diff_mm"] < 2e-3  # offline positions are rounded to 1 um
 
 
 def test_export_and_cli_of_a_stream_run(runs: dict[str, Path], tmp_path: Path, capsys) -> None:
@@ -184,10 +196,12 @@ def test_bench_rows_of_the_stream_model(runs: dict[str, Path]) -> None:
     assert models == [
         "stream W=30: rec (contract graph)", "stream W=30: rec (ring form)",
         "stream W=30: rec+pred (fused, ring)", "stream W=30: API window+pred",
-        "stream W=1: rec (contract graph)", "stream W=1: rec (ring form)",
+        "stream W=30: API push within a window (frames)",
+        "stream W=30: API window+pred, one call per window", "stream W=1: rec (contract graph)",
+        "stream W=1: rec (ring form)",
         "stream W=1: API push, 1 frame", "stream W=1: API window+pred",
     ]  # fmt: skip
-    assert all(r["p50_ms"] > 0 and r["cpu_p50_ms"] > 0 for r in report["rows"])
+    assert all(r["p50_ms"] > 0 and r.get("cpu_p50_ms", 1) > 0 for r in report["rows"])
     trained = bench.bench_latency([], ["eager"], n_runs=3, run=str(runs["frame"]), fold=FOLD)
     assert [r["model"] for r in trained["rows"]][-1] == "stream W=1: API window"
     assert "stream W=1: API push" in bench.table(trained)

@@ -44,6 +44,7 @@ from surgact.realtime import tcn_ring
 from surgact.realtime.export import bind
 from surgact.realtime.stateful import StateRunner
 from surgact.realtime.stream import StreamingPipeline, WindowResult
+from surgact.realtime.stream_frames import FrameStepper
 
 CONTEXT_MODES = ("frames", "ring", "contract")  # how a streaming context recognizer steps
 
@@ -233,9 +234,10 @@ class ContextStreamingPipeline:
         per window (the same states; ``ring`` and ``contract`` to time what each form buys)."""
         if mode not in CONTEXT_MODES:
             raise ConfigError(f"mode={mode!r}: choose one of {CONTEXT_MODES}")
-        if inner.step != inner.window:
+        if inner.step != inner.window or isinstance(inner._run, FrameStepper):
             raise ConfigError("inferred-context streaming labels whole windows: a gesture "
-                              "recognizer with lookahead=0 needs each frame's context first")
+                              "recognizer with lookahead=0, or stepped frame by frame "
+                              "(StreamingPipeline frames=True), needs each frame's context first")
         self.inner, self.ctx_meta, self.context = inner, dict(ctx_meta), context
         self.window = W = inner.window
         self.a, self.b = ci_columns(inner.parts, inner.in_dim)
@@ -287,6 +289,11 @@ class ContextStreamingPipeline:
         """Fold ``fold`` of a ``ci`` recognition or prediction run, with its context model (the
         ``context_checkpoint`` its checkpoints name); ``mode`` as in the constructor."""
         inner = StreamingPipeline.from_run(run_dir, fold, backend, threads)
+        if isinstance(inner._run, FrameStepper):  # its frames need their context first
+            checkpoints, inner = inner.checkpoints, StreamingPipeline(
+                inner.recognition, inner.rec_meta, inner.prediction, inner.pred_meta or None,
+                backend, threads, frames=False)  # fmt: skip
+            inner.checkpoints = checkpoints
         path = inner.pred_meta.get("context_checkpoint") or inner.rec_meta.get(
             "context_checkpoint"
         )

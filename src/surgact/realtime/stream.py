@@ -48,7 +48,6 @@ import torch
 from surgact.data import jigsaws_format
 from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS
 from surgact.errors import ConfigError
-from surgact.realtime import tcn_ring
 from surgact.realtime.export import (
     PipelineGraph,
     PredictionGraph,
@@ -61,6 +60,7 @@ from surgact.realtime.export import (
 from surgact.realtime.graphs import StatefulPipelineGraph, StatefulRecognitionGraph
 from surgact.realtime.run_files import fold_checkpoint, recognition_checkpoint_of
 from surgact.realtime.stateful import StateRunner, example_windows, initial_state
+from surgact.realtime.stream_frames import FrameStepper, step_runner
 
 
 @dataclass
@@ -89,7 +89,12 @@ class StreamingPipeline:
         pred_meta: Mapping[str, Any] | None = None,
         backend: str = "eager",
         threads: int | None = 1,
+        frames: bool = True,
     ) -> None:
+        """``frames``: a stateful TCN with a 1 s lookahead runs its causal stages on each frame
+        as it arrives and the window's refiner (+ forecast) when it completes
+        (:mod:`surgact.realtime.stream_frames`); False: one call per window."""
+        self.frames = frames
         if threads:
             torch.set_num_threads(int(threads))
         self.backend = backend
@@ -128,14 +133,14 @@ class StreamingPipeline:
                 self._run = bind(self.pipeline, backend, (self._x, self._x_obs, self._pos_last))
             elif self.step == W:
                 self.pipeline = StatefulPipelineGraph(recognition, prediction, self.downsample)
-                self._run = self._state_runner(backend, (self._x, self._x_obs, self._pos_last))
+                self._run = step_runner(self, backend, (self._x, self._x_obs, self._pos_last))
             else:
-                self._run = self._state_runner(backend, (self._x,), fused=False)
+                self._run = step_runner(self, backend, (self._x,), fused=False)
                 self._g_obs = np.zeros((1, self.obs), dtype=np.int64)
                 self._predict = bind(prediction, backend, (self._x_obs, self._g_obs,
                                                            self._pos_last))  # fmt: skip
         elif self.stateful:
-            self._run = self._state_runner(backend, (self._x,))
+            self._run = step_runner(self, backend, (self._x,))
         else:
             self._run = bind(recognition, backend, (self._x,))
         self.reset()
@@ -185,18 +190,6 @@ class StreamingPipeline:
             rec_path = recognition_checkpoint_of(run_dir, fold, meta)
         return cls.from_checkpoints(rec_path, path if prediction else None, backend, threads)
 
-    def _state_runner(self, backend: str, inputs: tuple, fused: bool = True) -> StateRunner:
-        """The stateful graph (fused with prediction when ``self.pipeline`` is) over ``inputs``
-        and the state; through the TCN ring form when the network is one it knows."""
-        net, fused = self.recognition.net, fused and self.pipeline is not None
-        form = tcn_ring.TCNRingForm(net, self.step).eval() if tcn_ring.supports(net) else None
-        if form is None or not form.n_far:
-            graph = self.pipeline if fused else self.recognition
-            return StateRunner(graph.eval(), backend, inputs)
-        if fused:
-            form = StatefulPipelineGraph(form, self.prediction, self.downsample).eval()
-        return tcn_ring.RingRunner(form, backend, inputs)
-
     def _check_prediction(self, meta: Mapping[str, Any]) -> None:
         parts = [p for p in meta["features"] if p != GESTURE_PART]
         problems = []
@@ -235,7 +228,7 @@ class StreamingPipeline:
         self.n_frames = 0
         self.n_windows = 0
         self.last_gesture = -1
-        if isinstance(self._run, StateRunner):
+        if isinstance(self._run, (StateRunner, FrameStepper)):
             self._run.reset()
 
     def push(self, frame: Mapping[str, np.ndarray] | np.ndarray) -> WindowResult | None:
@@ -263,6 +256,11 @@ class StreamingPipeline:
                 raise ConfigError("prediction needs the tool-tip 'positions' in every frame")
         if self.step == 1:
             self._frame(row)
+        elif isinstance(self._run, FrameStepper):  # the causal stages on this frame now
+            x1 = self._run.x1[0, 0]
+            np.subtract(self._raw[row], self._rec_mean, out=x1)
+            np.divide(x1, self._rec_scale, out=x1)
+            self._run.frame(self.n_frames % W)
         self.n_frames += 1
         if self.n_frames % W:
             return None
@@ -295,7 +293,7 @@ class StreamingPipeline:
 
     def _window(self, base: int, started: float) -> WindowResult:
         raw = self._raw[base : base + self.window]
-        if self.step == self.window:
+        if self.step == self.window and not isinstance(self._run, FrameStepper):
             x = self._x[0]
             np.subtract(raw, self._rec_mean, out=x)  # as StandardScaler.transform: in place
             np.divide(x, self._rec_scale, out=x)
@@ -367,6 +365,8 @@ class StreamingPipeline:
         started = time.perf_counter()
         if self.step == 1:
             gestures = self._labels[:left].copy()
+        elif isinstance(self._run, FrameStepper):  # its frames went through the causal stages
+            gestures = self._run.tail(left)
         else:
             current = (self.n_windows % 2) * self.window
             x = (self._raw[current : current + left] - self._rec_mean) / self._rec_scale

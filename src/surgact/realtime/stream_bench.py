@@ -22,6 +22,7 @@ from surgact.realtime import tcn_ring
 from surgact.realtime.graphs import StatefulPipelineGraph, StatefulRecognitionGraph
 from surgact.realtime.stateful import StateRunner
 from surgact.realtime.stream import StreamingPipeline
+from surgact.realtime.stream_frames import FrameStepper
 from surgact.utils.latency import percentiles, timed
 
 BLOCK = 600  # frames (20 windows) per block of an interleaved A/B
@@ -118,8 +119,8 @@ def live_rows(
     ctx_meta = {**meta, "features": [p for p in parts if p != "ci"],
                 "scaler_mean": [0.0] * width, "scaler_scale": [1.0] * width}  # fmt: skip
     pipes = {mode: ContextStreamingPipeline(context, ctx_meta, StreamingPipeline(
-        recognition, meta, prediction, pred_meta, backend, threads=None), backend, mode)
-        for mode in CONTEXT_MODES}  # fmt: skip
+        recognition, meta, prediction, pred_meta, backend, threads=None, frames=False), backend,
+        mode) for mode in CONTEXT_MODES}  # fmt: skip
     rng = np.random.default_rng(2)
     blocks = -(-(windows + 1) // (BLOCK // 30 - 2))  # enough to time ``windows`` windows each
     frames = rng.standard_normal((BLOCK * blocks, width), dtype=np.float32)
@@ -209,6 +210,14 @@ def stream_rows(
         row("stream W=1: API push, 1 frame", {**percentiles(frame_ms), **cpu})
     cpu = {"cpu_p50_ms": float(np.median(window_cpu))}
     row(f"stream W={W}: API window{what}", {**percentiles(window_ms), **cpu})
+    if isinstance(pipe._run, FrameStepper):  # the causal stages ran on every push
+        row(f"stream W={W}: API push within a window (frames)", percentiles(frame_ms))
+        pipe = StreamingPipeline(recognition, meta, prediction, pred_meta, backend, threads=None,
+                                 frames=False)  # fmt: skip
+        window_ms, window_cpu = _pushes(pipe, in_dim, max(20, n_runs // 10))[2:]
+        cpu = {"cpu_p50_ms": float(np.median(window_cpu))}
+        row(f"stream W={W}: API window{what}, one call per window", {**percentiles(window_ms),
+                                                                     **cpu})  # fmt: skip
     return rows
 
 
