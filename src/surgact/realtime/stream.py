@@ -22,8 +22,10 @@ window: a live stream cannot know that window until the recording stops.
 Stateful recognizers (``model=recognition_stream``: a
 :class:`~surgact.realtime.graphs.StatefulRecognitionGraph`) carry the trial's past between calls
 in fixed state buffers (:class:`~surgact.realtime.stateful.StateRunner`), restored to the
-initial state by ``reset()`` (call it between trials). With a 1 s window, each completed window
-is one call (fused with the prediction graph when there is one); with ``lookahead=0`` every
+initial state by ``reset()`` (call it between trials). With a 1 s window a TCN runs its causal
+stages on each pushed frame and the completed window its refiner (+ forecast)
+(``frames=True``, :mod:`surgact.realtime.stream_frames`); otherwise each completed window is one
+call (fused with the prediction graph when there is one); with ``lookahead=0`` every
 ``push`` runs the recognizer on that frame (its label: ``last_gesture``) and a completed window
 runs the prediction graph on the window's labels. Their tail is no overlapping window: the
 offline evaluation of a stateful model ends the trial with the partial window of the frames
