@@ -29,13 +29,12 @@ model:
   relative_positions: false
   aug_noise: 0.0
   aug_scale: 0.0
-# 20 epochs, the last kept: trained on every trial of the training users (task.datamodule.val
-# below), the recipe of model=recognition_stream (docs/LOG_recognition.md, session 4: on unseen
-# validation users the held-out trials were worth 3-7 points, the epoch choice nothing).
 trainer:
   max_epochs: 20
-# model selection, with validation trials (val=trial|user): mean of accuracy, macro-F1 and edit
-# (each the mean over the five state variables)
+# model selection on the validation trials of the training users: mean of accuracy, macro-F1
+# and edit (each the mean over the five state variables). The gesture model's recipe (every
+# training trial, the last epoch: task.datamodule.val=none) did not carry over: 8 folds 89.9 /
+# 58.9 / 66.9 against 89.9 / 59.5 / 69.5 with this choice (docs/RESULTS.md).
 callbacks:
   model_checkpoint:
     monitor: val/score
@@ -49,7 +48,7 @@ task:
     # training crops of this many frames (null: whole trials), drawn afresh every epoch
     chunk: 1800
     chunks_per_trial: 2
-    # every training trial trains (no validation split; the last epoch is kept): trial|user|none
-    val: none
+    # the last trial of each training user validates: trial|user|none (none: the last epoch)
+    val: trial
     batch_size: 4
     onehot_context: true
