@@ -44,7 +44,7 @@ from surgact.realtime import tcn_ring
 from surgact.realtime.export import bind
 from surgact.realtime.stateful import StateRunner
 from surgact.realtime.stream import StreamingPipeline, WindowResult
-from surgact.realtime.stream_frames import FrameStepper
+from surgact.realtime.stream_frames import FrameGraph, FrameStepper
 
 CONTEXT_MODES = ("frames", "ring", "contract")  # how a streaming context recognizer steps
 
@@ -122,25 +122,13 @@ class RingContextGraph(ContextGraph):
         return states, hot.index_select(2, self.net.slots)
 
 
-class FrameContextGraph(nn.Module):
+class FrameContextGraph(FrameGraph):
     """The causal stages of a streaming context recognizer over one frame, in the ring form at
-    ``W = 1`` (every layer's past taps lie before the frame): ``(x [1, 1, D], far_past) ->
+    ``W = 1`` (every layer's past taps lie before the frame): ``(x_ctx [1, 1, D], far_past) ->
     (h [1, C], far_inputs)``; :class:`WindowContextGraph` labels a window of these features."""
 
     def __init__(self, form: tcn_ring.TCNRingForm) -> None:
-        super().__init__()
-        if form.W != 1 or form.near_context:
-            raise ConfigError("the frame form runs one frame with every layer's past in rings")
-        self.recognition = form
-        self.input_names = ("x_ctx", *form.state_names)
-        self.output_names = ("h", *form.output_names[2:])
-
-    def initial_state(self) -> tuple[torch.Tensor, ...]:
-        return self.recognition.initial_state()
-
-    def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        h, _, new, next_near = self.recognition.backbone(x, *state)
-        return (h, new, *next_near)
+        super().__init__(form, input_name="x_ctx")
 
 
 class WindowContextGraph(RingContextGraph):

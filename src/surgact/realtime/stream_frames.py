@@ -28,14 +28,15 @@ from surgact.realtime.stateful import StateRunner
 
 class FrameGraph(nn.Module):
     """A ring form's causal stages over one frame: ``(x [1, 1, F], far_past) -> (h [1, C],
-    far_inputs)`` (``form``: a :class:`~surgact.realtime.tcn_ring.TCNRingForm` at ``W = 1``)."""
+    far_inputs)`` (``form``: a :class:`~surgact.realtime.tcn_ring.TCNRingForm` at ``W = 1``;
+    ``input_name``: the frame input's name in an export)."""
 
-    def __init__(self, form: tcn_ring.TCNRingForm) -> None:
+    def __init__(self, form: tcn_ring.TCNRingForm, input_name: str = "x") -> None:
         super().__init__()
         if form.W != 1 or form.near_context:
             raise ConfigError("the frame form runs one frame with every layer's past in rings")
         self.recognition = form
-        self.input_names = ("x", *form.state_names)
+        self.input_names = (input_name, *form.state_names)
         self.output_names = ("h", *form.output_names[2:])
 
     def initial_state(self) -> tuple[torch.Tensor, ...]:
