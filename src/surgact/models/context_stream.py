@@ -13,19 +13,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import lightning as L
 import torch
 import torch.nn.functional as F
 from torchmetrics import Metric
 from torchmetrics.classification import MulticlassAccuracy
 
-from surgact.models.recognition_stream import (
-    IGNORE,
-    StreamRecognitionModule,
-    StreamRecognizer,
-    augment,
-    smoothing_loss,
-)
+from surgact.models.recognition_stream import IGNORE, StreamModule, smoothing_loss
 
 
 def balanced_weights(counts: Sequence[int], power: float) -> torch.Tensor:
@@ -39,7 +32,7 @@ def balanced_weights(counts: Sequence[int], power: float) -> torch.Tensor:
     return w
 
 
-class ContextStreamModule(L.LightningModule):
+class ContextStreamModule(StreamModule):
     """``[B, T, F]`` frame features -> per-variable logits; predictions ``[B, T, V]``."""
 
     def __init__(
@@ -77,16 +70,7 @@ class ContextStreamModule(L.LightningModule):
         super().__init__()
         self.save_hyperparameters(ignore=["val_metrics"])
         self.n_states = [int(k) for k in n_states]
-        self.net = StreamRecognizer(
-            in_dim, self.n_states, backbone, channels, n_layers, n_stages, kernel_size,
-            gru_hidden, gru_layers, dropout, lookahead, refine_hidden, categorical,
-            list(position_columns) if relative_positions else (),
-        )  # fmt: skip
-        self.register_buffer(
-            "categorical_columns",
-            torch.tensor([int(c) for c, _ in categorical], dtype=torch.long),
-            persistent=False,
-        )
+        self._build_backbone(in_dim, self.n_states)
         counts = class_counts or [[1] * k for k in self.n_states]
         for j, c in enumerate(counts):
             self.register_buffer(f"weight_{j}", balanced_weights(c, class_balance), False)
@@ -123,13 +107,6 @@ class ContextStreamModule(L.LightningModule):
                 loss = loss + hp.smooth_weight * smooth.mean()
         return loss
 
-    def training_step(self, batch: tuple[torch.Tensor, torch.Tensor], _: int) -> torch.Tensor:
-        x, y = batch
-        x = augment(x, self.hparams.aug_noise, self.hparams.aug_scale, self.categorical_columns)
-        loss = self._loss(self.net(x), y)
-        self.log("train/loss", loss, on_step=False, on_epoch=True, prog_bar=True)
-        return loss
-
     def validation_step(self, batch: tuple[torch.Tensor, torch.Tensor], _: int) -> None:
         x, y = batch  # one whole validation trial
         outputs = self.net(x)
@@ -155,5 +132,3 @@ class ContextStreamModule(L.LightningModule):
         # one number for model selection: the mean over the metrics of the variables' means
         self.log("val/score", sum(scores.values()) / len(scores))
 
-    # the gesture stream model's optimizer and schedule (AdamW, cosine over the epochs)
-    configure_optimizers = StreamRecognitionModule.configure_optimizers

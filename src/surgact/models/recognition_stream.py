@@ -242,7 +242,44 @@ def augment(x: torch.Tensor, noise: float, scale: float, categorical: torch.Tens
     return torch.where(numeric, x * factors + jitter, x)
 
 
-class StreamRecognitionModule(L.LightningModule):
+class StreamModule(L.LightningModule):
+    """What the gesture and the context stream modules share: the backbone, built from the
+    saved hyper-parameters; the training step (augmentation, then ``_loss`` over every stage);
+    AdamW with cosine decay over the epochs."""
+
+    def _build_backbone(self, in_dim: int, outputs: int | Sequence[int]) -> None:
+        hp = self.hparams
+        self.net = StreamRecognizer(
+            in_dim, outputs, hp.backbone, hp.channels, hp.n_layers, hp.n_stages, hp.kernel_size,
+            hp.gru_hidden, hp.gru_layers, hp.dropout, hp.lookahead, hp.refine_hidden,
+            hp.categorical, list(hp.position_columns) if hp.relative_positions else (),
+        )  # fmt: skip
+        self.register_buffer(
+            "categorical_columns",
+            torch.tensor([int(c) for c, _ in hp.categorical], dtype=torch.long),
+            persistent=False,
+        )
+
+    def _loss(self, outputs: list[torch.Tensor], y: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def training_step(self, batch: tuple[torch.Tensor, torch.Tensor], _: int) -> torch.Tensor:
+        x, y = batch
+        x = augment(x, self.hparams.aug_noise, self.hparams.aug_scale, self.categorical_columns)
+        loss = self._loss(self.net(x), y)
+        self.log("train/loss", loss, on_step=False, on_epoch=True, prog_bar=True)
+        return loss
+
+    def configure_optimizers(self):
+        optimizer = torch.optim.AdamW(
+            self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay
+        )
+        epochs = max(1, int(self.trainer.max_epochs or 1))
+        schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=epochs)
+        return {"optimizer": optimizer, "lr_scheduler": schedule}
+
+
+class StreamRecognitionModule(StreamModule):
     """Lightning wrapper: cross-entropy on every stage + smoothing loss, Adam, cosine decay."""
 
     def __init__(
@@ -279,17 +316,8 @@ class StreamRecognitionModule(L.LightningModule):
         or fixes to ``decoder_params``."""
         super().__init__()
         self.save_hyperparameters(ignore=["val_metrics"])
-        self.net = StreamRecognizer(
-            in_dim, n_classes, backbone, channels, n_layers, n_stages, kernel_size,
-            gru_hidden, gru_layers, dropout, lookahead, refine_hidden, categorical,
-            list(position_columns) if relative_positions else (),
-        )  # fmt: skip
+        self._build_backbone(in_dim, n_classes)
         self.n_classes = n_classes
-        self.register_buffer(
-            "categorical_columns",
-            torch.tensor([int(c) for c, _ in categorical], dtype=torch.long),
-            persistent=False,
-        )
         self.val_metrics = val_metrics or MetricCollection(
             {"acc": MulticlassAccuracy(n_classes, average="micro")}
         )
@@ -308,13 +336,6 @@ class StreamRecognitionModule(L.LightningModule):
             )
             if hp.smooth_weight:
                 loss = loss + hp.smooth_weight * smoothing_loss(logits, mask, hp.smooth_tau)
-        return loss
-
-    def training_step(self, batch: tuple[torch.Tensor, torch.Tensor], _: int) -> torch.Tensor:
-        x, y = batch
-        x = augment(x, self.hparams.aug_noise, self.hparams.aug_scale, self.categorical_columns)
-        loss = self._loss(self.net(x), y)
-        self.log("train/loss", loss, on_step=False, on_epoch=True, prog_bar=True)
         return loss
 
     def validation_step(self, batch: tuple[torch.Tensor, torch.Tensor], _: int) -> None:
@@ -339,10 +360,3 @@ class StreamRecognitionModule(L.LightningModule):
     def frame_predictions(self, x: torch.Tensor) -> torch.Tensor:
         return self(x).argmax(-1)
 
-    def configure_optimizers(self):
-        optimizer = torch.optim.AdamW(
-            self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay
-        )
-        epochs = max(1, int(self.trainer.max_epochs or 1))
-        schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=epochs)
-        return {"optimizer": optimizer, "lr_scheduler": schedule}
