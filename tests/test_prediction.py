@@ -64,9 +64,12 @@ def test_downsampling_and_window_alignment():
 
 def test_gesture_history_is_causal_and_counts_steps():
     observed = np.array([0, 0, 1, 1, 1, 2, 0, 0])
-    elapsed, past = forecast.gesture_history(observed, np.array([0, 1, 4, 5, 7]), n_past=2)
+    ends = np.array([0, 1, 4, 5, 7])
+    elapsed, past, pace = forecast.gesture_history(observed, ends, n_past=2)
     assert elapsed.tolist() == [1, 2, 3, 1, 2]
     assert past.tolist() == [[-1, -1], [-1, -1], [0, -1], [1, 0], [2, 1]]
+    # mean length of the completed segments ([0, 0] | [1, 1, 1] | [2]); none yet: 0
+    assert pace.tolist() == [0.0, 0.0, 2.0, 2.5, 2.0]
     # the pairs carry it at their last observed step, with the ground-truth current gesture
     trials = [indexed_trial(f"Suturing_{u}001", 95) for u in "BCD"]
     dm = indexed_dm(trials)
@@ -314,17 +317,20 @@ def history_batch(n: int = 8, pred: int = 10, change_at: int = 3, seed: int = 0)
     pos = torch.zeros(n, 10, 6)
     elapsed = torch.full((n,), 25, dtype=torch.long)
     past = torch.tensor([[0, 3, -1, -1]] * n)
-    return (x, g_obs, g_fut, y, pos, torch.zeros(n, pred, 6), g_obs[:, -1], elapsed, past)
+    pace = torch.full((n,), 40.0)
+    return (x, g_obs, g_fut, y, pos, torch.zeros(n, pred, 6), g_obs[:, -1], elapsed, past, pace)
 
 
-@pytest.mark.parametrize("history", [[], ["elapsed"], ["past"], ["elapsed", "past"]])
+@pytest.mark.parametrize(
+    "history", [[], ["elapsed"], ["past"], ["pace"], ["elapsed", "past"]]
+)
 def test_transition_head_starts_at_no_change_and_learns_when_and_what(history):
     from surgact.models.prediction import PredictionModule
 
     torch.manual_seed(0)
     module = PredictionModule(14, 10, history=history, gesture_head="transition", dropout=0.0)
     batch = history_batch()
-    hist = forecast_scores.history_of(batch)
+    hist = forecast.history_of(batch)
     classes, _ = module.predict_positions(batch[0], batch[1], batch[4], hist)
     assert (classes == 1).all()  # untrained: "no change" is the default
     opt = torch.optim.Adam(module.parameters(), lr=3e-3)
@@ -338,6 +344,31 @@ def test_transition_head_starts_at_no_change_and_learns_when_and_what(history):
     module.eval()
     classes, _ = module.predict_positions(batch[0], batch[1], batch[4], hist)
     assert (classes == batch[2]).all()  # learned: change at step 3, to G5 (class 4)
+
+
+@pytest.mark.parametrize("history", [[], ["pace"]])
+def test_pace_tells_a_slow_surgeon_from_a_fast_one(history):
+    """The same window and the same elapsed time, two surgeons: the fast one (completed gestures
+    of 2 s on average) changes gesture at step 3, the slow one (8 s) does not. Only a model that
+    reads the trial's pace can get both right."""
+    from surgact.models.prediction import PredictionModule
+
+    torch.manual_seed(0)
+    fast, slow = history_batch(n=16, change_at=3), history_batch(n=16, change_at=10)
+    fast[9][:], slow[9][:] = 20.0, 80.0
+    batch = [torch.cat([a, b]) for a, b in zip(fast, slow, strict=True)]
+    batch[0] = torch.randn(32, 10, 14).mul(0.01) + batch[0][:1]  # the windows look alike
+    module = PredictionModule(14, 10, history=history, dropout=0.0)
+    opt = torch.optim.Adam(module.parameters(), lr=3e-3)
+    for _ in range(150):
+        loss = module._losses(batch)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    module.eval()
+    classes, _ = module.predict_positions(batch[0], batch[1], batch[4], forecast.history_of(batch))
+    accuracy = (classes == batch[2]).float().mean().item()
+    assert accuracy == 1.0 if history else accuracy < 0.9
 
 
 def test_transition_decode_changes_at_most_once():

@@ -117,15 +117,16 @@ def test_the_datamodule_observes_the_window_labels_and_their_causal_history(mode
         dm = LOUODataModule(data, ["k14", "g"], CLASSES, "B", task="prediction", pred=5,
                             val="none", test_observed_gestures=observed)  # fmt: skip
         dm.setup("fit")
-        return [dm.test_set.tensors[i] for i in (1, 7, 8)]  # g_obs, elapsed, past
+        return [dm.test_set.tensors[i] for i in (1, 7, 8, 9)]  # g_obs, elapsed, past, pace
 
-    g_obs, elapsed, past = test_tensors(trials)
+    g_obs, elapsed, past, pace = test_tensors(trials)
     windows = recognized[trials[0].name].windows
     assert (g_obs.numpy() == windows[:, ::3]).all()
     for i in (2, 7, len(windows) - 2):
         end = int(recognized[trials[0].name].starts[i]) + 30
-        g2, e2, p2 = test_tensors([changed_after(trials[0], end), *trials[1:]])
+        g2, e2, p2, pace2 = test_tensors([changed_after(trials[0], end), *trials[1:]])
         assert (g2[i] == g_obs[i]).all() and e2[i] == elapsed[i] and (p2[i] == past[i]).all()
+        assert pace2[i] == pace[i]
 
 
 def test_stream_window_labels_match_its_own_evaluation_on_aligned_windows():

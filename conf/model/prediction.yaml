@@ -11,7 +11,8 @@ dropout: 0.1
 # Learned skip adding w * one_hot(last observed gesture) to the logits; initial w (0: off).
 persistence_init: 2.0
 # Gesture history beyond the 1 s window, from the observed gestures of the trial so far:
-# [] | any of elapsed (time in the current gesture), past (the gestures before it).
+# [] | any of elapsed (time in the current gesture), past (the gestures before it), pace
+# (the mean length of the trial's completed gestures, and the current one's time over it).
 history: []
 # How many past gestures `past` uses (at most 4, what the data carries).
 past_segments: 4

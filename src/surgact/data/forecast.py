@@ -7,8 +7,10 @@ right after the observation window. Every array here is on the downsampled (10 H
 Besides the window itself, a pair carries the causal gesture history at its last observed step
 ``e = s+obs-1``, from the observed-gesture sequence (ground truth or recognized) of the whole
 trial up to ``e``: ``elapsed`` (steps since the current observed gesture began, itself included)
-and ``past`` (the labels of the :data:`PAST_SEGMENTS` segments before the current one, the most
-recent first, ``-1`` where the trial has fewer). ``g_cur`` is the *ground-truth* gesture at ``e``
+``past`` (the labels of the :data:`PAST_SEGMENTS` segments before the current one, the most
+recent first, ``-1`` where the trial has fewer) and ``pace`` (the mean length in steps of the
+trial's completed segments, those before the current one; 0 where there is none yet: how fast
+this surgeon works, seen online). ``g_cur`` is the *ground-truth* gesture at ``e``
 (for the change-aware scores, never a model input).
 
 Observed gestures given per observation window (:class:`WindowGestures`, e.g. recognized window
@@ -32,7 +34,9 @@ from surgact.data import windows
 from surgact.errors import ConfigError, DataError
 
 # Order of the tensors in every prediction batch.
-FIELDS = ("x_obs", "g_obs", "g_fut", "y_fut", "pos_obs", "pos_fut", "g_cur", "elapsed", "past")
+FIELDS = (
+    "x_obs", "g_obs", "g_fut", "y_fut", "pos_obs", "pos_fut", "g_cur", "elapsed", "past", "pace"
+)  # fmt: skip
 INT_FIELDS = ("g_obs", "g_fut", "g_cur", "elapsed", "past")
 # Past gesture segments carried by every pair (a model may use fewer).
 PAST_SEGMENTS = 4
@@ -146,8 +150,9 @@ def drop_short(prepared: Sequence, factor: int, obs: int, pred: int) -> list:
 
 def gesture_history(
     observed: np.ndarray, ends: np.ndarray, n_past: int = PAST_SEGMENTS
-) -> tuple[np.ndarray, np.ndarray]:
-    """``(elapsed [N], past [N, n_past])`` of the observed sequence at the steps ``ends``."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(elapsed [N], past [N, n_past], pace [N])`` of the observed sequence at the steps
+    ``ends`` (see the module docstring)."""
     change = np.flatnonzero(observed[1:] != observed[:-1]) + 1
     seg_starts = np.concatenate(([0], change)).astype(np.int64)
     seg_labels = observed[seg_starts]
@@ -155,7 +160,14 @@ def gesture_history(
     elapsed = ends - seg_starts[segment] + 1
     back = segment[:, None] - 1 - np.arange(n_past)[None, :]
     past = np.where(back >= 0, seg_labels[np.clip(back, 0, None)], -1)
-    return elapsed.astype(np.int64), past.astype(np.int64)
+    # segments 0 .. segment-1 are complete: together they span steps 0 .. seg_starts[segment]-1
+    pace = np.where(segment > 0, seg_starts[segment] / np.maximum(segment, 1), 0.0)
+    return elapsed.astype(np.int64), past.astype(np.int64), pace.astype(np.float32)
+
+
+def history_of(batch: Sequence[torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The gesture-history inputs of a prediction batch (tensors in :data:`FIELDS` order)."""
+    return {name: batch[FIELDS.index(name)] for name in ("elapsed", "past", "pace")}
 
 
 def first_change(future: torch.Tensor, current: torch.Tensor) -> torch.Tensor:
@@ -168,7 +180,7 @@ def first_change(future: torch.Tensor, current: torch.Tensor) -> torch.Tensor:
 
 def window_history(
     t: ForecastTrial, starts: np.ndarray, g_obs: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`gesture_history` of each pair from the timeline before it and its own labels."""
     obs = g_obs.shape[1]
     history = [
@@ -176,8 +188,12 @@ def window_history(
         for s, labels in zip(starts, g_obs, strict=True)
     ]
     if not history:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, PAST_SEGMENTS), dtype=np.int64)
-    return np.concatenate([h[0] for h in history]), np.concatenate([h[1] for h in history])
+        return (
+            np.zeros(0, dtype=np.int64),
+            np.zeros((0, PAST_SEGMENTS), dtype=np.int64),
+            np.zeros(0, dtype=np.float32),
+        )
+    return tuple(np.concatenate([h[i] for h in history]) for i in range(3))
 
 
 def pair_arrays(
@@ -190,10 +206,10 @@ def pair_arrays(
         g_obs = t.observed_windows
         if g_obs is None or g_obs.shape != (len(starts), obs):
             raise ValueError(f"{t.name}: observed gestures for {len(starts)} windows needed")
-        elapsed, past = window_history(t, starts, g_obs)
+        elapsed, past, pace = window_history(t, starts, g_obs)
     else:
         g_obs = windows.cut(t.observed, starts, obs)
-        elapsed, past = gesture_history(t.observed, future - 1)
+        elapsed, past, pace = gesture_history(t.observed, future - 1)
     return {
         "x_obs": windows.cut(t.features, starts, obs),
         "g_obs": g_obs,
@@ -203,6 +219,7 @@ def pair_arrays(
         "g_cur": t.labels[future - 1],
         "elapsed": elapsed,
         "past": past,
+        "pace": pace,
     }
 
 

@@ -25,6 +25,9 @@ as ``log1p`` and linear features of the seconds) and ``past`` (embeddings of the
 ``past_segments`` gestures before the current one, one slot embedding each) are summed into a
 context vector added to every future token. Why: when a gesture ends depends on how long it
 has lasted, and what comes next on the Suturing grammar, neither visible in a 1 s window.
+``pace`` (the mean length of the trial's completed gestures so far, its log, the current
+gesture's elapsed time over it, and whether it is known yet): surgeons differ mostly in pace,
+and a gesture's end is better told by how long it has lasted *for this surgeon*.
 
 Gesture head (``gesture_head``): ``steps`` scores the classes of every future step;
 ``transition`` predicts *when* the gesture first changes (one of the ``pred`` steps, or "no
@@ -47,11 +50,11 @@ from torch import nn
 from torchmetrics.classification import MulticlassAccuracy
 
 from surgact.config import heads_divide, register_model_schema, setting
-from surgact.data.forecast import first_change
+from surgact.data.forecast import first_change, history_of
 from surgact.models.encoder import SinusoidalPositions, adam_with_noam, transformer_encoder
 
 TARGET_MODES = ("offset", "absolute")
-HISTORY_INPUTS = ("elapsed", "past")
+HISTORY_INPUTS = ("elapsed", "past", "pace")
 GESTURE_HEADS = ("steps", "transition")
 STEPS_PER_S = 10.0  # prediction timeline (10 Hz)
 
@@ -133,6 +136,7 @@ class GesturePredictor(nn.Module):
             else None
         )
         self.elapsed_proj = nn.Linear(2, d_model) if "elapsed" in self.history else None
+        self.pace_proj = nn.Linear(3, d_model) if "pace" in self.history else None
         self.past_segments = int(past_segments) if "past" in self.history else 0
         if self.past_segments:
             self.past_emb = nn.Embedding(n_classes + 1, d_model)  # index 0: no such segment
@@ -156,6 +160,12 @@ class GesturePredictor(nn.Module):
         if self.past_segments:
             past = history["past"][:, : self.past_segments] + 1
             parts.append((self.past_emb(past) + self.past_slots).sum(1))
+        if self.pace_proj is not None:
+            pace = history["pace"].float()
+            known = (pace > 0).to(pace.dtype)
+            progress = history["elapsed"].float() / pace.clamp_min(1.0) * known
+            features = [torch.log1p(pace / STEPS_PER_S), torch.log1p(progress), known]
+            parts.append(self.pace_proj(torch.stack(features, -1)))
         return torch.stack(parts).sum(0)
 
     def future_states(
@@ -302,8 +312,7 @@ class PredictionModule(L.LightningModule):
 
     def _losses(self, batch: Sequence[torch.Tensor]) -> dict[str, torch.Tensor]:
         x_obs, g_obs, g_fut, y_fut = batch[:4]
-        history = {"elapsed": batch[7], "past": batch[8]}
-        h = self.net.future_states(x_obs, g_obs, history)
+        h = self.net.future_states(x_obs, g_obs, history_of(batch))
         y = self.net.trajectory_head(h)
         if self.hparams.gesture_head == "transition":
             time, following = self.net.transition_logits(h, g_obs)
@@ -346,8 +355,7 @@ class PredictionModule(L.LightningModule):
         self.log("val/rmse_mm", rmse_mm, on_epoch=True)
 
     def predict_step(self, batch: Sequence[torch.Tensor], _: int) -> tuple[torch.Tensor, ...]:
-        history = {"elapsed": batch[7], "past": batch[8]}
-        return self.predict_positions(batch[0], batch[1], batch[4], history)
+        return self.predict_positions(batch[0], batch[1], batch[4], history_of(batch))
 
     def configure_optimizers(self):
         hp = self.hparams

@@ -9,7 +9,6 @@ themselves (the last window of a trial, aligned to its end, may overlap the one 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any
 
 import lightning as L
@@ -39,7 +38,7 @@ def window_outputs(
     keep = {"g_obs": 1, "target": 2, "pos_obs": 4, "current": 6}
     gestures, positions, change, kept = [], [], [], {k: [] for k in keep}
     for batch in dm.test_dataloader() if loader is None else loader:
-        logits, y = module(batch[0], batch[1], history_of(batch))
+        logits, y = module(batch[0], batch[1], forecast.history_of(batch))
         gestures.append(logits.argmax(-1))
         positions.append(module.to_metres(y, batch[4]))
         # the model's probability that the future leaves the last observed gesture
@@ -109,11 +108,6 @@ def validation_scores(
             prefix + k: v for k, v in transition_metrics(outputs, key, step_ms).items()
         }})  # fmt: skip
     return out
-
-
-def history_of(batch: Sequence[torch.Tensor]) -> dict[str, torch.Tensor]:
-    """The gesture-history inputs of a prediction batch (``forecast.FIELDS``)."""
-    return {"elapsed": batch[7], "past": batch[8]}
 
 
 WINDOW_ONLY = ("target", "current", "p_change")  # window_outputs entries that are not stitched

@@ -30,7 +30,7 @@ from omegaconf import DictConfig, OmegaConf
 from surgact.data.datamodule import LOUODataModule
 from surgact.data.features import GESTURE_PART
 from surgact.data.folds import PROTOCOLS
-from surgact.data.forecast import WindowGestures
+from surgact.data.forecast import WindowGestures, history_of
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 from surgact.experiment.tasks.common import (
@@ -43,7 +43,6 @@ from surgact.experiment.tasks.common import (
 )
 from surgact.experiment.tasks.forecast_scores import (
     change_gate,
-    history_of,
     score,
     validation_scores,
     window_outputs,
