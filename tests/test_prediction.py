@@ -360,7 +360,7 @@ def test_pace_tells_a_slow_surgeon_from_a_fast_one(history):
     batch[0] = torch.randn(32, 10, 14).mul(0.01) + batch[0][:1]  # the windows look alike
     module = PredictionModule(14, 10, history=history, dropout=0.0)
     opt = torch.optim.Adam(module.parameters(), lr=3e-3)
-    for _ in range(150):
+    for _ in range(300):
         loss = module._losses(batch)["loss"]
         opt.zero_grad()
         loss.backward()
