@@ -45,9 +45,6 @@ datamodule:
   val: trial
   # Regression target: offset (from the last observed position) | absolute (position).
   trajectory_target: offset
-  # Speed augmentation: one copy of every training trial per factor, replayed that many times
-  # as fast (e.g. [0.8, 1.25]; velocities scaled, positions interpolated). []: off.
-  speed_augment: []
   num_workers: 0
 # Feature part ci (inferred context): the fold's context recognizer labels the test trials, and
 # out-of-fold recognizers (inner folds over the training users) label the training users' trials.

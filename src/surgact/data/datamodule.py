@@ -19,12 +19,10 @@ from surgact.data.features import (
     INFERRED_CONTEXT_PART,
     categorical_columns,
     frame_features,
-    kinematic_columns,
     trajectory_targets,
     validate_parts,
 )
 from surgact.data.folds import Fold, make_fold
-from surgact.data.time_warp import check_speeds, warp_trial
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError, DataError
 
@@ -139,7 +137,6 @@ class LOUODataModule(L.LightningDataModule):
         trajectory_target: str = "offset",
         test_observed_gestures: Mapping[str, np.ndarray | forecast.WindowGestures] | None = None,
         protocol: str = "louo",
-        speed_augment: Sequence[float] = (),
     ) -> None:
         super().__init__()
         if task not in TASKS:
@@ -169,12 +166,6 @@ class LOUODataModule(L.LightningDataModule):
                 f"choose one of {forecast.TARGET_MODES}"
             )
         self.trajectory_target = trajectory_target
-        self.speed_augment = check_speeds(list(speed_augment or ()))
-        if self.speed_augment and task != "prediction":
-            raise ConfigError(
-                f"task.datamodule.speed_augment={self.speed_augment}: implemented for "
-                f"task=prediction only (this is task={task})"
-            )
         self.test_observed_gestures = (
             None if test_observed_gestures is None else dict(test_observed_gestures)
         )
@@ -245,9 +236,8 @@ class LOUODataModule(L.LightningDataModule):
         train, val, test = (
             forecast.drop_short(split, factor, obs, pred) for split in (train, val, test)
         )
-        warped = forecast.drop_short(self._speed_copies(train), factor, obs, pred)
-        self.scaler = self._fit_scaler(train)  # the recorded trials only
-        for t in (*train, *warped, *val, *test):
+        self.scaler = self._fit_scaler(train)
+        for t in (*train, *val, *test):
             t.features = self.scaler.transform(t.features).astype(np.float32)
         override = self.test_observed_gestures
         if override is not None:
@@ -256,7 +246,7 @@ class LOUODataModule(L.LightningDataModule):
                 raise ConfigError(
                     f"test_observed_gestures: no gestures for test trial(s) {missing}"
                 )
-        train_ft = [forecast.downsample_trial(t, factor) for t in (*train, *warped)]
+        train_ft = [forecast.downsample_trial(t, factor) for t in train]
         val_ft = [forecast.downsample_trial(t, factor) for t in val]
         test_ft = [
             forecast.downsample_trial(t, factor, None if override is None else override[t.name])
@@ -273,13 +263,6 @@ class LOUODataModule(L.LightningDataModule):
             TestTrial(t.name, p["starts"], len(t.labels) - obs, t.labels[obs:], t.positions[obs:])
             for t, p in zip(test_ft, test_pairs, strict=True)
         ]
-
-    def _speed_copies(self, train: Sequence[PreparedTrial]) -> list[PreparedTrial]:
-        """One copy of every training trial per ``speed_augment`` factor (raw features)."""
-        if not self.speed_augment or not train:
-            return []
-        kinematic, velocity = kinematic_columns(self._trials[train[0].name], self.parts)
-        return [warp_trial(t, s, kinematic, velocity) for s in self.speed_augment for t in train]
 
     @property
     def n_features(self) -> int:

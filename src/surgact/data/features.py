@@ -109,26 +109,6 @@ def categorical_columns(trial: Trial, parts: Sequence[str]) -> np.ndarray:
     return np.concatenate(flags)
 
 
-def kinematic_columns(trial: Trial, parts: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
-    """``[D]`` bool pair for ``frame_features(trial, parts)``: which columns are kinematics
-    (continuous signals of the robot), and which of those are velocities (linear or rotational),
-    the columns that scale with the speed of a movement."""
-    kinematic, velocity = [], []
-    for part in validate_parts(parts):
-        if part == GESTURE_PART:
-            continue
-        if part in KINEMATIC_PARTS:
-            names = [jigsaws_format.COLUMNS[i] for i in KINEMATIC_PARTS[part]]
-            kinematic.append(np.ones(len(names), bool))
-            velocity.append(np.array(["_vel_" in name for name in names]))
-            continue
-        width = (sum(len(c) for c in context_classes([trial.task]))
-                 if part == INFERRED_CONTEXT_PART else _block(trial, part).shape[1])  # fmt: skip
-        kinematic.append(np.zeros(width, bool))
-        velocity.append(np.zeros(width, bool))
-    return np.concatenate(kinematic), np.concatenate(velocity)
-
-
 def trajectory_targets(trial: Trial) -> np.ndarray:
     """``[T, 6]`` tool-tip positions in metres: left x, y, z then right x, y, z."""
     return trial.kinematics[:, list(jigsaws_format.TOOLTIP_POSITIONS)].astype(
