@@ -195,6 +195,14 @@ def load(cfg) -> tuple[list[Trial], str]:
     return source.load(modalities), source.fingerprint(modalities)
 
 
+def test_change_gate_auto_needs_a_validation_split():
+    """model=prediction trains without one by default: auto says what to set."""
+    dm = indexed_dm([indexed_trial(f"Suturing_{u}001", 95) for u in "BCD"])  # val=none
+    assert dm.val_set is None
+    with pytest.raises(ConfigError, match="chooses on validation: set task.datamodule.val"):
+        forecast_scores.change_gate("auto", None, dm)
+
+
 def test_recognition_meta_mismatch_is_refused():
     meta = {
         "task": "recognition", "features": ["k14"], "classes": CLASSES, "test_user": "B",
@@ -218,7 +226,7 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
 
     cfg = make_cfg(
         tmp_path, "features=k14_g", "task.gestures=recognized", "trainer.max_epochs=1",
-        "figures=false", "task.datamodule.train_stride=5",
+        "figures=false", "task.datamodule.train_stride=5", "task.datamodule.val=trial",
     )  # fmt: skip
     with caplog.at_level("INFO"):
         results = run(cfg)
@@ -229,7 +237,7 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
     # the same model scored with ground-truth observed gestures equals the gt-mode run
     gt_cfg = make_cfg(
         tmp_path / "gt", "features=k14_g", "task.gestures=gt", "trainer.max_epochs=1",
-        "figures=false", "task.datamodule.train_stride=5",
+        "figures=false", "task.datamodule.train_stride=5", "task.datamodule.val=trial",
     )  # fmt: skip
     gt_fold = run(gt_cfg)["per_fold"]["B"]
     for key in ("acc", "edit", "f1@50", "rmse_mean"):
@@ -237,7 +245,8 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
     # end to end again, scoring the gt run's models (task.model_dir) instead of training: the
     # same numbers; a run whose model settings differ is refused
     reuse = ("features=k14_g", "task.gestures=recognized", "trainer.max_epochs=1", "figures=false",
-             "task.datamodule.train_stride=5", f"task.model_dir={tmp_path / 'gt' / 'folds'}",
+             "task.datamodule.train_stride=5", "task.datamodule.val=trial",
+             f"task.model_dir={tmp_path / 'gt' / 'folds'}",
              f"task.recognition.dir={ckpt.parents[2]}")  # fmt: skip
     reused = run(make_cfg(tmp_path / "reused", *reuse))["per_fold"]["B"]
     for key in ("acc", "gt_acc", "edit", "rmse_mean", "change_acc", "baseline_last_acc"):
@@ -358,9 +367,10 @@ def test_pace_tells_a_slow_surgeon_from_a_fast_one(history):
     fast[9][:], slow[9][:] = 20.0, 80.0
     batch = [torch.cat([a, b]) for a, b in zip(fast, slow, strict=True)]
     batch[0] = torch.randn(32, 10, 14).mul(0.01) + batch[0][:1]  # the windows look alike
-    module = PredictionModule(14, 10, history=history, dropout=0.0)
+    small = dict(d_model=32, enc_layers=1, dec_layers=1, ff_dim=64, dropout=0.0)
+    module = PredictionModule(14, 10, history=history, **small)
     opt = torch.optim.Adam(module.parameters(), lr=3e-3)
-    for _ in range(300):
+    for _ in range(150):
         loss = module._losses(batch)["loss"]
         opt.zero_grad()
         loss.backward()

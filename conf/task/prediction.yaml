@@ -41,7 +41,7 @@ datamodule:
   batch_size: 32
   # Validation/test batch size (eval mode only: affects speed, not results).
   eval_batch_size: 256
-  # Validation split from the training users: trial | user | none.
+  # Validation split from the training users: trial | user | none (model=prediction sets none).
   val: trial
   # Regression target: offset (from the last observed position) | absolute (position).
   trajectory_target: offset
