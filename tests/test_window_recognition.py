@@ -179,7 +179,7 @@ def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
     assert 0 <= results["recognition_observed_acc"] <= 100
     # the recognizer's own test accuracy, recomputed from the loaded checkpoint (a 2-epoch model
     # has near-tied logits that float rounding may flip on a few frames; on the real data the
-    # two agree to 0.01, docs/LOG_prediction.md)
+    # two agree to 0.01, docs/archive/2026-12-15_prediction_log.md)
     assert results["recognition_acc"] == pytest.approx(record["metrics"]["acc"], abs=0.5)
     # a second run reuses it (nothing trained), from its own folder or a given one
     trials, data_hash = load(cfg)

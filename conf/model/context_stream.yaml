@@ -1,9 +1,9 @@
 # @package _global_
-# Streaming context recognizer (issue 14): the streaming gesture recognizer's backbone (causal
+# Streaming context recognizer: the streaming gesture recognizer's backbone (causal
 # TCN over the trial's whole past + 1 s lookahead; lookahead=0: strictly causal) with one block of
 # logits per COMPASS state variable, for task=context (and task.context.model of feature ci).
 # Trains on long crops of whole trials (task.datamodule below); sets its own epochs and model
-# selection. See src/surgact/models/context_stream.py and docs/LOG_recognition.md.
+# selection. See src/surgact/models/context_stream.py and docs/archive/ (its log).
 model:
   _target_: surgact.models.context_stream.ContextStreamModule
   _partial_: true  # in_dim, n_states and the columns' roles come from the data

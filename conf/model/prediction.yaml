@@ -2,7 +2,7 @@
 # Transformer encoder (no TCN) + 2-layer / 4-head decoder, gesture and trajectory heads.
 # Trains on every training trial (no validation split) and keeps the last epoch, whose weights
 # are an exponential moving average over the last ~200 optimizer steps (about an epoch):
-# docs/LOG_prediction.md, session 5. task.datamodule.val=trial|user brings validation back.
+# docs/archive/2026-12-15_prediction_log.md. task.datamodule.val=trial|user brings validation back.
 model:
   _target_: surgact.models.prediction.PredictionModule
   _partial_: true  # in_dim, n_classes, windows and target scaling come from the data

@@ -1,8 +1,8 @@
 # @package _global_
-# Streaming recognizer (issue 12): a causal backbone over the trial's whole past, state carried
+# Streaming recognizer: a causal backbone over the trial's whole past, state carried
 # between windows, plus a 1 s lookahead inside each tumbling window (lookahead=0: strictly causal).
 # It trains on long chunks of whole trials (task.datamodule below) and sets its own epochs and
-# model selection. See src/surgact/models/recognition_stream.py and docs/LOG_recognition.md.
+# model selection. See src/surgact/models/recognition_stream.py and docs/archive/ (its log).
 model:
   _target_: surgact.models.recognition_stream.StreamRecognitionModule
   _partial_: true
@@ -31,12 +31,12 @@ model:
   # validation trials: none | hysteresis (min duration, 0 or k-1 frames of lag) | hmm (zero lag)
   # | auto (the hysteresis and hmm candidates together)
   # Default: hysteresis k = 30 with 29 frames of relabelling lag, fixed (decoder_params), the
-  # choice validation made in 24 of 24 record folds and 26 of 30 probe folds (LOG_recognition.md);
+  # choice validation made in 24 of 24 record folds and 26 of 30 probe folds (recognition log);
   # with validation trials (task.datamodule.val=trial|user) decoder_params=null searches the grid.
   decoder: hysteresis
   decoder_params: {k: 30, lag: 29}
-# 30 epochs of two 60 s crops per training trial (docs/LOG_recognition.md: 6 epochs of one crop
-# left validation accuracy 15 points lower), the last epoch kept: trained on every trial of the
+# 30 epochs of two 60 s crops per training trial (recognition log in docs/archive/: 6 epochs of one
+# crop left validation accuracy 15 points lower), the last epoch kept: trained on every trial of the
 # training users (task.datamodule.val=none below). On unseen validation users the last epoch
 # scored as the chosen one (80.2 vs 80.3) while 22 instead of 28 training trials cost 3-7 points.
 trainer:

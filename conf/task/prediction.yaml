@@ -36,7 +36,7 @@ datamodule:
   obs: 10
   pred: 10
   # Training-pair stride in 10 Hz steps (evaluation pairs always use stride pred).
-  # 4 and batch 32 (were 2 and 10): 3.1x less CPU per epoch (docs/LOG_prediction.md).
+  # 4 and batch 32 (were 2 and 10): 3.1x less CPU per epoch (docs/archive/, prediction log).
   train_stride: 4
   batch_size: 32
   # Validation/test batch size (eval mode only: affects speed, not results).

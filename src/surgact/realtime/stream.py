@@ -386,7 +386,7 @@ class StreamingPipeline:
             tail=True,
         )
 
-    # ----- export / benchmark helpers -------------------------------------------------------
+    # ----- for export and benchmarks --------------------------------------------------------
     def graphs(self) -> dict[str, torch.nn.Module]:
         """The inference graphs of this pipeline by name."""
         out: dict[str, torch.nn.Module] = {"recognition": self.recognition}

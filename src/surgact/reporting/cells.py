@@ -163,7 +163,7 @@ def _read(path: Path) -> dict[str, Any] | None:
         result = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as error:
         raise ReportError(f"{path}: unreadable result ({error})") from None
-    # recognition helpers trained inside an end-to-end prediction run carry no header: skip
+    # recognition models trained inside an end-to-end prediction run carry no header: skip
     return result if isinstance(result, dict) and "config_key" in result else None
 
 

@@ -396,7 +396,7 @@ def build_report(root: str | Path) -> Report:
     return Report(Path(root), rows, tables, per_fold_tables(rows))
 
 
-# ----- helpers for notebooks ---------------------------------------------------------------------
+# ----- for notebooks -----------------------------------------------------------------------------
 def fold_result(report: Report, key: RowKey, seed: int, fold: str) -> dict[str, Any]:
     """The full fold JSON of a cell (predictions included)."""
     return json.loads(report.rows[key].paths[(seed, fold)].read_text())

@@ -34,7 +34,7 @@ def quiet_console() -> None:
     rank_zero = logging.getLogger("lightning.pytorch.utilities.rank_zero")
     if not any(isinstance(f, _DropLightningTip) for f in rank_zero.filters):
         rank_zero.addFilter(_DropLightningTip())
-    # Lightning's own pytree helper uses torch's deprecated LeafSpec (nothing to act on here).
+    # Lightning's own pytree code uses torch's deprecated LeafSpec (nothing to act on here).
     warnings.filterwarnings(
         "ignore",
         message=r"`isinstance\(treespec, LeafSpec\)` is deprecated",
