@@ -23,6 +23,8 @@ GENERATED = {"outputs", "multirun", "lightning_logs", "reports", "exported", "bu
 
 # Development rounds, roles and helpers have no place in project files ...
 FORBIDDEN = re.compile(r"\bsessions?\b|\bthe lead\b|\bhelpers?\b", re.IGNORECASE)
+# ... though in code a "helper" is a function: prose (Markdown, YAML comments) only.
+PROSE_ONLY = re.compile(r"\bhelpers?\b", re.IGNORECASE)
 # ... but ONNX Runtime's sessions are a technical term: allowed exactly in these forms.
 ONNX_SESSION = re.compile(
     r"(?:ONNX Runtime|ONNX|ORT|static-shape) sessions?\b"  # prose: "ONNX Runtime session(s)"
@@ -143,11 +145,13 @@ def project_files() -> list[Path]:
     return files
 
 
-def forbidden_words(text: str) -> list[str]:
+def forbidden_words(text: str, code: bool = False) -> list[str]:
     """Each line with a forbidden word that is not one of ONNX Runtime's session forms."""
     hits = []
     for line in text.splitlines():
         allowed = [m.span() for m in ONNX_SESSION.finditer(line)]
+        if code:
+            allowed += [m.span() for m in PROSE_ONLY.finditer(line)]
         for match in FORBIDDEN.finditer(line):
             if not any(a <= match.start() < b for a, b in allowed):
                 hits.append(line.strip())
@@ -161,7 +165,8 @@ def forbidden_words(text: str) -> list[str]:
 def test_project_files_speak_of_the_project_only():
     problems = []
     for path in project_files():
-        for line in forbidden_words(path.read_text(encoding="utf-8", errors="replace")):
+        text = path.read_text(encoding="utf-8", errors="replace")
+        for line in forbidden_words(text, code=path.suffix == ".py"):
             problems.append(f"{path.relative_to(ROOT)}: {line[:100]}")
     assert not problems, "rounds, roles, helpers or issue numbers:\n" + "\n".join(problems)
 
@@ -170,6 +175,8 @@ def test_the_word_check_allows_onnx_sessions_only():
     assert forbidden_words("ONNX Runtime sessions use one intra-op thread") == []
     assert forbidden_words("binding = self.session.io_binding()") == []
     assert forbidden_words("session = self.session") == []
+    assert forbidden_words("def compose_helper():  # one helper", code=True) == []
+    assert forbidden_words("measured in session 5", code=True)
     for text in (
         "measured in session 5",
         "the session's defaults",
