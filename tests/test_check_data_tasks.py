@@ -27,8 +27,34 @@ def test_loader_reads_every_task_with_its_context_states() -> None:
     knots = JigsawsSource(str(ROOT), "Knot_Tying", str(COMPASS))
     names = knots.trial_names()
     assert names == ["Knot_Tying_B001", "Knot_Tying_C002", "Knot_Tying_H003"]
-    with pytest.raises(Exception, match="Knot_Tying_S03_T02.txt: context rows end at frame 40"):
-        knots.load({"context"})  # C002's context does not cover its kinematics: refused
+    # C002 as in the real release: its context rows end at frame 40, after the transcript's last
+    # labelled frame (49) but 50 frames before the kinematics end: every used frame has context
+    short = {t.name: t for t in knots.load({"context"})}["Knot_Tying_C002"]
+    assert short.used_frames == 50 and short.n_frames == 90
+    assert (short.context[40:] == [3, 0, 3, 0, 0]).all()  # the last row, held to the end
+
+
+def _cut_context(root: Path, trial: str, last_frame: int) -> None:
+    """Keep the context rows of ``trial`` (COMPASS name) up to ``last_frame``."""
+    ctx = root / "COMPASS" / "Datasets" / "dV" / "Knot_Tying" / "transcriptions" / f"{trial}.txt"
+    rows = [r for r in ctx.read_text().splitlines() if int(r.split()[0]) <= last_frame]
+    ctx.write_text("\n".join(rows) + "\n")
+
+
+def test_context_must_cover_the_labelled_frames_or_the_trial_is_excluded(tmp_path: Path) -> None:
+    shutil.copytree(FIXTURE, tmp_path / "f")
+    _cut_context(tmp_path / "f", "Knot_Tying_S03_T02", 30)  # frames 40-49 labelled, no context
+    root, compass = str(tmp_path / "f" / "JIGSAWS"), str(tmp_path / "f" / "COMPASS")
+    with pytest.raises(Exception, match="context rows end at frame 30 but the transcript labels "
+                       "frames up to 50"):  # fmt: skip
+        JigsawsSource(root, "Knot_Tying", compass).load({"context"})
+    source = JigsawsSource(root, "Knot_Tying", compass, exclude=["Knot_Tying_C002"])
+    assert [t.name for t in source.load({"context"})] == ["Knot_Tying_B001", "Knot_Tying_H003"]
+    assert source.excluded == {"Knot_Tying_C002": "listed in data.exclude"}
+    assert source.fingerprint({"context"}) != JigsawsSource(root, "Knot_Tying", compass
+                                                            ).fingerprint({"context"})  # fmt: skip
+    with pytest.raises(Exception, match=r"data.exclude: \['Knot_Tying_X009'\] are not usable"):
+        JigsawsSource(root, "Knot_Tying", compass, exclude=["Knot_Tying_X009"]).trial_names()
 
 
 def test_check_data_needle_passing_is_clean_with_the_task_classes(capsys) -> None:
@@ -45,12 +71,11 @@ def test_check_data_names_every_file_outside_the_class_list(capsys) -> None:
     assert "4 problem(s)" in out  # and users B, C: no clean trial left
 
 
-def test_check_data_knot_tying_reports_only_the_short_context() -> None:
+def test_check_data_knot_tying_accepts_context_ending_in_the_unlabelled_tail() -> None:
     report = check_root(JigsawsSource(str(ROOT), "Knot_Tying", str(COMPASS)))
-    problems = {t.name: t.problems for t in report.trials if t.problems}
-    assert list(problems) == ["Knot_Tying_C002"]
-    (short,) = problems["Knot_Tying_C002"]
-    assert "context rows end at frame 40 but the kinematics have 90" in short
+    assert not [t.problems for t in report.trials if t.problems]
+    (short,) = [t for t in report.trials if t.name == "Knot_Tying_C002"]
+    assert short.used == 50 and short.frames == 90
 
 
 def test_check_data_lists_every_problem_of_every_file(tmp_path: Path, capsys) -> None:
@@ -68,6 +93,7 @@ def test_check_data_lists_every_problem_of_every_file(tmp_path: Path, capsys) ->
     rows[1] = "10 0 5 0 0 0"  # 5 (ring) is not an object of Knot_Tying
     rows[2] = "20 0 0 0 0 4"  # knot state 4 does not exist
     ctx.write_text("\r\n".join(rows) + "\r\n")
+    _cut_context(tmp_path / "f", "Knot_Tying_S03_T02", 30)
     assert main(_args("Knot_Tying", root, compass)) == 1
     out = capsys.readouterr().out
     for expected in (
@@ -76,7 +102,7 @@ def test_check_data_lists_every_problem_of_every_file(tmp_path: Path, capsys) ->
         "Knot_Tying_B001.txt: gesture(s) ['G2'] are not classes of Knot_Tying",
         "Knot_Tying_S02_T01.txt: line 2: left_contact = 5 is not a known state of Knot_Tying",
         "Knot_Tying_S02_T01.txt: line 3: knot_state = 4 is not a known state of Knot_Tying",
-        "Knot_Tying_S03_T02.txt: context rows end at frame 40",
+        "Knot_Tying_S03_T02.txt: context rows end at frame 30 but the transcript labels",
     ):
         assert expected in out, expected
     assert "8 problem(s)" in out  # and users B, C: no clean trial left

@@ -344,12 +344,14 @@ def test_transition_head_starts_at_no_change_and_learns_when_and_what(history):
     assert (classes == 1).all()  # untrained: "no change" is the default
     opt = torch.optim.Adam(module.parameters(), lr=3e-3)
     first = module._losses(batch)["loss"].item()
-    for _ in range(60):
+    # 100 steps: every variant ends below 0.02 (5.7-7.6 at the start); at 60 steps one of them
+    # can still sit near first / 4 on some CPUs, so the bound is a tenth with 100 steps.
+    for _ in range(100):
         loss = module._losses(batch)["loss"]
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert loss.item() < first / 4
+    assert loss.item() < first / 10
     module.eval()
     classes, _ = module.predict_positions(batch[0], batch[1], batch[4], hist)
     assert (classes == batch[2]).all()  # learned: change at step 3, to G5 (class 4)

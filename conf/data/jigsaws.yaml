@@ -23,6 +23,10 @@ classes: ${surgact_task:${data.task},classes}
 # Folder caching the parsed kinematics (one .npy per trial, keyed by file path/size/mtime) to
 # skip re-parsing the text files on every load; null parses every time. Never changes results.
 cache_dir: null
+# Trials left out, e.g. [Knot_Tying_C002], or with reasons {Knot_Tying_C002: "video cut short"};
+# results.json records them (excluded). Every file must otherwise cover the frames that are used
+# (up to the transcript's last labelled frame); an unlabelled tail need not be covered.
+exclude: []
 source:
   _target_: surgact.data.jigsaws.JigsawsSource
   root: ${data.root}
@@ -32,3 +36,4 @@ source:
   video_tolerance: ${data.video_tolerance}
   cache_dir: ${data.cache_dir}
   vspatial_splits: ${data.vspatial_splits}
+  exclude: ${data.exclude}

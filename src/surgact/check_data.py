@@ -38,6 +38,7 @@ class TrialReport:
     skill: str = "-"
     frames: int | None = None
     labeled: int | None = None
+    used: int | None = None  # frames up to the last labelled one: what other files must cover
     segments: int | None = None
     gestures: list[int] = field(default_factory=list)
     context: str = "-"
@@ -152,6 +153,7 @@ def check_trial(
                 report.problems.append(f"{tr_path}: {report.labeled} labeled frames, fewer than "
                                        f"one window ({window})")  # fmt: skip
             end = int(np.flatnonzero(labels != UNLABELED)[-1]) + 1 if report.labeled else 0
+            report.used = end
             if report.labeled and report.frames - end > TAIL_NOTE_FRAMES:
                 report.notes.append(f"{tr_path}: the transcript ends at frame {end} of "
                                     f"{report.frames} (the last {report.frames - end} unlabeled)")
@@ -164,7 +166,7 @@ def check_trial(
             report.problems.append(f"{cpath}: context file for trial {name} not found")
         elif report.frames is not None:
             try:
-                problems = compass.context_problems(cpath, report.frames, source.task)
+                problems = compass.context_problems(cpath, report.frames, source.task, report.used)
                 report.problems += problems
                 if not problems:
                     rows, last = _context_rows(cpath)

@@ -131,7 +131,9 @@ def _parse_rows(
     return np.asarray(frames, np.int64), np.asarray(states, np.int64), line_nos
 
 
-def _check(path: Path, n_frames: int, task: str, collect: bool) -> tuple[np.ndarray, Problems]:
+def _check(
+    path: Path, n_frames: int, task: str, collect: bool, used_frames: int | None = None
+) -> tuple[np.ndarray, Problems]:
     problems = Problems(path, collect)
     if n_frames < 1:
         raise DataError(path, f"cannot align context to {n_frames} kinematic frames")
@@ -148,31 +150,40 @@ def _check(path: Path, n_frames: int, task: str, collect: bool) -> tuple[np.ndar
     if frames[0] != 0:
         problems.add(f"line {line_nos[0]}: first row is frame {frames[0]}, expected 0")
     last = int(frames[-1])
-    if last < n_frames - ROW_STEP:
+    need = n_frames if used_frames is None else min(used_frames, n_frames)
+    if last < need - ROW_STEP:
+        what = (f"the kinematics have {n_frames} frames" if need == n_frames
+                else f"the transcript labels frames up to {need}")  # fmt: skip
         problems.add(
-            f"context rows end at frame {last} but the kinematics have {n_frames} frames "
+            f"context rows end at frame {last} but {what} "
             f"(rows must cover them to within {ROW_STEP} frames; "
-            f"{n_frames - 1 - last} frames uncovered)"
+            f"{need - 1 - last} frames uncovered)"
         )
     idx = np.maximum(np.searchsorted(frames, np.arange(n_frames), side="right") - 1, 0)
     return states[idx], problems
 
 
-def read_context(path: str | Path, n_frames: int, task: str = "Suturing") -> np.ndarray:
+def read_context(
+    path: str | Path, n_frames: int, task: str = "Suturing", used_frames: int | None = None
+) -> np.ndarray:
     """Read a COMPASS context file, forward-filled to ``[n_frames, 5]`` int64.
 
     Rows past the kinematics end are validated, then ignored. Raises DataError (file + line) on a
     wrong column count, a non-integer value, an unsorted/duplicate/skipped frame or a state the
     task's COMPASS definition does not have (``jigsaws_tasks``); and when the first row is not
-    frame 0 or the last row is more than 10 frames before the kinematics end.
+    frame 0 or the last row is more than 10 frames before the end of the frames that are used:
+    ``used_frames`` (the transcript's last labelled frame + 1; an unlabelled tail after it is
+    never trained or scored) or, when None, the kinematics end.
     """
-    return _check(Path(path), n_frames, task, collect=False)[0]
+    return _check(Path(path), n_frames, task, collect=False, used_frames=used_frames)[0]
 
 
-def context_problems(path: str | Path, n_frames: int, task: str = "Suturing") -> list[str]:
+def context_problems(
+    path: str | Path, n_frames: int, task: str = "Suturing", used_frames: int | None = None
+) -> list[str]:
     """Every problem ``read_context`` would raise for this file (the first of them), as lines
     ``<file>: <problem>``; empty when the file is clean."""
-    return _check(Path(path), n_frames, task, collect=True)[1].found
+    return _check(Path(path), n_frames, task, collect=True, used_frames=used_frames)[1].found
 
 
 def context_indices(

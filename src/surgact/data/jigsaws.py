@@ -7,7 +7,7 @@ from __future__ import annotations
 import hashlib
 import re
 import warnings
-from collections.abc import Collection, Mapping
+from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 
 from surgact.data import compass
@@ -34,6 +34,17 @@ def _check_splits(splits: Mapping[str, str] | None) -> dict[str, str] | None:
     return splits
 
 
+def _excluded(exclude: Sequence[str] | Mapping[str, str] | None) -> dict[str, str]:
+    """``data.exclude`` as name -> reason (a plain list: the reason is that it was listed)."""
+    if exclude is None:
+        return {}
+    if isinstance(exclude, str):
+        raise ConfigError(f"data.exclude={exclude!r}: give a list of trial names, e.g. [{exclude}]")
+    if isinstance(exclude, Mapping):
+        return {str(k): str(v) for k, v in exclude.items()}
+    return {str(name): "listed in data.exclude" for name in exclude}
+
+
 class JigsawsSource:
     """JIGSAWS trials of one task, with optional COMPASS context and video features.
 
@@ -48,6 +59,8 @@ class JigsawsSource:
             None parses the text files every time. Results and fingerprints do not depend on it.
         vspatial_splits: held-out user -> folder (under the V_Spatial root) of the split whose
             CNN was trained without that user; each fold then reads its split's features.
+        exclude: trial names left out (``data.exclude``), e.g. a trial whose files cannot be
+            used: a list, or a mapping name -> reason; the reasons go to ``results.json``.
 
     The trial list comes from the transcriptions folder; a kinematics file without a transcript
     is ignored, a transcript without kinematics is skipped with a warning.
@@ -62,8 +75,10 @@ class JigsawsSource:
         video_tolerance: int = 5,
         cache_dir: str | None = None,
         vspatial_splits: Mapping[str, str] | None = None,
+        exclude: Sequence[str] | Mapping[str, str] | None = None,
     ) -> None:
         self.root = Path(root)
+        self.excluded = _excluded(exclude)
         self.vspatial_splits = _check_splits(vspatial_splits)
         self.task = task_spec(task).name
         self.compass_root = None if compass_root is None else Path(compass_root)
@@ -147,6 +162,12 @@ class JigsawsSource:
                 )
                 continue
             names.append(path.stem)
+        unknown = sorted(set(self.excluded) - set(names))
+        if unknown:
+            raise ConfigError(
+                f"data.exclude: {unknown} are not usable {self.task} trials of {tdir}"
+            )
+        names = [n for n in names if n not in self.excluded]
         if not names:
             raise DataError(tdir, "no usable trial (transcript + kinematics) found")
         return names
@@ -219,7 +240,8 @@ class JigsawsSource:
                 cpath = compass.context_path(self.compass_root, self.task, name)
                 if not cpath.is_file():
                     raise DataError(cpath, f"context file for trial {name} not found")
-                trial.context = compass.read_context(cpath, trial.n_frames, self.task)
+                trial.context = compass.read_context(cpath, trial.n_frames, self.task,
+                                                     trial.used_frames)
                 trial.sources["context"] = str(cpath)
             trials.append(trial)
         for m in mods:

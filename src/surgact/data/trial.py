@@ -56,3 +56,10 @@ class Trial:
 
     def labeled_mask(self) -> np.ndarray:
         return self.gestures != UNLABELED
+
+    @property
+    def used_frames(self) -> int:
+        """Frames a run trains or scores on: up to the last labelled frame (0 if none). An
+        unlabelled tail after it is never used, so other modalities need not cover it."""
+        labeled = np.flatnonzero(self.gestures != UNLABELED)
+        return int(labeled[-1]) + 1 if len(labeled) else 0

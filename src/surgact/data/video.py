@@ -298,8 +298,9 @@ def attach_video(
 
     All files are resolved first; if any are missing one ``DataError`` names the root and every
     missing trial. Every file is then read and checked before any trial is changed. Where video
-    and kinematics lengths (after the 30 Hz hold) differ by at most ``tolerance`` frames, all of
-    the trial's arrays are truncated to the shorter one with a warning; beyond it the load fails.
+    and kinematics lengths (after the 30 Hz hold) differ by at most ``tolerance`` frames, or the
+    video is shorter but still covers every labelled frame (``Trial.used_frames``), all of the
+    trial's arrays are truncated to the shorter one with a warning; otherwise the load fails.
 
     Args:
         trials: trials with kinematics loaded; modified in place (``video[modality]``,
@@ -328,7 +329,9 @@ def attach_video(
         assert path is not None
         array = read_video_features(modality, path, width=width)
         n_kin, n_vid = trial.n_frames, int(array.shape[0])
-        if abs(n_kin - n_vid) > tolerance:
+        # shorter video that still covers every labelled frame: only an unused tail is cut
+        covers_used = trial.used_frames <= n_vid < n_kin
+        if abs(n_kin - n_vid) > tolerance and not covers_used:
             raise DataError(
                 path,
                 f"{modality} has {n_vid} frames at 30 Hz ({n_vid // fmt.repeat} rows at "
@@ -341,7 +344,7 @@ def attach_video(
         if n != trial.n_frames or n != array.shape[0]:
             logger.warning(
                 "%s: %s has %d frames, kinematics %d; truncating all arrays of the trial to %d "
-                "(within %s=%d)",
+                "(within %s=%d, or past the last labelled frame)",
                 trial.name,
                 path,
                 array.shape[0],

@@ -66,6 +66,9 @@ def config_key(cfg: DictConfig, where: str | None = "<output_dir>") -> str:
             branch = branch.get(part) if isinstance(branch, dict) else None
         if isinstance(branch, dict):
             branch.pop(leaf, None)
+    for branch in (resolved.get("data"), (resolved.get("data") or {}).get("source")):
+        if isinstance(branch, dict) and not branch.get("exclude", True):
+            branch.pop("exclude")  # nothing excluded: the key of runs from before data.exclude
     return hashlib.sha256(json.dumps(resolved, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -138,6 +141,9 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
         "fold_protocol": protocol,
         "provenance": provenance(),
     }
+    excluded = dict(getattr(source, "excluded", {}) or {})
+    if excluded:  # trials left out by data.exclude, with the reason given
+        header["excluded"] = excluded
     # Every check before anything is written: a refused folder stays as it was.
     per_fold: dict[str, dict[str, float]] = {}
     todo: list[FoldJob] = []
