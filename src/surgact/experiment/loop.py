@@ -21,6 +21,7 @@ from surgact.experiment.fold_pool import FoldJob, run_parallel
 from surgact.experiment.output import claim, locked
 from surgact.experiment.results import format_table, summarize
 from surgact.experiment.tasks import TASKS, fold_runner
+from surgact.experiment.tasks.common import check_accelerator
 from surgact.utils.provenance import provenance, write_json_atomic
 
 log = logging.getLogger(__name__)
@@ -102,6 +103,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     """Run every requested fold, write per-fold and aggregate results, print the table."""
     started = time.time()
     validate(cfg)  # every problem of the config at once, before any data is read
+    check_accelerator(cfg.trainer)  # trainer=gpu without a GPU: refused before anything runs
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     out = Path(cfg.output_dir)

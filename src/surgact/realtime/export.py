@@ -305,29 +305,56 @@ def make_runner(graph: nn.Module, backend: str, inputs: Sequence[np.ndarray]) ->
     def run(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
         with torch.inference_mode():
             out = module(*(torch.from_numpy(a) for a in arrays))
-        return tuple(o.numpy() for o in out)
+        return tuple(o.cpu().numpy() for o in out)
 
     return run
 
 
+def check_device(device: str | torch.device | None, backend: str) -> torch.device:
+    """The torch device a streaming graph runs on (None: the CPU): any device for
+    ``backend=eager``, the CPU for the compiled backends (exported on CPU example inputs).
+    ConfigError otherwise, or when the device is not available here."""
+    if device is None:
+        return torch.device("cpu")
+    try:
+        target = torch.device(device)
+    except (RuntimeError, TypeError) as error:
+        raise ConfigError(f"device={device!r}: not a torch device ({error})") from None
+    if target.type != "cpu" and backend != "eager":
+        raise ConfigError(f"device={device}: backend={backend} runs on the CPU only; use "
+                          "backend=eager on this device")  # fmt: skip
+    if target.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device={device}: torch {torch.__version__} sees no CUDA device here")
+    return target
+
+
 def bind(
-    graph: nn.Module, backend: str, buffers: Sequence[np.ndarray]
+    graph: nn.Module, backend: str, buffers: Sequence[np.ndarray], device: str | None = None
 ) -> Callable[[], tuple[np.ndarray, ...]]:
     """A zero-argument runner of ``graph`` reading its inputs from ``buffers``, which the caller
     fills in place (the streaming path: no tensor or dict built per call). Every backend runs
-    with denormals flushed (:func:`flush_denormals`)."""
+    with denormals flushed (:func:`flush_denormals`). ``device=None``: on the CPU, reading the
+    buffers in place; a named ``device`` (eager only, e.g. ``cuda``; ``cpu`` runs the same path):
+    the graph is moved there, the buffers are copied in and the outputs back on every call."""
     if backend not in BACKENDS:
         raise ConfigError(f"backend={backend!r}: choose one of {BACKENDS}")
+    target = check_device(device, backend)
     if backend == "onnx":  # fixed buffers: shapes can be static
         model = to_onnx(graph, buffers, dynamic_batch=False)
         return OnnxRunner(model).bound(graph.input_names, buffers)
+    host = tuple(torch.from_numpy(b) for b in buffers)
+    if device is not None:
+        graph = graph.to(target)
     module = _torch_module(graph, backend, buffers, dynamic_batch=False)  # fixed buffers
-    tensors = tuple(torch.from_numpy(b) for b in buffers)
+    tensors = host if device is None else tuple(h.to(target, copy=True) for h in host)
 
     def run() -> tuple[np.ndarray, ...]:
         with torch.inference_mode(), flush_denormals():
+            if tensors is not host:
+                for on_device, filled in zip(tensors, host, strict=True):
+                    on_device.copy_(filled)
             out = module(*tensors)
-        return tuple(o.numpy() for o in out)
+        return tuple(o.cpu().numpy() for o in out)
 
     return run
 

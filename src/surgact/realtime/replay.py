@@ -145,13 +145,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--realtime", action="store_true", help="pace the frames at 30 Hz")
     parser.add_argument("--recognition-run", default=None, help="recognition run to pair with")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--device", default=None,
+                        help="torch device of the graphs, e.g. cuda (backend eager, window "
+                             "models; default: the CPU)")
     parser.add_argument("--out", default=None, help="write the report as JSON here")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = parser.parse_args(argv)
     if args.out and not args.overwrite:
         refuse_existing([args.out])  # before anything runs
     pipe = StreamingPipeline.from_run(
-        args.run, args.fold, args.backend, args.threads, recognition_run=args.recognition_run
+        args.run, args.fold, args.backend, args.threads, recognition_run=args.recognition_run,
+        device=args.device,
     )
     features, positions = load_trial(args.run, args.fold, args.trial)
     results, tail = replay(pipe, features, positions, args.realtime)

@@ -55,6 +55,7 @@ from surgact.realtime.export import (
     PredictionGraph,
     RecognitionGraph,
     bind,
+    check_device,
     example_inputs,
     load_prediction,
     load_recognition,
@@ -92,11 +93,17 @@ class StreamingPipeline:
         backend: str = "eager",
         threads: int | None = 1,
         frames: bool = True,
+        device: str | None = None,
     ) -> None:
         """``frames``: a stateful TCN with a 1 s lookahead runs its causal stages on each frame
         as it arrives and the window's refiner (+ forecast) when it completes
-        (:mod:`surgact.realtime.stream_frames`); False: one call per window."""
+        (:mod:`surgact.realtime.stream_frames`); False: one call per window. ``device``: where
+        the graphs run (None: the CPU, buffers read in place; ``cuda`` with ``backend=eager``
+        and window models; the stateful recognizers run on the CPU)."""
         self.frames = frames
+        self.device = check_device(device, backend)
+        if self.device.type != "cpu" and isinstance(recognition, StatefulRecognitionGraph):
+            raise ConfigError(f"device={device}: the stateful recognizer streams on the CPU only")
         if threads:
             torch.set_num_threads(int(threads))
         self.backend = backend
@@ -132,7 +139,8 @@ class StreamingPipeline:
             self._pos_last = np.zeros((1, 6), dtype=np.float32)
             if not self.stateful:
                 self.pipeline = PipelineGraph(recognition, prediction, self.downsample).eval()
-                self._run = bind(self.pipeline, backend, (self._x, self._x_obs, self._pos_last))
+                self._run = bind(self.pipeline, backend, (self._x, self._x_obs, self._pos_last),
+                                 device)
             elif self.step == W:
                 self.pipeline = StatefulPipelineGraph(recognition, prediction, self.downsample)
                 self._run = step_runner(self, backend, (self._x, self._x_obs, self._pos_last))
@@ -144,7 +152,7 @@ class StreamingPipeline:
         elif self.stateful:
             self._run = step_runner(self, backend, (self._x,))
         else:
-            self._run = bind(recognition, backend, (self._x,))
+            self._run = bind(recognition, backend, (self._x,), device)
         self.reset()
 
     # ----- construction ---------------------------------------------------------------------
@@ -155,10 +163,11 @@ class StreamingPipeline:
         prediction: str | Path | None = None,
         backend: str = "eager",
         threads: int | None = 1,
+        device: str | None = None,
     ) -> StreamingPipeline:
         rec, rec_meta = load_recognition(recognition)
         pred, pred_meta = load_prediction(prediction) if prediction else (None, None)
-        pipe = cls(rec, rec_meta, pred, pred_meta, backend, threads)
+        pipe = cls(rec, rec_meta, pred, pred_meta, backend, threads, device=device)
         pipe.checkpoints = {"recognition": Path(recognition)}
         if prediction:
             pipe.checkpoints["prediction"] = Path(prediction)
@@ -173,6 +182,7 @@ class StreamingPipeline:
         threads: int | None = 1,
         prediction: bool = True,
         recognition_run: str | Path | None = None,
+        device: str | None = None,
     ) -> StreamingPipeline:
         """Load fold ``fold`` of a recognition run, or of a prediction run together with its
         recognition checkpoint (``recognition_run`` overrides where that one is looked for).
@@ -185,12 +195,13 @@ class StreamingPipeline:
 
         meta = checkpoint_meta(path)
         if meta.get("task") == "recognition":
-            return cls.from_checkpoints(path, None, backend, threads)
+            return cls.from_checkpoints(path, None, backend, threads, device)
         if recognition_run is not None:
             rec_path = fold_checkpoint(recognition_run, fold)
         else:
             rec_path = recognition_checkpoint_of(run_dir, fold, meta)
-        return cls.from_checkpoints(rec_path, path if prediction else None, backend, threads)
+        return cls.from_checkpoints(rec_path, path if prediction else None, backend, threads,
+                                    device)
 
     def _check_prediction(self, meta: Mapping[str, Any]) -> None:
         parts = [p for p in meta["features"] if p != GESTURE_PART]
@@ -349,8 +360,8 @@ class StreamingPipeline:
         np.divide(x, self._rec_scale, out=x)
         graph = self.recognition if self.pipeline is None else self.pipeline.recognition
         with torch.inference_mode():
-            _, classes = graph(torch.from_numpy(self._x))
-        gestures = classes[0, W - left :].numpy().copy()
+            _, classes = graph(torch.from_numpy(self._x).to(self.device))
+        gestures = classes[0, W - left :].cpu().numpy().copy()
         return WindowResult(
             index=self.n_windows,
             start=self.n_frames - left,

@@ -17,6 +17,7 @@ from lightning.pytorch.loggers import Logger, MLFlowLogger, TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
 from surgact.data.sequences import SequenceDataModule
+from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import read_checkpoint
 from surgact.experiment.output import clear_fold_logs
 from surgact.metrics import segmentation_metrics, window_metrics
@@ -34,6 +35,25 @@ def build_loggers(cfg: DictConfig, user: str) -> list[Logger]:
     clear_fold_logs([lg.log_dir for lg in loggers if getattr(lg, "log_dir", None)],
                     Path(cfg.output_dir))  # fmt: skip
     return loggers
+
+
+def check_accelerator(trainer: DictConfig) -> None:
+    """ConfigError (one line) for a GPU trainer on a machine where torch sees no GPU, or half
+    precision on the CPU, before anything is read or written (Lightning would fail later)."""
+    accelerator = str(trainer.get("accelerator", "cpu"))
+    cuda, mps = torch.cuda.is_available(), torch.backends.mps.is_available()
+    if accelerator == "cuda" and not cuda or accelerator == "gpu" and not (cuda or mps):
+        raise ConfigError(
+            f"trainer.accelerator={accelerator} (trainer=gpu): torch {torch.__version__} sees no "
+            "GPU on this machine; use the default CPU trainer or trainer.accelerator=auto"
+        )
+    on_cpu = accelerator == "cpu" or accelerator == "auto" and not (cuda or mps)
+    precision = str(trainer.get("precision", "32-true"))
+    if on_cpu and precision in ("16", "16-mixed", "16-true"):
+        raise ConfigError(
+            f"trainer.precision={precision}: half precision needs a GPU; on the CPU use "
+            "bf16-mixed or the default 32-true"
+        )
 
 
 def build_trainer(
@@ -78,7 +98,9 @@ def fit_and_restore_best(
     """
     trainer.fit(module, datamodule=datamodule)
     checkpoint = next((c for c in trainer.callbacks if isinstance(c, ModelCheckpoint)), None)
-    choice: dict[str, Any] = {"epochs_run": trainer.current_epoch, "selected": "last"}
+    trained_on = str(trainer.strategy.root_device)  # e.g. cpu, cuda:0 (trainer.accelerator)
+    choice: dict[str, Any] = {"epochs_run": trainer.current_epoch, "selected": "last",
+                              "device": trained_on}  # fmt: skip
     if checkpoint is not None and checkpoint.best_model_path and checkpoint.monitor is None:
         choice["checkpoint"] = checkpoint.best_model_path  # the last epoch's, kept for reuse
     elif checkpoint is not None and checkpoint.best_model_path:
@@ -91,6 +113,7 @@ def fit_and_restore_best(
             "best_score": float(checkpoint.best_model_score),
             "best_epoch": int(state["epoch"]),
             "checkpoint": checkpoint.best_model_path,
+            "device": trained_on,
         }
     module.eval()
     return module, choice
