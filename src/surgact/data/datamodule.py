@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import lightning as L
 import numpy as np
@@ -292,9 +293,30 @@ class LOUODataModule(L.LightningDataModule):
         )
         return dataset, index
 
+    def _generator(self, shuffle: bool) -> torch.Generator | None:
+        """The training loader's shuffling generator (seeded; a resumed fit's continues where the
+        checkpoint left it, :meth:`load_state_dict`); None for evaluation loaders."""
+        if not shuffle:
+            return None
+        self._train_generator = torch.Generator().manual_seed(self.seed)
+        resumed = getattr(self, "_resumed_generator", None)
+        if resumed is not None:
+            self._train_generator.set_state(resumed)
+            self._resumed_generator = None
+        return self._train_generator
+
+    def state_dict(self) -> dict[str, Any]:
+        """Saved in every Lightning checkpoint: the shuffling generator's state, so a fit resumed
+        from the checkpoint shuffles its next epochs as the uninterrupted fit would."""
+        generator = getattr(self, "_train_generator", None)
+        return {} if generator is None else {"train_generator": generator.get_state()}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self._resumed_generator = state_dict.get("train_generator")
+
     def _loader(self, dataset: TensorDataset, shuffle: bool) -> DataLoader:
         """Shuffled training batches of ``batch_size``; evaluation ones of ``eval_batch_size``."""
-        generator = torch.Generator().manual_seed(self.seed) if shuffle else None
+        generator = self._generator(shuffle)
         return DataLoader(
             dataset,
             batch_size=self.batch_size if shuffle else self.eval_batch_size,

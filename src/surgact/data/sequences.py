@@ -171,7 +171,7 @@ class SequenceDataModule(LOUODataModule):
         return int(self.train_set.trials[0].features.shape[1])
 
     def _loader(self, dataset: Dataset, shuffle: bool) -> DataLoader:
-        generator = torch.Generator().manual_seed(self.seed) if shuffle else None
+        generator = self._generator(shuffle)
         return DataLoader(
             dataset,
             batch_size=self.batch_size if shuffle else 1,

@@ -18,6 +18,7 @@ from surgact.data.folds import check_protocol, fold_keys, make_fold, resolve_fol
 from surgact.errors import ConfigError, SurgactError
 from surgact.experiment.fold_data import fold_trials, load_data
 from surgact.experiment.fold_pool import FoldJob, run_parallel
+from surgact.experiment.fold_resume import prepare_attempt
 from surgact.experiment.output import claim, locked
 from surgact.experiment.results import format_table, summarize
 from surgact.experiment.tasks import TASKS, fold_runner
@@ -99,6 +100,18 @@ def finished_fold(
     return result
 
 
+def wrapped_table(
+    per_fold: dict[str, dict[str, float]], summary: dict[str, Any], columns: list[str]
+) -> str:
+    """Every metric column, in blocks as wide as the terminal (120 characters when it is not
+    one), each block with the fold column; nothing is left out."""
+    width = shutil.get_terminal_size((120, 24)).columns
+    cell = max(11, *(len(c) + 2 for c in columns)) if columns else 11
+    per_block = max(1, (width - 6) // cell)
+    blocks = [columns[i : i + per_block] for i in range(0, len(columns), per_block)] or [[]]
+    return "\n\n".join(format_table(per_fold, summary, block) for block in blocks)
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Run every requested fold, write per-fold and aggregate results, print the table."""
     started = time.time()
@@ -173,9 +186,8 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
     )
     for user in per_fold:
         log.info("fold %s: finished result found in %s, reused", user, out / "folds")
-    for _, fold_dir, _ in todo:
-        if fold_dir.exists():  # leftovers of an interrupted attempt: never a result
-            shutil.rmtree(fold_dir / "checkpoints", ignore_errors=True)
+    for _, fold_dir, _ in todo:  # an interrupted attempt: continued, or its leftovers removed
+        prepare_attempt(fold_dir, key, data_hash, bool(cfg.resume))
 
     def finished(user: str, result: dict[str, Any]) -> None:
         write_json_atomic(out / "folds" / f"fold_{user}.json", {**header, **result})
@@ -199,7 +211,7 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
     columns = [c for c in METRIC_ORDER if c in summary] + [
         c for c in summary if c not in METRIC_ORDER
     ]
-    table = format_table(per_fold, summary, columns[:12])
+    table = wrapped_table(per_fold, summary, columns)
     results = {
         **header,
         "task": cfg.task.name,

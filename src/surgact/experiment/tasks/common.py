@@ -12,13 +12,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 from hydra.utils import get_class, instantiate
-from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
 from lightning.pytorch.loggers import Logger, MLFlowLogger, TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
 from surgact.data.sequences import SequenceDataModule
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import read_checkpoint
+from surgact.experiment.fold_resume import RandomState, resume_checkpoint
 from surgact.experiment.output import clear_fold_logs
 from surgact.metrics import segmentation_metrics, window_metrics
 from surgact.utils.figures import timeline_figure
@@ -27,14 +28,26 @@ from surgact.utils.latency import measure_latency
 log = logging.getLogger(__name__)
 
 
-def build_loggers(cfg: DictConfig, user: str) -> list[Logger]:
+def build_loggers(cfg: DictConfig, user: str, resuming: bool = False) -> list[Logger]:
     """The configured loggers, writing under ``<output_dir>/<logger>/fold_<user>`` (MLflow: a
-    run named ``fold_<user>``). The fold (re)starts: its earlier log folders are cleared, so an
-    interrupted attempt's event files do not sit beside the new ones."""
+    run named ``fold_<user>``). A fold that restarts has its earlier log folders cleared, so an
+    interrupted attempt's event files do not sit beside the new ones; a fold that continues an
+    interrupted fit (``resuming``) keeps them."""
     loggers = [fold_logger(c, user) for c in (cfg.get("logger") or {}).values() if c]
-    clear_fold_logs([lg.log_dir for lg in loggers if getattr(lg, "log_dir", None)],
-                    Path(cfg.output_dir))  # fmt: skip
+    if not resuming:
+        clear_fold_logs([lg.log_dir for lg in loggers if getattr(lg, "log_dir", None)],
+                        Path(cfg.output_dir))  # fmt: skip
     return loggers
+
+
+class FoldProgressBar(TQDMProgressBar):
+    """Lightning's progress bar without ``v_num``: the loggers' version is the fold's name,
+    ``fold_<U>``, which the bar would cut to ``ld_<U>``."""
+
+    def get_metrics(self, trainer: L.Trainer, pl_module: L.LightningModule) -> dict[str, Any]:
+        items = super().get_metrics(trainer, pl_module)
+        items.pop("v_num", None)
+        return items
 
 
 def check_accelerator(trainer: DictConfig) -> None:
@@ -62,15 +75,23 @@ def build_trainer(
     """A Trainer with the fold's loggers (:func:`build_loggers`) and callbacks.
 
     ``validated=False`` (no validation split, ``task.datamodule.val=none``): nothing monitors a
-    validation metric: no early stopping, and the checkpoint holds the last epoch."""
-    loggers = build_loggers(cfg, user)
-    callbacks = []
+    validation metric: no early stopping, and the checkpoint holds the last epoch.
+
+    The checkpoint callback also keeps the last epoch's training state (``last.ckpt``) and the
+    random states travel with it (:mod:`surgact.experiment.fold_resume`): an interrupted fit
+    continues where it stopped."""
+    resuming = resume_checkpoint(fold_dir / "checkpoints") is not None
+    loggers = build_loggers(cfg, user, resuming)
+    callbacks: list[Any] = [RandomState()]
+    if cfg.trainer.get("enable_progress_bar", True):
+        callbacks.append(FoldProgressBar())
     for c in (cfg.get("callbacks") or {}).values():
         if not c:
             continue
         if c["_target_"].endswith("ModelCheckpoint"):
             last = {} if validated else {"monitor": None}
-            callbacks.append(instantiate(c, dirpath=str(fold_dir / "checkpoints"), **last))
+            callbacks.append(instantiate(c, dirpath=str(fold_dir / "checkpoints"),
+                                         save_last=True, **last))  # fmt: skip
         elif not validated and str(c.get("monitor", "")).startswith("val/"):
             continue
         else:
@@ -81,10 +102,12 @@ def build_trainer(
 
 
 def fold_logger(conf: DictConfig, user: str) -> Logger:
-    """The logger ``conf`` builds, named after the fold: its ``version`` (TensorBoard, CSV) or
-    its ``run_name`` (MLflow) is ``fold_<user>``."""
+    """The logger ``conf`` builds, named after the fold: its ``version`` (TensorBoard, CSV), its
+    ``run_name`` (MLflow) or its run's ``name`` (W&B, whose ``version`` is a run id that must
+    stay unique) is ``fold_<user>``."""
     accepted = inspect.signature(get_class(conf._target_)).parameters
-    name = next((k for k in ("version", "run_name") if k in accepted), None)
+    keys = ("name",) if str(conf._target_).endswith("WandbLogger") else ("version", "run_name")
+    name = next((k for k in keys if k in accepted), None)
     return instantiate(conf, **({name: f"fold_{user}"} if name else {}))
 
 
@@ -96,8 +119,12 @@ def fit_and_restore_best(
     Without a validation split (``val: none``) the last epoch is kept. Returns the model in eval
     mode and a description of the choice (epoch, checkpoint path, monitored score).
     """
-    trainer.fit(module, datamodule=datamodule)
     checkpoint = next((c for c in trainer.callbacks if isinstance(c, ModelCheckpoint)), None)
+    where = checkpoint.dirpath if checkpoint is not None else None
+    interrupted = resume_checkpoint(where) if where else None
+    trainer.fit(module, datamodule=datamodule, ckpt_path=interrupted)
+    if checkpoint is not None and checkpoint.last_model_path:
+        Path(checkpoint.last_model_path).unlink(missing_ok=True)  # finished: nothing to resume
     trained_on = str(trainer.strategy.root_device)  # e.g. cpu, cuda:0 (trainer.accelerator)
     choice: dict[str, Any] = {"epochs_run": trainer.current_epoch, "selected": "last",
                               "device": trained_on}  # fmt: skip
@@ -183,31 +210,44 @@ def fold_split(dm: Any) -> dict[str, list[str]]:
 def log_final(
     loggers: list[Logger], cfg: DictConfig, metrics: dict[str, float], figures: dict[str, Any]
 ) -> None:
-    """Test metrics as TensorBoard hparams metrics, and the per-trial figures (then closed)."""
+    """Final metrics (the test user's under ``test/``, the chosen model's validation scores
+    ``val_*`` under ``chosen/``) as TensorBoard hparams metrics, with numbers kept numeric (so
+    the hparams table sorts), and the per-trial figures (then closed)."""
     params = {
         "features": cfg.features.name,
         "task": cfg.task.name,
         "data": cfg.data.name,
         "seed": cfg.seed,
         **{
-            f"model.{k}": str(v)
+            f"model.{k}": hparam_value(v)
             for k, v in OmegaConf.to_container(cfg.model).items()
             if not k.startswith("_")
         },
     }
+    tags = {k: f"chosen/{k}" if k.startswith("val_") else f"test/{k}" for k in metrics}
     for logger in loggers:
         if isinstance(logger, TensorBoardLogger):
-            logger.log_hyperparams(params, {f"test/{k}": v for k, v in metrics.items()})
+            logger.log_hyperparams(params, {tags[k]: v for k, v in metrics.items()})
             for tag, fig in figures.items():
                 logger.experiment.add_figure(tag, fig)
             logger.experiment.flush()
         else:  # MLflow allows no "@" in names: f1@10 -> f1_at_10
-            names = {k: k.replace("@", "_at_") if isinstance(logger, MLFlowLogger) else k
-                     for k in metrics}  # fmt: skip
-            logger.log_metrics({f"test/{names[k]}": v for k, v in metrics.items()})
+            names = {k: tags[k].replace("@", "_at_") if isinstance(logger, MLFlowLogger)
+                     else tags[k] for k in metrics}  # fmt: skip
+            logger.log_metrics({names[k]: v for k, v in metrics.items()})
             logger.save()
+            if type(logger).__name__ == "WandbLogger":  # one W&B run per fold: close this one
+                logger.experiment.finish()
     for fig in figures.values():
         plt.close(fig)
+
+
+def hparam_value(value: Any) -> int | float | bool | str:
+    """A config value as a TensorBoard hparam: numbers and booleans as they are, anything else
+    (lists, None, strings) as text."""
+    if isinstance(value, (bool, int, float)):
+        return value
+    return str(value)
 
 
 def recognition_result(

@@ -136,10 +136,11 @@ def _labels(
     (``fold_dir/checkpoints/best.ckpt``, trained there when missing), which must have seen
     neither them nor the ``unseen`` trials (the outer fold's test trials)."""
     from surgact.experiment.checkpoints import load_context_checkpoint
+    from surgact.experiment.fold_resume import resume_checkpoint
     from surgact.experiment.tasks import context
 
     path = fold_dir / "checkpoints" / "best.ckpt"
-    trained = not path.is_file()
+    trained = not path.is_file() or resume_checkpoint(path.parent) is not None  # interrupted
     ctx_cfg = context_config(cfg, fold_dir.parent)
     if trained:
         log.info("training context model %s first (features %s)", path, ctx_cfg.features.name)

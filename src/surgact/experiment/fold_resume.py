@@ -1,0 +1,82 @@
+"""Mid-fold resume: an interrupted fold continues from its last epoch, with the same result.
+
+Every fit keeps the last epoch's full training state in ``<fold_dir>/checkpoints/last.ckpt``
+(Lightning's ``ModelCheckpoint(save_last=True)``, written atomically): weights, optimizer, loop
+and callback states (early stopping, best checkpoint), the training loader's shuffling generator
+(``LOUODataModule.state_dict``) and the process's random states (:class:`RandomState`: dropout,
+augmentation). A fit that finishes removes it, so a ``last.ckpt`` on disk always means "stopped
+before the end". ``attempt.json`` beside it names the config and data it was trained with: the
+next run of the same config continues from it; any other config starts the fold afresh.
+Logs: TensorBoard keeps the epochs before and after the resume; Lightning's CSV logger starts
+``metrics.csv`` afresh, so it holds the epochs after the resume.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import random
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from lightning.pytorch.callbacks import Callback
+
+from surgact.utils.provenance import write_json_atomic
+
+log = logging.getLogger(__name__)
+
+LAST = "last.ckpt"
+ATTEMPT = "attempt.json"
+
+
+class RandomState(Callback):
+    """Saves the torch, numpy and Python random states in every checkpoint and restores them on
+    resume, so the epochs after a resume draw what an uninterrupted fit would have drawn."""
+
+    def state_dict(self) -> dict[str, Any]:
+        name, keys, pos, has_gauss, cached = np.random.get_state()
+        return {
+            "torch": torch.get_rng_state(),
+            "numpy": [name, keys.tolist(), int(pos), int(has_gauss), float(cached)],
+            "python": random.getstate(),
+        }
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        torch.set_rng_state(state_dict["torch"])
+        name, keys, pos, has_gauss, cached = state_dict["numpy"]
+        np.random.set_state((name, np.asarray(keys, dtype=np.uint32), pos, has_gauss, cached))
+        version, internal, gauss = state_dict["python"]
+        random.setstate((version, tuple(internal), gauss))
+
+
+def resume_checkpoint(checkpoint_dir: str | Path) -> Path | None:
+    """The interrupted fit's ``last.ckpt`` in ``checkpoint_dir``, if there is one."""
+    path = Path(checkpoint_dir) / LAST
+    return path if path.is_file() else None
+
+
+def prepare_attempt(fold_dir: Path, key: str, data_hash: str, resume: bool) -> bool:
+    """Before an unfinished fold (re)starts: keep its interrupted fits' ``last.ckpt`` when they
+    were trained with this config and data (``resume``), else remove every leftover checkpoint;
+    then record this attempt's config. True when the fold continues where it stopped."""
+    marker = fold_dir / ATTEMPT
+    try:
+        before = json.loads(marker.read_text()) if marker.is_file() else {}
+    except (OSError, json.JSONDecodeError):
+        before = {}
+    leftovers = sorted(fold_dir.rglob(LAST)) if fold_dir.is_dir() else []
+    same = before.get("config_key") == key and before.get("data_hash") == data_hash
+    if leftovers and resume and same:
+        log.info("fold %s: continuing the interrupted fit from %s", fold_dir.name, leftovers[0])
+        return True
+    if leftovers:
+        why = "resume=false" if not resume else "another config or data"
+        log.info("fold %s: interrupted attempt of %s discarded", fold_dir.name, why)
+    shutil.rmtree(fold_dir / "checkpoints", ignore_errors=True)  # never a result
+    for path in leftovers:
+        path.unlink(missing_ok=True)
+    write_json_atomic(marker, {"config_key": key, "data_hash": data_hash})
+    return False
