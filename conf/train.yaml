@@ -9,6 +9,8 @@ defaults:
   # after trainer/callbacks: a model option may set their defaults (e.g. recognition_stream)
   - model: ${task}
   - _self_
+  # a preset over everything above, e.g. `experiment=smoke` (conf/experiment/)
+  - experiment: null
 
 # all | one fold key | a list, e.g. "[B,C]": a user letter (louo), a trial number (loso), a task (loto)
 fold: all

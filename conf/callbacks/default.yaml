@@ -5,8 +5,10 @@ model_checkpoint:
   mode: min
   save_top_k: 1
   filename: best
+# Ends a fold's training after `patience` epochs without a better val/loss (of trainer.max_epochs,
+# 20 by default); the epoch kept is the best one either way (model_checkpoint above).
 early_stopping:
   _target_: lightning.pytorch.callbacks.EarlyStopping
   monitor: val/loss
   mode: min
-  patience: 20
+  patience: 5

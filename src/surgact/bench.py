@@ -1,8 +1,9 @@
 """Benchmarks (scripts, not tests): ``python -m surgact.bench latency|train|data ...``.
 
 - ``latency``: time of one 1 s window at batch 1, p50/p90/p99, for recognition, prediction and
-  both (one fused graph), on eager / torch.export / AOTInductor / ONNX Runtime, per feature
-  group (AOTInductor compiles each graph first, about a minute each); ``stream`` adds the
+  both (one fused graph), on eager / torch.export / ONNX Runtime (and AOTInductor with
+  ``--backends ...,aoti``: it compiles each graph first, about a minute each), per feature
+  group; ``stream`` adds the
   streaming API's whole window (normalization, buffers, fused graph); a group with
   ``ci`` (e.g. ``k14_ci``) adds ``stream+context`` (the window context recognizer) and
   ``stream+context_stream`` (the streaming one): the live pipeline kinematics -> context ->
@@ -23,6 +24,7 @@ import argparse
 import inspect
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +44,8 @@ from surgact.utils.latency import percentiles, timed
 from surgact.utils.provenance import machine, refuse_existing, write_json_atomic
 
 GROUPS = ("k14", "k14_c", "k14_vspatial", "k76", "k14_vres")
+# What `bench latency` times without --backends: every backend but AOTInductor (minutes to compile).
+QUICK_BACKENDS = tuple(b for b in BACKENDS if b != "aoti")
 # Widths of the non-kinematic parts (video widths as in the embedded synthetic dataset).
 PART_WIDTHS = {"c": 5, "ci": 19, "vres": 2048, "vspatial": 128, "vseg": 128}
 
@@ -327,11 +331,15 @@ def bench_data(
         return time.perf_counter() - started
 
     n = 0
-    parse = [load(None) for _ in range(repeats)]
-    with tempfile.TemporaryDirectory(prefix="surgact-cache-") as tmp:
-        cache = cache_dir or tmp
-        fill = load(cache)
-        cached = [load(cache) for _ in range(repeats)]
+    with warnings.catch_warnings(record=True) as seen:  # every load warns alike: say it once
+        warnings.simplefilter("always")
+        parse = [load(None) for _ in range(repeats)]
+        with tempfile.TemporaryDirectory(prefix="surgact-cache-") as tmp:
+            cache = cache_dir or tmp
+            fill = load(cache)
+            cached = [load(cache) for _ in range(repeats)]
+    for message in dict.fromkeys(str(w.message) for w in seen):
+        warnings.warn(message, stacklevel=2)
     parse_s, cache_s = float(np.median(parse)), float(np.median(cached))
     data_hash = JigsawsSource(root, compass_root=compass_root).fingerprint(modalities)
     return {
@@ -373,25 +381,30 @@ def table(report: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="surgact bench", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="kind", required=True)
-    lat = sub.add_parser("latency")
-    lat.add_argument("--groups", default=",".join(GROUPS))
-    lat.add_argument("--backends", default=",".join(BACKENDS))
+    shows = argparse.ArgumentDefaultsHelpFormatter
+    lat = sub.add_parser("latency", formatter_class=shows,
+                         help="ms per 1 s window at batch 1, per group, model and backend")
+    lat.add_argument("--groups", default=",".join(GROUPS), help="feature groups (comma list)")
+    lat.add_argument("--backends", default=",".join(QUICK_BACKENDS),
+                     help=f"comma list of {', '.join(BACKENDS)}; aoti (AOTInductor) compiles each "
+                          "graph first, about a minute each, so it runs only when named")
     lat.add_argument("--n", type=int, default=300, help="timed windows per row")
-    lat.add_argument("--threads", type=int, default=1)
+    lat.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     lat.add_argument("--run", default=None, help="time a trained run's models instead")
-    lat.add_argument("--fold", default=None)
+    lat.add_argument("--fold", default=None, help="the fold of --run, e.g. B")
     lat.add_argument("--ladder", action="store_true", help="also time each ONNX export step")
     lat.add_argument("--model", default="recognition",
                      choices=("recognition", "recognition_stream"),
                      help="recognition_stream: the stateful recognizer")  # fmt: skip
-    tr = sub.add_parser("train")
+    tr = sub.add_parser("train", formatter_class=shows, help="seconds per epoch of one fold")
     tr.add_argument("--row", action="store_true", help="time every fold of the row")
     tr.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. fold=B features=k14")
-    da = sub.add_parser("data")
+    da = sub.add_parser("data", formatter_class=shows,
+                        help="load time: text parse vs kinematics cache")
     da.add_argument("--root", required=True, help="folder holding <Task>/ (JIGSAWS)")
-    da.add_argument("--compass-root", default=None)
-    da.add_argument("--parts", default="k14")
-    da.add_argument("--repeats", type=int, default=3)
+    da.add_argument("--compass-root", default=None, help="COMPASS root (for context parts)")
+    da.add_argument("--parts", default="k14", help="feature parts, e.g. k14_c")
+    da.add_argument("--repeats", type=int, default=3, help="timed loads of each kind")
     da.add_argument("--cache-dir", default=None, help="parse cache (default: a temporary one)")
     for p in (lat, tr, da):
         p.add_argument("--out", default=None, help="JSON file (default bench_<kind>.json)")

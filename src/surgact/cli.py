@@ -24,8 +24,21 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def version() -> str:
+    """The installed distribution's version (the package's own when run from a source tree)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as installed
+
+    import surgact
+
+    try:
+        return installed("surgact")
+    except PackageNotFoundError:
+        return surgact.__version__
+
+
 def usage() -> str:
-    lines = ["usage: surgact <command> [args...]", "", "commands:"]
+    lines = ["usage: surgact [--version] <command> [args...]", "", "commands:"]
     lines += [f"  {name:<12} {help_}" for name, (_, help_) in COMMANDS.items()]
     return "\n".join(lines)
 
@@ -34,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(usage())
+        return 0
+    if argv[0] in ("-V", "--version"):
+        print(f"surgact {version()}")
         return 0
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:

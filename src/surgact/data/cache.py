@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from surgact.utils.files import normal_mode
+
 # Bump when the parser's output changes (dtype, layout, validation): old entries are then unused.
 FORMAT = "surgact-kinematics-v1"
 
@@ -85,6 +87,7 @@ class ArrayCache:
         try:
             self.root.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=self.root, prefix=f".{entry.stem[:16]}-", suffix=".tmp")
+            normal_mode(fd)
             with os.fdopen(fd, "wb") as fh:
                 np.save(fh, array, allow_pickle=False)
             os.replace(tmp, entry)

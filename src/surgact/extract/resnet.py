@@ -39,6 +39,7 @@ import torch
 from torch import nn
 
 from surgact.errors import ConfigError, DataError
+from surgact.utils.files import normal_mode
 
 logger = logging.getLogger(__name__)
 
@@ -237,6 +238,7 @@ def extract_video(
 def _write_atomic(path: Path, write: Any) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        normal_mode(fd)
         with os.fdopen(fd, "wb") as handle:
             write(handle)
         os.replace(tmp, path)

@@ -35,6 +35,7 @@ import numpy as np
 from sklearn.decomposition import PCA
 
 from surgact.errors import ConfigError, DataError
+from surgact.utils.files import normal_mode
 
 TRIAL_RE = re.compile(r"^(?P<task>.+)_(?P<user>[A-Z])(?P<number>\d{3})$")
 
@@ -181,6 +182,7 @@ def find_mask_trials(masks_dir: Path) -> dict[str, Path]:
 def _write_atomic(path: Path, text: str) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        normal_mode(fd)
         with os.fdopen(fd, "w", newline="") as handle:
             handle.write(text)
         os.replace(tmp, path)

@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from surgact.utils.files import normal_mode
+
 LIBRARIES = (
     "torch",
     "lightning",
@@ -80,6 +82,7 @@ def write_json_atomic(path: str | Path, obj: Any) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        normal_mode(fd)  # 0644 under umask 022, as open() would create it
         with os.fdopen(fd, "w") as handle:
             json.dump(_clean(obj), handle, indent=2, sort_keys=False)
             handle.flush()
