@@ -60,3 +60,29 @@ def test_one_fold_prints_every_line_once(tmp_path: Path, jigsaws_mini: Path) -> 
 def test_fold_workers_print_every_line_once_per_fold(tmp_path: Path, jigsaws_mini: Path) -> None:
     lines = train(tmp_path, jigsaws_mini, "fold=[E,C]", "fold_workers=2")
     assert_quiet(lines, folds=2)
+
+
+def test_progress_table_exclusions_and_file_modes(tmp_path: Path, jigsaws_mini: Path) -> None:
+    """The progress bar has no ``v_num=ld_<U>``; the results table shows every metric (wrapped
+    to the terminal, not cut); an excluded trial is left out and recorded with its reason; the
+    result files get the umask's mode (0644), not a temporary file's 0600."""
+    import json
+    import os
+    import stat
+
+    os.umask(0o022)
+    lines = train(tmp_path, jigsaws_mini, "fold=E", "trainer.enable_progress_bar=true",
+                  "data.exclude={Suturing_C005: 'video cut short'}")  # fmt: skip
+    text = "\n".join(lines)
+    assert "Epoch 0" in text and "v_num" not in text
+    results = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert results["excluded"] == {"Suturing_C005": "video cut short"}
+    split = json.loads((tmp_path / "run" / "folds" / "fold_E.json").read_text())["fold"]
+    used = [name for names in split.values() for name in names]
+    assert "Suturing_B001" in used and "Suturing_C005" not in used
+    assert len(results["summary"]) > 12
+    header = [m for m in lines if m.split()[:1] == ["fold"] and not m.split()[1].endswith(":")]
+    shown = {c for line in header for c in line.split()[1:]}
+    assert shown == set(results["summary"]), set(results["summary"]) - shown
+    for path in (tmp_path / "run" / "results.json", tmp_path / "run" / "folds" / "fold_E.json"):
+        assert stat.S_IMODE(path.stat().st_mode) == 0o644, path

@@ -26,7 +26,7 @@ cache_dir: null
 # Trials left out, e.g. [Knot_Tying_C002], or with reasons {Knot_Tying_C002: "video cut short"};
 # results.json records them (excluded). Every file must otherwise cover the frames that are used
 # (up to the transcript's last labelled frame); an unlabelled tail need not be covered.
-exclude: []
+exclude: null
 source:
   _target_: surgact.data.jigsaws.JigsawsSource
   root: ${data.root}
