@@ -338,10 +338,10 @@ def bench_data(
             cache = cache_dir or tmp
             fill = load(cache)
             cached = [load(cache) for _ in range(repeats)]
+        data_hash = JigsawsSource(root, compass_root=compass_root).fingerprint(modalities)
     for message in dict.fromkeys(str(w.message) for w in seen):
         warnings.warn(message, stacklevel=2)
     parse_s, cache_s = float(np.median(parse)), float(np.median(cached))
-    data_hash = JigsawsSource(root, compass_root=compass_root).fingerprint(modalities)
     return {
         "kind": "data",
         "machine": machine(),
