@@ -231,7 +231,6 @@ def log_final(
             for tag, fig in figures.items():
                 logger.experiment.add_figure(tag, fig)
             logger.experiment.flush()
-            logger.save()  # hparams.yaml with these parameters
         else:  # MLflow allows no "@" in names: f1@10 -> f1_at_10
             names = {k: tags[k].replace("@", "_at_") if isinstance(logger, MLFlowLogger)
                      else tags[k] for k in metrics}  # fmt: skip
