@@ -344,8 +344,10 @@ def test_transition_head_starts_at_no_change_and_learns_when_and_what(history):
     assert (classes == 1).all()  # untrained: "no change" is the default
     opt = torch.optim.Adam(module.parameters(), lr=3e-3)
     first = module._losses(batch)["loss"].item()
-    # 100 steps: every variant ends below 0.02 (5.7-7.6 at the start); at 60 steps one of them
-    # can still sit near first / 4 on some CPUs, so the bound is a tenth with 100 steps.
+    # 100 steps, bound first / 10: the loss starts at 5.7-7.6 and is near 0.01 by 90-100 steps
+    # (history [elapsed, past]: 1.68 at 60 steps, right at the old bound first / 4 on some
+    # CPUs, 0.011 at 90), so the bound has a wide margin on any float path and still needs
+    # learning.
     for _ in range(100):
         loss = module._losses(batch)["loss"]
         opt.zero_grad()
