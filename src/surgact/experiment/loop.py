@@ -18,9 +18,11 @@ from surgact.data.folds import check_protocol, fold_keys, make_fold, resolve_fol
 from surgact.errors import ConfigError, SurgactError
 from surgact.experiment.fold_data import fold_trials, load_data
 from surgact.experiment.fold_pool import FoldJob, run_parallel
+from surgact.experiment.fold_resume import prepare_attempt
 from surgact.experiment.output import claim, locked
 from surgact.experiment.results import format_table, summarize
 from surgact.experiment.tasks import TASKS, fold_runner
+from surgact.experiment.tasks.common import check_accelerator
 from surgact.utils.provenance import provenance, write_json_atomic
 
 log = logging.getLogger(__name__)
@@ -66,6 +68,9 @@ def config_key(cfg: DictConfig, where: str | None = "<output_dir>") -> str:
             branch = branch.get(part) if isinstance(branch, dict) else None
         if isinstance(branch, dict):
             branch.pop(leaf, None)
+    for branch in (resolved.get("data"), (resolved.get("data") or {}).get("source")):
+        if isinstance(branch, dict) and not branch.get("exclude", True):
+            branch.pop("exclude")  # nothing excluded: the key of runs from before data.exclude
     return hashlib.sha256(json.dumps(resolved, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -95,10 +100,23 @@ def finished_fold(
     return result
 
 
+def wrapped_table(
+    per_fold: dict[str, dict[str, float]], summary: dict[str, Any], columns: list[str]
+) -> str:
+    """Every metric column, in blocks as wide as the terminal (120 characters when it is not
+    one), each block with the fold column; nothing is left out."""
+    width = shutil.get_terminal_size((120, 24)).columns
+    cell = max(11, *(len(c) + 2 for c in columns)) if columns else 11
+    per_block = max(1, (width - 6) // cell)
+    blocks = [columns[i : i + per_block] for i in range(0, len(columns), per_block)] or [[]]
+    return "\n\n".join(format_table(per_fold, summary, block) for block in blocks)
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Run every requested fold, write per-fold and aggregate results, print the table."""
     started = time.time()
     validate(cfg)  # every problem of the config at once, before any data is read
+    check_accelerator(cfg.trainer)  # trainer=gpu without a GPU: refused before anything runs
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     out = Path(cfg.output_dir)
@@ -138,6 +156,9 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
         "fold_protocol": protocol,
         "provenance": provenance(),
     }
+    excluded = dict(getattr(source, "excluded", {}) or {})
+    if excluded:  # trials left out by data.exclude, with the reason given
+        header["excluded"] = excluded
     # Every check before anything is written: a refused folder stays as it was.
     per_fold: dict[str, dict[str, float]] = {}
     todo: list[FoldJob] = []
@@ -165,9 +186,8 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
     )
     for user in per_fold:
         log.info("fold %s: finished result found in %s, reused", user, out / "folds")
-    for _, fold_dir, _ in todo:
-        if fold_dir.exists():  # leftovers of an interrupted attempt: never a result
-            shutil.rmtree(fold_dir / "checkpoints", ignore_errors=True)
+    for _, fold_dir, _ in todo:  # an interrupted attempt: continued, or its leftovers removed
+        prepare_attempt(fold_dir, key, data_hash, bool(cfg.resume))
 
     def finished(user: str, result: dict[str, Any]) -> None:
         write_json_atomic(out / "folds" / f"fold_{user}.json", {**header, **result})
@@ -191,7 +211,7 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
     columns = [c for c in METRIC_ORDER if c in summary] + [
         c for c in summary if c not in METRIC_ORDER
     ]
-    table = format_table(per_fold, summary, columns[:12])
+    table = wrapped_table(per_fold, summary, columns)
     results = {
         **header,
         "task": cfg.task.name,
