@@ -10,6 +10,7 @@ import pytest
 
 from surgact.reporting.tables import build_report
 
+R, H = "[recognition, lookahead]", "[recognition_hgb, causal]"
 SOURCE = {"_target_": "surgact.data.synthetic.SyntheticSource", "users": "BC"}
 
 
@@ -20,7 +21,7 @@ def write_cell(root: Path, features: str, user: str, acc: float, model: str | No
     if window:
         metrics.update(window_acc=acc + 1, window_edit=acc - 10)
     config = {"task": {"name": "recognition"}, "features": {"name": features}, "seed": 0,
-              "data": {"name": "synthetic", "source": SOURCE},
+              "data": {"name": "jigsaws", "task": "Suturing", "source": SOURCE},
               "model": {"name": model} if model else {"d_model": 60}}  # fmt: skip
     result = {"config": config, "config_key": f"{features}-{model}", "data_hash": data_hash,
               "test_user": user, "metrics": metrics, "predictions": {}}  # fmt: skip
@@ -46,34 +47,33 @@ def test_hgb_rows_and_the_not_beating_mark(results: Path) -> None:
     report = build_report(results)
     t1 = next(t for t in report.tables if t.name == "table1")
     labels = [row[0] for row in t1.rows]
-    assert labels == ["k14 †", "k14 (HGB baseline)", "c", "k14_c", "k14_c (HGB baseline)"]
+    assert labels == [f"k14 {R} †", f"k14 {H}", f"c {R}", f"k14_c {R}", f"k14_c {H}"]
     assert "†: accuracy not above the HGB baseline's" in t1.title
     # the paper's numbers sit beside the paper model's rows only
-    hgb = next(r for r in t1.records if r["row"] == "k14 (HGB baseline)" and r["metric"] == "acc")
-    model = next(r for r in t1.records if r["row"] == "k14" and r["metric"] == "acc")
+    hgb = next(r for r in t1.records if r["row"] == f"k14 {H}" and r["metric"] == "acc")
+    model = next(r for r in t1.records if r["row"] == f"k14 {R}" and r["metric"] == "acc")
     assert hgb["paper"] is None and model["paper"] == 74.8
     assert hgb["mean"] == pytest.approx(73.0) and model["beats_hgb_acc"] is False
-    k14c = next(r for r in t1.records if r["row"] == "k14_c" and r["metric"] == "acc")
+    k14c = next(r for r in t1.records if r["row"] == f"k14_c {R}" and r["metric"] == "acc")
     assert k14c["beats_hgb_acc"] is True
-    assert next(r for r in t1.records if r["row"] == "c")["beats_hgb_acc"] is None
+    assert next(r for r in t1.records if r["row"] == f"c {R}")["beats_hgb_acc"] is None
 
 
 def test_the_mark_compares_common_folds_of_the_same_data(results: Path) -> None:
     # a third k14 fold only the model has (a high one) must not lift it over the baseline
     write_cell(results, "k14", "D", 99.0, None)
     t1 = next(t for t in build_report(results).tables if t.name == "table1")
-    assert [row[0] for row in t1.rows][0] == "k14 †"
+    assert [row[0] for row in t1.rows][0] == f"k14 {R} †"
 
 
 def test_window_level_table(results: Path) -> None:
     report = build_report(results)
     tw = next(t for t in report.tables if t.name == "table1_window")
     assert tw.columns == ["features", "window acc", "window edit"]
-    assert [row[0] for row in tw.rows] == ["k14", "k14 (HGB baseline)", "k14_c",
-                                           "k14_c (HGB baseline)"]  # fmt: skip
-    rec = next(r for r in tw.records if r["row"] == "k14" and r["metric"] == "window_acc")
+    assert [row[0] for row in tw.rows] == [f"k14 {R}", f"k14 {H}", f"k14_c {R}", f"k14_c {H}"]
+    rec = next(r for r in tw.records if r["row"] == f"k14 {R}" and r["metric"] == "window_acc")
     assert rec["mean"] == pytest.approx(73.0) and rec["paper"] == 74.8  # beside the paper's acc
-    edit = next(r for r in tw.records if r["row"] == "k14" and r["metric"] == "window_edit")
+    edit = next(r for r in tw.records if r["row"] == f"k14 {R}" and r["metric"] == "window_edit")
     assert edit["mean"] == pytest.approx(62.0) and edit["paper"] == 72.3
-    per_fold = next(t for t in report.per_fold if t.title.startswith("recognition k14 [syn"))
+    per_fold = next(t for t in report.per_fold if t.title.startswith(f"recognition k14 {R} [jig"))
     assert "window_acc" in per_fold.columns

@@ -7,6 +7,8 @@ from test_report import write_cell
 
 from surgact.reporting.tables import beside_oracle, build_report, oracle_of, without_context
 
+R = "[recognition, lookahead]"
+
 
 def test_names_of_inferred_and_oracle_rows() -> None:
     assert oracle_of("k14_ci") == "k14_c" and oracle_of("k14_g_vspatial_ci") == "k14_g_vspatial_c"
@@ -27,7 +29,7 @@ def test_table1_places_inferred_rows_and_reports_the_gain(tmp_path) -> None:
         path.write_text(text)
     report = build_report(tmp_path)
     t1 = next(t for t in report.tables if t.name == "table1")
-    assert [r[0] for r in t1.rows] == ["k14", "k14_c", "k14_ci (inferred C)"]
+    assert [r[0] for r in t1.rows] == [f"{n} {R}" for n in ("k14", "k14_c", "k14_ci (inferred C)")]
     gain = next(t for t in report.tables if t.name == "context_gain")
     (record,) = gain.records
     assert record["acc_none"] == 60.0 and record["acc_annotated"] == 70.0

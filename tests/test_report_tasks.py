@@ -7,6 +7,8 @@ from pathlib import Path
 
 from surgact.reporting.tables import build_report
 
+R, H = "[recognition, lookahead]", "[recognition_hgb, causal]"
+
 
 def write_cell(
     root: Path, task: str | None, protocol: str | None, fold: str, acc: float, model: str = ""
@@ -39,14 +41,15 @@ def test_rows_are_grouped_by_task_and_protocol(tmp_path: Path) -> None:
         "data: synthetic, task: Knot_Tying, protocol: loso]",
     }
     needle = table1["data: synthetic, task: Needle_Passing, protocol: louo]"]
-    assert needle.rows[0][1].startswith("60.0 ± 0.0 /") and "(n=" not in needle.rows[0][1]
+    # a full row (7 users), and not printed against the paper's Suturing numbers
+    assert needle.rows[0][1] == "60.0 ± 0.0"
     knots = table1["data: synthetic, task: Knot_Tying, protocol: loso]"]
     assert "(n=3)" in knots.rows[0][1]
     names = [t.name for t in report.tables]
     assert len(set(names)) == len(names)
     per_fold = [t.title for t in report.per_fold]
-    assert "recognition k14 [synthetic Knot_Tying loso] seed 0: per fold" in per_fold
-    assert "recognition k14 [synthetic] seed 0: per fold" in per_fold
+    assert f"recognition k14 {R} [synthetic Knot_Tying loso] seed 0: per fold" in per_fold
+    assert f"recognition k14 {R} [synthetic] seed 0: per fold" in per_fold
 
 
 def test_the_hgb_baseline_is_a_row_of_its_own(tmp_path: Path) -> None:
@@ -54,5 +57,5 @@ def test_the_hgb_baseline_is_a_row_of_its_own(tmp_path: Path) -> None:
         write_cell(tmp_path, "Needle_Passing", "louo", user, 60.0)
         write_cell(tmp_path, "Needle_Passing", "louo", user, 55.0, model="recognition_hgb")
     (table1,) = [t for t in build_report(tmp_path).tables if t.name.startswith("table1")]
-    assert [r[0] for r in table1.rows] == ["k14", "k14 (HGB baseline)"]
+    assert [r[0] for r in table1.rows] == [f"k14 {R}", f"k14 {H}"]
     assert table1.rows[1][1].startswith("55.0 ± 0.0")

@@ -18,6 +18,7 @@ from surgact.data.folds import check_protocol, fold_keys, make_fold, resolve_fol
 from surgact.errors import ConfigError, SurgactError
 from surgact.experiment.fold_data import fold_trials, load_data
 from surgact.experiment.fold_pool import FoldJob, run_parallel
+from surgact.experiment.identity import identity, model_label
 from surgact.experiment.output import claim, locked
 from surgact.experiment.results import format_table, summarize
 from surgact.experiment.tasks import TASKS, fold_runner
@@ -131,8 +132,11 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
 
     key = config_key(cfg)
     accepted = (key, config_key(cfg, where=None))
+    config = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(config, dict)
     header = {
-        "config": OmegaConf.to_container(cfg, resolve=True),
+        "config": config,
+        **identity(config),  # model (the model= option) and causality
         "config_key": key,
         "data_hash": data_hash,
         "fold_protocol": protocol,
@@ -205,7 +209,8 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
     write_json_atomic(out / "results.json", results)
     where = f"{cfg.data.name} {cfg.data.get('task', '')}".strip()
     folds = f"{protocol}, {len(per_fold)} fold(s)"
-    print(f"\n{cfg.task.name} | {where} | {cfg.features.name} | {folds}")
+    model = model_label(header["model"], header["causality"])
+    print(f"\n{cfg.task.name} | {where} | {model} | {cfg.features.name} | {folds}")
     print(table)
     tensorboard = "tensorboard" in (cfg.get("logger") or {})
     hint = f"  tensorboard: tensorboard --logdir {out}" if tensorboard else ""

@@ -16,6 +16,12 @@ from pathlib import Path
 from typing import Any
 
 from surgact.errors import SurgactError
+from surgact.experiment.identity import (
+    causality,
+    model_label,
+    model_name,
+    paper_has,
+)
 
 PAPER_FILE = Path(__file__).with_name("paper_results.json")
 GESTURE_METRICS = ("acc", "edit", "f1@10", "f1@25", "f1@50")
@@ -35,7 +41,7 @@ class ReportError(SurgactError):
     """A results folder that cannot be reported (empty, mixed data, clashing cells)."""
 
 
-# model.name of the built-in baselines -> how their rows are labelled
+# model.name of the built-in baselines (rows every other model of a table is compared with)
 BASELINE_MODELS = {"recognition_hgb": "HGB baseline"}
 
 
@@ -48,7 +54,8 @@ class RowKey:
     horizon_s: float | None = None  # prediction: the predicted horizon (None: the paper's 1 s)
     surgical_task: str = "Suturing"  # data.task (tasks joined by + for a multi-task source)
     protocol: str = "louo"  # fold_protocol
-    model: str | None = None  # model.name when the run set one (None: the task's default model)
+    model: str = ""  # the model option (surgact.experiment.identity.model_name)
+    causality: str | None = None  # offline | lookahead | causal (None: unknown)
 
     @property
     def group(self) -> tuple[str, str, str]:
@@ -56,17 +63,25 @@ class RowKey:
         return (self.data, self.surgical_task, self.protocol)
 
     @property
+    def model_tag(self) -> str:
+        """``[recognition_stream, lookahead]``: the model and its causality."""
+        return f"[{model_label(self.model, self.causality)}]" if self.model else ""
+
+    @property
     def name(self) -> str:
         horizon = f" {self.horizon_s:g} s" if self.horizon_s is not None else ""
         name = self.features + (f" ({self.gestures}{horizon})" if self.gestures else "")
-        if self.model:
-            name += f" ({BASELINE_MODELS.get(self.model, self.model)})"
-        return name
+        return f"{name} {self.model_tag}".rstrip()
 
     @property
     def model_suffix(self) -> str:
         """What the row name adds to the feature group (the gestures and the model)."""
         return self.name[len(self.features) :]
+
+    @property
+    def in_paper(self) -> bool:
+        """Whether the paper has this row: its task's model, real Suturing data, LOUO folds."""
+        return paper_has(self.task, self.model, self.data, self.surgical_task, self.protocol)
 
 
 @dataclass
@@ -80,6 +95,7 @@ class Cell:
     data_hash: str
     config_key: str
     path: Path
+    config: dict[str, Any] = field(default_factory=dict, repr=False)
 
 
 @dataclass
@@ -140,14 +156,15 @@ def _row_key(header: dict[str, Any]) -> tuple[RowKey, int]:
     task = str(config.get("task", {}).get("name", header.get("task", "?")))
     gestures = config["task"].get("gestures", "gt") if task == "prediction" else None
     features = str(config.get("features", {}).get("name", header.get("features", "?")))
-    model = (config.get("model") or {}).get("name")
+    model = model_name(config, header.get("model"))
+    how = causality(config, header.get("causality"), model)
     data = config.get("data", {})
     surgical = data.get("task") or "+".join(data.get("tasks") or []) or "Suturing"
     protocol = str(config.get("fold_protocol", "louo"))  # results before protocols: louo
     key = RowKey(task, features, gestures, str(data.get("name", "?")),
                  _horizon_s(config) if task == "prediction" else None,
                  surgical_task=str(surgical), protocol=protocol,
-                 model=None if model is None else str(model))  # fmt: skip
+                 model=model, causality=how)  # fmt: skip
     return key, int(config.get("seed", 0))
 
 
@@ -185,7 +202,7 @@ def find_cells(root: str | Path) -> list[Cell]:
             result["data_hash"],
             result["config_key"],
         )
-        cells.append(Cell(key, seed, fold, metrics, data_hash, config_key, path))
+        cells.append(Cell(key, seed, fold, metrics, data_hash, config_key, path, result["config"]))
         seen.add((path.parent.parent, fold))
     for path in sorted(root.rglob("results.json")):
         result = _read(path)
@@ -194,16 +211,15 @@ def find_cells(root: str | Path) -> list[Cell]:
         key, seed = _row_key(result)
         for fold, metrics in result.get("per_fold", {}).items():
             if (path.parent, fold) not in seen:
-                cells.append(
-                    Cell(key, seed, fold, metrics, result["data_hash"], result["config_key"], path)
-                )
+                cells.append(Cell(key, seed, fold, metrics, result["data_hash"],
+                                  result["config_key"], path, result["config"]))  # fmt: skip
     return cells
 
 
 def collect_rows(cells: list[Cell]) -> dict[RowKey, Row]:
     """Group cells into rows; refuse mixed data hashes, clashing configs and duplicate cells."""
     rows: dict[RowKey, Row] = {}
-    keys: dict[tuple[RowKey, int], tuple[str, Path]] = {}
+    keys: dict[tuple[RowKey, int], Cell] = {}
     for cell in cells:
         row = rows.setdefault(cell.row, Row(cell.row, cell.data_hash))
         if cell.data_hash != row.data_hash:
@@ -213,11 +229,13 @@ def collect_rows(cells: list[Cell]) -> dict[RowKey, Row]:
                 f"{first} has data hash {row.data_hash[:12]}, {cell.path} has "
                 f"{cell.data_hash[:12]}; report each data set from its own folder"
             )
-        known = keys.setdefault((cell.row, cell.seed), (cell.config_key, cell.path))
-        if known[0] != cell.config_key:
+        known = keys.setdefault((cell.row, cell.seed), cell)
+        if known.config_key != cell.config_key:
+            differ = differing_settings(known.config, cell.config)
             raise ReportError(
-                f"row {cell.row.name}, seed {cell.seed}: {known[1]} and {cell.path} were run "
-                "with different configs; keep one of them in the folder"
+                f"row {cell.row.name}, seed {cell.seed}: {known.path} and {cell.path} are the "
+                f"same model, features and data run with different settings "
+                f"({', '.join(differ) or 'config_key'}); report them from separate folders"
             )
         per_fold = row.folds.setdefault(cell.seed, {})
         if cell.fold in per_fold and per_fold[cell.fold] != cell.metrics:
@@ -228,6 +246,29 @@ def collect_rows(cells: list[Cell]) -> dict[RowKey, Row]:
         per_fold[cell.fold] = cell.metrics
         row.paths.setdefault((cell.seed, cell.fold), cell.path)
     return rows
+
+
+# settings that differ between any two runs and say nothing about their model
+NOT_SETTINGS = ("output_dir", "fold", "fold_workers", "logger", "threads", "figures")
+
+
+def differing_settings(a: dict[str, Any], b: dict[str, Any], limit: int = 4) -> list[str]:
+    """Dotted keys (at most ``limit``) whose values differ between two resolved configs."""
+    found: list[str] = []
+
+    def walk(x: Any, y: Any, prefix: str) -> None:
+        if len(found) >= limit:
+            return
+        if isinstance(x, dict) and isinstance(y, dict):
+            for k in sorted(set(x) | set(y), key=str):
+                if not prefix and k in NOT_SETTINGS:
+                    continue
+                walk(x.get(k), y.get(k), f"{prefix}{k}.")
+        elif x != y:
+            found.append(f"{prefix[:-1]}: {x!r} vs {y!r}")
+
+    walk(a, b, "")
+    return found
 
 
 def _fold_means(row: Row, metric: str) -> dict[str, float]:

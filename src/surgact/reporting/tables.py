@@ -10,6 +10,7 @@ from typing import Any
 from surgact.data.compass import CONTEXT_NAMES
 from surgact.data.jigsaws_tasks import task_spec
 from surgact.errors import ConfigError
+from surgact.experiment.identity import PAPER_MODELS
 from surgact.reporting.cells import (
     BASELINE_COLUMNS,
     BASELINE_MODELS,
@@ -83,12 +84,30 @@ def _header(columns: list[str]) -> list[str]:
 
 
 def _rows_for(rows: dict[RowKey, Row], task: str, gestures: str | None) -> dict[str, Row]:
-    """Rows of the paper's tables (its 1 s horizon), by feature group."""
+    """Rows of the paper's tables (its 1 s horizon), by feature group and model
+    (:func:`_short`)."""
     return {
-        k.features: r
+        _short(k): r
         for k, r in rows.items()
         if k.task == task and k.gestures == gestures and k.horizon_s is None
     }
+
+
+def _short(key: RowKey) -> str:
+    """A row by feature group and model, without its gesture source: ``k14 [prediction]``."""
+    return f"{key.features} {key.model_tag}".rstrip()
+
+
+def _paper_row(spec: dict[str, Any], row: Row | None) -> dict[str, Any]:
+    """The paper's numbers for ``row``: only where the paper has that row (its task's model on
+    real Suturing, LOUO; :attr:`RowKey.in_paper`), else none."""
+    if row is None or not row.key.in_paper:
+        return {}
+    return spec["rows"].get(row.key.features, {})
+
+
+def _features_of(name: str) -> str:
+    return name.split(" [", 1)[0]
 
 
 # ----- inferred context (feature part ci) beside the annotated one (c) -------------------------
@@ -109,8 +128,11 @@ def without_context(name: str) -> str | None:
 
 
 def row_label(name: str) -> str:
-    """Rows with inferred context say so; ``c`` rows are the annotated (oracle) context."""
-    return f"{name} (inferred C)" if oracle_of(name) else name
+    """Rows with inferred context say so; ``c`` rows are the annotated (oracle) context. A model
+    tag (``k14_ci [recognition, lookahead]``) stays at the end."""
+    features, bracket, tag = name.partition(" [")
+    label = f"{features} (inferred C)" if oracle_of(features) else features
+    return label + (f" [{tag}" if bracket else "")
 
 
 def beside_oracle(first: list[str], found: list[str]) -> list[str]:
@@ -128,11 +150,34 @@ def _order(found: Any, paper_rows: dict[str, Any]) -> list[str]:
     return beside_oracle([n for n in paper_rows if n in found], sorted(found))
 
 
+def _model_order(key: RowKey) -> tuple[bool, str, str]:
+    """The paper's model first, then the others by name and causality."""
+    return (PAPER_MODELS.get(key.task) != key.model, key.model, key.causality or "")
+
+
 def _recognition_order(rows: dict[RowKey, Row], spec: dict[str, Any]) -> list[RowKey]:
-    """Recognition rows by feature group in :func:`_order`, each group's default model first."""
+    """Recognition rows by feature group in :func:`_order`, the paper's model first in each."""
     keys = [k for k in rows if k.task == "recognition"]
     groups = _order(dict.fromkeys(k.features for k in keys), spec["rows"])
-    return sorted(keys, key=lambda k: (groups.index(k.features), k.model or ""))
+    return sorted(keys, key=lambda k: (groups.index(k.features), *_model_order(k)))
+
+
+def _by_features(found: dict[str, Row], paper_rows: dict[str, Any]) -> list[str]:
+    """The :func:`_short` names of ``found`` in :func:`_order` of their feature groups, the
+    paper's model first in each."""
+    groups = _order(dict.fromkeys(_features_of(n) for n in found), paper_rows)
+    return sorted(found, key=lambda n: (groups.index(_features_of(n)),
+                                        *_model_order(found[n].key)))  # fmt: skip
+
+
+def _baseline_of(rows: dict[RowKey, Row], key: RowKey) -> Row | None:
+    """The HGB baseline's row of the same task, features and data (any causality)."""
+    for k, row in rows.items():
+        if k.model == BASELINE_MODEL and k == dataclasses.replace(
+            key, model=k.model, causality=k.causality
+        ):
+            return row
+    return None
 
 
 def table1(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
@@ -141,10 +186,10 @@ def table1(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     cols = ["acc", "edit", "f1@10", "f1@25", "f1@50", "ms"]
     out, records, marked = [], [], False
     for key in _recognition_order(rows, spec):
-        p = spec["rows"].get(key.features, {}) if key.model is None else {}
+        p = _paper_row(spec, rows[key])
         pairs = zip(cols, spec["metrics"], strict=True)
         metrics = [(c, m, p.get(m), 2 if m == "ms_per_window" else 1) for c, m in pairs]
-        baseline = rows.get(dataclasses.replace(key, model=BASELINE_MODEL))
+        baseline = _baseline_of(rows, key)
         own = baseline is None or key.model == BASELINE_MODEL
         beats = None if own else beats_baseline(rows[key], baseline)
         marked |= beats is False
@@ -166,7 +211,7 @@ def table1_window(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     for key in _recognition_order(rows, spec):
         if rows[key].stat("window_acc") is None:
             continue
-        p = spec["rows"].get(key.features, {}) if key.model is None else {}
+        p = _paper_row(spec, rows[key])
         metrics = [("window acc", "window_acc", p.get("acc"), 1),
                    ("window edit", "window_edit", p.get("edit"), 1)]  # fmt: skip
         name = row_label(key.features) + key.model_suffix
@@ -184,8 +229,10 @@ def table2(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     names = set().union(*by_source.values())
     cols = [f"{g} {m}" for g in spec["gesture_sources"] for m in spec["metrics"]] + ["ms"]
     out, records = [], []
-    for name in _order(names, spec["rows"]):
-        p = spec["rows"].get(name, {})
+    for name in _by_features({n: next(r[n] for r in by_source.values() if n in r)
+                              for n in names}, spec["rows"]):  # fmt: skip
+        first = next(r[name] for r in by_source.values() if name in r)
+        p = _paper_row(spec, first)
         cells = [row_label(name)]
         for g in spec["gesture_sources"]:
             row, prefix, mark = by_source[g].get(name), "", ""
@@ -209,8 +256,8 @@ def table3(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     spec = paper["table3"]
     found = _rows_for(rows, "prediction", spec["gestures"])
     out, records = [], []
-    for name in _order(found, spec["rows"]):
-        p = spec["rows"].get(name, {})
+    for name in _by_features(found, spec["rows"]):
+        p = _paper_row(spec, found[name])
         for error in spec["errors"]:
             metrics = [(c, f"{error}_{c}", p.get(f"{error}_{c}"), 2) for c in spec["coordinates"]]
             label = f"{row_label(name)} {error.upper()}"
@@ -254,9 +301,11 @@ def context_gain(rows: dict[RowKey, Row]) -> Table:
         oracle = oracle_of(key.features)
         if oracle is None:
             continue
-        group = (key.task, key.gestures, key.horizon_s)
+        group = (key.task, key.gestures, key.horizon_s, key.model)
         same = {
-            k.features: r for k, r in rows.items() if (k.task, k.gestures, k.horizon_s) == group
+            k.features: r
+            for k, r in rows.items()
+            if (k.task, k.gestures, k.horizon_s, k.model) == group
         }
         base = without_context(key.features)
         stats = [same[n].stat("acc") if n in same else None for n in (base, oracle)]

@@ -87,6 +87,4 @@ def run_fold(
             timing = measure_latency(lambda: predict(example), n_runs=int(cfg.latency_windows))
             metrics["ms_per_window"] = timing["p50_ms"]
 
-    return recognition_result(
-        loggers, cfg, dm, user, metrics, choice, stitched, targets, model_label="HGB"
-    )
+    return recognition_result(loggers, cfg, dm, user, metrics, choice, stitched, targets)

@@ -18,6 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from surgact.data.sequences import SequenceDataModule
 from surgact.experiment.checkpoints import read_checkpoint
+from surgact.experiment.identity import identity, model_label
 from surgact.experiment.output import clear_fold_logs
 from surgact.metrics import segmentation_metrics, window_metrics
 from surgact.utils.figures import timeline_figure
@@ -161,7 +162,10 @@ def log_final(
     loggers: list[Logger], cfg: DictConfig, metrics: dict[str, float], figures: dict[str, Any]
 ) -> None:
     """Test metrics as TensorBoard hparams metrics, and the per-trial figures (then closed)."""
+    config = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(config, dict)
     params = {
+        **identity(config),  # model option and causality: runs of several models side by side
         "features": cfg.features.name,
         "task": cfg.task.name,
         "data": cfg.data.name,
@@ -190,12 +194,15 @@ def log_final(
 def recognition_result(
     loggers: list[Logger], cfg: DictConfig, dm: Any, user: str, metrics: dict[str, float],
     choice: dict[str, Any], stitched: dict[str, np.ndarray], targets: dict[str, np.ndarray],
-    model_label: str = "", **extra: Any,
+    **extra: Any,
 ) -> dict[str, Any]:
     """A recognition fold's end: timelines and test metrics to the loggers, and the fold result
     (metrics, model choice, split, stitched per-trial predictions; ``extra`` entries when set)."""
     names = [f"G{g}" for g in dm.classes]
-    label = f"{cfg.features.name}{', ' + model_label if model_label else ''}"
+    config = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(config, dict)
+    ident = identity(config)
+    label = f"{cfg.features.name}, {model_label(ident['model'], ident['causality'])}"
     figures = {
         f"timeline/{name}": timeline_figure(target, stitched[name], names, f"{name} ({label})")
         for name, target in targets.items()

@@ -1,0 +1,101 @@
+"""Which model a run trained, and how much of the future its labels see: one place for both.
+
+The model is the ``model=<option>`` the run composed (``recognition``: the paper's window model,
+``recognition_stream``, ``recognition_hgb``, ``prediction``, ``context``, ``context_stream``,
+...). A run records it in its result files (``model``, ``causality``); results written before
+that are read by their config: ``model.name`` where the option sets one, else the
+LightningModule class (``model._target_``), else the task's default model.
+
+Causality says when a frame's label is known:
+
+* ``offline``: after the whole recording (the label may use every later frame),
+* ``lookahead``: a fixed time after the frame (the window models and streaming models with a 1 s
+  lookahead: a label once its 1 s window is complete),
+* ``causal``: on the frame's arrival (per-frame baselines, ``lookahead=0``, prediction from the
+  observed past).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+CAUSALITY = ("offline", "lookahead", "causal")
+
+# LightningModule class -> the model option that builds it
+MODEL_CLASSES = {
+    "surgact.models.recognition.RecognitionModule": "recognition",
+    "surgact.models.recognition_stream.StreamRecognitionModule": "recognition_stream",
+    "surgact.models.prediction.PredictionModule": "prediction",
+    "surgact.models.context.ContextModule": "context",
+    "surgact.models.context_stream.ContextStreamModule": "context_stream",
+}
+# models whose labels wait for a lookahead window unless it is 0 (then: causal)
+STREAMING_MODELS = ("recognition_stream", "context_stream")
+DEFAULT_CAUSALITY = {
+    "recognition": "lookahead",
+    "recognition_hgb": "causal",
+    "prediction": "causal",
+    "context": "lookahead",
+}
+# the paper's model of each task (its Tables I-III): other models are not compared with it
+PAPER_MODELS = {"recognition": "recognition", "prediction": "prediction"}
+PAPER_DATA = ("jigsaws", "Suturing", "louo")  # data.name, data.task, fold_protocol
+
+
+def model_name(config: Mapping[str, Any], recorded: Any = None) -> str:
+    """The model option of a run's (resolved) config; ``recorded``: what its result file says."""
+    if recorded:
+        return str(recorded)
+    model = config.get("model") or {}
+    if model.get("name"):
+        return str(model["name"])
+    target = str(model.get("_target_", ""))
+    if target in MODEL_CLASSES:
+        return MODEL_CLASSES[target]
+    if target:
+        return target.rsplit(".", 1)[-1]
+    return str((config.get("task") or {}).get("name", "?"))
+
+
+def causality(
+    config: Mapping[str, Any], recorded: Any = None, model: str | None = None
+) -> str | None:
+    """``offline`` | ``lookahead`` | ``causal`` of a run (None when unknown): ``recorded`` (the
+    result file's), else ``model.causality``, else by ``model`` (default: :func:`model_name`)
+    and its lookahead."""
+    for given in (recorded, (config.get("model") or {}).get("causality")):
+        if given in CAUSALITY:
+            return str(given)
+    name = model or model_name(config)
+    if name in STREAMING_MODELS:
+        lookahead = (config.get("model") or {}).get("lookahead", 30)
+        return "causal" if lookahead == 0 else "lookahead"
+    return DEFAULT_CAUSALITY.get(name)
+
+
+def chosen_model(config: Mapping[str, Any]) -> str:
+    """The ``model=`` option of the running Hydra job (else :func:`model_name` of ``config``)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if HydraConfig.initialized():
+        choice = HydraConfig.get().runtime.choices.get("model")
+        if choice and "/" not in str(choice):
+            return str(choice)
+    return model_name(config)
+
+
+def identity(config: Mapping[str, Any]) -> dict[str, Any]:
+    """What a result file records about the model: ``model`` and ``causality``."""
+    name = chosen_model(config)
+    return {"model": name, "causality": causality(config, model=name)}
+
+
+def model_label(model: str, how: str | None) -> str:
+    """``recognition_stream, lookahead``: the model and its causality, as rows are labelled."""
+    return f"{model}, {how}" if how else model
+
+
+def paper_has(task: str, model: str, data: str, surgical_task: str, protocol: str) -> bool:
+    """Whether the paper reports this row: its task's model on real Suturing data, LOUO."""
+    return PAPER_MODELS.get(task) == model and (data, surgical_task, protocol) == PAPER_DATA
