@@ -21,6 +21,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "stream": ("surgact.realtime.replay", "replay a recorded trial through the streaming API"),
     "export": ("surgact.realtime.export_run", "export a run's models (torch.export and ONNX)"),
     "bench": ("surgact.bench", "benchmarks: latency | train | data"),
+    "predict": (
+        "surgact.apply.predict", "label kinematics files without transcripts with a finished run"
+    ),
+    "evaluate": (
+        "surgact.apply.evaluate", "score a finished run's checkpoints on another data root"
+    ),
 }
 
 

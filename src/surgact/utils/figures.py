@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 import matplotlib
 
@@ -69,3 +70,35 @@ def trajectory_figure(
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     return fig
+
+
+def prediction_timeline_figure(
+    probs: np.ndarray, class_names: Sequence[str], title: str, fps: float = 30
+) -> Figure:
+    """A recording without ground truth: the recognized gestures (argmax of ``probs``, ``[T, C]``)
+    and, below, the probability of the chosen gesture over time."""
+    n_classes = len(class_names)
+    cmap = ListedColormap(plt.get_cmap("tab20")(np.linspace(0, 1, 20))[:n_classes])
+    pred = probs.argmax(1)
+    fig, axes = plt.subplots(2, 1, figsize=(12, 2.6), sharex=True,
+                             gridspec_kw={"height_ratios": [1, 1.4]})  # fmt: skip
+    seconds = len(pred) / fps
+    axes[0].imshow(pred[None, :], aspect="auto", cmap=cmap, vmin=-0.5, vmax=n_classes - 0.5,
+                   interpolation="nearest", extent=(0, seconds, 0, 1))  # fmt: skip
+    axes[0].set_yticks([])
+    axes[0].set_ylabel("predicted", rotation=0, ha="right", va="center")
+    axes[1].plot(np.arange(len(pred)) / fps, probs.max(1), linewidth=0.8, color="black")
+    axes[1].set_ylim(0, 1.02)
+    axes[1].set_ylabel("probability", rotation=0, ha="right", va="center")
+    axes[1].set_xlabel("time (s)")
+    handles = [plt.Rectangle((0, 0), 1, 1, color=cmap(i)) for i in range(n_classes)]
+    fig.suptitle(title, fontsize=9)
+    fig.legend(handles, class_names, ncol=n_classes, loc="lower center", fontsize=7, frameon=False)
+    fig.tight_layout(rect=(0, 0.1, 1, 0.95))
+    return fig
+
+
+def save_figure(fig: Figure, path: str | Path) -> None:
+    """Write ``fig`` as a PNG and close it."""
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,2 @@
+"""Applying finished runs: ``surgact predict`` (new recordings) and ``surgact evaluate``
+(another data root), without training."""

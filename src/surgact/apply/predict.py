@@ -1,0 +1,169 @@
+"""``surgact predict``: label recordings without transcripts with a finished recognition run.
+
+    surgact predict --run RUN --kinematics FILE_OR_DIR --out DIR [--fold U | --ensemble]
+
+Every kinematics file (JIGSAWS format, 76 values a line; a folder: its ``*.txt``) gets, in
+``--out``: ``<name>.txt``, the recognized gestures as a JIGSAWS transcript (``start end Gk``,
+1-based inclusive frames, every frame labelled), ``<name>_probabilities.csv`` (a row per frame:
+``frame`` and one column per gesture class) and ``<name>.png`` (the timeline, with the
+probability of the chosen gesture); ``predict.json`` records the run, the folds used and the
+files. The labels are the argmax of the probabilities: the fold models' mean (``--ensemble``, the
+default) or one fold's (``--fold U``), before any online segment decoding. A run with inferred
+context (``ci``) infers it with each fold's own context model; a run that reads the annotated
+COMPASS context (``c``) or video features is refused in one line.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from surgact.apply.trained import (
+    FoldModel,
+    Recording,
+    Run,
+    check_applicable,
+    ensemble_probabilities,
+    finished_run,
+    fold_models,
+    frame_probabilities,
+)
+from surgact.data.jigsaws_format import read_kinematics
+from surgact.errors import ConfigError
+from surgact.experiment.identity import model_label
+from surgact.utils.provenance import refuse_existing, write_json_atomic
+
+FPS = 30
+
+
+def kinematics_files(path: str | Path) -> list[Path]:
+    """The file, or a folder's ``*.txt`` files (sorted); ConfigError when there is none."""
+    path = Path(path)
+    if path.is_file():
+        return [path]
+    if path.is_dir():
+        files = sorted(p for p in path.glob("*.txt") if p.is_file())
+        if files:
+            return files
+        raise ConfigError(f"--kinematics {path}: no *.txt kinematics files in this folder")
+    raise ConfigError(f"--kinematics {path}: no such file or folder")
+
+
+def segments(labels: np.ndarray) -> list[tuple[int, int, int]]:
+    """Runs of equal labels as ``(start, end, label)``, 1-based inclusive frames."""
+    change = np.flatnonzero(np.diff(labels)) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [len(labels)]])
+    return [(int(s) + 1, int(e), int(labels[s])) for s, e in zip(starts, ends, strict=True)]
+
+
+def transcript_text(labels: np.ndarray, classes: list[int]) -> str:
+    """A JIGSAWS transcript (``start end Gk`` lines) of per-frame class indices."""
+    return "".join(f"{s} {e} G{classes[c]}\n" for s, e, c in segments(labels))
+
+
+def probabilities_csv(probs: np.ndarray, classes: list[int]) -> str:
+    header = "frame," + ",".join(f"G{c}" for c in classes)
+    rows = [f"{i + 1}," + ",".join(f"{p:.5f}" for p in row) for i, row in enumerate(probs)]
+    return "\n".join([header, *rows]) + "\n"
+
+
+def timeline_png(path: Path, probs: np.ndarray, classes: list[int], title: str) -> None:
+    from surgact.utils.figures import prediction_timeline_figure, save_figure
+
+    fig = prediction_timeline_figure(probs, [f"G{c}" for c in classes], title, fps=FPS)
+    save_figure(fig, path)
+
+
+def outputs_of(out: Path, files: list[Path]) -> dict[Path, list[Path]]:
+    """The files ``--out`` receives per input file."""
+    names = [f.stem for f in files]
+    doubles = sorted({n for n in names if names.count(n) > 1})
+    if doubles:
+        raise ConfigError(f"--kinematics: several files named {doubles} (outputs would collide)")
+    suffixes = (".txt", "_probabilities.csv", ".png")
+    return {f: [out / f"{f.stem}{s}" for s in suffixes] for f in files}
+
+
+def predict(
+    run: Run, models: list[FoldModel], files: list[Path], out: Path, mode: str
+) -> dict[str, Any]:
+    """Label every file (read and checked first, all of them), then write the outputs."""
+    recordings = [Recording(f.stem, read_kinematics(f), str(f)) for f in files]
+    for recording in recordings:
+        check_applicable(run, recording)
+    task, classes = run.surgical_task, run.classes
+    label = f"{run.config['features']['name']} [{model_label(run.model, run.causality)}], {mode}"
+    written: dict[str, Any] = {}
+    results = []
+    for file, recording in zip(files, recordings, strict=True):
+        if len(models) == 1:
+            probs = frame_probabilities(models[0], recording, task)
+        else:
+            probs = ensemble_probabilities(models, recording, task)
+        results.append((file, recording, probs))
+    out.mkdir(parents=True, exist_ok=True)
+    for file, recording, probs in results:
+        transcript, table, png = outputs_of(out, [file])[file]
+        labels = probs.argmax(1)
+        transcript.write_text(transcript_text(labels, classes))
+        table.write_text(probabilities_csv(probs, classes))
+        timeline_png(png, probs, classes, f"{recording.name} ({label})")
+        written[str(file)] = {
+            "frames": int(len(labels)),
+            "segments": len(segments(labels)),
+            "transcript": str(transcript),
+            "probabilities": str(table),
+            "timeline": str(png),
+        }
+    summary = {
+        "run": str(run.path),
+        "model": run.model,
+        "causality": run.causality,
+        "features": run.config["features"]["name"],
+        "folds": [m.fold for m in models],
+        "mode": mode,
+        "classes": [f"G{c}" for c in classes],
+        "checkpoints": [str(m.path) for m in models],
+        "files": written,
+    }
+    write_json_atomic(out / "predict.json", summary)
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="surgact predict", description=__doc__.split("\n")[0])
+    parser.add_argument("--run", required=True, help="output folder of a finished recognition run")
+    parser.add_argument("--kinematics", required=True,
+                        help="a JIGSAWS kinematics file, or a folder of them (*.txt)")  # fmt: skip
+    parser.add_argument("--out", required=True, help="folder for the transcripts, CSVs, PNGs")
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--fold", help="use this fold's model only (e.g. B)")
+    which.add_argument("--ensemble", action="store_true",
+                       help="mean of every fold model's probabilities (the default)")  # fmt: skip
+    parser.add_argument("--overwrite", action="store_true", help="replace files already there")
+    args = parser.parse_args(argv)
+    run = finished_run(args.run)
+    files = kinematics_files(args.kinematics)
+    out = Path(args.out)
+    if out.resolve() == run.path.resolve() or run.path.resolve() in out.resolve().parents:
+        raise ConfigError(f"--out {out}: inside the run folder {run.path}; choose another folder")
+    planned = [p for paths in outputs_of(out, files).values() for p in paths]
+    if not args.overwrite:
+        refuse_existing([*planned, out / "predict.json"])
+    models = fold_models(run, [args.fold] if args.fold else None)
+    mode = f"fold {args.fold}" if args.fold else f"ensemble of {len(models)} folds"
+    summary = predict(run, models, files, out, mode)
+    for name, entry in summary["files"].items():
+        print(f"{name}: {entry['frames']} frames, {entry['segments']} segments -> "
+              f"{entry['transcript']}")  # fmt: skip
+    print(f"{mode} of {run.path} ({model_label(run.model, run.causality)}); "
+          f"summary: {out / 'predict.json'}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
