@@ -88,13 +88,19 @@ def outputs_of(out: Path, files: list[Path]) -> dict[Path, list[Path]]:
     return {f: [out / f"{f.stem}{s}" for s in suffixes] for f in files}
 
 
-def predict(
-    run: Run, models: list[FoldModel], files: list[Path], out: Path, mode: str
-) -> dict[str, Any]:
-    """Label every file (read and checked first, all of them), then write the outputs."""
+def read_recordings(run: Run, files: list[Path]) -> list[Recording]:
+    """Every file read and checked (columns, numbers; what the run needs) before any is labelled."""
     recordings = [Recording(f.stem, read_kinematics(f), str(f)) for f in files]
     for recording in recordings:
         check_applicable(run, recording)
+    return recordings
+
+
+def predict(
+    run: Run, models: list[FoldModel], files: list[Path], out: Path, mode: str
+) -> dict[str, Any]:
+    """Label every file (all read and checked first), then write the outputs."""
+    recordings = read_recordings(run, files)
     task, classes = run.surgical_task, run.classes
     label = f"{run.config['features']['name']} [{model_label(run.model, run.causality)}], {mode}"
     written: dict[str, Any] = {}
@@ -154,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     planned = [p for paths in outputs_of(out, files).values() for p in paths]
     if not args.overwrite:
         refuse_existing([*planned, out / "predict.json"])
+    read_recordings(run, files)  # bad input refused before the models load
     models = fold_models(run, [args.fold] if args.fold else None)
     mode = f"fold {args.fold}" if args.fold else f"ensemble of {len(models)} folds"
     summary = predict(run, models, files, out, mode)
