@@ -204,3 +204,32 @@ def test_evaluate_reproduces_the_runs_test_scores(
     assert cli_main(args) == 2  # an existing results folder is refused
     assert cli_main(["evaluate", "--run", str(run), "--out", str(tmp_path / "e2"),
                      "trainer.max_epochs=3"]) == 2  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def ci_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A run with inferred context (k14_ci): its fold's context models are trained with it."""
+    out = tmp_path_factory.mktemp("apply_ci") / "ci"
+    context = ["trainer.max_epochs=1", "model.channels=8", "model.n_layers=3",
+               "model.refine_hidden=8", "task.datamodule.chunk=null", "task.datamodule.val=none"]
+    _run([*WINDOW, "features=k14_ci", f"data.compass_root={MINI.parent / 'COMPASS'}",
+          f"task.context.overrides=[{','.join(map(repr, context))}]", f"output_dir={out}"])
+    return out
+
+
+def test_inferred_context_comes_from_the_folds_context_model(ci_run: Path, tmp_path: Path) -> None:
+    """predict and evaluate infer ci with the fold's own context recognizer, no COMPASS files."""
+    source = labeled_frames_file(tmp_path / "in")
+    out = tmp_path / "out"
+    assert cli_main(["predict", "--run", str(ci_run), "--kinematics", str(source),
+                     "--out", str(out), "--fold", FOLD]) == 0  # fmt: skip
+    offline = json.loads((ci_run / "folds" / f"fold_{FOLD}.json").read_text())
+    rows = list(csv.reader((out / f"{TRIAL}_probabilities.csv").open()))
+    labels = np.array([[float(v) for v in r[1:]] for r in rows[1:]]).argmax(1)
+    assert (labels == np.array(offline["predictions"][TRIAL]["pred"])).mean() > 0.99
+    evaluated = tmp_path / "eval"
+    assert cli_main(["evaluate", "--run", str(ci_run), "--out", str(evaluated), "data=jigsaws",
+                     f"data.root={MINI}"]) == 0  # fmt: skip  # data without COMPASS context
+    ours = json.loads((evaluated / "folds" / f"fold_{FOLD}.json").read_text())
+    assert ours["metrics"]["acc"] == pytest.approx(offline["metrics"]["acc"], abs=1e-6)
+    assert ours["predictions"][TRIAL]["pred"] == offline["predictions"][TRIAL]["pred"]
