@@ -67,7 +67,10 @@ def render_markdown(report: Report) -> str:
     hashes = sorted({f"{k.task}/{k.name}: {r.data_hash[:12]}" for k, r in report.rows.items()})
     note = (
         "Cells: ours (mean ± std over LOUO folds; with several seeds the mean over seeds and the "
-        "std of the per-seed means) / the paper's value (ours − paper). (n=K): only K folds "
+        "std of the per-seed means) / the paper's value (ours − paper), the latter only beside "
+        "rows the paper has (its model of the task on real Suturing, LOUO folds). Rows are "
+        "labelled [model, causality]: offline, lookahead (a label once its 1 s window is "
+        "complete) or causal (a label on the frame's arrival). (n=K): only K folds "
         "finished. *: Table II ground-truth column taken from the end-to-end run, whose model "
         "(always trained on ground-truth gestures) is also scored with ground-truth observed "
         "gestures (its gt_* metrics)."
