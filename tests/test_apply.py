@@ -182,6 +182,15 @@ def test_predict_refuses_a_run_that_needs_annotated_context(
     assert cli_main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "annotated COMPASS context" in err[0]
+    # the HGB baseline keeps no Lightning checkpoint: refused, as a prediction run is
+    for model, task, problem in (({"name": "recognition_hgb"}, "recognition", "no Lightning"),
+                                 (results["config"]["model"], "prediction", "'prediction' run")):
+        results["config"].update(model=model, task={"name": task})
+        (run / "results.json").write_text(json.dumps(results))
+        assert cli_main(args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and problem in err[0], err
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("model", ["window", "stream"])

@@ -219,7 +219,9 @@ def table1_window(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
         out.append(cells)
         records += recs
     title = "Table I, window-level scoring as the paper's public code (one majority label per 1 s "
-    title += "window; edit over the window sequences, not segments) beside the paper's acc / edit"
+    title += "window; edit over the window sequences, not segments)"
+    if any(r["paper"] is not None for r in records):
+        title += " beside the paper's acc / edit"
     return Table("table1_window", title, _header(["window acc", "window edit"]), out, records)
 
 
