@@ -90,13 +90,17 @@ def test_run_folders_carry_the_model() -> None:
         paper = compose("train", return_hydra_config=True)
     from hydra.core.hydra_config import HydraConfig
 
-    for config, model in ((cfg, "recognition_stream"), (paper, "recognition")):
-        with open_dict(config):
-            config.hydra.job.num = 3  # set by the launcher of a multirun
-        HydraConfig.instance().set_config(config)
-        run_dir = str(config.hydra.run.dir)
-        assert f"outputs/recognition/synthetic/Suturing/{model}/k14_c/" in run_dir
-        assert config.hydra.sweep.subdir == f"3_recognition_Suturing_{model}_k14_c"
+    before = HydraConfig.instance().cfg
+    try:
+        for config, model in ((cfg, "recognition_stream"), (paper, "recognition")):
+            with open_dict(config):
+                config.hydra.job.num = 3  # set by the launcher of a multirun
+            HydraConfig.instance().set_config(config)  # what resolves ${hydra:...}
+            run_dir = str(config.hydra.run.dir)
+            assert f"outputs/recognition/synthetic/Suturing/{model}/k14_c/" in run_dir
+            assert config.hydra.sweep.subdir == f"3_recognition_Suturing_{model}_k14_c"
+    finally:  # no Hydra job is running in the other tests
+        HydraConfig.instance().cfg = before
 
 
 @pytest.mark.parametrize("model", ["window", "stream"])

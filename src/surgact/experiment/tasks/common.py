@@ -27,6 +27,12 @@ from surgact.utils.latency import measure_latency
 log = logging.getLogger(__name__)
 
 
+def run_identity(cfg: DictConfig) -> dict[str, Any]:
+    """``model`` and ``causality`` of the run (:func:`surgact.experiment.identity.identity`)."""
+    model = OmegaConf.to_container(cfg.model, resolve=True)
+    return identity({"model": model, "task": {"name": cfg.task.name}})
+
+
 def build_loggers(cfg: DictConfig, user: str) -> list[Logger]:
     """The configured loggers, writing under ``<output_dir>/<logger>/fold_<user>`` (MLflow: a
     run named ``fold_<user>``). The fold (re)starts: its earlier log folders are cleared, so an
@@ -162,10 +168,8 @@ def log_final(
     loggers: list[Logger], cfg: DictConfig, metrics: dict[str, float], figures: dict[str, Any]
 ) -> None:
     """Test metrics as TensorBoard hparams metrics, and the per-trial figures (then closed)."""
-    config = OmegaConf.to_container(cfg, resolve=True)
-    assert isinstance(config, dict)
     params = {
-        **identity(config),  # model option and causality: runs of several models side by side
+        **run_identity(cfg),  # model option and causality: runs of several models side by side
         "features": cfg.features.name,
         "task": cfg.task.name,
         "data": cfg.data.name,
@@ -199,9 +203,7 @@ def recognition_result(
     """A recognition fold's end: timelines and test metrics to the loggers, and the fold result
     (metrics, model choice, split, stitched per-trial predictions; ``extra`` entries when set)."""
     names = [f"G{g}" for g in dm.classes]
-    config = OmegaConf.to_container(cfg, resolve=True)
-    assert isinstance(config, dict)
-    ident = identity(config)
+    ident = run_identity(cfg)
     label = f"{cfg.features.name}, {model_label(ident['model'], ident['causality'])}"
     figures = {
         f"timeline/{name}": timeline_figure(target, stitched[name], names, f"{name} ({label})")
