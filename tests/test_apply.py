@@ -246,3 +246,20 @@ def test_inferred_context_comes_from_the_folds_context_model(ci_run: Path, tmp_p
     ours = json.loads((evaluated / "folds" / f"fold_{FOLD}.json").read_text())
     assert ours["metrics"]["acc"] == pytest.approx(offline["metrics"]["acc"], abs=1e-6)
     assert ours["predictions"][TRIAL]["pred"] == offline["predictions"][TRIAL]["pred"]
+
+
+def test_evaluate_writes_beside_the_training_layout_by_default() -> None:
+    from surgact.apply.evaluate import data_config, default_out
+    from surgact.apply.trained import Run
+
+    stream = {"_target_": "surgact.models.recognition_stream.StreamRecognitionModule"}
+    config = {"task": {"name": "recognition"}, "model": stream, "data": {"classes": [1, 2]},
+              "features": {"name": "k14", "parts": ["k14"]}}  # fmt: skip
+    run = Run(Path("outputs/recognition/synthetic/Suturing/recognition_stream/k14/t"),
+              {"config": config, "folds": ["B"]})  # fmt: skip
+    cfg = data_config(run, ["data=synthetic", "data.task=Needle_Passing", "data.classes=[1,2]"])
+    parts = default_out(run, cfg).parts
+    assert parts[:7] == ("outputs", "evaluate", "recognition", "synthetic", "Needle_Passing",
+                         "recognition_stream", "k14")  # fmt: skip
+    with pytest.raises(Exception, match="differ from the run's"):
+        data_config(run, ["data=synthetic"])

@@ -317,6 +317,10 @@ def test_two_models_side_by_side(tmp_path: Path) -> None:
                                        "k14_c [recognition_stream, causal]"]  # fmt: skip
     assert t1.rows[0][1] == "72.0 ± 2.8 (n=2) / 78.6 (-6.6)"
     assert t1.rows[1][1] == "78.0 ± 2.8 (n=2)"
+    # the same from the two run folders named one by one (one given twice counts once)
+    folders = [root / "paper", root / "stream", root / "stream"]
+    assert build_report(folders).tables[0].rows == t1.rows
+    assert cli_main(["report", *map(str, folders)]) == 0
     # a second run of the same model, features and data with other settings is still refused,
     # naming what differs
     path = write_cell(root / "again", "recognition", "k14_c", "B", 10.0, config_key="again")

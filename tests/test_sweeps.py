@@ -208,7 +208,8 @@ def test_prediction_sweeps_end_to_end(tmp_path: Path) -> None:
     cells = [
         json.loads(p.read_text())["metrics"]["rmse_x1"] for p in files if "recognized" in str(p)
     ]
-    assert rmse["mean"] == pytest.approx(sum(cells) / 2) and rmse["paper"] == 5.11
+    # synthetic data: ours alone, never beside the paper's (real Suturing) value
+    assert rmse["mean"] == pytest.approx(sum(cells) / 2) and rmse["paper"] is None
     table2 = next(t for t in report.tables if t.name == "table2")
     for source in ("gt", "recognized"):
         acc = next(r for r in table2.records if r["column"] == f"{source} acc")

@@ -36,9 +36,9 @@ from surgact.experiment.tasks.common import score_sequences
 from surgact.utils.provenance import provenance, refuse_existing, write_json_atomic
 
 
-def data_config(run: Run, overrides: list[str], out: Path) -> DictConfig:
-    """``conf/train.yaml`` with the data overrides (and ``output_dir=out``); refused when its
-    classes are not the run's."""
+def data_config(run: Run, overrides: list[str]) -> DictConfig:
+    """``conf/train.yaml`` with the data overrides; refused when its classes are not the run's.
+    Its ``output_dir`` is a placeholder until :func:`main` chose the results folder."""
     from hydra import compose, initialize_config_dir
 
     from surgact.config import CONFIG_DIR
@@ -47,7 +47,7 @@ def data_config(run: Run, overrides: list[str], out: Path) -> DictConfig:
     if bad:
         raise ConfigError(f"evaluate takes data overrides only (data=..., data.<key>=...): {bad}")
     with initialize_config_dir(str(Path(CONFIG_DIR).resolve()), version_base="1.3"):
-        cfg = compose("train", overrides=[*overrides, f"output_dir={out}"])
+        cfg = compose("train", overrides=[*overrides, "output_dir=<evaluate --out>"])
     classes = [int(c) for c in cfg.data.classes]
     if classes != run.classes:
         raise ConfigError(
@@ -66,10 +66,12 @@ def recording_of(trial: Any, parts: list[str]) -> Recording:
     return Recording(trial.name, trial.kinematics[keep], source, context, video)
 
 
-def default_out(run: Run) -> Path:
-    data = run.config["data"]
-    return (Path("outputs") / "evaluate" / "recognition" / str(data.get("name", "data"))
-            / run.surgical_task / run.model / str(run.config["features"]["name"])
+def default_out(run: Run, cfg: DictConfig) -> Path:
+    """``outputs/evaluate/recognition/<data>/<surgical task>/<model>/<features>/<time>``, of the
+    data evaluated on."""
+    surgical = str(cfg.data.get("task") or "tasks")
+    return (Path("outputs") / "evaluate" / "recognition" / str(cfg.data.name) / surgical
+            / run.model / str(run.config["features"]["name"])
             / time.strftime("%Y-%m-%d_%H-%M-%S"))  # fmt: skip
 
 
@@ -153,12 +155,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("overrides", nargs="*", help="data overrides, e.g. data.root=...")
     args = parser.parse_args(argv)
     run = finished_run(args.run)
-    out = Path(args.out) if args.out else default_out(run)
+    cfg = data_config(run, list(args.overrides))
+    out = Path(args.out) if args.out else default_out(run, cfg)
     if out.resolve() == run.path.resolve() or run.path.resolve() in out.resolve().parents:
         raise ConfigError(f"--out {out}: inside the run folder {run.path}; choose another folder")
     if not args.overwrite:
         refuse_existing([out / "results.json", out / "folds"])
-    cfg = data_config(run, list(args.overrides), out)
+    cfg.output_dir = str(out)
     folds = args.fold.split(",") if args.fold else None
     results = evaluate(run, cfg, out, folds)
     where = f"{cfg.data.name} {cfg.data.get('task', '')}".strip()

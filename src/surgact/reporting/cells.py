@@ -302,3 +302,4 @@ class Report:
     rows: dict[RowKey, Row]
     tables: list[Table]
     per_fold: list[Table]
+    roots: list[Path] = field(default_factory=list)  # every folder read (root is the first)

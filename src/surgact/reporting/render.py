@@ -75,7 +75,8 @@ def render_markdown(report: Report) -> str:
         "(always trained on ground-truth gestures) is also scored with ground-truth observed "
         "gestures (its gt_* metrics)."
     )
-    parts = [f"# surgact results: {report.root}", "", note, ""]
+    where = ", ".join(str(r) for r in report.roots or [report.root])
+    parts = [f"# surgact results: {where}", "", note, ""]
     parts += [to_markdown(t) for t in report.tables]
     parts += ["## Per fold", ""] + [to_markdown(t) for t in report.per_fold]
     parts += ["## Data hashes", "", *(f"- {h}" for h in hashes), ""]

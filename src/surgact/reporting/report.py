@@ -1,4 +1,4 @@
-"""``surgact report RESULTS_DIR``: the paper's Tables I-III beside ours, from a results folder."""
+"""``surgact report DIR [DIR ...]``: the paper's Tables I-III beside ours, from result folders."""
 
 from __future__ import annotations
 
@@ -11,7 +11,11 @@ from surgact.reporting.tables import build_report
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="surgact report", description=__doc__.split("\n")[0])
-    parser.add_argument("results_dir", help="folder with results.json / folds/fold_*.json below it")
+    parser.add_argument(
+        "results_dir", nargs="+",
+        help="folder(s) with results.json / folds/fold_*.json below them; several folders "
+        "(e.g. runs of two models) are reported side by side",
+    )
     parser.add_argument("--out", help="write report.md / report.tex / *.csv into this folder")
     parser.add_argument("--format", default="md,csv,tex", help="comma list of md, csv, tex")
     parser.add_argument("--overwrite", action="store_true", help="replace files already there")

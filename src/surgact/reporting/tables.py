@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -422,11 +423,19 @@ def _group_label(key: RowKey) -> str:
     return f"data: {key.data}, task: {key.surgical_task}, protocol: {key.protocol}"
 
 
-def build_report(root: str | Path) -> Report:
-    """Read every result under ``root`` and build the tables (refuses empty or mixed folders)."""
-    cells = find_cells(root)
+def build_report(root: str | Path | Sequence[str | Path]) -> Report:
+    """Read every result under ``root`` (a folder, or several: their runs side by side) and
+    build the tables (refuses empty or mixed folders)."""
+    roots = [Path(root)] if isinstance(root, (str, Path)) else [Path(r) for r in root]
+    cells, seen = [], set()
+    for folder in roots:
+        for cell in find_cells(folder):
+            if (cell.path, cell.fold) not in seen:  # a folder given twice, or one inside another
+                seen.add((cell.path, cell.fold))
+                cells.append(cell)
     if not cells:
-        raise ReportError(f"{root}: no results (folds/fold_*.json or results.json) found")
+        where = ", ".join(str(r) for r in roots)
+        raise ReportError(f"{where}: no results (folds/fold_*.json or results.json) found")
     rows = collect_rows(cells)
     paper = load_paper()
     groups = sorted({k.group for k in rows})
@@ -444,7 +453,7 @@ def build_report(root: str | Path) -> Report:
             table.title += f" [{label}]"
             table.name += "_" + "_".join(group) if len(groups) > 1 else ""
     tables = [t for t in tables if t.rows]
-    return Report(Path(root), rows, tables, per_fold_tables(rows))
+    return Report(roots[0], rows, tables, per_fold_tables(rows), roots)
 
 
 # ----- helpers for notebooks ---------------------------------------------------------------------
