@@ -89,5 +89,5 @@ def test_short_context_run_beats_the_majority_state(tmp_path) -> None:
 
     report = build_report(tmp_path)
     table = next(t for t in report.tables if t.name == "context")
-    assert [r[0] for r in table.rows][-1] == "k14 mean"
+    assert [r[0] for r in table.rows][-1] == "k14 [context, lookahead] mean"
     assert table.rows[-1][1].startswith(f"{metrics['acc']:.1f} ± n/a (n=1)")  # one fold: no std

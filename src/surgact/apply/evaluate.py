@@ -47,7 +47,7 @@ def data_config(run: Run, overrides: list[str]) -> DictConfig:
     if bad:
         raise ConfigError(f"evaluate takes data overrides only (data=..., data.<key>=...): {bad}")
     with initialize_config_dir(str(Path(CONFIG_DIR).resolve()), version_base="1.3"):
-        cfg = compose("train", overrides=[*overrides, "output_dir=<evaluate --out>"])
+        cfg = compose("train", overrides=[*overrides, "output_dir=EVALUATE_OUT"])
     classes = [int(c) for c in cfg.data.classes]
     if classes != run.classes:
         raise ConfigError(
