@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 from test_report import write_cell
 
-from surgact.reporting.tables import beside_oracle, build_report, oracle_of, without_context
+from surgact.reporting.rows import beside_oracle, oracle_of, without_context
+from surgact.reporting.tables import build_report
 
 R = "[recognition, lookahead]"
 

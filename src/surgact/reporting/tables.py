@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -11,10 +10,8 @@ from typing import Any
 from surgact.data.compass import CONTEXT_NAMES
 from surgact.data.jigsaws_tasks import task_spec
 from surgact.errors import ConfigError
-from surgact.experiment.identity import PAPER_MODELS
 from surgact.reporting.cells import (
     BASELINE_COLUMNS,
-    BASELINE_MODELS,
     GESTURE_METRICS,
     Report,
     ReportError,
@@ -26,9 +23,19 @@ from surgact.reporting.cells import (
     find_cells,
     load_paper,
 )
+from surgact.reporting.rows import (
+    BASELINE_MODEL,
+    baseline_of,
+    by_features,
+    oracle_of,
+    paper_row,
+    recognition_order,
+    row_label,
+    rows_for,
+    without_context,
+)
 
 LOUO_FOLDS = 8  # users B..I (Suturing; other tasks and protocols: expected_folds)
-BASELINE_MODEL = next(iter(BASELINE_MODELS))  # recognition_hgb: what Table I rows must beat
 
 
 def _fmt(value: float | None, digits: int = 1) -> str:
@@ -84,113 +91,16 @@ def _header(columns: list[str]) -> list[str]:
     return ["features", *columns]
 
 
-def _rows_for(rows: dict[RowKey, Row], task: str, gestures: str | None) -> dict[str, Row]:
-    """Rows of the paper's tables (its 1 s horizon), by feature group and model
-    (:func:`_short`)."""
-    return {
-        _short(k): r
-        for k, r in rows.items()
-        if k.task == task and k.gestures == gestures and k.horizon_s is None
-    }
-
-
-def _short(key: RowKey) -> str:
-    """A row by feature group and model, without its gesture source: ``k14 [prediction]``."""
-    return f"{key.features} {key.model_tag}".rstrip()
-
-
-def _paper_row(spec: dict[str, Any], row: Row | None) -> dict[str, Any]:
-    """The paper's numbers for ``row``: only where the paper has that row (its task's model on
-    real Suturing, LOUO; :attr:`RowKey.in_paper`), else none."""
-    if row is None or not row.key.in_paper:
-        return {}
-    return spec["rows"].get(row.key.features, {})
-
-
-def _features_of(name: str) -> str:
-    return name.split(" [", 1)[0]
-
-
-# ----- inferred context (feature part ci) beside the annotated one (c) -------------------------
-INFERRED, ORACLE = "ci", "c"
-
-
-def oracle_of(name: str) -> str | None:
-    """The annotated-context group of an inferred-context one (``k14_ci`` -> ``k14_c``)."""
-    parts = name.split("_")
-    return "_".join(ORACLE if p == INFERRED else p for p in parts) if INFERRED in parts else None
-
-
-def without_context(name: str) -> str | None:
-    """The group without its (annotated or inferred) context part (``k14_c`` -> ``k14``)."""
-    parts = name.split("_")
-    rest = [p for p in parts if p not in (ORACLE, INFERRED)]
-    return "_".join(rest) if rest and len(rest) < len(parts) else None
-
-
-def row_label(name: str) -> str:
-    """Rows with inferred context say so; ``c`` rows are the annotated (oracle) context. A model
-    tag (``k14_ci [recognition, lookahead]``) stays at the end."""
-    features, bracket, tag = name.partition(" [")
-    label = f"{features} (inferred C)" if oracle_of(features) else features
-    return label + (f" [{tag}" if bracket else "")
-
-
-def beside_oracle(first: list[str], found: list[str]) -> list[str]:
-    """``first``, then the other ``found`` rows, each inferred-context row after its oracle row."""
-    base = first + [n for n in found if n not in first and oracle_of(n) is None]
-    out: list[str] = []
-    for name in base:
-        out += [name] + [n for n in found if n not in first and oracle_of(n) == name]
-    return out + [n for n in found if n not in out]
-
-
-def _order(found: Any, paper_rows: dict[str, Any]) -> list[str]:
-    """The paper's rows first (its order), then ours; each inferred-context row (ci) right after
-    its annotated-context (oracle) row."""
-    return beside_oracle([n for n in paper_rows if n in found], sorted(found))
-
-
-def _model_order(key: RowKey) -> tuple[bool, str, str]:
-    """The paper's model first, then the others by name and causality."""
-    return (PAPER_MODELS.get(key.task) != key.model, key.model, key.causality or "")
-
-
-def _recognition_order(rows: dict[RowKey, Row], spec: dict[str, Any]) -> list[RowKey]:
-    """Recognition rows by feature group in :func:`_order`, the paper's model first in each."""
-    keys = [k for k in rows if k.task == "recognition"]
-    groups = _order(dict.fromkeys(k.features for k in keys), spec["rows"])
-    return sorted(keys, key=lambda k: (groups.index(k.features), *_model_order(k)))
-
-
-def _by_features(found: dict[str, Row], paper_rows: dict[str, Any]) -> list[str]:
-    """The :func:`_short` names of ``found`` in :func:`_order` of their feature groups, the
-    paper's model first in each."""
-    groups = _order(dict.fromkeys(_features_of(n) for n in found), paper_rows)
-    return sorted(found, key=lambda n: (groups.index(_features_of(n)),
-                                        *_model_order(found[n].key)))  # fmt: skip
-
-
-def _baseline_of(rows: dict[RowKey, Row], key: RowKey) -> Row | None:
-    """The HGB baseline's row of the same task, features and data (any causality)."""
-    for k, row in rows.items():
-        if k.model == BASELINE_MODEL and k == dataclasses.replace(
-            key, model=k.model, causality=k.causality
-        ):
-            return row
-    return None
-
-
 def table1(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     """Table I; † marks a model row whose accuracy does not beat the HGB baseline's."""
     spec = paper["table1"]
     cols = ["acc", "edit", "f1@10", "f1@25", "f1@50", "ms"]
     out, records, marked = [], [], False
-    for key in _recognition_order(rows, spec):
-        p = _paper_row(spec, rows[key])
+    for key in recognition_order(rows, spec):
+        p = paper_row(spec, rows[key])
         pairs = zip(cols, spec["metrics"], strict=True)
         metrics = [(c, m, p.get(m), 2 if m == "ms_per_window" else 1) for c, m in pairs]
-        baseline = _baseline_of(rows, key)
+        baseline = baseline_of(rows, key)
         own = baseline is None or key.model == BASELINE_MODEL
         beats = None if own else beats_baseline(rows[key], baseline)
         marked |= beats is False
@@ -209,10 +119,10 @@ def table1_window(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     """``window_acc`` / ``window_edit`` of the recognition rows beside the paper's acc / edit."""
     spec = paper["table1"]
     out, records = [], []
-    for key in _recognition_order(rows, spec):
+    for key in recognition_order(rows, spec):
         if rows[key].stat("window_acc") is None:
             continue
-        p = _paper_row(spec, rows[key])
+        p = paper_row(spec, rows[key])
         metrics = [("window acc", "window_acc", p.get("acc"), 1),
                    ("window edit", "window_edit", p.get("edit"), 1)]  # fmt: skip
         name = row_label(key.features) + key.model_suffix
@@ -228,14 +138,14 @@ def table1_window(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
 
 def table2(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     spec = paper["table2"]
-    by_source = {g: _rows_for(rows, "prediction", g) for g in spec["gesture_sources"]}
+    by_source = {g: rows_for(rows, "prediction", g) for g in spec["gesture_sources"]}
     names = set().union(*by_source.values())
     cols = [f"{g} {m}" for g in spec["gesture_sources"] for m in spec["metrics"]] + ["ms"]
     out, records = [], []
-    for name in _by_features({n: next(r[n] for r in by_source.values() if n in r)
+    for name in by_features({n: next(r[n] for r in by_source.values() if n in r)
                               for n in names}, spec["rows"]):  # fmt: skip
         first = next(r[name] for r in by_source.values() if name in r)
-        p = _paper_row(spec, first)
+        p = paper_row(spec, first)
         cells = [row_label(name)]
         for g in spec["gesture_sources"]:
             row, prefix, mark = by_source[g].get(name), "", ""
@@ -257,10 +167,10 @@ def table2(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
 
 def table3(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     spec = paper["table3"]
-    found = _rows_for(rows, "prediction", spec["gestures"])
+    found = rows_for(rows, "prediction", spec["gestures"])
     out, records = [], []
-    for name in _by_features(found, spec["rows"]):
-        p = _paper_row(spec, found[name])
+    for name in by_features(found, spec["rows"]):
+        p = paper_row(spec, found[name])
         for error in spec["errors"]:
             metrics = [(c, f"{error}_{c}", p.get(f"{error}_{c}"), 2) for c in spec["coordinates"]]
             label = f"{row_label(name)} {error.upper()}"
