@@ -57,7 +57,7 @@ def data_config(run: Run, overrides: list[str]) -> DictConfig:
     return cfg
 
 
-def recording_of(trial: Any, parts: list[str]) -> Recording:
+def recording_of(trial: Any) -> Recording:
     """A trial's labeled frames (what the offline evaluation scores) as a recording."""
     keep = trial.labeled_mask()
     context = trial.context[keep] if trial.context is not None else None
@@ -114,7 +114,7 @@ def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = Non
             continue
         stitched, targets = {}, {}
         for trial in test:
-            recording = recording_of(trial, run.parts)
+            recording = recording_of(trial)
             check_applicable(run, recording)
             stitched[trial.name] = probabilities(model, recording, run.surgical_task).argmax(1)
             gestures = trial.gestures[trial.labeled_mask()]
