@@ -5,7 +5,10 @@ from __future__ import annotations
 import pytest
 from test_report import write_cell
 
-from surgact.reporting.tables import beside_oracle, build_report, oracle_of, without_context
+from surgact.reporting.rows import beside_oracle, oracle_of, without_context
+from surgact.reporting.tables import build_report
+
+R = "[recognition, lookahead]"
 
 
 def test_names_of_inferred_and_oracle_rows() -> None:
@@ -27,7 +30,7 @@ def test_table1_places_inferred_rows_and_reports_the_gain(tmp_path) -> None:
         path.write_text(text)
     report = build_report(tmp_path)
     t1 = next(t for t in report.tables if t.name == "table1")
-    assert [r[0] for r in t1.rows] == ["k14", "k14_c", "k14_ci (inferred C)"]
+    assert [r[0] for r in t1.rows] == [f"{n} {R}" for n in ("k14", "k14_c", "k14_ci (inferred C)")]
     gain = next(t for t in report.tables if t.name == "context_gain")
     (record,) = gain.records
     assert record["acc_none"] == 60.0 and record["acc_annotated"] == 70.0

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -12,7 +12,6 @@ from surgact.data.jigsaws_tasks import task_spec
 from surgact.errors import ConfigError
 from surgact.reporting.cells import (
     BASELINE_COLUMNS,
-    BASELINE_MODELS,
     GESTURE_METRICS,
     Report,
     ReportError,
@@ -24,9 +23,19 @@ from surgact.reporting.cells import (
     find_cells,
     load_paper,
 )
+from surgact.reporting.rows import (
+    BASELINE_MODEL,
+    baseline_of,
+    by_features,
+    oracle_of,
+    paper_row,
+    recognition_order,
+    row_label,
+    rows_for,
+    without_context,
+)
 
 LOUO_FOLDS = 8  # users B..I (Suturing; other tasks and protocols: expected_folds)
-BASELINE_MODEL = next(iter(BASELINE_MODELS))  # recognition_hgb: what Table I rows must beat
 
 
 def _fmt(value: float | None, digits: int = 1) -> str:
@@ -82,69 +91,16 @@ def _header(columns: list[str]) -> list[str]:
     return ["features", *columns]
 
 
-def _rows_for(rows: dict[RowKey, Row], task: str, gestures: str | None) -> dict[str, Row]:
-    """Rows of the paper's tables (its 1 s horizon), by feature group."""
-    return {
-        k.features: r
-        for k, r in rows.items()
-        if k.task == task and k.gestures == gestures and k.horizon_s is None
-    }
-
-
-# ----- inferred context (feature part ci) beside the annotated one (c) -------------------------
-INFERRED, ORACLE = "ci", "c"
-
-
-def oracle_of(name: str) -> str | None:
-    """The annotated-context group of an inferred-context one (``k14_ci`` -> ``k14_c``)."""
-    parts = name.split("_")
-    return "_".join(ORACLE if p == INFERRED else p for p in parts) if INFERRED in parts else None
-
-
-def without_context(name: str) -> str | None:
-    """The group without its (annotated or inferred) context part (``k14_c`` -> ``k14``)."""
-    parts = name.split("_")
-    rest = [p for p in parts if p not in (ORACLE, INFERRED)]
-    return "_".join(rest) if rest and len(rest) < len(parts) else None
-
-
-def row_label(name: str) -> str:
-    """Rows with inferred context say so; ``c`` rows are the annotated (oracle) context."""
-    return f"{name} (inferred C)" if oracle_of(name) else name
-
-
-def beside_oracle(first: list[str], found: list[str]) -> list[str]:
-    """``first``, then the other ``found`` rows, each inferred-context row after its oracle row."""
-    base = first + [n for n in found if n not in first and oracle_of(n) is None]
-    out: list[str] = []
-    for name in base:
-        out += [name] + [n for n in found if n not in first and oracle_of(n) == name]
-    return out + [n for n in found if n not in out]
-
-
-def _order(found: Any, paper_rows: dict[str, Any]) -> list[str]:
-    """The paper's rows first (its order), then ours; each inferred-context row (ci) right after
-    its annotated-context (oracle) row."""
-    return beside_oracle([n for n in paper_rows if n in found], sorted(found))
-
-
-def _recognition_order(rows: dict[RowKey, Row], spec: dict[str, Any]) -> list[RowKey]:
-    """Recognition rows by feature group in :func:`_order`, each group's default model first."""
-    keys = [k for k in rows if k.task == "recognition"]
-    groups = _order(dict.fromkeys(k.features for k in keys), spec["rows"])
-    return sorted(keys, key=lambda k: (groups.index(k.features), k.model or ""))
-
-
 def table1(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     """Table I; † marks a model row whose accuracy does not beat the HGB baseline's."""
     spec = paper["table1"]
     cols = ["acc", "edit", "f1@10", "f1@25", "f1@50", "ms"]
     out, records, marked = [], [], False
-    for key in _recognition_order(rows, spec):
-        p = spec["rows"].get(key.features, {}) if key.model is None else {}
+    for key in recognition_order(rows, spec):
+        p = paper_row(spec, rows[key])
         pairs = zip(cols, spec["metrics"], strict=True)
         metrics = [(c, m, p.get(m), 2 if m == "ms_per_window" else 1) for c, m in pairs]
-        baseline = rows.get(dataclasses.replace(key, model=BASELINE_MODEL))
+        baseline = baseline_of(rows, key)
         own = baseline is None or key.model == BASELINE_MODEL
         beats = None if own else beats_baseline(rows[key], baseline)
         marked |= beats is False
@@ -163,10 +119,10 @@ def table1_window(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     """``window_acc`` / ``window_edit`` of the recognition rows beside the paper's acc / edit."""
     spec = paper["table1"]
     out, records = [], []
-    for key in _recognition_order(rows, spec):
+    for key in recognition_order(rows, spec):
         if rows[key].stat("window_acc") is None:
             continue
-        p = spec["rows"].get(key.features, {}) if key.model is None else {}
+        p = paper_row(spec, rows[key])
         metrics = [("window acc", "window_acc", p.get("acc"), 1),
                    ("window edit", "window_edit", p.get("edit"), 1)]  # fmt: skip
         name = row_label(key.features) + key.model_suffix
@@ -174,18 +130,22 @@ def table1_window(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
         out.append(cells)
         records += recs
     title = "Table I, window-level scoring as the paper's public code (one majority label per 1 s "
-    title += "window; edit over the window sequences, not segments) beside the paper's acc / edit"
+    title += "window; edit over the window sequences, not segments)"
+    if any(r["paper"] is not None for r in records):
+        title += " beside the paper's acc / edit"
     return Table("table1_window", title, _header(["window acc", "window edit"]), out, records)
 
 
 def table2(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     spec = paper["table2"]
-    by_source = {g: _rows_for(rows, "prediction", g) for g in spec["gesture_sources"]}
+    by_source = {g: rows_for(rows, "prediction", g) for g in spec["gesture_sources"]}
     names = set().union(*by_source.values())
     cols = [f"{g} {m}" for g in spec["gesture_sources"] for m in spec["metrics"]] + ["ms"]
     out, records = [], []
-    for name in _order(names, spec["rows"]):
-        p = spec["rows"].get(name, {})
+    for name in by_features({n: next(r[n] for r in by_source.values() if n in r)
+                              for n in names}, spec["rows"]):  # fmt: skip
+        first = next(r[name] for r in by_source.values() if name in r)
+        p = paper_row(spec, first)
         cells = [row_label(name)]
         for g in spec["gesture_sources"]:
             row, prefix, mark = by_source[g].get(name), "", ""
@@ -207,10 +167,10 @@ def table2(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
 
 def table3(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     spec = paper["table3"]
-    found = _rows_for(rows, "prediction", spec["gestures"])
+    found = rows_for(rows, "prediction", spec["gestures"])
     out, records = [], []
-    for name in _order(found, spec["rows"]):
-        p = spec["rows"].get(name, {})
+    for name in by_features(found, spec["rows"]):
+        p = paper_row(spec, found[name])
         for error in spec["errors"]:
             metrics = [(c, f"{error}_{c}", p.get(f"{error}_{c}"), 2) for c in spec["coordinates"]]
             label = f"{row_label(name)} {error.upper()}"
@@ -254,9 +214,11 @@ def context_gain(rows: dict[RowKey, Row]) -> Table:
         oracle = oracle_of(key.features)
         if oracle is None:
             continue
-        group = (key.task, key.gestures, key.horizon_s)
+        group = (key.task, key.gestures, key.horizon_s, key.model)
         same = {
-            k.features: r for k, r in rows.items() if (k.task, k.gestures, k.horizon_s) == group
+            k.features: r
+            for k, r in rows.items()
+            if (k.task, k.gestures, k.horizon_s, k.model) == group
         }
         base = without_context(key.features)
         stats = [same[n].stat("acc") if n in same else None for n in (base, oracle)]
@@ -371,11 +333,19 @@ def _group_label(key: RowKey) -> str:
     return f"data: {key.data}, task: {key.surgical_task}, protocol: {key.protocol}"
 
 
-def build_report(root: str | Path) -> Report:
-    """Read every result under ``root`` and build the tables (refuses empty or mixed folders)."""
-    cells = find_cells(root)
+def build_report(root: str | Path | Sequence[str | Path]) -> Report:
+    """Read every result under ``root`` (a folder, or several: their runs side by side) and
+    build the tables (refuses empty or mixed folders)."""
+    roots = [Path(root)] if isinstance(root, (str, Path)) else [Path(r) for r in root]
+    cells, seen = [], set()
+    for folder in roots:
+        for cell in find_cells(folder):
+            if (cell.path, cell.fold) not in seen:  # a folder given twice, or one inside another
+                seen.add((cell.path, cell.fold))
+                cells.append(cell)
     if not cells:
-        raise ReportError(f"{root}: no results (folds/fold_*.json or results.json) found")
+        where = ", ".join(str(r) for r in roots)
+        raise ReportError(f"{where}: no results (folds/fold_*.json or results.json) found")
     rows = collect_rows(cells)
     paper = load_paper()
     groups = sorted({k.group for k in rows})
@@ -393,7 +363,7 @@ def build_report(root: str | Path) -> Report:
             table.title += f" [{label}]"
             table.name += "_" + "_".join(group) if len(groups) > 1 else ""
     tables = [t for t in tables if t.rows]
-    return Report(Path(root), rows, tables, per_fold_tables(rows))
+    return Report(roots[0], rows, tables, per_fold_tables(rows), roots)
 
 
 # ----- for notebooks -----------------------------------------------------------------------------

@@ -20,12 +20,19 @@ from surgact.data.sequences import SequenceDataModule
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import read_checkpoint
 from surgact.experiment.fold_resume import RandomState, resume_checkpoint
+from surgact.experiment.identity import identity, model_label
 from surgact.experiment.output import clear_fold_logs
 from surgact.metrics import segmentation_metrics, window_metrics
 from surgact.utils.figures import timeline_figure
 from surgact.utils.latency import measure_latency
 
 log = logging.getLogger(__name__)
+
+
+def run_identity(cfg: DictConfig) -> dict[str, Any]:
+    """``model`` and ``causality`` of the run (:func:`surgact.experiment.identity.identity`)."""
+    model = OmegaConf.to_container(cfg.model, resolve=True)
+    return identity({"model": model, "task": {"name": cfg.task.name}})
 
 
 def build_loggers(cfg: DictConfig, user: str, resuming: bool = False) -> list[Logger]:
@@ -214,6 +221,7 @@ def log_final(
     ``val_*`` under ``chosen/``) as TensorBoard hparams metrics, with numbers kept numeric (so
     the hparams table sorts), and the per-trial figures (then closed)."""
     params = {
+        **run_identity(cfg),  # model option and causality: runs of several models side by side
         "features": cfg.features.name,
         "task": cfg.task.name,
         "data": cfg.data.name,
@@ -253,12 +261,13 @@ def hparam_value(value: Any) -> int | float | bool | str:
 def recognition_result(
     loggers: list[Logger], cfg: DictConfig, dm: Any, user: str, metrics: dict[str, float],
     choice: dict[str, Any], stitched: dict[str, np.ndarray], targets: dict[str, np.ndarray],
-    model_label: str = "", **extra: Any,
+    **extra: Any,
 ) -> dict[str, Any]:
     """A recognition fold's end: timelines and test metrics to the loggers, and the fold result
     (metrics, model choice, split, stitched per-trial predictions; ``extra`` entries when set)."""
     names = [f"G{g}" for g in dm.classes]
-    label = f"{cfg.features.name}{', ' + model_label if model_label else ''}"
+    ident = run_identity(cfg)
+    label = f"{cfg.features.name}, {model_label(ident['model'], ident['causality'])}"
     figures = {
         f"timeline/{name}": timeline_figure(target, stitched[name], names, f"{name} ({label})")
         for name, target in targets.items()
