@@ -22,8 +22,9 @@ from surgact.data import compass, jigsaws_format
 from surgact.data.jigsaws import JigsawsSource
 from surgact.data.jigsaws_tasks import task_spec
 from surgact.data.source import VIDEO_MODALITIES
-from surgact.data.trial import UNLABELED
+from surgact.data.trial import UNLABELED, duplicate_recordings, kinematics_digest
 from surgact.errors import SurgactError
+from surgact.utils.files import read_regular
 
 TAIL_NOTE_FRAMES = 300  # a transcript ending more than 10 s before the kinematics gets a note
 MOD_COLUMNS = ("kin", "ctx", *VIDEO_MODALITIES)
@@ -68,12 +69,14 @@ class DataReport:
 
 
 def _segments(path: Path) -> int:
-    return sum(1 for line in path.read_text(errors="replace").splitlines() if line.split())
+    text = read_regular(path, "transcript").decode("ascii", "replace")
+    return sum(1 for line in text.splitlines() if line.split())
 
 
 def _context_rows(path: Path) -> tuple[int, int]:
     """Number of rows and the last row's frame of an already validated context file."""
-    rows = [line.split() for line in path.read_text().splitlines() if line.split()]
+    text = read_regular(path, "context").decode("ascii", "replace")
+    rows = [line.split() for line in text.splitlines() if line.split()]
     return len(rows), int(rows[-1][0])
 
 
@@ -235,6 +238,7 @@ def check_root(
     for name in sorted(set(meta) - set(names)):
         notes.append(f"{name}: in the meta file but no transcript")
     usable = [t for t in trials if t.usable]
+    _check_duplicates(source, usable, problems)
     users_all = sorted({t.user for t in trials})
     for user in users_all:
         if not any(t.user == user and not t.problems for t in usable):
@@ -247,6 +251,22 @@ def check_root(
         notes.append("context (c): not configured (--compass-root not given)")
     _check_videos(source, usable, notes, problems)
     return DataReport(trials, notes, problems)
+
+
+def _check_duplicates(
+    source: JigsawsSource, usable: list[TrialReport], problems: list[str]
+) -> None:
+    """One problem per recording found under several trial names (identical kinematics)."""
+    digests = {}
+    for t in usable:
+        if not t.problems:
+            path = source.kinematics_path(t.name)
+            digests[str(path)] = kinematics_digest(jigsaws_format.read_kinematics(path))
+    for group in duplicate_recordings(digests):
+        problems.append(
+            f"identical kinematics under different trial names: {' = '.join(group)} (one "
+            "recording filed twice leaks between training and test users; remove the copy)"
+        )
 
 
 def _check_splits(usable: list[TrialReport], notes: list[str], problems: list[str]) -> None:
@@ -404,6 +424,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         classes = [int(c) for c in args.classes.split(",")] if args.classes else None
     except ValueError:
         print(f"error: --classes {args.classes!r}: expected gesture ids, e.g. 1,2,3",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    if classes is not None and len(set(classes)) != len(classes):
+        twice = sorted({c for c in classes if classes.count(c) > 1})
+        print(f"error: --classes {args.classes!r}: gesture(s) {twice} listed twice",
               file=sys.stderr)  # fmt: skip
         return 2
     try:

@@ -50,7 +50,7 @@ def setting(**bounds: Any) -> Any:
 # ----- the schemas --------------------------------------------------------------------------------
 @dataclasses.dataclass
 class TopLevel:
-    seed: int = setting()
+    seed: int = setting(ge=0, le=2**32 - 1)  # the range seed_everything accepts
     latency_windows: int = setting(ge=0)
     figures: bool = setting()
     resume: bool = setting()
@@ -88,6 +88,7 @@ class Names:
 @dataclasses.dataclass
 class Data:
     video_tolerance: int = setting(ge=0)
+    classes: list[int] = setting(ge=1, unique=True)  # gesture ids: [1, 2], not [G1, G2]
     # the tasks of surgact.data.jigsaws_tasks (this layer may not import it)
     task: str = setting(choices=("Suturing", "Needle_Passing", "Knot_Tying"))
 
@@ -154,6 +155,11 @@ def _range_problem(value: Any, meta: Mapping[str, Any]) -> str | None:
         return f"choose one of {list(meta['choices'])}"
     if meta.get("name") and not (isinstance(value, str) and NAME.match(value)):
         return "must be a plain name (letters, digits, '_', '-', '.', '+'; no '/' or '..')"
+    if meta.get("unique") and isinstance(value, (list, ListConfig)):
+        items = list(value)
+        twice = sorted({v for v in items if items.count(v) > 1})
+        if twice:
+            return f"{twice} listed twice"
     values = value if isinstance(value, (list, ListConfig)) else [value]
     for v in values:
         if v is None or not isinstance(v, (int, float)) or isinstance(v, bool):
@@ -229,6 +235,24 @@ def _fold_problems(fold: Any) -> list[str]:
     return [f"fold={_show(fold)}: user(s) {twice} listed twice"] if twice else []
 
 
+def _file_name_problems(node: Any, key: str, prefix: str) -> list[str]:
+    """A setting that becomes a file name inside a fixed folder (e.g. a checkpoint's
+    ``filename`` under ``fold_<U>/checkpoints``): relative, without ``..`` parts."""
+    if not isinstance(node, DictConfig) or key not in node:
+        return []
+    try:
+        value = node[key]
+    except Exception as error:  # an interpolation that does not resolve
+        return [f"{prefix}{key}: {str(error).splitlines()[0]}"]
+    if value is None:
+        return []
+    text = str(value)
+    parts = Path(text).parts
+    if not text or Path(text).is_absolute() or ".." in parts or "\\" in text:
+        return [f"{prefix}{key}={text!r}: must stay inside its folder (a relative name, no '..')"]
+    return []
+
+
 def model_schema(model: Any) -> tuple[type, Callable | None] | None:
     """The registered schema of a model config (importing its module registers it)."""
     if not isinstance(model, DictConfig):
@@ -262,6 +286,8 @@ def problems(cfg: DictConfig) -> list[str]:
     found += check_node(cfg.get("features"), Names, "features.")
     for name, logger in (cfg.get("logger") or {}).items():
         found += check_node(logger, Names, f"logger.{name}.")
+    for name, callback in (cfg.get("callbacks") or {}).items():
+        found += _file_name_problems(callback, "filename", f"callbacks.{name}.")
     schema = model_schema(cfg.get("model"))
     if schema is not None:
         cls, cross = schema

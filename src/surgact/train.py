@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import re
 import sys
 from typing import Any
 
@@ -23,8 +24,23 @@ def _tuning() -> bool:
     return "optuna" in str(sweeper.get("_target_", "")).lower()
 
 
+# The last word of every metric name surgact records (acc, val_edit, gt_f1@10, rmse_mean,
+# change_time_err_ms, needle_state/f1, ...): an objective ending otherwise names no metric.
+METRIC_ENDINGS = frozenset(
+    ("acc", "edit", "f1", "f1@10", "f1@25", "f1@50", "mean", "ms", "rate", "recall", "share",
+     "windows", "count", "gate", "steps", "window")
+)  # fmt: skip
+
+
 def check_objective(objective: str, tuning: bool) -> None:
-    """A hyper-parameter search optimizes validation scores only, never the test user's."""
+    """Refused before any fold trains: an objective that names no metric (``objective=foo``);
+    in a hyper-parameter search, anything but a validation score (never the test user's)."""
+    ending = re.split(r"[_/]", objective)[-1]
+    if ending not in METRIC_ENDINGS or not re.fullmatch(r"[a-z0-9_@/]+", objective):
+        raise ConfigError(
+            f"objective={objective!r}: not a metric name (e.g. acc, edit, f1@10, val_acc; a "
+            "metric of the run's summary)"
+        )
     if tuning and not objective.startswith("val_"):
         raise ConfigError(
             f"objective={objective!r}: an Optuna sweep must optimize a validation score of the "
@@ -40,7 +56,9 @@ def objective_value(results: dict[str, Any], objective: str, tuning: bool) -> fl
             f"objective={objective!r}: the run recorded no such metric (recorded: "
             f"{sorted(results['summary'])}); validation scores need task.datamodule.val != none"
         )
-    return None if stat is None else float(stat["mean"])
+    if stat is None:
+        return None
+    return float("nan") if stat.get("mean") is None else float(stat["mean"])  # NaN: JSON null
 
 # Launcher options (conf/hydra/launcher/) -> (the Hydra plugin they need, the extra installing it).
 LAUNCHER_PLUGINS = {

@@ -1,11 +1,11 @@
 """On-disk cache of parsed per-trial arrays (the JIGSAWS kinematics text files).
 
-An entry is ``<cache_dir>/<key>.npy`` where ``key`` is the sha256 of the source file's absolute
-path, size and modification time (ns) plus a format tag: editing, replacing or touching the
-source gives a new key, so a stale entry is never read. Entries are written atomically (a
-temporary file in the cache folder, then ``os.replace``); an unreadable or implausible entry is
-ignored and rewritten. The cache only saves parsing time: what it returns is exactly what the
-parser returned, and data fingerprints are always computed from the source files.
+An entry is ``<cache_dir>/<key>.npy`` where ``key`` is the sha256 of the source file's bytes plus
+a format tag: the cache is keyed by content, so any edit of the source (even one that keeps its
+size and modification time) gives a new key and a stale entry is never read. Entries are written
+atomically (a temporary file in the cache folder, then ``os.replace``); an unreadable or
+implausible entry is ignored and rewritten. The cache only saves parsing time: what it returns is
+exactly what the parser returned, and data fingerprints are always computed from the source files.
 """
 
 from __future__ import annotations
@@ -19,27 +19,24 @@ from pathlib import Path
 
 import numpy as np
 
+from surgact.errors import DataError
+from surgact.utils.files import read_regular
+
 # Bump when the parser's output changes (dtype, layout, validation): old entries are then unused.
-FORMAT = "surgact-kinematics-v1"
+FORMAT = "surgact-kinematics-v2"
 
 
-def _stat_key(path: Path) -> tuple[str, int, int] | None:
-    """(absolute path, size, mtime_ns) of ``path``; None when it cannot be stat-ed."""
-    try:
-        st = path.stat()
-    except OSError:
-        return None
-    return str(path.resolve()), st.st_size, st.st_mtime_ns
-
-
-def _digest(stat: tuple[str, int, int]) -> str:
-    return hashlib.sha256(f"{FORMAT}\0{stat[0]}\0{stat[1]}\0{stat[2]}".encode()).hexdigest()
+def _digest(content: bytes) -> str:
+    return hashlib.sha256(FORMAT.encode() + b"\0" + content).hexdigest()
 
 
 def cache_key(path: str | Path) -> str | None:
-    """The cache key of a source file (None when the file cannot be stat-ed)."""
-    stat = _stat_key(Path(path))
-    return None if stat is None else _digest(stat)
+    """The cache key of a source file: the digest of its content (None when it cannot be read
+    as a regular file; the parser then reports the problem)."""
+    try:
+        return _digest(read_regular(path, "kinematics"))
+    except DataError:
+        return None
 
 
 class ArrayCache:
@@ -99,20 +96,20 @@ class ArrayCache:
                     pass
 
     def load(self, path: str | Path, parse: Callable[[Path], np.ndarray]) -> np.ndarray:
-        """``parse(path)``, from the cache when its entry matches the file's path/size/mtime.
+        """``parse(path)``, from the cache when an entry of the file's current content exists.
 
         The parser's errors propagate (nothing is cached for them). An entry is written only
-        when the file did not change while it was parsed.
+        when the file's content did not change while it was parsed.
         """
         path = Path(path)
-        before = _stat_key(path)
+        before = cache_key(path)
         if before is None:
-            return parse(path)  # missing source: the parser reports it
-        entry = self.root / f"{_digest(before)}.npy"
+            return parse(path)  # missing or not a regular file: the parser reports it
+        entry = self.root / f"{before}.npy"
         cached = self.read(entry)
         if cached is not None:
             return cached
         array = parse(path)
-        if _stat_key(path) == before:
+        if cache_key(path) == before:
             self.write(entry, array)
         return array

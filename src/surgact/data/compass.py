@@ -20,6 +20,7 @@ from surgact.data import jigsaws_format
 from surgact.data.jigsaws_tasks import TaskSpec, task_spec
 from surgact.data.problems import Problems
 from surgact.errors import DataError
+from surgact.utils.files import read_regular
 
 CONTEXT_NAMES = ("left_holding", "left_contact", "right_holding", "right_contact", "needle_state")
 N_CONTEXT = len(CONTEXT_NAMES)
@@ -136,7 +137,7 @@ def _check(path: Path, n_frames: int, task: str, collect: bool) -> tuple[np.ndar
     if n_frames < 1:
         raise DataError(path, f"cannot align context to {n_frames} kinematic frames")
     try:
-        text = jigsaws_format.strip_bom(path.read_bytes()).decode("ascii")
+        text = jigsaws_format.strip_bom(read_regular(path, "context")).decode("ascii")
     except FileNotFoundError:
         raise DataError(path, "context file not found") from None
     except UnicodeDecodeError as err:

@@ -17,6 +17,7 @@ from surgact.data.jigsaws_tasks import task_spec
 from surgact.data.source import MODALITIES, VIDEO_MODALITIES
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError, DataError
+from surgact.utils.files import check_regular
 
 
 def _check_splits(splits: Mapping[str, str] | None) -> dict[str, str] | None:
@@ -285,6 +286,7 @@ class JigsawsSource:
             except FileNotFoundError:
                 raise DataError(path, "input file not found") from None
             digest.update(f"{rel}\0{size}\0".encode())
+            check_regular(path, "input")  # a FIFO or device is refused, never opened
             with path.open("rb") as fh:
                 while chunk := fh.read(1 << 20):
                     digest.update(chunk)

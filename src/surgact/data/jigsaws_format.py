@@ -24,6 +24,7 @@ import numpy as np
 from surgact.data.problems import Problems
 from surgact.data.trial import UNLABELED
 from surgact.errors import ConfigError, DataError
+from surgact.utils.files import read_regular
 
 N_COLUMNS = 76
 _ARMS = ("mtm_left", "mtm_right", "psm_left", "psm_right")
@@ -65,19 +66,25 @@ _GESTURE = re.compile(r"^G(\d+)$")
 BOM = b"\xef\xbb\xbf"
 
 
+# Kinematics are trained on as float32: a value beyond its range would become inf there.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def _non_finite(value: float) -> str:
+    if np.isfinite(value):
+        return f"value {value} overflows float32 (|x| > {FLOAT32_MAX:.3g})"
+    return f"non-finite value {value}"
+
+
 def strip_bom(data: bytes) -> bytes:
     """``data`` without a leading UTF-8 byte-order mark (written by some Windows editors)."""
     return data[len(BOM) :] if data.startswith(BOM) else data
 
 
 def _read_bytes(path: Path, what: str) -> bytes:
-    """The file's bytes, a byte-order mark stripped; DataError if missing or a folder."""
-    try:
-        return strip_bom(path.read_bytes())
-    except FileNotFoundError:
-        raise DataError(path, f"{what} file not found") from None
-    except IsADirectoryError:
-        raise DataError(path, f"expected a {what} file, found a folder") from None
+    """The file's bytes, a byte-order mark stripped; DataError if missing or not a regular file
+    (a folder, FIFO, socket or device: refused, never read)."""
+    return strip_bom(read_regular(path, what))
 
 
 def _locate_bad_kinematics(path: Path, lines: list[bytes]) -> DataError:
@@ -125,12 +132,11 @@ def read_kinematics(path: str | Path) -> np.ndarray:
     if values.size != n_values:
         raise _locate_bad_kinematics(path, lines)
     values = values.reshape(len(lines), N_COLUMNS)
-    finite = np.isfinite(values)
+    finite = np.isfinite(values) & (np.abs(values) <= FLOAT32_MAX)
     if not finite.all():
         row, col = np.argwhere(~finite)[0]
-        raise DataError(
-            path, f"line {row + 1}: non-finite value {values[row, col]} in column {col + 1}"
-        )
+        problem = _non_finite(values[row, col])
+        raise DataError(path, f"line {row + 1}: {problem} in column {col + 1}")
     return values.astype(np.float32)
 
 
@@ -233,8 +239,8 @@ def kinematics_problems(path: str | Path) -> tuple[int, list[str]]:
                 bad = token.decode("ascii", "replace")
                 problems.add(f"line {line_no}: non-numeric value {bad!r}")
                 continue
-            if not np.isfinite(value):
-                problems.add(f"line {line_no}: non-finite value {value} in column {col}")
+            if not (np.isfinite(value) and abs(value) <= FLOAT32_MAX):
+                problems.add(f"line {line_no}: {_non_finite(value)} in column {col}")
     return len(lines), problems.found
 
 

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import hashlib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from surgact.errors import DataError
 
 FPS = 30
 UNLABELED = 0  # gesture id for frames outside every transcript segment
@@ -56,3 +60,32 @@ class Trial:
 
     def labeled_mask(self) -> np.ndarray:
         return self.gestures != UNLABELED
+
+
+def kinematics_digest(kinematics: np.ndarray) -> str:
+    """sha256 of a trial's kinematics values (float32, C order): equal for equal recordings,
+    whatever their file name, user or formatting."""
+    array = np.ascontiguousarray(kinematics, dtype=np.float32)
+    return hashlib.sha256(f"{array.shape}".encode() + array.tobytes()).hexdigest()
+
+
+def duplicate_recordings(digests: Mapping[str, str]) -> list[list[str]]:
+    """Groups (sorted) of names whose kinematics digests are equal: one recording filed under
+    several names, e.g. a test trial copied under another user's name (a leak across folds)."""
+    by_digest: dict[str, list[str]] = {}
+    for name, digest in digests.items():
+        by_digest.setdefault(digest, []).append(name)
+    return sorted(sorted(names) for names in by_digest.values() if len(names) > 1)
+
+
+def refuse_duplicate_recordings(trials: Sequence[Trial]) -> None:
+    """DataError naming the files when two trials hold identical kinematics."""
+    where = {t.name: t.sources.get("kinematics", t.name) for t in trials}
+    groups = duplicate_recordings({t.name: kinematics_digest(t.kinematics) for t in trials})
+    if groups:
+        listed = "; ".join(" = ".join(where[n] for n in group) for group in groups)
+        raise DataError(
+            None,
+            f"identical kinematics under different trial names: {listed} (one recording filed "
+            "twice would leak between training and test users; remove the copy)",
+        )

@@ -43,6 +43,7 @@ import numpy as np
 
 from surgact.data.trial import FPS, Trial
 from surgact.errors import ConfigError, DataError
+from surgact.utils.files import check_regular, read_regular
 
 logger = logging.getLogger(__name__)
 
@@ -134,7 +135,7 @@ def _index_recursive(root: Path, suffix: str) -> dict[str, list[Path]]:
 
 
 def _digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    return hashlib.sha256(read_regular(path, "video feature")).hexdigest()
 
 
 def _resolve(
@@ -179,6 +180,7 @@ def video_files(
 
 
 def _read_mat(path: Path) -> np.ndarray:
+    check_regular(path, "video feature")  # a FIFO or device is refused, never opened
     try:
         from scipy.io import loadmat
     except ImportError as err:  # pragma: no cover - scipy is part of the video extra
@@ -196,6 +198,7 @@ def _read_mat(path: Path) -> np.ndarray:
 
 
 def _read_npy(path: Path) -> np.ndarray:
+    check_regular(path, "video feature")  # a FIFO or device is refused, never opened
     try:
         return np.load(path, allow_pickle=False)
     except Exception as err:
@@ -211,6 +214,7 @@ def _is_number(text: str) -> bool:
 
 
 def _read_csv(path: Path) -> np.ndarray:
+    check_regular(path, "video feature")  # a FIFO or device is refused, never opened
     try:
         with path.open(newline="") as handle:
             rows = [row for row in csv.reader(handle) if row]

@@ -15,15 +15,19 @@ code while unpickling) is refused with one line before anything of it executes.
 
 from __future__ import annotations
 
+import os
 import pickle
 import re
+import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import torch
+from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from surgact.errors import ConfigError, DataError
+from surgact.utils.registry import module_class
 
 if TYPE_CHECKING:
     from surgact.models.context import ContextModule
@@ -70,6 +74,31 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     if not isinstance(state.get("hyper_parameters"), Mapping):
         raise DataError(path, "checkpoint has no hyper_parameters (not written by surgact)")
     return dict(state)
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning's torch checkpoint IO, written atomically: into a temporary file in the same
+    folder, then ``os.replace``d, so a crash or a full disk never leaves half a checkpoint (the
+    earlier one stays). A failed write is one line (DataError), not a traceback."""
+
+    def save_checkpoint(
+        self, checkpoint: dict[str, Any], path: Any, storage_options: Any | None = None
+    ) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
+        try:
+            super().save_checkpoint(checkpoint, tmp, storage_options)
+            with open(tmp, "rb") as handle:
+                os.fsync(handle.fileno())
+            os.replace(tmp, path)
+        except OSError as error:
+            Path(tmp).unlink(missing_ok=True)
+            raise DataError(path, f"could not write the checkpoint ({error})") from None
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
 
 
 def load_module(cls: type, path: str | Path, state: Mapping[str, Any] | None = None) -> Any:
@@ -142,30 +171,24 @@ def load_recognition_checkpoint(
 
 
 def recognition_class(path: str | Path, meta: Mapping[str, Any] | None) -> type:
-    """The LightningModule class a recognition checkpoint names (meta ``module``: a class of
-    ``surgact.models``; checkpoints written before it was recorded: ``RecognitionModule``)."""
-    from hydra.utils import get_class
-
+    """The LightningModule class a recognition checkpoint names (meta ``module``: exactly one of
+    the registry's recognition modules, :data:`surgact.utils.registry.TASK_MODULES`; checkpoints
+    written before it was recorded: ``RecognitionModule``)."""
     from surgact.models.recognition import RecognitionModule
 
     name = str((meta or {}).get("module") or "")
     if not name:
         return RecognitionModule
-    if not name.startswith("surgact.models."):
-        raise ConfigError(f"checkpoint {path}: module {name!r} is not a surgact model")
-    return get_class(name)
+    return module_class(name, "recognition", f"checkpoint {path}")
 
 
 def load_context_checkpoint(path: str | Path) -> ContextModule:
-    """The context LightningModule of a checkpoint (the class its meta ``module`` names, e.g.
-    ``ContextStreamModule``; none named: ``ContextModule``), in eval mode. Its meta is checked by
-    the caller: ``surgact.experiment.tasks.inferred_context.check_context_meta``."""
-    from hydra.utils import get_class
-
+    """The context LightningModule of a checkpoint (the registered class its meta ``module``
+    names, e.g. ``ContextStreamModule``; none named: ``ContextModule``), in eval mode. Its meta is
+    checked by the caller: ``surgact.experiment.tasks.inferred_context.check_context_meta``."""
     from surgact.models.context import ContextModule
 
     state = read_checkpoint(path)
     name = str((dict(state["hyper_parameters"]).get("meta") or {}).get("module") or "")
-    if name and not name.startswith("surgact.models."):
-        raise ConfigError(f"checkpoint {path}: module {name!r} is not a surgact model")
-    return load_module(get_class(name) if name else ContextModule, path, state)
+    cls = module_class(name, "context", f"checkpoint {path}") if name else ContextModule
+    return load_module(cls, path, state)

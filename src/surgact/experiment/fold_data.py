@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from hydra.utils import instantiate
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from surgact.data.features import modalities_for
 from surgact.data.jigsaws_tasks import check_classes
+from surgact.data.trial import refuse_duplicate_recordings
+from surgact.utils.registry import build_source
 
 
 def needed_modalities(cfg: DictConfig) -> set[str]:
@@ -21,6 +22,13 @@ def needed_modalities(cfg: DictConfig) -> set[str]:
     return modalities
 
 
+def config_source(cfg: DictConfig) -> Any:
+    """The run's dataset source, built from the registry (``data.source._target_`` must be a
+    registered surgact source; see :mod:`surgact.utils.registry`)."""
+    node = OmegaConf.to_container(cfg.data.source, resolve=True)
+    return build_source(node, "data.source")  # type: ignore[arg-type]
+
+
 def load_data(cfg: DictConfig) -> tuple[Any, set[str], list, str]:
     """The source, the modalities the feature group needs, every trial, and the data hash.
 
@@ -31,10 +39,11 @@ def load_data(cfg: DictConfig) -> tuple[Any, set[str], list, str]:
     user (:func:`fold_trials`).
     """
     modalities = needed_modalities(cfg)
-    source = instantiate(cfg.data.source)
+    source = config_source(cfg)
     per_fold = set(getattr(source, "fold_modalities", lambda _: [])(modalities))
     trials = source.load(modalities - per_fold)
     check_classes(trials, [int(c) for c in cfg.data.classes])  # names every offending file
+    refuse_duplicate_recordings(trials)  # one recording under two names: a leak across folds
     return source, modalities, trials, source.fingerprint(modalities)
 
 

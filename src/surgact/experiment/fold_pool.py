@@ -53,15 +53,13 @@ def _init_worker(queue: Any, threads: int | None, parent: int) -> None:
 
 
 def _train_fold(args: tuple[DictConfig, FoldJob, str]) -> tuple[str, dict[str, Any]]:
-    from hydra.utils import instantiate
-
-    from surgact.experiment.fold_data import fold_trials, needed_modalities
+    from surgact.experiment.fold_data import config_source, fold_trials, needed_modalities
     from surgact.experiment.tasks import fold_runner
 
     cfg, (user, fold_dir, trials), data_hash = args
     log.info("fold %s: testing on user %s (worker process %d)", user, user, os.getpid())
     if trials is None:
-        trials = fold_trials(instantiate(cfg.data.source), needed_modalities(cfg), [], user)
+        trials = fold_trials(config_source(cfg), needed_modalities(cfg), [], user)
     run_fold = fold_runner(cfg.task.name, cfg.model.get("name"))
     return user, run_fold(cfg, trials, user, fold_dir, data_hash)
 

@@ -18,10 +18,17 @@ from surgact.data.folds import check_protocol, fold_keys, make_fold, resolve_fol
 from surgact.errors import ConfigError, SurgactError
 from surgact.experiment.fold_data import fold_trials, load_data
 from surgact.experiment.fold_pool import FoldJob, run_parallel
-from surgact.experiment.output import claim, locked
-from surgact.experiment.results import format_table, summarize
+from surgact.experiment.output import (
+    check_inside_output,
+    claim,
+    folder_state,
+    locked,
+    unclaim,
+)
+from surgact.experiment.results import format_table, metrics_from_json, summarize
 from surgact.experiment.tasks import TASKS, fold_runner
 from surgact.utils.provenance import provenance, write_json_atomic
+from surgact.utils.registry import check_model_fits_task
 
 log = logging.getLogger(__name__)
 
@@ -69,30 +76,62 @@ def config_key(cfg: DictConfig, where: str | None = "<output_dir>") -> str:
     return hashlib.sha256(json.dumps(resolved, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def finished_fold(
-    path: Path, key: str | tuple[str, ...], data_hash: str
-) -> dict[str, Any] | None:
-    """The result of a finished fold at ``path`` if it matches this config and data.
-
-    A missing file means "not done" (an interrupted fold never writes one: results are
-    written atomically at the end of the fold). A file of another config or data is refused
-    rather than overwritten.
-    """
-    if not path.is_file():
-        return None
+def _read_record(path: Path, what: str) -> dict[str, Any]:
     try:
-        result = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as error:
-        raise ResumeError(f"{path}: unreadable fold result ({error}); move it away") from None
-    if not isinstance(result, dict):
-        raise ResumeError(f"{path}: not a fold result (expected a JSON object); move it away")
-    keys = (key,) if isinstance(key, str) else key
-    if result.get("config_key") not in keys or result.get("data_hash") != data_hash:
+        record = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ResumeError(f"{path}: unreadable {what} ({error}); move it away") from None
+    if not isinstance(record, dict):
+        raise ResumeError(f"{path}: not a {what} (expected a JSON object); move it away")
+    return record
+
+
+def _refuse_other(path: Path, record: dict[str, Any], keys: tuple[str, ...], data_hash: str):
+    if record.get("config_key") not in keys or record.get("data_hash") != data_hash:
         raise ResumeError(
             f"{path}: this output folder holds results of another config or data "
             "(config_key/data_hash differ); choose a new output_dir"
         )
+
+
+def finished_fold(
+    path: Path, key: str | tuple[str, ...], data_hash: str, user: str | None = None
+) -> dict[str, Any] | None:
+    """The result of a finished fold at ``path`` if it matches this config and data and is the
+    fold ``user`` it is filed as (``fold_<user>.json``; default: taken from the file name).
+
+    A missing file means "not done" (an interrupted fold never writes one: results are
+    written atomically at the end of the fold). A file of another config, data or fold is
+    refused rather than overwritten or reused. Metrics come back as written (NaN included).
+    """
+    if not path.is_file():
+        return None
+    result = _read_record(path, "fold result")
+    keys = (key,) if isinstance(key, str) else key
+    _refuse_other(path, result, keys, data_hash)
+    filed_as = user if user is not None else path.stem.removeprefix("fold_")
+    if str(result.get("test_user")) != str(filed_as):
+        raise ResumeError(
+            f"{path}: filed as fold {filed_as} but holds the result of fold "
+            f"{result.get('test_user')!r}; move it away"
+        )
+    if not isinstance(result.get("metrics"), dict):
+        raise ResumeError(f"{path}: a fold result without metrics; move it away")
+    try:
+        result["metrics"] = metrics_from_json(result["metrics"])
+    except (TypeError, ValueError):
+        raise ResumeError(f"{path}: a fold result with non-numeric metrics; move it away") from None
     return result
+
+
+def check_folder_record(out: Path, keys: tuple[str, ...], data_hash: str) -> None:
+    """Refuse, before anything runs, a folder whose recorded results (``results.json`` and every
+    ``folds/fold_*.json``, of any fold protocol) are of another config key or data."""
+    results = out / "results.json"
+    if results.is_file():
+        _refuse_other(results, _read_record(results, "results file"), keys, data_hash)
+    for path in sorted((out / "folds").glob("fold_*.json")):
+        finished_fold(path, keys, data_hash)
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
@@ -104,6 +143,8 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     out = Path(cfg.output_dir)
     if cfg.task.name not in TASKS:
         raise ConfigError(f"task.name={cfg.task.name!r}: choose one of {TASKS}")
+    check_model_fits_task(OmegaConf.to_container(cfg.model, resolve=False), cfg.task.name)
+    check_inside_output(cfg, out)
     workers = cfg.get("fold_workers") or 1
     with locked(out):
         return _run_locked(cfg, out, workers, started)
@@ -131,6 +172,7 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
 
     key = config_key(cfg)
     accepted = (key, config_key(cfg, where=None))
+    check_folder_record(out, accepted, data_hash)  # the whole folder: any protocol, any fold
     header = {
         "config": OmegaConf.to_container(cfg, resolve=True),
         "config_key": key,
@@ -144,7 +186,7 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
     for user in users:
         fold_dir = out / "folds" / f"fold_{user}"
         fold_file = out / "folds" / f"fold_{user}.json"
-        done = finished_fold(fold_file, accepted, data_hash) if cfg.resume else None
+        done = finished_fold(fold_file, accepted, data_hash, user) if cfg.resume else None
         if done is not None:
             per_fold[user] = done["metrics"]
             continue
@@ -155,59 +197,67 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
     # covers every finished fold in the folder); results of another config are refused.
     others: dict[str, dict[str, float]] = {}
     for user in sorted(set(fold_keys(trials, protocol)) - set(users)):
-        done = finished_fold(out / "folds" / f"fold_{user}.json", accepted, data_hash)
+        done = finished_fold(out / "folds" / f"fold_{user}.json", accepted, data_hash, user)
         if done is not None:
             others[user] = done["metrics"]
 
-    claim(out, cfg)
-    log.info(
-        "%d trials of users %s; folds: %s", len(trials), sorted({t.user for t in trials}), users
-    )
-    for user in per_fold:
-        log.info("fold %s: finished result found in %s, reused", user, out / "folds")
-    for _, fold_dir, _ in todo:
-        if fold_dir.exists():  # leftovers of an interrupted attempt: never a result
-            shutil.rmtree(fold_dir / "checkpoints", ignore_errors=True)
+    before = folder_state(out)
+    handler = claim(out, cfg)
+    written: list[str] = []
+    try:
+        log.info(
+            "%d trials of users %s; folds: %s", len(trials), sorted({t.user for t in trials}), users
+        )
+        for user in per_fold:
+            log.info("fold %s: finished result found in %s, reused", user, out / "folds")
+        for _, fold_dir, _ in todo:
+            if fold_dir.exists():  # leftovers of an interrupted attempt: never a result
+                shutil.rmtree(fold_dir / "checkpoints", ignore_errors=True)
 
-    def finished(user: str, result: dict[str, Any]) -> None:
-        write_json_atomic(out / "folds" / f"fold_{user}.json", {**header, **result})
-        per_fold[user] = result["metrics"]
-        log.info("fold %s: done (%d of %d)", user, len(per_fold), len(users))
+        def finished(user: str, result: dict[str, Any]) -> None:
+            write_json_atomic(out / "folds" / f"fold_{user}.json", {**header, **result})
+            written.append(user)
+            per_fold[user] = result["metrics"]
+            log.info("fold %s: done (%d of %d)", user, len(per_fold), len(users))
 
-    if workers > 1 and len(todo) > 1:
-        log.info("training %d folds, %d at a time in worker processes", len(todo), workers)
-        run_parallel(cfg, todo, data_hash, workers, finished)
-    else:
-        for user, fold_dir, given in todo:
-            log.info("fold %s: testing on user %s", users.index(user) + 1, user)
-            # None: per-fold data, e.g. a V_Seg PCA fit without this fold's test user
-            data = given if given is not None else fold_trials(source, modalities, trials, user)
-            finished(user, run_fold(cfg, data, user, fold_dir, data_hash))
-    # fold order (data order for the folds of earlier runs), however they finished
-    everyone = {**per_fold, **others}
-    per_fold = {u: everyone[u] for u in (sorted(everyone) if others else users)}
+        if workers > 1 and len(todo) > 1:
+            log.info("training %d folds, %d at a time in worker processes", len(todo), workers)
+            run_parallel(cfg, todo, data_hash, workers, finished)
+        else:
+            for user, fold_dir, given in todo:
+                log.info("fold %s: testing on user %s", users.index(user) + 1, user)
+                # None: per-fold data, e.g. a V_Seg PCA fit without this fold's test user
+                data = given if given is not None else fold_trials(source, modalities, trials, user)
+                finished(user, run_fold(cfg, data, user, fold_dir, data_hash))
+        # fold order (data order for the folds of earlier runs), however they finished
+        everyone = {**per_fold, **others}
+        per_fold = {u: everyone[u] for u in (sorted(everyone) if others else users)}
 
-    summary = summarize(per_fold)
-    columns = [c for c in METRIC_ORDER if c in summary] + [
-        c for c in summary if c not in METRIC_ORDER
-    ]
-    table = format_table(per_fold, summary, columns[:12])
-    results = {
-        **header,
-        "task": cfg.task.name,
-        "features": cfg.features.name,
-        "folds": list(per_fold),
-        "folds_this_run": users,
-        "per_fold": per_fold,
-        "summary": summary,
-        "wall_time_s": time.time() - started,
-    }
-    write_json_atomic(out / "results.json", results)
-    where = f"{cfg.data.name} {cfg.data.get('task', '')}".strip()
-    folds = f"{protocol}, {len(per_fold)} fold(s)"
-    print(f"\n{cfg.task.name} | {where} | {cfg.features.name} | {folds}")
-    print(table)
-    tensorboard = "tensorboard" in (cfg.get("logger") or {})
-    hint = f"  tensorboard: tensorboard --logdir {out}" if tensorboard else ""
-    print(f"results: {out / 'results.json'}{hint}")
-    return results
+        summary = summarize(per_fold)
+        columns = [c for c in METRIC_ORDER if c in summary] + [
+            c for c in summary if c not in METRIC_ORDER
+        ]
+        table = format_table(per_fold, summary, columns[:12])
+        results = {
+            **header,
+            "task": cfg.task.name,
+            "features": cfg.features.name,
+            "folds": list(per_fold),
+            "folds_this_run": users,
+            "per_fold": per_fold,
+            "summary": summary,
+            "wall_time_s": time.time() - started,
+        }
+        write_json_atomic(out / "results.json", results)
+        where = f"{cfg.data.name} {cfg.data.get('task', '')}".strip()
+        folds = f"{protocol}, {len(per_fold)} fold(s)"
+        print(f"\n{cfg.task.name} | {where} | {cfg.features.name} | {folds}")
+        print(table)
+        tensorboard = "tensorboard" in (cfg.get("logger") or {})
+        hint = f"  tensorboard: tensorboard --logdir {out}" if tensorboard else ""
+        print(f"results: {out / 'results.json'}{hint}")
+        return results
+    except SurgactError:
+        if not written:  # refused after the claim: the folder is left as it was
+            unclaim(out, before, handler)
+        raise

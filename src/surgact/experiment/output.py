@@ -17,6 +17,7 @@ import os
 import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,19 +25,15 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from surgact.errors import ConfigError, report
+from surgact.utils.files import probe_writable, write_atomic
 
 HYDRA_SUBDIR = ".hydra"
 
 
 def check_writable(path: Path, setting: str = "output_dir") -> None:
-    """ConfigError unless ``path`` is (or can be created as) a folder this process may write."""
-    existing = path
-    while not existing.exists() and existing != existing.parent:
-        existing = existing.parent
-    if not existing.is_dir():
-        raise ConfigError(f"{setting}={path}: {existing} is a file, not a folder")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise ConfigError(f"{setting}={path}: {existing} is not writable (a read-only folder?)")
+    """ConfigError unless ``path`` is (or can be created as) a folder this process may write:
+    a file is really created and removed there (see :func:`surgact.utils.files.probe_writable`)."""
+    probe_writable(path, setting)
 
 
 @contextmanager
@@ -65,32 +62,91 @@ def locked(path: Path) -> Iterator[None]:
         os.close(fd)
 
 
-def claim(out: Path, cfg: DictConfig) -> None:
-    """Write Hydra's record of this run into ``out`` and start its ``train.log`` (a no-op outside
-    a Hydra app, e.g. ``experiment.run`` called directly, or when ``output_dir`` is not Hydra's
-    job folder)."""
+def claim(out: Path, cfg: DictConfig) -> logging.Handler | None:
+    """Write Hydra's record of this run into ``out`` (atomically) and start its ``train.log``
+    (a no-op outside a Hydra app, e.g. ``experiment.run`` called directly, or when
+    ``output_dir`` is not Hydra's job folder). Returns the log handler it added (for
+    :func:`unclaim`)."""
     from hydra.core.hydra_config import HydraConfig
 
     if not HydraConfig.initialized():
-        return
+        return None
     hydra_cfg = HydraConfig.get()
     if Path(hydra_cfg.runtime.output_dir).resolve() != out.resolve():
-        return
+        return None
     record = out / HYDRA_SUBDIR
-    record.mkdir(parents=True, exist_ok=True)
     files = {
         "config.yaml": cfg,
         "hydra.yaml": HydraConfig.instance().cfg,  # {hydra: ...}, as Hydra writes it
         "overrides.yaml": hydra_cfg.overrides.task,
     }
     for name, node in files.items():
-        (record / name).write_text(OmegaConf.to_yaml(node), encoding="utf-8")
+        write_atomic(record / name, OmegaConf.to_yaml(node))
     handler = hydra_cfg.job_logging.get("handlers", {}).get("file")
     if handler is not None and handler.get("filename"):
         fmt = hydra_cfg.job_logging.formatters.get(handler.get("formatter", "simple"), {})
         file = logging.FileHandler(str(handler.filename), encoding="utf-8")
         file.setFormatter(logging.Formatter(fmt.get("format")))
         logging.getLogger().addHandler(file)
+        return file
+    return None
+
+
+@dataclass
+class FolderState:
+    """What ``out`` and ``out/folds`` hold before :func:`claim`, and the bytes of an earlier run's
+    record (``.hydra/*.yaml``), which a claim rewrites; for :func:`unclaim`."""
+
+    entries: set[Path]
+    record: dict[Path, bytes]
+
+
+def _entries(out: Path) -> set[Path]:
+    entries: set[Path] = set()
+    for folder in (out, out / "folds"):
+        if folder.is_dir():
+            entries.update(folder.iterdir())
+    return entries
+
+
+def folder_state(out: Path) -> FolderState:
+    record = out / HYDRA_SUBDIR
+    files = sorted(record.glob("*.yaml")) if record.is_dir() else []
+    return FolderState(_entries(out), {p: p.read_bytes() for p in files if p.is_file()})
+
+
+def unclaim(out: Path, before: FolderState, handler: logging.Handler | None) -> None:
+    """Undo a claim of a run refused after it (no result written): stop its ``train.log``,
+    remove what it added to ``out`` and ``out/folds`` (its ``.hydra/``, ``train.log``, fold and
+    logger folders) and put back an earlier run's record; the rest is left as it was."""
+    if handler is not None:
+        logging.getLogger().removeHandler(handler)
+        handler.close()
+    added = sorted(_entries(out) - before.entries, key=lambda p: len(p.parts), reverse=True)
+    for path in added:
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            path.unlink(missing_ok=True)
+    for path, data in before.record.items():
+        write_atomic(path, data)
+
+
+def check_inside_output(cfg: DictConfig, out: Path) -> None:
+    """ConfigError unless every folder the loggers and the Trainer write to lies inside ``out``
+    (``logger.<name>.save_dir``, ``artifact_location``, ``trainer.default_root_dir``)."""
+    root = out.resolve()
+    settings = [(f"logger.{name}.{key}", (logger or {}).get(key))
+                for name, logger in (cfg.get("logger") or {}).items()
+                for key in ("save_dir", "artifact_location")]  # fmt: skip
+    trainer = cfg.get("trainer") or {}
+    settings.append(("trainer.default_root_dir", trainer.get("default_root_dir")))
+    for setting, value in settings:
+        if value is None or "://" in str(value):
+            continue  # not set, or a URI (a tracking server): no local path
+        path = Path(str(value).removeprefix("file:")).resolve()
+        if path != root and root not in path.parents:
+            raise ConfigError(f"{setting}={value}: outside output_dir {out}; it would write there")
 
 
 def clear_fold_logs(log_dirs: list[str | Path], out: Path) -> None:

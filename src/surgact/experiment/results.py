@@ -7,6 +7,12 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 
+def metrics_from_json(metrics: Mapping[str, float | None]) -> dict[str, float]:
+    """A fold's metrics as read back from its JSON file: ``null`` (how a NaN metric is written;
+    JSON has no NaN) is NaN again, so a fold with a NaN metric resumes like any other."""
+    return {str(k): float("nan") if v is None else float(v) for k, v in metrics.items()}
+
+
 def summarize(
     per_fold: Mapping[str, Mapping[str, float]],
 ) -> dict[str, dict[str, float | None]]:
@@ -15,7 +21,9 @@ def summarize(
     names = [k for k in next(iter(per_fold.values()))] if per_fold else []
     summary = {}
     for name in names:
-        values = np.array([float(m[name]) for m in per_fold.values()], dtype=float)
+        values = np.array(
+            [np.nan if m[name] is None else float(m[name]) for m in per_fold.values()], dtype=float
+        )
         std = float(values.std(ddof=1)) if len(values) > 1 else None
         summary[name] = {"mean": float(values.mean()), "std": std, "n": int(len(values))}
     return summary

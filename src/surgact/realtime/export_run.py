@@ -25,6 +25,7 @@ from surgact.realtime.export import (
 )
 from surgact.realtime.stateful import example_windows, initial_state, window_parity
 from surgact.realtime.stream import StreamingPipeline
+from surgact.utils.files import write_atomic
 
 # ----- exporting a run -------------------------------------------------------------------------
 # The files of each graph, by the backend that runs them.
@@ -87,7 +88,7 @@ def export_run(
             else:
                 got = OnnxRunner(path[backend])(*inputs, names=graph.input_names)
             report["parity"][name][backend] = max_differences(graph.output_names, got, reference)
-    (out / "meta.json").write_text(json.dumps(report, indent=2))
+    write_atomic(out / "meta.json", json.dumps(report, indent=2))
     return report
 
 

@@ -29,16 +29,15 @@ from surgact.utils.latency import percentiles
 def load_trial(run_dir: str | Path, fold: str, trial: str) -> tuple[np.ndarray, np.ndarray]:
     """Raw features ``[n, D]`` and tool-tip positions ``[n, 6]`` of a recorded trial's labeled
     frames (the offline evaluation's timeline), loaded through the run's data config."""
-    from hydra.utils import instantiate
-    from omegaconf import OmegaConf
-
     from surgact.data.datamodule import prepare_trials
     from surgact.data.features import modalities_for
+    from surgact.utils.registry import build_source
 
     header = run_header(run_dir, fold)
     config = header["config"]
     parts = list(config["features"]["parts"])
-    source = instantiate(OmegaConf.create(config["data"]["source"]))
+    # rebuilt from surgact's registry: a run folder's config never reaches instantiate
+    source = build_source(config["data"]["source"], f"{header['_path']}: config.data.source")
     modalities = modalities_for(parts)
     if header.get("data_hash") and source.fingerprint(modalities) != header["data_hash"]:
         raise ConfigError(
@@ -57,6 +56,20 @@ def load_trial(run_dir: str | Path, fold: str, trial: str) -> tuple[np.ndarray, 
     prepared = prepare_trials(match, frame_parts, config["data"]["classes"])[0]
     assert prepared.positions is not None
     return prepared.features, prepared.positions
+
+
+def check_test_trial(run_dir: str | Path, fold: str, trial: str) -> None:
+    """ConfigError unless ``trial`` is a test trial of the run's fold ``fold`` (its fold JSON's
+    split): any other trial was trained or validated on, so a replay would score seen data."""
+    header = run_header(run_dir, fold)
+    test = (header.get("fold") or {}).get("test")
+    if not isinstance(test, list):
+        raise ConfigError(f"{header['_path']}: records no test trials of fold {fold}")
+    if trial not in test:
+        raise ConfigError(
+            f"--trial {trial}: not a test trial of fold {fold} of {run_dir} "
+            f"(its test trials: {sorted(str(t) for t in test)})"
+        )
 
 
 def replay(
@@ -150,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.out and not args.overwrite:
         refuse_existing([args.out])  # before anything runs
+    check_test_trial(args.run, args.fold, args.trial)  # before any model is loaded or replayed
     pipe = StreamingPipeline.from_run(
         args.run, args.fold, args.backend, args.threads, recognition_run=args.recognition_run
     )

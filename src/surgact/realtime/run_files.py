@@ -8,21 +8,41 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from surgact.config import NAME
 from surgact.data.features import GESTURE_PART
 from surgact.errors import ConfigError
 
 
+def check_fold_name(fold: str) -> str:
+    """``fold`` when it is a plain fold key (a user letter, trial number, task): it becomes part
+    of file names (``folds/fold_<fold>.json``), so ``/`` or ``..`` are refused."""
+    if not NAME.match(str(fold)):
+        raise ConfigError(f"--fold {fold!r}: not a fold key (a user letter, trial number, task)")
+    return str(fold)
+
+
 def fold_checkpoint(run_dir: str | Path, fold: str) -> Path:
-    return Path(run_dir) / "folds" / f"fold_{fold}" / "checkpoints" / "best.ckpt"
+    return Path(run_dir) / "folds" / f"fold_{check_fold_name(fold)}" / "checkpoints" / "best.ckpt"
 
 
 def run_header(run_dir: str | Path, fold: str) -> dict[str, Any]:
-    """Resolved config and data hash of a run (the fold JSON's header, else ``results.json``)."""
-    for path in (Path(run_dir) / "folds" / f"fold_{fold}.json", Path(run_dir) / "results.json"):
+    """Resolved config and data hash of a run (the fold JSON's header, else ``results.json``),
+    with ``_path``: the file it came from. A fold JSON must be the fold it is filed as."""
+    folds = Path(run_dir) / "folds"
+    for path in (folds / f"fold_{check_fold_name(fold)}.json", Path(run_dir) / "results.json"):
         if path.is_file():
-            header = json.loads(path.read_text())
-            if header.get("config"):
-                return header
+            try:
+                header = json.loads(path.read_text())
+            except (OSError, ValueError) as error:
+                raise ConfigError(f"{path}: unreadable run file ({error})") from None
+            if not isinstance(header, dict):
+                raise ConfigError(f"{path}: not a run file (expected a JSON object)")
+            if path.parent == folds and str(header.get("test_user")) != str(fold):
+                raise ConfigError(
+                    f"{path}: filed as fold {fold} but holds fold {header.get('test_user')!r}"
+                )
+            if isinstance(header.get("config"), dict):
+                return {**header, "_path": str(path)}
     raise ConfigError(f"{run_dir}: no results.json or folds/fold_{fold}.json with a config")
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from surgact.utils.files import inside, plain_name, write_atomic
 from surgact.utils.provenance import refuse_existing
 
 if TYPE_CHECKING:
@@ -94,11 +95,14 @@ def write_report(
         )
     if "csv" in formats:
         for table in report.tables:
-            files[out / f"{table.name}.csv"] = to_csv(table.records)
+            # table names carry JSON fields (data set, task, fold_protocol): one plain file name
+            files[out / f"{plain_name(table.name)}.csv"] = to_csv(table.records)
         files[out / "per_fold.csv"] = to_csv([r for t in report.per_fold for r in t.records])
+    for path in files:
+        inside(out, path.name, "--out file")
     if not overwrite:
         refuse_existing(list(files), "--out")
     out.mkdir(parents=True, exist_ok=True)
     for path, text in files.items():
-        path.write_text(text)
+        write_atomic(path, text)
     return list(files)

@@ -414,7 +414,8 @@ def user_skills(config: dict[str, Any]) -> dict[str, str]:
 
         meta = read_meta(Path(data["root"]) / data["task"] / f"meta_file_{data['task']}.txt")
         return {name.rsplit("_", 1)[-1][0]: skill for name, (skill, _) in sorted(meta.items())}
-    from hydra.utils import instantiate
+    from surgact.utils.registry import build_source
 
-    trials = instantiate(data["source"]).load(("kinematics",))
+    # rebuilt from surgact's registry: a results file's config never reaches instantiate
+    trials = build_source(data["source"], "config.data.source").load(("kinematics",))
     return {t.user: t.skill for t in trials if t.skill}

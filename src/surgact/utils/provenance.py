@@ -7,13 +7,14 @@ import math
 import os
 import platform
 import subprocess
-import tempfile
 from collections.abc import Mapping
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from surgact.utils.files import write_atomic
 
 LIBRARIES = (
     "torch",
@@ -75,20 +76,10 @@ def _clean(value: Any) -> Any:
 
 
 def write_json_atomic(path: str | Path, obj: Any) -> Path:
-    """Write JSON to a temp file in the same folder, then rename: readers never see half a file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(_clean(obj), handle, indent=2, sort_keys=False)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """Write JSON atomically (:func:`surgact.utils.files.write_atomic`): readers never see half a
+    file. NaN is written as ``null`` (JSON has no NaN); :func:`surgact.experiment.results.metrics`
+    reads a null metric back as NaN."""
+    return write_atomic(path, json.dumps(_clean(obj), indent=2, sort_keys=False))
 
 
 def machine() -> dict[str, Any]:

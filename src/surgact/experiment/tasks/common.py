@@ -17,7 +17,8 @@ from lightning.pytorch.loggers import Logger, MLFlowLogger, TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
 from surgact.data.sequences import SequenceDataModule
-from surgact.experiment.checkpoints import read_checkpoint
+from surgact.errors import ConfigError
+from surgact.experiment.checkpoints import AtomicCheckpointIO, read_checkpoint
 from surgact.experiment.output import clear_fold_logs
 from surgact.metrics import segmentation_metrics, window_metrics
 from surgact.utils.figures import timeline_figure
@@ -56,7 +57,9 @@ def build_trainer(
         else:
             callbacks.append(instantiate(c))
     no_val = {} if validated else {"limit_val_batches": 0}  # no empty validation loop
-    trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks, **no_val)
+    # every checkpoint is written atomically (temporary file + rename)
+    trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks,
+                          plugins=[AtomicCheckpointIO()], **no_val)  # fmt: skip
     return trainer, loggers
 
 
@@ -68,6 +71,23 @@ def fold_logger(conf: DictConfig, user: str) -> Logger:
     return instantiate(conf, **({name: f"fold_{user}"} if name else {}))
 
 
+def check_trained(trainer: L.Trainer) -> None:
+    """ConfigError unless the fit took at least one optimizer step: whatever Trainer setting
+    caused none (``max_steps=0``, ``limit_train_batches=0``, ``max_time`` of zero, ...), an
+    untrained model's scores are not a result."""
+    if trainer.global_step > 0 or trainer.interrupted:
+        return
+    settings = ("max_epochs", "max_steps", "limit_train_batches", "max_time")
+    given = {k: getattr(trainer.fit_loop, k, None) for k in ("max_epochs", "max_steps")}
+    given["limit_train_batches"] = trainer.limit_train_batches
+    given["max_time"] = getattr(trainer.fit_loop, "max_time", None)
+    shown = ", ".join(f"{k}={given.get(k)}" for k in settings if given.get(k) is not None)
+    raise ConfigError(
+        f"training took no optimizer step (trainer: {shown}): an untrained model is not a "
+        "result; give trainer settings that train"
+    )
+
+
 def fit_and_restore_best(
     trainer: L.Trainer, module: L.LightningModule, datamodule: L.LightningDataModule
 ) -> tuple[L.LightningModule, dict[str, Any]]:
@@ -77,6 +97,7 @@ def fit_and_restore_best(
     mode and a description of the choice (epoch, checkpoint path, monitored score).
     """
     trainer.fit(module, datamodule=datamodule)
+    check_trained(trainer)
     checkpoint = next((c for c in trainer.callbacks if isinstance(c, ModelCheckpoint)), None)
     choice: dict[str, Any] = {"epochs_run": trainer.current_epoch, "selected": "last"}
     if checkpoint is not None and checkpoint.best_model_path and checkpoint.monitor is None:

@@ -1,0 +1,120 @@
+"""surgact's own registry of the classes a config or a saved file may name.
+
+Everything read back from disk (a run folder's ``results.json`` / ``folds/fold_<U>.json``, a
+checkpoint's ``meta.module``) is rebuilt from these exact names only: no config read from a run
+folder is passed to Hydra's ``instantiate`` (a ``_target_`` there could name any importable
+callable, e.g. ``torch.load`` of a planted pickle). A name is looked up exactly, never by prefix,
+so an attribute chain under ``surgact.`` is refused too.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Mapping
+from typing import Any
+
+from surgact.errors import ConfigError
+
+# Dataset sources: the data config's ``source._target_``.
+SOURCES = (
+    "surgact.data.jigsaws.JigsawsSource",
+    "surgact.data.synthetic.SyntheticSource",
+    "surgact.data.multitask.MultiTaskSource",
+)
+# LightningModules per task: the model config's ``_target_`` and a checkpoint's ``meta.module``.
+TASK_MODULES: dict[str, tuple[str, ...]] = {
+    "recognition": (
+        "surgact.models.recognition.RecognitionModule",
+        "surgact.models.recognition_stream.StreamRecognitionModule",
+    ),
+    "prediction": ("surgact.models.prediction.PredictionModule",),
+    "context": (
+        "surgact.models.context.ContextModule",
+        "surgact.models.context_stream.ContextStreamModule",
+    ),
+}
+# Models that are no LightningModule, by ``model.name``, and the task each serves.
+NAMED_MODELS = {"recognition_hgb": "recognition"}
+
+
+def _import(name: str) -> Any:
+    module, _, attr = name.rpartition(".")
+    return getattr(importlib.import_module(module), attr)
+
+
+def module_class(name: str, task: str, where: str) -> type:
+    """The LightningModule class ``name`` if it is registered for ``task``; ConfigError (naming
+    ``where``: the file or setting it came from) otherwise."""
+    allowed = TASK_MODULES.get(task, ())
+    if name not in allowed:
+        raise ConfigError(
+            f"{where}: module {name!r} is not a surgact {task} model (allowed: {list(allowed)})"
+        )
+    return _import(name)
+
+
+def check_model_fits_task(model: Mapping[str, Any] | None, task: str) -> None:
+    """ConfigError unless the model config builds a model registered for ``task`` (e.g.
+    ``task=prediction model=recognition`` is refused in one line)."""
+    model = model or {}
+    name, target = model.get("name"), model.get("_target_")
+    if target is None and name in NAMED_MODELS:
+        if NAMED_MODELS[name] != task:
+            raise ConfigError(f"model={name}: a {NAMED_MODELS[name]} model, not for task={task}")
+        return
+    allowed = TASK_MODULES.get(task)
+    if allowed is None:
+        raise ConfigError(f"task.name={task!r}: choose one of {list(TASK_MODULES)}")
+    if target not in allowed:
+        fits = [t for t, names in TASK_MODULES.items() if target in names]
+        what = f"a {fits[0]} model" if fits else "not a registered surgact model"
+        raise ConfigError(
+            f"model._target_={target!r}: {what}, not for task={task} "
+            f"(task={task} takes {[a.rsplit('.', 1)[-1] for a in allowed]})"
+        )
+
+
+def _plain(value: Any, where: str) -> Any:
+    """A config value with every nested ``_target_`` refused (only plain data passes)."""
+    if isinstance(value, Mapping):
+        if any(str(k).startswith("_") for k in value):
+            raise ConfigError(f"{where}: unexpected {sorted(value)} (only plain settings here)")
+        return {str(k): _plain(v, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v, where) for v in value]
+    return value
+
+
+def build_source(node: Mapping[str, Any], where: str) -> Any:
+    """The dataset source a (resolved, plain) ``data.source`` config describes, built from the
+    registry: its ``_target_`` must be one of :data:`SOURCES`; its settings are plain values
+    (a multi-task source's ``per_task`` factory is itself a registered source config)."""
+    if not isinstance(node, Mapping):
+        raise ConfigError(f"{where}: not a data source config (expected a mapping)")
+    target = node.get("_target_")
+    if target not in SOURCES:
+        raise ConfigError(
+            f"{where}._target_={target!r}: not a surgact data source (allowed: {list(SOURCES)})"
+        )
+    settings = {k: v for k, v in node.items() if k != "_target_"}
+    cls = _import(str(target))
+    if target.endswith("MultiTaskSource"):
+        factory = settings.pop("per_task", None)
+        if not isinstance(factory, Mapping) or factory.get("_partial_") is not True:
+            raise ConfigError(f"{where}.per_task: expected a partial source config")
+        inner = {k: v for k, v in factory.items() if k != "_partial_"}
+        per_task_where = f"{where}.per_task"
+        if inner.get("_target_") not in SOURCES or inner["_target_"] == target:
+            raise ConfigError(
+                f"{per_task_where}._target_={inner.get('_target_')!r}: not a single-task "
+                f"surgact data source (allowed: {[s for s in SOURCES if s != target]})"
+            )
+
+        def per_task(**given: Any) -> Any:
+            return build_source({**inner, **given}, per_task_where)
+
+        return cls(per_task=per_task, **_plain(settings, where))
+    try:
+        return cls(**_plain(settings, where))
+    except TypeError as error:
+        raise ConfigError(f"{where}: settings do not fit {target}: {error}") from None
