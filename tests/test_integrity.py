@@ -57,9 +57,9 @@ KIN = Path("JIGSAWS/Suturing/kinematics/AllGestures")
 TRS = Path("JIGSAWS/Suturing/transcriptions")
 
 
-def make_cfg(out: Path, *overrides: str) -> DictConfig:
+def make_cfg(out: Path, *overrides: str, base: list[str] = TINY) -> DictConfig:
     with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
-        return compose("train", [*TINY, "fold=B", f"output_dir={out}", *overrides])
+        return compose("train", [*base, "fold=B", f"output_dir={out}", *overrides])
 
 
 def files_of(folder: Path) -> dict[str, bytes]:
@@ -186,7 +186,7 @@ def test_a_fold_file_must_be_the_fold_it_is_filed_as(run_copy: Path) -> None:
     before = files_of(run_copy)
     with pytest.raises(ResumeError, match="filed as fold C but holds the result of fold 'B'"):
         run(make_cfg(run_copy, "fold=C"))
-    with pytest.raises(ResumeError, match="filed as fold C"):
+    with pytest.raises(ConfigError, match="filed as fold C but holds fold 'B'"):
         check_test_trial(run_copy, "C", "Suturing_C001")
     assert files_of(run_copy) == before
 
@@ -251,7 +251,7 @@ def test_zero_optimizer_steps_is_an_error_not_a_result(override: str, tmp_path: 
 @pytest.mark.parametrize(
     ("classes", "message"),
     [
-        ("[1,1,2,3,4,5,6,8,9,10,11]", "data.classes=[1, 1, 2, .*: [1] listed twice"),
+        ("[1,1,2,3,4,5,6,8,9,10,11]", r"data.classes=\[1, 1, 2, .*: \[1\] listed twice"),
         ("[G1,G2]", "data.classes=.*'G1'.*must be list\\[int\\]"),
         ("[0,1]", "data.classes=.*must be >= 1"),
     ],
@@ -273,7 +273,8 @@ def test_a_trial_copied_under_another_name_is_refused(mini_copy: Path, tmp_path:
             mini_copy / folder / "Suturing_B001.txt", mini_copy / folder / "Suturing_D001.txt"
         )
     assert check_data(["--root", str(mini_copy / "JIGSAWS")]) == 1
-    cfg = make_cfg(tmp_path, "data=jigsaws", f"data.root={mini_copy / 'JIGSAWS'}")
+    cfg = make_cfg(tmp_path, "data=jigsaws", f"data.root={mini_copy / 'JIGSAWS'}", "features=k14",
+                   base=TINY[3:])  # fmt: skip
     with pytest.raises(DataError, match="identical kinematics under different trial names.*"
                        "Suturing_B001.txt = .*Suturing_D001.txt"):  # fmt: skip
         load_data(cfg)
@@ -326,7 +327,8 @@ def test_a_checkpoint_file_name_stays_in_its_folder(name: str, tmp_path: Path) -
 
 
 def test_a_logger_folder_outside_the_run_is_refused(tmp_path: Path) -> None:
-    cfg = make_cfg(tmp_path / "run", "logger=csv", f"logger.csv.save_dir={tmp_path / 'elsewhere'}")
+    cfg = make_cfg(tmp_path / "run", "logger=csv", f"logger.csv.save_dir={tmp_path / 'elsewhere'}",
+                   base=TINY[:-1])  # fmt: skip
     with pytest.raises(ConfigError, match="logger.csv.save_dir=.*outside output_dir"):
         run(cfg)
     assert not (tmp_path / "elsewhere").exists() and not (tmp_path / "run").exists()

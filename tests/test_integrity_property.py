@@ -23,6 +23,8 @@ from surgact.errors import SurgactError
 from surgact.experiment.loop import run
 
 REPO = Path(__file__).resolve().parents[1]
+# A few examples per test in the suite; SURGACT_PROPERTY_EXAMPLES=200 for a thorough search.
+EXAMPLES = int(os.environ.get("SURGACT_PROPERTY_EXAMPLES", "8"))
 FAST = ["trainer.max_epochs=1", "trainer.enable_progress_bar=false", "latency_windows=0",
         "figures=false", "~logger"]  # fmt: skip
 SYNTHETIC = ["++data.source.users=BCD", "++data.source.trials_per_user=[2,2]",
@@ -78,11 +80,12 @@ def sandbox(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _fold_record(folder: Path) -> tuple[bytes, Any]:
+    """The finished fold B: its file, and its row of ``results.json`` (a run may add folds)."""
     results = json.loads((folder / "results.json").read_text())
-    return (folder / "folds/fold_B.json").read_bytes(), (results["per_fold"], results["summary"])
+    return (folder / "folds/fold_B.json").read_bytes(), results["per_fold"]["B"]
 
 
-@settings(max_examples=8, deadline=None, database=None,
+@settings(max_examples=EXAMPLES, deadline=None, database=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(changes=st.lists(SETTING, min_size=1, max_size=3), into_finished=st.booleans())
 def test_random_settings_end_in_a_result_or_one_clear_error(
@@ -100,8 +103,7 @@ def test_random_settings_end_in_a_result_or_one_clear_error(
         return  # refused by Hydra's own override parser (one line on the command line)
     outcome(cfg, out)
     assert written_outside(sandbox, before, [out]) == []
-    assert _fold_record(finished)[0] == record[0]  # the finished fold, byte for byte
-    assert _fold_record(finished)[1] == record[1]  # and its summary
+    assert _fold_record(finished) == record  # the finished fold, byte for byte, and its row
     if out != finished:
         shutil.rmtree(out, ignore_errors=True)
 
@@ -144,7 +146,7 @@ DAMAGE = st.tuples(
 )  # fmt: skip
 
 
-@settings(max_examples=8, deadline=None, database=None,
+@settings(max_examples=EXAMPLES, deadline=None, database=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(damages=st.lists(DAMAGE, min_size=1, max_size=2))
 def test_random_damage_of_a_data_root_ends_in_a_result_or_one_clear_error(

@@ -24,7 +24,7 @@ from surgact.data.jigsaws_tasks import task_spec
 from surgact.data.source import VIDEO_MODALITIES
 from surgact.data.trial import UNLABELED, duplicate_recordings, kinematics_digest
 from surgact.errors import SurgactError
-from surgact.utils.files import read_regular
+from surgact.utils.files import check_regular, read_regular
 
 TAIL_NOTE_FRAMES = 300  # a transcript ending more than 10 s before the kinematics gets a note
 MOD_COLUMNS = ("kin", "ctx", *VIDEO_MODALITIES)
@@ -132,6 +132,11 @@ def check_trial(
         cpath = compass.context_path(source.compass_root, source.task, name)
         report.modalities["ctx"] = "yes" if cpath.is_file() else "-"
     if not kin_path.is_file():
+        if kin_path.exists():  # a FIFO, socket, device or folder: refused, never opened
+            try:
+                check_regular(kin_path, "kinematics")
+            except SurgactError as error:
+                report.problems.append(str(error))
         return report
     try:
         n_lines, problems = jigsaws_format.kinematics_problems(kin_path)
@@ -259,9 +264,11 @@ def _check_duplicates(
     """One problem per recording found under several trial names (identical kinematics)."""
     digests = {}
     for t in usable:
-        if not t.problems:
-            path = source.kinematics_path(t.name)
+        path = source.kinematics_path(t.name)
+        try:
             digests[str(path)] = kinematics_digest(jigsaws_format.read_kinematics(path))
+        except SurgactError:
+            continue  # its problem is already listed
     for group in duplicate_recordings(digests):
         problems.append(
             f"identical kinematics under different trial names: {' = '.join(group)} (one "

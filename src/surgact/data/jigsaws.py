@@ -141,7 +141,11 @@ class JigsawsSource:
             if self._name.match(path.stem) is None:
                 self._warn_once(f"{path}: not a {self.task} trial name, ignored")
                 continue
-            if not self.kinematics_path(path.stem).is_file():
+            kin = self.kinematics_path(path.stem)
+            if kin.exists():  # a FIFO, socket or device in place of a file: refused
+                check_regular(kin, "kinematics")
+                check_regular(path, "transcript")
+            if not kin.is_file():
                 self._warn_once(
                     f"{path.stem}: transcript present but kinematics file "
                     f"{self.kinematics_path(path.stem)} missing; trial skipped"

@@ -117,7 +117,8 @@ def check_classes(trials: Sequence[Trial], classes: Sequence[int]) -> None:
         for gesture in sorted(found):
             where.setdefault(gesture, []).append(trial.sources.get("gestures", trial.name))
     if where:
-        listed = "; ".join(f"G{g} in {', '.join(files)}" for g, files in sorted(where.items()))
+        listed = "; ".join(f"G{g} in {', '.join(dict.fromkeys(files))}"
+                           for g, files in sorted(where.items()))  # fmt: skip
         raise ConfigError(
             f"data.classes {[f'G{c}' for c in classes]} lacks gesture(s) of the data: {listed} "
             "(add them to data.classes, or leave data.classes at its default, the task's classes)"
