@@ -54,7 +54,7 @@ class TopLevel:
     latency_windows: int = setting(ge=0)
     figures: bool = setting()
     resume: bool = setting()
-    threads: int | None = setting(ge=1)
+    threads: int | None = setting(ge=1, le=4096)  # torch.set_num_threads takes a C int
     fold_workers: int = setting(ge=1)
     fold_protocol: str = setting(choices=("louo", "loso", "loto"))  # as surgact.data.folds
     objective: str = setting()

@@ -163,10 +163,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.out and not args.overwrite:
         refuse_existing([args.out])  # before anything runs
-    check_test_trial(args.run, args.fold, args.trial)  # before any model is loaded or replayed
     pipe = StreamingPipeline.from_run(
         args.run, args.fold, args.backend, args.threads, recognition_run=args.recognition_run
     )
+    check_test_trial(args.run, args.fold, args.trial)  # before the trial is loaded or replayed
     features, positions = load_trial(args.run, args.fold, args.trial)
     results, tail = replay(pipe, features, positions, args.realtime)
     from surgact.utils.provenance import machine
