@@ -3,12 +3,14 @@ resumable where it lives now, summarized whole, never written when only given fo
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -71,7 +73,8 @@ def test_a_refused_resume_changes_nothing_in_the_folder(tmp_path: Path) -> None:
 
 
 def test_unwritable_output_folder_is_one_line(tmp_path: Path, monkeypatch) -> None:
-    """Read-only folders: as root (which may write anyway) the access check is simulated."""
+    """Read-only folders: as root (which may write anyway) a failing write is simulated; the
+    check tries to create a file (``os.access`` says yes to root even where writing fails)."""
     ro = tmp_path / "ro"
     ro.mkdir()
     if os.geteuid() != 0:
@@ -80,10 +83,16 @@ def test_unwritable_output_folder_is_one_line(tmp_path: Path, monkeypatch) -> No
             proc = train_py(*TINY, f"hydra.run.dir={ro / 'run'}")
         finally:
             ro.chmod(0o755)
-        assert_one_line_error(proc, str(ro), "not writable")
-    real_access = os.access
-    monkeypatch.setattr(os, "access", lambda p, m: Path(p) != ro and real_access(p, m))
-    with pytest.raises(ConfigError, match=f"output_dir={ro}: {ro} is not writable"):
+        assert_one_line_error(proc, str(ro), "cannot write into")
+    real_mkstemp = tempfile.mkstemp
+
+    def refused(*args, **kwargs):
+        if Path(kwargs.get("dir", "")) == ro:
+            raise PermissionError(errno.EACCES, "Permission denied")
+        return real_mkstemp(*args, **kwargs)
+
+    monkeypatch.setattr(tempfile, "mkstemp", refused)
+    with pytest.raises(ConfigError, match=f"output_dir={ro}: cannot write into {ro}"):
         run(make_cfg(ro))
     assert list(ro.iterdir()) == []
     for hook, key in (("on_run_start", "run"), ("on_multirun_start", "sweep")):

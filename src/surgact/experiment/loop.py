@@ -124,10 +124,17 @@ def finished_fold(
     return result
 
 
-def check_folder_record(out: Path, keys: tuple[str, ...], data_hash: str) -> None:
+def check_folder_record(
+    out: Path, keys: tuple[str, ...], data_hash: str, resume: bool = True
+) -> None:
     """Refuse, before anything runs, a folder whose recorded results (``results.json`` and every
-    ``folds/fold_*.json``, of any fold protocol) are of another config key or data."""
+    ``folds/fold_*.json``, of any fold protocol) are of another config key or data, or that
+    holds any result when ``resume`` is false (nothing is ever replaced)."""
     results = out / "results.json"
+    recorded = [results] if results.is_file() else []
+    recorded += sorted((out / "folds").glob("fold_*.json"))
+    if recorded and not resume:
+        raise ResumeError(f"{recorded[0]}: exists and resume=false; choose a new output_dir")
     if results.is_file():
         _refuse_other(results, _read_record(results, "results file"), keys, data_hash)
     for path in sorted((out / "folds").glob("fold_*.json")):
@@ -172,7 +179,8 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
 
     key = config_key(cfg)
     accepted = (key, config_key(cfg, where=None))
-    check_folder_record(out, accepted, data_hash)  # the whole folder: any protocol, any fold
+    # the whole folder, any protocol and fold, before anything is written
+    check_folder_record(out, accepted, data_hash, bool(cfg.resume))
     header = {
         "config": OmegaConf.to_container(cfg, resolve=True),
         "config_key": key,
