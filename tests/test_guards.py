@@ -251,9 +251,7 @@ def test_killed_parallel_run_stops_its_workers_and_resumes(tmp_path: Path, sig: 
 def test_a_worker_loading_its_own_trials_loads_what_the_task_needs(tmp_path, monkeypatch) -> None:
     """A fold whose trials the worker loads itself (per-fold modalities) gets the same
     modalities as the main process: for task=context, the COMPASS states (its labels)."""
-    import hydra.utils
-
-    from surgact.experiment import fold_pool, tasks
+    from surgact.experiment import fold_data, fold_pool, tasks
 
     seen: dict[str, Any] = {}
 
@@ -274,8 +272,8 @@ def test_a_worker_loading_its_own_trials_loads_what_the_task_needs(tmp_path, mon
         def load(self, modalities, fold=None):
             return self.source.load(modalities)
 
-    real = hydra.utils.instantiate
-    monkeypatch.setattr(hydra.utils, "instantiate", lambda c, **kw: PerFoldSource(real(c, **kw)))
+    real = fold_data.config_source  # the registry-built source, wrapped
+    monkeypatch.setattr(fold_data, "config_source", lambda c: PerFoldSource(real(c)))
     monkeypatch.setattr(tasks, "fold_runner", fake_runner)
     cfg = make_cfg(tmp_path, "task=context", "model=context", "features=k14")
     fold_pool._train_fold((cfg, ("B", tmp_path, None), "hash"))

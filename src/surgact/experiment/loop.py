@@ -131,14 +131,14 @@ def check_folder_record(
     ``folds/fold_*.json``, of any fold protocol) are of another config key or data, or that
     holds any result when ``resume`` is false (nothing is ever replaced)."""
     results = out / "results.json"
-    recorded = [results] if results.is_file() else []
-    recorded += sorted((out / "folds").glob("fold_*.json"))
+    folds = sorted((out / "folds").glob("fold_*.json"))
+    recorded = folds + ([results] if results.is_file() else [])
     if recorded and not resume:
         raise ResumeError(f"{recorded[0]}: exists and resume=false; choose a new output_dir")
+    for path in folds:  # the most specific file first
+        finished_fold(path, keys, data_hash)
     if results.is_file():
         _refuse_other(results, _read_record(results, "results file"), keys, data_hash)
-    for path in sorted((out / "folds").glob("fold_*.json")):
-        finished_fold(path, keys, data_hash)
 
 
 def run(cfg: DictConfig) -> dict[str, Any]:
