@@ -1,12 +1,15 @@
 """The output folder of a run: checked and locked before anything is written, claimed after.
 
-A run first makes sure it may write (``check_writable``) and takes an exclusive lock on the
+A run first makes sure it may write (``check_writable``: by creating a file there, not by
+asking ``os.access``) and takes an exclusive lock on the
 folder (:func:`locked`: ``flock`` on the folder itself, so no lock file is written; the kernel
 releases it when the process ends, even on SIGKILL). Only once every check has passed (config,
 data, the folder's earlier results) does it :func:`claim` the folder: Hydra's record of the run
 (``.hydra/config.yaml``, ``hydra.yaml``, ``overrides.yaml``) and the ``train.log`` file handler.
 ``conf/train.yaml`` therefore tells Hydra not to write them itself (``hydra.output_subdir: null``,
 a delayed file handler kept off the root logger), so a refused run changes nothing in the folder.
+A run refused after its claim (by a fold's own check, before any fold result was written) undoes
+it (:func:`unclaim`): what it added to the folder is removed, an earlier run's record restored.
 """
 
 from __future__ import annotations

@@ -77,11 +77,12 @@ def check_trained(trainer: L.Trainer) -> None:
     untrained model's scores are not a result."""
     if trainer.global_step > 0 or trainer.interrupted:
         return
-    settings = ("max_epochs", "max_steps", "limit_train_batches", "max_time")
-    given = {k: getattr(trainer.fit_loop, k, None) for k in ("max_epochs", "max_steps")}
-    given["limit_train_batches"] = trainer.limit_train_batches
-    given["max_time"] = getattr(trainer.fit_loop, "max_time", None)
-    shown = ", ".join(f"{k}={given.get(k)}" for k in settings if given.get(k) is not None)
+    given = {
+        "max_epochs": trainer.max_epochs,
+        "max_steps": trainer.max_steps,
+        "limit_train_batches": trainer.limit_train_batches,
+    }
+    shown = ", ".join(f"{k}={v}" for k, v in given.items())
     raise ConfigError(
         f"training took no optimizer step (trainer: {shown}): an untrained model is not a "
         "result; give trainer settings that train"
