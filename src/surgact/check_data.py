@@ -22,9 +22,8 @@ from surgact.data import compass, jigsaws_format
 from surgact.data.jigsaws import JigsawsSource
 from surgact.data.jigsaws_tasks import task_spec
 from surgact.data.source import VIDEO_MODALITIES
-from surgact.data.trial import UNLABELED, duplicate_recordings, kinematics_digest
+from surgact.data.trial import UNLABELED
 from surgact.errors import SurgactError
-from surgact.utils.files import check_regular, read_regular
 
 TAIL_NOTE_FRAMES = 300  # a transcript ending more than 10 s before the kinematics gets a note
 MOD_COLUMNS = ("kin", "ctx", *VIDEO_MODALITIES)
@@ -66,18 +65,6 @@ class DataReport:
     @property
     def n_problems(self) -> int:
         return len(self.problems) + sum(len(t.problems) for t in self.trials)
-
-
-def _segments(path: Path) -> int:
-    text = read_regular(path, "transcript").decode("ascii", "replace")
-    return sum(1 for line in text.splitlines() if line.split())
-
-
-def _context_rows(path: Path) -> tuple[int, int]:
-    """Number of rows and the last row's frame of an already validated context file."""
-    text = read_regular(path, "context").decode("ascii", "replace")
-    rows = [line.split() for line in text.splitlines() if line.split()]
-    return len(rows), int(rows[-1][0])
 
 
 def _check_video(
@@ -133,10 +120,7 @@ def check_trial(
         report.modalities["ctx"] = "yes" if cpath.is_file() else "-"
     if not kin_path.is_file():
         if kin_path.exists():  # a FIFO, socket, device or folder: refused, never opened
-            try:
-                check_regular(kin_path, "kinematics")
-            except SurgactError as error:
-                report.problems.append(str(error))
+            report.problems.append(f"{kin_path}: not a regular kinematics file, not read")
         return report
     try:
         n_lines, problems = jigsaws_format.kinematics_problems(kin_path)
@@ -147,7 +131,7 @@ def check_trial(
         try:
             labels, problems = jigsaws_format.transcript_problems(tr_path, report.frames)
             report.problems += problems
-            report.segments = _segments(tr_path)
+            report.segments = jigsaws_format.transcript_segments(tr_path)
             report.labeled = int((labels != UNLABELED).sum())
             report.gestures = sorted(set(np.unique(labels).tolist()) - {UNLABELED})
             unknown = [g for g in report.gestures if g not in classes]
@@ -175,7 +159,7 @@ def check_trial(
                 problems = compass.context_problems(cpath, report.frames, source.task)
                 report.problems += problems
                 if not problems:
-                    rows, last = _context_rows(cpath)
+                    rows, last = compass.context_rows(cpath)
                     report.context = f"{rows}/{min(report.frames, last + compass.ROW_STEP)}"
             except SurgactError as error:
                 report.problems.append(str(error))
@@ -243,7 +227,8 @@ def check_root(
     for name in sorted(set(meta) - set(names)):
         notes.append(f"{name}: in the meta file but no transcript")
     usable = [t for t in trials if t.usable]
-    _check_duplicates(source, usable, problems)
+    kinematics = [source.kinematics_path(t.name) for t in usable]
+    problems += jigsaws_format.duplicate_kinematics(kinematics)  # one recording, two names
     users_all = sorted({t.user for t in trials})
     for user in users_all:
         if not any(t.user == user and not t.problems for t in usable):
@@ -256,24 +241,6 @@ def check_root(
         notes.append("context (c): not configured (--compass-root not given)")
     _check_videos(source, usable, notes, problems)
     return DataReport(trials, notes, problems)
-
-
-def _check_duplicates(
-    source: JigsawsSource, usable: list[TrialReport], problems: list[str]
-) -> None:
-    """One problem per recording found under several trial names (identical kinematics)."""
-    digests = {}
-    for t in usable:
-        path = source.kinematics_path(t.name)
-        try:
-            digests[str(path)] = kinematics_digest(jigsaws_format.read_kinematics(path))
-        except SurgactError:
-            continue  # its problem is already listed
-    for group in duplicate_recordings(digests):
-        problems.append(
-            f"identical kinematics under different trial names: {' = '.join(group)} (one "
-            "recording filed twice leaks between training and test users; remove the copy)"
-        )
 
 
 def _check_splits(usable: list[TrialReport], notes: list[str], problems: list[str]) -> None:
@@ -434,9 +401,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               file=sys.stderr)  # fmt: skip
         return 2
     if classes is not None and len(set(classes)) != len(classes):
-        twice = sorted({c for c in classes if classes.count(c) > 1})
-        print(f"error: --classes {args.classes!r}: gesture(s) {twice} listed twice",
-              file=sys.stderr)  # fmt: skip
+        print(f"error: --classes {args.classes!r}: a gesture listed twice", file=sys.stderr)
         return 2
     try:
         report = check_root(source, classes, args.window)

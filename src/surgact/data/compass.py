@@ -170,6 +170,13 @@ def read_context(path: str | Path, n_frames: int, task: str = "Suturing") -> np.
     return _check(Path(path), n_frames, task, collect=False)[0]
 
 
+def context_rows(path: str | Path) -> tuple[int, int]:
+    """Number of rows and the last row's frame of an already validated context file."""
+    text = read_regular(path, "context").decode("ascii", "replace")
+    rows = [line.split() for line in text.splitlines() if line.split()]
+    return len(rows), int(rows[-1][0])
+
+
 def context_problems(path: str | Path, n_frames: int, task: str = "Suturing") -> list[str]:
     """Every problem ``read_context`` would raise for this file (the first of them), as lines
     ``<file>: <problem>``; empty when the file is clean."""

@@ -16,13 +16,18 @@ from __future__ import annotations
 
 import re
 import warnings
-from collections.abc import Collection, Iterable
+from collections.abc import Collection, Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from surgact.data.problems import Problems
-from surgact.data.trial import UNLABELED
+from surgact.data.trial import (
+    UNLABELED,
+    duplicate_recordings,
+    duplicates_problem,
+    kinematics_digest,
+)
 from surgact.errors import ConfigError, DataError
 from surgact.utils.files import read_regular
 
@@ -211,6 +216,24 @@ def transcript_problems(
     path = Path(path)
     problems = Problems(path, collect=True)
     return _transcript(path, n_frames, gestures, problems), problems.found
+
+
+def transcript_segments(path: str | Path) -> int:
+    """Number of segments (non-empty lines) of a transcript."""
+    text = _read_bytes(Path(path), "transcript").decode("ascii", "replace")
+    return sum(1 for line in text.splitlines() if line.split())
+
+
+def duplicate_kinematics(paths: Sequence[Path]) -> list[str]:
+    """One problem per recording found under several trial names (identical kinematics values);
+    files that do not parse are skipped (their own problems are reported)."""
+    digests = {}
+    for path in paths:
+        try:
+            digests[str(path)] = kinematics_digest(read_kinematics(path))
+        except DataError:
+            continue
+    return [duplicates_problem(group) for group in duplicate_recordings(digests)]
 
 
 def kinematics_problems(path: str | Path) -> tuple[int, list[str]]:

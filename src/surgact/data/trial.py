@@ -78,14 +78,18 @@ def duplicate_recordings(digests: Mapping[str, str]) -> list[list[str]]:
     return sorted(sorted(names) for names in by_digest.values() if len(names) > 1)
 
 
+def duplicates_problem(names: Sequence[str]) -> str:
+    """The one line naming a recording found under several names (files or trial names)."""
+    return (
+        f"identical kinematics under different trial names: {' = '.join(names)} (one recording "
+        "filed twice would leak between training and test users; remove the copy)"
+    )
+
+
 def refuse_duplicate_recordings(trials: Sequence[Trial]) -> None:
     """DataError naming the files when two trials hold identical kinematics."""
     where = {t.name: t.sources.get("kinematics", t.name) for t in trials}
     groups = duplicate_recordings({t.name: kinematics_digest(t.kinematics) for t in trials})
     if groups:
-        listed = "; ".join(" = ".join(where[n] for n in group) for group in groups)
-        raise DataError(
-            None,
-            f"identical kinematics under different trial names: {listed} (one recording filed "
-            "twice would leak between training and test users; remove the copy)",
-        )
+        problem = "; ".join(duplicates_problem([where[n] for n in group]) for group in groups)
+        raise DataError(None, problem)

@@ -406,7 +406,7 @@ def user_skills(config: dict[str, Any]) -> dict[str, str]:
     """User letter -> skill level (N/I/E) of the run's data set.
 
     Real JIGSAWS: from the meta file (``read_meta``); other sources (the embedded synthetic
-    data): from the trials the source generates.
+    data): from the trials its source (rebuilt from surgact's registry) generates.
     """
     data = config["data"]
     if data.get("name") == "jigsaws":
@@ -416,6 +416,5 @@ def user_skills(config: dict[str, Any]) -> dict[str, str]:
         return {name.rsplit("_", 1)[-1][0]: skill for name, (skill, _) in sorted(meta.items())}
     from surgact.utils.registry import build_source
 
-    # rebuilt from surgact's registry: a results file's config never reaches instantiate
     trials = build_source(data["source"], "config.data.source").load(("kinematics",))
     return {t.user: t.skill for t in trials if t.skill}
