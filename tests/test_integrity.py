@@ -319,11 +319,11 @@ def test_cache_sees_an_edit_that_keeps_size_and_mtime(mini_copy: Path, tmp_path:
 
 
 # -- 4. nothing written outside its folder ---------------------------------------------------------
-@pytest.mark.parametrize("name", ["../../../../X", "/tmp/X", "sub/../../X"])
+@pytest.mark.parametrize("name", ["../../../../X", "/tmp/X", "sub/../../X", "-1"])
 def test_a_checkpoint_file_name_stays_in_its_folder(name: str, tmp_path: Path) -> None:
     found = problems(make_cfg(tmp_path, f"callbacks.model_checkpoint.filename={name}"))
-    assert any("callbacks.model_checkpoint.filename" in p and "inside its folder" in p
-               for p in found), found  # fmt: skip
+    assert any("callbacks.model_checkpoint.filename" in p and ("inside its folder" in p or
+               "must be a file name" in p) for p in found), found  # fmt: skip
 
 
 def test_a_logger_folder_outside_the_run_is_refused(tmp_path: Path) -> None:

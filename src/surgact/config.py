@@ -246,7 +246,9 @@ def _file_name_problems(node: Any, key: str, prefix: str) -> list[str]:
         return [f"{prefix}{key}: {str(error).splitlines()[0]}"]
     if value is None:
         return []
-    text = str(value)
+    if not isinstance(value, str):
+        return [f"{prefix}{key}={value!r}: must be a file name (a string)"]
+    text = value
     parts = Path(text).parts
     if not text or Path(text).is_absolute() or ".." in parts or "\\" in text:
         return [f"{prefix}{key}={text!r}: must stay inside its folder (a relative name, no '..')"]
