@@ -68,16 +68,6 @@ class DataReport:
         return len(self.problems) + sum(len(t.problems) for t in self.trials)
 
 
-def _segments(path: Path) -> int:
-    return sum(1 for line in path.read_text(errors="replace").splitlines() if line.split())
-
-
-def _context_rows(path: Path) -> tuple[int, int]:
-    """Number of rows and the last row's frame of an already validated context file."""
-    rows = [line.split() for line in path.read_text().splitlines() if line.split()]
-    return len(rows), int(rows[-1][0])
-
-
 def _check_video(
     report: TrialReport,
     modality: str,
@@ -130,6 +120,8 @@ def check_trial(
         cpath = compass.context_path(source.compass_root, source.task, name)
         report.modalities["ctx"] = "yes" if cpath.is_file() else "-"
     if not kin_path.is_file():
+        if kin_path.exists():  # a FIFO, socket, device or folder: refused, never opened
+            report.problems.append(f"{kin_path}: not a regular kinematics file, not read")
         return report
     try:
         n_lines, problems = jigsaws_format.kinematics_problems(kin_path)
@@ -140,7 +132,7 @@ def check_trial(
         try:
             labels, problems = jigsaws_format.transcript_problems(tr_path, report.frames)
             report.problems += problems
-            report.segments = _segments(tr_path)
+            report.segments = jigsaws_format.transcript_segments(tr_path)
             report.labeled = int((labels != UNLABELED).sum())
             report.gestures = sorted(set(np.unique(labels).tolist()) - {UNLABELED})
             unknown = [g for g in report.gestures if g not in classes]
@@ -169,7 +161,7 @@ def check_trial(
                 problems = compass.context_problems(cpath, report.frames, source.task, report.used)
                 report.problems += problems
                 if not problems:
-                    rows, last = _context_rows(cpath)
+                    rows, last = compass.context_rows(cpath)
                     report.context = f"{rows}/{min(report.frames, last + compass.ROW_STEP)}"
             except SurgactError as error:
                 report.problems.append(str(error))
@@ -237,6 +229,8 @@ def check_root(
     for name in sorted(set(meta) - set(names)):
         notes.append(f"{name}: in the meta file but no transcript")
     usable = [t for t in trials if t.usable]
+    kinematics = [source.kinematics_path(t.name) for t in usable]
+    problems += jigsaws_format.duplicate_kinematics(kinematics)  # one recording, two names
     users_all = sorted({t.user for t in trials})
     for user in users_all:
         if not any(t.user == user and not t.problems for t in usable):
@@ -407,6 +401,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError:
         print(f"error: --classes {args.classes!r}: expected gesture ids, e.g. 1,2,3",
               file=sys.stderr)  # fmt: skip
+        return 2
+    if classes is not None and len(set(classes)) != len(classes):
+        print(f"error: --classes {args.classes!r}: a gesture listed twice", file=sys.stderr)
         return 2
     try:
         report = check_root(source, classes, args.window)

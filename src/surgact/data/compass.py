@@ -20,6 +20,7 @@ from surgact.data import jigsaws_format
 from surgact.data.jigsaws_tasks import TaskSpec, task_spec
 from surgact.data.problems import Problems
 from surgact.errors import DataError
+from surgact.utils.files import read_regular
 
 CONTEXT_NAMES = ("left_holding", "left_contact", "right_holding", "right_contact", "needle_state")
 N_CONTEXT = len(CONTEXT_NAMES)
@@ -138,7 +139,7 @@ def _check(
     if n_frames < 1:
         raise DataError(path, f"cannot align context to {n_frames} kinematic frames")
     try:
-        text = jigsaws_format.strip_bom(path.read_bytes()).decode("ascii")
+        text = jigsaws_format.strip_bom(read_regular(path, "context")).decode("ascii")
     except FileNotFoundError:
         raise DataError(path, "context file not found") from None
     except UnicodeDecodeError as err:
@@ -176,6 +177,13 @@ def read_context(
     never trained or scored) or, when None, the kinematics end.
     """
     return _check(Path(path), n_frames, task, collect=False, used_frames=used_frames)[0]
+
+
+def context_rows(path: str | Path) -> tuple[int, int]:
+    """Number of rows and the last row's frame of an already validated context file."""
+    text = read_regular(path, "context").decode("ascii", "replace")
+    rows = [line.split() for line in text.splitlines() if line.split()]
+    return len(rows), int(rows[-1][0])
 
 
 def context_problems(

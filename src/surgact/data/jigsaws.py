@@ -17,6 +17,7 @@ from surgact.data.jigsaws_tasks import task_spec
 from surgact.data.source import MODALITIES, VIDEO_MODALITIES
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError, DataError
+from surgact.utils.files import check_regular
 
 
 def _check_splits(splits: Mapping[str, str] | None) -> dict[str, str] | None:
@@ -155,7 +156,11 @@ class JigsawsSource:
             if self._name.match(path.stem) is None:
                 self._warn_once(f"{path}: not a {self.task} trial name, ignored")
                 continue
-            if not self.kinematics_path(path.stem).is_file():
+            kin = self.kinematics_path(path.stem)
+            if kin.exists():  # a FIFO, socket or device in place of a file: refused
+                check_regular(kin, "kinematics")
+                check_regular(path, "transcript")
+            if not kin.is_file():
                 self._warn_once(
                     f"{path.stem}: transcript present but kinematics file "
                     f"{self.kinematics_path(path.stem)} missing; trial skipped"
@@ -307,6 +312,7 @@ class JigsawsSource:
             except FileNotFoundError:
                 raise DataError(path, "input file not found") from None
             digest.update(f"{rel}\0{size}\0".encode())
+            check_regular(path, "input")  # a FIFO or device is refused, never opened
             with path.open("rb") as fh:
                 while chunk := fh.read(1 << 20):
                     digest.update(chunk)

@@ -18,7 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from surgact.data.sequences import SequenceDataModule
 from surgact.errors import ConfigError
-from surgact.experiment.checkpoints import read_checkpoint
+from surgact.experiment.checkpoints import AtomicCheckpointIO, read_checkpoint
 from surgact.experiment.fold_resume import RandomState, resume_checkpoint
 from surgact.experiment.identity import identity, model_label
 from surgact.experiment.output import clear_fold_logs
@@ -104,7 +104,9 @@ def build_trainer(
         else:
             callbacks.append(instantiate(c))
     no_val = {} if validated else {"limit_val_batches": 0}  # no empty validation loop
-    trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks, **no_val)
+    # every checkpoint is written atomically (temporary file + rename)
+    trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks,
+                          plugins=[AtomicCheckpointIO()], **no_val)  # fmt: skip
     return trainer, loggers
 
 
@@ -116,6 +118,24 @@ def fold_logger(conf: DictConfig, user: str) -> Logger:
     keys = ("name",) if str(conf._target_).endswith("WandbLogger") else ("version", "run_name")
     name = next((k for k in keys if k in accepted), None)
     return instantiate(conf, **({name: f"fold_{user}"} if name else {}))
+
+
+def check_trained(trainer: L.Trainer) -> None:
+    """ConfigError unless the fit took at least one optimizer step: whatever Trainer setting
+    caused none (``max_steps=0``, ``limit_train_batches=0``, ``max_time`` of zero, ...), an
+    untrained model's scores are not a result."""
+    if trainer.global_step > 0 or trainer.interrupted:
+        return
+    given = {
+        "max_epochs": trainer.max_epochs,
+        "max_steps": trainer.max_steps,
+        "limit_train_batches": trainer.limit_train_batches,
+    }
+    shown = ", ".join(f"{k}={v}" for k, v in given.items())
+    raise ConfigError(
+        f"training took no optimizer step (trainer: {shown}): an untrained model is not a "
+        "result; give trainer settings that train"
+    )
 
 
 def fit_and_restore_best(
@@ -130,6 +150,7 @@ def fit_and_restore_best(
     where = checkpoint.dirpath if checkpoint is not None else None
     interrupted = resume_checkpoint(where) if where else None
     trainer.fit(module, datamodule=datamodule, ckpt_path=interrupted)
+    check_trained(trainer)
     if checkpoint is not None and checkpoint.last_model_path:
         Path(checkpoint.last_model_path).unlink(missing_ok=True)  # finished: nothing to resume
     trained_on = str(trainer.strategy.root_device)  # e.g. cpu, cuda:0 (trainer.accelerator)
