@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from surgact.data.features import KINEMATIC_PARTS
+from surgact.data.features import KINEMATIC_WIDTHS
 from surgact.realtime.export import (
     BACKENDS,
     PipelineGraph,
@@ -63,7 +63,7 @@ def _model_kwargs(name: str, cls: type) -> dict[str, Any]:
 def _widths(group: str) -> dict[str, int]:
     """Width of each frame part of a feature group (``k14_c`` -> k14: 14, c: 5)."""
     parts = [p for p in group.split("_") if p != "g"]
-    return {p: len(KINEMATIC_PARTS[p]) if p in KINEMATIC_PARTS else PART_WIDTHS[p] for p in parts}
+    return {p: KINEMATIC_WIDTHS.get(p) or PART_WIDTHS[p] for p in parts}
 
 
 def group_graphs(group: str, n_classes: int = 10, seed: int = 0) -> tuple[dict, int]:

@@ -6,7 +6,9 @@ frame feature and is handled by the prediction windows. ``c`` is the annotated C
 oracle: people labeled it after the fact); ``ci`` is the context *inferred* by a context
 recognizer (``Trial.inferred_context``, filled per fold by
 ``surgact.experiment.tasks.inferred_context``),
-one-hot per state variable and left unscaled (``categorical_columns``).
+one-hot per state variable and left unscaled (``categorical_columns``). ``kgeo`` is the tools'
+motion geometry computed from the 76 kinematic columns with the past only
+(``surgact.data.kinematic_geometry``); a live stream computes it frame by frame.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from surgact.data import jigsaws_format
+from surgact.data import jigsaws_format, kinematic_geometry
 from surgact.data.compass import context_classes, context_one_hot
 from surgact.data.source import VIDEO_MODALITIES
 from surgact.data.trial import Trial
@@ -26,8 +28,14 @@ KINEMATIC_PARTS: dict[str, tuple[int, ...]] = {
     "k38": jigsaws_format.K38,
     "k14": jigsaws_format.K14,
 }
+GEOMETRY_PART = "kgeo"  # computed from the 76 columns, past frames only
+# width of every part computed from the kinematics alone (what a live system has)
+KINEMATIC_WIDTHS: dict[str, int] = {
+    **{part: len(columns) for part, columns in KINEMATIC_PARTS.items()},
+    GEOMETRY_PART: kinematic_geometry.WIDTH,
+}
 CONTEXT_PART, INFERRED_CONTEXT_PART = "c", "ci"
-FRAME_PARTS = (*KINEMATIC_PARTS, CONTEXT_PART, INFERRED_CONTEXT_PART, *VIDEO_MODALITIES)
+FRAME_PARTS = (*KINEMATIC_WIDTHS, CONTEXT_PART, INFERRED_CONTEXT_PART, *VIDEO_MODALITIES)
 CATEGORICAL_PARTS = (INFERRED_CONTEXT_PART,)  # one-hot blocks: never standardized
 GESTURE_PART = "g"
 ALL_PARTS = (*FRAME_PARTS, GESTURE_PART)
@@ -55,7 +63,7 @@ def validate_parts(parts: Sequence[str]) -> list[str]:
 def context_recognizer_parts(parts: Sequence[str]) -> list[str]:
     """The features a group's context recognizer sees: its kinematic and video parts (what a
     live system has), or ``k14`` when the group has none."""
-    inputs = [p for p in validate_parts(parts) if p in KINEMATIC_PARTS or p in VIDEO_MODALITIES]
+    inputs = [p for p in validate_parts(parts) if p in KINEMATIC_WIDTHS or p in VIDEO_MODALITIES]
     return inputs or ["k14"]
 
 
@@ -75,6 +83,8 @@ def modalities_for(parts: Sequence[str]) -> set[str]:
 def _block(trial: Trial, part: str) -> np.ndarray:
     if part in KINEMATIC_PARTS:
         return trial.kinematics[:, list(KINEMATIC_PARTS[part])]
+    if part == GEOMETRY_PART:
+        return kinematic_geometry.kinematic_geometry(trial.kinematics)
     if part == CONTEXT_PART:
         if trial.context is None:
             raise ConfigError(f"feature 'c' requested but {trial.name} has no context loaded")

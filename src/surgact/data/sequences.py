@@ -23,7 +23,7 @@ from torch.utils.data import DataLoader, Dataset
 from surgact.data import windows
 from surgact.data.compass import N_CONTEXT, context_classes
 from surgact.data.datamodule import LOUODataModule, PreparedTrial, TestTrial
-from surgact.data.features import GESTURE_PART, INFERRED_CONTEXT_PART, KINEMATIC_PARTS
+from surgact.data.features import GESTURE_PART, INFERRED_CONTEXT_PART, KINEMATIC_WIDTHS
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError, DataError
 
@@ -107,8 +107,8 @@ class SequenceDataModule(LOUODataModule):
             if part == GESTURE_PART:
                 continue
             offsets[part] = offset
-            if part in KINEMATIC_PARTS:
-                offset += len(KINEMATIC_PARTS[part])
+            if part in KINEMATIC_WIDTHS:
+                offset += KINEMATIC_WIDTHS[part]
             elif part == "c":
                 offset += N_CONTEXT
             else:

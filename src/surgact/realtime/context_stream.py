@@ -38,7 +38,7 @@ import torch
 from torch import nn
 
 from surgact.data.compass import CONTEXT_WIDTH
-from surgact.data.features import INFERRED_CONTEXT_PART, KINEMATIC_PARTS
+from surgact.data.features import INFERRED_CONTEXT_PART, KINEMATIC_WIDTHS
 from surgact.errors import ConfigError
 from surgact.realtime import tcn_ring
 from surgact.realtime.export import bind
@@ -195,8 +195,8 @@ def ci_columns(parts: Sequence[str], in_dim: int) -> tuple[int, int]:
         raise ConfigError(f"features {parts} hold no inferred context (ci): stream them directly")
     index = parts.index(INFERRED_CONTEXT_PART)
     before = parts[:index]
-    if all(p in KINEMATIC_PARTS for p in before):
-        a = sum(len(KINEMATIC_PARTS[p]) for p in before)
+    if all(p in KINEMATIC_WIDTHS for p in before):
+        a = sum(KINEMATIC_WIDTHS[p] for p in before)
     elif index == len(parts) - 1:
         a = in_dim - CONTEXT_WIDTH
     else:

@@ -7,6 +7,11 @@
             result.gestures, result.future_gestures, result.future_positions, result.ms
     tail = pipe.flush()             # the recording ended: the offline evaluation's tail window
 
+A frame may also be ``{"kinematics": row}``, the 76 raw kinematic columns (plus an entry per
+non-kinematic part): the pipeline then computes every kinematic part itself, ``kgeo`` frame by
+frame from the frames pushed since ``reset()``
+(:class:`~surgact.data.kinematic_geometry.GeometryStream`).
+
 Window ``k`` holds frames ``kW .. kW+W-1`` of the stream. Recognition labels all its frames; the
 prediction model (when the run has one) observes the window downsampled like the offline
 evaluation (frames ``kW, kW+3, ...``, their recognized gestures and the tool-tip position of
@@ -48,7 +53,8 @@ import numpy as np
 import torch
 
 from surgact.data import jigsaws_format
-from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS
+from surgact.data.features import GEOMETRY_PART, GESTURE_PART, KINEMATIC_PARTS, KINEMATIC_WIDTHS
+from surgact.data.kinematic_geometry import GeometryStream
 from surgact.errors import ConfigError
 from surgact.realtime.export import (
     PipelineGraph,
@@ -108,6 +114,7 @@ class StreamingPipeline:
         self._rec_scale = np.asarray(rec_meta["scaler_scale"], dtype=np.float64)
         self.in_dim = D = len(self._rec_mean)
         self._pos_index = self._position_columns()
+        self._tooltips = np.asarray(jigsaws_format.TOOLTIP_POSITIONS, dtype=np.int64)
         self._raw = np.zeros((2 * W, D), dtype=np.float32)  # ring of two windows
         self._pos = np.zeros((2 * W, 6), dtype=np.float32)
         self.stateful = isinstance(recognition, StatefulRecognitionGraph)
@@ -121,6 +128,9 @@ class StreamingPipeline:
         self.pipeline: PipelineGraph | StatefulPipelineGraph | None = None
         self._predict = None  # the prediction graph alone (stateful step 1)
         self._offsets: list[tuple[str, int, int]] | None = None
+        self._kinematic_offsets: list[tuple[str, int, int]] | None = None
+        self._columns = {p: np.asarray(c, dtype=np.int64) for p, c in KINEMATIC_PARTS.items()}
+        self._geometry = GeometryStream() if GEOMETRY_PART in self.parts else None
         self.checkpoints: dict[str, Path] = {}
         if prediction is not None:
             self._check_prediction(self.pred_meta)
@@ -213,6 +223,8 @@ class StreamingPipeline:
                 for i, col in enumerate(KINEMATIC_PARTS[part]):
                     where.setdefault(col, offset + i)
                 offset += len(KINEMATIC_PARTS[part])
+            elif part in KINEMATIC_WIDTHS:
+                offset += KINEMATIC_WIDTHS[part]
             else:
                 break  # widths of later parts are unknown here; kinematic parts come first
         if all(c in where for c in jigsaws_format.TOOLTIP_POSITIONS):
@@ -232,14 +244,18 @@ class StreamingPipeline:
         self.last_gesture = -1
         if isinstance(self._run, (StateRunner, FrameStepper)):
             self._run.reset()
+        if self._geometry is not None:
+            self._geometry.reset()
 
     def push(self, frame: Mapping[str, np.ndarray] | np.ndarray) -> WindowResult | None:
         """Add one synchronized frame; return the window's result when it completes.
 
         ``frame`` is the raw feature vector ``[D]`` (the run's parts concatenated, in
-        ``frame_features`` order, unnormalized), or a dict with ``features`` (that vector) or
-        one entry per part (``k14``, ``c``, ``vspatial``, ...), plus ``positions`` (the 6
-        tool-tip positions, metres) when predicting from features that do not hold them.
+        ``frame_features`` order, unnormalized), or a dict with ``features`` (that vector),
+        ``kinematics`` (the 76 raw columns, from which every kinematic part is computed; an
+        entry for each other part) or one entry per part (``k14``, ``c``, ``vspatial``, ...),
+        plus ``positions`` (the 6 tool-tip positions, metres) when predicting from features that
+        do not hold them and no ``kinematics``.
         """
         started = time.perf_counter()
         W = self.window
@@ -280,6 +296,8 @@ class StreamingPipeline:
     def _fill(self, row: int, frame: Mapping[str, np.ndarray]) -> np.ndarray | None:
         if "features" in frame:
             self._raw[row] = frame["features"]
+        elif "kinematics" in frame:
+            return self._fill_kinematics(row, frame)
         else:
             if self._offsets is None:  # widths of the parts, from the first frame
                 missing = [p for p in self.parts if p not in frame]
@@ -292,6 +310,36 @@ class StreamingPipeline:
             for part, a, b in self._offsets:
                 self._raw[row, a:b] = frame[part]
         return frame.get("positions")
+
+    def _fill_kinematics(self, row: int, frame: Mapping[str, np.ndarray]) -> np.ndarray | None:
+        """Every kinematic part from the frame's 76 raw columns (``kgeo`` by the per-frame
+        computer, whatever the part order), the other parts from their own entries; the
+        positions (when not given) from the raw columns."""
+        kinematics = np.asarray(frame["kinematics"], dtype=np.float32)
+        if kinematics.shape != (jigsaws_format.N_COLUMNS,):
+            raise ConfigError(f"frame 'kinematics' holds shape {kinematics.shape}, not the "
+                              f"{jigsaws_format.N_COLUMNS} raw columns")  # fmt: skip
+        if self._kinematic_offsets is None:
+            missing = [p for p in self.parts if p not in KINEMATIC_WIDTHS and p not in frame]
+            if missing:
+                raise ConfigError(f"frame has no {missing} entry (parts {self.parts})")
+            widths = [KINEMATIC_WIDTHS.get(p) or np.asarray(frame[p]).size for p in self.parts]
+            ends = np.cumsum(widths).tolist()
+            if ends[-1] != self.in_dim:
+                raise ConfigError(f"frame parts hold {ends[-1]} values, not {self.in_dim}")
+            self._kinematic_offsets = list(zip(self.parts, [0, *ends[:-1]], ends, strict=True))
+        for part, a, b in self._kinematic_offsets:
+            if part == GEOMETRY_PART:
+                assert self._geometry is not None
+                self._geometry.push(kinematics, self._raw[row, a:b])
+            elif part in KINEMATIC_PARTS:
+                np.take(kinematics, self._columns[part], out=self._raw[row, a:b])
+            else:
+                self._raw[row, a:b] = frame[part]
+        positions = frame.get("positions")
+        if positions is None and self.prediction is not None and self._pos_index is None:
+            positions = kinematics[self._tooltips]
+        return positions
 
     def _window(self, base: int, started: float) -> WindowResult:
         raw = self._raw[base : base + self.window]
