@@ -245,3 +245,13 @@ def test_other_tasks_and_models_take_kgeo(tmp_path, task, overrides):
     meta = checkpoint_meta(ckpt)
     assert [p for p in meta["features"] if p != "g"][:2] == ["k14", "kgeo"]
     assert len(meta["scaler_mean"]) == 14 + kg.WIDTH + (5 if "c" in meta["features"] else 0)
+
+
+def test_the_latency_bench_pushes_raw_kinematics_for_kgeo_groups():
+    from surgact import bench
+
+    report = bench.bench_latency(["k14_kgeo"], ["eager"], n_runs=3, model="recognition_stream")
+    models = {row["model"] for row in report["rows"]}
+    for given in ("raw kinematics in, kgeo per push", "feature vectors in"):
+        assert f"stream W=1: API push, 1 frame ({given})" in models
+        assert f"stream W=30: API push within a window (frames) ({given})" in models

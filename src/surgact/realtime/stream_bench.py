@@ -6,7 +6,9 @@ and through the TCN ring form (:mod:`surgact.realtime.tcn_ring`); with the 1 s w
 form fused with the prediction graph (one call per window); then the streaming API itself,
 frames pushed one at a time: the time of every push that completes no window (``lookahead=0``:
 one frame's recognition) and of the pushes that complete one (recognition where it is due, plus
-prediction). Wall-clock percentiles and the thread's CPU time (``cpu_p50_ms``).
+prediction). Wall-clock percentiles and the thread's CPU time (``cpu_p50_ms``). A group with
+``kgeo`` pushes raw 76-column kinematics frames (the live path computes its kinematic parts on
+each push) and, for comparison, the same pipeline's precomputed feature vectors.
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ import numpy as np
 import torch
 from torch import nn
 
+from surgact.data import jigsaws_format
+from surgact.data.features import GEOMETRY_PART, KINEMATIC_WIDTHS
+from surgact.errors import ConfigError
 from surgact.realtime import tcn_ring
 from surgact.realtime.graphs import StatefulPipelineGraph, StatefulRecognitionGraph
 from surgact.realtime.stateful import StateRunner
@@ -81,7 +86,7 @@ def random_rows(
             for lookahead in (30, 0):
                 graph = random_stream_graph(widths, {**settings, "lookahead": lookahead})
                 rows += stream_rows(group, graph, prediction, sum(widths.values()), backend,
-                                    n_runs)  # fmt: skip
+                                    n_runs, parts=list(widths))  # fmt: skip
                 if "ci" in widths and lookahead and settings_of is not None:
                     context = random_context_graph(sum(widths.values()) - widths["ci"],
                                                    "context_stream", settings_of)  # fmt: skip
@@ -161,7 +166,7 @@ def trained_rows(pipe: StreamingPipeline, backends: list[str], n_runs: int) -> l
     group = "+".join(pipe.parts)
     return [row for backend in backends for row in stream_rows(
         group, pipe.recognition, pipe.prediction, pipe.in_dim, backend, n_runs, pipe.rec_meta,
-        pipe.pred_meta or None)]  # fmt: skip
+        pipe.pred_meta or None, pipe.parts)]  # fmt: skip
 
 
 def stream_rows(
@@ -173,9 +178,11 @@ def stream_rows(
     n_runs: int,
     rec_meta: dict[str, Any] | None = None,
     pred_meta: dict[str, Any] | None = None,
+    parts: list[str] | None = None,
 ) -> list[dict[str, Any]]:
     """The rows above for one backend (``rec_meta``/``pred_meta``: a trained run's normalizers;
-    default identity)."""
+    default identity; ``parts``: the frame parts, needed only to push raw kinematics when they
+    hold ``kgeo``)."""
     W = recognition.window
     rng = np.random.default_rng(0)
     x = rng.standard_normal((1, W, in_dim), dtype=np.float32)
@@ -197,43 +204,67 @@ def stream_rows(
             pos = rng.standard_normal((1, 6), dtype=np.float32) * np.float32(0.05)
             runner = tcn_ring.RingRunner(fused, backend, (x, x_obs, pos))
             row(f"stream W={W}: rec+pred (fused, ring)", timed(runner, n_runs))
-    meta = rec_meta or {"features": ["bench"], "classes": list(range(10)), "window": 30,
+    live = parts is not None and GEOMETRY_PART in parts  # raw kinematics in, kgeo per push
+    meta = rec_meta or {"features": list(parts) if live else ["bench"],
+                        "classes": list(range(10)), "window": 30,
                         "scaler_mean": [0.0] * in_dim, "scaler_scale": [1.0] * in_dim,
                         "test_user": "-"}  # fmt: skip
     if prediction is not None and pred_meta is None:
         pred_meta = {**meta, "downsample": 3, "obs": 10, "pred": 10}
     pipe = StreamingPipeline(recognition, meta, prediction, pred_meta, backend, threads=None)
-    frame_ms, frame_cpu, window_ms, window_cpu = _pushes(pipe, in_dim, max(20, n_runs // 10))
     what = "+pred" if prediction is not None else ""
-    if W == 1:
-        cpu = {"cpu_p50_ms": float(np.median(frame_cpu))}
-        row("stream W=1: API push, 1 frame", {**percentiles(frame_ms), **cpu})
-    cpu = {"cpu_p50_ms": float(np.median(window_cpu))}
-    row(f"stream W={W}: API window{what}", {**percentiles(window_ms), **cpu})
-    if isinstance(pipe._run, FrameStepper):  # the causal stages ran on every push
-        row(f"stream W={W}: API push within a window (frames)", percentiles(frame_ms))
+    for raw in (True, False) if live else (False,):
+        frame_ms, frame_cpu, window_ms, window_cpu = _pushes(pipe, in_dim, max(20, n_runs // 10),
+                                                             raw)  # fmt: skip
+        given = (" (raw kinematics in, kgeo per push)" if raw
+                 else " (feature vectors in)" if live else "")  # fmt: skip
+        if W == 1:
+            cpu = {"cpu_p50_ms": float(np.median(frame_cpu))}
+            row(f"stream W=1: API push, 1 frame{given}", {**percentiles(frame_ms), **cpu})
+        cpu = {"cpu_p50_ms": float(np.median(window_cpu))}
+        row(f"stream W={W}: API window{what}{given}", {**percentiles(window_ms), **cpu})
+        if isinstance(pipe._run, FrameStepper):  # the causal stages ran on every push
+            row(f"stream W={W}: API push within a window (frames){given}", percentiles(frame_ms))
+    if isinstance(pipe._run, FrameStepper):
         pipe = StreamingPipeline(recognition, meta, prediction, pred_meta, backend, threads=None,
                                  frames=False)  # fmt: skip
-        window_ms, window_cpu = _pushes(pipe, in_dim, max(20, n_runs // 10))[2:]
+        window_ms, window_cpu = _pushes(pipe, in_dim, max(20, n_runs // 10), live)[2:]
         cpu = {"cpu_p50_ms": float(np.median(window_cpu))}
         row(f"stream W={W}: API window{what}, one call per window", {**percentiles(window_ms),
                                                                      **cpu})  # fmt: skip
     return rows
 
 
+def raw_frames(parts: list[str], in_dim: int, n: int, seed: int = 1) -> list[dict[str, Any]]:
+    """``n`` frames as the live path gets them: 76 raw kinematic columns (a random walk, float32)
+    plus a random entry for the one non-kinematic part, if any."""
+    others = [p for p in parts if p not in KINEMATIC_WIDTHS]
+    if len(others) > 1:
+        raise ConfigError(f"raw frames of {parts}: at most one part besides the kinematic ones")
+    rng = np.random.default_rng(seed)
+    kinematics = np.cumsum(rng.normal(0, 1e-3, (n, jigsaws_format.N_COLUMNS)), axis=0)
+    kinematics = kinematics.astype(np.float32)
+    width = in_dim - sum(KINEMATIC_WIDTHS[p] for p in parts if p in KINEMATIC_WIDTHS)
+    extra = rng.integers(0, 2, (n, width)).astype(np.float32)
+    return [{"kinematics": kinematics[i], **{p: extra[i] for p in others}} for i in range(n)]
+
+
 def _pushes(
-    pipe: StreamingPipeline, in_dim: int, windows: int
+    pipe: StreamingPipeline, in_dim: int, windows: int, raw: bool = False
 ) -> tuple[list[float], list[float], list[float], list[float]]:
     """Wall and CPU ms of every push of ``windows`` + 5 windows of random frames (the first 5
-    windows are warm-up), split into pushes that complete a window and the others."""
+    windows are warm-up), split into pushes that complete a window and the others; ``raw``:
+    frames of raw kinematics (:func:`raw_frames`)."""
     rng = np.random.default_rng(1)
     frames = rng.standard_normal((30 * (windows + 5), in_dim), dtype=np.float32)
     positions = rng.standard_normal((len(frames), 6), dtype=np.float32)
+    given = raw_frames(pipe.parts, in_dim, len(frames)) if raw else None
     frame_ms, frame_cpu, window_ms, window_cpu = [], [], [], []
     pipe.reset()
     as_arrays = pipe._pos_index is not None or not pipe.has_prediction  # the fast form of push
     for i in range(len(frames)):
-        item = frames[i] if as_arrays else {"features": frames[i], "positions": positions[i]}
+        item = (given[i] if given is not None else frames[i] if as_arrays
+                else {"features": frames[i], "positions": positions[i]})  # fmt: skip
         wall, cpu = time.perf_counter(), time.thread_time_ns()
         result = pipe.push(item)
         cpu_ms, wall_ms = (time.thread_time_ns() - cpu) / 1e6, (time.perf_counter() - wall) * 1e3
