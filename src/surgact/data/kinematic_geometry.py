@@ -28,6 +28,7 @@ frames kept). Both are IEEE double arithmetic in the same order, so they agree b
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -59,6 +60,8 @@ _ROTATIONS = [[jigsaws_format.column_index(f"{t}_rot_r{i}{j}") for i in "123" fo
 _GRIPPERS = [jigsaws_format.column_index(f"{t}_gripper_angle") for t in TOOLS]
 # the columns a value depends on: both tools' positions and grippers (+ rotations at t only)
 _TRACKED = [c for t in range(2) for c in (*_POSITIONS[t], _GRIPPERS[t])]
+_take_tracked = operator.itemgetter(*_TRACKED)  # x y z gripper of the left tool, then the right
+_take_rotations = [operator.itemgetter(*_ROTATIONS[t]) for t in range(2)]
 
 Vec = tuple[Any, Any, Any]  # three components: numpy columns [T] or floats
 
@@ -162,7 +165,7 @@ class GeometryStream:
     since ``reset()``. Keeps the tracked columns of the last ``HISTORY`` frames."""
 
     def __init__(self) -> None:
-        self._ring: list[list[float]] = [[0.0] * len(_TRACKED) for _ in range(HISTORY)]
+        self._ring: list[tuple[float, ...]] = [()] * HISTORY
         self._out = np.zeros(WIDTH, dtype=np.float32)
         self.reset()
 
@@ -175,17 +178,18 @@ class GeometryStream:
         if frame.shape != (jigsaws_format.N_COLUMNS,):
             _check(frame.reshape(1, -1) if frame.ndim == 1 else frame, "a pushed frame")
         row = frame.tolist()
-        tracked = [row[c] for c in _TRACKED]
+        tracked = _take_tracked(row)
         if self._n == 0:  # still at the first pose before the first frame
-            for slot in self._ring:
-                slot[:] = tracked
+            self._ring[:] = [tracked] * HISTORY
         else:
             self._ring[self._n % HISTORY] = tracked
-        past = [self._ring[(self._n - m * LAG) % HISTORY] for m in range(4)]
+        n, ring = self._n, self._ring
+        past = (tracked, ring[(n - LAG) % HISTORY], ring[(n - 2 * LAG) % HISTORY],
+                ring[(n - 3 * LAG) % HISTORY])  # fmt: skip
         self._n += 1
-        positions = [[(p[4 * t], p[4 * t + 1], p[4 * t + 2]) for p in past] for t in range(2)]
-        grippers = [[past[m][4 * t + 3] for m in range(2)] for t in range(2)]
-        rotations = [[row[c] for c in _ROTATIONS[t]] for t in range(2)]
+        positions = ([p[0:3] for p in past], [p[4:7] for p in past])
+        grippers = ((past[0][3], past[1][3]), (past[0][7], past[1][7]))
+        rotations = (_take_rotations[0](row), _take_rotations[1](row))
         values = _geometry(positions, grippers, rotations, math.sqrt, max, min)
         target = self._out if out is None else out
         target[:] = values
