@@ -7,11 +7,6 @@
             result.gestures, result.future_gestures, result.future_positions, result.ms
     tail = pipe.flush()             # the recording ended: the offline evaluation's tail window
 
-A frame may also be ``{"kinematics": row}``, the 76 raw kinematic columns (plus an entry per
-non-kinematic part): the pipeline then computes every kinematic part itself, ``kgeo`` frame by
-frame from the frames pushed since ``reset()``
-(:class:`~surgact.data.kinematic_geometry.GeometryStream`).
-
 Window ``k`` holds frames ``kW .. kW+W-1`` of the stream. Recognition labels all its frames; the
 prediction model (when the run has one) observes the window downsampled like the offline
 evaluation (frames ``kW, kW+3, ...``, their recognized gestures and the tool-tip position of
@@ -53,8 +48,7 @@ import numpy as np
 import torch
 
 from surgact.data import jigsaws_format
-from surgact.data.features import GEOMETRY_PART, GESTURE_PART, KINEMATIC_PARTS, KINEMATIC_WIDTHS
-from surgact.data.kinematic_geometry import GeometryStream
+from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS, KINEMATIC_WIDTHS
 from surgact.errors import ConfigError
 from surgact.realtime.export import (
     PipelineGraph,
@@ -65,6 +59,7 @@ from surgact.realtime.export import (
     load_prediction,
     load_recognition,
 )
+from surgact.realtime.frame_inputs import FrameInputs
 from surgact.realtime.graphs import StatefulPipelineGraph, StatefulRecognitionGraph
 from surgact.realtime.run_files import fold_checkpoint, recognition_checkpoint_of
 from surgact.realtime.stateful import StateRunner, example_windows, initial_state
@@ -114,7 +109,6 @@ class StreamingPipeline:
         self._rec_scale = np.asarray(rec_meta["scaler_scale"], dtype=np.float64)
         self.in_dim = D = len(self._rec_mean)
         self._pos_index = self._position_columns()
-        self._tooltips = np.asarray(jigsaws_format.TOOLTIP_POSITIONS, dtype=np.int64)
         self._raw = np.zeros((2 * W, D), dtype=np.float32)  # ring of two windows
         self._pos = np.zeros((2 * W, 6), dtype=np.float32)
         self.stateful = isinstance(recognition, StatefulRecognitionGraph)
@@ -127,10 +121,7 @@ class StreamingPipeline:
         self.recognition, self.prediction = recognition, prediction
         self.pipeline: PipelineGraph | StatefulPipelineGraph | None = None
         self._predict = None  # the prediction graph alone (stateful step 1)
-        self._offsets: list[tuple[str, int, int]] | None = None
-        self._kinematic_offsets: list[tuple[str, int, int]] | None = None
-        self._columns = {p: np.asarray(c, dtype=np.int64) for p, c in KINEMATIC_PARTS.items()}
-        self._geometry = GeometryStream() if GEOMETRY_PART in self.parts else None
+        self._inputs = FrameInputs(self.parts, D)  # frames given as dicts
         self.checkpoints: dict[str, Path] = {}
         if prediction is not None:
             self._check_prediction(self.pred_meta)
@@ -244,8 +235,7 @@ class StreamingPipeline:
         self.last_gesture = -1
         if isinstance(self._run, (StateRunner, FrameStepper)):
             self._run.reset()
-        if self._geometry is not None:
-            self._geometry.reset()
+        self._inputs.reset()
 
     def push(self, frame: Mapping[str, np.ndarray] | np.ndarray) -> WindowResult | None:
         """Add one synchronized frame; return the window's result when it completes.
@@ -264,7 +254,7 @@ class StreamingPipeline:
             self._raw[row] = frame
             positions = None
         else:
-            positions = self._fill(row, frame)
+            positions = self._inputs.fill(self._raw[row], frame)
         if self.prediction is not None:
             if positions is not None:
                 self._pos[row] = positions
@@ -292,54 +282,6 @@ class StreamingPipeline:
         classes = self._run()[1]
         self._labels[self.n_frames % self.window] = classes[0, 0]
         self.last_gesture = int(classes[0, 0])
-
-    def _fill(self, row: int, frame: Mapping[str, np.ndarray]) -> np.ndarray | None:
-        if "features" in frame:
-            self._raw[row] = frame["features"]
-        elif "kinematics" in frame:
-            return self._fill_kinematics(row, frame)
-        else:
-            if self._offsets is None:  # widths of the parts, from the first frame
-                missing = [p for p in self.parts if p not in frame]
-                if missing:
-                    raise ConfigError(f"frame has no {missing} entry (parts {self.parts})")
-                ends = np.cumsum([np.asarray(frame[p]).size for p in self.parts]).tolist()
-                if ends[-1] != self.in_dim:
-                    raise ConfigError(f"frame parts hold {ends[-1]} values, not {self.in_dim}")
-                self._offsets = list(zip(self.parts, [0, *ends[:-1]], ends, strict=True))
-            for part, a, b in self._offsets:
-                self._raw[row, a:b] = frame[part]
-        return frame.get("positions")
-
-    def _fill_kinematics(self, row: int, frame: Mapping[str, np.ndarray]) -> np.ndarray | None:
-        """Every kinematic part from the frame's 76 raw columns (``kgeo`` by the per-frame
-        computer, whatever the part order), the other parts from their own entries; the
-        positions (when not given) from the raw columns."""
-        kinematics = np.asarray(frame["kinematics"], dtype=np.float32)
-        if kinematics.shape != (jigsaws_format.N_COLUMNS,):
-            raise ConfigError(f"frame 'kinematics' holds shape {kinematics.shape}, not the "
-                              f"{jigsaws_format.N_COLUMNS} raw columns")  # fmt: skip
-        if self._kinematic_offsets is None:
-            missing = [p for p in self.parts if p not in KINEMATIC_WIDTHS and p not in frame]
-            if missing:
-                raise ConfigError(f"frame has no {missing} entry (parts {self.parts})")
-            widths = [KINEMATIC_WIDTHS.get(p) or np.asarray(frame[p]).size for p in self.parts]
-            ends = np.cumsum(widths).tolist()
-            if ends[-1] != self.in_dim:
-                raise ConfigError(f"frame parts hold {ends[-1]} values, not {self.in_dim}")
-            self._kinematic_offsets = list(zip(self.parts, [0, *ends[:-1]], ends, strict=True))
-        for part, a, b in self._kinematic_offsets:
-            if part == GEOMETRY_PART:
-                assert self._geometry is not None
-                self._geometry.push(kinematics, self._raw[row, a:b])
-            elif part in KINEMATIC_PARTS:
-                np.take(kinematics, self._columns[part], out=self._raw[row, a:b])
-            else:
-                self._raw[row, a:b] = frame[part]
-        positions = frame.get("positions")
-        if positions is None and self.prediction is not None and self._pos_index is None:
-            positions = kinematics[self._tooltips]
-        return positions
 
     def _window(self, base: int, started: float) -> WindowResult:
         raw = self._raw[base : base + self.window]
