@@ -176,7 +176,8 @@ class GeometryStream:
     def push(self, frame: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """This frame's ``WIDTH`` values, written into ``out`` (float32) when given."""
         if frame.shape != (jigsaws_format.N_COLUMNS,):
-            _check(frame.reshape(1, -1) if frame.ndim == 1 else frame, "a pushed frame")
+            raise ConfigError(f"kgeo needs the {jigsaws_format.N_COLUMNS} kinematic columns; "
+                              f"a pushed frame has shape {tuple(frame.shape)}")  # fmt: skip
         row = frame.tolist()
         tracked = _take_tracked(row)
         if self._n == 0:  # still at the first pose before the first frame
