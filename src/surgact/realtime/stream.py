@@ -48,7 +48,7 @@ import numpy as np
 import torch
 
 from surgact.data import jigsaws_format
-from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS
+from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS, KINEMATIC_WIDTHS
 from surgact.errors import ConfigError
 from surgact.realtime.export import (
     PipelineGraph,
@@ -60,6 +60,7 @@ from surgact.realtime.export import (
     load_prediction,
     load_recognition,
 )
+from surgact.realtime.frame_inputs import FrameInputs
 from surgact.realtime.graphs import StatefulPipelineGraph, StatefulRecognitionGraph
 from surgact.realtime.run_files import fold_checkpoint, recognition_checkpoint_of
 from surgact.realtime.stateful import StateRunner, example_windows, initial_state
@@ -127,7 +128,7 @@ class StreamingPipeline:
         self.recognition, self.prediction = recognition, prediction
         self.pipeline: PipelineGraph | StatefulPipelineGraph | None = None
         self._predict = None  # the prediction graph alone (stateful step 1)
-        self._offsets: list[tuple[str, int, int]] | None = None
+        self._inputs = FrameInputs(self.parts, D)  # frames given as dicts
         self.checkpoints: dict[str, Path] = {}
         if prediction is not None:
             self._check_prediction(self.pred_meta)
@@ -224,6 +225,8 @@ class StreamingPipeline:
                 for i, col in enumerate(KINEMATIC_PARTS[part]):
                     where.setdefault(col, offset + i)
                 offset += len(KINEMATIC_PARTS[part])
+            elif part in KINEMATIC_WIDTHS:
+                offset += KINEMATIC_WIDTHS[part]
             else:
                 break  # widths of later parts are unknown here; kinematic parts come first
         if all(c in where for c in jigsaws_format.TOOLTIP_POSITIONS):
@@ -243,14 +246,17 @@ class StreamingPipeline:
         self.last_gesture = -1
         if isinstance(self._run, (StateRunner, FrameStepper)):
             self._run.reset()
+        self._inputs.reset()
 
     def push(self, frame: Mapping[str, np.ndarray] | np.ndarray) -> WindowResult | None:
         """Add one synchronized frame; return the window's result when it completes.
 
         ``frame`` is the raw feature vector ``[D]`` (the run's parts concatenated, in
-        ``frame_features`` order, unnormalized), or a dict with ``features`` (that vector) or
-        one entry per part (``k14``, ``c``, ``vspatial``, ...), plus ``positions`` (the 6
-        tool-tip positions, metres) when predicting from features that do not hold them.
+        ``frame_features`` order, unnormalized), or a dict with ``features`` (that vector),
+        ``kinematics`` (the 76 raw columns, from which every kinematic part is computed; an
+        entry for each other part) or one entry per part (``k14``, ``c``, ``vspatial``, ...),
+        plus ``positions`` (the 6 tool-tip positions, metres) when predicting from features that
+        do not hold them and no ``kinematics``.
         """
         started = time.perf_counter()
         W = self.window
@@ -259,7 +265,7 @@ class StreamingPipeline:
             self._raw[row] = frame
             positions = None
         else:
-            positions = self._fill(row, frame)
+            positions = self._inputs.fill(self._raw[row], frame)
         if self.prediction is not None:
             if positions is not None:
                 self._pos[row] = positions
@@ -287,22 +293,6 @@ class StreamingPipeline:
         classes = self._run()[1]
         self._labels[self.n_frames % self.window] = classes[0, 0]
         self.last_gesture = int(classes[0, 0])
-
-    def _fill(self, row: int, frame: Mapping[str, np.ndarray]) -> np.ndarray | None:
-        if "features" in frame:
-            self._raw[row] = frame["features"]
-        else:
-            if self._offsets is None:  # widths of the parts, from the first frame
-                missing = [p for p in self.parts if p not in frame]
-                if missing:
-                    raise ConfigError(f"frame has no {missing} entry (parts {self.parts})")
-                ends = np.cumsum([np.asarray(frame[p]).size for p in self.parts]).tolist()
-                if ends[-1] != self.in_dim:
-                    raise ConfigError(f"frame parts hold {ends[-1]} values, not {self.in_dim}")
-                self._offsets = list(zip(self.parts, [0, *ends[:-1]], ends, strict=True))
-            for part, a, b in self._offsets:
-                self._raw[row, a:b] = frame[part]
-        return frame.get("positions")
 
     def _window(self, base: int, started: float) -> WindowResult:
         raw = self._raw[base : base + self.window]
