@@ -6,9 +6,11 @@ defaults:
   - trainer: default
   - callbacks: default
   - logger: tensorboard
-  # after trainer/callbacks: a model option may set their defaults (e.g. recognition_stream)
+  # after trainer/callbacks: a model option's training recipe (conf/training/) sets theirs
   - model: ${task}
   - _self_
+  # a recipe of several groups (conf/experiment/), e.g. experiment=stream_k14
+  - experiment: null
 
 # all | one fold key | a list, e.g. "[B,C]": a user letter (louo), a trial number (loso), a task (loto)
 fold: all

@@ -1,54 +1,34 @@
-# @package _global_
-# Streaming context recognizer (issue 14): the streaming gesture recognizer's backbone (causal
+# Streaming context recognizer: the streaming gesture recognizer's backbone (causal
 # TCN over the trial's whole past + 1 s lookahead; lookahead=0: strictly causal) with one block of
 # logits per COMPASS state variable, for task=context (and task.context.model of feature ci).
-# Trains on long crops of whole trials (task.datamodule below); sets its own epochs and model
-# selection. See src/surgact/models/context_stream.py and docs/LOG_recognition.md.
-model:
-  _target_: surgact.models.context_stream.ContextStreamModule
-  _partial_: true  # in_dim, n_states and the columns' roles come from the data
-  _convert_: all
-  # tcn: causal dilated multi-stage TCN | gru
-  backbone: tcn
-  channels: 32
-  n_layers: 10  # dilations 1..512: receptive field 2047 frames (68 s) per stage
-  n_stages: 2
-  kernel_size: 3
-  gru_hidden: 128
-  gru_layers: 1
-  dropout: 0.2
-  # frames of lookahead: the tumbling window (30 = 1 s) | 0: a label per frame on arrival
-  lookahead: 30
-  refine_hidden: 64
-  lr: 0.003
-  weight_decay: 0.0001
-  smooth_weight: 0.15
-  smooth_tau: 4.0
-  # cross-entropy class weights (count / mean count) ** -class_balance per variable (0: none)
-  class_balance: 0.5
-  relative_positions: false
-  aug_noise: 0.0
-  aug_scale: 0.0
-trainer:
-  max_epochs: 20
-# model selection on the validation trials of the training users: mean of accuracy, macro-F1
-# and edit (each the mean over the five state variables). The gesture model's recipe (every
-# training trial, the last epoch: task.datamodule.val=none) did not carry over: 8 folds 89.9 /
-# 58.9 / 66.9 against 89.9 / 59.5 / 69.5 with this choice (docs/RESULTS.md).
-callbacks:
-  model_checkpoint:
-    monitor: val/score
-    mode: max
-  early_stopping:
-    monitor: val/score
-    mode: max
-task:
-  datamodule:
-    _target_: surgact.data.sequences.SequenceDataModule
-    # training crops of this many frames (null: whole trials), drawn afresh every epoch
-    chunk: 1800
-    chunks_per_trial: 2
-    # the last trial of each training user validates: trial|user|none (none: the last epoch)
-    val: trial
-    batch_size: 4
-    onehot_context: true
+# Trains on long crops of whole trials with its own epochs and model selection
+# (conf/training/context_stream.yaml). See src/surgact/models/context_stream.py and
+# docs/LOG_recognition.md.
+defaults:
+  - /training@_global_: context_stream
+  - _self_
+
+_target_: surgact.models.context_stream.ContextStreamModule
+_partial_: true  # in_dim, n_states and the columns' roles come from the data
+_convert_: all
+# tcn: causal dilated multi-stage TCN | gru
+backbone: tcn
+channels: 32
+n_layers: 10  # dilations 1..512: receptive field 2047 frames (68 s) per stage
+n_stages: 2
+kernel_size: 3
+gru_hidden: 128
+gru_layers: 1
+dropout: 0.2
+# frames of lookahead: the tumbling window (30 = 1 s) | 0: a label per frame on arrival
+lookahead: 30
+refine_hidden: 64
+lr: 0.003
+weight_decay: 0.0001
+smooth_weight: 0.15
+smooth_tau: 4.0
+# cross-entropy class weights (count / mean count) ** -class_balance per variable (0: none)
+class_balance: 0.5
+relative_positions: false
+aug_noise: 0.0
+aug_scale: 0.0

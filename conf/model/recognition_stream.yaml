@@ -1,61 +1,40 @@
-# @package _global_
-# Streaming recognizer (issue 12): a causal backbone over the trial's whole past, state carried
+# Streaming recognizer: a causal backbone over the trial's whole past, state carried
 # between windows, plus a 1 s lookahead inside each tumbling window (lookahead=0: strictly causal).
-# It trains on long chunks of whole trials (task.datamodule below) and sets its own epochs and
-# model selection. See src/surgact/models/recognition_stream.py and docs/LOG_recognition.md.
-model:
-  _target_: surgact.models.recognition_stream.StreamRecognitionModule
-  _partial_: true
-  _convert_: all
-  # tcn: causal dilated multi-stage TCN (MS-TCN with causal convolutions) | gru
-  backbone: tcn
-  channels: 32
-  n_layers: 10  # dilations 1..512: receptive field 2047 frames (68 s) per stage
-  n_stages: 2
-  kernel_size: 3
-  gru_hidden: 128
-  gru_layers: 1
-  dropout: 0.2
-  # frames of lookahead: the tumbling window (30 = 1 s, today's latency) | 0: label on arrival
-  lookahead: 30
-  refine_hidden: 64
-  lr: 0.003
-  weight_decay: 0.0001
-  smooth_weight: 0.15
-  smooth_tau: 4.0
-  # K14 tool positions relative to the trial's first frame (each set-up's offset removed)
-  relative_positions: false
-  aug_noise: 0.0
-  aug_scale: 0.0
-  # online segment decoding after the model (surgact.models.decoding), parameters chosen on the
-  # validation trials: none | hysteresis (min duration, 0 or k-1 frames of lag) | hmm (zero lag)
-  # | auto (the hysteresis and hmm candidates together)
-  # Default: hysteresis k = 30 with 29 frames of relabelling lag, fixed (decoder_params), the
-  # choice validation made in 24 of 24 record folds and 26 of 30 probe folds (LOG_recognition.md);
-  # with validation trials (task.datamodule.val=trial|user) decoder_params=null searches the grid.
-  decoder: hysteresis
-  decoder_params: {k: 30, lag: 29}
-# 30 epochs of two 60 s crops per training trial (docs/LOG_recognition.md: 6 epochs of one crop
-# left validation accuracy 15 points lower), the last epoch kept: trained on every trial of the
-# training users (task.datamodule.val=none below). On unseen validation users the last epoch
-# scored as the chosen one (80.2 vs 80.3) while 22 instead of 28 training trials cost 3-7 points.
-trainer:
-  max_epochs: 30
-# model selection, with validation trials (val=trial|user): accuracy, edit and F1@10 together
-callbacks:
-  model_checkpoint:
-    monitor: val/score
-    mode: max
-  early_stopping:
-    monitor: val/score
-    mode: max
-task:
-  datamodule:
-    _target_: surgact.data.sequences.SequenceDataModule
-    # training crops of this many frames (null: whole trials), drawn afresh every epoch
-    chunk: 1800
-    chunks_per_trial: 2
-    # every training trial trains (no validation split; the last epoch is kept): trial|user|none
-    val: none
-    batch_size: 4
-    onehot_context: true
+# It trains on long chunks of whole trials with its own epochs and model selection
+# (conf/training/recognition_stream.yaml). See src/surgact/models/recognition_stream.py and
+# docs/LOG_recognition.md.
+defaults:
+  - /training@_global_: recognition_stream
+  - _self_
+
+_target_: surgact.models.recognition_stream.StreamRecognitionModule
+_partial_: true
+_convert_: all
+# tcn: causal dilated multi-stage TCN (MS-TCN with causal convolutions) | gru
+backbone: tcn
+channels: 32
+n_layers: 10  # dilations 1..512: receptive field 2047 frames (68 s) per stage
+n_stages: 2
+kernel_size: 3
+gru_hidden: 128
+gru_layers: 1
+dropout: 0.2
+# frames of lookahead: the tumbling window (30 = 1 s, today's latency) | 0: label on arrival
+lookahead: 30
+refine_hidden: 64
+lr: 0.003
+weight_decay: 0.0001
+smooth_weight: 0.15
+smooth_tau: 4.0
+# K14 tool positions relative to the trial's first frame (each set-up's offset removed)
+relative_positions: false
+aug_noise: 0.0
+aug_scale: 0.0
+# online segment decoding after the model (surgact.models.decoding), parameters chosen on the
+# validation trials: none | hysteresis (min duration, 0 or k-1 frames of lag) | hmm (zero lag)
+# | auto (the hysteresis and hmm candidates together)
+# Default: hysteresis k = 30 with 29 frames of relabelling lag, fixed (decoder_params), the
+# choice validation made in 24 of 24 record folds and 26 of 30 probe folds (LOG_recognition.md);
+# with validation trials (task.datamodule.val=trial|user) decoder_params=null searches the grid.
+decoder: hysteresis
+decoder_params: {k: 30, lag: 29}

@@ -1,4 +1,9 @@
 # Gesture recognition: a label for every frame of each 1 s window (30 frames at 30 Hz).
+defaults:
+  # task.context: how feature part ci infers the context (conf/inferred_context/)
+  - /inferred_context@context: default
+  - _self_
+
 name: recognition
 datamodule:
   _target_: surgact.data.datamodule.LOUODataModule
@@ -13,20 +18,3 @@ datamodule:
   # Validation split from the training users: trial (last trial of each) | user | none.
   val: trial
   num_workers: 0
-# Feature part ci (inferred context): the fold's context recognizer labels the test trials, and
-# out-of-fold recognizers (inner folds over the training users) label the training users' trials.
-context:
-  # Folder of fold_<user>/checkpoints/best.ckpt (+ fold_<user>/inner_<users>/...). null:
-  # <output_dir>/context/<features>/folds; missing checkpoints are trained there first.
-  dir: null
-  # The recognizer's input parts. null: the group's kinematic and video parts (k14 if none).
-  features: null
-  # Inner folds over the training users: null = one per training user, or a number of groups.
-  inner_folds: null
-  # Config groups composed into the context config when a recognizer has to be trained
-  # (model: context_stream = the streaming one, whose option also sets its epochs, checkpoint
-  # monitor and data module | context = the 1 s window model, trained with this run's trainer).
-  task: context
-  model: context_stream
-  # Settings of the context config applied last (dotlist), e.g. ["trainer.max_epochs=30"].
-  overrides: []

@@ -1,0 +1,26 @@
+# @package _global_
+# How model=context_stream trains (its model option's defaults list selects this file):
+# whole-trial crops, epochs and model selection.
+trainer:
+  max_epochs: 20
+# model selection on the validation trials of the training users: mean of accuracy, macro-F1
+# and edit (each the mean over the five state variables). The gesture model's recipe (every
+# training trial, the last epoch: task.datamodule.val=none) did not carry over: 8 folds 89.9 /
+# 58.9 / 66.9 against 89.9 / 59.5 / 69.5 with this choice (docs/RESULTS.md).
+callbacks:
+  model_checkpoint:
+    monitor: val/score
+    mode: max
+  early_stopping:
+    monitor: val/score
+    mode: max
+task:
+  datamodule:
+    _target_: surgact.data.sequences.SequenceDataModule
+    # training crops of this many frames (null: whole trials), drawn afresh every epoch
+    chunk: 1800
+    chunks_per_trial: 2
+    # the last trial of each training user validates: trial|user|none (none: the last epoch)
+    val: trial
+    batch_size: 4
+    onehot_context: true
