@@ -20,8 +20,7 @@ from test_robustness import assert_one_line_error, make_cfg, train_py
 from surgact.cli import main as cli
 from surgact.errors import DataError
 from surgact.experiment.checkpoints import load_recognition_checkpoint, read_checkpoint
-from surgact.experiment.tasks.common import fit_and_restore_best
-from surgact.experiment.tasks.recognition import build_datamodule
+from surgact.experiment.tasks.common import build_datamodule, fit_and_restore_best
 from surgact.models.recognition import RecognitionModule
 
 
@@ -74,7 +73,7 @@ class PlantAfterFit(Callback):
 def test_restoring_the_best_epoch_refuses_it(tmp_path: Path) -> None:
     """The fold loop reloads the validation-chosen checkpoint after fit: safely."""
     marker = tmp_path / "marker"
-    dm = build_datamodule(make_cfg(tmp_path), make_dataset("BCD", 3, 90), "B")
+    dm = build_datamodule(make_cfg(tmp_path), make_dataset("BCD", 3, 90), "B", "recognition")
     module = RecognitionModule(dm.n_features, len(dm.classes), tcn_channels=[8], ff_dim=16)
     trainer = L.Trainer(
         max_epochs=1, logger=False, enable_progress_bar=False, enable_model_summary=False,

@@ -48,16 +48,12 @@ PART_WIDTHS = {"c": 5, "ci": 19, "vres": 2048, "vspatial": 128, "vseg": 128}
 
 # ----- latency -----------------------------------------------------------------------------------
 def _model_kwargs(name: str, cls: type) -> dict[str, Any]:
-    """Architecture settings of ``conf/model/<name>.yaml`` that ``cls`` accepts."""
-    from omegaconf import OmegaConf
+    """Architecture settings of model option ``name`` (as Hydra composes it) that ``cls``
+    accepts."""
+    from surgact.config import model_settings
 
-    from surgact.config import CONFIG_DIR
-
-    conf = OmegaConf.to_container(OmegaConf.load(Path(CONFIG_DIR) / "model" / f"{name}.yaml"))
-    if isinstance(conf.get("model"), dict):  # a `# @package _global_` option
-        conf = conf["model"]
     accepted = set(inspect.signature(cls).parameters) - {"in_dim", "n_classes"}
-    return {k: v for k, v in conf.items() if k in accepted}
+    return {k: v for k, v in model_settings(name).items() if k in accepted}
 
 
 def _widths(group: str) -> dict[str, int]:
@@ -256,7 +252,7 @@ def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
 
     from surgact.config import CONFIG_DIR
     from surgact.experiment import fold_data, loop
-    from surgact.experiment.tasks import recognition
+    from surgact.experiment.tasks.common import build_datamodule, build_module
 
     out = tempfile.mkdtemp(prefix="surgact-bench-")
     base = [f"output_dir={out}", "~logger", "figures=false", "latency_windows=0",
@@ -280,8 +276,8 @@ def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
 
     user = resolve_fold_users(trials, cfg.fold)[0]
     trials = fold_data.fold_trials(source, modalities, trials, user)
-    dm = recognition.build_datamodule(cfg, trials, user)
-    module = instantiate(cfg.model)(in_dim=dm.n_features, n_classes=len(dm.classes))
+    dm = build_datamodule(cfg, trials, user, "recognition")
+    module = build_module(cfg, dm, {}, in_dim=dm.n_features, n_classes=len(dm.classes))
     timer = _EpochTimer()
     trainer = instantiate(cfg.trainer, logger=False, callbacks=[timer],
                           enable_checkpointing=False)  # fmt: skip

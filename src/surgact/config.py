@@ -20,7 +20,7 @@ import operator
 import re
 import types
 import typing
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,26 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from surgact.errors import ConfigError
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+
+
+def compose_config(overrides: Sequence[str] = (), name: str = "train") -> DictConfig:
+    """``conf/<name>.yaml`` composed by Hydra with ``overrides``, its Hydra node included
+    (``hydra.runtime.choices``: every group's chosen option). Works inside a Hydra app (its
+    config search path) and outside one (``conf/`` of this checkout)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        return compose(name, overrides=list(overrides), return_hydra_config=True)
+    with initialize_config_dir(CONFIG_DIR, version_base=None):
+        return compose(name, overrides=list(overrides), return_hydra_config=True)
+
+
+def model_settings(option: str) -> dict[str, Any]:
+    """The settings of model option ``conf/model/<option>.yaml`` as Hydra composes them."""
+    settings = OmegaConf.to_container(compose_config([f"model={option}"]).model, resolve=False)
+    assert isinstance(settings, dict)
+    return settings
 
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")  # one path part: no '/', no '..'
 

@@ -3,8 +3,9 @@ time."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import lightning as L
 import numpy as np
@@ -318,6 +319,21 @@ class LOUODataModule(L.LightningDataModule):
     def val_eval_dataloader(self) -> DataLoader | list:
         """The validation trials' evaluation windows (recognition), in :meth:`stitch_val` order."""
         return [] if self.val_eval_set is None else self._loader(self.val_eval_set, shuffle=False)
+
+    def model_inputs(self) -> dict[str, Any]:
+        """What a model of this data needs to know about its input columns beyond their number
+        (a window model: nothing)."""
+        return {}
+
+    @torch.inference_mode()
+    def predict_trials(
+        self, predict: Callable[[torch.Tensor], torch.Tensor], split: str = "test"
+    ) -> dict[str, np.ndarray]:
+        """``predict`` (inputs ``[B, T, F]`` -> per-frame outputs ``[B, T, ...]``) over the test
+        (``split="val"``: validation) trials, on each trial's timeline: windows stitched."""
+        loader = self.test_dataloader() if split == "test" else self.val_eval_dataloader()
+        outputs = torch.cat([predict(x) for x, _ in loader]).numpy()
+        return self.stitch_test(outputs) if split == "test" else self.stitch_val(outputs)
 
     def stitch_test(self, window_outputs: np.ndarray) -> dict[str, np.ndarray]:
         """Split the test windows' outputs (in loader order) by trial and stitch each back."""

@@ -14,7 +14,8 @@ unscaled (scaler mean 0, scale 1) and listed in ``categorical`` for the model to
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -169,6 +170,18 @@ class SequenceDataModule(LOUODataModule):
     @property
     def n_features(self) -> int:
         return int(self.train_set.trials[0].features.shape[1])
+
+    def model_inputs(self) -> dict[str, Any]:
+        """The category-coded columns (one-hot inside the model) and the tool positions."""
+        return {"categorical": self.categorical, "position_columns": self.position_columns}
+
+    @torch.inference_mode()
+    def predict_trials(
+        self, predict: Callable[[torch.Tensor], torch.Tensor], split: str = "test"
+    ) -> dict[str, np.ndarray]:
+        """``predict`` over each whole test (or validation) trial from its first frame."""
+        trials = self.test_sequences if split == "test" else self.val_trials
+        return {t.name: predict(torch.from_numpy(t.features)[None])[0].numpy() for t in trials}
 
     def _loader(self, dataset: Dataset, shuffle: bool) -> DataLoader:
         generator = torch.Generator().manual_seed(self.seed) if shuffle else None

@@ -26,9 +26,12 @@ import torch
 from surgact.errors import ConfigError, DataError
 
 if TYPE_CHECKING:
-    from surgact.models.context import ContextModule
     from surgact.models.recognition import RecognitionModule
 
+# Classes of checkpoints written before a class was merged into another -> the class today.
+RENAMED_MODULES = {
+    "surgact.models.context.ContextModule": "surgact.models.recognition.RecognitionModule",
+}
 # expect keys compared with the model's hyper-parameters rather than with meta
 HPARAM_KEYS = ("in_dim", "n_classes")
 META_KEYS = ("task", "features", "classes", "test_user", "data_hash", "window")
@@ -75,11 +78,18 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
 def load_module(cls: type, path: str | Path, state: Mapping[str, Any] | None = None) -> Any:
     """A LightningModule of class ``cls`` built from a checkpoint's hyper-parameters and weights
     (``state``, or the file read safely by :func:`read_checkpoint`), in eval mode. Meta is not
-    checked here."""
+    checked here. A context checkpoint written before the per-variable class counts were named
+    ``n_classes`` (``n_states``) loads too; its meta names the class that builds it today."""
     path = Path(path)
     state = read_checkpoint(path) if state is None else state
+    hparams = dict(state["hyper_parameters"])
+    if "n_states" in hparams and "n_classes" not in hparams:
+        hparams["n_classes"] = hparams.pop("n_states")
+    meta = hparams.get("meta")
+    if isinstance(meta, Mapping) and meta.get("module") in RENAMED_MODULES:
+        hparams["meta"] = {**meta, "module": RENAMED_MODULES[meta["module"]]}
     try:
-        module = cls(**dict(state["hyper_parameters"]))
+        module = cls(**hparams)
     except TypeError as error:
         raise DataError(path, f"hyper_parameters do not fit {cls.__name__}: {error}") from None
     try:
@@ -156,16 +166,18 @@ def recognition_class(path: str | Path, meta: Mapping[str, Any] | None) -> type:
     return get_class(name)
 
 
-def load_context_checkpoint(path: str | Path) -> ContextModule:
+def load_context_checkpoint(path: str | Path) -> RecognitionModule:
     """The context LightningModule of a checkpoint (the class its meta ``module`` names, e.g.
-    ``ContextStreamModule``; none named: ``ContextModule``), in eval mode. Its meta is checked by
-    the caller: ``surgact.experiment.tasks.inferred_context.check_context_meta``."""
+    ``ContextStreamModule``; none named: the window model, ``RecognitionModule``), in eval mode.
+    Its meta is checked by the caller:
+    ``surgact.experiment.tasks.inferred_context.check_context_meta``."""
     from hydra.utils import get_class
 
-    from surgact.models.context import ContextModule
+    from surgact.models.recognition import RecognitionModule
 
     state = read_checkpoint(path)
     name = str((dict(state["hyper_parameters"]).get("meta") or {}).get("module") or "")
+    name = RENAMED_MODULES.get(name, name)
     if name and not name.startswith("surgact.models."):
         raise ConfigError(f"checkpoint {path}: module {name!r} is not a surgact model")
-    return load_module(get_class(name) if name else ContextModule, path, state)
+    return load_module(get_class(name) if name else RecognitionModule, path, state)

@@ -38,7 +38,7 @@ class ContextStreamModule(StreamModule):
     def __init__(
         self,
         in_dim: int,
-        n_states: Sequence[int],
+        n_classes: Sequence[int],
         backbone: str = "tcn",
         channels: int = 32,
         n_layers: int = 10,
@@ -69,7 +69,7 @@ class ContextStreamModule(StreamModule):
         gives ``acc``, ``f1``, ``edit`` (``surgact.metrics.ContextMetrics``; default: accuracy)."""
         super().__init__()
         self.save_hyperparameters(ignore=["val_metrics"])
-        self.n_states = [int(k) for k in n_states]
+        self.n_states = [int(k) for k in n_classes]  # one class count per state variable
         self._build_backbone(in_dim, self.n_states)
         counts = class_counts or [[1] * k for k in self.n_states]
         for j, c in enumerate(counts):

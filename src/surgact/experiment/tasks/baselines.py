@@ -19,8 +19,12 @@ from threadpoolctl import threadpool_limits
 
 from surgact.data.datamodule import LOUODataModule, PreparedTrial, prepare_trials
 from surgact.data.trial import Trial
-from surgact.experiment.tasks.common import build_loggers, recognition_result, score_sequences
-from surgact.experiment.tasks.recognition import build_datamodule
+from surgact.experiment.tasks.common import (
+    build_datamodule,
+    build_loggers,
+    recognition_result,
+    score_sequences,
+)
 from surgact.models.baselines import choose_iterations
 from surgact.utils.latency import measure_latency
 
@@ -47,7 +51,7 @@ def _frames(split: list[PreparedTrial], stride: int = 1) -> tuple[np.ndarray, np
 def run_fold(
     cfg: DictConfig, trials: list[Trial], user: str, fold_dir: Path, data_hash: str
 ) -> dict[str, Any]:
-    dm = build_datamodule(cfg, trials, user)
+    dm = build_datamodule(cfg, trials, user, "recognition")
     model = cfg.model
     stride = int(model.frame_stride)  # ranges: surgact.models.baselines.HGBSchema
     train = scaled_trials(dm, trials, list(dm.fold.train))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,10 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import Logger, MLFlowLogger, TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
+from surgact.data.datamodule import LOUODataModule
 from surgact.data.sequences import SequenceDataModule
+from surgact.data.trial import Trial
+from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import read_checkpoint
 from surgact.experiment.output import clear_fold_logs
 from surgact.metrics import segmentation_metrics, window_metrics
@@ -24,6 +28,39 @@ from surgact.utils.figures import timeline_figure
 from surgact.utils.latency import measure_latency
 
 log = logging.getLogger(__name__)
+
+
+def build_datamodule(
+    cfg: DictConfig, trials: list[Trial], user: str, task: str, **extra: Any
+) -> LOUODataModule:
+    """The fold's data module of ``task.datamodule`` (set up for fitting); ``extra``: further
+    arguments (e.g. prediction's ``test_observed_gestures``)."""
+    dm = instantiate(cfg.task.datamodule)(
+        trials=trials,
+        parts=list(cfg.features.parts),
+        classes=list(cfg.data.classes),
+        test_user=user,
+        seed=cfg.seed,
+        protocol=cfg.get("fold_protocol", "louo"),
+        **extra,
+    )
+    if dm.task != task:
+        raise ConfigError(f"task={task} needs task.datamodule.task: {task}")
+    dm.setup("fit")
+    return dm
+
+
+def build_module(
+    cfg: DictConfig, dm: LOUODataModule, offered: dict[str, Callable[[], Any]], **inputs: Any
+) -> L.LightningModule:
+    """The model of ``cfg.model`` (a partial: its settings) given ``inputs``, the data module's
+    :meth:`~surgact.data.datamodule.LOUODataModule.model_inputs` and, of the ``offered`` ones
+    (name -> how to make it), those its constructor declares (e.g. a sequence model's
+    ``val_metrics``)."""
+    factory = instantiate(cfg.model)
+    declared = inspect.signature(factory.func).parameters
+    made = {name: make() for name, make in offered.items() if name in declared}
+    return factory(**inputs, **dm.model_inputs(), **made)
 
 
 def build_loggers(cfg: DictConfig, user: str) -> list[Logger]:

@@ -17,16 +17,16 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
-from hydra.utils import instantiate
 from omegaconf import DictConfig
 
 from surgact.data import windows
 from surgact.data.compass import CONTEXT_CLASSES, CONTEXT_NAMES, Classes, context_indices
 from surgact.data.datamodule import LOUODataModule, PreparedTrial, prepare_trials
-from surgact.data.sequences import SequenceDataModule
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 from surgact.experiment.tasks.common import (
+    build_datamodule,
+    build_module,
     build_trainer,
     checkpoint_meta,
     fit_and_restore_best,
@@ -57,21 +57,6 @@ def score_states(
 ) -> dict[str, float]:
     """ContextMetrics over the trials of one fold (percent)."""
     return score_trials(context_metrics(classes), predictions, targets)
-
-
-def build_datamodule(cfg: DictConfig, trials: list[Trial], user: str) -> LOUODataModule:
-    dm = instantiate(cfg.task.datamodule)(
-        trials=trials,
-        parts=list(cfg.features.parts),
-        classes=list(cfg.data.classes),
-        test_user=user,
-        seed=cfg.seed,
-        protocol=cfg.get("fold_protocol", "louo"),
-    )
-    if dm.task != "context":
-        raise ConfigError("task=context needs task.datamodule.task: context")
-    dm.setup("fit")
-    return dm
 
 
 @torch.inference_mode()
@@ -117,12 +102,7 @@ def validation_metrics(module: L.LightningModule, dm: LOUODataModule) -> dict[st
     the training users, scored like the test trials (empty without validation trials)."""
     if not dm.val_trials:
         return {}
-    if isinstance(dm, SequenceDataModule):
-        predictions = trial_states(module, dm.val_trials, dm.window)
-    else:
-        with torch.inference_mode():
-            outputs = [module.frame_predictions(x) for x, _ in dm.val_eval_dataloader()]
-        predictions = dm.stitch_val(torch.cat(outputs).numpy())
+    predictions = dm.predict_trials(module.frame_predictions, split="val")
     scores = score_states(predictions, {t.name: t.labels for t in dm.val_trials},
                           dm.context_classes)  # fmt: skip
     return {f"val_{k}": scores[k] for k in ("acc", "f1", "edit")}
@@ -139,36 +119,25 @@ def run_fold(
     cfg: DictConfig, trials: list[Trial], user: str, fold_dir: Path, data_hash: str
 ) -> dict[str, Any]:
     L.seed_everything(cfg.seed, workers=True, verbose=False)
-    dm = build_datamodule(cfg, trials, user)
-    sequences = isinstance(dm, SequenceDataModule)
-    extra = {}
-    if sequences:  # what the sequence model needs to know about its inputs and targets
-        extra = {
-            "categorical": dm.categorical,
-            "position_columns": dm.position_columns,
-            "class_counts": state_counts(dm),
-            "val_metrics": context_metrics(dm.context_classes),
-        }
-    module = instantiate(cfg.model)(
-        in_dim=dm.n_features,
-        n_states=[len(c) for c in dm.context_classes],
-        meta={
-            **checkpoint_meta(cfg, dm, data_hash, "context"),
-            "window": dm.window,
-            "context_names": list(CONTEXT_NAMES),
-            "context_classes": [list(c) for c in dm.context_classes],
-        },
-        **extra,
-    )
+    dm = build_datamodule(cfg, trials, user, "context")
+    meta = {
+        **checkpoint_meta(cfg, dm, data_hash, "context"),
+        "window": dm.window,
+        "context_names": list(CONTEXT_NAMES),
+        "context_classes": [list(c) for c in dm.context_classes],
+    }
+    offered = {  # what a sequence model also takes: a class-balanced loss, validation metrics
+        "class_counts": lambda: state_counts(dm),
+        "val_metrics": lambda: context_metrics(dm.context_classes),
+    }
+    module = build_module(
+        cfg, dm, offered,
+        in_dim=dm.n_features, n_classes=[len(c) for c in dm.context_classes], meta=meta,
+    )  # fmt: skip
     trainer, loggers = build_trainer(cfg, fold_dir, user, validated=dm.val_set is not None)
     module, choice = fit_and_restore_best(trainer, module, dm)
 
-    if sequences:
-        stitched = trial_states(module, dm.test_sequences, dm.window)
-    else:
-        with torch.inference_mode():
-            outputs = [module.frame_predictions(x) for x, _ in dm.test_dataloader()]
-        stitched = dm.stitch_test(torch.cat(outputs).numpy())
+    stitched = dm.predict_trials(module.frame_predictions)
     targets = {t.name: t.labels for t in dm.test_trials}
     metrics = score_states(stitched, targets, dm.context_classes)
     metrics.update(validation_metrics(module, dm))

@@ -30,6 +30,7 @@ from surgact.data.features import INFERRED_CONTEXT_PART, context_recognizer_part
 from surgact.data.folds import users_of
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
+from surgact.experiment.sub_run import sub_run_config
 from surgact.utils.provenance import write_json_atomic
 
 log = logging.getLogger(__name__)
@@ -68,26 +69,14 @@ def inner_groups(train_users: list[str], inner_folds: int | None) -> list[list[s
 
 
 def context_config(cfg: DictConfig, out_dir: Path) -> DictConfig:
-    """The current config with the context task / model groups and the recognizer's features.
-
-    A model option of the global package (``model=context_stream``: it also sets the trainer's
-    epochs, the checkpoint monitor and the task's data module) brings those settings too; then
-    ``task.context.overrides`` (dotlist, e.g. ``[trainer.max_epochs=30]``) apply."""
-    from surgact.config import CONFIG_DIR
-
+    """The config of the context recognizer: this run's with ``task.context``'s task and model
+    groups and features (:func:`surgact.experiment.sub_run.sub_run_config`), then
+    ``task.context.overrides`` (dotlist, e.g. ``[trainer.max_epochs=30]``)."""
     s = settings(cfg)
-    base = OmegaConf.to_container(cfg, resolve=False)
-    conf = Path(CONFIG_DIR)
-    base["task"] = OmegaConf.load(conf / "task" / f"{s['task']}.yaml")
-    model = OmegaConf.load(conf / "model" / f"{s['model']}.yaml")
-    base["features"] = {"name": "_".join(s["features"]), "parts": s["features"]}
-    base["output_dir"] = str(out_dir)
-    if "_target_" in model:
-        base["model"] = model
-        return OmegaConf.merge(OmegaConf.create(base), OmegaConf.from_dotlist(s["overrides"]))
-    base["model"] = model.model
-    extra = OmegaConf.masked_copy(model, [k for k in model if k != "model"])
-    return OmegaConf.merge(OmegaConf.create(base), extra, OmegaConf.from_dotlist(s["overrides"]))
+    overrides = OmegaConf.from_dotlist(s["overrides"])
+    return sub_run_config(
+        cfg, s["task"], s["model"], s["features"], out_dir, overrides, chosen_by="task.context"
+    )
 
 
 def check_context_meta(

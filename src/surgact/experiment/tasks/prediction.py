@@ -33,7 +33,9 @@ from surgact.data.folds import PROTOCOLS
 from surgact.data.forecast import WindowGestures, history_of
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
+from surgact.experiment.sub_run import sub_run_config
 from surgact.experiment.tasks.common import (
+    build_datamodule,
     build_trainer,
     checkpoint_meta,
     fit_and_restore_best,
@@ -82,16 +84,6 @@ def own_recognition_dir(cfg: DictConfig) -> Path:
     return Path(cfg.output_dir) / "recognition" / name / "folds"
 
 
-def recognition_model_file(cfg: DictConfig) -> Path:
-    from surgact.config import CONFIG_DIR
-
-    name = str(cfg.task.get("recognition", {}).get("model", "recognition"))
-    path = Path(CONFIG_DIR) / "model" / f"{name}.yaml"
-    if not path.is_file():
-        raise ConfigError(f"task.recognition.model={name!r}: no {path}")
-    return path
-
-
 def recognition_checkpoint(cfg: DictConfig, user: str, folds: Path | None = None) -> Path:
     return (folds or recognition_dir(cfg)) / f"fold_{user}" / "checkpoints" / "best.ckpt"
 
@@ -136,33 +128,14 @@ def check_recognition_meta(
 
 
 def recognition_config(cfg: DictConfig, out_dir: Path) -> DictConfig:
-    """The current config with the recognition task / model groups and the frame features.
-
-    A model group in Hydra's global package (``# @package _global_``, e.g. recognition_stream)
-    also sets its trainer, callbacks and ``task.datamodule``, merged in Hydra's order (task, then
-    model); ``task.recognition.trainer`` (if given) is merged over the trainer last."""
-    from surgact.config import CONFIG_DIR
-
+    """The config of the fold's recognizer: this run's with ``task.recognition``'s task and model
+    groups and the frame features (:func:`surgact.experiment.sub_run.sub_run_config`), then
+    ``task.recognition.trainer`` (if given) over the trainer."""
     rec = cfg.task.get("recognition", {})
-    base = OmegaConf.to_container(cfg, resolve=False)
-    task_file = Path(CONFIG_DIR) / "task" / f"{rec.get('task', 'recognition')}.yaml"
-    base["task"] = OmegaConf.load(task_file)
-    model_file = recognition_model_file(cfg)
-    model = OmegaConf.load(model_file)
-    head = model_file.read_text().lstrip().splitlines()[:1]
+    task, model = str(rec.get("task", "recognition")), str(rec.get("model", "recognition"))
     parts = recognition_parts(list(cfg.features.parts))
-    base["features"] = {"name": "_".join(parts), "parts": parts}
-    base["output_dir"] = str(out_dir)
-    if head and head[0].replace(" ", "") == "#@package_global_":
-        base["model"] = OmegaConf.to_container(model.model, resolve=False)
-        others = {k: v for k, v in OmegaConf.to_container(model).items() if k != "model"}
-        merged = OmegaConf.merge(OmegaConf.create(base), others)
-    else:
-        base["model"] = model
-        merged = OmegaConf.create(base)
-    if rec.get("trainer"):
-        merged.trainer = OmegaConf.merge(merged.trainer, rec.trainer)
-    return merged
+    last = {"trainer": rec.trainer} if rec.get("trainer") else {}
+    return sub_run_config(cfg, task, model, parts, out_dir, last, chosen_by="task.recognition")
 
 
 def ensure_recognition_checkpoint(
@@ -240,24 +213,6 @@ def recognized_gestures(
 
 
 # ----- the prediction fold -----------------------------------------------------------------------
-def build_datamodule(
-    cfg: DictConfig, trials: list[Trial], user: str, observed: dict[str, WindowGestures] | None
-) -> LOUODataModule:
-    dm = instantiate(cfg.task.datamodule)(
-        trials=trials,
-        parts=list(cfg.features.parts),
-        classes=list(cfg.data.classes),
-        test_user=user,
-        seed=cfg.seed,
-        protocol=cfg.get("fold_protocol", "louo"),
-        test_observed_gestures=observed,
-    )
-    if dm.task != "prediction":
-        raise ConfigError("task=prediction needs task.datamodule.task: prediction")
-    dm.setup("fit")
-    return dm
-
-
 def prediction_meta(
     cfg: DictConfig, dm: LOUODataModule, data_hash: str, source: str, rec: dict[str, Any]
 ) -> dict[str, Any]:
@@ -320,7 +275,7 @@ def run_fold(
     if source == "recognized":
         observed, rec_info = recognized_gestures(cfg, trials, user, data_hash)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
-    dm = build_datamodule(cfg, trials, user, observed)
+    dm = build_datamodule(cfg, trials, user, "prediction", test_observed_gestures=observed)
     ts = dm.target_scaler
     trainer, loggers = build_trainer(cfg, fold_dir, user, validated=dm.val_set is not None)
     if cfg.task.get("model_dir"):  # a finished run's models (trained on ground truth too)
@@ -356,7 +311,7 @@ def run_fold(
         metrics["recognition_observed_acc"] = rec_info["test_metrics"]["observed_acc"]
         # The model was trained on ground-truth gestures either way: score it with them too,
         # so one end-to-end run gives both settings of the paper's Table II.
-        gt_dm = build_datamodule(cfg, trials, user, None)
+        gt_dm = build_datamodule(cfg, trials, user, "prediction", test_observed_gestures=None)
         gt_metrics, _ = score(gt_dm, window_outputs(module, gt_dm), gate)
         gated_keys = [f"gated_{k}" for k in GATED_VIEW_KEYS] if gate is not None else []
         metrics.update({f"gt_{k}": gt_metrics[k] for k in (*GT_VIEW_KEYS, *gated_keys)})
