@@ -29,10 +29,10 @@ hydra:
       seed: ${seed}
       n_startup_trials: 10
     params:
-      model.d_model: choice(32, 60, 96)
-      model.n_layers: range(1, 4)
-      model.ff_dim: choice(64, 128, 256)
-      model.dropout: interval(0.0, 0.4)
+      model.net.d_model: choice(32, 60, 96)
+      model.net.n_layers: range(1, 4)
+      model.net.ff_dim: choice(64, 128, 256)
+      model.net.dropout: interval(0.0, 0.4)
       model.lr_factor: tag(log, interval(0.25, 4.0))
       model.warmup_steps: choice(100, 400, 1000)
       model.weight_decay: choice(0.0, 0.0001, 0.001)

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
-import numpy as np
+import functools
+from typing import Any
 
+import numpy as np
+from hydra.utils import get_class
+
+from surgact.config import model_settings
 from surgact.data.trial import Trial
 
 
@@ -41,3 +46,20 @@ def make_dataset(users: str = "BCD", trials_per_user: int = 3, n_frames: int = 1
                 )
             )
     return trials
+
+
+def net_kwargs(option: str, **changes: Any) -> dict[str, Any]:
+    """The network settings of model option ``conf/model/<option>.yaml`` (its ``net``, as Hydra
+    composes it) with ``changes``: what a test passes to the network class itself."""
+    settings = model_settings(option)["net"]
+    return {**{k: v for k, v in settings.items() if not k.startswith("_")}, **changes}
+
+
+def module_kwargs(option: str, net: dict[str, Any] | None = None, **changes: Any) -> dict[str, Any]:
+    """The LightningModule settings of model option ``<option>`` with ``changes``, its ``net``
+    a partial of the option's network with the ``net`` changes."""
+    settings = model_settings(option)
+    target = get_class(settings["net"]["_target_"])
+    kept = {k: v for k, v in settings.items() if not k.startswith("_") and k != "net"}
+    return {**kept, "net": functools.partial(target, **net_kwargs(option, **(net or {}))),
+            **changes}  # fmt: skip

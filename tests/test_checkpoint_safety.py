@@ -13,7 +13,7 @@ from pathlib import Path
 import lightning as L
 import pytest
 import torch
-from factories import make_dataset
+from factories import make_dataset, module_kwargs
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from test_robustness import assert_one_line_error, make_cfg, train_py
 
@@ -74,7 +74,10 @@ def test_restoring_the_best_epoch_refuses_it(tmp_path: Path) -> None:
     """The fold loop reloads the validation-chosen checkpoint after fit: safely."""
     marker = tmp_path / "marker"
     dm = build_datamodule(make_cfg(tmp_path), make_dataset("BCD", 3, 90), "B", "recognition")
-    module = RecognitionModule(dm.n_features, len(dm.classes), tcn_channels=[8], ff_dim=16)
+    module = RecognitionModule(
+        in_dim=dm.n_features, n_classes=len(dm.classes),
+        **module_kwargs("recognition", net={"tcn_channels": [8], "ff_dim": 16}),
+    )
     trainer = L.Trainer(
         max_epochs=1, logger=False, enable_progress_bar=False, enable_model_summary=False,
         callbacks=[ModelCheckpoint(dirpath=tmp_path / "ck", monitor="val/loss"),

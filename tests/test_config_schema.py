@@ -26,16 +26,16 @@ BAD = [
     ("fold=[B,B]", "fold=['B', 'B']: user(s) ['B'] listed twice"),
     ("trainer.max_epochs=0", "trainer.max_epochs=0: must be >= 1"),
     ("trainer.max_epochs=-1", "trainer.max_epochs=-1: must be >= 1"),
-    ("model.d_model=0", "model.d_model=0: must be >= 1"),
+    ("model.net.d_model=0", "model.net.d_model=0: must be >= 1"),
     ("task.datamodule.batch_size=0", "task.datamodule.batch_size=0: must be >= 1"),
-    ("model.dropout=1.0", "model.dropout=1.0: must be < 1.0"),
-    ("model.dropout=-0.1", "model.dropout=-0.1: must be >= 0.0"),
-    ("model.n_heads=7", "model.n_heads=7: must divide model.d_model=60"),
+    ("model.net.dropout=1.0", "model.net.dropout=1.0: must be < 1.0"),
+    ("model.net.dropout=-0.1", "model.net.dropout=-0.1: must be >= 0.0"),
+    ("model.net.n_heads=7", "model.net.n_heads=7: must divide model.net.d_model=60"),
     ("threads=0", "threads=0: must be >= 1"),
     ("model.lr_factor=0", "model.lr_factor=0: must be > 0.0"),
     ("latency_windows=-1", "latency_windows=-1: must be >= 0"),
     ("fold_workers=0", "fold_workers=0: must be >= 1"),
-    ("model.d_model=abc", "model.d_model='abc': must be int"),
+    ("model.net.d_model=abc", "model.net.d_model='abc': must be int"),
     ("features.name=../../../x", "features.name='../../../x': must be a plain name"),
     ("+logger.tensorboard.name=/abs", "logger.tensorboard.name='/abs': must be a plain name"),
 ]
@@ -53,9 +53,10 @@ def test_each_bad_setting_is_named(tmp_path: Path, override: str, line: str) -> 
 
 
 def test_prediction_model_has_its_own_ranges(tmp_path: Path) -> None:
-    cfg = make_cfg(tmp_path, "task=prediction", "model.enc_heads=3", "model.traj_weight=-1")
+    cfg = make_cfg(tmp_path, "task=prediction", "model.net.enc_heads=3", "model.traj_weight=-1")
     assert sorted(problems(cfg)) == [
-        "model.enc_heads=3: must divide model.d_model=64", "model.traj_weight=-1: must be >= 0.0"
+        "model.net.enc_heads=3: must divide model.net.d_model=64",
+        "model.traj_weight=-1: must be >= 0.0",
     ]
 
 
@@ -64,7 +65,7 @@ def test_every_problem_at_once_one_line_each_before_data(tmp_path: Path) -> None
     that become the run dir are checked before Hydra creates it)."""
     run_dir = tmp_path / "run"
     proc = train_py("data=jigsaws", "data.root=/does/not/exist", "trainer.max_epochs=0",
-                    "model.d_model=0", "fold=[]", "features.name=../escape",
+                    "model.net.d_model=0", "fold=[]", "features.name=../escape",
                     f"hydra.run.dir={run_dir}")  # fmt: skip
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
@@ -87,12 +88,23 @@ def test_a_valid_config_has_no_problems(tmp_path: Path) -> None:
         assert problems(make_cfg(tmp_path, *overrides)) == [], overrides
 
 
-def test_a_new_model_brings_its_own_schema_and_unknown_ones_pass() -> None:
-    target = "tests.fake.Model"
-    cfg = OmegaConf.create({"model": {"_target_": target, "width": 0}})
-    assert problems(cfg) == []  # no schema: its own constructor validates it
+def test_model_settings_are_checked_against_the_constructors(tmp_path: Path) -> None:
+    """A model's settings (and its net's) are what its class's signature takes: a misspelt one,
+    or one of the wrong type, is named before any data is read."""
+    cfg = make_cfg(tmp_path, "+model.net.widht=3", "model.net.d_model=abc", "+model.lr=0.1")
+    found = problems(cfg)
+    assert found[0] == "model.net.d_model='abc': must be int"
+    assert found[1].startswith("model.net.widht: GestureRecognizer takes no such setting")
+    assert found[2].startswith("model.lr: RecognitionModule takes no such setting (it takes net,")
+    assert len(found) == 3
 
-    @register_model_schema(target)
+
+def test_an_option_without_a_class_brings_its_schema_by_name() -> None:
+    name = "fake_model"
+    cfg = OmegaConf.create({"model": {"name": name, "width": 0}})
+    assert problems(cfg) == []  # no schema: its own code validates it
+
+    @register_model_schema(name)
     @dataclasses.dataclass
     class FakeSchema:
         width: int = setting(ge=1)
@@ -101,7 +113,7 @@ def test_a_new_model_brings_its_own_schema_and_unknown_ones_pass() -> None:
         with pytest.raises(ConfigProblems, match="model.width=0: must be >= 1"):
             validate(cfg)
     finally:
-        MODEL_SCHEMAS.pop(target)
+        MODEL_SCHEMAS.pop(name)
 
 
 def test_check_data_refuses_a_negative_window(jigsaws_mini: Path, capsys) -> None:

@@ -14,8 +14,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["data=jigsaws", "features=k14", "trainer.max_epochs=1", "trainer.enable_progress_bar=false",
-        "latency_windows=2", "figures=false", "model.d_model=16", "model.n_layers=1",
-        "model.ff_dim=32", "model.tcn_channels=[16]"]  # fmt: skip
+        "latency_windows=2", "figures=false", "model.net.d_model=16", "model.net.n_layers=1",
+        "model.net.ff_dim=32", "model.net.tcn_channels=[16]"]  # fmt: skip
 # Hydra's "[time][logger][LEVEL] - " and Lightning's own "INFO: " prefixes
 PREFIX = re.compile(r"^(\[[^\]]*\]\[[^\]]*\]\[[A-Z]+\] - |[A-Z]+: )")
 

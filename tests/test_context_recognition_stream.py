@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from factories import module_kwargs
 from hydra import compose, initialize_config_dir
 
 from surgact.data.compass import context_indices
@@ -33,10 +34,9 @@ SMALL = [
 
 def make_module(lookahead: int, backbone: str = "tcn") -> ContextStreamModule:
     torch.manual_seed(0)
-    module = ContextStreamModule(
-        6, STATES, backbone=backbone, channels=8, n_layers=4, gru_hidden=8, lookahead=lookahead,
-        refine_hidden=8,
-    )  # fmt: skip
+    small = dict(backbone=backbone, channels=8, n_layers=4, gru_hidden=8, lookahead=lookahead,
+                 refine_hidden=8)  # fmt: skip
+    module = ContextStreamModule(6, STATES, **module_kwargs("context_stream", net=small))
     return module.eval()
 
 
@@ -72,7 +72,11 @@ def test_ring_form_of_the_context_step_equals_the_contract_graph(backend: str) -
     from surgact.realtime.stateful import StateRunner
 
     torch.manual_seed(0)
-    module = ContextStreamModule(6, STATES, channels=8, n_layers=7, refine_hidden=8).eval()
+    module = ContextStreamModule(
+        6,
+        STATES,
+        **module_kwargs("context_stream", net=dict(channels=8, n_layers=7, refine_hidden=8)),
+    ).eval()
     graph = StatefulContextGraph(module.net.streaming_graph(), STATES).eval()
     x = np.zeros((1, 30, 6), dtype=np.float32)
     ring, plain = ring_runner(graph, backend, (x,)), StateRunner(graph, "eager", (x,))
@@ -128,7 +132,8 @@ def test_sequence_datamodule_of_context_targets_and_padding() -> None:
 def test_short_context_stream_run_beats_the_majority_state(tmp_path) -> None:
     overrides = [
         *SMALL, "task=context", "model=context_stream", "features=k14", "fold=B",
-        "trainer.max_epochs=6", "model.channels=16", "model.n_layers=6", "model.class_balance=0.5",
+        "trainer.max_epochs=6", "model.net.channels=16", "model.net.n_layers=6",
+        "model.class_balance=0.5",
         "task.datamodule.chunk=600", "task.datamodule.batch_size=2", "latency_windows=3",
         "task.datamodule.val=trial", f"output_dir={tmp_path}",
     ]  # fmt: skip
@@ -152,7 +157,7 @@ def test_short_context_stream_run_beats_the_majority_state(tmp_path) -> None:
 
 
 def test_k14_ci_with_the_streaming_context_recognizer(tmp_path) -> None:
-    ctx = ["trainer.max_epochs=3", "model.channels=8", "model.n_layers=4",
+    ctx = ["trainer.max_epochs=3", "model.net.channels=8", "model.net.n_layers=4",
            "task.datamodule.chunk=600"]  # fmt: skip
     overrides = [
         *SMALL, "features=k14_ci", "fold=B", "trainer.max_epochs=1", "latency_windows=0",
@@ -198,7 +203,7 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(
     from surgact.realtime.tcn_ring import RingRunner
 
     # 6 layers: dilation 32 >= the 1 s window, so the context step runs the ring form
-    ctx = ["trainer.max_epochs=2", "model.channels=8", "model.n_layers=6",
+    ctx = ["trainer.max_epochs=2", "model.net.channels=8", "model.net.n_layers=6",
            "task.datamodule.chunk=600", "model.class_balance=0",
            "task.datamodule.val=trial"]  # fmt: skip
     overrides = [
@@ -207,7 +212,7 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(
         f"task.context.overrides=[{','.join(repr(o) for o in ctx)}]",
     ]  # fmt: skip
     if gesture_model == "stream model":
-        overrides += ["model=recognition_stream", "model.channels=8", "model.n_layers=6",
+        overrides += ["model=recognition_stream", "model.net.channels=8", "model.net.n_layers=6",
                       "task.datamodule.chunk=600", "trainer.max_epochs=2"]  # fmt: skip
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         run(compose("train", overrides=overrides))

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from factories import net_kwargs
 from sklearn.preprocessing import StandardScaler
 
 from surgact import bench
@@ -37,12 +38,12 @@ CLASSES = [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
 
 def graphs(in_dim: int, use_gestures: bool = True, scoring: str = "frame") -> dict:
     torch.manual_seed(0)
-    net = GestureRecognizer(
-        in_dim, 10, d_model=16, n_layers=2, ff_dim=32, tcn_channels=[16], scoring=scoring
-    )
+    net = GestureRecognizer(in_dim, 10, **net_kwargs(
+        "recognition", d_model=16, n_layers=2, ff_dim=32, tcn_channels=[16], scoring=scoring
+    ))  # fmt: skip
     rec = RecognitionGraph(net).eval()
-    net = GesturePredictor(in_dim, 10, use_gestures=use_gestures, d_model=16, enc_layers=1,
-                           dec_layers=1, ff_dim=32)  # fmt: skip
+    net = GesturePredictor(in_dim, 10, use_gestures=use_gestures, **net_kwargs(
+        "prediction", d_model=16, enc_layers=1, dec_layers=1, ff_dim=32))  # fmt: skip
     pred = PredictionGraph(net, torch.rand(6), torch.rand(6) + 0.5, True).eval()
     return {"recognition": rec, "prediction": pred, "pipeline": PipelineGraph(rec, pred, 3)}
 
@@ -141,8 +142,8 @@ def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
     assert data["trials"] == 4 and data["cache_s"] > 0 and data["parse_s"] > 0
     train = bench.bench_train([
         "data=jigsaws", f"data.root={jigsaws_mini / 'JIGSAWS'}", "features=k14", "fold=E",
-        "trainer.max_epochs=1", "model.d_model=16", "model.n_layers=1", "model.ff_dim=32",
-        "model.tcn_channels=[16]",
+        "trainer.max_epochs=1", "model.net.d_model=16", "model.net.n_layers=1",
+        "model.net.ff_dim=32", "model.net.tcn_channels=[16]",
     ])  # fmt: skip
     assert train["epochs"] == 1 and train["windows_per_s"] > 0
     assert bench.main(["data", "--root", str(jigsaws_mini / "JIGSAWS"), "--repeats", "1",
@@ -156,7 +157,9 @@ def test_compact_layers_compute_what_the_torch_layers_compute() -> None:
     from surgact.realtime.export_layers import CompactDecoder, CompactEncoder, compact
 
     torch.manual_seed(3)
-    net = GesturePredictor(14, 10, d_model=16, enc_layers=2, dec_layers=2, ff_dim=32)
+    net = GesturePredictor(
+        14, 10, **net_kwargs("prediction", d_model=16, enc_layers=2, dec_layers=2, ff_dim=32)
+    )
     graph = PredictionGraph(net, torch.rand(6), torch.rand(6) + 0.5, True).eval()
     small = compact(graph)
     assert isinstance(small.net.encoder, CompactEncoder)
@@ -181,16 +184,19 @@ def test_compact_layers_compute_what_the_torch_layers_compute() -> None:
 
 def _form_variants() -> dict[str, torch.nn.Module]:
     torch.manual_seed(5)
-    deep = GesturePredictor(14, 10, d_model=16, enc_layers=2, dec_layers=3, ff_dim=32)
-    plain = GesturePredictor(14, 10, d_model=16, enc_layers=1, dec_layers=2, ff_dim=32,
-                             persistence_init=0.0)  # fmt: skip
+    deep = GesturePredictor(
+        14, 10, **net_kwargs("prediction", d_model=16, enc_layers=2, dec_layers=3, ff_dim=32)
+    )
+    small = dict(d_model=16, enc_layers=1, dec_layers=2, ff_dim=32, persistence_init=0.0)
+    plain = GesturePredictor(14, 10, **net_kwargs("prediction", **small))
     return {
         **graphs(14),
         "window scoring": graphs(14, scoring="window")["recognition"],
         "no gestures": graphs(14, use_gestures=False)["prediction"],
         "deep": PredictionGraph(deep, torch.rand(6), torch.rand(6) + 0.5, True).eval(),
-        "no skip, absolute": PredictionGraph(plain, torch.rand(6), torch.rand(6) + 0.5,
-                                             False).eval(),  # fmt: skip
+        "no skip, absolute": PredictionGraph(
+            plain, torch.rand(6), torch.rand(6) + 0.5, False
+        ).eval(),  # fmt: skip
     }
 
 
@@ -226,8 +232,8 @@ def test_unsupported_graphs_keep_the_layer_forms() -> None:
     from surgact.realtime.export_layers import CompactEncoder
 
     torch.manual_seed(0)
-    net = GestureRecognizer(14, 10, d_model=16, n_layers=1, ff_dim=32, tcn_channels=[16],
-                            pool_stride=2)  # fmt: skip
+    net = GestureRecognizer(14, 10, **net_kwargs("recognition", d_model=16, n_layers=1, ff_dim=32,
+                                                     tcn_channels=[16], pool_stride=2))  # fmt: skip
     graph = RecognitionGraph(net).eval()
     form = export_form(graph, single=True)
     assert isinstance(form, RecognitionGraph) and isinstance(form.net.encoder, CompactEncoder)
@@ -243,4 +249,3 @@ def test_aoti_runner_takes_any_batch() -> None:
     for batch in (1, 5):
         diffs = parity(graph, example_inputs(graph, 14, batch=batch, seed=batch), ["aoti"])
         assert max(diffs["aoti"].values()) <= TOL, diffs
-

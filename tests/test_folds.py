@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from factories import make_dataset, make_trial
+from factories import make_dataset, make_trial, module_kwargs
 
 from surgact.data.datamodule import LOUODataModule
 from surgact.data.folds import fold_keys, make_fold, resolve_fold_users
@@ -111,7 +111,7 @@ def test_eval_batch_size_changes_speed_not_predictions():
 
     trials = make_dataset("BC", 2, n_frames=300)
     torch.manual_seed(0)
-    model = RecognitionModule(in_dim=14, n_classes=3).eval()
+    model = RecognitionModule(in_dim=14, n_classes=3, **module_kwargs("recognition")).eval()
     outputs = []
     for size in (10, 256):
         dm = _datamodule(trials, "B", val="none", eval_batch_size=size)

@@ -59,13 +59,13 @@ def test_config_error_under_ray_is_raised_not_exited(hydra_launcher, monkeypatch
     import surgact.experiment.loop as loop
 
     def refuse(cfg):
-        raise ConfigError("model.d_model=0: must be >= 1")
+        raise ConfigError("model.net.d_model=0: must be >= 1")
 
     monkeypatch.setattr(loop, "run", refuse)
     hydra_launcher("hydra_plugins.hydra_ray_launcher.ray_launcher.RayLauncher")
-    with pytest.raises(train.JobRefused, match="model.d_model=0"):
+    with pytest.raises(train.JobRefused, match="model.net.d_model=0"):
         train._main.__wrapped__(OmegaConf.create({}))
-    assert capsys.readouterr().err == "error: model.d_model=0: must be >= 1\n"
+    assert capsys.readouterr().err == "error: model.net.d_model=0: must be >= 1\n"
     hydra_launcher("hydra._internal.core_plugins.basic_launcher.BasicLauncher")
     with pytest.raises(SystemExit) as exit_:
         train._main.__wrapped__(OmegaConf.create({}))

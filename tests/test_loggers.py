@@ -17,7 +17,8 @@ REPO = Path(__file__).resolve().parents[1]
 TINY = ["data.source.users=BCD", "data.source.trials_per_user=[2,2]",
         "data.source.mean_duration_s=20", "fold=B", "trainer.max_epochs=1",
         "trainer.enable_progress_bar=false", "latency_windows=0", "figures=false",
-        "model.d_model=16", "model.n_layers=1", "model.ff_dim=32", "model.tcn_channels=[16]",
+        "model.net.d_model=16", "model.net.n_layers=1", "model.net.ff_dim=32",
+        "model.net.tcn_channels=[16]",
         "features=k14"]  # fmt: skip
 OPTIONS = {"tensorboard": ["tensorboard"], "csv": ["csv"], "mlflow": ["mlflow"],
            "many": ["tensorboard", "csv"]}  # fmt: skip

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from factories import module_kwargs, net_kwargs
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
@@ -252,7 +253,7 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
     for key in ("acc", "gt_acc", "edit", "rmse_mean", "change_acc", "baseline_last_acc"):
         assert reused[key] == pytest.approx(results["per_fold"]["B"][key], abs=1e-6)
     with pytest.raises(ConfigError, match="model="):
-        run(make_cfg(tmp_path / "refused", *reuse, "model.d_model=32"))
+        run(make_cfg(tmp_path / "refused", *reuse, "model.net.d_model=32"))
     # the change gate: threshold 1 keeps the observed gesture everywhere (= persistence); auto
     # chooses on validation, so its validation accuracy is at least the model's and persistence's
     always = run(make_cfg(tmp_path / "gate1", *reuse, "task.change_gate=1.0"))["per_fold"]["B"]
@@ -299,8 +300,15 @@ def test_short_run_against_the_naive_baselines(tmp_path):
     metrics = run(cfg)["per_fold"]["B"]
     assert metrics["rmse_mean"] < metrics["baseline_still_rmse_mean"]
     assert metrics["acc"] >= metrics["baseline_last_acc"] - 6.0
-    for key in ("ms_per_window", "rmse_x2", "mae_z2", "mape_x1", "baseline_cv_rmse_mean",
-                "baseline_last_f1@50", "baseline_still_mae_y1"):
+    for key in (
+        "ms_per_window",
+        "rmse_x2",
+        "mae_z2",
+        "mape_x1",
+        "baseline_cv_rmse_mean",
+        "baseline_last_f1@50",
+        "baseline_still_mae_y1",
+    ):
         assert np.isfinite(metrics[key])
     # change-aware scores, for the model and the baseline (wrong on changed steps by construction)
     assert metrics["baseline_last_changed_acc"] == 0.0 == metrics["baseline_last_change_recall"]
@@ -330,14 +338,18 @@ def history_batch(n: int = 8, pred: int = 10, change_at: int = 3, seed: int = 0)
     return (x, g_obs, g_fut, y, pos, torch.zeros(n, pred, 6), g_obs[:, -1], elapsed, past, pace)
 
 
-@pytest.mark.parametrize(
-    "history", [[], ["elapsed"], ["past"], ["pace"], ["elapsed", "past"]]
-)
+@pytest.mark.parametrize("history", [[], ["elapsed"], ["past"], ["pace"], ["elapsed", "past"]])
 def test_transition_head_starts_at_no_change_and_learns_when_and_what(history):
     from surgact.models.prediction import PredictionModule
 
     torch.manual_seed(0)
-    module = PredictionModule(14, 10, history=history, gesture_head="transition", dropout=0.0)
+    module = PredictionModule(
+        14,
+        10,
+        **module_kwargs(
+            "prediction", net=dict(history=history, gesture_head="transition", dropout=0.0)
+        ),
+    )
     batch = history_batch()
     hist = forecast.history_of(batch)
     classes, _ = module.predict_positions(batch[0], batch[1], batch[4], hist)
@@ -368,7 +380,9 @@ def test_pace_tells_a_slow_surgeon_from_a_fast_one(history):
     batch = [torch.cat([a, b]) for a, b in zip(fast, slow, strict=True)]
     batch[0] = torch.randn(32, 10, 14).mul(0.01) + batch[0][:1]  # the windows look alike
     small = dict(d_model=32, enc_layers=1, dec_layers=1, ff_dim=64, dropout=0.0)
-    module = PredictionModule(14, 10, history=history, **small)
+    module = PredictionModule(
+        14, 10, **module_kwargs("prediction", net=dict(history=history, **small))
+    )
     opt = torch.optim.Adam(module.parameters(), lr=3e-3)
     for _ in range(150):
         loss = module._losses(batch)["loss"]
@@ -385,7 +399,9 @@ def test_transition_decode_changes_at_most_once():
     from surgact.models.prediction import GesturePredictor
 
     torch.manual_seed(1)
-    net = GesturePredictor(14, 10, gesture_head="transition", no_change_init=-3.0).eval()
+    net = GesturePredictor(
+        14, 10, **net_kwargs("prediction", gesture_head="transition", no_change_init=-3.0)
+    ).eval()
     batch = history_batch(n=64)
     logits, _ = net(batch[0], batch[1])
     classes = logits.argmax(-1)
@@ -400,10 +416,12 @@ def test_history_options_are_checked():
     from surgact.models.prediction import GesturePredictor
 
     with pytest.raises(ValueError, match="unknown"):
-        GesturePredictor(14, 10, history=["duration"])
+        GesturePredictor(14, 10, **net_kwargs("prediction", history=["duration"]))
     with pytest.raises(ValueError, match="observed gestures"):
-        GesturePredictor(14, 10, use_gestures=False, gesture_head="transition")
-    net = GesturePredictor(14, 10, history=["elapsed"])
+        GesturePredictor(
+            14, 10, use_gestures=False, **net_kwargs("prediction", gesture_head="transition")
+        )
+    net = GesturePredictor(14, 10, **net_kwargs("prediction", history=["elapsed"]))
     with pytest.raises(ValueError, match="pass history"):
         net(torch.zeros(1, 10, 14), torch.zeros(1, 10, dtype=torch.long))
 
@@ -414,4 +432,9 @@ def test_streaming_graph_refuses_what_it_cannot_feed(kwargs):
     from surgact.realtime.graphs import PredictionGraph
 
     with pytest.raises(ConfigError, match="streaming and export"):
-        PredictionGraph(GesturePredictor(14, 10, **kwargs), torch.zeros(6), torch.ones(6), True)
+        PredictionGraph(
+            GesturePredictor(14, 10, **net_kwargs("prediction", **kwargs)),
+            torch.zeros(6),
+            torch.ones(6),
+            True,
+        )

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from factories import make_dataset
+from factories import make_dataset, net_kwargs
 from hydra import compose, initialize_config_dir
 
 from surgact.data.sequences import IGNORE, SequenceDataModule
@@ -23,10 +23,10 @@ CATEGORICAL = [[3, [0.0, 1.0, 2.0]], [4, [0.0, 2.0]]]
 
 def make_net(backbone: str, lookahead: int, **kw) -> StreamRecognizer:
     torch.manual_seed(0)
-    net = StreamRecognizer(
-        6, 4, backbone=backbone, channels=8, n_layers=4, n_stages=2, gru_hidden=8,
-        lookahead=lookahead, refine_hidden=8, categorical=CATEGORICAL, **kw,
-    )  # fmt: skip
+    net = StreamRecognizer(6, 4, categorical=CATEGORICAL, **net_kwargs(
+        "recognition_stream", backbone=backbone, channels=8, n_layers=4, n_stages=2, gru_hidden=8,
+        lookahead=lookahead, refine_hidden=8, **kw,
+    ))  # fmt: skip
     return net.eval()
 
 
@@ -104,9 +104,9 @@ def test_categorical_columns_are_one_hot():
 
 def test_bad_settings_are_refused():
     with pytest.raises(ConfigError, match="backbone"):
-        StreamRecognizer(6, 4, backbone="lstm")
+        StreamRecognizer(6, 4, **net_kwargs("recognition_stream", backbone="lstm"))
     with pytest.raises(ConfigError, match="categorical"):
-        StreamRecognizer(6, 4, categorical=[[9, [0, 1]]])
+        StreamRecognizer(6, 4, categorical=[[9, [0, 1]]], **net_kwargs("recognition_stream"))
 
 
 def test_streaming_graph_exports_to_onnx_with_its_state():
@@ -171,7 +171,7 @@ def test_short_training_run_learns(tmp_path):
         "model=recognition_stream", "fold=B", "trainer.max_epochs=8", "features=k14_c",
         "data.source.users=BCDE", "data.source.trials_per_user=[3,3]",
         "data.source.mean_duration_s=40", "latency_windows=3", "figures=false",
-        "model.channels=16", "model.n_layers=6", "model.decoder=hmm", "model.lr=0.005",
+        "model.net.channels=16", "model.net.n_layers=6", "model.decoder=hmm", "model.lr=0.005",
         "model.decoder_params=null", "task.datamodule.val=trial",
         "task.datamodule.chunk=600", "task.datamodule.batch_size=2",
         "task.datamodule.chunks_per_trial=2",
@@ -199,7 +199,7 @@ def test_without_validation_the_last_epoch_and_a_fixed_decoder_are_kept(tmp_path
         "model=recognition_stream", "fold=B", "trainer.max_epochs=3", "features=k14",
         "data.source.users=BCD", "data.source.trials_per_user=[2,2]",
         "data.source.mean_duration_s=30", "latency_windows=0", "figures=false",
-        "model.channels=8", "model.n_layers=3", "task.datamodule.chunk=300",
+        "model.net.channels=8", "model.net.n_layers=3", "task.datamodule.chunk=300",
         "task.datamodule.val=none",
     ]  # fmt: skip
 

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from factories import module_kwargs
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
@@ -274,7 +275,10 @@ def save_checkpoint(path: Path, in_dim: int = 14, classes: list[int] = CLASSES) 
         "scaler_scale": [1.0] * in_dim,
         "window": 30,
     }
-    module = RecognitionModule(in_dim, len(classes), tcn_channels=[8], ff_dim=16, meta=meta)
+    module = RecognitionModule(
+        in_dim, len(classes), meta=meta,
+        **module_kwargs("recognition", net={"tcn_channels": [8], "ff_dim": 16}),
+    )
     torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, path)
     return path
 
@@ -375,7 +379,9 @@ def test_resume_reuses_a_finished_fold_without_training(tmp_path: Path) -> None:
     ("overrides", "plant", "problem"),
     [
         pytest.param(["seed=1"], {}, "holds results of another config", id="other-config"),
-        pytest.param(["model.d_model=30"], {}, "holds results of another config", id="other-model"),
+        pytest.param(
+            ["model.net.d_model=30"], {}, "holds results of another config", id="other-model"
+        ),
         pytest.param([], {"data_hash": "0" * 64}, "another config or data", id="other-data"),
         pytest.param(["resume=false"], {}, "exists and resume=false", id="no-resume"),
     ],

@@ -34,12 +34,13 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = Path(__file__).resolve().parent / "fixtures" / "jigsaws_mini" / "JIGSAWS"
     out = tmp_path_factory.mktemp("stream_runs")
     rec, pred = out / "rec", out / "pred"
-    _run([f"data.root={root}", "features=k14", f"output_dir={rec}", "model.d_model=16",
-          "model.n_layers=1", "model.ff_dim=32", "model.tcn_channels=[16]"])  # fmt: skip
+    _run([f"data.root={root}", "features=k14", f"output_dir={rec}", "model.net.d_model=16",
+          "model.net.n_layers=1", "model.net.ff_dim=32",
+          "model.net.tcn_channels=[16]"])  # fmt: skip
     _run([f"data.root={root}", "task=prediction", "features=k14_g",
           "task.gestures=recognized", f"task.recognition.dir={rec / 'folds'}",
-          f"output_dir={pred}", "model.d_model=16", "model.enc_layers=1",
-          "model.dec_layers=1", "model.ff_dim=32"])  # fmt: skip
+          f"output_dir={pred}", "model.net.d_model=16", "model.net.enc_layers=1",
+          "model.net.dec_layers=1", "model.net.ff_dim=32"])  # fmt: skip
     return {"rec": rec, "pred": pred}
 
 

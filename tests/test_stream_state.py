@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from factories import net_kwargs
 from stream_toy import ToyStreamNet
 
 from surgact.models.prediction import GesturePredictor
@@ -136,7 +137,8 @@ def test_window_parity_onnx_over_windows() -> None:
 
 def predictor(seed: int = 0) -> PredictionGraph:
     torch.manual_seed(seed)
-    net = GesturePredictor(D, C, d_model=16, enc_layers=1, dec_layers=1, ff_dim=32)
+    net = GesturePredictor(D, C, **net_kwargs("prediction", d_model=16, enc_layers=1, dec_layers=1,
+                                                  ff_dim=32))
     return PredictionGraph(net, torch.zeros(6), torch.ones(6), True, obs=10).eval()
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from factories import net_kwargs
 from hydra import compose, initialize_config_dir
 
 from surgact.config import CONFIG_DIR
@@ -26,7 +27,7 @@ from surgact.realtime.stream_frames import FrameStepper
 # TorchScript is deprecated: no torch.jit deprecation may come out of these paths.
 pytestmark = pytest.mark.filterwarnings("error::DeprecationWarning:torch.jit")
 FOLD, TRIAL = "E", "Suturing_E003"
-SMALL = ["model=recognition_stream", "model.channels=16", "model.n_layers=6",
+SMALL = ["model=recognition_stream", "model.net.channels=16", "model.net.n_layers=6",
          "task.datamodule.chunk=600", "task.datamodule.batch_size=2"]  # fmt: skip
 TINY = ["trainer.max_epochs=1", "trainer.enable_progress_bar=false", "~logger", "figures=false",
         "latency_windows=0", f"fold={FOLD}", "data=jigsaws", "features=k14_c"]  # fmt: skip
@@ -38,8 +39,8 @@ def net(
 ) -> StreamRecognizer:
     """``classes``: a list of class counts: one output block each (``model=context_stream``)."""
     torch.manual_seed(seed)
-    return StreamRecognizer(16, classes, channels=16, n_layers=n_layers, lookahead=lookahead,
-                            categorical=CATEGORICAL).eval()  # fmt: skip
+    settings = net_kwargs("recognition_stream", channels=16, n_layers=n_layers, lookahead=lookahead)
+    return StreamRecognizer(16, classes, categorical=CATEGORICAL, **settings).eval()
 
 
 def frames(n: int, seed: int = 0) -> np.ndarray:
@@ -79,8 +80,9 @@ def test_stream_of_the_model_matches_its_offline_labels(lookahead: int, backbone
     if backbone == "gru":
         pytest.importorskip("onnxruntime")
         torch.manual_seed(1)
-        model = StreamRecognizer(16, 10, backbone="gru", gru_hidden=24, lookahead=lookahead,
-                                 categorical=CATEGORICAL).eval()  # fmt: skip
+        gru = dict(backbone="gru", gru_hidden=24, lookahead=lookahead)
+        settings = net_kwargs("recognition_stream", **gru)
+        model = StreamRecognizer(16, 10, categorical=CATEGORICAL, **settings).eval()
     else:
         model = net(lookahead, n_layers=7)
     graph = StatefulRecognitionGraph(model, 30)
@@ -116,11 +118,22 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     out = tmp_path_factory.mktemp("stream_tcn_runs")
     data = [f"data.root={root / 'JIGSAWS'}", f"data.compass_root={root / 'COMPASS'}"]
     _run([*data, *SMALL, f"output_dir={out / 'window'}"])
-    _run([*data, *SMALL, "model.lookahead=0", f"output_dir={out / 'frame'}"])
-    _run([*data, "task=prediction", "features=k14_g_c", "task.gestures=recognized",
-          "task.recognition.model=recognition_stream",
-          f"task.recognition.dir={out / 'window' / 'folds'}", f"output_dir={out / 'pred'}",
-          "model.d_model=16", "model.enc_layers=1", "model.dec_layers=1", "model.ff_dim=32"])
+    _run([*data, *SMALL, "model.net.lookahead=0", f"output_dir={out / 'frame'}"])
+    _run(
+        [
+            *data,
+            "task=prediction",
+            "features=k14_g_c",
+            "task.gestures=recognized",
+            "task.recognition.model=recognition_stream",
+            f"task.recognition.dir={out / 'window' / 'folds'}",
+            f"output_dir={out / 'pred'}",
+            "model.net.d_model=16",
+            "model.net.enc_layers=1",
+            "model.net.dec_layers=1",
+            "model.net.ff_dim=32",
+        ]
+    )
     return {"window": out / "window", "frame": out / "frame", "pred": out / "pred"}
 
 

@@ -45,7 +45,7 @@ def test_short_training_run_beats_the_majority_class(tmp_path):
 
 def test_window_scoring_mode_runs(tmp_path):
     cfg = compose_cfg(
-        [*SMALL, "fold=C", "trainer.max_epochs=1", "features=k14", "model.scoring=window"],
+        [*SMALL, "fold=C", "trainer.max_epochs=1", "features=k14", "model.net.scoring=window"],
         tmp_path,
     )
     results = run(cfg)

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from factories import module_kwargs
 
 from surgact.data.datamodule import LOUODataModule
 from surgact.data.trial import Trial
@@ -67,7 +68,8 @@ def changed_after(trial: Trial, frame: int) -> Trial:
 
 def stream_module(seed: int = 0) -> StreamRecognitionModule:
     torch.manual_seed(seed)
-    module = StreamRecognitionModule(14, 10, channels=8, n_layers=3, lookahead=30, meta=META)
+    module = StreamRecognitionModule(14, 10, meta=META, **module_kwargs(
+        "recognition_stream", net=dict(channels=8, n_layers=3, lookahead=30)))
     return module.eval()
 
 

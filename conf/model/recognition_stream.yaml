@@ -8,20 +8,25 @@ defaults:
   - _self_
 
 _target_: surgact.models.recognition_stream.StreamRecognitionModule
-_partial_: true
+_partial_: true  # in_dim, n_classes and the columns' roles come from the data
 _convert_: all
-# tcn: causal dilated multi-stage TCN (MS-TCN with causal convolutions) | gru
-backbone: tcn
-channels: 32
-n_layers: 10  # dilations 1..512: receptive field 2047 frames (68 s) per stage
-n_stages: 2
-kernel_size: 3
-gru_hidden: 128
-gru_layers: 1
-dropout: 0.2
-# frames of lookahead: the tumbling window (30 = 1 s, today's latency) | 0: label on arrival
-lookahead: 30
-refine_hidden: 64
+# the backbone (surgact.models.recognition_stream.StreamRecognizer), built with the data's
+# sizes and column roles
+net:
+  _target_: surgact.models.recognition_stream.StreamRecognizer
+  _partial_: true
+  # tcn: causal dilated multi-stage TCN (MS-TCN with causal convolutions) | gru
+  backbone: tcn
+  channels: 32
+  n_layers: 10  # dilations 1..512: receptive field 2047 frames (68 s) per stage
+  n_stages: 2
+  kernel_size: 3
+  gru_hidden: 128
+  gru_layers: 1
+  dropout: 0.2
+  # frames of lookahead: the tumbling window (30 = 1 s, today's latency) | 0: label on arrival
+  lookahead: 30
+  refine_hidden: 64
 lr: 0.003
 weight_decay: 0.0001
 smooth_weight: 0.15

@@ -52,8 +52,10 @@ def _model_kwargs(name: str, cls: type) -> dict[str, Any]:
     accepts."""
     from surgact.config import model_settings
 
+    settings = model_settings(name)
+    settings = settings.get("net", settings)  # the network's own settings (model.net)
     accepted = set(inspect.signature(cls).parameters) - {"in_dim", "n_classes"}
-    return {k: v for k, v in model_settings(name).items() if k in accepted}
+    return {k: v for k, v in settings.items() if k in accepted}
 
 
 def _widths(group: str) -> dict[str, int]:

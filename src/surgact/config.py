@@ -3,19 +3,22 @@
 ``CONFIG_DIR`` is the repository's ``conf/`` (for every composer).
 
 :func:`validate` checks a composed config once, before any data is read, and reports every
-problem at once (one line each, in a :class:`ConfigProblems`). The schema is dataclasses: a field's
+problem at once (one line each, in a :class:`ConfigProblems`). Settings of the framework's own
+nodes (``trainer``, ``task.datamodule``, ...) are checked against dataclasses here: a field's
 type is the type the setting must have, its ``metadata`` the allowed range (``ge``/``gt``/``le``/
-``lt``, ``choices``, ``name``: a single path part). Each schema covers one config node
-(``trainer``, ``task.datamodule``, ...); a model's schema is registered by the module that defines
-the model (:func:`register_model_schema`, keyed by the model config's ``_target_`` or ``name``)
-and found by importing that module, so a new model brings its own checks and a model without a
-schema passes through to its own validation.
+``lt``, ``choices``, ``name``: a single path part). A node that builds a surgact class
+(``_target_``: the model, its ``net``) is checked against that class's constructor
+(:func:`check_target`): the annotations are the types, ``Annotated[..., Bounds(...)]`` the
+ranges, so a model declares each setting once, in its signature. A model option that names no
+class registers a schema (:func:`register_model_schema`, by its ``name``).
 """
 
 from __future__ import annotations
 
+import collections.abc
 import dataclasses
 import importlib
+import inspect
 import operator
 import re
 import types
@@ -112,12 +115,29 @@ class Data:
     task: str = setting(choices=("Suturing", "Needle_Passing", "Knot_Tying"))
 
 
-MODEL_SCHEMAS: dict[str, tuple[type, Callable[[Mapping[str, Any]], list[str]] | None]] = {}
+class Bounds(dict):
+    """The allowed values of a constructor argument, in its annotation (the one declaration of
+    the setting): ``d_model: Annotated[int, Bounds(ge=1)]``; keys ge/gt/le/lt, choices."""
+
+    def __hash__(self) -> int:  # typing.Annotated hashes its metadata
+        return hash(tuple(sorted((k, str(v)) for k, v in self.items())))
 
 
-def register_model_schema(key: str, cross: Callable[[Mapping[str, Any]], list[str]] | None = None):
-    """Class decorator: ``cls`` is the schema of model configs whose ``_target_`` (or ``name``)
-    is ``key``; ``cross(node)`` returns problems between settings (e.g. heads vs width)."""
+CrossCheck = Callable[[Mapping[str, Any], str], list[str]]
+# Checks between the settings of one class (e.g. heads vs width), by the class's path.
+CROSS_CHECKS: dict[str, CrossCheck] = {}
+# Schemas of model options that are no class (``name``-keyed, e.g. the HGB baseline).
+MODEL_SCHEMAS: dict[str, tuple[type, CrossCheck | None]] = {}
+
+
+def register_checks(cls: type, check: CrossCheck) -> None:
+    """``check(node, prefix)`` returns the problems between settings of ``cls``'s configs."""
+    CROSS_CHECKS[f"{cls.__module__}.{cls.__qualname__}"] = check
+
+
+def register_model_schema(key: str, cross: CrossCheck | None = None):
+    """Class decorator: ``cls`` is the schema of model configs whose ``name`` is ``key`` (an
+    option that names no class to build)."""
 
     def decorate(cls: type) -> type:
         MODEL_SCHEMAS[key] = (cls, cross)
@@ -126,16 +146,16 @@ def register_model_schema(key: str, cross: Callable[[Mapping[str, Any]], list[st
     return decorate
 
 
-def heads_divide(width: str, *heads: str) -> Callable[[Mapping[str, Any]], list[str]]:
+def heads_divide(width: str, *heads: str) -> CrossCheck:
     """A cross check: every ``heads`` setting divides the ``width`` setting."""
 
-    def check(node: Mapping[str, Any]) -> list[str]:
+    def check(node: Mapping[str, Any], prefix: str) -> list[str]:
         d, problems = node.get(width), []
         for h in heads:
             n = node.get(h)
             ok = all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in (d, n))
             if ok and d % n:
-                problems.append(f"model.{h}={n}: must divide model.{width}={d}")
+                problems.append(f"{prefix}{h}={n}: must divide {prefix}{width}={d}")
         return problems
 
     return check
@@ -150,8 +170,12 @@ def _type_ok(value: Any, hint: Any) -> bool:
         return any(_type_ok(value, a) for a in args)
     if hint is type(None):
         return value is None
-    if origin is list:
-        return isinstance(value, (list, ListConfig)) and all(_type_ok(v, args[0]) for v in value)
+    if origin in (list, tuple, collections.abc.Sequence):
+        if not isinstance(value, (list, tuple, ListConfig)):
+            return False
+        return not args or args[-1] is Ellipsis or all(_type_ok(v, args[0]) for v in value)
+    if origin is not None or not isinstance(hint, type):
+        return True  # a form the settings of a config cannot be checked against here
     if hint is bool:
         return isinstance(value, bool)
     if hint is int:
@@ -249,19 +273,78 @@ def _fold_problems(fold: Any) -> list[str]:
     return [f"fold={_show(fold)}: user(s) {twice} listed twice"] if twice else []
 
 
-def model_schema(model: Any) -> tuple[type, Callable | None] | None:
-    """The registered schema of a model config (importing its module registers it)."""
-    if not isinstance(model, DictConfig):
+def _target_class(target: Any) -> type | None:
+    """The surgact class a ``_target_`` names (None: another package's, or not importable; then
+    instantiate names the problem)."""
+    if not (isinstance(target, str) and target.startswith("surgact.") and "." in target):
         return None
-    key = model.get("_target_") or model.get("name")
-    if not isinstance(key, str):
+    module, _, name = target.rpartition(".")
+    try:
+        found = getattr(importlib.import_module(module), name, None)
+    except ImportError:
         return None
-    if key not in MODEL_SCHEMAS and "." in key and key.startswith("surgact."):
+    return found if isinstance(found, type) else None
+
+
+def _declared(cls: type) -> tuple[Mapping[str, inspect.Parameter], dict[str, Any]]:
+    """The constructor's parameters and their annotations (``Annotated`` kept)."""
+    params = inspect.signature(cls).parameters
+    try:
+        hints = typing.get_type_hints(cls.__init__, include_extras=True)
+    except Exception:  # an annotation only a type checker resolves: no type checks
+        hints = {}
+    return params, hints
+
+
+def check_target(node: Any, prefix: str) -> list[str]:
+    """Problems of a config node that builds a surgact class (``_target_``), checked against the
+    class's constructor: a setting it does not take, a value of another type than its
+    annotation or outside its :class:`Bounds`, a cross check of the class; nested nodes
+    (e.g. ``model.net``) likewise."""
+    if not isinstance(node, DictConfig):
+        return []
+    cls = _target_class(node.get("_target_"))
+    if cls is None:
+        return []
+    params, hints = _declared(cls)
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    found = []
+    for key in node:
+        key = str(key)
+        if key.startswith("_"):
+            continue
+        where = f"{prefix}{key}"
+        if key not in params and not takes_any:
+            names = ", ".join(n for n in params if n != "self")
+            found.append(f"{where}: {cls.__name__} takes no such setting (it takes {names})")
+            continue
+        if OmegaConf.is_missing(node, key):
+            found.append(f"{where}: required, give {where}=...")
+            continue
         try:
-            importlib.import_module(key.rsplit(".", 1)[0])
-        except ImportError:
-            return None  # instantiate will name the missing module
-    return MODEL_SCHEMAS.get(key)
+            value = node[key]
+        except Exception as error:  # an interpolation that does not resolve
+            found.append(f"{where}: {str(error).splitlines()[0]}")
+            continue
+        if isinstance(value, DictConfig):
+            found += check_target(value, f"{where}.")
+            continue
+        hint = hints.get(key)
+        if hint is None:
+            continue
+        meta: dict[str, Any] = {}
+        if typing.get_origin(hint) is typing.Annotated:
+            hint, *extras = typing.get_args(hint)
+            for extra in extras:
+                meta.update(extra if isinstance(extra, Bounds) else {})
+        if not _type_ok(value, hint):
+            found.append(f"{where}={value!r}: must be {_type_name(hint)}")
+            continue
+        problem = _range_problem(value, meta)
+        if problem:
+            found.append(f"{where}={_show(value)}: {problem}")
+    cross = CROSS_CHECKS.get(f"{cls.__module__}.{cls.__qualname__}")
+    return found + (cross(node, prefix) if cross is not None else [])
 
 
 def problems(cfg: DictConfig) -> list[str]:
@@ -282,12 +365,14 @@ def problems(cfg: DictConfig) -> list[str]:
     found += check_node(cfg.get("features"), Names, "features.")
     for name, logger in (cfg.get("logger") or {}).items():
         found += check_node(logger, Names, f"logger.{name}.")
-    schema = model_schema(cfg.get("model"))
+    model = cfg.get("model")
+    found += check_target(model, "model.")
+    schema = MODEL_SCHEMAS.get(str(model.get("name"))) if isinstance(model, DictConfig) else None
     if schema is not None:
         cls, cross = schema
-        found += check_node(cfg.model, cls, "model.")
+        found += check_node(model, cls, "model.")
         if cross is not None:
-            found += cross(cfg.model)
+            found += cross(model, "model.")
     return found
 
 

@@ -15,6 +15,7 @@ code while unpickling) is refused with one line before anything of it executes.
 
 from __future__ import annotations
 
+import inspect
 import pickle
 import re
 from collections.abc import Mapping
@@ -78,13 +79,17 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
 def load_module(cls: type, path: str | Path, state: Mapping[str, Any] | None = None) -> Any:
     """A LightningModule of class ``cls`` built from a checkpoint's hyper-parameters and weights
     (``state``, or the file read safely by :func:`read_checkpoint`), in eval mode. Meta is not
-    checked here. A context checkpoint written before the per-variable class counts were named
-    ``n_classes`` (``n_states``) loads too; its meta names the class that builds it today."""
+    checked here. A checkpoint saved before the network's settings were kept apart
+    (``hyper_parameters.net``) is refused with how to get a new one."""
     path = Path(path)
     state = read_checkpoint(path) if state is None else state
     hparams = dict(state["hyper_parameters"])
-    if "n_states" in hparams and "n_classes" not in hparams:
-        hparams["n_classes"] = hparams.pop("n_states")
+    if "net" in inspect.signature(cls).parameters and not isinstance(hparams.get("net"), Mapping):
+        raise DataError(
+            path,
+            "saved by an earlier surgact (no network settings under hyper_parameters.net): "
+            "train it again, i.e. rerun the command that made it with a new output_dir",
+        )
     meta = hparams.get("meta")
     if isinstance(meta, Mapping) and meta.get("module") in RENAMED_MODULES:
         hparams["meta"] = {**meta, "module": RENAMED_MODULES[meta["module"]]}

@@ -12,12 +12,15 @@ logits of all blocks side by side, ``[1, W, sum(n_states)]``.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Annotated
 
 import torch
 import torch.nn.functional as F
 from torchmetrics import Metric
 from torchmetrics.classification import MulticlassAccuracy
 
+from surgact.config import Bounds
+from surgact.models.network import NetFactory
 from surgact.models.recognition_stream import IGNORE, StreamModule, smoothing_loss
 
 
@@ -37,28 +40,19 @@ class ContextStreamModule(StreamModule):
 
     def __init__(
         self,
+        net: NetFactory,
         in_dim: int,
         n_classes: Sequence[int],
-        backbone: str = "tcn",
-        channels: int = 32,
-        n_layers: int = 10,
-        n_stages: int = 2,
-        kernel_size: int = 3,
-        gru_hidden: int = 128,
-        gru_layers: int = 1,
-        dropout: float = 0.2,
-        lookahead: int = 30,
-        refine_hidden: int = 64,
+        lr: Annotated[float, Bounds(gt=0.0)],
+        weight_decay: Annotated[float, Bounds(ge=0.0)],
+        smooth_weight: Annotated[float, Bounds(ge=0.0)],
+        smooth_tau: Annotated[float, Bounds(gt=0.0)],
+        aug_noise: Annotated[float, Bounds(ge=0.0)],
+        aug_scale: Annotated[float, Bounds(ge=0.0)],
+        relative_positions: bool,
+        class_balance: Annotated[float, Bounds(ge=0.0)],
         categorical: Sequence[Sequence] = (),
-        lr: float = 3e-3,
-        weight_decay: float = 1e-4,
-        smooth_weight: float = 0.15,
-        smooth_tau: float = 4.0,
-        aug_noise: float = 0.0,
-        aug_scale: float = 0.0,
-        relative_positions: bool = False,
         position_columns: Sequence[int] = (),
-        class_balance: float = 0.0,
         class_counts: Sequence[Sequence[int]] | None = None,
         meta: dict | None = None,
         val_metrics: Metric | None = None,
@@ -68,9 +62,9 @@ class ContextStreamModule(StreamModule):
         updated with one validation trial's ``[T, V]`` predictions and targets whose ``compute``
         gives ``acc``, ``f1``, ``edit`` (``surgact.metrics.ContextMetrics``; default: accuracy)."""
         super().__init__()
-        self.save_hyperparameters(ignore=["val_metrics"])
+        self.save_hyperparameters(ignore=["net", "val_metrics"])
         self.n_states = [int(k) for k in n_classes]  # one class count per state variable
-        self._build_backbone(in_dim, self.n_states)
+        self._build_backbone(net, in_dim, self.n_states)
         counts = class_counts or [[1] * k for k in self.n_states]
         for j, c in enumerate(counts):
             self.register_buffer(f"weight_{j}", balanced_weights(c, class_balance), False)

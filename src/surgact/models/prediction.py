@@ -40,8 +40,8 @@ cross-entropy of the change time plus that of the next gesture (windows with a c
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
+from typing import Annotated
 
 import lightning as L
 import torch
@@ -49,36 +49,15 @@ import torch.nn.functional as F
 from torch import nn
 from torchmetrics.classification import MulticlassAccuracy
 
-from surgact.config import heads_divide, register_model_schema, setting
+from surgact.config import Bounds, heads_divide, register_checks
 from surgact.data.forecast import first_change, history_of
 from surgact.models.encoder import SinusoidalPositions, adam_with_noam, transformer_encoder
+from surgact.models.network import NetFactory, build_net
 
 TARGET_MODES = ("offset", "absolute")
 HISTORY_INPUTS = ("elapsed", "past", "pace")
 GESTURE_HEADS = ("steps", "transition")
 STEPS_PER_S = 10.0  # prediction timeline (10 Hz)
-
-
-@register_model_schema(
-    "surgact.models.prediction.PredictionModule",
-    heads_divide("d_model", "enc_heads", "dec_heads"),
-)
-@dataclasses.dataclass
-class PredictionSchema:
-    """The settings of ``model=prediction`` and their ranges (checked before any data is read)."""
-
-    d_model: int = setting(ge=1)
-    enc_layers: int = setting(ge=1)
-    enc_heads: int = setting(ge=1)
-    dec_layers: int = setting(ge=1)
-    dec_heads: int = setting(ge=1)
-    ff_dim: int = setting(ge=1)
-    dropout: float = setting(ge=0.0, lt=1.0)
-    persistence_init: float = setting()
-    traj_weight: float = setting(ge=0.0)
-    lr_factor: float = setting(gt=0.0)
-    warmup_steps: int = setting(ge=1)
-    weight_decay: float = setting(ge=0.0)
 
 
 class GesturePredictor(nn.Module):
@@ -88,21 +67,21 @@ class GesturePredictor(nn.Module):
         self,
         in_dim: int,
         n_classes: int,
+        d_model: Annotated[int, Bounds(ge=1)],
+        enc_layers: Annotated[int, Bounds(ge=1)],
+        enc_heads: Annotated[int, Bounds(ge=1)],
+        dec_layers: Annotated[int, Bounds(ge=1)],
+        dec_heads: Annotated[int, Bounds(ge=1)],
+        ff_dim: Annotated[int, Bounds(ge=1)],
+        dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
+        persistence_init: float,
+        history: Sequence[str],
+        past_segments: Annotated[int, Bounds(ge=0)],
+        gesture_head: Annotated[str, Bounds(choices=GESTURE_HEADS)],
+        no_change_init: float,
         pred: int = 10,
         use_gestures: bool = True,
-        d_model: int = 64,
-        enc_layers: int = 2,
-        enc_heads: int = 4,
-        dec_layers: int = 2,
-        dec_heads: int = 4,
-        ff_dim: int = 128,
-        dropout: float = 0.1,
         n_coords: int = 6,
-        persistence_init: float = 2.0,
-        history: Sequence[str] = (),
-        past_segments: int = 4,
-        gesture_head: str = "steps",
-        no_change_init: float = 3.0,
     ) -> None:
         super().__init__()
         unknown = sorted(set(history) - set(HISTORY_INPUTS))
@@ -113,6 +92,7 @@ class GesturePredictor(nn.Module):
         if (history or gesture_head == "transition") and not use_gestures:
             raise ValueError("history and gesture_head=transition need observed gestures (g)")
         self.history = tuple(history)
+        self.d_model = d_model
         self.gesture_head_kind = gesture_head
         self.pred = pred
         self.use_gestures = use_gestures
@@ -231,6 +211,9 @@ class GesturePredictor(nn.Module):
         return self.gesture_logits(h, g_obs), self.trajectory_head(h)
 
 
+register_checks(GesturePredictor, heads_divide("d_model", "enc_heads", "dec_heads"))
+
+
 class PredictionModule(L.LightningModule):
     """Multitask loss ``CE + traj_weight * cumulative L2``; Adam + the Noam schedule.
 
@@ -241,44 +224,31 @@ class PredictionModule(L.LightningModule):
 
     def __init__(
         self,
+        net: NetFactory,
         in_dim: int,
         n_classes: int,
+        traj_weight: Annotated[float, Bounds(ge=0.0)],
+        lr_factor: Annotated[float, Bounds(gt=0.0)],
+        warmup_steps: Annotated[int, Bounds(ge=1)],
+        weight_decay: Annotated[float, Bounds(ge=0.0)],
         obs: int = 10,
         pred: int = 10,
         use_gestures: bool = True,
         target_mode: str = "offset",
         target_mean: Sequence[float] = (0.0,) * 6,
         target_std: Sequence[float] = (1.0,) * 6,
-        d_model: int = 64,
-        enc_layers: int = 2,
-        enc_heads: int = 4,
-        dec_layers: int = 2,
-        dec_heads: int = 4,
-        ff_dim: int = 128,
-        dropout: float = 0.1,
-        persistence_init: float = 2.0,
-        history: Sequence[str] = (),
-        past_segments: int = 4,
-        gesture_head: str = "steps",
-        no_change_init: float = 3.0,
-        traj_weight: float = 0.05,
-        lr_factor: float = 1.0,
-        warmup_steps: int = 400,
-        weight_decay: float = 0.0,
         meta: dict | None = None,
     ) -> None:
+        """``net``: the network's class and settings (``model.net``, a partial that Hydra builds;
+        :mod:`surgact.models.network`), given the data's sizes here."""
         super().__init__()
         if target_mode not in TARGET_MODES:
             raise ValueError(f"target_mode={target_mode!r}: choose one of {TARGET_MODES}")
-        history = [str(h) for h in history]  # a plain list in the checkpoint (weights_only)
         # meta (features, classes, fold, scalers) travels in the checkpoint for safe reuse.
-        self.save_hyperparameters()
-        self.net = GesturePredictor(
-            in_dim, n_classes, pred, use_gestures, d_model, enc_layers, enc_heads,
-            dec_layers, dec_heads, ff_dim, dropout, persistence_init=persistence_init,
-            history=list(history), past_segments=past_segments, gesture_head=gesture_head,
-            no_change_init=no_change_init,
-        )  # fmt: skip
+        self.save_hyperparameters(ignore=["net"])
+        self.net, self.hparams["net"] = build_net(
+            net, in_dim=in_dim, n_classes=n_classes, pred=pred, use_gestures=use_gestures
+        )
         self.n_classes = n_classes
         self.register_buffer("target_mean", torch.tensor(list(target_mean), dtype=torch.float32))
         self.register_buffer("target_std", torch.tensor(list(target_std), dtype=torch.float32))
@@ -314,7 +284,7 @@ class PredictionModule(L.LightningModule):
         x_obs, g_obs, g_fut, y_fut = batch[:4]
         h = self.net.future_states(x_obs, g_obs, history_of(batch))
         y = self.net.trajectory_head(h)
-        if self.hparams.gesture_head == "transition":
+        if self.net.gesture_head_kind == "transition":
             time, following = self.net.transition_logits(h, g_obs)
             k_change = first_change(g_fut, g_obs[:, -1])  # pred = no change in the horizon
             changed = k_change < g_fut.shape[1]
@@ -360,5 +330,5 @@ class PredictionModule(L.LightningModule):
     def configure_optimizers(self):
         hp = self.hparams
         return adam_with_noam(
-            self.parameters(), hp.d_model, hp.warmup_steps, hp.lr_factor, hp.weight_decay
+            self.parameters(), self.net.d_model, hp.warmup_steps, hp.lr_factor, hp.weight_decay
         )

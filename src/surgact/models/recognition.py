@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
+from typing import Annotated
 
 import lightning as L
 import torch
@@ -11,34 +11,13 @@ import torch.nn.functional as F
 from torch import nn
 from torchmetrics.classification import MulticlassAccuracy
 
-from surgact.config import heads_divide, register_model_schema, setting
+from surgact.config import Bounds, heads_divide, register_checks
 from surgact.errors import ConfigError
 from surgact.models.encoder import SinusoidalPositions, adam_with_noam, transformer_encoder
+from surgact.models.network import NetFactory, build_net
 from surgact.models.tcn import TemporalConvTransform
 
 SCORING = ("frame", "window")
-
-
-@register_model_schema(
-    "surgact.models.recognition.RecognitionModule", heads_divide("d_model", "n_heads")
-)
-@dataclasses.dataclass
-class RecognitionSchema:
-    """The settings of ``model=recognition`` and their ranges (checked before any data is read)."""
-
-    d_model: int = setting(ge=1)
-    n_layers: int = setting(ge=1)
-    n_heads: int = setting(ge=1)
-    ff_dim: int = setting(ge=1)
-    dropout: float = setting(ge=0.0, lt=1.0)
-    tcn_channels: list[int] = setting(ge=1)
-    kernel_size: int = setting(ge=1)
-    pool_kernel: int = setting(ge=1)
-    pool_stride: int = setting(ge=1)
-    scoring: str = setting(choices=SCORING)
-    lr_factor: float = setting(gt=0.0)
-    warmup_steps: int = setting(ge=1)
-    weight_decay: float = setting(ge=0.0)
 
 
 class GestureRecognizer(nn.Module):
@@ -48,21 +27,22 @@ class GestureRecognizer(nn.Module):
         self,
         in_dim: int,
         n_classes: int,
-        d_model: int = 60,
-        n_layers: int = 3,
-        n_heads: int = 2,
-        ff_dim: int = 128,
-        dropout: float = 0.1,
-        tcn_channels: Sequence[int] = (64, 64),
-        kernel_size: int = 5,
-        pool_kernel: int = 3,
-        pool_stride: int = 1,
-        scoring: str = "frame",
+        d_model: Annotated[int, Bounds(ge=1)],
+        n_layers: Annotated[int, Bounds(ge=1)],
+        n_heads: Annotated[int, Bounds(ge=1)],
+        ff_dim: Annotated[int, Bounds(ge=1)],
+        dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
+        tcn_channels: Annotated[Sequence[int], Bounds(ge=1)],
+        kernel_size: Annotated[int, Bounds(ge=1)],
+        pool_kernel: Annotated[int, Bounds(ge=1)],
+        pool_stride: Annotated[int, Bounds(ge=1)],
+        scoring: Annotated[str, Bounds(choices=SCORING)] = "frame",
     ) -> None:
         super().__init__()
         if scoring not in SCORING:
-            raise ConfigError(f"model.scoring={scoring!r}: choose one of {SCORING}")
+            raise ConfigError(f"model.net.scoring={scoring!r}: choose one of {SCORING}")
         self.scoring = scoring
+        self.d_model = d_model
         self.tcn = TemporalConvTransform(
             in_dim, tcn_channels, d_model, kernel_size, pool_kernel, pool_stride, dropout
         )
@@ -85,44 +65,38 @@ def window_majority(labels: torch.Tensor, n_classes: int) -> torch.Tensor:
     return F.one_hot(labels, n_classes).sum(dim=1).argmax(dim=1)
 
 
+register_checks(GestureRecognizer, heads_divide("d_model", "n_heads"))
+
+
 class RecognitionModule(L.LightningModule):
     """Lightning wrapper: cross-entropy per frame (or per window), Adam + Noam schedule.
 
-    ``n_classes``: the number of gesture classes, or a list of class counts, one per output
-    variable (the COMPASS states of ``model=context``): one block of logits each, the loss the
-    mean of the blocks' cross-entropies, predictions ``[B, T, V]``.
+    ``net``: the network's class and settings (``model.net``, a partial that Hydra builds;
+    :mod:`surgact.models.network`), given ``in_dim`` and the class count here. ``n_classes``:
+    the number of gesture classes, or a list of class counts, one per output variable (the
+    COMPASS states of ``model=context``): one block of logits each, the loss the mean of the
+    blocks' cross-entropies, predictions ``[B, T, V]``.
     """
 
     def __init__(
         self,
+        net: NetFactory,
         in_dim: int,
         n_classes: int | Sequence[int],
-        d_model: int,
-        n_layers: int,
-        n_heads: int,
-        ff_dim: int,
-        dropout: float,
-        tcn_channels: Sequence[int],
-        kernel_size: int,
-        pool_kernel: int,
-        pool_stride: int,
-        lr_factor: float,
-        warmup_steps: int,
-        weight_decay: float,
-        scoring: str = "frame",
+        lr_factor: Annotated[float, Bounds(gt=0.0)],
+        warmup_steps: Annotated[int, Bounds(ge=1)],
+        weight_decay: Annotated[float, Bounds(ge=0.0)],
         meta: dict | None = None,
     ) -> None:
         super().__init__()
         # meta (features, classes, fold, scaler) travels in the checkpoint for safe reuse.
-        self.save_hyperparameters()
+        self.save_hyperparameters(ignore=["net"])
         self.per_variable = not isinstance(n_classes, int)
         self.blocks = [int(k) for k in n_classes] if self.per_variable else [int(n_classes)]
-        if self.per_variable and scoring != "frame":
-            raise ConfigError(f"model.scoring={scoring!r}: per-variable outputs score frames")
-        self.net = GestureRecognizer(
-            in_dim, sum(self.blocks), d_model, n_layers, n_heads, ff_dim, dropout,
-            list(tcn_channels), kernel_size, pool_kernel, pool_stride, scoring,
-        )  # fmt: skip
+        self.net, self.hparams["net"] = build_net(net, in_dim=in_dim, n_classes=sum(self.blocks))
+        if self.per_variable and self.net.scoring != "frame":
+            raise ConfigError(f"model.net.scoring={self.net.scoring!r}: per-variable outputs "
+                              "score frames")  # fmt: skip
         self.n_classes = sum(self.blocks)
         self.n_states = self.blocks  # the per-variable class counts (model=context)
         accuracies = [MulticlassAccuracy(k, average="micro") for k in self.blocks]
@@ -181,5 +155,5 @@ class RecognitionModule(L.LightningModule):
     def configure_optimizers(self):
         hp = self.hparams
         return adam_with_noam(
-            self.parameters(), hp.d_model, hp.warmup_steps, hp.lr_factor, hp.weight_decay
+            self.parameters(), self.net.d_model, hp.warmup_steps, hp.lr_factor, hp.weight_decay
         )

@@ -20,6 +20,7 @@ each block's own softmax.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Annotated
 
 import lightning as L
 import torch
@@ -28,7 +29,9 @@ from torch import nn
 from torchmetrics import MetricCollection
 from torchmetrics.classification import MulticlassAccuracy
 
+from surgact.config import Bounds
 from surgact.errors import ConfigError
+from surgact.models.network import NetFactory, build_net
 from surgact.models.stream_layers import CausalStage, RelativeToStart, WindowRefiner
 
 BACKBONES = ("tcn", "gru")
@@ -96,16 +99,16 @@ class StreamRecognizer(nn.Module):
         self,
         in_dim: int,
         n_classes: int | Sequence[int],
-        backbone: str = "tcn",
-        channels: int = 64,
-        n_layers: int = 10,
-        n_stages: int = 2,
-        kernel_size: int = 3,
-        gru_hidden: int = 128,
-        gru_layers: int = 1,
-        dropout: float = 0.2,
-        lookahead: int = 30,
-        refine_hidden: int = 64,
+        backbone: Annotated[str, Bounds(choices=BACKBONES)],
+        channels: Annotated[int, Bounds(ge=1)],
+        n_layers: Annotated[int, Bounds(ge=1)],
+        n_stages: Annotated[int, Bounds(ge=1)],
+        kernel_size: Annotated[int, Bounds(ge=1)],
+        gru_hidden: Annotated[int, Bounds(ge=1)],
+        gru_layers: Annotated[int, Bounds(ge=1)],
+        dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
+        lookahead: Annotated[int, Bounds(ge=0)],
+        refine_hidden: Annotated[int, Bounds(ge=1)],
         categorical: Sequence[Sequence] = (),
         relative_columns: Sequence[int] = (),
     ) -> None:
@@ -116,9 +119,11 @@ class StreamRecognizer(nn.Module):
         )
         n_classes = sum(self.blocks)
         if backbone not in BACKBONES:
-            raise ConfigError(f"model.backbone={backbone!r}: choose one of {BACKBONES}")
+            raise ConfigError(f"model.net.backbone={backbone!r}: choose one of {BACKBONES}")
         if lookahead < 0 or n_stages < 1:
-            raise ConfigError(f"model.lookahead={lookahead}, n_stages={n_stages}: need >= 0, >= 1")
+            raise ConfigError(
+                f"model.net.lookahead={lookahead}, n_stages={n_stages}: need >= 0, >= 1"
+            )
         self.origin = RelativeToStart(in_dim, relative_columns) if relative_columns else None
         self.inputs = CategoricalInputs(in_dim, categorical)
         self.in_dropout = nn.Dropout(dropout)
@@ -247,12 +252,16 @@ class StreamModule(L.LightningModule):
     saved hyper-parameters; the training step (augmentation, then ``_loss`` over every stage);
     AdamW with cosine decay over the epochs."""
 
-    def _build_backbone(self, in_dim: int, outputs: int | Sequence[int]) -> None:
+    def _build_backbone(
+        self, net: NetFactory, in_dim: int, outputs: int | Sequence[int]
+    ) -> None:
+        """``self.net``: ``net`` (``model.net``, the backbone's class and settings) built with the
+        data's sizes and column roles."""
         hp = self.hparams
-        self.net = StreamRecognizer(
-            in_dim, outputs, hp.backbone, hp.channels, hp.n_layers, hp.n_stages, hp.kernel_size,
-            hp.gru_hidden, hp.gru_layers, hp.dropout, hp.lookahead, hp.refine_hidden,
-            hp.categorical, list(hp.position_columns) if hp.relative_positions else (),
+        relative = list(hp.position_columns) if hp.relative_positions else []
+        self.net, self.hparams["net"] = build_net(
+            net, in_dim=in_dim, n_classes=outputs, categorical=hp.categorical,
+            relative_columns=relative,
         )  # fmt: skip
         self.register_buffer(
             "categorical_columns",
@@ -284,28 +293,19 @@ class StreamRecognitionModule(StreamModule):
 
     def __init__(
         self,
+        net: NetFactory,
         in_dim: int,
         n_classes: int,
-        backbone: str = "tcn",
-        channels: int = 64,
-        n_layers: int = 10,
-        n_stages: int = 2,
-        kernel_size: int = 3,
-        gru_hidden: int = 128,
-        gru_layers: int = 1,
-        dropout: float = 0.2,
-        lookahead: int = 30,
-        refine_hidden: int = 64,
+        lr: Annotated[float, Bounds(gt=0.0)],
+        weight_decay: Annotated[float, Bounds(ge=0.0)],
+        smooth_weight: Annotated[float, Bounds(ge=0.0)],
+        smooth_tau: Annotated[float, Bounds(gt=0.0)],
+        aug_noise: Annotated[float, Bounds(ge=0.0)],
+        aug_scale: Annotated[float, Bounds(ge=0.0)],
+        decoder: str,
+        decoder_params: dict | None,
+        relative_positions: bool,
         categorical: Sequence[Sequence] = (),
-        lr: float = 1e-3,
-        weight_decay: float = 1e-4,
-        smooth_weight: float = 0.15,
-        smooth_tau: float = 4.0,
-        aug_noise: float = 0.0,
-        aug_scale: float = 0.0,
-        decoder: str = "none",
-        decoder_params: dict | None = None,
-        relative_positions: bool = False,
         position_columns: Sequence[int] = (),
         meta: dict | None = None,
         val_metrics: MetricCollection | None = None,
@@ -315,8 +315,8 @@ class StreamRecognitionModule(StreamModule):
         the online decoder the fold runner chooses on validation (``surgact.models.decoding``),
         or fixes to ``decoder_params``."""
         super().__init__()
-        self.save_hyperparameters(ignore=["val_metrics"])
-        self._build_backbone(in_dim, n_classes)
+        self.save_hyperparameters(ignore=["net", "val_metrics"])
+        self._build_backbone(net, in_dim, n_classes)
         self.n_classes = n_classes
         self.val_metrics = val_metrics or MetricCollection(
             {"acc": MulticlassAccuracy(n_classes, average="micro")}

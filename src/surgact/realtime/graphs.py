@@ -60,7 +60,7 @@ class PredictionGraph(nn.Module):
             raise ConfigError(
                 f"prediction model with gesture history {list(net.history)} and gesture head "
                 f"{net.gesture_head_kind!r}: streaming and export take the 1 s window and the "
-                "steps head only (model.history=[] model.gesture_head=steps)"
+                "steps head only (model.net.history=[] model.net.gesture_head=steps)"
             )
         self.net = net
         self.obs = int(obs)
