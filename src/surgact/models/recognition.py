@@ -36,7 +36,7 @@ class GestureRecognizer(nn.Module):
         kernel_size: Annotated[int, Bounds(ge=1)],
         pool_kernel: Annotated[int, Bounds(ge=1)],
         pool_stride: Annotated[int, Bounds(ge=1)],
-        scoring: Annotated[str, Bounds(choices=SCORING)] = "frame",
+        scoring: Annotated[str, Bounds(choices=SCORING)],
     ) -> None:
         super().__init__()
         if scoring not in SCORING:
