@@ -107,3 +107,24 @@ def test_an_unknown_sub_run_option_is_one_line(tmp_path: Path) -> None:
         inferred_context.context_config(parent, tmp_path)
     assert str(error.value).startswith("task.context (task=context model=nope): ")
     assert "\n" not in str(error.value)
+
+
+def test_a_checkpoint_saved_before_model_net_is_refused_in_one_line(tmp_path: Path) -> None:
+    """A checkpoint whose hyper-parameters hold the network's settings flat (no ``net``) is
+    refused with one line saying how to get a new one."""
+    import torch
+
+    from surgact.errors import DataError
+    from surgact.experiment.checkpoints import load_recognition_checkpoint
+
+    flat = {"in_dim": 14, "n_classes": 10, "d_model": 60, "n_layers": 3, "n_heads": 2,
+            "ff_dim": 128, "dropout": 0.1, "tcn_channels": [64, 64], "kernel_size": 5,
+            "pool_kernel": 3, "pool_stride": 1, "scoring": "frame", "lr_factor": 1.0,
+            "warmup_steps": 400, "weight_decay": 0.0,
+            "meta": {"task": "recognition"}}  # fmt: skip
+    path = tmp_path / "best.ckpt"
+    torch.save({"state_dict": {}, "hyper_parameters": flat}, path)
+    with pytest.raises(DataError) as error:
+        load_recognition_checkpoint(path)
+    message = str(error.value)
+    assert str(path) in message and "train it again" in message and "\n" not in message

@@ -7,10 +7,11 @@ dir: null
 features: null
 # Inner folds over the training users: null = one per training user, or a number of groups.
 inner_folds: null
-# Config groups composed into the context config when a recognizer has to be trained
-# (model: context_stream = the streaming one, whose option also sets its epochs, checkpoint
-# monitor and data module | context = the 1 s window model, trained with this run's trainer).
+# Config groups composed (by Hydra) into this run's config when a recognizer has to be trained
+# (model: context_stream = the streaming one, whose training recipe conf/training/ sets its
+# epochs, checkpoint monitor and data module | context = the 1 s window model, trained with
+# this run's trainer).
 task: context
 model: context_stream
-# Settings of the context config applied last (dotlist), e.g. ["trainer.max_epochs=30"].
+# Settings of the context config applied last (dotlist), e.g. '["trainer.max_epochs=30"]'.
 overrides: []

@@ -14,13 +14,13 @@ recognition:
   # frame features (parts minus g). null: <output_dir>/recognition/<those parts>/folds; a missing
   # checkpoint is trained there first. Point it at a recognition run's folds/ to reuse it.
   dir: null
-  # Config groups composed into the recognition config when it has to be trained (model:
+  # Config groups composed (by Hydra) into this run's config when it has to be trained (model:
   # recognition, the paper's window model | recognition_stream; a checkpoint of another model
   # than this one is refused). Another model than recognition trains into <parts>_<model>/.
   task: recognition
   model: recognition
   # Trainer settings merged over the recognition run's last (e.g. {max_epochs: 3}); null: the
-  # model group's own (recognition_stream: 6 epochs), else this run's trainer.
+  # model option's training recipe (conf/training/), else this run's trainer.
   trainer: null
 # Change gate: keep "the last observed gesture continues" for a window unless the model's
 # probability that its future leaves that gesture exceeds this threshold (scored as gated_*,
