@@ -95,7 +95,7 @@ def test_model_settings_are_checked_against_the_constructors(tmp_path: Path) -> 
     found = problems(cfg)
     assert found[0] == "model.net.d_model='abc': must be int"
     assert found[1].startswith("model.net.widht: GestureRecognizer takes no such setting")
-    assert found[2].startswith("model.lr: RecognitionModule takes no such setting (it takes net,")
+    assert found[2].startswith("model.lr: RecognitionModule takes no such setting (it takes in_")
     assert len(found) == 3
 
 

@@ -40,9 +40,9 @@ class ContextStreamModule(StreamModule):
 
     def __init__(
         self,
-        net: NetFactory,
         in_dim: int,
         n_classes: Sequence[int],
+        net: NetFactory,
         lr: Annotated[float, Bounds(gt=0.0)],
         weight_decay: Annotated[float, Bounds(ge=0.0)],
         smooth_weight: Annotated[float, Bounds(ge=0.0)],

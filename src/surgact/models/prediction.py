@@ -224,9 +224,9 @@ class PredictionModule(L.LightningModule):
 
     def __init__(
         self,
-        net: NetFactory,
         in_dim: int,
         n_classes: int,
+        net: NetFactory,
         traj_weight: Annotated[float, Bounds(ge=0.0)],
         lr_factor: Annotated[float, Bounds(gt=0.0)],
         warmup_steps: Annotated[int, Bounds(ge=1)],

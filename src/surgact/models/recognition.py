@@ -80,9 +80,9 @@ class RecognitionModule(L.LightningModule):
 
     def __init__(
         self,
-        net: NetFactory,
         in_dim: int,
         n_classes: int | Sequence[int],
+        net: NetFactory,
         lr_factor: Annotated[float, Bounds(gt=0.0)],
         warmup_steps: Annotated[int, Bounds(ge=1)],
         weight_decay: Annotated[float, Bounds(ge=0.0)],

@@ -293,9 +293,9 @@ class StreamRecognitionModule(StreamModule):
 
     def __init__(
         self,
-        net: NetFactory,
         in_dim: int,
         n_classes: int,
+        net: NetFactory,
         lr: Annotated[float, Bounds(gt=0.0)],
         weight_decay: Annotated[float, Bounds(ge=0.0)],
         smooth_weight: Annotated[float, Bounds(ge=0.0)],
