@@ -220,7 +220,8 @@ def test_inferred_context_sweeps_share_the_oracle_trees() -> None:
     ctx = jobs("context_recognition")
     assert [c.features.name for c in ctx] == ["k14", "k14_vspatial"]
     assert {c.task.name for c in ctx} == {"context"}
-    assert {c.model._target_.rsplit(".", 1)[-1] for c in ctx} == {"ContextModule"}
+    # the 1 s window model (model=context): the recognizer with one block per state variable
+    assert {c.model._target_.rsplit(".", 1)[-1] for c in ctx} == {"RecognitionModule"}
     assert job_dir(ctx[0]) == "multirun/context/synthetic/k14/seed_0"
     t1 = jobs("table1_inferred_context")
     assert [c.features.name for c in t1] == ["ci", "k14_ci", "k14_ci_vspatial", "k14_vseg_ci"]
