@@ -177,7 +177,7 @@ def test_k14_ci_with_the_streaming_context_recognizer(tmp_path) -> None:
     for inner in [fold["context"], *fold["context"]["inner"].values()]:
         module = load_context_checkpoint(inner["checkpoint"])
         assert isinstance(module, ContextStreamModule)  # the streaming model labelled them
-        assert module.hparams["channels"] == 8  # task.context.overrides applied
+        assert module.hparams["net"]["channels"] == 8  # task.context.overrides applied
     context_fold = json.loads(Path(fold["context"]["checkpoint"]).parents[1].with_suffix(".json")
                               .read_text())  # fmt: skip
     assert context_fold["model_selection"]["epochs_run"] == 3
