@@ -26,9 +26,9 @@ FOLD, TRIAL = "E", "Suturing_E003"
 TINY = ["trainer.max_epochs=1", "trainer.enable_progress_bar=false", "~logger", "figures=false",
         "latency_windows=0", f"fold={FOLD}", "data=jigsaws", f"data.root={MINI}",
         "features=k14"]  # fmt: skip
-WINDOW = ["model.d_model=16", "model.n_layers=1", "model.ff_dim=32", "model.tcn_channels=[16]"]
-STREAM = ["model=recognition_stream", "model.channels=8", "model.n_layers=3",
-          "model.refine_hidden=8", "task.datamodule.chunk=null"]  # fmt: skip
+WINDOW = ["model.net.d_model=16", "model.net.n_layers=1", "model.net.ff_dim=32", "model.net.tcn_channels=[16]"]
+STREAM = ["model=recognition_stream", "model.net.channels=8", "model.net.n_layers=3",
+          "model.net.refine_hidden=8", "task.datamodule.chunk=null"]  # fmt: skip
 
 
 def _run(overrides: list[str]) -> None:
@@ -223,8 +223,8 @@ def test_evaluate_reproduces_the_runs_test_scores(
 def ci_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A run with inferred context (k14_ci): its fold's context models are trained with it."""
     out = tmp_path_factory.mktemp("apply_ci") / "ci"
-    context = ["trainer.max_epochs=1", "model.channels=8", "model.n_layers=3",
-               "model.refine_hidden=8", "task.datamodule.chunk=null", "task.datamodule.val=none"]
+    context = ["trainer.max_epochs=1", "model.net.channels=8", "model.net.n_layers=3",
+               "model.net.refine_hidden=8", "task.datamodule.chunk=null", "task.datamodule.val=none"]
     _run([*WINDOW, "features=k14_ci", f"data.compass_root={MINI.parent / 'COMPASS'}",
           f"task.context.overrides=[{','.join(map(repr, context))}]", f"output_dir={out}"])
     return out

@@ -217,7 +217,7 @@ def test_k14_kgeo_trains_the_causal_recognizer_end_to_end(tmp_path):
     results = compose_run(tmp_path, [
         "model=recognition_stream", "features=k14_kgeo", "trainer.max_epochs=8",
         "data.source.users=BCDE", "data.source.trials_per_user=[3,3]",
-        "data.source.mean_duration_s=40", "model.channels=16", "model.n_layers=6",
+        "data.source.mean_duration_s=40", "model.net.channels=16", "model.net.n_layers=6",
         "model.lr=0.005", "task.datamodule.chunk=600", "task.datamodule.batch_size=2",
         "task.datamodule.chunks_per_trial=2",
     ])  # fmt: skip

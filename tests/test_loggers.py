@@ -17,7 +17,8 @@ REPO = Path(__file__).resolve().parents[1]
 TINY = ["data.source.users=BCD", "data.source.trials_per_user=[2,2]",
         "data.source.mean_duration_s=20", "fold=B", "trainer.max_epochs=1",
         "trainer.enable_progress_bar=false", "latency_windows=0", "figures=false",
-        "model.d_model=16", "model.n_layers=1", "model.ff_dim=32", "model.tcn_channels=[16]",
+        "model.net.d_model=16", "model.net.n_layers=1", "model.net.ff_dim=32",
+        "model.net.tcn_channels=[16]",
         "features=k14"]  # fmt: skip
 OPTIONS = {"tensorboard": ["tensorboard"], "csv": ["csv"], "mlflow": ["mlflow"],
            "wandb": ["wandb"], "many": ["tensorboard", "csv"]}  # fmt: skip
@@ -66,8 +67,8 @@ def _written(out: Path) -> set[str]:
     if list((out / "tensorboard" / "fold_B").glob("events.out.tfevents.*")):
         # hparams as numbers where they are numbers (the hparams table sorts them)
         hparams = _tensorboard_hparams(out / "tensorboard" / "fold_B")
-        assert hparams["model.d_model"] == ("number_value", 16.0), hparams
-        assert hparams["model.tcn_channels"] == ("string_value", "[16]"), hparams
+        assert hparams["model.net.d_model"] == ("number_value", 16.0), hparams
+        assert hparams["model.net.tcn_channels"] == ("string_value", "[16]"), hparams
         found.add("tensorboard")
     metrics = out / "csv" / "fold_B" / "metrics.csv"
     if metrics.is_file():

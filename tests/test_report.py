@@ -328,5 +328,5 @@ def test_two_models_side_by_side(tmp_path: Path) -> None:
     result["config"]["model"] = {**stream, "channels": 64}
     result.update(model="recognition_stream")
     path.write_text(json.dumps(result))
-    with pytest.raises(ReportError, match=r"different settings \(model.channels: 64 vs None"):
+    with pytest.raises(ReportError, match=r"different settings \(model.net.channels: 64 vs None"):
         build_report(root)

@@ -1,11 +1,16 @@
-# @package _global_
 # Transformer encoder (no TCN) + 2-layer / 4-head decoder, gesture and trajectory heads.
-# Trains on every training trial (no validation split) and keeps the last epoch, whose weights
-# are an exponential moving average over the last ~200 optimizer steps (about an epoch):
-# docs/archive/2026-12-15_prediction_log.md. task.datamodule.val=trial|user brings validation back.
-model:
-  _target_: surgact.models.prediction.PredictionModule
-  _partial_: true  # in_dim, n_classes, windows and target scaling come from the data
+# How it trains (every training trial, weight averaging): conf/training/prediction.yaml.
+defaults:
+  - /training@_global_: prediction
+  - _self_
+
+_target_: surgact.models.prediction.PredictionModule
+_partial_: true  # in_dim, n_classes, windows and target scaling come from the data
+_convert_: all
+# the network (surgact.models.prediction.GesturePredictor), built with the data's sizes
+net:
+  _target_: surgact.models.prediction.GesturePredictor
+  _partial_: true
   d_model: 64
   enc_layers: 2
   enc_heads: 4
@@ -25,15 +30,8 @@ model:
   gesture_head: steps
   # transition head: initial logit of "no change in the horizon" (the easy default).
   no_change_init: 3.0
-  # lambda: loss = CE + traj_weight * cumulative L2 (normalized targets, summed over the window)
-  traj_weight: 0.05
-  lr_factor: 1.0
-  warmup_steps: 400
-  weight_decay: 0.0
-callbacks:
-  ema:
-    _target_: lightning.pytorch.callbacks.EMAWeightAveraging
-    decay: 0.995
-task:
-  datamodule:
-    val: none
+# lambda: loss = CE + traj_weight * cumulative L2 (normalized targets, summed over the window)
+traj_weight: 0.05
+lr_factor: 1.0
+warmup_steps: 400
+weight_decay: 0.0

@@ -15,6 +15,7 @@ code while unpickling) is refused with one line before anything of it executes.
 
 from __future__ import annotations
 
+import inspect
 import os
 import pickle
 import re
@@ -30,9 +31,12 @@ from surgact.errors import ConfigError, DataError
 from surgact.utils.registry import module_class
 
 if TYPE_CHECKING:
-    from surgact.models.context import ContextModule
     from surgact.models.recognition import RecognitionModule
 
+# Classes of checkpoints written before a class was merged into another -> the class today.
+RENAMED_MODULES = {
+    "surgact.models.context.ContextModule": "surgact.models.recognition.RecognitionModule",
+}
 # expect keys compared with the model's hyper-parameters rather than with meta
 HPARAM_KEYS = ("in_dim", "n_classes")
 META_KEYS = ("task", "features", "classes", "test_user", "data_hash", "window")
@@ -104,11 +108,22 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 def load_module(cls: type, path: str | Path, state: Mapping[str, Any] | None = None) -> Any:
     """A LightningModule of class ``cls`` built from a checkpoint's hyper-parameters and weights
     (``state``, or the file read safely by :func:`read_checkpoint`), in eval mode. Meta is not
-    checked here."""
+    checked here. A checkpoint saved before the network's settings were kept apart
+    (``hyper_parameters.net``) is refused with how to get a new one."""
     path = Path(path)
     state = read_checkpoint(path) if state is None else state
+    hparams = dict(state["hyper_parameters"])
+    if "net" in inspect.signature(cls).parameters and not isinstance(hparams.get("net"), Mapping):
+        raise DataError(
+            path,
+            "saved by an earlier surgact (no network settings under hyper_parameters.net): "
+            "train it again, i.e. rerun the command that made it with a new output_dir",
+        )
+    meta = hparams.get("meta")
+    if isinstance(meta, Mapping) and meta.get("module") in RENAMED_MODULES:
+        hparams["meta"] = {**meta, "module": RENAMED_MODULES[meta["module"]]}
     try:
-        module = cls(**dict(state["hyper_parameters"]))
+        module = cls(**hparams)
     except TypeError as error:
         raise DataError(path, f"hyper_parameters do not fit {cls.__name__}: {error}") from None
     try:
@@ -182,13 +197,15 @@ def recognition_class(path: str | Path, meta: Mapping[str, Any] | None) -> type:
     return module_class(name, "recognition", f"checkpoint {path}")
 
 
-def load_context_checkpoint(path: str | Path) -> ContextModule:
+def load_context_checkpoint(path: str | Path) -> RecognitionModule:
     """The context LightningModule of a checkpoint (the registered class its meta ``module``
-    names, e.g. ``ContextStreamModule``; none named: ``ContextModule``), in eval mode. Its meta is
-    checked by the caller: ``surgact.experiment.tasks.inferred_context.check_context_meta``."""
-    from surgact.models.context import ContextModule
+    names, e.g. ``ContextStreamModule``; none named: the window model, ``RecognitionModule``), in
+    eval mode. Its meta is checked by the caller:
+    ``surgact.experiment.tasks.inferred_context.check_context_meta``."""
+    from surgact.models.recognition import RecognitionModule
 
     state = read_checkpoint(path)
     name = str((dict(state["hyper_parameters"]).get("meta") or {}).get("module") or "")
-    cls = module_class(name, "context", f"checkpoint {path}") if name else ContextModule
+    name = RENAMED_MODULES.get(name, name)
+    cls = module_class(name, "context", f"checkpoint {path}") if name else RecognitionModule
     return load_module(cls, path, state)

@@ -69,7 +69,9 @@ def causality(
             return str(given)
     name = model or model_name(config)
     if name in STREAMING_MODELS:
-        lookahead = (config.get("model") or {}).get("lookahead", 30)
+        model_cfg = config.get("model") or {}
+        # the network's setting (model.net.lookahead); results written before model.net: flat
+        lookahead = (model_cfg.get("net") or {}).get("lookahead", model_cfg.get("lookahead", 30))
         return "causal" if lookahead == 0 else "lookahead"
     return DEFAULT_CAUSALITY.get(name)
 

@@ -29,7 +29,7 @@ TASK_MODULES: dict[str, tuple[str, ...]] = {
     ),
     "prediction": ("surgact.models.prediction.PredictionModule",),
     "context": (
-        "surgact.models.context.ContextModule",
+        "surgact.models.recognition.RecognitionModule",  # the window model, one head per state
         "surgact.models.context_stream.ContextStreamModule",
     ),
 }
