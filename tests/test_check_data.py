@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from surgact import cli
-from surgact.check_data import main
+from surgact.commands import cli
+from surgact.commands.check_data import main
 
 TASK = Path("JIGSAWS/Suturing")
 KIN = TASK / "kinematics/AllGestures"

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from surgact.check_data import check_root, main
+from surgact.commands.check_data import check_root, main
 from surgact.data.jigsaws import JigsawsSource
 
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "jigsaws_tasks"
@@ -88,7 +88,7 @@ def test_check_data_unknown_task_is_a_usage_error(capsys) -> None:
 
 
 def test_check_data_notes_a_transcript_ending_long_before_the_kinematics(monkeypatch) -> None:
-    import surgact.check_data as check_data
+    import surgact.commands.check_data as check_data
 
     monkeypatch.setattr(check_data, "TAIL_NOTE_FRAMES", 30)  # the fixture trials are 90 frames
     report = check_root(JigsawsSource(str(ROOT), "Knot_Tying", str(COMPASS)))

@@ -17,7 +17,7 @@ from factories import make_dataset
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from test_robustness import assert_one_line_error, make_cfg, train_py
 
-from surgact.cli import main as cli
+from surgact.commands.cli import main as cli
 from surgact.errors import DataError
 from surgact.experiment.checkpoints import load_recognition_checkpoint, read_checkpoint
 from surgact.experiment.tasks.common import fit_and_restore_best

@@ -10,7 +10,7 @@ import pytest
 from omegaconf import OmegaConf
 from test_robustness import TINY, make_cfg, train_py
 
-from surgact.check_data import main as check_data
+from surgact.commands.check_data import main as check_data
 from surgact.config import (
     MODEL_SCHEMAS,
     ConfigProblems,

@@ -66,10 +66,10 @@ def test_later_stages_refine_each_variables_own_softmax() -> None:
 def test_ring_form_of_the_context_step_equals_the_contract_graph(backend: str) -> None:
     if backend == "onnx":
         pytest.importorskip("onnxruntime")
-    from surgact.realtime import tcn_ring
-    from surgact.realtime.context_stream import StatefulContextGraph, frame_forms, ring_runner
-    from surgact.realtime.export import bind
-    from surgact.realtime.stateful import StateRunner
+    from surgact.runtime import tcn_ring
+    from surgact.runtime.backends import bind
+    from surgact.runtime.context_pipeline import StatefulContextGraph, frame_forms, ring_runner
+    from surgact.runtime.state import StateRunner
 
     torch.manual_seed(0)
     module = ContextStreamModule(6, STATES, channels=8, n_layers=7, refine_hidden=8).eval()
@@ -190,12 +190,12 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(
     fused ring form), replayed like the offline evaluation."""
     from surgact.data.features import frame_features
     from surgact.experiment.tasks.context import recognize_context
-    from surgact.realtime.context_stream import (
+    from surgact.runtime.context_pipeline import (
         CONTEXT_MODES,
         ContextStreamingPipeline,
         StatefulContextGraph,
     )
-    from surgact.realtime.tcn_ring import RingRunner
+    from surgact.runtime.tcn_ring import RingRunner
 
     # 6 layers: dilation 32 >= the 1 s window, so the context step runs the ring form
     ctx = ["trainer.max_epochs=2", "model.channels=8", "model.n_layers=6",
@@ -253,7 +253,7 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(
 
 
 def test_bench_times_the_live_pipeline_with_either_context_recognizer() -> None:
-    from surgact import bench
+    from surgact.commands import bench
 
     report = bench.bench_latency(["k14_ci"], ["eager"], n_runs=3)
     rows = {r["model"]: r for r in report["rows"]}
@@ -262,7 +262,7 @@ def test_bench_times_the_live_pipeline_with_either_context_recognizer() -> None:
 
 
 def test_bench_times_the_live_pipeline_with_the_stream_gesture_recognizer() -> None:
-    from surgact import bench
+    from surgact.commands import bench
 
     report = bench.bench_latency(["k14_ci"], ["eager"], n_runs=3, model="recognition_stream")
     rows = {r["model"]: r for r in report["rows"]}

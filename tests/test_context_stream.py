@@ -16,7 +16,7 @@ from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import load_context_checkpoint
 from surgact.experiment.loop import run
 from surgact.experiment.tasks.context import recognize_context
-from surgact.realtime.context_stream import ContextGraph, ContextStreamingPipeline, ci_columns
+from surgact.runtime.context_pipeline import ContextGraph, ContextStreamingPipeline, ci_columns
 
 REPO = Path(__file__).resolve().parents[1]
 SOURCE = dict(users="BCDE", trials_per_user=(3, 3), mean_duration_s=40)
@@ -74,8 +74,8 @@ def test_replay_of_a_test_trial_matches_the_offline_evaluation(tmp_path, backend
     np.testing.assert_array_equal(np.concatenate(states), offline_ctx[name])
 
     if backend == "onnx":  # the exported files cover the context stage too, with their parity
-        from surgact.realtime.export import PARITY_TOLERANCE
-        from surgact.realtime.export_run import export_run
+        from surgact.commands.export import export_run
+        from surgact.runtime.backends import PARITY_TOLERANCE
 
         report = export_run(tmp_path, "B", tmp_path / "exported")
         assert {"context.pt2", "context.onnx", "context.b1.onnx"} <= set(report["files"])

@@ -13,7 +13,7 @@ import pytest
 from factories import make_dataset
 from test_robustness import jigsaws_cfg
 
-from surgact.check_data import main as check_data
+from surgact.commands.check_data import main as check_data
 from surgact.data import compass
 from surgact.data.folds import make_fold
 from surgact.data.jigsaws import JigsawsSource

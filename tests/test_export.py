@@ -12,13 +12,13 @@ import pytest
 import torch
 from sklearn.preprocessing import StandardScaler
 
-from surgact import bench
+from surgact.commands import bench
 from surgact.data import windows
 from surgact.data.datamodule import prepare_trials
 from surgact.data.jigsaws import JigsawsSource
 from surgact.models.prediction import GesturePredictor
 from surgact.models.recognition import GestureRecognizer
-from surgact.realtime.export import (
+from surgact.runtime.backends import (
     PipelineGraph,
     PredictionGraph,
     RecognitionGraph,
@@ -105,7 +105,7 @@ def test_bound_runner_keeps_its_buffers_alive() -> None:
     import gc
     import weakref
 
-    from surgact.realtime.export import OnnxRunner, to_onnx
+    from surgact.runtime.backends import OnnxRunner, to_onnx
 
     graph = graphs(14)["recognition"]
     buffers = example_inputs(graph, 14)
@@ -121,7 +121,7 @@ def test_bound_runner_keeps_its_buffers_alive() -> None:
 def test_flush_denormals_sets_and_clears_the_thread_flags() -> None:
     """The streaming runners compute with denormals flushed (they slow trained attention down)
     and leave the thread as it was by default."""
-    from surgact.realtime.export import flush_denormals
+    from surgact.runtime.backends import flush_denormals
 
     if not torch.set_flush_denormal(False):
         pytest.skip("this CPU cannot flush denormals")
@@ -153,7 +153,7 @@ def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
 def test_compact_layers_compute_what_the_torch_layers_compute() -> None:
     """Export-form transformer stacks: same outputs (2 decoder layers: the last keeps only the
     ``pred`` tokens the heads read); layers configured otherwise are left untouched."""
-    from surgact.realtime.export_layers import CompactDecoder, CompactEncoder, compact
+    from surgact.runtime.export_layers import CompactDecoder, CompactEncoder, compact
 
     torch.manual_seed(3)
     net = GesturePredictor(14, 10, d_model=16, enc_layers=2, dec_layers=2, ff_dim=32)
@@ -198,7 +198,7 @@ def _form_variants() -> dict[str, torch.nn.Module]:
 def test_batch1_forms_compute_what_the_graphs_compute(name: str) -> None:
     """The batch-1 graph forms (weights folded, rows throughout) equal the graphs, eager and
     as the static ONNX export; a batch of several is refused."""
-    from surgact.realtime.export_forms import PredictionForm, RecognitionForm, export_form
+    from surgact.runtime.export_forms import PredictionForm, RecognitionForm, export_form
 
     graph = _form_variants()[name]
     form = export_form(graph, single=True)
@@ -222,8 +222,8 @@ def test_batch1_forms_compute_what_the_graphs_compute(name: str) -> None:
 def test_unsupported_graphs_keep_the_layer_forms() -> None:
     """A strided TCN (its output is interpolated back to frame rate) has no batch-1 form: the
     export keeps the graph with its layers in export form, and stays exact."""
-    from surgact.realtime.export_forms import export_form
-    from surgact.realtime.export_layers import CompactEncoder
+    from surgact.runtime.export_forms import export_form
+    from surgact.runtime.export_layers import CompactEncoder
 
     torch.manual_seed(0)
     net = GestureRecognizer(14, 10, d_model=16, n_layers=1, ff_dim=32, tcn_channels=[16],

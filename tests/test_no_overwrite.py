@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from surgact.cli import main as cli
+from surgact.commands.cli import main as cli
 
 
 @pytest.mark.parametrize(

@@ -411,7 +411,7 @@ def test_history_options_are_checked():
 @pytest.mark.parametrize("kwargs", [{"history": ["elapsed"]}, {"gesture_head": "transition"}])
 def test_streaming_graph_refuses_what_it_cannot_feed(kwargs):
     from surgact.models.prediction import GesturePredictor
-    from surgact.realtime.graphs import PredictionGraph
+    from surgact.runtime.graphs import PredictionGraph
 
     with pytest.raises(ConfigError, match="streaming and export"):
         PredictionGraph(GesturePredictor(14, 10, **kwargs), torch.zeros(6), torch.ones(6), True)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from surgact.cli import main as cli_main
+from surgact.commands.cli import main as cli_main
 from surgact.reporting.cells import ReportError, load_paper
 from surgact.reporting.tables import build_report, user_skills
 

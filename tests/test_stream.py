@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
+from surgact.commands.stream import agreement, load_trial, main, replay
 from surgact.config import CONFIG_DIR
 from surgact.errors import ConfigError
 from surgact.experiment import loop
-from surgact.realtime.replay import agreement, load_trial, main, replay
-from surgact.realtime.stream import StreamingPipeline
+from surgact.runtime.pipeline import StreamingPipeline
 
 # TorchScript is deprecated: no torch.jit deprecation may come out of these paths.
 pytestmark = pytest.mark.filterwarnings("error::DeprecationWarning:torch.jit")
@@ -116,8 +116,8 @@ def test_export_run_writes_files_that_match_eager(runs: dict[str, Path], tmp_pat
     pytest.importorskip("onnxruntime")
     import torch
 
-    from surgact.realtime.export import OnnxRunner
-    from surgact.realtime.export_run import main as export_main
+    from surgact.commands.export import main as export_main
+    from surgact.runtime.backends import OnnxRunner
 
     out = tmp_path / "exported"
     args = ["--run", str(runs["pred"]), "--fold", FOLD, "--out", str(out)]

@@ -11,9 +11,9 @@ import torch
 from stream_toy import ToyStreamNet
 
 from surgact.models.prediction import GesturePredictor
-from surgact.realtime.graphs import PredictionGraph, StatefulRecognitionGraph
-from surgact.realtime.stateful import StateRunner, example_windows, window_parity
-from surgact.realtime.stream import StreamingPipeline
+from surgact.runtime.graphs import PredictionGraph, StatefulRecognitionGraph
+from surgact.runtime.pipeline import StreamingPipeline
+from surgact.runtime.state import StateRunner, example_windows, window_parity
 
 # TorchScript is deprecated: no torch.jit deprecation may come out of these paths.
 pytestmark = pytest.mark.filterwarnings("error::DeprecationWarning:torch.jit")
@@ -118,7 +118,7 @@ def test_state_runner_uses_fixed_buffers(backend: str) -> None:
 
 def test_window_parity_onnx_over_windows() -> None:
     pytest.importorskip("onnxruntime")
-    from surgact.realtime.export import OnnxRunner, to_onnx
+    from surgact.runtime.backends import OnnxRunner, to_onnx
 
     graph = toy_graph()
     windows = example_windows(graph, D, n=6, seed=3)
@@ -171,9 +171,9 @@ def test_recognize_then_predict_with_stateful_recognizer(
 
 def test_export_stateful_files_match_eager_over_windows(tmp_path) -> None:
     pytest.importorskip("onnxruntime")
-    from surgact.realtime.export import OnnxRunner
-    from surgact.realtime.export_run import EXPORT_FILES, export_stateful
-    from surgact.realtime.graphs import StatefulPipelineGraph
+    from surgact.commands.export import EXPORT_FILES, export_stateful
+    from surgact.runtime.backends import OnnxRunner
+    from surgact.runtime.graphs import StatefulPipelineGraph
 
     graphs = {"recognition": toy_graph(), "pipeline": StatefulPipelineGraph(
         toy_graph(), predictor(), 3).eval()}  # fmt: skip

@@ -13,15 +13,15 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from surgact.commands.stream import agreement, load_trial, main, replay
 from surgact.config import CONFIG_DIR
 from surgact.experiment import loop
 from surgact.models.recognition_stream import StreamRecognizer
-from surgact.realtime import tcn_ring
-from surgact.realtime.graphs import StatefulRecognitionGraph
-from surgact.realtime.replay import agreement, load_trial, main, replay
-from surgact.realtime.stateful import StateRunner, example_windows
-from surgact.realtime.stream import StreamingPipeline
-from surgact.realtime.stream_frames import FrameStepper
+from surgact.runtime import tcn_ring
+from surgact.runtime.frame_stepper import FrameStepper
+from surgact.runtime.graphs import StatefulRecognitionGraph
+from surgact.runtime.pipeline import StreamingPipeline
+from surgact.runtime.state import StateRunner, example_windows
 
 # TorchScript is deprecated: no torch.jit deprecation may come out of these paths.
 pytestmark = pytest.mark.filterwarnings("error::DeprecationWarning:torch.jit")
@@ -168,8 +168,8 @@ def test_end_to_end_prediction_replay_matches_offline(runs: dict[str, Path], bac
 
 def test_export_and_cli_of_a_stream_run(runs: dict[str, Path], tmp_path: Path, capsys) -> None:
     pytest.importorskip("onnxruntime")
-    from surgact.realtime.export import OnnxRunner
-    from surgact.realtime.export_run import main as export_main
+    from surgact.commands.export import main as export_main
+    from surgact.runtime.backends import OnnxRunner
 
     out = tmp_path / "exported"
     assert export_main(["--run", str(runs["window"]), "--fold", FOLD, "--out", str(out)]) == 0
@@ -189,7 +189,7 @@ def test_export_and_cli_of_a_stream_run(runs: dict[str, Path], tmp_path: Path, c
 
 
 def test_bench_rows_of_the_stream_model(runs: dict[str, Path]) -> None:
-    from surgact import bench
+    from surgact.commands import bench
 
     report = bench.bench_latency(["k14_c"], ["eager"], n_runs=3, model="recognition_stream")
     models = [r["model"] for r in report["rows"]]
@@ -211,11 +211,11 @@ def test_the_fused_ring_graph_exports_the_batch_1_forms(monkeypatch) -> None:
     """The ring form's gathered past is ``[far layers, W, (k-1) C]``: its first axis is not the
     batch, and the fused call must still get the prediction graph's batch-1 form."""
     pytest.importorskip("onnxruntime")
-    from surgact import bench
+    from surgact.commands import bench
     from surgact.models.prediction import GesturePredictor
-    from surgact.realtime import export
-    from surgact.realtime.export_forms import PredictionForm
-    from surgact.realtime.graphs import PredictionGraph, StatefulPipelineGraph
+    from surgact.runtime import backends as export
+    from surgact.runtime.export_forms import PredictionForm
+    from surgact.runtime.graphs import PredictionGraph, StatefulPipelineGraph
 
     built: list[torch.nn.Module] = []
     real = export.export_form

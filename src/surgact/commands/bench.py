@@ -1,4 +1,4 @@
-"""Benchmarks (scripts, not tests): ``python -m surgact.bench latency|train|data ...``.
+"""Benchmarks (scripts, not tests): ``python -m surgact.commands.bench latency|train|data ...``.
 
 - ``latency``: time of one 1 s window at batch 1, p50/p90/p99, for recognition, prediction and
   both (one fused graph), on eager / torch.export / AOTInductor / ONNX Runtime, per feature
@@ -6,7 +6,7 @@
   streaming API's whole window (normalization, buffers, fused graph); a group with
   ``ci`` (e.g. ``k14_ci``) adds ``stream+context`` (the window context recognizer) and
   ``stream+context_stream`` (the streaming one): the live pipeline kinematics -> context ->
-  gestures -> forecast (``surgact.realtime.context_stream``) per window. Models are
+  gestures -> forecast (``surgact.runtime.context_pipeline``) per window. Models are
   built from ``conf/model/*.yaml`` with random weights (latency depends on shapes only), or
   taken from a trained run with ``--run DIR --fold U``.
 - ``train``: seconds per epoch and training windows per second for one fold (``--row``: the
@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from surgact.data.features import KINEMATIC_PARTS
-from surgact.realtime.export import (
+from surgact.runtime.backends import (
     BACKENDS,
     PipelineGraph,
     PredictionGraph,
@@ -88,7 +88,7 @@ def _stream_ms(
     """Per-window wall and CPU time of the streaming API (push of the window's last frame);
     with ``parts`` holding ``ci``, of the live pipeline with a random-weight context recognizer
     of ``model=<context>`` in front (frames are the context inputs only)."""
-    from surgact.realtime.stream import StreamingPipeline
+    from surgact.runtime.pipeline import StreamingPipeline
 
     rec_meta = {
         "features": parts or ["bench"],
@@ -103,8 +103,8 @@ def _stream_ms(
                              backend, threads=None)  # fmt: skip
     push: Any = lambda frame, pos: pipe.push({"features": frame, "positions": pos})  # noqa: E731
     if parts and "ci" in parts:
-        from surgact.realtime.context_stream import ContextStreamingPipeline
-        from surgact.realtime.stream_bench import random_context_graph
+        from surgact.commands.bench_stream import random_context_graph
+        from surgact.runtime.context_pipeline import ContextStreamingPipeline
 
         in_dim -= PART_WIDTHS["ci"]
         ctx_meta = {**rec_meta, "features": [p for p in parts if p != "ci"],
@@ -127,11 +127,11 @@ def _stream_ms(
 def bench_stream(
     groups: list[str], backends: list[str], n_runs: int, pipe: Any = None
 ) -> list[dict[str, Any]]:
-    """The stateful recognizer's rows (:mod:`surgact.realtime.stream_bench`): random weights of
+    """The stateful recognizer's rows (:mod:`surgact.commands.bench_stream`): random weights of
     its ``conf/model`` settings (1 s window and ``lookahead=0``, with a random prediction
     graph), or a trained ``pipe``."""
+    from surgact.commands.bench_stream import random_rows, trained_rows
     from surgact.models.recognition_stream import StreamRecognizer
-    from surgact.realtime.stream_bench import random_rows, trained_rows
 
     if pipe is not None:
         return trained_rows(pipe, backends, n_runs)
@@ -155,7 +155,7 @@ def bench_latency(
     recognition_stream`` (or a run of it) times the stateful recognizer instead."""
     torch.set_num_threads(threads)
     if run:
-        from surgact.realtime.stream import StreamingPipeline
+        from surgact.runtime.pipeline import StreamingPipeline
 
         pipe = StreamingPipeline.from_run(run, str(fold), threads=threads)
     if model == "recognition_stream" or (run and pipe.stateful):
@@ -205,9 +205,9 @@ LADDER = (
 
 def onnx_ladder(group: str, graph: Any, in_dim: int, n_runs: int) -> list[dict[str, Any]]:
     """The fused graph timed through each step of ``LADDER`` (the last is the default path)."""
-    from surgact.realtime.export import OnnxRunner, to_onnx
-    from surgact.realtime.export_forms import export_form
-    from surgact.realtime.export_layers import compact
+    from surgact.runtime.backends import OnnxRunner, to_onnx
+    from surgact.runtime.export_forms import export_form
+    from surgact.runtime.export_layers import compact
 
     forms = {"batched": compact(graph), "single": compact(graph, single=True),
              "graph1d": export_form(graph, single=True, conv2d=False)}  # fmt: skip

@@ -13,7 +13,7 @@ import torch
 
 from surgact.data.features import INFERRED_CONTEXT_PART
 from surgact.errors import ConfigError
-from surgact.realtime.export import (
+from surgact.runtime.backends import (
     PARITY_TOLERANCE,
     OnnxRunner,
     _tensors,
@@ -23,8 +23,8 @@ from surgact.realtime.export import (
     to_exported,
     to_onnx,
 )
-from surgact.realtime.stateful import example_windows, initial_state, window_parity
-from surgact.realtime.stream import StreamingPipeline
+from surgact.runtime.pipeline import StreamingPipeline
+from surgact.runtime.state import example_windows, initial_state, window_parity
 
 # ----- exporting a run -------------------------------------------------------------------------
 # The files of each graph, by the backend that runs them.
@@ -46,7 +46,7 @@ def export_run(
     widths = {name: pipe.in_dim for name in graphs}
     live = None
     if INFERRED_CONTEXT_PART in pipe.parts:  # the live pipeline's first stage: the context graph
-        from surgact.realtime.context_stream import ContextStreamingPipeline
+        from surgact.runtime.context_pipeline import ContextStreamingPipeline
 
         live = ContextStreamingPipeline.from_run(run_dir, fold, backend="eager")
         graphs["context"], widths["context"] = live.context, live.in_dim

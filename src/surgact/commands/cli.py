@@ -15,12 +15,16 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("surgact.train", "run an experiment (Hydra overrides follow, as for train.py)"),
     "extract": ("surgact.extract", "extract video features: resnet | seg-pca"),
     "report": (
-        "surgact.reporting.report", "Tables I-III, ours beside the paper, from a results folder"
+        "surgact.reporting.report",
+        "Tables I-III, ours beside the paper, from a results folder",
     ),
-    "check-data": ("surgact.check_data", "validate a JIGSAWS/COMPASS data root, per-trial summary"),
-    "stream": ("surgact.realtime.replay", "replay a recorded trial through the streaming API"),
-    "export": ("surgact.realtime.export_run", "export a run's models (torch.export and ONNX)"),
-    "bench": ("surgact.bench", "benchmarks: latency | train | data"),
+    "check-data": (
+        "surgact.commands.check_data",
+        "validate a JIGSAWS/COMPASS data root, per-trial summary",
+    ),
+    "stream": ("surgact.commands.stream", "replay a recorded trial through the streaming API"),
+    "export": ("surgact.commands.export", "export a run's models (torch.export and ONNX)"),
+    "bench": ("surgact.commands.bench", "benchmarks: latency | train | data"),
 }
 
 

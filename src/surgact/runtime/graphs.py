@@ -125,7 +125,7 @@ class StatefulRecognitionGraph(nn.Module):
     ``W`` (``window``) is the recognition window (30: a frame's label may use the frames up to
     the end of its 1 s window) or 1 for a model with ``lookahead=0`` (a label per frame on
     arrival). The step accepts any ``W`` up to the window (the partial tail window, see
-    :mod:`surgact.realtime.stream`). Feeding a trial's windows in order, from
+    :mod:`surgact.runtime.pipeline`). Feeding a trial's windows in order, from
     ``initial_state()``, gives the network's offline per-frame logits.
     """
 
@@ -134,7 +134,7 @@ class StatefulRecognitionGraph(nn.Module):
         if not is_stateful(net):
             raise ConfigError(f"{type(net).__name__} has no streaming_graph / initial_state")
         self.step = net.streaming_graph().eval()
-        self.net = net  # for faster forms of known networks (surgact.realtime.tcn_ring)
+        self.net = net  # for faster forms of known networks (surgact.runtime.tcn_ring)
         self.state_names = [str(n) for n in net.state_names()]
         self._initial = tuple(s.detach().clone().float() for s in net.initial_state())
         if len(self._initial) != len(self.state_names):

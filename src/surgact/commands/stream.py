@@ -3,7 +3,7 @@
     surgact stream --run DIR --fold B --trial Suturing_B001 [--backend onnx] [--realtime]
 
 The trial is loaded through the run's own data config (its data hash must still match), pushed
-frame by frame into a ``surgact.realtime.stream.StreamingPipeline`` and flushed; the per-window
+frame by frame into a ``surgact.runtime.pipeline.StreamingPipeline`` and flushed; the per-window
 latency and the agreement of the streamed gestures (and, for a prediction run, future gestures and
 positions) with the fold JSONs' stitched offline predictions are printed (``--out``: JSON).
 """
@@ -20,9 +20,9 @@ import torch
 
 from surgact.data.features import GESTURE_PART
 from surgact.errors import ConfigError
-from surgact.realtime.export import BACKENDS
-from surgact.realtime.run_files import run_header
-from surgact.realtime.stream import StreamingPipeline, WindowResult
+from surgact.runtime.backends import BACKENDS
+from surgact.runtime.pipeline import StreamingPipeline, WindowResult
+from surgact.runtime.run_folder import run_header
 from surgact.utils.latency import percentiles
 
 

@@ -2,10 +2,10 @@
 
 At batch 1 every ONNX Runtime node is small, so how many there are matters beside the
 arithmetic (each costs ~0.3-0.5 us of dispatch, docs/PERFORMANCE.md). These forms compute what
-:class:`~surgact.realtime.graphs.RecognitionGraph` and
-:class:`~surgact.realtime.graphs.PredictionGraph` compute in fewer nodes. They work on token rows
+:class:`~surgact.runtime.graphs.RecognitionGraph` and
+:class:`~surgact.runtime.graphs.PredictionGraph` compute in fewer nodes. They work on token rows
 ``[T, E]`` from input to output (no batch axis to add and drop around every linear layer) with
-the batch-1 layer forms of :mod:`surgact.realtime.export_layers`, and fold into the weights
+the batch-1 layer forms of :mod:`surgact.runtime.export_layers`, and fold into the weights
 what can be computed once:
 
 - the sinusoidal positions of the observed tokens go into the biases of the input and raw
@@ -16,7 +16,7 @@ what can be computed once:
   and the persistence skip is a lookup of the head's bias by the last observed gesture.
 
 :func:`export_form` returns a copy of a graph with every supported graph replaced (others keep
-the layer forms of :func:`~surgact.realtime.export_layers.compact`). ``tests/test_export.py`` checks
+the layer forms of :func:`~surgact.runtime.export_layers.compact`). ``tests/test_export.py`` checks
 the forms against the eager graphs.
 """
 
@@ -28,13 +28,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from surgact.realtime.export_layers import (
+from surgact.runtime.export_layers import (
     DecoderLayerForm,
     EncoderLayerForm,
     compact,
     supported_layer,
 )
-from surgact.realtime.graphs import PredictionGraph, RecognitionGraph
+from surgact.runtime.graphs import PredictionGraph, RecognitionGraph
 
 
 def _frozen(t: torch.Tensor) -> torch.Tensor:
@@ -210,7 +210,7 @@ def export_form(graph: nn.Module, single: bool = False, conv2d: bool = True) -> 
     """A copy of ``graph`` (eval mode) in export form: with ``single`` (batch 1 only), every
     supported inference graph in it (or ``graph`` itself) replaced by its batch-1 form; the
     transformer stacks left over in the layer forms of
-    :func:`surgact.realtime.export_layers.compact`.
+    :func:`surgact.runtime.export_layers.compact`.
     ``conv2d=False`` keeps the recognition TCN's 1-D convolutions (for the benchmark ladder).
     """
     graph = copy.deepcopy(graph).eval()

@@ -1,8 +1,8 @@
 """A stateful TCN recognizer with a 1 s lookahead, stepped frame by frame (``frames=True`` of
-:class:`~surgact.realtime.stream.StreamingPipeline`).
+:class:`~surgact.runtime.pipeline.StreamingPipeline`).
 
 Its causal stages only look back, so they can run on each frame as it arrives: the ring form at
-``W = 1`` (:class:`~surgact.realtime.tcn_ring.TCNRingForm`: every layer's past taps lie before
+``W = 1`` (:class:`~surgact.runtime.tcn_ring.TCNRingForm`: every layer's past taps lie before
 the frame, all in rings) gives the frame's last-stage features, kept in a ``[1, W, C]`` buffer.
 The completed window then runs only the lookahead refiner over those rows (fused with the
 prediction graph when there is one: :class:`RefinerGraph`), instead of the whole network over
@@ -20,15 +20,15 @@ import torch
 from torch import nn
 
 from surgact.errors import ConfigError
-from surgact.realtime import tcn_ring
-from surgact.realtime.export import bind
-from surgact.realtime.graphs import StatefulPipelineGraph
-from surgact.realtime.stateful import StateRunner
+from surgact.runtime import tcn_ring
+from surgact.runtime.backends import bind
+from surgact.runtime.graphs import StatefulPipelineGraph
+from surgact.runtime.state import StateRunner
 
 
 class FrameGraph(nn.Module):
     """A ring form's causal stages over one frame: ``(x [1, 1, F], far_past) -> (h [1, C],
-    far_inputs)`` (``form``: a :class:`~surgact.realtime.tcn_ring.TCNRingForm` at ``W = 1``;
+    far_inputs)`` (``form``: a :class:`~surgact.runtime.tcn_ring.TCNRingForm` at ``W = 1``;
     ``input_name``: the frame input's name in an export)."""
 
     def __init__(self, form: tcn_ring.TCNRingForm, input_name: str = "x") -> None:
@@ -50,7 +50,7 @@ class FrameGraph(nn.Module):
 class RefinerGraph(nn.Module):
     """The lookahead refiner over a window of :class:`FrameGraph` features, then the prediction
     graph on its labels: the inputs and outputs of
-    :class:`~surgact.realtime.graphs.StatefulPipelineGraph` with ``h_window [1, W, C]`` for
+    :class:`~surgact.runtime.graphs.StatefulPipelineGraph` with ``h_window [1, W, C]`` for
     ``x`` and no state (without ``prediction``: ``h_window -> (logits, classes)``)."""
 
     def __init__(
@@ -120,7 +120,7 @@ class FrameStepper:
 def step_runner(
     pipe: Any, backend: str, inputs: tuple, fused: bool = True
 ) -> StateRunner | FrameStepper:
-    """How the stateful recognizer of a :class:`~surgact.realtime.stream.StreamingPipeline`
+    """How the stateful recognizer of a :class:`~surgact.runtime.pipeline.StreamingPipeline`
     ``pipe`` steps over ``inputs`` (fused with its prediction when ``pipe.pipeline`` is): frame
     by frame (:class:`FrameStepper`) with ``pipe.frames`` and a 1 s lookahead TCN; else one call
     per step through the TCN ring form when the network is one it knows, or the contract graph."""

@@ -15,7 +15,7 @@ A streaming context recognizer (``task.context.model=context_stream``) runs as
 :class:`StatefulContextGraph`: its state (the causal past) is carried from window to window
 (``reset`` for a new trial), and ``flush`` labels the frames after the last full window with one
 shorter step, as the offline evaluation does. A causal TCN (the default) steps through its ring
-form (:mod:`surgact.realtime.tcn_ring`, as the gesture recognizer: the past of the long-dilation
+form (:mod:`surgact.runtime.tcn_ring`, as the gesture recognizer: the past of the long-dilation
 layers in numpy rings, not concatenated and sliced per call); the tail step runs the contract
 graph from the state the rings rebuild.
 
@@ -40,11 +40,11 @@ from torch import nn
 from surgact.data.compass import CONTEXT_WIDTH
 from surgact.data.features import INFERRED_CONTEXT_PART, KINEMATIC_PARTS
 from surgact.errors import ConfigError
-from surgact.realtime import tcn_ring
-from surgact.realtime.export import bind
-from surgact.realtime.stateful import StateRunner
-from surgact.realtime.stream import StreamingPipeline, WindowResult
-from surgact.realtime.stream_frames import FrameGraph, FrameStepper
+from surgact.runtime import tcn_ring
+from surgact.runtime.backends import bind
+from surgact.runtime.frame_stepper import FrameGraph, FrameStepper
+from surgact.runtime.pipeline import StreamingPipeline, WindowResult
+from surgact.runtime.state import StateRunner
 
 CONTEXT_MODES = ("frames", "ring", "contract")  # how a streaming context recognizer steps
 
@@ -95,8 +95,8 @@ class StatefulContextGraph(ContextGraph):
 
 class RingContextGraph(ContextGraph):
     """A streaming context recognizer's step through the TCN ring form
-    (:class:`~surgact.realtime.tcn_ring.TCNRingForm`, as ``recognition`` for
-    :class:`~surgact.realtime.tcn_ring.RingRunner`): ``(x [1, W, D], far_past, *near) ->
+    (:class:`~surgact.runtime.tcn_ring.TCNRingForm`, as ``recognition`` for
+    :class:`~surgact.runtime.tcn_ring.RingRunner`): ``(x [1, W, D], far_past, *near) ->
     (states, one_hot, far_inputs, *next_near)``: the states of :class:`StatefulContextGraph`."""
 
     def __init__(self, form: tcn_ring.TCNRingForm, n_states: Sequence[int]) -> None:
@@ -150,7 +150,7 @@ def ring_runner(
     context: StatefulContextGraph, backend: str, inputs: Sequence[np.ndarray]
 ) -> StateRunner:
     """The runner of a streaming context recognizer's step: the ring form when the network is
-    a TCN it knows (:func:`surgact.realtime.tcn_ring.supports`), else the contract graph."""
+    a TCN it knows (:func:`surgact.runtime.tcn_ring.supports`), else the contract graph."""
     net = getattr(context.net, "net", context.net)  # the StreamRecognizer of its StreamingGraph
     if tcn_ring.supports(net):
         form = tcn_ring.TCNRingForm(net, context.window).eval()

@@ -1,6 +1,6 @@
 """Export of trained models (``torch.export``, AOTInductor, ONNX) and the ONNX Runtime path.
 
-The inference graphs (:mod:`surgact.realtime.graphs`: recognition, prediction, and both in one call)
+The inference graphs (:mod:`surgact.runtime.graphs`: recognition, prediction, and both in one call)
 wrap the trained networks; inputs are normalized features.
 
 Every graph can run as ``eager`` (``torch.inference_mode``), ``export`` (the ``torch.export``
@@ -31,8 +31,8 @@ from torch import nn
 
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import load_module, read_checkpoint
-from surgact.realtime.export_forms import export_form
-from surgact.realtime.graphs import (
+from surgact.runtime.export_forms import export_form
+from surgact.runtime.graphs import (
     PipelineGraph,
     PredictionGraph,
     RecognitionGraph,
@@ -177,7 +177,7 @@ def to_onnx(
     single: bool | None = None,
 ) -> bytes:
     """ONNX model of ``graph`` (TorchScript-based exporter, opset 17) in export form
-    (:func:`surgact.realtime.export_forms.export_form`: the batch-1 graph forms for static batch-1
+    (:func:`surgact.runtime.export_forms.export_form`: the batch-1 graph forms for static batch-1
     inputs, else the transformer layers' export form; ``export_forms=False``: as traced).
 
     ``dynamic_batch=False`` fixes every shape to those of ``inputs``: ONNX Runtime then folds
@@ -186,7 +186,7 @@ def to_onnx(
     about 40 % of the batch-1 latency (docs/PERFORMANCE.md). The streaming path uses it (its
     buffers never change shape). ``single``: whether the inputs are one batch-1 example (the
     batch-1 graph forms); by default, whether every input's first axis is 1 (a stateful step is
-    batch 1 whatever its state's first axes: :class:`~surgact.realtime.stateful.StateRunner`
+    batch 1 whatever its state's first axes: :class:`~surgact.runtime.state.StateRunner`
     says so).
     """
     names_in, names_out = list(graph.input_names), list(graph.output_names)

@@ -22,7 +22,7 @@ the past kept in numpy ring buffers that are never copied:
   one width inside the graph (one Softmax for all; ``step`` returns the padded logits, from
   which the context graph takes every block's argmax at once).
 
-:class:`RingRunner` runs it over fixed buffers like :class:`~surgact.realtime.stateful.StateRunner`
+:class:`RingRunner` runs it over fixed buffers like :class:`~surgact.runtime.state.StateRunner`
 (which it extends: the near states ping-pong) and rebuilds the contract's state on demand
 (``contract_state``: the tail window runs the contract's graph from it).
 ``tests/test_stream_tcn.py`` checks it against the contract's graph.
@@ -37,7 +37,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from surgact.realtime.stateful import StateRunner
+from surgact.runtime.state import StateRunner
 
 MAX_INDEX_TABLE = 4_000_000  # entries of the precomputed ring index tables
 PAD_LOGIT = -1e30  # the logit of a padding column of the padded output blocks (probability 0)

@@ -15,16 +15,16 @@ come from the checkpoints' meta and are applied in numpy exactly like the offlin
 
 Buffers are preallocated: a frame is copied into a row of a 2-window ring, a completed window
 is normalized into fixed input arrays and run through one bound graph (see
-``surgact.realtime.export.bind``); nothing is allocated per frame. ``flush`` runs the window
+``surgact.runtime.backends.bind``); nothing is allocated per frame. ``flush`` runs the window
 aligned to the last frame, which the offline evaluation adds when frames remain after the last full
 window: a live stream cannot know that window until the recording stops.
 
 Stateful recognizers (``model=recognition_stream``: a
-:class:`~surgact.realtime.graphs.StatefulRecognitionGraph`) carry the trial's past between calls
-in fixed state buffers (:class:`~surgact.realtime.stateful.StateRunner`), restored to the
+:class:`~surgact.runtime.graphs.StatefulRecognitionGraph`) carry the trial's past between calls
+in fixed state buffers (:class:`~surgact.runtime.state.StateRunner`), restored to the
 initial state by ``reset()`` (call it between trials). With a 1 s window a TCN runs its causal
 stages on each pushed frame and the completed window its refiner (+ forecast)
-(``frames=True``, :mod:`surgact.realtime.stream_frames`); otherwise each completed window is one
+(``frames=True``, :mod:`surgact.runtime.frame_stepper`); otherwise each completed window is one
 call (fused with the prediction graph when there is one); with ``lookahead=0`` every
 ``push`` runs the recognizer on that frame (its label: ``last_gesture``) and a completed window
 runs the prediction graph on the window's labels. Their tail is no overlapping window: the
@@ -33,7 +33,7 @@ after the last full one, which ``flush`` runs from the carried state (``lookahea
 frames were labeled on arrival, ``flush`` returns their labels).
 
 ``surgact stream --run DIR --fold B --trial Suturing_B001`` replays a recorded trial (see
-``surgact.realtime.replay``).
+``surgact.commands.stream``).
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ import torch
 from surgact.data import jigsaws_format
 from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS
 from surgact.errors import ConfigError
-from surgact.realtime.export import (
+from surgact.runtime.backends import (
     PipelineGraph,
     PredictionGraph,
     RecognitionGraph,
@@ -59,10 +59,10 @@ from surgact.realtime.export import (
     load_prediction,
     load_recognition,
 )
-from surgact.realtime.graphs import StatefulPipelineGraph, StatefulRecognitionGraph
-from surgact.realtime.run_files import fold_checkpoint, recognition_checkpoint_of
-from surgact.realtime.stateful import StateRunner, example_windows, initial_state
-from surgact.realtime.stream_frames import FrameStepper, step_runner
+from surgact.runtime.frame_stepper import FrameStepper, step_runner
+from surgact.runtime.graphs import StatefulPipelineGraph, StatefulRecognitionGraph
+from surgact.runtime.run_folder import fold_checkpoint, recognition_checkpoint_of
+from surgact.runtime.state import StateRunner, example_windows, initial_state
 
 
 @dataclass
@@ -95,7 +95,7 @@ class StreamingPipeline:
     ) -> None:
         """``frames``: a stateful TCN with a 1 s lookahead runs its causal stages on each frame
         as it arrives and the window's refiner (+ forecast) when it completes
-        (:mod:`surgact.realtime.stream_frames`); False: one call per window."""
+        (:mod:`surgact.runtime.frame_stepper`); False: one call per window."""
         self.frames = frames
         if threads:
             torch.set_num_threads(int(threads))
@@ -181,7 +181,7 @@ class StreamingPipeline:
         path = fold_checkpoint(run_dir, fold)
         if not path.is_file():
             raise ConfigError(f"{path}: no checkpoint (did fold {fold} of this run finish?)")
-        from surgact.realtime.export import checkpoint_meta
+        from surgact.runtime.backends import checkpoint_meta
 
         meta = checkpoint_meta(path)
         if meta.get("task") == "recognition":

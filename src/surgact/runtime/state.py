@@ -1,11 +1,11 @@
 """Running stateful recognition graphs over preallocated buffers, and their parity over windows.
 
-A stateful graph (:class:`~surgact.realtime.graphs.StatefulRecognitionGraph`,
-:class:`~surgact.realtime.graphs.StatefulPipelineGraph`) takes the carried state as its last
+A stateful graph (:class:`~surgact.runtime.graphs.StatefulRecognitionGraph`,
+:class:`~surgact.runtime.graphs.StatefulPipelineGraph`) takes the carried state as its last
 inputs and returns the next state as its last outputs. :class:`StateRunner` keeps that state in
 fixed numpy buffers between calls: ONNX Runtime reads one set and writes the other through I/O
 binding (two bindings, swapped every call: no copy, no allocation); the torch backends run
-:func:`surgact.realtime.export.bind` over the inputs and the state and copy the next state back
+:func:`surgact.runtime.backends.bind` over the inputs and the state and copy the next state back
 into the same buffers. ``reset()`` restores the initial state (a new trial).
 """
 
@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from surgact.errors import ConfigError
-from surgact.realtime.export import (
+from surgact.runtime.backends import (
     BACKENDS,
     OnnxRunner,
     bind,
@@ -148,7 +148,7 @@ def example_windows(
     graph: nn.Module, in_dim: int, n: int = 5, seed: int = 0
 ) -> list[tuple[np.ndarray, ...]]:
     """``n`` consecutive random windows of inputs (without the state) for a stateful graph."""
-    from surgact.realtime.export import example_inputs
+    from surgact.runtime.backends import example_inputs
 
     inner = getattr(graph, "recognition", None)
     if inner is not None and hasattr(graph, "prediction"):  # the fused pipeline

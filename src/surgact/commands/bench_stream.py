@@ -1,8 +1,8 @@
 """Latency rows of a stateful recognizer in the streaming path (``model=recognition_stream``),
-for ``python -m surgact.bench latency --model recognition_stream`` (or ``--run`` of such a run).
+for ``surgact bench latency --model recognition_stream`` (or ``--run`` of such a run).
 
 Per backend: one recognition step through the contract's graph (state concatenated and sliced)
-and through the TCN ring form (:mod:`surgact.realtime.tcn_ring`); with the 1 s window, the ring
+and through the TCN ring form (:mod:`surgact.runtime.tcn_ring`); with the 1 s window, the ring
 form fused with the prediction graph (one call per window); then the streaming API itself,
 frames pushed one at a time: the time of every push that completes no window (``lookahead=0``:
 one frame's recognition) and of the pushes that complete one (recognition where it is due, plus
@@ -18,11 +18,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from surgact.realtime import tcn_ring
-from surgact.realtime.graphs import StatefulPipelineGraph, StatefulRecognitionGraph
-from surgact.realtime.stateful import StateRunner
-from surgact.realtime.stream import StreamingPipeline
-from surgact.realtime.stream_frames import FrameStepper
+from surgact.runtime import tcn_ring
+from surgact.runtime.frame_stepper import FrameStepper
+from surgact.runtime.graphs import StatefulPipelineGraph, StatefulRecognitionGraph
+from surgact.runtime.pipeline import StreamingPipeline
+from surgact.runtime.state import StateRunner
 from surgact.utils.latency import percentiles, timed
 
 BLOCK = 600  # frames (20 windows) per block of an interleaved A/B
@@ -53,7 +53,7 @@ def random_context_graph(in_dim: int, model: str, settings_of: Any, seed: int = 
     from surgact.data.compass import CONTEXT_CLASSES
     from surgact.models.recognition import GestureRecognizer
     from surgact.models.recognition_stream import StreamRecognizer
-    from surgact.realtime.context_stream import ContextGraph, StatefulContextGraph
+    from surgact.runtime.context_pipeline import ContextGraph, StatefulContextGraph
 
     states = [len(c) for c in CONTEXT_CLASSES]
     torch.manual_seed(seed)
@@ -108,7 +108,7 @@ def live_rows(
     wall percentiles of the pushes that complete a window (but each block's first two) and their
     CPU time; then, for ``frames`` (the causal stages run as each frame arrives), the wall
     percentiles of the other pushes."""
-    from surgact.realtime.context_stream import CONTEXT_MODES, ContextStreamingPipeline
+    from surgact.runtime.context_pipeline import CONTEXT_MODES, ContextStreamingPipeline
 
     full, parts = sum(widths.values()), list(widths)
     width = full - widths["ci"]
