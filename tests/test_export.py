@@ -19,14 +19,12 @@ from surgact.data.jigsaws import JigsawsSource
 from surgact.models.prediction import GesturePredictor
 from surgact.models.recognition import GestureRecognizer
 from surgact.runtime.backends import (
-    PipelineGraph,
-    PredictionGraph,
-    RecognitionGraph,
     bind,
     example_inputs,
     make_runner,
     parity,
 )
+from surgact.runtime.graphs import PipelineGraph, PredictionGraph, RecognitionGraph
 
 pytest.importorskip("onnxruntime")
 # TorchScript is deprecated: no torch.jit deprecation may come out of these paths.

@@ -32,12 +32,10 @@ import torch
 from surgact.data.features import KINEMATIC_PARTS
 from surgact.runtime.backends import (
     BACKENDS,
-    PipelineGraph,
-    PredictionGraph,
-    RecognitionGraph,
     bind,
     example_inputs,
 )
+from surgact.runtime.graphs import PipelineGraph, PredictionGraph, RecognitionGraph
 from surgact.utils.latency import percentiles, timed
 from surgact.utils.provenance import machine, refuse_existing, write_json_atomic
 

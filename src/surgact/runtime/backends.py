@@ -1,7 +1,8 @@
 """Export of trained models (``torch.export``, AOTInductor, ONNX) and the ONNX Runtime path.
 
 The inference graphs (:mod:`surgact.runtime.graphs`: recognition, prediction, and both in one call)
-wrap the trained networks; inputs are normalized features.
+wrap the trained networks (:mod:`surgact.runtime.run_folder` loads them from a run's
+checkpoints); inputs are normalized features.
 
 Every graph can run as ``eager`` (``torch.inference_mode``), ``export`` (the ``torch.export``
 program, as ``torch.export.load`` gives it back), ``aoti`` (that program compiled to C++ by
@@ -30,61 +31,12 @@ import torch
 from torch import nn
 
 from surgact.errors import ConfigError
-from surgact.experiment.checkpoints import load_module, read_checkpoint
 from surgact.runtime.export_forms import export_form
-from surgact.runtime.graphs import (
-    PipelineGraph,
-    PredictionGraph,
-    RecognitionGraph,
-    StatefulRecognitionGraph,
-    is_stateful,
-)
+from surgact.runtime.graphs import PipelineGraph, PredictionGraph
 
 BACKENDS = ("eager", "export", "aoti", "onnx")
 OPSET = 17
 Runner = Callable[..., tuple[np.ndarray, ...]]
-
-
-# ----- loading trained checkpoints -------------------------------------------------------------
-def checkpoint_meta(path: str | Path) -> dict[str, Any]:
-    """The surgact meta (features, classes, fold, normalizer, windows) of a checkpoint (read with
-    ``weights_only=True``: see :mod:`surgact.experiment.checkpoints`)."""
-    meta = read_checkpoint(path)["hyper_parameters"].get("meta")
-    if not meta:
-        raise ConfigError(f"checkpoint {path}: no surgact meta in it (not a surgact run?)")
-    return dict(meta)
-
-
-def load_recognition(
-    path: str | Path,
-) -> tuple[RecognitionGraph | StatefulRecognitionGraph, dict[str, Any]]:
-    """The recognition graph (eval mode) and meta of a recognition checkpoint: a
-    :class:`StatefulRecognitionGraph` for a network that streams with carried state."""
-    from surgact.experiment.checkpoints import recognition_class
-
-    meta = checkpoint_meta(path)
-    if meta.get("task") != "recognition":
-        raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not recognition")
-    module = load_module(recognition_class(path, meta), path)
-    net, window = getattr(module, "net", module), int(meta.get("window", 30))
-    if is_stateful(net):
-        return StatefulRecognitionGraph(net.eval(), window).eval(), meta
-    return RecognitionGraph(net, window).eval(), meta
-
-
-def load_prediction(path: str | Path) -> tuple[PredictionGraph, dict[str, Any]]:
-    """The prediction graph (eval mode) and meta of a prediction checkpoint."""
-    from surgact.models.prediction import PredictionModule
-
-    meta = checkpoint_meta(path)
-    if meta.get("task") != "prediction":
-        raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not prediction")
-    module = load_module(PredictionModule, path)
-    offset = module.hparams.target_mode == "offset"
-    graph = PredictionGraph(
-        module.net, module.target_mean, module.target_std, offset, int(module.hparams.obs)
-    ).eval()
-    return graph, meta
 
 
 def example_inputs(graph: nn.Module, in_dim: int, batch: int = 1, seed: int = 0) -> tuple:

@@ -50,18 +50,22 @@ import torch
 from surgact.data import jigsaws_format
 from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS
 from surgact.errors import ConfigError
-from surgact.runtime.backends import (
+from surgact.runtime.backends import bind, example_inputs
+from surgact.runtime.frame_stepper import FrameStepper, step_runner
+from surgact.runtime.graphs import (
     PipelineGraph,
     PredictionGraph,
     RecognitionGraph,
-    bind,
-    example_inputs,
+    StatefulPipelineGraph,
+    StatefulRecognitionGraph,
+)
+from surgact.runtime.run_folder import (
+    checkpoint_meta,
+    fold_checkpoint,
     load_prediction,
     load_recognition,
+    recognition_checkpoint_of,
 )
-from surgact.runtime.frame_stepper import FrameStepper, step_runner
-from surgact.runtime.graphs import StatefulPipelineGraph, StatefulRecognitionGraph
-from surgact.runtime.run_folder import fold_checkpoint, recognition_checkpoint_of
 from surgact.runtime.state import StateRunner, example_windows, initial_state
 
 
@@ -181,8 +185,6 @@ class StreamingPipeline:
         path = fold_checkpoint(run_dir, fold)
         if not path.is_file():
             raise ConfigError(f"{path}: no checkpoint (did fold {fold} of this run finish?)")
-        from surgact.runtime.backends import checkpoint_meta
-
         meta = checkpoint_meta(path)
         if meta.get("task") == "recognition":
             return cls.from_checkpoints(path, None, backend, threads)

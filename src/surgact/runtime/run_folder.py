@@ -1,5 +1,6 @@
-"""Where a run's files are: a fold's checkpoint, the run's header (config, data hash), and the
-recognition checkpoint a prediction run of the same fold pairs with."""
+"""Reading a run's folder: where a fold's checkpoint is, the run's header (config, data hash), the
+recognition checkpoint a prediction run of the same fold pairs with, and the checkpoints
+themselves loaded as inference graphs (with their surgact meta)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,13 @@ from typing import Any
 
 from surgact.data.features import GESTURE_PART
 from surgact.errors import ConfigError
+from surgact.experiment.checkpoints import load_module, read_checkpoint
+from surgact.runtime.graphs import (
+    PredictionGraph,
+    RecognitionGraph,
+    StatefulRecognitionGraph,
+    is_stateful,
+)
 
 
 def fold_checkpoint(run_dir: str | Path, fold: str) -> Path:
@@ -47,3 +55,45 @@ def recognition_checkpoint_of(run_dir: Path, fold: str, meta: Mapping[str, Any])
         f"prediction run {run_dir}: no recognition checkpoint for fold {fold} (looked at "
         f"{[str(c) for c in candidates]}); pass recognition_run= the recognition run's folder"
     )
+
+
+# ----- loading trained checkpoints -------------------------------------------------------------
+def checkpoint_meta(path: str | Path) -> dict[str, Any]:
+    """The surgact meta (features, classes, fold, normalizer, windows) of a checkpoint (read with
+    ``weights_only=True``: see :mod:`surgact.experiment.checkpoints`)."""
+    meta = read_checkpoint(path)["hyper_parameters"].get("meta")
+    if not meta:
+        raise ConfigError(f"checkpoint {path}: no surgact meta in it (not a surgact run?)")
+    return dict(meta)
+
+
+def load_recognition(
+    path: str | Path,
+) -> tuple[RecognitionGraph | StatefulRecognitionGraph, dict[str, Any]]:
+    """The recognition graph (eval mode) and meta of a recognition checkpoint: a
+    :class:`StatefulRecognitionGraph` for a network that streams with carried state."""
+    from surgact.experiment.checkpoints import recognition_class
+
+    meta = checkpoint_meta(path)
+    if meta.get("task") != "recognition":
+        raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not recognition")
+    module = load_module(recognition_class(path, meta), path)
+    net, window = getattr(module, "net", module), int(meta.get("window", 30))
+    if is_stateful(net):
+        return StatefulRecognitionGraph(net.eval(), window).eval(), meta
+    return RecognitionGraph(net, window).eval(), meta
+
+
+def load_prediction(path: str | Path) -> tuple[PredictionGraph, dict[str, Any]]:
+    """The prediction graph (eval mode) and meta of a prediction checkpoint."""
+    from surgact.models.prediction import PredictionModule
+
+    meta = checkpoint_meta(path)
+    if meta.get("task") != "prediction":
+        raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not prediction")
+    module = load_module(PredictionModule, path)
+    offset = module.hparams.target_mode == "offset"
+    graph = PredictionGraph(
+        module.net, module.target_mean, module.target_std, offset, int(module.hparams.obs)
+    ).eval()
+    return graph, meta
