@@ -194,6 +194,14 @@ class StreamRecognizer(nn.Module):
         return StreamingGraph(self)
 
 
+def is_stateful(net: object) -> bool:
+    """Whether a network streams with carried state: it offers the streaming contract
+    (``streaming_graph()``, ``initial_state()``, ``state_names()``; e.g. ``StreamRecognizer``)."""
+    return all(
+        callable(getattr(net, a, None)) for a in ("streaming_graph", "initial_state", "state_names")
+    )
+
+
 class StreamingGraph(nn.Module):
     """The recognizer as one window step: ``(features, *state) -> (logits, *new_state)``."""
 

@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 from surgact.errors import ConfigError
+from surgact.models.recognition_stream import is_stateful
 
 
 class RecognitionGraph(nn.Module):
@@ -111,13 +112,6 @@ class PipelineGraph(nn.Module):
 
 
 # ----- stateful recognition (models that carry the trial's past between windows) ---------------
-def is_stateful(net: nn.Module) -> bool:
-    """Whether a recognition network streams with carried state (``streaming_graph()``,
-    ``initial_state()``, ``state_names()``: e.g. ``model=recognition_stream``)."""
-    return all(callable(getattr(net, a, None))
-               for a in ("streaming_graph", "initial_state", "state_names"))  # fmt: skip
-
-
 class StatefulRecognitionGraph(nn.Module):
     """One step of a stateful recognizer: ``(x [1, W, D], *state) -> (logits [1, W, C],
     classes [1, W], *next_state)``.

@@ -12,12 +12,8 @@ from typing import Any
 from surgact.data.features import GESTURE_PART
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import load_module, read_checkpoint
-from surgact.runtime.graphs import (
-    PredictionGraph,
-    RecognitionGraph,
-    StatefulRecognitionGraph,
-    is_stateful,
-)
+from surgact.models.recognition_stream import is_stateful
+from surgact.runtime.graphs import PredictionGraph, RecognitionGraph, StatefulRecognitionGraph
 
 
 def fold_checkpoint(run_dir: str | Path, fold: str) -> Path:

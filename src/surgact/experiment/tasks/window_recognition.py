@@ -29,15 +29,12 @@ from surgact.data.datamodule import PreparedTrial, prepare_trials
 from surgact.data.forecast import WindowGestures, eval_spans
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
-
-
-def is_stateful(module: L.LightningModule) -> bool:
-    return callable(getattr(getattr(module, "net", None), "streaming_graph", None))
+from surgact.models.recognition_stream import is_stateful
 
 
 def window_size(module: L.LightningModule, meta: dict[str, Any]) -> int:
     """Frames the recognizer labels together: its window, or its lookahead (stream; 0: none)."""
-    if is_stateful(module):
+    if is_stateful(getattr(module, "net", None)):
         return int(module.net.lookahead)
     return int(meta["window"])
 
@@ -45,7 +42,7 @@ def window_size(module: L.LightningModule, meta: dict[str, Any]) -> int:
 def timeline(module: L.LightningModule, features: np.ndarray, size: int) -> np.ndarray:
     """Class indices ``[T]`` of a trial as the recognizer's own evaluation labels it."""
     x = torch.from_numpy(features)
-    if is_stateful(module):
+    if is_stateful(getattr(module, "net", None)):
         return module.frame_predictions(x[None])[0].numpy()
     starts = windows.eval_starts(len(features), size)
     labels = module.frame_predictions(torch.from_numpy(windows.cut(features, starts, size)))
@@ -119,7 +116,7 @@ def recognize_windows(
         if len(t.labels) < max(size, 1):
             continue  # too short for prediction too (obs + pred steps > one recognition window)
         starts, _ = eval_spans(len(t.labels), factor, obs, pred)
-        if is_stateful(module):
+        if is_stateful(getattr(module, "net", None)):
             spans = stateful_spans(module, t.features, starts, length)
         else:
             spans = window_model_spans(module, t.features, starts, length, size)
