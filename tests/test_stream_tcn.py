@@ -56,7 +56,7 @@ def test_ring_form_equals_the_contract_graph(backend: str, lookahead: int, class
         pytest.importorskip("onnxruntime")
     model = net(lookahead, classes=classes)
     graph = StatefulRecognitionGraph(model, 30)
-    assert tcn_ring.supports(model)
+    assert tcn_ring.TCNRingForm.supports(model)
     form = tcn_ring.TCNRingForm(model, graph.window).eval()
     assert form.n_far == (12 if lookahead == 0 else 2)  # W=30: only dilation 32 is far
     x = np.zeros((1, graph.window, 16), dtype=np.float32)

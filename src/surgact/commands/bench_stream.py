@@ -187,7 +187,7 @@ def stream_rows(
     plain = StateRunner(recognition, backend, (x,))
     row(f"stream W={W}: rec (contract graph)", timed(plain, n_runs))
     net = recognition.net
-    if tcn_ring.supports(net):
+    if tcn_ring.TCNRingForm.supports(net):
         form = tcn_ring.TCNRingForm(net, W).eval()
         row(f"stream W={W}: rec (ring form)", timed(tcn_ring.RingRunner(form, backend, (x,)),
                                                      n_runs))  # fmt: skip

@@ -150,9 +150,10 @@ def ring_runner(
     context: StatefulContextGraph, backend: str, inputs: Sequence[np.ndarray]
 ) -> StateRunner:
     """The runner of a streaming context recognizer's step: the ring form when the network is
-    a TCN it knows (:func:`surgact.runtime.tcn_ring.supports`), else the contract graph."""
+    a TCN it knows (:meth:`~surgact.runtime.tcn_ring.TCNRingForm.supports`), else the contract
+    graph."""
     net = getattr(context.net, "net", context.net)  # the StreamRecognizer of its StreamingGraph
-    if tcn_ring.supports(net):
+    if tcn_ring.TCNRingForm.supports(net):
         form = tcn_ring.TCNRingForm(net, context.window).eval()
         if form.n_far:
             graph = RingContextGraph(form, context.n_states).eval()
@@ -167,7 +168,7 @@ def frame_forms(
     frame and its lookahead refiner for a window (None: no TCN with a refiner the ring form
     knows)."""
     net = getattr(context.net, "net", context.net)
-    if not tcn_ring.supports(net) or not getattr(net, "lookahead", 0):
+    if not tcn_ring.TCNRingForm.supports(net) or not getattr(net, "lookahead", 0):
         return None
     form = tcn_ring.TCNRingForm(net, 1).eval()
     return FrameContextGraph(form).eval(), WindowContextGraph(form, context.n_states).eval()

@@ -73,16 +73,20 @@ class RefinerGraph(nn.Module):
         return (logits, classes, *future)
 
 
-def supports(net: nn.Module) -> bool:
-    """A one-block TCN the ring form knows, with a lookahead refiner."""
-    return (tcn_ring.supports(net) and len(getattr(net, "blocks", [1])) == 1
-            and bool(getattr(net, "lookahead", 0)) and net.refiner is not None)  # fmt: skip
-
-
 class FrameStepper:
     """Runs a recognizer frame by frame: ``x1`` (the frame, normalized by the caller), then
     ``frame(k)`` stores its features at row ``k`` of the window; calling the stepper runs the
     refiner (+ prediction) over the window, like the fused call (same outputs)."""
+
+    @staticmethod
+    def supports(net: nn.Module) -> bool:
+        """Whether ``net`` is a one-block TCN the ring form knows, with a lookahead refiner."""
+        return (
+            tcn_ring.TCNRingForm.supports(net)
+            and len(getattr(net, "blocks", [1])) == 1
+            and bool(getattr(net, "lookahead", 0))
+            and net.refiner is not None
+        )
 
     def __init__(
         self,
@@ -125,11 +129,13 @@ def step_runner(
     by frame (:class:`FrameStepper`) with ``pipe.frames`` and a 1 s lookahead TCN; else one call
     per step through the TCN ring form when the network is one it knows, or the contract graph."""
     net, fused = pipe.recognition.net, fused and pipe.pipeline is not None
-    if pipe.frames and pipe.step == pipe.window > 1 and supports(net):
+    if pipe.frames and pipe.step == pipe.window > 1 and FrameStepper.supports(net):
         prediction = pipe.prediction if fused else None
         return FrameStepper(net, prediction, getattr(pipe, "downsample", 1), pipe.in_dim,
                             pipe.step, backend, inputs[1:] if fused else ())  # fmt: skip
-    form = tcn_ring.TCNRingForm(net, pipe.step).eval() if tcn_ring.supports(net) else None
+    form = None
+    if tcn_ring.TCNRingForm.supports(net):
+        form = tcn_ring.TCNRingForm(net, pipe.step).eval()
     if form is None or not form.n_far:
         graph = pipe.pipeline if fused else pipe.recognition
         return StateRunner(graph.eval(), backend, inputs)

@@ -59,18 +59,19 @@ def _stages(net: nn.Module) -> list[nn.Module] | None:
     return list(stages)
 
 
-def supports(net: nn.Module) -> bool:
-    """Whether ``net`` is a causal multi-stage TCN this form knows (else: the contract graph)."""
-    stages = _stages(net)
-    if not stages:
-        return False
-    convs = [layer.conv for s in stages for layer in s.layers]
-    return len({(c.in_channels, c.out_channels, c.kernel_size[0]) for c in convs}) == 1
-
-
 class TCNRingForm(nn.Module):
     """``(x [1, W, F], past [far, W, (k-1) C], *near_state) -> (logits, classes, new_inputs
     [far * W, C], *next_near_state)`` of a causal multi-stage TCN recognizer (module doc)."""
+
+    @staticmethod
+    def supports(net: nn.Module) -> bool:
+        """Whether ``net`` is a causal multi-stage TCN this form knows (else: the contract
+        graph)."""
+        stages = _stages(net)
+        if not stages:
+            return False
+        convs = [layer.conv for s in stages for layer in s.layers]
+        return len({(c.in_channels, c.out_channels, c.kernel_size[0]) for c in convs}) == 1
 
     def __init__(self, net: nn.Module, window: int) -> None:
         super().__init__()
