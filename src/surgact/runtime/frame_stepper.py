@@ -23,7 +23,7 @@ from surgact.errors import ConfigError
 from surgact.runtime import tcn_ring
 from surgact.runtime.backends import bind
 from surgact.runtime.graphs import StatefulPipelineGraph
-from surgact.runtime.state import StateRunner
+from surgact.runtime.state import StateRunner, StepRunner
 
 
 class FrameGraph(nn.Module):
@@ -123,7 +123,7 @@ class FrameStepper:
 
 def step_runner(
     pipe: Any, backend: str, inputs: tuple, fused: bool = True
-) -> StateRunner | FrameStepper:
+) -> StepRunner:
     """How the stateful recognizer of a :class:`~surgact.runtime.pipeline.StreamingPipeline`
     ``pipe`` steps over ``inputs`` (fused with its prediction when ``pipe.pipeline`` is): frame
     by frame (:class:`FrameStepper`) with ``pipe.frames`` and a 1 s lookahead TCN; else one call

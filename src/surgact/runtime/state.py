@@ -7,11 +7,16 @@ fixed numpy buffers between calls: ONNX Runtime reads one set and writes the oth
 binding (two bindings, swapped every call: no copy, no allocation); the torch backends run
 :func:`surgact.runtime.backends.bind` over the inputs and the state and copy the next state back
 into the same buffers. ``reset()`` restores the initial state (a new trial).
+
+:class:`StepRunner` is what every state runner offers a pipeline: :class:`StateRunner`, its ring
+form :class:`~surgact.runtime.tcn_ring.RingRunner`, and the frame-by-frame
+:class:`~surgact.runtime.frame_stepper.FrameStepper`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -31,6 +36,16 @@ from surgact.runtime.backends import (
 def initial_state(graph: nn.Module) -> tuple[np.ndarray, ...]:
     """Fresh numpy copies of a stateful graph's initial state (contiguous float32)."""
     return tuple(np.ascontiguousarray(s.numpy(), dtype=np.float32) for s in graph.initial_state())
+
+
+class StepRunner(Protocol):
+    """One step of a stateful graph over buffers its owner fills in place: ``runner()`` returns
+    the step's outputs without the state (arrays reused by the next call); ``reset()`` restores
+    the initial state (a new trial)."""
+
+    def __call__(self) -> tuple[np.ndarray, ...]: ...
+
+    def reset(self) -> None: ...
 
 
 class StateRunner:
