@@ -13,7 +13,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import open_dict
 
-from surgact.cli import main as cli_main
+from surgact.commands.cli import main as cli_main
 from surgact.config import CONFIG_DIR
 from surgact.data.jigsaws_format import read_kinematics
 from surgact.experiment import loop
@@ -26,7 +26,8 @@ FOLD, TRIAL = "E", "Suturing_E003"
 TINY = ["trainer.max_epochs=1", "trainer.enable_progress_bar=false", "~logger", "figures=false",
         "latency_windows=0", f"fold={FOLD}", "data=jigsaws", f"data.root={MINI}",
         "features=k14"]  # fmt: skip
-WINDOW = ["model.net.d_model=16", "model.net.n_layers=1", "model.net.ff_dim=32", "model.net.tcn_channels=[16]"]
+WINDOW = ["model.net.d_model=16", "model.net.n_layers=1", "model.net.ff_dim=32",
+          "model.net.tcn_channels=[16]"]  # fmt: skip
 STREAM = ["model=recognition_stream", "model.net.channels=8", "model.net.n_layers=3",
           "model.net.refine_hidden=8", "task.datamodule.chunk=null"]  # fmt: skip
 
@@ -224,7 +225,8 @@ def ci_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A run with inferred context (k14_ci): its fold's context models are trained with it."""
     out = tmp_path_factory.mktemp("apply_ci") / "ci"
     context = ["trainer.max_epochs=1", "model.net.channels=8", "model.net.n_layers=3",
-               "model.net.refine_hidden=8", "task.datamodule.chunk=null", "task.datamodule.val=none"]
+               "model.net.refine_hidden=8", "task.datamodule.chunk=null",
+               "task.datamodule.val=none"]
     _run([*WINDOW, "features=k14_ci", f"data.compass_root={MINI.parent / 'COMPASS'}",
           f"task.context.overrides=[{','.join(map(repr, context))}]", f"output_dir={out}"])
     return out
@@ -249,8 +251,8 @@ def test_inferred_context_comes_from_the_folds_context_model(ci_run: Path, tmp_p
 
 
 def test_evaluate_writes_beside_the_training_layout_by_default() -> None:
-    from surgact.apply.evaluate import data_config, default_out
-    from surgact.apply.trained import Run
+    from surgact.commands.evaluate import data_config, default_out
+    from surgact.runtime.trained_run import Run
 
     stream = {"_target_": "surgact.models.recognition_stream.StreamRecognitionModule"}
     config = {"task": {"name": "recognition"}, "model": stream, "data": {"classes": [1, 2]},

@@ -13,8 +13,8 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 import surgact
-from surgact import bench
-from surgact.cli import main as cli
+from surgact.commands import bench
+from surgact.commands.cli import main as cli
 from surgact.utils.provenance import write_json_atomic
 
 REPO = Path(__file__).resolve().parents[1]

@@ -68,8 +68,8 @@ def test_accelerator_auto_trains_on_the_cpu(tmp_path):
 
 
 def _random_pipe(backend: str = "eager", device: str | None = None):
-    from surgact.bench import group_graphs
-    from surgact.realtime.stream import StreamingPipeline
+    from surgact.commands.bench import group_graphs
+    from surgact.runtime.pipeline import StreamingPipeline
 
     graphs, in_dim = group_graphs("k14")
     meta = {"features": ["k14"], "classes": list(range(10)), "window": 30,

@@ -20,7 +20,8 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
-from surgact.check_data import main as check_data
+from surgact.commands.check_data import main as check_data
+from surgact.commands.stream import check_test_trial, load_trial
 from surgact.config import problems
 from surgact.data import jigsaws_format
 from surgact.data.cache import ArrayCache
@@ -34,7 +35,6 @@ from surgact.experiment.checkpoints import (
 from surgact.experiment.fold_data import load_data
 from surgact.experiment.loop import ResumeError, finished_fold, run
 from surgact.experiment.output import check_writable
-from surgact.realtime.replay import check_test_trial, load_trial
 from surgact.reporting.render import write_report
 from surgact.reporting.tables import build_report, user_skills
 from surgact.train import check_objective
@@ -158,7 +158,8 @@ def test_a_fifo_in_the_data_root_is_refused_not_read(mini_copy: Path, tmp_path: 
     with pytest.raises(DataError, match="found a FIFO"):
         read_regular(fifo, "transcript")
     done = subprocess.run(
-        [sys.executable, "-m", "surgact.cli", "check-data", "--root", str(mini_copy / "JIGSAWS")],
+        [sys.executable, "-m", "surgact.commands.cli", "check-data",
+         "--root", str(mini_copy / "JIGSAWS")],
         capture_output=True, text=True, timeout=120, cwd=REPO,
         env={**os.environ, "PYTHONPATH": str(REPO / "src")},
     )  # fmt: skip

@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from omegaconf.errors import OmegaConfBaseException
 
-from surgact.check_data import main as check_data
+from surgact.commands.check_data import main as check_data
 from surgact.errors import SurgactError
 from surgact.experiment.loop import run
 
@@ -33,8 +33,8 @@ KEYS = [
     "seed", "trainer.max_epochs", "+trainer.max_steps", "+trainer.limit_train_batches",
     "task.datamodule.window", "task.datamodule.batch_size", "task.datamodule.train_stride",
     "task.datamodule.val", "data.classes", "fold", "fold_protocol", "objective", "resume",
-    "callbacks.model_checkpoint.filename", "features.name", "model.net.d_model", "model.net.n_heads",
-    "model.net.dropout", "threads", "data.task",
+    "callbacks.model_checkpoint.filename", "features.name", "model.net.d_model",
+    "model.net.n_heads", "model.net.dropout", "threads", "data.task",
 ]  # fmt: skip
 VALUES = st.one_of(
     st.sampled_from(["-1", "0", "1", "2", "4294967296", "1e39", "nan", "-inf", "null", "''",

@@ -161,8 +161,8 @@ def test_the_live_path_computes_kgeo_from_raw_frames(lookahead):
     pushed directly; ``reset()`` starts the geometry's history again."""
     from factories import make_trial
 
-    from surgact.realtime.stream import StreamingPipeline
-    from surgact.realtime.stream_bench import random_stream_graph
+    from surgact.commands.bench_stream import random_stream_graph
+    from surgact.runtime.pipeline import StreamingPipeline
 
     parts = ["kgeo", "k14", "c"]
     graph = random_stream_graph({"kgeo": kg.WIDTH, "k14": 14, "c": 5},
@@ -239,7 +239,7 @@ def test_other_tasks_and_models_take_kgeo(tmp_path, task, overrides):
         "++data.source.trials_per_user=[2,2]", "++data.source.mean_duration_s=30",
     ])  # fmt: skip
     assert np.isfinite(results["per_fold"]["B"]["acc"])
-    from surgact.realtime.export import checkpoint_meta
+    from surgact.runtime.backends import checkpoint_meta
 
     ckpt = next(tmp_path.glob("folds/fold_B/checkpoints/*.ckpt"))
     meta = checkpoint_meta(ckpt)
@@ -248,7 +248,7 @@ def test_other_tasks_and_models_take_kgeo(tmp_path, task, overrides):
 
 
 def test_the_latency_bench_pushes_raw_kinematics_for_kgeo_groups():
-    from surgact import bench
+    from surgact.commands import bench
 
     report = bench.bench_latency(["k14_kgeo"], ["eager"], n_runs=3, model="recognition_stream")
     models = {row["model"] for row in report["rows"]}

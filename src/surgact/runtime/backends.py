@@ -1,7 +1,8 @@
 """Export of trained models (``torch.export``, AOTInductor, ONNX) and the ONNX Runtime path.
 
-The inference graphs (:mod:`surgact.realtime.graphs`: recognition, prediction, and both in one call)
-wrap the trained networks; inputs are normalized features.
+The inference graphs (:mod:`surgact.runtime.graphs`: recognition, prediction, and both in one call)
+wrap the trained networks (:mod:`surgact.runtime.run_folder` loads them from a run's
+checkpoints); inputs are normalized features.
 
 Every graph can run as ``eager`` (``torch.inference_mode``), ``export`` (the ``torch.export``
 program, as ``torch.export.load`` gives it back), ``aoti`` (that program compiled to C++ by
@@ -30,61 +31,12 @@ import torch
 from torch import nn
 
 from surgact.errors import ConfigError
-from surgact.experiment.checkpoints import load_module, read_checkpoint
-from surgact.realtime.export_forms import export_form
-from surgact.realtime.graphs import (
-    PipelineGraph,
-    PredictionGraph,
-    RecognitionGraph,
-    StatefulRecognitionGraph,
-    is_stateful,
-)
+from surgact.runtime.export_forms import export_form
+from surgact.runtime.graphs import PipelineGraph, PredictionGraph
 
 BACKENDS = ("eager", "export", "aoti", "onnx")
 OPSET = 17
 Runner = Callable[..., tuple[np.ndarray, ...]]
-
-
-# ----- loading trained checkpoints -------------------------------------------------------------
-def checkpoint_meta(path: str | Path) -> dict[str, Any]:
-    """The surgact meta (features, classes, fold, normalizer, windows) of a checkpoint (read with
-    ``weights_only=True``: see :mod:`surgact.experiment.checkpoints`)."""
-    meta = read_checkpoint(path)["hyper_parameters"].get("meta")
-    if not meta:
-        raise ConfigError(f"checkpoint {path}: no surgact meta in it (not a surgact run?)")
-    return dict(meta)
-
-
-def load_recognition(
-    path: str | Path,
-) -> tuple[RecognitionGraph | StatefulRecognitionGraph, dict[str, Any]]:
-    """The recognition graph (eval mode) and meta of a recognition checkpoint: a
-    :class:`StatefulRecognitionGraph` for a network that streams with carried state."""
-    from surgact.experiment.checkpoints import recognition_class
-
-    meta = checkpoint_meta(path)
-    if meta.get("task") != "recognition":
-        raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not recognition")
-    module = load_module(recognition_class(path, meta), path)
-    net, window = getattr(module, "net", module), int(meta.get("window", 30))
-    if is_stateful(net):
-        return StatefulRecognitionGraph(net.eval(), window).eval(), meta
-    return RecognitionGraph(net, window).eval(), meta
-
-
-def load_prediction(path: str | Path) -> tuple[PredictionGraph, dict[str, Any]]:
-    """The prediction graph (eval mode) and meta of a prediction checkpoint."""
-    from surgact.models.prediction import PredictionModule
-
-    meta = checkpoint_meta(path)
-    if meta.get("task") != "prediction":
-        raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not prediction")
-    module = load_module(PredictionModule, path)
-    offset = module.hparams.target_mode == "offset"
-    graph = PredictionGraph(
-        module.net, module.target_mean, module.target_std, offset, int(module.hparams.obs)
-    ).eval()
-    return graph, meta
 
 
 def example_inputs(graph: nn.Module, in_dim: int, batch: int = 1, seed: int = 0) -> tuple:
@@ -177,7 +129,7 @@ def to_onnx(
     single: bool | None = None,
 ) -> bytes:
     """ONNX model of ``graph`` (TorchScript-based exporter, opset 17) in export form
-    (:func:`surgact.realtime.export_forms.export_form`: the batch-1 graph forms for static batch-1
+    (:func:`surgact.runtime.export_forms.export_form`: the batch-1 graph forms for static batch-1
     inputs, else the transformer layers' export form; ``export_forms=False``: as traced).
 
     ``dynamic_batch=False`` fixes every shape to those of ``inputs``: ONNX Runtime then folds
@@ -186,7 +138,7 @@ def to_onnx(
     about 40 % of the batch-1 latency (docs/PERFORMANCE.md). The streaming path uses it (its
     buffers never change shape). ``single``: whether the inputs are one batch-1 example (the
     batch-1 graph forms); by default, whether every input's first axis is 1 (a stateful step is
-    batch 1 whatever its state's first axes: :class:`~surgact.realtime.stateful.StateRunner`
+    batch 1 whatever its state's first axes: :class:`~surgact.runtime.state.StateRunner`
     says so).
     """
     names_in, names_out = list(graph.input_names), list(graph.output_names)

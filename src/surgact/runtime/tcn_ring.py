@@ -22,7 +22,7 @@ the past kept in numpy ring buffers that are never copied:
   one width inside the graph (one Softmax for all; ``step`` returns the padded logits, from
   which the context graph takes every block's argmax at once).
 
-:class:`RingRunner` runs it over fixed buffers like :class:`~surgact.realtime.stateful.StateRunner`
+:class:`RingRunner` runs it over fixed buffers like :class:`~surgact.runtime.state.StateRunner`
 (which it extends: the near states ping-pong) and rebuilds the contract's state on demand
 (``contract_state``: the tail window runs the contract's graph from it).
 ``tests/test_stream_tcn.py`` checks it against the contract's graph.
@@ -37,7 +37,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from surgact.realtime.stateful import StateRunner
+from surgact.runtime.state import StateRunner
 
 MAX_INDEX_TABLE = 4_000_000  # entries of the precomputed ring index tables
 PAD_LOGIT = -1e30  # the logit of a padding column of the padded output blocks (probability 0)
@@ -59,18 +59,19 @@ def _stages(net: nn.Module) -> list[nn.Module] | None:
     return list(stages)
 
 
-def supports(net: nn.Module) -> bool:
-    """Whether ``net`` is a causal multi-stage TCN this form knows (else: the contract graph)."""
-    stages = _stages(net)
-    if not stages:
-        return False
-    convs = [layer.conv for s in stages for layer in s.layers]
-    return len({(c.in_channels, c.out_channels, c.kernel_size[0]) for c in convs}) == 1
-
-
 class TCNRingForm(nn.Module):
     """``(x [1, W, F], past [far, W, (k-1) C], *near_state) -> (logits, classes, new_inputs
     [far * W, C], *next_near_state)`` of a causal multi-stage TCN recognizer (module doc)."""
+
+    @staticmethod
+    def supports(net: nn.Module) -> bool:
+        """Whether ``net`` is a causal multi-stage TCN this form knows (else: the contract
+        graph)."""
+        stages = _stages(net)
+        if not stages:
+            return False
+        convs = [layer.conv for s in stages for layer in s.layers]
+        return len({(c.in_channels, c.out_channels, c.kernel_size[0]) for c in convs}) == 1
 
     def __init__(self, net: nn.Module, window: int) -> None:
         super().__init__()

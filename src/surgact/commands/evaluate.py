@@ -25,14 +25,14 @@ from typing import Any
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from surgact.apply.trained import Recording, Run, check_applicable, finished_run, fold_models
-from surgact.apply.trained import frame_probabilities as probabilities
 from surgact.data.features import CONTEXT_PART, modalities_for
 from surgact.data.folds import PROTOCOLS, check_protocol
 from surgact.errors import ConfigError
 from surgact.experiment.identity import model_label
 from surgact.experiment.results import format_table, summarize
 from surgact.experiment.tasks.common import score_sequences
+from surgact.runtime.trained_run import Recording, Run, check_applicable, finished_run, fold_models
+from surgact.runtime.trained_run import frame_probabilities as probabilities
 from surgact.utils.provenance import provenance, refuse_existing, write_json_atomic
 
 

@@ -21,7 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from surgact.apply.trained import (
+from surgact.data.jigsaws_format import read_kinematics
+from surgact.errors import ConfigError
+from surgact.experiment.identity import model_label
+from surgact.runtime.trained_run import (
     FoldModel,
     Recording,
     Run,
@@ -31,9 +34,6 @@ from surgact.apply.trained import (
     fold_models,
     frame_probabilities,
 )
-from surgact.data.jigsaws_format import read_kinematics
-from surgact.errors import ConfigError
-from surgact.experiment.identity import model_label
 from surgact.utils.provenance import refuse_existing, write_json_atomic
 
 FPS = 30

@@ -1,2 +1,0 @@
-"""Applying finished runs: ``surgact predict`` (new recordings) and ``surgact evaluate``
-(another data root), without training."""
