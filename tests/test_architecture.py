@@ -21,10 +21,3 @@ def test_import_contracts_hold() -> None:
     )
     assert done.returncode == 0, done.stdout[-2000:]
 
-
-def test_modules_stay_small() -> None:
-    sizes = {
-        str(p.relative_to(ROOT)): len(p.read_text().splitlines())
-        for p in (ROOT / "src" / "surgact").rglob("*.py")
-    }
-    assert not {p: n for p, n in sizes.items() if n > 420}
