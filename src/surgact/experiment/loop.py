@@ -21,6 +21,7 @@ from surgact.experiment.fold_pool import FoldJob, run_parallel
 from surgact.experiment.output import claim, locked
 from surgact.experiment.results import format_table, summarize
 from surgact.experiment.tasks import TASKS, fold_runner
+from surgact.models.causality import CAUSALITY_LABELS
 from surgact.utils.provenance import provenance, write_json_atomic
 
 log = logging.getLogger(__name__)
@@ -95,6 +96,17 @@ def finished_fold(
     return result
 
 
+def row_causality(per_fold: dict[str, str]) -> dict[str, str]:
+    """``{"causality": offline | lookahead | causal}`` of a row whose folds agree (none said:
+    ``{}``); folds that disagree (never of one config) are refused."""
+    kinds = sorted(set(per_fold.values()))
+    if len(kinds) > 1:
+        raise ResumeError(f"the folds of this run disagree on causality: {per_fold}")
+    if not kinds:
+        return {}
+    return {"causality": kinds[0], "causality_label": CAUSALITY_LABELS[kinds[0]]}
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Run every requested fold, write per-fold and aggregate results, print the table."""
     started = time.time()
@@ -140,6 +152,7 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
     }
     # Every check before anything is written: a refused folder stays as it was.
     per_fold: dict[str, dict[str, float]] = {}
+    causality: dict[str, str] = {}  # what each fold's labels may see (models that say so)
     todo: list[FoldJob] = []
     for user in users:
         fold_dir = out / "folds" / f"fold_{user}"
@@ -147,6 +160,8 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
         done = finished_fold(fold_file, accepted, data_hash) if cfg.resume else None
         if done is not None:
             per_fold[user] = done["metrics"]
+            if done.get("causality"):
+                causality[user] = done["causality"]
             continue
         if fold_file.exists():
             raise ResumeError(f"{fold_file}: exists and resume=false; choose a new output_dir")
@@ -158,6 +173,8 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
         done = finished_fold(out / "folds" / f"fold_{user}.json", accepted, data_hash)
         if done is not None:
             others[user] = done["metrics"]
+            if done.get("causality"):
+                causality[user] = done["causality"]
 
     claim(out, cfg)
     log.info(
@@ -172,6 +189,8 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
     def finished(user: str, result: dict[str, Any]) -> None:
         write_json_atomic(out / "folds" / f"fold_{user}.json", {**header, **result})
         per_fold[user] = result["metrics"]
+        if result.get("causality"):
+            causality[user] = result["causality"]
         log.info("fold %s: done (%d of %d)", user, len(per_fold), len(users))
 
     if workers > 1 and len(todo) > 1:
@@ -200,12 +219,14 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
         "folds_this_run": users,
         "per_fold": per_fold,
         "summary": summary,
+        **row_causality(causality),
         "wall_time_s": time.time() - started,
     }
     write_json_atomic(out / "results.json", results)
     where = f"{cfg.data.name} {cfg.data.get('task', '')}".strip()
     folds = f"{protocol}, {len(per_fold)} fold(s)"
-    print(f"\n{cfg.task.name} | {where} | {cfg.features.name} | {folds}")
+    label = f" | {results['causality_label']}" if "causality_label" in results else ""
+    print(f"\n{cfg.task.name} | {where} | {cfg.features.name} | {folds}{label}")
     print(table)
     tensorboard = "tensorboard" in (cfg.get("logger") or {})
     hint = f"  tensorboard: tensorboard --logdir {out}" if tensorboard else ""

@@ -248,17 +248,22 @@ class StreamModule(L.LightningModule):
     AdamW with cosine decay over the epochs."""
 
     def _build_backbone(self, in_dim: int, outputs: int | Sequence[int]) -> None:
+        self.net = self._make_net(in_dim, outputs)
         hp = self.hparams
-        self.net = StreamRecognizer(
-            in_dim, outputs, hp.backbone, hp.channels, hp.n_layers, hp.n_stages, hp.kernel_size,
-            hp.gru_hidden, hp.gru_layers, hp.dropout, hp.lookahead, hp.refine_hidden,
-            hp.categorical, list(hp.position_columns) if hp.relative_positions else (),
-        )  # fmt: skip
         self.register_buffer(
             "categorical_columns",
             torch.tensor([int(c) for c, _ in hp.categorical], dtype=torch.long),
             persistent=False,
         )
+
+    def _make_net(self, in_dim: int, outputs: int | Sequence[int]) -> nn.Module:
+        """The network of the saved hyper-parameters; its ``forward`` gives what ``_loss`` takes."""
+        hp = self.hparams
+        return StreamRecognizer(
+            in_dim, outputs, hp.backbone, hp.channels, hp.n_layers, hp.n_stages, hp.kernel_size,
+            hp.gru_hidden, hp.gru_layers, hp.dropout, hp.lookahead, hp.refine_hidden,
+            hp.categorical, list(hp.position_columns) if hp.relative_positions else (),
+        )  # fmt: skip
 
     def _loss(self, outputs: list[torch.Tensor], y: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
@@ -279,44 +284,18 @@ class StreamModule(L.LightningModule):
         return {"optimizer": optimizer, "lr_scheduler": schedule}
 
 
-class StreamRecognitionModule(StreamModule):
-    """Lightning wrapper: cross-entropy on every stage + smoothing loss, Adam, cosine decay."""
+class GestureSequenceModule(StreamModule):
+    """What the whole-trial gesture recognizers share (the streaming one here and the offline
+    one, ``surgact.models.recognition_offline``): cross-entropy on every stage + smoothing loss,
+    validation on whole trials (``val/score``), per-frame argmax predictions.
 
-    def __init__(
-        self,
-        in_dim: int,
-        n_classes: int,
-        backbone: str = "tcn",
-        channels: int = 64,
-        n_layers: int = 10,
-        n_stages: int = 2,
-        kernel_size: int = 3,
-        gru_hidden: int = 128,
-        gru_layers: int = 1,
-        dropout: float = 0.2,
-        lookahead: int = 30,
-        refine_hidden: int = 64,
-        categorical: Sequence[Sequence] = (),
-        lr: float = 1e-3,
-        weight_decay: float = 1e-4,
-        smooth_weight: float = 0.15,
-        smooth_tau: float = 4.0,
-        aug_noise: float = 0.0,
-        aug_scale: float = 0.0,
-        decoder: str = "none",
-        decoder_params: dict | None = None,
-        relative_positions: bool = False,
-        position_columns: Sequence[int] = (),
-        meta: dict | None = None,
-        val_metrics: MetricCollection | None = None,
-    ) -> None:
-        """``val_metrics``: per-trial segmental metrics for validation (the fold runner passes
-        ``surgact.metrics.segmentation_metrics()``; default: frame accuracy only). ``decoder``:
-        the online decoder the fold runner chooses on validation (``surgact.models.decoding``),
-        or fixes to ``decoder_params``."""
-        super().__init__()
-        self.save_hyperparameters(ignore=["val_metrics"])
-        self._build_backbone(in_dim, n_classes)
+    ``causality`` says what a frame's label may see (``surgact.models.causality``): ``causal``
+    (the past), ``lookahead`` (up to the end of its window) or ``offline`` (the whole trial)."""
+
+    n_classes: int
+    causality: str
+
+    def _init_gestures(self, n_classes: int, val_metrics: MetricCollection | None) -> None:
         self.n_classes = n_classes
         self.val_metrics = val_metrics or MetricCollection(
             {"acc": MulticlassAccuracy(n_classes, average="micro")}
@@ -360,3 +339,47 @@ class StreamRecognitionModule(StreamModule):
     def frame_predictions(self, x: torch.Tensor) -> torch.Tensor:
         return self(x).argmax(-1)
 
+
+class StreamRecognitionModule(GestureSequenceModule):
+    """Lightning wrapper: cross-entropy on every stage + smoothing loss, Adam, cosine decay."""
+
+    def __init__(
+        self,
+        in_dim: int,
+        n_classes: int,
+        backbone: str = "tcn",
+        channels: int = 64,
+        n_layers: int = 10,
+        n_stages: int = 2,
+        kernel_size: int = 3,
+        gru_hidden: int = 128,
+        gru_layers: int = 1,
+        dropout: float = 0.2,
+        lookahead: int = 30,
+        refine_hidden: int = 64,
+        categorical: Sequence[Sequence] = (),
+        lr: float = 1e-3,
+        weight_decay: float = 1e-4,
+        smooth_weight: float = 0.15,
+        smooth_tau: float = 4.0,
+        aug_noise: float = 0.0,
+        aug_scale: float = 0.0,
+        decoder: str = "none",
+        decoder_params: dict | None = None,
+        relative_positions: bool = False,
+        position_columns: Sequence[int] = (),
+        meta: dict | None = None,
+        val_metrics: MetricCollection | None = None,
+    ) -> None:
+        """``val_metrics``: per-trial segmental metrics for validation (the fold runner passes
+        ``surgact.metrics.segmentation_metrics()``; default: frame accuracy only). ``decoder``:
+        the online decoder the fold runner chooses on validation (``surgact.models.decoding``),
+        or fixes to ``decoder_params``."""
+        super().__init__()
+        self.save_hyperparameters(ignore=["val_metrics"])
+        self._build_backbone(in_dim, n_classes)
+        self._init_gestures(n_classes, val_metrics)
+
+    @property
+    def causality(self) -> str:  # type: ignore[override]
+        return "lookahead" if self.hparams.lookahead else "causal"

@@ -65,7 +65,13 @@ def load_recognition(
     meta = checkpoint_meta(path)
     if meta.get("task") != "recognition":
         raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not recognition")
-    module = load_module(recognition_class(path, meta), path)
+    cls = recognition_class(path, meta)
+    if getattr(cls, "causality", None) == "offline":
+        raise ConfigError(
+            f"checkpoint {path}: an offline recognizer (it sees the whole trial, not real time) "
+            "cannot be streamed or exported; use a model=recognition_stream run"
+        )
+    module = load_module(cls, path)
     net, window = getattr(module, "net", module), int(meta.get("window", 30))
     if is_stateful(net):
         return StatefulRecognitionGraph(net.eval(), window).eval(), meta

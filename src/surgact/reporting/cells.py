@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from surgact.errors import SurgactError
+from surgact.models.causality import CAUSALITY_LABELS
 
 PAPER_FILE = Path(__file__).with_name("paper_results.json")
 GESTURE_METRICS = ("acc", "edit", "f1@10", "f1@25", "f1@50")
@@ -49,6 +50,7 @@ class RowKey:
     surgical_task: str = "Suturing"  # data.task (tasks joined by + for a multi-task source)
     protocol: str = "louo"  # fold_protocol
     model: str | None = None  # model.name when the run set one (None: the task's default model)
+    causality: str | None = None  # offline | lookahead | causal, when the model said
 
     @property
     def group(self) -> tuple[str, str, str]:
@@ -61,6 +63,8 @@ class RowKey:
         name = self.features + (f" ({self.gestures}{horizon})" if self.gestures else "")
         if self.model:
             name += f" ({BASELINE_MODELS.get(self.model, self.model)})"
+        if self.causality:
+            name += f" [{CAUSALITY_LABELS.get(self.causality, self.causality)}]"
         return name
 
     @property
@@ -147,7 +151,8 @@ def _row_key(header: dict[str, Any]) -> tuple[RowKey, int]:
     key = RowKey(task, features, gestures, str(data.get("name", "?")),
                  _horizon_s(config) if task == "prediction" else None,
                  surgical_task=str(surgical), protocol=protocol,
-                 model=None if model is None else str(model))  # fmt: skip
+                 model=None if model is None else str(model),
+                 causality=header.get("causality"))  # fmt: skip
     return key, int(config.get("seed", 0))
 
 

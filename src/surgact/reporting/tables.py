@@ -27,6 +27,8 @@ from surgact.reporting.cells import (
 
 LOUO_FOLDS = 8  # users B..I (Suturing; other tasks and protocols: expected_folds)
 BASELINE_MODEL = next(iter(BASELINE_MODELS))  # recognition_hgb: what Table I rows must beat
+CAUSALITY_ORDER = ("offline", "lookahead", "causal")  # row order; the price-of-causality table
+CAUSALITY_METRICS = ("acc", "edit", "f1@10")
 
 
 def _fmt(value: float | None, digits: int = 1) -> str:
@@ -132,7 +134,10 @@ def _recognition_order(rows: dict[RowKey, Row], spec: dict[str, Any]) -> list[Ro
     """Recognition rows by feature group in :func:`_order`, each group's default model first."""
     keys = [k for k in rows if k.task == "recognition"]
     groups = _order(dict.fromkeys(k.features for k in keys), spec["rows"])
-    return sorted(keys, key=lambda k: (groups.index(k.features), k.model or ""))
+    kinds = (*CAUSALITY_ORDER, None)
+    return sorted(
+        keys, key=lambda k: (groups.index(k.features), k.model or "", kinds.index(k.causality))
+    )
 
 
 def table1(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
@@ -152,11 +157,38 @@ def table1(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
         label = name + (" †" if beats is False else "")
         cells, recs = _compare("table1", rows[key], label, metrics)
         out.append(cells)
-        records += [{**r, "row": name, "beats_hgb_acc": beats} for r in recs]
+        records += [{**r, "row": name, "beats_hgb_acc": beats, "causality": key.causality}
+                    for r in recs]  # fmt: skip
     title = spec["title"]
     if marked:
         title += " (†: accuracy not above the HGB baseline's, same features)"
     return Table("table1", title, _header(cols), out, records)
+
+
+def causality_table(rows: dict[RowKey, Row]) -> Table:
+    """The price of causality: per feature group, the offline, lookahead and causal recognition
+    rows side by side (raw per-frame labels; groups with rows of at least two kinds)."""
+    by_features: dict[str, dict[str, Row]] = {}
+    for key, row in rows.items():
+        if key.task == "recognition" and key.causality in CAUSALITY_ORDER:
+            by_features.setdefault(key.features, {})[key.causality] = row
+    columns = [f"{kind} {m}" for kind in CAUSALITY_ORDER for m in CAUSALITY_METRICS]
+    out, records = [], []
+    for features in sorted(by_features):
+        kinds = by_features[features]
+        if len(kinds) < 2:
+            continue
+        cells = [row_label(features)]
+        for kind in CAUSALITY_ORDER:
+            for metric in CAUSALITY_METRICS:
+                row = kinds.get(kind)
+                stat = row.stat(metric) if row else None
+                cells.append(_ours(stat, 1, expected_folds(row.key if row else None)))
+                records.append({"table": "causality", "row": features, "causality": kind,
+                                "metric": metric, **(stat or {})})  # fmt: skip
+        out.append(cells)
+    title = "The price of causality: offline (not real time) vs lookahead vs causal recognition"
+    return Table("causality", title, _header(columns), out, records)
 
 
 def table1_window(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
@@ -384,7 +416,8 @@ def build_report(root: str | Path) -> Report:
     for group in groups:
         subset = {k: r for k, r in rows.items() if k.group == group}
         label = _group_label(next(iter(subset)))
-        group_tables = [table1(subset, paper), table1_window(subset, paper)]
+        group_tables = [table1(subset, paper), causality_table(subset)]
+        group_tables += [table1_window(subset, paper)]
         group_tables += [table2(subset, paper), table3(subset, paper), baselines(subset)]
         group_tables += [transitions(subset), horizon_steps(subset)]
         group_tables += [context_table(subset), context_gain(subset)]

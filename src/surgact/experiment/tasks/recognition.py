@@ -109,10 +109,11 @@ def run_fold(
         metrics = {**score_sequences(stitched, targets, window=dm.window), **ctx_metrics}
     metrics.update(validation_metrics(module, dm))
 
-    if cfg.latency_windows:
+    causality = getattr(module, "causality", None)
+    if cfg.latency_windows and causality != "offline":  # an offline model has no live window
         metrics["ms_per_window"] = window_latency(module, dm, int(cfg.latency_windows))
 
     return recognition_result(
         loggers, cfg, dm, user, metrics, choice, stitched, targets,
-        decoder=decoding, context=ctx_info,
+        decoder=decoding, context=ctx_info, causality=causality,
     )  # fmt: skip

@@ -1,0 +1,263 @@
+"""Offline gesture recognition: an acausal multi-stage TCN over whole trials (not real time).
+
+``OfflineRecognizer`` labels every frame of a trial from the whole trial, past and future, in the
+MS-TCN++ manner: a prediction stage (non-causal dilated residual convolutions, or a
+bidirectional GRU), then refinement stages over the previous stage's softmax, each trained with
+cross-entropy plus the truncated-MSE smoothing loss over log-probabilities. ``frame_step`` > 1
+runs the stages at a lower frame rate (the mean of each block of ``frame_step`` frames; the
+logits are repeated back to every frame), which widens the receptive field and divides the cost.
+``n_models`` > 1 is a seed ensemble: independent members trained side by side (each its own
+loss), whose prediction is the mean of their probabilities.
+
+There is no streaming graph: an offline run cannot be streamed or exported
+(``surgact.realtime.export.load_recognition`` refuses it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torchmetrics import MetricCollection
+
+from surgact.config import register_model_schema, setting
+from surgact.errors import ConfigError
+from surgact.models.recognition_stream import (
+    IGNORE,
+    CategoricalInputs,
+    GestureSequenceModule,
+    smoothing_loss,
+)
+
+FIRST_STAGES = ("tcn", "bigru")
+
+
+@register_model_schema("surgact.models.recognition_offline.OfflineRecognitionModule")
+@dataclasses.dataclass
+class OfflineRecognitionSchema:
+    """The settings of ``model=recognition_offline`` (checked before any data is read)."""
+
+    first_stage: str = setting(choices=FIRST_STAGES)
+    channels: int = setting(ge=1)
+    n_layers: int = setting(ge=1)
+    n_stages: int = setting(ge=1)
+    kernel_size: int = setting(ge=1)
+    gru_hidden: int = setting(ge=1)
+    gru_layers: int = setting(ge=1)
+    dropout: float = setting(ge=0.0, lt=1.0)
+    feature_dropout: float = setting(ge=0.0, lt=1.0)
+    frame_step: int = setting(ge=1)
+    n_models: int = setting(ge=1)
+    lr: float = setting(gt=0.0)
+    weight_decay: float = setting(ge=0.0)
+    smooth_weight: float = setting(ge=0.0)
+    smooth_tau: float = setting(gt=0.0)
+    aug_noise: float = setting(ge=0.0)
+    aug_scale: float = setting(ge=0.0)
+
+
+class AcausalResidualLayer(nn.Module):
+    """MS-TCN's dilated residual layer: a centred (past and future) dilated convolution."""
+
+    def __init__(self, channels: int, kernel_size: int, dilation: int, dropout: float) -> None:
+        super().__init__()
+        pad = (kernel_size - 1) // 2 * dilation
+        self.conv = nn.Conv1d(channels, channels, kernel_size, padding=pad, dilation=dilation)
+        self.mix = nn.Conv1d(channels, channels, 1)
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.dropout(self.mix(F.relu(self.conv(x))))
+
+
+class AcausalStage(nn.Module):
+    """One MS-TCN stage: 1x1 in, dilated residual layers (dilation 2^i), 1x1 to logits."""
+
+    def __init__(
+        self, in_dim: int, channels: int, n_classes: int, n_layers: int, kernel_size: int,
+        dropout: float,
+    ) -> None:  # fmt: skip
+        super().__init__()
+        self.inp = nn.Conv1d(in_dim, channels, 1)
+        self.layers = nn.Sequential(
+            *(AcausalResidualLayer(channels, kernel_size, 2**i, dropout) for i in range(n_layers))
+        )
+        self.out = nn.Conv1d(channels, n_classes, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.out(self.layers(self.inp(x)))
+
+
+class BiGRUStage(nn.Module):
+    """A bidirectional recurrent prediction stage: ``[B, F, T]`` -> logits ``[B, C, T]``."""
+
+    def __init__(
+        self, in_dim: int, hidden: int, n_classes: int, n_layers: int, dropout: float
+    ) -> None:
+        super().__init__()
+        self.gru = nn.GRU(in_dim, hidden, n_layers, batch_first=True, bidirectional=True,
+                          dropout=dropout if n_layers > 1 else 0.0)  # fmt: skip
+        self.dropout = nn.Dropout(dropout)
+        self.out = nn.Conv1d(2 * hidden, n_classes, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.gru(x.transpose(1, 2))[0].transpose(1, 2)
+        return self.out(self.dropout(h))
+
+
+class OfflineRecognizer(nn.Module):
+    """``[B, T, F]`` -> every stage's logits ``[B, T', C]`` at the model's frame rate
+    (``T' = ceil(T / frame_step)``); :meth:`predict` gives the final logits of every frame."""
+
+    def __init__(
+        self,
+        in_dim: int,
+        n_classes: int,
+        first_stage: str = "tcn",
+        channels: int = 64,
+        n_layers: int = 10,
+        n_stages: int = 4,
+        kernel_size: int = 3,
+        gru_hidden: int = 64,
+        gru_layers: int = 2,
+        dropout: float = 0.5,
+        feature_dropout: float = 0.0,
+        frame_step: int = 1,
+        categorical: Sequence[Sequence] = (),
+    ) -> None:
+        super().__init__()
+        if first_stage not in FIRST_STAGES:
+            raise ConfigError(f"model.first_stage={first_stage!r}: choose one of {FIRST_STAGES}")
+        if kernel_size % 2 == 0:
+            raise ConfigError(f"model.kernel_size={kernel_size}: must be odd (a centred kernel)")
+        self.frame_step = int(frame_step)
+        self.inputs = CategoricalInputs(in_dim, categorical)
+        self.feature_dropout = nn.Dropout1d(feature_dropout)  # whole feature channels
+        width = self.inputs.out_dim
+        first: nn.Module
+        if first_stage == "bigru":
+            first = BiGRUStage(width, gru_hidden, n_classes, gru_layers, dropout)
+        else:
+            first = AcausalStage(width, channels, n_classes, n_layers, kernel_size, dropout)
+        later = (
+            AcausalStage(n_classes, channels, n_classes, n_layers, kernel_size, dropout)
+            for _ in range(n_stages - 1)
+        )
+        self.stages = nn.ModuleList([first, *later])
+
+    def downsample(self, x: torch.Tensor) -> torch.Tensor:
+        """``[B, T, F]`` -> ``[B, ceil(T / step), F]``: the mean of each block of frames (the
+        last block padded with the last frame)."""
+        step = self.frame_step
+        if step == 1:
+            return x
+        extra = -x.shape[1] % step
+        if extra:
+            x = torch.cat([x, x[:, -1:].expand(-1, extra, -1)], dim=1)
+        return x.reshape(x.shape[0], -1, step, x.shape[2]).mean(dim=2)
+
+    def upsample(self, logits: torch.Tensor, length: int) -> torch.Tensor:
+        """Model-rate ``[B, T', C]`` -> every frame ``[B, length, C]`` (each block's value)."""
+        if self.frame_step == 1:
+            return logits
+        return logits.repeat_interleave(self.frame_step, dim=1)[:, :length]
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        h = self.feature_dropout(self.inputs(self.downsample(x)).transpose(1, 2))
+        outputs: list[torch.Tensor] = []
+        for i, stage in enumerate(self.stages):
+            outputs.append(stage(h if i == 0 else F.softmax(outputs[-1], dim=1)))
+        return [o.transpose(1, 2) for o in outputs]
+
+    def predict(self, x: torch.Tensor) -> torch.Tensor:
+        return self.upsample(self(x)[-1], x.shape[1])
+
+
+class OfflineEnsemble(nn.Module):
+    """``n_models`` independent recognizers; ``forward`` gives each member's stage logits (for
+    its own loss), :meth:`predict` the log of the mean of their probabilities ``[B, T, C]``."""
+
+    def __init__(self, n_models: int, **settings) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(OfflineRecognizer(**settings) for _ in range(n_models))
+
+    def forward(self, x: torch.Tensor) -> list[list[torch.Tensor]]:
+        return [member(x) for member in self.members]
+
+    def predict(self, x: torch.Tensor) -> torch.Tensor:
+        logp = [F.log_softmax(m.predict(x), dim=-1) for m in self.members]
+        if len(logp) == 1:
+            return logp[0]
+        return torch.logsumexp(torch.stack(logp), dim=0) - torch.log(torch.tensor(len(logp)))
+
+
+class OfflineRecognitionModule(GestureSequenceModule):
+    """Lightning wrapper of :class:`OfflineEnsemble` (one member by default): every member's
+    every stage gets cross-entropy on every frame + the smoothing loss at the model's rate."""
+
+    causality = "offline"
+
+    def __init__(
+        self,
+        in_dim: int,
+        n_classes: int,
+        first_stage: str = "tcn",
+        channels: int = 64,
+        n_layers: int = 10,
+        n_stages: int = 4,
+        kernel_size: int = 3,
+        gru_hidden: int = 64,
+        gru_layers: int = 2,
+        dropout: float = 0.5,
+        feature_dropout: float = 0.0,
+        frame_step: int = 1,
+        n_models: int = 1,
+        categorical: Sequence[Sequence] = (),
+        lr: float = 5e-4,
+        weight_decay: float = 1e-4,
+        smooth_weight: float = 0.15,
+        smooth_tau: float = 4.0,
+        aug_noise: float = 0.0,
+        aug_scale: float = 0.0,
+        position_columns: Sequence[int] = (),
+        meta: dict | None = None,
+        val_metrics: MetricCollection | None = None,
+    ) -> None:
+        """``position_columns``: passed by the fold runner to every sequence model; unused.
+        ``val_metrics``: as :class:`surgact.models.recognition_stream.StreamRecognitionModule`."""
+        super().__init__()
+        self.save_hyperparameters(ignore=["val_metrics"])
+        self._build_backbone(in_dim, n_classes)
+        self._init_gestures(n_classes, val_metrics)
+
+    def _make_net(self, in_dim: int, outputs: int | Sequence[int]) -> nn.Module:
+        hp = self.hparams
+        return OfflineEnsemble(
+            int(hp.n_models), in_dim=in_dim, n_classes=int(outputs), first_stage=hp.first_stage,
+            channels=hp.channels, n_layers=hp.n_layers, n_stages=hp.n_stages,
+            kernel_size=hp.kernel_size, gru_hidden=hp.gru_hidden, gru_layers=hp.gru_layers,
+            dropout=hp.dropout, feature_dropout=hp.feature_dropout, frame_step=hp.frame_step,
+            categorical=hp.categorical,
+        )  # fmt: skip
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Log of the members' mean probabilities ``[B, T, C]`` (argmax: the labels)."""
+        return self.net.predict(x)
+
+    def _loss(self, outputs: list[list[torch.Tensor]], y: torch.Tensor) -> torch.Tensor:
+        hp = self.hparams
+        step = int(hp.frame_step)
+        mask = (y != IGNORE)[:, ::step]  # a block counts when its first frame is labelled
+        loss = torch.zeros((), device=y.device)
+        for member, stages in zip(self.net.members, outputs, strict=True):
+            for logits in stages:
+                full = member.upsample(logits, y.shape[1])
+                loss = loss + F.cross_entropy(
+                    full.reshape(-1, self.n_classes), y.reshape(-1), ignore_index=IGNORE
+                )
+                if hp.smooth_weight:
+                    loss = loss + hp.smooth_weight * smoothing_loss(logits, mask, hp.smooth_tau)
+        return loss / len(outputs)
