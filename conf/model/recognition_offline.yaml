@@ -9,7 +9,7 @@ model:
   _convert_: all
   # tcn: non-causal dilated residual convolutions | bigru: a bidirectional GRU prediction stage
   first_stage: tcn
-  channels: 64
+  channels: 32  # 64: about 3x the CPU per epoch
   n_layers: 10  # dilations 1..512 per stage
   n_stages: 4  # the prediction stage + 3 refinement stages over its softmax
   kernel_size: 3
@@ -18,18 +18,21 @@ model:
   dropout: 0.5
   # dropout of whole input feature channels (after standardization on the training users)
   feature_dropout: 0.2
-  # stages run at 30 / frame_step Hz (each block of frames averaged; labels repeated back)
-  frame_step: 3
+  # stages run at 30 / frame_step Hz (each block of frames averaged; labels repeated back):
+  # 6 = 5 Hz, the receptive field of a stage 2047 blocks = 6.8 min, the whole of any trial
+  frame_step: 6
   # seed ensemble: members trained side by side, prediction = mean of their probabilities
   n_models: 1
-  lr: 0.0005
+  lr: 0.001
   weight_decay: 0.0001
   smooth_weight: 0.15
   smooth_tau: 4.0
   aug_noise: 0.0
   aug_scale: 0.0
+# 10 epochs of every training trial, the last epoch kept (task.datamodule.val=none below): on
+# unseen validation users the last epochs were as good as the best (the research log)
 trainer:
-  max_epochs: 50
+  max_epochs: 10
 # model selection, with validation trials (task.datamodule.val=trial|user)
 callbacks:
   model_checkpoint:
