@@ -9,7 +9,7 @@ model:
   _convert_: all
   # tcn: non-causal dilated residual convolutions | bigru: a bidirectional GRU prediction stage
   first_stage: tcn
-  channels: 32  # 64: about 3x the CPU per epoch
+  channels: 32  # 64: about 2.3x the CPU per epoch (research log)
   n_layers: 10  # dilations 1..512 per stage
   n_stages: 4  # the prediction stage + 3 refinement stages over its softmax
   kernel_size: 3
