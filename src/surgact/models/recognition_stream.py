@@ -258,11 +258,12 @@ class StreamModule(L.LightningModule):
         """``self.net``: ``net`` (``model.net``, the backbone's class and settings) built with the
         data's sizes and column roles."""
         hp = self.hparams
-        relative = list(hp.position_columns) if hp.relative_positions else []
+        sizes = {}
+        if "relative_positions" in hp:  # the models with that setting (not the offline one)
+            sizes["relative_columns"] = list(hp.position_columns) if hp.relative_positions else []
         self.net, self.hparams["net"] = build_net(
-            net, in_dim=in_dim, n_classes=outputs, categorical=hp.categorical,
-            relative_columns=relative,
-        )  # fmt: skip
+            net, in_dim=in_dim, n_classes=outputs, categorical=hp.categorical, **sizes
+        )
         self.register_buffer(
             "categorical_columns",
             torch.tensor([int(c) for c, _ in hp.categorical], dtype=torch.long),
@@ -288,35 +289,14 @@ class StreamModule(L.LightningModule):
         return {"optimizer": optimizer, "lr_scheduler": schedule}
 
 
-class StreamRecognitionModule(StreamModule):
-    """Lightning wrapper: cross-entropy on every stage + smoothing loss, Adam, cosine decay."""
+class GestureSequenceModule(StreamModule):
+    """What the whole-trial gesture recognizers share (the streaming one here and the offline
+    one, ``surgact.models.recognition_offline``): cross-entropy on every stage + smoothing loss,
+    validation on whole trials (``val/score``), per-frame argmax predictions."""
 
-    def __init__(
-        self,
-        in_dim: int,
-        n_classes: int,
-        net: NetFactory,
-        lr: Annotated[float, Bounds(gt=0.0)],
-        weight_decay: Annotated[float, Bounds(ge=0.0)],
-        smooth_weight: Annotated[float, Bounds(ge=0.0)],
-        smooth_tau: Annotated[float, Bounds(gt=0.0)],
-        aug_noise: Annotated[float, Bounds(ge=0.0)],
-        aug_scale: Annotated[float, Bounds(ge=0.0)],
-        decoder: str,
-        decoder_params: dict | None,
-        relative_positions: bool,
-        categorical: Sequence[Sequence] = (),
-        position_columns: Sequence[int] = (),
-        meta: dict | None = None,
-        val_metrics: MetricCollection | None = None,
-    ) -> None:
-        """``val_metrics``: per-trial segmental metrics for validation (the fold runner passes
-        ``surgact.metrics.segmentation_metrics()``; default: frame accuracy only). ``decoder``:
-        the online decoder the fold runner chooses on validation (``surgact.models.decoding``),
-        or fixes to ``decoder_params``."""
-        super().__init__()
-        self.save_hyperparameters(ignore=["net", "val_metrics"])
-        self._build_backbone(net, in_dim, n_classes)
+    n_classes: int
+
+    def _init_gestures(self, n_classes: int, val_metrics: MetricCollection | None) -> None:
         self.n_classes = n_classes
         self.val_metrics = val_metrics or MetricCollection(
             {"acc": MulticlassAccuracy(n_classes, average="micro")}
@@ -360,3 +340,34 @@ class StreamRecognitionModule(StreamModule):
     def frame_predictions(self, x: torch.Tensor) -> torch.Tensor:
         return self(x).argmax(-1)
 
+
+class StreamRecognitionModule(GestureSequenceModule):
+    """Lightning wrapper: cross-entropy on every stage + smoothing loss, Adam, cosine decay."""
+
+    def __init__(
+        self,
+        in_dim: int,
+        n_classes: int,
+        net: NetFactory,
+        lr: Annotated[float, Bounds(gt=0.0)],
+        weight_decay: Annotated[float, Bounds(ge=0.0)],
+        smooth_weight: Annotated[float, Bounds(ge=0.0)],
+        smooth_tau: Annotated[float, Bounds(gt=0.0)],
+        aug_noise: Annotated[float, Bounds(ge=0.0)],
+        aug_scale: Annotated[float, Bounds(ge=0.0)],
+        decoder: str,
+        decoder_params: dict | None,
+        relative_positions: bool,
+        categorical: Sequence[Sequence] = (),
+        position_columns: Sequence[int] = (),
+        meta: dict | None = None,
+        val_metrics: MetricCollection | None = None,
+    ) -> None:
+        """``val_metrics``: per-trial segmental metrics for validation (the fold runner passes
+        ``surgact.metrics.segmentation_metrics()``; default: frame accuracy only). ``decoder``:
+        the online decoder the fold runner chooses on validation (``surgact.models.decoding``),
+        or fixes to ``decoder_params``."""
+        super().__init__()
+        self.save_hyperparameters(ignore=["net", "val_metrics"])
+        self._build_backbone(net, in_dim, n_classes)
+        self._init_gestures(n_classes, val_metrics)

@@ -26,6 +26,7 @@ TASK_MODULES: dict[str, tuple[str, ...]] = {
     "recognition": (
         "surgact.models.recognition.RecognitionModule",
         "surgact.models.recognition_stream.StreamRecognitionModule",
+        "surgact.models.recognition_offline.OfflineRecognitionModule",
     ),
     "prediction": ("surgact.models.prediction.PredictionModule",),
     "context": (

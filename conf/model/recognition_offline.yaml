@@ -1,0 +1,39 @@
+# Offline recognizer: an acausal multi-stage TCN over whole trials (MS-TCN++ manner), NOT real
+# time: every label sees the whole trial, past and future. Its rows are marked
+# "offline (not real time)"; it has no streaming graph (export / stream refuse it).
+# It trains on whole trials, one a step, every training trial, the last epoch kept
+# (conf/training/recognition_offline.yaml). See src/surgact/models/recognition_offline.py and
+# docs/archive/2026-12-21_offline_recognition.md.
+defaults:
+  - /training@_global_: recognition_offline
+  - _self_
+
+_target_: surgact.models.recognition_offline.OfflineRecognitionModule
+_partial_: true  # in_dim, n_classes and the columns' roles come from the data
+_convert_: all
+# the network (surgact.models.recognition_offline.OfflineEnsemble), built with the data's sizes
+net:
+  _target_: surgact.models.recognition_offline.OfflineEnsemble
+  _partial_: true
+  # seed ensemble: members trained side by side, prediction = mean of their probabilities
+  n_models: 1
+  # tcn: non-causal dilated residual convolutions | bigru: a bidirectional GRU prediction stage
+  first_stage: tcn
+  channels: 32  # 64: about 2.3x the CPU per epoch (research log)
+  n_layers: 10  # dilations 1..512 per stage
+  n_stages: 4  # the prediction stage + 3 refinement stages over its softmax
+  kernel_size: 3  # odd: a centred kernel
+  gru_hidden: 64
+  gru_layers: 2
+  dropout: 0.5
+  # dropout of whole input feature channels (after standardization on the training users)
+  feature_dropout: 0.2
+  # stages run at 30 / frame_step Hz (each block of frames averaged; labels repeated back):
+  # 6 = 5 Hz, the receptive field of a stage 2047 blocks = 6.8 min, the whole of any trial
+  frame_step: 6
+lr: 0.001
+weight_decay: 0.0001
+smooth_weight: 0.15
+smooth_tau: 4.0
+aug_noise: 0.0
+aug_scale: 0.0
