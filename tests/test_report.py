@@ -302,7 +302,7 @@ def test_two_models_side_by_side(tmp_path: Path) -> None:
     table (the paper's numbers beside the paper model's only), never "different configs"."""
     root = tmp_path / "two"
     stream = {"_target_": "surgact.models.recognition_stream.StreamRecognitionModule",
-              "lookahead": 0}  # fmt: skip
+              "net": {"lookahead": 0}}  # fmt: skip
     for user, base in (("B", 70.0), ("C", 74.0)):
         write_cell(root / "paper", "recognition", "k14_c", user, base)
         path = write_cell(root / "stream", "recognition", "k14_c", user, base + 6,
@@ -325,7 +325,7 @@ def test_two_models_side_by_side(tmp_path: Path) -> None:
     # naming what differs
     path = write_cell(root / "again", "recognition", "k14_c", "B", 10.0, config_key="again")
     result = json.loads(path.read_text())
-    result["config"]["model"] = {**stream, "channels": 64}
+    result["config"]["model"] = {**stream, "net": {"lookahead": 0, "channels": 64}}
     result.update(model="recognition_stream")
     path.write_text(json.dumps(result))
     with pytest.raises(ReportError, match=r"different settings \(model.net.channels: 64 vs None"):

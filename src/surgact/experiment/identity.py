@@ -8,7 +8,8 @@ LightningModule class (``model._target_``), else the task's default model.
 
 Causality says when a frame's label is known:
 
-* ``offline``: after the whole recording (the label may use every later frame),
+* ``offline``: after the whole recording (the label may use every later frame; reports say
+  "offline (not real time)"),
 * ``lookahead``: a fixed time after the frame (the window models and streaming models with a 1 s
   lookahead: a label once its 1 s window is complete),
 * ``causal``: on the frame's arrival (per-frame baselines, ``lookahead=0``, prediction from the
@@ -29,6 +30,7 @@ MODEL_CLASSES = {
     "surgact.models.prediction.PredictionModule": "prediction",
     "surgact.models.context.ContextModule": "context",
     "surgact.models.context_stream.ContextStreamModule": "context_stream",
+    "surgact.models.recognition_offline.OfflineRecognitionModule": "recognition_offline",
 }
 # models whose labels wait for a lookahead window unless it is 0 (then: causal)
 STREAMING_MODELS = ("recognition_stream", "context_stream")
@@ -37,6 +39,13 @@ DEFAULT_CAUSALITY = {
     "recognition_hgb": "causal",
     "prediction": "causal",
     "context": "lookahead",
+    "recognition_offline": "offline",  # whole trials, both directions
+}
+# how reports and the run's table name each kind
+CAUSALITY_LABELS = {
+    "offline": "offline (not real time)",
+    "lookahead": "lookahead",
+    "causal": "causal",
 }
 # the paper's model of each task (its Tables I-III): other models are not compared with it
 PAPER_MODELS = {"recognition": "recognition", "prediction": "prediction"}
@@ -93,9 +102,17 @@ def identity(config: Mapping[str, Any]) -> dict[str, Any]:
     return {"model": name, "causality": causality(config, model=name)}
 
 
+def module_causality(target: str) -> str | None:
+    """The causality a LightningModule class (its full name) always has, when it has one (e.g.
+    ``offline`` for the offline recognizer; None for a streaming model, whose lookahead says)."""
+    name = MODEL_CLASSES.get(target)
+    return None if name is None or name in STREAMING_MODELS else DEFAULT_CAUSALITY.get(name)
+
+
 def model_label(model: str, how: str | None) -> str:
-    """``recognition_stream, lookahead``: the model and its causality, as rows are labelled."""
-    return f"{model}, {how}" if how else model
+    """``recognition_stream, lookahead``: the model and its causality, as rows are labelled
+    (``recognition_offline, offline (not real time)``)."""
+    return f"{model}, {CAUSALITY_LABELS.get(how, how)}" if how else model
 
 
 def paper_has(task: str, model: str, data: str, surgical_task: str, protocol: str) -> bool:

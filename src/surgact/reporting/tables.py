@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -10,6 +11,7 @@ from typing import Any
 from surgact.data.compass import CONTEXT_NAMES
 from surgact.data.jigsaws_tasks import task_spec
 from surgact.errors import ConfigError
+from surgact.experiment.identity import CAUSALITY, CAUSALITY_LABELS
 from surgact.reporting.cells import (
     BASELINE_COLUMNS,
     GESTURE_METRICS,
@@ -36,6 +38,7 @@ from surgact.reporting.rows import (
 )
 
 LOUO_FOLDS = 8  # users B..I (Suturing; other tasks and protocols: expected_folds)
+CAUSALITY_METRICS = ("acc", "edit", "f1@10")  # the price-of-causality table's
 
 
 def _fmt(value: float | None, digits: int = 1) -> str:
@@ -113,6 +116,41 @@ def table1(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     if marked:
         title += " (†: accuracy not above the HGB baseline's, same features)"
     return Table("table1", title, _header(cols), out, records)
+
+
+def causality_table(rows: dict[RowKey, Row]) -> Table:
+    """The price of causality: per feature group (and gestures), the offline, lookahead and causal
+    recognition rows side by side (raw per-frame labels; groups with rows of at least two
+    kinds). A kind with rows of several models gives one line per model, its label naming the
+    model of each kind."""
+    groups: dict[str, dict[str, dict[str, Row]]] = {}  # features -> causality -> model -> row
+    for key, row in rows.items():
+        if key.task == "recognition" and key.horizon_s is None and key.causality in CAUSALITY:
+            features = key.features + (f" ({key.gestures})" if key.gestures else "")
+            groups.setdefault(features, {}).setdefault(key.causality, {})[key.model] = row
+    columns = [f"{kind} {m}" for kind in CAUSALITY for m in CAUSALITY_METRICS]
+    out, records = [], []
+    for features in sorted(groups):
+        kinds = groups[features]
+        if len(kinds) < 2:
+            continue
+        choices = [sorted(kinds.get(kind, {None: None}).items(), key=lambda m: m[0] or "")
+                   for kind in CAUSALITY]  # fmt: skip
+        for picked in itertools.product(*choices):
+            models = "; ".join(f"{kind}: {model}" for kind, (model, row) in
+                               zip(CAUSALITY, picked, strict=True) if row)  # fmt: skip
+            name = f"{features} [{models}]"
+            cells = [row_label(name)]
+            for kind, (model, row) in zip(CAUSALITY, picked, strict=True):
+                for metric in CAUSALITY_METRICS:
+                    stat = row.stat(metric) if row else None
+                    cells.append(_ours(stat, 1, expected_folds(row.key if row else None)))
+                    records.append({"table": "causality", "row": name, "causality": kind,
+                                    "model": model, "metric": metric, **(stat or {})})  # fmt: skip
+            out.append(cells)
+    title = (f"The price of causality: {CAUSALITY_LABELS['offline']} vs lookahead vs causal "
+             "recognition")  # fmt: skip
+    return Table("causality", title, _header(columns), out, records)
 
 
 def table1_window(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
@@ -354,7 +392,8 @@ def build_report(root: str | Path | Sequence[str | Path]) -> Report:
     for group in groups:
         subset = {k: r for k, r in rows.items() if k.group == group}
         label = _group_label(next(iter(subset)))
-        group_tables = [table1(subset, paper), table1_window(subset, paper)]
+        group_tables = [table1(subset, paper), causality_table(subset)]
+        group_tables += [table1_window(subset, paper)]
         group_tables += [table2(subset, paper), table3(subset, paper), baselines(subset)]
         group_tables += [transitions(subset), horizon_steps(subset)]
         group_tables += [context_table(subset), context_gain(subset)]

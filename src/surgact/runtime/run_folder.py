@@ -13,6 +13,7 @@ from surgact.config import NAME
 from surgact.data.features import GESTURE_PART
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import load_module, read_checkpoint
+from surgact.experiment.identity import module_causality
 from surgact.models.recognition_stream import is_stateful
 from surgact.runtime.graphs import PredictionGraph, RecognitionGraph, StatefulRecognitionGraph
 
@@ -93,7 +94,13 @@ def load_recognition(
     meta = checkpoint_meta(path)
     if meta.get("task") != "recognition":
         raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not recognition")
-    module = load_module(recognition_class(path, meta), path)
+    cls = recognition_class(path, meta)
+    if module_causality(f"{cls.__module__}.{cls.__qualname__}") == "offline":
+        raise ConfigError(
+            f"checkpoint {path}: an offline recognizer (it sees the whole trial, not real time) "
+            "cannot be streamed or exported; use a model=recognition_stream run"
+        )
+    module = load_module(cls, path)
     net, window = getattr(module, "net", module), int(meta.get("window", 30))
     if is_stateful(net):
         return StatefulRecognitionGraph(net.eval(), window).eval(), meta

@@ -18,6 +18,7 @@ from surgact.experiment.tasks.common import (
     checkpoint_meta,
     fit_and_restore_best,
     recognition_result,
+    run_identity,
     score_sequences,
     window_latency,
 )
@@ -76,7 +77,8 @@ def run_fold(
         metrics = {**score_sequences(stitched, targets, window=dm.window), **ctx_metrics}
     metrics.update(validation_metrics(module, dm))
 
-    if cfg.latency_windows:
+    offline = run_identity(cfg)["causality"] == "offline"
+    if cfg.latency_windows and not offline:  # an offline model has no live window
         metrics["ms_per_window"] = window_latency(module, dm, int(cfg.latency_windows))
 
     return recognition_result(
