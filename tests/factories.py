@@ -61,5 +61,8 @@ def module_kwargs(option: str, net: dict[str, Any] | None = None, **changes: Any
     settings = model_settings(option)
     target = get_class(settings["net"]["_target_"])
     kept = {k: v for k, v in settings.items() if not k.startswith("_") and k != "net"}
-    return {**kept, "net": functools.partial(target, **net_kwargs(option, **(net or {}))),
-            **changes}  # fmt: skip
+    return {
+        **kept,
+        "net": functools.partial(target, **net_kwargs(option, **(net or {}))),
+        **changes,
+    }

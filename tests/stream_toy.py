@@ -17,9 +17,15 @@ from torch import nn
 
 class ToyStreamNet(nn.Module):
     def __init__(
-        self, in_dim: int, n_classes: int, hidden: int = 8, kernel: int = 3, dilation: int = 4,
-        window: int = 30, lookahead: int | None = None,
-    ) -> None:  # fmt: skip
+        self,
+        in_dim: int,
+        n_classes: int,
+        hidden: int = 8,
+        kernel: int = 3,
+        dilation: int = 4,
+        window: int = 30,
+        lookahead: int | None = None,
+    ) -> None:
         super().__init__()
         self.conv = nn.Conv1d(in_dim, hidden, kernel, dilation=dilation)
         self.head = nn.Linear(3 * hidden, n_classes)
@@ -44,8 +50,11 @@ class ToyStreamNet(nn.Module):
         return ToyStep(self)
 
     def initial_state(self) -> tuple[torch.Tensor, ...]:
-        return (torch.zeros(1, self.in_dim, self.past), torch.zeros(1, self.hidden),
-                torch.zeros(1, 1))  # fmt: skip
+        return (
+            torch.zeros(1, self.in_dim, self.past),
+            torch.zeros(1, self.hidden),
+            torch.zeros(1, 1),
+        )
 
     def state_names(self) -> list[str]:
         return ["conv_past", "sum", "count"]

@@ -23,13 +23,30 @@ from surgact.reporting.tables import build_report
 MINI = Path(__file__).resolve().parent / "fixtures" / "jigsaws_mini" / "JIGSAWS"
 KINEMATICS = MINI / "Suturing" / "kinematics" / "AllGestures"
 FOLD, TRIAL = "E", "Suturing_E003"
-TINY = ["trainer.max_epochs=1", "trainer.enable_progress_bar=false", "~logger", "figures=false",
-        "latency_windows=0", f"fold={FOLD}", "data=jigsaws", f"data.root={MINI}",
-        "features=k14"]  # fmt: skip
-WINDOW = ["model.net.d_model=16", "model.net.n_layers=1", "model.net.ff_dim=32",
-          "model.net.tcn_channels=[16]"]  # fmt: skip
-STREAM = ["model=recognition_stream", "model.net.channels=8", "model.net.n_layers=3",
-          "model.net.refine_hidden=8", "task.datamodule.chunk=null"]  # fmt: skip
+TINY = [
+    "trainer.max_epochs=1",
+    "trainer.enable_progress_bar=false",
+    "~logger",
+    "figures=false",
+    "latency_windows=0",
+    f"fold={FOLD}",
+    "data=jigsaws",
+    f"data.root={MINI}",
+    "features=k14",
+]
+WINDOW = [
+    "model.net.d_model=16",
+    "model.net.n_layers=1",
+    "model.net.ff_dim=32",
+    "model.net.tcn_channels=[16]",
+]
+STREAM = [
+    "model=recognition_stream",
+    "model.net.channels=8",
+    "model.net.n_layers=3",
+    "model.net.refine_hidden=8",
+    "task.datamodule.chunk=null",
+]
 
 
 def _run(overrides: list[str]) -> None:
@@ -68,8 +85,10 @@ def test_results_record_the_model_and_its_causality(runs: dict[str, Path]) -> No
     # both runs side by side in one report, one row each
     both = runs["window"].parent
     t1 = next(t for t in build_report(both).tables if t.name == "table1")
-    assert [r[0] for r in t1.rows] == ["k14 [recognition, lookahead]",
-                                       "k14 [recognition_stream, lookahead]"]  # fmt: skip
+    assert [r[0] for r in t1.rows] == [
+        "k14 [recognition, lookahead]",
+        "k14 [recognition_stream, lookahead]",
+    ]
 
 
 def test_identity_of_older_results_and_options() -> None:
@@ -111,8 +130,22 @@ def test_predict_gives_the_offline_evaluation(
     run = runs[model]
     source = labeled_frames_file(tmp_path / "in")
     out = tmp_path / "out"
-    assert cli_main(["predict", "--run", str(run), "--kinematics", str(source.parent),
-                     "--out", str(out), "--fold", FOLD]) == 0  # fmt: skip
+    assert (
+        cli_main(
+            [
+                "predict",
+                "--run",
+                str(run),
+                "--kinematics",
+                str(source.parent),
+                "--out",
+                str(out),
+                "--fold",
+                FOLD,
+            ]
+        )
+        == 0
+    )
     offline = json.loads((run / "folds" / f"fold_{FOLD}.json").read_text())["predictions"][TRIAL]
     classes = [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
     # the transcript: start end Gk lines covering every frame once
@@ -135,8 +168,9 @@ def test_predict_gives_the_offline_evaluation(
 def test_predict_ensemble_and_refusals(runs: dict[str, Path], tmp_path: Path, capsys) -> None:
     run, out = runs["window"], tmp_path / "out"
     raw = KINEMATICS / f"{TRIAL}.txt"
-    assert cli_main(["predict", "--run", str(run), "--kinematics", str(raw),
-                     "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        cli_main(["predict", "--run", str(run), "--kinematics", str(raw), "--out", str(out)]) == 0
+    )
     summary = json.loads((out / "predict.json").read_text())
     assert summary["mode"] == "ensemble of 1 folds" and summary["model"] == "recognition"
     frames = len(read_kinematics(raw))
@@ -153,13 +187,15 @@ def test_predict_ensemble_and_refusals(runs: dict[str, Path], tmp_path: Path, ca
     # nothing already written is replaced
     assert "exist" in refused("--run", str(run), "--kinematics", str(raw), "--out", str(out))
     assert (out / f"{TRIAL}.txt").read_text() == before
-    assert "no such run folder" in refused("--run", str(tmp_path / "none"), "--kinematics",
-                                           str(raw), "--out", str(tmp_path / "o2"))  # fmt: skip
+    assert "no such run folder" in refused(
+        "--run", str(tmp_path / "none"), "--kinematics", str(raw), "--out", str(tmp_path / "o2")
+    )
     unfinished = tmp_path / "unfinished"
     shutil.copytree(run, unfinished)
     (unfinished / "results.json").unlink()
-    assert "unfinished run" in refused("--run", str(unfinished), "--kinematics", str(raw),
-                                       "--out", str(tmp_path / "o3"))  # fmt: skip
+    assert "unfinished run" in refused(
+        "--run", str(unfinished), "--kinematics", str(raw), "--out", str(tmp_path / "o3")
+    )
     bad = tmp_path / "bad" / "Suturing_X001.txt"
     bad.parent.mkdir()
     lines = raw.read_text().splitlines()
@@ -168,10 +204,12 @@ def test_predict_ensemble_and_refusals(runs: dict[str, Path], tmp_path: Path, ca
     assert str(bad) in message and "line 5: 70 columns, expected 76" in message
     assert not (tmp_path / "o4").exists()
     other_fold = ("--out", str(tmp_path / "o5"), "--fold", "Z")
-    assert "not a finished fold" in refused("--run", str(run), "--kinematics", str(raw),
-                                            *other_fold)
-    assert "inside the run folder" in refused("--run", str(run), "--kinematics", str(raw),
-                                              "--out", str(run / "p"))  # fmt: skip
+    assert "not a finished fold" in refused(
+        "--run", str(run), "--kinematics", str(raw), *other_fold
+    )
+    assert "inside the run folder" in refused(
+        "--run", str(run), "--kinematics", str(raw), "--out", str(run / "p")
+    )
 
 
 def test_predict_refuses_a_run_that_needs_annotated_context(
@@ -182,14 +220,23 @@ def test_predict_refuses_a_run_that_needs_annotated_context(
     results = json.loads((run / "results.json").read_text())
     results["config"]["features"] = {"name": "k14_c", "parts": ["k14", "c"]}
     (run / "results.json").write_text(json.dumps(results))
-    args = ["predict", "--run", str(run), "--kinematics", str(KINEMATICS / f"{TRIAL}.txt"),
-            "--out", str(tmp_path / "out")]  # fmt: skip
+    args = [
+        "predict",
+        "--run",
+        str(run),
+        "--kinematics",
+        str(KINEMATICS / f"{TRIAL}.txt"),
+        "--out",
+        str(tmp_path / "out"),
+    ]
     assert cli_main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "annotated COMPASS context" in err[0]
     # the HGB baseline keeps no Lightning checkpoint: refused, as a prediction run is
-    for model, task, problem in (({"name": "recognition_hgb"}, "recognition", "no Lightning"),
-                                 (results["config"]["model"], "prediction", "'prediction' run")):
+    for model, task, problem in (
+        ({"name": "recognition_hgb"}, "recognition", "no Lightning"),
+        (results["config"]["model"], "prediction", "'prediction' run"),
+    ):
         results["config"].update(model=model, task={"name": task})
         (run / "results.json").write_text(json.dumps(results))
         assert cli_main(args) == 2
@@ -216,19 +263,35 @@ def test_evaluate_reproduces_the_runs_test_scores(
     assert sorted(p.relative_to(run) for p in run.rglob("*")) == before  # nothing into the run
     assert build_report(out).rows  # a results folder the report reads
     assert cli_main(args) == 2  # an existing results folder is refused
-    assert cli_main(["evaluate", "--run", str(run), "--out", str(tmp_path / "e2"),
-                     "trainer.max_epochs=3"]) == 2  # fmt: skip
+    assert (
+        cli_main(
+            ["evaluate", "--run", str(run), "--out", str(tmp_path / "e2"), "trainer.max_epochs=3"]
+        )
+        == 2
+    )
 
 
 @pytest.fixture(scope="module")
 def ci_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A run with inferred context (k14_ci): its fold's context models are trained with it."""
     out = tmp_path_factory.mktemp("apply_ci") / "ci"
-    context = ["trainer.max_epochs=1", "model.net.channels=8", "model.net.n_layers=3",
-               "model.net.refine_hidden=8", "task.datamodule.chunk=null",
-               "task.datamodule.val=none"]
-    _run([*WINDOW, "features=k14_ci", f"data.compass_root={MINI.parent / 'COMPASS'}",
-          f"task.context.overrides=[{','.join(map(repr, context))}]", f"output_dir={out}"])
+    context = [
+        "trainer.max_epochs=1",
+        "model.net.channels=8",
+        "model.net.n_layers=3",
+        "model.net.refine_hidden=8",
+        "task.datamodule.chunk=null",
+        "task.datamodule.val=none",
+    ]
+    _run(
+        [
+            *WINDOW,
+            "features=k14_ci",
+            f"data.compass_root={MINI.parent / 'COMPASS'}",
+            f"task.context.overrides=[{','.join(map(repr, context))}]",
+            f"output_dir={out}",
+        ]
+    )
     return out
 
 
@@ -236,15 +299,41 @@ def test_inferred_context_comes_from_the_folds_context_model(ci_run: Path, tmp_p
     """predict and evaluate infer ci with the fold's own context recognizer, no COMPASS files."""
     source = labeled_frames_file(tmp_path / "in")
     out = tmp_path / "out"
-    assert cli_main(["predict", "--run", str(ci_run), "--kinematics", str(source),
-                     "--out", str(out), "--fold", FOLD]) == 0  # fmt: skip
+    assert (
+        cli_main(
+            [
+                "predict",
+                "--run",
+                str(ci_run),
+                "--kinematics",
+                str(source),
+                "--out",
+                str(out),
+                "--fold",
+                FOLD,
+            ]
+        )
+        == 0
+    )
     offline = json.loads((ci_run / "folds" / f"fold_{FOLD}.json").read_text())
     rows = list(csv.reader((out / f"{TRIAL}_probabilities.csv").open()))
     labels = np.array([[float(v) for v in r[1:]] for r in rows[1:]]).argmax(1)
     assert (labels == np.array(offline["predictions"][TRIAL]["pred"])).mean() > 0.99
     evaluated = tmp_path / "eval"
-    assert cli_main(["evaluate", "--run", str(ci_run), "--out", str(evaluated), "data=jigsaws",
-                     f"data.root={MINI}"]) == 0  # fmt: skip  # data without COMPASS context
+    assert (
+        cli_main(
+            [
+                "evaluate",
+                "--run",
+                str(ci_run),
+                "--out",
+                str(evaluated),
+                "data=jigsaws",
+                f"data.root={MINI}",
+            ]
+        )
+        == 0
+    )  # data without COMPASS context
     ours = json.loads((evaluated / "folds" / f"fold_{FOLD}.json").read_text())
     assert ours["metrics"]["acc"] == pytest.approx(offline["metrics"]["acc"], abs=1e-6)
     assert ours["predictions"][TRIAL]["pred"] == offline["predictions"][TRIAL]["pred"]
@@ -255,13 +344,26 @@ def test_evaluate_writes_beside_the_training_layout_by_default() -> None:
     from surgact.runtime.trained_run import Run
 
     stream = {"_target_": "surgact.models.recognition_stream.StreamRecognitionModule"}
-    config = {"task": {"name": "recognition"}, "model": stream, "data": {"classes": [1, 2]},
-              "features": {"name": "k14", "parts": ["k14"]}}  # fmt: skip
-    run = Run(Path("outputs/recognition/synthetic/Suturing/recognition_stream/k14/t"),
-              {"config": config, "folds": ["B"]})  # fmt: skip
+    config = {
+        "task": {"name": "recognition"},
+        "model": stream,
+        "data": {"classes": [1, 2]},
+        "features": {"name": "k14", "parts": ["k14"]},
+    }
+    run = Run(
+        Path("outputs/recognition/synthetic/Suturing/recognition_stream/k14/t"),
+        {"config": config, "folds": ["B"]},
+    )
     cfg = data_config(run, ["data=synthetic", "data.task=Needle_Passing", "data.classes=[1,2]"])
     parts = default_out(run, cfg).parts
-    assert parts[:7] == ("outputs", "evaluate", "recognition", "synthetic", "Needle_Passing",
-                         "recognition_stream", "k14")  # fmt: skip
+    assert parts[:7] == (
+        "outputs",
+        "evaluate",
+        "recognition",
+        "synthetic",
+        "Needle_Passing",
+        "recognition_stream",
+        "k14",
+    )
     with pytest.raises(Exception, match="differ from the run's"):
         data_config(run, ["data=synthetic"])

@@ -20,4 +20,3 @@ def test_import_contracts_hold() -> None:
         [str(script), "--no-cache"], cwd=ROOT, capture_output=True, text=True, check=False
     )
     assert done.returncode == 0, done.stdout[-2000:]
-

@@ -76,8 +76,10 @@ def test_hgb_ignores_the_test_user_and_is_deterministic(tmp_path: Path) -> None:
 
 
 def test_hgb_without_validation_keeps_max_iter(tmp_path: Path) -> None:
-    cfg = compose_cfg([*SMALL, "fold=D", "features=k14", "task.datamodule.val=none",
-                       "latency_windows=0"], tmp_path)  # fmt: skip
+    cfg = compose_cfg(
+        [*SMALL, "fold=D", "features=k14", "task.datamodule.val=none", "latency_windows=0"],
+        tmp_path,
+    )
     run(cfg)
     fold = json.loads((tmp_path / "folds" / "fold_D.json").read_text())
     assert fold["model_selection"] == {"selected": "last", "iterations_run": 40}
@@ -86,11 +88,16 @@ def test_hgb_without_validation_keeps_max_iter(tmp_path: Path) -> None:
 
 def test_hgb_on_the_mini_fixture(jigsaws_mini: Path, tmp_path: Path) -> None:
     cfg = compose_cfg(
-        ["data=jigsaws", f"data.root={jigsaws_mini / 'JIGSAWS'}",
-         f"data.compass_root={jigsaws_mini / 'COMPASS'}", "features=k14_c", "fold=E",
-         *SMALL[3:]],
+        [
+            "data=jigsaws",
+            f"data.root={jigsaws_mini / 'JIGSAWS'}",
+            f"data.compass_root={jigsaws_mini / 'COMPASS'}",
+            "features=k14_c",
+            "fold=E",
+            *SMALL[3:],
+        ],
         tmp_path,
-    )  # fmt: skip
+    )
     results = run(cfg)
     fold = json.loads((tmp_path / "folds" / "fold_E.json").read_text())
     assert list(fold["predictions"]) == ["Suturing_E003"]

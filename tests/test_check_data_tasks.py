@@ -45,14 +45,16 @@ def test_context_must_cover_the_labelled_frames_or_the_trial_is_excluded(tmp_pat
     shutil.copytree(FIXTURE, tmp_path / "f")
     _cut_context(tmp_path / "f", "Knot_Tying_S03_T02", 30)  # frames 40-49 labelled, no context
     root, compass = str(tmp_path / "f" / "JIGSAWS"), str(tmp_path / "f" / "COMPASS")
-    with pytest.raises(Exception, match="context rows end at frame 30 but the transcript labels "
-                       "frames up to 50"):  # fmt: skip
+    with pytest.raises(
+        Exception, match="context rows end at frame 30 but the transcript labels frames up to 50"
+    ):
         JigsawsSource(root, "Knot_Tying", compass).load({"context"})
     source = JigsawsSource(root, "Knot_Tying", compass, exclude=["Knot_Tying_C002"])
     assert [t.name for t in source.load({"context"})] == ["Knot_Tying_B001", "Knot_Tying_H003"]
     assert source.excluded == {"Knot_Tying_C002": "listed in data.exclude"}
-    assert source.fingerprint({"context"}) != JigsawsSource(root, "Knot_Tying", compass
-                                                            ).fingerprint({"context"})  # fmt: skip
+    assert source.fingerprint({"context"}) != JigsawsSource(
+        root, "Knot_Tying", compass
+    ).fingerprint({"context"})
     with pytest.raises(Exception, match=r"data.exclude: \['Knot_Tying_X009'\] are not usable"):
         JigsawsSource(root, "Knot_Tying", compass, exclude=["Knot_Tying_X009"]).trial_names()
 

@@ -75,14 +75,20 @@ def test_restoring_the_best_epoch_refuses_it(tmp_path: Path) -> None:
     marker = tmp_path / "marker"
     dm = build_datamodule(make_cfg(tmp_path), make_dataset("BCD", 3, 90), "B", "recognition")
     module = RecognitionModule(
-        in_dim=dm.n_features, n_classes=len(dm.classes),
+        in_dim=dm.n_features,
+        n_classes=len(dm.classes),
         **module_kwargs("recognition", net={"tcn_channels": [8], "ff_dim": 16}),
     )
     trainer = L.Trainer(
-        max_epochs=1, logger=False, enable_progress_bar=False, enable_model_summary=False,
-        callbacks=[ModelCheckpoint(dirpath=tmp_path / "ck", monitor="val/loss"),
-                   PlantAfterFit(marker)],
-    )  # fmt: skip
+        max_epochs=1,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        callbacks=[
+            ModelCheckpoint(dirpath=tmp_path / "ck", monitor="val/loss"),
+            PlantAfterFit(marker),
+        ],
+    )
     with pytest.raises(DataError, match="refused"):
         fit_and_restore_best(trainer, module, dm)
     assert not marker.exists()

@@ -117,11 +117,24 @@ def test_a_checkpoint_saved_before_model_net_is_refused_in_one_line(tmp_path: Pa
     from surgact.errors import DataError
     from surgact.experiment.checkpoints import load_recognition_checkpoint
 
-    flat = {"in_dim": 14, "n_classes": 10, "d_model": 60, "n_layers": 3, "n_heads": 2,
-            "ff_dim": 128, "dropout": 0.1, "tcn_channels": [64, 64], "kernel_size": 5,
-            "pool_kernel": 3, "pool_stride": 1, "scoring": "frame", "lr_factor": 1.0,
-            "warmup_steps": 400, "weight_decay": 0.0,
-            "meta": {"task": "recognition"}}  # fmt: skip
+    flat = {
+        "in_dim": 14,
+        "n_classes": 10,
+        "d_model": 60,
+        "n_layers": 3,
+        "n_heads": 2,
+        "ff_dim": 128,
+        "dropout": 0.1,
+        "tcn_channels": [64, 64],
+        "kernel_size": 5,
+        "pool_kernel": 3,
+        "pool_stride": 1,
+        "scoring": "frame",
+        "lr_factor": 1.0,
+        "warmup_steps": 400,
+        "weight_decay": 0.0,
+        "meta": {"task": "recognition"},
+    }
     path = tmp_path / "best.ckpt"
     torch.save({"state_dict": {}, "hyper_parameters": flat}, path)
     with pytest.raises(DataError) as error:

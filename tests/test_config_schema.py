@@ -64,9 +64,15 @@ def test_every_problem_at_once_one_line_each_before_data(tmp_path: Path) -> None
     """Through ``python train.py``: all lines, exit 2, no traceback, no run folder (the names
     that become the run dir are checked before Hydra creates it)."""
     run_dir = tmp_path / "run"
-    proc = train_py("data=jigsaws", "data.root=/does/not/exist", "trainer.max_epochs=0",
-                    "model.net.d_model=0", "fold=[]", "features.name=../escape",
-                    f"hydra.run.dir={run_dir}")  # fmt: skip
+    proc = train_py(
+        "data=jigsaws",
+        "data.root=/does/not/exist",
+        "trainer.max_epochs=0",
+        "model.net.d_model=0",
+        "fold=[]",
+        "features.name=../escape",
+        f"hydra.run.dir={run_dir}",
+    )
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
     assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert len(errors) == 4, errors  # the data root is never looked at
@@ -82,9 +88,14 @@ def test_data_root_required_is_one_line(tmp_path: Path) -> None:
 
 
 def test_a_valid_config_has_no_problems(tmp_path: Path) -> None:
-    for overrides in ([], ["task=prediction"], ["fold=[B,C]", "threads=null"],
-                      ["model=recognition_hgb"], ["model=recognition_stream"],
-                      ["task=context"]):  # fmt: skip
+    for overrides in (
+        [],
+        ["task=prediction"],
+        ["fold=[B,C]", "threads=null"],
+        ["model=recognition_hgb"],
+        ["model=recognition_stream"],
+        ["task=context"],
+    ):
         assert problems(make_cfg(tmp_path, *overrides)) == [], overrides
 
 

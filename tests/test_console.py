@@ -13,9 +13,18 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = ["data=jigsaws", "features=k14", "trainer.max_epochs=1", "trainer.enable_progress_bar=false",
-        "latency_windows=2", "figures=false", "model.net.d_model=16", "model.net.n_layers=1",
-        "model.net.ff_dim=32", "model.net.tcn_channels=[16]"]  # fmt: skip
+TINY = [
+    "data=jigsaws",
+    "features=k14",
+    "trainer.max_epochs=1",
+    "trainer.enable_progress_bar=false",
+    "latency_windows=2",
+    "figures=false",
+    "model.net.d_model=16",
+    "model.net.n_layers=1",
+    "model.net.ff_dim=32",
+    "model.net.tcn_channels=[16]",
+]
 # Hydra's "[time][logger][LEVEL] - " and Lightning's own "INFO: " prefixes
 PREFIX = re.compile(r"^(\[[^\]]*\]\[[^\]]*\]\[[A-Z]+\] - |[A-Z]+: )")
 
@@ -31,10 +40,19 @@ def train(tmp_path: Path, jigsaws_mini: Path, *overrides: str) -> list[str]:
     tdir = root / "Suturing" / "transcriptions"
     shutil.copy(tdir / "Suturing_B001.txt", tdir / "Suturing_D001.txt")
     out = subprocess.run(
-        [sys.executable, "train.py", *TINY, f"data.root={root}", *overrides,
-         f"hydra.run.dir={tmp_path / 'run'}"],
-        cwd=REPO, capture_output=True, text=True, timeout=900,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "train.py",
+            *TINY,
+            f"data.root={root}",
+            *overrides,
+            f"hydra.run.dir={tmp_path / 'run'}",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     return messages(out.stdout + "\n" + out.stderr)
 
@@ -71,8 +89,13 @@ def test_progress_table_exclusions_and_file_modes(tmp_path: Path, jigsaws_mini: 
     import stat
 
     os.umask(0o022)
-    lines = train(tmp_path, jigsaws_mini, "fold=E", "trainer.enable_progress_bar=true",
-                  "data.exclude={Suturing_C005: 'video cut short'}")  # fmt: skip
+    lines = train(
+        tmp_path,
+        jigsaws_mini,
+        "fold=E",
+        "trainer.enable_progress_bar=true",
+        "data.exclude={Suturing_C005: 'video cut short'}",
+    )
     text = "\n".join(lines)
     assert "Epoch 0" in text and "v_num" not in text
     results = json.loads((tmp_path / "run" / "results.json").read_text())

@@ -34,8 +34,14 @@ SMALL = [
 
 def make_module(lookahead: int, backbone: str = "tcn") -> ContextStreamModule:
     torch.manual_seed(0)
-    small = dict(backbone=backbone, channels=8, n_layers=4, gru_hidden=8, lookahead=lookahead,
-                 refine_hidden=8)  # fmt: skip
+    small = dict(
+        backbone=backbone,
+        channels=8,
+        n_layers=4,
+        gru_hidden=8,
+        lookahead=lookahead,
+        refine_hidden=8,
+    )
     module = ContextStreamModule(6, STATES, **module_kwargs("context_stream", net=small))
     return module.eval()
 
@@ -124,19 +130,32 @@ def test_sequence_datamodule_of_context_targets_and_padding() -> None:
     np.testing.assert_array_equal(test.labels, context_indices(trial.context[trial.labeled_mask()]))
     x, y = next(iter(dm.train_dataloader()))
     assert x.shape[1:] == (60, 14) and y.shape[1:] == (60, 5)
-    xs, ys = pad_batch([(torch.ones(3, 2), torch.zeros(3, 5, dtype=torch.long)),
-                        (torch.ones(5, 2), torch.ones(5, 5, dtype=torch.long))])  # fmt: skip
+    xs, ys = pad_batch(
+        [
+            (torch.ones(3, 2), torch.zeros(3, 5, dtype=torch.long)),
+            (torch.ones(5, 2), torch.ones(5, 5, dtype=torch.long)),
+        ]
+    )
     assert ys.shape == (2, 5, 5) and (ys[0, 3:] == IGNORE).all() and not xs[0, 3:].any()
 
 
 def test_short_context_stream_run_beats_the_majority_state(tmp_path) -> None:
     overrides = [
-        *SMALL, "task=context", "model=context_stream", "features=k14", "fold=B",
-        "trainer.max_epochs=6", "model.net.channels=16", "model.net.n_layers=6",
+        *SMALL,
+        "task=context",
+        "model=context_stream",
+        "features=k14",
+        "fold=B",
+        "trainer.max_epochs=6",
+        "model.net.channels=16",
+        "model.net.n_layers=6",
         "model.class_balance=0.5",
-        "task.datamodule.chunk=600", "task.datamodule.batch_size=2", "latency_windows=3",
-        "task.datamodule.val=trial", f"output_dir={tmp_path}",
-    ]  # fmt: skip
+        "task.datamodule.chunk=600",
+        "task.datamodule.batch_size=2",
+        "latency_windows=3",
+        "task.datamodule.val=trial",
+        f"output_dir={tmp_path}",
+    ]
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=overrides)
     results = run(cfg)
@@ -157,20 +176,38 @@ def test_short_context_stream_run_beats_the_majority_state(tmp_path) -> None:
 
 
 def test_k14_ci_with_the_streaming_context_recognizer(tmp_path) -> None:
-    ctx = ["trainer.max_epochs=3", "model.net.channels=8", "model.net.n_layers=4",
-           "task.datamodule.chunk=600"]  # fmt: skip
+    ctx = [
+        "trainer.max_epochs=3",
+        "model.net.channels=8",
+        "model.net.n_layers=4",
+        "task.datamodule.chunk=600",
+    ]
     overrides = [
-        *SMALL, "features=k14_ci", "fold=B", "trainer.max_epochs=1", "latency_windows=0",
+        *SMALL,
+        "features=k14_ci",
+        "fold=B",
+        "trainer.max_epochs=1",
+        "latency_windows=0",
         "task.context.inner_folds=2",
-    ]  # fmt: skip
+    ]
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[
-            *overrides, f"task.context.overrides=[{','.join(repr(o) for o in ctx)}]",
-            f"output_dir={tmp_path / 'first'}"])  # fmt: skip
-        window = compose("train", overrides=[
-            *overrides, "task.context.model=context",
-            f"task.context.dir={tmp_path}/first/context/k14/folds",
-            f"output_dir={tmp_path / 'window'}"])  # fmt: skip
+        cfg = compose(
+            "train",
+            overrides=[
+                *overrides,
+                f"task.context.overrides=[{','.join(repr(o) for o in ctx)}]",
+                f"output_dir={tmp_path / 'first'}",
+            ],
+        )
+        window = compose(
+            "train",
+            overrides=[
+                *overrides,
+                "task.context.model=context",
+                f"task.context.dir={tmp_path}/first/context/k14/folds",
+                f"output_dir={tmp_path / 'window'}",
+            ],
+        )
     assert cfg.task.context.model == "context_stream"  # the default recognizer of ci
     results = run(cfg)
     fold = json.loads((tmp_path / "first" / "folds" / "fold_B.json").read_text())
@@ -178,8 +215,9 @@ def test_k14_ci_with_the_streaming_context_recognizer(tmp_path) -> None:
         module = load_context_checkpoint(inner["checkpoint"])
         assert isinstance(module, ContextStreamModule)  # the streaming model labelled them
         assert module.hparams["net"]["channels"] == 8  # task.context.overrides applied
-    context_fold = json.loads(Path(fold["context"]["checkpoint"]).parents[1].with_suffix(".json")
-                              .read_text())  # fmt: skip
+    context_fold = json.loads(
+        Path(fold["context"]["checkpoint"]).parents[1].with_suffix(".json").read_text()
+    )
     assert context_fold["model_selection"]["epochs_run"] == 3
     assert 0 < results["per_fold"]["B"]["context_acc"] <= 100
     # the window model's run refuses the streaming model's checkpoints
@@ -203,17 +241,32 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(
     from surgact.runtime.tcn_ring import RingRunner
 
     # 6 layers: dilation 32 >= the 1 s window, so the context step runs the ring form
-    ctx = ["trainer.max_epochs=2", "model.net.channels=8", "model.net.n_layers=6",
-           "task.datamodule.chunk=600", "model.class_balance=0",
-           "task.datamodule.val=trial"]  # fmt: skip
+    ctx = [
+        "trainer.max_epochs=2",
+        "model.net.channels=8",
+        "model.net.n_layers=6",
+        "task.datamodule.chunk=600",
+        "model.class_balance=0",
+        "task.datamodule.val=trial",
+    ]
     overrides = [
-        *SMALL, "features=k14_ci", "fold=B", "trainer.max_epochs=1", "latency_windows=0",
-        "task.context.inner_folds=2", f"output_dir={tmp_path}",
+        *SMALL,
+        "features=k14_ci",
+        "fold=B",
+        "trainer.max_epochs=1",
+        "latency_windows=0",
+        "task.context.inner_folds=2",
+        f"output_dir={tmp_path}",
         f"task.context.overrides=[{','.join(repr(o) for o in ctx)}]",
-    ]  # fmt: skip
+    ]
     if gesture_model == "stream model":
-        overrides += ["model=recognition_stream", "model.net.channels=8", "model.net.n_layers=6",
-                      "task.datamodule.chunk=600", "trainer.max_epochs=2"]  # fmt: skip
+        overrides += [
+            "model=recognition_stream",
+            "model.net.channels=8",
+            "model.net.n_layers=6",
+            "task.datamodule.chunk=600",
+            "trainer.max_epochs=2",
+        ]
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         run(compose("train", overrides=overrides))
     fold = json.loads((tmp_path / "folds" / "fold_B.json").read_text())

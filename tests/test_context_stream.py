@@ -49,8 +49,9 @@ def test_replay_of_a_test_trial_matches_the_offline_evaluation(tmp_path, backend
     if backend == "onnx":
         pytest.importorskip("onnxruntime")
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[*SMALL, "features=k14_ci", "fold=B",
-                                          f"output_dir={tmp_path}"])  # fmt: skip
+        cfg = compose(
+            "train", overrides=[*SMALL, "features=k14_ci", "fold=B", f"output_dir={tmp_path}"]
+        )
     run(cfg)
     fold = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
     pipe = ContextStreamingPipeline.from_run(tmp_path, "B", backend)

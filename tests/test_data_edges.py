@@ -99,8 +99,14 @@ def test_a_fold_without_training_trials_is_refused() -> None:
 
 def test_the_mini_fixtures_fold_b_trains_with_the_fallback(jigsaws_mini: Path, tmp_path: Path):
     """Fold B's training users C and E have one trial each (before: a Lightning traceback)."""
-    cfg = jigsaws_cfg(tmp_path / "out", jigsaws_mini, "features=k14", "fold=B",
-                      "latency_windows=0", "figures=false")  # fmt: skip
+    cfg = jigsaws_cfg(
+        tmp_path / "out",
+        jigsaws_mini,
+        "features=k14",
+        "fold=B",
+        "latency_windows=0",
+        "figures=false",
+    )
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         results = run(cfg)

@@ -54,7 +54,9 @@ def test_half_precision_on_the_cpu_is_refused(tmp_path):
 def test_gpu_option_composes_with_mixed_precision(tmp_path):
     cfg = compose_cfg([*TINY, "trainer=gpu", "trainer.precision=bf16-mixed"], tmp_path)
     assert (cfg.trainer.accelerator, cfg.trainer.devices, cfg.trainer.precision) == (
-        "gpu", 1, "bf16-mixed"
+        "gpu",
+        1,
+        "bf16-mixed",
     )
     assert cfg.trainer.max_epochs == 1  # the default trainer's settings underneath
 
@@ -72,11 +74,24 @@ def _random_pipe(backend: str = "eager", device: str | None = None):
     from surgact.runtime.pipeline import StreamingPipeline
 
     graphs, in_dim = group_graphs("k14")
-    meta = {"features": ["k14"], "classes": list(range(10)), "window": 30,
-            "scaler_mean": [0.0] * in_dim, "scaler_scale": [1.0] * in_dim, "test_user": "-"}
+    meta = {
+        "features": ["k14"],
+        "classes": list(range(10)),
+        "window": 30,
+        "scaler_mean": [0.0] * in_dim,
+        "scaler_scale": [1.0] * in_dim,
+        "test_user": "-",
+    }
     pred_meta = {**meta, "downsample": 3, "obs": 10, "pred": 10}
-    return StreamingPipeline(graphs["recognition"], meta, graphs["prediction"], pred_meta,
-                             backend, threads=None, device=device), in_dim  # fmt: skip
+    return StreamingPipeline(
+        graphs["recognition"],
+        meta,
+        graphs["prediction"],
+        pred_meta,
+        backend,
+        threads=None,
+        device=device,
+    ), in_dim
 
 
 def test_streaming_on_a_named_device_matches_the_in_place_cpu_path():

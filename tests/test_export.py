@@ -36,12 +36,20 @@ CLASSES = [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
 
 def graphs(in_dim: int, use_gestures: bool = True, scoring: str = "frame") -> dict:
     torch.manual_seed(0)
-    net = GestureRecognizer(in_dim, 10, **net_kwargs(
-        "recognition", d_model=16, n_layers=2, ff_dim=32, tcn_channels=[16], scoring=scoring
-    ))  # fmt: skip
+    net = GestureRecognizer(
+        in_dim,
+        10,
+        **net_kwargs(
+            "recognition", d_model=16, n_layers=2, ff_dim=32, tcn_channels=[16], scoring=scoring
+        ),
+    )
     rec = RecognitionGraph(net).eval()
-    net = GesturePredictor(in_dim, 10, use_gestures=use_gestures, **net_kwargs(
-        "prediction", d_model=16, enc_layers=1, dec_layers=1, ff_dim=32))  # fmt: skip
+    net = GesturePredictor(
+        in_dim,
+        10,
+        use_gestures=use_gestures,
+        **net_kwargs("prediction", d_model=16, enc_layers=1, dec_layers=1, ff_dim=32),
+    )
     pred = PredictionGraph(net, torch.rand(6), torch.rand(6) + 0.5, True).eval()
     return {"recognition": rec, "prediction": pred, "pipeline": PipelineGraph(rec, pred, 3)}
 
@@ -58,15 +66,17 @@ def test_parity_random_inputs() -> None:
 
 def test_parity_variants() -> None:
     """Window scoring, and a prediction model without observed gestures (pruned input)."""
-    assert_parity(graphs(19, scoring="window")["recognition"], example_inputs(
-        graphs(19)["recognition"], 19))  # fmt: skip
+    assert_parity(
+        graphs(19, scoring="window")["recognition"], example_inputs(graphs(19)["recognition"], 19)
+    )
     pred = graphs(19, use_gestures=False)["prediction"]
     assert_parity(pred, example_inputs(pred, 19, batch=3))
 
 
 def test_parity_real_windows(jigsaws_mini: Path) -> None:
-    source = JigsawsSource(root=str(jigsaws_mini / "JIGSAWS"),
-                           compass_root=str(jigsaws_mini / "COMPASS"))  # fmt: skip
+    source = JigsawsSource(
+        root=str(jigsaws_mini / "JIGSAWS"), compass_root=str(jigsaws_mini / "COMPASS")
+    )
     trials = prepare_trials(source.load({"kinematics", "context"}), ["k14", "c"], CLASSES)
     scaler = StandardScaler().fit(np.concatenate([t.features for t in trials]))
     cut = []
@@ -138,14 +148,34 @@ def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
     assert "ms per 1 s window" in bench.table(report) and report["machine"]["cores"]
     data = bench.bench_data(str(jigsaws_mini / "JIGSAWS"), None, ["k14"], repeats=1)
     assert data["trials"] == 4 and data["cache_s"] > 0 and data["parse_s"] > 0
-    train = bench.bench_train([
-        "data=jigsaws", f"data.root={jigsaws_mini / 'JIGSAWS'}", "features=k14", "fold=E",
-        "trainer.max_epochs=1", "model.net.d_model=16", "model.net.n_layers=1",
-        "model.net.ff_dim=32", "model.net.tcn_channels=[16]",
-    ])  # fmt: skip
+    train = bench.bench_train(
+        [
+            "data=jigsaws",
+            f"data.root={jigsaws_mini / 'JIGSAWS'}",
+            "features=k14",
+            "fold=E",
+            "trainer.max_epochs=1",
+            "model.net.d_model=16",
+            "model.net.n_layers=1",
+            "model.net.ff_dim=32",
+            "model.net.tcn_channels=[16]",
+        ]
+    )
     assert train["epochs"] == 1 and train["windows_per_s"] > 0
-    assert bench.main(["data", "--root", str(jigsaws_mini / "JIGSAWS"), "--repeats", "1",
-                       "--out", str(tmp_path / "d.json")]) == 0  # fmt: skip
+    assert (
+        bench.main(
+            [
+                "data",
+                "--root",
+                str(jigsaws_mini / "JIGSAWS"),
+                "--repeats",
+                "1",
+                "--out",
+                str(tmp_path / "d.json"),
+            ]
+        )
+        == 0
+    )
     assert (tmp_path / "d.json").is_file()
 
 
@@ -174,8 +204,10 @@ def test_compact_layers_compute_what_the_torch_layers_compute() -> None:
         with pytest.raises(ValueError, match="batch"):
             single(*inputs)
     pre_norm = torch.nn.TransformerEncoder(
-        torch.nn.TransformerEncoderLayer(16, 2, 32, batch_first=True, norm_first=True), 1,
-        enable_nested_tensor=False)  # fmt: skip
+        torch.nn.TransformerEncoderLayer(16, 2, 32, batch_first=True, norm_first=True),
+        1,
+        enable_nested_tensor=False,
+    )
     holder = torch.nn.Sequential(pre_norm)
     assert isinstance(compact(holder)[0], torch.nn.TransformerEncoder)
 
@@ -194,7 +226,7 @@ def _form_variants() -> dict[str, torch.nn.Module]:
         "deep": PredictionGraph(deep, torch.rand(6), torch.rand(6) + 0.5, True).eval(),
         "no skip, absolute": PredictionGraph(
             plain, torch.rand(6), torch.rand(6) + 0.5, False
-        ).eval(),  # fmt: skip
+        ).eval(),
     }
 
 
@@ -230,8 +262,13 @@ def test_unsupported_graphs_keep_the_layer_forms() -> None:
     from surgact.runtime.export_layers import CompactEncoder
 
     torch.manual_seed(0)
-    net = GestureRecognizer(14, 10, **net_kwargs("recognition", d_model=16, n_layers=1, ff_dim=32,
-                                                     tcn_channels=[16], pool_stride=2))  # fmt: skip
+    net = GestureRecognizer(
+        14,
+        10,
+        **net_kwargs(
+            "recognition", d_model=16, n_layers=1, ff_dim=32, tcn_channels=[16], pool_stride=2
+        ),
+    )
     graph = RecognitionGraph(net).eval()
     form = export_form(graph, single=True)
     assert isinstance(form, RecognitionGraph) and isinstance(form.net.encoder, CompactEncoder)

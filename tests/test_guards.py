@@ -134,8 +134,14 @@ def test_killed_run_resumes_with_every_fold_once(tmp_path: Path) -> None:
     """SIGKILL during fold C (after fold B's result), then the same command again."""
     run_dir = tmp_path / "run"
     folds = run_dir / "folds"
-    command = [sys.executable, str(REPO / "train.py"), *TINY, "trainer.max_epochs=6",
-               "fold=[B,C]", f"hydra.run.dir={run_dir}"]  # fmt: skip
+    command = [
+        sys.executable,
+        str(REPO / "train.py"),
+        *TINY,
+        "trainer.max_epochs=6",
+        "fold=[B,C]",
+        f"hydra.run.dir={run_dir}",
+    ]
     proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 240
     while not (folds / "fold_C" / "checkpoints").exists():  # fold C's first epoch is done
@@ -216,8 +222,15 @@ def _alive(pid: int) -> bool:
 def test_killed_parallel_run_stops_its_workers_and_resumes(tmp_path: Path, sig: int) -> None:
     run_dir = tmp_path / "run"
     folds = run_dir / "folds"
-    command = [sys.executable, str(REPO / "train.py"), *TINY, "trainer.max_epochs=10",
-               "fold=[B,C,D]", "fold_workers=2", f"hydra.run.dir={run_dir}"]  # fmt: skip
+    command = [
+        sys.executable,
+        str(REPO / "train.py"),
+        *TINY,
+        "trainer.max_epochs=10",
+        "fold=[B,C,D]",
+        "fold_workers=2",
+        f"hydra.run.dir={run_dir}",
+    ]
     proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 240
     while not list(folds.glob("fold_*/checkpoints")):  # a worker finished an epoch
@@ -241,7 +254,10 @@ def test_killed_parallel_run_stops_its_workers_and_resumes(tmp_path: Path, sig: 
     again = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=400)
     assert again.returncode == 0, again.stderr[-3000:]
     assert sorted(p.name for p in folds.glob("fold_*.json")) == [
-        "fold_B.json", "fold_C.json", "fold_D.json"]  # fmt: skip
+        "fold_B.json",
+        "fold_C.json",
+        "fold_D.json",
+    ]
     log_text = (run_dir / "train.log").read_text()
     for name in finished:
         assert f"fold {name[5]}: finished result found" in log_text

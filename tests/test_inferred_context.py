@@ -72,8 +72,14 @@ def test_ci_is_one_hot_and_left_unscaled() -> None:
 
 
 def _meta(**kw):
-    meta = dict(task="context", features=["k14"], test_user="C", data_hash="h",
-                train_trials=["S_D001"], val_trials=["S_E002"])  # fmt: skip
+    meta = dict(
+        task="context",
+        features=["k14"],
+        test_user="C",
+        data_hash="h",
+        train_trials=["S_D001"],
+        val_trials=["S_E002"],
+    )
     return {**meta, **kw}
 
 

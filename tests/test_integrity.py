@@ -99,11 +99,16 @@ PLANTED = [
     {"_target_": "torch.load", "f": "x.pt", "weights_only": False},
     {"_target_": "surgact.data.synthetic.np.save", "file": "PWNED.npy", "arr": [1]},
     {"_target_": "surgact.data.synthetic.SyntheticSource.__init__"},
-    {"_target_": "surgact.data.multitask.MultiTaskSource", "tasks": ["Suturing"],
-     "per_task": {"_target_": "os.makedirs", "_partial_": True, "name": "PWNED"}},
-    {"_target_": "surgact.data.synthetic.SyntheticSource",
-     "seed": {"_target_": "os.makedirs", "name": "PWNED"}},
-]  # fmt: skip
+    {
+        "_target_": "surgact.data.multitask.MultiTaskSource",
+        "tasks": ["Suturing"],
+        "per_task": {"_target_": "os.makedirs", "_partial_": True, "name": "PWNED"},
+    },
+    {
+        "_target_": "surgact.data.synthetic.SyntheticSource",
+        "seed": {"_target_": "os.makedirs", "name": "PWNED"},
+    },
+]
 
 
 @pytest.mark.parametrize("node", PLANTED)
@@ -158,11 +163,20 @@ def test_a_fifo_in_the_data_root_is_refused_not_read(mini_copy: Path, tmp_path: 
     with pytest.raises(DataError, match="found a FIFO"):
         read_regular(fifo, "transcript")
     done = subprocess.run(
-        [sys.executable, "-m", "surgact.commands.cli", "check-data",
-         "--root", str(mini_copy / "JIGSAWS")],
-        capture_output=True, text=True, timeout=120, cwd=REPO,
+        [
+            sys.executable,
+            "-m",
+            "surgact.commands.cli",
+            "check-data",
+            "--root",
+            str(mini_copy / "JIGSAWS"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
         env={**os.environ, "PYTHONPATH": str(REPO / "src")},
-    )  # fmt: skip
+    )
     assert done.returncode == 1 and "Traceback" not in done.stderr
     assert f"{fifo}: expected a regular transcript file, found a FIFO" in done.stdout
     kin = mini_copy / KIN / "Suturing_B001.txt"
@@ -228,11 +242,20 @@ def test_a_failed_checkpoint_write_leaves_the_old_file(tmp_path: Path, monkeypat
 def test_a_run_refused_after_the_claim_leaves_nothing(tmp_path: Path) -> None:
     out = tmp_path / "run"
     done = subprocess.run(
-        [sys.executable, "train.py", *TINY, "fold=B", f"hydra.run.dir={out}",
-         "+trainer.max_steps=0"],
-        capture_output=True, text=True, timeout=300, cwd=REPO,
+        [
+            sys.executable,
+            "train.py",
+            *TINY,
+            "fold=B",
+            f"hydra.run.dir={out}",
+            "+trainer.max_steps=0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=REPO,
         env={**os.environ, "PYTHONPATH": str(REPO / "src")},
-    )  # fmt: skip
+    )
     assert done.returncode == 2 and "Traceback" not in done.stderr
     errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and "training took no optimizer step" in errors[0]
@@ -240,9 +263,7 @@ def test_a_run_refused_after_the_claim_leaves_nothing(tmp_path: Path) -> None:
 
 
 # -- 3. nothing silently wrong ---------------------------------------------------------------------
-@pytest.mark.parametrize(
-    "override", ["+trainer.max_steps=0", "+trainer.limit_train_batches=0"]
-)
+@pytest.mark.parametrize("override", ["+trainer.max_steps=0", "+trainer.limit_train_batches=0"])
 def test_zero_optimizer_steps_is_an_error_not_a_result(override: str, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="no optimizer step"):
         run(make_cfg(tmp_path, override))
@@ -274,10 +295,18 @@ def test_a_trial_copied_under_another_name_is_refused(mini_copy: Path, tmp_path:
             mini_copy / folder / "Suturing_B001.txt", mini_copy / folder / "Suturing_D001.txt"
         )
     assert check_data(["--root", str(mini_copy / "JIGSAWS")]) == 1
-    cfg = make_cfg(tmp_path, "data=jigsaws", f"data.root={mini_copy / 'JIGSAWS'}", "features=k14",
-                   base=TINY[3:])  # fmt: skip
-    with pytest.raises(DataError, match="identical kinematics under different trial names.*"
-                       "Suturing_B001.txt = .*Suturing_D001.txt"):  # fmt: skip
+    cfg = make_cfg(
+        tmp_path,
+        "data=jigsaws",
+        f"data.root={mini_copy / 'JIGSAWS'}",
+        "features=k14",
+        base=TINY[3:],
+    )
+    with pytest.raises(
+        DataError,
+        match="identical kinematics under different trial names.*"
+        "Suturing_B001.txt = .*Suturing_D001.txt",
+    ):
         load_data(cfg)
 
 
@@ -323,13 +352,20 @@ def test_cache_sees_an_edit_that_keeps_size_and_mtime(mini_copy: Path, tmp_path:
 @pytest.mark.parametrize("name", ["../../../../X", "/tmp/X", "sub/../../X", "-1"])
 def test_a_checkpoint_file_name_stays_in_its_folder(name: str, tmp_path: Path) -> None:
     found = problems(make_cfg(tmp_path, f"callbacks.model_checkpoint.filename={name}"))
-    assert any("callbacks.model_checkpoint.filename" in p and ("inside its folder" in p or
-               "must be a file name" in p) for p in found), found  # fmt: skip
+    assert any(
+        "callbacks.model_checkpoint.filename" in p
+        and ("inside its folder" in p or "must be a file name" in p)
+        for p in found
+    ), found
 
 
 def test_a_logger_folder_outside_the_run_is_refused(tmp_path: Path) -> None:
-    cfg = make_cfg(tmp_path / "run", "logger=csv", f"logger.csv.save_dir={tmp_path / 'elsewhere'}",
-                   base=TINY[:-1])  # fmt: skip
+    cfg = make_cfg(
+        tmp_path / "run",
+        "logger=csv",
+        f"logger.csv.save_dir={tmp_path / 'elsewhere'}",
+        base=TINY[:-1],
+    )
     with pytest.raises(ConfigError, match="logger.csv.save_dir=.*outside output_dir"):
         run(cfg)
     assert not (tmp_path / "elsewhere").exists() and not (tmp_path / "run").exists()
@@ -352,7 +388,8 @@ def test_report_file_names_from_json_fields_stay_in_the_folder(
     assert any("escaped" in p.name for p in written)  # the protocol's table, renamed
     assert all(p.resolve().parent == out.resolve() for p in written)
     assert {p for p in set(tmp_path.rglob("*")) - before if out not in (p, *p.parents)} == {
-        tmp_path / "deep", tmp_path / "deep" / "er"
+        tmp_path / "deep",
+        tmp_path / "deep" / "er",
     }
 
 
@@ -400,4 +437,3 @@ def test_an_objective_that_names_no_metric_is_refused_first(objective: str) -> N
         check_objective(objective, tuning=False)
     for fine in ("acc", "val_acc", "gt_f1@10", "needle_state/f1", "change_time_err_ms"):
         check_objective(fine, tuning=False)
-

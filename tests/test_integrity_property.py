@@ -25,23 +25,72 @@ from surgact.experiment.loop import run
 REPO = Path(__file__).resolve().parents[1]
 # A few examples per test in the suite; SURGACT_PROPERTY_EXAMPLES=200 for a thorough search.
 EXAMPLES = int(os.environ.get("SURGACT_PROPERTY_EXAMPLES", "8"))
-FAST = ["trainer.max_epochs=1", "trainer.enable_progress_bar=false", "latency_windows=0",
-        "figures=false", "~logger"]  # fmt: skip
-SYNTHETIC = ["++data.source.users=BCD", "++data.source.trials_per_user=[2,2]",
-             "++data.source.mean_duration_s=10", "fold=B"]  # fmt: skip
+FAST = [
+    "trainer.max_epochs=1",
+    "trainer.enable_progress_bar=false",
+    "latency_windows=0",
+    "figures=false",
+    "~logger",
+]
+SYNTHETIC = [
+    "++data.source.users=BCD",
+    "++data.source.trials_per_user=[2,2]",
+    "++data.source.mean_duration_s=10",
+    "fold=B",
+]
 KEYS = [
-    "seed", "trainer.max_epochs", "+trainer.max_steps", "+trainer.limit_train_batches",
-    "task.datamodule.window", "task.datamodule.batch_size", "task.datamodule.train_stride",
-    "task.datamodule.val", "data.classes", "fold", "fold_protocol", "objective", "resume",
-    "callbacks.model_checkpoint.filename", "features.name", "model.net.d_model",
-    "model.net.n_heads", "model.net.dropout", "threads", "data.task",
-]  # fmt: skip
+    "seed",
+    "trainer.max_epochs",
+    "+trainer.max_steps",
+    "+trainer.limit_train_batches",
+    "task.datamodule.window",
+    "task.datamodule.batch_size",
+    "task.datamodule.train_stride",
+    "task.datamodule.val",
+    "data.classes",
+    "fold",
+    "fold_protocol",
+    "objective",
+    "resume",
+    "callbacks.model_checkpoint.filename",
+    "features.name",
+    "model.net.d_model",
+    "model.net.n_heads",
+    "model.net.dropout",
+    "threads",
+    "data.task",
+]
 VALUES = st.one_of(
-    st.sampled_from(["-1", "0", "1", "2", "4294967296", "1e39", "nan", "-inf", "null", "''",
-                     "foo", "../../x", "/tmp/x", "G1", "[]", "[1,1]", "[G1,G2]", "[1,2]",
-                     "true", "loso", "C", "[B,B]", "none", "user"]),
+    st.sampled_from(
+        [
+            "-1",
+            "0",
+            "1",
+            "2",
+            "4294967296",
+            "1e39",
+            "nan",
+            "-inf",
+            "null",
+            "''",
+            "foo",
+            "../../x",
+            "/tmp/x",
+            "G1",
+            "[]",
+            "[1,1]",
+            "[G1,G2]",
+            "[1,2]",
+            "true",
+            "loso",
+            "C",
+            "[B,B]",
+            "none",
+            "user",
+        ]
+    ),
     st.integers(-3, 70).map(str),
-)  # fmt: skip
+)
 SETTING = st.tuples(st.sampled_from(KEYS), VALUES)
 
 
@@ -67,8 +116,11 @@ def tree(folder: Path) -> dict[str, bytes]:
 
 
 def written_outside(sandbox: Path, before: set[Path], allowed: list[Path]) -> list[Path]:
-    return sorted(p for p in set(sandbox.rglob("*")) - before
-                  if not any(a == p or a in p.parents for a in allowed))  # fmt: skip
+    return sorted(
+        p
+        for p in set(sandbox.rglob("*")) - before
+        if not any(a == p or a in p.parents for a in allowed)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -85,13 +137,19 @@ def _fold_record(folder: Path) -> tuple[bytes, Any]:
     return (folder / "folds/fold_B.json").read_bytes(), results["per_fold"]["B"]
 
 
-@settings(max_examples=EXAMPLES, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@settings(
+    max_examples=EXAMPLES,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 @given(changes=st.lists(SETTING, min_size=1, max_size=3), into_finished=st.booleans())
 def test_random_settings_end_in_a_result_or_one_clear_error(
-    sandbox: Path, changes: list[tuple[str, str]], into_finished: bool,
+    sandbox: Path,
+    changes: list[tuple[str, str]],
+    into_finished: bool,
     monkeypatch: pytest.MonkeyPatch,
-) -> None:  # fmt: skip
+) -> None:
     monkeypatch.chdir(sandbox)
     finished = sandbox / "finished"
     record = _fold_record(finished)
@@ -138,21 +196,39 @@ def damage(root: Path, kind: str, trial: str, where: float, value: str) -> None:
 
 
 DAMAGE = st.tuples(
-    st.sampled_from(["kin_byte", "kin_value", "kin_truncate", "kin_fifo", "kin_delete",
-                     "tr_byte", "tr_value", "tr_truncate", "tr_fifo", "copy_trial"]),
+    st.sampled_from(
+        [
+            "kin_byte",
+            "kin_value",
+            "kin_truncate",
+            "kin_fifo",
+            "kin_delete",
+            "tr_byte",
+            "tr_value",
+            "tr_truncate",
+            "tr_fifo",
+            "copy_trial",
+        ]
+    ),
     st.sampled_from(TRIALS),
     st.floats(0, 1),
     st.sampled_from(["1e39", "nan", "x", "-", "\n", "G99", "G1", "0", "", "\x00"]),
-)  # fmt: skip
+)
 
 
-@settings(max_examples=EXAMPLES, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@settings(
+    max_examples=EXAMPLES,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 @given(damages=st.lists(DAMAGE, min_size=1, max_size=2))
 def test_random_damage_of_a_data_root_ends_in_a_result_or_one_clear_error(
-    jigsaws_mini: Path, tmp_path_factory: pytest.TempPathFactory, damages: list,
+    jigsaws_mini: Path,
+    tmp_path_factory: pytest.TempPathFactory,
+    damages: list,
     monkeypatch: pytest.MonkeyPatch,
-) -> None:  # fmt: skip
+) -> None:
     sandbox = tmp_path_factory.mktemp("damaged")
     monkeypatch.chdir(sandbox)
     root = sandbox / "data"
@@ -163,7 +239,13 @@ def test_random_damage_of_a_data_root_ends_in_a_result_or_one_clear_error(
     before = set(sandbox.rglob("*"))
     assert check_data(["--root", str(root / "JIGSAWS")]) in (0, 1, 2)  # returns, never hangs
     out = sandbox / "run"
-    cfg = compose_cfg(out, "data=jigsaws", f"data.root={root / 'JIGSAWS'}", "features=k14",
-                      "fold=C", "task.datamodule.val=none")  # fmt: skip
+    cfg = compose_cfg(
+        out,
+        "data=jigsaws",
+        f"data.root={root / 'JIGSAWS'}",
+        "features=k14",
+        "fold=C",
+        "task.datamodule.val=none",
+    )
     outcome(cfg, out)
     assert written_outside(sandbox, before, [out]) == []

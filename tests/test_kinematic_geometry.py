@@ -41,8 +41,9 @@ def kinematics(
 
 def helix(radius: float, pitch: float, omega: float, T: int) -> np.ndarray:
     t = np.arange(T) / FPS
-    return np.stack([radius * np.cos(omega * t), radius * np.sin(omega * t),
-                     pitch * omega * t], axis=1)  # fmt: skip
+    return np.stack(
+        [radius * np.cos(omega * t), radius * np.sin(omega * t), pitch * omega * t], axis=1
+    )
 
 
 def test_a_helix_has_its_constant_curvature_and_torsion():
@@ -94,13 +95,16 @@ def test_rotations_and_the_other_tool_in_each_tool_frame():
     values = kg.kinematic_geometry(kinematics(left, right, rot_left=quarter))[kg.HISTORY :]
     rot6 = [column(f"rot6_{i}", "psm_right") for i in range(6)]
     np.testing.assert_array_equal(values[:, rot6], np.tile([1, 0, 0, 0, 1, 0], (len(values), 1)))
-    np.testing.assert_allclose(values[:, [column(f"rot6_{i}") for i in range(6)]],
-                               np.tile([0, 1, 0, -1, 0, 0], (len(values), 1)))  # fmt: skip
+    np.testing.assert_allclose(
+        values[:, [column(f"rot6_{i}") for i in range(6)]],
+        np.tile([0, 1, 0, -1, 0, 0], (len(values), 1)),
+    )
     # R^T (p_right - p_left): world x is the left tool's -y, world z its z
     rel = values[:, [column(f"rel_pos_{a}") for a in "xyz"]]
     offset = (right - left)[kg.HISTORY :]
-    np.testing.assert_allclose(rel, np.stack([offset[:, 1], -offset[:, 0], offset[:, 2]], 1),
-                               atol=1e-7)  # fmt: skip
+    np.testing.assert_allclose(
+        rel, np.stack([offset[:, 1], -offset[:, 0], offset[:, 2]], 1), atol=1e-7
+    )
     vel = values[:, [column(f"rel_vel_{a}") for a in "xyz"]]
     np.testing.assert_allclose(vel, np.tile([0.0, -0.03, 0.0], (len(values), 1)), atol=1e-6)
     # seen from the right tool (identity rotation): the left one at minus the offset, still
@@ -165,15 +169,21 @@ def test_the_live_path_computes_kgeo_from_raw_frames(lookahead):
     from surgact.runtime.pipeline import StreamingPipeline
 
     parts = ["kgeo", "k14", "c"]
-    graph = random_stream_graph({"kgeo": kg.WIDTH, "k14": 14, "c": 5},
-                                {"channels": 8, "n_layers": 3, "refine_hidden": 8,
-                                 "lookahead": lookahead})  # fmt: skip
+    graph = random_stream_graph(
+        {"kgeo": kg.WIDTH, "k14": 14, "c": 5},
+        {"channels": 8, "n_layers": 3, "refine_hidden": 8, "lookahead": lookahead},
+    )
     trial = make_trial("Suturing_B001", n_frames=95)
     trial.kinematics = random_kinematics(95, 5)
     features = frame_features(trial, parts)
-    meta = {"features": parts, "classes": list(range(10)), "window": 30, "test_user": "B",
-            "scaler_mean": features.mean(0).tolist(),
-            "scaler_scale": (features.std(0) + 1.0).tolist()}  # fmt: skip
+    meta = {
+        "features": parts,
+        "classes": list(range(10)),
+        "window": 30,
+        "test_user": "B",
+        "scaler_mean": features.mean(0).tolist(),
+        "scaler_scale": (features.std(0) + 1.0).tolist(),
+    }
     pipe = StreamingPipeline(graph, meta, threads=None)
 
     def stream(raw: bool) -> np.ndarray:
@@ -181,8 +191,11 @@ def test_the_live_path_computes_kgeo_from_raw_frames(lookahead):
         gestures = []
         for i, vector in enumerate(features):
             row = (pipe.n_windows % 2) * pipe.window + pipe.n_frames % pipe.window
-            frame = ({"kinematics": trial.kinematics[i], "c": vector[-5:]} if raw
-                     else {"features": vector})  # fmt: skip
+            frame = (
+                {"kinematics": trial.kinematics[i], "c": vector[-5:]}
+                if raw
+                else {"features": vector}
+            )
             result = pipe.push(frame)
             np.testing.assert_array_equal(pipe._raw[row], vector)
             if result is not None:
@@ -206,21 +219,39 @@ def compose_run(tmp_path, overrides: list[str]) -> dict:
 
     conf = Path(__file__).resolve().parents[1] / "conf"
     with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
-        cfg = compose("train", overrides=[*overrides, "fold=B", "latency_windows=0",
-                                          "figures=false", f"output_dir={tmp_path}"])  # fmt: skip
+        cfg = compose(
+            "train",
+            overrides=[
+                *overrides,
+                "fold=B",
+                "latency_windows=0",
+                "figures=false",
+                f"output_dir={tmp_path}",
+            ],
+        )
     return run(cfg)
 
 
 def test_k14_kgeo_trains_the_causal_recognizer_end_to_end(tmp_path):
     import json
 
-    results = compose_run(tmp_path, [
-        "model=recognition_stream", "features=k14_kgeo", "trainer.max_epochs=8",
-        "data.source.users=BCDE", "data.source.trials_per_user=[3,3]",
-        "data.source.mean_duration_s=40", "model.net.channels=16", "model.net.n_layers=6",
-        "model.lr=0.005", "task.datamodule.chunk=600", "task.datamodule.batch_size=2",
-        "task.datamodule.chunks_per_trial=2",
-    ])  # fmt: skip
+    results = compose_run(
+        tmp_path,
+        [
+            "model=recognition_stream",
+            "features=k14_kgeo",
+            "trainer.max_epochs=8",
+            "data.source.users=BCDE",
+            "data.source.trials_per_user=[3,3]",
+            "data.source.mean_duration_s=40",
+            "model.net.channels=16",
+            "model.net.n_layers=6",
+            "model.lr=0.005",
+            "task.datamodule.chunk=600",
+            "task.datamodule.batch_size=2",
+            "task.datamodule.chunks_per_trial=2",
+        ],
+    )
     fold = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
     targets = np.concatenate([np.array(p["target"]) for p in fold["predictions"].values()])
     majority = np.bincount(targets).max() / len(targets) * 100
@@ -228,16 +259,34 @@ def test_k14_kgeo_trains_the_causal_recognizer_end_to_end(tmp_path):
     assert acc > majority + 15, f"accuracy {acc:.1f} vs majority class {majority:.1f}"
 
 
-@pytest.mark.parametrize(("task", "overrides"), [
-    ("Needle_Passing", ["features=k14_kgeo_c"]),  # the window recognizer
-    ("Knot_Tying", ["task=prediction", "features=k14_g", "features.name=k14_kgeo_g",
-                    "features.parts=[k14,kgeo,g]", "task.gestures=gt"]),  # fmt: skip
-])
+@pytest.mark.parametrize(
+    ("task", "overrides"),
+    [
+        ("Needle_Passing", ["features=k14_kgeo_c"]),  # the window recognizer
+        (
+            "Knot_Tying",
+            [
+                "task=prediction",
+                "features=k14_g",
+                "features.name=k14_kgeo_g",
+                "features.parts=[k14,kgeo,g]",
+                "task.gestures=gt",
+            ],
+        ),
+    ],
+)
 def test_other_tasks_and_models_take_kgeo(tmp_path, task, overrides):
-    results = compose_run(tmp_path, [
-        *overrides, f"data.task={task}", "trainer.max_epochs=1", "++data.source.users=BCD",
-        "++data.source.trials_per_user=[2,2]", "++data.source.mean_duration_s=30",
-    ])  # fmt: skip
+    results = compose_run(
+        tmp_path,
+        [
+            *overrides,
+            f"data.task={task}",
+            "trainer.max_epochs=1",
+            "++data.source.users=BCD",
+            "++data.source.trials_per_user=[2,2]",
+            "++data.source.mean_duration_s=30",
+        ],
+    )
     assert np.isfinite(results["per_fold"]["B"]["acc"])
     from surgact.runtime.backends import checkpoint_meta
 

@@ -14,14 +14,28 @@ from omegaconf import OmegaConf
 from surgact.experiment.loop import run
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = ["data.source.users=BCD", "data.source.trials_per_user=[2,2]",
-        "data.source.mean_duration_s=20", "fold=B", "trainer.max_epochs=1",
-        "trainer.enable_progress_bar=false", "latency_windows=0", "figures=false",
-        "model.net.d_model=16", "model.net.n_layers=1", "model.net.ff_dim=32",
-        "model.net.tcn_channels=[16]",
-        "features=k14"]  # fmt: skip
-OPTIONS = {"tensorboard": ["tensorboard"], "csv": ["csv"], "mlflow": ["mlflow"],
-           "wandb": ["wandb"], "many": ["tensorboard", "csv"]}  # fmt: skip
+TINY = [
+    "data.source.users=BCD",
+    "data.source.trials_per_user=[2,2]",
+    "data.source.mean_duration_s=20",
+    "fold=B",
+    "trainer.max_epochs=1",
+    "trainer.enable_progress_bar=false",
+    "latency_windows=0",
+    "figures=false",
+    "model.net.d_model=16",
+    "model.net.n_layers=1",
+    "model.net.ff_dim=32",
+    "model.net.tcn_channels=[16]",
+    "features=k14",
+]
+OPTIONS = {
+    "tensorboard": ["tensorboard"],
+    "csv": ["csv"],
+    "mlflow": ["mlflow"],
+    "wandb": ["wandb"],
+    "many": ["tensorboard", "csv"],
+}
 
 
 def compose_cfg(out: Path, *overrides: str):
@@ -38,8 +52,9 @@ def test_logger_paths_follow_output_dir(option: str, tmp_path: Path) -> None:
     cfg = compose_cfg(tmp_path, f"logger={option}")
     assert list(cfg.logger) == OPTIONS[option]
     for name, conf in OmegaConf.to_container(cfg.logger, resolve=False).items():
-        paths = [v for k, v in conf.items() if k in ("save_dir", "tracking_uri",
-                                                      "artifact_location")]  # fmt: skip
+        paths = [
+            v for k, v in conf.items() if k in ("save_dir", "tracking_uri", "artifact_location")
+        ]
         assert conf.get("offline", True) is True  # W&B: nothing leaves the machine
         assert paths and all("${output_dir}" in p for p in paths), (name, conf)
 

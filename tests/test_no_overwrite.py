@@ -13,8 +13,10 @@ from surgact.commands.cli import main as cli
 @pytest.mark.parametrize(
     "argv",
     [
-        pytest.param(["stream", "--run", "{tmp}/no_run", "--fold", "B", "--trial", "Suturing_B001"],
-                     id="stream"),  # fmt: skip
+        pytest.param(
+            ["stream", "--run", "{tmp}/no_run", "--fold", "B", "--trial", "Suturing_B001"],
+            id="stream",
+        ),
         pytest.param(["bench", "data", "--root", "{mini}/JIGSAWS", "--repeats", "1"], id="bench"),
     ],
 )

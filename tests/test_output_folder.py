@@ -45,11 +45,16 @@ def test_second_run_into_a_locked_folder_is_refused(tmp_path: Path) -> None:
 
 def test_the_lock_is_released_when_its_holder_is_killed(tmp_path: Path) -> None:
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from pathlib import Path; "
-         "from surgact.experiment.output import locked\n"
-         f"with locked(Path({str(tmp_path)!r})):\n print('held', flush=True); time.sleep(60)"],
-        stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from pathlib import Path; "
+            "from surgact.experiment.output import locked\n"
+            f"with locked(Path({str(tmp_path)!r})):\n print('held', flush=True); time.sleep(60)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert holder.stdout.readline().strip() == "held"
     with pytest.raises(ConfigError, match="locked"), locked(tmp_path):
         pass
@@ -121,8 +126,10 @@ def test_a_moved_run_folder_resumes(tmp_path: Path) -> None:
 
 
 def test_a_restarted_fold_clears_its_earlier_logs(tmp_path: Path) -> None:
-    stale = [tmp_path / "tensorboard" / "fold_B" / "events.out.tfevents.0.killed",
-             tmp_path / "csv" / "fold_B" / "metrics.csv"]  # fmt: skip
+    stale = [
+        tmp_path / "tensorboard" / "fold_B" / "events.out.tfevents.0.killed",
+        tmp_path / "csv" / "fold_B" / "metrics.csv",
+    ]
     for path in stale:
         path.parent.mkdir(parents=True)
         path.write_text("from a killed attempt")
@@ -165,8 +172,13 @@ def test_a_recognition_dir_given_for_reading_is_never_written(tmp_path: Path) ->
     (given / "fold_B.json").write_text('{"mine": true}')
     before = snapshot(given.parent)
     out = tmp_path / "run"
-    cfg = make_cfg(out, "task=prediction", "features=k14_g", "task.gestures=recognized",
-                   f"task.recognition.dir={given}")  # fmt: skip
+    cfg = make_cfg(
+        out,
+        "task=prediction",
+        "features=k14_g",
+        "task.gestures=recognized",
+        f"task.recognition.dir={given}",
+    )
     run(cfg)
     assert snapshot(given.parent) == before
     own = out / "recognition" / "k14" / "folds"

@@ -206,9 +206,14 @@ def test_change_gate_auto_needs_a_validation_split():
 
 def test_recognition_meta_mismatch_is_refused():
     meta = {
-        "task": "recognition", "features": ["k14"], "classes": CLASSES, "test_user": "B",
-        "train_trials": ["Suturing_C001"], "val_trials": [], "data_hash": "abc",
-    }  # fmt: skip
+        "task": "recognition",
+        "features": ["k14"],
+        "classes": CLASSES,
+        "test_user": "B",
+        "train_trials": ["Suturing_C001"],
+        "val_trials": [],
+        "data_hash": "abc",
+    }
     args = (Path("r.ckpt"), ["k14"], CLASSES, "B", "abc", ["Suturing_B001"])
     prediction.check_recognition_meta(meta, *args)
     for key, value, message in (
@@ -226,9 +231,14 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
     from surgact.experiment.loop import run
 
     cfg = make_cfg(
-        tmp_path, "features=k14_g", "task.gestures=recognized", "trainer.max_epochs=1",
-        "figures=false", "task.datamodule.train_stride=5", "task.datamodule.val=trial",
-    )  # fmt: skip
+        tmp_path,
+        "features=k14_g",
+        "task.gestures=recognized",
+        "trainer.max_epochs=1",
+        "figures=false",
+        "task.datamodule.train_stride=5",
+        "task.datamodule.val=trial",
+    )
     with caplog.at_level("INFO"):
         results = run(cfg)
     assert "training recognition model for fold B first" in caplog.text
@@ -237,18 +247,29 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
     assert "recognition_acc" in results["per_fold"]["B"]
     # the same model scored with ground-truth observed gestures equals the gt-mode run
     gt_cfg = make_cfg(
-        tmp_path / "gt", "features=k14_g", "task.gestures=gt", "trainer.max_epochs=1",
-        "figures=false", "task.datamodule.train_stride=5", "task.datamodule.val=trial",
-    )  # fmt: skip
+        tmp_path / "gt",
+        "features=k14_g",
+        "task.gestures=gt",
+        "trainer.max_epochs=1",
+        "figures=false",
+        "task.datamodule.train_stride=5",
+        "task.datamodule.val=trial",
+    )
     gt_fold = run(gt_cfg)["per_fold"]["B"]
     for key in ("acc", "edit", "f1@50", "rmse_mean"):
         assert results["per_fold"]["B"][f"gt_{key}"] == pytest.approx(gt_fold[key], abs=1e-6)
     # end to end again, scoring the gt run's models (task.model_dir) instead of training: the
     # same numbers; a run whose model settings differ is refused
-    reuse = ("features=k14_g", "task.gestures=recognized", "trainer.max_epochs=1", "figures=false",
-             "task.datamodule.train_stride=5", "task.datamodule.val=trial",
-             f"task.model_dir={tmp_path / 'gt' / 'folds'}",
-             f"task.recognition.dir={ckpt.parents[2]}")  # fmt: skip
+    reuse = (
+        "features=k14_g",
+        "task.gestures=recognized",
+        "trainer.max_epochs=1",
+        "figures=false",
+        "task.datamodule.train_stride=5",
+        "task.datamodule.val=trial",
+        f"task.model_dir={tmp_path / 'gt' / 'folds'}",
+        f"task.recognition.dir={ckpt.parents[2]}",
+    )
     reused = run(make_cfg(tmp_path / "reused", *reuse))["per_fold"]["B"]
     for key in ("acc", "gt_acc", "edit", "rmse_mean", "change_acc", "baseline_last_acc"):
         assert reused[key] == pytest.approx(results["per_fold"]["B"][key], abs=1e-6)
@@ -274,9 +295,11 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
         prediction.recognized_gestures(cfg, trials, "C", data_hash)
     # a checkpoint of another feature set is refused (k14_g_c needs recognition on k14 + c)
     cfg_c = make_cfg(
-        tmp_path, "features=k14_g_c", "task.gestures=recognized",
+        tmp_path,
+        "features=k14_g_c",
+        "task.gestures=recognized",
         f"task.recognition.dir={ckpt.parents[2]}",
-    )  # fmt: skip
+    )
     trials_c, hash_c = load(cfg_c)
     with pytest.raises(ConfigError, match="features"):
         prediction.recognized_gestures(cfg_c, trials_c, "B", hash_c)
@@ -292,11 +315,18 @@ def test_short_run_against_the_naive_baselines(tmp_path):
 
     torch.manual_seed(0)
     cfg = make_cfg(
-        tmp_path, "features=k14_g", "trainer.max_epochs=3", "task.datamodule.train_stride=2",
+        tmp_path,
+        "features=k14_g",
+        "trainer.max_epochs=3",
+        "task.datamodule.train_stride=2",
         "task.datamodule.batch_size=10",
-        "task.datamodule.val=user", "model.warmup_steps=100", "model.lr_factor=0.2",
-        "model.traj_weight=0.01", "++data.source.users=BCDEFG", "++data.source.mean_duration_s=25",
-    )  # fmt: skip
+        "task.datamodule.val=user",
+        "model.warmup_steps=100",
+        "model.lr_factor=0.2",
+        "model.traj_weight=0.01",
+        "++data.source.users=BCDEFG",
+        "++data.source.mean_duration_s=25",
+    )
     metrics = run(cfg)["per_fold"]["B"]
     assert metrics["rmse_mean"] < metrics["baseline_still_rmse_mean"]
     assert metrics["acc"] >= metrics["baseline_last_acc"] - 6.0

@@ -24,8 +24,18 @@ OFFLINE = "offline (not real time)"
 
 
 # network settings of the tests' small recognizers (conf/model/recognition_offline.yaml: net)
-SMALL = dict(first_stage="tcn", channels=8, n_layers=4, n_stages=2, kernel_size=3, gru_hidden=8,
-             gru_layers=2, dropout=0.5, feature_dropout=0.0, frame_step=1)  # fmt: skip
+SMALL = dict(
+    first_stage="tcn",
+    channels=8,
+    n_layers=4,
+    n_stages=2,
+    kernel_size=3,
+    gru_hidden=8,
+    gru_layers=2,
+    dropout=0.5,
+    feature_dropout=0.0,
+    frame_step=1,
+)
 
 
 def make_net(frame_step: int = 1, first_stage: str = "tcn") -> OfflineRecognizer:
@@ -82,12 +92,22 @@ def test_bad_settings_are_refused():
 
 def offline_run(out: Path, *extra: str) -> dict:
     overrides = [
-        "model=recognition_offline", "fold=B", "features=k14_c", "data.source.users=BCDE",
-        "data.source.trials_per_user=[3,3]", "data.source.mean_duration_s=40",
-        "latency_windows=5", "figures=false", "model.net.channels=16", "model.net.n_layers=6",
-        "model.net.n_stages=2", "model.lr=0.005", "model.net.dropout=0.2", *extra,
+        "model=recognition_offline",
+        "fold=B",
+        "features=k14_c",
+        "data.source.users=BCDE",
+        "data.source.trials_per_user=[3,3]",
+        "data.source.mean_duration_s=40",
+        "latency_windows=5",
+        "figures=false",
+        "model.net.channels=16",
+        "model.net.n_layers=6",
+        "model.net.n_stages=2",
+        "model.lr=0.005",
+        "model.net.dropout=0.2",
+        *extra,
         f"output_dir={out}",
-    ]  # fmt: skip
+    ]
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         return run(compose("train", overrides=overrides))
 
@@ -114,8 +134,11 @@ def test_short_training_run_learns_and_is_labelled_offline(trained):
 
 def test_the_report_marks_offline_rows_and_sets_them_beside_causal_ones(trained, tmp_path):
     rows = tmp_path / "rows"
-    made = (("recognition_offline", "offline", 80.0), ("recognition_stream", "lookahead", 70.0),
-            ("recognition_stream", "causal", 60.0))  # fmt: skip
+    made = (
+        ("recognition_offline", "offline", 80.0),
+        ("recognition_stream", "lookahead", 70.0),
+        ("recognition_stream", "causal", 60.0),
+    )
     for model, kind, base in made:
         path = write_cell(rows / kind, "recognition", "k14", "B", base, config_key=kind)
         cell = json.loads(path.read_text())
@@ -123,9 +146,10 @@ def test_the_report_marks_offline_rows_and_sets_them_beside_causal_ones(trained,
     report = build_report(rows)
     table1 = next(t for t in report.tables if t.name == "table1")
     assert [r[0] for r in table1.rows] == [
-        f"k14 [recognition_offline, {OFFLINE}]", "k14 [recognition_stream, causal]",
+        f"k14 [recognition_offline, {OFFLINE}]",
+        "k14 [recognition_stream, causal]",
         "k14 [recognition_stream, lookahead]",
-    ]  # fmt: skip
+    ]
     price = next(t for t in report.tables if t.name == "causality")
     assert price.columns[1:4] == ["offline acc", "offline edit", "offline f1@10"]
     assert price.rows[0][0] == (
@@ -148,8 +172,13 @@ def test_an_offline_run_cannot_be_streamed_or_exported(trained, tmp_path, capsys
 
 @pytest.mark.parametrize("task", ["Needle_Passing", "Knot_Tying"])
 def test_every_jigsaws_task_trains(task, tmp_path):
-    results = offline_run(tmp_path, f"data.task={task}", "data.source.users=BCD",
-                          "trainer.max_epochs=2", "model.net.frame_step=2")  # fmt: skip
+    results = offline_run(
+        tmp_path,
+        f"data.task={task}",
+        "data.source.users=BCD",
+        "trainer.max_epochs=2",
+        "model.net.frame_step=2",
+    )
     fold = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
     classes = fold["classes"]
     assert results["causality"] == "offline" and 0 < results["per_fold"]["B"]["acc"] <= 100

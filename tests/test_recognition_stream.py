@@ -23,10 +23,22 @@ CATEGORICAL = [[3, [0.0, 1.0, 2.0]], [4, [0.0, 2.0]]]
 
 def make_net(backbone: str, lookahead: int, **kw) -> StreamRecognizer:
     torch.manual_seed(0)
-    net = StreamRecognizer(6, 4, categorical=CATEGORICAL, **net_kwargs(
-        "recognition_stream", backbone=backbone, channels=8, n_layers=4, n_stages=2, gru_hidden=8,
-        lookahead=lookahead, refine_hidden=8, **kw,
-    ))  # fmt: skip
+    net = StreamRecognizer(
+        6,
+        4,
+        categorical=CATEGORICAL,
+        **net_kwargs(
+            "recognition_stream",
+            backbone=backbone,
+            channels=8,
+            n_layers=4,
+            n_stages=2,
+            gru_hidden=8,
+            lookahead=lookahead,
+            refine_hidden=8,
+            **kw,
+        ),
+    )
     return net.eval()
 
 
@@ -119,10 +131,14 @@ def test_streaming_graph_exports_to_onnx_with_its_state():
     names = ["features", *graph.state_names()]
     buffer = io.BytesIO()
     torch.onnx.export(
-        graph, (x[None, :30], *state), buffer, input_names=names,
+        graph,
+        (x[None, :30], *state),
+        buffer,
+        input_names=names,
         output_names=["logits", *[f"new_{n}" for n in graph.state_names()]],
-        opset_version=17, dynamo=False,
-    )  # fmt: skip
+        opset_version=17,
+        dynamo=False,
+    )
     session = ort.InferenceSession(buffer.getvalue(), providers=["CPUExecutionProvider"])
     feeds = [s.numpy() for s in state]
     outs = []
@@ -161,22 +177,37 @@ def test_sequence_datamodule_keeps_codes_unscaled_and_trials_whole():
 def test_padding_is_ignored():
     from surgact.data.sequences import pad_batch
 
-    x, y = pad_batch([(torch.ones(3, 2), torch.zeros(3, dtype=torch.long)),
-                      (torch.ones(5, 2), torch.ones(5, dtype=torch.long))])  # fmt: skip
+    x, y = pad_batch(
+        [
+            (torch.ones(3, 2), torch.zeros(3, dtype=torch.long)),
+            (torch.ones(5, 2), torch.ones(5, dtype=torch.long)),
+        ]
+    )
     assert x.shape == (2, 5, 2) and (y[0, 3:] == IGNORE).all() and not x[0, 3:].any()
 
 
 def test_short_training_run_learns(tmp_path):
     overrides = [
-        "model=recognition_stream", "fold=B", "trainer.max_epochs=8", "features=k14_c",
-        "data.source.users=BCDE", "data.source.trials_per_user=[3,3]",
-        "data.source.mean_duration_s=40", "latency_windows=3", "figures=false",
-        "model.net.channels=16", "model.net.n_layers=6", "model.decoder=hmm", "model.lr=0.005",
-        "model.decoder_params=null", "task.datamodule.val=trial",
-        "task.datamodule.chunk=600", "task.datamodule.batch_size=2",
+        "model=recognition_stream",
+        "fold=B",
+        "trainer.max_epochs=8",
+        "features=k14_c",
+        "data.source.users=BCDE",
+        "data.source.trials_per_user=[3,3]",
+        "data.source.mean_duration_s=40",
+        "latency_windows=3",
+        "figures=false",
+        "model.net.channels=16",
+        "model.net.n_layers=6",
+        "model.decoder=hmm",
+        "model.lr=0.005",
+        "model.decoder_params=null",
+        "task.datamodule.val=trial",
+        "task.datamodule.chunk=600",
+        "task.datamodule.batch_size=2",
         "task.datamodule.chunks_per_trial=2",
         f"output_dir={tmp_path}",
-    ]  # fmt: skip
+    ]
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=overrides)
     results = run(cfg)
@@ -196,12 +227,20 @@ def test_short_training_run_learns(tmp_path):
 
 def test_without_validation_the_last_epoch_and_a_fixed_decoder_are_kept(tmp_path):
     base = [
-        "model=recognition_stream", "fold=B", "trainer.max_epochs=3", "features=k14",
-        "data.source.users=BCD", "data.source.trials_per_user=[2,2]",
-        "data.source.mean_duration_s=30", "latency_windows=0", "figures=false",
-        "model.net.channels=8", "model.net.n_layers=3", "task.datamodule.chunk=300",
+        "model=recognition_stream",
+        "fold=B",
+        "trainer.max_epochs=3",
+        "features=k14",
+        "data.source.users=BCD",
+        "data.source.trials_per_user=[2,2]",
+        "data.source.mean_duration_s=30",
+        "latency_windows=0",
+        "figures=false",
+        "model.net.channels=8",
+        "model.net.n_layers=3",
+        "task.datamodule.chunk=300",
         "task.datamodule.val=none",
-    ]  # fmt: skip
+    ]
 
     def compose_run(out: Path, *extra: str):
         with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
@@ -214,8 +253,11 @@ def test_without_validation_the_last_epoch_and_a_fixed_decoder_are_kept(tmp_path
     choice = fold["model_selection"]
     assert (choice["epochs_run"], choice["selected"]) == (3, "last")
     assert choice["checkpoint"].endswith("fold_B/checkpoints/best.ckpt")  # reusable
-    assert fold["decoder"]["chosen"] == {"kind": "hysteresis", "params": {"k": 10, "lag": 9},
-                                         "lag_ms": pytest.approx(300.0)}  # fmt: skip
+    assert fold["decoder"]["chosen"] == {
+        "kind": "hysteresis",
+        "params": {"k": 10, "lag": 9},
+        "lag_ms": pytest.approx(300.0),
+    }
     assert results["per_fold"]["B"]["decoder_lag_ms"] == pytest.approx(300.0)
     with pytest.raises(ConfigError, match="decoder_params"):  # a choice needs validation
         compose_run(tmp_path / "auto", "model.decoder=auto", "model.decoder_params=null")

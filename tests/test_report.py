@@ -13,8 +13,13 @@ from surgact.reporting.cells import ReportError, load_paper
 from surgact.reporting.tables import build_report, user_skills
 
 REPO = Path(__file__).resolve().parents[1]
-SOURCE = {"_target_": "surgact.data.synthetic.SyntheticSource", "seed": 0, "users": "BCD",
-          "trials_per_user": [1, 1], "mean_duration_s": 10.0}  # fmt: skip
+SOURCE = {
+    "_target_": "surgact.data.synthetic.SyntheticSource",
+    "seed": 0,
+    "users": "BCD",
+    "trials_per_user": [1, 1],
+    "mean_duration_s": 10.0,
+}
 R, P = "[recognition, lookahead]", "[prediction, causal]"
 COORDS = ("x1", "y1", "z1", "x2", "y2", "z2")
 
@@ -33,14 +38,26 @@ def metrics_for(task: str, base: float) -> dict[str, float]:
 
 
 def write_cell(
-    root: Path, task: str, features: str, user: str, base: float, *, gestures: str = "gt",
-    seed: int = 0, data_hash: str = "d" * 64, config_key: str | None = None,
+    root: Path,
+    task: str,
+    features: str,
+    user: str,
+    base: float,
+    *,
+    gestures: str = "gt",
+    seed: int = 0,
+    data_hash: str = "d" * 64,
+    config_key: str | None = None,
     data: str = "jigsaws",
-) -> Path:  # fmt: skip
+) -> Path:
     """A fold JSON as surgact.experiment.loop writes it (with a short prediction timeline)."""
     task_cfg = {"name": task, **({"gestures": gestures} if task == "prediction" else {})}
-    config = {"task": task_cfg, "features": {"name": features}, "seed": seed,
-              "data": {"name": data, "task": "Suturing", "source": SOURCE}}  # fmt: skip
+    config = {
+        "task": task_cfg,
+        "features": {"name": features},
+        "seed": seed,
+        "data": {"name": data, "task": "Suturing", "source": SOURCE},
+    }
     labels = [0, 0, 1, 1, 2, 2, 2, 3]
     pred = {"pred": labels[1:] + [3], "target": labels}
     if task == "prediction":
@@ -70,8 +87,7 @@ def make_results(root: Path, data: str) -> Path:
         write_cell(root, "recognition", "k14", user, base + 2, seed=1, data=data)
         write_cell(root, "recognition", "k14_c", user, base + 4, data=data)
         for gestures in ("gt", "recognized"):
-            write_cell(root, "prediction", "k14_g_c", user, base + 10, gestures=gestures,
-                       data=data)  # fmt: skip
+            write_cell(root, "prediction", "k14_g_c", user, base + 10, gestures=gestures, data=data)
     # a recognition helper inside an end-to-end run (no header): not a cell
     helper = root / "k14_g_c/recognized/seed_0/recognition/k14_c/folds/fold_B.json"
     helper.parent.mkdir(parents=True)
@@ -133,9 +149,17 @@ def test_cli_writes_markdown_csv_and_latex(results: Path, tmp_path: Path, capsys
     out = tmp_path / "out"
     assert cli_main(["report", str(results), "--out", str(out), "--format", "md,csv,tex"]) == 0
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["baselines.csv", "horizon_steps.csv", "per_fold.csv", "report.md",
-                     "report.tex", "table1.csv", "table2.csv", "table3.csv",
-                     "transitions.csv"]  # fmt: skip
+    assert names == [
+        "baselines.csv",
+        "horizon_steps.csv",
+        "per_fold.csv",
+        "report.md",
+        "report.tex",
+        "table1.csv",
+        "table2.csv",
+        "table3.csv",
+        "transitions.csv",
+    ]
     rows = list(csv.DictReader((out / "per_fold.csv").open()))
     cell = json.loads((results / "k14_c/seed_0/folds/fold_C.json").read_text())
     value = next(
@@ -181,8 +205,10 @@ def test_results_json_without_fold_files(tmp_path: Path) -> None:
 
 def test_user_skills_of_the_synthetic_data() -> None:
     assert user_skills({"data": {"name": "synthetic", "source": SOURCE}}) == {
-        "B": "N", "C": "I", "D": "E"
-    }  # fmt: skip
+        "B": "N",
+        "C": "I",
+        "D": "E",
+    }
 
 
 def test_user_skills_of_jigsaws_from_the_meta_file(jigsaws_mini: Path) -> None:
@@ -244,8 +270,13 @@ def test_transition_and_horizon_tables(tmp_path: Path) -> None:
             result["config_key"] += f"-{pred}"
             steps = {f"acc_step_{k}": 100.0 - k for k in range(1, pred + 1)}
             steps.update({f"baseline_last_acc_step_{k}": 99.0 - 2 * k for k in range(1, pred + 1)})
-            result["metrics"].update(steps, change_acc=base - 20, baseline_last_change_acc=30.0,
-                                     changed_acc=base - 40, baseline_last_changed_acc=0.0)
+            result["metrics"].update(
+                steps,
+                change_acc=base - 20,
+                baseline_last_change_acc=30.0,
+                changed_acc=base - 40,
+                baseline_last_changed_acc=0.0,
+            )
             target = root / sub / "folds" / path.name
             target.parent.mkdir(parents=True, exist_ok=True)
             target.write_text(json.dumps(result))
@@ -301,20 +332,22 @@ def test_two_models_side_by_side(tmp_path: Path) -> None:
     """The paper model and recognition_stream with the same features and data: two rows of one
     table (the paper's numbers beside the paper model's only), never "different configs"."""
     root = tmp_path / "two"
-    stream = {"_target_": "surgact.models.recognition_stream.StreamRecognitionModule",
-              "net": {"lookahead": 0}}  # fmt: skip
+    stream = {
+        "_target_": "surgact.models.recognition_stream.StreamRecognitionModule",
+        "net": {"lookahead": 0},
+    }
     for user, base in (("B", 70.0), ("C", 74.0)):
         write_cell(root / "paper", "recognition", "k14_c", user, base)
-        path = write_cell(root / "stream", "recognition", "k14_c", user, base + 6,
-                          config_key="stream")  # fmt: skip
+        path = write_cell(
+            root / "stream", "recognition", "k14_c", user, base + 6, config_key="stream"
+        )
         result = json.loads(path.read_text())
         result["config"]["model"] = stream
         result.update(model="recognition_stream")  # as the loop records it
         path.write_text(json.dumps(result))
     report = build_report(root)
     t1 = next(t for t in report.tables if t.name == "table1")
-    assert [r[0] for r in t1.rows] == [f"k14_c {R}",
-                                       "k14_c [recognition_stream, causal]"]  # fmt: skip
+    assert [r[0] for r in t1.rows] == [f"k14_c {R}", "k14_c [recognition_stream, causal]"]
     assert t1.rows[0][1] == "72.0 ± 2.8 (n=2) / 78.6 (-6.6)"
     assert t1.rows[1][1] == "78.0 ± 2.8 (n=2)"
     # the same from the two run folders named one by one (one given twice counts once)

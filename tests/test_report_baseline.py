@@ -14,17 +14,40 @@ R, H = "[recognition, lookahead]", "[recognition_hgb, causal]"
 SOURCE = {"_target_": "surgact.data.synthetic.SyntheticSource", "users": "BC"}
 
 
-def write_cell(root: Path, features: str, user: str, acc: float, model: str | None,
-               window: bool = True, data_hash: str = "d" * 64) -> None:  # fmt: skip
-    metrics = {"acc": acc, "edit": 40.0, "f1@10": 50.0, "f1@25": 45.0, "f1@50": 30.0,
-               "ms_per_window": 0.3}  # fmt: skip
+def write_cell(
+    root: Path,
+    features: str,
+    user: str,
+    acc: float,
+    model: str | None,
+    window: bool = True,
+    data_hash: str = "d" * 64,
+) -> None:
+    metrics = {
+        "acc": acc,
+        "edit": 40.0,
+        "f1@10": 50.0,
+        "f1@25": 45.0,
+        "f1@50": 30.0,
+        "ms_per_window": 0.3,
+    }
     if window:
         metrics.update(window_acc=acc + 1, window_edit=acc - 10)
-    config = {"task": {"name": "recognition"}, "features": {"name": features}, "seed": 0,
-              "data": {"name": "jigsaws", "task": "Suturing", "source": SOURCE},
-              "model": {"name": model} if model else {"d_model": 60}}  # fmt: skip
-    result = {"config": config, "config_key": f"{features}-{model}", "data_hash": data_hash,
-              "test_user": user, "metrics": metrics, "predictions": {}}  # fmt: skip
+    config = {
+        "task": {"name": "recognition"},
+        "features": {"name": features},
+        "seed": 0,
+        "data": {"name": "jigsaws", "task": "Suturing", "source": SOURCE},
+        "model": {"name": model} if model else {"d_model": 60},
+    }
+    result = {
+        "config": config,
+        "config_key": f"{features}-{model}",
+        "data_hash": data_hash,
+        "test_user": user,
+        "metrics": metrics,
+        "predictions": {},
+    }
     path = root / f"{features}_{model}" / "folds" / f"fold_{user}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result))

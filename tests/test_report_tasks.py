@@ -15,12 +15,22 @@ def write_cell(
 ) -> None:
     """A recognition fold file; ``None`` leaves the key out (results written before tasks)."""
     data = {"name": "synthetic", **({"task": task} if task else {})}
-    config = {"task": {"name": "recognition"}, "features": {"name": "k14"}, "seed": 0,
-              "data": data, **({"fold_protocol": protocol} if protocol else {}),
-              "model": {"name": model} if model else {}}  # fmt: skip
+    config = {
+        "task": {"name": "recognition"},
+        "features": {"name": "k14"},
+        "seed": 0,
+        "data": data,
+        **({"fold_protocol": protocol} if protocol else {}),
+        "model": {"name": model} if model else {},
+    }
     metrics = {"acc": acc, "edit": acc, "f1@10": acc, "f1@25": acc, "f1@50": acc}
-    result = {"config": config, "config_key": f"{task}-{protocol}-{model}",
-              "data_hash": f"{task}" * 8, "test_user": fold, "metrics": metrics}  # fmt: skip
+    result = {
+        "config": config,
+        "config_key": f"{task}-{protocol}-{model}",
+        "data_hash": f"{task}" * 8,
+        "test_user": fold,
+        "metrics": metrics,
+    }
     path = root / f"{task}_{protocol}{model}" / "folds" / f"fold_{fold}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result))

@@ -18,8 +18,11 @@ TWO = {"B": {"acc": 70.0, "edit": 50.0}, "C": {"acc": 74.0, "edit": 54.0}}
 def test_two_folds_mean_and_sample_std() -> None:
     summary = summarize(TWO)
     assert summary["acc"] == {"mean": 72.0, "std": pytest.approx(2.8284, abs=1e-4), "n": 2}
-    assert format_table(TWO, summary).splitlines()[-1].split() == ["mean", "72.00±2.83",
-                                                                   "52.00±2.83"]  # fmt: skip
+    assert format_table(TWO, summary).splitlines()[-1].split() == [
+        "mean",
+        "72.00±2.83",
+        "52.00±2.83",
+    ]
 
 
 def test_one_fold_std_is_undefined_in_table_and_json() -> None:

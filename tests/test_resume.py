@@ -43,9 +43,13 @@ def compose_cfg(overrides: list[str], out: Path):
 def _kill_after_epoch(out: Path, epoch: int) -> None:
     """Start the run in a subprocess and SIGKILL it once ``last.ckpt`` holds ``epoch``."""
     env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
-    proc = subprocess.Popen([sys.executable, "train.py", *RUN, f"hydra.run.dir={out}"],
-                            cwd=REPO, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "train.py", *RUN, f"hydra.run.dir={out}"],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     last = out / "folds" / "fold_B" / "checkpoints" / "last.ckpt"
     deadline = time.monotonic() + 600
     try:

@@ -128,7 +128,7 @@ def test_bad_data_root_in_experiment(tmp_path: Path, make, problem: str) -> None
         pytest.param("features=k15", ["features/k15", "k14", "k14_c", "vseg"], id="feature-group"),
         pytest.param(
             "task=segmentation", ["task/segmentation", "recognition", "prediction"], id="task-group"
-        ),  # fmt: skip
+        ),
         pytest.param("trainer.max_epoch=1", ["max_epoch", "not in struct"], id="misspelt-key"),
         pytest.param("data=jigsaw", ["data/jigsaw", "jigsaws", "synthetic"], id="data-group"),
     ],
@@ -149,10 +149,10 @@ def test_hydra_config_errors_are_clear(tmp_path: Path, override: str, needles: l
         pytest.param(["fold=[B,Q]"], ConfigError, "no such user in the data", id="fold-list"),
         pytest.param(
             ["task.name=segmentation"], ConfigError, "task.name='segmentation'", id="task-name"
-        ),  # fmt: skip
+        ),
         pytest.param(
             ["features.parts=[k15]"], ConfigError, "unknown part(s) ['k15']", id="feature-part"
-        ),  # fmt: skip
+        ),
         pytest.param(["features.parts=[]"], ConfigError, "features.parts is empty", id="no-part"),
     ],
 )
@@ -223,31 +223,31 @@ def test_user_with_no_usable_trial(jigsaws_mini: Path, tmp_path: Path) -> None:
             lambda p: p.write_text("1,2\n3,abc\n"),
             "non-numeric",
             id="vseg-non-numeric",
-        ),  # fmt: skip
+        ),
         pytest.param(
             "vseg", "x.csv", lambda p: p.write_text("1,2\n3,inf\n"), "NaN/inf", id="vseg-inf"
-        ),  # fmt: skip
+        ),
         pytest.param(
             "vseg",
             "x.csv",
             lambda p: p.write_text("1,2\n3,4\n5"),
             "different numbers",
             id="vseg-truncated",
-        ),  # fmt: skip
+        ),
         pytest.param(
             "vres",
             "x.npy",
             lambda p: np.save(p, np.full((3, 2048), np.inf)),
             "NaN/inf",
             id="vres-inf",
-        ),  # fmt: skip
+        ),
         pytest.param(
             "vres",
             "x.npy",
             lambda p: p.write_bytes(np.zeros(3).tobytes()),
             "unreadable",
             id="vres-corrupt",
-        ),  # fmt: skip
+        ),
     ],
 )
 def test_bad_video_values(tmp_path: Path, modality: str, name: str, write, problem: str) -> None:
@@ -276,7 +276,9 @@ def save_checkpoint(path: Path, in_dim: int = 14, classes: list[int] = CLASSES) 
         "window": 30,
     }
     module = RecognitionModule(
-        in_dim, len(classes), meta=meta,
+        in_dim,
+        len(classes),
+        meta=meta,
         **module_kwargs("recognition", net={"tcn_channels": [8], "ff_dim": 16}),
     )
     torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, path)
@@ -317,25 +319,25 @@ def _drop_meta(path: Path) -> None:
             DataError,
             "unreadable checkpoint",
             id="corrupt",
-        ),  # fmt: skip
+        ),
         pytest.param(_truncate, {}, DataError, "unreadable checkpoint", id="truncated"),
         pytest.param(
             lambda p: p.unlink(), {}, DataError, "checkpoint file not found", id="missing"
-        ),  # fmt: skip
+        ),
         pytest.param(
             lambda p: torch.save({"a": 1}, p), {}, DataError, "not a Lightning", id="not-lightning"
-        ),  # fmt: skip
+        ),
         pytest.param(_drop_meta, {}, ConfigError, "no surgact meta", id="no-meta"),
         pytest.param(_swap_weights, {}, DataError, "weights do not match", id="weights"),
         pytest.param(
             None, {"in_dim": 19}, ConfigError, "feature width (in_dim) is 14", id="feature-width"
-        ),  # fmt: skip
+        ),
         pytest.param(
             None, {"classes": [1, 2, 3]}, ConfigError, "checkpoint classes is", id="class-set"
-        ),  # fmt: skip
+        ),
         pytest.param(
             None, {"features": ["k14", "c"]}, ConfigError, "checkpoint features", id="features"
-        ),  # fmt: skip
+        ),
         pytest.param(None, {"test_user": "C"}, ConfigError, "test_user is 'B'", id="fold"),
     ],
 )
@@ -355,8 +357,13 @@ def test_bad_checkpoint(tmp_path: Path, damage, expect: dict, error: type, probl
 def plant_fold(cfg: DictConfig, out: Path, **changes: object) -> Path:
     """A finished fold_B.json as ``run`` writes it (config key + data hash + metrics)."""
     _, _, _, data_hash = load_data(cfg)
-    result = {"config_key": config_key(cfg), "data_hash": data_hash, "test_user": "B",
-              "metrics": {"acc": 55.5, "edit": 40.0}, **changes}  # fmt: skip
+    result = {
+        "config_key": config_key(cfg),
+        "data_hash": data_hash,
+        "test_user": "B",
+        "metrics": {"acc": 55.5, "edit": 40.0},
+        **changes,
+    }
     path = out / "folds" / "fold_B.json"
     path.parent.mkdir(parents=True)
     path.write_text(json.dumps(result))

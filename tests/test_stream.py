@@ -19,8 +19,15 @@ from surgact.runtime.pipeline import StreamingPipeline
 # TorchScript is deprecated: no torch.jit deprecation may come out of these paths.
 pytestmark = pytest.mark.filterwarnings("error::DeprecationWarning:torch.jit")
 FOLD, TRIAL = "E", "Suturing_E003"  # training users B (B002 = validation) and C
-TINY = ["trainer.max_epochs=1", "trainer.enable_progress_bar=false", "~logger",
-        "figures=false", "latency_windows=0", f"fold={FOLD}", "data=jigsaws"]  # fmt: skip
+TINY = [
+    "trainer.max_epochs=1",
+    "trainer.enable_progress_bar=false",
+    "~logger",
+    "figures=false",
+    "latency_windows=0",
+    f"fold={FOLD}",
+    "data=jigsaws",
+]
 
 
 def _run(overrides: list[str]) -> None:
@@ -34,13 +41,31 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = Path(__file__).resolve().parent / "fixtures" / "jigsaws_mini" / "JIGSAWS"
     out = tmp_path_factory.mktemp("stream_runs")
     rec, pred = out / "rec", out / "pred"
-    _run([f"data.root={root}", "features=k14", f"output_dir={rec}", "model.net.d_model=16",
-          "model.net.n_layers=1", "model.net.ff_dim=32",
-          "model.net.tcn_channels=[16]"])  # fmt: skip
-    _run([f"data.root={root}", "task=prediction", "features=k14_g",
-          "task.gestures=recognized", f"task.recognition.dir={rec / 'folds'}",
-          f"output_dir={pred}", "model.net.d_model=16", "model.net.enc_layers=1",
-          "model.net.dec_layers=1", "model.net.ff_dim=32"])  # fmt: skip
+    _run(
+        [
+            f"data.root={root}",
+            "features=k14",
+            f"output_dir={rec}",
+            "model.net.d_model=16",
+            "model.net.n_layers=1",
+            "model.net.ff_dim=32",
+            "model.net.tcn_channels=[16]",
+        ]
+    )
+    _run(
+        [
+            f"data.root={root}",
+            "task=prediction",
+            "features=k14_g",
+            "task.gestures=recognized",
+            f"task.recognition.dir={rec / 'folds'}",
+            f"output_dir={pred}",
+            "model.net.d_model=16",
+            "model.net.enc_layers=1",
+            "model.net.dec_layers=1",
+            "model.net.ff_dim=32",
+        ]
+    )
     return {"rec": rec, "pred": pred}
 
 
@@ -110,7 +135,9 @@ def test_prediction_off_and_cli(
     written = json.loads(report.read_text())  # what it ran on: run, checkpoints, data, commit
     assert written["agreement"]["gestures_match"] and written["data_hash"]
     assert written["machine"]["git"]["commit"] and set(written["checkpoints"]) == {
-        "recognition", "prediction"}  # fmt: skip
+        "recognition",
+        "prediction",
+    }
 
 
 def test_export_run_writes_files_that_match_eager(runs: dict[str, Path], tmp_path: Path) -> None:

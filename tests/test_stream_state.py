@@ -27,8 +27,14 @@ def toy_graph(lookahead: int | None = None, seed: int = 0) -> StatefulRecognitio
 
 
 def meta(mean: float = 0.5, scale: float = 2.0) -> dict:
-    return {"features": ["toy"], "classes": list(range(1, C + 1)), "window": W,
-            "scaler_mean": [mean] * D, "scaler_scale": [scale] * D, "test_user": "B"}  # fmt: skip
+    return {
+        "features": ["toy"],
+        "classes": list(range(1, C + 1)),
+        "window": W,
+        "scaler_mean": [mean] * D,
+        "scaler_scale": [scale] * D,
+        "test_user": "B",
+    }
 
 
 def offline_labels(graph: StatefulRecognitionGraph, raw: np.ndarray) -> np.ndarray:
@@ -137,8 +143,9 @@ def test_window_parity_onnx_over_windows() -> None:
 
 def predictor(seed: int = 0) -> PredictionGraph:
     torch.manual_seed(seed)
-    net = GesturePredictor(D, C, **net_kwargs("prediction", d_model=16, enc_layers=1, dec_layers=1,
-                                                  ff_dim=32))
+    net = GesturePredictor(
+        D, C, **net_kwargs("prediction", d_model=16, enc_layers=1, dec_layers=1, ff_dim=32)
+    )
     return PredictionGraph(net, torch.zeros(6), torch.ones(6), True, obs=10).eval()
 
 
@@ -155,16 +162,22 @@ def test_recognize_then_predict_with_stateful_recognizer(
     assert pipe.has_prediction and ("pipeline" in pipe.graphs()) == (lookahead is None)
     raw = trial(95, 7)
     positions = np.random.default_rng(8).standard_normal((95, 6)).astype(np.float32)
-    results = [r for f, p in zip(raw, positions, strict=True)
-               if (r := pipe.push({"features": f, "positions": p})) is not None]  # fmt: skip
+    results = [
+        r
+        for f, p in zip(raw, positions, strict=True)
+        if (r := pipe.push({"features": f, "positions": p})) is not None
+    ]
     labels = offline_labels(graph, raw)
     for r in results:  # the prediction graph observes the window's recognized labels
         s = r.start
         np.testing.assert_array_equal(r.gestures, labels[s : s + W])
         x_obs = torch.from_numpy(raw[s : s + W : 3][None])
         with torch.inference_mode():
-            want = pred(x_obs, torch.from_numpy(labels[s : s + W : 3][None]),
-                        torch.from_numpy(positions[s + 27][None]))  # fmt: skip
+            want = pred(
+                x_obs,
+                torch.from_numpy(labels[s : s + W : 3][None]),
+                torch.from_numpy(positions[s + 27][None]),
+            )
         np.testing.assert_array_equal(r.future_gestures, want[1][0].numpy())
         np.testing.assert_allclose(r.future_positions, want[2][0].numpy(), atol=1e-5)
     tail = pipe.flush()
@@ -177,8 +190,10 @@ def test_export_stateful_files_match_eager_over_windows(tmp_path) -> None:
     from surgact.runtime.backends import OnnxRunner
     from surgact.runtime.graphs import StatefulPipelineGraph
 
-    graphs = {"recognition": toy_graph(), "pipeline": StatefulPipelineGraph(
-        toy_graph(), predictor(), 3).eval()}  # fmt: skip
+    graphs = {
+        "recognition": toy_graph(),
+        "pipeline": StatefulPipelineGraph(toy_graph(), predictor(), 3).eval(),
+    }
     for name, graph in graphs.items():
         path = {b: tmp_path / f"{name}{suffix}" for b, suffix in EXPORT_FILES.items()}
         report = export_stateful(graph, D, path)

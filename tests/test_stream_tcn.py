@@ -27,10 +27,23 @@ from surgact.runtime.state import StateRunner, example_windows
 # TorchScript is deprecated: no torch.jit deprecation may come out of these paths.
 pytestmark = pytest.mark.filterwarnings("error::DeprecationWarning:torch.jit")
 FOLD, TRIAL = "E", "Suturing_E003"
-SMALL = ["model=recognition_stream", "model.net.channels=16", "model.net.n_layers=6",
-         "task.datamodule.chunk=600", "task.datamodule.batch_size=2"]  # fmt: skip
-TINY = ["trainer.max_epochs=1", "trainer.enable_progress_bar=false", "~logger", "figures=false",
-        "latency_windows=0", f"fold={FOLD}", "data=jigsaws", "features=k14_c"]  # fmt: skip
+SMALL = [
+    "model=recognition_stream",
+    "model.net.channels=16",
+    "model.net.n_layers=6",
+    "task.datamodule.chunk=600",
+    "task.datamodule.batch_size=2",
+]
+TINY = [
+    "trainer.max_epochs=1",
+    "trainer.enable_progress_bar=false",
+    "~logger",
+    "figures=false",
+    "latency_windows=0",
+    f"fold={FOLD}",
+    "data=jigsaws",
+    "features=k14_c",
+]
 CATEGORICAL = [[14, [0.0, 1.0, 2.0]], [15, [0.0, 1.0]]]  # one-hot columns, as k14_c gives them
 
 
@@ -86,11 +99,18 @@ def test_stream_of_the_model_matches_its_offline_labels(lookahead: int, backbone
     else:
         model = net(lookahead, n_layers=7)
     graph = StatefulRecognitionGraph(model, 30)
-    meta = {"features": ["k14", "c"], "classes": list(range(1, 11)), "window": 30,
-            "scaler_mean": [0.0] * 16, "scaler_scale": [1.0] * 16, "test_user": "B"}  # fmt: skip
+    meta = {
+        "features": ["k14", "c"],
+        "classes": list(range(1, 11)),
+        "window": 30,
+        "scaler_mean": [0.0] * 16,
+        "scaler_scale": [1.0] * 16,
+        "test_user": "B",
+    }
     for by_frame in (True, False) if backbone == "tcn" and lookahead else (True,):
-        pipe = StreamingPipeline(graph, meta, backend="eager" if backbone == "tcn" else "onnx",
-                                 frames=by_frame)  # fmt: skip
+        pipe = StreamingPipeline(
+            graph, meta, backend="eager" if backbone == "tcn" else "onnx", frames=by_frame
+        )
         if by_frame and backbone == "tcn" and lookahead:  # the causal stages frame by frame
             assert isinstance(pipe._run, FrameStepper)
         else:
@@ -164,8 +184,14 @@ def test_end_to_end_prediction_replay_matches_offline(runs: dict[str, Path], bac
     by_frame = StreamingPipeline.from_run(runs["pred"], FOLD, backend=backend)
     assert by_frame.stateful and by_frame.has_prediction
     assert isinstance(by_frame._run, FrameStepper)  # the default: the causal stages per frame
-    by_window = StreamingPipeline(by_frame.recognition, by_frame.rec_meta, by_frame.prediction,
-                                  by_frame.pred_meta, backend, frames=False)  # fmt: skip
+    by_window = StreamingPipeline(
+        by_frame.recognition,
+        by_frame.rec_meta,
+        by_frame.prediction,
+        by_frame.pred_meta,
+        backend,
+        frames=False,
+    )
     by_window.checkpoints = by_frame.checkpoints
     assert isinstance(by_window._run, tcn_ring.RingRunner)  # one fused ring call per window
     features, positions = load_trial(runs["pred"], FOLD, TRIAL)
@@ -207,13 +233,17 @@ def test_bench_rows_of_the_stream_model(runs: dict[str, Path]) -> None:
     report = bench.bench_latency(["k14_c"], ["eager"], n_runs=3, model="recognition_stream")
     models = [r["model"] for r in report["rows"]]
     assert models == [
-        "stream W=30: rec (contract graph)", "stream W=30: rec (ring form)",
-        "stream W=30: rec+pred (fused, ring)", "stream W=30: API window+pred",
+        "stream W=30: rec (contract graph)",
+        "stream W=30: rec (ring form)",
+        "stream W=30: rec+pred (fused, ring)",
+        "stream W=30: API window+pred",
         "stream W=30: API push within a window (frames)",
-        "stream W=30: API window+pred, one call per window", "stream W=1: rec (contract graph)",
+        "stream W=30: API window+pred, one call per window",
+        "stream W=1: rec (contract graph)",
         "stream W=1: rec (ring form)",
-        "stream W=1: API push, 1 frame", "stream W=1: API window+pred",
-    ]  # fmt: skip
+        "stream W=1: API push, 1 frame",
+        "stream W=1: API window+pred",
+    ]
     assert all(r["p50_ms"] > 0 and r.get("cpu_p50_ms", 1) > 0 for r in report["rows"])
     trained = bench.bench_latency([], ["eager"], n_runs=3, run=str(runs["frame"]), fold=FOLD)
     assert [r["model"] for r in trained["rows"]][-1] == "stream W=1: API window"
@@ -244,7 +274,8 @@ def test_the_fused_ring_graph_exports_the_batch_1_forms(monkeypatch) -> None:
     prediction = PredictionGraph(predictor.eval(), torch.zeros(6), torch.ones(6), True, obs=10)
     fused = StatefulPipelineGraph(form, prediction, 3).eval()
     x = frames(30)[None]
-    runner = tcn_ring.RingRunner(fused, "onnx", (x, np.ascontiguousarray(x[:, ::3]),
-                                                 np.zeros((1, 6), np.float32)))  # fmt: skip
+    runner = tcn_ring.RingRunner(
+        fused, "onnx", (x, np.ascontiguousarray(x[:, ::3]), np.zeros((1, 6), np.float32))
+    )
     assert runner.past.shape[0] == 2 and len(built) == 1
     assert isinstance(built[0].prediction, PredictionForm)

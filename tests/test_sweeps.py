@@ -104,11 +104,13 @@ def test_ci_variants_are_small() -> None:
     [
         ("parallel", "hydra_plugins.hydra_joblib_launcher", {"n_jobs": 2}),
         ("slurm", "hydra_plugins.hydra_submitit_launcher", {"max_num_timeout": 3}),
-        ("ray_cluster", "hydra_plugins.hydra_ray_launcher", {"ray": {"init": {"address": None},
-                                                                     "remote": {"num_cpus": 2,
-                                                                                "num_gpus": 0}}}),
+        (
+            "ray_cluster",
+            "hydra_plugins.hydra_ray_launcher",
+            {"ray": {"init": {"address": None}, "remote": {"num_cpus": 2, "num_gpus": 0}}},
+        ),
     ],
-)  # fmt: skip
+)
 def test_launcher_configs_resolve(
     launcher: str, plugin: str, check: dict, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -129,8 +131,16 @@ def test_launcher_configs_resolve(
 
 # ----- end to end ---------------------------------------------------------------------------------
 def sweep_command(name: str, sweep_dir: Path) -> list[str]:
-    return [sys.executable, "train.py", "-m", "--config-dir", "sweeps", "--config-name", name,
-            f"hydra.sweep.dir={sweep_dir}"]  # fmt: skip
+    return [
+        sys.executable,
+        "train.py",
+        "-m",
+        "--config-dir",
+        "sweeps",
+        "--config-name",
+        name,
+        f"hydra.sweep.dir={sweep_dir}",
+    ]
 
 
 def run_sweep(name: str, sweep_dir: Path) -> str:

@@ -81,10 +81,10 @@ def test_kinematics_plausible_and_consistent(trials) -> None:
     t = trials[0]
     k = t.kinematics
     for base in (0, 19, 38, 57):
-        rot = k[:, base + 3:base + 12].reshape(-1, 3, 3)
+        rot = k[:, base + 3 : base + 12].reshape(-1, 3, 3)
         eye = np.einsum("tij,tkj->tik", rot, rot)
         assert np.allclose(eye, np.eye(3), atol=1e-6)
-        pos, vel = k[:, base:base + 3], k[:, base + 12:base + 15]
+        pos, vel = k[:, base : base + 3], k[:, base + 12 : base + 15]
         assert np.allclose(np.diff(pos, axis=0) * FPS, vel[1:], atol=1e-5)
     psm = k[:, 38:41]
     assert np.all(np.abs(psm) < 0.3)  # metres

@@ -43,11 +43,17 @@ def test_table_holds_the_release_facts() -> None:
     [
         (["data=synthetic"], "Suturing", [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]),
         (["data=synthetic", "data.task=Knot_Tying"], "Knot_Tying", [1, 11, 12, 13, 14, 15]),
-        (["data=jigsaws", "data.root=x", "data.task=Needle_Passing"], "Needle_Passing",
-         [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]),
+        (
+            ["data=jigsaws", "data.root=x", "data.task=Needle_Passing"],
+            "Needle_Passing",
+            [1, 2, 3, 4, 5, 6, 8, 9, 10, 11],
+        ),
         (["data=jigsaws_knot_tying", "data.root=x"], "Knot_Tying", [1, 11, 12, 13, 14, 15]),
-        (["data=jigsaws_needle_passing", "data.root=x"], "Needle_Passing",
-         [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]),
+        (
+            ["data=jigsaws_needle_passing", "data.root=x"],
+            "Needle_Passing",
+            [1, 2, 3, 4, 5, 6, 8, 9, 10, 11],
+        ),
         (["data=synthetic", "data.task=Knot_Tying", "data.classes=[1,12]"], "Knot_Tying", [1, 12]),
     ],
 )
@@ -140,13 +146,21 @@ def test_context_problems_lists_every_problem_of_a_file(tmp_path: Path) -> None:
     assert compass.context_problems(clean, 15, "Knot_Tying") == []
 
 
-TINY = ["latency_windows=2", "figures=false", "trainer.max_epochs=1",
-        "+trainer.limit_train_batches=3", "+trainer.limit_val_batches=2",
-        "trainer.enable_progress_bar=false"]  # fmt: skip
+TINY = [
+    "latency_windows=2",
+    "figures=false",
+    "trainer.max_epochs=1",
+    "+trainer.limit_train_batches=3",
+    "+trainer.limit_val_batches=2",
+    "trainer.enable_progress_bar=false",
+]
 
 
-SMALL = ["data.source.users=BCD", "data.source.trials_per_user=[2,3]",
-         "data.source.mean_duration_s=20"]  # fmt: skip
+SMALL = [
+    "data.source.users=BCD",
+    "data.source.trials_per_user=[2,3]",
+    "data.source.mean_duration_s=20",
+]
 
 
 def _compose_run(overrides: list[str], out: Path):
@@ -191,8 +205,12 @@ def test_multitask_source_and_shared_context() -> None:
     )
     trials = source.load(("kinematics", "context"))
     assert sorted({t.task for t in trials}) == ["Knot_Tying", "Suturing"] and len(trials) == 8
-    assert source.shared_context() == ("left_holding", "left_contact", "right_holding",
-                                       "right_contact")  # fmt: skip
+    assert source.shared_context() == (
+        "left_holding",
+        "left_contact",
+        "right_holding",
+        "right_contact",
+    )
     both_needles = MultiTaskSource(["Suturing", "Needle_Passing"], partial(SyntheticSource))
     assert both_needles.shared_context()[-1] == "needle_state"
     assert source.fingerprint(("kinematics",)) != both_needles.fingerprint(("kinematics",))
@@ -205,10 +223,15 @@ def test_leave_one_task_out_run(tmp_path: Path) -> None:
 
     from surgact.experiment.loop import run
 
-    overrides = ["data=synthetic_tasks", "data.tasks=[Suturing,Needle_Passing]",
-                 "+data.source.per_task.users=BCD", "data.source.per_task.trials_per_user=[2,2]",
-                 "data.source.per_task.mean_duration_s=20", "fold_protocol=loto",
-                 "fold=Needle_Passing"]  # fmt: skip
+    overrides = [
+        "data=synthetic_tasks",
+        "data.tasks=[Suturing,Needle_Passing]",
+        "+data.source.per_task.users=BCD",
+        "data.source.per_task.trials_per_user=[2,2]",
+        "data.source.per_task.mean_duration_s=20",
+        "fold_protocol=loto",
+        "fold=Needle_Passing",
+    ]
     cfg = _compose_run(overrides, tmp_path)
     assert list(cfg.data.classes) == [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
     results = run(cfg)
@@ -225,10 +248,17 @@ def test_context_recognizer_leave_one_task_out(tmp_path: Path) -> None:
 
     from surgact.experiment.loop import run
 
-    overrides = ["data=synthetic_tasks", "data.tasks=[Suturing,Needle_Passing]",
-                 "+data.source.per_task.users=BC", "data.source.per_task.trials_per_user=[2,2]",
-                 "data.source.per_task.mean_duration_s=20", "fold_protocol=loto",
-                 "fold=Needle_Passing", "task=context", "features=k14"]  # fmt: skip
+    overrides = [
+        "data=synthetic_tasks",
+        "data.tasks=[Suturing,Needle_Passing]",
+        "+data.source.per_task.users=BC",
+        "data.source.per_task.trials_per_user=[2,2]",
+        "data.source.per_task.mean_duration_s=20",
+        "fold_protocol=loto",
+        "fold=Needle_Passing",
+        "task=context",
+        "features=k14",
+    ]
     results = run(_compose_run(overrides, tmp_path))
     fold = json.loads((tmp_path / "folds" / "fold_Needle_Passing.json").read_text())
     assert fold["context_classes"][1] == [0, 2, 3, 4, 5]  # union: tissue (Suturing), ring (NP)

@@ -65,9 +65,19 @@ def test_window_scoring_mode_runs(tmp_path):
 
 def test_train_py_two_folds_prints_the_table(tmp_path):
     out = subprocess.run(
-        [sys.executable, "train.py", *SMALL, "fold=[B,C]", "trainer.max_epochs=1",
-         "trainer.enable_progress_bar=false", f"hydra.run.dir={tmp_path}"],
-        cwd=REPO, capture_output=True, text=True, timeout=600,
+        [
+            sys.executable,
+            "train.py",
+            *SMALL,
+            "fold=[B,C]",
+            "trainer.max_epochs=1",
+            "trainer.enable_progress_bar=false",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert "mean" in out.stdout and "f1@50" in out.stdout

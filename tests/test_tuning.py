@@ -29,10 +29,23 @@ TINY = [
 
 def _sweep(out: Path, *overrides: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "train.py", "-m", "--config-dir", "sweeps",
-         "--config-name", "tune_recognition", *TINY, f"hydra.sweep.dir={out}", *overrides],
-        cwd=REPO, capture_output=True, text=True, timeout=900,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "train.py",
+            "-m",
+            "--config-dir",
+            "sweeps",
+            "--config-name",
+            "tune_recognition",
+            *TINY,
+            f"hydra.sweep.dir={out}",
+            *overrides,
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
 
 
 def test_optuna_search_optimizes_the_validation_score(tmp_path: Path) -> None:

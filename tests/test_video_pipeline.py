@@ -14,8 +14,14 @@ from surgact.experiment.loop import run
 REPO = Path(__file__).resolve().parents[1]
 MINI = REPO / "tests" / "fixtures" / "jigsaws_mini"
 TRIALS = ("Suturing_B001", "Suturing_B002", "Suturing_C005", "Suturing_E003")
-FAST = ["fold=B", "trainer.max_epochs=1", "latency_windows=5", "figures=false",
-        "task.datamodule.val=user", "trainer.enable_progress_bar=false"]  # fmt: skip
+FAST = [
+    "fold=B",
+    "trainer.max_epochs=1",
+    "latency_windows=5",
+    "figures=false",
+    "task.datamodule.val=user",
+    "trainer.enable_progress_bar=false",
+]
 
 
 def write_vspatial(root: Path, n_frames: int = 200) -> None:
@@ -80,10 +86,17 @@ def test_video_group_without_files_fails_before_training(tmp_path):
 )
 def test_video_groups_on_the_embedded_dataset(tmp_path, features):
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[
-            f"features={features}", f"output_dir={tmp_path}", "data.source.users=BCD",
-            "data.source.trials_per_user=[2,2]", "data.source.mean_duration_s=20", *FAST,
-        ])  # fmt: skip
+        cfg = compose(
+            "train",
+            overrides=[
+                f"features={features}",
+                f"output_dir={tmp_path}",
+                "data.source.users=BCD",
+                "data.source.trials_per_user=[2,2]",
+                "data.source.mean_duration_s=20",
+                *FAST,
+            ],
+        )
     assert "B" in run(cfg)["per_fold"]
 
 

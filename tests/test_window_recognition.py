@@ -68,8 +68,12 @@ def changed_after(trial: Trial, frame: int) -> Trial:
 
 def stream_module(seed: int = 0) -> StreamRecognitionModule:
     torch.manual_seed(seed)
-    module = StreamRecognitionModule(14, 10, meta=META, **module_kwargs(
-        "recognition_stream", net=dict(channels=8, n_layers=3, lookahead=30)))
+    module = StreamRecognitionModule(
+        14,
+        10,
+        meta=META,
+        **module_kwargs("recognition_stream", net=dict(channels=8, n_layers=3, lookahead=30)),
+    )
     return module.eval()
 
 
@@ -116,8 +120,16 @@ def test_the_datamodule_observes_the_window_labels_and_their_causal_history(mode
 
     def test_tensors(data: list[Trial]):
         observed, _ = recognize_windows(module, META, data[:1], CLASSES, 3, 10, 5)
-        dm = LOUODataModule(data, ["k14", "g"], CLASSES, "B", task="prediction", pred=5,
-                            val="none", test_observed_gestures=observed)  # fmt: skip
+        dm = LOUODataModule(
+            data,
+            ["k14", "g"],
+            CLASSES,
+            "B",
+            task="prediction",
+            pred=5,
+            val="none",
+            test_observed_gestures=observed,
+        )
         dm.setup("fit")
         return [dm.test_set.tensors[i] for i in (1, 7, 8, 9)]  # g_obs, elapsed, past, pace
 
@@ -146,8 +158,9 @@ def test_stream_window_labels_match_its_own_evaluation_on_aligned_windows():
 
 def test_a_window_shorter_than_the_recognizers_is_refused():
     with pytest.raises(ConfigError, match="obs \\* downsample = 15 frames"):
-        recognize_windows(LastFrameRecognizer(), META, [indexed_trial("Suturing_B001", 200)],
-                          CLASSES, 3, 5, 5)  # fmt: skip
+        recognize_windows(
+            LastFrameRecognizer(), META, [indexed_trial("Suturing_B001", 200)], CLASSES, 3, 5, 5
+        )
 
 
 def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
@@ -161,10 +174,15 @@ def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
     from surgact.experiment.tasks import prediction
 
     cfg = make_cfg(
-        tmp_path, "features=k14_g", "task.gestures=recognized", "trainer.max_epochs=1",
-        "figures=false", "task.datamodule.train_stride=5",
-        "task.recognition.model=recognition_stream", "+task.recognition.trainer.max_epochs=2",
-    )  # fmt: skip
+        tmp_path,
+        "features=k14_g",
+        "task.gestures=recognized",
+        "trainer.max_epochs=1",
+        "figures=false",
+        "task.datamodule.train_stride=5",
+        "task.recognition.model=recognition_stream",
+        "+task.recognition.trainer.max_epochs=2",
+    )
     rec_cfg = prediction.recognition_config(cfg, tmp_path / "rec")
     assert rec_cfg.task.datamodule._target_.endswith("SequenceDataModule")
     assert rec_cfg.callbacks.model_checkpoint.monitor == "val/score"
@@ -188,7 +206,11 @@ def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
     observed, info = prediction.recognized_gestures(cfg, trials, "B", data_hash)
     assert not info["trained_now"] and info["checkpoint"] == str(ckpt)
     # the window model asked for, the stream checkpoint given: refused
-    window = make_cfg(tmp_path / "w", "features=k14_g", "task.gestures=recognized",
-                      f"task.recognition.dir={folds}")  # fmt: skip
+    window = make_cfg(
+        tmp_path / "w",
+        "features=k14_g",
+        "task.gestures=recognized",
+        f"task.recognition.dir={folds}",
+    )
     with pytest.raises(ConfigError, match="StreamRecognitionModule model, task.recognition"):
         prediction.recognized_gestures(window, trials, "B", data_hash)

@@ -53,6 +53,7 @@ def model_settings(option: str) -> dict[str, Any]:
     assert isinstance(settings, dict)
     return settings
 
+
 NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")  # one path part: no '/', no '..'
 
 
@@ -190,8 +191,12 @@ def _type_name(hint: Any) -> str:
     return str(hint).replace("typing.", "").replace("<class '", "").replace("'>", "")
 
 
-BOUNDS = (("ge", ">=", operator.ge), ("gt", ">", operator.gt), ("le", "<=", operator.le),
-          ("lt", "<", operator.lt))  # fmt: skip
+BOUNDS = (
+    ("ge", ">=", operator.ge),
+    ("gt", ">", operator.gt),
+    ("le", "<=", operator.le),
+    ("lt", "<", operator.lt),
+)
 
 
 def _range_problem(value: Any, meta: Mapping[str, Any]) -> str | None:
@@ -297,7 +302,6 @@ def _file_name_problems(node: Any, key: str, prefix: str) -> list[str]:
     if not text or Path(text).is_absolute() or ".." in parts or "\\" in text:
         return [f"{prefix}{key}={text!r}: must stay inside its folder (a relative name, no '..')"]
     return []
-
 
 
 def _target_class(target: Any) -> type | None:

@@ -27,9 +27,25 @@ def _tuning() -> bool:
 # The last word of every metric name surgact records (acc, val_edit, gt_f1@10, rmse_mean,
 # change_time_err_ms, needle_state/f1, ...): an objective ending otherwise names no metric.
 METRIC_ENDINGS = frozenset(
-    ("acc", "edit", "f1", "f1@10", "f1@25", "f1@50", "mean", "ms", "rate", "recall", "share",
-     "windows", "count", "gate", "steps", "window")
-)  # fmt: skip
+    (
+        "acc",
+        "edit",
+        "f1",
+        "f1@10",
+        "f1@25",
+        "f1@50",
+        "mean",
+        "ms",
+        "rate",
+        "recall",
+        "share",
+        "windows",
+        "count",
+        "gate",
+        "steps",
+        "window",
+    )
+)
 
 
 def check_objective(objective: str, tuning: bool) -> None:
@@ -59,6 +75,7 @@ def objective_value(results: dict[str, Any], objective: str, tuning: bool) -> fl
     if stat is None:
         return None
     return float("nan") if stat.get("mean") is None else float(stat["mean"])  # NaN: JSON null
+
 
 # Launcher options (conf/hydra/launcher/) -> (the Hydra plugin they need, the extra installing it).
 LAUNCHER_PLUGINS = {

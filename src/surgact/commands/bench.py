@@ -82,7 +82,11 @@ def group_graphs(group: str, n_classes: int = 10, seed: int = 0) -> tuple[dict, 
 
 
 def _stream_ms(
-    graphs: dict, in_dim: int, backend: str, windows: int, parts: list[str] | None = None,
+    graphs: dict,
+    in_dim: int,
+    backend: str,
+    windows: int,
+    parts: list[str] | None = None,
     context: str = "context",
 ) -> dict[str, float]:
     """Per-window wall and CPU time of the streaming API (push of the window's last frame);
@@ -99,16 +103,21 @@ def _stream_ms(
         "test_user": "-",
     }
     pred_meta = {**rec_meta, "downsample": 3, "obs": 10, "pred": 10}
-    pipe = StreamingPipeline(graphs["recognition"], rec_meta, graphs["prediction"], pred_meta,
-                             backend, threads=None)  # fmt: skip
+    pipe = StreamingPipeline(
+        graphs["recognition"], rec_meta, graphs["prediction"], pred_meta, backend, threads=None
+    )
     push: Any = lambda frame, pos: pipe.push({"features": frame, "positions": pos})  # noqa: E731
     if parts and "ci" in parts:
         from surgact.commands.bench_stream import random_context_graph
         from surgact.runtime.context_pipeline import ContextStreamingPipeline
 
         in_dim -= PART_WIDTHS["ci"]
-        ctx_meta = {**rec_meta, "features": [p for p in parts if p != "ci"],
-                    "scaler_mean": [0.0] * in_dim, "scaler_scale": [1.0] * in_dim}  # fmt: skip
+        ctx_meta = {
+            **rec_meta,
+            "features": [p for p in parts if p != "ci"],
+            "scaler_mean": [0.0] * in_dim,
+            "scaler_scale": [1.0] * in_dim,
+        }
         graph = random_context_graph(in_dim, context, _model_kwargs)
         live = ContextStreamingPipeline(graph, ctx_meta, pipe, backend)
         push = live.push
@@ -163,8 +172,9 @@ def bench_latency(
         return {"kind": "latency", "machine": machine(), "threads": threads, "rows": rows}
     if run:
         named = {"recognition": "recognition", "prediction": "prediction", "pipeline": "both"}
-        sets = {"+".join(pipe.parts): ({named[k]: g for k, g in pipe.graphs().items()},
-                                      pipe.in_dim)}  # fmt: skip
+        sets = {
+            "+".join(pipe.parts): ({named[k]: g for k, g in pipe.graphs().items()}, pipe.in_dim)
+        }
     else:
         sets = {g: group_graphs(g) for g in groups}
     rows = []
@@ -181,8 +191,9 @@ def bench_latency(
                 for ctx in ("context", "context_stream") if "ci" in group.split("_") else ():
                     parts = [p for p in group.split("_") if p != "g"]
                     stats = _stream_ms(graphs, in_dim, backend, max(10, n_runs // 10), parts, ctx)
-                    rows.append({"group": group, "model": f"stream+{ctx}", "backend": backend,
-                                 **stats})  # fmt: skip
+                    rows.append(
+                        {"group": group, "model": f"stream+{ctx}", "backend": backend, **stats}
+                    )
     if ladder:
         for group, (graphs, in_dim) in sets.items():
             if "both" in graphs:
@@ -209,13 +220,17 @@ def onnx_ladder(group: str, graph: Any, in_dim: int, n_runs: int) -> list[dict[s
     from surgact.runtime.export_forms import export_form
     from surgact.runtime.export_layers import compact
 
-    forms = {"batched": compact(graph), "single": compact(graph, single=True),
-             "graph1d": export_form(graph, single=True, conv2d=False)}  # fmt: skip
+    forms = {
+        "batched": compact(graph),
+        "single": compact(graph, single=True),
+        "graph1d": export_form(graph, single=True, conv2d=False),
+    }
     rows = []
     for label, dynamic, form in LADDER:
         buffers = example_inputs(graph, in_dim)
-        model = to_onnx(forms.get(form, graph), buffers, dynamic_batch=dynamic,
-                        export_forms=form == "graph")  # fmt: skip
+        model = to_onnx(
+            forms.get(form, graph), buffers, dynamic_batch=dynamic, export_forms=form == "graph"
+        )
         fn = OnnxRunner(model).bound(graph.input_names, buffers)
         rows.append({"group": group, "model": "both", "backend": label, **timed(fn, n_runs)})
     return rows
@@ -259,8 +274,13 @@ def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
     from surgact.experiment.tasks.common import build_datamodule, build_module
 
     out = tempfile.mkdtemp(prefix="surgact-bench-")
-    base = [f"output_dir={out}", "~logger", "figures=false", "latency_windows=0",
-            "trainer.enable_progress_bar=false"]  # fmt: skip
+    base = [
+        f"output_dir={out}",
+        "~logger",
+        "figures=false",
+        "latency_windows=0",
+        "trainer.enable_progress_bar=false",
+    ]
     with initialize_config_dir(str(Path(CONFIG_DIR).resolve()), version_base=None):
         cfg = compose("train", overrides=base + overrides)
     if cfg.get("threads"):
@@ -270,10 +290,16 @@ def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
     load_s = time.perf_counter() - started
     if row:
         result = loop.run(cfg)
-        return {"kind": "train_row", "machine": machine(), "overrides": overrides,
-                "wall_time_s": time.perf_counter() - started, "load_s": load_s,
-                "folds": result["folds"], "data_hash": data_hash,
-                "summary": result["summary"]}  # fmt: skip
+        return {
+            "kind": "train_row",
+            "machine": machine(),
+            "overrides": overrides,
+            "wall_time_s": time.perf_counter() - started,
+            "load_s": load_s,
+            "folds": result["folds"],
+            "data_hash": data_hash,
+            "summary": result["summary"],
+        }
     if cfg.task.name != "recognition":
         raise SystemExit("bench train times the recognition task (task=recognition)")
     from surgact.data.folds import resolve_fold_users
@@ -283,8 +309,7 @@ def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
     dm = build_datamodule(cfg, trials, user, "recognition")
     module = build_module(cfg, dm, {}, in_dim=dm.n_features, n_classes=len(dm.classes))
     timer = _EpochTimer()
-    trainer = instantiate(cfg.trainer, logger=False, callbacks=[timer],
-                          enable_checkpointing=False)  # fmt: skip
+    trainer = instantiate(cfg.trainer, logger=False, callbacks=[timer], enable_checkpointing=False)
     trainer.fit(module, datamodule=dm)
     n_windows = len(dm.train_set)
     epochs, train = np.asarray(timer.epochs), np.asarray(timer.train)
@@ -368,9 +393,11 @@ def table(report: dict[str, Any]) -> str:
         f"{'group':<14}{'model':<{m}}{'backend':<37}{'p50':>8}{'p90':>8}{'p99':>8}{'cpu p50':>9}",
     ]
     for r in report["rows"]:
-        lines.append(f"{r['group']:<14}{r['model']:<{m}}{r['backend']:<37}"
-                     f"{r['p50_ms']:8.3f}{r['p90_ms']:8.3f}{r['p99_ms']:8.3f}"
-                     f"{r.get('cpu_p50_ms', float('nan')):9.3f}")  # fmt: skip
+        lines.append(
+            f"{r['group']:<14}{r['model']:<{m}}{r['backend']:<37}"
+            f"{r['p50_ms']:8.3f}{r['p90_ms']:8.3f}{r['p99_ms']:8.3f}"
+            f"{r.get('cpu_p50_ms', float('nan')):9.3f}"
+        )
     return "\n".join(lines)
 
 
@@ -378,25 +405,35 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="surgact bench", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="kind", required=True)
     shows = argparse.ArgumentDefaultsHelpFormatter
-    lat = sub.add_parser("latency", formatter_class=shows,
-                         help="ms per 1 s window at batch 1, per group, model and backend")
+    lat = sub.add_parser(
+        "latency",
+        formatter_class=shows,
+        help="ms per 1 s window at batch 1, per group, model and backend",
+    )
     lat.add_argument("--groups", default=",".join(GROUPS), help="feature groups (comma list)")
-    lat.add_argument("--backends", default=",".join(QUICK_BACKENDS),
-                     help=f"comma list of {', '.join(BACKENDS)}; aoti (AOTInductor) compiles each "
-                          "graph first, about a minute each, so it runs only when named")
+    lat.add_argument(
+        "--backends",
+        default=",".join(QUICK_BACKENDS),
+        help=f"comma list of {', '.join(BACKENDS)}; aoti (AOTInductor) compiles each "
+        "graph first, about a minute each, so it runs only when named",
+    )
     lat.add_argument("--n", type=int, default=300, help="timed windows per row")
     lat.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     lat.add_argument("--run", default=None, help="time a trained run's models instead")
     lat.add_argument("--fold", default=None, help="the fold of --run, e.g. B")
     lat.add_argument("--ladder", action="store_true", help="also time each ONNX export step")
-    lat.add_argument("--model", default="recognition",
-                     choices=("recognition", "recognition_stream"),
-                     help="recognition_stream: the stateful recognizer")  # fmt: skip
+    lat.add_argument(
+        "--model",
+        default="recognition",
+        choices=("recognition", "recognition_stream"),
+        help="recognition_stream: the stateful recognizer",
+    )
     tr = sub.add_parser("train", formatter_class=shows, help="seconds per epoch of one fold")
     tr.add_argument("--row", action="store_true", help="time every fold of the row")
     tr.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. fold=B features=k14")
-    da = sub.add_parser("data", formatter_class=shows,
-                        help="load time: text parse vs kinematics cache")
+    da = sub.add_parser(
+        "data", formatter_class=shows, help="load time: text parse vs kinematics cache"
+    )
     da.add_argument("--root", required=True, help="folder holding <Task>/ (JIGSAWS)")
     da.add_argument("--compass-root", default=None, help="COMPASS root (for context parts)")
     da.add_argument("--parts", default="k14", help="feature parts, e.g. k14_c")
@@ -410,14 +447,22 @@ def main(argv: list[str] | None = None) -> int:
     if not args.overwrite:
         refuse_existing([out])  # before anything is timed
     if args.kind == "latency":
-        report = bench_latency(args.groups.split(","), args.backends.split(","), args.n,
-                               args.threads, args.run, args.fold, args.ladder,
-                               args.model)  # fmt: skip
+        report = bench_latency(
+            args.groups.split(","),
+            args.backends.split(","),
+            args.n,
+            args.threads,
+            args.run,
+            args.fold,
+            args.ladder,
+            args.model,
+        )
     elif args.kind == "train":
         report = bench_train(args.overrides, args.row)
     else:
-        report = bench_data(args.root, args.compass_root, args.parts.split("_"), args.repeats,
-                            args.cache_dir)  # fmt: skip
+        report = bench_data(
+            args.root, args.compass_root, args.parts.split("_"), args.repeats, args.cache_dir
+        )
     print(table(report))
     write_json_atomic(out, report)
     print(f"wrote {out}")

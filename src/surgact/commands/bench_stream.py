@@ -85,13 +85,22 @@ def random_rows(
         for group, (widths, prediction) in sets.items():
             for lookahead in (30, 0):
                 graph = random_stream_graph(widths, {**settings, "lookahead": lookahead})
-                rows += stream_rows(group, graph, prediction, sum(widths.values()), backend,
-                                    n_runs, parts=list(widths))  # fmt: skip
+                rows += stream_rows(
+                    group,
+                    graph,
+                    prediction,
+                    sum(widths.values()),
+                    backend,
+                    n_runs,
+                    parts=list(widths),
+                )
                 if "ci" in widths and lookahead and settings_of is not None:
-                    context = random_context_graph(sum(widths.values()) - widths["ci"],
-                                                   "context_stream", settings_of)  # fmt: skip
-                    rows += live_rows(group, widths, graph, prediction, context, backend,
-                                      max(20, n_runs // 10))  # fmt: skip
+                    context = random_context_graph(
+                        sum(widths.values()) - widths["ci"], "context_stream", settings_of
+                    )
+                    rows += live_rows(
+                        group, widths, graph, prediction, context, backend, max(20, n_runs // 10)
+                    )
     return rows
 
 
@@ -117,15 +126,33 @@ def live_rows(
 
     full, parts = sum(widths.values()), list(widths)
     width = full - widths["ci"]
-    meta = {"features": parts, "classes": list(range(10)), "window": 30,
-            "scaler_mean": [0.0] * full, "scaler_scale": [1.0] * full,
-            "test_user": "-"}  # fmt: skip
+    meta = {
+        "features": parts,
+        "classes": list(range(10)),
+        "window": 30,
+        "scaler_mean": [0.0] * full,
+        "scaler_scale": [1.0] * full,
+        "test_user": "-",
+    }
     pred_meta = {**meta, "downsample": 3, "obs": 10, "pred": 10} if prediction else None
-    ctx_meta = {**meta, "features": [p for p in parts if p != "ci"],
-                "scaler_mean": [0.0] * width, "scaler_scale": [1.0] * width}  # fmt: skip
-    pipes = {mode: ContextStreamingPipeline(context, ctx_meta, StreamingPipeline(
-        recognition, meta, prediction, pred_meta, backend, threads=None, frames=False), backend,
-        mode) for mode in CONTEXT_MODES}  # fmt: skip
+    ctx_meta = {
+        **meta,
+        "features": [p for p in parts if p != "ci"],
+        "scaler_mean": [0.0] * width,
+        "scaler_scale": [1.0] * width,
+    }
+    pipes = {
+        mode: ContextStreamingPipeline(
+            context,
+            ctx_meta,
+            StreamingPipeline(
+                recognition, meta, prediction, pred_meta, backend, threads=None, frames=False
+            ),
+            backend,
+            mode,
+        )
+        for mode in CONTEXT_MODES
+    }
     rng = np.random.default_rng(2)
     blocks = -(-(windows + 1) // (BLOCK // 30 - 2))  # enough to time ``windows`` windows each
     frames = rng.standard_normal((BLOCK * blocks, width), dtype=np.float32)
@@ -153,20 +180,47 @@ def live_rows(
     differ = {mode: int((np.stack(states[mode]) != ref).sum()) for mode in pipes}
     what = "+pred" if prediction is not None else ""
     name = f"stream W=30: live context+rec{what}"
-    rows = [{"group": group, "backend": backend, "cpu_p50_ms": float(np.median(cpu[mode])),
-             "model": f"{name} (context: {mode})", **percentiles(ms[mode]),
-             "states_differing": differ[mode], "states": ref.size} for mode in pipes]
-    rows.append({"group": group, "backend": backend, "model": f"{name} (context: frames), "
-                 "push within a window", **percentiles(frame_ms["frames"])})  # fmt: skip
+    rows = [
+        {
+            "group": group,
+            "backend": backend,
+            "cpu_p50_ms": float(np.median(cpu[mode])),
+            "model": f"{name} (context: {mode})",
+            **percentiles(ms[mode]),
+            "states_differing": differ[mode],
+            "states": ref.size,
+        }
+        for mode in pipes
+    ]
+    rows.append(
+        {
+            "group": group,
+            "backend": backend,
+            "model": f"{name} (context: frames), push within a window",
+            **percentiles(frame_ms["frames"]),
+        }
+    )
     return rows
 
 
 def trained_rows(pipe: StreamingPipeline, backends: list[str], n_runs: int) -> list[dict]:
     """Rows of a trained run's pipeline (its normalizers, its prediction graph if any)."""
     group = "+".join(pipe.parts)
-    return [row for backend in backends for row in stream_rows(
-        group, pipe.recognition, pipe.prediction, pipe.in_dim, backend, n_runs, pipe.rec_meta,
-        pipe.pred_meta or None, pipe.parts)]  # fmt: skip
+    return [
+        row
+        for backend in backends
+        for row in stream_rows(
+            group,
+            pipe.recognition,
+            pipe.prediction,
+            pipe.in_dim,
+            backend,
+            n_runs,
+            pipe.rec_meta,
+            pipe.pred_meta or None,
+            pipe.parts,
+        )
+    ]
 
 
 def stream_rows(
@@ -196,8 +250,10 @@ def stream_rows(
     net = recognition.net
     if tcn_ring.TCNRingForm.supports(net):
         form = tcn_ring.TCNRingForm(net, W).eval()
-        row(f"stream W={W}: rec (ring form)", timed(tcn_ring.RingRunner(form, backend, (x,)),
-                                                     n_runs))  # fmt: skip
+        row(
+            f"stream W={W}: rec (ring form)",
+            timed(tcn_ring.RingRunner(form, backend, (x,)), n_runs),
+        )
         if prediction is not None and W == prediction.obs * 3:
             fused = StatefulPipelineGraph(form, prediction, 3).eval()
             x_obs = np.ascontiguousarray(x[:, ::3])
@@ -205,19 +261,29 @@ def stream_rows(
             runner = tcn_ring.RingRunner(fused, backend, (x, x_obs, pos))
             row(f"stream W={W}: rec+pred (fused, ring)", timed(runner, n_runs))
     live = parts is not None and GEOMETRY_PART in parts  # raw kinematics in, kgeo per push
-    meta = rec_meta or {"features": list(parts) if live else ["bench"],
-                        "classes": list(range(10)), "window": 30,
-                        "scaler_mean": [0.0] * in_dim, "scaler_scale": [1.0] * in_dim,
-                        "test_user": "-"}  # fmt: skip
+    meta = rec_meta or {
+        "features": list(parts) if live else ["bench"],
+        "classes": list(range(10)),
+        "window": 30,
+        "scaler_mean": [0.0] * in_dim,
+        "scaler_scale": [1.0] * in_dim,
+        "test_user": "-",
+    }
     if prediction is not None and pred_meta is None:
         pred_meta = {**meta, "downsample": 3, "obs": 10, "pred": 10}
     pipe = StreamingPipeline(recognition, meta, prediction, pred_meta, backend, threads=None)
     what = "+pred" if prediction is not None else ""
     for raw in (True, False) if live else (False,):
-        frame_ms, frame_cpu, window_ms, window_cpu = _pushes(pipe, in_dim, max(20, n_runs // 10),
-                                                             raw)  # fmt: skip
-        given = (" (raw kinematics in, kgeo per push)" if raw
-                 else " (feature vectors in)" if live else "")  # fmt: skip
+        frame_ms, frame_cpu, window_ms, window_cpu = _pushes(
+            pipe, in_dim, max(20, n_runs // 10), raw
+        )
+        given = (
+            " (raw kinematics in, kgeo per push)"
+            if raw
+            else " (feature vectors in)"
+            if live
+            else ""
+        )
         if W == 1:
             cpu = {"cpu_p50_ms": float(np.median(frame_cpu))}
             row(f"stream W=1: API push, 1 frame{given}", {**percentiles(frame_ms), **cpu})
@@ -226,12 +292,15 @@ def stream_rows(
         if isinstance(pipe._run, FrameStepper):  # the causal stages ran on every push
             row(f"stream W={W}: API push within a window (frames){given}", percentiles(frame_ms))
     if isinstance(pipe._run, FrameStepper):
-        pipe = StreamingPipeline(recognition, meta, prediction, pred_meta, backend, threads=None,
-                                 frames=False)  # fmt: skip
+        pipe = StreamingPipeline(
+            recognition, meta, prediction, pred_meta, backend, threads=None, frames=False
+        )
         window_ms, window_cpu = _pushes(pipe, in_dim, max(20, n_runs // 10), live)[2:]
         cpu = {"cpu_p50_ms": float(np.median(window_cpu))}
-        row(f"stream W={W}: API window{what}, one call per window", {**percentiles(window_ms),
-                                                                     **cpu})  # fmt: skip
+        row(
+            f"stream W={W}: API window{what}, one call per window",
+            {**percentiles(window_ms), **cpu},
+        )
     return rows
 
 
@@ -263,8 +332,13 @@ def _pushes(
     pipe.reset()
     as_arrays = pipe._pos_index is not None or not pipe.has_prediction  # the fast form of push
     for i in range(len(frames)):
-        item = (given[i] if given is not None else frames[i] if as_arrays
-                else {"features": frames[i], "positions": positions[i]})  # fmt: skip
+        item = (
+            given[i]
+            if given is not None
+            else frames[i]
+            if as_arrays
+            else {"features": frames[i], "positions": positions[i]}
+        )
         wall, cpu = time.perf_counter(), time.thread_time_ns()
         result = pipe.push(item)
         cpu_ms, wall_ms = (time.thread_time_ns() - cpu) / 1e6, (time.perf_counter() - wall) * 1e3

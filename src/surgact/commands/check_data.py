@@ -142,13 +142,16 @@ def check_trial(
                     f"{source.task} ({', '.join(f'G{c}' for c in classes)}; data.classes)"
                 )
             if report.labeled < window:
-                report.problems.append(f"{tr_path}: {report.labeled} labeled frames, fewer than "
-                                       f"one window ({window})")  # fmt: skip
+                report.problems.append(
+                    f"{tr_path}: {report.labeled} labeled frames, fewer than one window ({window})"
+                )
             end = int(np.flatnonzero(labels != UNLABELED)[-1]) + 1 if report.labeled else 0
             report.used = end
             if report.labeled and report.frames - end > TAIL_NOTE_FRAMES:
-                report.notes.append(f"{tr_path}: the transcript ends at frame {end} of "
-                                    f"{report.frames} (the last {report.frames - end} unlabeled)")
+                report.notes.append(
+                    f"{tr_path}: the transcript ends at frame {end} of "
+                    f"{report.frames} (the last {report.frames - end} unlabeled)"
+                )
         except SurgactError as error:
             report.problems.append(str(error))
     if meta and name not in meta:  # a missing meta file is one note, not 38 problems
@@ -313,18 +316,37 @@ def _status(t: TrialReport) -> str:
 
 def format_report(report: DataReport) -> str:
     """The per-trial table, then problems and missing things."""
-    head = ("trial", "user", "skill", "frames", "labeled", "segs", "gestures (G)",
-            "ctx rows/frames", *MOD_COLUMNS, "status")  # fmt: skip
+    head = (
+        "trial",
+        "user",
+        "skill",
+        "frames",
+        "labeled",
+        "segs",
+        "gestures (G)",
+        "ctx rows/frames",
+        *MOD_COLUMNS,
+        "status",
+    )
 
     def cell(value: int | None) -> str:
         return "-" if value is None else str(value)
 
     rows = [
-        (t.name.rsplit("_", 1)[1], t.user, t.skill, cell(t.frames), cell(t.labeled),
-         cell(t.segments), _gesture_list(t.gestures), t.context,
-         *(t.modalities.get(c, "n/c") for c in MOD_COLUMNS), _status(t))
+        (
+            t.name.rsplit("_", 1)[1],
+            t.user,
+            t.skill,
+            cell(t.frames),
+            cell(t.labeled),
+            cell(t.segments),
+            _gesture_list(t.gestures),
+            t.context,
+            *(t.modalities.get(c, "n/c") for c in MOD_COLUMNS),
+            _status(t),
+        )
         for t in report.trials
-    ]  # fmt: skip
+    ]
     widths = [max(len(str(r[i])) for r in [head, *rows]) for i in range(len(head))]
     lines = [
         "  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)) for r in [head, *rows]
@@ -366,12 +388,20 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--root", required=True, help="JIGSAWS root (the folder containing <Task>/)")
     p.add_argument("--compass-root", help="COMPASS root (containing Datasets/dV)")
     p.add_argument("--task", default="Suturing", help="Suturing, Needle_Passing or Knot_Tying")
-    p.add_argument("--classes", metavar="1,2,...", default=None,
-                   help="gesture ids every transcript must stay within (default: the task's)")
+    p.add_argument(
+        "--classes",
+        metavar="1,2,...",
+        default=None,
+        help="gesture ids every transcript must stay within (default: the task's)",
+    )
     for m in VIDEO_MODALITIES:
         p.add_argument(f"--{m}", metavar="DIR", help=f"folder of per-trial {m} features")
-    p.add_argument("--vspatial-splits", metavar="B=Split_1,...", default=None,
-                   help="V_Spatial split folder of each held-out user (data.vspatial_splits)")
+    p.add_argument(
+        "--vspatial-splits",
+        metavar="B=Split_1,...",
+        default=None,
+        help="V_Spatial split folder of each held-out user (data.vspatial_splits)",
+    )
     p.add_argument("--video-tolerance", type=count(0), default=5)
     p.add_argument("--window", type=count(1), default=30, help="frames per window (W_obs)")
     return p
@@ -386,21 +416,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     video = {m: getattr(args, m) for m in VIDEO_MODALITIES}
     pairs = [p.split("=", 1) for p in (args.vspatial_splits or "").split(",") if p]
     if any(len(p) != 2 for p in pairs):
-        print(f"error: --vspatial-splits {args.vspatial_splits!r}: expected B=Split_1,C=Split_2",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"error: --vspatial-splits {args.vspatial_splits!r}: expected B=Split_1,C=Split_2",
+            file=sys.stderr,
+        )
         return 2
     try:
-        source = JigsawsSource(args.root, args.task, args.compass_root, video=video,
-                               video_tolerance=args.video_tolerance,
-                               vspatial_splits=dict(pairs) or None)  # fmt: skip
+        source = JigsawsSource(
+            args.root,
+            args.task,
+            args.compass_root,
+            video=video,
+            video_tolerance=args.video_tolerance,
+            vspatial_splits=dict(pairs) or None,
+        )
     except SurgactError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     try:
         classes = [int(c) for c in args.classes.split(",")] if args.classes else None
     except ValueError:
-        print(f"error: --classes {args.classes!r}: expected gesture ids, e.g. 1,2,3",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"error: --classes {args.classes!r}: expected gesture ids, e.g. 1,2,3", file=sys.stderr
+        )
         return 2
     if classes is not None and len(set(classes)) != len(classes):
         print(f"error: --classes {args.classes!r}: a gesture listed twice", file=sys.stderr)

@@ -70,9 +70,16 @@ def default_out(run: Run, cfg: DictConfig) -> Path:
     """``outputs/evaluate/recognition/<data>/<surgical task>/<model>/<features>/<time>``, of the
     data evaluated on."""
     surgical = str(cfg.data.get("task") or "tasks")
-    return (Path("outputs") / "evaluate" / "recognition" / str(cfg.data.name) / surgical
-            / run.model / str(run.config["features"]["name"])
-            / time.strftime("%Y-%m-%d_%H-%M-%S"))  # fmt: skip
+    return (
+        Path("outputs")
+        / "evaluate"
+        / "recognition"
+        / str(cfg.data.name)
+        / surgical
+        / run.model
+        / str(run.config["features"]["name"])
+        / time.strftime("%Y-%m-%d_%H-%M-%S")
+    )
 
 
 def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = None) -> dict:
@@ -91,8 +98,9 @@ def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = Non
     models = fold_models(run, folds)
     config = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(config, dict)
-    config.update({k: run.config[k] for k in ("task", "features", "model", "seed")
-                   if k in run.config})  # fmt: skip
+    config.update(
+        {k: run.config[k] for k in ("task", "features", "model", "seed") if k in run.config}
+    )
     config.update(fold_protocol=protocol, output_dir=str(out))
     header = {
         "config": config,
@@ -127,8 +135,9 @@ def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = Non
             "metrics": metrics,
             "checkpoint": str(model.path),
             "fold": {"test": sorted(stitched)},
-            "predictions": {n: {"pred": stitched[n].tolist(), "target": targets[n].tolist()}
-                            for n in stitched},  # fmt: skip
+            "predictions": {
+                n: {"pred": stitched[n].tolist(), "target": targets[n].tolist()} for n in stitched
+            },
             "classes": run.classes,
         }
     if not per_fold:
@@ -139,9 +148,16 @@ def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = Non
     for fold, result in fold_files.items():
         write_json_atomic(out / "folds" / f"fold_{fold}.json", result)
     summary = summarize(per_fold)
-    results = {**header, "task": "recognition", "features": run.config["features"]["name"],
-               "folds": list(per_fold), "folds_this_run": list(per_fold), "per_fold": per_fold,
-               "summary": summary, "wall_time_s": time.time() - started}  # fmt: skip
+    results = {
+        **header,
+        "task": "recognition",
+        "features": run.config["features"]["name"],
+        "folds": list(per_fold),
+        "folds_this_run": list(per_fold),
+        "per_fold": per_fold,
+        "summary": summary,
+        "wall_time_s": time.time() - started,
+    }
     write_json_atomic(out / "results.json", results)
     return results
 
@@ -165,10 +181,15 @@ def main(argv: list[str] | None = None) -> int:
     folds = args.fold.split(",") if args.fold else None
     results = evaluate(run, cfg, out, folds)
     where = f"{cfg.data.name} {cfg.data.get('task', '')}".strip()
-    print(f"\nevaluate {run.path} ({model_label(run.model, run.causality)}) on {where} | "
-          f"{run.config['features']['name']} | {len(results['per_fold'])} fold(s)")  # fmt: skip
-    columns = [c for c in ("acc", "edit", "f1@10", "f1@25", "f1@50", "window_acc")
-               if c in results["summary"]]  # fmt: skip
+    print(
+        f"\nevaluate {run.path} ({model_label(run.model, run.causality)}) on {where} | "
+        f"{run.config['features']['name']} | {len(results['per_fold'])} fold(s)"
+    )
+    columns = [
+        c
+        for c in ("acc", "edit", "f1@10", "f1@25", "f1@50", "window_acc")
+        if c in results["summary"]
+    ]
     print(format_table(results["per_fold"], results["summary"], columns))
     from surgact.reporting.render import to_markdown
     from surgact.reporting.tables import build_report

@@ -111,8 +111,10 @@ def export_stateful(
             return tuple(o.numpy() for o in program(*_tensors(arrays)))
 
     runners = {b: OnnxRunner(path[b]) for b in ("onnx", "onnx_static")}
-    files = {"export": exported, **{b: partial(r, names=graph.input_names)
-                                    for b, r in runners.items()}}  # fmt: skip
+    files = {
+        "export": exported,
+        **{b: partial(r, names=graph.input_names) for b, r in runners.items()},
+    }
     return {backend: window_parity(graph, step, steps) for backend, step in files.items()}
 
 

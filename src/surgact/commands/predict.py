@@ -143,13 +143,17 @@ def predict(
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="surgact predict", description=__doc__.split("\n")[0])
     parser.add_argument("--run", required=True, help="output folder of a finished recognition run")
-    parser.add_argument("--kinematics", required=True,
-                        help="a JIGSAWS kinematics file, or a folder of them (*.txt)")  # fmt: skip
+    parser.add_argument(
+        "--kinematics", required=True, help="a JIGSAWS kinematics file, or a folder of them (*.txt)"
+    )
     parser.add_argument("--out", required=True, help="folder for the transcripts, CSVs, PNGs")
     which = parser.add_mutually_exclusive_group()
     which.add_argument("--fold", help="use this fold's model only (e.g. B)")
-    which.add_argument("--ensemble", action="store_true",
-                       help="mean of every fold model's probabilities (the default)")  # fmt: skip
+    which.add_argument(
+        "--ensemble",
+        action="store_true",
+        help="mean of every fold model's probabilities (the default)",
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace files already there")
     args = parser.parse_args(argv)
     run = finished_run(args.run)
@@ -165,10 +169,14 @@ def main(argv: list[str] | None = None) -> int:
     mode = f"fold {args.fold}" if args.fold else f"ensemble of {len(models)} folds"
     summary = predict(run, models, files, out, mode)
     for name, entry in summary["files"].items():
-        print(f"{name}: {entry['frames']} frames, {entry['segments']} segments -> "
-              f"{entry['transcript']}")  # fmt: skip
-    print(f"{mode} of {run.path} ({model_label(run.model, run.causality)}); "
-          f"summary: {out / 'predict.json'}")  # fmt: skip
+        print(
+            f"{name}: {entry['frames']} frames, {entry['segments']} segments -> "
+            f"{entry['transcript']}"
+        )
+    print(
+        f"{mode} of {run.path} ({model_label(run.model, run.causality)}); "
+        f"summary: {out / 'predict.json'}"
+    )
     return 0
 
 

@@ -158,16 +158,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--realtime", action="store_true", help="pace the frames at 30 Hz")
     parser.add_argument("--recognition-run", default=None, help="recognition run to pair with")
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--device", default=None,
-                        help="torch device of the graphs, e.g. cuda (backend eager, window "
-                             "models; default: the CPU)")
+    parser.add_argument(
+        "--device",
+        default=None,
+        help="torch device of the graphs, e.g. cuda (backend eager, window "
+        "models; default: the CPU)",
+    )
     parser.add_argument("--out", default=None, help="write the report as JSON here")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = parser.parse_args(argv)
     if args.out and not args.overwrite:
         refuse_existing([args.out])  # before anything runs
     pipe = StreamingPipeline.from_run(
-        args.run, args.fold, args.backend, args.threads, recognition_run=args.recognition_run,
+        args.run,
+        args.fold,
+        args.backend,
+        args.threads,
+        recognition_run=args.recognition_run,
         device=args.device,
     )
     check_test_trial(args.run, args.fold, args.trial)  # before the trial is loaded or replayed
@@ -189,11 +196,15 @@ def main(argv: list[str] | None = None) -> int:
         "agreement": agreement(pipe, args.trial, results, tail, args.run),
     }
     lat, agr = report["latency"], report["agreement"]
-    print(f"{args.trial}: {len(features)} frames, {len(results)} windows, backend {args.backend}"
-          f"{' (+prediction)' if pipe.has_prediction else ''}")  # fmt: skip
+    print(
+        f"{args.trial}: {len(features)} frames, {len(results)} windows, backend {args.backend}"
+        f"{' (+prediction)' if pipe.has_prediction else ''}"
+    )
     if lat:
-        print("latency per window (ms): " + "  ".join(f"{k[:-3]} {lat[k]:.3f}"
-              for k in ("p50_ms", "p90_ms", "p99_ms", "max_ms")))  # fmt: skip
+        print(
+            "latency per window (ms): "
+            + "  ".join(f"{k[:-3]} {lat[k]:.3f}" for k in ("p50_ms", "p90_ms", "p99_ms", "max_ms"))
+        )
     print(
         f"gestures vs offline: {agr['full_window_matches']}/{agr['full_window_frames']} frames "
         f"of full windows match; tail (flush) {agr['tail_matches']}/{agr['tail_frames']}"

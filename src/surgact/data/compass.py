@@ -153,8 +153,11 @@ def _check(
     last = int(frames[-1])
     need = n_frames if used_frames is None else min(used_frames, n_frames)
     if last < need - ROW_STEP:
-        what = (f"the kinematics have {n_frames} frames" if need == n_frames
-                else f"the transcript labels frames up to {need}")  # fmt: skip
+        what = (
+            f"the kinematics have {n_frames} frames"
+            if need == n_frames
+            else f"the transcript labels frames up to {need}"
+        )
         problems.add(
             f"context rows end at frame {last} but {what} "
             f"(rows must cover them to within {ROW_STEP} frames; "

@@ -221,9 +221,7 @@ class LOUODataModule(L.LightningDataModule):
         self.train_set = self._recognition_set(train, self.train_stride)
         self.val_set = self._recognition_set(val, self.window) if val else None
         # the validation trials cut like the test ones, to score them the same way (val_* metrics)
-        self.val_eval_set, self.val_trials = (
-            self._recognition_eval_set(val) if val else (None, [])
-        )
+        self.val_eval_set, self.val_trials = self._recognition_eval_set(val) if val else (None, [])
         self.test_set, self.test_trials = self._recognition_eval_set(test)
         self._built = True
 

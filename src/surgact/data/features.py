@@ -113,8 +113,11 @@ def categorical_columns(trial: Trial, parts: Sequence[str]) -> np.ndarray:
     for part in validate_parts(parts):
         if part == GESTURE_PART:
             continue
-        width = (sum(len(c) for c in context_classes([trial.task]))
-                 if part == INFERRED_CONTEXT_PART else _block(trial, part).shape[1])  # fmt: skip
+        width = (
+            sum(len(c) for c in context_classes([trial.task]))
+            if part == INFERRED_CONTEXT_PART
+            else _block(trial, part).shape[1]
+        )
         flags.append(np.full(width, part in CATEGORICAL_PARTS))
     return np.concatenate(flags)
 

@@ -35,8 +35,17 @@ from surgact.errors import ConfigError, DataError
 
 # Order of the tensors in every prediction batch.
 FIELDS = (
-    "x_obs", "g_obs", "g_fut", "y_fut", "pos_obs", "pos_fut", "g_cur", "elapsed", "past", "pace"
-)  # fmt: skip
+    "x_obs",
+    "g_obs",
+    "g_fut",
+    "y_fut",
+    "pos_obs",
+    "pos_fut",
+    "g_cur",
+    "elapsed",
+    "past",
+    "pace",
+)
 INT_FIELDS = ("g_obs", "g_fut", "g_cur", "elapsed", "past")
 # Past gesture segments carried by every pair (a model may use fewer).
 PAST_SEGMENTS = 4

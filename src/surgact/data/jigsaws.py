@@ -228,8 +228,11 @@ class JigsawsSource:
         trials: list[Trial] = []
         for name in names:
             kin_path, tr_path = self.kinematics_path(name), self.transcript_path(name)
-            kin = (read_kinematics(kin_path) if self._cache is None
-                   else self._cache.load(kin_path, read_kinematics))  # fmt: skip
+            kin = (
+                read_kinematics(kin_path)
+                if self._cache is None
+                else self._cache.load(kin_path, read_kinematics)
+            )
             trial = Trial(
                 name=name,
                 user=self._name.match(name).group(1),  # type: ignore[union-attr]
@@ -245,8 +248,9 @@ class JigsawsSource:
                 cpath = compass.context_path(self.compass_root, self.task, name)
                 if not cpath.is_file():
                     raise DataError(cpath, f"context file for trial {name} not found")
-                trial.context = compass.read_context(cpath, trial.n_frames, self.task,
-                                                     trial.used_frames)
+                trial.context = compass.read_context(
+                    cpath, trial.n_frames, self.task, trial.used_frames
+                )
                 trial.sources["context"] = str(cpath)
             trials.append(trial)
         for m in mods:

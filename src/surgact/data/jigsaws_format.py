@@ -249,8 +249,10 @@ def kinematics_problems(path: str | Path) -> tuple[int, list[str]]:
         tokens = line.split()
         if len(tokens) != N_COLUMNS:
             if line_no == len(lines) and not data.endswith(b"\n"):
-                problems.add(f"line {line_no}: truncated last line ({len(tokens)} of "
-                             f"{N_COLUMNS} values, no line end)")  # fmt: skip
+                problems.add(
+                    f"line {line_no}: truncated last line ({len(tokens)} of "
+                    f"{N_COLUMNS} values, no line end)"
+                )
             elif not tokens:
                 problems.add(f"line {line_no}: empty line")
             else:

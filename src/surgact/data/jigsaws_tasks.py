@@ -32,8 +32,15 @@ from omegaconf import OmegaConf
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 
-OBJECTS = {0: "nothing", 1: "ball/block/sleeve", 2: "needle", 3: "thread", 4: "fabric/tissue",
-           5: "ring", 6: "other"}  # fmt: skip
+OBJECTS = {
+    0: "nothing",
+    1: "ball/block/sleeve",
+    2: "needle",
+    3: "thread",
+    4: "fabric/tissue",
+    5: "ring",
+    6: "other",
+}
 HOLD_CONTACT = ("left_holding", "left_contact", "right_holding", "right_contact")
 
 
@@ -78,8 +85,15 @@ TASKS: dict[str, TaskSpec] = {
     "Needle_Passing": TaskSpec(
         "Needle_Passing",
         classes=(1, 2, 3, 4, 5, 6, 8, 9, 10, 11),
-        trials={"B": (1, 2, 3, 4), "C": _ALL5, "D": _ALL5, "E": (1, 3, 4, 5), "F": (1, 3, 4),
-                "H": (2, 4, 5), "I": (2, 3, 4, 5)},  # fmt: skip
+        trials={
+            "B": (1, 2, 3, 4),
+            "C": _ALL5,
+            "D": _ALL5,
+            "E": (1, 3, 4, 5),
+            "F": (1, 3, 4),
+            "H": (2, 4, 5),
+            "I": (2, 3, 4, 5),
+        },
         objects=frozenset({0, 2, 3, 5}),
         fifth="needle_state",
         fifth_states=frozenset({0, 1, 2}),
@@ -87,7 +101,8 @@ TASKS: dict[str, TaskSpec] = {
     "Knot_Tying": TaskSpec(
         "Knot_Tying",
         classes=(1, 11, 12, 13, 14, 15),
-        trials={"B": (1, 2, 3, 4)} | {u: _ALL5 for u in "CDEFG"}
+        trials={"B": (1, 2, 3, 4)}
+        | {u: _ALL5 for u in "CDEFG"}
         | {"H": (3, 4, 5), "I": (1, 2, 3, 5)},
         objects=frozenset({0, 3, 6}),
         fifth="knot_state",
@@ -117,8 +132,9 @@ def check_classes(trials: Sequence[Trial], classes: Sequence[int]) -> None:
         for gesture in sorted(found):
             where.setdefault(gesture, []).append(trial.sources.get("gestures", trial.name))
     if where:
-        listed = "; ".join(f"G{g} in {', '.join(dict.fromkeys(files))}"
-                           for g, files in sorted(where.items()))  # fmt: skip
+        listed = "; ".join(
+            f"G{g} in {', '.join(dict.fromkeys(files))}" for g, files in sorted(where.items())
+        )
         raise ConfigError(
             f"data.classes {[f'G{c}' for c in classes]} lacks gesture(s) of the data: {listed} "
             "(add them to data.classes, or leave data.classes at its default, the task's classes)"

@@ -48,15 +48,26 @@ TORSION_MAX = 2000.0  # 1/m, either sign
 TOOLS = ("psm_left", "psm_right")
 _PER_TOOL = (
     *(f"rot6_{i}" for i in range(6)),
-    "rel_pos_x", "rel_pos_y", "rel_pos_z", "rel_vel_x", "rel_vel_y", "rel_vel_z",
-    "speed", "acceleration", "jerk", "gripper_velocity", "curvature", "torsion",
-)  # fmt: skip
+    "rel_pos_x",
+    "rel_pos_y",
+    "rel_pos_z",
+    "rel_vel_x",
+    "rel_vel_y",
+    "rel_vel_z",
+    "speed",
+    "acceleration",
+    "jerk",
+    "gripper_velocity",
+    "curvature",
+    "torsion",
+)
 NAMES: tuple[str, ...] = tuple(f"{tool}_{name}" for tool in TOOLS for name in _PER_TOOL)
 WIDTH = len(NAMES)  # 36
 
 _POSITIONS = [[jigsaws_format.column_index(f"{t}_pos_{a}") for a in "xyz"] for t in TOOLS]
-_ROTATIONS = [[jigsaws_format.column_index(f"{t}_rot_r{i}{j}") for i in "123" for j in "123"]
-              for t in TOOLS]  # fmt: skip
+_ROTATIONS = [
+    [jigsaws_format.column_index(f"{t}_rot_r{i}{j}") for i in "123" for j in "123"] for t in TOOLS
+]
 _GRIPPERS = [jigsaws_format.column_index(f"{t}_gripper_angle") for t in TOOLS]
 # the columns a value depends on: both tools' positions and grippers (+ rotations at t only)
 _TRACKED = [c for t in range(2) for c in (*_POSITIONS[t], _GRIPPERS[t])]
@@ -84,16 +95,21 @@ def _cross(a: Vec, b: Vec) -> Vec:
 
 def _in_frame(rot: Sequence[Any], d: Vec) -> Vec:
     """``R^T d`` for ``rot`` = R11 R12 R13 R21 ... R33 (row-major)."""
-    return (rot[0] * d[0] + rot[3] * d[1] + rot[6] * d[2],
-            rot[1] * d[0] + rot[4] * d[1] + rot[7] * d[2],
-            rot[2] * d[0] + rot[5] * d[1] + rot[8] * d[2])  # fmt: skip
+    return (
+        rot[0] * d[0] + rot[3] * d[1] + rot[6] * d[2],
+        rot[1] * d[0] + rot[4] * d[1] + rot[7] * d[2],
+        rot[2] * d[0] + rot[5] * d[1] + rot[8] * d[2],
+    )
 
 
 def _derivatives(p: Sequence[Vec]) -> tuple[Vec, Vec, Vec]:
     """Velocity, acceleration and jerk at ``t`` from positions at ``t, t-LAG, t-2LAG, t-3LAG``."""
     rate = FPS / LAG
-    v0, v1, v2 = (_scaled(_sub(p[0], p[1]), rate), _scaled(_sub(p[1], p[2]), rate),
-                  _scaled(_sub(p[2], p[3]), rate))  # fmt: skip
+    v0, v1, v2 = (
+        _scaled(_sub(p[0], p[1]), rate),
+        _scaled(_sub(p[1], p[2]), rate),
+        _scaled(_sub(p[2], p[3]), rate),
+    )
     a0, a1 = _scaled(_sub(v0, v1), rate), _scaled(_sub(v1, v2), rate)
     return v0, a0, _scaled(_sub(a0, a1), rate)
 
@@ -138,8 +154,10 @@ def _geometry(
 
 def _check(kinematics: np.ndarray, what: str) -> None:
     if kinematics.ndim != 2 or kinematics.shape[1] != jigsaws_format.N_COLUMNS:
-        raise ConfigError(f"kgeo needs the {jigsaws_format.N_COLUMNS} kinematic columns; "
-                          f"{what} has shape {tuple(kinematics.shape)}")  # fmt: skip
+        raise ConfigError(
+            f"kgeo needs the {jigsaws_format.N_COLUMNS} kinematic columns; "
+            f"{what} has shape {tuple(kinematics.shape)}"
+        )
 
 
 def kinematic_geometry(kinematics: np.ndarray) -> np.ndarray:
@@ -176,8 +194,10 @@ class GeometryStream:
     def push(self, frame: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """This frame's ``WIDTH`` values, written into ``out`` (float32) when given."""
         if frame.shape != (jigsaws_format.N_COLUMNS,):
-            raise ConfigError(f"kgeo needs the {jigsaws_format.N_COLUMNS} kinematic columns; "
-                              f"a pushed frame has shape {tuple(frame.shape)}")  # fmt: skip
+            raise ConfigError(
+                f"kgeo needs the {jigsaws_format.N_COLUMNS} kinematic columns; "
+                f"a pushed frame has shape {tuple(frame.shape)}"
+            )
         row = frame.tolist()
         tracked = _take_tracked(row)
         if self._n == 0:  # still at the first pose before the first frame
@@ -185,8 +205,12 @@ class GeometryStream:
         else:
             self._ring[self._n % HISTORY] = tracked
         n, ring = self._n, self._ring
-        past = (tracked, ring[(n - LAG) % HISTORY], ring[(n - 2 * LAG) % HISTORY],
-                ring[(n - 3 * LAG) % HISTORY])  # fmt: skip
+        past = (
+            tracked,
+            ring[(n - LAG) % HISTORY],
+            ring[(n - 2 * LAG) % HISTORY],
+            ring[(n - 3 * LAG) % HISTORY],
+        )
         self._n += 1
         positions = ([p[0:3] for p in past], [p[4:7] for p in past])
         grippers = ((past[0][3], past[1][3]), (past[0][7], past[1][7]))

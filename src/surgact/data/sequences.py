@@ -91,9 +91,20 @@ class SequenceDataModule(LOUODataModule):
         if chunk is not None and chunk < window:
             raise ConfigError(f"datamodule.chunk={chunk}: at least one window ({window}) or null")
         super().__init__(
-            trials, parts, classes, test_user, task, window, window, batch_size, 1, val, seed,
-            num_workers, protocol=protocol,
-        )  # fmt: skip
+            trials,
+            parts,
+            classes,
+            test_user,
+            task,
+            window,
+            window,
+            batch_size,
+            1,
+            val,
+            seed,
+            num_workers,
+            protocol=protocol,
+        )
         self.chunk = chunk
         self.chunks_per_trial = int(chunks_per_trial)
         self.onehot_context = onehot_context

@@ -100,8 +100,13 @@ def _arm_block(pos: np.ndarray, rot: np.ndarray, grip: np.ndarray) -> np.ndarray
     vel = np.diff(pos, axis=0, prepend=pos[:1]) * FPS
     vel[0] = vel[1]
     w = np.einsum("tij,tkj->tik", np.diff(rot, axis=0, prepend=rot[:1]), rot)
-    omega = 0.5 * np.stack([w[:, 2, 1] - w[:, 1, 2], w[:, 0, 2] - w[:, 2, 0],
-                            w[:, 1, 0] - w[:, 0, 1]], axis=1) * FPS
+    omega = (
+        0.5
+        * np.stack(
+            [w[:, 2, 1] - w[:, 1, 2], w[:, 0, 2] - w[:, 2, 0], w[:, 1, 0] - w[:, 0, 1]], axis=1
+        )
+        * FPS
+    )
     omega[0] = omega[1]
     return np.concatenate([pos, rot.reshape(-1, 9), vel, omega, grip[:, None]], axis=1)
 
@@ -150,10 +155,15 @@ class SyntheticSource:
     # ----- public API ---------------------------------------------------------------------
     def settings(self) -> dict[str, object]:
         """Every setting the generated data depends on."""
-        settings = {"version": GENERATOR_VERSION, "seed": self.seed, "users": self.users,
-                    "trials_per_user": list(self.trials_per_user),
-                    "mean_duration_s": self.mean_duration_s, "difficulty": self.difficulty,
-                    "pre_post_frames": list(self.pre_post_frames)}
+        settings = {
+            "version": GENERATOR_VERSION,
+            "seed": self.seed,
+            "users": self.users,
+            "trials_per_user": list(self.trials_per_user),
+            "mean_duration_s": self.mean_duration_s,
+            "difficulty": self.difficulty,
+            "pre_post_frames": list(self.pre_post_frames),
+        }
         # Suturing's settings (and so its data hash) are those of v1, before tasks existed
         return settings if self.task == "Suturing" else {**settings, "task": self.task}
 
@@ -164,8 +174,9 @@ class SyntheticSource:
         trials: list[Trial] = []
         for ui, user in enumerate(self.users):
             style = self._style(ui, user)
-            n_trials = int(self._rng(23, ui).integers(self.trials_per_user[0],
-                                                      self.trials_per_user[1] + 1))
+            n_trials = int(
+                self._rng(23, ui).integers(self.trials_per_user[0], self.trials_per_user[1] + 1)
+            )
             for ti in range(n_trials):
                 trials.append(self._trial(lib, style, ui, user, ti, mods))
         return trials
@@ -174,8 +185,9 @@ class SyntheticSource:
         """sha256 of the generator settings and of every generated array."""
         mods = self._check(modalities)
         if mods not in self._fingerprints:
-            h = hashlib.sha256(json.dumps({**self.settings(), "modalities": list(mods)},
-                                          sort_keys=True).encode())
+            h = hashlib.sha256(
+                json.dumps({**self.settings(), "modalities": list(mods)}, sort_keys=True).encode()
+            )
             for tr in self.load(mods):
                 h.update(tr.name.encode())
                 arrays = [tr.kinematics, tr.gestures, tr.context]
@@ -202,12 +214,14 @@ class SyntheticSource:
 
     def _library(self) -> _Library:
         rng, rows, n = self._rng(7), self.grammar.rows, len(self.grammar.rows)
-        target = np.concatenate([rng.normal(0, 0.012, (n, 2, 3)),
-                                 rng.normal(0, 0.35, (n, 2, 3))], axis=2)
+        target = np.concatenate(
+            [rng.normal(0, 0.012, (n, 2, 3)), rng.normal(0, 0.35, (n, 2, 3))], axis=2
+        )
         target[rows[0]] = 0.0
         target[rows[self.grammar.driving], 1, 3] += 1.0  # e.g. needle driving: right wrist roll
-        osc = np.concatenate([rng.normal(0, 0.004, (n, 2, 3)),
-                              rng.normal(0, 0.1, (n, 2, 3))], axis=2)
+        osc = np.concatenate(
+            [rng.normal(0, 0.004, (n, 2, 3)), rng.normal(0, 0.1, (n, 2, 3))], axis=2
+        )
         osc[rows[0]] = 0.0
         return _Library(target, osc, rng.integers(1, 4, n))
 
@@ -215,8 +229,9 @@ class SyntheticSource:
         rng, d, n = self._rng(11, ui), self.difficulty, len(self.grammar.rows)
         real_users = self.users == "BCDEFGHI" or self.task != "Suturing"
         skill = JIGSAWS_SKILL.get(user, "NIE"[ui % 3]) if real_users else "NIE"[ui % 3]
-        delta = np.concatenate([rng.normal(0, 0.008 * d, (n, 2, 3)),
-                                rng.normal(0, 0.15 * d, (n, 2, 3))], axis=2)
+        delta = np.concatenate(
+            [rng.normal(0, 0.008 * d, (n, 2, 3)), rng.normal(0, 0.15 * d, (n, 2, 3))], axis=2
+        )
         return _Style(
             skill=skill,
             center=PSM_CENTER + rng.normal(0, 0.012 * d, (2, 3)),
@@ -247,12 +262,14 @@ class SyntheticSource:
                 g = gr.end
                 continue
             nxt = gr.transitions[g]
-            w = np.array([p * (RARE_FACTOR[style.skill] if n in gr.rare else 1.0)
-                          for n, p in nxt.items()])
+            w = np.array(
+                [p * (RARE_FACTOR[style.skill] if n in gr.rare else 1.0) for n, p in nxt.items()]
+            )
             g = int(rng.choice(list(nxt), p=w / w.sum()))
 
-    def _trial(self, lib: _Library, style: _Style, ui: int, user: str, ti: int,
-               mods: tuple[str, ...]) -> Trial:
+    def _trial(
+        self, lib: _Library, style: _Style, ui: int, user: str, ti: int, mods: tuple[str, ...]
+    ) -> Trial:
         rng, d = self._rng(13, ui, ti), self.difficulty
         lo, hi = self.pre_post_frames
         segs = [(0, int(rng.integers(lo, hi + 1)))] + self._sequence(rng, style)
@@ -262,7 +279,7 @@ class SyntheticSource:
         n = int(bounds[-1])
         gestures = np.repeat([g for g, _ in segs], lens).astype(np.int64)
         gestures[: bounds[1]] = UNLABELED
-        gestures[bounds[-2]:] = UNLABELED
+        gestures[bounds[-2] :] = UNLABELED
 
         # context: true change times (drive the grippers) and lagged, noisy labels
         times, states = [], []
@@ -292,13 +309,14 @@ class SyntheticSource:
                 site = site + np.array([0.006, rng.normal(0, 0.001), 0.0])
             r = grow[g]
             tgt = (lib.target[r] + style.delta[r]) * np.r_[[style.amp] * 3, [1.0] * 3]
-            tgt = tgt + np.concatenate([rng.normal(0, 0.005 * d, (2, 3)),
-                                        rng.normal(0, 0.1 * d, (2, 3))], axis=1)
+            tgt = tgt + np.concatenate(
+                [rng.normal(0, 0.005 * d, (2, 3)), rng.normal(0, 0.1 * d, (2, 3))], axis=1
+            )
             tgt[:, :3] += site if g != 0 else 0.0
             tau, m = _minjerk(ln)
             bump = np.sin(2 * np.pi * lib.cycles[r] * tau) * np.sin(np.pi * tau) ** 2
             osc = lib.osc[r] * style.amp * rng.uniform(0.6, 1.4)
-            path[s:s + ln] = prev + (tgt - prev) * m[:, None, None] + osc * bump[:, None, None]
+            path[s : s + ln] = prev + (tgt - prev) * m[:, None, None] + osc * bump[:, None, None]
             prev = tgt
         noise = _smooth_noise(rng, n, 12, 6.0).reshape(n, 2, 6)
         path[..., :3] += style.center + noise[..., :3] * style.noise
@@ -307,8 +325,9 @@ class SyntheticSource:
         grip = np.where(held, style.grip_closed, style.grip_open)
         k = np.exp(-0.5 * (np.arange(-12, 13) / 4.0) ** 2)
         k /= k.sum()
-        grip = np.stack([np.convolve(np.pad(grip[:, a], 12, mode="edge"), k, "valid")
-                         for a in range(2)], axis=1)
+        grip = np.stack(
+            [np.convolve(np.pad(grip[:, a], 12, mode="edge"), k, "valid") for a in range(2)], axis=1
+        )
         grip += _smooth_noise(rng, n, 2, 3.0) * 0.04 * d
 
         blocks = []
@@ -327,8 +346,14 @@ class SyntheticSource:
 
         name = f"{self.task}_{user}{ti + 1:03d}"
         tag = f"synthetic:{GENERATOR_VERSION}:seed={self.seed}"
-        trial = Trial(name=name, user=user, kinematics=kin, gestures=gestures,
-                      skill=style.skill, sources={"kinematics": tag, "gestures": tag})
+        trial = Trial(
+            name=name,
+            user=user,
+            kinematics=kin,
+            gestures=gestures,
+            skill=style.skill,
+            sources={"kinematics": tag, "gestures": tag},
+        )
         if "context" in mods:
             trial.context = context
             trial.sources["context"] = tag
@@ -338,8 +363,9 @@ class SyntheticSource:
                 trial.sources[mod] = tag
         return trial
 
-    def _video(self, mod: str, ui: int, ti: int, gestures: np.ndarray, context: np.ndarray,
-               kin: np.ndarray) -> np.ndarray:
+    def _video(
+        self, mod: str, ui: int, ti: int, gestures: np.ndarray, context: np.ndarray, kin: np.ndarray
+    ) -> np.ndarray:
         """A video-feature stand-in: fixed random projection of a noisy low-dim latent."""
         a_g, a_c, a_k, b_lat, b_iid, dim = VIDEO_RECIPE[mod]
         mi, width, d = VIDEO_MODALITIES.index(mod), VIDEO_WIDTHS[mod], self.difficulty
@@ -353,22 +379,32 @@ class SyntheticSource:
         onehot[np.arange(n), [grow[int(g)] for g in gestures]] = 1.0
         kern = np.exp(-0.5 * (np.arange(-15, 16) / 5.0) ** 2)
         kern /= kern.sum()
-        soft = np.stack([np.convolve(np.pad(onehot[:, j], 15, mode="edge"), kern, "valid")
-                         for j in range(len(grow))], axis=1)
-        c_hot = np.concatenate([context[:, j:j + 1] == np.array(v)
-                                for j, v in enumerate(self.grammar.context_values)],
-                               axis=1).astype(float)
+        soft = np.stack(
+            [
+                np.convolve(np.pad(onehot[:, j], 15, mode="edge"), kern, "valid")
+                for j in range(len(grow))
+            ],
+            axis=1,
+        )
+        c_hot = np.concatenate(
+            [
+                context[:, j : j + 1] == np.array(v)
+                for j, v in enumerate(self.grammar.context_values)
+            ],
+            axis=1,
+        ).astype(float)
         k14 = kin[:, [38, 39, 40, 50, 51, 52, 56, 57, 58, 59, 69, 70, 71, 75]]
         k14 = (k14 - k14.mean(axis=0)) / (k14.std(axis=0) + 1e-9)
-        lat_noise = (_smooth_noise(rng, n, dim, 8.0) + 0.6 * rng.standard_normal(dim)
-                     + 0.6 * user_off)
+        lat_noise = (
+            _smooth_noise(rng, n, dim, 8.0) + 0.6 * rng.standard_normal(dim) + 0.6 * user_off
+        )
         z = a_g * soft @ w_g + a_c * c_hot @ w_c + a_k * k14 @ w_k + b_lat * d * lat_noise
         feats = z.astype(np.float32) @ proj
         feats += bias
         if mod == "vres":
             np.maximum(feats, 0.0, out=feats)  # ResNet pooled features are non-negative
         elif mod == "vseg":
-            feats *= (1.0 / np.sqrt(1.0 + np.arange(width, dtype=np.float32) / 8.0))
+            feats *= 1.0 / np.sqrt(1.0 + np.arange(width, dtype=np.float32) / 8.0)
         # iid noise: rows drawn from a fixed bank (much cheaper than fresh normals for 2048 wide)
         feats += bank[rng.integers(0, len(bank), n)]
         return feats

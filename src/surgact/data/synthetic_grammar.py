@@ -37,8 +37,10 @@ class Grammar:
         return {g: i for i, g in enumerate((0, *self.gestures))}
 
     def allowed_transitions(self) -> dict[int, set[int]]:
-        return {g: set(n) | ({self.end} if g in self.ends_from else set())
-                for g, n in self.transitions.items()}  # fmt: skip
+        return {
+            g: set(n) | ({self.end} if g in self.ends_from else set())
+            for g, n in self.transitions.items()
+        }
 
 
 # 0 nothing, 2 needle, 3 thread, 4 tissue; needle 0 out, 1 touching, 2 in tissue.
@@ -49,8 +51,12 @@ _SUTURING_PHASES: Phases = {
     8: [(0.0, (0, 0, 2, 2, 0)), (0.3, (2, 2, 2, 2, 0)), (0.8, (0, 0, 2, 2, 0))],
     2: [(0.0, (0, 0, 2, 2, 0)), (0.7, (0, 0, 2, 2, 1))],
     3: [(0.0, (0, 4, 2, 2, 1)), (0.15, (0, 4, 2, 2, 2))],
-    6: [(0.0, (0, 0, 2, 2, 2)), (0.15, (2, 2, 2, 2, 2)), (0.3, (2, 2, 0, 0, 2)),
-        (0.6, (2, 2, 0, 0, 0))],
+    6: [
+        (0.0, (0, 0, 2, 2, 2)),
+        (0.15, (2, 2, 2, 2, 2)),
+        (0.3, (2, 2, 0, 0, 2)),
+        (0.6, (2, 2, 0, 0, 0)),
+    ],
     4: [(0.0, (2, 2, 0, 0, 0)), (0.5, (2, 2, 2, 2, 0)), (0.8, (0, 0, 2, 2, 0))],
     9: [(0.0, (2, 2, 0, 0, 0)), (0.3, (2, 2, 3, 3, 0)), (0.85, (2, 2, 0, 0, 0))],
     10: [(0.0, (2, 2, 0, 0, 0)), (0.2, (3, 3, 0, 0, 0)), (0.8, (2, 2, 0, 0, 0))],
@@ -76,8 +82,18 @@ SUTURING = Grammar(
     ends_from=(6, 9),
     rare=(8, 9, 10),
     # shorter than JIGSAWS so that a trial has ~3 throws in 50 s
-    mean_duration_s={1: 1.5, 2: 2.0, 3: 4.5, 4: 2.5, 5: 2.0, 6: 2.8, 8: 3.0, 9: 2.0, 10: 3.5,
-                     11: 3.5},  # fmt: skip
+    mean_duration_s={
+        1: 1.5,
+        2: 2.0,
+        3: 4.5,
+        4: 2.5,
+        5: 2.0,
+        6: 2.8,
+        8: 3.0,
+        9: 2.0,
+        10: 3.5,
+        11: 3.5,
+    },
     context_phases=_SUTURING_PHASES,
     context_values=((0, 2, 3, 4),) * 4 + ((0, 1, 2),),
     driving=3,
@@ -86,8 +102,10 @@ SUTURING = Grammar(
 
 # Needle_Passing: the Suturing loop through rings (5) instead of tissue; G9 / G10 are very rare
 # (two trials of the release), G7 never occurs.
-_RING = {g: [(f, tuple(5 if v == 4 else v for v in s[:4]) + s[4:]) for f, s in phases]
-         for g, phases in _SUTURING_PHASES.items()}  # fmt: skip
+_RING = {
+    g: [(f, tuple(5 if v == 4 else v for v in s[:4]) + s[4:]) for f, s in phases]
+    for g, phases in _SUTURING_PHASES.items()
+}
 NEEDLE_PASSING = Grammar(
     gestures=SUTURING.gestures,
     start_probs={1: 0.9, 5: 0.1},
@@ -106,10 +124,22 @@ NEEDLE_PASSING = Grammar(
     end=11,
     ends_from=(6,),
     rare=(8, 9, 10),
-    mean_duration_s={1: 1.8, 2: 2.5, 3: 3.5, 4: 2.2, 5: 2.2, 6: 2.5, 8: 3.2, 9: 2.0, 10: 3.0,
-                     11: 3.0},  # fmt: skip
-    context_phases={**_RING, 9: [(0.0, (2, 2, 0, 0, 0)), (0.3, (2, 2, 3, 3, 0)),
-                                 (0.85, (2, 2, 0, 0, 0))]},  # fmt: skip
+    mean_duration_s={
+        1: 1.8,
+        2: 2.5,
+        3: 3.5,
+        4: 2.2,
+        5: 2.2,
+        6: 2.5,
+        8: 3.2,
+        9: 2.0,
+        10: 3.0,
+        11: 3.0,
+    },
+    context_phases={
+        **_RING,
+        9: [(0.0, (2, 2, 0, 0, 0)), (0.3, (2, 2, 3, 3, 0)), (0.85, (2, 2, 0, 0, 0))],
+    },
     context_values=((0, 2, 3, 5),) * 4 + ((0, 1, 2),),
     driving=3,
     advance=2,

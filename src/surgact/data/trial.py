@@ -68,6 +68,7 @@ class Trial:
         labeled = np.flatnonzero(self.gestures != UNLABELED)
         return int(labeled[-1]) + 1 if len(labeled) else 0
 
+
 def kinematics_digest(kinematics: np.ndarray) -> str:
     """sha256 of a trial's kinematics values (float32, C order): equal for equal recordings,
     whatever their file name, user or formatting."""

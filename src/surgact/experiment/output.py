@@ -139,9 +139,11 @@ def check_inside_output(cfg: DictConfig, out: Path) -> None:
     """ConfigError unless every folder the loggers and the Trainer write to lies inside ``out``
     (``logger.<name>.save_dir``, ``artifact_location``, ``trainer.default_root_dir``)."""
     root = out.resolve()
-    settings = [(f"logger.{name}.{key}", (logger or {}).get(key))
-                for name, logger in (cfg.get("logger") or {}).items()
-                for key in ("save_dir", "artifact_location")]  # fmt: skip
+    settings = [
+        (f"logger.{name}.{key}", (logger or {}).get(key))
+        for name, logger in (cfg.get("logger") or {}).items()
+        for key in ("save_dir", "artifact_location")
+    ]
     trainer = cfg.get("trainer") or {}
     settings.append(("trainer.default_root_dir", trainer.get("default_root_dir")))
     for setting, value in settings:

@@ -222,8 +222,9 @@ class EditScore(_SequenceMetric):
 
     def __init__(self, ignore_index: int | None = -100, **kwargs: Any) -> None:
         super().__init__(ignore_index=ignore_index, **kwargs)
-        self.add_state("score_sum", default=torch.tensor(0.0, dtype=torch.float64),
-                       dist_reduce_fx="sum")
+        self.add_state(
+            "score_sum", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum"
+        )
         self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
 
     def update(self, pred: Tensor, target: Tensor) -> None:
@@ -292,8 +293,9 @@ class WindowEditScore(_SequenceMetric):
     def __init__(self, window: int, ignore_index: int | None = -100, **kwargs: Any) -> None:
         super().__init__(ignore_index=ignore_index, **kwargs)
         self.window = int(window)
-        self.add_state("score_sum", default=torch.tensor(0.0, dtype=torch.float64),
-                       dist_reduce_fx="sum")
+        self.add_state(
+            "score_sum", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum"
+        )
         self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
 
     def update(self, pred: Tensor, target: Tensor) -> None:

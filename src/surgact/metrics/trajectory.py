@@ -62,16 +62,17 @@ class TrajectoryErrors(Metric):
         self.add_state("sum_abs", default=zeros.clone(), dist_reduce_fx="sum")
         self.add_state("sum_ape", default=zeros.clone(), dist_reduce_fx="sum")
         self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
-        self.add_state("mape_count", default=torch.zeros(d, dtype=torch.long),
-                       dist_reduce_fx="sum")
-        self.add_state("mape_excluded", default=torch.zeros(d, dtype=torch.long),
-                       dist_reduce_fx="sum")
+        self.add_state("mape_count", default=torch.zeros(d, dtype=torch.long), dist_reduce_fx="sum")
+        self.add_state(
+            "mape_excluded", default=torch.zeros(d, dtype=torch.long), dist_reduce_fx="sum"
+        )
 
     def update(self, pred: Tensor, target: Tensor) -> None:
         """Add a batch: ``pred``/``target`` of shape ``[N, D]`` or ``[N, T, D]`` in metres."""
         if pred.shape != target.shape:
-            raise ValueError(f"pred and target shapes differ: {tuple(pred.shape)} vs "
-                             f"{tuple(target.shape)}")
+            raise ValueError(
+                f"pred and target shapes differ: {tuple(pred.shape)} vs {tuple(target.shape)}"
+            )
         d = len(self.names)
         if pred.ndim not in (2, 3) or pred.shape[-1] != d:
             raise ValueError(f"expected [N, {d}] or [N, T, {d}], got {tuple(pred.shape)}")

@@ -54,9 +54,15 @@ class TransitionScores(Metric):
         zeros = torch.zeros(self.pred_steps, dtype=torch.long)
         self.add_state("step_correct", default=zeros.clone(), dist_reduce_fx="sum")
         for name in (
-            "windows", "change_windows", "change_correct", "stable_correct",
-            "changed_steps", "changed_correct", "change_detected", "false_changes",
-        ):  # fmt: skip
+            "windows",
+            "change_windows",
+            "change_correct",
+            "stable_correct",
+            "changed_steps",
+            "changed_correct",
+            "change_detected",
+            "false_changes",
+        ):
             self.add_state(name, default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
         self.add_state(
             "time_err_steps", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum"

@@ -91,10 +91,14 @@ class ContextStreamModule(StreamModule):
         for logits in outputs:
             blocks = self.split(logits)
             ce = [
-                F.cross_entropy(b.reshape(-1, b.shape[-1]), y[..., j].reshape(-1),
-                                weight=getattr(self, f"weight_{j}"), ignore_index=IGNORE)
+                F.cross_entropy(
+                    b.reshape(-1, b.shape[-1]),
+                    y[..., j].reshape(-1),
+                    weight=getattr(self, f"weight_{j}"),
+                    ignore_index=IGNORE,
+                )
                 for j, b in enumerate(blocks)
-            ]  # fmt: skip
+            ]
             loss = loss + torch.stack(ce).mean()
             if hp.smooth_weight:
                 smooth = torch.stack([smoothing_loss(b, mask, hp.smooth_tau) for b in blocks])
@@ -125,4 +129,3 @@ class ContextStreamModule(StreamModule):
             self.log(f"val/{name}", value, prog_bar=name == "acc")
         # one number for model selection: the mean over the metrics of the variables' means
         self.log("val/score", sum(scores.values()) / len(scores))
-

@@ -95,8 +95,9 @@ class RecognitionModule(L.LightningModule):
         self.blocks = [int(k) for k in n_classes] if self.per_variable else [int(n_classes)]
         self.net, self.hparams["net"] = build_net(net, in_dim=in_dim, n_classes=sum(self.blocks))
         if self.per_variable and self.net.scoring != "frame":
-            raise ConfigError(f"model.net.scoring={self.net.scoring!r}: per-variable outputs "
-                              "score frames")  # fmt: skip
+            raise ConfigError(
+                f"model.net.scoring={self.net.scoring!r}: per-variable outputs score frames"
+            )
         self.n_classes = sum(self.blocks)
         self.n_states = self.blocks  # the per-variable class counts (model=context)
         accuracies = [MulticlassAccuracy(k, average="micro") for k in self.blocks]

@@ -54,9 +54,14 @@ class AcausalStage(nn.Module):
     """One MS-TCN stage: 1x1 in, dilated residual layers (dilation 2^i), 1x1 to logits."""
 
     def __init__(
-        self, in_dim: int, channels: int, n_classes: int, n_layers: int, kernel_size: int,
+        self,
+        in_dim: int,
+        channels: int,
+        n_classes: int,
+        n_layers: int,
+        kernel_size: int,
         dropout: float,
-    ) -> None:  # fmt: skip
+    ) -> None:
         super().__init__()
         self.inp = nn.Conv1d(in_dim, channels, 1)
         self.layers = nn.Sequential(
@@ -75,8 +80,14 @@ class BiGRUStage(nn.Module):
         self, in_dim: int, hidden: int, n_classes: int, n_layers: int, dropout: float
     ) -> None:
         super().__init__()
-        self.gru = nn.GRU(in_dim, hidden, n_layers, batch_first=True, bidirectional=True,
-                          dropout=dropout if n_layers > 1 else 0.0)  # fmt: skip
+        self.gru = nn.GRU(
+            in_dim,
+            hidden,
+            n_layers,
+            batch_first=True,
+            bidirectional=True,
+            dropout=dropout if n_layers > 1 else 0.0,
+        )
         self.dropout = nn.Dropout(dropout)
         self.out = nn.Conv1d(2 * hidden, n_classes, 1)
 
@@ -184,9 +195,20 @@ class OfflineEnsemble(nn.Module):
         self.frame_step = int(frame_step)
         self.members = nn.ModuleList(
             OfflineRecognizer(
-                in_dim, n_classes, first_stage, channels, n_layers, n_stages, kernel_size,
-                gru_hidden, gru_layers, dropout, feature_dropout, frame_step, categorical,
-            )  # fmt: skip
+                in_dim,
+                n_classes,
+                first_stage,
+                channels,
+                n_layers,
+                n_stages,
+                kernel_size,
+                gru_hidden,
+                gru_layers,
+                dropout,
+                feature_dropout,
+                frame_step,
+                categorical,
+            )
             for _ in range(n_models)
         )
 

@@ -260,9 +260,7 @@ class StreamModule(L.LightningModule):
     saved hyper-parameters; the training step (augmentation, then ``_loss`` over every stage);
     AdamW with cosine decay over the epochs."""
 
-    def _build_backbone(
-        self, net: NetFactory, in_dim: int, outputs: int | Sequence[int]
-    ) -> None:
+    def _build_backbone(self, net: NetFactory, in_dim: int, outputs: int | Sequence[int]) -> None:
         """``self.net``: ``net`` (``model.net``, the backbone's class and settings) built with the
         data's sizes and column roles."""
         hp = self.hparams

@@ -161,10 +161,17 @@ def _row_key(header: dict[str, Any]) -> tuple[RowKey, int]:
     data = config.get("data", {})
     surgical = data.get("task") or "+".join(data.get("tasks") or []) or "Suturing"
     protocol = str(config.get("fold_protocol", "louo"))  # results before protocols: louo
-    key = RowKey(task, features, gestures, str(data.get("name", "?")),
-                 _horizon_s(config) if task == "prediction" else None,
-                 surgical_task=str(surgical), protocol=protocol,
-                 model=model, causality=how)  # fmt: skip
+    key = RowKey(
+        task,
+        features,
+        gestures,
+        str(data.get("name", "?")),
+        _horizon_s(config) if task == "prediction" else None,
+        surgical_task=str(surgical),
+        protocol=protocol,
+        model=model,
+        causality=how,
+    )
     return key, int(config.get("seed", 0))
 
 
@@ -211,8 +218,18 @@ def find_cells(root: str | Path) -> list[Cell]:
         key, seed = _row_key(result)
         for fold, metrics in result.get("per_fold", {}).items():
             if (path.parent, fold) not in seen:
-                cells.append(Cell(key, seed, fold, metrics, result["data_hash"],
-                                  result["config_key"], path, result["config"]))  # fmt: skip
+                cells.append(
+                    Cell(
+                        key,
+                        seed,
+                        fold,
+                        metrics,
+                        result["data_hash"],
+                        result["config_key"],
+                        path,
+                        result["config"],
+                    )
+                )
     return cells
 
 

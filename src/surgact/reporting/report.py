@@ -12,7 +12,8 @@ from surgact.reporting.tables import build_report
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="surgact report", description=__doc__.split("\n")[0])
     parser.add_argument(
-        "results_dir", nargs="+",
+        "results_dir",
+        nargs="+",
         help="folder(s) with results.json / folds/fold_*.json below them; several folders "
         "(e.g. runs of two models) are reported side by side",
     )

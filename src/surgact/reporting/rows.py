@@ -96,8 +96,7 @@ def by_features(found: dict[str, Row], paper_rows: dict[str, Any]) -> list[str]:
     """The :func:`short_name` names of ``found`` in :func:`paper_order` of their feature groups, the
     paper's model first in each."""
     groups = paper_order(dict.fromkeys(features_of(n) for n in found), paper_rows)
-    return sorted(found, key=lambda n: (groups.index(features_of(n)),
-                                        *model_order(found[n].key)))  # fmt: skip
+    return sorted(found, key=lambda n: (groups.index(features_of(n)), *model_order(found[n].key)))
 
 
 def baseline_of(rows: dict[RowKey, Row], key: RowKey) -> Row | None:

@@ -134,22 +134,36 @@ def causality_table(rows: dict[RowKey, Row]) -> Table:
         kinds = groups[features]
         if len(kinds) < 2:
             continue
-        choices = [sorted(kinds.get(kind, {None: None}).items(), key=lambda m: m[0] or "")
-                   for kind in CAUSALITY]  # fmt: skip
+        choices = [
+            sorted(kinds.get(kind, {None: None}).items(), key=lambda m: m[0] or "")
+            for kind in CAUSALITY
+        ]
         for picked in itertools.product(*choices):
-            models = "; ".join(f"{kind}: {model}" for kind, (model, row) in
-                               zip(CAUSALITY, picked, strict=True) if row)  # fmt: skip
+            models = "; ".join(
+                f"{kind}: {model}"
+                for kind, (model, row) in zip(CAUSALITY, picked, strict=True)
+                if row
+            )
             name = f"{features} [{models}]"
             cells = [row_label(name)]
             for kind, (model, row) in zip(CAUSALITY, picked, strict=True):
                 for metric in CAUSALITY_METRICS:
                     stat = row.stat(metric) if row else None
                     cells.append(_ours(stat, 1, expected_folds(row.key if row else None)))
-                    records.append({"table": "causality", "row": name, "causality": kind,
-                                    "model": model, "metric": metric, **(stat or {})})  # fmt: skip
+                    records.append(
+                        {
+                            "table": "causality",
+                            "row": name,
+                            "causality": kind,
+                            "model": model,
+                            "metric": metric,
+                            **(stat or {}),
+                        }
+                    )
             out.append(cells)
-    title = (f"The price of causality: {CAUSALITY_LABELS['offline']} vs lookahead vs causal "
-             "recognition")  # fmt: skip
+    title = (
+        f"The price of causality: {CAUSALITY_LABELS['offline']} vs lookahead vs causal recognition"
+    )
     return Table("causality", title, _header(columns), out, records)
 
 
@@ -161,8 +175,10 @@ def table1_window(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
         if rows[key].stat("window_acc") is None:
             continue
         p = paper_row(spec, rows[key])
-        metrics = [("window acc", "window_acc", p.get("acc"), 1),
-                   ("window edit", "window_edit", p.get("edit"), 1)]  # fmt: skip
+        metrics = [
+            ("window acc", "window_acc", p.get("acc"), 1),
+            ("window edit", "window_edit", p.get("edit"), 1),
+        ]
         name = row_label(key.features) + key.model_suffix
         cells, recs = _compare("table1_window", rows[key], name, metrics)
         out.append(cells)
@@ -180,8 +196,9 @@ def table2(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     names = set().union(*by_source.values())
     cols = [f"{g} {m}" for g in spec["gesture_sources"] for m in spec["metrics"]] + ["ms"]
     out, records = [], []
-    for name in by_features({n: next(r[n] for r in by_source.values() if n in r)
-                              for n in names}, spec["rows"]):  # fmt: skip
+    for name in by_features(
+        {n: next(r[n] for r in by_source.values() if n in r) for n in names}, spec["rows"]
+    ):
         first = next(r[name] for r in by_source.values() if name in r)
         p = paper_row(spec, first)
         cells = [row_label(name)]
@@ -243,7 +260,6 @@ def context_table(rows: dict[RowKey, Row]) -> Table:
     return Table("context", title, columns, out, records)
 
 
-
 def context_gain(rows: dict[RowKey, Row]) -> Table:
     """How much of the annotated context's gain survives when the context is inferred:
     ``kept = (inferred - none) / (annotated - none)`` of the gesture accuracy, per row with ci."""
@@ -270,10 +286,20 @@ def context_gain(rows: dict[RowKey, Row]) -> Table:
         cells = [f"{key.task} {key.name}", *(_ours(s, 1) for s in stats)]
         cells += [_fmt(kept), _ours(ctx, 1)]
         out.append(cells)
-        records.append({"table": "context_gain", "row": key.name, "task": key.task,
-                        "base": base, "oracle": oracle, "acc_none": none,
-                        "acc_annotated": annotated, "acc_inferred": inferred, "gain_kept_pct": kept,
-                        "context_acc": None if ctx is None else ctx["mean"]})  # fmt: skip
+        records.append(
+            {
+                "table": "context_gain",
+                "row": key.name,
+                "task": key.task,
+                "base": base,
+                "oracle": oracle,
+                "acc_none": none,
+                "acc_annotated": annotated,
+                "acc_inferred": inferred,
+                "gain_kept_pct": kept,
+                "context_acc": None if ctx is None else ctx["mean"],
+            }
+        )
     title = "Inferred vs annotated context: gesture accuracy, and the share of the oracle gain kept"
     columns = ["row", "no context", "annotated C", "inferred C", "gain kept %", "context acc"]
     return Table("context_gain", title, columns, out, records)
@@ -301,10 +327,16 @@ def baselines(rows: dict[RowKey, Row]) -> Table:
 
 
 TRANSITION_COLUMNS = (
-    "change_acc", "baseline_last_change_acc", "changed_acc", "baseline_last_changed_acc",
-    "change_time_err_ms", "baseline_last_change_time_err_ms", "change_recall",
-    "false_change_rate", "change_window_share",
-)  # fmt: skip
+    "change_acc",
+    "baseline_last_change_acc",
+    "changed_acc",
+    "baseline_last_changed_acc",
+    "change_time_err_ms",
+    "baseline_last_change_time_err_ms",
+    "change_recall",
+    "false_change_rate",
+    "change_window_share",
+)
 
 
 def transitions(rows: dict[RowKey, Row]) -> Table:
@@ -316,8 +348,9 @@ def transitions(rows: dict[RowKey, Row]) -> Table:
         for metric in TRANSITION_COLUMNS:
             stat = rows[key].stat(metric)
             cells.append(_ours(stat, 1))
-            records.append({"table": "transitions", "row": key.name, "metric": metric,
-                            **(stat or {})})  # fmt: skip
+            records.append(
+                {"table": "transitions", "row": key.name, "metric": metric, **(stat or {})}
+            )
         out.append(cells)
     title = "Prediction around gesture changes: model vs the last observed gesture"
     return Table("transitions", title, ["features (gestures)", *TRANSITION_COLUMNS], out, records)
@@ -337,8 +370,14 @@ def horizon_steps(rows: dict[RowKey, Row]) -> Table:
             for k in range(1, steps + 1):
                 stat = rows[key].stat(f"{prefix}acc_step_{k}")
                 cells.append(_ours(stat, 1))
-                records.append({"table": "horizon_steps", "row": cells[0],
-                                "metric": f"{prefix}acc_step_{k}", **(stat or {})})  # fmt: skip
+                records.append(
+                    {
+                        "table": "horizon_steps",
+                        "row": cells[0],
+                        "metric": f"{prefix}acc_step_{k}",
+                        **(stat or {}),
+                    }
+                )
             out.append(cells)
     columns = ["row", *(f"step {k}" for k in range(1, steps + 1))]
     title = "Prediction accuracy by future step (10 Hz: step k is k/10 s ahead)"
@@ -359,7 +398,8 @@ def per_fold_tables(rows: dict[RowKey, Row]) -> list[Table]:
                 where = dict(table="per_fold", task=key.task, row=key.name, seed=seed, fold=user)
                 records += [{**where, "metric": m, "value": per_fold[user].get(m)} for m in metrics]
             where = " ".join(
-                [key.data] + [key.surgical_task] * (key.surgical_task != "Suturing")
+                [key.data]
+                + [key.surgical_task] * (key.surgical_task != "Suturing")
                 + [key.protocol] * (key.protocol != "louo")
             )
             title = f"{key.task} {key.name} [{where}] seed {seed}: per fold"

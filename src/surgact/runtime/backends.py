@@ -76,8 +76,10 @@ def to_exported(
         dims: dict[str, Any] = {}
         shapes, traced = [], []
         for name, a in zip(graph.input_names, inputs, strict=True):
-            spec = {i: dims.setdefault(label, torch.export.Dim(label, min=1, max=65536))
-                    for i, label in axes.get(name, {}).items()}  # fmt: skip
+            spec = {
+                i: dims.setdefault(label, torch.export.Dim(label, min=1, max=65536))
+                for i, label in axes.get(name, {}).items()
+            }
             for i in spec:  # torch.export specializes axes of size 1: trace on two
                 a = np.repeat(a, 2, axis=i) if a.shape[i] == 1 else a
             shapes.append(spec or None)
@@ -110,8 +112,9 @@ def to_aoti(graph: nn.Module, inputs: Sequence[np.ndarray], dynamic_batch: bool 
         return torch._inductor.aoti_load_package(package)
 
 
-def _torch_module(graph: nn.Module, backend: str, inputs: Sequence[np.ndarray],
-                  dynamic_batch: bool) -> Callable[..., Any]:  # fmt: skip
+def _torch_module(
+    graph: nn.Module, backend: str, inputs: Sequence[np.ndarray], dynamic_batch: bool
+) -> Callable[..., Any]:
     """The callable on tensors that runs ``graph`` on a torch backend."""
     if backend == "export":
         return to_exported(graph, inputs, dynamic_batch).module()
@@ -273,8 +276,10 @@ def check_device(device: str | torch.device | None, backend: str) -> torch.devic
     except (RuntimeError, TypeError) as error:
         raise ConfigError(f"device={device!r}: not a torch device ({error})") from None
     if target.type != "cpu" and backend != "eager":
-        raise ConfigError(f"device={device}: backend={backend} runs on the CPU only; use "
-                          "backend=eager on this device")  # fmt: skip
+        raise ConfigError(
+            f"device={device}: backend={backend} runs on the CPU only; use "
+            "backend=eager on this device"
+        )
     if target.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"device={device}: torch {torch.__version__} sees no CUDA device here")
     return target

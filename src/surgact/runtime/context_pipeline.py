@@ -70,8 +70,9 @@ class ContextGraph(nn.Module):
         """Per-variable logits ``[B, W, sum(n_states)]`` -> ``(states, one_hot)``."""
         blocks = torch.split(logits, self.n_states, dim=-1)
         states = [b.argmax(-1) for b in blocks]
-        hot = [(s.unsqueeze(-1) == getattr(self, f"codes_{j}")).float()
-               for j, s in enumerate(states)]  # fmt: skip
+        hot = [
+            (s.unsqueeze(-1) == getattr(self, f"codes_{j}")).float() for j, s in enumerate(states)
+        ]
         return torch.stack(states, dim=-1), torch.cat(hot, dim=-1)
 
 
@@ -224,9 +225,11 @@ class ContextStreamingPipeline:
         if mode not in CONTEXT_MODES:
             raise ConfigError(f"mode={mode!r}: choose one of {CONTEXT_MODES}")
         if inner.step != inner.window or isinstance(inner._run, FrameStepper):
-            raise ConfigError("inferred-context streaming labels whole windows: a gesture "
-                              "recognizer with lookahead=0, or stepped frame by frame "
-                              "(StreamingPipeline frames=True), needs each frame's context first")
+            raise ConfigError(
+                "inferred-context streaming labels whole windows: a gesture "
+                "recognizer with lookahead=0, or stepped frame by frame "
+                "(StreamingPipeline frames=True), needs each frame's context first"
+            )
         self.inner, self.ctx_meta, self.context = inner, dict(ctx_meta), context
         self.window = W = inner.window
         self.a, self.b = ci_columns(inner.parts, inner.in_dim)
@@ -279,13 +282,20 @@ class ContextStreamingPipeline:
         ``context_checkpoint`` its checkpoints name); ``mode`` as in the constructor."""
         inner = StreamingPipeline.from_run(run_dir, fold, backend, threads)
         if isinstance(inner._run, FrameStepper):  # its frames need their context first
-            checkpoints, inner = inner.checkpoints, StreamingPipeline(
-                inner.recognition, inner.rec_meta, inner.prediction, inner.pred_meta or None,
-                backend, threads, frames=False)  # fmt: skip
+            checkpoints, inner = (
+                inner.checkpoints,
+                StreamingPipeline(
+                    inner.recognition,
+                    inner.rec_meta,
+                    inner.prediction,
+                    inner.pred_meta or None,
+                    backend,
+                    threads,
+                    frames=False,
+                ),
+            )
             inner.checkpoints = checkpoints
-        path = inner.pred_meta.get("context_checkpoint") or inner.rec_meta.get(
-            "context_checkpoint"
-        )
+        path = inner.pred_meta.get("context_checkpoint") or inner.rec_meta.get("context_checkpoint")
         if not path:
             raise ConfigError(f"{run_dir}: fold {fold} checkpoints name no context_checkpoint")
         context, meta = load_context(path)
@@ -364,8 +374,9 @@ class ContextStreamingPipeline:
             states, hot = self._tail_step(self._raw[current : current + left])
         else:
             previous = W - current
-            last = np.concatenate([self._raw[previous + left : previous + W],
-                                   self._raw[current : current + left]])  # fmt: skip
+            last = np.concatenate(
+                [self._raw[previous + left : previous + W], self._raw[current : current + left]]
+            )
             states, hot = self._context(last)
             states, hot = states[W - left :], hot[W - left :]
         inner._raw[current : current + left, self.a : self.b] = hot

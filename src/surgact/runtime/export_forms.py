@@ -53,9 +53,15 @@ def _conv2d(layers: nn.Sequential) -> nn.Sequential | None:
     converted: list[nn.Module] = []
     for m in layers:
         if isinstance(m, nn.Conv1d) and m.groups == 1 and m.padding_mode == "zeros":
-            conv = nn.Conv2d(m.in_channels, m.out_channels, (1, m.kernel_size[0]),
-                             stride=(1, m.stride[0]), padding=(0, m.padding[0]),
-                             dilation=(1, m.dilation[0]), bias=m.bias is not None)  # fmt: skip
+            conv = nn.Conv2d(
+                m.in_channels,
+                m.out_channels,
+                (1, m.kernel_size[0]),
+                stride=(1, m.stride[0]),
+                padding=(0, m.padding[0]),
+                dilation=(1, m.dilation[0]),
+                bias=m.bias is not None,
+            )
             conv.weight = nn.Parameter(m.weight.detach().unsqueeze(2).clone())
             if m.bias is not None:
                 conv.bias = nn.Parameter(m.bias.detach().clone())
@@ -134,8 +140,14 @@ class PredictionForm(nn.Module):
             constants = {
                 # input, raw and state (feature part) projections of the observed features
                 "front_w": torch.cat([net.input_proj.weight, net.raw_proj.weight, state_w[:, :d]]),
-                "front_b": torch.cat([net.input_proj.bias + pos_obs, net.raw_proj.bias + pos_obs,
-                                      torch.zeros(self.obs, e)], dim=1),  # fmt: skip
+                "front_b": torch.cat(
+                    [
+                        net.input_proj.bias + pos_obs,
+                        net.raw_proj.bias + pos_obs,
+                        torch.zeros(self.obs, e),
+                    ],
+                    dim=1,
+                ),
                 "future": net.queries + pos_future + net.state_proj.bias,
                 "head_w": torch.cat([net.gesture_head.weight, traj.weight * std[:, None]]),
                 "head_b": torch.cat([net.gesture_head.bias, traj.bias * std + mean]),

@@ -52,8 +52,10 @@ class FrameInputs:
             return frame.get("positions")
         kinematics = np.asarray(frame["kinematics"], dtype=np.float32)
         if kinematics.shape != (jigsaws_format.N_COLUMNS,):
-            raise ConfigError(f"frame 'kinematics' holds shape {kinematics.shape}, not the "
-                              f"{jigsaws_format.N_COLUMNS} raw columns")  # fmt: skip
+            raise ConfigError(
+                f"frame 'kinematics' holds shape {kinematics.shape}, not the "
+                f"{jigsaws_format.N_COLUMNS} raw columns"
+            )
         for part, a, b in self._offsets[raw]:
             if part == GEOMETRY_PART:
                 assert self._geometry is not None

@@ -61,7 +61,8 @@ class RefinerGraph(nn.Module):
         pred = ("x_obs", "g_obs", "pos_last") if prediction is not None else ()
         self.input_names = ("h_window", *(n for n in pred if n != "g_obs"))
         self.output_names = ("logits", "classes") + (
-            ("future_logits", "future_classes", "positions") if prediction is not None else ())
+            ("future_logits", "future_classes", "positions") if prediction is not None else ()
+        )
 
     def forward(self, h: torch.Tensor, *observed: torch.Tensor) -> tuple[torch.Tensor, ...]:
         logits = self.form.refined(h[0]).unsqueeze(0)
@@ -121,9 +122,7 @@ class FrameStepper:
         return form.refined(torch.from_numpy(self.h[0, :left].copy())).argmax(-1).numpy()
 
 
-def step_runner(
-    pipe: Any, backend: str, inputs: tuple, fused: bool = True
-) -> StepRunner:
+def step_runner(pipe: Any, backend: str, inputs: tuple, fused: bool = True) -> StepRunner:
     """How the stateful recognizer of a :class:`~surgact.runtime.pipeline.StreamingPipeline`
     ``pipe`` steps over ``inputs`` (fused with its prediction when ``pipe.pipeline`` is): frame
     by frame (:class:`FrameStepper`) with ``pipe.frames`` and a 1 s lookahead TCN; else one call
@@ -131,8 +130,15 @@ def step_runner(
     net, fused = pipe.recognition.net, fused and pipe.pipeline is not None
     if pipe.frames and pipe.step == pipe.window > 1 and FrameStepper.supports(net):
         prediction = pipe.prediction if fused else None
-        return FrameStepper(net, prediction, getattr(pipe, "downsample", 1), pipe.in_dim,
-                            pipe.step, backend, inputs[1:] if fused else ())  # fmt: skip
+        return FrameStepper(
+            net,
+            prediction,
+            getattr(pipe, "downsample", 1),
+            pipe.in_dim,
+            pipe.step,
+            backend,
+            inputs[1:] if fused else (),
+        )
     form = None
     if tcn_ring.TCNRingForm.supports(net):
         form = tcn_ring.TCNRingForm(net, pipe.step).eval()

@@ -132,8 +132,10 @@ class StatefulRecognitionGraph(nn.Module):
         self.state_names = [str(n) for n in net.state_names()]
         self._initial = tuple(s.detach().clone().float() for s in net.initial_state())
         if len(self._initial) != len(self.state_names):
-            raise ConfigError(f"{type(net).__name__}: {len(self._initial)} initial state tensors "
-                              f"for {len(self.state_names)} state names")  # fmt: skip
+            raise ConfigError(
+                f"{type(net).__name__}: {len(self._initial)} initial state tensors "
+                f"for {len(self.state_names)} state names"
+            )
         lookahead = getattr(net, "lookahead", None)
         self.window = 1 if lookahead is not None and int(lookahead) == 0 else int(window)
         self.input_names = ("x", *self.state_names)

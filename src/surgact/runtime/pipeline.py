@@ -143,16 +143,18 @@ class StreamingPipeline:
             self._pos_last = np.zeros((1, 6), dtype=np.float32)
             if not self.stateful:
                 self.pipeline = PipelineGraph(recognition, prediction, self.downsample).eval()
-                self._run = bind(self.pipeline, backend, (self._x, self._x_obs, self._pos_last),
-                                 device)
+                self._run = bind(
+                    self.pipeline, backend, (self._x, self._x_obs, self._pos_last), device
+                )
             elif self.step == W:
                 self.pipeline = StatefulPipelineGraph(recognition, prediction, self.downsample)
                 self._run = step_runner(self, backend, (self._x, self._x_obs, self._pos_last))
             else:
                 self._run = step_runner(self, backend, (self._x,), fused=False)
                 self._g_obs = np.zeros((1, self.obs), dtype=np.int64)
-                self._predict = bind(prediction, backend, (self._x_obs, self._g_obs,
-                                                           self._pos_last))  # fmt: skip
+                self._predict = bind(
+                    prediction, backend, (self._x_obs, self._g_obs, self._pos_last)
+                )
         elif self.stateful:
             self._run = step_runner(self, backend, (self._x,))
         else:
@@ -202,8 +204,9 @@ class StreamingPipeline:
             rec_path = fold_checkpoint(recognition_run, fold)
         else:
             rec_path = recognition_checkpoint_of(run_dir, fold, meta)
-        return cls.from_checkpoints(rec_path, path if prediction else None, backend, threads,
-                                    device)
+        return cls.from_checkpoints(
+            rec_path, path if prediction else None, backend, threads, device
+        )
 
     def _check_prediction(self, meta: Mapping[str, Any]) -> None:
         parts = [p for p in meta["features"] if p != GESTURE_PART]
@@ -344,8 +347,9 @@ class StreamingPipeline:
         started = time.perf_counter()
         current = (self.n_windows % 2) * W
         previous = W - current
-        last = np.concatenate([self._raw[previous + left : previous + W],
-                               self._raw[current : current + left]])  # fmt: skip
+        last = np.concatenate(
+            [self._raw[previous + left : previous + W], self._raw[current : current + left]]
+        )
         x = self._x[0]
         np.subtract(last, self._rec_mean, out=x)
         np.divide(x, self._rec_scale, out=x)
@@ -415,6 +419,8 @@ class StreamingPipeline:
             info["prediction"] = {k: self.pred_meta.get(k) for k in keys_p}
             info["positions_from_features"] = self._pos_index is not None
         if self.stateful:
-            info["recognition"]["stateful"] = {"step": self.step,
-                                               "state": self.recognition.state_names}  # fmt: skip
+            info["recognition"]["stateful"] = {
+                "step": self.step,
+                "state": self.recognition.state_names,
+            }
         return info

@@ -59,8 +59,9 @@ def recognition_checkpoint_of(run_dir: Path, fold: str, meta: Mapping[str, Any])
     try:
         task = run_header(run_dir, fold)["config"].get("task", {})
         if (task.get("recognition") or {}).get("dir"):
-            candidates.append(Path(task["recognition"]["dir"]) / f"fold_{fold}" / "checkpoints"
-                              / "best.ckpt")  # fmt: skip
+            candidates.append(
+                Path(task["recognition"]["dir"]) / f"fold_{fold}" / "checkpoints" / "best.ckpt"
+            )
     except ConfigError:
         pass
     name = "_".join(p for p in meta["features"] if p != GESTURE_PART)

@@ -92,8 +92,9 @@ class StateRunner:
         names = tuple(self.graph.input_names)
         # batch 1: the batch-1 graph forms, also where a state's first axis is not the batch
         # (the ring form's gathered past: [far layers, W, (k-1) C])
-        runner = OnnxRunner(to_onnx(self.graph, (*self.inputs, *self._sets[0]),
-                                    dynamic_batch=False, single=True))  # fmt: skip
+        runner = OnnxRunner(
+            to_onnx(self.graph, (*self.inputs, *self._sets[0]), dynamic_batch=False, single=True)
+        )
         first = runner(*self.inputs, *self._sets[0], names=names)
         outputs = tuple(np.empty_like(o) for o in first[: len(first) - self.n_state])
         session, out_meta = runner.session, runner.session.get_outputs()
@@ -105,8 +106,9 @@ class StateRunner:
                 if name in runner.inputs:
                     binding.bind_input(name, "cpu", 0, buf.dtype, list(buf.shape), buf.ctypes.data)
             for meta, out in zip(out_meta, (*outputs, *self._sets[write]), strict=True):
-                binding.bind_output(meta.name, "cpu", 0, out.dtype, list(out.shape),
-                                    out.ctypes.data)  # fmt: skip
+                binding.bind_output(
+                    meta.name, "cpu", 0, out.dtype, list(out.shape), out.ctypes.data
+                )
 
             def run(binding=binding, write=write) -> tuple[np.ndarray, ...]:
                 with flush_denormals():

@@ -113,8 +113,9 @@ class TCNRingForm(nn.Module):
         self.near_context = near
         self.n_far = len(far_w)
         self.register_buffer("far_weight", torch.stack(far_w) if far_w else torch.zeros(0))
-        self.register_buffer("far_bias", torch.stack(far_b).unsqueeze(1) if far_b else
-                             torch.zeros(0))  # fmt: skip
+        self.register_buffer(
+            "far_bias", torch.stack(far_b).unsqueeze(1) if far_b else torch.zeros(0)
+        )
         self.near_layers = nn.ModuleList(self.near_layers)
         refiner = getattr(net, "refiner", None)
         self.refine = None
@@ -128,8 +129,12 @@ class TCNRingForm(nn.Module):
         self.last_bias = total
         self.state_names = ["far_past", *(f"near{i}" for i in range(len(near)))]
         self.input_names = ("x", *self.state_names)
-        self.output_names = ("logits", "classes", "far_inputs",
-                             *(f"next_near{i}" for i in range(len(near))))  # fmt: skip
+        self.output_names = (
+            "logits",
+            "classes",
+            "far_inputs",
+            *(f"next_near{i}" for i in range(len(near))),
+        )
         self.window = W
 
     def initial_state(self) -> tuple[torch.Tensor, ...]:
@@ -189,8 +194,9 @@ class TCNRingForm(nn.Module):
         assert self.refine is not None
         w1, b1, w2, b2 = self.refine
         length = h.shape[0]
-        window = torch.cat([h, h[-1:].expand(length, -1),
-                            h.mean(0, keepdim=True).expand(length, -1)], dim=1)  # fmt: skip
+        window = torch.cat(
+            [h, h[-1:].expand(length, -1), h.mean(0, keepdim=True).expand(length, -1)], dim=1
+        )
         return torch.relu(window @ w1 + b1) @ w2 + b2
 
     def _probabilities(self, logits: torch.Tensor) -> torch.Tensor:
@@ -245,8 +251,15 @@ class RingRunner(StateRunner):
         lens = np.asarray(form.contexts, dtype=np.int64)
         base = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
         self.ring = np.zeros((int(lens.sum()), C), dtype=np.float32)
-        self._fill = np.concatenate([np.broadcast_to(b.numpy(), (int(c), C)) for b, c in
-                                     zip(form.far_bias_sum, lens, strict=True)]) * -1  # fmt: skip
+        self._fill = (
+            np.concatenate(
+                [
+                    np.broadcast_to(b.numpy(), (int(c), C))
+                    for b, c in zip(form.far_bias_sum, lens, strict=True)
+                ]
+            )
+            * -1
+        )
         self.past = np.zeros((form.n_far, W, (k - 1) * C), dtype=np.float32)
         dil = lens // (k - 1)
         offsets = (k - 1 - np.arange(k - 1))[None, :] * dil[:, None]  # [far, k-1]
@@ -257,10 +270,12 @@ class RingRunner(StateRunner):
             raise ValueError(f"ring index tables of {phases} phases are too large")
         t = (np.arange(phases) * W)[:, None, None, None]
         self._read = (base[:, None, None] + (t + rel_read) % lens[:, None, None]).reshape(
-            phases, -1)  # fmt: skip
+            phases, -1
+        )
         t = t[..., 0]
         self._write = (base[:, None] + (t + np.arange(W)[None, :]) % lens[:, None]).reshape(
-            phases, -1)  # fmt: skip
+            phases, -1
+        )
         self._phase = 0
         super().__init__(graph, backend, (*inputs, self.past))
         self.reset()

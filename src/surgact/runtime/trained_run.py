@@ -128,15 +128,20 @@ def fold_models(run: Run, folds: list[str] | None = None) -> list[FoldModel]:
     chosen = run.folds if folds is None else folds
     missing = [f for f in chosen if f not in run.folds]
     if missing:
-        raise ConfigError(f"--fold {','.join(missing)}: not a finished fold of {run.path} "
-                          f"(finished: {','.join(run.folds)})")  # fmt: skip
+        raise ConfigError(
+            f"--fold {','.join(missing)}: not a finished fold of {run.path} "
+            f"(finished: {','.join(run.folds)})"
+        )
     models = []
     for fold in chosen:
         path = run.path / "folds" / f"fold_{fold}" / "checkpoints" / "best.ckpt"
         if not path.is_file():
             raise ConfigError(f"{path}: no checkpoint (fold {fold} of this run did not finish?)")
-        expect = {"features": list(run.config["features"]["parts"]), "classes": run.classes,
-                  "test_user": fold}  # fmt: skip
+        expect = {
+            "features": list(run.config["features"]["parts"]),
+            "classes": run.classes,
+            "test_user": fold,
+        }
         module = load_recognition_checkpoint(path, expect)
         meta = dict(module.hparams["meta"])
         model = FoldModel(fold, path, module, meta)
@@ -173,8 +178,11 @@ def check_applicable(run: Run, recording: Recording) -> None:
             f"(features {run.config['features']['name']}), which a kinematics file does not "
             "have; apply a run with inferred context (features with ci) or without context"
         )
-    video = [p for p in run.parts if p not in KINEMATIC_PARTS
-             and p not in (CONTEXT_PART, INFERRED_CONTEXT_PART)]  # fmt: skip
+    video = [
+        p
+        for p in run.parts
+        if p not in KINEMATIC_PARTS and p not in (CONTEXT_PART, INFERRED_CONTEXT_PART)
+    ]
     if video and not all(p in (recording.video or {}) for p in video):
         raise ConfigError(
             f"{recording.source}: run {run.path.name} needs video features {video}; only "
@@ -231,8 +239,11 @@ def frame_probabilities(model: FoldModel, recording: Recording, task: str) -> np
     mean = np.asarray(model.meta["scaler_mean"])
     scale = np.asarray(model.meta["scaler_scale"])
     if features.shape[1] != len(mean):
-        raise DataError(recording.source, f"{features.shape[1]} feature columns, the model "
-                        f"of fold {model.fold} reads {len(mean)}")  # fmt: skip
+        raise DataError(
+            recording.source,
+            f"{features.shape[1]} feature columns, the model "
+            f"of fold {model.fold} reads {len(mean)}",
+        )
     x = ((features - mean) / scale).astype(np.float32)
     module = model.module
     if not isinstance(module, RecognitionModule):  # a sequence model: the whole recording
@@ -247,8 +258,6 @@ def frame_probabilities(model: FoldModel, recording: Recording, task: str) -> np
     return windows.stitch(probs.numpy(), starts, len(x))
 
 
-def ensemble_probabilities(
-    models: list[FoldModel], recording: Recording, task: str
-) -> np.ndarray:
+def ensemble_probabilities(models: list[FoldModel], recording: Recording, task: str) -> np.ndarray:
     """The mean of the fold models' class probabilities ``[T, C]``."""
     return np.mean([frame_probabilities(m, recording, task) for m in models], axis=0)

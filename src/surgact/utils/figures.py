@@ -80,11 +80,19 @@ def prediction_timeline_figure(
     n_classes = len(class_names)
     cmap = ListedColormap(plt.get_cmap("tab20")(np.linspace(0, 1, 20))[:n_classes])
     pred = probs.argmax(1)
-    fig, axes = plt.subplots(2, 1, figsize=(12, 2.6), sharex=True,
-                             gridspec_kw={"height_ratios": [1, 1.4]})  # fmt: skip
+    fig, axes = plt.subplots(
+        2, 1, figsize=(12, 2.6), sharex=True, gridspec_kw={"height_ratios": [1, 1.4]}
+    )
     seconds = len(pred) / fps
-    axes[0].imshow(pred[None, :], aspect="auto", cmap=cmap, vmin=-0.5, vmax=n_classes - 0.5,
-                   interpolation="nearest", extent=(0, seconds, 0, 1))  # fmt: skip
+    axes[0].imshow(
+        pred[None, :],
+        aspect="auto",
+        cmap=cmap,
+        vmin=-0.5,
+        vmax=n_classes - 0.5,
+        interpolation="nearest",
+        extent=(0, seconds, 0, 1),
+    )
     axes[0].set_yticks([])
     axes[0].set_ylabel("predicted", rotation=0, ha="right", va="center")
     axes[1].plot(np.arange(len(pred)) / fps, probs.max(1), linewidth=0.8, color="black")

@@ -78,8 +78,9 @@ def build_loggers(cfg: DictConfig, user: str, resuming: bool = False) -> list[Lo
     interrupted fit (``resuming``) keeps them."""
     loggers = [fold_logger(c, user) for c in (cfg.get("logger") or {}).values() if c]
     if not resuming:
-        clear_fold_logs([lg.log_dir for lg in loggers if getattr(lg, "log_dir", None)],
-                        Path(cfg.output_dir))  # fmt: skip
+        clear_fold_logs(
+            [lg.log_dir for lg in loggers if getattr(lg, "log_dir", None)], Path(cfg.output_dir)
+        )
     return loggers
 
 
@@ -133,16 +134,22 @@ def build_trainer(
             continue
         if c["_target_"].endswith("ModelCheckpoint"):
             last = {} if validated else {"monitor": None}
-            callbacks.append(instantiate(c, dirpath=str(fold_dir / "checkpoints"),
-                                         save_last=True, **last))  # fmt: skip
+            callbacks.append(
+                instantiate(c, dirpath=str(fold_dir / "checkpoints"), save_last=True, **last)
+            )
         elif not validated and str(c.get("monitor", "")).startswith("val/"):
             continue
         else:
             callbacks.append(instantiate(c))
     no_val = {} if validated else {"limit_val_batches": 0}  # no empty validation loop
     # every checkpoint is written atomically (temporary file + rename)
-    trainer = instantiate(cfg.trainer, logger=loggers or False, callbacks=callbacks,
-                          plugins=[AtomicCheckpointIO()], **no_val)  # fmt: skip
+    trainer = instantiate(
+        cfg.trainer,
+        logger=loggers or False,
+        callbacks=callbacks,
+        plugins=[AtomicCheckpointIO()],
+        **no_val,
+    )
     return trainer, loggers
 
 
@@ -190,8 +197,11 @@ def fit_and_restore_best(
     if checkpoint is not None and checkpoint.last_model_path:
         Path(checkpoint.last_model_path).unlink(missing_ok=True)  # finished: nothing to resume
     trained_on = str(trainer.strategy.root_device)  # e.g. cpu, cuda:0 (trainer.accelerator)
-    choice: dict[str, Any] = {"epochs_run": trainer.current_epoch, "selected": "last",
-                              "device": trained_on}  # fmt: skip
+    choice: dict[str, Any] = {
+        "epochs_run": trainer.current_epoch,
+        "selected": "last",
+        "device": trained_on,
+    }
     if checkpoint is not None and checkpoint.best_model_path and checkpoint.monitor is None:
         choice["checkpoint"] = checkpoint.best_model_path  # the last epoch's, kept for reuse
     elif checkpoint is not None and checkpoint.best_model_path:
@@ -297,8 +307,10 @@ def log_final(
                 logger.experiment.add_figure(tag, fig)
             logger.experiment.flush()
         else:  # MLflow allows no "@" in names: f1@10 -> f1_at_10
-            names = {k: tags[k].replace("@", "_at_") if isinstance(logger, MLFlowLogger)
-                     else tags[k] for k in metrics}  # fmt: skip
+            names = {
+                k: tags[k].replace("@", "_at_") if isinstance(logger, MLFlowLogger) else tags[k]
+                for k in metrics
+            }
             logger.log_metrics({names[k]: v for k, v in metrics.items()})
             logger.save()
             if type(logger).__name__ == "WandbLogger":  # one W&B run per fold: close this one
@@ -316,8 +328,14 @@ def hparam_value(value: Any) -> int | float | bool | str:
 
 
 def recognition_result(
-    loggers: list[Logger], cfg: DictConfig, dm: Any, user: str, metrics: dict[str, float],
-    choice: dict[str, Any], stitched: dict[str, np.ndarray], targets: dict[str, np.ndarray],
+    loggers: list[Logger],
+    cfg: DictConfig,
+    dm: Any,
+    user: str,
+    metrics: dict[str, float],
+    choice: dict[str, Any],
+    stitched: dict[str, np.ndarray],
+    targets: dict[str, np.ndarray],
     **extra: Any,
 ) -> dict[str, Any]:
     """A recognition fold's end: timelines and test metrics to the loggers, and the fold result
@@ -325,10 +343,14 @@ def recognition_result(
     names = [f"G{g}" for g in dm.classes]
     ident = run_identity(cfg)
     label = f"{cfg.features.name}, {model_label(ident['model'], ident['causality'])}"
-    figures = {
-        f"timeline/{name}": timeline_figure(target, stitched[name], names, f"{name} ({label})")
-        for name, target in targets.items()
-    } if cfg.figures else {}  # fmt: skip
+    figures = (
+        {
+            f"timeline/{name}": timeline_figure(target, stitched[name], names, f"{name} ({label})")
+            for name, target in targets.items()
+        }
+        if cfg.figures
+        else {}
+    )
     log_final(loggers, cfg, metrics, figures)
     return {
         "test_user": user,

@@ -103,16 +103,19 @@ def validation_metrics(module: L.LightningModule, dm: LOUODataModule) -> dict[st
     if not dm.val_trials:
         return {}
     predictions = dm.predict_trials(module.frame_predictions, split="val")
-    scores = score_states(predictions, {t.name: t.labels for t in dm.val_trials},
-                          dm.context_classes)  # fmt: skip
+    scores = score_states(
+        predictions, {t.name: t.labels for t in dm.val_trials}, dm.context_classes
+    )
     return {f"val_{k}": scores[k] for k in ("acc", "f1", "edit")}
 
 
 def state_counts(dm: LOUODataModule) -> list[list[int]]:
     """Training frames per state of each variable (for a class-balanced loss)."""
     labels = np.concatenate([t.labels for t in dm.train_set.trials])
-    return [np.bincount(labels[:, j], minlength=len(c)).tolist()
-            for j, c in enumerate(dm.context_classes)]  # fmt: skip
+    return [
+        np.bincount(labels[:, j], minlength=len(c)).tolist()
+        for j, c in enumerate(dm.context_classes)
+    ]
 
 
 def run_fold(
@@ -131,9 +134,13 @@ def run_fold(
         "val_metrics": lambda: context_metrics(dm.context_classes),
     }
     module = build_module(
-        cfg, dm, offered,
-        in_dim=dm.n_features, n_classes=[len(c) for c in dm.context_classes], meta=meta,
-    )  # fmt: skip
+        cfg,
+        dm,
+        offered,
+        in_dim=dm.n_features,
+        n_classes=[len(c) for c in dm.context_classes],
+        meta=meta,
+    )
     trainer, loggers = build_trainer(cfg, fold_dir, user, validated=dm.val_set is not None)
     module, choice = fit_and_restore_best(trainer, module, dm)
 

@@ -68,9 +68,7 @@ def gated(outputs: dict[str, np.ndarray], threshold: float) -> np.ndarray:
 GATE_GRID = np.round(np.arange(0.0, 1.0001, 0.05), 2)
 
 
-def change_gate(
-    setting: Any, module: L.LightningModule, dm: LOUODataModule
-) -> float | None:
+def change_gate(setting: Any, module: L.LightningModule, dm: LOUODataModule) -> float | None:
     """``task.change_gate``: null (off), a threshold, or ``auto``: the threshold of
     :data:`GATE_GRID` with the best window accuracy on the validation pairs (training users;
     ties: the lower one)."""
@@ -104,9 +102,12 @@ def validation_scores(
     for prefix, key in kinds:
         acc = float((outputs[key] == outputs["target"]).mean() * 100.0)
         step_ms = 1000.0 * dm.downsample / 30
-        out.update({f"{prefix}acc": acc, **{
-            prefix + k: v for k, v in transition_metrics(outputs, key, step_ms).items()
-        }})  # fmt: skip
+        out.update(
+            {
+                f"{prefix}acc": acc,
+                **{prefix + k: v for k, v in transition_metrics(outputs, key, step_ms).items()},
+            }
+        )
     return out
 
 

@@ -191,8 +191,12 @@ def with_inferred_context(
         full[t.labeled_mask()] = states[t.name]
         filled.append(dataclasses.replace(t, inferred_context=full))
     if "metrics" in info:
-        log.info("fold %s: inferred test context with %s (acc %.1f)",
-                 user, info["checkpoint"], info["metrics"]["acc"])  # fmt: skip
+        log.info(
+            "fold %s: inferred test context with %s (acc %.1f)",
+            user,
+            info["checkpoint"],
+            info["metrics"]["acc"],
+        )
     return filled, info
 
 

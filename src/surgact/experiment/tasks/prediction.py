@@ -153,8 +153,11 @@ def ensure_recognition_checkpoint(
         own = recognition_checkpoint(cfg, user, folds)
         log.warning(
             "fold %s: task.recognition.dir has no %s; using this run's own %s (the given "
-            "folder is only read, never written)", user, path, own,
-        )  # fmt: skip
+            "folder is only read, never written)",
+            user,
+            path,
+            own,
+        )
         if own.is_file():
             return own, False
         path = own
@@ -164,8 +167,10 @@ def ensure_recognition_checkpoint(
     rec_cfg = recognition_config(cfg, folds.parent)
     log.info(
         "training recognition model for fold %s first (features %s) -> %s",
-        user, rec_cfg.features.name, path,
-    )  # fmt: skip
+        user,
+        rec_cfg.features.name,
+        path,
+    )
     result = recognition.run_fold(rec_cfg, trials, user, folds / f"fold_{user}", data_hash)
     record = {"config": OmegaConf.to_container(rec_cfg, resolve=True), "data_hash": data_hash}
     write_json_atomic(folds / f"fold_{user}.json", {**record, **result})
@@ -207,8 +212,11 @@ def recognized_gestures(
     info = {"checkpoint": str(path), "trained_now": trained, "test_metrics": rec_metrics}
     log.info(
         "fold %s: recognized test gestures with %s (acc %.1f; in the observation windows %.1f)",
-        user, path, rec_metrics["acc"], rec_metrics["observed_acc"],
-    )  # fmt: skip
+        user,
+        path,
+        rec_metrics["acc"],
+        rec_metrics["observed_acc"],
+    )
     return recognized, info
 
 
@@ -249,11 +257,23 @@ def fold_figures(
 
 # Metrics of an end-to-end run that are also reported with ground-truth observed gestures.
 GT_VIEW_KEYS = (
-    "acc", "edit", "f1@10", "f1@25", "f1@50", "rmse_mean", "mae_mean",
-    "baseline_last_acc", "baseline_last_edit", "baseline_last_f1@10", "baseline_last_f1@50",
-    "change_acc", "changed_acc", "change_time_err_ms", "baseline_last_change_acc",
+    "acc",
+    "edit",
+    "f1@10",
+    "f1@25",
+    "f1@50",
+    "rmse_mean",
+    "mae_mean",
+    "baseline_last_acc",
+    "baseline_last_edit",
+    "baseline_last_f1@10",
+    "baseline_last_f1@50",
+    "change_acc",
+    "changed_acc",
+    "change_time_err_ms",
+    "baseline_last_change_acc",
     "baseline_last_change_time_err_ms",
-)  # fmt: skip
+)
 GATED_VIEW_KEYS = ("acc", "edit", "f1@10", "change_acc", "changed_acc", "change_time_err_ms")
 
 

@@ -22,9 +22,15 @@ from surgact.experiment.tasks.common import fold_split
 
 # What decides the trained model (display-only trainer settings aside).
 TRAINING_KEYS = (
-    "model", "trainer", "callbacks", "task.datamodule", "features.parts", "data.classes",
-    "seed", "fold_protocol",
-)  # fmt: skip
+    "model",
+    "trainer",
+    "callbacks",
+    "task.datamodule",
+    "features.parts",
+    "data.classes",
+    "seed",
+    "fold_protocol",
+)
 DISPLAY_ONLY = ("enable_progress_bar", "enable_model_summary", "log_every_n_steps")
 
 

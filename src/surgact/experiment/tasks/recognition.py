@@ -52,9 +52,13 @@ def run_fold(
         **record_context(ctx_info, ctx_metrics),
     }
     module = build_module(
-        cfg, dm, {"val_metrics": segmentation_metrics},
-        in_dim=dm.n_features, n_classes=len(dm.classes), meta=meta,
-    )  # fmt: skip
+        cfg,
+        dm,
+        {"val_metrics": segmentation_metrics},
+        in_dim=dm.n_features,
+        n_classes=len(dm.classes),
+        meta=meta,
+    )
     trainer, loggers = build_trainer(cfg, fold_dir, user, validated=dm.val_set is not None)
     module, choice = fit_and_restore_best(trainer, module, dm)
 
@@ -82,6 +86,14 @@ def run_fold(
         metrics["ms_per_window"] = window_latency(module, dm, int(cfg.latency_windows))
 
     return recognition_result(
-        loggers, cfg, dm, user, metrics, choice, stitched, targets,
-        decoder=decoding, context=ctx_info,
-    )  # fmt: skip
+        loggers,
+        cfg,
+        dm,
+        user,
+        metrics,
+        choice,
+        stitched,
+        targets,
+        decoder=decoding,
+        context=ctx_info,
+    )

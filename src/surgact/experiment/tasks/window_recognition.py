@@ -125,9 +125,7 @@ def recognize_windows(
     return recognized, truth
 
 
-def observed_accuracy(
-    recognized: dict[str, WindowGestures], truth: dict[str, np.ndarray]
-) -> float:
+def observed_accuracy(recognized: dict[str, WindowGestures], truth: dict[str, np.ndarray]) -> float:
     """Accuracy (%) of the recognized labels the pairs observe (every span frame, 30 Hz)."""
     hits, total = 0, 0
     for name, observed in recognized.items():
