@@ -1,5 +1,5 @@
 # @package _global_
-# A quick end-to-end check (about 20 s on a laptop core): one fold of a small synthetic data set,
+# A quick end-to-end check (10.5 s of CPU time on our 2-core machine): one fold of a small synthetic data set,
 # one epoch, every output written as a full run writes it. `python train.py experiment=smoke`
 # (any other override still applies, e.g. `experiment=smoke features=k14`).
 defaults:
