@@ -28,7 +28,7 @@ MODEL_CLASSES = {
     "surgact.models.recognition.RecognitionModule": "recognition",
     "surgact.models.recognition_stream.StreamRecognitionModule": "recognition_stream",
     "surgact.models.prediction.PredictionModule": "prediction",
-    "surgact.models.context.ContextModule": "context",
+    "surgact.models.context.ContextModule": "context",  # results written before the merge below
     "surgact.models.context_stream.ContextStreamModule": "context_stream",
     "surgact.models.recognition_offline.OfflineRecognitionModule": "recognition_offline",
 }
@@ -60,8 +60,11 @@ def model_name(config: Mapping[str, Any], recorded: Any = None) -> str:
     if model.get("name"):
         return str(model["name"])
     target = str(model.get("_target_", ""))
+    task = str((config.get("task") or {}).get("name", ""))
     if target in MODEL_CLASSES:
-        return MODEL_CLASSES[target]
+        name = MODEL_CLASSES[target]
+        # the window model serves task=context too (one head per state variable): option context
+        return "context" if name == "recognition" and task == "context" else name
     if target:
         return target.rsplit(".", 1)[-1]
     return str((config.get("task") or {}).get("name", "?"))
