@@ -404,7 +404,10 @@ def test_seed_out_of_range_is_one_problem(tmp_path: Path) -> None:
     ("overrides", "message"),
     [
         (("task=prediction", "model=recognition"), "a recognition model, not for task=prediction"),
-        (("task=recognition", "model=context"), "a context model, not for task=recognition"),
+        (
+            ("task=recognition", "model=context_stream"),
+            "a context model, not for task=recognition",
+        ),
         (("task=context", "model=recognition_hgb"), "a recognition model, not for task=context"),
     ],
 )

@@ -163,7 +163,7 @@ def test_the_live_path_computes_kgeo_from_raw_frames(lookahead):
     """Raw 76-column frames into the streaming API: every pushed frame's feature vector equals
     the offline one (parts in any order), so the gestures equal those of the offline vectors
     pushed directly; ``reset()`` starts the geometry's history again."""
-    from factories import make_trial
+    from factories import make_trial, net_kwargs
 
     from surgact.commands.bench_stream import random_stream_graph
     from surgact.runtime.pipeline import StreamingPipeline
@@ -171,7 +171,9 @@ def test_the_live_path_computes_kgeo_from_raw_frames(lookahead):
     parts = ["kgeo", "k14", "c"]
     graph = random_stream_graph(
         {"kgeo": kg.WIDTH, "k14": 14, "c": 5},
-        {"channels": 8, "n_layers": 3, "refine_hidden": 8, "lookahead": lookahead},
+        net_kwargs(
+            "recognition_stream", channels=8, n_layers=3, refine_hidden=8, lookahead=lookahead
+        ),
     )
     trial = make_trial("Suturing_B001", n_frames=95)
     trial.kinematics = random_kinematics(95, 5)
@@ -288,7 +290,7 @@ def test_other_tasks_and_models_take_kgeo(tmp_path, task, overrides):
         ],
     )
     assert np.isfinite(results["per_fold"]["B"]["acc"])
-    from surgact.runtime.backends import checkpoint_meta
+    from surgact.runtime.run_folder import checkpoint_meta
 
     ckpt = next(tmp_path.glob("folds/fold_B/checkpoints/*.ckpt"))
     meta = checkpoint_meta(ckpt)

@@ -281,6 +281,20 @@ def fold_split(dm: Any) -> dict[str, list[str]]:
     return {"train": list(dm.fold.train), "val": list(dm.fold.val), "test": list(dm.fold.test)}
 
 
+def model_params(model: DictConfig) -> dict[str, Any]:
+    """The model's settings as flat names (``d_model``, the network's as ``net.d_model``), without
+    Hydra's ``_target_``-style keys: the hparams a run of several settings is sorted by."""
+    flat: dict[str, Any] = {}
+    for key, value in OmegaConf.to_container(model).items():
+        if key.startswith("_"):
+            continue
+        if isinstance(value, dict):
+            flat.update({f"{key}.{k}": v for k, v in value.items() if not k.startswith("_")})
+        else:
+            flat[key] = value
+    return flat
+
+
 def log_final(
     loggers: list[Logger], cfg: DictConfig, metrics: dict[str, float], figures: dict[str, Any]
 ) -> None:
@@ -293,11 +307,7 @@ def log_final(
         "task": cfg.task.name,
         "data": cfg.data.name,
         "seed": cfg.seed,
-        **{
-            f"model.{k}": hparam_value(v)
-            for k, v in OmegaConf.to_container(cfg.model).items()
-            if not k.startswith("_")
-        },
+        **{f"model.{k}": hparam_value(v) for k, v in model_params(cfg.model).items()},
     }
     tags = {k: f"chosen/{k}" if k.startswith("val_") else f"test/{k}" for k in metrics}
     for logger in loggers:
