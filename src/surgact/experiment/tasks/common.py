@@ -12,6 +12,7 @@ import lightning as L
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
+from hydra.errors import InstantiationException
 from hydra.utils import get_class, instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
 from lightning.pytorch.loggers import Logger, MLFlowLogger, TensorBoardLogger
@@ -143,13 +144,17 @@ def build_trainer(
             callbacks.append(instantiate(c))
     no_val = {} if validated else {"limit_val_batches": 0}  # no empty validation loop
     # every checkpoint is written atomically (temporary file + rename)
-    trainer = instantiate(
-        cfg.trainer,
-        logger=loggers or False,
-        callbacks=callbacks,
-        plugins=[AtomicCheckpointIO()],
-        **no_val,
-    )
+    try:
+        trainer = instantiate(
+            cfg.trainer,
+            logger=loggers or False,
+            callbacks=callbacks,
+            plugins=[AtomicCheckpointIO()],
+            **no_val,
+        )
+    except InstantiationException as error:  # a trainer setting Lightning refuses
+        cause = error.__cause__ or error
+        raise ConfigError(f"trainer: {type(cause).__name__}: {cause}".splitlines()[0]) from None
     return trainer, loggers
 
 
