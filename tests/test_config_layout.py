@@ -89,6 +89,20 @@ def test_every_setting_of_a_model_option_is_declared_once(option: str) -> None:
             )
 
 
+@pytest.mark.parametrize("option", ["recognition_stream", "recognition_offline", "context_stream"])
+def test_the_crop_augmentation_is_declared_once(option: str) -> None:
+    """The sequence models' recipes take ``task.datamodule.augmentation`` from
+    conf/augmentation/ (every setting off); its class defaults none of them."""
+    node = composed(f"model={option}").task.datamodule.augmentation
+    targets = list(_targets(node, "task.datamodule.augmentation."))
+    assert [cls.__name__ for _, cls, _ in targets] == ["CropAugmentation"]
+    _, cls, keys = targets[0]
+    params = inspect.signature(cls).parameters
+    assert sorted(keys) == sorted(p for p in params if p != "self")
+    assert all(params[k].default is inspect.Parameter.empty for k in keys)
+    assert all(node[k] == 0 for k in keys)
+
+
 def test_the_context_recognizer_of_ci_is_composed_like_its_groups(tmp_path: Path) -> None:
     """The ci sub-run (task.context: task=context model=context_stream on the group's k14) is
     what `python train.py task=context model=context_stream features=k14` composes."""

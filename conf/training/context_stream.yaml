@@ -1,6 +1,10 @@
 # @package _global_
 # How model=context_stream trains (its model option's defaults list selects this file):
 # whole-trial crops, epochs and model selection.
+# task.datamodule.augmentation: the training crops' augmentation, off (conf/augmentation/)
+defaults:
+  - /augmentation@task.datamodule.augmentation: default
+  - _self_
 trainer:
   max_epochs: 20
 # model selection on the validation trials of the training users: mean of accuracy, macro-F1

@@ -3,6 +3,10 @@
 # 10 epochs of every training trial, whole trials one a step, the last epoch kept
 # (task.datamodule.val=none): on unseen validation users the last epochs were as good as the
 # best (docs/archive/2026-12-21_offline_recognition.md).
+# task.datamodule.augmentation: the training crops' augmentation, off (conf/augmentation/)
+defaults:
+  - /augmentation@task.datamodule.augmentation: default
+  - _self_
 trainer:
   max_epochs: 10
 # model selection, with validation trials (task.datamodule.val=trial|user)

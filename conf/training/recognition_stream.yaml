@@ -5,6 +5,10 @@
 # left validation accuracy 15 points lower), the last epoch kept: trained on every trial of the
 # training users (task.datamodule.val=none below). On unseen validation users the last epoch
 # scored as the chosen one (80.2 vs 80.3) while 22 instead of 28 training trials cost 3-7 points.
+# task.datamodule.augmentation: the training crops' augmentation, off (conf/augmentation/)
+defaults:
+  - /augmentation@task.datamodule.augmentation: default
+  - _self_
 trainer:
   max_epochs: 30
 # model selection, with validation trials (val=trial|user): accuracy, edit and F1@10 together

@@ -390,7 +390,10 @@ def problems(cfg: DictConfig) -> list[str]:
     task = cfg.get("task")
     if isinstance(task, DictConfig):
         found += check_node(task, Names, "task.")
-        found += check_node(task.get("datamodule"), DataModule, "task.datamodule.")
+        datamodule = task.get("datamodule")
+        found += check_node(datamodule, DataModule, "task.datamodule.")
+        if isinstance(datamodule, DictConfig):  # e.g. the sequence models' crop augmentation
+            found += check_target(datamodule.get("augmentation"), "task.datamodule.augmentation.")
     found += check_node(cfg.get("data"), Names, "data.")
     found += check_node(cfg.get("data"), Data, "data.")
     found += check_node(cfg.get("features"), Names, "features.")

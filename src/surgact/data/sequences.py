@@ -10,45 +10,89 @@ With ``task="context"`` (``model=context_stream``) the labels are the COMPASS st
 
 ``onehot_context``: the COMPASS columns are category codes, not quantities; they are left
 unscaled (scaler mean 0, scale 1) and listed in ``categorical`` for the model to one-hot.
+
+``augmentation`` (``task.datamodule.augmentation``, :mod:`surgact.data.augmentation`): the
+training crops are cut from the raw features, augmented, standardized with the fold's scaler
+(fit on the training users' raw, un-augmented frames) and given noise; validation and test trials
+are never augmented. Off (every setting 0, or None), the crops are those of the standardized
+trials.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import torch
+from sklearn.preprocessing import StandardScaler
 from torch.utils.data import DataLoader, Dataset
 
 from surgact.data import windows
+from surgact.data.augmentation import CropAugmentation, CropColumns
 from surgact.data.compass import N_CONTEXT, context_classes
 from surgact.data.datamodule import LOUODataModule, PreparedTrial, TestTrial
-from surgact.data.features import GESTURE_PART, INFERRED_CONTEXT_PART, KINEMATIC_WIDTHS
+from surgact.data.features import (
+    GESTURE_PART,
+    INFERRED_CONTEXT_PART,
+    KINEMATIC_WIDTHS,
+    categorical_columns,
+)
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError, DataError
 
 IGNORE = -100  # label of padding frames (cross-entropy's ignore_index)
 
 
-class TrialCrops(Dataset):
-    """``per_trial`` random crops of ``chunk`` frames from every trial (whole trials: None)."""
+CropTransform = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
-    def __init__(self, trials: Sequence[PreparedTrial], chunk: int | None, per_trial: int) -> None:
+
+class TrialCrops(Dataset):
+    """``per_trial`` random crops of ``chunk`` frames from every trial (whole trials: None).
+
+    ``augment``: each crop is cut from ``raw`` (the trials' raw features, in ``trials`` order)
+    instead and ``augment(raw crop, labels)`` gives the features and labels returned."""
+
+    def __init__(
+        self,
+        trials: Sequence[PreparedTrial],
+        chunk: int | None,
+        per_trial: int,
+        augment: CropTransform | None = None,
+        raw: Sequence[np.ndarray] = (),
+    ) -> None:
         self.trials = list(trials)
         self.chunk = chunk
         self.per_trial = per_trial if chunk else 1
+        self.augment = augment
+        self.raw = list(raw)
+        if augment is not None and len(self.raw) != len(self.trials):
+            raise ValueError(f"TrialCrops: {len(self.raw)} raw feature arrays for {len(trials)}")
 
     def __len__(self) -> int:
         return len(self.trials) * self.per_trial
 
     def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
-        t = self.trials[i % len(self.trials)]
-        x, y = torch.from_numpy(t.features), torch.from_numpy(t.labels)
-        if self.chunk and len(y) > self.chunk:
-            start = int(torch.randint(0, len(y) - self.chunk + 1, ()))
-            x, y = x[start : start + self.chunk], y[start : start + self.chunk]
-        return x, y
+        k = i % len(self.trials)
+        t = self.trials[k]
+        if self.augment is None:
+            x, y = torch.from_numpy(t.features), torch.from_numpy(t.labels)
+            if self.chunk and len(y) > self.chunk:
+                start = int(torch.randint(0, len(y) - self.chunk + 1, ()))
+                x, y = x[start : start + self.chunk], y[start : start + self.chunk]
+            return x, y
+        raw, labels = self.raw[k], t.labels
+        if self.chunk and len(labels) > self.chunk:
+            start = int(torch.randint(0, len(labels) - self.chunk + 1, ()))
+            raw, labels = raw[start : start + self.chunk], labels[start : start + self.chunk]
+        x, y = self.augment(raw, labels)
+        return torch.from_numpy(np.ascontiguousarray(x)), torch.from_numpy(y)
+
+
+def _standardized(scaler: StandardScaler, x: np.ndarray) -> np.ndarray:
+    """``x`` standardized by the fold's scaler, as the trials are (float32)."""
+    return scaler.transform(x).astype(np.float32)
 
 
 def pad_batch(batch: list[tuple[torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -83,7 +127,9 @@ class SequenceDataModule(LOUODataModule):
         train_stride: int | None = None,  # window-mode settings: unused in sequence mode
         eval_batch_size: int | None = None,
         protocol: str = "louo",
+        augmentation: CropAugmentation | None = None,
     ) -> None:
+        """``augmentation``: of the training crops (None or every setting 0: none)."""
         if task not in ("recognition", "context"):
             raise ConfigError(
                 f"SequenceDataModule is for task=recognition or context (got {task!r})"
@@ -108,6 +154,11 @@ class SequenceDataModule(LOUODataModule):
         self.chunk = chunk
         self.chunks_per_trial = int(chunks_per_trial)
         self.onehot_context = onehot_context
+        if augmentation is not None:
+            augmentation.check_parts(self.parts)
+        self.augmentation = (
+            augmentation if augmentation is not None and augmentation.active else None
+        )
         self.categorical: list[list] = []
         self.val_trials: list[PreparedTrial] = []
         self.test_sequences: list[PreparedTrial] = []
@@ -157,6 +208,7 @@ class SequenceDataModule(LOUODataModule):
                     f"{t.name} has {len(t.labels)} labeled frames, fewer than one window "
                     f"({self.window}); remove it or shorten the window",
                 )
+        raw = [t.features for t in train]  # the augmentation's input
         self.scaler = self._fit_scaler(train)  # ci (one-hot) columns stay unscaled
         columns = self._context_columns()
         if self.onehot_context and columns:
@@ -167,7 +219,12 @@ class SequenceDataModule(LOUODataModule):
             ]
         for t in (*train, *val, *test):
             t.features = self.scaler.transform(t.features).astype(np.float32)
-        self.train_set = TrialCrops(train, self.chunk, self.chunks_per_trial)
+        if self.augmentation is None:
+            self.train_set = TrialCrops(train, self.chunk, self.chunks_per_trial)
+        else:
+            self.train_set = TrialCrops(
+                train, self.chunk, self.chunks_per_trial, self._augmenter(raw[0].shape[1]), raw
+            )
         self.val_trials, self.test_sequences = val, test
         self.val_set = TrialCrops(val, None, 1) if val else None
         self.test_set = TrialCrops(test, None, 1)
@@ -177,6 +234,23 @@ class SequenceDataModule(LOUODataModule):
             for n in [len(t.labels)]
         ]
         self._built = True
+
+    def crop_columns(self, width: int) -> CropColumns:
+        """The roles of the frame features' columns for the augmentation: the k14 part, and the
+        category columns (the COMPASS codes ``c`` and the one-hot ``ci``)."""
+        first = self._trials[self.fold.train[0]]
+        one_hot = np.flatnonzero(categorical_columns(first, self.parts)).tolist()
+        categorical = tuple(sorted({*self._context_columns(), *one_hot}))
+        return CropColumns(width, self._part_offsets().get("k14"), categorical)
+
+    def _augmenter(self, width: int) -> CropTransform:
+        """Raw crop -> augmented, standardized crop (see the module docstring)."""
+        assert self.augmentation is not None and self.scaler is not None
+        return functools.partial(
+            self.augmentation.crop,
+            columns=self.crop_columns(width),
+            standardize=functools.partial(_standardized, self.scaler),
+        )
 
     @property
     def n_features(self) -> int:

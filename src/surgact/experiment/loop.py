@@ -14,6 +14,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from surgact.config import validate
+from surgact.data.augmentation import refusal as augmentation_refusal
 from surgact.data.folds import check_protocol, fold_keys, make_fold, resolve_fold_users
 from surgact.errors import ConfigError, SurgactError
 from surgact.experiment.fold_data import fold_trials, load_data
@@ -159,6 +160,18 @@ def check_folder_record(
         _refuse_other(results, _read_record(results, "results file"), keys, data_hash)
 
 
+def check_augmentation(cfg: DictConfig) -> None:
+    """Refuse, before any data is read, a crop augmentation the feature group cannot take
+    (``task.datamodule.augmentation``: its k14 transforms need k14 and no k38/k76/kgeo)."""
+    node = (cfg.task.get("datamodule") or {}).get("augmentation")
+    if isinstance(node, DictConfig) and "parts" in (cfg.get("features") or {}):
+        settings = OmegaConf.to_container(node, resolve=True)
+        assert isinstance(settings, dict)
+        problem = augmentation_refusal(settings, list(cfg.features.parts))
+        if problem:
+            raise ConfigError(problem)
+
+
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Run every requested fold, write per-fold and aggregate results, print the table."""
     started = time.time()
@@ -170,6 +183,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     if cfg.task.name not in TASKS:
         raise ConfigError(f"task.name={cfg.task.name!r}: choose one of {TASKS}")
     check_model_fits_task(OmegaConf.to_container(cfg.model, resolve=False), cfg.task.name)
+    check_augmentation(cfg)
     check_inside_output(cfg, out)
     workers = cfg.get("fold_workers") or 1
     with locked(out):
