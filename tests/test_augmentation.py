@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from factories import make_dataset
+from factories import make_dataset, module_kwargs
 from hydra import compose, initialize_config_dir
 
 from surgact.config import ConfigProblems, validate
@@ -25,7 +25,9 @@ from surgact.data.augmentation import (
 )
 from surgact.data.sequences import SequenceDataModule
 from surgact.errors import ConfigError
+from surgact.experiment.checkpoints import load_module
 from surgact.experiment.loop import run
+from surgact.models.recognition_stream import StreamRecognitionModule
 
 REPO = Path(__file__).resolve().parents[1]
 # a crop of k14 (columns 0-13), two COMPASS-like codes (14, 15) and a one-hot pair (16, 17)
@@ -291,6 +293,15 @@ def test_only_training_crops_are_augmented_and_noise_spares_the_codes():
     (xa, ya), (xb, yb) = batches(on, seed=3)[0], batches(on, seed=3)[0]
     assert torch.equal(xa, xb) and torch.equal(ya, yb)  # seeded: reproducible
     assert set(torch.unique(xa[:, :, codes]).tolist()) <= {-0.0, 0.0, 1.0, 2.0, 3.0, 4.0}
+
+
+def test_a_checkpoint_with_the_old_model_augmentation_settings_still_loads():
+    kwargs = module_kwargs("recognition_stream", net={"channels": 8, "n_layers": 2})
+    module = StreamRecognitionModule(14, 3, **kwargs)
+    hparams = {**dict(module.hparams), "aug_noise": 0.1, "aug_scale": 0.05}
+    state = {"hyper_parameters": hparams, "state_dict": module.state_dict()}
+    loaded = load_module(StreamRecognitionModule, "old.ckpt", state)
+    assert "aug_noise" not in loaded.hparams
 
 
 @pytest.mark.parametrize("model", ["recognition_stream", "recognition_offline"])

@@ -35,5 +35,3 @@ smooth_tau: 4.0
 # cross-entropy class weights (count / mean count) ** -class_balance per variable (0: none)
 class_balance: 0.5
 relative_positions: false
-aug_noise: 0.0
-aug_scale: 0.0

@@ -35,5 +35,3 @@ lr: 0.001
 weight_decay: 0.0001
 smooth_weight: 0.15
 smooth_tau: 4.0
-aug_noise: 0.0
-aug_scale: 0.0

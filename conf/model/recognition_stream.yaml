@@ -33,8 +33,6 @@ smooth_weight: 0.15
 smooth_tau: 4.0
 # K14 tool positions relative to the trial's first frame (each set-up's offset removed)
 relative_positions: false
-aug_noise: 0.0
-aug_scale: 0.0
 # online segment decoding after the model (surgact.models.decoding), parameters chosen on the
 # validation trials: none | hysteresis (min duration, 0 or k-1 frames of lag) | hmm (zero lag)
 # | auto (the hysteresis and hmm candidates together)

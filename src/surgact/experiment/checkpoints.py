@@ -37,6 +37,10 @@ if TYPE_CHECKING:
 RENAMED_MODULES = {
     "surgact.models.context.ContextModule": "surgact.models.recognition.RecognitionModule",
 }
+# Training-only settings that models saved in their hyper-parameters before the setting moved
+# elsewhere (the sequence models' aug_noise / aug_scale: task.datamodule.augmentation today);
+# dropped on load, as they do not change the trained model.
+RETIRED_HPARAMS = ("aug_noise", "aug_scale")
 # expect keys compared with the model's hyper-parameters rather than with meta
 HPARAM_KEYS = ("in_dim", "n_classes")
 META_KEYS = ("task", "features", "classes", "test_user", "data_hash", "window")
@@ -122,6 +126,10 @@ def load_module(cls: type, path: str | Path, state: Mapping[str, Any] | None = N
     meta = hparams.get("meta")
     if isinstance(meta, Mapping) and meta.get("module") in RENAMED_MODULES:
         hparams["meta"] = {**meta, "module": RENAMED_MODULES[meta["module"]]}
+    takes = inspect.signature(cls).parameters
+    for key in RETIRED_HPARAMS:
+        if key not in takes:
+            hparams.pop(key, None)
     try:
         module = cls(**hparams)
     except TypeError as error:

@@ -47,8 +47,6 @@ class ContextStreamModule(StreamModule):
         weight_decay: Annotated[float, Bounds(ge=0.0)],
         smooth_weight: Annotated[float, Bounds(ge=0.0)],
         smooth_tau: Annotated[float, Bounds(gt=0.0)],
-        aug_noise: Annotated[float, Bounds(ge=0.0)],
-        aug_scale: Annotated[float, Bounds(ge=0.0)],
         relative_positions: bool,
         class_balance: Annotated[float, Bounds(ge=0.0)],
         categorical: Sequence[Sequence] = (),

@@ -235,8 +235,6 @@ class OfflineRecognitionModule(GestureSequenceModule):
         weight_decay: Annotated[float, Bounds(ge=0.0)],
         smooth_weight: Annotated[float, Bounds(ge=0.0)],
         smooth_tau: Annotated[float, Bounds(gt=0.0)],
-        aug_noise: Annotated[float, Bounds(ge=0.0)],
-        aug_scale: Annotated[float, Bounds(ge=0.0)],
         categorical: Sequence[Sequence] = (),
         position_columns: Sequence[int] = (),
         meta: dict | None = None,

@@ -244,21 +244,11 @@ def smoothing_loss(logits: torch.Tensor, mask: torch.Tensor, tau: float) -> torc
     return loss.sum() / (both.sum() * logits.shape[2]).clamp(min=1)
 
 
-def augment(x: torch.Tensor, noise: float, scale: float, categorical: torch.Tensor) -> torch.Tensor:
-    """Per-sequence random feature scaling and per-frame noise on the numeric columns."""
-    if not (noise or scale):
-        return x
-    numeric = torch.ones(x.shape[2], dtype=torch.bool, device=x.device)
-    numeric[categorical] = False
-    factors = 1 + scale * torch.randn(x.shape[0], 1, x.shape[2], device=x.device)
-    jitter = noise * torch.randn_like(x)
-    return torch.where(numeric, x * factors + jitter, x)
-
-
 class StreamModule(L.LightningModule):
     """What the gesture and the context stream modules share: the backbone, built from the
-    saved hyper-parameters; the training step (augmentation, then ``_loss`` over every stage);
-    AdamW with cosine decay over the epochs."""
+    saved hyper-parameters; the training step (``_loss`` over every stage; the training crops
+    come augmented from the data module, ``task.datamodule.augmentation``); AdamW with cosine
+    decay over the epochs."""
 
     def _build_backbone(self, net: NetFactory, in_dim: int, outputs: int | Sequence[int]) -> None:
         """``self.net``: ``net`` (``model.net``, the backbone's class and settings) built with the
@@ -270,18 +260,12 @@ class StreamModule(L.LightningModule):
         self.net, self.hparams["net"] = build_net(
             net, in_dim=in_dim, n_classes=outputs, categorical=hp.categorical, **sizes
         )
-        self.register_buffer(
-            "categorical_columns",
-            torch.tensor([int(c) for c, _ in hp.categorical], dtype=torch.long),
-            persistent=False,
-        )
 
     def _loss(self, outputs: list[torch.Tensor], y: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
     def training_step(self, batch: tuple[torch.Tensor, torch.Tensor], _: int) -> torch.Tensor:
         x, y = batch
-        x = augment(x, self.hparams.aug_noise, self.hparams.aug_scale, self.categorical_columns)
         loss = self._loss(self.net(x), y)
         self.log("train/loss", loss, on_step=False, on_epoch=True, prog_bar=True)
         return loss
@@ -359,8 +343,6 @@ class StreamRecognitionModule(GestureSequenceModule):
         weight_decay: Annotated[float, Bounds(ge=0.0)],
         smooth_weight: Annotated[float, Bounds(ge=0.0)],
         smooth_tau: Annotated[float, Bounds(gt=0.0)],
-        aug_noise: Annotated[float, Bounds(ge=0.0)],
-        aug_scale: Annotated[float, Bounds(ge=0.0)],
         decoder: str,
         decoder_params: dict | None,
         relative_positions: bool,
