@@ -30,6 +30,7 @@ from surgact.models.recognition_stream import (
     IGNORE,
     CategoricalInputs,
     GestureSequenceModule,
+    log_mean_probabilities,
     smoothing_loss,
 )
 
@@ -216,10 +217,7 @@ class OfflineEnsemble(nn.Module):
         return [member(x) for member in self.members]
 
     def predict(self, x: torch.Tensor) -> torch.Tensor:
-        logp = [F.log_softmax(m.predict(x), dim=-1) for m in self.members]
-        if len(logp) == 1:
-            return logp[0]
-        return torch.logsumexp(torch.stack(logp), dim=0) - torch.log(torch.tensor(len(logp)))
+        return log_mean_probabilities([m.predict(x) for m in self.members], dim=-1)
 
 
 class OfflineRecognitionModule(GestureSequenceModule):
@@ -249,10 +247,6 @@ class OfflineRecognitionModule(GestureSequenceModule):
         self.save_hyperparameters(ignore=["net", "val_metrics"])
         self._build_backbone(net, in_dim, n_classes)
         self._init_gestures(n_classes, val_metrics)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Log of the members' mean probabilities ``[B, T, C]`` (argmax: the labels)."""
-        return self.net.predict(x)
 
     def _loss(self, outputs: list[list[torch.Tensor]], y: torch.Tensor) -> torch.Tensor:
         hp = self.hparams

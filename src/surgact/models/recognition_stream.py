@@ -160,6 +160,10 @@ class StreamRecognizer(nn.Module):
             outputs.append(self.refiner(h, self.lookahead))
         return [o.transpose(1, 2) for o in outputs]
 
+    def predict(self, x: torch.Tensor) -> torch.Tensor:
+        """The prediction: the last stage's logits ``[B, T, C]``."""
+        return self(x)[-1]
+
     def probabilities(self, logits: torch.Tensor) -> torch.Tensor:
         """The softmax of each output block of ``[B, C, T]`` logits (a later stage's input)."""
         if len(self.blocks) == 1:
@@ -197,6 +201,16 @@ class StreamRecognizer(nn.Module):
 
     def streaming_graph(self) -> StreamingGraph:
         return StreamingGraph(self)
+
+
+def log_mean_probabilities(logits: Sequence[torch.Tensor], dim: int = -1) -> torch.Tensor:
+    """A seed ensemble's prediction: the log of the mean of the members' softmax probabilities
+    (``logits``: one tensor per member, same shapes) along ``dim``; one member: its
+    log-softmax."""
+    logp = [F.log_softmax(x, dim=dim) for x in logits]
+    if len(logp) == 1:
+        return logp[0]
+    return torch.logsumexp(torch.stack(logp), dim=0) - torch.log(torch.tensor(float(len(logp))))
 
 
 def is_stateful(net: object) -> bool:
@@ -309,8 +323,9 @@ class GestureSequenceModule(StreamModule):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Final logits ``[B, T, C]``."""
-        return self.net(x)[-1]
+        """Final logits ``[B, T, C]``: the network's prediction (an ensemble's: the log of its
+        members' mean probability; argmax: the labels)."""
+        return self.net.predict(x)
 
     def _loss(self, outputs: list[torch.Tensor], y: torch.Tensor) -> torch.Tensor:
         mask = y != IGNORE
