@@ -55,6 +55,12 @@ def net_kwargs(option: str, **changes: Any) -> dict[str, Any]:
     return {**{k: v for k, v in settings.items() if not k.startswith("_")}, **changes}
 
 
+def member_kwargs(option: str, **changes: Any) -> dict[str, Any]:
+    """:func:`net_kwargs` of a seed-ensemble option without ``n_models``: the settings of one
+    member (e.g. the ``StreamRecognizer`` of ``model=recognition_stream``)."""
+    return {k: v for k, v in net_kwargs(option, **changes).items() if k != "n_models"}
+
+
 def module_kwargs(option: str, net: dict[str, Any] | None = None, **changes: Any) -> dict[str, Any]:
     """The LightningModule settings of model option ``<option>`` with ``changes``, its ``net``
     a partial of the option's network with the ``net`` changes."""

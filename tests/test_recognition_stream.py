@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from factories import make_dataset, net_kwargs
+from factories import make_dataset, member_kwargs
 from hydra import compose, initialize_config_dir
 
 from surgact.data.sequences import IGNORE, SequenceDataModule
@@ -27,7 +27,7 @@ def make_net(backbone: str, lookahead: int, **kw) -> StreamRecognizer:
         6,
         4,
         categorical=CATEGORICAL,
-        **net_kwargs(
+        **member_kwargs(
             "recognition_stream",
             backbone=backbone,
             channels=8,
@@ -116,9 +116,9 @@ def test_categorical_columns_are_one_hot():
 
 def test_bad_settings_are_refused():
     with pytest.raises(ConfigError, match="backbone"):
-        StreamRecognizer(6, 4, **net_kwargs("recognition_stream", backbone="lstm"))
+        StreamRecognizer(6, 4, **member_kwargs("recognition_stream", backbone="lstm"))
     with pytest.raises(ConfigError, match="categorical"):
-        StreamRecognizer(6, 4, categorical=[[9, [0, 1]]], **net_kwargs("recognition_stream"))
+        StreamRecognizer(6, 4, categorical=[[9, [0, 1]]], **member_kwargs("recognition_stream"))
 
 
 def test_streaming_graph_exports_to_onnx_with_its_state():

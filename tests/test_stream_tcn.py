@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from factories import net_kwargs
+from factories import member_kwargs
 from hydra import compose, initialize_config_dir
 
 from surgact.commands.stream import agreement, load_trial, main, replay
@@ -52,7 +52,9 @@ def net(
 ) -> StreamRecognizer:
     """``classes``: a list of class counts: one output block each (``model=context_stream``)."""
     torch.manual_seed(seed)
-    settings = net_kwargs("recognition_stream", channels=16, n_layers=n_layers, lookahead=lookahead)
+    settings = member_kwargs(
+        "recognition_stream", channels=16, n_layers=n_layers, lookahead=lookahead
+    )
     return StreamRecognizer(16, classes, categorical=CATEGORICAL, **settings).eval()
 
 
@@ -94,7 +96,7 @@ def test_stream_of_the_model_matches_its_offline_labels(lookahead: int, backbone
         pytest.importorskip("onnxruntime")
         torch.manual_seed(1)
         gru = dict(backbone="gru", gru_hidden=24, lookahead=lookahead)
-        settings = net_kwargs("recognition_stream", **gru)
+        settings = member_kwargs("recognition_stream", **gru)
         model = StreamRecognizer(16, 10, categorical=CATEGORICAL, **settings).eval()
     else:
         model = net(lookahead, n_layers=7)

@@ -10,11 +10,15 @@ defaults:
 _target_: surgact.models.recognition_stream.StreamRecognitionModule
 _partial_: true  # in_dim, n_classes and the columns' roles come from the data
 _convert_: all
-# the backbone (surgact.models.recognition_stream.StreamRecognizer), built with the data's
-# sizes and column roles
+# the backbone (surgact.models.recognition_stream.StreamEnsemble of StreamRecognizer members),
+# built with the data's sizes and column roles
 net:
-  _target_: surgact.models.recognition_stream.StreamRecognizer
+  _target_: surgact.models.recognition_stream.StreamEnsemble
   _partial_: true
+  # seed ensemble: members trained side by side (each its own loss), prediction = log of the
+  # mean of their probabilities, streamed as one graph; N members: about N x the training CPU
+  # and the per-push latency (1: the plain recognizer)
+  n_models: 1
   # tcn: causal dilated multi-stage TCN (MS-TCN with causal convolutions) | gru
   backbone: tcn
   channels: 32

@@ -140,11 +140,11 @@ def bench_stream(
     its ``conf/model`` settings (1 s window and ``lookahead=0``, with a random prediction
     graph), or a trained ``pipe``."""
     from surgact.commands.bench_stream import random_rows, trained_rows
-    from surgact.models.recognition_stream import StreamRecognizer
+    from surgact.models.recognition_stream import StreamEnsemble
 
     if pipe is not None:
         return trained_rows(pipe, backends, n_runs)
-    kwargs = _model_kwargs("recognition_stream", StreamRecognizer)
+    kwargs = _model_kwargs("recognition_stream", StreamEnsemble)
     sets = {g: (_widths(g), group_graphs(g)[0]["prediction"]) for g in groups}
     return random_rows(sets, kwargs, backends, n_runs, _model_kwargs)
 

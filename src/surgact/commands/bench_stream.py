@@ -37,17 +37,17 @@ def random_stream_graph(
     widths: dict[str, int], settings: dict[str, Any], n_classes: int = 10, seed: int = 0
 ) -> StatefulRecognitionGraph:
     """A random-weight recognizer of ``model=recognition_stream`` (``settings``: its network's
-    config) over frame parts of ``widths``; COMPASS columns one-hot as the sequence data module
-    gives them."""
+    config, :class:`~surgact.models.recognition_stream.StreamEnsemble`) over frame parts of
+    ``widths``; COMPASS columns one-hot as the sequence data module gives them."""
     from surgact.data.compass import CONTEXT_CLASSES
-    from surgact.models.recognition_stream import StreamRecognizer
+    from surgact.models.recognition_stream import StreamEnsemble
 
     parts, categorical = list(widths), []
     if "c" in parts:
         start = sum(widths[p] for p in parts[: parts.index("c")])
         categorical = [[start + j, list(codes)] for j, codes in enumerate(CONTEXT_CLASSES)]
     torch.manual_seed(seed)
-    net = StreamRecognizer(sum(widths.values()), n_classes, categorical=categorical, **settings)
+    net = StreamEnsemble(sum(widths.values()), n_classes, categorical=categorical, **settings)
     return StatefulRecognitionGraph(net.eval(), 30).eval()
 
 

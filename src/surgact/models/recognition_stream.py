@@ -15,12 +15,17 @@ frame). The logits equal the offline ``forward`` over the whole trial (test_reco
 ``n_classes`` may be a list of class counts: the logits are then one block per output variable
 (e.g. the COMPASS states of ``model=context_stream``), side by side, and a later stage refines
 each block's own softmax.
+
+``StreamEnsemble`` (``model.net`` of ``model=recognition_stream``) is a seed ensemble of
+``n_models`` such recognizers trained side by side, each with its own loss; its prediction is the
+log of the mean of the members' probabilities, and it streams as one graph of the same contract
+(every member on its own slice of the state). One member (the default) is the plain recognizer.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Annotated
+from typing import Annotated, Any
 
 import lightning as L
 import torch
@@ -213,6 +218,133 @@ def log_mean_probabilities(logits: Sequence[torch.Tensor], dim: int = -1) -> tor
     return torch.logsumexp(torch.stack(logp), dim=0) - torch.log(torch.tensor(float(len(logp))))
 
 
+class StreamEnsemble(nn.Module):
+    """``n_models`` independent :class:`StreamRecognizer` members (the other settings: each
+    member's). ``forward`` gives each member's stage logits (for its own loss), :meth:`predict`
+    and :meth:`step` the log of the mean of the members' probabilities; the state is the
+    members' state side by side (names prefixed ``m0_``, ``m1_``, ...).
+
+    One member (``n_models=1``) is the plain recognizer: its logits, state and state names as
+    they are (bit-identical results; the runtime's ring form applies to it, see
+    :func:`plain_recognizer`), and a plain recognizer's weights load into it."""
+
+    def __init__(
+        self,
+        in_dim: int,
+        n_classes: int,
+        n_models: Annotated[int, Bounds(ge=1)],
+        backbone: Annotated[str, Bounds(choices=BACKBONES)],
+        channels: Annotated[int, Bounds(ge=1)],
+        n_layers: Annotated[int, Bounds(ge=1)],
+        n_stages: Annotated[int, Bounds(ge=1)],
+        kernel_size: Annotated[int, Bounds(ge=1)],
+        gru_hidden: Annotated[int, Bounds(ge=1)],
+        gru_layers: Annotated[int, Bounds(ge=1)],
+        dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
+        lookahead: Annotated[int, Bounds(ge=0)],
+        refine_hidden: Annotated[int, Bounds(ge=1)],
+        categorical: Sequence[Sequence] = (),
+        relative_columns: Sequence[int] = (),
+    ) -> None:
+        super().__init__()
+        if n_models < 1:
+            raise ConfigError(f"model.net.n_models={n_models}: need >= 1")
+        self.members = nn.ModuleList(
+            StreamRecognizer(
+                in_dim,
+                n_classes,
+                backbone=backbone,
+                channels=channels,
+                n_layers=n_layers,
+                n_stages=n_stages,
+                kernel_size=kernel_size,
+                gru_hidden=gru_hidden,
+                gru_layers=gru_layers,
+                dropout=dropout,
+                lookahead=lookahead,
+                refine_hidden=refine_hidden,
+                categorical=categorical,
+                relative_columns=relative_columns,
+            )
+            for _ in range(n_models)
+        )
+        self.lookahead = int(lookahead)
+        self._n_state = [len(m.state_names()) for m in self.members]
+        self.register_load_state_dict_pre_hook(_load_plain_weights)
+
+    def forward(self, x: torch.Tensor) -> list[list[torch.Tensor]]:
+        """Offline: every member's stage logits ``[B, T, C]``."""
+        return [member(x) for member in self.members]
+
+    def combine(self, logits: Sequence[torch.Tensor]) -> torch.Tensor:
+        """The members' final logits ``[..., C]`` as one prediction: the log of their mean
+        probability; a lone member's logits as they are (the same softmax and argmax)."""
+        if len(logits) == 1:
+            return logits[0]
+        return log_mean_probabilities(logits, dim=-1)
+
+    def predict(self, x: torch.Tensor) -> torch.Tensor:
+        """Offline, whole sequences: the ensemble's logits ``[B, T, C]``."""
+        return self.combine([member.predict(x) for member in self.members])
+
+    def initial_state(self) -> tuple[torch.Tensor, ...]:
+        return tuple(s for member in self.members for s in member.initial_state())
+
+    def state_names(self) -> list[str]:
+        if len(self.members) == 1:
+            return self.members[0].state_names()
+        return [f"m{i}_{n}" for i, m in enumerate(self.members) for n in m.state_names()]
+
+    def step(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The next ``W`` frames ``[1, W, F]``: every member steps on its own slice of the
+        state; ``(ensemble logits, *every member's new state)``."""
+        logits: list[torch.Tensor] = []
+        new_state: list[torch.Tensor] = []
+        offset = 0
+        for member, n in zip(self.members, self._n_state, strict=True):
+            out = member.step(x, *state[offset : offset + n])
+            logits.append(out[0])
+            new_state += out[1:]
+            offset += n
+        return (self.combine(logits), *new_state)
+
+    def streaming_graph(self) -> StreamingGraph:
+        return StreamingGraph(self)
+
+
+def _load_plain_weights(
+    module: nn.Module, state_dict: dict[str, torch.Tensor], prefix: str, *_: object
+) -> None:
+    """A plain :class:`StreamRecognizer`'s weights (run folders from before ``n_models``, e.g. a
+    fold resumed from its last checkpoint) load into a one-member ensemble as its member's."""
+    assert isinstance(module, StreamEnsemble)
+    if len(module.members) != 1:
+        return
+    inner = f"{prefix}members."
+    for key in [k for k in state_dict if k.startswith(prefix) and not k.startswith(inner)]:
+        state_dict[f"{inner}0.{key[len(prefix) :]}"] = state_dict.pop(key)
+
+
+def plain_settings(net: dict[str, Any]) -> dict[str, Any]:
+    """``model.net`` settings (plain values) with a one-member :class:`StreamEnsemble` written
+    as the :class:`StreamRecognizer` it equals, as configs held it before ``n_models``: the
+    config key of a run from before then stays its key (its folder resumes and reports with
+    new runs of the same settings)."""
+    ensemble, plain = (f"{__name__}.{c.__qualname__}" for c in (StreamEnsemble, StreamRecognizer))
+    if net.get("_target_") != ensemble or net.get("n_models") != 1:
+        return net
+    return {**{k: v for k, v in net.items() if k != "n_models"}, "_target_": plain}
+
+
+def plain_recognizer(net: nn.Module) -> nn.Module:
+    """The network the runtime's faster forms (:mod:`surgact.runtime.tcn_ring`) may stand in
+    for: a one-member :class:`StreamEnsemble`'s member (its step is the member's), else
+    ``net`` (an ensemble of several has no faster form: the contract graph streams it)."""
+    if isinstance(net, StreamEnsemble) and len(net.members) == 1:
+        return net.members[0]
+    return net
+
+
 def is_stateful(net: object) -> bool:
     """Whether a network streams with carried state: it offers the streaming contract
     (``streaming_graph()``, ``initial_state()``, ``state_names()``; e.g. ``StreamRecognizer``)."""
@@ -222,9 +354,10 @@ def is_stateful(net: object) -> bool:
 
 
 class StreamingGraph(nn.Module):
-    """The recognizer as one window step: ``(features, *state) -> (logits, *new_state)``."""
+    """The recognizer (or ensemble) as one window step: ``(features, *state) -> (logits,
+    *new_state)``."""
 
-    def __init__(self, net: StreamRecognizer) -> None:
+    def __init__(self, net: StreamRecognizer | StreamEnsemble) -> None:
         super().__init__()
         self.net = net
         self.window = net.lookahead or 1
@@ -363,7 +496,10 @@ class GestureSequenceModule(StreamModule):
 
 
 class StreamRecognitionModule(GestureSequenceModule):
-    """Lightning wrapper: cross-entropy on every stage + smoothing loss, Adam, cosine decay."""
+    """Lightning wrapper: cross-entropy on every stage + smoothing loss, Adam, cosine decay.
+    ``net``: a :class:`StreamEnsemble` (each member its own loss, their mean; the prediction
+    their log mean probability) or, in checkpoints from before it, a :class:`StreamRecognizer`.
+    """
 
     def __init__(
         self,
@@ -392,3 +528,13 @@ class StreamRecognitionModule(GestureSequenceModule):
         self.save_hyperparameters(ignore=["net", "val_metrics"])
         self._build_backbone(net, in_dim, n_classes)
         self._init_gestures(n_classes, val_metrics)
+
+    def _loss(
+        self, outputs: list[torch.Tensor] | list[list[torch.Tensor]], y: torch.Tensor
+    ) -> torch.Tensor:
+        """The mean over the members of each one's loss (a plain recognizer: its own)."""
+        members = outputs if isinstance(self.net, StreamEnsemble) else [outputs]
+        loss = super()._loss(members[0], y)
+        for stages in members[1:]:
+            loss = loss + super()._loss(stages, y)
+        return loss / len(members)

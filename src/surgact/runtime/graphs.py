@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from surgact.errors import ConfigError
-from surgact.models.recognition_stream import is_stateful
+from surgact.models.recognition_stream import is_stateful, plain_recognizer
 
 
 class RecognitionGraph(nn.Module):
@@ -128,7 +128,9 @@ class StatefulRecognitionGraph(nn.Module):
         if not is_stateful(net):
             raise ConfigError(f"{type(net).__name__} has no streaming_graph / initial_state")
         self.step = net.streaming_graph().eval()
-        self.net = net  # for faster forms of known networks (surgact.runtime.tcn_ring)
+        # for faster forms of known networks (surgact.runtime.tcn_ring; a one-member ensemble:
+        # its member, whose step it is)
+        self.net = plain_recognizer(net)
         self.state_names = [str(n) for n in net.state_names()]
         self._initial = tuple(s.detach().clone().float() for s in net.initial_state())
         if len(self._initial) != len(self.state_names):
