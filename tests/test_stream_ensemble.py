@@ -243,6 +243,26 @@ def test_a_one_member_run_keeps_the_config_key_of_runs_before_n_models() -> None
     assert config_key(now) == config_key(before) != config_key(two)
 
 
+def test_bench_times_an_ensemble_of_the_config_with_overrides() -> None:
+    from surgact.commands import bench
+    from surgact.errors import ConfigError
+
+    report = bench.bench_latency(
+        ["k14"],
+        ["eager"],
+        n_runs=3,
+        model="recognition_stream",
+        overrides=["model.net.n_models=2", "model.net.channels=8", "model.net.n_layers=3"],
+    )
+    models = [r["model"] for r in report["rows"]]
+    assert (
+        "stream W=30: rec (contract graph)" in models and "stream W=1: API push, 1 frame" in models
+    )
+    assert not any("ring" in m or "(frames)" in m for m in models)  # no faster form of 2 members
+    with pytest.raises(ConfigError, match="recognition_stream only"):
+        bench.bench_latency(["k14"], ["eager"], n_runs=3, overrides=["model.net.n_models=2"])
+
+
 # ----- a trained ensemble's run folder ---------------------------------------------------------
 FOLD = "B"
 RUN = [

@@ -47,9 +47,11 @@ def compose_config(overrides: Sequence[str] = (), name: str = "train") -> DictCo
         return compose(name, overrides=list(overrides), return_hydra_config=True)
 
 
-def model_settings(option: str) -> dict[str, Any]:
-    """The settings of model option ``conf/model/<option>.yaml`` as Hydra composes them."""
-    settings = OmegaConf.to_container(compose_config([f"model={option}"]).model, resolve=False)
+def model_settings(option: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
+    """The settings of model option ``conf/model/<option>.yaml`` as Hydra composes them (with
+    ``overrides``, e.g. ``model.net.n_models=3``)."""
+    composed = compose_config([f"model={option}", *overrides])
+    settings = OmegaConf.to_container(composed.model, resolve=False)
     assert isinstance(settings, dict)
     return settings
 

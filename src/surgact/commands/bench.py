@@ -25,6 +25,7 @@ import inspect
 import tempfile
 import time
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +33,7 @@ import numpy as np
 import torch
 
 from surgact.data.features import KINEMATIC_WIDTHS
+from surgact.errors import ConfigError
 from surgact.runtime.backends import (
     BACKENDS,
     bind,
@@ -49,12 +51,12 @@ PART_WIDTHS = {"c": 5, "ci": 19, "vres": 2048, "vspatial": 128, "vseg": 128}
 
 
 # ----- latency -----------------------------------------------------------------------------------
-def _model_kwargs(name: str, cls: type) -> dict[str, Any]:
-    """Architecture settings of model option ``name`` (as Hydra composes it) that ``cls``
-    accepts."""
+def _model_kwargs(name: str, cls: type, overrides: Sequence[str] = ()) -> dict[str, Any]:
+    """Architecture settings of model option ``name`` (as Hydra composes it, with ``overrides``,
+    e.g. ``model.net.n_models=3``) that ``cls`` accepts."""
     from surgact.config import model_settings
 
-    settings = model_settings(name)
+    settings = model_settings(name, overrides)
     settings = settings.get("net", settings)  # the network's own settings (model.net)
     accepted = set(inspect.signature(cls).parameters) - {"in_dim", "n_classes"}
     return {k: v for k, v in settings.items() if k in accepted}
@@ -134,17 +136,21 @@ def _stream_ms(
 
 
 def bench_stream(
-    groups: list[str], backends: list[str], n_runs: int, pipe: Any = None
+    groups: list[str],
+    backends: list[str],
+    n_runs: int,
+    pipe: Any = None,
+    overrides: Sequence[str] = (),
 ) -> list[dict[str, Any]]:
     """The stateful recognizer's rows (:mod:`surgact.commands.bench_stream`): random weights of
-    its ``conf/model`` settings (1 s window and ``lookahead=0``, with a random prediction
-    graph), or a trained ``pipe``."""
+    its ``conf/model`` settings with Hydra ``overrides`` (1 s window and ``lookahead=0``, with a
+    random prediction graph), or a trained ``pipe``."""
     from surgact.commands.bench_stream import random_rows, trained_rows
     from surgact.models.recognition_stream import StreamEnsemble
 
     if pipe is not None:
         return trained_rows(pipe, backends, n_runs)
-    kwargs = _model_kwargs("recognition_stream", StreamEnsemble)
+    kwargs = _model_kwargs("recognition_stream", StreamEnsemble, overrides)
     sets = {g: (_widths(g), group_graphs(g)[0]["prediction"]) for g in groups}
     return random_rows(sets, kwargs, backends, n_runs, _model_kwargs)
 
@@ -158,17 +164,24 @@ def bench_latency(
     fold: str | None = None,
     ladder: bool = False,
     model: str = "recognition",
+    overrides: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Latency rows ``{group, model, backend, p50_ms, p90_ms, p99_ms, mean_ms}``; ``ladder``
     adds the fused graph through each ONNX export step of ``LADDER``; ``model=
-    recognition_stream`` (or a run of it) times the stateful recognizer instead."""
+    recognition_stream`` (or a run of it) times the stateful recognizer instead, its settings
+    changed by Hydra ``overrides`` (e.g. ``model.net.n_models=3``)."""
+    if overrides and (run or model != "recognition_stream"):
+        raise ConfigError(
+            f"bench latency {' '.join(overrides)}: overrides change the settings of "
+            "--model recognition_stream only (a --run times its own)"
+        )
     torch.set_num_threads(threads)
     if run:
         from surgact.runtime.pipeline import StreamingPipeline
 
         pipe = StreamingPipeline.from_run(run, str(fold), threads=threads)
     if model == "recognition_stream" or (run and pipe.stateful):
-        rows = bench_stream(groups, backends, n_runs, pipe if run else None)
+        rows = bench_stream(groups, backends, n_runs, pipe if run else None, overrides)
         return {"kind": "latency", "machine": machine(), "threads": threads, "rows": rows}
     if run:
         named = {"recognition": "recognition", "prediction": "prediction", "pipeline": "both"}
@@ -428,6 +441,11 @@ def main(argv: list[str] | None = None) -> int:
         choices=("recognition", "recognition_stream"),
         help="recognition_stream: the stateful recognizer",
     )
+    lat.add_argument(
+        "overrides",
+        nargs="*",
+        help="Hydra overrides of --model recognition_stream's settings, e.g. model.net.n_models=3",
+    )
     tr = sub.add_parser("train", formatter_class=shows, help="seconds per epoch of one fold")
     tr.add_argument("--row", action="store_true", help="time every fold of the row")
     tr.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. fold=B features=k14")
@@ -456,6 +474,7 @@ def main(argv: list[str] | None = None) -> int:
             args.fold,
             args.ladder,
             args.model,
+            args.overrides,
         )
     elif args.kind == "train":
         report = bench_train(args.overrides, args.row)
