@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from factories import member_kwargs, module_kwargs, net_kwargs
 from hydra import compose, initialize_config_dir
 
-from surgact.config import CONFIG_DIR, compose_config
+from surgact.config import CONFIG_DIR
 from surgact.models.recognition_stream import (
     StreamEnsemble,
     StreamRecognitionModule,
@@ -81,30 +81,6 @@ def test_one_member_is_the_plain_recognizer(lookahead: int) -> None:
     graph = StatefulRecognitionGraph(one, 30)
     assert graph.net is one.members[0] and tcn_ring.TCNRingForm.supports(graph.net)
     assert graph.window == (lookahead or 1)
-
-
-def test_a_plain_recognizers_weights_load_into_a_one_member_ensemble() -> None:
-    """Same parameters, same logits: a module saved with a plain ``StreamRecognizer`` (run
-    folders from before ``n_models``, e.g. resumed from their last checkpoint) loads into the
-    module of today's config."""
-    import functools
-
-    kwargs = module_kwargs("recognition_stream", net=SMALL)
-    plain_net = functools.partial(StreamRecognizer, **member_kwargs("recognition_stream", **SMALL))
-    torch.manual_seed(3)
-    before = StreamRecognitionModule(D, C, **{**kwargs, "net": plain_net}).eval()
-    torch.manual_seed(4)  # other weights, then the plain module's
-    now = StreamRecognitionModule(D, C, **kwargs).eval()
-    assert isinstance(now.net, StreamEnsemble) and len(now.net.members) == 1
-    now.load_state_dict(before.state_dict())
-    x = features(70)[None]
-    with torch.no_grad():
-        assert torch.equal(now(x), before(x))
-    two = StreamRecognitionModule(
-        D, C, **module_kwargs("recognition_stream", net=dict(SMALL, n_models=2))
-    )
-    with pytest.raises(RuntimeError, match="members.1"):
-        two.load_state_dict(before.state_dict())
 
 
 def test_the_prediction_is_the_log_of_the_members_mean_probability() -> None:
@@ -221,26 +197,6 @@ def test_the_runtime_streams_an_ensemble_through_the_contract_graph(
         tail = pipe.flush()
         got = np.concatenate([r.gestures for r in results] + ([tail.gestures] if tail else []))
         np.testing.assert_array_equal(got, want)
-
-
-def test_a_one_member_run_keeps_the_config_key_of_runs_before_n_models() -> None:
-    """Its settings written as the plain recognizer's (what configs held before), the key is
-    the same: those run folders resume and report with today's; more members: another key."""
-    from omegaconf import open_dict
-
-    from surgact.experiment.loop import config_key
-
-    def composed(*overrides: str):
-        cfg = compose_config(["model=recognition_stream", "output_dir=/unused", *overrides])
-        with open_dict(cfg):
-            del cfg["hydra"]
-        return cfg
-
-    now, before, two = composed(), composed(), composed("model.net.n_models=2")
-    with open_dict(before):
-        before.model.net._target_ = "surgact.models.recognition_stream.StreamRecognizer"
-        del before.model.net["n_models"]
-    assert config_key(now) == config_key(before) != config_key(two)
 
 
 def test_bench_times_an_ensemble_of_the_config_with_overrides() -> None:

@@ -31,7 +31,6 @@ from surgact.experiment.output import (
 from surgact.experiment.results import format_table, metrics_from_json, summarize
 from surgact.experiment.tasks import TASKS, fold_runner
 from surgact.experiment.tasks.common import check_accelerator
-from surgact.models.recognition_stream import plain_settings
 from surgact.utils.provenance import provenance, write_json_atomic
 from surgact.utils.registry import check_model_fits_task
 
@@ -81,9 +80,6 @@ def config_key(cfg: DictConfig, where: str | None = "<output_dir>") -> str:
     for branch in (resolved.get("data"), (resolved.get("data") or {}).get("source")):
         if isinstance(branch, dict) and not branch.get("exclude", True):
             branch.pop("exclude")  # nothing excluded: the key of runs from before data.exclude
-    model = resolved.get("model")
-    if isinstance(model, dict) and isinstance(model.get("net"), dict):
-        model["net"] = plain_settings(model["net"])  # one member: the key of runs before n_models
     return hashlib.sha256(json.dumps(resolved, sort_keys=True, default=str).encode()).hexdigest()
 
 

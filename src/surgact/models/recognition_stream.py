@@ -25,7 +25,7 @@ log of the mean of the members' probabilities, and it streams as one graph of th
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Annotated, Any
+from typing import Annotated
 
 import lightning as L
 import torch
@@ -270,7 +270,6 @@ class StreamEnsemble(nn.Module):
         )
         self.lookahead = int(lookahead)
         self._n_state = [len(m.state_names()) for m in self.members]
-        self.register_load_state_dict_pre_hook(_load_plain_weights)
 
     def forward(self, x: torch.Tensor) -> list[list[torch.Tensor]]:
         """Offline: every member's stage logits ``[B, T, C]``."""
@@ -310,30 +309,6 @@ class StreamEnsemble(nn.Module):
 
     def streaming_graph(self) -> StreamingGraph:
         return StreamingGraph(self)
-
-
-def _load_plain_weights(
-    module: nn.Module, state_dict: dict[str, torch.Tensor], prefix: str, *_: object
-) -> None:
-    """A plain :class:`StreamRecognizer`'s weights (run folders from before ``n_models``, e.g. a
-    fold resumed from its last checkpoint) load into a one-member ensemble as its member's."""
-    assert isinstance(module, StreamEnsemble)
-    if len(module.members) != 1:
-        return
-    inner = f"{prefix}members."
-    for key in [k for k in state_dict if k.startswith(prefix) and not k.startswith(inner)]:
-        state_dict[f"{inner}0.{key[len(prefix) :]}"] = state_dict.pop(key)
-
-
-def plain_settings(net: dict[str, Any]) -> dict[str, Any]:
-    """``model.net`` settings (plain values) with a one-member :class:`StreamEnsemble` written
-    as the :class:`StreamRecognizer` it equals, as configs held it before ``n_models``: the
-    config key of a run from before then stays its key (its folder resumes and reports with
-    new runs of the same settings)."""
-    ensemble, plain = (f"{__name__}.{c.__qualname__}" for c in (StreamEnsemble, StreamRecognizer))
-    if net.get("_target_") != ensemble or net.get("n_models") != 1:
-        return net
-    return {**{k: v for k, v in net.items() if k != "n_models"}, "_target_": plain}
 
 
 def plain_recognizer(net: nn.Module) -> nn.Module:
