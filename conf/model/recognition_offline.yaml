@@ -31,7 +31,9 @@ net:
   # stages run at 30 / frame_step Hz (each block of frames averaged; labels repeated back):
   # 6 = 5 Hz, the receptive field of a stage 2047 blocks = 6.8 min, the whole of any trial
   frame_step: 6
-lr: 0.001
+# 4e-3 with 30 epochs: on unseen validation users above 1e-3 and 2e-3, level with 8e-3
+# (docs/archive/2026-12-21_generalization.md)
+lr: 0.004
 weight_decay: 0.0001
 smooth_weight: 0.15
 smooth_tau: 4.0

@@ -1,14 +1,15 @@
 # @package _global_
 # How model=recognition_offline trains (its model option's defaults list selects this file):
-# 10 epochs of every training trial, whole trials one a step, the last epoch kept
-# (task.datamodule.val=none): on unseen validation users the last epochs were as good as the
+# 30 epochs of every training trial, whole trials one a step, the last epoch kept
+# (task.datamodule.val=none). On unseen validation users 30 epochs beat 10 (+2.4 accuracy at
+# lr 1e-3, docs/archive/2026-12-21_generalization.md) and the last epochs were as good as the
 # best (docs/archive/2026-12-21_offline_recognition.md).
 # task.datamodule.augmentation: the training crops' augmentation, off (conf/augmentation/)
 defaults:
   - /augmentation@task.datamodule.augmentation: default
   - _self_
 trainer:
-  max_epochs: 10
+  max_epochs: 30
 # model selection, with validation trials (task.datamodule.val=trial|user)
 callbacks:
   model_checkpoint:
