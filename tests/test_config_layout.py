@@ -92,7 +92,8 @@ def test_every_setting_of_a_model_option_is_declared_once(option: str) -> None:
 @pytest.mark.parametrize("option", ["recognition_stream", "recognition_offline", "context_stream"])
 def test_the_crop_augmentation_is_declared_once(option: str) -> None:
     """The sequence models' recipes take ``task.datamodule.augmentation`` from
-    conf/augmentation/ (every setting off); its class defaults none of them."""
+    conf/augmentation/ (every setting off, but speed perturbation for the offline recognizer);
+    its class defaults none of them."""
     node = composed(f"model={option}").task.datamodule.augmentation
     targets = list(_targets(node, "task.datamodule.augmentation."))
     assert [cls.__name__ for _, cls, _ in targets] == ["CropAugmentation"]
@@ -100,7 +101,8 @@ def test_the_crop_augmentation_is_declared_once(option: str) -> None:
     params = inspect.signature(cls).parameters
     assert sorted(keys) == sorted(p for p in params if p != "self")
     assert all(params[k].default is inspect.Parameter.empty for k in keys)
-    assert all(node[k] == 0 for k in keys)
+    on = {"speed": 0.15} if option == "recognition_offline" else {}
+    assert {k: node[k] for k in keys} == {k: on.get(k, 0.0) for k in keys}
 
 
 def test_the_context_recognizer_of_ci_is_composed_like_its_groups(tmp_path: Path) -> None:

@@ -4,9 +4,10 @@
 # (task.datamodule.val=none). On unseen validation users 30 epochs beat 10 (+2.4 accuracy at
 # lr 1e-3, docs/archive/2026-12-21_generalization.md) and the last epochs were as good as the
 # best (docs/archive/2026-12-21_offline_recognition.md).
-# task.datamodule.augmentation: the training crops' augmentation, off (conf/augmentation/)
+# task.datamodule.augmentation: the training crops' augmentation, speed perturbation
+# (conf/augmentation/speed.yaml; task.datamodule.augmentation.speed=0 turns it off)
 defaults:
-  - /augmentation@task.datamodule.augmentation: default
+  - /augmentation@task.datamodule.augmentation: speed
   - _self_
 trainer:
   max_epochs: 30
