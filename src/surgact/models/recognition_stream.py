@@ -226,7 +226,7 @@ class StreamEnsemble(nn.Module):
 
     One member (``n_models=1``) is the plain recognizer: its logits, state and state names as
     they are (bit-identical results; the runtime's ring form applies to it, see
-    :func:`plain_recognizer`), and a plain recognizer's weights load into it."""
+    :func:`plain_recognizer`)."""
 
     def __init__(
         self,
