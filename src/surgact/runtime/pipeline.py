@@ -357,6 +357,10 @@ class StreamingPipeline:
         with torch.inference_mode():
             _, classes = graph(torch.from_numpy(self._x).to(self.device))
         gestures = classes[0, W - left :].cpu().numpy().copy()
+        return self._tail_result(left, gestures, started)
+
+    def _tail_result(self, left: int, gestures: np.ndarray, started: float) -> WindowResult:
+        """The flushed tail window of the last ``left`` frames, timed from ``started``."""
         return WindowResult(
             index=self.n_windows,
             start=self.n_frames - left,
@@ -383,14 +387,7 @@ class StreamingPipeline:
             with torch.inference_mode():
                 inputs = (torch.from_numpy(x.astype(np.float32)[None]), *state)
                 gestures = self.recognition(*inputs)[1][0].numpy().copy()
-        return WindowResult(
-            index=self.n_windows,
-            start=self.n_frames - left,
-            gestures=gestures,
-            gesture_ids=self.classes[gestures],
-            ms=(time.perf_counter() - started) * 1e3,
-            tail=True,
-        )
+        return self._tail_result(left, gestures, started)
 
     # ----- for export and benchmarks --------------------------------------------------------
     def graphs(self) -> dict[str, torch.nn.Module]:
