@@ -24,12 +24,11 @@ import numpy as np
 import torch
 from lightning.pytorch.callbacks import Callback
 
-from surgact.utils.provenance import write_json_atomic
+from surgact.errors import DataError
+from surgact.experiment.run_folder import ATTEMPT, CHECKPOINTS, LAST, Attempt
+from surgact.utils.files import find, read_json, write_atomic
 
 log = logging.getLogger(__name__)
-
-LAST = "last.ckpt"
-ATTEMPT = "attempt.json"
 
 
 class RandomState(Callback):
@@ -55,7 +54,7 @@ class RandomState(Callback):
 def resume_checkpoint(checkpoint_dir: str | Path) -> Path | None:
     """The interrupted fit's ``last.ckpt`` in ``checkpoint_dir``, if there is one."""
     path = Path(checkpoint_dir) / LAST
-    return path if path.is_file() else None
+    return path if path.is_file() and not path.is_symlink() else None
 
 
 def prepare_attempt(fold_dir: Path, key: str, data_hash: str, resume: bool) -> bool:
@@ -64,10 +63,10 @@ def prepare_attempt(fold_dir: Path, key: str, data_hash: str, resume: bool) -> b
     then record this attempt's config. True when the fold continues where it stopped."""
     marker = fold_dir / ATTEMPT
     try:
-        before = json.loads(marker.read_text()) if marker.is_file() else {}
-    except (OSError, json.JSONDecodeError):
+        before = read_json(marker, "attempt", Attempt) if marker.exists() else {}
+    except DataError:  # unreadable or mistyped: not this config's attempt
         before = {}
-    leftovers = sorted(fold_dir.rglob(LAST)) if fold_dir.is_dir() else []
+    leftovers = find(fold_dir, LAST) if fold_dir.is_dir() else []
     same = before.get("config_key") == key and before.get("data_hash") == data_hash
     if leftovers and resume and same:
         log.info("fold %s: continuing the interrupted fit from %s", fold_dir.name, leftovers[0])
@@ -75,8 +74,8 @@ def prepare_attempt(fold_dir: Path, key: str, data_hash: str, resume: bool) -> b
     if leftovers:
         why = "resume=false" if not resume else "another config or data"
         log.info("fold %s: interrupted attempt of %s discarded", fold_dir.name, why)
-    shutil.rmtree(fold_dir / "checkpoints", ignore_errors=True)  # never a result
+    shutil.rmtree(fold_dir / CHECKPOINTS, ignore_errors=True)  # never a result
     for path in leftovers:
         path.unlink(missing_ok=True)
-    write_json_atomic(marker, {"config_key": key, "data_hash": data_hash})
+    write_atomic(marker, json.dumps({"config_key": key, "data_hash": data_hash}, indent=2))
     return False

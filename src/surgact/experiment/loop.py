@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import shutil
 import time
 from pathlib import Path
@@ -16,22 +17,25 @@ from omegaconf import DictConfig, OmegaConf
 from surgact.config import validate
 from surgact.data.augmentation import refusal as augmentation_refusal
 from surgact.data.folds import check_protocol, fold_keys, make_fold, resolve_fold_users
-from surgact.errors import ConfigError, SurgactError
+from surgact.errors import ConfigError, DataError, SurgactError
 from surgact.experiment.fold_data import fold_trials, load_data
 from surgact.experiment.fold_pool import FoldJob, run_parallel
 from surgact.experiment.fold_resume import prepare_attempt
 from surgact.experiment.identity import identity, model_label
 from surgact.experiment.output import (
     check_inside_output,
+    check_output_dir,
     claim,
     folder_state,
     locked,
+    run_entries,
     unclaim,
 )
 from surgact.experiment.results import format_table, metrics_from_json, summarize
+from surgact.experiment.run_folder import RunFolder
 from surgact.experiment.tasks import TASKS, fold_runner
 from surgact.experiment.tasks.common import check_accelerator
-from surgact.utils.provenance import provenance, write_json_atomic
+from surgact.utils.provenance import provenance
 from surgact.utils.registry import check_model_fits_task
 
 log = logging.getLogger(__name__)
@@ -83,16 +87,6 @@ def config_key(cfg: DictConfig, where: str | None = "<output_dir>") -> str:
     return hashlib.sha256(json.dumps(resolved, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def _read_record(path: Path, what: str) -> dict[str, Any]:
-    try:
-        record = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise ResumeError(f"{path}: unreadable {what} ({error}); move it away") from None
-    if not isinstance(record, dict):
-        raise ResumeError(f"{path}: not a {what} (expected a JSON object); move it away")
-    return record
-
-
 def _refuse_other(path: Path, record: dict[str, Any], keys: tuple[str, ...], data_hash: str):
     if record.get("config_key") not in keys or record.get("data_hash") != data_hash:
         raise ResumeError(
@@ -104,30 +98,25 @@ def _refuse_other(path: Path, record: dict[str, Any], keys: tuple[str, ...], dat
 def finished_fold(
     path: Path, key: str | tuple[str, ...], data_hash: str, user: str | None = None
 ) -> dict[str, Any] | None:
-    """The result of a finished fold at ``path`` if it matches this config and data and is the
-    fold ``user`` it is filed as (``fold_<user>.json``; default: taken from the file name).
+    """The result of a finished fold at ``path`` (``<run>/folds/fold_<user>.json``) if it matches
+    this config and data and is the fold ``user`` it is filed as (default: taken from the file
+    name).
 
     A missing file means "not done" (an interrupted fold never writes one: results are
-    written atomically at the end of the fold). A file of another config, data or fold is
-    refused rather than overwritten or reused. Metrics come back as written (NaN included).
+    written once, atomically, at the end of the fold). A file of another config, data or fold,
+    or one that is no fold record (a FIFO, bad bytes, a mistyped field), is refused rather than
+    overwritten or reused. Metrics come back as written (NaN included).
     """
-    if not path.is_file():
+    if not os.path.lexists(path):
         return None
-    result = _read_record(path, "fold result")
+    folder = RunFolder(path.parent.parent)
+    try:
+        result = folder.read_fold_file(path)
+    except DataError as error:
+        raise ResumeError(str(error)) from None
     keys = (key,) if isinstance(key, str) else key
     _refuse_other(path, result, keys, data_hash)
-    filed_as = user if user is not None else path.stem.removeprefix("fold_")
-    if str(result.get("test_user")) != str(filed_as):
-        raise ResumeError(
-            f"{path}: filed as fold {filed_as} but holds the result of fold "
-            f"{result.get('test_user')!r}; move it away"
-        )
-    if not isinstance(result.get("metrics"), dict):
-        raise ResumeError(f"{path}: a fold result without metrics; move it away")
-    try:
-        result["metrics"] = metrics_from_json(result["metrics"])
-    except (TypeError, ValueError):
-        raise ResumeError(f"{path}: a fold result with non-numeric metrics; move it away") from None
+    result["metrics"] = metrics_from_json(result["metrics"])
     return result
 
 
@@ -149,15 +138,20 @@ def check_folder_record(
     """Refuse, before anything runs, a folder whose recorded results (``results.json`` and every
     ``folds/fold_*.json``, of any fold protocol) are of another config key or data, or that
     holds any result when ``resume`` is false (nothing is ever replaced)."""
-    results = out / "results.json"
-    folds = sorted((out / "folds").glob("fold_*.json"))
-    recorded = folds + ([results] if results.is_file() else [])
+    folder = RunFolder(out)
+    folds = folder.recorded_folds()
+    results = folder.results
+    recorded = folds + ([results] if os.path.lexists(results) else [])
     if recorded and not resume:
         raise ResumeError(f"{recorded[0]}: exists and resume=false; choose a new output_dir")
     for path in folds:  # the most specific file first
         finished_fold(path, keys, data_hash)
-    if results.is_file():
-        _refuse_other(results, _read_record(results, "results file"), keys, data_hash)
+    if os.path.lexists(results):
+        try:
+            record = folder.read_results()
+        except DataError as error:
+            raise ResumeError(f"{error}; move it away") from None
+        _refuse_other(results, record, keys, data_hash)
 
 
 def check_augmentation(cfg: DictConfig) -> None:
@@ -184,9 +178,12 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         raise ConfigError(f"task.name={cfg.task.name!r}: choose one of {TASKS}")
     check_model_fits_task(OmegaConf.to_container(cfg.model, resolve=False), cfg.task.name)
     check_augmentation(cfg)
-    check_inside_output(cfg, out)
+    check_output_dir(out, run_entries(cfg))  # not /, the repository, a folder of another kind
+    check_inside_output(cfg, out)  # loggers, profiler, MLflow: inside the run folder
+    RunFolder(out).check()  # no link in it leads outside
     workers = cfg.get("fold_workers") or 1
     with locked(out):
+        RunFolder(out).clean()  # a killed write's temporaries
         return _run_locked(cfg, out, workers, started)
 
 
@@ -228,25 +225,31 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
     if excluded:  # trials left out by data.exclude, with the reason given
         header["excluded"] = excluded
     # Every check before anything is written: a refused folder stays as it was.
+    folder = RunFolder(out)
     per_fold: dict[str, dict[str, float]] = {}
     todo: list[FoldJob] = []
     for user in users:
-        fold_dir = out / "folds" / f"fold_{user}"
-        fold_file = out / "folds" / f"fold_{user}.json"
+        fold_dir, fold_file = folder.fold_dir(user), folder.fold_record(user)
         done = finished_fold(fold_file, accepted, data_hash, user) if cfg.resume else None
         if done is not None:
             per_fold[user] = done["metrics"]
             continue
-        if fold_file.exists():
+        if os.path.lexists(fold_file):
             raise ResumeError(f"{fold_file}: exists and resume=false; choose a new output_dir")
         todo.append((user, fold_dir, None if per_fold_data else trials))
     # Finished folds of this config not asked for now are kept in the summary (results.json
     # covers every finished fold in the folder); results of another config are refused.
     others: dict[str, dict[str, float]] = {}
     for user in sorted(set(fold_keys(trials, protocol)) - set(users)):
-        done = finished_fold(out / "folds" / f"fold_{user}.json", accepted, data_hash, user)
+        done = finished_fold(folder.fold_record(user), accepted, data_hash, user)
         if done is not None:
             others[user] = done["metrics"]
+    if not todo:  # every fold asked for is finished: the records stay as they are
+        recorded = _recorded_results(folder, {**per_fold, **others})
+        if recorded is not None:
+            print(f"\nnothing to do: every fold is finished in {out}")
+            _print_results(cfg, out, recorded)
+            return recorded
 
     before = folder_state(out)
     handler = claim(out, cfg)
@@ -261,7 +264,7 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
             prepare_attempt(fold_dir, key, data_hash, bool(cfg.resume))
 
         def finished(user: str, result: dict[str, Any]) -> None:
-            write_json_atomic(out / "folds" / f"fold_{user}.json", {**header, **result})
+            folder.write_fold(user, {**header, **result})  # written once
             written.append(user)
             per_fold[user] = result["metrics"]
             log.info("fold %s: done (%d of %d)", user, len(per_fold), len(users))
@@ -279,11 +282,6 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
         everyone = {**per_fold, **others}
         per_fold = {u: everyone[u] for u in (sorted(everyone) if others else users)}
 
-        summary = summarize(per_fold)
-        columns = [c for c in METRIC_ORDER if c in summary] + [
-            c for c in summary if c not in METRIC_ORDER
-        ]
-        table = wrapped_table(per_fold, summary, columns)
         results = {
             **header,
             "task": cfg.task.name,
@@ -291,20 +289,50 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
             "folds": list(per_fold),
             "folds_this_run": users,
             "per_fold": per_fold,
-            "summary": summary,
+            "summary": summarize(per_fold),
             "wall_time_s": time.time() - started,
         }
-        write_json_atomic(out / "results.json", results)
-        where = f"{cfg.data.name} {cfg.data.get('task', '')}".strip()
-        folds = f"{protocol}, {len(per_fold)} fold(s)"
-        model = model_label(header["model"], header["causality"])
-        print(f"\n{cfg.task.name} | {where} | {model} | {cfg.features.name} | {folds}")
-        print(table)
-        tensorboard = "tensorboard" in (cfg.get("logger") or {})
-        hint = f"  tensorboard: tensorboard --logdir {out}" if tensorboard else ""
-        print(f"results: {out / 'results.json'}{hint}")
+        folder.write_results(results)
+        _print_results(cfg, out, results)
         return results
-    except SurgactError:
-        if not written:  # refused after the claim: the folder is left as it was
+    except Exception:  # surgact's refusal or a library's crash (an interrupt is resumed instead)
+        if not written:  # nothing finished: the folder is left as it was
             unclaim(out, before, handler)
         raise
+
+
+def _recorded_results(folder: RunFolder, finished: dict[str, Any]) -> dict[str, Any] | None:
+    """The folder's ``results.json`` when it already covers exactly the ``finished`` folds with
+    these metrics (then nothing is rewritten: its commit and times are the training's)."""
+    if not os.path.lexists(folder.results):
+        return None
+    recorded = folder.read_results()
+    per_fold = {u: metrics_from_json(m) for u, m in recorded["per_fold"].items()}
+    same = sorted(recorded["folds"]) == sorted(finished) and all(
+        _same_metrics(per_fold.get(u, {}), m) for u, m in finished.items()
+    )
+    return {**recorded, "per_fold": per_fold} if same else None
+
+
+def _same_metrics(a: dict[str, float], b: dict[str, float]) -> bool:
+    return a.keys() == b.keys() and all(
+        (a[k] != a[k] and b[k] != b[k]) or a[k] == b[k] for k in a
+    )  # NaN equals NaN here
+
+
+def _print_results(cfg: DictConfig, out: Path, results: dict[str, Any]) -> None:
+    per_fold = results["per_fold"]
+    summary = summarize(per_fold)
+    columns = [c for c in METRIC_ORDER if c in summary] + [
+        c for c in summary if c not in METRIC_ORDER
+    ]
+    table = wrapped_table(per_fold, summary, columns)
+    protocol = results.get("fold_protocol", "louo")
+    where = f"{cfg.data.name} {cfg.data.get('task', '')}".strip()
+    folds = f"{protocol}, {len(per_fold)} fold(s)"
+    model = model_label(results["model"], results["causality"])
+    print(f"\n{cfg.task.name} | {where} | {model} | {cfg.features.name} | {folds}")
+    print(table)
+    tensorboard = "tensorboard" in (cfg.get("logger") or {})
+    hint = f"  tensorboard: tensorboard --logdir {out}" if tensorboard else ""
+    print(f"results: {RunFolder(out).results}{hint}")

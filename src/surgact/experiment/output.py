@@ -28,9 +28,8 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from surgact.errors import ConfigError, report
+from surgact.experiment.run_folder import FOLDS, HYDRA, OWN_ENTRIES
 from surgact.utils.files import probe_writable, write_atomic
-
-HYDRA_SUBDIR = ".hydra"
 
 
 def check_writable(path: Path, setting: str = "output_dir") -> None:
@@ -77,14 +76,14 @@ def claim(out: Path, cfg: DictConfig) -> logging.Handler | None:
     hydra_cfg = HydraConfig.get()
     if Path(hydra_cfg.runtime.output_dir).resolve() != out.resolve():
         return None
-    record = out / HYDRA_SUBDIR
+    record = out / HYDRA
     files = {
         "config.yaml": cfg,
         "hydra.yaml": HydraConfig.instance().cfg,  # {hydra: ...}, as Hydra writes it
         "overrides.yaml": hydra_cfg.overrides.task,
     }
     for name, node in files.items():
-        write_atomic(record / name, OmegaConf.to_yaml(node))
+        write_atomic(record / name, OmegaConf.to_yaml(node), root=out)
     handler = hydra_cfg.job_logging.get("handlers", {}).get("file")
     if handler is not None and handler.get("filename"):
         fmt = hydra_cfg.job_logging.formatters.get(handler.get("formatter", "simple"), {})
@@ -97,31 +96,47 @@ def claim(out: Path, cfg: DictConfig) -> logging.Handler | None:
 
 @dataclass
 class FolderState:
-    """What ``out`` and ``out/folds`` hold before :func:`claim`, and the bytes of an earlier run's
-    record (``.hydra/*.yaml``), which a claim rewrites; for :func:`unclaim`."""
+    """What ``out``, ``out/folds`` and each ``out/folds/fold_<U>/`` hold before :func:`claim`,
+    and the bytes of the files a claim or a fold's start rewrites (``.hydra/*.yaml``, each
+    ``attempt.json``); for :func:`unclaim`."""
 
     entries: set[Path]
     record: dict[Path, bytes]
 
 
+def _folders(out: Path) -> list[Path]:
+    folds = out / FOLDS
+    inner = (
+        sorted(p for p in folds.iterdir() if p.is_dir() and not p.is_symlink())
+        if (folds.is_dir() and not folds.is_symlink())
+        else []
+    )
+    return [out, folds, *inner]
+
+
 def _entries(out: Path) -> set[Path]:
     entries: set[Path] = set()
-    for folder in (out, out / "folds"):
-        if folder.is_dir():
+    for folder in _folders(out):
+        if folder.is_dir() and not folder.is_symlink():
             entries.update(folder.iterdir())
     return entries
 
 
 def folder_state(out: Path) -> FolderState:
-    record = out / HYDRA_SUBDIR
+    record = out / HYDRA
     files = sorted(record.glob("*.yaml")) if record.is_dir() else []
-    return FolderState(_entries(out), {p: p.read_bytes() for p in files if p.is_file()})
+    files += [f / "attempt.json" for f in _folders(out)[2:]]
+    return FolderState(
+        _entries(out),
+        {p: p.read_bytes() for p in files if p.is_file() and not p.is_symlink()},
+    )
 
 
 def unclaim(out: Path, before: FolderState, handler: logging.Handler | None) -> None:
-    """Undo a claim of a run refused after it (no result written): stop its ``train.log``,
-    remove what it added to ``out`` and ``out/folds`` (its ``.hydra/``, ``train.log``, fold and
-    logger folders) and put back an earlier run's record; the rest is left as it was."""
+    """Undo a claim of a run refused (or crashed) after it, with no result written: stop its
+    ``train.log``, remove what it added to ``out``, ``out/folds`` and the fold folders (its
+    ``.hydra/``, ``train.log``, fold, checkpoint and logger folders) and put back the files it
+    rewrote (an earlier run's record, an interrupted fold's ``attempt.json``)."""
     if handler is not None:
         logging.getLogger().removeHandler(handler)
         handler.close()
@@ -132,26 +147,123 @@ def unclaim(out: Path, before: FolderState, handler: logging.Handler | None) -> 
         else:
             path.unlink(missing_ok=True)
     for path, data in before.record.items():
-        write_atomic(path, data)
+        write_atomic(path, data, root=out)
+
+
+def _repository() -> Path | None:
+    """The source checkout surgact runs from (a folder with ``pyproject.toml``), if any."""
+    root = Path(__file__).resolve().parents[3]
+    return root if (root / "pyproject.toml").is_file() else None
+
+
+def run_entries(cfg: DictConfig) -> set[str]:
+    """Names a run of ``cfg`` writes at the top of its folder: the run folder's own entries, its
+    loggers' folders and stores, the nested runs of models trained first."""
+    names = {*OWN_ENTRIES, "recognition", "context", "mlflow.db", "mlartifacts", "wandb"}
+    for logger in (cfg.get("logger") or {}).values():
+        if logger and logger.get("name") is not None:
+            names.add(str(logger.get("name")).split("/")[0])
+    return names
+
+
+def check_output_dir(out: Path, known: set[str] | None = None) -> None:
+    """ConfigError unless ``output_dir`` may become a run folder: not a filesystem root, not a
+    folder that holds the repository (or the working directory), not a link to what is no
+    folder, and, when it exists and is not empty, a run folder already (it holds one of
+    ``known``: :func:`run_entries`; default the run folder's own ``results.json``, ``folds/``,
+    ``.hydra/``, ``train.log``): a run never writes into, nor later removes from, a folder of
+    something else."""
+    real = out.resolve()
+    if real == Path(real.anchor) or os.path.ismount(real):
+        raise ConfigError(f"output_dir={out}: a filesystem root; choose a folder of its own")
+    for name, folder in (("the repository", _repository()), ("the working directory", Path.cwd())):
+        if folder is not None and (real == folder.resolve() or real in folder.resolve().parents):
+            raise ConfigError(
+                f"output_dir={out}: holds {name} ({folder}); choose a folder of its own"
+            )
+    if os.path.lexists(out) and not out.is_dir():
+        raise ConfigError(f"output_dir={out}: not a folder")
+    if out.is_dir():
+        entries = {p.name for p in out.iterdir()}
+        if entries and not entries & (known or set(OWN_ENTRIES)):
+            shown = ", ".join(sorted(entries)[:3]) + (", ..." if len(entries) > 3 else "")
+            raise ConfigError(
+                f"output_dir={out}: not a run folder (it holds {shown}); choose an empty or new "
+                "folder"
+            )
+
+
+# URI schemes of a tracking server (nothing written locally); any other location is a path.
+REMOTE = ("http://", "https://")
+
+
+def _local(value: Any) -> Path | None:
+    """The local path a logger or profiler location names (None: a tracking server)."""
+    text = str(value)
+    if text.startswith(REMOTE):
+        return None
+    for prefix in ("sqlite:///", "file://", "file:"):
+        if text.startswith(prefix):
+            return Path(text.removeprefix(prefix))
+    if "://" in text or text.startswith(("sqlite:", "postgresql:", "mysql:", "mssql:")):
+        raise ConfigError("an unknown location scheme (a path, file:, sqlite:/// or http(s)://)")
+    return Path(text)
+
+
+def _inside(root: Path, setting: str, value: Any, out: Path) -> None:
+    try:
+        path = _local(value)
+    except ConfigError as error:
+        raise ConfigError(f"{setting}={value}: {error}") from None
+    if path is None:
+        return
+    real = path.resolve()
+    if real != root and root not in real.parents:
+        raise ConfigError(f"{setting}={value}: outside output_dir {out}; it would write there")
 
 
 def check_inside_output(cfg: DictConfig, out: Path) -> None:
-    """ConfigError unless every folder the loggers and the Trainer write to lies inside ``out``
-    (``logger.<name>.save_dir``, ``artifact_location``, ``trainer.default_root_dir``)."""
+    """ConfigError unless every place the loggers, the profiler and the Trainer write to lies
+    inside ``out``: each logger's ``save_dir`` / ``dir`` / ``artifact_location`` /
+    ``tracking_uri`` (``file:``, ``sqlite:///`` and plain paths; an ``http(s)://`` tracking
+    server writes nothing here) and the folder it makes of them with ``name``, ``version`` and
+    ``sub_dir``; ``trainer.default_root_dir``; ``trainer.profiler.dirpath`` and ``filename``.
+    Checked before anything is claimed."""
     root = out.resolve()
-    settings = [
-        (f"logger.{name}.{key}", (logger or {}).get(key))
-        for name, logger in (cfg.get("logger") or {}).items()
-        for key in ("save_dir", "artifact_location")
-    ]
+    for name, logger in (cfg.get("logger") or {}).items():
+        logger = logger or {}
+        for key in ("save_dir", "dir", "artifact_location", "tracking_uri", "log_dir", "root_dir"):
+            if logger.get(key) is not None:
+                _inside(root, f"logger.{name}.{key}", logger.get(key), out)
+        base = logger.get("save_dir") or logger.get("root_dir")
+        if base is None:
+            continue
+        folder, setting = Path(str(base)), f"logger.{name}.save_dir"
+        for key in ("name", "version", "sub_dir", "prefix"):
+            part = logger.get(key)
+            if part is None or key == "prefix" and "/" not in str(part):
+                continue
+            folder, setting = folder / str(part), f"logger.{name}.{key}"
+            _inside(root, setting, folder, out)
     trainer = cfg.get("trainer") or {}
-    settings.append(("trainer.default_root_dir", trainer.get("default_root_dir")))
-    for setting, value in settings:
-        if value is None or "://" in str(value):
-            continue  # not set, or a URI (a tracking server): no local path
-        path = Path(str(value).removeprefix("file:")).resolve()
-        if path != root and root not in path.parents:
-            raise ConfigError(f"{setting}={value}: outside output_dir {out}; it would write there")
+    if trainer.get("default_root_dir") is not None:
+        _inside(root, "trainer.default_root_dir", trainer.get("default_root_dir"), out)
+    profiler = trainer.get("profiler")
+    if isinstance(profiler, DictConfig):
+        dirpath = profiler.get("dirpath")
+        if dirpath is not None:
+            _inside(root, "trainer.profiler.dirpath", dirpath, out)
+        filename = profiler.get("filename")
+        if filename is not None and (
+            Path(str(filename)).name != str(filename) or str(filename).startswith(".")
+        ):
+            raise ConfigError(
+                f"trainer.profiler.filename={filename}: a plain file name (it is written into "
+                "the fold's folder)"
+            )
+        if dirpath is not None:
+            inner = Path(str(dirpath)) / str(filename or "profile")
+            _inside(root, "trainer.profiler.filename", inner, out)
 
 
 def clear_fold_logs(log_dirs: list[str | Path], out: Path) -> None:

@@ -1,25 +1,43 @@
-"""The file rules every reader and writer of surgact follows.
+"""The door to every file surgact reads or writes: the rules live here, once.
 
-- Reading from a data root: only regular files (:func:`read_regular`). A FIFO, socket or device
-  named like a data file is refused in one line instead of blocking the reader.
-- Writing: every file is written atomically (:func:`write_atomic`: a temporary file in the same
-  folder, flushed, then ``os.replace``), so a crash or a full disk never leaves half a file; it
-  gets the mode a plain ``open`` would give it (0644 under umask 022), not ``mkstemp``'s 0600.
-- File names taken from settings or JSON fields stay inside their folder (:func:`inside`,
-  :func:`plain_name`).
+- Reading: only regular files (:func:`read_regular`); a FIFO, socket, device or folder named as
+  a file is refused in one line (opened non-blocking: a FIFO never hangs), and so is a file larger
+  than the reader's cap (``/dev/zero`` or a huge file never fills memory). Text is strict UTF-8
+  (:func:`read_text`); JSON is nested at most :data:`MAX_JSON_DEPTH` deep and, when the reader
+  gives a schema, typed (:func:`read_json`: a field of the wrong type is one line naming the file
+  and the field).
+- Roots: a path read or written under a root (a run folder, a data root, an output folder) must
+  stay inside it once links are resolved (:func:`within`); names taken from settings or JSON
+  fields stay plain (:func:`plain_name`, :func:`inside`).
+- Writing: every file is written atomically (:func:`write_atomic`: a temporary ``.<name>.*.tmp``
+  in the same folder, flushed, then ``os.replace``; :func:`write_once` links it into place and so
+  never replaces an existing file), so a crash or a full disk never leaves half a file; it gets
+  the mode a plain ``open`` would give it (0644 under umask 022), not ``mkstemp``'s 0600. The
+  temporaries a killed writer left behind are removed when the folder is next opened for writing
+  (:func:`clean_temporaries`).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import stat
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from surgact.errors import ConfigError, DataError
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9_.+-]")
+# Caps of what one read may take: JSON records and text files, binary data files.
+MAX_JSON_BYTES = 256 * 2**20
+MAX_FILE_BYTES = 4 * 2**30
+MAX_JSON_DEPTH = 64
+# Deepest folder a walk below a root descends into.
+MAX_WALK_DEPTH = 64
+TEMPORARY = re.compile(r"^\..+\.tmp$")  # write_atomic's and the checkpoint writer's temporaries
 
 
 def _kind(mode: int) -> str:
@@ -50,10 +68,91 @@ def normal_mode(target: int | str | Path) -> None:
         os.chmod(target, umask_mode())
 
 
-def read_regular(path: str | Path, what: str = "data") -> bytes:
-    """The bytes of the regular file ``path``; DataError (path + problem) when it is missing or
-    is anything else (folder, FIFO, socket, device). Opened non-blocking: a FIFO never hangs."""
+# ----- roots ----------------------------------------------------------------------------------
+def within(root: str | Path, path: str | Path, what: str = "file") -> Path:
+    """``path`` with its links resolved, when that lies inside ``root`` (links resolved too);
+    DataError naming ``path`` and where it leads otherwise (a link to another folder, ``..``)."""
+    base = Path(root).resolve()
+    target = Path(path) if Path(path).is_absolute() else base / path
+    real = target.resolve()
+    if real != base and base not in real.parents:
+        how = "a link" if real != Path(os.path.abspath(target)) else "a path"
+        raise DataError(target, f"{what}: {how} that leads outside its folder {base} (to {real})")
+    return real
+
+
+def check_tree(root: str | Path, what: str = "run folder") -> None:
+    """DataError when any link below ``root`` (not followed) leads outside it, or the tree is
+    deeper than :data:`MAX_WALK_DEPTH`: what is written into the folder stays in it."""
+    for folder, names in walk(root):
+        for name in names:
+            path = folder / name
+            if path.is_symlink():
+                within(root, path, f"inside the {what}")
+
+
+def walk(
+    root: str | Path, max_depth: int = MAX_WALK_DEPTH, deeper: str = "refuse"
+) -> Iterator[tuple[Path, list[str]]]:
+    """(folder, entry names) of ``root`` and every folder below it, sorted, links not followed,
+    without recursion; a folder more than ``max_depth`` below ``root`` is one DataError
+    (``deeper="refuse"``) or not entered (``"skip"``)."""
+    root = Path(root)
+    stack = [(root, 0)]
+    while stack:
+        folder, depth = stack.pop()
+        try:
+            entries = sorted(os.scandir(folder), key=lambda e: e.name)
+        except OSError as error:
+            raise DataError(folder, f"cannot list the folder ({error.strerror})") from None
+        yield folder, [e.name for e in entries]
+        inner = [Path(e.path) for e in reversed(entries) if e.is_dir(follow_symlinks=False)]
+        if inner and depth >= max_depth:
+            if deeper == "refuse":
+                raise DataError(inner[-1], f"nested more than {max_depth} folders below {root}")
+            continue
+        stack += [(p, depth + 1) for p in inner]
+
+
+def find(root: str | Path, pattern: str, max_depth: int = MAX_WALK_DEPTH) -> list[Path]:
+    """Every entry below ``root`` (at most ``max_depth`` folders down) whose name matches the
+    glob ``pattern``, links not followed, sorted; a deeper tree is refused as in :func:`walk`."""
+    import fnmatch
+
+    found = []
+    for folder, names in walk(root, max_depth, "refuse" if max_depth else "skip"):
+        found += [folder / n for n in names if fnmatch.fnmatchcase(n, pattern)]
+    return sorted(found)
+
+
+def clean_temporaries(root: str | Path) -> list[Path]:
+    """Remove the temporaries (``.<name>.*.tmp``) a killed writer left below ``root``; the
+    removed paths. Only regular files are removed, links are not followed."""
+    removed = []
+    if not Path(root).is_dir():
+        return removed
+    for folder, names in walk(root):
+        for name in names:
+            path = folder / name
+            if TEMPORARY.match(name) and path.is_file() and not path.is_symlink():
+                path.unlink(missing_ok=True)
+                removed.append(path)
+    return removed
+
+
+# ----- reading --------------------------------------------------------------------------------
+def read_regular(
+    path: str | Path,
+    what: str = "data",
+    max_bytes: int = MAX_FILE_BYTES,
+    root: str | Path | None = None,
+) -> bytes:
+    """The bytes of the regular file ``path``; DataError (path + problem) when it is missing, is
+    anything else (folder, FIFO, socket, device), is larger than ``max_bytes`` or (``root``
+    given) leads outside ``root``. Opened non-blocking: a FIFO never hangs."""
     path = Path(path)
+    if root is not None:
+        within(root, path, f"{what} file")
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
     except FileNotFoundError:
@@ -63,12 +162,17 @@ def read_regular(path: str | Path, what: str = "data") -> bytes:
     except OSError as error:
         raise DataError(path, f"cannot open the {what} file ({error.strerror})") from None
     try:
-        mode = os.fstat(fd).st_mode
-        if not stat.S_ISREG(mode):
-            raise DataError(path, f"expected a regular {what} file, found {_kind(mode)}")
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise DataError(path, f"expected a regular {what} file, found {_kind(info.st_mode)}")
+        if info.st_size > max_bytes:
+            raise DataError(path, f"{what} file of {info.st_size} bytes, more than {max_bytes}")
         os.set_blocking(fd, True)
         with os.fdopen(fd, "rb", closefd=False) as handle:
-            return handle.read()
+            data = handle.read(max_bytes + 1)
+        if len(data) > max_bytes:  # grew while read
+            raise DataError(path, f"{what} file of more than {max_bytes} bytes")
+        return data
     finally:
         os.close(fd)
 
@@ -84,10 +188,90 @@ def check_regular(path: str | Path, what: str = "data") -> None:
         raise DataError(path, f"expected a regular {what} file, found {_kind(mode)}")
 
 
-def write_atomic(path: str | Path, data: bytes | str) -> Path:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``:
-    readers (and a resumed run) see the old file or the whole new one, never a part."""
-    path = Path(path)
+def decode_utf8(data: bytes, path: str | Path, what: str = "text") -> str:
+    """``data`` as strict UTF-8; DataError naming the first bad byte's offset otherwise."""
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise DataError(
+            path, f"{what} file is not UTF-8 text (byte {error.start}: {data[error.start]:#04x})"
+        ) from None
+
+
+def read_text(
+    path: str | Path,
+    what: str = "text",
+    max_bytes: int = MAX_JSON_BYTES,
+    root: str | Path | None = None,
+) -> str:
+    """A regular file's text, strict UTF-8 (see :func:`read_regular`)."""
+    return decode_utf8(read_regular(path, what, max_bytes, root), path, what)
+
+
+_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"', re.DOTALL)
+
+
+def json_depth(text: str) -> int:
+    """How deep ``text``'s arrays and objects nest (strings skipped), counted without recursion."""
+    import numpy as np
+
+    codes = np.frombuffer(_JSON_STRING.sub("", text).encode("utf-8"), dtype=np.uint8)
+    opens = (codes == ord("[")) | (codes == ord("{"))
+    closes = (codes == ord("]")) | (codes == ord("}"))
+    steps = opens.astype(np.int32) - closes
+    return int(np.cumsum(steps).max(initial=0))
+
+
+def parse_json(text: str, path: str | Path, what: str = "JSON", schema: Any = None) -> Any:
+    """``text`` parsed as JSON of at most :data:`MAX_JSON_DEPTH` levels and, with ``schema`` (a
+    pydantic model or type), checked against it: DataError (path + problem) otherwise."""
+    depth = json_depth(text)
+    if depth > MAX_JSON_DEPTH:
+        raise DataError(path, f"{what} file nested {depth} levels deep (at most {MAX_JSON_DEPTH})")
+    try:
+        value = json.loads(text)
+    except (ValueError, RecursionError) as error:
+        raise DataError(path, f"unreadable {what} file ({error})") from None
+    if schema is not None:
+        check_schema(value, schema, path, what)
+    return value
+
+
+def check_schema(value: Any, schema: Any, path: str | Path, what: str) -> None:
+    """DataError naming ``path`` and the first field of ``value`` that does not fit ``schema``."""
+    from pydantic import TypeAdapter, ValidationError
+
+    try:
+        TypeAdapter(schema).validate_python(value)
+    except ValidationError as error:
+        first = error.errors()[0]
+        got = type(first.get("input")).__name__
+        if not first["loc"]:
+            raise DataError(
+                path, f"not a {what} file (expected a JSON object, found {got})"
+            ) from None
+        field = ".".join(str(p) for p in first["loc"])
+        message = str(first["msg"])
+        if message.startswith("Input should be "):
+            message = "should be " + message.removeprefix("Input should be ")
+        else:
+            message = message[0].lower() + message[1:]
+        raise DataError(path, f"{what} file: field {field!r} {message} (found {got})") from None
+
+
+def read_json(
+    path: str | Path,
+    what: str = "JSON",
+    schema: Any = None,
+    max_bytes: int = MAX_JSON_BYTES,
+    root: str | Path | None = None,
+) -> Any:
+    """A regular file's JSON: capped in size and depth, strict UTF-8, typed by ``schema``."""
+    return parse_json(read_text(path, what, max_bytes, root), path, what, schema)
+
+
+# ----- writing --------------------------------------------------------------------------------
+def _temporary(path: Path, data: bytes | str) -> str:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -96,10 +280,41 @@ def write_atomic(path: str | Path, data: bytes | str) -> Path:
             handle.write(data.encode("utf-8") if isinstance(data, str) else data)
             handle.flush()
             os.fsync(handle.fileno())
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return tmp
+
+
+def write_atomic(path: str | Path, data: bytes | str, root: str | Path | None = None) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``:
+    readers (and a resumed run) see the old file or the whole new one, never a part. With
+    ``root``, a ``path`` that leads outside it (a link on the way) is refused first."""
+    path = Path(path)
+    if root is not None:
+        within(root, path, "file to write")
+    tmp = _temporary(path, data)
+    try:
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    return path
+
+
+def write_once(path: str | Path, data: bytes | str, root: str | Path | None = None) -> Path:
+    """Like :func:`write_atomic`, but never replaces a file: the temporary is linked into place
+    (``os.link`` fails on an existing name), so a record once written stays as it was."""
+    path = Path(path)
+    if root is not None:
+        within(root, path, "file to write")
+    tmp = _temporary(path, data)
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        raise DataError(path, "exists already; a record is written once, never replaced") from None
+    finally:
+        Path(tmp).unlink(missing_ok=True)
     return path
 
 

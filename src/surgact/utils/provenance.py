@@ -60,14 +60,14 @@ def provenance() -> dict[str, Any]:
     return {"git": git_commit(), "versions": library_versions(), "platform": platform.platform()}
 
 
-def _clean(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
     """JSON-safe copy: numpy scalars/arrays to Python, NaN to None."""
     if isinstance(value, Mapping):
-        return {str(k): _clean(v) for k, v in value.items()}
+        return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
+        return [json_safe(v) for v in value]
     if isinstance(value, np.ndarray):
-        return _clean(value.tolist())
+        return json_safe(value.tolist())
     if isinstance(value, (np.floating, float)):
         return None if math.isnan(float(value)) else float(value)
     if isinstance(value, np.integer):
@@ -79,7 +79,7 @@ def write_json_atomic(path: str | Path, obj: Any) -> Path:
     """Write JSON atomically (:func:`surgact.utils.files.write_atomic`): readers never see half a
     file. NaN is written as ``null`` (JSON has no NaN); :func:`surgact.experiment.results.metrics`
     reads a null metric back as NaN."""
-    return write_atomic(path, json.dumps(_clean(obj), indent=2, sort_keys=False))
+    return write_atomic(path, json.dumps(json_safe(obj), indent=2, sort_keys=False))
 
 
 def machine() -> dict[str, Any]:

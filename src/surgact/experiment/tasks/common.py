@@ -143,6 +143,10 @@ def build_trainer(
         else:
             callbacks.append(instantiate(c))
     no_val = {} if validated else {"limit_val_batches": 0}  # no empty validation loop
+    # Lightning's own fallback folder (a profiler's, without loggers) is the fold's, never the
+    # working directory (check_inside_output refuses a default_root_dir outside the run)
+    if cfg.trainer.get("default_root_dir") is None:
+        no_val["default_root_dir"] = str(fold_dir)
     # every checkpoint is written atomically (temporary file + rename)
     try:
         trainer = instantiate(

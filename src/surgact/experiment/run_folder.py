@@ -1,0 +1,272 @@
+"""A run folder: every path in it, and the only code that reads or writes its records.
+
+    <root>/
+      .hydra/{config,hydra,overrides}.yaml  Hydra's record of the run (written by the claim)
+      train.log                              the run's log
+      results.json                           every finished fold, summarized (Results)
+      folds/fold_<U>.json                    one finished fold's record, written once (FoldRecord)
+      folds/fold_<U>/attempt.json            the config of the fold's current attempt (Attempt)
+      folds/fold_<U>/checkpoints/{best,last}.ckpt
+      <logger>/fold_<U>/...                  the loggers' folders (tensorboard, csv, mlflow...)
+      recognition/<parts>/, context/<parts>/ nested run folders of the models a run trains first
+
+Every path is built here from a checked fold name (:func:`fold_name`: one plain path part) and
+checked to stay inside the folder once links are resolved (:meth:`RunFolder.check`); every record
+is read through :mod:`surgact.utils.files` (regular file, size and depth caps, strict UTF-8) and
+typed by its schema below (a field of the wrong type is one line naming file and field); every
+record is written atomically, and a finished fold's record exactly once.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated, Any
+
+from pydantic import BaseModel, ConfigDict, StringConstraints
+
+from surgact.config import NAME
+from surgact.errors import ConfigError, DataError
+from surgact.utils.files import (
+    check_tree,
+    clean_temporaries,
+    find,
+    read_json,
+    within,
+    write_atomic,
+    write_once,
+)
+
+RESULTS = "results.json"
+FOLDS = "folds"
+HYDRA = ".hydra"
+LOG = "train.log"
+ATTEMPT = "attempt.json"
+CHECKPOINTS = "checkpoints"
+BEST = "best.ckpt"
+LAST = "last.ckpt"
+# Entries only a surgact run writes at the top of its folder (a folder holding none of them and
+# something else is not a run folder).
+OWN_ENTRIES = (RESULTS, FOLDS, HYDRA, LOG)
+
+FoldName = Annotated[str, StringConstraints(pattern=NAME.pattern)]
+Metric = float | None  # NaN is written as null
+
+
+class _Record(BaseModel):
+    """Fields surgact reads back, typed; other fields pass (records carry more)."""
+
+    model_config = ConfigDict(extra="allow", strict=True)
+
+
+class _Features(_Record):
+    name: str | None = None
+    parts: list[str] | None = None
+
+
+class _Data(_Record):
+    name: str | None = None
+    task: str | None = None
+    tasks: list[str] | None = None
+    classes: list[int] | None = None
+    root: str | None = None
+
+
+class _Task(_Record):
+    name: str | None = None
+
+
+class RunConfig(_Record):
+    """The resolved config a record carries (the parts read back)."""
+
+    features: _Features | None = None
+    data: _Data | None = None
+    task: _Task | None = None
+    model: dict[str, Any] | None = None
+    seed: int | None = None
+    fold_protocol: str | None = None
+
+
+class Attempt(_Record):
+    config_key: str
+    data_hash: str
+
+
+class FoldRecord(_Record):
+    """``folds/fold_<U>.json`` (a nested recognition run's record may carry no header)."""
+
+    test_user: FoldName
+    metrics: dict[str, Metric]
+    config_key: str | None = None
+    data_hash: str | None = None
+    config: RunConfig | None = None
+    classes: list[int] | None = None
+    predictions: dict[str, dict[str, Any]] | None = None
+    fold: dict[str, list[str]] | None = None
+    model: str | None = None
+    causality: str | None = None
+
+
+class Summary(_Record):
+    mean: Metric = None
+    std: Metric = None
+    n: int | None = None
+
+
+class Results(_Record):
+    """``results.json``."""
+
+    config: RunConfig
+    config_key: str
+    data_hash: str
+    folds: list[FoldName]
+    per_fold: dict[FoldName, dict[str, Metric]]
+    summary: dict[str, Summary] | None = None
+    folds_this_run: list[FoldName] | None = None
+    wall_time_s: float | None = None
+    model: str | None = None
+    causality: str | None = None
+    task: str | None = None
+    features: str | None = None
+
+
+def fold_name(fold: Any, where: str = "--fold") -> str:
+    """``fold`` when it is a plain fold key (a user letter, trial number, task): it becomes part
+    of file names (``folds/fold_<fold>.json``), so ``/``, ``..`` or a leading dot are refused."""
+    if not isinstance(fold, (str, int)) or isinstance(fold, bool) or not NAME.match(str(fold)):
+        raise ConfigError(f"{where} {fold!r}: not a fold key (a user letter, trial number, task)")
+    return str(fold)
+
+
+class RunFolder:
+    """The folder of one run (``output_dir``), its paths and its records."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+
+    def __repr__(self) -> str:
+        return f"RunFolder({str(self.root)!r})"
+
+    # ----- paths ---------------------------------------------------------------------------
+    @property
+    def results(self) -> Path:
+        return self.root / RESULTS
+
+    @property
+    def folds(self) -> Path:
+        return self.root / FOLDS
+
+    @property
+    def hydra(self) -> Path:
+        return self.root / HYDRA
+
+    @property
+    def log(self) -> Path:
+        return self.root / LOG
+
+    def fold_dir(self, fold: Any) -> Path:
+        return self.folds / f"fold_{fold_name(fold)}"
+
+    def fold_record(self, fold: Any) -> Path:
+        return self.folds / f"fold_{fold_name(fold)}.json"
+
+    def attempt(self, fold: Any) -> Path:
+        return self.fold_dir(fold) / ATTEMPT
+
+    def checkpoints(self, fold: Any) -> Path:
+        return self.fold_dir(fold) / CHECKPOINTS
+
+    def best_checkpoint(self, fold: Any) -> Path:
+        return self.checkpoints(fold) / BEST
+
+    def nested(self, kind: str, name: str) -> RunFolder:
+        """The run folder of a model this run trains first (``recognition/<name>``, ...)."""
+        return RunFolder(self.root / fold_name(kind, "run kind") / fold_name(name, "run name"))
+
+    def recorded_folds(self) -> list[Path]:
+        """Every ``folds/fold_*.json`` (any protocol), sorted."""
+        if not self.folds.is_dir():
+            return []
+        return [p for p in find(self.folds, "fold_*.json", max_depth=0) if p.parent == self.folds]
+
+    def fold_of(self, record: Path) -> str:
+        """The fold a ``folds/fold_<U>.json`` is filed as."""
+        return fold_name(record.stem.removeprefix("fold_"), f"{record}: fold")
+
+    # ----- checks --------------------------------------------------------------------------
+    def inside(self, path: str | Path, what: str = "file") -> Path:
+        """``path`` (relative to the folder or absolute) when it stays inside it."""
+        return within(self.root, path, what)
+
+    def check(self) -> None:
+        """Before the folder is written: no link in it leads outside (``folds/fold_B`` linked to
+        another folder would take the checkpoints there), its own entries are what they should
+        be."""
+        if not self.root.exists():
+            return
+        if self.root.is_symlink() and not self.root.is_dir():
+            raise ConfigError(f"output_dir={self.root}: a link to something that is no folder")
+        check_tree(self.root)
+        for path, folder in (
+            (self.folds, True),
+            (self.hydra, True),
+            (self.results, False),
+            (self.log, False),
+        ):
+            if os.path.lexists(path):
+                if path.is_symlink():
+                    within(self.root, path, "run folder entry")
+                if folder != path.is_dir() or (not folder and not path.is_file()):
+                    kind = "a folder" if folder else "a regular file"
+                    raise DataError(path, f"should be {kind} of the run folder; move it away")
+
+    def clean(self) -> list[Path]:
+        """Remove the temporaries of a killed write (once the folder is locked: no other writer)."""
+        return clean_temporaries(self.root)
+
+    # ----- records -------------------------------------------------------------------------
+    def read_results(self) -> dict[str, Any]:
+        return read_json(self.results, "results", Results, root=self.root)
+
+    def read_fold(self, fold: Any) -> dict[str, Any]:
+        return self.read_fold_file(self.fold_record(fold))
+
+    def read_fold_file(self, path: Path) -> dict[str, Any]:
+        record = read_json(path, "fold result", FoldRecord, root=self.root)
+        filed_as = self.fold_of(path)
+        if str(record["test_user"]) != filed_as:
+            raise DataError(
+                path,
+                f"filed as fold {filed_as} but holds the result of fold "
+                f"{record['test_user']!r}; move it away",
+            )
+        return record
+
+    def read_attempt(self, fold: Any) -> dict[str, Any] | None:
+        """The fold's current attempt (None: none, or unreadable: the attempt starts afresh)."""
+        path = self.attempt(fold)
+        if not os.path.lexists(path):
+            return None
+        try:
+            return read_json(path, "attempt", Attempt, root=self.root)
+        except DataError:
+            return None
+
+    def write_fold(self, fold: Any, record: dict[str, Any]) -> Path:
+        """A finished fold's record, written once (an existing record is never replaced)."""
+        return write_once(self.fold_record(fold), _json(record), root=self.root)
+
+    def write_results(self, results: dict[str, Any]) -> Path:
+        return write_atomic(self.results, _json(results), root=self.root)
+
+    def write_attempt(self, fold: Any, key: str, data_hash: str) -> Path:
+        record = {"config_key": key, "data_hash": data_hash}
+        return write_atomic(self.attempt(fold), _json(record), root=self.root)
+
+
+def _json(value: Any) -> str:
+    import json
+
+    from surgact.utils.provenance import json_safe
+
+    return json.dumps(json_safe(value), indent=2, sort_keys=False)
