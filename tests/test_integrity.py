@@ -201,7 +201,7 @@ def test_a_fold_file_must_be_the_fold_it_is_filed_as(run_copy: Path) -> None:
     before = files_of(run_copy)
     with pytest.raises(ResumeError, match="filed as fold C but holds the result of fold 'B'"):
         run(make_cfg(run_copy, "fold=C"))
-    with pytest.raises(ConfigError, match="filed as fold C but holds fold 'B'"):
+    with pytest.raises(ConfigError, match="filed as fold C but holds the result of fold 'B'"):
         check_test_trial(run_copy, "C", "Suturing_C001")
     assert files_of(run_copy) == before
 

@@ -30,10 +30,11 @@ from surgact.data.folds import PROTOCOLS, check_protocol
 from surgact.errors import ConfigError
 from surgact.experiment.identity import model_label
 from surgact.experiment.results import format_table, summarize
+from surgact.experiment.run_folder import RunFolder
 from surgact.experiment.tasks.common import score_sequences
 from surgact.runtime.trained_run import Recording, Run, check_applicable, finished_run, fold_models
 from surgact.runtime.trained_run import frame_probabilities as probabilities
-from surgact.utils.provenance import provenance, refuse_existing, write_json_atomic
+from surgact.utils.provenance import provenance, refuse_existing
 
 
 def data_config(run: Run, overrides: list[str]) -> DictConfig:
@@ -146,7 +147,7 @@ def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = Non
             f"{','.join(m.fold for m in models)}, protocol {protocol})"
         )
     for fold, result in fold_files.items():
-        write_json_atomic(out / "folds" / f"fold_{fold}.json", result)
+        RunFolder(out).write_fold(fold, result, replace=True)  # --overwrite checked by main
     summary = summarize(per_fold)
     results = {
         **header,
@@ -158,7 +159,7 @@ def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = Non
         "summary": summary,
         "wall_time_s": time.time() - started,
     }
-    write_json_atomic(out / "results.json", results)
+    RunFolder(out).write_results(results)
     return results
 
 

@@ -34,6 +34,7 @@ from surgact.runtime.trained_run import (
     fold_models,
     frame_probabilities,
 )
+from surgact.utils.files import clean_temporaries, write_atomic
 from surgact.utils.provenance import refuse_existing, write_json_atomic
 
 FPS = 30
@@ -112,11 +113,12 @@ def predict(
             probs = ensemble_probabilities(models, recording, task)
         results.append((file, recording, probs))
     out.mkdir(parents=True, exist_ok=True)
-    for file, recording, probs in results:
+    clean_temporaries(out, max_depth=0)  # a killed earlier write's
+    for file, recording, probs in results:  # each file replaced whole (--overwrite) or new
         transcript, table, png = outputs_of(out, [file])[file]
         labels = probs.argmax(1)
-        transcript.write_text(transcript_text(labels, classes))
-        table.write_text(probabilities_csv(probs, classes))
+        write_atomic(transcript, transcript_text(labels, classes), root=out)
+        write_atomic(table, probabilities_csv(probs, classes), root=out)
         timeline_png(png, probs, classes, f"{recording.name} ({label})")
         written[str(file)] = {
             "frames": int(len(labels)),

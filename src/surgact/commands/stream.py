@@ -10,7 +10,6 @@ positions) with the fold JSONs' stitched offline predictions are printed (``--ou
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -19,7 +18,8 @@ import numpy as np
 import torch
 
 from surgact.data.features import GESTURE_PART
-from surgact.errors import ConfigError
+from surgact.errors import ConfigError, DataError
+from surgact.experiment.run_folder import RunFolder
 from surgact.runtime.backends import BACKENDS
 from surgact.runtime.pipeline import StreamingPipeline, WindowResult
 from surgact.runtime.run_folder import run_header
@@ -72,6 +72,17 @@ def check_test_trial(run_dir: str | Path, fold: str, trial: str) -> None:
         )
 
 
+def _fold_record(path: Path) -> dict[str, Any]:
+    """A fold record with the predictions a replay is compared with (one line if it has none)."""
+    try:
+        record = RunFolder.of_folds(path.parent).read_fold_file(path)
+    except DataError as error:
+        raise ConfigError(str(error)) from None
+    if not isinstance(record.get("predictions"), dict):
+        raise ConfigError(f"{path}: records no offline predictions to compare with")
+    return record
+
+
 def replay(
     pipe: StreamingPipeline, features: np.ndarray, positions: np.ndarray, realtime: bool = False
 ) -> tuple[list[WindowResult], WindowResult | None]:
@@ -96,8 +107,8 @@ def agreement(
 ) -> dict[str, Any]:
     """Stream vs offline evaluation (the fold JSONs' stitched predictions) of the same trial."""
     fold = str(pipe.rec_meta["test_user"])
-    rec_json = pipe.checkpoints["recognition"].parents[2] / f"fold_{fold}.json"
-    offline = np.asarray(json.loads(rec_json.read_text())["predictions"][trial]["pred"])
+    rec_json = RunFolder.of_folds(pipe.checkpoints["recognition"].parents[2]).fold_record(fold)
+    offline = np.asarray(_fold_record(rec_json)["predictions"][trial]["pred"])
     stream = np.concatenate([r.gestures for r in results]) if results else np.zeros(0, int)
     n = len(stream)
     report: dict[str, Any] = {
@@ -110,7 +121,7 @@ def agreement(
     }
     report["gestures_match"] = report["full_window_matches"] == n
     if pipe.has_prediction and "prediction" in pipe.checkpoints:
-        entry = json.loads((Path(run_dir) / "folds" / f"fold_{fold}.json").read_text())
+        entry = _fold_record(RunFolder(run_dir).fold_record(fold))
         report["prediction"] = prediction_agreement(pipe, results, entry, trial, len(offline))
     return report
 

@@ -141,8 +141,15 @@ def fold_name(fold: Any, where: str = "--fold") -> str:
 class RunFolder:
     """The folder of one run (``output_dir``), its paths and its records."""
 
-    def __init__(self, root: str | Path) -> None:
+    def __init__(self, root: str | Path, folds: str | Path | None = None) -> None:
         self.root = Path(root)
+        self._folds = Path(folds) if folds is not None else self.root / FOLDS
+
+    @classmethod
+    def of_folds(cls, folds: str | Path) -> RunFolder:
+        """The run folder around a ``folds/`` folder given by a setting (``task.recognition.dir``,
+        ``task.model_dir``), which may carry another name."""
+        return cls(Path(folds).parent, folds)
 
     def __repr__(self) -> str:
         return f"RunFolder({str(self.root)!r})"
@@ -154,7 +161,7 @@ class RunFolder:
 
     @property
     def folds(self) -> Path:
-        return self.root / FOLDS
+        return self._folds
 
     @property
     def hydra(self) -> Path:
@@ -252,9 +259,11 @@ class RunFolder:
         except DataError:
             return None
 
-    def write_fold(self, fold: Any, record: dict[str, Any]) -> Path:
-        """A finished fold's record, written once (an existing record is never replaced)."""
-        return write_once(self.fold_record(fold), _json(record), root=self.root)
+    def write_fold(self, fold: Any, record: dict[str, Any], replace: bool = False) -> Path:
+        """A finished fold's record, written once: an existing record is never replaced (but
+        with ``replace``, for a command's ``--overwrite``: then atomically)."""
+        write = write_atomic if replace else write_once
+        return write(self.fold_record(fold), _json(record), root=self.root)
 
     def write_results(self, results: dict[str, Any]) -> Path:
         return write_atomic(self.results, _json(results), root=self.root)

@@ -15,6 +15,7 @@ from typing import Any
 from torch import nn
 
 from surgact.errors import ConfigError
+from surgact.utils.registry import network_class
 
 NetFactory = Callable[..., nn.Module]
 
@@ -30,12 +31,11 @@ def net_settings(net: NetFactory | Mapping[str, Any]) -> dict[str, Any]:
 
 def build_net(net: NetFactory | Mapping[str, Any], **sizes: Any) -> tuple[nn.Module, dict]:
     """The network of ``net`` (a partial from Hydra, or the settings a checkpoint kept) built
-    with the data-derived ``sizes``, and its settings (:func:`net_settings`)."""
-    from hydra.utils import get_class
-
+    with the data-derived ``sizes``, and its settings (:func:`net_settings`). Its class is looked
+    up by its exact name in surgact's registry (:data:`surgact.utils.registry.NETWORKS`)."""
     settings = net_settings(net)
-    target = str(settings.get("_target_", ""))
-    if not target.startswith("surgact.models."):
-        raise ConfigError(f"model.net._target_={target!r}: not a surgact network")
+    cls = network_class(settings.get("_target_"), "model.net._target_")
     kwargs = {k: v for k, v in settings.items() if k != "_target_"}
-    return get_class(target)(**kwargs, **sizes), settings
+    if any(str(k).startswith("_") for k in kwargs):
+        raise ConfigError(f"model.net: unexpected {sorted(kwargs)} (only plain settings here)")
+    return cls(**kwargs, **sizes), settings

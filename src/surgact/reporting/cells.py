@@ -9,19 +9,20 @@ mean ± std, and over seeds the spread of the per-seed means. The paper's number
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from surgact.errors import SurgactError
+from surgact.errors import ConfigError, DataError, SurgactError
 from surgact.experiment.identity import (
     causality,
     model_label,
     model_name,
     paper_has,
 )
+from surgact.experiment.run_folder import FOLDS, RESULTS, RunFolder
+from surgact.utils.files import find, read_json
 
 PAPER_FILE = Path(__file__).with_name("paper_results.json")
 GESTURE_METRICS = ("acc", "edit", "f1@10", "f1@25", "f1@50")
@@ -147,7 +148,7 @@ class Table:
 
 
 def load_paper() -> dict[str, Any]:
-    return json.loads(PAPER_FILE.read_text())
+    return read_json(PAPER_FILE, "paper numbers")
 
 
 # ----- reading a results folder -------------------------------------------------------------------
@@ -183,12 +184,17 @@ def _horizon_s(config: dict[str, Any]) -> float | None:
 
 
 def _read(path: Path) -> dict[str, Any] | None:
+    """A fold record or ``results.json``, read through its run folder (regular file, caps,
+    UTF-8, typed); None for a record without header (the recognition models trained inside an
+    end-to-end prediction run)."""
     try:
-        result = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as error:
-        raise ReportError(f"{path}: unreadable result ({error})") from None
-    # recognition models trained inside an end-to-end prediction run carry no header: skip
-    return result if isinstance(result, dict) and "config_key" in result else None
+        if path.name == RESULTS:
+            result = RunFolder(path.parent).read_results()
+        else:
+            result = RunFolder.of_folds(path.parent).read_fold_file(path)
+    except (DataError, ConfigError) as error:
+        raise ReportError(f"unreadable result: {error}") from None
+    return result if result.get("config_key") is not None and result.get("config") else None
 
 
 def find_cells(root: str | Path) -> list[Cell]:
@@ -198,8 +204,12 @@ def find_cells(root: str | Path) -> list[Cell]:
         raise ReportError(f"{root}: no such results folder")
     cells: list[Cell] = []
     seen: set[tuple[Path, str]] = set()
-    for path in sorted(root.rglob("fold_*.json")):
-        result = _read(path) if path.parent.name == "folds" else None
+    try:  # links not followed, bounded depth: the tree's own files only
+        fold_files, results_files = find(root, "fold_*.json"), find(root, RESULTS)
+    except DataError as error:
+        raise ReportError(str(error)) from None
+    for path in fold_files:
+        result = _read(path) if path.parent.name == FOLDS else None
         if result is None:
             continue
         key, seed = _row_key(result)
@@ -211,7 +221,7 @@ def find_cells(root: str | Path) -> list[Cell]:
         )
         cells.append(Cell(key, seed, fold, metrics, data_hash, config_key, path, result["config"]))
         seen.add((path.parent.parent, fold))
-    for path in sorted(root.rglob("results.json")):
+    for path in results_files:
         result = _read(path)
         if result is None:
             continue

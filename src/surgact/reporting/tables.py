@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import itertools
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -36,6 +35,7 @@ from surgact.reporting.rows import (
     rows_for,
     without_context,
 )
+from surgact.utils.files import read_json
 
 LOUO_FOLDS = 8  # users B..I (Suturing; other tasks and protocols: expected_folds)
 CAUSALITY_METRICS = ("acc", "edit", "f1@10")  # the price-of-causality table's
@@ -448,7 +448,7 @@ def build_report(root: str | Path | Sequence[str | Path]) -> Report:
 # ----- for notebooks -----------------------------------------------------------------------------
 def fold_result(report: Report, key: RowKey, seed: int, fold: str) -> dict[str, Any]:
     """The full fold JSON of a cell (predictions included)."""
-    return json.loads(report.rows[key].paths[(seed, fold)].read_text())
+    return read_json(report.rows[key].paths[(seed, fold)], "fold result")
 
 
 def user_skills(config: dict[str, Any]) -> dict[str, str]:

@@ -4,48 +4,45 @@ themselves loaded as inference graphs (with their surgact meta)."""
 
 from __future__ import annotations
 
-import json
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from surgact.config import NAME
 from surgact.data.features import GESTURE_PART
-from surgact.errors import ConfigError
+from surgact.errors import ConfigError, DataError
 from surgact.experiment.checkpoints import load_module, read_checkpoint
 from surgact.experiment.identity import module_causality
+from surgact.experiment.run_folder import RunFolder, fold_name
 from surgact.models.recognition_stream import is_stateful
 from surgact.runtime.graphs import PredictionGraph, RecognitionGraph, StatefulRecognitionGraph
 
 
 def check_fold_name(fold: str) -> str:
-    """``fold`` when it is a plain fold key (a user letter, trial number, task): it becomes part
-    of file names (``folds/fold_<fold>.json``), so ``/`` or ``..`` are refused."""
-    if not NAME.match(str(fold)):
-        raise ConfigError(f"--fold {fold!r}: not a fold key (a user letter, trial number, task)")
-    return str(fold)
+    """``fold`` when it is a plain fold key (:func:`surgact.experiment.run_folder.fold_name`)."""
+    return fold_name(fold)
 
 
 def fold_checkpoint(run_dir: str | Path, fold: str) -> Path:
-    return Path(run_dir) / "folds" / f"fold_{check_fold_name(fold)}" / "checkpoints" / "best.ckpt"
+    """The fold's ``best.ckpt``, refused when a link takes it outside the run folder."""
+    folder = RunFolder(run_dir)
+    return folder.inside(folder.best_checkpoint(fold), "checkpoint")
 
 
 def run_header(run_dir: str | Path, fold: str) -> dict[str, Any]:
     """Resolved config and data hash of a run (the fold JSON's header, else ``results.json``),
-    with ``_path``: the file it came from. A fold JSON must be the fold it is filed as."""
-    folds = Path(run_dir) / "folds"
-    for path in (folds / f"fold_{check_fold_name(fold)}.json", Path(run_dir) / "results.json"):
-        if path.is_file():
+    with ``_path``: the file it came from. A fold JSON must be the fold it is filed as; every
+    record is read through the run folder (regular file, caps, schema)."""
+    folder = RunFolder(run_dir)
+    for path, read in (
+        (folder.fold_record(fold), lambda: folder.read_fold(fold)),
+        (folder.results, folder.read_results),
+    ):
+        if os.path.lexists(path):
             try:
-                header = json.loads(path.read_text())
-            except (OSError, ValueError) as error:
-                raise ConfigError(f"{path}: unreadable run file ({error})") from None
-            if not isinstance(header, dict):
-                raise ConfigError(f"{path}: not a run file (expected a JSON object)")
-            if path.parent == folds and str(header.get("test_user")) != str(fold):
-                raise ConfigError(
-                    f"{path}: filed as fold {fold} but holds fold {header.get('test_user')!r}"
-                )
+                header = read()
+            except DataError as error:
+                raise ConfigError(str(error)) from None
             if isinstance(header.get("config"), dict):
                 return {**header, "_path": str(path)}
     raise ConfigError(f"{run_dir}: no results.json or folds/fold_{fold}.json with a config")
@@ -55,17 +52,16 @@ def recognition_checkpoint_of(run_dir: Path, fold: str, meta: Mapping[str, Any])
     """Where a prediction run's recognition checkpoint of ``fold`` lives."""
     candidates = []
     if meta.get("recognition_checkpoint"):
-        candidates.append(Path(meta["recognition_checkpoint"]))
+        candidates.append(Path(str(meta["recognition_checkpoint"])))
     try:
         task = run_header(run_dir, fold)["config"].get("task", {})
         if (task.get("recognition") or {}).get("dir"):
-            candidates.append(
-                Path(task["recognition"]["dir"]) / f"fold_{fold}" / "checkpoints" / "best.ckpt"
-            )
+            folds = RunFolder.of_folds(str(task["recognition"]["dir"]))
+            candidates.append(folds.best_checkpoint(fold))
     except ConfigError:
         pass
-    name = "_".join(p for p in meta["features"] if p != GESTURE_PART)
-    candidates.append(fold_checkpoint(run_dir / "recognition" / name, fold))
+    name = "_".join(str(p) for p in meta["features"] if p != GESTURE_PART)
+    candidates.append(fold_checkpoint(RunFolder(run_dir).nested("recognition", name).root, fold))
     for path in candidates:
         if path.is_file():
             return path

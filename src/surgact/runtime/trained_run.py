@@ -12,7 +12,7 @@ context (``ci``) are completed by the fold's own context recognizer.
 
 from __future__ import annotations
 
-import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,7 +31,9 @@ from surgact.data.features import (
 from surgact.errors import ConfigError, DataError
 from surgact.experiment.checkpoints import load_context_checkpoint, load_recognition_checkpoint
 from surgact.experiment.identity import causality, model_name
+from surgact.experiment.run_folder import RunFolder
 from surgact.models.recognition import RecognitionModule
+from surgact.utils.registry import TASK_MODULES
 
 
 @dataclass
@@ -99,23 +101,20 @@ def finished_run(path: str | Path) -> Run:
     path = Path(path)
     if not path.is_dir():
         raise ConfigError(f"--run {path}: no such run folder")
-    results = path / "results.json"
-    if not results.is_file():
+    folder = RunFolder(path)
+    if not os.path.lexists(folder.results):
         raise ConfigError(
             f"--run {path}: no results.json (an unfinished run? rerun its training command, "
             "finished folds are kept)"
         )
-    try:
-        header = json.loads(results.read_text())
-    except (OSError, json.JSONDecodeError) as error:
-        raise DataError(results, f"unreadable results file ({error})") from None
-    if not isinstance(header, dict) or not header.get("config") or not header.get("folds"):
-        raise DataError(results, "not a surgact results file (no config or folds)")
+    header = folder.read_results()  # regular file, caps, typed (fold names checked)
+    if not header["config"].get("features") or not header["folds"]:
+        raise DataError(folder.results, "not a surgact results file (no features or folds)")
     run = Run(path, header)
     task = (run.config.get("task") or {}).get("name")
     if task != "recognition":
         raise ConfigError(f"--run {path}: a {task!r} run; only recognition runs are applied")
-    if not str((run.config.get("model") or {}).get("_target_", "")).startswith("surgact.models."):
+    if (run.config.get("model") or {}).get("_target_") not in TASK_MODULES["recognition"]:
         raise ConfigError(
             f"--run {path}: model {run.model} keeps no Lightning checkpoint to apply (use a run of "
             "model=recognition or recognition_stream)"
@@ -134,7 +133,8 @@ def fold_models(run: Run, folds: list[str] | None = None) -> list[FoldModel]:
         )
     models = []
     for fold in chosen:
-        path = run.path / "folds" / f"fold_{fold}" / "checkpoints" / "best.ckpt"
+        folder = RunFolder(run.path)
+        path = folder.inside(folder.best_checkpoint(fold), "checkpoint")
         if not path.is_file():
             raise ConfigError(f"{path}: no checkpoint (fold {fold} of this run did not finish?)")
         expect = {
@@ -155,8 +155,13 @@ def _context_model(run: Run, fold: str, meta: dict[str, Any]) -> tuple[Any, dict
     """The fold's context recognizer (feature part ci): the checkpoint the fold recorded, else
     the run's own ``context/<parts>/folds/fold_<U>``."""
     recorded = Path(str(meta.get("context_checkpoint") or ""))
-    candidates = [recorded] if meta.get("context_checkpoint") else []
-    candidates += sorted((run.path / "context").glob(f"*/folds/fold_{fold}/checkpoints/best.ckpt"))
+    inside = (
+        recorded.resolve() == run.path.resolve() or run.path.resolve() in recorded.resolve().parents
+    )
+    candidates = [recorded] if meta.get("context_checkpoint") and inside else []
+    context = run.path / "context"
+    nested = sorted(p for p in context.iterdir() if p.is_dir()) if context.is_dir() else []
+    candidates += [RunFolder(p).best_checkpoint(fold) for p in nested]
     path = next((p for p in candidates if p.is_file()), None)
     if path is None:
         raise ConfigError(

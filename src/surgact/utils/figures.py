@@ -107,6 +107,13 @@ def prediction_timeline_figure(
 
 
 def save_figure(fig: Figure, path: str | Path) -> None:
-    """Write ``fig`` as a PNG and close it."""
-    fig.savefig(path, dpi=100)
+    """Write ``fig`` as a PNG (atomically: :func:`surgact.utils.files.write_atomic`) and close
+    it."""
+    import io
+
+    from surgact.utils.files import write_atomic
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=100)
     plt.close(fig)
+    write_atomic(path, buffer.getvalue())

@@ -125,13 +125,14 @@ def find(root: str | Path, pattern: str, max_depth: int = MAX_WALK_DEPTH) -> lis
     return sorted(found)
 
 
-def clean_temporaries(root: str | Path) -> list[Path]:
-    """Remove the temporaries (``.<name>.*.tmp``) a killed writer left below ``root``; the
-    removed paths. Only regular files are removed, links are not followed."""
-    removed = []
+def clean_temporaries(root: str | Path, max_depth: int = MAX_WALK_DEPTH) -> list[Path]:
+    """Remove the temporaries (``.<name>.*.tmp``) a killed writer left in ``root`` and the
+    folders below it (at most ``max_depth`` down); the removed paths. Only regular files are
+    removed, links are not followed."""
+    removed: list[Path] = []
     if not Path(root).is_dir():
         return removed
-    for folder, names in walk(root):
+    for folder, names in walk(root, max_depth, "refuse" if max_depth else "skip"):
         for name in names:
             path = folder / name
             if TEMPORARY.match(name) and path.is_file() and not path.is_symlink():

@@ -34,13 +34,38 @@ TASK_MODULES: dict[str, tuple[str, ...]] = {
         "surgact.models.context_stream.ContextStreamModule",
     ),
 }
+# Networks a LightningModule builds (``model.net._target_``; a checkpoint keeps it in its
+# ``hyper_parameters.net``).
+NETWORKS = (
+    "surgact.models.recognition.GestureRecognizer",
+    "surgact.models.prediction.GesturePredictor",
+    "surgact.models.recognition_stream.StreamRecognizer",
+    "surgact.models.recognition_stream.StreamEnsemble",
+    "surgact.models.recognition_offline.OfflineRecognizer",
+    "surgact.models.recognition_offline.OfflineEnsemble",
+)
 # Models that are no LightningModule, by ``model.name``, and the task each serves.
 NAMED_MODELS = {"recognition_hgb": "recognition"}
 
 
 def _import(name: str) -> Any:
+    """The class ``name`` (a registered name: ``<module>.<Class>``, never an attribute chain)."""
     module, _, attr = name.rpartition(".")
-    return getattr(importlib.import_module(module), attr)
+    cls = getattr(importlib.import_module(module), attr)
+    assert f"{cls.__module__}.{cls.__qualname__}" == name, name  # the registry names classes
+    return cls
+
+
+def network_class(name: Any, where: str) -> type:
+    """The network class ``name`` if it is exactly one of :data:`NETWORKS`; ConfigError naming
+    ``where`` (the setting or file it came from) otherwise (no prefix: an attribute chain such as
+    ``surgact.models.recognition.torch.nn.Identity`` is refused)."""
+    if name not in NETWORKS:
+        raise ConfigError(
+            f"{where}={name!r}: not a surgact network (allowed: "
+            f"{[n.rsplit('.', 1)[-1] for n in NETWORKS]})"
+        )
+    return _import(str(name))
 
 
 def module_class(name: str, task: str, where: str) -> type:

@@ -33,6 +33,7 @@ from surgact.data.folds import PROTOCOLS
 from surgact.data.forecast import WindowGestures, history_of
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
+from surgact.experiment.run_folder import RunFolder
 from surgact.experiment.sub_run import sub_run_config
 from surgact.experiment.tasks.common import (
     build_datamodule,
@@ -85,7 +86,7 @@ def own_recognition_dir(cfg: DictConfig) -> Path:
 
 
 def recognition_checkpoint(cfg: DictConfig, user: str, folds: Path | None = None) -> Path:
-    return (folds or recognition_dir(cfg)) / f"fold_{user}" / "checkpoints" / "best.ckpt"
+    return RunFolder.of_folds(folds or recognition_dir(cfg)).best_checkpoint(user)
 
 
 def check_recognition_meta(
@@ -162,7 +163,6 @@ def ensure_recognition_checkpoint(
             return own, False
         path = own
     from surgact.experiment.tasks import recognition
-    from surgact.utils.provenance import write_json_atomic
 
     rec_cfg = recognition_config(cfg, folds.parent)
     log.info(
@@ -171,9 +171,10 @@ def ensure_recognition_checkpoint(
         rec_cfg.features.name,
         path,
     )
-    result = recognition.run_fold(rec_cfg, trials, user, folds / f"fold_{user}", data_hash)
+    nested = RunFolder.of_folds(folds)
+    result = recognition.run_fold(rec_cfg, trials, user, nested.fold_dir(user), data_hash)
     record = {"config": OmegaConf.to_container(rec_cfg, resolve=True), "data_hash": data_hash}
-    write_json_atomic(folds / f"fold_{user}.json", {**record, **result})
+    nested.write_fold(user, {**record, **result})
     saved = result["model_selection"].get("checkpoint")
     if not saved or not Path(saved).is_file():
         raise ConfigError(

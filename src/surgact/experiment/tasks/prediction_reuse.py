@@ -9,15 +9,15 @@ same training settings (:data:`TRAINING_KEYS`), the same fold split and the same
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import lightning as L
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from surgact.errors import ConfigError
+from surgact.errors import ConfigError, DataError
 from surgact.experiment.checkpoints import load_module
+from surgact.experiment.run_folder import RunFolder
 from surgact.experiment.tasks.common import fold_split
 
 # What decides the trained model (display-only trainer settings aside).
@@ -49,8 +49,8 @@ def reused_model(
     """The fold's chosen model of the run in ``folds`` (eval mode) and its model selection."""
     from surgact.models.prediction import PredictionModule
 
-    record_path = folds / f"fold_{user}.json"
-    checkpoint = folds / f"fold_{user}" / "checkpoints" / "best.ckpt"
+    run = RunFolder.of_folds(folds)
+    record_path, checkpoint = run.fold_record(user), run.inside(run.best_checkpoint(user))
     for path in (record_path, checkpoint):
         if not path.is_file():
             raise ConfigError(f"task.model_dir: no {path} (fold {user} of that run not finished?)")
@@ -58,7 +58,10 @@ def reused_model(
     def refuse(problem: str) -> None:
         raise ConfigError(f"task.model_dir: {record_path}: {problem}; refusing to reuse its model")
 
-    record = json.loads(record_path.read_text())
+    try:
+        record = run.read_fold(user)
+    except DataError as error:
+        raise ConfigError(f"task.model_dir: {error}") from None
     if record.get("data_hash") != data_hash:
         refuse(f"trained on data {str(record.get('data_hash'))[:12]}, this is {data_hash[:12]}")
     saved = OmegaConf.create(record.get("config") or {})
