@@ -51,6 +51,8 @@ hydra:
   callbacks:
     output_folder:  # an unwritable run folder: one line, before Hydra creates it
       _target_: surgact.experiment.output.OutputFolderCheck
+    new_folder:  # a folder Hydra creates for a run that is refused is removed again
+      _target_: surgact.experiment.output.NewFolderRecord
   job_logging:
     handlers:
       file:

@@ -118,6 +118,7 @@ def _main(cfg: DictConfig) -> float | None:
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
     from surgact.experiment.loop import run
+    from surgact.experiment.output import forget_new_folder
     from surgact.utils.console import quiet_console
 
     quiet_console()  # after Hydra's job logging is set up
@@ -127,16 +128,21 @@ def _main(cfg: DictConfig) -> float | None:
         results = run(cfg)
         value = objective_value(results, objective, tuning)
     except SurgactError as error:  # bad data or config: one clear line each, no traceback
+        forget_new_folder()  # a refused run leaves no empty folder
         report(error)
         if in_ray_job():  # Ray retries a job whose worker exits (SystemExit) as a crash
             raise JobRefused(str(error)) from None
         sys.exit(2)
+    except Exception:  # a library's crash: the claim was undone, the folder Hydra made goes too
+        forget_new_folder()
+        raise
     except SIGTERMException:  # Lightning turns SIGTERM into a code-less SystemExit
         print(
             "error: received SIGTERM; finished folds are kept, rerun the same command to resume",
             file=sys.stderr,
         )
         sys.exit(143)
+    forget_new_folder()  # output_dir set elsewhere: Hydra's folder stayed empty
     return value
 
 

@@ -308,7 +308,7 @@ def _recorded_results(folder: RunFolder, finished: dict[str, Any]) -> dict[str, 
         return None
     recorded = folder.read_results()
     per_fold = {u: metrics_from_json(m) for u, m in recorded["per_fold"].items()}
-    same = sorted(recorded["folds"]) == sorted(finished) and all(
+    same = sorted(recorded.get("folds") or []) == sorted(finished) and all(
         _same_metrics(per_fold.get(u, {}), m) for u, m in finished.items()
     )
     return {**recorded, "per_fold": per_fold} if same else None

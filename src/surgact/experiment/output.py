@@ -210,16 +210,21 @@ def _local(value: Any) -> Path | None:
     return Path(text)
 
 
-def _inside(root: Path, setting: str, value: Any, out: Path) -> None:
+def _inside(root: Path, setting: str, value: Any, out: Path, leads_to: Any = None) -> None:
+    """ConfigError unless ``leads_to`` (default ``value``, the setting's own) is inside."""
+    target = value if leads_to is None else leads_to
     try:
-        path = _local(value)
+        path = _local(target)
     except ConfigError as error:
         raise ConfigError(f"{setting}={value}: {error}") from None
     if path is None:
         return
     real = path.resolve()
     if real != root and root not in real.parents:
-        raise ConfigError(f"{setting}={value}: outside output_dir {out}; it would write there")
+        where = f" (leads to {real})" if leads_to is not None else ""
+        raise ConfigError(
+            f"{setting}={value}{where}: outside output_dir {out}; it would write there"
+        )
 
 
 def check_inside_output(cfg: DictConfig, out: Path) -> None:
@@ -238,13 +243,13 @@ def check_inside_output(cfg: DictConfig, out: Path) -> None:
         base = logger.get("save_dir") or logger.get("root_dir")
         if base is None:
             continue
-        folder, setting = Path(str(base)), f"logger.{name}.save_dir"
+        folder = Path(str(base))
         for key in ("name", "version", "sub_dir", "prefix"):
             part = logger.get(key)
             if part is None or key == "prefix" and "/" not in str(part):
                 continue
-            folder, setting = folder / str(part), f"logger.{name}.{key}"
-            _inside(root, setting, folder, out)
+            folder = folder / str(part)
+            _inside(root, f"logger.{name}.{key}", part, out, leads_to=folder)
     trainer = cfg.get("trainer") or {}
     if trainer.get("default_root_dir") is not None:
         _inside(root, "trainer.default_root_dir", trainer.get("default_root_dir"), out)
@@ -263,7 +268,7 @@ def check_inside_output(cfg: DictConfig, out: Path) -> None:
             )
         if dirpath is not None:
             inner = Path(str(dirpath)) / str(filename or "profile")
-            _inside(root, "trainer.profiler.filename", inner, out)
+            _inside(root, "trainer.profiler.filename", filename, out, leads_to=inner)
 
 
 def clear_fold_logs(log_dirs: list[str | Path], out: Path) -> None:
@@ -300,3 +305,43 @@ class OutputFolderCheck(Callback):
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         _refuse_unwritable(OmegaConf.select(config, "hydra.sweep.dir"), "hydra.sweep.dir")
+
+
+# Where the run folder Hydra is about to create for this process begins: the nearest folder
+# above it that exists at the run's start (None: the run folder existed already).
+_CREATED_BELOW: list[Path] = []
+
+
+class NewFolderRecord(Callback):
+    """Hydra callback: note whether the run folder exists before Hydra creates it (with its
+    parents), so that a run that wrote nothing into it (refused, or ``output_dir`` set elsewhere)
+    removes them again (:func:`forget_new_folder`): a refused run leaves no empty folder."""
+
+    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
+        from hydra.core.hydra_config import HydraConfig
+
+        if not HydraConfig.initialized():  # the run dir's ${hydra:...} parts resolve from it
+            HydraConfig.instance().set_config(config)
+        folder = OmegaConf.select(config, "hydra.run.dir")
+        if folder is None or os.path.lexists(str(folder)):
+            return
+        existing = Path(str(folder)).absolute()
+        while not os.path.lexists(existing) and existing != existing.parent:
+            existing = existing.parent
+        _CREATED_BELOW.append(existing)
+
+
+def forget_new_folder() -> None:
+    """Remove this run's folder, and the parents Hydra made for it, when they did not exist at
+    the run's start and are still empty."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if not HydraConfig.initialized() or not _CREATED_BELOW:
+        return
+    base = _CREATED_BELOW[-1]
+    folder = Path(HydraConfig.get().runtime.output_dir).absolute()
+    while base in folder.parents and folder.is_dir() and not folder.is_symlink():
+        if any(folder.iterdir()):
+            return
+        folder.rmdir()
+        folder = folder.parent

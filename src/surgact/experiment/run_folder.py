@@ -119,7 +119,7 @@ class Results(_Record):
     config: RunConfig
     config_key: str
     data_hash: str
-    folds: list[FoldName]
+    folds: list[FoldName] | None = None
     per_fold: dict[FoldName, dict[str, Metric]]
     summary: dict[str, Summary] | None = None
     folds_this_run: list[FoldName] | None = None

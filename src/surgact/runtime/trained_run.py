@@ -108,7 +108,7 @@ def finished_run(path: str | Path) -> Run:
             "finished folds are kept)"
         )
     header = folder.read_results()  # regular file, caps, typed (fold names checked)
-    if not header["config"].get("features") or not header["folds"]:
+    if not header["config"].get("features") or not header.get("folds"):
         raise DataError(folder.results, "not a surgact results file (no features or folds)")
     run = Run(path, header)
     task = (run.config.get("task") or {}).get("name")

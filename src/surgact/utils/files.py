@@ -253,6 +253,8 @@ def check_schema(value: Any, schema: Any, path: str | Path, what: str) -> None:
             ) from None
         field = ".".join(str(p) for p in first["loc"])
         message = str(first["msg"])
+        if first["type"] == "missing":
+            raise DataError(path, f"{what} file: field {field!r} is missing") from None
         if message.startswith("Input should be "):
             message = "should be " + message.removeprefix("Input should be ")
         else:
