@@ -5,6 +5,7 @@ video features). The column map and the file parsers are in :mod:`surgact.data.j
 from __future__ import annotations
 
 import hashlib
+import os
 import re
 import warnings
 from collections.abc import Collection, Mapping, Sequence
@@ -224,7 +225,7 @@ class JigsawsSource:
         """
         mods = self._check_modalities(modalities)
         names = self.trial_names()
-        meta = read_meta(self.meta_path) if self.meta_path.is_file() else {}
+        meta = read_meta(self.meta_path) if os.path.lexists(self.meta_path) else {}
         trials: list[Trial] = []
         for name in names:
             kin_path, tr_path = self.kinematics_path(name), self.transcript_path(name)
@@ -275,7 +276,7 @@ class JigsawsSource:
             if "context" in mods:
                 assert self.compass_root is not None
                 files.append(compass.context_path(self.compass_root, self.task, name))
-        if self.meta_path.is_file():
+        if os.path.lexists(self.meta_path):  # a FIFO or folder there: refused when read
             files.append(self.meta_path)
         return files
 
