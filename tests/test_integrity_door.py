@@ -252,6 +252,15 @@ def test_the_door_reads_regular_bounded_utf8_files_only(tmp_path: Path) -> None:
     assert read_json(tmp_path / "ok.json")["a"] == [[1]]
 
 
+def test_a_very_deep_tree_under_a_report_root_is_one_line(tmp_path: Path) -> None:
+    deep = tmp_path / "root"
+    (deep / "/".join(["d"] * 100)).mkdir(parents=True)  # deeper than any walk goes (64)
+    with no_hang(), pytest.raises(SurgactError) as caught:
+        build_report(deep)
+    assert "nested more than" in one_line(caught.value)
+    shutil.rmtree(deep, ignore_errors=True)
+
+
 def test_a_path_that_leaves_its_root_is_refused(tmp_path: Path) -> None:
     root, outside = tmp_path / "root", tmp_path / "outside"
     (root / "sub").mkdir(parents=True)

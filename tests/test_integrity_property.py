@@ -249,3 +249,146 @@ def test_random_damage_of_a_data_root_ends_in_a_result_or_one_clear_error(
     )
     outcome(cfg, out)
     assert written_outside(sandbox, before, [out]) == []
+
+
+# ----- a damaged run folder: every reader of it ------------------------------------------------
+RUN_ENTRIES = [
+    "results.json",
+    "folds/fold_B.json",
+    "folds/fold_B/attempt.json",
+    "folds/fold_B/checkpoints/best.ckpt",
+    "folds/fold_B",
+    "folds",
+]
+RUN_DAMAGE = st.tuples(
+    st.sampled_from(RUN_ENTRIES),
+    st.sampled_from(
+        [
+            "link_outside",
+            "link_up",
+            "fifo",
+            "dev_zero",
+            "bad_bytes",
+            "deep",
+            "truncate",
+            "mistype",
+            "delete",
+        ]
+    ),
+    st.floats(0, 1),
+    st.sampled_from(['"abc"', "3", "null", '[1, "x"]', '{"a": 1}', "true", '"B/../../../x"']),
+)
+
+
+def damage_run(run: Path, outside: Path, entry: str, kind: str, where: float, value: str) -> None:
+    """One damage of a copy of a finished run folder; ``outside`` is a folder beside it."""
+    path = run / entry
+    if not os.path.lexists(path):
+        return
+    if kind in ("link_outside", "link_up", "fifo", "dev_zero", "delete"):
+        copy = outside / f"copy_{len(list(outside.iterdir()))}"
+        if path.is_dir() and not path.is_symlink():
+            shutil.copytree(path, copy)
+            shutil.rmtree(path)
+        else:
+            shutil.copy(path, copy, follow_symlinks=False)
+            path.unlink()
+        if kind == "link_outside":
+            path.symlink_to(copy)
+        elif kind == "link_up":
+            path.symlink_to("../" * (len(Path(entry).parts) + 1) + outside.name + "/" + copy.name)
+        elif kind == "fifo":
+            os.mkfifo(path)
+        elif kind == "dev_zero":
+            path.symlink_to("/dev/zero")
+        return
+    if path.is_dir():
+        return
+    data = path.read_bytes()
+    at = int(where * max(len(data) - 1, 0))
+    if kind == "bad_bytes":
+        path.write_bytes(data[:at] + b"\xff\xc3" + data[at + 2 :])
+    elif kind == "deep":
+        path.write_text("[" * 200_000 + "]" * 200_000)
+    elif kind == "truncate":
+        path.write_bytes(data[:at])
+    elif kind == "mistype" and path.suffix == ".json":
+        record = json.loads(data)
+        fields = sorted(record)
+        record[fields[int(where * (len(fields) - 1))]] = json.loads(value)
+        path.write_text(json.dumps(record))
+
+
+def readers_of(run: Path) -> dict[str, Any]:
+    from surgact.commands.stream import check_test_trial
+    from surgact.reporting.tables import build_report
+    from surgact.runtime.trained_run import finished_run, fold_models
+
+    return {
+        "resume": lambda: run(compose_cfg(run, *SYNTHETIC)),
+        "predict": lambda: fold_models(finished_run(run)),
+        "stream": lambda: check_test_trial(run, "B", "Suturing_B001"),
+        "report": lambda: build_report(run),
+    }
+
+
+def tree_of(folder: Path) -> dict[str, Any]:
+    """Every entry below ``folder``, links as their targets (never followed)."""
+    found: dict[str, Any] = {}
+    for p in sorted(folder.rglob("*")):
+        if p.is_symlink():
+            found[str(p.relative_to(folder))] = os.readlink(p)
+        elif p.is_file():
+            found[str(p.relative_to(folder))] = p.read_bytes()
+        else:
+            found[str(p.relative_to(folder))] = "dir" if p.is_dir() else "special"
+    return found
+
+
+@settings(
+    max_examples=EXAMPLES,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(damages=st.lists(RUN_DAMAGE, min_size=1, max_size=2))
+def test_random_damage_of_a_run_folder_ends_in_a_result_or_one_clear_error(
+    sandbox: Path,
+    tmp_path_factory: pytest.TempPathFactory,
+    damages: list,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Links (outside, up), FIFOs, /dev/zero, bad bytes, 200,000-deep and mistyped JSON in a
+    finished run folder: resume, predict, stream and report each end in a result or one line,
+    never a traceback or a hang; nothing outside the folder changes, nor the earlier records."""
+    import signal
+
+    place = tmp_path_factory.mktemp("damaged_run")
+    monkeypatch.chdir(place)
+    run_dir, outside = place / "run", place / "outside"
+    shutil.copytree(sandbox / "finished", run_dir, symlinks=True)
+    outside.mkdir()
+    for entry, kind, where, value in damages:
+        damage_run(run_dir, outside, entry, kind, where, value)
+    before_outside, before_run = tree_of(outside), tree_of(run_dir)
+    records = {k: v for k, v in before_run.items() if k.endswith(".json") and isinstance(v, bytes)}
+
+    def hung(*_: Any) -> None:
+        raise TimeoutError("a reader hung")
+
+    previous = signal.signal(signal.SIGALRM, hung)
+    try:
+        for name, read in readers_of(run_dir).items():
+            signal.alarm(120)
+            try:
+                read()
+            except SurgactError as error:
+                lines = str(error).splitlines()
+                assert lines and all(line.strip() and "Traceback" not in line for line in lines)
+            finally:
+                signal.alarm(0)
+            assert tree_of(outside) == before_outside, name
+            after = tree_of(run_dir)
+            assert {k: after.get(k) for k in records} == records, name  # records unchanged
+    finally:
+        signal.signal(signal.SIGALRM, previous)
