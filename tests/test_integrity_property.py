@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 from typing import Any
@@ -319,16 +320,16 @@ def damage_run(run: Path, outside: Path, entry: str, kind: str, where: float, va
         path.write_text(json.dumps(record))
 
 
-def readers_of(run: Path) -> dict[str, Any]:
+def readers_of(folder: Path) -> dict[str, Any]:
     from surgact.commands.stream import check_test_trial
     from surgact.reporting.tables import build_report
     from surgact.runtime.trained_run import finished_run, fold_models
 
     return {
-        "resume": lambda: run(compose_cfg(run, *SYNTHETIC)),
-        "predict": lambda: fold_models(finished_run(run)),
-        "stream": lambda: check_test_trial(run, "B", "Suturing_B001"),
-        "report": lambda: build_report(run),
+        "resume": lambda: run(compose_cfg(folder, *SYNTHETIC)),
+        "predict": lambda: fold_models(finished_run(folder)),
+        "stream": lambda: check_test_trial(folder, "B", "Suturing_B001"),
+        "report": lambda: build_report(folder),
     }
 
 
@@ -371,7 +372,11 @@ def test_random_damage_of_a_run_folder_ends_in_a_result_or_one_clear_error(
     for entry, kind, where, value in damages:
         damage_run(run_dir, outside, entry, kind, where, value)
     before_outside, before_run = tree_of(outside), tree_of(run_dir)
-    records = {k: v for k, v in before_run.items() if k.endswith(".json") and isinstance(v, bytes)}
+    records = {  # the finished folds' records (results.json sums up whatever is finished)
+        k: v
+        for k, v in before_run.items()
+        if re.fullmatch(r"folds/fold_\w+\.json", k) and isinstance(v, bytes)
+    }
 
     def hung(*_: Any) -> None:
         raise TimeoutError("a reader hung")

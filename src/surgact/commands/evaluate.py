@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     if out.resolve() == run.path.resolve() or run.path.resolve() in out.resolve().parents:
         raise ConfigError(f"--out {out}: inside the run folder {run.path}; choose another folder")
     if not args.overwrite:
-        refuse_existing([out / "results.json", out / "folds"])
+        refuse_existing([RunFolder(out).results, RunFolder(out).folds])
     cfg.output_dir = str(out)
     folds = args.fold.split(",") if args.fold else None
     results = evaluate(run, cfg, out, folds)

@@ -259,7 +259,7 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
             "%d trials of users %s; folds: %s", len(trials), sorted({t.user for t in trials}), users
         )
         for user in per_fold:
-            log.info("fold %s: finished result found in %s, reused", user, out / "folds")
+            log.info("fold %s: finished result found in %s, reused", user, folder.folds)
         for _, fold_dir, _ in todo:  # an interrupted attempt: continued, or its leftovers removed
             prepare_attempt(fold_dir, key, data_hash, bool(cfg.resume))
 

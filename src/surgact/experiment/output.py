@@ -28,7 +28,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from surgact.errors import ConfigError, report
-from surgact.experiment.run_folder import FOLDS, HYDRA, OWN_ENTRIES
+from surgact.experiment.run_folder import ATTEMPT, FOLDS, HYDRA, OWN_ENTRIES
 from surgact.utils.files import probe_writable, write_atomic
 
 
@@ -125,7 +125,7 @@ def _entries(out: Path) -> set[Path]:
 def folder_state(out: Path) -> FolderState:
     record = out / HYDRA
     files = sorted(record.glob("*.yaml")) if record.is_dir() else []
-    files += [f / "attempt.json" for f in _folders(out)[2:]]
+    files += [f / ATTEMPT for f in _folders(out)[2:]]
     return FolderState(
         _entries(out),
         {p: p.read_bytes() for p in files if p.is_file() and not p.is_symlink()},

@@ -188,7 +188,9 @@ class RunFolder:
 
     def nested(self, kind: str, name: str) -> RunFolder:
         """The run folder of a model this run trains first (``recognition/<name>``, ...)."""
-        return RunFolder(self.root / fold_name(kind, "run kind") / fold_name(name, "run name"))
+        if "/" in name or name.startswith("."):
+            raise ConfigError(f"{kind} run {name!r}: not a plain folder name")
+        return RunFolder(self.root / kind / name)
 
     def recorded_folds(self) -> list[Path]:
         """Every ``folds/fold_*.json`` (any protocol), sorted."""

@@ -26,6 +26,7 @@ from surgact.experiment.checkpoints import AtomicCheckpointIO, read_checkpoint
 from surgact.experiment.fold_resume import RandomState, resume_checkpoint
 from surgact.experiment.identity import identity, model_label
 from surgact.experiment.output import clear_fold_logs
+from surgact.experiment.run_folder import CHECKPOINTS
 from surgact.metrics import segmentation_metrics, window_metrics
 from surgact.utils.figures import timeline_figure
 from surgact.utils.latency import measure_latency
@@ -125,7 +126,8 @@ def build_trainer(
     The checkpoint callback also keeps the last epoch's training state (``last.ckpt``) and the
     random states travel with it (:mod:`surgact.experiment.fold_resume`): an interrupted fit
     continues where it stopped."""
-    resuming = resume_checkpoint(fold_dir / "checkpoints") is not None
+    checkpoints = fold_dir / CHECKPOINTS
+    resuming = resume_checkpoint(checkpoints) is not None
     loggers = build_loggers(cfg, user, resuming)
     callbacks: list[Any] = [RandomState()]
     if cfg.trainer.get("enable_progress_bar", True):
@@ -135,9 +137,7 @@ def build_trainer(
             continue
         if c["_target_"].endswith("ModelCheckpoint"):
             last = {} if validated else {"monitor": None}
-            callbacks.append(
-                instantiate(c, dirpath=str(fold_dir / "checkpoints"), save_last=True, **last)
-            )
+            callbacks.append(instantiate(c, dirpath=str(checkpoints), save_last=True, **last))
         elif not validated and str(c.get("monitor", "")).startswith("val/"):
             continue
         else:

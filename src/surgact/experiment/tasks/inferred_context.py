@@ -30,6 +30,7 @@ from surgact.data.features import INFERRED_CONTEXT_PART, context_recognizer_part
 from surgact.data.folds import users_of
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
+from surgact.experiment.run_folder import BEST, CHECKPOINTS, RunFolder
 from surgact.experiment.sub_run import sub_run_config
 from surgact.utils.provenance import write_json_atomic
 
@@ -55,7 +56,7 @@ def context_dir(cfg: DictConfig) -> Path:
     s = settings(cfg)
     if s["dir"]:
         return Path(s["dir"])
-    return Path(cfg.output_dir) / "context" / "_".join(s["features"]) / "folds"
+    return RunFolder(cfg.output_dir).nested("context", "_".join(s["features"])).folds
 
 
 def inner_groups(train_users: list[str], inner_folds: int | None) -> list[list[str]]:
@@ -128,7 +129,7 @@ def _labels(
     from surgact.experiment.fold_resume import resume_checkpoint
     from surgact.experiment.tasks import context
 
-    path = fold_dir / "checkpoints" / "best.ckpt"
+    path = fold_dir / CHECKPOINTS / BEST
     trained = not path.is_file() or resume_checkpoint(path.parent) is not None  # interrupted
     ctx_cfg = context_config(cfg, fold_dir.parent)
     if trained:
@@ -168,7 +169,7 @@ def with_inferred_context(
     if all(t.inferred_context is not None for t in trials):
         return trials, {}
     root = context_dir(cfg)
-    fold_dir = root / f"fold_{user}"
+    fold_dir = RunFolder.of_folds(root).fold_dir(user)
     test = [t for t in trials if t.user == user]
     test_names = [t.name for t in test]
     states, info = _labels(cfg, trials, user, fold_dir, test, data_hash, test_names)

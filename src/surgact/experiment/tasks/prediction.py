@@ -82,7 +82,7 @@ def own_recognition_dir(cfg: DictConfig) -> Path:
     model = str(cfg.task.get("recognition", {}).get("model", "recognition"))
     if model != "recognition":
         name = f"{name}_{model}"
-    return Path(cfg.output_dir) / "recognition" / name / "folds"
+    return RunFolder(cfg.output_dir).nested("recognition", name).folds
 
 
 def recognition_checkpoint(cfg: DictConfig, user: str, folds: Path | None = None) -> Path:
