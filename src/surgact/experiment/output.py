@@ -172,6 +172,24 @@ def _refuse_unwritable(path: object, setting: str) -> None:
         raise SystemExit(2) from None
 
 
+def _hydra_select(config: DictConfig, key: str) -> Any:
+    """``key`` of ``config`` resolved as Hydra will resolve it: a run dir interpolates
+    ``${hydra:runtime.choices.model}``, which needs the Hydra config set, and Hydra sets it only
+    after its ``on_run_start`` callbacks. A copy is set for the lookup, then the previous state is
+    put back."""
+    import copy
+
+    from hydra.core.hydra_config import HydraConfig
+
+    instance = HydraConfig.instance()
+    before = instance.cfg
+    try:
+        instance.set_config(copy.deepcopy(config))
+        return OmegaConf.select(config, key)
+    finally:
+        instance.cfg = before
+
+
 class OutputFolderCheck(Callback):
     """Hydra callback: refuse a bad config (e.g. ``features.name=../x``, which would move the run
     dir) and an unwritable run / sweep folder, one line each, before Hydra creates the folder."""
@@ -184,7 +202,7 @@ class OutputFolderCheck(Callback):
         if found:
             report(ConfigProblems(found))
             raise SystemExit(2)
-        _refuse_unwritable(OmegaConf.select(config, "hydra.run.dir"), "hydra.run.dir")
+        _refuse_unwritable(_hydra_select(config, "hydra.run.dir"), "hydra.run.dir")
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
-        _refuse_unwritable(OmegaConf.select(config, "hydra.sweep.dir"), "hydra.sweep.dir")
+        _refuse_unwritable(_hydra_select(config, "hydra.sweep.dir"), "hydra.sweep.dir")
