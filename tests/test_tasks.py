@@ -150,7 +150,6 @@ TINY = [
     "latency_windows=2",
     "figures=false",
     "trainer.max_epochs=1",
-    "+trainer.limit_train_batches=3",
     "+trainer.limit_val_batches=2",
     "trainer.enable_progress_bar=false",
 ]

@@ -19,6 +19,7 @@ import collections.abc
 import dataclasses
 import importlib
 import inspect
+import math
 import operator
 import re
 import types
@@ -47,6 +48,35 @@ def compose_config(overrides: Sequence[str] = (), name: str = "train") -> DictCo
         return compose(name, overrides=list(overrides), return_hydra_config=True)
 
 
+def compose_checked(
+    overrides: Sequence[str], command: str = "overrides", fixed: Sequence[str] = ()
+) -> DictConfig:
+    """``conf/train.yaml`` composed with command-line ``overrides`` (no Hydra node) for the
+    commands that compose one themselves (evaluate, bench); a composition Hydra refuses
+    (``data=nope``, ``trainer.max_epoch=1``) and a config :func:`validate` refuses are one
+    :class:`ConfigError` (a line per problem), never a traceback. ``fixed``: the command's own
+    overrides, applied first and not shown."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        if GlobalHydra.instance().is_initialized():
+            cfg = compose("train", overrides=[*fixed, *overrides])
+        else:
+            with initialize_config_dir(CONFIG_DIR, version_base="1.3"):
+                cfg = compose("train", overrides=[*fixed, *overrides])
+    except (HydraException, OmegaConfBaseException) as error:
+        lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+        shown = " ".join(lines[:12]) or type(error).__name__
+        raise ConfigError(f"{command} {' '.join(overrides)}: {shown}") from None
+    found = [p for p in problems(cfg) if not p.startswith("output_dir")]
+    if found:
+        raise ConfigProblems(found)
+    return cfg
+
+
 def model_settings(option: str, overrides: Sequence[str] = ()) -> dict[str, Any]:
     """The settings of model option ``conf/model/<option>.yaml`` as Hydra composes them (with
     ``overrides``, e.g. ``model.net.n_models=3``)."""
@@ -73,15 +103,31 @@ def setting(**bounds: Any) -> Any:
     return dataclasses.field(default=None, metadata=bounds)
 
 
+# ----- the limits ---------------------------------------------------------------------------------
+# Every size, duration and count a setting can take is bounded, so no setting can make an
+# allocation or a loop unbounded: far above anything the models and data of this project use
+# (a network 60-128 wide, kernels of 3-5, 1 s windows, trials of 1-5 min), far below a size that
+# takes the machine down (``model.net.d_model=100000`` asks for 120 GB).
+MAX_WIDTH = 4096  # channels, model width, hidden and feed-forward sizes
+MAX_HEADS = 64
+MAX_LAYERS = 64  # layers, stages, members of an ensemble
+MAX_KERNEL = 255  # convolution and pooling kernels, strides (frames)
+MAX_WINDOW = 3000  # frames of a window, a crop or a look-ahead (100 s at 30 Hz)
+MAX_BATCH = 65536
+MAX_COUNT = 1_000_000  # epochs, steps, iterations, timed windows
+MAX_DURATION_S = 3600.0  # a generated trial's mean duration (s)
+MAX_WORKERS = 256  # processes / data-loader workers
+
+
 # ----- the schemas --------------------------------------------------------------------------------
 @dataclasses.dataclass
 class TopLevel:
     seed: int = setting(ge=0, le=2**32 - 1)  # the range seed_everything accepts
-    latency_windows: int = setting(ge=0)
+    latency_windows: int = setting(ge=0, le=MAX_COUNT)
     figures: bool = setting()
     resume: bool = setting()
     threads: int | None = setting(ge=1, le=4096)  # torch.set_num_threads takes a C int
-    fold_workers: int = setting(ge=1)
+    fold_workers: int = setting(ge=1, le=MAX_WORKERS)
     fold_protocol: str = setting(choices=("louo", "loso", "loto"))  # as surgact.data.folds
     objective: str = setting()
 
@@ -89,19 +135,22 @@ class TopLevel:
 @dataclasses.dataclass
 class Trainer:
     # -1 (Lightning: forever) and 0 (an untrained model's results) are refused
-    max_epochs: int = setting(ge=1)
+    max_epochs: int = setting(ge=1, le=MAX_COUNT)
+    max_steps: int = setting(ge=-1, le=MAX_COUNT * 100)  # -1: Lightning's "no limit"
 
 
 @dataclasses.dataclass
 class DataModule:
-    window: int = setting(ge=1)
-    train_stride: int = setting(ge=1)
-    batch_size: int = setting(ge=1)
-    eval_batch_size: int = setting(ge=1)
-    num_workers: int = setting(ge=0)
-    downsample: int = setting(ge=1)
-    obs: int = setting(ge=1)
-    pred: int = setting(ge=1)
+    window: int = setting(ge=1, le=MAX_WINDOW)
+    train_stride: int = setting(ge=1, le=MAX_WINDOW)
+    batch_size: int = setting(ge=1, le=MAX_BATCH)
+    eval_batch_size: int = setting(ge=1, le=MAX_BATCH)
+    num_workers: int = setting(ge=0, le=MAX_WORKERS)
+    downsample: int = setting(ge=1, le=MAX_KERNEL)
+    obs: int = setting(ge=1, le=MAX_WINDOW)
+    pred: int = setting(ge=1, le=MAX_WINDOW)
+    chunk: int | None = setting(ge=1, le=MAX_WINDOW * 10)
+    chunks_per_trial: int = setting(ge=1, le=MAX_BATCH)
 
 
 @dataclasses.dataclass
@@ -215,6 +264,8 @@ def _range_problem(value: Any, meta: Mapping[str, Any]) -> str | None:
     for v in values:
         if v is None or not isinstance(v, (int, float)) or isinstance(v, bool):
             continue
+        if isinstance(v, float) and not math.isfinite(v):
+            return "must be a finite number"
         for key, text, holds in BOUNDS:
             if key in meta and not holds(v, meta[key]):
                 return f"must be {text} {meta[key]}"
@@ -380,6 +431,37 @@ def check_target(node: Any, prefix: str) -> list[str]:
     return found + (cross(node, prefix) if cross is not None else [])
 
 
+def saved_window_problem(hparams: Mapping[str, Any]) -> str | None:
+    """The problem of a checkpoint's ``meta.window`` (None: fine or absent)."""
+    meta = hparams.get("meta")
+    window = meta.get("window") if isinstance(meta, Mapping) else None
+    if window is None or isinstance(window, int) and not isinstance(window, bool):
+        if window is None or 1 <= window <= MAX_WINDOW:
+            return None
+    return f"meta.window={window!r}: must be a whole number in [1, {MAX_WINDOW}]"
+
+
+def saved_settings_problems(cls: type, hparams: Mapping[str, Any]) -> list[str]:
+    """Problems of the settings a checkpoint saved for ``cls`` (its hyper-parameters, the
+    network's among them, and ``meta.window``), checked against the same bounds as a config's,
+    so a file read back allocates no more than a run could ask for."""
+    target = f"{cls.__module__}.{cls.__qualname__}"
+    found = []
+    for key in ("in_dim", "n_classes"):
+        values = hparams.get(key)
+        for v in values if isinstance(values, (list, tuple)) else [values]:
+            if v is not None and not (isinstance(v, int) and 1 <= v <= MAX_WIDTH):
+                found.append(f"hyper_parameters.{key}={values!r}: must be in [1, {MAX_WIDTH}]")
+    window = saved_window_problem(hparams)
+    found += [window] if window else []
+    settings = {k: v for k, v in hparams.items() if k not in ("meta", "in_dim", "n_classes")}
+    try:
+        node = OmegaConf.create({"_target_": target, **settings})
+    except Exception as error:  # a value a config cannot hold: no setting a run writes
+        return [*found, f"hyper_parameters: {type(error).__name__}: {error}".splitlines()[0]]
+    return found + check_target(node, "hyper_parameters.")
+
+
 def problems(cfg: DictConfig) -> list[str]:
     """Every problem of a composed config (``[]``: fine)."""
     found = _missing(cfg, "")
@@ -398,6 +480,9 @@ def problems(cfg: DictConfig) -> list[str]:
             found += check_target(datamodule.get("augmentation"), "task.datamodule.augmentation.")
     found += check_node(cfg.get("data"), Names, "data.")
     found += check_node(cfg.get("data"), Data, "data.")
+    data = cfg.get("data")
+    if isinstance(data, DictConfig):  # the source's sizes (e.g. a generated trial's duration)
+        found += check_target(data.get("source"), "data.source.")
     found += check_node(cfg.get("features"), Names, "features.")
     for name, logger in (cfg.get("logger") or {}).items():
         found += check_node(logger, Names, f"logger.{name}.")

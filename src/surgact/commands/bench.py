@@ -26,7 +26,6 @@ import tempfile
 import time
 import warnings
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -279,23 +278,26 @@ class _EpochTimer:
 
 def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
     """Train one fold (or, with ``row``, every fold) with Hydra ``overrides``; time it."""
-    from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 
-    from surgact.config import CONFIG_DIR
+    from surgact.config import compose_checked
     from surgact.experiment import fold_data, loop
-    from surgact.experiment.tasks.common import build_datamodule, build_module
+    from surgact.experiment.tasks.common import (
+        LearningCheck,
+        build_datamodule,
+        build_module,
+        check_accelerator,
+        check_trained,
+        check_training_settings,
+        one_epoch_steps,
+    )
 
-    out = tempfile.mkdtemp(prefix="surgact-bench-")
-    base = [
-        f"output_dir={out}",
-        "~logger",
-        "figures=false",
-        "latency_windows=0",
-        "trainer.enable_progress_bar=false",
-    ]
-    with initialize_config_dir(str(Path(CONFIG_DIR).resolve()), version_base=None):
-        cfg = compose("train", overrides=base + overrides)
+    base = ["~logger", "figures=false", "latency_windows=0", "trainer.enable_progress_bar=false"]
+    cfg = compose_checked(overrides, "bench train", fixed=[*base, "output_dir=BENCH_OUT"])
+    check_accelerator(cfg.trainer)
+    check_training_settings(cfg)
+    out = tempfile.mkdtemp(prefix="surgact-bench-")  # once the settings are accepted
+    cfg.output_dir = out
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     started = time.perf_counter()
@@ -322,8 +324,12 @@ def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
     dm = build_datamodule(cfg, trials, user, "recognition")
     module = build_module(cfg, dm, {}, in_dim=dm.n_features, n_classes=len(dm.classes))
     timer = _EpochTimer()
-    trainer = instantiate(cfg.trainer, logger=False, callbacks=[timer], enable_checkpointing=False)
+    callbacks = [timer, LearningCheck()]
+    trainer = instantiate(
+        cfg.trainer, logger=False, callbacks=callbacks, enable_checkpointing=False
+    )
     trainer.fit(module, datamodule=dm)
+    check_trained(trainer, one_epoch_steps(trainer, dm))
     n_windows = len(dm.train_set)
     epochs, train = np.asarray(timer.epochs), np.asarray(timer.train)
     return {

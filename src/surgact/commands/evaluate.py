@@ -39,15 +39,12 @@ from surgact.utils.provenance import provenance, refuse_existing, write_json_ato
 def data_config(run: Run, overrides: list[str]) -> DictConfig:
     """``conf/train.yaml`` with the data overrides; refused when its classes are not the run's.
     Its ``output_dir`` is a placeholder until :func:`main` chose the results folder."""
-    from hydra import compose, initialize_config_dir
-
-    from surgact.config import CONFIG_DIR
+    from surgact.config import compose_checked
 
     bad = [o for o in overrides if not o.lstrip("+~").startswith("data")]
     if bad:
         raise ConfigError(f"evaluate takes data overrides only (data=..., data.<key>=...): {bad}")
-    with initialize_config_dir(str(Path(CONFIG_DIR).resolve()), version_base="1.3"):
-        cfg = compose("train", overrides=[*overrides, "output_dir=EVALUATE_OUT"])
+    cfg = compose_checked(overrides, "evaluate", fixed=["output_dir=EVALUATE_OUT"])
     classes = [int(c) for c in cfg.data.classes]
     if classes != run.classes:
         raise ConfigError(

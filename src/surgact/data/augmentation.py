@@ -169,9 +169,10 @@ class CropAugmentation:
     def __init__(
         self,
         rotation_deg: Annotated[float, Bounds(ge=0.0, le=180.0)],
-        speed: Annotated[float, Bounds(ge=0.0)],
+        # speed 9: crops 10x longer or shorter; a larger factor only allocates
+        speed: Annotated[float, Bounds(ge=0.0, le=9.0)],
         arm_scale: Annotated[float, Bounds(ge=0.0, lt=1.0)],
-        noise: Annotated[float, Bounds(ge=0.0)],
+        noise: Annotated[float, Bounds(ge=0.0, le=100.0)],
     ) -> None:
         """``rotation_deg``: the largest workspace rotation (degrees); ``speed``: factors in
         ``[1/(1+speed), 1+speed]``; ``arm_scale``: per-arm factors ``1 ± arm_scale``;
@@ -180,10 +181,11 @@ class CropAugmentation:
         for name, value in {**settings, "noise": noise}.items():
             if not value >= 0:
                 raise ConfigError(f"task.datamodule.augmentation.{name}={value}: must be >= 0")
-        if rotation_deg > 180 or arm_scale >= 1:
+        if rotation_deg > 180 or arm_scale >= 1 or speed > 9 or noise > 100:
             raise ConfigError(
                 f"task.datamodule.augmentation: rotation_deg={rotation_deg} (at most 180), "
-                f"arm_scale={arm_scale} (below 1)"
+                f"arm_scale={arm_scale} (below 1), speed={speed} (at most 9), noise={noise} "
+                "(at most 100)"
             )
         self.rotation_deg = float(rotation_deg)
         self.speed = float(speed)

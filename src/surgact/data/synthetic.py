@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Collection
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 
+from surgact.config import MAX_DURATION_S, MAX_WINDOW, Bounds
 from surgact.data.jigsaws_tasks import task_spec
 from surgact.data.source import MODALITIES, VIDEO_MODALITIES
 from surgact.data.synthetic_grammar import GRAMMARS, SUTURING
@@ -127,9 +129,9 @@ class SyntheticSource:
         task: str = "Suturing",
         users: str | None = None,
         trials_per_user: tuple[int, int] = (4, 5),
-        mean_duration_s: float = 50.0,
-        difficulty: float = 1.0,
-        pre_post_frames: tuple[int, int] = (10, 60),
+        mean_duration_s: Annotated[float, Bounds(ge=10.0, le=MAX_DURATION_S)] = 50.0,
+        difficulty: Annotated[float, Bounds(ge=0.0, le=100.0)] = 1.0,
+        pre_post_frames: Annotated[Sequence[int], Bounds(ge=0, le=MAX_WINDOW)] = (10, 60),
     ) -> None:
         lo, hi = (int(v) for v in trials_per_user)
         if task not in GRAMMARS:
@@ -139,8 +141,15 @@ class SyntheticSource:
             raise ConfigError(f"synthetic.users must be distinct letters, got {users!r}")
         if not 1 <= lo <= hi <= 999:
             raise ConfigError(f"synthetic.trials_per_user must be 1 <= lo <= hi, got {(lo, hi)}")
-        if mean_duration_s < 10 or difficulty < 0:
-            raise ConfigError("synthetic.mean_duration_s must be >= 10 and difficulty >= 0")
+        if not 10 <= mean_duration_s <= MAX_DURATION_S or not 0 <= difficulty <= 100:
+            raise ConfigError(
+                f"data.source.mean_duration_s={mean_duration_s}, difficulty={difficulty}: "
+                f"the duration must be in [10, {MAX_DURATION_S:g}] s, the difficulty in [0, 100]"
+            )
+        if not all(0 <= int(f) <= MAX_WINDOW for f in pre_post_frames):
+            raise ConfigError(
+                f"data.source.pre_post_frames={list(pre_post_frames)}: each in [0, {MAX_WINDOW}]"
+            )
         self.task = task
         self.grammar = GRAMMARS[task]
         self.seed = int(seed)

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
+from surgact.config import saved_settings_problems, saved_window_problem
 from surgact.errors import ConfigError, DataError
 from surgact.utils.registry import module_class
 
@@ -81,6 +82,9 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         raise DataError(path, "not a Lightning checkpoint (no state_dict)")
     if not isinstance(state.get("hyper_parameters"), Mapping):
         raise DataError(path, "checkpoint has no hyper_parameters (not written by surgact)")
+    window = saved_window_problem(state["hyper_parameters"])
+    if window:  # every reader sizes its buffers by the window
+        raise DataError(path, window)
     return dict(state)
 
 
@@ -130,6 +134,9 @@ def load_module(cls: type, path: str | Path, state: Mapping[str, Any] | None = N
     for key in RETIRED_HPARAMS:
         if key not in takes:
             hparams.pop(key, None)
+    bounded = saved_settings_problems(cls, hparams)
+    if bounded:  # before anything is allocated: a size out of bounds is refused, not built
+        raise DataError(path, f"{bounded[0]} (settings a run cannot make; refusing to build it)")
     try:
         module = cls(**hparams)
     except TypeError as error:

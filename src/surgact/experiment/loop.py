@@ -30,7 +30,7 @@ from surgact.experiment.output import (
 )
 from surgact.experiment.results import format_table, metrics_from_json, summarize
 from surgact.experiment.tasks import TASKS, fold_runner
-from surgact.experiment.tasks.common import check_accelerator
+from surgact.experiment.tasks.common import check_accelerator, check_training_settings
 from surgact.utils.provenance import provenance, write_json_atomic
 from surgact.utils.registry import check_model_fits_task
 
@@ -177,6 +177,7 @@ def run(cfg: DictConfig) -> dict[str, Any]:
     started = time.time()
     validate(cfg)  # every problem of the config at once, before any data is read
     check_accelerator(cfg.trainer)  # trainer=gpu without a GPU: refused before anything runs
+    check_training_settings(cfg)  # fast_dev_run, no validation batch under early stopping
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     out = Path(cfg.output_dir)

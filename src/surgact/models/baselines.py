@@ -14,7 +14,7 @@ import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from surgact.config import register_model_schema, setting
+from surgact.config import MAX_COUNT, MAX_KERNEL, register_model_schema, setting
 
 HGB_MODEL = "recognition_hgb"
 
@@ -24,10 +24,10 @@ HGB_MODEL = "recognition_hgb"
 class HGBSchema:
     """The settings of ``model=recognition_hgb`` (the classifier's own are sklearn's to check)."""
 
-    max_iter: int = setting(ge=1)
-    eval_every: int = setting(ge=1)
-    patience: int = setting(ge=0)
-    frame_stride: int = setting(ge=1)
+    max_iter: int = setting(ge=1, le=MAX_COUNT)
+    eval_every: int = setting(ge=1, le=MAX_COUNT)
+    patience: int = setting(ge=0, le=MAX_COUNT)
+    frame_stride: int = setting(ge=1, le=MAX_KERNEL)
 
 
 def accuracy_per_stage(clf: Any, x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -49,7 +49,16 @@ import torch.nn.functional as F
 from torch import nn
 from torchmetrics.classification import MulticlassAccuracy
 
-from surgact.config import Bounds, heads_divide, register_checks
+from surgact.config import (
+    MAX_COUNT,
+    MAX_HEADS,
+    MAX_LAYERS,
+    MAX_WIDTH,
+    MAX_WINDOW,
+    Bounds,
+    heads_divide,
+    register_checks,
+)
 from surgact.data.forecast import first_change, history_of
 from surgact.models.encoder import SinusoidalPositions, adam_with_noam, transformer_encoder
 from surgact.models.network import NetFactory, build_net
@@ -67,16 +76,16 @@ class GesturePredictor(nn.Module):
         self,
         in_dim: int,
         n_classes: int,
-        d_model: Annotated[int, Bounds(ge=1)],
-        enc_layers: Annotated[int, Bounds(ge=1)],
-        enc_heads: Annotated[int, Bounds(ge=1)],
-        dec_layers: Annotated[int, Bounds(ge=1)],
-        dec_heads: Annotated[int, Bounds(ge=1)],
-        ff_dim: Annotated[int, Bounds(ge=1)],
+        d_model: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
+        enc_layers: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
+        enc_heads: Annotated[int, Bounds(ge=1, le=MAX_HEADS)],
+        dec_layers: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
+        dec_heads: Annotated[int, Bounds(ge=1, le=MAX_HEADS)],
+        ff_dim: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
         dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
         persistence_init: float,
         history: Sequence[str],
-        past_segments: Annotated[int, Bounds(ge=0)],
+        past_segments: Annotated[int, Bounds(ge=0, le=MAX_WINDOW)],
         gesture_head: Annotated[str, Bounds(choices=GESTURE_HEADS)],
         no_change_init: float,
         pred: int = 10,
@@ -229,7 +238,7 @@ class PredictionModule(L.LightningModule):
         net: NetFactory,
         traj_weight: Annotated[float, Bounds(ge=0.0)],
         lr_factor: Annotated[float, Bounds(gt=0.0)],
-        warmup_steps: Annotated[int, Bounds(ge=1)],
+        warmup_steps: Annotated[int, Bounds(ge=1, le=MAX_COUNT)],
         weight_decay: Annotated[float, Bounds(ge=0.0)],
         obs: int = 10,
         pred: int = 10,

@@ -11,7 +11,16 @@ import torch.nn.functional as F
 from torch import nn
 from torchmetrics.classification import MulticlassAccuracy
 
-from surgact.config import Bounds, heads_divide, register_checks
+from surgact.config import (
+    MAX_COUNT,
+    MAX_HEADS,
+    MAX_KERNEL,
+    MAX_LAYERS,
+    MAX_WIDTH,
+    Bounds,
+    heads_divide,
+    register_checks,
+)
 from surgact.errors import ConfigError
 from surgact.models.encoder import SinusoidalPositions, adam_with_noam, transformer_encoder
 from surgact.models.network import NetFactory, build_net
@@ -27,15 +36,15 @@ class GestureRecognizer(nn.Module):
         self,
         in_dim: int,
         n_classes: int,
-        d_model: Annotated[int, Bounds(ge=1)],
-        n_layers: Annotated[int, Bounds(ge=1)],
-        n_heads: Annotated[int, Bounds(ge=1)],
-        ff_dim: Annotated[int, Bounds(ge=1)],
+        d_model: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
+        n_layers: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
+        n_heads: Annotated[int, Bounds(ge=1, le=MAX_HEADS)],
+        ff_dim: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
         dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
-        tcn_channels: Annotated[Sequence[int], Bounds(ge=1)],
-        kernel_size: Annotated[int, Bounds(ge=1)],
-        pool_kernel: Annotated[int, Bounds(ge=1)],
-        pool_stride: Annotated[int, Bounds(ge=1)],
+        tcn_channels: Annotated[Sequence[int], Bounds(ge=1, le=MAX_WIDTH)],
+        kernel_size: Annotated[int, Bounds(ge=1, le=MAX_KERNEL)],
+        pool_kernel: Annotated[int, Bounds(ge=1, le=MAX_KERNEL)],
+        pool_stride: Annotated[int, Bounds(ge=1, le=MAX_KERNEL)],
         scoring: Annotated[str, Bounds(choices=SCORING)],
     ) -> None:
         super().__init__()
@@ -84,7 +93,7 @@ class RecognitionModule(L.LightningModule):
         n_classes: int | Sequence[int],
         net: NetFactory,
         lr_factor: Annotated[float, Bounds(gt=0.0)],
-        warmup_steps: Annotated[int, Bounds(ge=1)],
+        warmup_steps: Annotated[int, Bounds(ge=1, le=MAX_COUNT)],
         weight_decay: Annotated[float, Bounds(ge=0.0)],
         meta: dict | None = None,
     ) -> None:

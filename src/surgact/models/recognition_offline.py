@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 from torchmetrics import MetricCollection
 
-from surgact.config import Bounds
+from surgact.config import MAX_KERNEL, MAX_LAYERS, MAX_WIDTH, Bounds
 from surgact.errors import ConfigError
 from surgact.models.network import NetFactory
 from surgact.models.recognition_stream import (
@@ -179,17 +179,17 @@ class OfflineEnsemble(nn.Module):
         self,
         in_dim: int,
         n_classes: int,
-        n_models: Annotated[int, Bounds(ge=1)],
+        n_models: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
         first_stage: Annotated[str, Bounds(choices=FIRST_STAGES)],
-        channels: Annotated[int, Bounds(ge=1)],
-        n_layers: Annotated[int, Bounds(ge=1)],
-        n_stages: Annotated[int, Bounds(ge=1)],
-        kernel_size: Annotated[int, Bounds(ge=1)],
-        gru_hidden: Annotated[int, Bounds(ge=1)],
-        gru_layers: Annotated[int, Bounds(ge=1)],
+        channels: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
+        n_layers: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
+        n_stages: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
+        kernel_size: Annotated[int, Bounds(ge=1, le=MAX_KERNEL)],
+        gru_hidden: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
+        gru_layers: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
         dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
         feature_dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
-        frame_step: Annotated[int, Bounds(ge=1)],
+        frame_step: Annotated[int, Bounds(ge=1, le=MAX_KERNEL)],
         categorical: Sequence[Sequence] = (),
     ) -> None:
         super().__init__()

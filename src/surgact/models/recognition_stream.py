@@ -34,7 +34,7 @@ from torch import nn
 from torchmetrics import MetricCollection
 from torchmetrics.classification import MulticlassAccuracy
 
-from surgact.config import Bounds
+from surgact.config import MAX_KERNEL, MAX_LAYERS, MAX_WIDTH, MAX_WINDOW, Bounds
 from surgact.errors import ConfigError
 from surgact.models.network import NetFactory, build_net
 from surgact.models.stream_layers import CausalStage, RelativeToStart, WindowRefiner
@@ -105,15 +105,15 @@ class StreamRecognizer(nn.Module):
         in_dim: int,
         n_classes: int | Sequence[int],
         backbone: Annotated[str, Bounds(choices=BACKBONES)],
-        channels: Annotated[int, Bounds(ge=1)],
-        n_layers: Annotated[int, Bounds(ge=1)],
-        n_stages: Annotated[int, Bounds(ge=1)],
-        kernel_size: Annotated[int, Bounds(ge=1)],
-        gru_hidden: Annotated[int, Bounds(ge=1)],
-        gru_layers: Annotated[int, Bounds(ge=1)],
+        channels: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
+        n_layers: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
+        n_stages: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
+        kernel_size: Annotated[int, Bounds(ge=1, le=MAX_KERNEL)],
+        gru_hidden: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
+        gru_layers: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
         dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
-        lookahead: Annotated[int, Bounds(ge=0)],
-        refine_hidden: Annotated[int, Bounds(ge=1)],
+        lookahead: Annotated[int, Bounds(ge=0, le=MAX_WINDOW)],
+        refine_hidden: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
         categorical: Sequence[Sequence] = (),
         relative_columns: Sequence[int] = (),
     ) -> None:
@@ -232,17 +232,17 @@ class StreamEnsemble(nn.Module):
         self,
         in_dim: int,
         n_classes: int,
-        n_models: Annotated[int, Bounds(ge=1)],
+        n_models: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
         backbone: Annotated[str, Bounds(choices=BACKBONES)],
-        channels: Annotated[int, Bounds(ge=1)],
-        n_layers: Annotated[int, Bounds(ge=1)],
-        n_stages: Annotated[int, Bounds(ge=1)],
-        kernel_size: Annotated[int, Bounds(ge=1)],
-        gru_hidden: Annotated[int, Bounds(ge=1)],
-        gru_layers: Annotated[int, Bounds(ge=1)],
+        channels: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
+        n_layers: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
+        n_stages: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
+        kernel_size: Annotated[int, Bounds(ge=1, le=MAX_KERNEL)],
+        gru_hidden: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
+        gru_layers: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
         dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
-        lookahead: Annotated[int, Bounds(ge=0)],
-        refine_hidden: Annotated[int, Bounds(ge=1)],
+        lookahead: Annotated[int, Bounds(ge=0, le=MAX_WINDOW)],
+        refine_hidden: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
         categorical: Sequence[Sequence] = (),
         relative_columns: Sequence[int] = (),
     ) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import logging
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,7 @@ import numpy as np
 import torch
 from hydra.errors import InstantiationException
 from hydra.utils import get_class, instantiate
-from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
+from lightning.pytorch.callbacks import Callback, ModelCheckpoint, TQDMProgressBar
 from lightning.pytorch.loggers import Logger, MLFlowLogger, TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
@@ -114,6 +115,60 @@ def check_accelerator(trainer: DictConfig) -> None:
         )
 
 
+class LearningCheck(Callback):
+    """Stop a fit whose training loss or validation metrics are no longer finite numbers (e.g.
+    ``model.lr_factor=1e30``): ConfigError at once, instead of a NaN model that records scores
+    (EarlyStopping would only stop quietly, and the epoch kept would look like a result)."""
+
+    def on_train_batch_end(
+        self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any, i: int
+    ) -> None:
+        loss = outputs.get("loss") if isinstance(outputs, dict) else outputs
+        if isinstance(loss, torch.Tensor) and not bool(torch.isfinite(loss.detach()).all()):
+            raise ConfigError(
+                f"training diverged: the training loss is {float(loss.detach().float().mean())} "
+                f"at epoch {trainer.current_epoch}, step {trainer.global_step} (too high a "
+                "learning rate, e.g. model.lr_factor / model.lr?); no result is recorded"
+            )
+
+    def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.sanity_checking:
+            return
+        for name, value in trainer.callback_metrics.items():
+            if name.startswith("val/") and not bool(torch.isfinite(value).all()):
+                raise ConfigError(
+                    f"training diverged: {name} is {float(value)} at epoch "
+                    f"{trainer.current_epoch}; no result is recorded"
+                )
+
+
+def check_training_settings(cfg: DictConfig) -> None:
+    """ConfigError (one line), before anything is read or written, for trainer settings whose
+    fit would not be a result: ``fast_dev_run`` (one batch, no checkpoint), and no validation
+    batch (``limit_val_batches=0``) while model selection or early stopping watches a
+    validation metric."""
+    trainer = cfg.get("trainer") or {}
+    if trainer.get("fast_dev_run"):
+        raise ConfigError(
+            f"trainer.fast_dev_run={trainer.get('fast_dev_run')}: a debugging run of a few "
+            "batches is not a result; use experiment=smoke for a quick real run"
+        )
+    val = (cfg.task.get("datamodule") or {}).get("val", "trial")
+    limit = trainer.get("limit_val_batches")
+    if val != "none" and limit is not None and not isinstance(limit, bool) and limit == 0:
+        watching = [
+            f"callbacks.{name}"
+            for name, c in (cfg.get("callbacks") or {}).items()
+            if c and str(c.get("monitor") or "").startswith("val/")
+        ]
+        if watching:
+            raise ConfigError(
+                f"trainer.limit_val_batches=0: {', '.join(watching)} watch a validation metric "
+                "that would never be computed; give validation batches, or "
+                "task.datamodule.val=none (no validation split: the last epoch is kept)"
+            )
+
+
 def build_trainer(
     cfg: DictConfig, fold_dir: Path, user: str, validated: bool = True
 ) -> tuple[L.Trainer, list[Logger]]:
@@ -127,7 +182,7 @@ def build_trainer(
     continues where it stopped."""
     resuming = resume_checkpoint(fold_dir / "checkpoints") is not None
     loggers = build_loggers(cfg, user, resuming)
-    callbacks: list[Any] = [RandomState()]
+    callbacks: list[Any] = [LearningCheck(), RandomState()]
     if cfg.trainer.get("enable_progress_bar", True):
         callbacks.append(FoldProgressBar())
     for c in (cfg.get("callbacks") or {}).values():
@@ -168,11 +223,22 @@ def fold_logger(conf: DictConfig, user: str) -> Logger:
     return instantiate(conf, **({name: f"fold_{user}"} if name else {}))
 
 
-def check_trained(trainer: L.Trainer) -> None:
-    """ConfigError unless the fit took at least one optimizer step: whatever Trainer setting
-    caused none (``max_steps=0``, ``limit_train_batches=0``, ``max_time`` of zero, ...), an
-    untrained model's scores are not a result."""
-    if trainer.global_step > 0 or trainer.interrupted:
+def one_epoch_steps(trainer: L.Trainer, datamodule: L.LightningDataModule) -> int:
+    """Optimizer steps of one epoch over the whole training set (every batch of the training
+    loader, whatever ``limit_train_batches`` says; gradient accumulation counted)."""
+    batches = len(datamodule.train_dataloader())
+    return math.ceil(batches / max(1, int(trainer.accumulate_grad_batches)))
+
+
+def check_trained(trainer: L.Trainer, epoch_steps: int | None = None) -> None:
+    """ConfigError unless the fit took at least one optimizer step, and (``epoch_steps``) at
+    least as many as one epoch of the training set: whatever Trainer setting caused fewer
+    (``max_steps``, ``limit_train_batches``, ``max_time``, ...), a model that never saw its
+    training set once is not a result."""
+    if trainer.interrupted:
+        return
+    needed = max(1, epoch_steps or 0)
+    if trainer.global_step >= needed:
         return
     given = {
         "max_epochs": trainer.max_epochs,
@@ -180,9 +246,15 @@ def check_trained(trainer: L.Trainer) -> None:
         "limit_train_batches": trainer.limit_train_batches,
     }
     shown = ", ".join(f"{k}={v}" for k, v in given.items())
+    if trainer.global_step == 0:
+        raise ConfigError(
+            f"training took no optimizer step (trainer: {shown}): an untrained model is not a "
+            "result; give trainer settings that train"
+        )
     raise ConfigError(
-        f"training took no optimizer step (trainer: {shown}): an untrained model is not a "
-        "result; give trainer settings that train"
+        f"training took {trainer.global_step} optimizer steps, fewer than one epoch of the "
+        f"training set ({needed}; trainer: {shown}): a model that never saw its training set "
+        "once is not a result; give trainer settings that train at least one whole epoch"
     )
 
 
@@ -198,7 +270,7 @@ def fit_and_restore_best(
     where = checkpoint.dirpath if checkpoint is not None else None
     interrupted = resume_checkpoint(where) if where else None
     trainer.fit(module, datamodule=datamodule, ckpt_path=interrupted)
-    check_trained(trainer)
+    check_trained(trainer, one_epoch_steps(trainer, datamodule))
     if checkpoint is not None and checkpoint.last_model_path:
         Path(checkpoint.last_model_path).unlink(missing_ok=True)  # finished: nothing to resume
     trained_on = str(trainer.strategy.root_device)  # e.g. cpu, cuda:0 (trainer.accelerator)
