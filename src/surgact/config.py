@@ -117,13 +117,18 @@ MAX_BATCH = 65536
 MAX_COUNT = 1_000_000  # epochs, steps, iterations, timed windows
 MAX_DURATION_S = 3600.0  # a generated trial's mean duration (s)
 MAX_WORKERS = 256  # processes / data-loader workers
+# Settings within their bounds can still multiply (width x layers x stages): the model a run
+# builds is counted first (on torch's meta device) and refused above this many parameters
+# (200 M float32 weights: 0.8 GB; the models here have 0.1-2 M).
+MAX_PARAMETERS = 200_000_000
+MAX_TIMED_WINDOWS = 100_000  # latency_windows: each is one timed forward pass
 
 
 # ----- the schemas --------------------------------------------------------------------------------
 @dataclasses.dataclass
 class TopLevel:
     seed: int = setting(ge=0, le=2**32 - 1)  # the range seed_everything accepts
-    latency_windows: int = setting(ge=0, le=MAX_COUNT)
+    latency_windows: int = setting(ge=0, le=MAX_TIMED_WINDOWS)
     figures: bool = setting()
     resume: bool = setting()
     threads: int | None = setting(ge=1, le=4096)  # torch.set_num_threads takes a C int

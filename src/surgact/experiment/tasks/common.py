@@ -19,6 +19,7 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint, TQDMProgressB
 from lightning.pytorch.loggers import Logger, MLFlowLogger, TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
+from surgact.config import MAX_PARAMETERS
 from surgact.data.datamodule import LOUODataModule
 from surgact.data.sequences import SequenceDataModule
 from surgact.data.trial import Trial
@@ -70,7 +71,26 @@ def build_module(
     factory = instantiate(cfg.model)
     declared = inspect.signature(factory.func).parameters
     made = {name: make() for name, make in offered.items() if name in declared}
+    check_model_size(lambda: factory(**inputs, **dm.model_inputs(), **made))
     return factory(**inputs, **dm.model_inputs(), **made)
+
+
+def check_model_size(build: Callable[[], torch.nn.Module]) -> None:
+    """ConfigError (one line) when the model ``build`` makes holds more than
+    :data:`~surgact.config.MAX_PARAMETERS` parameters: each setting is bounded, but together
+    (width x layers x stages) they could still ask for tens of GB. Counted on torch's ``meta``
+    device (shapes only, nothing allocated; the random state is left as it was)."""
+    try:
+        with torch.random.fork_rng(devices=[]), torch.device("meta"):
+            count = sum(p.numel() for p in build().parameters())
+    except Exception:  # a model that cannot be built without data: Lightning's own limits
+        return
+    if count > MAX_PARAMETERS:
+        raise ConfigError(
+            f"model: {count:,} parameters, more than {MAX_PARAMETERS:,} "
+            f"(about {count * 4 / 2**30:.0f} GiB of float32 weights); choose smaller settings "
+            "(model.net.d_model, channels, layers, stages, n_models)"
+        )
 
 
 def build_loggers(cfg: DictConfig, user: str, resuming: bool = False) -> list[Logger]:
@@ -163,7 +183,7 @@ def check_training_settings(cfg: DictConfig) -> None:
         ]
         if watching:
             raise ConfigError(
-                f"trainer.limit_val_batches=0: {', '.join(watching)} watch a validation metric "
+                f"trainer.limit_val_batches={limit}: {', '.join(watching)} watch a validation metric "
                 "that would never be computed; give validation batches, or "
                 "task.datamodule.val=none (no validation split: the last epoch is kept)"
             )
@@ -230,12 +250,13 @@ def one_epoch_steps(trainer: L.Trainer, datamodule: L.LightningDataModule) -> in
     return math.ceil(batches / max(1, int(trainer.accumulate_grad_batches)))
 
 
-def check_trained(trainer: L.Trainer, epoch_steps: int | None = None) -> None:
+def check_trained(trainer: L.Trainer, epoch_steps: int | None = None, failed: bool = False) -> None:
     """ConfigError unless the fit took at least one optimizer step, and (``epoch_steps``) at
     least as many as one epoch of the training set: whatever Trainer setting caused fewer
     (``max_steps``, ``limit_train_batches``, ``max_time``, ...), a model that never saw its
-    training set once is not a result."""
-    if trainer.interrupted:
+    training set once is not a result. ``failed``: the fit raised (Lightning then calls it
+    interrupted); only a fit stopped by SIGTERM or Ctrl-C is let through."""
+    if trainer.interrupted and not failed:
         return
     needed = max(1, epoch_steps or 0)
     if trainer.global_step >= needed:
@@ -269,7 +290,11 @@ def fit_and_restore_best(
     checkpoint = next((c for c in trainer.callbacks if isinstance(c, ModelCheckpoint)), None)
     where = checkpoint.dirpath if checkpoint is not None else None
     interrupted = resume_checkpoint(where) if where else None
-    trainer.fit(module, datamodule=datamodule, ckpt_path=interrupted)
+    try:
+        trainer.fit(module, datamodule=datamodule, ckpt_path=interrupted)
+    except RuntimeError:  # e.g. EarlyStopping's metric missing after a fit cut short: say why
+        check_trained(trainer, one_epoch_steps(trainer, datamodule), failed=True)
+        raise
     check_trained(trainer, one_epoch_steps(trainer, datamodule))
     if checkpoint is not None and checkpoint.last_model_path:
         Path(checkpoint.last_model_path).unlink(missing_ok=True)  # finished: nothing to resume

@@ -1,0 +1,269 @@
+"""Bounded settings and training that proves it learned (issue 32): every size, duration and
+count a setting (or a checkpoint read back) can take is bounded before anything is allocated;
+a fit that diverged, a debugging fit and a fit shorter than one epoch are errors, not results;
+SIGTERM ends a run within seconds and leaves a folder the same command resumes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+import torch
+from test_robustness import TINY, assert_one_line_error, make_cfg, train_py
+
+from surgact.commands import bench
+from surgact.commands.evaluate import data_config
+from surgact.config import MAX_WINDOW, problems
+from surgact.errors import ConfigError, DataError
+from surgact.experiment.checkpoints import load_recognition_checkpoint, read_checkpoint
+from surgact.experiment.loop import run
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+# -- bounded settings ------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("model.net.d_model=100000", "model.net.d_model=100000: must be <= 4096"),
+        ("model.net.kernel_size=100000", "model.net.kernel_size=100000: must be <= 255"),
+        ("data.source.mean_duration_s=1e9", "data.source.mean_duration_s=1000000000.0: must be <="),
+        ("model.lr_factor=inf", "model.lr_factor=inf: must be a finite number"),
+        ("model.lr_factor=nan", "model.lr_factor=nan: must be a finite number"),
+        ("task.datamodule.window=1000000000", "task.datamodule.window=1000000000: must be <="),
+        ("task.datamodule.batch_size=1000000000", "task.datamodule.batch_size=1000000000"),
+        ("trainer.max_epochs=1000000000", "trainer.max_epochs=1000000000: must be <="),
+        ("latency_windows=1000000000", "latency_windows=1000000000: must be <="),
+        ("data.source.pre_post_frames=[0,1000000000]", "data.source.pre_post_frames="),
+        ("model=recognition_stream model.net.kernel_size=100000", "model.net.kernel_size"),
+        ("model=recognition_stream model.net.n_models=100000", "model.net.n_models=100000"),
+        ("model=recognition_offline model.net.channels=1000000", "model.net.channels=1000000"),
+        ("task=prediction model.net.d_model=1000000", "model.net.d_model=1000000"),
+        (
+            "model=recognition_stream task.datamodule.augmentation.speed=1e9",
+            "task.datamodule.augmentation.speed=1000000000.0: must be <= 9.0",
+        ),
+        (
+            "data=synthetic_tasks data.source.per_task.mean_duration_s=1e9",
+            "data.source.per_task.mean_duration_s=1000000000.0",
+        ),
+    ],
+)
+def test_a_setting_out_of_its_bounds_is_one_line_before_anything_runs(
+    override: str, message: str, tmp_path: Path
+) -> None:
+    cfg = make_cfg(tmp_path / "out", *override.split())
+    found = problems(cfg)
+    assert any(message in line for line in found), found
+    with pytest.raises(ConfigError):
+        run(cfg)
+    assert not (tmp_path / "out").exists()  # nothing claimed, nothing allocated
+
+
+def test_a_generated_source_refuses_an_unbounded_duration_itself() -> None:
+    """stream and report rebuild the source from a run's config (no config check on the way):
+    the constructor holds the same bound."""
+    from surgact.utils.registry import build_source
+
+    node = {"_target_": "surgact.data.synthetic.SyntheticSource", "mean_duration_s": 1e9}
+    with pytest.raises(ConfigError, match="mean_duration_s=1000000000.0"):
+        build_source(node, "config.data.source")
+    with pytest.raises(ConfigError, match="pre_post_frames"):
+        build_source({**node, "mean_duration_s": 20, "pre_post_frames": [0, 10**9]}, "x")
+
+
+def test_settings_within_their_bounds_that_multiply_past_the_size_cap_are_refused(
+    tmp_path: Path,
+) -> None:
+    big = ["model.net.d_model=4096", "model.net.n_layers=64", "model.net.ff_dim=4096"]
+    with pytest.raises(ConfigError, match=r"parameters, more than 200,000,000"):
+        run(make_cfg(tmp_path / "out", *big, "model.net.n_heads=64"))
+    assert not (tmp_path / "out").exists()
+
+
+def _saved(path: Path, net: dict, meta: dict | None = None, **hparams) -> Path:
+    net = {
+        "_target_": "surgact.models.recognition.GestureRecognizer",
+        "d_model": 8,
+        "n_layers": 1,
+        "n_heads": 2,
+        "ff_dim": 8,
+        "dropout": 0.0,
+        "tcn_channels": [8],
+        "kernel_size": 3,
+        "pool_kernel": 3,
+        "pool_stride": 1,
+        "scoring": "frame",
+        **net,
+    }
+    saved = {
+        "in_dim": 14,
+        "n_classes": 10,
+        "lr_factor": 1.0,
+        "warmup_steps": 10,
+        "weight_decay": 0.0,
+        "net": net,
+        "meta": {"task": "recognition", "window": 30, **(meta or {})},
+        **hparams,
+    }
+    torch.save({"state_dict": {}, "hyper_parameters": saved}, path)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("net", "meta", "hparams", "message"),
+    [
+        ({"d_model": 100000}, {}, {}, "hyper_parameters.net.d_model=100000: must be <= 4096"),
+        ({"kernel_size": 100000}, {}, {}, "hyper_parameters.net.kernel_size=100000"),
+        ({}, {}, {"in_dim": 10**9}, "hyper_parameters.in_dim=1000000000"),
+        ({}, {}, {"lr_factor": float("inf")}, "hyper_parameters.lr_factor=inf"),
+    ],
+)
+def test_a_checkpoint_with_unbounded_sizes_is_refused_before_it_is_built(
+    tmp_path: Path, net: dict, meta: dict, hparams: dict, message: str
+) -> None:
+    path = _saved(tmp_path / "best.ckpt", net, meta, **hparams)
+    with pytest.raises(DataError) as error:
+        load_recognition_checkpoint(path)
+    assert str(error.value).startswith(str(path)) and message in str(error.value), error.value
+
+
+@pytest.mark.parametrize("window", [10**9, 0, -5, "30", 2.5])
+def test_a_checkpoint_window_out_of_bounds_is_refused_on_read(tmp_path: Path, window) -> None:
+    path = _saved(tmp_path / "best.ckpt", {}, {"window": window})
+    with pytest.raises(DataError, match=rf"meta.window=.*\[1, {MAX_WINDOW}\]"):
+        read_checkpoint(path)
+
+
+def test_a_checkpoint_within_the_bounds_is_built(tmp_path: Path) -> None:
+    """Past the bounds: the module is built (and here refused only for its empty weights)."""
+    with pytest.raises(DataError, match="weights do not match the saved hyper-parameters"):
+        load_recognition_checkpoint(_saved(tmp_path / "best.ckpt", {}), {})
+
+
+# -- training proves it learned --------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("+trainer.fast_dev_run=true", "trainer.fast_dev_run=True: a debugging run"),
+        ("+trainer.fast_dev_run=3", "trainer.fast_dev_run=3: a debugging run"),
+        ("+trainer.limit_val_batches=0", "trainer.limit_val_batches=0: callbacks.model_checkpoint"),
+        ("+trainer.limit_val_batches=0.0", "trainer.limit_val_batches=0.0: callbacks."),
+    ],
+)
+def test_a_fit_that_is_no_result_is_refused_before_data_loads(
+    override: str, message: str, tmp_path: Path
+) -> None:
+    with pytest.raises(ConfigError, match=message):
+        run(make_cfg(tmp_path / "out", override))
+    assert not (tmp_path / "out").exists()
+
+
+def test_no_validation_batch_is_fine_without_a_validation_split(tmp_path: Path) -> None:
+    from surgact.experiment.tasks.common import check_training_settings
+
+    check_training_settings(
+        make_cfg(tmp_path, "+trainer.limit_val_batches=0", "task.datamodule.val=none")
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["model.lr_factor=1e30"], "training diverged: the training loss is nan"),
+        (["model.lr_factor=1e35", "model.warmup_steps=1"], "training diverged"),
+        (
+            ["+trainer.limit_train_batches=2"],
+            "training took 2 optimizer steps, fewer than one epoch",
+        ),
+        (["+trainer.max_steps=1"], "training took 1 optimizer steps, fewer than one epoch"),
+    ],
+)
+def test_a_fit_that_did_not_learn_is_an_error_and_leaves_no_result(
+    overrides: list[str], message: str, tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    with pytest.raises(ConfigError, match=message):
+        run(make_cfg(out, *overrides))
+    assert not (out / "results.json").exists() and not (out / "folds" / "fold_B.json").exists()
+
+
+def test_bench_train_with_a_misspelt_setting_is_one_line(capsys) -> None:
+    from surgact.commands.cli import main as cli
+
+    assert cli(["bench", "train", "trainer.max_epoch=1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "trainer.max_epoch" in err[0] and "+trainer.max_epoch=1" in err[0]
+    with pytest.raises(ConfigError, match="fast_dev_run"):
+        bench.bench_train(["+trainer.fast_dev_run=true"])
+    with pytest.raises(ConfigError, match="model.net.d_model=100000"):
+        bench.bench_train(["model.net.d_model=100000"])
+
+
+@pytest.mark.parametrize(
+    ("overrides", "needle"),
+    [(["data=nope"], "Could not find 'data/nope'"), (["data.nope=1"], "data.nope")],
+)
+def test_evaluate_with_an_unknown_data_option_is_one_line(overrides, needle) -> None:
+    run_folder = SimpleNamespace(classes=[1, 2, 3, 4, 5, 6, 8, 9, 10, 11])
+    with pytest.raises(ConfigError) as error:
+        data_config(run_folder, overrides)  # type: ignore[arg-type]
+    assert needle in str(error.value) and "\n" not in str(error.value)
+
+
+# -- the Hydra callback runs -----------------------------------------------------------------------
+def test_the_output_folder_check_runs_without_a_hydra_warning(tmp_path: Path) -> None:
+    """The run dir interpolates ``${hydra:runtime.choices.model}``; the check resolves it (it
+    used to warn "HydraConfig was not set" and skip the check)."""
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    proc = train_py(*TINY, f"hydra.run.dir={blocker}/${{hydra:runtime.choices.model}}")
+    line = assert_one_line_error(proc, "hydra.run.dir=", "is a file, not a folder")
+    assert "OutputFolderCheck" not in proc.stderr and "recognition" in line
+    ok = train_py(*TINY, "+trainer.fast_dev_run=true", f"hydra.run.dir={tmp_path}/run")
+    assert "HydraConfig was not set" not in ok.stderr and "OutputFolderCheck" not in ok.stderr
+
+
+# -- SIGTERM ---------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_sigterm_during_training_ends_the_run_within_seconds_and_it_resumes(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "run"
+    args = [
+        *[o for o in TINY if not o.startswith("trainer.max_epochs")],
+        "trainer.max_epochs=40",
+        "~callbacks.early_stopping",
+        f"hydra.run.dir={out}",
+    ]
+    env = {**os.environ, "HYDRA_FULL_ERROR": "0"}
+    proc = subprocess.Popen(
+        [sys.executable, str(REPO / "train.py"), *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    deadline = time.monotonic() + 120
+    while not list(out.glob("folds/fold_B/checkpoints/*.ckpt")):  # training is under way
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    sent = time.monotonic()
+    _, err = proc.communicate(timeout=30)
+    assert time.monotonic() - sent < 10, "SIGTERM took too long"
+    assert proc.returncode == 143 and "Traceback" not in err, err
+    assert "received SIGTERM" in err
+    assert not (out / "results.json").exists() and not (out / "folds" / "fold_B.json").exists()
+    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]  # no half-written file
+    again = train_py(*[a for a in args if a != "trainer.max_epochs=40"], "trainer.max_epochs=40")
+    assert again.returncode == 0, again.stderr
+    assert (out / "folds" / "fold_B.json").is_file()
