@@ -136,8 +136,23 @@ def _main(cfg: DictConfig) -> float | None:
             "error: received SIGTERM; finished folds are kept, rerun the same command to resume",
             file=sys.stderr,
         )
-        sys.exit(143)
+        exit_now(143)
     return value
+
+
+def exit_now(code: int) -> None:
+    """Exit at once once the exit handlers ran (loggers flushed and closed, temporary files
+    removed): after a SIGTERM the interpreter's own teardown of torch's and Lightning's objects
+    took 10 s and more, longer than a scheduler waits before it sends SIGKILL."""
+    import atexit
+    import logging
+    import os
+
+    atexit._run_exitfuncs()
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def main() -> None:

@@ -183,8 +183,8 @@ def check_training_settings(cfg: DictConfig) -> None:
         ]
         if watching:
             raise ConfigError(
-                f"trainer.limit_val_batches={limit}: {', '.join(watching)} watch a validation metric "
-                "that would never be computed; give validation batches, or "
+                f"trainer.limit_val_batches={limit}: {', '.join(watching)} watch a validation "
+                "metric that would never be computed; give validation batches, or "
                 "task.datamodule.val=none (no validation split: the last epoch is kept)"
             )
 
