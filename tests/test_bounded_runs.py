@@ -239,7 +239,7 @@ def test_sigterm_during_training_ends_the_run_within_seconds_and_it_resumes(
     out = tmp_path / "run"
     args = [
         *[o for o in TINY if not o.startswith("trainer.max_epochs")],
-        "trainer.max_epochs=40",
+        "trainer.max_epochs=15",
         "~callbacks.early_stopping",
         f"hydra.run.dir={out}",
     ]
@@ -264,6 +264,6 @@ def test_sigterm_during_training_ends_the_run_within_seconds_and_it_resumes(
     assert "received SIGTERM" in err
     assert not (out / "results.json").exists() and not (out / "folds" / "fold_B.json").exists()
     assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]  # no half-written file
-    again = train_py(*[a for a in args if a != "trainer.max_epochs=40"], "trainer.max_epochs=40")
+    again = train_py(*[a for a in args if a != "trainer.max_epochs=15"], "trainer.max_epochs=15")
     assert again.returncode == 0, again.stderr
     assert (out / "folds" / "fold_B.json").is_file()

@@ -46,7 +46,7 @@ def data(jigsaws_mini: Path, tmp_path: Path) -> Path:
 
 
 def _entries(cache: Path) -> list[Path]:
-    return sorted(cache.glob("*.npy"))
+    return sorted(cache.glob("*.npz"))
 
 
 def test_cached_equals_uncached(data: Path, tmp_path: Path) -> None:
@@ -95,8 +95,21 @@ def test_edit_invalidates_entry(data: Path, tmp_path: Path) -> None:
     edited = src.load(K)[0].kinematics
     np.testing.assert_array_equal(edited, jigsaws_format.read_kinematics(kin))
     assert not np.array_equal(edited, first)
-    assert (cache / f"{cache_key(kin)}.npy").is_file()
+    assert (cache / f"{cache_key(kin)}.npz").is_file()
     _assert_same(_source(data, None).load(K), _source(data, cache).load(K))
+
+
+def _store(path: Path, array: np.ndarray, **more: np.ndarray) -> None:
+    """Overwrite a cache entry with ``array`` (and ``more`` members), as a careless edit would."""
+    with open(path, "wb") as handle:
+        np.savez(handle, array=array, **more)
+
+
+def _edit(path: Path, change) -> None:
+    """Change an entry's values in place, keeping its shape and its recorded sha256."""
+    with np.load(path) as stored:
+        array, recorded = stored["array"], stored["sha256"]
+    _store(path, np.ascontiguousarray(change(array), dtype=np.float32), sha256=recorded)
 
 
 @pytest.mark.parametrize(
@@ -105,9 +118,13 @@ def test_edit_invalidates_entry(data: Path, tmp_path: Path) -> None:
         pytest.param(lambda p: p.write_bytes(b""), id="empty"),
         pytest.param(lambda p: p.write_bytes(p.read_bytes()[:100]), id="truncated"),
         pytest.param(lambda p: p.write_bytes(b"not an npy file\n" * 10), id="garbage"),
-        pytest.param(lambda p: np.save(p, np.zeros((3, 5), np.float32)), id="wrong-shape"),
-        pytest.param(lambda p: np.save(p, np.zeros((3, N_COLUMNS))), id="wrong-dtype"),
-        pytest.param(lambda p: np.save(p, np.array([{"a": 1}])), id="pickled"),
+        pytest.param(lambda p: _store(p, np.zeros((3, 5), np.float32)), id="wrong-shape"),
+        pytest.param(lambda p: _store(p, np.zeros((3, N_COLUMNS))), id="wrong-dtype"),
+        pytest.param(lambda p: _store(p, np.array([{"a": 1}])), id="pickled"),
+        pytest.param(lambda p: _edit(p, lambda a: a + 1), id="edited-same-shape"),
+        pytest.param(lambda p: _edit(p, lambda a: a[::-1]), id="rows-reordered"),
+        pytest.param(lambda p: _edit(p, lambda a: np.round(a, 2)), id="rounded"),
+        pytest.param(lambda p: _store(p, np.zeros((3, N_COLUMNS), np.float32)), id="no-hash"),
     ],
 )
 def test_corrupt_entry_is_rewritten(data: Path, tmp_path: Path, damage) -> None:
@@ -115,11 +132,12 @@ def test_corrupt_entry_is_rewritten(data: Path, tmp_path: Path, damage) -> None:
     plain = _source(data, None).load(K)
     _source(data, cache).load(K)
     src = _source(data, cache)
-    entry = cache / f"{cache_key(src.kinematics_path(plain[0].name))}.npy"
+    entry = cache / f"{cache_key(src.kinematics_path(plain[0].name))}.npz"
     assert entry.is_file()
     damage(entry)
-    _assert_same(plain, src.load(K))  # no crash, parsed again
-    np.testing.assert_array_equal(np.load(entry), plain[0].kinematics)  # and rewritten
+    _assert_same(plain, src.load(K))  # no crash, the damaged entry not served but parsed again
+    with np.load(entry) as stored:  # and rewritten
+        np.testing.assert_array_equal(stored["array"], plain[0].kinematics)
 
 
 def test_parse_errors_are_not_cached(data: Path, tmp_path: Path) -> None:

@@ -9,7 +9,6 @@ Exit status: 0 all clean, 1 problems found, 2 usage errors (bad arguments, no su
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import warnings
 from collections.abc import Sequence
@@ -22,7 +21,7 @@ from surgact.data import compass, jigsaws_format
 from surgact.data.jigsaws import JigsawsSource
 from surgact.data.jigsaws_tasks import task_spec
 from surgact.data.source import VIDEO_MODALITIES
-from surgact.data.trial import UNLABELED
+from surgact.data.trial import UNLABELED, misnamed_trial, trial_name_match
 from surgact.errors import SurgactError
 
 TAIL_NOTE_FRAMES = 300  # a transcript ending more than 10 s before the kinematics gets a note
@@ -185,7 +184,6 @@ def check_root(
     source.require_root()
     notes: list[str] = []
     problems: list[str] = []
-    pattern = re.compile(rf"^{re.escape(source.task)}_([A-Z])(\d{{3}})$")
     tdir = source.task_dir / "transcriptions"
     kdir = source.kinematics_path("x").parent
     if not source.task_dir.is_dir():
@@ -204,9 +202,18 @@ def check_root(
             problems.append(str(error))
     else:
         notes.append(f"{source.meta_path}: meta file not found (skill levels unknown)")
-    names = sorted(p.stem for p in tdir.glob("*.txt") if pattern.match(p.stem))
+
+    def pattern(name: str) -> bool:
+        return trial_name_match(name, source.task) is not None
+
+    names = sorted(p.stem for p in tdir.glob("*.txt") if pattern(p.stem))
     for path in sorted(tdir.glob("*.txt")):
-        if not pattern.match(path.stem):
+        if misnamed_trial(path.stem):
+            problems.append(
+                f"{path}: not an ASCII trial name (JIGSAWS names are {source.task}_<letter A-Z>"
+                "<3 digits 0-9>); rename or remove the file"
+            )
+        elif not pattern(path.stem):
             notes.append(f"{path}: not a {source.task} trial name (ignored)")
     if source.compass_root is not None:
         cdir = compass.context_dir(source.compass_root, source.task)
@@ -224,7 +231,7 @@ def check_root(
             )
     kin_names = sorted(p.stem for p in kdir.glob("*.txt")) if kdir.is_dir() else []
     for name in kin_names:
-        if name not in names and pattern.match(name):
+        if name not in names and pattern(name):
             official = "listed in the meta file" if name in meta else "not an official trial"
             notes.append(f"{name}: kinematics but no transcript (ignored, {official})")
     if not kdir.is_dir():

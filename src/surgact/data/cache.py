@@ -1,10 +1,12 @@
 """On-disk cache of parsed per-trial arrays (the JIGSAWS kinematics text files).
 
-An entry is ``<cache_dir>/<key>.npy`` where ``key`` is the sha256 of the source file's bytes plus
+An entry is ``<cache_dir>/<key>.npz`` where ``key`` is the sha256 of the source file's bytes plus
 a format tag: the cache is keyed by content, so any edit of the source (even one that keeps its
-size and modification time) gives a new key and a stale entry is never read. Entries are written
-atomically (a temporary file in the cache folder, then ``os.replace``); an unreadable or
-implausible entry is ignored and rewritten. The cache only saves parsing time: what it returns is
+size and modification time) gives a new key and a stale entry is never read. The entry records
+the sha256 of its own array beside it, checked on every read: an entry edited in place (the same
+shape, other values) is never served but reparsed and rewritten. Entries are written atomically
+(a temporary file in the cache folder, then ``os.replace``); an unreadable or implausible entry
+is ignored and rewritten. The cache only saves parsing time: what it returns is
 exactly what the parser returned, and data fingerprints are always computed from the source files.
 """
 
@@ -14,6 +16,7 @@ import hashlib
 import os
 import tempfile
 import warnings
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -23,11 +26,17 @@ from surgact.errors import DataError
 from surgact.utils.files import normal_mode, read_regular
 
 # Bump when the parser's output changes (dtype, layout, validation): old entries are then unused.
-FORMAT = "surgact-kinematics-v2"
+FORMAT = "surgact-kinematics-v3"  # v3: .npz entries recording their array's sha256
 
 
 def _digest(content: bytes) -> str:
     return hashlib.sha256(FORMAT.encode() + b"\0" + content).hexdigest()
+
+
+def array_digest(array: np.ndarray) -> str:
+    """sha256 of an array's dtype, shape and bytes (C order)."""
+    array = np.ascontiguousarray(array)
+    return hashlib.sha256(f"{array.dtype.str}{array.shape}".encode() + array.tobytes()).hexdigest()
 
 
 def cache_key(path: str | Path) -> str | None:
@@ -40,7 +49,7 @@ def cache_key(path: str | Path) -> str | None:
 
 
 class ArrayCache:
-    """Parsed arrays of source files, stored as ``.npy`` under ``root``.
+    """Parsed arrays of source files, stored as ``.npz`` (array and its sha256) under ``root``.
 
     Args:
         root: cache folder (created on the first write).
@@ -55,7 +64,7 @@ class ArrayCache:
     def entry(self, path: str | Path) -> Path | None:
         """Where the entry of ``path`` lives (None when the source cannot be stat-ed)."""
         key = cache_key(path)
-        return None if key is None else self.root / f"{key}.npy"
+        return None if key is None else self.root / f"{key}.npz"
 
     def _valid(self, array: np.ndarray) -> bool:
         return (
@@ -69,10 +78,13 @@ class ArrayCache:
     def read(self, entry: Path) -> np.ndarray | None:
         """The cached array at ``entry``, or None when it is missing, unreadable or invalid."""
         try:
-            array = np.load(entry, allow_pickle=False)
-        except (OSError, ValueError, EOFError):
-            return None  # missing, or corrupt (truncated, not .npy, ...): reparsed and rewritten
+            with np.load(entry, allow_pickle=False) as stored:
+                array, recorded = stored["array"], str(stored["sha256"])
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, AttributeError):
+            return None  # missing, or corrupt (truncated, not .npz, ...): reparsed and rewritten
         if not isinstance(array, np.ndarray) or not self._valid(array):
+            return None
+        if array_digest(array) != recorded:  # edited after it was written: never served
             return None
         return array
 
@@ -84,7 +96,7 @@ class ArrayCache:
             fd, tmp = tempfile.mkstemp(dir=self.root, prefix=f".{entry.stem[:16]}-", suffix=".tmp")
             normal_mode(fd)
             with os.fdopen(fd, "wb") as fh:
-                np.save(fh, array, allow_pickle=False)
+                np.savez(fh, array=array, sha256=np.array(array_digest(array)))
             os.replace(tmp, entry)
             tmp = None
         except OSError as error:
@@ -106,7 +118,7 @@ class ArrayCache:
         before = cache_key(path)
         if before is None:
             return parse(path)  # missing or not a regular file: the parser reports it
-        entry = self.root / f"{before}.npy"
+        entry = self.root / f"{before}.npz"
         cached = self.read(entry)
         if cached is not None:
             return cached

@@ -19,6 +19,7 @@ import numpy as np
 from surgact.data import jigsaws_format
 from surgact.data.jigsaws_tasks import TaskSpec, task_spec
 from surgact.data.problems import Problems
+from surgact.data.trial import trial_name_match
 from surgact.errors import DataError
 from surgact.utils.files import read_regular
 
@@ -45,17 +46,16 @@ CONTEXT_CLASSES: Classes = context_classes(("Suturing",))  # the default (Suturi
 CONTEXT_WIDTH = sum(len(c) for c in CONTEXT_CLASSES)  # one-hot width of the five variables
 
 SUBJECTS = "BCDEFGHI"  # JIGSAWS subject letters; COMPASS S02..S09 in this order
-_JIGSAWS_NAME = re.compile(r"^(?P<task>.+)_(?P<user>[A-Z])(?P<trial>\d{3})$")
-_COMPASS_NAME = re.compile(r"^(?P<task>.+)_S(?P<subject>\d{2})_T(?P<trial>\d{2})$")
+_COMPASS_NAME = re.compile(r"^(?P<task>.+)_S(?P<subject>[0-9]{2})_T(?P<trial>[0-9]{2})$", re.ASCII)
 
 
 def jigsaws_to_compass(name: str) -> str:
     """``Suturing_B001`` -> ``Suturing_S02_T01``; DataError for a name outside B..I / 001..099."""
-    m = _JIGSAWS_NAME.match(name)
-    if m is None or m["user"] not in SUBJECTS or not 1 <= int(m["trial"]) <= 99:
+    m = trial_name_match(name)
+    if m is None or m["user"] not in SUBJECTS or not 1 <= int(m["number"]) <= 99:
         raise DataError(None, f"not a JIGSAWS trial name (<Task>_<B..I><NNN>): {name!r}")
     subject = SUBJECTS.index(m["user"]) + 2
-    return f"{m['task']}_S{subject:02d}_T{int(m['trial']):02d}"
+    return f"{m['task']}_S{subject:02d}_T{int(m['number']):02d}"
 
 
 def compass_to_jigsaws(name: str) -> str:
@@ -99,13 +99,17 @@ def _parse_rows(
                 f"line {line_no}: expected 6 columns (frame + {N_CONTEXT} states), "
                 f"got {len(tokens)}"
             )
-            previous = int(frame_token) if frame_token.isdigit() else previous
+            previous = (
+                int(frame_token) if frame_token.isascii() and frame_token.isdigit() else previous
+            )
             continue
         try:
             values = [int(t) for t in tokens]
         except ValueError:
             problems.add(f"line {line_no}: non-integer value in {line.strip()!r}")
-            previous = int(frame_token) if frame_token.isdigit() else previous
+            previous = (
+                int(frame_token) if frame_token.isascii() and frame_token.isdigit() else previous
+            )
             continue
         frame, row = values[0], values[1:]
         if previous is not None and frame <= previous:

@@ -15,7 +15,7 @@ from surgact.data.cache import ArrayCache
 from surgact.data.jigsaws_format import N_COLUMNS, read_kinematics, read_meta, read_transcript
 from surgact.data.jigsaws_tasks import task_spec
 from surgact.data.source import MODALITIES, VIDEO_MODALITIES
-from surgact.data.trial import Trial
+from surgact.data.trial import Trial, misnamed_trial, trial_name_match
 from surgact.errors import ConfigError, DataError
 from surgact.utils.files import check_regular
 
@@ -25,7 +25,7 @@ def _check_splits(splits: Mapping[str, str] | None) -> dict[str, str] | None:
     if not splits:
         return None
     splits = {str(k): str(v) for k, v in dict(splits).items()}
-    bad = [u for u in splits if not re.fullmatch(r"[A-Z]", u)]
+    bad = [u for u in splits if not re.fullmatch(r"[A-Z]", u, re.ASCII)]
     if bad:
         raise ConfigError(f"data.vspatial_splits: keys are users (B, C, ...), got {bad}")
     if len(set(splits.values())) != len(splits):
@@ -87,7 +87,6 @@ class JigsawsSource:
         self.video_tolerance = video_tolerance
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self._cache = None if cache_dir is None else ArrayCache(cache_dir, N_COLUMNS)
-        self._name = re.compile(rf"^{re.escape(task)}_([A-Z])(\d{{3}})$")
         self._warned: set[str] = set()  # each problem is reported once, not per listing
 
     def _warn_once(self, message: str) -> None:
@@ -153,7 +152,13 @@ class JigsawsSource:
             raise DataError(tdir, "transcriptions folder not found")
         names: list[str] = []
         for path in sorted(tdir.glob("*.txt")):
-            if self._name.match(path.stem) is None:
+            if trial_name_match(path.stem, self.task) is None:
+                if misnamed_trial(path.stem):  # e.g. Suturing_C + Arabic-Indic digits
+                    raise DataError(
+                        path,
+                        f"not an ASCII trial name: JIGSAWS names are {self.task}_<letter A-Z>"
+                        "<3 digits 0-9>; rename or remove the file",
+                    )
                 self._warn_once(f"{path}: not a {self.task} trial name, ignored")
                 continue
             kin = self.kinematics_path(path.stem)
@@ -235,7 +240,7 @@ class JigsawsSource:
             )
             trial = Trial(
                 name=name,
-                user=self._name.match(name).group(1),  # type: ignore[union-attr]
+                user=trial_name_match(name, self.task)["user"],  # type: ignore[index]
                 kinematics=kin,
                 gestures=read_transcript(tr_path, kin.shape[0]),
                 skill=meta[name][0] if name in meta else None,

@@ -22,12 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from surgact.data.problems import Problems
-from surgact.data.trial import (
-    UNLABELED,
-    duplicate_recordings,
-    duplicates_problem,
-    kinematics_digest,
-)
+from surgact.data.trial import UNLABELED, duplicates_problem, same_recordings
 from surgact.errors import ConfigError, DataError
 from surgact.utils.files import read_regular
 
@@ -158,7 +153,7 @@ def _transcript(
         if not tokens:
             continue
         where = f"line {line_no}"
-        if len(tokens) != 3 or not tokens[0].isdigit() or not tokens[1].isdigit():
+        if len(tokens) != 3 or not all(t.isascii() and t.isdigit() for t in tokens[:2]):
             problems.add(f"{where}: expected 'start end Gk', got {line.strip()!r}")
             continue
         start, end = int(tokens[0]), int(tokens[1])
@@ -225,15 +220,16 @@ def transcript_segments(path: str | Path) -> int:
 
 
 def duplicate_kinematics(paths: Sequence[Path]) -> list[str]:
-    """One problem per recording found under several trial names (identical kinematics values);
-    files that do not parse are skipped (their own problems are reported)."""
-    digests = {}
+    """One problem per recording found under several trial names (the same kinematics values, or
+    a near-copy: :func:`surgact.data.trial.same_recordings`); files that do not parse are
+    skipped (their own problems are reported)."""
+    arrays = {}
     for path in paths:
         try:
-            digests[str(path)] = kinematics_digest(read_kinematics(path))
+            arrays[str(path)] = read_kinematics(path)
         except DataError:
             continue
-    return [duplicates_problem(group) for group in duplicate_recordings(digests)]
+    return [duplicates_problem(group) for group in same_recordings(arrays)]
 
 
 def kinematics_problems(path: str | Path) -> tuple[int, list[str]]:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import hashlib
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -12,6 +12,29 @@ from surgact.errors import DataError
 
 FPS = 30
 UNLABELED = 0  # gesture id for frames outside every transcript segment
+
+# A JIGSAWS trial name, ``<Task>_<user letter><3-digit trial number>``, in ASCII only: Python's
+# ``\d`` and ``str.isdigit`` also take other scripts' digits (``Suturing_C\u0660\u0660\u0661``
+# would be read as trial C001 and given its context).
+TRIAL_NAME = re.compile(r"^(?P<task>[A-Za-z_]+)_(?P<user>[A-Z])(?P<number>[0-9]{3})$", re.ASCII)
+# What a trial name looks like in any script: a name of this form that is not a TRIAL_NAME is
+# refused (rather than ignored as a stray file).
+_LOOKS_LIKE_TRIAL = re.compile(r"^(?P<task>\w+)_(?P<user>\w)(?P<number>\d{3})$")
+
+
+def trial_name_match(name: str, task: str | None = None) -> re.Match[str] | None:
+    """The parts (task, user, number) of a JIGSAWS trial name in ASCII, of ``task`` if given;
+    None for any other name."""
+    match = TRIAL_NAME.match(name)
+    if match is None or task is not None and match["task"] != task:
+        return None
+    return match
+
+
+def misnamed_trial(name: str) -> bool:
+    """Whether ``name`` has a trial name's form in some script but is no ASCII trial name (e.g.
+    non-ASCII digits or letters)."""
+    return TRIAL_NAME.match(name) is None and _LOOKS_LIKE_TRIAL.match(name) is not None
 
 
 @dataclass
@@ -52,7 +75,7 @@ class Trial:
     def supertrial(self) -> str:
         """The trial number (``Suturing_B001`` -> ``1``): the leave-one-supertrial-out fold key."""
         number = self.name.rsplit("_", 1)[-1][1:]
-        return str(int(number)) if number.isdigit() else number
+        return str(int(number)) if number.isascii() and number.isdigit() else number
 
     @property
     def n_frames(self) -> int:
@@ -69,34 +92,50 @@ class Trial:
         return int(labeled[-1]) + 1 if len(labeled) else 0
 
 
-def kinematics_digest(kinematics: np.ndarray) -> str:
-    """sha256 of a trial's kinematics values (float32, C order): equal for equal recordings,
-    whatever their file name, user or formatting."""
-    array = np.ascontiguousarray(kinematics, dtype=np.float32)
-    return hashlib.sha256(f"{array.shape}".encode() + array.tobytes()).hexdigest()
+# A near-copy: the same number of frames and every value equal within these tolerances (a
+# recording re-printed with 6 significant digits differs by < 5e-6 relative, < 1e-4 absolute).
+COPY_RTOL = 1e-5
+COPY_ATOL = 1e-4
 
 
-def duplicate_recordings(digests: Mapping[str, str]) -> list[list[str]]:
-    """Groups (sorted) of names whose kinematics digests are equal: one recording filed under
-    several names, e.g. a test trial copied under another user's name (a leak across folds)."""
-    by_digest: dict[str, list[str]] = {}
-    for name, digest in digests.items():
-        by_digest.setdefault(digest, []).append(name)
-    return sorted(sorted(names) for names in by_digest.values() if len(names) > 1)
+def same_recordings(kinematics: Mapping[str, np.ndarray]) -> list[list[str]]:
+    """Groups (sorted) of names whose kinematics are one recording: the same shape and every
+    value equal within ``COPY_ATOL`` / ``COPY_RTOL`` (an exact copy, or one re-printed with
+    fewer digits), e.g. a test trial copied under another user's name (a leak across folds).
+    Only trials of the same length are compared."""
+    by_shape: dict[tuple[int, ...], list[str]] = {}
+    for name, array in kinematics.items():
+        by_shape.setdefault(tuple(np.shape(array)), []).append(name)
+    groups: list[list[str]] = []
+    for names in by_shape.values():
+        left = sorted(names)
+        while len(left) > 1:
+            first = np.asarray(kinematics[left[0]], dtype=np.float64)
+            same = [
+                n
+                for n in left[1:]
+                if np.allclose(first, kinematics[n], rtol=COPY_RTOL, atol=COPY_ATOL, equal_nan=True)
+            ]
+            if same:
+                groups.append([left[0], *same])
+            left = [n for n in left[1:] if n not in same]
+    return sorted(groups)
 
 
 def duplicates_problem(names: Sequence[str]) -> str:
     """The one line naming a recording found under several names (files or trial names)."""
     return (
-        f"identical kinematics under different trial names: {' = '.join(names)} (one recording "
-        "filed twice would leak between training and test users; remove the copy)"
+        f"identical kinematics under different trial names: {' = '.join(names)} (equal within "
+        f"{COPY_ATOL:g}: one recording filed twice would leak between training and test users; "
+        "remove the copy)"
     )
 
 
 def refuse_duplicate_recordings(trials: Sequence[Trial]) -> None:
-    """DataError naming the files when two trials hold identical kinematics."""
+    """DataError naming the files when two trials hold the same kinematics (or near-copies:
+    :func:`same_recordings`)."""
     where = {t.name: t.sources.get("kinematics", t.name) for t in trials}
-    groups = duplicate_recordings({t.name: kinematics_digest(t.kinematics) for t in trials})
+    groups = same_recordings({t.name: t.kinematics for t in trials})
     if groups:
         problem = "; ".join(duplicates_problem([where[n] for n in group]) for group in groups)
         raise DataError(None, problem)

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -34,10 +33,11 @@ from pathlib import Path
 import numpy as np
 from sklearn.decomposition import PCA
 
+from surgact.data.trial import TRIAL_NAME
 from surgact.errors import ConfigError, DataError
 from surgact.utils.files import normal_mode
 
-TRIAL_RE = re.compile(r"^(?P<task>.+)_(?P<user>[A-Z])(?P<number>\d{3})$")
+TRIAL_RE = TRIAL_NAME  # <Task>_<U><NNN>, ASCII only
 
 
 def trial_user(name: str) -> str:
