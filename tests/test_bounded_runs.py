@@ -267,3 +267,65 @@ def test_sigterm_during_training_ends_the_run_within_seconds_and_it_resumes(
     again = train_py(*[a for a in args if a != "trainer.max_epochs=15"], "trainer.max_epochs=15")
     assert again.returncode == 0, again.stderr
     assert (out / "folds" / "fold_B.json").is_file()
+
+
+# -- extras ----------------------------------------------------------------------------------------
+@pytest.fixture
+def without(monkeypatch: pytest.MonkeyPatch):
+    """``without(*modules)``: those modules look uninstalled to surgact's extra checks."""
+    import importlib.util
+
+    real = importlib.util.find_spec
+
+    def hide(*modules: str) -> None:
+        monkeypatch.setattr(
+            importlib.util,
+            "find_spec",
+            lambda name, *a: None if name in modules else real(name, *a),
+        )
+
+    return hide
+
+
+@pytest.mark.parametrize(
+    ("logger", "module", "extra"),
+    [("mlflow", "mlflow", "mlflow"), ("mlflow", "alembic", "mlflow"), ("wandb", "wandb", "wandb")],
+)
+def test_a_logger_without_its_extra_is_refused_before_data_loads(
+    tmp_path: Path, without, logger: str, module: str, extra: str
+) -> None:
+    without(module)
+    tiny = [o for o in TINY if o != "~logger"]
+    cfg = make_cfg(tmp_path / "out", *tiny, f"logger={logger}", tiny=False)
+    with pytest.raises(ConfigError) as error:
+        run(cfg)
+    lines = str(error.value).splitlines()
+    assert len(lines) == 1 and f'pip install -e ".[{extra}]"' in lines[0], lines
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["stream", "--run", "r", "--fold", "B", "--trial", "Suturing_B001", "--backend", "onnx"],
+        ["export", "--run", "r", "--fold", "B", "--out", "x"],
+        ["bench", "latency", "--backends", "eager,onnx", "--out", "x.json"],
+    ],
+)
+def test_a_command_without_the_export_extra_is_one_line(
+    argv: list[str], without, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    from surgact.commands.cli import main as cli
+
+    monkeypatch.chdir(tmp_path)
+    without("onnxruntime")
+    assert cli(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'pip install -e ".[export]"' in err[0], err
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_bench_writes_into_the_run_folder_or_outputs_never_the_working_folder() -> None:
+    assert bench.default_out("latency", "runs/a") == Path("runs/a/bench_latency.json")
+    away = bench.default_out("train", None)
+    assert away.parts[:2] == ("outputs", "bench") and away.name.startswith("bench_train_")

@@ -124,6 +124,48 @@ MAX_PARAMETERS = 200_000_000
 MAX_TIMED_WINDOWS = 100_000  # latency_windows: each is one timed forward pass
 
 
+# ----- the optional extras ------------------------------------------------------------------------
+# An extra of pyproject.toml -> the modules it installs that surgact imports.
+EXTRAS = {
+    "export": ("onnx", "onnxruntime"),
+    "mlflow": ("mlflow", "sqlalchemy", "alembic"),
+    "wandb": ("wandb",),
+}
+# The logger classes that need an extra (the end of a logger's ``_target_``).
+LOGGER_EXTRAS = {"MLFlowLogger": "mlflow", "WandbLogger": "wandb"}
+
+
+def missing_extra(extra: str, what: str) -> str | None:
+    """The one-line problem of ``what`` (a setting, a command) when the modules of ``extra`` are
+    not installed, with the command that installs them; None when they are. Looked up without
+    importing them (``find_spec``), so it is quick."""
+    import importlib.util
+
+    absent = [m for m in EXTRAS[extra] if importlib.util.find_spec(m) is None]
+    if not absent:
+        return None
+    return (
+        f'{what} needs the {extra} extra ({", ".join(absent)} missing): pip install -e ".[{extra}]"'
+    )
+
+
+def require_extra(extra: str, what: str) -> None:
+    """ConfigError (:func:`missing_extra`) unless ``extra`` is installed."""
+    problem = missing_extra(extra, what)
+    if problem:
+        raise ConfigError(problem)
+
+
+def _logger_extras(loggers: Any) -> list[str]:
+    found = []
+    for name, logger in (loggers or {}).items():
+        target = str((logger or {}).get("_target_", "")) if isinstance(logger, DictConfig) else ""
+        extra = LOGGER_EXTRAS.get(target.rpartition(".")[2])
+        problem = missing_extra(extra, f"logger.{name} ({target})") if extra else None
+        found += [problem] if problem else []
+    return found
+
+
 # ----- the schemas --------------------------------------------------------------------------------
 @dataclasses.dataclass
 class TopLevel:
@@ -491,6 +533,7 @@ def problems(cfg: DictConfig) -> list[str]:
     found += check_node(cfg.get("features"), Names, "features.")
     for name, logger in (cfg.get("logger") or {}).items():
         found += check_node(logger, Names, f"logger.{name}.")
+    found += _logger_extras(cfg.get("logger"))  # logger=mlflow without mlflow: before any data
     for name, callback in (cfg.get("callbacks") or {}).items():
         found += _file_name_problems(callback, "filename", f"callbacks.{name}.")
     model = cfg.get("model")

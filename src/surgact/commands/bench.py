@@ -26,11 +26,13 @@ import tempfile
 import time
 import warnings
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from surgact.config import require_extra
 from surgact.data.features import KINEMATIC_WIDTHS
 from surgact.errors import ConfigError
 from surgact.runtime.backends import (
@@ -420,6 +422,15 @@ def table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def default_out(kind: str, run: str | None) -> Path:
+    """Where a benchmark's JSON goes without ``--out``: into the run folder it timed, else under
+    ``outputs/bench/`` (ignored by git, as training runs' ``outputs/``), never the working
+    folder itself."""
+    if run:
+        return Path(run) / f"bench_{kind}.json"
+    return Path("outputs") / "bench" / f"bench_{kind}_{time.strftime('%Y-%m-%d_%H-%M-%S')}.json"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="surgact bench", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="kind", required=True)
@@ -464,12 +475,19 @@ def main(argv: list[str] | None = None) -> int:
     da.add_argument("--repeats", type=int, default=3, help="timed loads of each kind")
     da.add_argument("--cache-dir", default=None, help="parse cache (default: a temporary one)")
     for p in (lat, tr, da):
-        p.add_argument("--out", default=None, help="JSON file (default bench_<kind>.json)")
+        p.add_argument(
+            "--out",
+            default=None,
+            help="JSON file (default: <run>/bench_<kind>.json with --run, else "
+            "outputs/bench/bench_<kind>_<time>.json)",
+        )
         p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = parser.parse_args(argv)
-    out = args.out or f"bench_{args.kind}.json"
+    out = args.out or default_out(args.kind, getattr(args, "run", None))
     if not args.overwrite:
         refuse_existing([out])  # before anything is timed
+    if args.kind == "latency" and "onnx" in args.backends.split(","):
+        require_extra("export", "--backends onnx")  # before anything is built or timed
     if args.kind == "latency":
         report = bench_latency(
             args.groups.split(","),

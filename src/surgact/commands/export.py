@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from surgact.config import require_extra
 from surgact.data.features import INFERRED_CONTEXT_PART
 from surgact.errors import ConfigError
 from surgact.runtime.backends import (
@@ -57,7 +58,22 @@ def export_run(
         raise ConfigError(
             f"{out}: already holds {existing}; export to another folder, or pass --overwrite"
         )
+    created = not out.exists()
+    before = {n for n in names if (out / n).exists()}
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        return _export_graphs(pipe, graphs, widths, live, out)
+    except BaseException:  # a failed export leaves nothing that would block its rerun
+        for name in set(names) - before:
+            (out / name).unlink(missing_ok=True)
+        if created and not any(out.iterdir()):
+            out.rmdir()
+        raise
+
+
+def _export_graphs(
+    pipe: StreamingPipeline, graphs: dict[str, Any], widths: dict[str, int], live: Any, out: Path
+) -> dict[str, Any]:
     report: dict[str, Any] = {"meta": pipe.describe(), "files": [], "parity": {}}
     if live is not None:
         keys = ("features", "test_user", "window", "scaler_mean", "scaler_scale")
@@ -125,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True, help="folder for the exported files")
     parser.add_argument("--overwrite", action="store_true", help="replace files already there")
     args = parser.parse_args(argv)
+    require_extra("export", "surgact export (ONNX files)")  # before anything is read or written
     report = export_run(args.run, args.fold, args.out, args.overwrite)
     failed = []
     for name, backends in report["parity"].items():

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from surgact.config import require_extra
 from surgact.data.features import GESTURE_PART
 from surgact.errors import ConfigError
 from surgact.runtime.backends import BACKENDS
@@ -167,6 +168,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=None, help="write the report as JSON here")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = parser.parse_args(argv)
+    if args.backend == "onnx":
+        require_extra("export", "--backend onnx")  # before the run is read
     if args.out and not args.overwrite:
         refuse_existing([args.out])  # before anything runs
     pipe = StreamingPipeline.from_run(
