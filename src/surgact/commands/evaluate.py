@@ -9,7 +9,8 @@ model). The overrides compose the data config (``conf/``, as for ``train.py``); 
 features, classes and fold protocol are kept. The results folder (default
 ``outputs/evaluate/<task>/<data>/<surgical task>/<model>/<features>/<time>``, never inside the
 run) holds ``folds/fold_<U>.json`` and ``results.json`` like a training run's (test metrics acc,
-edit, F1@k, window_acc, window_edit; no decoded_*, val_* or timing columns), so ``surgact report``
+edit, F1@k, window_acc, window_edit, and decoded_* with the decoder each fold chose, as the run
+printed them; no val_* or timing columns), so ``surgact report``
 reads it; the report's Table I is printed.
 """
 
@@ -31,6 +32,7 @@ from surgact.errors import ConfigError
 from surgact.experiment.identity import model_label
 from surgact.experiment.results import format_table, summarize
 from surgact.experiment.tasks.common import score_sequences
+from surgact.runtime.decoders import fold_decoder
 from surgact.runtime.trained_run import Recording, Run, check_applicable, finished_run, fold_models
 from surgact.runtime.trained_run import frame_probabilities as probabilities
 from surgact.utils.provenance import provenance, refuse_existing, write_json_atomic
@@ -117,14 +119,22 @@ def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = Non
         test = [t for t in trials if PROTOCOLS[protocol](t) == model.fold]
         if not test:
             continue
-        stitched, targets = {}, {}
+        stitched, targets, probs = {}, {}, {}
         for trial in test:
             recording = recording_of(trial)
             check_applicable(run, recording)
-            stitched[trial.name] = probabilities(model, recording, run.surgical_task).argmax(1)
+            probs[trial.name] = probabilities(model, recording, run.surgical_task)
+            stitched[trial.name] = probs[trial.name].argmax(1)
             gestures = trial.gestures[trial.labeled_mask()]
             targets[trial.name] = np.array([class_index[int(g)] for g in gestures], np.int64)
-        metrics = score_sequences(stitched, targets, window=int(model.meta.get("window", 30)))
+        window = int(model.meta.get("window", 30))
+        metrics = score_sequences(stitched, targets, window=window)
+        decoder = fold_decoder(run, model.fold)
+        if decoder is not None:  # the labels the run printed as decoded_*, scored likewise
+            decoded = {n: decoder.decode(p) for n, p in probs.items()}
+            scores = score_sequences(decoded, targets, window=window)
+            metrics.update({f"decoded_{k}": v for k, v in scores.items()})
+            metrics["decoder_lag_ms"] = decoder.lag_ms
         per_fold[model.fold] = metrics
         fold_files[model.fold] = {
             **header,
@@ -182,11 +192,9 @@ def main(argv: list[str] | None = None) -> int:
         f"\nevaluate {run.path} ({model_label(run.model, run.causality)}) on {where} | "
         f"{run.config['features']['name']} | {len(results['per_fold'])} fold(s)"
     )
-    columns = [
-        c
-        for c in ("acc", "edit", "f1@10", "f1@25", "f1@50", "window_acc")
-        if c in results["summary"]
-    ]
+    shown = ("acc", "edit", "f1@10", "f1@25", "f1@50", "window_acc")
+    shown += ("decoded_acc", "decoded_edit", "decoded_f1@10")
+    columns = [c for c in shown if c in results["summary"]]
     print(format_table(results["per_fold"], results["summary"], columns))
     from surgact.reporting.render import to_markdown
     from surgact.reporting.tables import build_report

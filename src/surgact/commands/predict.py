@@ -6,9 +6,11 @@ Every kinematics file (JIGSAWS format, 76 values a line; a folder: its ``*.txt``
 ``--out``: ``<name>.txt``, the recognized gestures as a JIGSAWS transcript (``start end Gk``,
 1-based inclusive frames, every frame labelled), ``<name>_probabilities.csv`` (a row per frame:
 ``frame`` and one column per gesture class) and ``<name>.png`` (the timeline, with the
-probability of the chosen gesture); ``predict.json`` records the run, the folds used and the
-files. The labels are the argmax of the probabilities: the fold models' mean (``--ensemble``, the
-default) or one fold's (``--fold U``), before any online segment decoding. A run with inferred
+probability of the chosen gesture); ``predict.json`` records the run, the folds used, the decoder
+and the files. The labels are those the run printed as ``decoded_*``: the probabilities (the fold
+models' mean, ``--ensemble``, the default, or one fold's, ``--fold U``) through the online
+decoder the run's folds chose (``model.decoder``); ``--raw``: their argmax, undecoded (also a
+run without a decoder). A run with inferred
 context (``ci``) infers it with each fold's own context model; a run that reads the annotated
 COMPASS context (``c``) or video features is refused in one line.
 """
@@ -17,24 +19,15 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from surgact.data.jigsaws_format import read_kinematics
 from surgact.errors import ConfigError
-from surgact.experiment.identity import model_label
-from surgact.runtime.trained_run import (
-    FoldModel,
-    Recording,
-    Run,
-    check_applicable,
-    ensemble_probabilities,
-    finished_run,
-    fold_models,
-    frame_probabilities,
-)
-from surgact.utils.provenance import refuse_existing, write_json_atomic
+
+if TYPE_CHECKING:  # imported where used: ``surgact predict --help`` loads no torch
+    from surgact.models.decoding import Decoder
+    from surgact.runtime.trained_run import FoldModel, Recording, Run
 
 FPS = 30
 
@@ -90,6 +83,9 @@ def outputs_of(out: Path, files: list[Path]) -> dict[Path, list[Path]]:
 
 def read_recordings(run: Run, files: list[Path]) -> list[Recording]:
     """Every file read and checked (columns, numbers; what the run needs) before any is labelled."""
+    from surgact.data.jigsaws_format import read_kinematics
+    from surgact.runtime.trained_run import Recording, check_applicable
+
     recordings = [Recording(f.stem, read_kinematics(f), str(f)) for f in files]
     for recording in recordings:
         check_applicable(run, recording)
@@ -97,9 +93,19 @@ def read_recordings(run: Run, files: list[Path]) -> list[Recording]:
 
 
 def predict(
-    run: Run, models: list[FoldModel], files: list[Path], out: Path, mode: str
+    run: Run,
+    models: list[FoldModel],
+    files: list[Path],
+    out: Path,
+    mode: str,
+    decoder: Decoder | None = None,
 ) -> dict[str, Any]:
-    """Label every file (all read and checked first), then write the outputs."""
+    """Label every file (all read and checked first; through ``decoder`` if given), then write
+    the outputs."""
+    from surgact.experiment.identity import model_label
+    from surgact.runtime.trained_run import ensemble_probabilities, frame_probabilities
+    from surgact.utils.provenance import write_json_atomic
+
     recordings = read_recordings(run, files)
     task, classes = run.surgical_task, run.classes
     label = f"{run.config['features']['name']} [{model_label(run.model, run.causality)}], {mode}"
@@ -114,7 +120,7 @@ def predict(
     out.mkdir(parents=True, exist_ok=True)
     for file, recording, probs in results:
         transcript, table, png = outputs_of(out, [file])[file]
-        labels = probs.argmax(1)
+        labels = probs.argmax(1) if decoder is None else decoder.decode(probs)
         transcript.write_text(transcript_text(labels, classes))
         table.write_text(probabilities_csv(probs, classes))
         timeline_png(png, probs, classes, f"{recording.name} ({label})")
@@ -132,6 +138,7 @@ def predict(
         "features": run.config["features"]["name"],
         "folds": [m.fold for m in models],
         "mode": mode,
+        "decoder": decoder.describe() if decoder is not None else None,
         "classes": [f"G{c}" for c in classes],
         "checkpoints": [str(m.path) for m in models],
         "files": written,
@@ -154,8 +161,18 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="mean of every fold model's probabilities (the default)",
     )
+    parser.add_argument(
+        "--raw",
+        action="store_true",
+        help="write the probabilities' argmax, without the run's online decoder",
+    )
     parser.add_argument("--overwrite", action="store_true", help="replace files already there")
     args = parser.parse_args(argv)
+    from surgact.experiment.identity import model_label
+    from surgact.runtime.decoders import run_decoder
+    from surgact.runtime.trained_run import finished_run, fold_models
+    from surgact.utils.provenance import refuse_existing
+
     run = finished_run(args.run)
     files = kinematics_files(args.kinematics)
     out = Path(args.out)
@@ -167,7 +184,10 @@ def main(argv: list[str] | None = None) -> int:
     read_recordings(run, files)  # bad input refused before the models load
     models = fold_models(run, [args.fold] if args.fold else None)
     mode = f"fold {args.fold}" if args.fold else f"ensemble of {len(models)} folds"
-    summary = predict(run, models, files, out, mode)
+    decoder = None if args.raw else run_decoder(run, [m.fold for m in models])
+    if decoder is not None:
+        mode += f", decoder {decoder.kind} (lag {decoder.lag_ms:.0f} ms)"
+    summary = predict(run, models, files, out, mode, decoder)
     for name, entry in summary["files"].items():
         print(
             f"{name}: {entry['frames']} frames, {entry['segments']} segments -> "

@@ -73,6 +73,7 @@ class GestureGrammar:
         return cls(counts / counts.sum(1, keepdims=True), mean_length, frames / frames.sum())
 
 
+GRAMMAR_FIELDS = ("transitions", "mean_length", "prior")
 PARAMETERS = {"none": set(), "hysteresis": {"k", "lag"}, "hmm": {"duration", "sharpness"}}
 
 
@@ -128,7 +129,40 @@ class Decoder:
         return out
 
     def describe(self) -> dict:
-        return {"kind": self.kind, "params": dict(self.params), "lag_ms": self.lag_ms}
+        """The decoder as a fold result records it (:meth:`from_record` rebuilds it): the hmm
+        decoder with its gesture grammar (fitted on the fold's training transcripts)."""
+        record = {"kind": self.kind, "params": dict(self.params), "lag_ms": self.lag_ms}
+        if self.kind == "hmm" and self.grammar is not None:
+            g = self.grammar
+            record["grammar"] = {
+                "transitions": g.transitions.tolist(),
+                "mean_length": g.mean_length.tolist(),
+                "prior": g.prior.tolist(),
+            }
+        return record
+
+    @classmethod
+    def from_record(cls, record: dict, where: str) -> Decoder:
+        """The decoder a fold result recorded (``decoder.chosen``); ConfigError naming ``where``
+        when it cannot be rebuilt (an hmm decoder recorded without its grammar)."""
+        kind, params = record.get("kind"), record.get("params") or {}
+        if not isinstance(kind, str) or not isinstance(params, dict):
+            raise ConfigError(f"{where}: decoder.chosen is no decoder record ({record!r})")
+        grammar = None
+        if kind == "hmm":
+            saved = record.get("grammar")
+            if not isinstance(saved, dict):
+                raise ConfigError(
+                    f"{where}: the hmm decoder was recorded without its gesture grammar (a run "
+                    "from before it was); use --raw for the undecoded labels"
+                )
+            try:
+                grammar = GestureGrammar(
+                    *(np.asarray(saved[k], dtype=np.float64) for k in GRAMMAR_FIELDS)
+                )
+            except (KeyError, TypeError, ValueError):
+                raise ConfigError(f"{where}: the hmm decoder's grammar is malformed") from None
+        return cls(kind, dict(params), grammar)
 
 
 def candidate_decoders(kind: str, grammar: GestureGrammar) -> list[Decoder]:

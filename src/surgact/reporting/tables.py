@@ -190,6 +190,29 @@ def table1_window(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     return Table("table1_window", title, _header(["window acc", "window edit"]), out, records)
 
 
+DECODED_METRICS = ("acc", "edit", "f1@10", "f1@25", "f1@50")
+
+
+def table1_decoded(rows: dict[RowKey, Row]) -> Table:
+    """The recognition rows' labels after their online decoder (``decoded_*``, what the run
+    prints beside the raw per-frame labels) and the decoder's added latency."""
+    out, records = [], []
+    columns = [*(f"decoded {m}" for m in DECODED_METRICS), "decoder lag ms"]
+    for key in sorted(rows, key=lambda k: k.name):
+        row = rows[key]
+        if key.task != "recognition" or row.stat("decoded_acc") is None:
+            continue
+        name = row_label(key.features) + key.model_suffix
+        metrics = [(f"decoded {m}", f"decoded_{m}", None, 1) for m in DECODED_METRICS]
+        cells, recs = _compare("table1_decoded", row, name, metrics)
+        lag = row.stat("decoder_lag_ms")
+        cells.append(_ours(lag, 0, expected_folds(key)) if lag else "-")
+        out.append(cells)
+        records += recs
+    title = "Table I after the online decoder (decoded_*: the labels a live run shows)"
+    return Table("table1_decoded", title, _header(columns), out, records)
+
+
 def table2(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     spec = paper["table2"]
     by_source = {g: rows_for(rows, "prediction", g) for g in spec["gesture_sources"]}
@@ -391,6 +414,7 @@ def per_fold_tables(rows: dict[RowKey, Row]) -> list[Table]:
         for seed, per_fold in sorted(rows[key].folds.items()):
             first = next(iter(per_fold.values()))
             wanted = (*GESTURE_METRICS, "f1", "window_acc", "window_edit", "ms_per_window")
+            wanted += tuple(f"decoded_{m}" for m in DECODED_METRICS)
             metrics = [m for m in (*wanted, "rmse_mean") if m in first]
             body, records = [], []
             for user in sorted(per_fold):
@@ -433,7 +457,7 @@ def build_report(root: str | Path | Sequence[str | Path]) -> Report:
         subset = {k: r for k, r in rows.items() if k.group == group}
         label = _group_label(next(iter(subset)))
         group_tables = [table1(subset, paper), causality_table(subset)]
-        group_tables += [table1_window(subset, paper)]
+        group_tables += [table1_window(subset, paper), table1_decoded(subset)]
         group_tables += [table2(subset, paper), table3(subset, paper), baselines(subset)]
         group_tables += [transitions(subset), horizon_steps(subset)]
         group_tables += [context_table(subset), context_gain(subset)]

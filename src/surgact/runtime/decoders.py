@@ -1,0 +1,42 @@
+"""The online decoder of a finished run's folds, as their results recorded it, for the commands
+that label with a run after it finished (``predict``, ``evaluate``): the labels they write and
+score are those the run itself printed as ``decoded_*``."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from surgact.errors import ConfigError, DataError
+from surgact.models.decoding import Decoder
+from surgact.runtime.trained_run import Run
+
+
+def fold_decoder(run: Run, fold: str) -> Decoder | None:
+    """The decoder fold ``fold`` of ``run`` chose (``decoder.chosen`` of its result); None when
+    it has none (a model without ``model.decoder``, or ``none`` chosen)."""
+    path = run.path / "folds" / f"fold_{fold}.json"
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None  # a run whose fold files were not kept: its results.json only
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as error:
+        raise DataError(path, f"unreadable fold result ({type(error).__name__})") from None
+    decoding: Any = record.get("decoder") if isinstance(record, dict) else None
+    chosen = decoding.get("chosen") if isinstance(decoding, dict) else None
+    if not isinstance(chosen, dict) or chosen.get("kind") in (None, "none"):
+        return None
+    return Decoder.from_record(chosen, str(path))
+
+
+def run_decoder(run: Run, folds: list[str]) -> Decoder | None:
+    """The one decoder of ``folds`` (an ensemble labels with the decoder its folds share);
+    ConfigError when the folds chose different ones."""
+    decoders = {fold: fold_decoder(run, fold) for fold in folds}
+    kinds = {json.dumps(d.describe() if d else None, sort_keys=True) for d in decoders.values()}
+    if len(kinds) > 1:
+        raise ConfigError(
+            f"{run.path}: its folds chose different decoders; label with one fold (--fold U) "
+            "or without decoding (--raw)"
+        )
+    return next(iter(decoders.values()), None)
