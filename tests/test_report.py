@@ -236,6 +236,28 @@ def test_results_notebook_executes(
     assert "Table I" in text and f"| recognition k14_c {R} | C | I |" in text
 
 
+@pytest.mark.parametrize("kernel_dir", ["notebooks", "tmp"])
+def test_results_notebook_takes_a_relative_results_folder_from_where_it_was_typed(
+    synthetic_results: Path, monkeypatch: pytest.MonkeyPatch, kernel_dir: str
+) -> None:
+    """As documented (``SURGACT_RESULTS=<dir> jupyter nbconvert --execute ... notebooks/...``
+    from the repository or any folder): nbconvert runs the kernel in notebooks/, the relative
+    folder is the shell's."""
+    nbformat = pytest.importorskip("nbformat", reason="pip install nbformat nbclient ipykernel")
+    nbclient = pytest.importorskip("nbclient", reason="pip install nbclient ipykernel")
+    pytest.importorskip("ipykernel", reason="pip install ipykernel")
+    nb = nbformat.read(REPO / "notebooks" / "results.ipynb", as_version=4)
+    monkeypatch.setenv("PWD", str(synthetic_results.parent))  # the shell's folder
+    monkeypatch.setenv("SURGACT_RESULTS", synthetic_results.name)  # relative to it
+    cwd = REPO / "notebooks" if kernel_dir == "notebooks" else synthetic_results.parent.parent
+    where = {"metadata": {"path": str(cwd)}}
+    nbclient.NotebookClient(nb, timeout=120, kernel_name="python3", resources=where).execute()
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs]
+    assert not [o for o in outputs if o.output_type == "error"]
+    text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
+    assert f"{synthetic_results}: " in text
+
+
 def test_table2_gt_column_from_an_end_to_end_run(tmp_path: Path) -> None:
     """With only a recognized run, its gt_* scores fill the ground-truth column, marked '*'."""
     root = tmp_path / "results"
