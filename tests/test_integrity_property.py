@@ -249,3 +249,57 @@ def test_random_damage_of_a_data_root_ends_in_a_result_or_one_clear_error(
     )
     outcome(cfg, out)
     assert written_outside(sandbox, before, [out]) == []
+
+
+# -- extreme numbers in every bounded setting ------------------------------------------------------
+BOUNDED_SIZES = [
+    "model.net.d_model",
+    "model.net.ff_dim",
+    "model.net.kernel_size",
+    "model.net.pool_kernel",
+    "model.net.n_layers",
+    "model.net.n_heads",
+    "task.datamodule.window",
+    "task.datamodule.batch_size",
+    "task.datamodule.train_stride",
+    "latency_windows",
+    "fold_workers",
+]
+BOUNDED_AMOUNTS = [  # floats and long loops: only values that are refused or cheap
+    "model.lr_factor",
+    "model.warmup_steps",
+    "model.weight_decay",
+    "data.source.mean_duration_s",
+    "data.source.difficulty",
+    "trainer.max_epochs",
+]
+EXTREME = ["-1", "0", "1e9", "100000", "2147483648", "-1e9", "inf", "-inf", "nan", "1e-320"]
+EXTREME_SETTING = st.one_of(
+    st.tuples(
+        st.sampled_from(BOUNDED_SIZES), st.sampled_from([*EXTREME, "1", "2", "3001", "4097"])
+    ),
+    st.tuples(st.sampled_from(BOUNDED_AMOUNTS), st.sampled_from(EXTREME)),
+)
+
+
+@settings(
+    max_examples=EXAMPLES,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(changes=st.lists(EXTREME_SETTING, min_size=1, max_size=3))
+def test_extreme_numbers_in_bounded_settings_end_in_a_result_or_one_clear_error(
+    sandbox: Path, changes: list[tuple[str, str]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(sandbox)
+    out = sandbox / f"run_{len(list(sandbox.iterdir()))}"
+    before = set(sandbox.rglob("*"))
+    try:
+        cfg = compose_cfg(out, *SYNTHETIC, *(f"{key}={value}" for key, value in changes))
+    except (HydraException, OmegaConfBaseException, ValueError):
+        return  # refused by Hydra's own override parser (one line on the command line)
+    if outcome(cfg, out) == "refused":
+        assert not out.exists() or not any(out.iterdir())  # refused: nothing left behind
+    assert written_outside(sandbox, before, [out]) == []
+    shutil.rmtree(out, ignore_errors=True)
