@@ -112,3 +112,38 @@ def test_near_copies_are_grouped_and_other_trials_are_not() -> None:
     }
     assert same_recordings(arrays) == [["Suturing_B001", "Suturing_D001", "Suturing_E001"]]
     assert same_recordings({k: v for k, v in arrays.items() if k[-4] in "FGH"}) == []
+
+
+# -- report rows keyed by data identity ------------------------------------------------------------
+def test_report_keeps_other_data_settings_apart_and_still_refuses_changed_data(
+    tmp_path: Path,
+) -> None:
+    """CI's tiny synthetic rows (other source settings) get tables of their own beside the full
+    synthetic set's; data of the same settings but another content is still refused."""
+    import json
+
+    from test_report import write_cell
+
+    from surgact.reporting.cells import ReportError
+    from surgact.reporting.tables import build_report
+
+    root = tmp_path / "results"
+    for user, base in (("B", 70.0), ("C", 74.0)):
+        write_cell(root / "full", "recognition", "k14", user, base, data="synthetic")
+        tiny = write_cell(root / "tiny", "recognition", "k14", user, base - 30, data="synthetic")
+        result = json.loads(tiny.read_text())
+        result["config"]["data"]["source"] = {**result["config"]["data"]["source"], "users": "BC"}
+        result["data_hash"] = "e" * 64
+        tiny.write_text(json.dumps(result))
+    report = build_report(root)
+    assert len(report.rows) == 2  # one row per data set, never one mixed row
+    firsts = [t for t in report.tables if t.name.startswith("table1_synthetic")]
+    assert len(firsts) == 2 and len({t.name for t in firsts}) == 2
+    assert all("source.users=" in t.title for t in firsts), [t.title for t in firsts]
+    moved = json.loads(tiny.read_text())
+    moved["config"]["data"]["root"] = "/elsewhere"  # a place, not a setting: the same data set
+    tiny.write_text(json.dumps(moved))
+    assert len(build_report(root).rows) == 2
+    write_cell(root / "full", "recognition", "k14", "D", 50.0, data="synthetic", data_hash="f" * 64)
+    with pytest.raises(ReportError, match="mixes results of different data"):
+        build_report(root)

@@ -56,11 +56,14 @@ class RowKey:
     protocol: str = "louo"  # fold_protocol
     model: str = ""  # the model option (surgact.experiment.identity.model_name)
     causality: str | None = None  # offline | lookahead | causal (None: unknown)
+    # the data set's settings (data_identity): CI's tiny synthetic set is not the full one
+    data_identity: str = ""
 
     @property
-    def group(self) -> tuple[str, str, str]:
-        """Rows of one group share a table: data set, surgical task, fold protocol."""
-        return (self.data, self.surgical_task, self.protocol)
+    def group(self) -> tuple[str, str, str, str]:
+        """Rows of one group share a table: data set (its name and settings), surgical task,
+        fold protocol."""
+        return (self.data, self.surgical_task, self.protocol, self.data_identity)
 
     @property
     def model_tag(self) -> str:
@@ -151,6 +154,36 @@ def load_paper() -> dict[str, Any]:
 
 
 # ----- reading a results folder -------------------------------------------------------------------
+# Data settings that say where the data lies, not what it is (a moved root is the same data; its
+# content is checked by the data hash).
+DATA_PLACES = ("root", "compass_root", "cache_dir", "video")
+
+
+def data_settings(data: dict[str, Any]) -> dict[str, Any]:
+    """The settings that make a data set what it is, as dotted names (``source.users``, ...):
+    ``config.data`` without the places (:data:`DATA_PLACES`) and the output name."""
+    flat: dict[str, Any] = {}
+
+    def walk(node: Any, prefix: str) -> None:
+        for key, value in (node or {}).items():
+            if key in DATA_PLACES or str(key).startswith("_"):
+                continue
+            if key == "exclude" and not value:  # nothing excluded: as before data.exclude
+                continue
+            if isinstance(value, dict):
+                walk(value, f"{prefix}{key}.")
+            else:
+                flat[f"{prefix}{key}"] = value
+
+    walk(data if isinstance(data, dict) else {}, "")
+    return flat
+
+
+def data_identity(data: dict[str, Any]) -> str:
+    """The data set's settings as one canonical text (rows of other data never share a row)."""
+    return json.dumps(data_settings(data), sort_keys=True, default=str)
+
+
 def _row_key(header: dict[str, Any]) -> tuple[RowKey, int]:
     config = header["config"]
     task = str(config.get("task", {}).get("name", header.get("task", "?")))
@@ -171,6 +204,7 @@ def _row_key(header: dict[str, Any]) -> tuple[RowKey, int]:
         protocol=protocol,
         model=model,
         causality=how,
+        data_identity=data_identity(data),
     )
     return key, int(config.get("seed", 0))
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 from collections.abc import Sequence
@@ -431,8 +432,26 @@ def per_fold_tables(rows: dict[RowKey, Row]) -> list[Table]:
     return tables
 
 
-def _group_label(key: RowKey) -> str:
-    return f"data: {key.data}, task: {key.surgical_task}, protocol: {key.protocol}"
+def _group_label(key: RowKey, keys: Sequence[RowKey]) -> str:
+    """The table group's data set, surgical task and protocol; a data set of several settings in
+    the report (e.g. CI's tiny synthetic set beside the full one) is named by what differs."""
+    data = key.data
+    others = {k.data_identity for k in keys if k.data == key.data}
+    if len(others) > 1:
+        mine = json.loads(key.data_identity)
+        every = [json.loads(o) for o in sorted(others)]
+        differ = sorted(n for n in set().union(*every) if len({str(e.get(n)) for e in every}) > 1)
+        data += " (" + ", ".join(f"{n}={mine.get(n)}" for n in differ) + ")"
+    return f"data: {data}, task: {key.surgical_task}, protocol: {key.protocol}"
+
+
+def _group_name(group: tuple[str, ...], groups: Sequence[tuple[str, ...]]) -> str:
+    """A file-name part of a group: its data, task and protocol, and a short digest of its data
+    settings when one data set comes with several."""
+    *named, identity = group
+    several = len({g[-1] for g in groups if g[0] == group[0]}) > 1
+    digest = "_" + hashlib.sha256(identity.encode()).hexdigest()[:8] if several else ""
+    return "_".join(named) + digest
 
 
 def build_report(root: str | Path | Sequence[str | Path]) -> Report:
@@ -455,7 +474,7 @@ def build_report(root: str | Path | Sequence[str | Path]) -> Report:
     # one set of tables per data set, surgical task and fold protocol (never mixed)
     for group in groups:
         subset = {k: r for k, r in rows.items() if k.group == group}
-        label = _group_label(next(iter(subset)))
+        label = _group_label(next(iter(subset)), list(rows))
         group_tables = [table1(subset, paper), causality_table(subset)]
         group_tables += [table1_window(subset, paper), table1_decoded(subset)]
         group_tables += [table2(subset, paper), table3(subset, paper), baselines(subset)]
@@ -464,7 +483,7 @@ def build_report(root: str | Path | Sequence[str | Path]) -> Report:
         tables += group_tables
         for table in group_tables:
             table.title += f" [{label}]"
-            table.name += "_" + "_".join(group) if len(groups) > 1 else ""
+            table.name += "_" + _group_name(group, groups) if len(groups) > 1 else ""
     tables = [t for t in tables if t.rows]
     return Report(roots[0], rows, tables, per_fold_tables(rows), roots)
 
