@@ -21,7 +21,7 @@ import hashlib
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
@@ -31,11 +31,10 @@ from surgact.data.folds import PROTOCOLS, check_protocol
 from surgact.errors import ConfigError
 from surgact.experiment.identity import model_label
 from surgact.experiment.results import format_table, summarize
-from surgact.experiment.tasks.common import score_sequences
-from surgact.runtime.decoders import fold_decoder
-from surgact.runtime.trained_run import Recording, Run, check_applicable, finished_run, fold_models
-from surgact.runtime.trained_run import frame_probabilities as probabilities
 from surgact.utils.provenance import provenance, refuse_existing, write_json_atomic
+
+if TYPE_CHECKING:  # imported where used: ``surgact evaluate --help`` loads no torch
+    from surgact.runtime.trained_run import Recording, Run
 
 
 def data_config(run: Run, overrides: list[str]) -> DictConfig:
@@ -58,6 +57,8 @@ def data_config(run: Run, overrides: list[str]) -> DictConfig:
 
 def recording_of(trial: Any) -> Recording:
     """A trial's labeled frames (what the offline evaluation scores) as a recording."""
+    from surgact.runtime.trained_run import Recording
+
     keep = trial.labeled_mask()
     context = trial.context[keep] if trial.context is not None else None
     video = {k: v[keep] for k, v in trial.video.items()}
@@ -84,6 +85,11 @@ def default_out(run: Run, cfg: DictConfig) -> Path:
 def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = None) -> dict:
     """Score the run's fold models on ``cfg``'s data; write the results folder ``out``."""
     from hydra.utils import instantiate
+
+    from surgact.experiment.tasks.common import score_sequences
+    from surgact.runtime.decoders import fold_decoder
+    from surgact.runtime.trained_run import check_applicable, fold_models
+    from surgact.runtime.trained_run import frame_probabilities as probabilities
 
     started = time.time()
     protocol = check_protocol(str(run.config.get("fold_protocol", "louo")))
@@ -177,6 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--overwrite", action="store_true", help="replace results already there")
     parser.add_argument("overrides", nargs="*", help="data overrides, e.g. data.root=...")
     args = parser.parse_args(argv)
+    from surgact.runtime.trained_run import finished_run
+
     run = finished_run(args.run)
     cfg = data_config(run, list(args.overrides))
     out = Path(args.out) if args.out else default_out(run, cfg)

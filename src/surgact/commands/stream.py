@@ -13,18 +13,17 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
 from surgact.config import require_extra
 from surgact.data.features import GESTURE_PART
 from surgact.errors import ConfigError
-from surgact.runtime.backends import BACKENDS
-from surgact.runtime.pipeline import StreamingPipeline, WindowResult
-from surgact.runtime.run_folder import run_header
-from surgact.utils.latency import percentiles
+from surgact.runtime.backend_names import BACKENDS
+
+if TYPE_CHECKING:  # imported where used: ``surgact stream --help`` loads no torch
+    from surgact.runtime.pipeline import StreamingPipeline, WindowResult
 
 
 def load_trial(run_dir: str | Path, fold: str, trial: str) -> tuple[np.ndarray, np.ndarray]:
@@ -32,6 +31,7 @@ def load_trial(run_dir: str | Path, fold: str, trial: str) -> tuple[np.ndarray, 
     frames (the offline evaluation's timeline), loaded through the run's data config."""
     from surgact.data.datamodule import prepare_trials
     from surgact.data.features import modalities_for
+    from surgact.runtime.run_folder import run_header
     from surgact.utils.registry import build_source
 
     header = run_header(run_dir, fold)
@@ -62,6 +62,8 @@ def load_trial(run_dir: str | Path, fold: str, trial: str) -> tuple[np.ndarray, 
 def check_test_trial(run_dir: str | Path, fold: str, trial: str) -> None:
     """ConfigError unless ``trial`` is a test trial of the run's fold ``fold`` (its fold JSON's
     split): any other trial was trained or validated on, so a replay would score seen data."""
+    from surgact.runtime.run_folder import run_header
+
     header = run_header(run_dir, fold)
     test = (header.get("fold") or {}).get("test")
     if not isinstance(test, list):
@@ -172,6 +174,12 @@ def main(argv: list[str] | None = None) -> int:
         require_extra("export", "--backend onnx")  # before the run is read
     if args.out and not args.overwrite:
         refuse_existing([args.out])  # before anything runs
+    import torch
+
+    from surgact.runtime.pipeline import StreamingPipeline
+    from surgact.runtime.run_folder import run_header
+    from surgact.utils.latency import percentiles
+
     pipe = StreamingPipeline.from_run(
         args.run,
         args.fold,

@@ -31,10 +31,10 @@ import torch
 from torch import nn
 
 from surgact.errors import ConfigError
+from surgact.runtime.backend_names import BACKENDS  # noqa: F401 (re-exported)
 from surgact.runtime.export_forms import export_form
 from surgact.runtime.graphs import PipelineGraph, PredictionGraph
 
-BACKENDS = ("eager", "export", "aoti", "onnx")
 OPSET = 17
 Runner = Callable[..., tuple[np.ndarray, ...]]
 
