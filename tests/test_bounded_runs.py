@@ -329,3 +329,21 @@ def test_bench_writes_into_the_run_folder_or_outputs_never_the_working_folder() 
     assert bench.default_out("latency", "runs/a") == Path("runs/a/bench_latency.json")
     away = bench.default_out("train", None)
     assert away.parts[:2] == ("outputs", "bench") and away.name.startswith("bench_train_")
+
+
+# -- help is instant: no heavy import before the arguments are parsed ------------------------------
+@pytest.mark.parametrize("command", ["predict", "evaluate", "stream", "check-data", "report"])
+def test_help_imports_neither_torch_nor_lightning(command: str) -> None:
+    code = (
+        "import sys\n"
+        "from surgact.commands.cli import main\n"
+        "try:\n"
+        f"    main([{command!r}, '--help'])\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print('HEAVY', sorted(m for m in ('torch', 'lightning') if m in sys.modules))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(REPO / "src")}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
+    assert "usage: surgact" in done.stdout and "HEAVY []" in done.stdout, done.stdout[-300:]
