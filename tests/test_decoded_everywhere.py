@@ -84,6 +84,7 @@ def test_predict_applies_the_runs_decoder_unless_raw(
         raw_entry = json.loads((raw / "predict.json").read_text())["files"][name]
         # hysteresis k=30 removes every run shorter than 30 frames: never more segments
         assert entry["segments"] <= raw_entry["segments"]
+        assert entry["ground_truth"] is None  # no transcript beside the copied files
         lines = Path(entry["transcript"]).read_text().splitlines()
         lengths = [int(b) - int(a) + 1 for a, b, _ in (line.split() for line in lines)]
         assert all(n >= 30 for n in lengths[1:-1]), lengths  # inner segments last >= k frames
@@ -99,3 +100,35 @@ def test_a_recorded_hmm_decoder_is_rebuilt_with_its_grammar() -> None:
     assert Decoder.from_record(hysteresis.describe(), "x").describe() == hysteresis.describe()
     with pytest.raises(Exception, match="recorded without its gesture grammar"):
         Decoder.from_record({"kind": "hmm", "params": {"duration": 1.0, "sharpness": 1.0}}, "x")
+
+
+@pytest.mark.slow
+def test_predict_shows_the_ground_truth_when_a_transcript_exists(
+    stream_run: Path, tmp_path: Path, jigsaws_mini: Path
+) -> None:
+    kinematics = jigsaws_mini / "JIGSAWS/Suturing/kinematics/AllGestures"
+    path = sorted(kinematics.glob("*.txt"))[0]
+    out = tmp_path / "out"
+    assert (
+        cli(["predict", "--run", str(stream_run), "--kinematics", str(path), "--out", str(out)])
+        == 0
+    )
+    entry = json.loads((out / "predict.json").read_text())["files"][str(path)]
+    assert entry["ground_truth"] == str(
+        jigsaws_mini / "JIGSAWS/Suturing/transcriptions" / path.name
+    )
+
+
+def test_the_timeline_has_a_truth_row_only_when_the_truth_is_given() -> None:
+    import matplotlib.pyplot as plt
+
+    from surgact.utils.figures import prediction_timeline_figure
+
+    probs = np.random.default_rng(0).dirichlet(np.ones(3), size=60)
+    truth = np.array([-1] * 10 + [0] * 20 + [2] * 30)
+    with_truth = prediction_timeline_figure(probs, ["G1", "G2", "G3"], "t", truth=truth)
+    without = prediction_timeline_figure(probs, ["G1", "G2", "G3"], "t")
+    rows = [[a.get_ylabel() for a in f.axes] for f in (with_truth, without)]
+    assert rows == [["truth", "predicted", "probability"], ["predicted", "probability"]]
+    for fig in (with_truth, without):
+        plt.close(fig)

@@ -6,7 +6,8 @@ Every kinematics file (JIGSAWS format, 76 values a line; a folder: its ``*.txt``
 ``--out``: ``<name>.txt``, the recognized gestures as a JIGSAWS transcript (``start end Gk``,
 1-based inclusive frames, every frame labelled), ``<name>_probabilities.csv`` (a row per frame:
 ``frame`` and one column per gesture class) and ``<name>.png`` (the timeline, with the
-probability of the chosen gesture); ``predict.json`` records the run, the folds used, the decoder
+probability of the chosen gesture, and the ground truth above it when the JIGSAWS layout holds
+the recording's transcript, ``<task>/transcriptions/<name>.txt``); ``predict.json`` records the run, the folds used, the decoder
 and the files. The labels are those the run printed as ``decoded_*``: the probabilities (the fold
 models' mean, ``--ensemble``, the default, or one fold's, ``--fold U``) through the online
 decoder the run's folds chose (``model.decoder``); ``--raw``: their argmax, undecoded (also a
@@ -64,11 +65,42 @@ def probabilities_csv(probs: np.ndarray, classes: list[int]) -> str:
     return "\n".join([header, *rows]) + "\n"
 
 
-def timeline_png(path: Path, probs: np.ndarray, classes: list[int], title: str) -> None:
+def timeline_png(
+    path: Path,
+    probs: np.ndarray,
+    classes: list[int],
+    title: str,
+    labels: np.ndarray | None = None,
+    truth: np.ndarray | None = None,
+) -> None:
     from surgact.utils.figures import prediction_timeline_figure, save_figure
 
-    fig = prediction_timeline_figure(probs, [f"G{c}" for c in classes], title, fps=FPS)
+    names = [f"G{c}" for c in classes]
+    fig = prediction_timeline_figure(probs, names, title, FPS, labels, truth)
     save_figure(fig, path)
+
+
+def transcript_of(kinematics: Path) -> Path:
+    """Where the JIGSAWS layout keeps a kinematics file's transcript:
+    ``<task>/transcriptions/<name>.txt`` beside ``<task>/kinematics/AllGestures/<name>.txt``."""
+    return kinematics.parent.parent.parent / "transcriptions" / kinematics.name
+
+
+def ground_truth(kinematics: Path, n_frames: int, classes: list[int]) -> np.ndarray | None:
+    """Class indices of the recording's transcript when one exists (-1: unlabelled frames and
+    gestures outside the run's classes); None without one, or one that does not parse."""
+    from surgact.data.jigsaws_format import read_transcript
+    from surgact.errors import SurgactError
+
+    path = transcript_of(kinematics)
+    if not path.is_file():
+        return None
+    try:
+        gestures = read_transcript(path, n_frames)
+    except SurgactError:
+        return None  # the labels do not depend on it; the figure then shows none
+    index = {g: i for i, g in enumerate(classes)}
+    return np.array([index.get(int(g), -1) for g in gestures], dtype=np.int64)
 
 
 def outputs_of(out: Path, files: list[Path]) -> dict[Path, list[Path]]:
@@ -123,13 +155,15 @@ def predict(
         labels = probs.argmax(1) if decoder is None else decoder.decode(probs)
         transcript.write_text(transcript_text(labels, classes))
         table.write_text(probabilities_csv(probs, classes))
-        timeline_png(png, probs, classes, f"{recording.name} ({label})")
+        truth = ground_truth(file, len(labels), classes)
+        timeline_png(png, probs, classes, f"{recording.name} ({label})", labels, truth)
         written[str(file)] = {
             "frames": int(len(labels)),
             "segments": len(segments(labels)),
             "transcript": str(transcript),
             "probabilities": str(table),
             "timeline": str(png),
+            "ground_truth": str(transcript_of(file)) if truth is not None else None,
         }
     summary = {
         "run": str(run.path),

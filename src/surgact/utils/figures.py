@@ -73,32 +73,47 @@ def trajectory_figure(
 
 
 def prediction_timeline_figure(
-    probs: np.ndarray, class_names: Sequence[str], title: str, fps: float = 30
+    probs: np.ndarray,
+    class_names: Sequence[str],
+    title: str,
+    fps: float = 30,
+    labels: np.ndarray | None = None,
+    truth: np.ndarray | None = None,
 ) -> Figure:
-    """A recording without ground truth: the recognized gestures (argmax of ``probs``, ``[T, C]``)
-    and, below, the probability of the chosen gesture over time."""
+    """The recognized gestures of a recording (``labels``, class indices; default: the argmax of
+    ``probs``, ``[T, C]``), above them the ground truth when a transcript gives it (``truth``,
+    class indices, -1 where no segment covers the frame, shown blank) and, below, the
+    probability of the chosen gesture over time."""
     n_classes = len(class_names)
     cmap = ListedColormap(plt.get_cmap("tab20")(np.linspace(0, 1, 20))[:n_classes])
-    pred = probs.argmax(1)
+    cmap.set_bad("white")
+    pred = probs.argmax(1) if labels is None else np.asarray(labels)
+    rows = ([("truth", truth)] if truth is not None else []) + [("predicted", pred)]
     fig, axes = plt.subplots(
-        2, 1, figsize=(12, 2.6), sharex=True, gridspec_kw={"height_ratios": [1, 1.4]}
+        len(rows) + 1,
+        1,
+        figsize=(12, 2.6 + 0.6 * (len(rows) - 1)),
+        sharex=True,
+        gridspec_kw={"height_ratios": [1] * len(rows) + [1.4]},
     )
     seconds = len(pred) / fps
-    axes[0].imshow(
-        pred[None, :],
-        aspect="auto",
-        cmap=cmap,
-        vmin=-0.5,
-        vmax=n_classes - 0.5,
-        interpolation="nearest",
-        extent=(0, seconds, 0, 1),
-    )
-    axes[0].set_yticks([])
-    axes[0].set_ylabel("predicted", rotation=0, ha="right", va="center")
-    axes[1].plot(np.arange(len(pred)) / fps, probs.max(1), linewidth=0.8, color="black")
-    axes[1].set_ylim(0, 1.02)
-    axes[1].set_ylabel("probability", rotation=0, ha="right", va="center")
-    axes[1].set_xlabel("time (s)")
+    for ax, (name, row) in zip(axes, rows, strict=False):
+        shown = np.ma.masked_less(np.asarray(row, dtype=float), 0)
+        ax.imshow(
+            shown[None, :],
+            aspect="auto",
+            cmap=cmap,
+            vmin=-0.5,
+            vmax=n_classes - 0.5,
+            interpolation="nearest",
+            extent=(0, seconds, 0, 1),
+        )
+        ax.set_yticks([])
+        ax.set_ylabel(name, rotation=0, ha="right", va="center")
+    axes[-1].plot(np.arange(len(pred)) / fps, probs.max(1), linewidth=0.8, color="black")
+    axes[-1].set_ylim(0, 1.02)
+    axes[-1].set_ylabel("probability", rotation=0, ha="right", va="center")
+    axes[-1].set_xlabel("time (s)")
     handles = [plt.Rectangle((0, 0), 1, 1, color=cmap(i)) for i in range(n_classes)]
     fig.suptitle(title, fontsize=9)
     fig.legend(handles, class_names, ncol=n_classes, loc="lower center", fontsize=7, frameon=False)
