@@ -7,11 +7,11 @@ Every kinematics file (JIGSAWS format, 76 values a line; a folder: its ``*.txt``
 1-based inclusive frames, every frame labelled), ``<name>_probabilities.csv`` (a row per frame:
 ``frame`` and one column per gesture class) and ``<name>.png`` (the timeline, with the
 probability of the chosen gesture, and the ground truth above it when the JIGSAWS layout holds
-the recording's transcript, ``<task>/transcriptions/<name>.txt``); ``predict.json`` records the run, the folds used, the decoder
-and the files. The labels are those the run printed as ``decoded_*``: the probabilities (the fold
-models' mean, ``--ensemble``, the default, or one fold's, ``--fold U``) through the online
-decoder the run's folds chose (``model.decoder``); ``--raw``: their argmax, undecoded (also a
-run without a decoder). A run with inferred
+the recording's transcript, ``<task>/transcriptions/<name>.txt``); ``predict.json`` records
+the run, the folds used, the decoder and the files. The labels are those the run printed as
+``decoded_*``: the probabilities (the fold models' mean, ``--ensemble``, the default, or one
+fold's, ``--fold U``) through the online decoder the run's folds chose (``model.decoder``);
+``--raw``: their argmax, undecoded (also a run without a decoder). A run with inferred
 context (``ci``) infers it with each fold's own context model; a run that reads the annotated
 COMPASS context (``c``) or video features is refused in one line.
 """
