@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from surgact.config import require_extra
 from surgact.data.features import KINEMATIC_WIDTHS
 from surgact.errors import ConfigError
 from surgact.runtime.backends import (
@@ -279,23 +280,26 @@ class _EpochTimer:
 
 def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
     """Train one fold (or, with ``row``, every fold) with Hydra ``overrides``; time it."""
-    from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 
-    from surgact.config import CONFIG_DIR
+    from surgact.config import compose_checked
     from surgact.experiment import fold_data, loop
-    from surgact.experiment.tasks.common import build_datamodule, build_module
+    from surgact.experiment.tasks.common import (
+        LearningCheck,
+        build_datamodule,
+        build_module,
+        check_accelerator,
+        check_trained,
+        check_training_settings,
+        one_epoch_steps,
+    )
 
-    out = tempfile.mkdtemp(prefix="surgact-bench-")
-    base = [
-        f"output_dir={out}",
-        "~logger",
-        "figures=false",
-        "latency_windows=0",
-        "trainer.enable_progress_bar=false",
-    ]
-    with initialize_config_dir(str(Path(CONFIG_DIR).resolve()), version_base=None):
-        cfg = compose("train", overrides=base + overrides)
+    base = ["~logger", "figures=false", "latency_windows=0", "trainer.enable_progress_bar=false"]
+    cfg = compose_checked(overrides, "bench train", fixed=[*base, "output_dir=BENCH_OUT"])
+    check_accelerator(cfg.trainer)
+    check_training_settings(cfg)
+    out = tempfile.mkdtemp(prefix="surgact-bench-")  # once the settings are accepted
+    cfg.output_dir = out
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     started = time.perf_counter()
@@ -322,8 +326,12 @@ def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
     dm = build_datamodule(cfg, trials, user, "recognition")
     module = build_module(cfg, dm, {}, in_dim=dm.n_features, n_classes=len(dm.classes))
     timer = _EpochTimer()
-    trainer = instantiate(cfg.trainer, logger=False, callbacks=[timer], enable_checkpointing=False)
+    callbacks = [timer, LearningCheck()]
+    trainer = instantiate(
+        cfg.trainer, logger=False, callbacks=callbacks, enable_checkpointing=False
+    )
     trainer.fit(module, datamodule=dm)
+    check_trained(trainer, one_epoch_steps(trainer, dm))
     n_windows = len(dm.train_set)
     epochs, train = np.asarray(timer.epochs), np.asarray(timer.train)
     return {
@@ -414,6 +422,15 @@ def table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def default_out(kind: str, run: str | None) -> Path:
+    """Where a benchmark's JSON goes without ``--out``: into the run folder it timed, else under
+    ``outputs/bench/`` (ignored by git, as training runs' ``outputs/``), never the working
+    folder itself."""
+    if run:
+        return Path(run) / f"bench_{kind}.json"
+    return Path("outputs") / "bench" / f"bench_{kind}_{time.strftime('%Y-%m-%d_%H-%M-%S')}.json"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="surgact bench", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="kind", required=True)
@@ -458,12 +475,19 @@ def main(argv: list[str] | None = None) -> int:
     da.add_argument("--repeats", type=int, default=3, help="timed loads of each kind")
     da.add_argument("--cache-dir", default=None, help="parse cache (default: a temporary one)")
     for p in (lat, tr, da):
-        p.add_argument("--out", default=None, help="JSON file (default bench_<kind>.json)")
+        p.add_argument(
+            "--out",
+            default=None,
+            help="JSON file (default: <run>/bench_<kind>.json with --run, else "
+            "outputs/bench/bench_<kind>_<time>.json)",
+        )
         p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     args = parser.parse_args(argv)
-    out = args.out or f"bench_{args.kind}.json"
+    out = args.out or default_out(args.kind, getattr(args, "run", None))
     if not args.overwrite:
         refuse_existing([out])  # before anything is timed
+    if args.kind == "latency" and "onnx" in args.backends.split(","):
+        require_extra("export", "--backends onnx")  # before anything is built or timed
     if args.kind == "latency":
         report = bench_latency(
             args.groups.split(","),

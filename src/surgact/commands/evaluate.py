@@ -9,7 +9,8 @@ model). The overrides compose the data config (``conf/``, as for ``train.py``); 
 features, classes and fold protocol are kept. The results folder (default
 ``outputs/evaluate/<task>/<data>/<surgical task>/<model>/<features>/<time>``, never inside the
 run) holds ``folds/fold_<U>.json`` and ``results.json`` like a training run's (test metrics acc,
-edit, F1@k, window_acc, window_edit; no decoded_*, val_* or timing columns), so ``surgact report``
+edit, F1@k, window_acc, window_edit, and decoded_* with the decoder each fold chose, as the run
+printed them; no val_* or timing columns), so ``surgact report``
 reads it; the report's Table I is printed.
 """
 
@@ -20,7 +21,7 @@ import hashlib
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
@@ -31,24 +32,21 @@ from surgact.errors import ConfigError
 from surgact.experiment.identity import model_label
 from surgact.experiment.results import format_table, summarize
 from surgact.experiment.run_folder import RunFolder
-from surgact.experiment.tasks.common import score_sequences
-from surgact.runtime.trained_run import Recording, Run, check_applicable, finished_run, fold_models
-from surgact.runtime.trained_run import frame_probabilities as probabilities
 from surgact.utils.provenance import provenance, refuse_existing
+
+if TYPE_CHECKING:  # imported where used: ``surgact evaluate --help`` loads no torch
+    from surgact.runtime.trained_run import Recording, Run
 
 
 def data_config(run: Run, overrides: list[str]) -> DictConfig:
     """``conf/train.yaml`` with the data overrides; refused when its classes are not the run's.
     Its ``output_dir`` is a placeholder until :func:`main` chose the results folder."""
-    from hydra import compose, initialize_config_dir
-
-    from surgact.config import CONFIG_DIR
+    from surgact.config import compose_checked
 
     bad = [o for o in overrides if not o.lstrip("+~").startswith("data")]
     if bad:
         raise ConfigError(f"evaluate takes data overrides only (data=..., data.<key>=...): {bad}")
-    with initialize_config_dir(str(Path(CONFIG_DIR).resolve()), version_base="1.3"):
-        cfg = compose("train", overrides=[*overrides, "output_dir=EVALUATE_OUT"])
+    cfg = compose_checked(overrides, "evaluate", fixed=["output_dir=EVALUATE_OUT"])
     classes = [int(c) for c in cfg.data.classes]
     if classes != run.classes:
         raise ConfigError(
@@ -60,6 +58,8 @@ def data_config(run: Run, overrides: list[str]) -> DictConfig:
 
 def recording_of(trial: Any) -> Recording:
     """A trial's labeled frames (what the offline evaluation scores) as a recording."""
+    from surgact.runtime.trained_run import Recording
+
     keep = trial.labeled_mask()
     context = trial.context[keep] if trial.context is not None else None
     video = {k: v[keep] for k, v in trial.video.items()}
@@ -86,6 +86,11 @@ def default_out(run: Run, cfg: DictConfig) -> Path:
 def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = None) -> dict:
     """Score the run's fold models on ``cfg``'s data; write the results folder ``out``."""
     from hydra.utils import instantiate
+
+    from surgact.experiment.tasks.common import score_sequences
+    from surgact.runtime.decoders import fold_decoder
+    from surgact.runtime.trained_run import check_applicable, fold_models
+    from surgact.runtime.trained_run import frame_probabilities as probabilities
 
     started = time.time()
     protocol = check_protocol(str(run.config.get("fold_protocol", "louo")))
@@ -121,14 +126,22 @@ def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = Non
         test = [t for t in trials if PROTOCOLS[protocol](t) == model.fold]
         if not test:
             continue
-        stitched, targets = {}, {}
+        stitched, targets, probs = {}, {}, {}
         for trial in test:
             recording = recording_of(trial)
             check_applicable(run, recording)
-            stitched[trial.name] = probabilities(model, recording, run.surgical_task).argmax(1)
+            probs[trial.name] = probabilities(model, recording, run.surgical_task)
+            stitched[trial.name] = probs[trial.name].argmax(1)
             gestures = trial.gestures[trial.labeled_mask()]
             targets[trial.name] = np.array([class_index[int(g)] for g in gestures], np.int64)
-        metrics = score_sequences(stitched, targets, window=int(model.meta.get("window", 30)))
+        window = int(model.meta.get("window", 30))
+        metrics = score_sequences(stitched, targets, window=window)
+        decoder = fold_decoder(run, model.fold)
+        if decoder is not None:  # the labels the run printed as decoded_*, scored likewise
+            decoded = {n: decoder.decode(p) for n, p in probs.items()}
+            scores = score_sequences(decoded, targets, window=window)
+            metrics.update({f"decoded_{k}": v for k, v in scores.items()})
+            metrics["decoder_lag_ms"] = decoder.lag_ms
         per_fold[model.fold] = metrics
         fold_files[model.fold] = {
             **header,
@@ -171,6 +184,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--overwrite", action="store_true", help="replace results already there")
     parser.add_argument("overrides", nargs="*", help="data overrides, e.g. data.root=...")
     args = parser.parse_args(argv)
+    from surgact.runtime.trained_run import finished_run
+
     run = finished_run(args.run)
     cfg = data_config(run, list(args.overrides))
     out = Path(args.out) if args.out else default_out(run, cfg)
@@ -186,11 +201,9 @@ def main(argv: list[str] | None = None) -> int:
         f"\nevaluate {run.path} ({model_label(run.model, run.causality)}) on {where} | "
         f"{run.config['features']['name']} | {len(results['per_fold'])} fold(s)"
     )
-    columns = [
-        c
-        for c in ("acc", "edit", "f1@10", "f1@25", "f1@50", "window_acc")
-        if c in results["summary"]
-    ]
+    shown = ("acc", "edit", "f1@10", "f1@25", "f1@50", "window_acc")
+    shown += ("decoded_acc", "decoded_edit", "decoded_f1@10")
+    columns = [c for c in shown if c in results["summary"]]
     print(format_table(results["per_fold"], results["summary"], columns))
     from surgact.reporting.render import to_markdown
     from surgact.reporting.tables import build_report

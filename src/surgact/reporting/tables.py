@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 from collections.abc import Sequence
 from pathlib import Path
@@ -188,6 +189,29 @@ def table1_window(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
     if any(r["paper"] is not None for r in records):
         title += " beside the paper's acc / edit"
     return Table("table1_window", title, _header(["window acc", "window edit"]), out, records)
+
+
+DECODED_METRICS = ("acc", "edit", "f1@10", "f1@25", "f1@50")
+
+
+def table1_decoded(rows: dict[RowKey, Row]) -> Table:
+    """The recognition rows' labels after their online decoder (``decoded_*``, what the run
+    prints beside the raw per-frame labels) and the decoder's added latency."""
+    out, records = [], []
+    columns = [*(f"decoded {m}" for m in DECODED_METRICS), "decoder lag ms"]
+    for key in sorted(rows, key=lambda k: k.name):
+        row = rows[key]
+        if key.task != "recognition" or row.stat("decoded_acc") is None:
+            continue
+        name = row_label(key.features) + key.model_suffix
+        metrics = [(f"decoded {m}", f"decoded_{m}", None, 1) for m in DECODED_METRICS]
+        cells, recs = _compare("table1_decoded", row, name, metrics)
+        lag = row.stat("decoder_lag_ms")
+        cells.append(_ours(lag, 0, expected_folds(key)) if lag else "-")
+        out.append(cells)
+        records += recs
+    title = "Table I after the online decoder (decoded_*: the labels a live run shows)"
+    return Table("table1_decoded", title, _header(columns), out, records)
 
 
 def table2(rows: dict[RowKey, Row], paper: dict[str, Any]) -> Table:
@@ -391,6 +415,7 @@ def per_fold_tables(rows: dict[RowKey, Row]) -> list[Table]:
         for seed, per_fold in sorted(rows[key].folds.items()):
             first = next(iter(per_fold.values()))
             wanted = (*GESTURE_METRICS, "f1", "window_acc", "window_edit", "ms_per_window")
+            wanted += tuple(f"decoded_{m}" for m in DECODED_METRICS)
             metrics = [m for m in (*wanted, "rmse_mean") if m in first]
             body, records = [], []
             for user in sorted(per_fold):
@@ -407,8 +432,26 @@ def per_fold_tables(rows: dict[RowKey, Row]) -> list[Table]:
     return tables
 
 
-def _group_label(key: RowKey) -> str:
-    return f"data: {key.data}, task: {key.surgical_task}, protocol: {key.protocol}"
+def _group_label(key: RowKey, keys: Sequence[RowKey]) -> str:
+    """The table group's data set, surgical task and protocol; a data set of several settings in
+    the report (e.g. CI's tiny synthetic set beside the full one) is named by what differs."""
+    data = key.data
+    others = {k.data_identity for k in keys if k.data == key.data}
+    if len(others) > 1:
+        mine = json.loads(key.data_identity)
+        every = [json.loads(o) for o in sorted(others)]
+        differ = sorted(n for n in set().union(*every) if len({str(e.get(n)) for e in every}) > 1)
+        data += " (" + ", ".join(f"{n}={mine.get(n)}" for n in differ) + ")"
+    return f"data: {data}, task: {key.surgical_task}, protocol: {key.protocol}"
+
+
+def _group_name(group: tuple[str, ...], groups: Sequence[tuple[str, ...]]) -> str:
+    """A file-name part of a group: its data, task and protocol, and a short digest of its data
+    settings when one data set comes with several."""
+    *named, identity = group
+    several = len({g[-1] for g in groups if g[0] == group[0]}) > 1
+    digest = "_" + hashlib.sha256(identity.encode()).hexdigest()[:8] if several else ""
+    return "_".join(named) + digest
 
 
 def build_report(root: str | Path | Sequence[str | Path]) -> Report:
@@ -431,16 +474,16 @@ def build_report(root: str | Path | Sequence[str | Path]) -> Report:
     # one set of tables per data set, surgical task and fold protocol (never mixed)
     for group in groups:
         subset = {k: r for k, r in rows.items() if k.group == group}
-        label = _group_label(next(iter(subset)))
+        label = _group_label(next(iter(subset)), list(rows))
         group_tables = [table1(subset, paper), causality_table(subset)]
-        group_tables += [table1_window(subset, paper)]
+        group_tables += [table1_window(subset, paper), table1_decoded(subset)]
         group_tables += [table2(subset, paper), table3(subset, paper), baselines(subset)]
         group_tables += [transitions(subset), horizon_steps(subset)]
         group_tables += [context_table(subset), context_gain(subset)]
         tables += group_tables
         for table in group_tables:
             table.title += f" [{label}]"
-            table.name += "_" + "_".join(group) if len(groups) > 1 else ""
+            table.name += "_" + _group_name(group, groups) if len(groups) > 1 else ""
     tables = [t for t in tables if t.rows]
     return Report(roots[0], rows, tables, per_fold_tables(rows), roots)
 
