@@ -31,6 +31,13 @@ net:
   # stages run at 30 / frame_step Hz (each block of frames averaged; labels repeated back):
   # 6 = 5 Hz, the receptive field of a stage 2047 blocks = 6.8 min, the whole of any trial
   frame_step: 6
+  # the 30 Hz frames of future a label may see beyond the end of its frame block: null = the
+  # whole trial (offline, not real time); 0 = none (a label at most one block, 0.2 s, late);
+  # 30 = 1 s. A finite budget (future // frame_step model frames) is spread over the layers:
+  # centred kernels in the first layers of a stage until its share is spent, causal after
+  future: null
+  # how the budget is shared among the stages: even | first (all in the prediction stage)
+  future_spread: even
 # 4e-3 with 30 epochs: on unseen validation users above 1e-3 and 2e-3, level with 8e-3
 # (docs/archive/2026-12-21_generalization.md)
 lr: 0.004

@@ -9,7 +9,17 @@ logits are repeated back to every frame), which widens the receptive field and d
 ``n_models`` > 1 is a seed ensemble: independent members trained side by side (each its own
 loss), whose prediction is the mean of their probabilities.
 
-There is no streaming graph: an offline run cannot be streamed or exported
+``future`` bounds what a label may see of the future (bounded-future dilated convolutions):
+``None`` (the default) is the whole trial, as above; an integer is a budget of 30 Hz frames,
+``future // frame_step`` model frames, spread over the layers (:func:`stage_futures`): a layer
+with future ``f`` pads ``f`` frames on the right and ``(kernel_size - 1) * dilation - f`` on the
+left, so a stage's future is the sum of its layers' and the final output's the sum of its
+stages'. With a budget of ``b`` model frames the label of frame ``t`` (block ``t // frame_step``)
+depends on the input frames up to the end of its block plus ``b * frame_step`` frames, at most
+``t + frame_step - 1 + future``: ``future=0`` waits only for the end of its block (0.2 s at
+``frame_step`` 6). The block mean uses only its own block's frames.
+
+A whole-trial run (``future=None``) has no streaming graph: it cannot be streamed or exported
 (``surgact.runtime.run_folder.load_recognition`` refuses it).
 """
 
@@ -35,24 +45,67 @@ from surgact.models.recognition_stream import (
 )
 
 FIRST_STAGES = ("tcn", "bigru")
+# how a finite future budget is shared among the stages (stage_futures)
+FUTURE_SPREADS = ("even", "first")
+
+
+def layer_futures(n_layers: int, kernel_size: int, budget: int) -> list[int]:
+    """The future (model frames) of each of a stage's layers (dilation ``2**i``) for a stage
+    budget: centred kernels from the first layer on while the budget lasts, the layer where it
+    runs out gets what is left (a kernel shifted towards the past), every later layer is causal.
+    A budget above a stage's centred future (the whole trial in practice) is capped there."""
+    futures: list[int] = []
+    for i in range(n_layers):
+        f = min((kernel_size - 1) // 2 * 2**i, budget)
+        futures.append(f)
+        budget -= f
+    return futures
+
+
+def stage_futures(
+    n_stages: int, n_layers: int, kernel_size: int, budget: int, spread: str
+) -> list[list[int]]:
+    """Each stage's :func:`layer_futures` for a model-frame ``budget`` over all stages (they run
+    one after the other, so their futures add up): ``even`` splits it over the stages (the
+    remainder to the first ones), ``first`` gives it all to the prediction stage."""
+    if spread not in FUTURE_SPREADS:
+        raise ConfigError(f"model.net.future_spread={spread!r}: choose one of {FUTURE_SPREADS}")
+    if spread == "first":
+        shares = [budget] + [0] * (n_stages - 1)
+    else:
+        shares = [budget // n_stages + (i < budget % n_stages) for i in range(n_stages)]
+    return [layer_futures(n_layers, kernel_size, share) for share in shares]
 
 
 class AcausalResidualLayer(nn.Module):
-    """MS-TCN's dilated residual layer: a centred (past and future) dilated convolution."""
+    """MS-TCN's dilated residual layer: a centred (past and future) dilated convolution, or,
+    with ``future`` set, one that sees ``future`` frames ahead (padded ``future`` on the right,
+    the rest of the kernel's span on the left)."""
 
-    def __init__(self, channels: int, kernel_size: int, dilation: int, dropout: float) -> None:
+    def __init__(
+        self,
+        channels: int,
+        kernel_size: int,
+        dilation: int,
+        dropout: float,
+        future: int | None = None,
+    ) -> None:
         super().__init__()
-        pad = (kernel_size - 1) // 2 * dilation
+        span = (kernel_size - 1) * dilation
+        self.pad = None if future is None else (span - future, future)
+        pad = span // 2 if future is None else 0
         self.conv = nn.Conv1d(channels, channels, kernel_size, padding=pad, dilation=dilation)
         self.mix = nn.Conv1d(channels, channels, 1)
         self.dropout = nn.Dropout(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x + self.dropout(self.mix(F.relu(self.conv(x))))
+        h = x if self.pad is None else F.pad(x, self.pad)
+        return x + self.dropout(self.mix(F.relu(self.conv(h))))
 
 
 class AcausalStage(nn.Module):
-    """One MS-TCN stage: 1x1 in, dilated residual layers (dilation 2^i), 1x1 to logits."""
+    """One MS-TCN stage: 1x1 in, dilated residual layers (dilation 2^i), 1x1 to logits.
+    ``futures``: each layer's future (None: centred kernels)."""
 
     def __init__(
         self,
@@ -62,11 +115,16 @@ class AcausalStage(nn.Module):
         n_layers: int,
         kernel_size: int,
         dropout: float,
+        futures: Sequence[int] | None = None,
     ) -> None:
         super().__init__()
         self.inp = nn.Conv1d(in_dim, channels, 1)
+        per_layer = futures if futures is not None else [None] * n_layers
         self.layers = nn.Sequential(
-            *(AcausalResidualLayer(channels, kernel_size, 2**i, dropout) for i in range(n_layers))
+            *(
+                AcausalResidualLayer(channels, kernel_size, 2**i, dropout, f)
+                for i, f in enumerate(per_layer)
+            )
         )
         self.out = nn.Conv1d(channels, n_classes, 1)
 
@@ -117,6 +175,8 @@ class OfflineRecognizer(nn.Module):
         feature_dropout: float,
         frame_step: int,
         categorical: Sequence[Sequence] = (),
+        future: int | None = None,
+        future_spread: str = "even",
     ) -> None:
         super().__init__()
         if first_stage not in FIRST_STAGES:
@@ -127,7 +187,21 @@ class OfflineRecognizer(nn.Module):
             raise ConfigError(
                 f"model.net.kernel_size={kernel_size}: must be odd (a centred kernel)"
             )
+        if future is not None and first_stage != "tcn":
+            raise ConfigError(
+                f"model.net.future={future}: a bounded future needs model.net.first_stage=tcn "
+                f"(got {first_stage!r}, which reads the whole trial)"
+            )
+        if future is not None and future < 0:
+            raise ConfigError(f"model.net.future={future}: must be >= 0 or null (whole trial)")
         self.frame_step = int(frame_step)
+        self.future = future
+        self.futures: list[list[int]] | None = (
+            None
+            if future is None
+            else stage_futures(n_stages, n_layers, kernel_size, future // frame_step, future_spread)
+        )
+        futures = self.futures or [None] * n_stages
         self.inputs = CategoricalInputs(in_dim, categorical)
         self.feature_dropout = nn.Dropout1d(feature_dropout)  # whole feature channels
         width = self.inputs.out_dim
@@ -135,16 +209,25 @@ class OfflineRecognizer(nn.Module):
         if first_stage == "bigru":
             first = BiGRUStage(width, gru_hidden, n_classes, gru_layers, dropout)
         else:
-            first = AcausalStage(width, channels, n_classes, n_layers, kernel_size, dropout)
+            first = AcausalStage(
+                width, channels, n_classes, n_layers, kernel_size, dropout, futures[0]
+            )
         later = (
-            AcausalStage(n_classes, channels, n_classes, n_layers, kernel_size, dropout)
-            for _ in range(n_stages - 1)
+            AcausalStage(n_classes, channels, n_classes, n_layers, kernel_size, dropout, f)
+            for f in futures[1:]
         )
         self.stages = nn.ModuleList([first, *later])
 
+    @property
+    def future_frames(self) -> int | None:
+        """The 30 Hz frames past the end of its block that a label sees (None: the whole trial)."""
+        if self.futures is None:
+            return None
+        return sum(map(sum, self.futures)) * self.frame_step
+
     def downsample(self, x: torch.Tensor) -> torch.Tensor:
         """``[B, T, F]`` -> ``[B, ceil(T / step), F]``: the mean of each block of frames (the
-        last block padded with the last frame)."""
+        last block padded with the last frame, so no block reads a frame of another)."""
         step = self.frame_step
         if step == 1:
             return x
@@ -173,7 +256,8 @@ class OfflineRecognizer(nn.Module):
 class OfflineEnsemble(nn.Module):
     """``n_models`` independent recognizers (``model.net``); ``forward`` gives each member's
     stage logits (for its own loss), :meth:`predict` the log of the mean of their probabilities
-    ``[B, T, C]``."""
+    ``[B, T, C]``. ``future`` / ``future_spread``: :class:`OfflineRecognizer`'s, the same for
+    every member."""
 
     def __init__(
         self,
@@ -191,9 +275,12 @@ class OfflineEnsemble(nn.Module):
         feature_dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
         frame_step: Annotated[int, Bounds(ge=1)],
         categorical: Sequence[Sequence] = (),
+        future: Annotated[int | None, Bounds(ge=0)] = None,
+        future_spread: Annotated[str, Bounds(choices=FUTURE_SPREADS)] = "even",
     ) -> None:
         super().__init__()
         self.frame_step = int(frame_step)
+        self.future = future
         self.members = nn.ModuleList(
             OfflineRecognizer(
                 in_dim,
@@ -209,6 +296,8 @@ class OfflineEnsemble(nn.Module):
                 feature_dropout,
                 frame_step,
                 categorical,
+                future,
+                future_spread,
             )
             for _ in range(n_models)
         )
