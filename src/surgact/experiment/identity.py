@@ -13,7 +13,11 @@ Causality says when a frame's label is known:
 * ``lookahead``: a fixed time after the frame (the window models and streaming models with a 1 s
   lookahead: a label once its 1 s window is complete),
 * ``causal``: on the frame's arrival (per-frame baselines, ``lookahead=0``, prediction from the
-  observed past).
+  observed past; ``recognition_offline`` with ``model.net.future=0``: at the end of its frame
+  block).
+
+``recognition_offline`` is offline unless ``model.net.future`` bounds its future (then
+``lookahead``, or ``causal`` at 0).
 """
 
 from __future__ import annotations
@@ -85,6 +89,10 @@ def causality(
         # the network's setting (model.net.lookahead); results written before model.net: flat
         lookahead = (model_cfg.get("net") or {}).get("lookahead", model_cfg.get("lookahead", 30))
         return "causal" if lookahead == 0 else "lookahead"
+    if name == "recognition_offline":
+        future = ((config.get("model") or {}).get("net") or {}).get("future")
+        if future is not None:
+            return "causal" if future == 0 else "lookahead"
     return DEFAULT_CAUSALITY.get(name)
 
 

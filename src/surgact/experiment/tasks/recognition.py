@@ -81,8 +81,9 @@ def run_fold(
         metrics = {**score_sequences(stitched, targets, window=dm.window), **ctx_metrics}
     metrics.update(validation_metrics(module, dm))
 
-    offline = run_identity(cfg)["causality"] == "offline"
-    if cfg.latency_windows and not offline:  # an offline model has no live window
+    # an offline model (and a bounded-future one without a streaming graph) has no live window
+    live = hasattr(module.net, "streaming_graph")
+    if cfg.latency_windows and live and run_identity(cfg)["causality"] != "offline":
         metrics["ms_per_window"] = window_latency(module, dm, int(cfg.latency_windows))
 
     return recognition_result(
