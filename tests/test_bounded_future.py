@@ -1,0 +1,113 @@
+"""``model.net.future`` of the offline recognizer: a label sees at most ``future`` frames past the
+end of its frame block; ``null`` is the whole-trial network as before."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from test_recognition_offline import SMALL, offline_run
+
+from surgact.errors import ConfigError
+from surgact.models.recognition_offline import (
+    OfflineEnsemble,
+    OfflineRecognizer,
+    layer_futures,
+    stage_futures,
+)
+
+
+def make_net(
+    future: int | None, frame_step: int, spread: str = "even", n_stages: int = 3
+) -> OfflineRecognizer:
+    torch.manual_seed(0)
+    settings = {**SMALL, "n_layers": 5, "n_stages": n_stages, "frame_step": frame_step}
+    net = OfflineRecognizer(5, 4, **settings, future=future, future_spread=spread)
+    return net.eval()
+
+
+def last_frame_seen(net: OfflineRecognizer, x: torch.Tensor, t: int) -> int:
+    """The last input frame the label of frame ``t`` depends on (its gradient is not 0)."""
+    x = x.clone().requires_grad_(True)
+    (grad,) = torch.autograd.grad(net.predict(x)[0, t].sum(), x)
+    return int((grad[0].abs().sum(dim=1) > 0).nonzero().max())
+
+
+def test_the_budget_is_spent_on_the_first_layers_of_the_stages():
+    assert layer_futures(6, 3, 5) == [1, 2, 2, 0, 0, 0]  # centred 1, 2, then 2 of 4 left
+    assert layer_futures(3, 5, 100) == [2, 4, 8]  # capped at centred kernels
+    assert stage_futures(4, 6, 3, 5, "even") == [[1, 1, 0, 0, 0, 0]] + [[1, 0, 0, 0, 0, 0]] * 3
+    assert stage_futures(3, 6, 3, 5, "first") == [[1, 2, 2, 0, 0, 0]] + [[0] * 6] * 2
+    with pytest.raises(ConfigError, match="future_spread"):
+        stage_futures(2, 3, 3, 1, "last")
+
+
+@pytest.mark.parametrize("spread", ["even", "first"])
+@pytest.mark.parametrize(
+    ("future", "frame_step"), [(0, 1), (0, 6), (6, 6), (13, 6), (30, 6), (30, 1)]
+)
+def test_a_label_does_not_see_past_its_block_and_future(future, frame_step, spread):
+    net = make_net(future, frame_step, spread)
+    x = torch.randn(1, 180, 5)
+    budget = future // frame_step * frame_step  # what the model-frame budget covers
+    with torch.no_grad():
+        before = net.predict(x)[0]
+    for t in (0, 31, 77, 100):
+        end = (t // frame_step + 1) * frame_step - 1 + future  # end of t's block + future
+        changed = x.clone()
+        changed[:, end + 1 :] = torch.randn_like(changed[:, end + 1 :]) * 5
+        with torch.no_grad():
+            after = net.predict(changed)[0]
+        assert torch.equal(before[t], after[t]), f"frame {t} saw past frame {end}"
+        # and the whole budget is used: the label depends on the last frame it may see
+        block_end = (t // frame_step + 1) * frame_step - 1
+        assert last_frame_seen(net, x, t) == block_end + budget
+    assert net.future_frames == budget
+
+
+def test_no_future_is_the_whole_trial_network():
+    whole = make_net(None, 6)
+    assert whole.futures is None and whole.future_frames is None
+    x = torch.randn(1, 120, 5)
+    x_late = x.clone()
+    x_late[:, 100:] += 3.0
+    with torch.no_grad():
+        assert not torch.allclose(whole.predict(x)[0, :10], whole.predict(x_late)[0, :10])
+    # the same weights with a budget above every stage's centred span: centred everywhere
+    centred = make_net(10_000, 6)
+    assert centred.futures == [[1, 2, 4, 8, 16]] * 3
+    centred.load_state_dict(whole.state_dict())  # the same parameters: old checkpoints load
+    with torch.no_grad():
+        torch.testing.assert_close(centred.predict(x), whole.predict(x), rtol=0, atol=1e-6)
+
+
+def test_a_bounded_future_needs_the_convolutional_first_stage():
+    with pytest.raises(ConfigError, match="first_stage=tcn"):
+        OfflineRecognizer(5, 4, **{**SMALL, "first_stage": "bigru"}, future=30)
+    with pytest.raises(ConfigError, match=">= 0"):
+        OfflineRecognizer(5, 4, **SMALL, future=-1)
+
+
+def test_every_ensemble_member_gets_the_bound():
+    settings = {k: v for k, v in SMALL.items()}
+    ensemble = OfflineEnsemble(5, 4, n_models=2, **settings, future=2, future_spread="first")
+    assert [m.future_frames for m in ensemble.members] == [2, 2]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["Suturing", "Needle_Passing", "Knot_Tying"])
+def test_a_bounded_future_run_trains_on_every_task_and_is_labelled(task, tmp_path):
+    results = offline_run(
+        tmp_path,
+        f"data.task={task}",
+        "data.source.users=BCD",
+        "trainer.max_epochs=2",
+        "model.net.frame_step=3",
+        "model.net.future=6",
+    )
+    fold = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
+    assert results["causality"] == fold["causality"] == "lookahead"
+    assert fold["config"]["model"]["net"]["future"] == 6
+    assert 0 < results["per_fold"]["B"]["acc"] <= 100
+    assert "ms_per_window" not in results["per_fold"]["B"]
