@@ -10,12 +10,16 @@ import torch
 from test_recognition_offline import SMALL, offline_run
 
 from surgact.errors import ConfigError
+from surgact.experiment.checkpoints import load_module
 from surgact.models.recognition_offline import (
     OfflineEnsemble,
+    OfflineRecognitionModule,
     OfflineRecognizer,
     layer_futures,
     stage_futures,
 )
+from surgact.runtime.bounded_stream import load_bounded_step, stream_trial
+from surgact.runtime.pipeline import StreamingPipeline
 
 
 def make_net(
@@ -111,3 +115,16 @@ def test_a_bounded_future_run_trains_on_every_task_and_is_labelled(task, tmp_pat
     assert fold["config"]["model"]["net"]["future"] == 6
     assert 0 < results["per_fold"]["B"]["acc"] <= 100
     assert "ms_per_window" not in results["per_fold"]["B"]
+    # the trained fold streams block by block as its whole-trial forward
+    checkpoint = tmp_path / "folds" / "fold_B" / "checkpoints" / "best.ckpt"
+    step, meta = load_bounded_step(checkpoint)
+    assert step.delay == 2 and meta["classes"] == fold["classes"]
+    x = torch.randn(40, len(meta["scaler_mean"]))
+    module = load_module(OfflineRecognitionModule, checkpoint)
+    with torch.no_grad():
+        whole = module.net.predict(x[None])[0]
+    torch.testing.assert_close(stream_trial(step, x), whole, rtol=0, atol=1e-5)
+    # the streaming commands do not take it yet: one line that says so
+    with pytest.raises(ConfigError, match="bounded-future") as refused:
+        StreamingPipeline.from_run(tmp_path, "B")
+    assert len(str(refused.value).splitlines()) == 1

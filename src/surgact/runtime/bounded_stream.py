@@ -18,13 +18,22 @@ probability, as :meth:`~surgact.models.recognition_offline.OfflineEnsemble.predi
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from surgact.errors import ConfigError
-from surgact.models.recognition_offline import OfflineEnsemble, OfflineRecognizer
+from surgact.experiment.checkpoints import load_module
+from surgact.models.recognition_offline import (
+    OfflineEnsemble,
+    OfflineRecognitionModule,
+    OfflineRecognizer,
+)
+from surgact.runtime.run_folder import checkpoint_meta
 
 NOT_ENDED = 2**40  # ``end`` while the trial is still running
 
@@ -139,3 +148,11 @@ def stream_trial(step: nn.Module, features: np.ndarray | torch.Tensor, run=None)
             if n >= step.delay:
                 out.append(log_probs[0])
     return torch.cat(out)[:length]
+
+
+def load_bounded_step(path: str | Path) -> tuple[BoundedFutureStep, dict[str, Any]]:
+    """The streaming step and meta (the fold's normalizer: ``scaler_mean`` / ``scaler_scale``,
+    features, classes) of a bounded-future ``model=recognition_offline`` checkpoint."""
+    meta = checkpoint_meta(path)
+    module = load_module(OfflineRecognitionModule, path)
+    return BoundedFutureStep(module.net).eval(), meta

@@ -97,6 +97,13 @@ def load_recognition(
         raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not recognition")
     cls = recognition_class(path, meta)
     if module_causality(f"{cls.__module__}.{cls.__qualname__}") == "offline":
+        future = (read_checkpoint(path)["hyper_parameters"].get("net") or {}).get("future")
+        if future is not None:
+            raise ConfigError(
+                f"checkpoint {path}: a bounded-future offline recognizer (model.net.future="
+                f"{future}) streams through surgact.runtime.bounded_stream.load_bounded_step; "
+                "the stream, predict, export and bench commands do not take it yet"
+            )
         raise ConfigError(
             f"checkpoint {path}: an offline recognizer (it sees the whole trial, not real time) "
             "cannot be streamed or exported; use a model=recognition_stream run"
