@@ -322,14 +322,17 @@ class OfflineRecognitionModule(GestureSequenceModule):
         weight_decay: Annotated[float, Bounds(ge=0.0)],
         smooth_weight: Annotated[float, Bounds(ge=0.0)],
         smooth_tau: Annotated[float, Bounds(gt=0.0)],
+        decoder: str = "none",
+        decoder_params: dict | None = None,
         categorical: Sequence[Sequence] = (),
         position_columns: Sequence[int] = (),
         meta: dict | None = None,
         val_metrics: MetricCollection | None = None,
     ) -> None:
         """``net``: ``model.net``, an :class:`OfflineEnsemble` partial. ``position_columns``:
-        passed by the fold runner to every sequence model; unused. ``val_metrics``: as
-        :class:`surgact.models.recognition_stream.StreamRecognitionModule`."""
+        passed by the fold runner to every sequence model; unused. ``val_metrics``, ``decoder``
+        (the fold runner's online decoder, for a bounded-future network; ``none`` by default):
+        as :class:`surgact.models.recognition_stream.StreamRecognitionModule`."""
         super().__init__()
         self.save_hyperparameters(ignore=["net", "val_metrics"])
         self._build_backbone(net, in_dim, n_classes)
