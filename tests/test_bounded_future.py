@@ -124,6 +124,16 @@ def test_a_bounded_future_run_trains_on_every_task_and_is_labelled(task, tmp_pat
     with torch.no_grad():
         whole = module.net.predict(x[None])[0]
     torch.testing.assert_close(stream_trial(step, x), whole, rtol=0, atol=1e-5)
+    # a checkpoint saved before model.net.future and model.decoder loads as the whole trial
+    state = torch.load(checkpoint, weights_only=False)
+    hparams = state["hyper_parameters"]
+    for key in ("decoder", "decoder_params"):
+        hparams.pop(key)
+    for key in ("future", "future_spread"):
+        hparams["net"].pop(key)
+    older = tmp_path / "older.ckpt"
+    torch.save(state, older)
+    assert load_module(OfflineRecognitionModule, older).net.members[0].futures is None
     # the streaming commands do not take it yet: one line that says so
     with pytest.raises(ConfigError, match="bounded-future") as refused:
         StreamingPipeline.from_run(tmp_path, "B")

@@ -18,7 +18,10 @@ def make_ensemble(future: int | None, frame_step: int, n_models: int = 1) -> Off
     torch.manual_seed(0)
     settings = {**SMALL, "n_layers": 5, "n_stages": 3, "frame_step": frame_step}
     settings["feature_dropout"] = 0.2
-    return OfflineEnsemble(5, 4, n_models=n_models, **settings, future=future).eval()
+    ensemble = OfflineEnsemble(
+        5, 4, n_models=n_models, **settings, future=future, future_spread="even"
+    )
+    return ensemble.eval()
 
 
 def whole_trial(net: OfflineEnsemble, x: torch.Tensor) -> torch.Tensor:

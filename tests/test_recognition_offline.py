@@ -73,7 +73,8 @@ def test_frame_step_averages_blocks_and_repeats_the_logits():
 
 def test_an_ensemble_predicts_the_mean_of_its_members_probabilities():
     torch.manual_seed(0)
-    ensemble = OfflineEnsemble(5, 4, n_models=3, **{**SMALL, "n_layers": 3})
+    settings = {**SMALL, "n_layers": 3, "future": None, "future_spread": "even"}
+    ensemble = OfflineEnsemble(5, 4, n_models=3, **settings)
     ensemble.eval()
     x = torch.randn(1, 30, 5)
     with torch.no_grad():

@@ -41,6 +41,15 @@ RENAMED_MODULES = {
 # elsewhere (the sequence models' aug_noise / aug_scale: task.datamodule.augmentation today);
 # dropped on load, as they do not change the trained model.
 RETIRED_HPARAMS = ("aug_noise", "aug_scale")
+# Settings added after checkpoints were saved without them, by class: the value that is what
+# those checkpoints did (the offline recognizer's bounded future and decoder, 2026-12-24).
+ADDED_SETTINGS = {
+    "surgact.models.recognition_offline.OfflineRecognitionModule": {
+        "decoder": "none",
+        "decoder_params": None,
+    },
+    "surgact.models.recognition_offline.OfflineEnsemble": {"future": None, "future_spread": "even"},
+}
 # expect keys compared with the model's hyper-parameters rather than with meta
 HPARAM_KEYS = ("in_dim", "n_classes")
 META_KEYS = ("task", "features", "classes", "test_user", "data_hash", "window")
@@ -126,6 +135,10 @@ def load_module(cls: type, path: str | Path, state: Mapping[str, Any] | None = N
     meta = hparams.get("meta")
     if isinstance(meta, Mapping) and meta.get("module") in RENAMED_MODULES:
         hparams["meta"] = {**meta, "module": RENAMED_MODULES[meta["module"]]}
+    hparams = {**ADDED_SETTINGS.get(f"{cls.__module__}.{cls.__qualname__}", {}), **hparams}
+    net = hparams.get("net")
+    if isinstance(net, Mapping) and str(net.get("_target_")) in ADDED_SETTINGS:
+        hparams["net"] = {**ADDED_SETTINGS[str(net["_target_"])], **net}
     takes = inspect.signature(cls).parameters
     for key in RETIRED_HPARAMS:
         if key not in takes:

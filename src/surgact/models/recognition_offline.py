@@ -274,9 +274,9 @@ class OfflineEnsemble(nn.Module):
         dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
         feature_dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
         frame_step: Annotated[int, Bounds(ge=1)],
+        future: Annotated[int | None, Bounds(ge=0)],
+        future_spread: Annotated[str, Bounds(choices=FUTURE_SPREADS)],
         categorical: Sequence[Sequence] = (),
-        future: Annotated[int | None, Bounds(ge=0)] = None,
-        future_spread: Annotated[str, Bounds(choices=FUTURE_SPREADS)] = "even",
     ) -> None:
         super().__init__()
         self.frame_step = int(frame_step)
@@ -322,8 +322,8 @@ class OfflineRecognitionModule(GestureSequenceModule):
         weight_decay: Annotated[float, Bounds(ge=0.0)],
         smooth_weight: Annotated[float, Bounds(ge=0.0)],
         smooth_tau: Annotated[float, Bounds(gt=0.0)],
-        decoder: str = "none",
-        decoder_params: dict | None = None,
+        decoder: str,
+        decoder_params: dict | None,
         categorical: Sequence[Sequence] = (),
         position_columns: Sequence[int] = (),
         meta: dict | None = None,
