@@ -138,3 +138,17 @@ def test_a_bounded_future_run_trains_on_every_task_and_is_labelled(task, tmp_pat
     with pytest.raises(ConfigError, match="bounded-future") as refused:
         StreamingPipeline.from_run(tmp_path, "B")
     assert len(str(refused.value).splitlines()) == 1
+
+
+def test_the_latency_curve_sweep_runs_every_future_on_both_rows():
+    from test_sweeps import job_dir, jobs
+
+    cfgs = jobs("latency_curve")
+    futures = [0, 6, 15, 30, 60, 150, None]
+    assert [(c.features.name, c.model.net.future) for c in cfgs] == [
+        (f, n) for f in ("k14", "k14_c") for n in futures
+    ]
+    assert {c.model._target_.rsplit(".", 1)[-1] for c in cfgs} == {"OfflineRecognitionModule"}
+    assert {c.trainer.max_epochs for c in cfgs} == {30} and {c.fold for c in cfgs} == {"all"}
+    assert {c.model.decoder for c in cfgs} == {"hysteresis"}
+    assert job_dir(cfgs[3]) == "multirun/latency_curve/synthetic/k14/future_30/seed_0"
