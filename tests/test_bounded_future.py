@@ -9,6 +9,7 @@ import pytest
 import torch
 from test_recognition_offline import SMALL, offline_run
 
+from surgact.commands.cli import main as cli_main
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import load_module
 from surgact.models.recognition_offline import (
@@ -138,6 +139,15 @@ def test_a_bounded_future_run_trains_on_every_task_and_is_labelled(task, tmp_pat
     with pytest.raises(ConfigError, match="bounded-future") as refused:
         StreamingPipeline.from_run(tmp_path, "B")
     assert len(str(refused.value).splitlines()) == 1
+    # surgact export writes its step, parity-checked against eager
+    out = tmp_path / "export"
+    assert cli_main(["export", "--run", str(tmp_path), "--fold", "B", "--out", str(out)]) == 0
+    report = json.loads((out / "meta.json").read_text())
+    assert sorted(report["files"]) == ["recognition.b1.onnx", "recognition.pt2"]
+    assert report["meta"]["future_frames"] == 6 and report["meta"]["delay_blocks"] == 2
+    assert max(d["log_probs"] for d in report["parity"]["recognition"].values()) < 1e-4
+    program = torch.export.load(out / "recognition.pt2").module()
+    torch.testing.assert_close(stream_trial(step, x, program), whole, rtol=0, atol=1e-5)
 
 
 def test_the_latency_curve_sweep_runs_every_future_on_both_rows():

@@ -23,7 +23,9 @@ from surgact.runtime.backends import (
     to_exported,
     to_onnx,
 )
+from surgact.runtime.bounded_stream import checkpoint_future, load_bounded_step, stream_trial
 from surgact.runtime.pipeline import StreamingPipeline
+from surgact.runtime.run_folder import fold_checkpoint
 from surgact.runtime.state import example_windows, initial_state, window_parity
 from surgact.utils.files import write_atomic
 
@@ -40,7 +42,11 @@ def export_run(
     ``torch.export.load(path).module()`` runs it), ``<name>.onnx`` (dynamic batch)
     and ``<name>.b1.onnx`` (batch 1, static shapes: the streaming path's form), plus
     ``meta.json`` (normalizers, features, windows) and the parity of the written files against
-    eager. Existing files are not replaced unless ``overwrite``."""
+    eager. Existing files are not replaced unless ``overwrite``. A bounded-future offline
+    recognizer: :func:`export_bounded`."""
+    checkpoint = fold_checkpoint(run_dir, fold)
+    if checkpoint.is_file() and checkpoint_future(checkpoint) is not None:
+        return export_bounded(checkpoint, Path(out), overwrite)
     pipe = StreamingPipeline.from_run(run_dir, fold, backend="eager")
     out = Path(out)
     graphs = pipe.graphs()
@@ -88,6 +94,53 @@ def export_run(
             else:
                 got = OnnxRunner(path[backend])(*inputs, names=graph.input_names)
             report["parity"][name][backend] = max_differences(graph.output_names, got, reference)
+    write_atomic(out / "meta.json", json.dumps(report, indent=2))
+    return report
+
+
+def export_bounded(checkpoint: Path, out: Path, overwrite: bool = False) -> dict[str, Any]:
+    """A bounded-future fold's streaming step (:mod:`surgact.runtime.bounded_stream`) as
+    ``recognition.pt2`` (``torch.export``) and ``recognition.b1.onnx`` (static shapes), plus
+    ``meta.json``: the fold's meta and the parity of the written files against eager over a
+    streamed random trial (every block, the tail flushed)."""
+    step, meta = load_bounded_step(checkpoint)
+    path = {"export": out / "recognition.pt2", "onnx_static": out / "recognition.b1.onnx"}
+    existing = [p.name for p in (*path.values(), out / "meta.json") if p.exists()]
+    if existing and not overwrite:
+        raise ConfigError(
+            f"{out}: already holds {existing}; export to another folder, or pass --overwrite"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    in_dim = len(meta["scaler_mean"])
+    example = step.example_inputs(in_dim)
+    torch.export.save(to_exported(step, example, dynamic_batch=False), path["export"])
+    to_onnx(step, example, path["onnx_static"], dynamic_batch=False, export_forms=False)
+    program = torch.export.load(path["export"]).module()
+    onnx = OnnxRunner(path["onnx_static"])
+
+    def onnx_step(*inputs: torch.Tensor) -> list[torch.Tensor]:
+        outputs = onnx(*(np.ascontiguousarray(t.numpy()) for t in inputs))
+        return [torch.from_numpy(np.asarray(o)) for o in outputs]
+
+    trial = np.random.default_rng(0).standard_normal((20 * step.frame_step + 1, in_dim))
+    reference = stream_trial(step, trial)
+    parity = {
+        backend: {"log_probs": float((stream_trial(step, trial, run) - reference).abs().max())}
+        for backend, run in (("export", program), ("onnx_static", onnx_step))
+    }
+    keys = ("features", "classes", "test_user", "scaler_mean", "scaler_scale")
+    report: dict[str, Any] = {
+        "meta": {
+            **{k: meta.get(k) for k in keys},
+            "frame_step": step.frame_step,
+            "delay_blocks": step.delay,
+            "future_frames": step.future_frames,
+            "inputs": list(step.input_names),
+            "outputs": list(step.output_names),
+        },
+        "files": [p.name for p in path.values()],
+        "parity": {"recognition": parity},
+    }
     write_atomic(out / "meta.json", json.dumps(report, indent=2))
     return report
 

@@ -113,6 +113,12 @@ class BoundedFutureStep(nn.Module):
     def initial_state(self) -> tuple[torch.Tensor, ...]:
         return tuple(r for s in self.steps for r in s.initial_state())
 
+    def example_inputs(self, in_dim: int, seed: int = 0) -> list[np.ndarray]:
+        """One call's inputs (a random block, ``n`` = 0, the trial running, the initial state)."""
+        x = np.random.default_rng(seed).standard_normal((1, self.frame_step, in_dim))
+        n, end = np.array([0], dtype=np.int64), np.array([NOT_ENDED], dtype=np.int64)
+        return [x.astype(np.float32), n, end, *(r.numpy() for r in self.initial_state())]
+
     def forward(
         self, x: torch.Tensor, n: torch.Tensor, end: torch.Tensor, *rings: torch.Tensor
     ) -> tuple[torch.Tensor, ...]:
@@ -148,6 +154,17 @@ def stream_trial(step: nn.Module, features: np.ndarray | torch.Tensor, run=None)
             if n >= step.delay:
                 out.append(log_probs[0])
     return torch.cat(out)[:length]
+
+
+def checkpoint_future(path: str | Path) -> int | None:
+    """``model.net.future`` of a ``model=recognition_offline`` checkpoint (None: the whole trial,
+    or another model)."""
+    from surgact.experiment.checkpoints import read_checkpoint
+
+    net = read_checkpoint(path)["hyper_parameters"].get("net") or {}
+    if not str(net.get("_target_", "")).startswith("surgact.models.recognition_offline."):
+        return None
+    return None if net.get("future") is None else int(net["future"])
 
 
 def load_bounded_step(path: str | Path) -> tuple[BoundedFutureStep, dict[str, Any]]:

@@ -101,8 +101,8 @@ def load_recognition(
         if future is not None:
             raise ConfigError(
                 f"checkpoint {path}: a bounded-future offline recognizer (model.net.future="
-                f"{future}) streams through surgact.runtime.bounded_stream.load_bounded_step; "
-                "the stream, predict, export and bench commands do not take it yet"
+                f"{future}) streams through surgact.runtime.bounded_stream.load_bounded_step "
+                "and `surgact export`; the stream, predict and bench commands do not take it yet"
             )
         raise ConfigError(
             f"checkpoint {path}: an offline recognizer (it sees the whole trial, not real time) "
