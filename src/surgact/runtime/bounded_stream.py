@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from surgact.errors import ConfigError
-from surgact.experiment.checkpoints import load_module
+from surgact.experiment.checkpoints import load_module, read_checkpoint
 from surgact.models.recognition_offline import (
     OfflineEnsemble,
     OfflineRecognitionModule,
@@ -159,8 +159,6 @@ def stream_trial(step: nn.Module, features: np.ndarray | torch.Tensor, run=None)
 def checkpoint_future(path: str | Path) -> int | None:
     """``model.net.future`` of a ``model=recognition_offline`` checkpoint (None: the whole trial,
     or another model)."""
-    from surgact.experiment.checkpoints import read_checkpoint
-
     net = read_checkpoint(path)["hyper_parameters"].get("net") or {}
     if not str(net.get("_target_", "")).startswith("surgact.models.recognition_offline."):
         return None
