@@ -26,7 +26,12 @@ class ConfigError(SurgactError, ValueError):
     """A configuration value is unknown or inconsistent (names the setting)."""
 
 
+def error_lines(error: SurgactError) -> list[str]:
+    """``error: <line>`` for each line (problem) of the error."""
+    return [f"error: {line}" for line in str(error).splitlines() or [type(error).__name__]]
+
+
 def report(error: SurgactError) -> None:
     """Print ``error: <line>`` on stderr for each line (problem) of the error."""
-    for line in str(error).splitlines() or [type(error).__name__]:
-        print(f"error: {line}", file=sys.stderr)
+    for line in error_lines(error):
+        print(line, file=sys.stderr)

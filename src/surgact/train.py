@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import importlib.util
+import os
 import re
 import sys
 from typing import Any
 
 import hydra
+from hydra.errors import CompactHydraException
 from omegaconf import DictConfig
 
 from surgact.config import CONFIG_DIR
-from surgact.errors import ConfigError, SurgactError, report
+from surgact.errors import ConfigError, SurgactError, error_lines, report
 
 
 def _tuning() -> bool:
@@ -81,12 +83,30 @@ def objective_value(results: dict[str, Any], objective: str, tuning: bool) -> fl
 LAUNCHER_PLUGINS = {
     "parallel": ("hydra_plugins.hydra_joblib_launcher", "sweep"),
     "slurm": ("hydra_plugins.hydra_submitit_launcher", "cluster"),
+    "submitit_local": ("hydra_plugins.hydra_submitit_launcher", "cluster"),
     "ray_cluster": ("hydra_plugins.hydra_ray_launcher", "ray"),
 }
 
 
-class JobRefused(Exception):
-    """A job's bad data or config, raised (not exited) where an exit would be retried."""
+class JobRefused(CompactHydraException):
+    """A job's bad data or config, raised (not exited) where an exit would be retried. Hydra
+    prints it on the sweep's console as its ``error: ...`` line(s), without a traceback, after
+    naming the job's overrides."""
+
+
+def enter_sweep_cwd() -> None:
+    """Ray's setup hook of each worker process (``conf/hydra/launcher/ray_cluster.yaml``): go
+    to the folder the sweep was started in. A node's workers start where its ``ray start`` ran,
+    so relative paths (``hydra.sweep.dir``, data roots) would otherwise point elsewhere."""
+    folder = os.environ.get("SURGACT_SWEEP_CWD")
+    if not folder:
+        return
+    if not os.path.isdir(folder):
+        raise ConfigError(
+            f"SURGACT_SWEEP_CWD={folder}: no such folder on this Ray node; every node needs the "
+            "repository at the path the sweep was started from (shared storage)"
+        )
+    os.chdir(folder)
 
 
 def in_ray_job() -> bool:
@@ -129,7 +149,7 @@ def _main(cfg: DictConfig) -> float | None:
     except SurgactError as error:  # bad data or config: one clear line each, no traceback
         report(error)
         if in_ray_job():  # Ray retries a job whose worker exits (SystemExit) as a crash
-            raise JobRefused(str(error)) from None
+            raise JobRefused("\n".join(error_lines(error))) from None
         sys.exit(2)
     except SIGTERMException:  # Lightning turns SIGTERM into a code-less SystemExit
         print(
