@@ -34,9 +34,14 @@ REPO = Path(__file__).resolve().parents[1]
 ROWS = ("k14", "k14_c")  # the jobs of ci_table1
 TRIALS_LINE = "trials of users"  # logged once per run (surgact.experiment.loop)
 RAY = importlib.util.find_spec("hydra_plugins.hydra_ray_launcher") is not None
-needs_ray = pytest.mark.skipif(
+skip_without_ray = pytest.mark.skipif(
     not RAY, reason="the Ray launcher is not installed (ray extra: CI runs these in .venv-ray)"
 )
+
+
+def needs_ray(test):
+    """Marked ``ray`` (``pytest -m ray`` in .venv-ray) and skipped without the ray extra."""
+    return pytest.mark.ray(skip_without_ray(test))
 
 
 def run_sweep(
@@ -158,6 +163,12 @@ def stop_group(proc: subprocess.Popen, grace_s: float = 60) -> None:
         time.sleep(0.2)
 
 
+def raylet_died(root: Path) -> bool:
+    """Whether the starting node's raylet stopped on a failed check (e.g. an agent too slow)."""
+    log = root / "session_latest" / "logs" / "raylet.out"
+    return log.is_file() and "Check failed" in log.read_text(errors="replace")
+
+
 @pytest.fixture(scope="module")
 def ray_head() -> Iterator[RayHead]:
     """A one-node Ray cluster on 127.0.0.1 only, 2 CPUs, token authentication, no usage stats,
@@ -174,8 +185,6 @@ def ray_head() -> Iterator[RayHead]:
         RAY_USAGE_STATS_ENABLED="0",
         RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0",  # a one-machine cluster: every socket on 127.0.0.1
         RAY_DEDUP_LOGS="0",
-        # a loaded machine: the raylet may take longer than the default 60 s to register
-        RAY_raylet_start_wait_time_s="240",
     )
     log_file = root / "head.log"
     for _attempt in range(3):  # the raylet gives its agents 15 s to start: a loaded machine retries
@@ -194,17 +203,18 @@ def ray_head() -> Iterator[RayHead]:
                 stderr=subprocess.STDOUT,
                 start_new_session=True,
             )
-        deadline = time.time() + 300
+        deadline = time.time() + 180
         while "Ray runtime started" not in log_file.read_text():
-            if proc.poll() is not None or time.time() > deadline:
+            if proc.poll() is not None or raylet_died(root) or time.time() > deadline:
                 break
             time.sleep(0.5)
         if "Ray runtime started" in log_file.read_text() and proc.poll() is None:
             break
-        stop_group(proc)
+        stop_group(proc, grace_s=10)
     else:
+        output = log_file.read_text()[-3000:]
         shutil.rmtree(root, ignore_errors=True)
-        pytest.fail(f"ray start failed 3 times; last output:\n{log_file.read_text()[-3000:]}")
+        pytest.fail(f"ray start failed 3 times; last output:\n{output}")
     try:
         yield RayHead(f"127.0.0.1:{port}", {**env, "RAY_ADDRESS": f"127.0.0.1:{port}"}, root, cwd)
     finally:

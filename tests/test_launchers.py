@@ -1,8 +1,8 @@
 """Launchers (issue 15): a launcher whose plugin is missing names the extra to install; under Ray
 a config error is raised, not exited (Ray retries a job whose worker exits, as a crash).
 
-Ray itself is not installed here (hydra-ray-launcher conflicts with the ``sweep`` extra), so the
-Ray path is tested by giving the job Hydra's Ray launcher config, not by running Ray.
+Here the Ray path is tested by giving the job Hydra's Ray launcher config; sweeps that really run
+under Ray (in its own environment, .venv-ray) are in ``test_launcher_sweeps.py``.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import CompactHydraException
 from omegaconf import OmegaConf, open_dict, read_write
 from test_robustness import REPO, assert_one_line_error, train_py
 
@@ -22,7 +23,9 @@ from surgact.errors import ConfigError
 
 def test_missing_launcher_plugin_names_the_extra(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
-    for option, extra in (("ray_cluster", "ray"), ("parallel", "sweep"), ("slurm", "cluster")):
+    extras = {"ray_cluster": "ray", "parallel": "sweep", "slurm": "cluster"}
+    extras["submitit_local"] = "cluster"
+    for option, extra in extras.items():
         problem = train.missing_launcher(["-m", f"hydra/launcher={option}", "fold=B"])
         assert problem is not None and f"pip install -e '.[{extra}]'" in problem
     assert train.missing_launcher(["fold=B"]) is None
@@ -63,9 +66,12 @@ def test_config_error_under_ray_is_raised_not_exited(hydra_launcher, monkeypatch
 
     monkeypatch.setattr(loop, "run", refuse)
     hydra_launcher("hydra_plugins.hydra_ray_launcher.ray_launcher.RayLauncher")
-    with pytest.raises(train.JobRefused, match="model.net.d_model=0"):
+    with pytest.raises(train.JobRefused) as refused:
         train._main.__wrapped__(OmegaConf.create({}))
     assert capsys.readouterr().err == "error: model.net.d_model=0: must be >= 1\n"
+    # Hydra prints a CompactHydraException as its message alone: the same line, no traceback
+    assert isinstance(refused.value, CompactHydraException)
+    assert str(refused.value) == "error: model.net.d_model=0: must be >= 1"
     hydra_launcher("hydra._internal.core_plugins.basic_launcher.BasicLauncher")
     with pytest.raises(SystemExit) as exit_:
         train._main.__wrapped__(OmegaConf.create({}))

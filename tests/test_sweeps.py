@@ -99,15 +99,18 @@ def test_ci_variants_are_small() -> None:
     assert {job_dir(c) for c in jobs("ci_table3")} < {job_dir(c) for c in jobs("ci_table2")}
 
 
+SLURM = {"timeout_min": 240, "cpus_per_task": 4, "gpus_per_node": None, "partition": None}
+RAY_CLUSTER = {"ray.init.address": "auto", "ray.remote.num_cpus": 1, "ray.remote.num_gpus": 0}
+
+
 @pytest.mark.parametrize(
     ("launcher", "plugin", "check"),
     [
         ("parallel", "hydra_plugins.hydra_joblib_launcher", {"n_jobs": 2}),
-        ("slurm", "hydra_plugins.hydra_submitit_launcher", {"max_num_timeout": 3}),
-        (
-            "ray_cluster",
-            "hydra_plugins.hydra_ray_launcher",
-            {"ray": {"init": {"address": None}, "remote": {"num_cpus": 2, "num_gpus": 0}}},
+        ("slurm", "hydra_plugins.hydra_submitit_launcher", {"max_num_timeout": 3, **SLURM}),
+        ("submitit_local", "hydra_plugins.hydra_submitit_launcher", {"timeout_min": 60}),
+        pytest.param(
+            "ray_cluster", "hydra_plugins.hydra_ray_launcher", RAY_CLUSTER, marks=pytest.mark.ray
         ),
     ],
 )
@@ -121,11 +124,11 @@ def test_launcher_configs_resolve(
     for var in ("SURGACT_JOBS", "RAY_ADDRESS", "SLURM_PARTITION", "SLURM_ACCOUNT"):
         monkeypatch.delenv(var, raising=False)
     cfg = _compose("table1_recognition", f"hydra/launcher={launcher}")
-    resolved = OmegaConf.to_container(cfg.hydra.launcher, resolve=True)
-    assert check.items() <= resolved.items()
+    resolved = OmegaConf.create(OmegaConf.to_container(cfg.hydra.launcher, resolve=True))
+    assert {key: OmegaConf.select(resolved, key) for key in check} == check
     if launcher != "ray_cluster":  # importing the Ray launcher imports ray: slow, skipped here
         get_class(resolved["_target_"])
-    if launcher == "slurm":
+    if launcher in ("slurm", "submitit_local"):
         assert resolved["submitit_folder"].startswith("multirun/recognition/synthetic/.submitit")
 
 
