@@ -14,6 +14,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import CompactHydraException
+from hydra.utils import get_method
 from omegaconf import OmegaConf, open_dict, read_write
 from test_robustness import REPO, assert_one_line_error, train_py
 
@@ -76,3 +77,22 @@ def test_config_error_under_ray_is_raised_not_exited(hydra_launcher, monkeypatch
     with pytest.raises(SystemExit) as exit_:
         train._main.__wrapped__(OmegaConf.create({}))
     assert exit_.value.code == 2
+
+
+def test_ray_workers_enter_the_sweep_folder(tmp_path: Path, monkeypatch) -> None:
+    """The setup hook of ray_cluster's workers: into SURGACT_SWEEP_CWD, or one clear error."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sweep").mkdir()
+    monkeypatch.setenv("SURGACT_SWEEP_CWD", str(tmp_path / "sweep"))
+    train.enter_sweep_cwd()
+    assert Path.cwd() == tmp_path / "sweep"
+    monkeypatch.setenv("SURGACT_SWEEP_CWD", str(tmp_path / "gone"))
+    with pytest.raises(ConfigError, match="gone: no such folder on this Ray node"):
+        train.enter_sweep_cwd()
+    monkeypatch.delenv("SURGACT_SWEEP_CWD")
+    train.enter_sweep_cwd()  # not under ray_cluster: stays
+    assert Path.cwd() == tmp_path / "sweep"
+    ray_cluster = OmegaConf.load(REPO / "conf" / "hydra" / "launcher" / "ray_cluster.yaml")
+    assert get_method(ray_cluster.ray.init.runtime_env.worker_process_setup_hook) is (
+        train.enter_sweep_cwd
+    )
