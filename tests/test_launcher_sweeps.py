@@ -112,9 +112,8 @@ def test_sweep_jobs_keep_to_their_folders_and_share_one_table(
     done = run_sweep(sweep, f"hydra/launcher={launcher}", "fold=[B]", *extra)
     assert done.returncode == 0, done.stderr[-3000:]
     report = check_sweep(sweep, ["B"])
-    if launcher == "submitit_local":  # the jobs went through submitit: one folder and result each
-        jobs = [p for p in (sweep / ".submitit").iterdir() if p.is_dir()]
-        assert len(jobs) == 2 and all(list(j.glob("*_result.pkl")) for j in jobs)
+    if launcher == "submitit_local":  # the jobs went through submitit: a result pickle each
+        assert len(list((sweep / ".submitit").glob("*/*_result.pkl"))) == 2
     print(f"\n$ surgact report <{launcher} sweep>\n{report}")
 
 
