@@ -128,7 +128,7 @@ def free_port() -> int:
 class RayHead:
     address: str
     env: dict[str, str]  # what a driver of this cluster needs (address, token, loopback only)
-    root: Path  # Ray's temp dir: sessions and their logs
+    root: Path  # Ray's temp dir: its session and the session's logs
     cwd: Path  # where `ray start` ran (its workers start there)
 
 
@@ -185,13 +185,15 @@ def ray_head() -> Iterator[RayHead]:
         RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0",  # a one-machine cluster: every socket on 127.0.0.1
         RAY_DEDUP_LOGS="0",
     )
-    log_file = root / "head.log"
-    for _attempt in range(3):  # the raylet gives its agents 15 s to start: a loaded machine retries
+    for attempt in range(3):  # the raylet gives its agents 15 s to start: a loaded machine retries
+        temp = root / str(attempt)  # Ray's temp dir of this try: its sessions and their logs
+        log_file = temp / "head.log"
+        temp.mkdir()
         port = free_port()
         command = [str(Path(sys.executable).with_name("ray")), "start", "--head", "--block"]
         command += ["--node-ip-address=127.0.0.1", f"--port={port}", "--num-cpus=2"]
         command += ["--num-gpus=0", "--include-dashboard=false", "--disable-usage-stats"]
-        command += [f"--temp-dir={root}", f"--ray-client-server-port={free_port()}"]
+        command += [f"--temp-dir={temp}", f"--ray-client-server-port={free_port()}"]
         command += [f"--dashboard-agent-listen-port={free_port()}"]
         with log_file.open("w") as log:
             proc = subprocess.Popen(
@@ -204,7 +206,7 @@ def ray_head() -> Iterator[RayHead]:
             )
         deadline = time.time() + 180
         while "Ray runtime started" not in log_file.read_text():
-            if proc.poll() is not None or raylet_died(root) or time.time() > deadline:
+            if proc.poll() is not None or raylet_died(temp) or time.time() > deadline:
                 break
             time.sleep(0.5)
         if "Ray runtime started" in log_file.read_text() and proc.poll() is None:
@@ -215,7 +217,7 @@ def ray_head() -> Iterator[RayHead]:
         shutil.rmtree(root, ignore_errors=True)
         pytest.fail(f"ray start failed 3 times; last output:\n{output}")
     try:
-        yield RayHead(f"127.0.0.1:{port}", {**env, "RAY_ADDRESS": f"127.0.0.1:{port}"}, root, cwd)
+        yield RayHead(f"127.0.0.1:{port}", {**env, "RAY_ADDRESS": f"127.0.0.1:{port}"}, temp, cwd)
     finally:
         stop_group(proc)
         left = live_members(proc.pid)
