@@ -1,20 +1,35 @@
-"""Shared pytest fixtures: the mini JIGSAWS fixture and the location of the real data."""
+"""Shared pytest fixtures: the tiny-run config factory, the mini JIGSAWS fixture and the real data.
+
+Tests import paths, recipes and builders from ``tests/factories.py`` (``tests/`` is on the import
+path, see ``pythonpath`` in pyproject.toml).
+"""
 
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from factories import MINI, REPO, make_cfg
+from omegaconf import DictConfig
 
-REPO = Path(__file__).resolve().parents[1]
-FIXTURES = Path(__file__).resolve().parent / "fixtures"
+
+@pytest.fixture
+def tiny_cfg(tmp_path: Path) -> Callable[..., DictConfig]:
+    """``tiny_cfg(*overrides, out=None)``: the tiny run's config (``factories.make_cfg``) with
+    ``overrides``, its output in ``out`` (default: ``<tmp_path>/run``)."""
+
+    def make(*overrides: str, out: Path | None = None) -> DictConfig:
+        return make_cfg(out if out is not None else tmp_path / "run", *overrides)
+
+    return make
 
 
 @pytest.fixture
 def jigsaws_mini() -> Path:
     """Root of the mini fixture (contains ``JIGSAWS/`` and ``COMPASS/``)."""
-    return FIXTURES / "jigsaws_mini"
+    return MINI
 
 
 @pytest.fixture

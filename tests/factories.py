@@ -1,15 +1,98 @@
-"""Small hand-made Trials for unit tests (no files, no generator)."""
+"""What tests build their inputs from: paths, the composed config, the tiny run, small Trials.
+
+- :func:`compose_cfg` composes ``conf/train.yaml`` as ``python train.py`` does (the one place
+  that does); :func:`make_cfg` composes the tiny run, and the ``tiny_cfg`` fixture of
+  ``tests/conftest.py`` is that with the output in the test's temporary folder.
+- :data:`TINY_RUN` (= :data:`TINY_DATA` + :data:`TINY_TRAINING`) is the one recipe of a tiny
+  training run; a test that needs more data or epochs adds its overrides after it (a later
+  override of a key wins).
+- :func:`train_py` runs ``python train.py`` in a subprocess; :func:`assert_one_line_error` checks
+  that a refused run says so in exactly one line.
+"""
 
 from __future__ import annotations
 
 import functools
+import os
+import subprocess
+import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+from hydra import compose, initialize_config_dir
 from hydra.utils import get_class
+from omegaconf import DictConfig
 
 from surgact.config import model_settings
 from surgact.data.trial import Trial
+
+REPO = Path(__file__).resolve().parents[1]
+CONF = REPO / "conf"
+FIXTURES = REPO / "tests" / "fixtures"
+# The mini JIGSAWS fixture: real file formats, users B, C, E (``JIGSAWS/`` and ``COMPASS/``).
+MINI = FIXTURES / "jigsaws_mini"
+
+# The tiny run, in two halves: the data (3 synthetic users x 2 trials of about 10 s, fold B) and
+# the training (one epoch; no loggers, figures or latency measurement). A test on other data
+# (data=jigsaws, several tasks) takes TINY_TRAINING alone. ``~logger`` comes last: a test that
+# picks loggers drops it.
+TINY_DATA = [
+    "++data.source.users=BCD",
+    "++data.source.trials_per_user=[2,2]",
+    "++data.source.mean_duration_s=10",
+    "fold=B",
+]
+TINY_TRAINING = [
+    "trainer.max_epochs=1",
+    "trainer.enable_progress_bar=false",
+    "latency_windows=0",
+    "figures=false",
+    "~logger",
+]
+TINY_RUN = [*TINY_DATA, *TINY_TRAINING]
+# The window recognizer (model=recognition) at a size that trains in a second.
+SMALL_NET = [
+    "model.net.d_model=16",
+    "model.net.n_layers=1",
+    "model.net.ff_dim=32",
+    "model.net.tcn_channels=[16]",
+]
+
+
+def compose_cfg(*overrides: str, out: Path | None = None) -> DictConfig:
+    """``conf/train.yaml`` composed with ``overrides`` (and ``output_dir=out`` first)."""
+    first = [f"output_dir={out}"] if out is not None else []
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        return compose("train", overrides=[*first, *overrides])
+
+
+def make_cfg(out: Path, *overrides: str, tiny: bool = True) -> DictConfig:
+    """:func:`compose_cfg` of the tiny run (:data:`TINY_RUN`, unless ``tiny=False``)."""
+    return compose_cfg(*(TINY_RUN if tiny else ()), *overrides, out=out)
+
+
+def train_py(*args: str, cwd: Path = REPO, env: dict[str, str] | None = None):
+    """``python train.py args`` in a subprocess (its output captured, two minutes at most)."""
+    return subprocess.run(
+        [sys.executable, str(REPO / "train.py"), *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "HYDRA_FULL_ERROR": "0", **(env or {})},
+    )
+
+
+def assert_one_line_error(proc: subprocess.CompletedProcess[str], *needles: str) -> str:
+    """Non-zero exit, exactly one ``error: ...`` line holding every needle, no traceback."""
+    assert proc.returncode != 0, proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr + proc.stdout, proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1, proc.stderr
+    for needle in needles:
+        assert needle in errors[0], errors[0]
+    return errors[0]
 
 
 def make_trial(

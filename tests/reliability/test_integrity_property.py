@@ -1,0 +1,234 @@
+"""Property: whatever a careless user sets or a damaged data root holds, a run ends with a result
+or a clear error (never a traceback), writes nothing outside its folder, and leaves an earlier
+finished result as it was. Settings and data files are mutated at random (hypothesis); tiny data,
+one epoch, a handful of examples."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pytest
+from factories import TINY_TRAINING, make_cfg
+from hydra.errors import HydraException
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from omegaconf.errors import OmegaConfBaseException
+
+from surgact.commands.check_data import main as check_data
+from surgact.errors import SurgactError
+from surgact.experiment.loop import run
+
+# A few examples per test in the suite; SURGACT_PROPERTY_EXAMPLES=200 for a thorough search.
+EXAMPLES = int(os.environ.get("SURGACT_PROPERTY_EXAMPLES", "8"))
+KEYS = [
+    "seed",
+    "trainer.max_epochs",
+    "+trainer.max_steps",
+    "+trainer.limit_train_batches",
+    "task.datamodule.window",
+    "task.datamodule.batch_size",
+    "task.datamodule.train_stride",
+    "task.datamodule.val",
+    "data.classes",
+    "fold",
+    "fold_protocol",
+    "objective",
+    "resume",
+    "callbacks.model_checkpoint.filename",
+    "features.name",
+    "model.net.d_model",
+    "model.net.n_heads",
+    "model.net.dropout",
+    "threads",
+    "data.task",
+]
+VALUES = st.one_of(
+    st.sampled_from(
+        [
+            "-1",
+            "0",
+            "1",
+            "2",
+            "4294967296",
+            "1e39",
+            "nan",
+            "-inf",
+            "null",
+            "''",
+            "foo",
+            "../../x",
+            "/tmp/x",
+            "G1",
+            "[]",
+            "[1,1]",
+            "[G1,G2]",
+            "[1,2]",
+            "true",
+            "loso",
+            "C",
+            "[B,B]",
+            "none",
+            "user",
+        ]
+    ),
+    st.integers(-3, 70).map(str),
+)
+SETTING = st.tuples(st.sampled_from(KEYS), VALUES)
+
+
+def outcome(cfg: Any, out: Path) -> str:
+    """'result' or 'refused'; anything but a SurgactError (a traceback) fails the test."""
+    try:
+        results = run(cfg)
+    except SurgactError as error:
+        lines = str(error).splitlines()
+        assert lines and all(line.strip() and "Traceback" not in line for line in lines)
+        return "refused"
+    assert results["summary"] and (out / "results.json").is_file()
+    return "result"
+
+
+def tree(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def written_outside(sandbox: Path, before: set[Path], allowed: list[Path]) -> list[Path]:
+    return sorted(
+        p
+        for p in set(sandbox.rglob("*")) - before
+        if not any(a == p or a in p.parents for a in allowed)
+    )
+
+
+@pytest.fixture(scope="module")
+def sandbox(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A folder holding one finished run (``finished/``); runs are started from inside it."""
+    root = tmp_path_factory.mktemp("sandbox")
+    run(make_cfg(root / "finished"))
+    return root
+
+
+def _fold_record(folder: Path) -> tuple[bytes, Any]:
+    """The finished fold B: its file, and its row of ``results.json`` (a run may add folds)."""
+    results = json.loads((folder / "results.json").read_text())
+    return (folder / "folds/fold_B.json").read_bytes(), results["per_fold"]["B"]
+
+
+@settings(
+    max_examples=EXAMPLES,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(changes=st.lists(SETTING, min_size=1, max_size=3), into_finished=st.booleans())
+def test_random_settings_end_in_a_result_or_one_clear_error(
+    sandbox: Path,
+    changes: list[tuple[str, str]],
+    into_finished: bool,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.chdir(sandbox)
+    finished = sandbox / "finished"
+    record = _fold_record(finished)
+    out = finished if into_finished else sandbox / f"run_{len(list(sandbox.iterdir()))}"
+    before = set(sandbox.rglob("*"))
+    try:
+        cfg = make_cfg(out, *(f"{key}={value}" for key, value in changes))
+    except (HydraException, OmegaConfBaseException, ValueError):
+        return  # refused by Hydra's own override parser (one line on the command line)
+    outcome(cfg, out)
+    assert written_outside(sandbox, before, [out]) == []
+    assert _fold_record(finished) == record  # the finished fold, byte for byte, and its row
+    if out != finished:
+        shutil.rmtree(out, ignore_errors=True)
+
+
+KIN = Path("JIGSAWS/Suturing/kinematics/AllGestures")
+TRS = Path("JIGSAWS/Suturing/transcriptions")
+TRIALS = ["Suturing_B001", "Suturing_B002", "Suturing_C005", "Suturing_E003"]
+
+
+def damage(root: Path, kind: str, trial: str, where: float, value: str) -> None:
+    """One random damage of a data root (a copy of the mini JIGSAWS fixture)."""
+    folder = KIN if kind.startswith("kin") else TRS
+    path = root / folder / f"{trial}.txt"
+    data = path.read_bytes()
+    at = int(where * max(len(data) - 1, 0))
+    if kind.endswith("byte"):
+        path.write_bytes(data[:at] + value.encode()[:1] + data[at + 1 :])
+    elif kind.endswith("value"):
+        tokens = data.split(b" ")
+        tokens[int(where * (len(tokens) - 1))] = value.encode()
+        path.write_bytes(b" ".join(tokens))
+    elif kind.endswith("truncate"):
+        path.write_bytes(data[:at])
+    elif kind.endswith("fifo"):
+        path.unlink()
+        os.mkfifo(path)
+    elif kind.endswith("delete"):
+        path.unlink()
+    elif kind == "copy_trial":  # the same recording under another user's name
+        for sub in (KIN, TRS):
+            shutil.copy(root / sub / f"{trial}.txt", root / sub / f"Suturing_D00{at % 10}.txt")
+
+
+DAMAGE = st.tuples(
+    st.sampled_from(
+        [
+            "kin_byte",
+            "kin_value",
+            "kin_truncate",
+            "kin_fifo",
+            "kin_delete",
+            "tr_byte",
+            "tr_value",
+            "tr_truncate",
+            "tr_fifo",
+            "copy_trial",
+        ]
+    ),
+    st.sampled_from(TRIALS),
+    st.floats(0, 1),
+    st.sampled_from(["1e39", "nan", "x", "-", "\n", "G99", "G1", "0", "", "\x00"]),
+)
+
+
+@settings(
+    max_examples=EXAMPLES,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(damages=st.lists(DAMAGE, min_size=1, max_size=2))
+def test_random_damage_of_a_data_root_ends_in_a_result_or_one_clear_error(
+    jigsaws_mini: Path,
+    tmp_path_factory: pytest.TempPathFactory,
+    damages: list,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    sandbox = tmp_path_factory.mktemp("damaged")
+    monkeypatch.chdir(sandbox)
+    root = sandbox / "data"
+    shutil.copytree(jigsaws_mini, root)
+    for kind, trial, where, value in damages:
+        if (root / (KIN if kind.startswith("kin") else TRS) / f"{trial}.txt").is_file():
+            damage(root, kind, trial, where, value)
+    before = set(sandbox.rglob("*"))
+    assert check_data(["--root", str(root / "JIGSAWS")]) in (0, 1, 2)  # returns, never hangs
+    out = sandbox / "run"
+    cfg = make_cfg(
+        out,
+        *TINY_TRAINING,
+        "data=jigsaws",
+        f"data.root={root / 'JIGSAWS'}",
+        "features=k14",
+        "fold=C",
+        "task.datamodule.val=none",
+        tiny=False,
+    )
+    outcome(cfg, out)
+    assert written_outside(sandbox, before, [out]) == []

@@ -1,0 +1,72 @@
+"""Launchers (issue 15): a launcher whose plugin is missing names the extra to install; under Ray
+a config error is raised, not exited (Ray retries a job whose worker exits, as a crash).
+
+Ray itself is not installed here (hydra-ray-launcher conflicts with the ``sweep`` extra), so the
+Ray path is tested by giving the job Hydra's Ray launcher config, not by running Ray.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+from factories import REPO, assert_one_line_error, train_py
+from hydra import compose, initialize_config_dir
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import OmegaConf, open_dict, read_write
+
+from surgact import train
+from surgact.errors import ConfigError
+
+
+def test_missing_launcher_plugin_names_the_extra(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
+    for option, extra in (("ray_cluster", "ray"), ("parallel", "sweep"), ("slurm", "cluster")):
+        problem = train.missing_launcher(["-m", f"hydra/launcher={option}", "fold=B"])
+        assert problem is not None and f"pip install -e '.[{extra}]'" in problem
+    assert train.missing_launcher(["fold=B"]) is None
+
+
+@pytest.mark.skipif(
+    importlib.util.find_spec("hydra_plugins.hydra_ray_launcher") is not None,
+    reason="the Ray launcher is installed here",
+)
+def test_train_py_without_the_ray_extra_is_one_line(tmp_path: Path) -> None:
+    proc = train_py("-m", "hydra/launcher=ray_cluster", f"hydra.sweep.dir={tmp_path / 'sweep'}")
+    assert proc.returncode == 2
+    assert_one_line_error(proc, "hydra/launcher=ray_cluster", "pip install -e '.[ray]'")
+    assert not (tmp_path / "sweep").exists()
+
+
+@pytest.fixture
+def hydra_launcher():
+    """Install Hydra's config of ``train`` with the given launcher target for the test."""
+    before = HydraConfig.instance().cfg
+
+    def use(target: str) -> None:
+        with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
+            cfg = compose("train", return_hydra_config=True)
+        with read_write(cfg), open_dict(cfg):
+            cfg.hydra.launcher._target_ = target
+        HydraConfig.instance().set_config(cfg)
+
+    yield use
+    HydraConfig.instance().cfg = before
+
+
+def test_config_error_under_ray_is_raised_not_exited(hydra_launcher, monkeypatch, capsys) -> None:
+    import surgact.experiment.loop as loop
+
+    def refuse(cfg):
+        raise ConfigError("model.net.d_model=0: must be >= 1")
+
+    monkeypatch.setattr(loop, "run", refuse)
+    hydra_launcher("hydra_plugins.hydra_ray_launcher.ray_launcher.RayLauncher")
+    with pytest.raises(train.JobRefused, match="model.net.d_model=0"):
+        train._main.__wrapped__(OmegaConf.create({}))
+    assert capsys.readouterr().err == "error: model.net.d_model=0: must be >= 1\n"
+    hydra_launcher("hydra._internal.core_plugins.basic_launcher.BasicLauncher")
+    with pytest.raises(SystemExit) as exit_:
+        train._main.__wrapped__(OmegaConf.create({}))
+    assert exit_.value.code == 2

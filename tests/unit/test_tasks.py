@@ -1,0 +1,279 @@
+"""Every JIGSAWS task: the per-task table, classes by config, the class check, the grammars."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from factories import compose_cfg, make_trial
+
+from surgact.data import compass
+from surgact.data.jigsaws_tasks import TASKS, check_classes, task_spec
+from surgact.data.synthetic import SyntheticSource
+from surgact.data.synthetic_grammar import GRAMMARS
+from surgact.data.trial import UNLABELED
+from surgact.errors import ConfigError, DataError
+
+
+def test_table_holds_the_release_facts() -> None:
+    assert sum(len(t) for t in TASKS["Suturing"].trials.values()) == 39
+    assert sum(len(t) for t in TASKS["Needle_Passing"].trials.values()) == 28
+    assert sum(len(t) for t in TASKS["Knot_Tying"].trials.values()) == 36
+    assert "G" not in TASKS["Needle_Passing"].users
+    assert TASKS["Knot_Tying"].classes == (1, 11, 12, 13, 14, 15)
+    assert {9, 10} <= set(TASKS["Needle_Passing"].classes)
+    assert 5 in TASKS["Needle_Passing"].objects and 6 in TASKS["Knot_Tying"].objects
+    assert TASKS["Knot_Tying"].context_names[4] == "knot_state"
+    assert 3 in TASKS["Knot_Tying"].fifth_states and 3 not in TASKS["Suturing"].fifth_states
+    with pytest.raises(ConfigError, match="not a JIGSAWS task"):
+        task_spec("Peg_Transfer")
+
+
+@pytest.mark.parametrize(
+    ("overrides", "task", "classes"),
+    [
+        (["data=synthetic"], "Suturing", [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]),
+        (["data=synthetic", "data.task=Knot_Tying"], "Knot_Tying", [1, 11, 12, 13, 14, 15]),
+        (
+            ["data=jigsaws", "data.root=x", "data.task=Needle_Passing"],
+            "Needle_Passing",
+            [1, 2, 3, 4, 5, 6, 8, 9, 10, 11],
+        ),
+        (["data=jigsaws_knot_tying", "data.root=x"], "Knot_Tying", [1, 11, 12, 13, 14, 15]),
+        (
+            ["data=jigsaws_needle_passing", "data.root=x"],
+            "Needle_Passing",
+            [1, 2, 3, 4, 5, 6, 8, 9, 10, 11],
+        ),
+        (["data=synthetic", "data.task=Knot_Tying", "data.classes=[1,12]"], "Knot_Tying", [1, 12]),
+    ],
+)
+def test_classes_follow_the_task(overrides: list[str], task: str, classes: list[int]) -> None:
+    cfg = compose_cfg(*overrides)
+    assert cfg.data.task == task and cfg.data.source.task == task
+    assert list(cfg.data.classes) == classes
+
+
+def test_synthetic_users_follow_the_task() -> None:
+    assert compose_cfg("data.task=Needle_Passing").data.source.users == "BCDEFHI"
+    assert compose_cfg().data.source.users == "BCDEFGHI"
+
+
+def test_wrong_classes_name_every_file_and_gesture() -> None:
+    trials = [
+        make_trial("Needle_Passing_B001", gestures=[(0, 60, 1), (60, 120, 9)]),
+        make_trial("Needle_Passing_C002", gestures=[(0, 60, 10), (60, 120, 2)]),
+        make_trial("Needle_Passing_D001", gestures=[(0, 120, 9)]),
+        make_trial("Needle_Passing_E001", gestures=[(0, 120, 2)]),
+    ]
+    with pytest.raises(ConfigError) as err:
+        check_classes(trials, [1, 2, 3, 4, 5, 6, 8, 11])
+    message = str(err.value)
+    assert "\n" not in message
+    assert "G9 in Needle_Passing_B001, Needle_Passing_D001" in message
+    assert "G10 in Needle_Passing_C002" in message and "E001" not in message
+    check_classes(trials, TASKS["Needle_Passing"].classes)  # the task's default passes
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_synthetic_generates_the_task_grammar(task: str) -> None:
+    spec, grammar = TASKS[task], GRAMMARS[task]
+    source = SyntheticSource(task=task, users=spec.users[:4], trials_per_user=(2, 3))
+    trials = source.load(("kinematics", "context"))
+    assert {t.user for t in trials} == set(spec.users[:4])
+    assert all(t.name.startswith(f"{task}_") and t.task == task for t in trials)
+    allowed = grammar.allowed_transitions()
+    seen: set[int] = set()
+    for t in trials:
+        labels = t.gestures[t.gestures != UNLABELED]
+        seq = [int(g) for i, g in enumerate(labels) if i == 0 or labels[i - 1] != g]
+        assert seq[0] in grammar.start_probs and seq[-1] == grammar.end
+        assert all(b in allowed[a] for a, b in zip(seq, seq[1:], strict=False)), t.name
+        seen |= set(seq)
+        for j, states in enumerate(spec.context_states):
+            assert set(np.unique(t.context[:, j]).tolist()) <= states, (t.name, j)
+    assert seen <= set(spec.classes)
+    assert len(seen) >= len(spec.classes) - 3  # the common gestures all occur
+    check_classes(trials, spec.classes)
+
+
+def test_synthetic_tasks_differ_and_suturing_keeps_its_settings() -> None:
+    suturing = SyntheticSource()
+    assert "task" not in suturing.settings()  # the v1 data hash of the default data
+    knots = SyntheticSource(task="Knot_Tying")
+    assert knots.settings()["task"] == "Knot_Tying"
+    assert knots.fingerprint() != suturing.fingerprint()
+    with pytest.raises(ConfigError, match="synthetic dataset has"):
+        SyntheticSource(task="Peg_Transfer")
+
+
+def _write(path: Path, rows: list[str]) -> Path:
+    path.write_text("".join(f"{r}\n" for r in rows))
+    return path
+
+
+def test_context_states_come_from_the_task(tmp_path: Path) -> None:
+    rows = ["0 0 0 0 0 0", "10 0 5 2 0 1", "20 2 0 2 0 2"]
+    path = _write(tmp_path / "Needle_Passing_S02_T01.txt", rows)
+    assert compass.read_context(path, 30, "Needle_Passing")[15, 1] == 5
+    with pytest.raises(DataError, match="left_contact = 5 is not a known state of Suturing"):
+        compass.read_context(path, 30, "Suturing")
+    knots = _write(tmp_path / "Knot_Tying_S02_T01.txt", ["0 0 6 3 0 0", "10 3 0 3 0 3"])
+    assert compass.read_context(knots, 20, "Knot_Tying")[19, 4] == 3
+    with pytest.raises(DataError, match="left_contact = 6 is not a known state of Needle_Passing"):
+        compass.read_context(knots, 20, "Needle_Passing")
+
+
+def test_context_problems_lists_every_problem_of_a_file(tmp_path: Path) -> None:
+    rows = ["0 0 0 0 0 0", "10 0 7 0 0 0", "20 0 0 0 0", "30 0 0 0 0 9", "40 0 0 0 0 0"]
+    path = _write(tmp_path / "Knot_Tying_S02_T01.txt", rows)
+    problems = compass.context_problems(path, 200, "Knot_Tying")
+    assert len(problems) == 4, problems
+    assert all(p.startswith(str(path)) for p in problems)
+    text = "\n".join(problems)
+    assert "line 2: left_contact = 7" in text and "line 3: expected 6 columns" in text
+    assert "line 4: knot_state = 9" in text and "rows end at frame 40" in text
+    clean = _write(tmp_path / "c.txt", ["0 0 0 0 0 0", "10 0 0 0 0 0"])
+    assert compass.context_problems(clean, 15, "Knot_Tying") == []
+
+
+TINY = [
+    "latency_windows=2",
+    "figures=false",
+    "trainer.max_epochs=1",
+    "+trainer.limit_train_batches=3",
+    "+trainer.limit_val_batches=2",
+    "trainer.enable_progress_bar=false",
+]
+
+
+SMALL = [
+    "data.source.users=BCD",
+    "data.source.trials_per_user=[2,3]",
+    "data.source.mean_duration_s=20",
+]
+
+
+def _compose_run(overrides: list[str], out: Path):
+    features = [] if any(o.startswith("features=") for o in overrides) else ["features=k14_c"]
+    return compose_cfg(*TINY, *features, *overrides, out=out)
+
+
+def test_knot_tying_loso_run_records_task_and_protocol(tmp_path: Path) -> None:
+    import json
+
+    from surgact.experiment.loop import run
+
+    cfg = _compose_run([*SMALL, "data.task=Knot_Tying", "fold_protocol=loso", "fold=2"], tmp_path)
+    results = run(cfg)
+    assert results["fold_protocol"] == "loso" and results["folds"] == ["2"]
+    assert results["config"]["data"]["task"] == "Knot_Tying"
+    fold = json.loads((tmp_path / "folds" / "fold_2.json").read_text())
+    assert fold["fold_protocol"] == "loso"
+    assert sorted(fold["fold"]["test"]) == ["Knot_Tying_B002", "Knot_Tying_C002", "Knot_Tying_D002"]
+    assert not any(n.endswith("002") for n in fold["fold"]["train"] + fold["fold"]["val"])
+    assert fold["classes"] == [1, 11, 12, 13, 14, 15]
+    assert 0 <= results["per_fold"]["2"]["acc"] <= 100
+
+
+def test_a_wrong_class_list_fails_before_training(tmp_path: Path) -> None:
+    from surgact.experiment.loop import run
+
+    cfg = _compose_run([*SMALL, "data.task=Knot_Tying", "data.classes=[1,12,13,14,15]"], tmp_path)
+    with pytest.raises(ConfigError, match=r"lacks gesture\(s\) of the data: G11 in synthetic"):
+        run(cfg)
+    assert not (tmp_path / "folds").exists()
+
+
+def test_multitask_source_and_shared_context() -> None:
+    from functools import partial
+
+    from surgact.data.multitask import MultiTaskSource
+
+    source = MultiTaskSource(
+        ["Suturing", "Knot_Tying"], partial(SyntheticSource, users="BC", trials_per_user=(2, 2))
+    )
+    trials = source.load(("kinematics", "context"))
+    assert sorted({t.task for t in trials}) == ["Knot_Tying", "Suturing"] and len(trials) == 8
+    assert source.shared_context() == (
+        "left_holding",
+        "left_contact",
+        "right_holding",
+        "right_contact",
+    )
+    both_needles = MultiTaskSource(["Suturing", "Needle_Passing"], partial(SyntheticSource))
+    assert both_needles.shared_context()[-1] == "needle_state"
+    assert source.fingerprint(("kinematics",)) != both_needles.fingerprint(("kinematics",))
+    with pytest.raises(ConfigError, match="distinct JIGSAWS tasks"):
+        MultiTaskSource(["Suturing", "Suturing"], partial(SyntheticSource))
+
+
+def test_leave_one_task_out_run(tmp_path: Path) -> None:
+    import json
+
+    from surgact.experiment.loop import run
+
+    overrides = [
+        "data=synthetic_tasks",
+        "data.tasks=[Suturing,Needle_Passing]",
+        "+data.source.per_task.users=BCD",
+        "data.source.per_task.trials_per_user=[2,2]",
+        "data.source.per_task.mean_duration_s=20",
+        "fold_protocol=loto",
+        "fold=Needle_Passing",
+    ]
+    cfg = _compose_run(overrides, tmp_path)
+    assert list(cfg.data.classes) == [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
+    results = run(cfg)
+    assert results["folds"] == ["Needle_Passing"] and results["fold_protocol"] == "loto"
+    fold = json.loads((tmp_path / "folds" / "fold_Needle_Passing.json").read_text())
+    assert all(n.startswith("Needle_Passing_") for n in fold["fold"]["test"])
+    assert all(n.startswith("Suturing_") for n in fold["fold"]["train"] + fold["fold"]["val"])
+
+
+def test_context_recognizer_leave_one_task_out(tmp_path: Path) -> None:
+    """task=context over the shared COMPASS label space: train on Suturing, test on
+    Needle_Passing (its ring state gets a class of its own in the union space)."""
+    import json
+
+    from surgact.experiment.loop import run
+
+    overrides = [
+        "data=synthetic_tasks",
+        "data.tasks=[Suturing,Needle_Passing]",
+        "+data.source.per_task.users=BC",
+        "data.source.per_task.trials_per_user=[2,2]",
+        "data.source.per_task.mean_duration_s=20",
+        "fold_protocol=loto",
+        "fold=Needle_Passing",
+        "task=context",
+        "features=k14",
+    ]
+    results = run(_compose_run(overrides, tmp_path))
+    fold = json.loads((tmp_path / "folds" / "fold_Needle_Passing.json").read_text())
+    assert fold["context_classes"][1] == [0, 2, 3, 4, 5]  # union: tissue (Suturing), ring (NP)
+    assert all(n.startswith("Needle_Passing_") for n in fold["fold"]["test"])
+    assert 0 <= results["per_fold"]["Needle_Passing"]["acc"] <= 100
+
+
+def test_config_schema_names_the_tasks_and_protocols_of_the_data_layer() -> None:
+    import dataclasses
+
+    from surgact.config import Data, TopLevel
+    from surgact.data.folds import PROTOCOLS
+
+    def choices(schema: type, name: str) -> tuple:
+        return next(f.metadata["choices"] for f in dataclasses.fields(schema) if f.name == name)
+
+    assert choices(Data, "task") == tuple(TASKS)
+    assert choices(TopLevel, "fold_protocol") == tuple(PROTOCOLS)
+
+
+def test_inferred_context_is_refused_outside_louo(tmp_path: Path) -> None:
+    from surgact.experiment.loop import run
+
+    cfg = _compose_run([*SMALL, "features=k14_ci", "fold_protocol=loso", "fold=1"], tmp_path)
+    with pytest.raises(ConfigError, match="feature ci .* per LOUO fold"):
+        run(cfg)
+    assert not (tmp_path / "folds").exists()
