@@ -1,4 +1,5 @@
-"""Shared pytest fixtures: the tiny-run config factory, the mini JIGSAWS fixture and the real data.
+"""Shared pytest fixtures: the tiny-run config factory, the mini JIGSAWS fixture, the real data,
+and the rule that a test which trains a model is marked ``slow``.
 
 Tests import paths, recipes and builders from ``tests/factories.py`` (``tests/`` is on the import
 path, see ``pythonpath`` in pyproject.toml).
@@ -13,6 +14,23 @@ from pathlib import Path
 import pytest
 from factories import MINI, REPO, make_cfg
 from omegaconf import DictConfig
+
+
+@pytest.fixture(autouse=True)
+def _training_is_marked_slow(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch):
+    """Outside tests marked ``slow``, fitting a Lightning model or the HGB baseline fails the
+    test, so ``pytest -m "not slow"`` never trains. (Training in a subprocess, or in a fixture
+    shared by a module, is not seen here: those tests carry the mark by hand.)"""
+    if request.node.get_closest_marker("slow") is not None:
+        return
+    import lightning
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        pytest.fail(f"{request.node.nodeid} trains a model: mark it @pytest.mark.slow")
+
+    monkeypatch.setattr(lightning.Trainer, "fit", refuse)
+    monkeypatch.setattr(HistGradientBoostingClassifier, "fit", refuse)
 
 
 @pytest.fixture
