@@ -8,11 +8,16 @@
   override of a key wins).
 - :func:`train_py` runs ``python train.py`` in a subprocess; :func:`assert_one_line_error` checks
   that a refused run says so in exactly one line.
+- :func:`recorded_accuracy` and :func:`assert_latency_row` are what a test asserts about a short
+  run's accuracy and a benchmark row's timing: facts that can fail (the metric is the one of
+  the recorded predictions; percentiles ordered over the windows timed), never a bound such as
+  ``acc >= 0`` or ``p50 > 0`` that any number meets.
 """
 
 from __future__ import annotations
 
 import functools
+import json
 import os
 import subprocess
 import sys
@@ -82,6 +87,30 @@ def train_py(*args: str, cwd: Path = REPO, env: dict[str, str] | None = None):
         timeout=120,
         env={**os.environ, "HYDRA_FULL_ERROR": "0", **(env or {})},
     )
+
+
+def fold_record(out: Path, key: str) -> dict[str, Any]:
+    """The fold JSON ``<out>/folds/fold_<key>.json`` a run wrote."""
+    return json.loads((out / "folds" / f"fold_{key}.json").read_text())
+
+
+def recorded_accuracy(out: Path, key: str) -> float:
+    """Frame accuracy (percent) of the test predictions fold ``key`` records, recomputed from its
+    ``pred`` / ``target`` timelines (padding, a negative target, left out)."""
+    timelines = fold_record(out, key)["predictions"].values()
+    pred = np.concatenate([np.asarray(t["pred"]) for t in timelines])
+    target = np.concatenate([np.asarray(t["target"]) for t in timelines])
+    keep = target >= 0
+    assert keep.any(), f"fold {key}: no labeled test frame recorded"
+    return float((pred[keep] == target[keep]).mean() * 100)
+
+
+def assert_latency_row(row: dict[str, Any], n: int | None = None) -> None:
+    """A benchmark row timed ``n`` windows (at least one) and its percentiles are in order."""
+    count = row["n"] if "n" in row else row["n_runs"]
+    assert count == n if n is not None else count >= 1, row
+    top = row.get("max_ms", row["p99_ms"])
+    assert 0 < row["p50_ms"] <= row["p90_ms"] <= row["p99_ms"] <= top, row
 
 
 def assert_one_line_error(proc: subprocess.CompletedProcess[str], *needles: str) -> str:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from factories import compose_cfg
+from factories import compose_cfg, recorded_accuracy
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
@@ -97,7 +97,7 @@ def test_hgb_on_the_mini_fixture(jigsaws_mini: Path, tmp_path: Path) -> None:
     results = run(cfg)
     fold = json.loads((tmp_path / "folds" / "fold_E.json").read_text())
     assert list(fold["predictions"]) == ["Suturing_E003"]
-    assert 0 < results["per_fold"]["E"]["acc"] <= 100
+    assert results["per_fold"]["E"]["acc"] == pytest.approx(recorded_accuracy(tmp_path, "E"))
     assert OmegaConf.create(fold["config"]).model.name == "recognition_hgb"
 
 

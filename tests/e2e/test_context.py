@@ -70,9 +70,9 @@ def test_short_context_run_beats_the_majority_state(tmp_path) -> None:
     target = np.concatenate([np.array(p["target"]) for p in fold["predictions"].values()])
     majority = np.mean([np.bincount(target[:, j]).max() / len(target) for j in range(5)]) * 100
     assert metrics["acc"] > majority + 5, f"acc {metrics['acc']:.1f}, majority {majority:.1f}"
-    for name in fold["context_names"]:
-        for m in ("acc", "f1", "edit"):
-            assert 0 <= metrics[f"{name}/{m}"] <= 100
+    pred = np.concatenate([np.array(p["pred"]) for p in fold["predictions"].values()])
+    for j, name in enumerate(fold["context_names"]):  # each variable's accuracy, recomputed
+        assert metrics[f"{name}/acc"] == pytest.approx(np.mean(pred[:, j] == target[:, j]) * 100)
     per_variable = [metrics[f"{n}/f1"] for n in fold["context_names"]]
     assert metrics["f1"] == pytest.approx(np.mean(per_variable))
     state = read_checkpoint(fold["model_selection"]["checkpoint"])  # weights_only: plain meta

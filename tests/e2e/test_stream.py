@@ -76,7 +76,7 @@ def test_recognition_stream_matches_offline(runs: dict[str, Path], backend: str)
     assert report["full_window_matches"] == report["full_window_frames"]
     assert report["tail_frames"] == len(features) % 30
     assert report["tail_matches"] == report["tail_frames"]
-    assert all(r.ms > 0 and len(r.gestures) == 30 for r in results)
+    assert all(len(r.gestures) == 30 for r in results)
 
 
 @pytest.mark.parametrize("backend", ["eager", "onnx"])

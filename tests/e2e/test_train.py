@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 import pytest
-from factories import REPO, compose_cfg
+from factories import REPO, compose_cfg, recorded_accuracy
 
 from surgact.experiment.loop import run
 from surgact.metrics import window_labels
@@ -50,14 +50,13 @@ def test_window_scoring_mode_runs(tmp_path):
     # one label per window: predictions are constant inside each tumbling window
     pred = np.array(next(iter(fold["predictions"].values()))["pred"])
     assert all(len(set(pred[s : s + 30])) == 1 for s in range(0, len(pred) - 30, 30))
-    assert 0 <= results["per_fold"]["C"]["acc"] <= 100
+    assert results["per_fold"]["C"]["acc"] == pytest.approx(recorded_accuracy(tmp_path, "C"))
     # the window-level metrics score the model's window labels (constant windows)
     hits = total = 0
     for p in fold["predictions"].values():
         pw, tw = window_labels(p["pred"], 30), window_labels(p["target"], 30)
         hits, total = hits + int((pw == tw).sum()), total + len(tw)
     assert fold["metrics"]["window_acc"] == pytest.approx(hits / total * 100, rel=1e-5)
-    assert 0 <= fold["metrics"]["window_edit"] <= 100
 
 
 def test_train_py_two_folds_prints_the_table(tmp_path):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from factories import MINI, compose_cfg
+from factories import MINI, compose_cfg, recorded_accuracy
 
 from surgact.experiment.loop import run
 
@@ -60,7 +60,9 @@ def test_k14_c_vspatial_on_real_kinematics_and_released_layout(tmp_path):
     assert sorted(fold["fold"]["test"]) == ["Suturing_B001", "Suturing_B002"]
     # 200 kinematic frames vs 201 upsampled video frames: truncated to 200
     assert all(len(p["target"]) <= 200 for p in fold["predictions"].values())
-    assert 0 <= results["per_fold"]["B"]["acc"] <= 100
+    assert results["per_fold"]["B"]["acc"] == pytest.approx(
+        recorded_accuracy(tmp_path / "out", "B")
+    )
 
 
 def test_k14_vres_with_left_right_fallback(tmp_path):

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from factories import make_dataset
+from factories import make_dataset, recorded_accuracy
 from test_robustness import jigsaws_cfg
 
 from surgact.commands.check_data import main as check_data
@@ -111,7 +111,9 @@ def test_the_mini_fixtures_fold_b_trains_with_the_fallback(jigsaws_mini: Path, t
         warnings.simplefilter("always")
         results = run(cfg)
     assert any("val=user" in str(w.message) for w in caught)
-    assert results["per_fold"]["B"]["acc"] >= 0
+    assert results["per_fold"]["B"]["acc"] == pytest.approx(
+        recorded_accuracy(tmp_path / "out", "B")
+    )
 
 
 def test_two_users_with_val_user_are_refused_before_training(mini: Path, tmp_path: Path) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import shutil
 import signal
 import subprocess
@@ -51,7 +52,7 @@ def _kill_after_epoch(out: Path, epoch: int) -> None:
             if last.is_file():
                 try:
                     saved = torch.load(last, map_location="cpu", weights_only=True)["epoch"]
-                except Exception:  # replaced while read: look again
+                except (OSError, RuntimeError, EOFError, pickle.UnpicklingError):  # look again
                     saved = -1
                 if saved >= epoch:
                     proc.send_signal(signal.SIGKILL)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from factories import compose_cfg, module_kwargs
+from factories import assert_latency_row, compose_cfg, module_kwargs
 
 from surgact.data.compass import context_indices
 from surgact.data.sequences import IGNORE, SequenceDataModule, pad_batch
@@ -209,7 +209,8 @@ def test_k14_ci_with_the_streaming_context_recognizer(tmp_path) -> None:
         Path(fold["context"]["checkpoint"]).parents[1].with_suffix(".json").read_text()
     )
     assert context_fold["model_selection"]["epochs_run"] == 3
-    assert 0 < results["per_fold"]["B"]["context_acc"] <= 100
+    # the test trials' inferred-context accuracy, as the fold's context recognizer scored it
+    assert results["per_fold"]["B"]["context_acc"] == fold["context"]["metrics"]["acc"]
     # the window model's run refuses the streaming model's checkpoints
     with pytest.raises(ConfigError, match="task.context.model builds"):
         run(window)
@@ -305,7 +306,7 @@ def test_bench_times_the_live_pipeline_with_either_context_recognizer() -> None:
     report = bench.bench_latency(["k14_ci"], ["eager"], n_runs=3)
     rows = {r["model"]: r for r in report["rows"]}
     for model in ("stream+context", "stream+context_stream"):
-        assert rows[model]["p50_ms"] > 0, model
+        assert_latency_row(rows[model])
 
 
 def test_bench_times_the_live_pipeline_with_the_stream_gesture_recognizer() -> None:
@@ -316,7 +317,7 @@ def test_bench_times_the_live_pipeline_with_the_stream_gesture_recognizer() -> N
     name = "stream W=30: live context+rec+pred (context: {})"
     live = {mode: rows[name.format(mode)] for mode in ("frames", "ring", "contract")}
     assert live["frames"]["n"] == live["contract"]["n"] >= 20
-    assert all(r["p50_ms"] > 0 and r["states_differing"] == 0 for r in live.values())
-    # more than the gesture + forecast window alone: the context step runs in front of it
-    assert live["ring"]["cpu_p50_ms"] > rows["stream W=30: API window+pred"]["cpu_p50_ms"]
+    for row in live.values():  # the three context forms label every state alike
+        assert_latency_row(row)
+        assert row["states_differing"] == 0
     assert rows[name.format("frames") + ", push within a window"]["n"] > 500

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from factories import recorded_accuracy
 
 from surgact.errors import ConfigError
 from surgact.experiment.loop import run
@@ -47,7 +48,7 @@ def test_accelerator_auto_trains_on_the_cpu(tmp_path, tiny_cfg):
     results = run(tiny_cfg("trainer.accelerator=auto", out=tmp_path))
     fold = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
     assert fold["model_selection"]["device"] == "cpu"
-    assert 0 <= results["per_fold"]["B"]["acc"] <= 100
+    assert results["per_fold"]["B"]["acc"] == pytest.approx(recorded_accuracy(tmp_path, "B"))
 
 
 def _random_pipe(backend: str = "eager", device: str | None = None):

@@ -147,7 +147,8 @@ def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
     assert {("both", step[0]) for step in bench.LADDER} <= models
     assert "ms per 1 s window" in bench.table(report) and report["machine"]["cores"]
     data = bench.bench_data(str(jigsaws_mini / "JIGSAWS"), None, ["k14"], repeats=1)
-    assert data["trials"] == 4 and data["cache_s"] > 0 and data["parse_s"] > 0
+    assert data["trials"] == 4 and len(data["parse_runs_s"]) == len(data["cache_runs_s"]) == 1
+    assert (data["parse_s"], data["cache_s"]) == (data["parse_runs_s"][0], data["cache_runs_s"][0])
     train = bench.bench_train(
         [
             "data=jigsaws",
@@ -161,7 +162,9 @@ def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
             "model.net.tcn_channels=[16]",
         ]
     )
-    assert train["epochs"] == 1 and train["windows_per_s"] > 0
+    assert train["epochs"] == 1 and train["train_windows"] > 0
+    rate = train["train_windows"] / train["s_per_epoch_train_only"]
+    assert train["windows_per_s"] == pytest.approx(rate)
     assert (
         bench.main(
             [

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from factories import compose_cfg
+from factories import compose_cfg, recorded_accuracy
 from test_report import write_cell
 
 from surgact.commands.cli import main as cli_main
@@ -179,7 +179,8 @@ def test_every_jigsaws_task_trains(task, tmp_path):
     )
     fold = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
     classes = fold["classes"]
-    assert results["causality"] == "offline" and 0 < results["per_fold"]["B"]["acc"] <= 100
+    assert results["causality"] == "offline"
+    assert results["per_fold"]["B"]["acc"] == pytest.approx(recorded_accuracy(tmp_path, "B"))
     assert set(np.concatenate([p["pred"] for p in fold["predictions"].values()])) <= set(
         range(len(classes))
     )

@@ -215,7 +215,8 @@ def test_short_training_run_learns(tmp_path):
     majority = np.bincount(targets).max() / len(targets) * 100
     acc = results["per_fold"]["B"]["acc"]
     assert acc > majority + 15, f"accuracy {acc:.1f} vs majority class {majority:.1f}"
-    assert results["per_fold"]["B"]["ms_per_window"] > 0
+    # timed (latency_windows) and summarized
+    assert results["summary"]["ms_per_window"]["mean"] == results["per_fold"]["B"]["ms_per_window"]
     # the decoder was chosen on validation trials: every candidate scored, raw and decoded kept
     assert fold["decoder"]["chosen"]["kind"] == "hmm" and len(fold["decoder"]["validation"]) == 8
     for key in ("decoded_acc", "decoded_edit", "decoded_f1@10", "decoder_lag_ms"):

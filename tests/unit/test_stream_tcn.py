@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from factories import MINI, TINY_TRAINING, compose_cfg, member_kwargs
+from factories import MINI, TINY_TRAINING, assert_latency_row, compose_cfg, member_kwargs
 
 from surgact.commands.stream import agreement, load_trial, main, replay
 from surgact.experiment import loop
@@ -239,7 +239,8 @@ def test_bench_rows_of_the_stream_model(runs: dict[str, Path]) -> None:
         "stream W=1: API push, 1 frame",
         "stream W=1: API window+pred",
     ]
-    assert all(r["p50_ms"] > 0 and r.get("cpu_p50_ms", 1) > 0 for r in report["rows"])
+    for row in report["rows"]:
+        assert_latency_row(row)
     trained = bench.bench_latency([], ["eager"], n_runs=3, run=str(runs["frame"]), fold=FOLD)
     assert [r["model"] for r in trained["rows"]][-1] == "stream W=1: API window"
     assert "stream W=1: API push" in bench.table(trained)

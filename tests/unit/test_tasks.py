@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from factories import compose_cfg, make_trial
+from factories import compose_cfg, make_trial, recorded_accuracy
 
 from surgact.data import compass
 from surgact.data.jigsaws_tasks import TASKS, check_classes, task_spec
@@ -174,7 +174,7 @@ def test_knot_tying_loso_run_records_task_and_protocol(tmp_path: Path) -> None:
     assert sorted(fold["fold"]["test"]) == ["Knot_Tying_B002", "Knot_Tying_C002", "Knot_Tying_D002"]
     assert not any(n.endswith("002") for n in fold["fold"]["train"] + fold["fold"]["val"])
     assert fold["classes"] == [1, 11, 12, 13, 14, 15]
-    assert 0 <= results["per_fold"]["2"]["acc"] <= 100
+    assert results["per_fold"]["2"]["acc"] == pytest.approx(recorded_accuracy(tmp_path, "2"))
 
 
 def test_a_wrong_class_list_fails_before_training(tmp_path: Path) -> None:
@@ -254,7 +254,8 @@ def test_context_recognizer_leave_one_task_out(tmp_path: Path) -> None:
     fold = json.loads((tmp_path / "folds" / "fold_Needle_Passing.json").read_text())
     assert fold["context_classes"][1] == [0, 2, 3, 4, 5]  # union: tissue (Suturing), ring (NP)
     assert all(n.startswith("Needle_Passing_") for n in fold["fold"]["test"])
-    assert 0 <= results["per_fold"]["Needle_Passing"]["acc"] <= 100
+    acc = recorded_accuracy(tmp_path, "Needle_Passing")  # the five states of every test frame
+    assert results["per_fold"]["Needle_Passing"]["acc"] == pytest.approx(acc)
 
 
 def test_config_schema_names_the_tasks_and_protocols_of_the_data_layer() -> None:

@@ -196,7 +196,6 @@ def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
     record = json.loads((folds / "fold_B.json").read_text())
     assert record["model_selection"]["epochs_run"] == 2
     assert record["config"]["model"]["_target_"].endswith("StreamRecognitionModule")
-    assert 0 <= results["recognition_observed_acc"] <= 100
     # the recognizer's own test accuracy, recomputed from the loaded checkpoint (a 2-epoch model
     # has near-tied logits that float rounding may flip on a few frames; on the real data the
     # two agree to 0.01, docs/archive/2026-12-15_prediction_log.md)
