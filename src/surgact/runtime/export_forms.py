@@ -16,8 +16,8 @@ what can be computed once:
   and the persistence skip is a lookup of the head's bias by the last observed gesture.
 
 :func:`export_form` returns a copy of a graph with every supported graph replaced (others keep
-the layer forms of :func:`~surgact.runtime.export_layers.compact`). ``tests/test_export.py`` checks
-the forms against the eager graphs.
+the layer forms of :func:`~surgact.runtime.export_layers.compact`).
+``tests/unit/test_export.py`` checks the forms against the eager graphs.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ work nobody reads: the prediction heads use the last ``pred`` tokens only, so th
 layer computes those (attending over all tokens).
 
 :func:`compact` returns a copy of a graph with every such stack replaced; a layer configured
-otherwise (pre-norm, another activation) is left as it is. ``tests/test_export.py`` checks the
+otherwise (pre-norm, another activation) is left as it is. ``tests/unit/test_export.py`` checks the
 exported outputs against the eager model.
 """
 

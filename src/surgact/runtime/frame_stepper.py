@@ -6,7 +6,7 @@ Its causal stages only look back, so they can run on each frame as it arrives: t
 the frame, all in rings) gives the frame's last-stage features, kept in a ``[1, W, C]`` buffer.
 The completed window then runs only the lookahead refiner over those rows (fused with the
 prediction graph when there is one: :class:`RefinerGraph`), instead of the whole network over
-30 frames. The labels are those of the window call (``tests/test_stream_tcn.py``); the work
+30 frames. The labels are those of the window call (``tests/unit/test_stream_tcn.py``); the work
 moves from the window's last push to every push.
 """
 

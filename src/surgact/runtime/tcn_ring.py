@@ -25,7 +25,7 @@ the past kept in numpy ring buffers that are never copied:
 :class:`RingRunner` runs it over fixed buffers like :class:`~surgact.runtime.state.StateRunner`
 (which it extends: the near states ping-pong) and rebuilds the contract's state on demand
 (``contract_state``: the tail window runs the contract's graph from it).
-``tests/test_stream_tcn.py`` checks it against the contract's graph.
+``tests/unit/test_stream_tcn.py`` checks it against the contract's graph.
 """
 
 from __future__ import annotations
