@@ -1,8 +1,7 @@
 # Speed perturbation only, every other setting off (conf/augmentation/default.yaml): the offline
-# recognizer's recipe. On unseen validation users (30 epochs, lr 4e-3) speed 0.15 raised accuracy
-# 84.0 -> 85.2 and edit 91.3 -> 92.5 (docs/archive/2026-12-21_generalization.md). It resamples
-# the k14 velocities, so it takes the k14 groups (with c, ci or video parts); for other groups
-# set task.datamodule.augmentation.speed=0.
+# recognizer's recipe (why: docs/archive/2026-12-21_generalization.md). It resamples the k14
+# velocities, so it takes the k14 groups (with c, ci or video parts); for other groups set
+# task.datamodule.augmentation.speed=0.
 defaults:
   - default
   - _self_

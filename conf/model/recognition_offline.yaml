@@ -19,7 +19,7 @@ net:
   n_models: 1
   # tcn: non-causal dilated residual convolutions | bigru: a bidirectional GRU prediction stage
   first_stage: tcn
-  channels: 32  # 64: about 2.3x the CPU per epoch (research log)
+  channels: 32  # width of every stage (the CPU per epoch grows with it)
   n_layers: 10  # dilations 1..512 per stage
   n_stages: 4  # the prediction stage + 3 refinement stages over its softmax
   kernel_size: 3  # odd: a centred kernel
@@ -31,8 +31,8 @@ net:
   # stages run at 30 / frame_step Hz (each block of frames averaged; labels repeated back):
   # 6 = 5 Hz, the receptive field of a stage 2047 blocks = 6.8 min, the whole of any trial
   frame_step: 6
-# 4e-3 with 30 epochs: on unseen validation users above 1e-3 and 2e-3, level with 8e-3
-# (docs/archive/2026-12-21_generalization.md)
+# AdamW's initial learning rate, cosine-annealed over trainer.max_epochs (chosen with 30
+# epochs: docs/archive/2026-12-21_generalization.md)
 lr: 0.004
 weight_decay: 0.0001
 smooth_weight: 0.15

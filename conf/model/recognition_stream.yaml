@@ -40,8 +40,8 @@ relative_positions: false
 # online segment decoding after the model (surgact.models.decoding), parameters chosen on the
 # validation trials: none | hysteresis (min duration, 0 or k-1 frames of lag) | hmm (zero lag)
 # | auto (the hysteresis and hmm candidates together)
-# Default: hysteresis k = 30 with 29 frames of relabelling lag, fixed (decoder_params), the
-# choice validation made in 24 of 24 record folds and 26 of 30 probe folds (docs/archive/2026-12-15_recognition_log.md);
-# with validation trials (task.datamodule.val=trial|user) decoder_params=null searches the grid.
+# Default: hysteresis k = 30 with 29 frames of relabelling lag, fixed (decoder_params; the choice
+# validation made, docs/archive/2026-12-15_recognition_log.md); with validation trials
+# (task.datamodule.val=trial|user) decoder_params=null searches the grid.
 decoder: hysteresis
 decoder_params: {k: 30, lag: 29}

@@ -40,8 +40,8 @@ datamodule:
   downsample: 3
   obs: 10
   pred: 10
-  # Training-pair stride in 10 Hz steps (evaluation pairs always use stride pred).
-  # 4 and batch 32 (were 2 and 10): 3.1x less CPU per epoch (docs/archive/, prediction log).
+  # Training-pair stride in 10 Hz steps (evaluation pairs always use stride pred); with
+  # batch_size, what one epoch costs (docs/archive/2026-12-15_prediction_log.md: the CPU of 2/10).
   train_stride: 4
   batch_size: 32
   # Validation/test batch size (eval mode only: affects speed, not results).

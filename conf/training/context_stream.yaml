@@ -8,9 +8,8 @@ defaults:
 trainer:
   max_epochs: 20
 # model selection on the validation trials of the training users: mean of accuracy, macro-F1
-# and edit (each the mean over the five state variables). The gesture model's recipe (every
-# training trial, the last epoch: task.datamodule.val=none) did not carry over: 8 folds 89.9 /
-# 58.9 / 66.9 against 89.9 / 59.5 / 69.5 with this choice (docs/RESULTS.md).
+# and edit (each the mean over the five state variables); the epoch with the best one is kept.
+# (Why not the gesture model's "every trial, last epoch": docs/archive/2026-12-15_recognition_log.md.)
 callbacks:
   model_checkpoint:
     monitor: val/score

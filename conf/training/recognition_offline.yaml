@@ -1,9 +1,8 @@
 # @package _global_
 # How model=recognition_offline trains (its model option's defaults list selects this file):
 # 30 epochs of every training trial, whole trials one a step, the last epoch kept
-# (task.datamodule.val=none). On unseen validation users 30 epochs beat 10 (+2.4 accuracy at
-# lr 1e-3, docs/archive/2026-12-21_generalization.md) and the last epochs were as good as the
-# best (docs/archive/2026-12-21_offline_recognition.md).
+# (task.datamodule.val=none). Why these: docs/archive/2026-12-21_generalization.md (epochs) and
+# docs/archive/2026-12-21_offline_recognition.md (the last epoch).
 # task.datamodule.augmentation: the training crops' augmentation, speed perturbation
 # (conf/augmentation/speed.yaml; task.datamodule.augmentation.speed=0 turns it off)
 defaults:

@@ -1,10 +1,9 @@
 # @package _global_
 # How model=recognition_stream trains (its model option's defaults list selects this file):
 # whole-trial crops, epochs and model selection.
-# 30 epochs of two 60 s crops per training trial (docs/archive/2026-12-15_recognition_log.md: 6 epochs of one crop
-# left validation accuracy 15 points lower), the last epoch kept: trained on every trial of the
-# training users (task.datamodule.val=none below). On unseen validation users the last epoch
-# scored as the chosen one (80.2 vs 80.3) while 22 instead of 28 training trials cost 3-7 points.
+# 30 epochs of two 60 s crops per training trial, the last epoch kept: trained on every trial of
+# the training users (task.datamodule.val=none below). Why these:
+# docs/archive/2026-12-15_recognition_log.md.
 # task.datamodule.augmentation: the training crops' augmentation, off (conf/augmentation/)
 defaults:
   - /augmentation@task.datamodule.augmentation: default
