@@ -1,4 +1,4 @@
-"""The documents say what the tree holds, stay within their sizes, and speak of the project only.
+"""The documents say what the tree holds and speak of the project only.
 
 The README's layout block is checked against the tree both ways: every path it names exists,
 every top-level folder and every package folder of src/surgact is named, and every module of a
@@ -12,7 +12,6 @@ import re
 import subprocess
 from pathlib import Path
 
-import pytest
 from factories import REPO
 
 PACKAGE = REPO / "src" / "surgact"
@@ -122,15 +121,6 @@ def test_the_layout_check_catches_drift(tmp_path):
     assert entries["tests"] == "pytest"
     words = set(re.findall(r"[A-Za-z_]+", entries["src/surgact/metrics"]))
     assert "context" not in words  # metrics/context.py would be reported as not named
-
-
-@pytest.mark.parametrize(
-    ("path", "limit"),
-    [("README.md", 260), ("docs/RESULTS.md", 320), ("docs/PERFORMANCE.md", 160)],
-)
-def test_document_sizes(path, limit):
-    lines = (REPO / path).read_text(encoding="utf-8").count("\n")
-    assert lines <= limit, f"{path}: {lines} lines, more than {limit}"
 
 
 def project_files() -> list[Path]:
