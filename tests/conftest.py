@@ -7,7 +7,9 @@ path, see ``pythonpath`` in pyproject.toml).
 
 from __future__ import annotations
 
+import functools
 import os
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -15,22 +17,37 @@ import pytest
 from factories import MINI, REPO, make_cfg
 from omegaconf import DictConfig
 
+# The test being set up or run: fixtures it requests (module-scoped ones included) train for it.
+_CURRENT: list[pytest.Item] = []
+_CHECKED: set[type] = set()
 
-@pytest.fixture(autouse=True)
-def _training_is_marked_slow(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch):
-    """Outside tests marked ``slow``, fitting a Lightning model or the HGB baseline fails the
-    test, so ``pytest -m "not slow"`` never trains. (Training in a subprocess, or in a fixture
-    shared by a module, is not seen here: those tests carry the mark by hand.)"""
-    if request.node.get_closest_marker("slow") is not None:
-        return
-    import lightning
-    from sklearn.ensemble import HistGradientBoostingClassifier
 
-    def refuse(*args: object, **kwargs: object) -> None:
-        pytest.fail(f"{request.node.nodeid} trains a model: mark it @pytest.mark.slow")
+def _needs_the_slow_mark(fit: Callable[..., object]) -> Callable[..., object]:
+    @functools.wraps(fit)
+    def checked(*args: object, **kwargs: object) -> object:
+        if _CURRENT and _CURRENT[0].get_closest_marker("slow") is None:
+            pytest.fail(f"{_CURRENT[0].nodeid} trains a model: mark it @pytest.mark.slow")
+        return fit(*args, **kwargs)
 
-    monkeypatch.setattr(lightning.Trainer, "fit", refuse)
-    monkeypatch.setattr(HistGradientBoostingClassifier, "fit", refuse)
+    return checked
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Fitting a Lightning model or the HGB baseline fails a test not marked ``slow`` (also in
+    a fixture it requests), so ``pytest -m "not slow"`` never trains. The check wraps ``fit``
+    once its library is imported (by the test modules, at collection); training in a subprocess
+    is not seen here: those tests carry the mark by hand."""
+    _CURRENT[:] = [item]
+    trainers = []
+    if "lightning" in sys.modules:
+        trainers.append(sys.modules["lightning"].Trainer)
+    if "sklearn.ensemble" in sys.modules:
+        trainers.append(sys.modules["sklearn.ensemble"].HistGradientBoostingClassifier)
+    for cls in trainers:
+        if cls not in _CHECKED:
+            cls.fit = _needs_the_slow_mark(cls.fit)
+            _CHECKED.add(cls)
 
 
 @pytest.fixture

@@ -46,6 +46,7 @@ def first(tmp_path_factory: pytest.TempPathFactory) -> tuple[DictConfig, Path, d
 
 
 # -- reproducibility ------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_same_seed_and_config_give_identical_results(first, tmp_path: Path) -> None:
     _, out, a = first
     b = run(make_cfg(tmp_path))
@@ -57,6 +58,7 @@ def test_same_seed_and_config_give_identical_results(first, tmp_path: Path) -> N
     assert (sel_a["best_epoch"], sel_a["best_score"]) == (sel_b["best_epoch"], sel_b["best_score"])
 
 
+@pytest.mark.slow
 def test_results_record_config_commit_versions_and_data_hash(first) -> None:
     _, out, _ = first
     for path in (out / "results.json", out / "folds/fold_B.json"):
@@ -72,6 +74,7 @@ def test_results_record_config_commit_versions_and_data_hash(first) -> None:
 
 
 # -- leakage --------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_fold_result_never_trains_or_validates_on_the_test_user(first) -> None:
     _, out, _ = first
     fold = read(out / "folds/fold_B.json")
@@ -86,6 +89,7 @@ def test_fold_result_never_trains_or_validates_on_the_test_user(first) -> None:
     assert set(fold["predictions"]) == set(fold["fold"]["test"])
 
 
+@pytest.mark.slow
 def test_checkpoint_meta_matches_the_fold(first) -> None:
     cfg, out, _ = first
     fold = read(out / "folds/fold_B.json")
@@ -101,6 +105,7 @@ def test_checkpoint_meta_matches_the_fold(first) -> None:
     assert module.hparams.meta["test_user"] == "B"
 
 
+@pytest.mark.slow
 def test_test_user_data_do_not_change_training_or_model_selection(first, tmp_path: Path) -> None:
     """Replace every frame of the test user: scaler, chosen epoch and val score stay the same."""
     cfg, out, _ = first
@@ -163,6 +168,7 @@ def test_killed_run_resumes_with_every_fold_once(tmp_path: Path) -> None:
 
 
 # -- folds in worker processes --------------------------------------------------------------------
+@pytest.mark.slow
 def test_parallel_folds_give_the_sequential_results(first, tmp_path: Path) -> None:
     _, out, _ = first
     sequential = run(make_cfg(tmp_path / "seq", "fold=[B,C]"))

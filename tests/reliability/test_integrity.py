@@ -356,6 +356,7 @@ def test_a_logger_folder_outside_the_run_is_refused(tmp_path: Path) -> None:
     assert not (tmp_path / "elsewhere").exists() and not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_report_file_names_from_json_fields_stay_in_the_folder(
     finished: Path, tmp_path: Path
 ) -> None:

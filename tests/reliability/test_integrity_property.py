@@ -118,6 +118,7 @@ def _fold_record(folder: Path) -> tuple[bytes, Any]:
     return (folder / "folds/fold_B.json").read_bytes(), results["per_fold"]["B"]
 
 
+@pytest.mark.slow
 @settings(
     max_examples=EXAMPLES,
     deadline=None,

@@ -59,6 +59,7 @@ def test_the_lock_is_released_when_its_holder_is_killed(tmp_path: Path) -> None:
         pass
 
 
+@pytest.mark.slow
 def test_a_refused_resume_changes_nothing_in_the_folder(tmp_path: Path) -> None:
     """Hydra's record (.hydra/*.yaml) and train.log still describe the run that is there."""
     run_dir = tmp_path / "run"

@@ -117,6 +117,7 @@ def trained(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_short_training_run_learns_and_is_labelled_offline(trained):
     results = json.loads((trained / "results.json").read_text())
     fold = json.loads((trained / "folds" / "fold_B.json").read_text())
@@ -130,6 +131,7 @@ def test_short_training_run_learns_and_is_labelled_offline(trained):
     assert fold["model_selection"]["selected"] == "last"  # val=none: every training trial
 
 
+@pytest.mark.slow
 def test_the_report_marks_offline_rows_and_sets_them_beside_causal_ones(trained, tmp_path):
     rows = tmp_path / "rows"
     made = (
@@ -159,6 +161,7 @@ def test_the_report_marks_offline_rows_and_sets_them_beside_causal_ones(trained,
     assert f"k14_c [recognition_offline, {OFFLINE}]" in render_markdown(build_report(trained))
 
 
+@pytest.mark.slow
 def test_an_offline_run_cannot_be_streamed_or_exported(trained, tmp_path, capsys):
     with pytest.raises(ConfigError, match="offline recognizer"):
         StreamingPipeline.from_run(trained, "B")

@@ -249,6 +249,7 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_a_trained_ensemble_reloads_exports_and_streams(
     run_dir: Path, tmp_path: Path, capsys
 ) -> None:

@@ -152,6 +152,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"window": out / "window", "frame": out / "frame", "pred": out / "pred"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["eager", "export", "onnx"])
 @pytest.mark.parametrize("kind", ["window", "frame"])
 def test_replay_matches_the_offline_evaluation(
@@ -170,6 +171,7 @@ def test_replay_matches_the_offline_evaluation(
     assert report["tail_frames"] == len(features) % 30 == report["tail_matches"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["eager", "onnx"])
 def test_end_to_end_prediction_replay_matches_offline(runs: dict[str, Path], backend: str) -> None:
     """The prediction run observes the stream recognizer's labels (offline: of whole trials);
@@ -200,6 +202,7 @@ def test_end_to_end_prediction_replay_matches_offline(runs: dict[str, Path], bac
         assert pred["max_position_diff_mm"] < 2e-3  # offline positions are rounded to 1 um
 
 
+@pytest.mark.slow
 def test_export_and_cli_of_a_stream_run(runs: dict[str, Path], tmp_path: Path, capsys) -> None:
     pytest.importorskip("onnxruntime")
     from surgact.commands.export import main as export_main
@@ -222,6 +225,7 @@ def test_export_and_cli_of_a_stream_run(runs: dict[str, Path], tmp_path: Path, c
     assert "frames of full windows match" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_bench_rows_of_the_stream_model(runs: dict[str, Path]) -> None:
     from surgact.commands import bench
 
