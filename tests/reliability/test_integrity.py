@@ -106,6 +106,7 @@ def test_a_planted_data_source_is_refused_not_built(
     assert not list(tmp_path.iterdir())  # nothing ran
 
 
+@pytest.mark.slow
 def test_replay_rebuilds_the_source_from_the_registry(run_copy: Path, tmp_path: Path) -> None:
     fold_file = run_copy / "folds/fold_B.json"
     record = read(fold_file)
@@ -171,6 +172,7 @@ def test_a_fifo_in_the_data_root_is_refused_not_read(mini_copy: Path, tmp_path: 
 
 
 # -- 2. a finished result is never replaced or misused --------------------------------------------
+@pytest.mark.slow
 def test_another_protocol_into_a_finished_folder_is_refused(run_copy: Path) -> None:
     before = files_of(run_copy)
     cfg = make_cfg(run_copy, "fold_protocol=loso", "fold=1", "task.datamodule.val=none")
@@ -179,6 +181,7 @@ def test_another_protocol_into_a_finished_folder_is_refused(run_copy: Path) -> N
     assert files_of(run_copy) == before
 
 
+@pytest.mark.slow
 def test_a_fold_file_must_be_the_fold_it_is_filed_as(run_copy: Path) -> None:
     shutil.copy(run_copy / "folds/fold_B.json", run_copy / "folds/fold_C.json")
     before = files_of(run_copy)
@@ -189,6 +192,7 @@ def test_a_fold_file_must_be_the_fold_it_is_filed_as(run_copy: Path) -> None:
     assert files_of(run_copy) == before
 
 
+@pytest.mark.slow
 def test_a_nan_metric_is_saved_and_resumed(run_copy: Path) -> None:
     path = run_copy / "folds/fold_B.json"
     record = read(path)
@@ -403,6 +407,7 @@ def test_a_model_that_does_not_fit_the_task_is_refused(overrides, message, tmp_p
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_stream_refuses_a_trial_that_is_not_the_folds_test_trial(run_copy: Path) -> None:
     record = read(run_copy / "folds/fold_B.json")
     trained_on = record["fold"]["train"][0]

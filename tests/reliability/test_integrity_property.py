@@ -198,6 +198,7 @@ DAMAGE = st.tuples(
 )
 
 
+@pytest.mark.slow
 @settings(
     max_examples=EXAMPLES,
     deadline=None,
