@@ -97,6 +97,7 @@ def test_a_fold_without_training_trials_is_refused() -> None:
     assert make_fold(trials, "B", "none").train == ("Suturing_C001",)
 
 
+@pytest.mark.slow
 def test_the_mini_fixtures_fold_b_trains_with_the_fallback(jigsaws_mini: Path, tmp_path: Path):
     """Fold B's training users C and E have one trial each (before: a Lightning traceback)."""
     cfg = jigsaws_cfg(

@@ -300,6 +300,7 @@ def test_a_checkpoint_with_the_old_model_augmentation_settings_still_loads():
     assert "aug_noise" not in loaded.hparams
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", ["recognition_stream", "recognition_offline"])
 def test_a_short_run_with_every_augmentation_on_trains_and_writes_results(model, tmp_path):
     small = {

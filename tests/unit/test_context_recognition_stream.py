@@ -137,6 +137,7 @@ def test_sequence_datamodule_of_context_targets_and_padding() -> None:
     assert ys.shape == (2, 5, 5) and (ys[0, 3:] == IGNORE).all() and not xs[0, 3:].any()
 
 
+@pytest.mark.slow
 def test_short_context_stream_run_beats_the_majority_state(tmp_path) -> None:
     overrides = [
         *SMALL,
@@ -172,6 +173,7 @@ def test_short_context_stream_run_beats_the_majority_state(tmp_path) -> None:
     assert sum(module.hparams["class_counts"][0]) > 0  # the training frames' states
 
 
+@pytest.mark.slow
 def test_k14_ci_with_the_streaming_context_recognizer(tmp_path) -> None:
     ctx = [
         "trainer.max_epochs=3",
@@ -216,6 +218,7 @@ def test_k14_ci_with_the_streaming_context_recognizer(tmp_path) -> None:
         run(window)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gesture_model", ["window model", "stream model"])
 def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(
     tmp_path, gesture_model: str

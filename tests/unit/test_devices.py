@@ -43,6 +43,7 @@ def test_gpu_option_composes_with_mixed_precision(tiny_cfg):
     assert cfg.trainer.max_epochs == 1  # the default trainer's settings underneath
 
 
+@pytest.mark.slow
 @no_gpu
 def test_accelerator_auto_trains_on_the_cpu(tmp_path, tiny_cfg):
     results = run(tiny_cfg("trainer.accelerator=auto", out=tmp_path))

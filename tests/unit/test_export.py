@@ -140,6 +140,7 @@ def test_flush_denormals_sets_and_clears_the_thread_flags() -> None:
     assert (tiny * 1.0).item() > 0.0
 
 
+@pytest.mark.slow
 def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
     report = bench.bench_latency(["k14"], ["eager", "onnx"], n_runs=3, ladder=True)
     models = {(r["model"], r["backend"]) for r in report["rows"]}

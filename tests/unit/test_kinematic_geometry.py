@@ -223,6 +223,7 @@ def compose_run(tmp_path, overrides: list[str]) -> dict:
     return run(cfg)
 
 
+@pytest.mark.slow
 def test_k14_kgeo_trains_the_causal_recognizer_end_to_end(tmp_path):
     import json
 
@@ -250,6 +251,7 @@ def test_k14_kgeo_trains_the_causal_recognizer_end_to_end(tmp_path):
     assert acc > majority + 15, f"accuracy {acc:.1f} vs majority class {majority:.1f}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("task", "overrides"),
     [

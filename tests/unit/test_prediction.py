@@ -221,6 +221,7 @@ def test_recognition_meta_mismatch_is_refused():
             prediction.check_recognition_meta({**meta, key: value}, *args)
 
 
+@pytest.mark.slow
 def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog):
     from surgact.experiment.loop import run
 
@@ -299,6 +300,7 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
         prediction.recognized_gestures(cfg_c, trials_c, "B", hash_c)
 
 
+@pytest.mark.slow
 def test_short_run_against_the_naive_baselines(tmp_path):
     """A 3-epoch run learns the trajectories: its RMSE beats "the tools stay put" (an untrained
     offset head is that baseline plus noise; seeds 0-4 gave 6.2-6.9 vs 7.1 mm). Its gestures

@@ -171,6 +171,7 @@ def test_an_offline_run_cannot_be_streamed_or_exported(trained, tmp_path, capsys
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["Needle_Passing", "Knot_Tying"])
 def test_every_jigsaws_task_trains(task, tmp_path):
     results = offline_run(

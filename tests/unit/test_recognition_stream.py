@@ -184,6 +184,7 @@ def test_padding_is_ignored():
     assert x.shape == (2, 5, 2) and (y[0, 3:] == IGNORE).all() and not x[0, 3:].any()
 
 
+@pytest.mark.slow
 def test_short_training_run_learns(tmp_path):
     overrides = [
         "model=recognition_stream",
@@ -223,6 +224,7 @@ def test_short_training_run_learns(tmp_path):
         assert key in results["per_fold"]["B"]
 
 
+@pytest.mark.slow
 def test_without_validation_the_last_epoch_and_a_fixed_decoder_are_kept(tmp_path):
     base = [
         "model=recognition_stream",

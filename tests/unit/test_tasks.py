@@ -160,6 +160,7 @@ def _compose_run(overrides: list[str], out: Path):
     return compose_cfg(*TINY, *features, *overrides, out=out)
 
 
+@pytest.mark.slow
 def test_knot_tying_loso_run_records_task_and_protocol(tmp_path: Path) -> None:
     import json
 
@@ -209,6 +210,7 @@ def test_multitask_source_and_shared_context() -> None:
         MultiTaskSource(["Suturing", "Suturing"], partial(SyntheticSource))
 
 
+@pytest.mark.slow
 def test_leave_one_task_out_run(tmp_path: Path) -> None:
     import json
 
@@ -232,6 +234,7 @@ def test_leave_one_task_out_run(tmp_path: Path) -> None:
     assert all(n.startswith("Suturing_") for n in fold["fold"]["train"] + fold["fold"]["val"])
 
 
+@pytest.mark.slow
 def test_context_recognizer_leave_one_task_out(tmp_path: Path) -> None:
     """task=context over the shared COMPASS label space: train on Suturing, test on
     Needle_Passing (its ring state gets a class of its own in the union space)."""

@@ -163,6 +163,7 @@ def test_a_window_shorter_than_the_recognizers_is_refused():
         )
 
 
+@pytest.mark.slow
 def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
     """task.recognition.model=recognition_stream: the sub-run composes the stream model's global
     settings (sequence data module, its validation and decoder settings), trains it per fold,
