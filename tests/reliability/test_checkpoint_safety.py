@@ -77,6 +77,7 @@ class PlantAfterFit(Callback):
         plant(Path(checkpoint.best_model_path), self.marker)
 
 
+@pytest.mark.slow
 def test_restoring_the_best_epoch_refuses_it(tmp_path: Path) -> None:
     """The fold loop reloads the validation-chosen checkpoint after fit: safely."""
     marker = tmp_path / "marker"

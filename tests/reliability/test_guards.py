@@ -124,6 +124,7 @@ def test_test_user_data_do_not_change_training_or_model_selection(first, tmp_pat
 
 
 # -- interruption ---------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_killed_run_resumes_with_every_fold_once(tmp_path: Path) -> None:
     """SIGKILL during fold C (after fold B's result), then the same command again."""
     run_dir = tmp_path / "run"
@@ -212,6 +213,7 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc (Linux)")
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_killed_parallel_run_stops_its_workers_and_resumes(tmp_path: Path, sig: int) -> None:

@@ -249,6 +249,7 @@ def test_a_run_refused_after_the_claim_leaves_nothing(tmp_path: Path) -> None:
 
 
 # -- 3. nothing silently wrong ---------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("override", ["+trainer.max_steps=0", "+trainer.limit_train_batches=0"])
 def test_zero_optimizer_steps_is_an_error_not_a_result(override: str, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="no optimizer step"):

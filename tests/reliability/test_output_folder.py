@@ -106,6 +106,7 @@ def test_unwritable_output_folder_is_one_line(tmp_path: Path, monkeypatch) -> No
         output.check_writable(file / "run")
 
 
+@pytest.mark.slow
 def test_a_moved_run_folder_resumes(tmp_path: Path) -> None:
     """The config key does not hold the folder's location (loggers' save dirs derive from it)."""
     first = tmp_path / "first"
@@ -120,6 +121,7 @@ def test_a_moved_run_folder_resumes(tmp_path: Path) -> None:
     assert config_key(make_cfg(first)) == config_key(make_cfg(moved))
 
 
+@pytest.mark.slow
 def test_a_restarted_fold_clears_its_earlier_logs(tmp_path: Path) -> None:
     stale = [
         tmp_path / "tensorboard" / "fold_B" / "events.out.tfevents.0.killed",
@@ -134,6 +136,7 @@ def test_a_restarted_fold_clears_its_earlier_logs(tmp_path: Path) -> None:
     assert list((tmp_path / "tensorboard" / "fold_B").glob("events.out.tfevents.*"))
 
 
+@pytest.mark.slow
 def test_rerunning_one_fold_keeps_every_finished_fold_in_the_summary(tmp_path: Path) -> None:
     cfg = make_cfg(tmp_path, "fold=all")
     plant_fold(cfg, tmp_path)  # B
@@ -160,6 +163,7 @@ def test_a_foreign_fold_not_asked_for_is_refused(tmp_path: Path) -> None:
     assert snapshot(tmp_path) == before
 
 
+@pytest.mark.slow
 def test_a_recognition_dir_given_for_reading_is_never_written(tmp_path: Path) -> None:
     """Its fold's checkpoint is missing: the model is trained into this run instead."""
     given = tmp_path / "other_run" / "folds"

@@ -324,6 +324,7 @@ def plant_fold(cfg: DictConfig, out: Path, **changes: object) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_resume_reuses_a_finished_fold_without_training(tmp_path: Path) -> None:
     cfg = make_cfg(tmp_path)
     fold = plant_fold(cfg, tmp_path)
