@@ -10,7 +10,7 @@ before it, over every stage). Frames before the trial's start or past its end (`
 trial's model frames; a large number while it runs) enter each layer as zeros, which is the
 whole-trial forward's zero padding: fed a trial's blocks in order (the last one padded with its
 last frame), then ``delay`` more blocks, the step gives the whole-trial forward's output of every
-block (``tests/test_bounded_stream.py`` checks it, eager, ``torch.export`` and ONNX).
+block (``tests/unit/test_bounded_stream.py`` checks it, eager, ``torch.export`` and ONNX).
 
 A seed ensemble's members each keep their own rings; the output is the log of their mean
 probability, as :meth:`~surgact.models.recognition_offline.OfflineEnsemble.predict`.

@@ -15,7 +15,8 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from test_robustness import TINY, assert_one_line_error, make_cfg, train_py
+from factories import TINY_RUN as TINY
+from factories import assert_one_line_error, make_cfg, train_py
 
 from surgact.commands import bench
 from surgact.commands.evaluate import data_config
@@ -24,7 +25,7 @@ from surgact.errors import ConfigError, DataError
 from surgact.experiment.checkpoints import load_recognition_checkpoint, read_checkpoint
 from surgact.experiment.loop import run
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 # -- bounded settings ------------------------------------------------------------------------------

@@ -38,7 +38,7 @@ from surgact.utils.files import (
 )
 from surgact.utils.registry import module_class
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 TINY = [
     "++data.source.users=BCD",
     "++data.source.trials_per_user=[2,2]",

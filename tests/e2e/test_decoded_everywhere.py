@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_robustness import make_cfg
+from factories import make_cfg
 
 from surgact.commands.cli import main as cli
 from surgact.experiment.loop import run
