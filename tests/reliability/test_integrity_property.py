@@ -311,7 +311,7 @@ def readers_of(folder: Path) -> dict[str, Any]:
     from surgact.runtime.trained_run import finished_run, fold_models
 
     return {
-        "resume": lambda: run(compose_cfg(folder, *SYNTHETIC)),
+        "resume": lambda: run(make_cfg(folder)),
         "predict": lambda: fold_models(finished_run(folder)),
         "stream": lambda: check_test_trial(folder, "B", "Suturing_B001"),
         "report": lambda: build_report(folder),
@@ -429,7 +429,7 @@ def test_extreme_numbers_in_bounded_settings_end_in_a_result_or_one_clear_error(
     out = sandbox / f"run_{len(list(sandbox.iterdir()))}"
     before = set(sandbox.rglob("*"))
     try:
-        cfg = compose_cfg(out, *SYNTHETIC, *(f"{key}={value}" for key, value in changes))
+        cfg = make_cfg(out, *(f"{key}={value}" for key, value in changes))
     except (HydraException, OmegaConfBaseException, ValueError):
         return  # refused by Hydra's own override parser (one line on the command line)
     if outcome(cfg, out) == "refused":

@@ -9,6 +9,7 @@ mean ± std, and over seeds the spread of the per-seed means. The paper's number
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
