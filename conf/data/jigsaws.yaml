@@ -27,6 +27,9 @@ cache_dir: null
 # results.json records them (excluded). Every file must otherwise cover the frames that are used
 # (up to the transcript's last labelled frame); an unlabelled tail need not be covered.
 exclude: null
+# Folder of the executional-error labels (holding <task>/error_*_G<k>.csv, e.g.
+# ../shared/data/ERRORS): needed by task=errors only (surgact.data.error_labels).
+errors_root: null
 source:
   _target_: surgact.data.jigsaws.JigsawsSource
   root: ${data.root}
@@ -37,3 +40,4 @@ source:
   cache_dir: ${data.cache_dir}
   vspatial_splits: ${data.vspatial_splits}
   exclude: ${data.exclude}
+  errors_root: ${data.errors_root}

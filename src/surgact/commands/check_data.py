@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from surgact.data import compass, jigsaws_format
+from surgact.data.error_labels import read_error_labels
 from surgact.data.jigsaws import JigsawsSource
 from surgact.data.jigsaws_tasks import task_spec
 from surgact.data.source import VIDEO_MODALITIES
@@ -245,7 +246,56 @@ def check_root(
     if source.compass_root is None:
         notes.append("context (c): not configured (--compass-root not given)")
     _check_videos(source, usable, notes, problems)
+    if source.errors_root is not None:
+        _check_error_labels(source, usable, notes, problems)
     return DataReport(trials, notes, problems)
+
+
+def _check_error_labels(
+    source: JigsawsSource, usable: list[TrialReport], notes: list[str], problems: list[str]
+) -> None:
+    """Every error label (``--errors-root``) against the transcripts: a label whose trial or
+    frames match no transcript line is a problem; a trial without any label is named (task=errors
+    leaves it out); a summary line counts the labels."""
+    assert source.errors_root is not None
+    labels, found = read_error_labels(source.errors_root, source.task, collect=True)
+    problems += found
+    lines = {}
+    for t in usable:
+        try:
+            lines[t.name] = set(jigsaws_format.transcript_lines(source.transcript_path(t.name)))
+        except SurgactError:
+            pass  # the transcript's own problems are reported with its trial
+    labelled = set()
+    skipped: dict[str, int] = {}
+    for s in labels:
+        if s.trial not in lines and source.transcript_path(s.trial).is_file():
+            skipped[s.trial] = skipped.get(s.trial, 0) + 1  # no kinematics: named above
+            continue
+        if s.trial not in lines:
+            problems.append(f"{s.where}: trial {s.trial} has no transcript")
+            continue
+        labelled.add(s.trial)
+        if (s.start, s.end, s.gesture) not in lines[s.trial]:
+            same = [ln for ln in lines[s.trial] if ln[:2] == (s.start, s.end)]
+            held = f" (the transcript has G{same[0][2]} there)" if same else ""
+            problems.append(
+                f"{s.where}: {s.trial} {s.start}-{s.end} G{s.gesture} matches no transcript "
+                f"line{held}"
+            )
+    for name, n in sorted(skipped.items()):
+        notes.append(f"{name}: {n} error label(s) of a trial the loader skips (not used)")
+    for t in usable:
+        if t.name not in labelled:
+            notes.append(f"{t.name}: no error label (left out of task=errors)")
+    labels = [s for s in labels if s.trial in labelled]
+    if labels:
+        erroneous = sum(s.erroneous for s in labels)
+        modes = sorted({m for s in labels for m in s.modes})
+        notes.append(
+            f"error labels: {len(labels)} segments of {len(labelled)} trials, {erroneous} "
+            f"erroneous; modes: {', '.join(modes) or 'none'} ({source.errors_root})"
+        )
 
 
 def _check_splits(usable: list[TrialReport], notes: list[str], problems: list[str]) -> None:
@@ -402,6 +452,11 @@ def parser() -> argparse.ArgumentParser:
         default=None,
         help="V_Spatial split folder of each held-out user (data.vspatial_splits)",
     )
+    p.add_argument(
+        "--errors-root",
+        metavar="DIR",
+        help="executional-error labels (holding <Task>/error_*_G<k>.csv; data.errors_root)",
+    )
     p.add_argument("--video-tolerance", type=count(0), default=5)
     p.add_argument("--window", type=count(1), default=30, help="frames per window (W_obs)")
     return p
@@ -429,6 +484,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             video=video,
             video_tolerance=args.video_tolerance,
             vspatial_splits=dict(pairs) or None,
+            errors_root=args.errors_root,
         )
     except SurgactError as error:
         print(f"error: {error}", file=sys.stderr)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from surgact.data import compass
 from surgact.data.cache import ArrayCache
+from surgact.data.error_labels import attach_error_labels, label_files, read_error_labels
 from surgact.data.jigsaws_format import N_COLUMNS, read_kinematics, read_meta, read_transcript
 from surgact.data.jigsaws_tasks import task_spec
 from surgact.data.source import MODALITIES, VIDEO_MODALITIES
@@ -62,6 +63,8 @@ class JigsawsSource:
             CNN was trained without that user; each fold then reads its split's features.
         exclude: trial names left out (``data.exclude``), e.g. a trial whose files cannot be
             used: a list, or a mapping name -> reason; the reasons go to ``results.json``.
+        errors_root: folder holding ``<task>/error_*_G<k>.csv``, the executional-error labels
+            of the gesture segments (modality ``errors``; :mod:`surgact.data.error_labels`).
 
     The trial list comes from the transcriptions folder; a kinematics file without a transcript
     is ignored, a transcript without kinematics is skipped with a warning.
@@ -77,8 +80,10 @@ class JigsawsSource:
         cache_dir: str | None = None,
         vspatial_splits: Mapping[str, str] | None = None,
         exclude: Sequence[str] | Mapping[str, str] | None = None,
+        errors_root: str | None = None,
     ) -> None:
         self.root = Path(root)
+        self.errors_root = None if errors_root is None else Path(errors_root)
         self.excluded = _excluded(exclude)
         self.vspatial_splits = _check_splits(vspatial_splits)
         self.task = task_spec(task).name
@@ -128,6 +133,17 @@ class JigsawsSource:
                 )
             if not cdir.is_dir():
                 raise DataError(cdir, "COMPASS context folder not found (check data.compass_root)")
+        if "errors" in mods:
+            if self.errors_root is None:
+                raise ConfigError(
+                    "task=errors needs data.errors_root (the folder holding "
+                    f"{self.task}/error_*_G<k>.csv); it is not set"
+                )
+            if not (self.errors_root / self.task).is_dir():
+                raise DataError(
+                    self.errors_root / self.task,
+                    "error-label folder not found (check data.errors_root)",
+                )
         for m in mods:
             if m in VIDEO_MODALITIES and not self.video.get(m):
                 raise ConfigError(
@@ -253,6 +269,18 @@ class JigsawsSource:
                 )
                 trial.sources["context"] = str(cpath)
             trials.append(trial)
+        if "errors" in mods:
+            assert self.errors_root is not None
+            labels, _ = read_error_labels(self.errors_root, self.task)
+            # labels of a trial skipped above (excluded, or a transcript without kinematics)
+            skipped = {s.trial for s in labels if s.trial not in names}
+            skipped = {
+                n for n in skipped if n in self.excluded or self.transcript_path(n).is_file()
+            }
+            attach_error_labels(trials, [s for s in labels if s.trial not in skipped])
+            for trial in trials:
+                if trial.error_labels is not None:
+                    trial.sources["errors"] = str(self.errors_root / self.task)
         for m in mods:
             if m in VIDEO_MODALITIES:
                 from surgact.data.video import attach_video
@@ -275,6 +303,9 @@ class JigsawsSource:
             if "context" in mods:
                 assert self.compass_root is not None
                 files.append(compass.context_path(self.compass_root, self.task, name))
+        if "errors" in mods:
+            assert self.errors_root is not None
+            files += label_files(self.errors_root, self.task)
         if self.meta_path.is_file():
             files.append(self.meta_path)
         return files
@@ -290,6 +321,8 @@ class JigsawsSource:
         for path in self.input_files(mods):
             if path.is_relative_to(self.root):
                 entries.append((f"jigsaws:{path.relative_to(self.root).as_posix()}", path))
+            elif self.errors_root is not None and path.is_relative_to(self.errors_root):
+                entries.append((f"errors:{path.relative_to(self.errors_root).as_posix()}", path))
             else:
                 assert self.compass_root is not None
                 entries.append((f"compass:{path.relative_to(self.compass_root).as_posix()}", path))

@@ -224,6 +224,20 @@ def transcript_segments(path: str | Path) -> int:
     return sum(1 for line in text.splitlines() if line.split())
 
 
+def transcript_lines(path: str | Path) -> list[tuple[int, int, int]]:
+    """``(start, end, gesture)`` of every well-formed ``start end Gk`` line of a transcript
+    (1-based inclusive frames); malformed lines are left to :func:`transcript_problems`."""
+    text = _read_bytes(Path(path), "transcript").decode("ascii", "replace")
+    lines = []
+    for line in text.splitlines():
+        tokens = line.split()
+        if len(tokens) == 3 and tokens[0].isdigit() and tokens[1].isdigit():
+            m = _GESTURE.match(tokens[2])
+            if m is not None:
+                lines.append((int(tokens[0]), int(tokens[1]), int(m[1])))
+    return lines
+
+
 def duplicate_kinematics(paths: Sequence[Path]) -> list[str]:
     """One problem per recording found under several trial names (identical kinematics values);
     files that do not parse are skipped (their own problems are reported)."""

@@ -7,8 +7,9 @@ from typing import Protocol
 
 from surgact.data.trial import Trial
 
-# Modalities a source may be asked for. Kinematics are always loaded.
-MODALITIES = ("kinematics", "context", "vres", "vspatial", "vseg")
+# Modalities a source may be asked for. Kinematics are always loaded. ``errors``: the
+# executional-error labels of the gesture segments (task=errors).
+MODALITIES = ("kinematics", "context", "vres", "vspatial", "vseg", "errors")
 VIDEO_MODALITIES = ("vres", "vspatial", "vseg")
 
 

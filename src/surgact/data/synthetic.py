@@ -5,6 +5,10 @@ G8..G11 with the loop G2 -> G3 -> G6 -> G4);
 kinematics (76 columns, metres, 30 Hz) move towards gesture- and user-specific targets with
 minimum-jerk profiles; COMPASS-like context follows the gestures with lag and label noise; the
 video stand-ins are fixed random projections of a noisy gesture/context/kinematics latent.
+With the ``errors`` modality some gesture segments are performed erroneously (a repeated attempt,
+a needle drop, a wrong grasp, a tool leaving the view, not following the needle's curve) and
+labelled as the released error labels are (:mod:`surgact.data.error_labels`); without it the
+trials are exactly those of the generator without errors (same seeds, same bytes).
 Nothing here is real data: it exists so that the whole pipeline runs without a download.
 """
 
@@ -17,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from surgact.data.error_labels import SegmentLabel
 from surgact.data.jigsaws_tasks import task_spec
 from surgact.data.source import MODALITIES, VIDEO_MODALITIES
 from surgact.data.synthetic_grammar import GRAMMARS, SUTURING
@@ -43,6 +48,24 @@ VIDEO_RECIPE = {  # (gesture, context, kinematics, latent noise, iid noise, late
     "vres": (0.4, 0.25, 0.2, 1.0, 0.5, 32),
     "vseg": (0.28, 0.4, 0.3, 1.0, 0.8, 16),
 }
+# Executional errors (modality ``errors``): the share of erroneous segments per gesture, close
+# to the released Suturing labels' (G10, G11 are not labelled there, nor here), scaled by skill;
+# the error modes rated per gesture (as released), the first of each list being the commonest.
+ERROR_RATE = {1: 0.28, 2: 0.13, 3: 0.5, 4: 0.6, 5: 0.05, 6: 0.74, 8: 0.58, 9: 0.46}
+DEFAULT_ERROR_RATE = 0.35
+ERROR_SKILL = {"N": 1.25, "I": 1.0, "E": 0.7}
+UNLABELLED_ERROR_GESTURES = (10, 11)
+ERROR_MODES = {
+    1: ("attempts", "outofview"),
+    2: ("attempts", "outofview"),
+    3: ("curve", "outofview"),
+    4: ("position", "outofview"),
+    5: ("needledrop", "outofview"),
+    6: ("attempts", "needledrop", "outofview"),
+    8: ("position", "attempts", "outofview"),
+    9: ("outofview",),
+}
+DEFAULT_ERROR_MODES = ("attempts", "outofview")
 
 
 @dataclass(frozen=True)
@@ -93,6 +116,79 @@ def _euler_to_matrix(a: np.ndarray) -> np.ndarray:
     r[:, 1] = np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=1)
     r[:, 2] = np.stack([-sp, cp * sr, cp * cr], axis=1)
     return r
+
+
+def _attempts_profile(tau: np.ndarray, *draws: float) -> np.ndarray:
+    """Progress of a segment done twice: most of the way, back, then all of it again."""
+    reach, back = 0.7 + 0.3 * draws[0], 0.2 + 0.3 * draws[1]
+    first, second = 0.35 + 0.1 * draws[2], 0.6 + 0.1 * draws[3]
+    out = np.empty_like(tau)
+    for lo, hi, a, b in (
+        (0.0, first, 0.0, reach),
+        (first, second, reach, back),
+        (second, 1.0, back, 1.0),
+    ):
+        part = (tau > lo) & (tau <= hi) if lo > 0 else tau <= hi
+        u = np.clip((tau[part] - lo) / (hi - lo), 0.0, 1.0)
+        out[part] = a + (b - a) * u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
+    return out
+
+
+def _window(start: int, length: int, at: float, share: float) -> tuple[int, int]:
+    """Frames ``[a, b)`` of a sub-window of a segment: ``share`` of it, starting at ``at``."""
+    size = max(int(round(length * share)), 4)
+    a = start + int(round((length - size) * at))
+    return a, min(a + size, start + length)
+
+
+def _misplace(
+    path: np.ndarray,
+    plan: dict[int, tuple[str, tuple[float, ...]]],
+    lens: np.ndarray,
+    bounds: np.ndarray,
+) -> None:
+    """Errors of where a tool is: a wrong grasp (``position``: the right wrist turned), the
+    needle's curve not followed (``curve``: a roll wobble), a tool out of view (an excursion)."""
+    length = dict(zip(bounds[:-1].tolist(), lens.tolist(), strict=True))
+    for start, (mode, draws) in plan.items():
+        ln = length[start]
+        tau = (np.arange(ln) + 1.0) / ln
+        if mode == "position":
+            onset = np.clip(np.minimum(tau / 0.3, (1.0 - tau) / 0.15), 0.0, 1.0)  # no jump
+            sign = 1.0 if draws[0] < 0.5 else -1.0
+            path[start : start + ln, 1, 3:] += (
+                sign * (0.45 + 0.25 * draws[1]) * onset[:, None] * np.array([1.0, 0.4, -0.3])
+            )
+        elif mode == "curve":
+            wobble = np.sin(2 * np.pi * (1.5 + draws[0]) * tau) * np.sin(np.pi * tau)
+            path[start : start + ln, 1, 3] += (0.3 + 0.2 * draws[1]) * wobble
+        elif mode == "outofview":
+            a, b = _window(start, ln, draws[0], 0.4)
+            u = (np.arange(b - a) + 0.5) / (b - a)
+            direction = np.array([draws[1] - 0.5, draws[2] - 0.5, 0.6])
+            direction /= np.linalg.norm(direction)
+            arm = int(draws[3] < 0.5)
+            path[a:b, arm, :3] += 0.03 * np.sin(np.pi * u)[:, None] ** 2 * direction
+
+
+def _drop(
+    grip: np.ndarray,
+    path: np.ndarray,
+    plan: dict[int, tuple[str, tuple[float, ...]]],
+    bounds: np.ndarray,
+    style: _Style,
+) -> None:
+    """A needle drop: the right gripper opens mid-segment, the tool reaches down to pick the
+    needle up again and closes."""
+    ends = dict(zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True))
+    for start, (mode, draws) in plan.items():
+        if mode != "needledrop":
+            continue
+        a, b = _window(start, ends[start] - start, 0.3 + 0.4 * draws[0], 0.35)
+        u = (np.arange(b - a) + 0.5) / (b - a)
+        shape = np.sin(np.pi * u) ** 2
+        grip[a:b, 1] += (style.grip_open[1] - grip[a:b, 1]) * shape
+        path[a:b, 1, 2] -= 0.012 * shape
 
 
 def _arm_block(pos: np.ndarray, rot: np.ndarray, grip: np.ndarray) -> np.ndarray:
@@ -190,6 +286,12 @@ class SyntheticSource:
             )
             for tr in self.load(mods):
                 h.update(tr.name.encode())
+                if tr.error_labels is not None:
+                    rows = [
+                        (s.start, s.end, s.erroneous, sorted(s.modes.items()))
+                        for s in tr.error_labels
+                    ]
+                    h.update(json.dumps(rows).encode())
                 arrays = [tr.kinematics, tr.gestures, tr.context]
                 arrays += [tr.video[m] for m in sorted(tr.video)]
                 for a in arrays:
@@ -299,6 +401,9 @@ class SyntheticSource:
             rows[flips[:, j], j] = rng.choice(vals, int(flips[:, j].sum()))
         context = np.repeat(rows, 10, axis=0)[:n]
 
+        # executional errors: drawn from their own stream, so the rest stays as without them
+        plan = self._error_plan(ui, ti, segs, bounds, style) if "errors" in mods else {}
+
         # kinematics: minimum-jerk moves towards per-segment targets plus oscillations
         site = np.zeros(3)
         path = np.empty((n, 2, 6))
@@ -314,10 +419,13 @@ class SyntheticSource:
             )
             tgt[:, :3] += site if g != 0 else 0.0
             tau, m = _minjerk(ln)
+            if plan.get(int(s), ("",))[0] == "attempts":
+                m = _attempts_profile(tau, *plan[int(s)][1])
             bump = np.sin(2 * np.pi * lib.cycles[r] * tau) * np.sin(np.pi * tau) ** 2
             osc = lib.osc[r] * style.amp * rng.uniform(0.6, 1.4)
             path[s : s + ln] = prev + (tgt - prev) * m[:, None, None] + osc * bump[:, None, None]
             prev = tgt
+        _misplace(path, plan, lens, bounds)
         noise = _smooth_noise(rng, n, 12, 6.0).reshape(n, 2, 6)
         path[..., :3] += style.center + noise[..., :3] * style.noise
         path[..., 3:] += noise[..., 3:] * 0.05 * d
@@ -329,6 +437,7 @@ class SyntheticSource:
             [np.convolve(np.pad(grip[:, a], 12, mode="edge"), k, "valid") for a in range(2)], axis=1
         )
         grip += _smooth_noise(rng, n, 2, 3.0) * 0.04 * d
+        _drop(grip, path, plan, bounds, style)
 
         blocks = []
         for a in range(2):  # masters: scaled, rotated copies of the patient-side motion
@@ -357,11 +466,57 @@ class SyntheticSource:
         if "context" in mods:
             trial.context = context
             trial.sources["context"] = tag
+        if "errors" in mods:
+            trial.error_labels = self._error_labels(name, segs, bounds, plan, tag)
+            trial.sources["errors"] = tag
         for mod in VIDEO_MODALITIES:
             if mod in mods:
                 trial.video[mod] = self._video(mod, ui, ti, gestures, context, kin)
                 trial.sources[mod] = tag
         return trial
+
+    def _error_plan(
+        self,
+        ui: int,
+        ti: int,
+        segs: list[tuple[int, int]],
+        bounds: np.ndarray,
+        style: _Style,
+    ) -> dict[int, tuple[str, tuple[float, ...]]]:
+        """Start frame -> (error mode, its random parameters) of each erroneous segment."""
+        rng = self._rng(37, ui, ti)
+        plan: dict[int, tuple[str, tuple[float, ...]]] = {}
+        for (g, _), start in zip(segs, bounds[:-1], strict=True):
+            if g == 0 or g in UNLABELLED_ERROR_GESTURES:
+                continue
+            rate = min(ERROR_RATE.get(g, DEFAULT_ERROR_RATE) * ERROR_SKILL[style.skill], 0.9)
+            draws = rng.random(8)  # a fixed number per segment: plans do not shift each other
+            if draws[0] >= rate:
+                continue
+            modes = ERROR_MODES.get(g, DEFAULT_ERROR_MODES)
+            main = [m for m in modes if m != "outofview"]
+            mode = main[int(draws[2] * len(main))] if main and draws[1] < 0.8 else "outofview"
+            plan[int(start)] = (mode, tuple(float(v) for v in draws[3:]))
+        return plan
+
+    def _error_labels(
+        self,
+        name: str,
+        segs: list[tuple[int, int]],
+        bounds: np.ndarray,
+        plan: dict[int, tuple[str, tuple[float, ...]]],
+        tag: str,
+    ) -> list[SegmentLabel]:
+        """The labels of the trial's segments, as the released files give them."""
+        labels = []
+        for (g, ln), start in zip(segs, bounds[:-1], strict=True):
+            if g == 0 or g in UNLABELLED_ERROR_GESTURES:
+                continue
+            mode = plan.get(int(start), ("",))[0]
+            modes = {m: int(m == mode) for m in ERROR_MODES.get(g, DEFAULT_ERROR_MODES)}
+            first = int(start) + 1  # 1-based inclusive frames, as in the transcript
+            labels.append(SegmentLabel(name, g, first, first + ln - 1, int(bool(mode)), modes, tag))
+        return labels
 
     def _video(
         self, mod: str, ui: int, ti: int, gestures: np.ndarray, context: np.ndarray, kin: np.ndarray

@@ -5,10 +5,14 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from surgact.errors import DataError
+
+if TYPE_CHECKING:
+    from surgact.data.error_labels import SegmentLabel
 
 FPS = 30
 UNLABELED = 0  # gesture id for frames outside every transcript segment
@@ -31,6 +35,9 @@ class Trial:
         video: modality name (``vres``, ``vspatial``, ``vseg``) -> ``[T, D]`` float array.
         skill: JIGSAWS skill level (``N``, ``I``, ``E``) when known.
         sources: modality -> the file it was read from (for error messages and check-data).
+        error_labels: the executional-error labels of its gesture segments (modality
+            ``errors``, :mod:`surgact.data.error_labels`), by start frame; ``None`` when not
+            loaded or when the trial has no label.
     """
 
     name: str
@@ -42,6 +49,7 @@ class Trial:
     inferred_context: np.ndarray | None = None
     skill: str | None = None
     sources: dict[str, str] = field(default_factory=dict)
+    error_labels: list[SegmentLabel] | None = None
 
     @property
     def task(self) -> str:

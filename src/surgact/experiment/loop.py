@@ -80,6 +80,8 @@ def config_key(cfg: DictConfig, where: str | None = "<output_dir>") -> str:
     for branch in (resolved.get("data"), (resolved.get("data") or {}).get("source")):
         if isinstance(branch, dict) and not branch.get("exclude", True):
             branch.pop("exclude")  # nothing excluded: the key of runs from before data.exclude
+        if isinstance(branch, dict) and branch.get("errors_root", True) is None:
+            branch.pop("errors_root")  # no error labels: the key of runs from before them
     return hashlib.sha256(json.dumps(resolved, sort_keys=True, default=str).encode()).hexdigest()
 
 
