@@ -19,6 +19,8 @@ def needed_modalities(cfg: DictConfig) -> set[str]:
     modalities = set(modalities_for(list(cfg.features.parts)))
     if cfg.task.name == "context":
         modalities.add("context")
+    if cfg.task.name == "errors":  # the labels of task=errors: the segments' error labels
+        modalities.add("errors")
     return modalities
 
 

@@ -31,6 +31,8 @@ MODEL_CLASSES = {
     "surgact.models.context.ContextModule": "context",  # results written before the merge below
     "surgact.models.context_stream.ContextStreamModule": "context_stream",
     "surgact.models.recognition_offline.OfflineRecognitionModule": "recognition_offline",
+    "surgact.models.error_detection.SegmentErrorModule": "errors",
+    "surgact.models.error_detection.OnlineErrorModule": "errors_online",
 }
 # models whose labels wait for a lookahead window unless it is 0 (then: causal)
 STREAMING_MODELS = ("recognition_stream", "context_stream")
@@ -40,6 +42,12 @@ DEFAULT_CAUSALITY = {
     "prediction": "causal",
     "context": "lookahead",
     "recognition_offline": "offline",  # whole trials, both directions
+    # error detection: segment models judge a gesture once it has ended (its whole segment);
+    # the online model at every frame, from the frames so far
+    "errors": "lookahead",
+    "errors_prior": "lookahead",
+    "errors_hgb": "lookahead",
+    "errors_online": "causal",
 }
 # how reports and the run's table name each kind
 CAUSALITY_LABELS = {

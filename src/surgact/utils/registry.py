@@ -33,9 +33,13 @@ TASK_MODULES: dict[str, tuple[str, ...]] = {
         "surgact.models.recognition.RecognitionModule",  # the window model, one head per state
         "surgact.models.context_stream.ContextStreamModule",
     ),
+    "errors": (
+        "surgact.models.error_detection.SegmentErrorModule",
+        "surgact.models.error_detection.OnlineErrorModule",
+    ),
 }
 # Models that are no LightningModule, by ``model.name``, and the task each serves.
-NAMED_MODELS = {"recognition_hgb": "recognition"}
+NAMED_MODELS = {"recognition_hgb": "recognition", "errors_prior": "errors", "errors_hgb": "errors"}
 
 
 def _import(name: str) -> Any:

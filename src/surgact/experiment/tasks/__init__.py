@@ -7,7 +7,7 @@ from collections.abc import Callable
 from surgact.errors import ConfigError
 from surgact.models.baselines import HGB_MODEL  # registers its config schema
 
-TASKS = ("recognition", "prediction", "context")
+TASKS = ("recognition", "prediction", "context", "errors")
 
 
 def fold_runner(task: str, model: str | None = None) -> Callable:
@@ -23,6 +23,8 @@ def fold_runner(task: str, model: str | None = None) -> Callable:
         from surgact.experiment.tasks.prediction import run_fold
     elif task == "context":
         from surgact.experiment.tasks.context import run_fold
+    elif task == "errors":
+        from surgact.experiment.tasks.errors import run_fold
     else:
         raise ConfigError(f"task.name={task!r}: choose one of {TASKS}")
     return run_fold

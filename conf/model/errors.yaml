@@ -1,0 +1,20 @@
+# Segment mode of task=errors: a shared 1-D convolutional trunk over the resampled segment,
+# one "erroneous" head per gesture and, where the labels have modes, one head per gesture and
+# mode (an auxiliary loss). surgact.models.error_detection.SegmentErrorModule.
+defaults:
+  - /training@_global_: errors
+  - _self_
+
+_target_: surgact.models.error_detection.SegmentErrorModule
+_partial_: true  # in_dim, gestures, modes and the training error rate come from the data
+_convert_: all
+net:
+  channels: 64
+  kernel_size: 5
+  n_layers: 3
+  hidden: 64
+  dropout: 0.3
+lr: 1.0e-3
+weight_decay: 1.0e-3
+# weight of the per-mode heads' loss (0: no mode heads trained)
+mode_weight: 0.3

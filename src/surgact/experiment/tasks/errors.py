@@ -1,0 +1,288 @@
+"""Executional-error detection on one fold (``task=errors``).
+
+Every model scores the same labelled gesture segments of the fold's test user, with the same
+folds, features and training-split scaler (:class:`surgact.data.error_segments.ErrorDataModule`):
+
+* ``model=errors`` (segment mode): the segment network (:class:`SegmentErrorModule`);
+* ``model=errors_online`` (online mode): the causal frame-by-frame model; its probability at the
+  gesture's last frame is scored as the segment models are, and its alarms frame by frame;
+* ``model=errors_prior``: each gesture's error rate on the training trials;
+* ``model=errors_hgb``: scikit-learn's HistGradientBoostingClassifier on summary statistics of
+  each segment (per-feature mean, std, min, max, first, last; duration; the gesture).
+
+Decision and alarm thresholds are chosen on the validation trials of the training users (the
+training trials when there are none); the test user only scores.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from threadpoolctl import threadpool_limits
+
+from surgact.data.error_segments import ErrorDataModule, ErrorTrial, Segment
+from surgact.data.trial import Trial
+from surgact.errors import ConfigError
+from surgact.experiment.tasks.common import (
+    build_loggers,
+    build_trainer,
+    checkpoint_meta,
+    fit_and_restore_best,
+    fold_split,
+    log_final,
+)
+from surgact.metrics.errors import (
+    alarm_scores,
+    alarm_threshold,
+    best_f1_threshold,
+    error_scores,
+)
+from surgact.models.error_detection import OnlineErrorModule
+from surgact.utils.latency import measure_latency
+
+log = logging.getLogger(__name__)
+
+SEGMENT_MODEL, ONLINE_MODEL = "errors", "errors_online"
+PRIOR_MODEL, HGB_ERRORS_MODEL = "errors_prior", "errors_hgb"
+ERROR_MODELS = (SEGMENT_MODEL, ONLINE_MODEL, PRIOR_MODEL, HGB_ERRORS_MODEL)
+
+
+def build_error_datamodule(
+    cfg: DictConfig, trials: list[Trial], user: str, sequences: bool
+) -> ErrorDataModule:
+    dm = instantiate(cfg.task.datamodule)(
+        trials=trials,
+        parts=list(cfg.features.parts),
+        classes=list(cfg.data.classes),
+        test_user=user,
+        seed=cfg.seed,
+        protocol=cfg.get("fold_protocol", "louo"),
+        sequences=sequences,
+    )
+    if not isinstance(dm, ErrorDataModule):
+        raise ConfigError("task=errors needs task.datamodule._target_: ErrorDataModule")
+    dm.setup("fit")
+    if not dm.segments["test"]:
+        raise ConfigError(f"fold {user}: the test trials have no labelled segment")
+    return dm
+
+
+def _labels(segs: list[Segment]) -> np.ndarray:
+    return np.array([s.label.erroneous for s in segs], np.int64)
+
+
+def _mode_labels(dm: ErrorDataModule, segs: list[Segment]) -> dict[str, np.ndarray]:
+    if not segs:
+        return {}
+    rated = np.stack([s.modes for s in segs])
+    return {m: rated[:, j] for j, m in enumerate(dm.modes)}
+
+
+def choose_split(dm: ErrorDataModule) -> str:
+    """Where thresholds are chosen: the validation trials, else the training ones (never the
+    test user's)."""
+    return "val" if dm.segments["val"] else "train"
+
+
+def _score(
+    dm: ErrorDataModule, prob: np.ndarray, threshold: float
+) -> tuple[dict[str, float], list[dict[str, Any]]]:
+    segs = dm.segments["test"]
+    gestures = np.array([s.label.gesture for s in segs])
+    metrics = error_scores(prob, _labels(segs), threshold, gestures, _mode_labels(dm, segs))
+    records = [
+        {
+            "trial": s.trial,
+            "gesture": s.label.gesture,
+            "start": s.label.start,
+            "end": s.label.end,
+            "label": s.label.erroneous,
+            "modes": dict(s.label.modes),
+            "prob": float(p),
+            "pred": int(p >= threshold),
+        }
+        for s, p in zip(segs, prob, strict=True)
+    ]
+    return metrics, records
+
+
+# ----- baselines ---------------------------------------------------------------------------------
+def prior_probabilities(dm: ErrorDataModule, split: str) -> np.ndarray:
+    """Each segment's gesture's error rate over the training segments (overall rate for a
+    gesture the training trials lack)."""
+    train = dm.segments["train"]
+    overall = float(_labels(train).mean())
+    rate = {}
+    for g in dm.gestures:
+        ys = [s.label.erroneous for s in train if s.label.gesture == g]
+        rate[g] = float(np.mean(ys)) if ys else overall
+    return np.array([rate[s.label.gesture] for s in dm.segments[split]], np.float64)
+
+
+def _hgb_inputs(dm: ErrorDataModule, split: str) -> np.ndarray:
+    x, gestures, _ = dm.summaries(split)
+    onehot = (gestures[:, None] == np.array(dm.gestures)[None]).astype(np.float32)
+    return np.concatenate([x, onehot], axis=1)
+
+
+def _run_baseline(cfg: DictConfig, dm: ErrorDataModule) -> tuple[dict[str, Any], Any]:
+    name = str(cfg.model.name)
+    choose = choose_split(dm)
+    if name == PRIOR_MODEL:
+        probs = {k: prior_probabilities(dm, k) for k in (choose, "test")}
+        predict = None
+    else:
+        with threadpool_limits(limits=cfg.get("threads") or None):
+            clf = instantiate(cfg.model.classifier).fit(
+                _hgb_inputs(dm, "train"), _labels(dm.segments["train"])
+            )
+            probs = {k: clf.predict_proba(_hgb_inputs(dm, k))[:, 1] for k in (choose, "test")}
+        example = _hgb_inputs(dm, "test")[:1]
+        predict = lambda: clf.predict_proba(example)  # noqa: E731
+    threshold = best_f1_threshold(probs[choose], _labels(dm.segments[choose]))
+    return {"threshold": threshold, "chosen_on": choose, "probs": probs["test"]}, predict
+
+
+# ----- the segment network -----------------------------------------------------------------------
+def _meta(cfg: DictConfig, dm: ErrorDataModule, data_hash: str) -> dict[str, Any]:
+    return {
+        **checkpoint_meta(cfg, dm, data_hash, "errors"),
+        "gestures": list(dm.gestures),
+        "modes": list(dm.modes),
+        "length": dm.length,
+    }
+
+
+def _fit(
+    cfg: DictConfig, dm: ErrorDataModule, module: L.LightningModule, fold_dir: Path, user: str
+) -> tuple[L.LightningModule, dict[str, Any], list[Any]]:
+    trainer, loggers = build_trainer(cfg, fold_dir, user, validated=bool(dm.fold.val))
+    module, choice = fit_and_restore_best(trainer, module, dm)
+    return module, choice, loggers
+
+
+def _run_segment(
+    cfg: DictConfig, dm: ErrorDataModule, fold_dir: Path, user: str, data_hash: str
+) -> tuple[dict[str, Any], Any, dict[str, Any], list[Any]]:
+    rate = float(_labels(dm.segments["train"]).mean())
+    module = instantiate(cfg.model)(
+        in_dim=dm.n_features, **dm.model_inputs(), error_rate=rate, meta=_meta(cfg, dm, data_hash)
+    )
+    module, choice, loggers = _fit(cfg, dm, module, fold_dir, user)
+    choose = choose_split(dm)
+    prob_choose, _ = module.probabilities(dm.tensors(choose))
+    prob_test, _ = module.probabilities(dm.tensors("test"))
+    threshold = best_f1_threshold(prob_choose.numpy(), _labels(dm.segments[choose]))
+    example = dm.tensors("test")[:1]
+    with torch.inference_mode():
+        predict = lambda: module(*example[:3])  # noqa: E731
+    out = {"threshold": threshold, "chosen_on": choose, "probs": prob_test.numpy()}
+    return out, predict, choice, loggers
+
+
+# ----- the online model --------------------------------------------------------------------------
+def online_traces(module: OnlineErrorModule, trials: list[ErrorTrial]) -> list[np.ndarray]:
+    """Per labelled segment (in the trials' order), P(erroneous) at each of its frames."""
+    traces = []
+    for t in trials:
+        prob = module.frame_probabilities(
+            torch.from_numpy(t.features), torch.from_numpy(t.gesture), torch.from_numpy(t.elapsed)
+        ).numpy()
+        traces += [prob[s.start - 1 : s.end] for s in t.segments]
+    return traces
+
+
+def _run_online(
+    cfg: DictConfig, dm: ErrorDataModule, fold_dir: Path, user: str, data_hash: str
+) -> tuple[dict[str, Any], Any, dict[str, Any], list[Any]]:
+    rate = float(_labels(dm.segments["train"]).mean())
+    module = instantiate(cfg.model)(
+        in_dim=dm.n_features, **dm.model_inputs(), error_rate=rate, meta=_meta(cfg, dm, data_hash)
+    )
+    module, choice, loggers = _fit(cfg, dm, module, fold_dir, user)
+    choose = choose_split(dm)
+    chosen = online_traces(module, dm.error_trials(choose))
+    test = online_traces(module, dm.error_trials("test"))
+    chosen_labels = _labels(dm.segments[choose])
+    end_threshold = best_f1_threshold(np.array([t[-1] for t in chosen]), chosen_labels)
+    alarm = alarm_threshold(chosen, chosen_labels.tolist(), float(cfg.model.max_false_alarms))
+    alarms = alarm_scores(test, _labels(dm.segments["test"]).tolist(), alarm)
+    train_alarms = alarm_scores(chosen, chosen_labels.tolist(), alarm)
+    t0 = dm.error_trials("test")[0]
+    x = torch.from_numpy(t0.features[:1])[None]
+    g = torch.from_numpy(t0.gesture[:1]).clamp(min=0)[None]
+    e = torch.from_numpy(t0.elapsed[:1])[None]
+    _, state = module(x, g, e)
+
+    def step() -> Any:  # one frame, the state carried
+        with torch.inference_mode():
+            return module(x, g, e, state)
+
+    extra = {
+        "threshold": end_threshold,
+        "alarm_threshold": alarm,
+        "chosen_on": choose,
+        "probs": np.array([t[-1] for t in test]),
+        "alarm_metrics": {
+            **{f"alarm/{k}": v for k, v in alarms.items()},
+            **{f"val_alarm/{k}": v for k, v in train_alarms.items()},
+        },
+        "traces": [t.tolist() for t in test],
+    }
+    return extra, step, choice, loggers
+
+
+def run_fold(
+    cfg: DictConfig, trials: list[Trial], user: str, fold_dir: Path, data_hash: str
+) -> dict[str, Any]:
+    name = str(cfg.model.get("name") or SEGMENT_MODEL)
+    if name not in ERROR_MODELS:
+        raise ConfigError(f"task=errors: model.name={name!r}; choose one of {ERROR_MODELS}")
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    dm = build_error_datamodule(cfg, trials, user, sequences=name == ONLINE_MODEL)
+    choice: dict[str, Any] = {"selected": "fit on the training trials"}
+    if name in (PRIOR_MODEL, HGB_ERRORS_MODEL):
+        out, predict = _run_baseline(cfg, dm)
+        loggers = build_loggers(cfg, user)
+    elif name == SEGMENT_MODEL:
+        out, predict, choice, loggers = _run_segment(cfg, dm, fold_dir, user, data_hash)
+    else:
+        out, predict, choice, loggers = _run_online(cfg, dm, fold_dir, user, data_hash)
+    scores, records = _score(dm, out["probs"], out["threshold"])
+    # the fold's pooled scores are its metrics; per gesture and mode they go to "groups"
+    metrics = {k: v for k, v in scores.items() if "/" not in k}
+    groups = {k: v for k, v in scores.items() if "/" in k}
+    metrics.update(out.get("alarm_metrics", {}))
+    metrics["threshold"] = float(out["threshold"])
+    if cfg.latency_windows and predict is not None:
+        timing = measure_latency(predict, n_runs=int(cfg.latency_windows))
+        metrics["ms_per_frame" if name == ONLINE_MODEL else "ms_per_segment"] = timing["p50_ms"]
+    log_final(loggers, cfg, metrics, {})
+    if "traces" in out:
+        for record, trace in zip(records, out["traces"], strict=True):
+            record["trace"] = [round(p, 5) for p in trace]
+    result = {
+        "test_user": user,
+        "metrics": metrics,
+        "model_selection": choice,
+        "fold": fold_split(dm),
+        "thresholds": {
+            "decision": float(out["threshold"]),
+            **({"alarm": float(out["alarm_threshold"])} if "alarm_threshold" in out else {}),
+            "chosen_on": f"{out['chosen_on']} trials of the training users",
+        },
+        "groups": groups,
+        "gestures": list(dm.gestures),
+        "modes": list(dm.modes),
+        "segments": records,
+    }
+    if name == ONLINE_MODEL:
+        result["max_false_alarms"] = float(OmegaConf.select(cfg, "model.max_false_alarms"))
+    return result
