@@ -141,3 +141,22 @@ def alarm_threshold(
     if allowed >= len(ranked):
         return float(np.nextafter(0.0, 1.0))
     return float(np.nextafter(ranked[allowed], 1.0))
+
+
+def pooled_scores(records: Sequence[Mapping[str, object]]) -> dict[str, float]:
+    """Scores over the segments of several folds (the fold files' ``segments``): AUROC of the
+    probabilities, F1 and balanced accuracy of each fold's own decisions (``pred``, at the
+    threshold its training users chose); per gesture (``G<k>/...``) and mode (``mode/<m>/...``)
+    as :func:`error_scores`."""
+    prob = np.array([float(r["prob"]) for r in records])  # type: ignore[arg-type]
+    pred = np.array([int(r["pred"]) for r in records])  # type: ignore[call-overload]
+    label = np.array([int(r["label"]) for r in records])  # type: ignore[call-overload]
+    gestures = np.array([int(r["gesture"]) for r in records])  # type: ignore[call-overload]
+    names = sorted({m for r in records for m in (r.get("modes") or {})})  # type: ignore[union-attr]
+    modes = {
+        m: np.array([int((r.get("modes") or {}).get(m, -1)) for r in records])  # type: ignore[union-attr]
+        for m in names
+    }
+    decided = error_scores(pred.astype(float), label, 0.5, gestures, modes)
+    ranked = error_scores(prob, label, 0.5, gestures, modes)
+    return {k: (ranked[k] if k.endswith("auc") else v) for k, v in decided.items()}

@@ -25,6 +25,7 @@ from surgact.reporting.cells import (
     find_cells,
     load_paper,
 )
+from surgact.reporting.error_tables import error_tables
 from surgact.reporting.rows import (
     BASELINE_MODEL,
     baseline_of,
@@ -391,6 +392,9 @@ def per_fold_tables(rows: dict[RowKey, Row]) -> list[Table]:
         for seed, per_fold in sorted(rows[key].folds.items()):
             first = next(iter(per_fold.values()))
             wanted = (*GESTURE_METRICS, "f1", "window_acc", "window_edit", "ms_per_window")
+            if key.task == "errors":  # executional errors: segment scores and online alarms
+                wanted = ("auc", "f1", "bacc", "alarm/flagged", "alarm/false_alarms")
+                wanted += ("alarm/alarm_ms", "ms_per_segment", "ms_per_frame")
             metrics = [m for m in (*wanted, "rmse_mean") if m in first]
             body, records = [], []
             for user in sorted(per_fold):
@@ -437,6 +441,7 @@ def build_report(root: str | Path | Sequence[str | Path]) -> Report:
         group_tables += [table2(subset, paper), table3(subset, paper), baselines(subset)]
         group_tables += [transitions(subset), horizon_steps(subset)]
         group_tables += [context_table(subset), context_gain(subset)]
+        group_tables += error_tables(subset)
         tables += group_tables
         for table in group_tables:
             table.title += f" [{label}]"

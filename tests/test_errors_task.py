@@ -1,0 +1,177 @@
+"""task=errors: its metrics against scikit-learn, the online model's causality, thresholds chosen
+without the test user, and tiny end-to-end runs on the synthetic data."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from sklearn.metrics import balanced_accuracy_score, f1_score, roc_auc_score
+
+from surgact.data.error_segments import ErrorDataModule, resample
+from surgact.data.features import frame_features
+from surgact.data.synthetic import SyntheticSource
+from surgact.experiment.tasks.errors import run_fold
+from surgact.metrics.errors import alarm_scores, alarm_threshold, best_f1_threshold, error_scores
+from surgact.models.error_detection import OnlineErrorNet
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def compose_cfg(overrides: list[str], out: Path):
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        return compose("train", overrides=[*overrides, f"output_dir={out}"])
+
+
+@pytest.fixture(scope="module")
+def trials():
+    return SyntheticSource(users="BCD", trials_per_user=(2, 2)).load(["kinematics", "errors"])
+
+
+def test_scores_agree_with_sklearn() -> None:
+    rng = np.random.default_rng(0)
+    label = rng.integers(0, 2, 200)
+    prob = np.clip(label * 0.3 + rng.random(200) * 0.7, 0, 1)
+    gestures = rng.choice([2, 3], 200)
+    modes = {"attempts": np.where(rng.random(200) < 0.5, label, -1)}
+    out = error_scores(prob, label, 0.5, gestures, modes)
+    pred = prob >= 0.5
+    assert out["auc"] == pytest.approx(roc_auc_score(label, prob), abs=1e-6)
+    assert out["f1"] == pytest.approx(f1_score(label, pred), abs=1e-6)
+    assert out["bacc"] == pytest.approx(balanced_accuracy_score(label, pred), abs=1e-6)
+    g3 = gestures == 3
+    assert out["G3/auc"] == pytest.approx(roc_auc_score(label[g3], prob[g3]), abs=1e-6)
+    rated = modes["attempts"] >= 0
+    assert out["mode/attempts/auc"] == pytest.approx(
+        roc_auc_score(label[rated], prob[rated]), abs=1e-6
+    )
+    one_class = error_scores(prob[:5], np.zeros(5, int), 0.5, gestures[:5])
+    assert math.isnan(one_class["auc"]) and math.isnan(one_class["bacc"])
+
+
+def test_best_f1_threshold_maximizes_f1() -> None:
+    rng = np.random.default_rng(1)
+    label = rng.integers(0, 2, 100)
+    prob = rng.random(100) * 0.5 + label * 0.3
+    t = best_f1_threshold(prob, label)
+    best = f1_score(label, prob >= t)
+    assert all(f1_score(label, prob >= c) <= best + 1e-12 for c in np.unique(prob))
+
+
+def test_alarm_scores_and_threshold() -> None:
+    traces = [
+        np.array([0.1, 0.2, 0.9, 0.9]),
+        np.array([0.1, 0.1]),
+        np.array([0.3, 0.8]),
+        np.array([0.2, 0.4]),
+    ]
+    labels = [1, 1, 0, 0]
+    out = alarm_scores(traces, labels, 0.5)
+    assert out["flagged"] == 0.5 and out["false_alarms"] == 0.5
+    assert out["alarm_ms"] == pytest.approx(2 * 1000 / 30) and out["alarm_share"] == 0.75
+    t = alarm_threshold(traces, labels, max_false_alarms=0.5)
+    assert alarm_scores(traces, labels, t)["false_alarms"] <= 0.5
+    assert 0.4 < t <= 0.8 + 1e-9  # the lowest threshold that keeps one normal gesture quiet
+    assert alarm_scores(traces, labels, alarm_threshold(traces, labels, 0.0))["false_alarms"] == 0
+
+
+def test_online_probability_at_t_ignores_later_frames() -> None:
+    torch.manual_seed(0)
+    net = OnlineErrorNet(in_dim=5, n_gestures=3).eval()
+    x = torch.randn(1, 40, 5)
+    g = torch.randint(-1, 3, (1, 40))
+    e = torch.rand(1, 40)
+    with torch.no_grad():
+        before, _ = net(x, g, e)
+        x2, g2, e2 = x.clone(), g.clone(), e.clone()
+        x2[:, 25:] = torch.randn(1, 15, 5) * 10
+        g2[:, 25:] = (g2[:, 25:] + 1) % 3
+        e2[:, 25:] += 3.0
+        after, _ = net(x2, g2, e2)
+    assert torch.equal(before[:, :25], after[:, :25])
+    assert not torch.allclose(before[:, 25:], after[:, 25:])
+    # frame by frame with the state carried: the same probabilities
+    state, steps = None, []
+    with torch.no_grad():
+        for t in range(40):
+            out, state = net(x[:, t : t + 1], g[:, t : t + 1], e[:, t : t + 1], state)
+            steps.append(out)
+    assert torch.allclose(torch.cat(steps, dim=1), before, atol=1e-5)
+
+
+def test_datamodule_scaler_sees_training_trials_only(trials) -> None:
+    dm = ErrorDataModule(trials, ["k14"], list(range(1, 12)), "B")
+    dm.setup()
+    train = [t for t in trials if t.name in dm.fold.train]
+    frames = np.concatenate([frame_features(t, ["k14"])[t.labeled_mask()] for t in train])
+    assert np.allclose(dm.scaler.mean_, frames.mean(0), atol=1e-4)
+    assert {s.user for s in dm.segments["test"]} == {"B"}
+    assert not {s.user for s in dm.segments["train"] + dm.segments["val"]} & {"B"}
+    x = dm.tensors("test").tensors[0]
+    assert x.shape[1:] == (48, 14)
+    ramp = np.arange(5, dtype=np.float32)[:, None]
+    assert np.allclose(resample(ramp, 9)[:, 0], np.linspace(0, 4, 9))
+
+
+def _flip_test_user(trials, user: str):
+    """The same trials with the test user's labels flipped and kinematics perturbed."""
+    import copy
+
+    out = []
+    for t in trials:
+        t = copy.deepcopy(t)
+        if t.user == user:
+            t.kinematics = t.kinematics + np.float32(0.5)
+            t.error_labels = [
+                type(s)(s.trial, s.gesture, s.start, s.end, 1 - s.erroneous, dict(s.modes), s.where)
+                for s in t.error_labels
+            ]
+        out.append(t)
+    return out
+
+
+@pytest.mark.parametrize("model", ["errors_prior", "errors_hgb"])
+def test_baseline_thresholds_ignore_the_test_user(trials, tmp_path: Path, model: str) -> None:
+    cfg = compose_cfg(
+        ["task=errors", f"model={model}", "features=k14", "latency_windows=0"], tmp_path
+    )
+    a = run_fold(cfg, trials, "B", tmp_path / "a", "h")
+    b = run_fold(cfg, _flip_test_user(trials, "B"), "B", tmp_path / "b", "h")
+    assert a["thresholds"] == b["thresholds"]
+    assert a["thresholds"]["chosen_on"] == "val trials of the training users"
+    assert a["metrics"]["auc"] != b["metrics"]["auc"]  # the test user did change: its scores
+
+
+@pytest.mark.slow
+def test_online_thresholds_ignore_the_test_user(trials, tmp_path: Path) -> None:
+    over = ["task=errors", "model=errors_online", "features=k14", "latency_windows=3"]
+    over += ["trainer.max_epochs=1", "logger=csv", "trainer.enable_progress_bar=false"]
+    cfg = compose_cfg(over, tmp_path)
+    a = run_fold(cfg, trials, "C", tmp_path / "a", "h")
+    b = run_fold(cfg, _flip_test_user(trials, "C"), "C", tmp_path / "b", "h")
+    assert a["thresholds"] == b["thresholds"] and "alarm" in a["thresholds"]
+    for key in ("alarm/flagged", "alarm/false_alarms", "ms_per_frame", "auc"):
+        assert key in a["metrics"]
+    seg = a["segments"][0]
+    assert len(seg["trace"]) == seg["end"] - seg["start"] + 1
+    assert seg["prob"] == pytest.approx(seg["trace"][-1], abs=1e-5)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", ["errors", "errors_online", "errors_prior", "errors_hgb"])
+def test_train_py_runs_task_errors_on_synthetic_data(tmp_path: Path, model: str) -> None:
+    from surgact.experiment.loop import run
+
+    over = ["task=errors", f"model={model}", "features=k14", "fold=[B,C]", "trainer.max_epochs=1"]
+    over += ["logger=csv", "trainer.enable_progress_bar=false", "latency_windows=0"]
+    over += ["data.source.users=BCD", "data.source.trials_per_user=[2,2]"]
+    results = run(compose_cfg(over, tmp_path))
+    assert results["folds"] == ["B", "C"] and results["model"] == model
+    fold = json.loads((tmp_path / "folds/fold_B.json").read_text())
+    assert fold["segments"] and {"G3/auc", "mode/attempts/auc"} & set(fold["groups"])
+    assert 0.0 <= fold["metrics"]["auc"] <= 1.0
