@@ -195,9 +195,14 @@ class OnlineErrorModule(L.LightningModule):
         lr: float = 2e-3,
         weight_decay: float = 1e-3,
         error_rate: float | None = None,
+        max_false_alarms: float = 0.2,
         meta: dict | None = None,
     ) -> None:
+        """``max_false_alarms``: the share of the validation trials' normal gestures the alarm
+        threshold may flag (the fold runner chooses the threshold with it)."""
         super().__init__()
+        if not 0.0 <= max_false_alarms <= 1.0:
+            raise ValueError(f"max_false_alarms={max_false_alarms}: a share in [0, 1]")
         self.save_hyperparameters()
         self.net = OnlineErrorNet(in_dim, len(gestures), **(net or {}))
         self.register_buffer(

@@ -30,6 +30,7 @@ from threadpoolctl import threadpool_limits
 from surgact.data.error_segments import ErrorDataModule, ErrorTrial, Segment
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
+from surgact.experiment.identity import MODEL_CLASSES
 from surgact.experiment.tasks.common import (
     build_loggers,
     build_trainer,
@@ -242,7 +243,8 @@ def _run_online(
 def run_fold(
     cfg: DictConfig, trials: list[Trial], user: str, fold_dir: Path, data_hash: str
 ) -> dict[str, Any]:
-    name = str(cfg.model.get("name") or SEGMENT_MODEL)
+    target = str(cfg.model.get("_target_", ""))
+    name = str(cfg.model.get("name") or MODEL_CLASSES.get(target, SEGMENT_MODEL))
     if name not in ERROR_MODELS:
         raise ConfigError(f"task=errors: model.name={name!r}; choose one of {ERROR_MODELS}")
     L.seed_everything(cfg.seed, workers=True, verbose=False)
