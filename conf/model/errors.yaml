@@ -8,7 +8,10 @@ defaults:
 _target_: surgact.models.error_detection.SegmentErrorModule
 _partial_: true  # in_dim, gestures, modes and the training error rate come from the data
 _convert_: all
+# the network (surgact.models.error_detection.SegmentErrorNet), built with the data's sizes
 net:
+  _target_: surgact.models.error_detection.SegmentErrorNet
+  _partial_: true
   channels: 64
   kernel_size: 5
   n_layers: 3

@@ -8,7 +8,10 @@ defaults:
 _target_: surgact.models.error_detection.OnlineErrorModule
 _partial_: true
 _convert_: all
+# the network (surgact.models.error_detection.OnlineErrorNet), built with the data's sizes
 net:
+  _target_: surgact.models.error_detection.OnlineErrorNet
+  _partial_: true
   hidden: 64
   layers: 1
   dropout: 0.2

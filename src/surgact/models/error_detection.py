@@ -19,6 +19,8 @@ import torch.nn.functional as F
 from torch import nn
 from torchmetrics.classification import BinaryAUROC
 
+from surgact.models.network import NetFactory, build_net
+
 
 def _pos_weight(rate: float | None) -> torch.Tensor | None:
     if rate is None or not 0.0 < rate < 1.0:
@@ -92,7 +94,7 @@ class SegmentErrorModule(L.LightningModule):
         in_dim: int,
         gestures: list[int],
         modes: list[str],
-        net: dict | None = None,
+        net: NetFactory,
         lr: float = 1e-3,
         weight_decay: float = 1e-3,
         mode_weight: float = 0.3,
@@ -100,8 +102,9 @@ class SegmentErrorModule(L.LightningModule):
         meta: dict | None = None,
     ) -> None:
         super().__init__()
-        self.save_hyperparameters()
-        self.net = SegmentErrorNet(in_dim, len(gestures), len(modes), **(net or {}))
+        self.save_hyperparameters(ignore=["net"])
+        sizes = {"in_dim": in_dim, "n_gestures": len(gestures), "n_modes": len(modes)}
+        self.net, self.hparams["net"] = build_net(net, **sizes)
         self.register_buffer(
             "pos_weight", _pos_weight(error_rate) if error_rate else torch.tensor(1.0)
         )
@@ -191,7 +194,7 @@ class OnlineErrorModule(L.LightningModule):
         in_dim: int,
         gestures: list[int],
         modes: list[str],
-        net: dict | None = None,
+        net: NetFactory,
         lr: float = 2e-3,
         weight_decay: float = 1e-3,
         error_rate: float | None = None,
@@ -203,8 +206,8 @@ class OnlineErrorModule(L.LightningModule):
         super().__init__()
         if not 0.0 <= max_false_alarms <= 1.0:
             raise ValueError(f"max_false_alarms={max_false_alarms}: a share in [0, 1]")
-        self.save_hyperparameters()
-        self.net = OnlineErrorNet(in_dim, len(gestures), **(net or {}))
+        self.save_hyperparameters(ignore=["net"])
+        self.net, self.hparams["net"] = build_net(net, in_dim=in_dim, n_gestures=len(gestures))
         self.register_buffer(
             "pos_weight", _pos_weight(error_rate) if error_rate else torch.tensor(1.0)
         )
