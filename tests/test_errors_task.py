@@ -82,7 +82,7 @@ def test_alarm_scores_and_threshold() -> None:
 
 def test_online_probability_at_t_ignores_later_frames() -> None:
     torch.manual_seed(0)
-    net = OnlineErrorNet(in_dim=5, n_gestures=3).eval()
+    net = OnlineErrorNet(in_dim=5, n_gestures=3, hidden=16, layers=1, dropout=0.0).eval()
     x = torch.randn(1, 40, 5)
     g = torch.randint(-1, 3, (1, 40))
     e = torch.rand(1, 40)

@@ -5,14 +5,11 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 
 from surgact.errors import DataError
-
-if TYPE_CHECKING:
-    from surgact.data.error_labels import SegmentLabel
 
 FPS = 30
 UNLABELED = 0  # gesture id for frames outside every transcript segment
@@ -49,7 +46,7 @@ class Trial:
     inferred_context: np.ndarray | None = None
     skill: str | None = None
     sources: dict[str, str] = field(default_factory=dict)
-    error_labels: list[SegmentLabel] | None = None
+    error_labels: list[Any] | None = None  # SegmentLabel (error_labels imports this module)
 
     @property
     def task(self) -> str:

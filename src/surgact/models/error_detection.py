@@ -35,12 +35,12 @@ class SegmentErrorNet(nn.Module):
         self,
         in_dim: int,
         n_gestures: int,
-        n_modes: int = 0,
-        channels: int = 64,
-        kernel_size: int = 5,
-        n_layers: int = 3,
-        hidden: int = 64,
-        dropout: float = 0.3,
+        n_modes: int,
+        channels: int,
+        kernel_size: int,
+        n_layers: int,
+        hidden: int,
+        dropout: float,
     ) -> None:
         super().__init__()
         layers: list[nn.Module] = []
@@ -95,9 +95,9 @@ class SegmentErrorModule(L.LightningModule):
         gestures: list[int],
         modes: list[str],
         net: NetFactory,
-        lr: float = 1e-3,
-        weight_decay: float = 1e-3,
-        mode_weight: float = 0.3,
+        lr: float,
+        weight_decay: float,
+        mode_weight: float,
         error_rate: float | None = None,
         meta: dict | None = None,
     ) -> None:
@@ -158,7 +158,7 @@ class OnlineErrorNet(nn.Module):
     """Causal GRU over frames -> a per-gesture "current gesture erroneous" logit per frame."""
 
     def __init__(
-        self, in_dim: int, n_gestures: int, hidden: int = 64, layers: int = 1, dropout: float = 0.2
+        self, in_dim: int, n_gestures: int, hidden: int, layers: int, dropout: float
     ) -> None:
         super().__init__()
         self.n_gestures = n_gestures
@@ -195,10 +195,10 @@ class OnlineErrorModule(L.LightningModule):
         gestures: list[int],
         modes: list[str],
         net: NetFactory,
-        lr: float = 2e-3,
-        weight_decay: float = 1e-3,
+        lr: float,
+        weight_decay: float,
+        max_false_alarms: float,
         error_rate: float | None = None,
-        max_false_alarms: float = 0.2,
         meta: dict | None = None,
     ) -> None:
         """``max_false_alarms``: the share of the validation trials' normal gestures the alarm
