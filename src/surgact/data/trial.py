@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -54,6 +55,9 @@ class Trial:
         video: modality name (``vres``, ``vspatial``, ``vseg``) -> ``[T, D]`` float array.
         skill: JIGSAWS skill level (``N``, ``I``, ``E``) when known.
         sources: modality -> the file it was read from (for error messages and check-data).
+        error_labels: the executional-error labels of its gesture segments (modality
+            ``errors``, :mod:`surgact.data.error_labels`), by start frame; ``None`` when not
+            loaded or when the trial has no label.
     """
 
     name: str
@@ -65,6 +69,7 @@ class Trial:
     inferred_context: np.ndarray | None = None
     skill: str | None = None
     sources: dict[str, str] = field(default_factory=dict)
+    error_labels: list[Any] | None = None  # SegmentLabel (error_labels imports this module)
 
     @property
     def task(self) -> str:
