@@ -20,7 +20,7 @@ from surgact.experiment.tasks.errors import run_fold
 from surgact.metrics.errors import alarm_scores, alarm_threshold, best_f1_threshold, error_scores
 from surgact.models.error_detection import OnlineErrorNet
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def compose_cfg(overrides: list[str], out: Path):
