@@ -18,7 +18,6 @@ from surgact.experiment.tasks.common import (
     checkpoint_meta,
     fit_and_restore_best,
     recognition_result,
-    run_identity,
     score_sequences,
     window_latency,
 )
@@ -26,6 +25,7 @@ from surgact.experiment.tasks.inferred_context import record as record_context
 from surgact.experiment.tasks.inferred_context import with_inferred_context
 from surgact.experiment.tasks.stream_eval import choose_decoder
 from surgact.metrics import segmentation_metrics
+from surgact.models.recognition_offline import OfflineRecognitionModule
 
 
 def validation_metrics(module: L.LightningModule, dm: LOUODataModule) -> dict[str, float]:
@@ -81,9 +81,8 @@ def run_fold(
         metrics = {**score_sequences(stitched, targets, window=dm.window), **ctx_metrics}
     metrics.update(validation_metrics(module, dm))
 
-    # an offline model (and a bounded-future one without a streaming graph) has no live window
-    live = hasattr(module.net, "streaming_graph")
-    if cfg.latency_windows and live and run_identity(cfg)["causality"] != "offline":
+    # the offline network (whole trial or bounded future) has no live window to time
+    if cfg.latency_windows and not isinstance(module, OfflineRecognitionModule):
         metrics["ms_per_window"] = window_latency(module, dm, int(cfg.latency_windows))
 
     return recognition_result(
