@@ -362,6 +362,7 @@ EXTREME_SETTING = st.one_of(
 )
 
 
+@pytest.mark.slow
 @settings(
     max_examples=EXAMPLES,
     deadline=None,
@@ -415,6 +416,7 @@ def test_random_damage_of_a_run_folder_ends_in_a_result_or_one_clear_error(
         signal.signal(signal.SIGALRM, previous)
 
 
+@pytest.mark.slow
 @settings(
     max_examples=EXAMPLES,
     deadline=None,

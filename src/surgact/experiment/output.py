@@ -296,8 +296,12 @@ def _hydra_select(config: DictConfig, key: str) -> Any:
     put back."""
     import copy
 
+    from hydra.conf import HydraConf
     from hydra.core.hydra_config import HydraConfig
 
+    kind = OmegaConf.get_type(config, "hydra")
+    if kind is None or not issubclass(kind, HydraConf):  # not Hydra's own config: nothing to set
+        return OmegaConf.select(config, key)
     instance = HydraConfig.instance()
     before = instance.cfg
     try:

@@ -158,7 +158,7 @@ def load_paper() -> dict[str, Any]:
 # ----- reading a results folder -------------------------------------------------------------------
 # Data settings that say where the data lies, not what it is (a moved root is the same data; its
 # content is checked by the data hash).
-DATA_PLACES = ("root", "compass_root", "cache_dir", "video")
+DATA_PLACES = ("root", "compass_root", "errors_root", "cache_dir", "video")
 
 
 def data_settings(data: dict[str, Any]) -> dict[str, Any]:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from surgact.metrics.errors import pooled_scores
 from surgact.reporting.cells import Row, RowKey, Table
 
 # work, protocol, result: from the works' own papers (see docs/RESULTS.md)
@@ -65,6 +64,8 @@ def error_keys(rows: dict[RowKey, Row]) -> list[RowKey]:
 
 def table4(rows: dict[RowKey, Row]) -> Table:
     """Table IV: our rows (per fold and pooled), then the published ones with their protocol."""
+    from surgact.metrics.errors import pooled_scores  # torch: not for `report --help`
+
     keys = error_keys(rows)
     columns = ["row", *(f"{c} (folds)" for c, _ in FOLD_COLUMNS)]
     columns += [f"{c} (pooled)" for c, _ in FOLD_COLUMNS]
@@ -102,6 +103,8 @@ def table4(rows: dict[RowKey, Row]) -> Table:
 def per_group(rows: dict[RowKey, Row], prefix: str) -> Table:
     """Pooled AUROC per gesture (``prefix`` G) or per error mode (``mode/``) of each row."""
     keys = error_keys(rows)
+    from surgact.metrics.errors import pooled_scores  # torch: not for `report --help`
+
     pooled = {k: pooled_scores(segment_records(rows[k])) for k in keys if rows[k].paths}
     groups = sorted(
         {n.rsplit("/", 1)[0] for p in pooled.values() for n in p if n.startswith(prefix)},

@@ -441,7 +441,11 @@ def _group_label(key: RowKey, keys: Sequence[RowKey]) -> str:
     """The table group's data set, surgical task and protocol; a data set of several settings in
     the report (e.g. CI's tiny synthetic set beside the full one) is named by what differs."""
     data = key.data
-    others = {k.data_identity for k in keys if k.data == key.data}
+    others = {
+        k.data_identity
+        for k in keys
+        if (k.data, k.surgical_task, k.protocol) == (key.data, key.surgical_task, key.protocol)
+    }
     if len(others) > 1:
         mine = json.loads(key.data_identity)
         every = [json.loads(o) for o in sorted(others)]
