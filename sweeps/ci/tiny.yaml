@@ -1,7 +1,7 @@
 # @package _global_
-# CI size: a tiny embedded dataset (3 users, 2 short trials each), 2 folds, 1 epoch of a few
-# batches, no figures, few latency windows. Results land under multirun/ci/, never mixed with
-# the full sweeps (the data hash differs anyway).
+# CI size: a tiny embedded dataset (3 users, 2 short trials each), 2 folds, 1 whole epoch (a
+# shorter fit is refused: it would not be a result), no figures, few latency windows. Results
+# land under multirun/ci/, never mixed with the full sweeps (the data hash differs anyway).
 data:
   source:
     users: BCD
@@ -12,6 +12,5 @@ latency_windows: 5
 figures: false
 trainer:
   max_epochs: 1
-  limit_train_batches: 4
   limit_val_batches: 2
   enable_progress_bar: false

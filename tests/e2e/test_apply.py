@@ -155,7 +155,7 @@ def test_predict_gives_the_offline_evaluation(
     assert (probs.argmax(1) == np.array(labels)).mean() > 0.99  # ties at 5 decimals aside
     assert (out / f"{TRIAL}.png").stat().st_size > 1000
     summary = json.loads((out / "predict.json").read_text())
-    assert summary["folds"] == [FOLD] and summary["mode"] == f"fold {FOLD}"
+    assert summary["folds"] == [FOLD] and summary["mode"].split(", decoder ")[0] == f"fold {FOLD}"
 
 
 def test_predict_ensemble_and_refusals(runs: dict[str, Path], tmp_path: Path, capsys) -> None:

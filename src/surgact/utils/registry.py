@@ -47,6 +47,8 @@ NETWORKS = (
     "surgact.models.recognition_stream.StreamEnsemble",
     "surgact.models.recognition_offline.OfflineRecognizer",
     "surgact.models.recognition_offline.OfflineEnsemble",
+    "surgact.models.error_detection.SegmentErrorNet",
+    "surgact.models.error_detection.OnlineErrorNet",
 )
 # Models that are no LightningModule, by ``model.name``, and the task each serves.
 NAMED_MODELS = {"recognition_hgb": "recognition", "errors_prior": "errors", "errors_hgb": "errors"}
