@@ -583,3 +583,15 @@ def test_predict_overwrite_replaces_each_output_whole(
     assert sorted(p.name for p in out.iterdir()) == sorted(inodes)  # no temporary left
     # each file was replaced by a rename (a new inode), never rewritten in place
     assert all(p.stat().st_ino != inodes[p.name] for p in out.iterdir())
+
+
+@pytest.mark.parametrize("make", [os.mkfifo, lambda p: Path(p).write_text("x")])
+def test_a_write_into_a_folder_that_is_something_else_is_one_line(tmp_path: Path, make) -> None:
+    """A fold folder that is a FIFO or a file (e.g. a damaged run folder being resumed)."""
+    blocker = tmp_path / "folds" / "fold_B"
+    blocker.parent.mkdir()
+    make(blocker)
+    with pytest.raises(DataError, match="should be a folder but is") as error:
+        write_atomic(blocker / "attempt.json", "{}")
+    assert len(str(error.value).splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["fold_B", "folds"]

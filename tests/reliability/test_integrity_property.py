@@ -9,6 +9,7 @@ import json
 import os
 import re
 import shutil
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -269,7 +270,7 @@ RUN_DAMAGE = st.tuples(
 def damage_run(run: Path, outside: Path, entry: str, kind: str, where: float, value: str) -> None:
     """One damage of a copy of a finished run folder; ``outside`` is a folder beside it."""
     path = run / entry
-    if not os.path.lexists(path):
+    if not os.path.lexists(path) or stat.S_ISFIFO(os.lstat(path).st_mode):  # damaged already
         return
     if kind in ("link_outside", "link_up", "fifo", "dev_zero", "delete"):
         copy = outside / f"copy_{len(list(outside.iterdir()))}"

@@ -274,8 +274,19 @@ def read_json(
 
 
 # ----- writing --------------------------------------------------------------------------------
+def _make_folder(folder: Path) -> None:
+    """``folder`` and its parents; one that exists as something else (a FIFO, a file) is a
+    one-line error naming it."""
+    for place in (*reversed(folder.parents), folder):
+        if os.path.lexists(place) and not place.is_dir():
+            mode = os.lstat(place).st_mode
+            kind = "a file" if stat.S_ISREG(mode) else _kind(mode)
+            raise DataError(place, f"should be a folder but is {kind}")
+    folder.mkdir(parents=True, exist_ok=True)
+
+
 def _temporary(path: Path, data: bytes | str) -> str:
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _make_folder(path.parent)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         normal_mode(fd)
