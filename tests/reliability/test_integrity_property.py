@@ -275,7 +275,7 @@ def damage_run(run: Path, outside: Path, entry: str, kind: str, where: float, va
     if kind in ("link_outside", "link_up", "fifo", "dev_zero", "delete"):
         copy = outside / f"copy_{len(list(outside.iterdir()))}"
         if path.is_dir() and not path.is_symlink():
-            shutil.copytree(path, copy)
+            shutil.copytree(path, copy, symlinks=True)  # a link in it stays a link
             shutil.rmtree(path)
         else:
             shutil.copy(path, copy, follow_symlinks=False)
