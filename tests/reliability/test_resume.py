@@ -97,7 +97,7 @@ def test_a_fold_killed_mid_fit_resumes_to_the_uninterrupted_result(tmp_path, cap
     assert not (fold_dir / "checkpoints" / "last.ckpt").exists()  # finished: nothing to resume
 
     # a finished fold refuses another config; an interrupted one restarts for it from scratch
-    with pytest.raises(ResumeError, match="another config or data"):
+    with pytest.raises(ResumeError, match=r"another config \(seed: 0 vs 1\)"):
         run(compose_cfg(*RUN, "seed=1", out=killed))
     caplog.clear()
     with caplog.at_level("INFO", logger="surgact"):

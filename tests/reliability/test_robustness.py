@@ -344,7 +344,7 @@ def test_resume_reuses_a_finished_fold_without_training(tmp_path: Path) -> None:
         pytest.param(
             ["model.net.d_model=30"], {}, "holds results of another config", id="other-model"
         ),
-        pytest.param([], {"data_hash": "0" * 64}, "another config or data", id="other-data"),
+        pytest.param([], {"data_hash": "0" * 64}, "results of other data", id="other-data"),
         pytest.param(["resume=false"], {}, "exists and resume=false", id="no-resume"),
     ],
 )

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import os
 import shutil
@@ -18,6 +16,7 @@ from surgact.config import validate
 from surgact.data.augmentation import refusal as augmentation_refusal
 from surgact.data.folds import check_protocol, fold_keys, make_fold, resolve_fold_users
 from surgact.errors import ConfigError, DataError, SurgactError
+from surgact.experiment.config_key import config_key, differing_settings
 from surgact.experiment.fold_data import fold_trials, load_data
 from surgact.experiment.fold_pool import FoldJob, run_parallel
 from surgact.experiment.fold_resume import prepare_attempt
@@ -41,64 +40,36 @@ from surgact.utils.registry import check_model_fits_task
 log = logging.getLogger(__name__)
 
 METRIC_ORDER = ("acc", "f1", "edit", "f1@10", "f1@25", "f1@50", "ms_per_window")
-# Settings that do not change a fold's result: a finished fold is reused across them.
-NOT_IN_CONFIG_KEY = (
-    "output_dir",
-    "fold",
-    "fold_workers",
-    "objective",
-    "figures",
-    "threads",
-    "data.cache_dir",
-    "data.source.cache_dir",
-    "task.datamodule.eval_batch_size",
-    "task.datamodule.num_workers",
-)
 
 
 class ResumeError(SurgactError):
     """An output folder holds results of another configuration or data."""
 
 
-def config_key(cfg: DictConfig, where: str | None = "<output_dir>") -> str:
-    """Hash of the resolved config minus the (dotted) settings in ``NOT_IN_CONFIG_KEY``.
-
-    ``output_dir`` is replaced by the placeholder ``where`` before resolving, so paths derived
-    from it (the loggers' save dirs) do not tie the key to where the folder lives: a moved or
-    copied run folder resumes. ``where=None`` gives the key of results written before this rule
-    (resolved with the real ``output_dir``), still accepted on resume in the same place.
-    """
-    node = cfg
-    if where is not None:
-        node = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
-        node.output_dir = where
-    resolved = OmegaConf.to_container(node, resolve=True)
-    assert isinstance(resolved, dict)
-    for dotted in NOT_IN_CONFIG_KEY:
-        *parents, leaf = dotted.split(".")
-        branch: Any = resolved
-        for part in parents:
-            branch = branch.get(part) if isinstance(branch, dict) else None
-        if isinstance(branch, dict):
-            branch.pop(leaf, None)
-    for branch in (resolved.get("data"), (resolved.get("data") or {}).get("source")):
-        if isinstance(branch, dict) and not branch.get("exclude", True):
-            branch.pop("exclude")  # nothing excluded: the key of runs from before data.exclude
-        if isinstance(branch, dict) and branch.get("errors_root", True) is None:
-            branch.pop("errors_root")  # no error labels: the key of runs from before them
-    return hashlib.sha256(json.dumps(resolved, sort_keys=True, default=str).encode()).hexdigest()
-
-
-def _refuse_other(path: Path, record: dict[str, Any], keys: tuple[str, ...], data_hash: str):
-    if record.get("config_key") not in keys or record.get("data_hash") != data_hash:
+def _refuse_other(
+    path: Path, record: dict[str, Any], key: str, data_hash: str, config: dict[str, Any] | None
+) -> None:
+    if record.get("data_hash") != data_hash:
         raise ResumeError(
-            f"{path}: this output folder holds results of another config or data "
-            "(config_key/data_hash differ); choose a new output_dir"
+            f"{path}: this output folder holds results of other data (data_hash "
+            f"{str(record.get('data_hash'))[:12]}, this run's {data_hash[:12]}); choose a new "
+            "output_dir"
+        )
+    if record.get("config_key") != key:
+        differ = differing_settings(record.get("config") or {}, config) if config else []
+        named = "; ".join(differ) if differ else "config_key differs"
+        raise ResumeError(
+            f"{path}: this output folder holds results of another config ({named}); choose a "
+            "new output_dir or run with those settings"
         )
 
 
 def finished_fold(
-    path: Path, key: str | tuple[str, ...], data_hash: str, user: str | None = None
+    path: Path,
+    key: str,
+    data_hash: str,
+    user: str | None = None,
+    config: dict[str, Any] | None = None,
 ) -> dict[str, Any] | None:
     """The result of a finished fold at ``path`` (``<run>/folds/fold_<user>.json``) if it matches
     this config and data and is the fold ``user`` it is filed as (default: taken from the file
@@ -107,7 +78,8 @@ def finished_fold(
     A missing file means "not done" (an interrupted fold never writes one: results are
     written once, atomically, at the end of the fold). A file of another config, data or fold,
     or one that is no fold record (a FIFO, bad bytes, a mistyped field), is refused rather than
-    overwritten or reused. Metrics come back as written (NaN included).
+    overwritten or reused, naming the settings that differ from ``config`` (this run's
+    resolved config). Metrics come back as written (NaN included).
     """
     if not os.path.lexists(path):
         return None
@@ -116,8 +88,7 @@ def finished_fold(
         result = folder.read_fold_file(path)
     except DataError as error:
         raise ResumeError(str(error)) from None
-    keys = (key,) if isinstance(key, str) else key
-    _refuse_other(path, result, keys, data_hash)
+    _refuse_other(path, result, key, data_hash, config)
     result["metrics"] = metrics_from_json(result["metrics"])
     return result
 
@@ -135,7 +106,11 @@ def wrapped_table(
 
 
 def check_folder_record(
-    out: Path, keys: tuple[str, ...], data_hash: str, resume: bool = True
+    out: Path,
+    key: str,
+    data_hash: str,
+    resume: bool = True,
+    config: dict[str, Any] | None = None,
 ) -> None:
     """Refuse, before anything runs, a folder whose recorded results (``results.json`` and every
     ``folds/fold_*.json``, of any fold protocol) are of another config key or data, or that
@@ -147,13 +122,13 @@ def check_folder_record(
     if recorded and not resume:
         raise ResumeError(f"{recorded[0]}: exists and resume=false; choose a new output_dir")
     for path in folds:  # the most specific file first
-        finished_fold(path, keys, data_hash)
+        finished_fold(path, key, data_hash, config=config)
     if os.path.lexists(results):
         try:
             record = folder.read_results()
         except DataError as error:
             raise ResumeError(f"{error}; move it away") from None
-        _refuse_other(results, record, keys, data_hash)
+        _refuse_other(results, record, key, data_hash, config)
 
 
 def check_augmentation(cfg: DictConfig) -> None:
@@ -211,11 +186,10 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
         make_fold(trials, user, val, protocol)
 
     key = config_key(cfg)
-    accepted = (key, config_key(cfg, where=None))
-    # the whole folder, any protocol and fold, before anything is written
-    check_folder_record(out, accepted, data_hash, bool(cfg.resume))
     config = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(config, dict)
+    # the whole folder, any protocol and fold, before anything is written
+    check_folder_record(out, key, data_hash, bool(cfg.resume), config)
     header = {
         "config": config,
         **identity(config),  # model (the model= option) and causality
@@ -233,7 +207,7 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
     todo: list[FoldJob] = []
     for user in users:
         fold_dir, fold_file = folder.fold_dir(user), folder.fold_record(user)
-        done = finished_fold(fold_file, accepted, data_hash, user) if cfg.resume else None
+        done = finished_fold(fold_file, key, data_hash, user, config) if cfg.resume else None
         if done is not None:
             per_fold[user] = done["metrics"]
             continue
@@ -244,7 +218,7 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
     # covers every finished fold in the folder); results of another config are refused.
     others: dict[str, dict[str, float]] = {}
     for user in sorted(set(fold_keys(trials, protocol)) - set(users)):
-        done = finished_fold(folder.fold_record(user), accepted, data_hash, user)
+        done = finished_fold(folder.fold_record(user), key, data_hash, user, config)
         if done is not None:
             others[user] = done["metrics"]
     if not todo:  # every fold asked for is finished: the records stay as they are

@@ -22,6 +22,7 @@ from surgact.experiment.identity import (
     model_name,
     paper_has,
 )
+from surgact.experiment.config_key import TIMINGS, differing_settings
 from surgact.experiment.run_folder import FOLDS, RESULTS, RunFolder
 from surgact.utils.files import find, read_json
 
@@ -278,6 +279,14 @@ def find_cells(root: str | Path) -> list[Cell]:
     return cells
 
 
+def same_result(a: dict[str, float | None], b: dict[str, float | None]) -> bool:
+    """Two records of one fold hold the same result: equal metrics apart from the measured
+    timings (:data:`TIMINGS`, which differ between any two runs on a loaded machine)."""
+    return {k: v for k, v in a.items() if k not in TIMINGS} == {
+        k: v for k, v in b.items() if k not in TIMINGS
+    }
+
+
 def collect_rows(cells: list[Cell]) -> dict[RowKey, Row]:
     """Group cells into rows; refuse mixed data hashes, clashing configs and duplicate cells."""
     rows: dict[RowKey, Row] = {}
@@ -300,7 +309,7 @@ def collect_rows(cells: list[Cell]) -> dict[RowKey, Row]:
                 f"({', '.join(differ) or 'config_key'}); report them from separate folders"
             )
         per_fold = row.folds.setdefault(cell.seed, {})
-        if cell.fold in per_fold and per_fold[cell.fold] != cell.metrics:
+        if cell.fold in per_fold and not same_result(per_fold[cell.fold], cell.metrics):
             raise ReportError(
                 f"row {cell.row.name}, seed {cell.seed}, fold {cell.fold}: two different results "
                 f"({row.paths[(cell.seed, cell.fold)]} and {cell.path})"
@@ -308,29 +317,6 @@ def collect_rows(cells: list[Cell]) -> dict[RowKey, Row]:
         per_fold[cell.fold] = cell.metrics
         row.paths.setdefault((cell.seed, cell.fold), cell.path)
     return rows
-
-
-# settings that differ between any two runs and say nothing about their model
-NOT_SETTINGS = ("output_dir", "fold", "fold_workers", "logger", "threads", "figures")
-
-
-def differing_settings(a: dict[str, Any], b: dict[str, Any], limit: int = 4) -> list[str]:
-    """Dotted keys (at most ``limit``) whose values differ between two resolved configs."""
-    found: list[str] = []
-
-    def walk(x: Any, y: Any, prefix: str) -> None:
-        if len(found) >= limit:
-            return
-        if isinstance(x, dict) and isinstance(y, dict):
-            for k in sorted(set(x) | set(y), key=str):
-                if not prefix and k in NOT_SETTINGS:
-                    continue
-                walk(x.get(k), y.get(k), f"{prefix}{k}.")
-        elif x != y:
-            found.append(f"{prefix[:-1]}: {x!r} vs {y!r}")
-
-    walk(a, b, "")
-    return found
 
 
 def _fold_means(row: Row, metric: str) -> dict[str, float]:
