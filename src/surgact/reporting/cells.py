@@ -16,13 +16,13 @@ from pathlib import Path
 from typing import Any
 
 from surgact.errors import ConfigError, DataError, SurgactError
+from surgact.experiment.config_key import TIMINGS, differing_settings
 from surgact.experiment.identity import (
     causality,
     model_label,
     model_name,
     paper_has,
 )
-from surgact.experiment.config_key import TIMINGS, differing_settings
 from surgact.experiment.run_folder import FOLDS, RESULTS, RunFolder
 from surgact.utils.files import find, read_json
 
