@@ -23,7 +23,8 @@ output_dir: ${hydra:runtime.output_dir}
 latency_windows: 200
 # A figure per test trial in TensorBoard.
 figures: true
-# Reuse finished folds found in output_dir (same config and data hash); redo the others.
+# Reuse finished folds found in output_dir (same config and data hash); redo the others. In a
+# new timestamped run dir, continue the newest interrupted run of this config beside it instead.
 resume: true
 # torch intra-op threads (null: torch's default). 1 is fastest for these small models.
 threads: 1

@@ -57,6 +57,15 @@ def resume_checkpoint(checkpoint_dir: str | Path) -> Path | None:
     return path if path.is_file() and not path.is_symlink() else None
 
 
+def saved_epoch(path: Path) -> int | None:
+    """The epoch an interrupted fit's ``last.ckpt`` holds (None: unreadable)."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+        return int(state["epoch"])
+    except Exception:  # any unreadable state: Lightning names the problem when it loads it
+        return None
+
+
 def prepare_attempt(fold_dir: Path, key: str, data_hash: str, resume: bool) -> bool:
     """Before an unfinished fold (re)starts: keep its interrupted fits' ``last.ckpt`` when they
     were trained with this config and data (``resume``), else remove every leftover checkpoint;
@@ -69,7 +78,10 @@ def prepare_attempt(fold_dir: Path, key: str, data_hash: str, resume: bool) -> b
     leftovers = find(fold_dir, LAST) if fold_dir.is_dir() else []
     same = before.get("config_key") == key and before.get("data_hash") == data_hash
     if leftovers and resume and same:
-        log.info("fold %s: continuing the interrupted fit from %s", fold_dir.name, leftovers[0])
+        epoch = saved_epoch(leftovers[0])
+        after = f"epoch {epoch + 1}" if epoch is not None else "its last saved epoch"
+        log.info("fold %s: continuing the interrupted fit after %s", fold_dir.name, after)
+        print(f"{fold_dir.name}: continuing the interrupted fit after {after} ({leftovers[0]})")
         return True
     if leftovers:
         why = "resume=false" if not resume else "another config or data"

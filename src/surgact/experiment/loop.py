@@ -27,6 +27,7 @@ from surgact.experiment.output import (
     claim,
     folder_state,
     locked,
+    resume_folder,
     run_entries,
     unclaim,
 )
@@ -156,16 +157,23 @@ def run(cfg: DictConfig) -> dict[str, Any]:
         raise ConfigError(f"task.name={cfg.task.name!r}: choose one of {TASKS}")
     check_model_fits_task(OmegaConf.to_container(cfg.model, resolve=False), cfg.task.name)
     check_augmentation(cfg)
+    continued = resume_folder(cfg, out, config_key(cfg))  # the same command continues a run
+    if continued is not None:
+        print(f"continuing the interrupted run in {continued} (resume=false starts afresh)")
+        cfg.output_dir = str(continued)
+        out = continued
     check_output_dir(out, run_entries(cfg))  # not /, the repository, a folder of another kind
     check_inside_output(cfg, out)  # loggers, profiler, MLflow: inside the run folder
     RunFolder(out).check()  # no link in it leads outside
     workers = cfg.get("fold_workers") or 1
     with locked(out):
         RunFolder(out).clean()  # a killed write's temporaries
-        return _run_locked(cfg, out, workers, started)
+        return _run_locked(cfg, out, workers, started, continued is not None)
 
 
-def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dict[str, Any]:
+def _run_locked(
+    cfg: DictConfig, out: Path, workers: int, started: float, continued: bool = False
+) -> dict[str, Any]:
     protocol = check_protocol(str(cfg.get("fold_protocol", "louo")))
     source, modalities, trials, data_hash = load_data(cfg)
     run_fold = fold_runner(cfg.task.name, cfg.model.get("name"))
@@ -229,7 +237,7 @@ def _run_locked(cfg: DictConfig, out: Path, workers: int, started: float) -> dic
             return recorded
 
     before = folder_state(out)
-    handler = claim(out, cfg)
+    handler = claim(out, cfg, resumed=continued)
     written: list[str] = []
     try:
         log.info(

@@ -27,8 +27,8 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from surgact.errors import ConfigError, report
-from surgact.experiment.run_folder import ATTEMPT, FOLDS, HYDRA, OWN_ENTRIES
+from surgact.errors import ConfigError, DataError, report
+from surgact.experiment.run_folder import ATTEMPT, FOLDS, HYDRA, OWN_ENTRIES, RunFolder
 from surgact.utils.files import probe_writable, write_atomic
 
 
@@ -64,17 +64,91 @@ def locked(path: Path) -> Iterator[None]:
         os.close(fd)
 
 
-def claim(out: Path, cfg: DictConfig) -> logging.Handler | None:
+def is_locked(path: Path) -> bool:
+    """Whether another process holds the lock of the folder ``path`` (:func:`locked`)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)  # closing releases a lock taken here
+    return False
+
+
+def _interrupted(folder: RunFolder, key: str) -> bool:
+    """Whether ``folder`` holds an unfinished run of the config ``key``: a fold attempt of that
+    key without its fold record, or fold records of it without ``results.json``."""
+    folds = folder.folds
+    if not folds.is_dir() or folds.is_symlink():
+        return False
+    records = {folder.fold_of(p) for p in folder.recorded_folds()}
+    for entry in folds.iterdir():
+        if entry.is_dir() and not entry.is_symlink() and entry.name.startswith("fold_"):
+            attempt = folder.read_attempt(entry.name.removeprefix("fold_"))
+            if attempt and attempt["config_key"] == key and entry.name[5:] not in records:
+                return True
+    if records and not os.path.lexists(folder.results):
+        try:
+            return any(folder.read_fold(u).get("config_key") == key for u in sorted(records))
+        except (ConfigError, DataError):
+            return False
+    return False
+
+
+def interrupted_run(root: Path, key: str, new: Path) -> Path | None:
+    """The newest run folder directly under ``root`` (other than ``new``) that holds an
+    interrupted run of the config ``key`` and that no other run is writing (None: none)."""
+    if not root.is_dir():
+        return None
+    found = None
+    for entry in sorted(root.iterdir()):
+        if entry == new or entry.is_symlink() or not entry.is_dir() or is_locked(entry):
+            continue
+        try:
+            if _interrupted(RunFolder(entry), key):
+                found = entry
+        except (ConfigError, DataError, OSError):  # a damaged folder is no run to continue
+            continue
+    return found
+
+
+def resume_folder(cfg: DictConfig, out: Path, key: str) -> Path | None:
+    """Where the same command continues an interrupted run: for a single run whose folder is
+    Hydra's new timestamped run dir (``hydra.run.dir`` with a ``${now:...}`` part, created by
+    this process, ``output_dir`` not set) and ``resume=true``, the newest interrupted run of the
+    same config key beside it (:func:`interrupted_run`); None otherwise."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    if not cfg.get("resume") or not HydraConfig.initialized() or not _CREATED_BELOW:
+        return None
+    hydra_cfg = HydraConfig.get()
+    raw = OmegaConf.to_container(hydra_cfg.run, resolve=False)
+    pattern = str(raw.get("dir", "")) if isinstance(raw, dict) else ""
+    if hydra_cfg.mode != RunMode.RUN or "${now:" not in pattern:
+        return None
+    if Path(hydra_cfg.runtime.output_dir).absolute() != out.absolute():
+        return None
+    if out.is_dir() and any(out.iterdir()):  # not new after all
+        return None
+    return interrupted_run(out.absolute().parent, key, out.absolute())
+
+
+def claim(out: Path, cfg: DictConfig, resumed: bool = False) -> logging.Handler | None:
     """Write Hydra's record of this run into ``out`` (atomically) and start its ``train.log``
     (a no-op outside a Hydra app, e.g. ``experiment.run`` called directly, or when
-    ``output_dir`` is not Hydra's job folder). Returns the log handler it added (for
-    :func:`unclaim`)."""
+    ``output_dir`` is neither Hydra's job folder nor the interrupted run it continues:
+    ``resumed``). Returns the log handler it added (for :func:`unclaim`)."""
     from hydra.core.hydra_config import HydraConfig
 
     if not HydraConfig.initialized():
         return None
     hydra_cfg = HydraConfig.get()
-    if Path(hydra_cfg.runtime.output_dir).resolve() != out.resolve():
+    if Path(hydra_cfg.runtime.output_dir).resolve() != out.resolve() and not resumed:
         return None
     record = out / HYDRA
     files = {
@@ -87,7 +161,7 @@ def claim(out: Path, cfg: DictConfig) -> logging.Handler | None:
     handler = hydra_cfg.job_logging.get("handlers", {}).get("file")
     if handler is not None and handler.get("filename"):
         fmt = hydra_cfg.job_logging.formatters.get(handler.get("formatter", "simple"), {})
-        file = logging.FileHandler(str(handler.filename), encoding="utf-8")
+        file = logging.FileHandler(str(RunFolder(out).log), encoding="utf-8")
         file.setFormatter(logging.Formatter(fmt.get("format")))
         logging.getLogger().addHandler(file)
         return file
