@@ -175,7 +175,7 @@ class TopLevel:
     resume: bool = setting()
     threads: int | None = setting(ge=1, le=4096)  # torch.set_num_threads takes a C int
     fold_workers: int = setting(ge=1, le=MAX_WORKERS)
-    fold_protocol: str = setting(choices=("louo", "loso", "loto"))  # as surgact.data.folds
+    fold_protocol: str = setting()  # its choices: surgact.data.folds (the preflight)
     objective: str = setting()
 
 
@@ -211,8 +211,7 @@ class Names:
 class Data:
     video_tolerance: int = setting(ge=0)
     classes: list[int] = setting(ge=1, unique=True)  # gesture ids: [1, 2], not [G1, G2]
-    # the tasks of surgact.data.jigsaws_tasks (this layer may not import it)
-    task: str = setting(choices=("Suturing", "Needle_Passing", "Knot_Tying"))
+    task: str = setting()  # its choices: surgact.data.jigsaws_tasks (the preflight)
 
 
 class Bounds(dict):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import re
 import sys
 from typing import Any
 
@@ -14,56 +13,9 @@ from omegaconf import DictConfig
 
 from surgact.config import CONFIG_DIR
 from surgact.errors import ConfigError, SurgactError, error_lines, report
+from surgact.experiment.preflight import check_objective, tuning
 
-
-def _tuning() -> bool:
-    """Whether this job runs under the Optuna sweeper (which optimizes what _main returns)."""
-    from hydra.core.hydra_config import HydraConfig
-
-    if not HydraConfig.initialized():
-        return False
-    sweeper = HydraConfig.get().get("sweeper") or {}
-    return "optuna" in str(sweeper.get("_target_", "")).lower()
-
-
-# The last word of every metric name surgact records (acc, val_edit, gt_f1@10, rmse_mean,
-# change_time_err_ms, needle_state/f1, ...): an objective ending otherwise names no metric.
-METRIC_ENDINGS = frozenset(
-    (
-        "acc",
-        "edit",
-        "f1",
-        "f1@10",
-        "f1@25",
-        "f1@50",
-        "mean",
-        "ms",
-        "rate",
-        "recall",
-        "share",
-        "windows",
-        "count",
-        "gate",
-        "steps",
-        "window",
-    )
-)
-
-
-def check_objective(objective: str, tuning: bool) -> None:
-    """Refused before any fold trains: an objective that names no metric (``objective=foo``);
-    in a hyper-parameter search, anything but a validation score (never the test user's)."""
-    ending = re.split(r"[_/]", objective)[-1]
-    if ending not in METRIC_ENDINGS or not re.fullmatch(r"[a-z0-9_@/]+", objective):
-        raise ConfigError(
-            f"objective={objective!r}: not a metric name (e.g. acc, edit, f1@10, val_acc; a "
-            "metric of the run's summary)"
-        )
-    if tuning and not objective.startswith("val_"):
-        raise ConfigError(
-            f"objective={objective!r}: an Optuna sweep must optimize a validation score of the "
-            "training users (e.g. objective=val_acc), never a test metric"
-        )
+__all__ = ["check_objective", "main", "objective_value"]  # check_objective: the preflight's
 
 
 def objective_value(results: dict[str, Any], objective: str, tuning: bool) -> float | None:
@@ -142,11 +94,10 @@ def _main(cfg: DictConfig) -> float | None:
     from surgact.utils.console import quiet_console
 
     quiet_console()  # after Hydra's job logging is set up
-    objective, tuning = str(cfg.get("objective") or "acc"), _tuning()
+    objective = str(cfg.get("objective") or "acc")
     try:
-        check_objective(objective, tuning)
-        results = run(cfg)
-        value = objective_value(results, objective, tuning)
+        results = run(cfg)  # its preflight checks the objective with every other rule
+        value = objective_value(results, objective, tuning())
     except SurgactError as error:  # bad data or config: one clear line each, no traceback
         forget_new_folder()  # a refused run leaves no empty folder
         report(error)

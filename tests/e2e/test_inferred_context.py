@@ -16,6 +16,7 @@ from surgact.data.synthetic import SyntheticSource
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import read_checkpoint
 from surgact.experiment.loop import run
+from surgact.experiment.preflight import preflight_problems
 from surgact.experiment.tasks.inferred_context import check_context_meta, inner_groups
 
 SMALL = [
@@ -42,8 +43,10 @@ def test_inner_folds_cover_the_training_users_once() -> None:
     groups = inner_groups(list("CDEFGHI"), 3)
     assert sorted(sum(groups, [])) == list("CDEFGHI") and len(groups) == 3
     assert all(type(u) is str for g in groups for u in g)  # plain values in checkpoint meta
-    with pytest.raises(ConfigError, match="inner_folds"):
-        inner_groups(list("CD"), 1)
+    problems = preflight_problems(
+        compose_cfg("features=k14_ci", "task.context.inner_folds=1"), outputs=False
+    )
+    assert problems == ["task.context.inner_folds=1: null or an integer >= 2"]
 
 
 def test_ci_is_one_hot_and_left_unscaled() -> None:

@@ -15,9 +15,7 @@ from torch.utils.data import DataLoader, TensorDataset
 
 from surgact.data import compass, forecast, windows
 from surgact.data.features import (
-    CONTEXT_PART,
     GESTURE_PART,
-    INFERRED_CONTEXT_PART,
     categorical_columns,
     frame_features,
     trajectory_targets,
@@ -143,13 +141,7 @@ class LOUODataModule(L.LightningDataModule):
         if task not in TASKS:
             raise ConfigError(f"task={task!r}: choose one of {TASKS}")
         self.task = task
-        self.parts = validate_parts(parts)
-        leaks = {CONTEXT_PART, INFERRED_CONTEXT_PART, GESTURE_PART} & set(self.parts)
-        if task == "context" and leaks:
-            raise ConfigError(
-                f"task=context recognizes the context from the frames: features {self.parts} "
-                f"must not hold {sorted(leaks)} (use e.g. features=k14)"
-            )
+        self.parts = validate_parts(parts)  # which parts a task may read: experiment.preflight
         self.classes = list(classes)
         self.window = window
         self.train_stride = train_stride
@@ -161,12 +153,7 @@ class LOUODataModule(L.LightningDataModule):
         self.downsample = int(downsample)
         self.obs = int(obs)
         self.pred = int(pred)
-        if trajectory_target not in forecast.TARGET_MODES:
-            raise ConfigError(
-                f"datamodule.trajectory_target={trajectory_target!r}: "
-                f"choose one of {forecast.TARGET_MODES}"
-            )
-        self.trajectory_target = trajectory_target
+        self.trajectory_target = trajectory_target  # one of forecast.TARGET_MODES (preflight)
         self.test_observed_gestures = (
             None if test_observed_gestures is None else dict(test_observed_gestures)
         )

@@ -12,17 +12,14 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from surgact.config import validate
-from surgact.data.augmentation import refusal as augmentation_refusal
 from surgact.data.folds import check_protocol, fold_keys, make_fold, resolve_fold_users
-from surgact.errors import ConfigError, DataError, SurgactError
+from surgact.errors import DataError, SurgactError
 from surgact.experiment.config_key import config_key, differing_settings
 from surgact.experiment.fold_data import fold_trials, load_data
 from surgact.experiment.fold_pool import FoldJob, run_parallel
 from surgact.experiment.fold_resume import prepare_attempt
 from surgact.experiment.identity import identity, model_label
 from surgact.experiment.output import (
-    check_inside_output,
     check_output_dir,
     claim,
     folder_state,
@@ -31,12 +28,11 @@ from surgact.experiment.output import (
     run_entries,
     unclaim,
 )
+from surgact.experiment.preflight import preflight
 from surgact.experiment.results import format_table, metrics_from_json, summarize
 from surgact.experiment.run_folder import RunFolder
-from surgact.experiment.tasks import TASKS, fold_runner
-from surgact.experiment.tasks.common import check_accelerator, check_training_settings
+from surgact.experiment.tasks import fold_runner
 from surgact.utils.provenance import provenance
-from surgact.utils.registry import check_model_fits_task
 
 log = logging.getLogger(__name__)
 
@@ -132,38 +128,19 @@ def check_folder_record(
         _refuse_other(results, record, key, data_hash, config)
 
 
-def check_augmentation(cfg: DictConfig) -> None:
-    """Refuse, before any data is read, a crop augmentation the feature group cannot take
-    (``task.datamodule.augmentation``: its k14 transforms need k14 and no k38/k76/kgeo)."""
-    node = (cfg.task.get("datamodule") or {}).get("augmentation")
-    if isinstance(node, DictConfig) and "parts" in (cfg.get("features") or {}):
-        settings = OmegaConf.to_container(node, resolve=True)
-        assert isinstance(settings, dict)
-        problem = augmentation_refusal(settings, list(cfg.features.parts))
-        if problem:
-            raise ConfigError(problem)
-
-
 def run(cfg: DictConfig) -> dict[str, Any]:
     """Run every requested fold, write per-fold and aggregate results, print the table."""
     started = time.time()
-    validate(cfg)  # every problem of the config at once, before any data is read
-    check_accelerator(cfg.trainer)  # trainer=gpu without a GPU: refused before anything runs
-    check_training_settings(cfg)  # fast_dev_run, no validation batch under early stopping
+    preflight(cfg)  # every problem of the config at once, before any data is read
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
     out = Path(cfg.output_dir)
-    if cfg.task.name not in TASKS:
-        raise ConfigError(f"task.name={cfg.task.name!r}: choose one of {TASKS}")
-    check_model_fits_task(OmegaConf.to_container(cfg.model, resolve=False), cfg.task.name)
-    check_augmentation(cfg)
     continued = resume_folder(cfg, out, config_key(cfg))  # the same command continues a run
     if continued is not None:
         print(f"continuing the interrupted run in {continued} (resume=false starts afresh)")
         cfg.output_dir = str(continued)
         out = continued
     check_output_dir(out, run_entries(cfg))  # not /, the repository, a folder of another kind
-    check_inside_output(cfg, out)  # loggers, profiler, MLflow: inside the run folder
     RunFolder(out).check()  # no link in it leads outside
     workers = cfg.get("fold_workers") or 1
     with locked(out):
@@ -178,16 +155,6 @@ def _run_locked(
     source, modalities, trials, data_hash = load_data(cfg)
     run_fold = fold_runner(cfg.task.name, cfg.model.get("name"))
     per_fold_data = getattr(source, "needs_fold", lambda _: False)(modalities)
-    if per_fold_data and protocol != "louo":
-        raise ConfigError(
-            f"fold_protocol={protocol}: these video features are stored per LOUO fold (one per "
-            "held-out user), so they cannot serve other protocols' folds"
-        )
-    if "ci" in cfg.features.parts and protocol != "louo":
-        raise ConfigError(
-            f"fold_protocol={protocol}: feature ci (inferred context) is built per LOUO fold "
-            "(its recognizers hold out users); use fold_protocol=louo or the annotated c"
-        )
     users = resolve_fold_users(trials, cfg.fold, protocol)
     val = (cfg.task.get("datamodule") or {}).get("val", "trial")
     for user in users:  # refuse a fold without training or validation trials before any trains

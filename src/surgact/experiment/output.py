@@ -386,14 +386,18 @@ def _hydra_select(config: DictConfig, key: str) -> Any:
 
 
 class OutputFolderCheck(Callback):
-    """Hydra callback: refuse a bad config (e.g. ``features.name=../x``, which would move the run
-    dir) and an unwritable run / sweep folder, one line each, before Hydra creates the folder."""
+    """Hydra callback: refuse a bad config (the preflight: every problem at once, e.g.
+    ``features.name=../x``, which would move the run dir) and an unwritable run / sweep folder,
+    one line each, before Hydra creates the folder."""
 
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
-        from surgact.config import ConfigProblems, problems
+        from surgact.config import ConfigProblems
+        from surgact.experiment.preflight import preflight_problems
 
         task_cfg = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
-        found = problems(task_cfg)  # names that become parts of the run dir among them
+        # the preflight (names that become parts of the run dir among them); where the loggers
+        # write is checked by the run, once output_dir is known
+        found = preflight_problems(task_cfg, outputs=False)
         if found:
             report(ConfigProblems(found))
             raise SystemExit(2)

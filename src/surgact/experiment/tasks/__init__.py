@@ -6,15 +6,15 @@ from collections.abc import Callable
 
 from surgact.errors import ConfigError
 from surgact.models.baselines import HGB_MODEL  # registers its config schema
+from surgact.utils.registry import TASK_MODULES
 
-TASKS = ("recognition", "prediction", "context", "errors")
+TASKS = tuple(TASK_MODULES)  # the learning tasks: those the registry has models for
 
 
 def fold_runner(task: str, model: str | None = None) -> Callable:
     """The ``run_fold`` of a task, or of a model that is no LightningModule (by ``model.name``,
-    e.g. ``recognition_hgb``). Imported late: it pulls in Lightning."""
-    if model == HGB_MODEL and task != "recognition":
-        raise ConfigError(f"model={HGB_MODEL}: a recognition model, not for task={task!r}")
+    e.g. ``recognition_hgb``; which task it serves is the registry's rule, checked by the
+    preflight). Imported late: it pulls in Lightning."""
     if model == HGB_MODEL:
         from surgact.experiment.tasks.baselines import run_fold
     elif task == "recognition":

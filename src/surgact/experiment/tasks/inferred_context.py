@@ -61,10 +61,8 @@ def context_dir(cfg: DictConfig) -> Path:
 
 def inner_groups(train_users: list[str], inner_folds: int | None) -> list[list[str]]:
     """The training users split into inner folds: one per user (None) or ``inner_folds`` groups."""
-    if inner_folds is None:
+    if inner_folds is None:  # else >= 2, checked by the preflight
         return [[u] for u in train_users]
-    if isinstance(inner_folds, bool) or not isinstance(inner_folds, int) or inner_folds < 2:
-        raise ConfigError(f"task.context.inner_folds={inner_folds!r}: null or an integer >= 2")
     k = min(inner_folds, len(train_users))
     return [[str(u) for u in g] for g in np.array_split(np.asarray(train_users), k)]
 

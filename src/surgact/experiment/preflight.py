@@ -1,0 +1,251 @@
+"""The preflight: every rule that needs only the config, run at once before anything is read,
+allocated or claimed, every problem reported in one message (:class:`ConfigProblems`, a line
+each).
+
+The rules are the config schema and bounds (:func:`surgact.config.problems`: types, ranges,
+missing extras of the loggers), then the rules between settings, each stated once, here or by
+the code that defines its choices: the learning task and the model that serves it
+(:mod:`surgact.utils.registry`), the fold protocol (:data:`surgact.data.folds.PROTOCOLS`) and
+what it can serve (inferred context and per-fold video features are built per LOUO fold), the
+surgical task (:mod:`surgact.data.jigsaws_tasks`), the feature group a task may read (task=context
+must not see the context it recognizes), the prediction target
+(:data:`surgact.data.forecast.TARGET_MODES`), the inner folds of inferred context, the crop
+augmentation, the trainer (a GPU that is not there, a fit that would prove nothing), the
+objective, and where loggers and the profiler write. Data is checked after loading
+(:mod:`surgact.experiment.fold_data`).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from surgact.config import ConfigProblems, problems
+from surgact.errors import ConfigError, SurgactError
+
+Rule = Callable[[DictConfig], list[str]]
+
+
+# ----- the objective ------------------------------------------------------------------------------
+# The last word of every metric name surgact records (acc, val_edit, gt_f1@10, rmse_mean,
+# change_time_err_ms, needle_state/f1, ...): an objective ending otherwise names no metric.
+METRIC_ENDINGS = frozenset(
+    (
+        "acc",
+        "edit",
+        "f1",
+        "f1@10",
+        "f1@25",
+        "f1@50",
+        "mean",
+        "ms",
+        "rate",
+        "recall",
+        "share",
+        "windows",
+        "count",
+        "gate",
+        "steps",
+        "window",
+    )
+)
+
+
+def tuning() -> bool:
+    """Whether this job runs under the Optuna sweeper (which optimizes what the job returns)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if not HydraConfig.initialized():
+        return False
+    sweeper = HydraConfig.get().get("sweeper") or {}
+    return "optuna" in str(sweeper.get("_target_", "")).lower()
+
+
+def check_objective(objective: str, tuning: bool) -> None:
+    """An objective that names no metric (``objective=foo``); in a hyper-parameter search,
+    anything but a validation score (never the test user's)."""
+    ending = re.split(r"[_/]", objective)[-1]
+    if ending not in METRIC_ENDINGS or not re.fullmatch(r"[a-z0-9_@/]+", objective):
+        raise ConfigError(
+            f"objective={objective!r}: not a metric name (e.g. acc, edit, f1@10, val_acc; a "
+            "metric of the run's summary)"
+        )
+    if tuning and not objective.startswith("val_"):
+        raise ConfigError(
+            f"objective={objective!r}: an Optuna sweep must optimize a validation score of the "
+            "training users (e.g. objective=val_acc), never a test metric"
+        )
+
+
+# ----- the rules between settings -----------------------------------------------------------------
+def _parts(cfg: DictConfig) -> list[str]:
+    features = cfg.get("features") or {}
+    return [str(p) for p in features.get("parts") or []]
+
+
+def _task(cfg: DictConfig) -> str:
+    return str((cfg.get("task") or {}).get("name"))
+
+
+def _learning_task(cfg: DictConfig) -> list[str]:
+    """The learning task is one surgact runs, and the model serves it."""
+    from surgact.utils.registry import check_model_fits_task
+
+    check_model_fits_task(OmegaConf.to_container(cfg.model, resolve=False), _task(cfg))
+    return []
+
+
+def _surgical_task(cfg: DictConfig) -> list[str]:
+    from surgact.data.jigsaws_tasks import TASKS
+
+    task = (cfg.get("data") or {}).get("task")
+    if task is not None and task not in TASKS:
+        return [f"data.task={task!r}: not a JIGSAWS task; choose one of {list(TASKS)}"]
+    return []
+
+
+def _protocol(cfg: DictConfig) -> list[str]:
+    """The protocol is one of :data:`PROTOCOLS`; features built per LOUO fold need louo."""
+    from surgact.data.folds import PROTOCOLS
+
+    protocol = str(cfg.get("fold_protocol", "louo"))
+    if protocol not in PROTOCOLS:
+        return [f"fold_protocol={protocol!r}: choose one of {list(PROTOCOLS)}"]
+    if protocol == "louo":
+        return []
+    found = []
+    if "ci" in _parts(cfg):
+        found.append(
+            f"fold_protocol={protocol}: feature ci (inferred context) is built per LOUO fold "
+            "(its recognizers hold out users); use fold_protocol=louo or the annotated c"
+        )
+    if _per_fold_video(cfg):
+        found.append(
+            f"fold_protocol={protocol}: these video features are stored per LOUO fold (one per "
+            "held-out user), so they cannot serve other protocols' folds"
+        )
+    return found
+
+
+def _per_fold_video(cfg: DictConfig) -> bool:
+    from surgact.experiment.fold_data import config_source, needed_modalities
+
+    try:
+        source = config_source(cfg)
+        return bool(getattr(source, "needs_fold", lambda _: False)(needed_modalities(cfg)))
+    except SurgactError:  # a source that cannot be built: the data check names the problem
+        return False
+
+
+def _features_of_task(cfg: DictConfig) -> list[str]:
+    """task=context recognizes the context from the frames: it must not read it (``c``, ``ci``)
+    nor the gestures (``g``)."""
+    from surgact.data.features import CONTEXT_PART, GESTURE_PART, INFERRED_CONTEXT_PART
+
+    leaks = {CONTEXT_PART, INFERRED_CONTEXT_PART, GESTURE_PART} & set(_parts(cfg))
+    if _task(cfg) == "context" and leaks:
+        return [
+            f"task=context recognizes the context from the frames: features {_parts(cfg)} "
+            f"must not hold {sorted(leaks)} (use e.g. features=k14)"
+        ]
+    return []
+
+
+def _trajectory_target(cfg: DictConfig) -> list[str]:
+    from surgact.data.forecast import TARGET_MODES
+
+    target = ((cfg.get("task") or {}).get("datamodule") or {}).get("trajectory_target")
+    if target is not None and target not in TARGET_MODES:
+        return [f"task.datamodule.trajectory_target={target!r}: choose one of {list(TARGET_MODES)}"]
+    return []
+
+
+def _inner_folds(cfg: DictConfig) -> list[str]:
+    """Inferred context's inner folds: null (one per training user) or at least 2 groups."""
+    if "ci" not in _parts(cfg):
+        return []
+    value = ((cfg.get("task") or {}).get("context") or {}).get("inner_folds")
+    if value is None or isinstance(value, int) and not isinstance(value, bool) and value >= 2:
+        return []
+    return [f"task.context.inner_folds={value!r}: null or an integer >= 2"]
+
+
+def _augmentation(cfg: DictConfig) -> list[str]:
+    """A crop augmentation the feature group cannot take (its k14 transforms need k14)."""
+    from surgact.data.augmentation import refusal
+
+    node = ((cfg.get("task") or {}).get("datamodule") or {}).get("augmentation")
+    if isinstance(node, DictConfig) and "parts" in (cfg.get("features") or {}):
+        settings = OmegaConf.to_container(node, resolve=True)
+        assert isinstance(settings, dict)
+        problem = refusal(settings, _parts(cfg))
+        return [problem] if problem else []
+    return []
+
+
+def _trainer(cfg: DictConfig) -> list[str]:
+    """A GPU trainer without a GPU, a fit that would prove nothing (``fast_dev_run``, no
+    validation batch under early stopping)."""
+    from surgact.experiment.tasks.common import check_accelerator, check_training_settings
+
+    return _lines(lambda c: check_accelerator(c.trainer), cfg) + _lines(
+        check_training_settings, cfg
+    )
+
+
+def _objective(cfg: DictConfig) -> list[str]:
+    check_objective(str(cfg.get("objective") or "acc"), tuning())
+    return []
+
+
+def _outputs(cfg: DictConfig) -> list[str]:
+    """Every place a logger, the profiler or the Trainer writes lies inside ``output_dir``."""
+    from surgact.experiment.output import check_inside_output
+
+    check_inside_output(cfg, Path(str(cfg.output_dir)))
+    return []
+
+
+RULES: tuple[Rule, ...] = (
+    _objective,
+    _learning_task,
+    _surgical_task,
+    _protocol,
+    _features_of_task,
+    _trajectory_target,
+    _inner_folds,
+    _augmentation,
+    _trainer,
+)
+
+
+def _lines(rule: Callable[[DictConfig], Any], cfg: DictConfig) -> list[str]:
+    """The problems a rule returns, or the lines of the ConfigError it raises."""
+    try:
+        return list(rule(cfg) or [])
+    except ConfigProblems as error:
+        return list(error.problems)
+    except ConfigError as error:
+        return [line for line in str(error).splitlines() if line.strip()]
+
+
+def preflight_problems(cfg: DictConfig, outputs: bool = True) -> list[str]:
+    """Every problem of the config, in order, once each (``[]``: it may run). ``outputs``:
+    also check where loggers and the profiler write (needs ``output_dir`` resolved)."""
+    found = problems(cfg)
+    if any(p.endswith("=...") for p in found):  # missing values: the rules would trip on them
+        return found
+    for rule in (*RULES, *((_outputs,) if outputs else ())):
+        found += _lines(rule, cfg)
+    return list(dict.fromkeys(found))
+
+
+def preflight(cfg: DictConfig, outputs: bool = True) -> None:
+    """Raise :class:`ConfigProblems` (every problem in one message) unless ``cfg`` may run."""
+    found = preflight_problems(cfg, outputs)
+    if found:
+        raise ConfigProblems(found)

@@ -1,0 +1,95 @@
+"""One preflight: every rule that needs only the config runs at once, before any data is read
+or any folder claimed, and every problem is in one message."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+from factories import TINY_RUN, compose_cfg, make_cfg, train_py
+
+from surgact.config import ConfigProblems
+from surgact.experiment import preflight as preflight_module
+from surgact.experiment.loop import run
+from surgact.experiment.preflight import preflight, preflight_problems
+
+
+def test_three_problems_are_one_message_and_leave_no_folder(tmp_path: Path) -> None:
+    root = tmp_path / "outputs"
+    proc = train_py(
+        *TINY_RUN,
+        "seed=-1",
+        "fold_protocol=lopo",
+        "task.datamodule.window=0",
+        f"hydra.run.dir={root}/" + "${now:%H-%M-%S}",
+    )
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    assert lines == [
+        "error: seed=-1: must be >= 0",
+        "error: task.datamodule.window=0: must be >= 1",
+        "error: fold_protocol='lopo': choose one of ['louo', 'loso', 'loto']",
+    ], proc.stderr
+    assert not root.exists()  # nothing claimed, no empty folder
+
+
+@pytest.mark.parametrize(
+    ("overrides", "problem"),
+    [
+        # rules that used to run after the data was loaded or the folder claimed
+        (["task=context", "features=k14_c"], "task=context recognizes the context"),
+        (
+            ["task=prediction", "task.datamodule.trajectory_target=nope"],
+            "trajectory_target='nope'",
+        ),
+        (["features=k14_ci", "fold_protocol=loso"], "feature ci (inferred context) is built per"),
+        (["features=k14_ci", "task.context.inner_folds=0"], "inner_folds=0: null or an integer"),
+        (
+            ["task=context", "features=k14", "model=recognition_hgb"],
+            "a recognition model, not for task=context",
+        ),
+        (["objective=foo"], "objective='foo': not a metric name"),
+        (["+trainer.fast_dev_run=true"], "trainer.fast_dev_run=True"),
+    ],
+)
+def test_each_rule_is_in_the_preflight(overrides: list[str], problem: str) -> None:
+    found = preflight_problems(compose_cfg(*TINY_RUN, *overrides), outputs=False)
+    assert len(found) == 1 and problem in found[0], found
+
+
+def test_a_missing_extra_is_one_line_with_the_install_command(monkeypatch) -> None:
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "mlflow" else real(name, *a)
+    )
+    found = preflight_problems(
+        compose_cfg(*TINY_RUN[:-1], "logger=mlflow", "seed=-1"), outputs=False
+    )
+    assert found[0] == "seed=-1: must be >= 0"
+    assert found[1].endswith('needs the mlflow extra (mlflow missing): pip install -e ".[mlflow]"')
+
+
+def test_the_run_reads_no_data_before_the_preflight_passed(tmp_path: Path, monkeypatch) -> None:
+    def no_data(*args):
+        raise AssertionError("data read before the preflight refused the config")
+
+    monkeypatch.setattr("surgact.experiment.loop.load_data", no_data)
+    cfg = make_cfg(
+        tmp_path / "run", "seed=-1", "objective=foo", "features=k14_ci", "fold_protocol=loso"
+    )
+    with pytest.raises(ConfigProblems) as error:
+        run(cfg)
+    assert len(error.value.problems) == 3, error.value.problems
+    assert not (tmp_path / "run").exists()
+
+
+def test_where_loggers_write_is_checked_with_the_rest(tmp_path: Path) -> None:
+    cfg = make_cfg(tmp_path / "run", "seed=-1", "+trainer.default_root_dir=/tmp")
+    with pytest.raises(ConfigProblems) as error:
+        preflight(cfg)
+    assert [p.split(":")[0] for p in error.value.problems] == [
+        "seed=-1",
+        "trainer.default_root_dir=/tmp",
+    ]
+    assert preflight_module.RULES  # the rules are one tuple, in one module
