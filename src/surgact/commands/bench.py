@@ -29,19 +29,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import torch
-
 from surgact.config import require_extra
-from surgact.data.features import KINEMATIC_WIDTHS
 from surgact.errors import ConfigError
-from surgact.runtime.backends import (
-    BACKENDS,
-    bind,
-    example_inputs,
-)
-from surgact.runtime.graphs import PipelineGraph, PredictionGraph, RecognitionGraph
-from surgact.utils.latency import percentiles, timed
+from surgact.runtime.backend_names import BACKENDS
 from surgact.utils.provenance import machine, refuse_existing, write_json_atomic
 
 GROUPS = ("k14", "k14_c", "k14_vspatial", "k76", "k14_vres")
@@ -65,14 +55,19 @@ def _model_kwargs(name: str, cls: type, overrides: Sequence[str] = ()) -> dict[s
 
 def _widths(group: str) -> dict[str, int]:
     """Width of each frame part of a feature group (``k14_c`` -> k14: 14, c: 5)."""
+    from surgact.data.features import KINEMATIC_WIDTHS
+
     parts = [p for p in group.split("_") if p != "g"]
     return {p: KINEMATIC_WIDTHS.get(p) or PART_WIDTHS[p] for p in parts}
 
 
 def group_graphs(group: str, n_classes: int = 10, seed: int = 0) -> tuple[dict, int]:
     """Random-weight graphs of a feature group (``k14_c`` = parts k14, c) and its width."""
+    import torch
+
     from surgact.models.prediction import GesturePredictor
     from surgact.models.recognition import GestureRecognizer
+    from surgact.runtime.graphs import PipelineGraph, PredictionGraph, RecognitionGraph
 
     in_dim = sum(_widths(group).values())
     torch.manual_seed(seed)
@@ -95,7 +90,10 @@ def _stream_ms(
     """Per-window wall and CPU time of the streaming API (push of the window's last frame);
     with ``parts`` holding ``ci``, of the live pipeline with a random-weight context recognizer
     of ``model=<context>`` in front (frames are the context inputs only)."""
+    import numpy as np
+
     from surgact.runtime.pipeline import StreamingPipeline
+    from surgact.utils.latency import percentiles
 
     rec_meta = {
         "features": parts or ["bench"],
@@ -171,6 +169,11 @@ def bench_latency(
     adds the fused graph through each ONNX export step of ``LADDER``; ``model=
     recognition_stream`` (or a run of it) times the stateful recognizer instead, its settings
     changed by Hydra ``overrides`` (e.g. ``model.net.n_models=3``)."""
+    import torch
+
+    from surgact.runtime.backends import bind, example_inputs
+    from surgact.utils.latency import timed
+
     if overrides and (run or model != "recognition_stream"):
         raise ConfigError(
             f"bench latency {' '.join(overrides)}: overrides change the settings of "
@@ -230,9 +233,10 @@ LADDER = (
 
 def onnx_ladder(group: str, graph: Any, in_dim: int, n_runs: int) -> list[dict[str, Any]]:
     """The fused graph timed through each step of ``LADDER`` (the last is the default path)."""
-    from surgact.runtime.backends import OnnxRunner, to_onnx
+    from surgact.runtime.backends import OnnxRunner, example_inputs, to_onnx
     from surgact.runtime.export_forms import export_form
     from surgact.runtime.export_layers import compact
+    from surgact.utils.latency import timed
 
     forms = {
         "batched": compact(graph),
@@ -280,6 +284,8 @@ class _EpochTimer:
 
 def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
     """Train one fold (or, with ``row``, every fold) with Hydra ``overrides``; time it."""
+    import numpy as np
+    import torch
     from hydra.utils import instantiate
 
     from surgact.config import compose_checked
@@ -361,6 +367,8 @@ def bench_data(
     """Seconds to load the whole task parsing the text files vs. with the kinematics parse
     cache (median of ``repeats``); ``cache_dir`` defaults to a fresh temporary folder, filled
     by a first timed load (``cache_fill_s``) before the cached loads are timed."""
+    import numpy as np
+
     from surgact.data.features import modalities_for
     from surgact.data.jigsaws import JigsawsSource
 

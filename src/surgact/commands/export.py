@@ -4,31 +4,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-import torch
-
-from surgact.config import require_extra
-from surgact.data.features import INFERRED_CONTEXT_PART
 from surgact.errors import ConfigError
-from surgact.runtime.backends import (
-    PARITY_TOLERANCE,
-    OnnxRunner,
-    _tensors,
-    example_inputs,
-    make_runner,
-    max_differences,
-    to_exported,
-    to_onnx,
-)
-from surgact.runtime.bounded_stream import checkpoint_future, load_bounded_step, stream_trial
-from surgact.runtime.pipeline import StreamingPipeline
-from surgact.runtime.run_folder import fold_checkpoint
-from surgact.runtime.state import example_windows, initial_state, window_parity
-from surgact.utils.files import write_atomic
+
+if TYPE_CHECKING:  # imported where used: `surgact export --help` loads no torch
+    import numpy as np
+    import torch
+
+    from surgact.runtime.pipeline import StreamingPipeline
 
 # ----- exporting a run -------------------------------------------------------------------------
 # The files of each graph, by the backend that runs them.
@@ -45,6 +34,11 @@ def export_run(
     ``meta.json`` (normalizers, features, windows) and the parity of the written files against
     eager. Existing files are not replaced unless ``overwrite``. A bounded-future offline
     recognizer: :func:`export_bounded`."""
+    from surgact.data.features import INFERRED_CONTEXT_PART
+    from surgact.runtime.bounded_stream import checkpoint_future
+    from surgact.runtime.pipeline import StreamingPipeline
+    from surgact.runtime.run_folder import fold_checkpoint
+
     checkpoint = fold_checkpoint(run_dir, fold)
     if checkpoint.is_file() and checkpoint_future(checkpoint) is not None:
         return export_bounded(checkpoint, Path(out), overwrite)
@@ -64,15 +58,24 @@ def export_run(
         raise ConfigError(
             f"{out}: already holds {existing}; export to another folder, or pass --overwrite"
         )
+    with _no_leftovers(out, names):
+        return _export_graphs(pipe, graphs, widths, live, out)
+
+
+@contextmanager
+def _no_leftovers(out: Path, names: list[str]) -> Iterator[None]:
+    """Create ``out`` if needed; if the block fails, remove the files of ``names`` it wrote
+    (and ``out`` when it made it and it is empty): a failed export leaves nothing that would
+    block its rerun."""
     created = not out.exists()
-    before = {n for n in names if (out / n).exists()}
+    before = {n for n in names if os.path.lexists(out / n)}
     out.mkdir(parents=True, exist_ok=True)
     try:
-        return _export_graphs(pipe, graphs, widths, live, out)
-    except BaseException:  # a failed export leaves nothing that would block its rerun
+        yield
+    except BaseException:
         for name in set(names) - before:
             (out / name).unlink(missing_ok=True)
-        if created and not any(out.iterdir()):
+        if created and out.is_dir() and not any(out.iterdir()):
             out.rmdir()
         raise
 
@@ -80,6 +83,19 @@ def export_run(
 def _export_graphs(
     pipe: StreamingPipeline, graphs: dict[str, Any], widths: dict[str, int], live: Any, out: Path
 ) -> dict[str, Any]:
+    import torch
+
+    from surgact.runtime.backends import (
+        OnnxRunner,
+        _tensors,
+        example_inputs,
+        make_runner,
+        max_differences,
+        to_exported,
+        to_onnx,
+    )
+    from surgact.utils.files import write_atomic
+
     report: dict[str, Any] = {"meta": pipe.describe(), "files": [], "parity": {}}
     if live is not None:
         keys = ("features", "test_user", "window", "scaler_mean", "scaler_scale")
@@ -119,14 +135,28 @@ def export_bounded(checkpoint: Path, out: Path, overwrite: bool = False) -> dict
     ``recognition.pt2`` (``torch.export``) and ``recognition.b1.onnx`` (static shapes), plus
     ``meta.json``: the fold's meta and the parity of the written files against eager over a
     streamed random trial (every block, the tail flushed)."""
+    from surgact.runtime.bounded_stream import load_bounded_step
+
     step, meta = load_bounded_step(checkpoint)
     path = {"export": out / "recognition.pt2", "onnx_static": out / "recognition.b1.onnx"}
-    existing = [p.name for p in (*path.values(), out / "meta.json") if p.exists()]
+    names = [p.name for p in (*path.values(), out / "meta.json")]
+    existing = [n for n in names if (out / n).exists()]
     if existing and not overwrite:
         raise ConfigError(
             f"{out}: already holds {existing}; export to another folder, or pass --overwrite"
         )
-    out.mkdir(parents=True, exist_ok=True)
+    with _no_leftovers(out, names):
+        return _export_step(step, meta, path, out)
+
+
+def _export_step(step: Any, meta: dict[str, Any], path: dict[str, Path], out: Path) -> dict:
+    import numpy as np
+    import torch
+
+    from surgact.runtime.backends import OnnxRunner, to_exported, to_onnx
+    from surgact.runtime.bounded_stream import stream_trial
+    from surgact.utils.files import write_atomic
+
     in_dim = len(meta["scaler_mean"])
     example = step.example_inputs(in_dim)
     torch.export.save(to_exported(step, example, dynamic_batch=False), path["export"])
@@ -168,6 +198,11 @@ def export_stateful(
     dynamic window length, for the tail window) and return the parity of the written files
     against eager over ``windows`` consecutive windows, each fed the state the previous
     returned."""
+    import torch
+
+    from surgact.runtime.backends import OnnxRunner, _tensors, to_exported, to_onnx
+    from surgact.runtime.state import example_windows, initial_state, window_parity
+
     steps = example_windows(graph, in_dim, windows)
     first = (*steps[0], *initial_state(graph))
     torch.export.save(to_exported(graph, first), path["export"])
@@ -194,7 +229,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True, help="folder for the exported files")
     parser.add_argument("--overwrite", action="store_true", help="replace files already there")
     args = parser.parse_args(argv)
+    from surgact.config import require_extra
+
     require_extra("export", "surgact export (ONNX files)")  # before anything is read or written
+    from surgact.runtime.backends import PARITY_TOLERANCE
+
     report = export_run(args.run, args.fold, args.out, args.overwrite)
     failed = []
     for name, backends in report["parity"].items():
