@@ -51,7 +51,7 @@ hydra:
   output_subdir: null
   callbacks:
     output_folder:  # an unwritable run folder: one line, before Hydra creates it
-      _target_: surgact.experiment.output.OutputFolderCheck
+      _target_: surgact.experiment.preflight.OutputFolderCheck
     new_folder:  # a folder Hydra creates for a run that is refused is removed again
       _target_: surgact.experiment.output.NewFolderRecord
   job_logging:

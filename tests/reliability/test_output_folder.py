@@ -21,7 +21,8 @@ from test_robustness import plant_fold, snapshot
 from surgact.errors import ConfigError
 from surgact.experiment import output
 from surgact.experiment.loop import ResumeError, config_key, run
-from surgact.experiment.output import OutputFolderCheck, locked
+from surgact.experiment.output import locked
+from surgact.experiment.preflight import OutputFolderCheck
 
 WITH_LOGGERS = [o for o in TINY_RUN if o != "~logger"] + ["logger=many"]  # TensorBoard + CSV
 

@@ -385,28 +385,6 @@ def _hydra_select(config: DictConfig, key: str) -> Any:
         instance.cfg = before
 
 
-class OutputFolderCheck(Callback):
-    """Hydra callback: refuse a bad config (the preflight: every problem at once, e.g.
-    ``features.name=../x``, which would move the run dir) and an unwritable run / sweep folder,
-    one line each, before Hydra creates the folder."""
-
-    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
-        from surgact.config import ConfigProblems
-        from surgact.experiment.preflight import preflight_problems
-
-        task_cfg = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
-        # the preflight (names that become parts of the run dir among them); where the loggers
-        # write is checked by the run, once output_dir is known
-        found = preflight_problems(task_cfg, outputs=False)
-        if found:
-            report(ConfigProblems(found))
-            raise SystemExit(2)
-        _refuse_unwritable(_hydra_select(config, "hydra.run.dir"), "hydra.run.dir")
-
-    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
-        _refuse_unwritable(_hydra_select(config, "hydra.sweep.dir"), "hydra.sweep.dir")
-
-
 # Where the run folder Hydra is about to create for this process begins: the nearest folder
 # above it that exists at the run's start (None: the run folder existed already).
 _CREATED_BELOW: list[Path] = []

@@ -22,10 +22,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from surgact.config import ConfigProblems, problems
-from surgact.errors import ConfigError, SurgactError
+from surgact.errors import ConfigError, SurgactError, report
 
 Rule = Callable[[DictConfig], list[str]]
 
@@ -249,3 +250,26 @@ def preflight(cfg: DictConfig, outputs: bool = True) -> None:
     found = preflight_problems(cfg, outputs)
     if found:
         raise ConfigProblems(found)
+
+
+class OutputFolderCheck(Callback):
+    """Hydra callback: refuse a bad config (the preflight: every problem at once, e.g.
+    ``features.name=../x``, which would move the run dir) and an unwritable run / sweep folder,
+    one line each, before Hydra creates the folder."""
+
+    def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
+        from surgact.experiment.output import _hydra_select, _refuse_unwritable
+
+        task_cfg = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
+        # the preflight (names that become parts of the run dir among them); where the loggers
+        # write is checked by the run, once output_dir is known
+        found = preflight_problems(task_cfg, outputs=False)
+        if found:
+            report(ConfigProblems(found))
+            raise SystemExit(2)
+        _refuse_unwritable(_hydra_select(config, "hydra.run.dir"), "hydra.run.dir")
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        from surgact.experiment.output import _hydra_select, _refuse_unwritable
+
+        _refuse_unwritable(_hydra_select(config, "hydra.sweep.dir"), "hydra.sweep.dir")
