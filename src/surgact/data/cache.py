@@ -13,6 +13,7 @@ exactly what the parser returned, and data fingerprints are always computed from
 from __future__ import annotations
 
 import hashlib
+import io
 import os
 import tempfile
 import warnings
@@ -78,8 +79,11 @@ class ArrayCache:
     def read(self, entry: Path) -> np.ndarray | None:
         """The cached array at ``entry``, or None when it is missing, unreadable or invalid."""
         try:
-            with np.load(entry, allow_pickle=False) as stored:
+            data = io.BytesIO(read_regular(entry, "cache entry"))  # a FIFO or /dev/zero: refused
+            with np.load(data, allow_pickle=False) as stored:
                 array, recorded = stored["array"], str(stored["sha256"])
+        except DataError:  # missing, or no regular file within the cap: parsed again
+            return None
         except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, AttributeError):
             return None  # missing, or corrupt (truncated, not .npz, ...): reparsed and rewritten
         if not isinstance(array, np.ndarray) or not self._valid(array):

@@ -43,8 +43,12 @@ def locked(path: Path) -> Iterator[None]:
     """Hold an exclusive lock on the folder ``path`` (created if missing; removed again if this
     created it and it is still empty when the block fails). A second holder is refused."""
     check_writable(path)
-    created = not path.exists()
-    path.mkdir(parents=True, exist_ok=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:  # one atomic mkdir says whether this run created the folder (not a check, then a make)
+        path.mkdir()
+        created = True
+    except FileExistsError:
+        created = False
     fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
     try:
         try:

@@ -24,11 +24,10 @@ from __future__ import annotations
 import argparse
 import hashlib
 import importlib
+import io
 import json
 import logging
-import os
 import sys
-import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -39,7 +38,7 @@ import torch
 from torch import nn
 
 from surgact.errors import ConfigError, DataError
-from surgact.utils.files import normal_mode
+from surgact.utils.files import write_atomic, write_once
 
 logger = logging.getLogger(__name__)
 
@@ -235,16 +234,10 @@ def extract_video(
     return features
 
 
-def _write_atomic(path: Path, write: Any) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        normal_mode(fd)
-        with os.fdopen(fd, "wb") as handle:
-            write(handle)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def _npy(array: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, array)
+    return buffer.getvalue()
 
 
 def _read_sidecar(path: Path) -> dict | None:
@@ -302,6 +295,11 @@ def extract_resnet(
             logger.info("cached: %s", target)
             outputs.append(target)
             continue
+        if meta is not None:  # features of other settings or another video: never replaced
+            raise ConfigError(
+                f"{target}: holds features extracted with other settings or from another video "
+                f"(see {sidecar.name}); extract into another folder"
+            )
         if model is None:
             model = build_model(weights, random_weights=random_weights, seed=seed)
             model = model.to(torch.device(device))
@@ -315,9 +313,9 @@ def extract_resnet(
             label=f"[resnet {i}/{len(videos)}] {stem}",
             log_every=log_every,
         )
-        _write_atomic(target, lambda f, a=features: np.save(f, a))
+        write_atomic(target, _npy(features))  # a target without its sidecar: unfinished
         key["frames"] = int(features.shape[0])
-        _write_atomic(sidecar, lambda f, k=key: f.write((json.dumps(k, indent=2) + "\n").encode()))
+        write_once(sidecar, json.dumps(key, indent=2) + "\n")  # the sidecar finishes it
         logger.info("wrote %s %s", target, list(features.shape))
         outputs.append(target)
     return outputs

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -35,7 +34,7 @@ from sklearn.decomposition import PCA
 
 from surgact.data.trial import TRIAL_NAME
 from surgact.errors import ConfigError, DataError
-from surgact.utils.files import normal_mode
+from surgact.utils.files import write_once
 
 TRIAL_RE = TRIAL_NAME  # <Task>_<U><NNN>, ASCII only
 
@@ -179,23 +178,11 @@ def find_mask_trials(masks_dir: Path) -> dict[str, Path]:
     return found
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        normal_mode(fd)
-        with os.fdopen(fd, "w", newline="") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_vseg_csv(path: Path, features: np.ndarray) -> None:
     """Write ``[T, N]`` components in the V_Seg CSV format (header ``pc1..pcN``)."""
     header = ",".join(f"pc{i + 1}" for i in range(features.shape[1]))
     body = "\n".join(",".join(f"{v:.8g}" for v in row) for row in features)
-    _write_atomic(path, header + "\n" + body + "\n")
+    write_once(path, header + "\n" + body + "\n")
 
 
 def extract_seg_pca(
@@ -217,6 +204,9 @@ def extract_seg_pca(
         raise ConfigError(f"users {unknown} have no masks in {masks_dir} (present: {present})")
     if len(present) < 2:
         raise ConfigError(f"LOUO needs masks of at least 2 users, found {present}")
+    done = [out_dir / f"fold_{u}" for u in folds if os.path.lexists(out_dir / f"fold_{u}")]
+    if done:  # outputs are written once
+        raise ConfigError(f"{done[0]}: exists already; extract into another folder")
     frames = {name: load_shrunk(path, shrink) for name, path in paths.items()}
     written: dict[str, Path] = {}
     for user in folds:
@@ -238,7 +228,7 @@ def extract_seg_pca(
             "fps": fps,
             "explained_variance_ratio": float(pca.explained_variance_ratio_.sum()),
         }
-        _write_atomic(fold_dir / "pca.json", json.dumps(meta, indent=2) + "\n")
+        write_once(fold_dir / "pca.json", json.dumps(meta, indent=2) + "\n")
         written[user] = fold_dir
         print(f"[seg-pca] fold {user}: {len(frames)} trials -> {fold_dir}", flush=True)
     return written

@@ -178,15 +178,18 @@ def read_regular(
         os.close(fd)
 
 
-def check_regular(path: str | Path, what: str = "data") -> None:
-    """DataError unless ``path`` is a regular file (symlinks followed); never opens it."""
+def check_regular(path: str | Path, what: str = "data", max_bytes: int = MAX_FILE_BYTES) -> None:
+    """DataError unless ``path`` is a regular file (symlinks followed) of at most ``max_bytes``
+    (for a library that opens it itself, e.g. ``np.load``); never opens it."""
     path = Path(path)
     try:
-        mode = path.stat().st_mode
+        info = path.stat()
     except FileNotFoundError:
         raise DataError(path, f"{what} file not found") from None
-    if not stat.S_ISREG(mode):
-        raise DataError(path, f"expected a regular {what} file, found {_kind(mode)}")
+    if not stat.S_ISREG(info.st_mode):
+        raise DataError(path, f"expected a regular {what} file, found {_kind(info.st_mode)}")
+    if info.st_size > max_bytes:
+        raise DataError(path, f"{what} file of {info.st_size} bytes, more than {max_bytes}")
 
 
 def decode_utf8(data: bytes, path: str | Path, what: str = "text") -> str:

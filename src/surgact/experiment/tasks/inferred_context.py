@@ -19,6 +19,7 @@ saw a trial it is asked to label, is refused (the rules of ``task.gestures=recog
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 from pathlib import Path
 from typing import Any
@@ -32,7 +33,8 @@ from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 from surgact.experiment.run_folder import BEST, CHECKPOINTS, RunFolder
 from surgact.experiment.sub_run import sub_run_config
-from surgact.utils.provenance import write_json_atomic
+from surgact.utils.files import write_once
+from surgact.utils.provenance import json_safe
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +135,8 @@ def _labels(
     if trained:
         log.info("training context model %s first (features %s)", path, ctx_cfg.features.name)
         result = context.run_fold(ctx_cfg, trials, test_user, fold_dir, data_hash)
-        write_json_atomic(fold_dir.with_suffix(".json"), result)
+        record = json.dumps(json_safe(result), indent=2)  # written once, as the outer folds'
+        write_once(fold_dir.with_suffix(".json"), record, root=fold_dir.parent)
         if not path.is_file():
             raise ConfigError(
                 f"context model {fold_dir} kept no checkpoint at {path} (is "
