@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from factories import compose_cfg, make_trial, recorded_accuracy
+from omegaconf import OmegaConf
 
 from surgact.data import compass
 from surgact.data.jigsaws_tasks import TASKS, check_classes, task_spec
@@ -260,17 +261,14 @@ def test_context_recognizer_leave_one_task_out(tmp_path: Path) -> None:
     assert results["per_fold"]["Needle_Passing"]["acc"] == pytest.approx(acc)
 
 
-def test_config_schema_names_the_tasks_and_protocols_of_the_data_layer() -> None:
-    import dataclasses
-
-    from surgact.config import Data, TopLevel
+def test_the_preflight_offers_the_tasks_and_protocols_of_the_data_layer() -> None:
     from surgact.data.folds import PROTOCOLS
+    from surgact.experiment.preflight import _protocol, _surgical_task
 
-    def choices(schema: type, name: str) -> tuple:
-        return next(f.metadata["choices"] for f in dataclasses.fields(schema) if f.name == name)
-
-    assert choices(Data, "task") == tuple(TASKS)
-    assert choices(TopLevel, "fold_protocol") == tuple(PROTOCOLS)
+    (task,) = _surgical_task(OmegaConf.create({"data": {"task": "Sewing"}}))
+    assert task.endswith(f"choose one of {list(TASKS)}")
+    (protocol,) = _protocol(OmegaConf.create({"fold_protocol": "lopo"}))
+    assert protocol.endswith(f"choose one of {list(PROTOCOLS)}")
 
 
 def test_inferred_context_is_refused_outside_louo(tmp_path: Path) -> None:

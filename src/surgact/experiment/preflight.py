@@ -240,6 +240,8 @@ def preflight_problems(cfg: DictConfig, outputs: bool = True) -> list[str]:
     found = problems(cfg)
     if any(p.endswith("=...") for p in found):  # missing values: the rules would trip on them
         return found
+    if not all(k in cfg for k in ("task", "model", "trainer")):  # no run's config: its schema
+        return found
     for rule in (*RULES, *((_outputs,) if outputs else ())):
         found += _lines(rule, cfg)
     return list(dict.fromkeys(found))
