@@ -181,9 +181,28 @@ class TopLevel:
 
 @dataclasses.dataclass
 class Trainer:
+    """Every count and size of Lightning's Trainer a config can set (a 0 that Lightning divides
+    by, a negative, an unbounded count: one line here, not a traceback or a hang later)."""
+
     # -1 (Lightning: forever) and 0 (an untrained model's results) are refused
     max_epochs: int = setting(ge=1, le=MAX_COUNT)
     max_steps: int = setting(ge=-1, le=MAX_COUNT * 100)  # -1: Lightning's "no limit"
+    min_epochs: int | None = setting(ge=0, le=MAX_COUNT)
+    min_steps: int | None = setting(ge=0, le=MAX_COUNT * 100)
+    # one device per fold: folds train side by side with fold_workers, not as DDP processes
+    devices: int = setting(ge=1, le=1)
+    num_nodes: int = setting(ge=1, le=1)
+    accumulate_grad_batches: int = setting(ge=1, le=MAX_BATCH)
+    check_val_every_n_epoch: int | None = setting(ge=1, le=MAX_COUNT)
+    val_check_interval: int | float | None = setting(gt=0, le=MAX_COUNT)
+    log_every_n_steps: int = setting(ge=1, le=MAX_COUNT)
+    num_sanity_val_steps: int = setting(ge=-1, le=MAX_COUNT)  # -1: every validation batch
+    gradient_clip_val: int | float | None = setting(ge=0)
+    limit_train_batches: int | float | None = setting(ge=0, le=MAX_COUNT)
+    limit_val_batches: int | float | None = setting(ge=0, le=MAX_COUNT)
+    limit_test_batches: int | float | None = setting(ge=0, le=MAX_COUNT)
+    limit_predict_batches: int | float | None = setting(ge=0, le=MAX_COUNT)
+    overfit_batches: int | float = setting(ge=0, le=MAX_COUNT)
 
 
 @dataclasses.dataclass

@@ -189,13 +189,19 @@ def _augmentation(cfg: DictConfig) -> list[str]:
 
 
 def _trainer(cfg: DictConfig) -> list[str]:
-    """A GPU trainer without a GPU, a fit that would prove nothing (``fast_dev_run``, no
-    validation batch under early stopping)."""
+    """A GPU trainer without a GPU, a fit that would prove nothing (``fast_dev_run``,
+    ``overfit_batches``, no validation batch under early stopping)."""
     from surgact.experiment.tasks.common import check_accelerator, check_training_settings
 
-    return _lines(lambda c: check_accelerator(c.trainer), cfg) + _lines(
-        check_training_settings, cfg
-    )
+    found = _lines(lambda c: check_accelerator(c.trainer), cfg)
+    found += _lines(check_training_settings, cfg)
+    overfit = (cfg.get("trainer") or {}).get("overfit_batches")
+    if overfit and not isinstance(overfit, bool):  # trains and validates on the same batches
+        found.append(
+            f"trainer.overfit_batches={overfit}: a debugging fit of a few batches, validated on "
+            "its own training batches, is not a result; use experiment=smoke for a quick real run"
+        )
+    return found
 
 
 def _objective(cfg: DictConfig) -> list[str]:
