@@ -50,7 +50,7 @@ hydra:
   # every check has passed, so a refused run changes nothing in its folder.
   output_subdir: null
   callbacks:
-    output_folder:  # an unwritable run folder: one line, before Hydra creates it
+    output_folder:  # the preflight and an unwritable run folder: before Hydra creates it
       _target_: surgact.experiment.preflight.OutputFolderCheck
     new_folder:  # a folder Hydra creates for a run that is refused is removed again
       _target_: surgact.experiment.output.NewFolderRecord

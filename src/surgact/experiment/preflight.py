@@ -249,7 +249,11 @@ def preflight_problems(cfg: DictConfig, outputs: bool = True) -> list[str]:
     if not all(k in cfg for k in ("task", "model", "trainer")):  # no run's config: its schema
         return found
     for rule in (*RULES, *((_outputs,) if outputs else ())):
-        found += _lines(rule, cfg)
+        try:
+            found += _lines(rule, cfg)
+        except Exception:  # a rule tripping over a setting the schema already refused
+            if not found:
+                raise
     return list(dict.fromkeys(found))
 
 
