@@ -73,3 +73,12 @@ def test_seg_pca_never_replaces_an_extracted_fold(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="fold_B: exists already"):
         seg_pca.extract_seg_pca(masks, out, n_components=2)
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_a_feature_sidecar_that_is_a_fifo_is_no_record(tmp_path: Path) -> None:
+    from surgact.extract.resnet import _read_sidecar
+
+    os.mkfifo(tmp_path / "Suturing_B001.json")  # read as a record, it would hang
+    assert _read_sidecar(tmp_path / "Suturing_B001.json") is None
+    (tmp_path / "Suturing_B002.json").write_bytes(b"\xff{}")
+    assert _read_sidecar(tmp_path / "Suturing_B002.json") is None

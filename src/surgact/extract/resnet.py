@@ -38,7 +38,7 @@ import torch
 from torch import nn
 
 from surgact.errors import ConfigError, DataError
-from surgact.utils.files import write_atomic, write_once
+from surgact.utils.files import read_json, write_atomic, write_once
 
 logger = logging.getLogger(__name__)
 
@@ -241,10 +241,12 @@ def _npy(array: np.ndarray) -> bytes:
 
 
 def _read_sidecar(path: Path) -> dict | None:
+    """The sidecar's record (None: missing, or no regular JSON file: a FIFO never hangs)."""
     try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
+        record = read_json(path, "feature sidecar")
+    except DataError:
         return None
+    return record if isinstance(record, dict) else None
 
 
 def extract_resnet(
