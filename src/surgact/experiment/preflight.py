@@ -111,6 +111,7 @@ def _surgical_task(cfg: DictConfig) -> list[str]:
 
 def _protocol(cfg: DictConfig) -> list[str]:
     """The protocol is one of :data:`PROTOCOLS`; features built per LOUO fold need louo."""
+    from surgact.data.features import INFERRED_CONTEXT_PART
     from surgact.data.folds import PROTOCOLS
 
     protocol = str(cfg.get("fold_protocol", "louo"))
@@ -119,7 +120,7 @@ def _protocol(cfg: DictConfig) -> list[str]:
     if protocol == "louo":
         return []
     found = []
-    if "ci" in _parts(cfg):
+    if INFERRED_CONTEXT_PART in _parts(cfg):
         found.append(
             f"fold_protocol={protocol}: feature ci (inferred context) is built per LOUO fold "
             "(its recognizers hold out users); use fold_protocol=louo or the annotated c"
@@ -167,7 +168,9 @@ def _trajectory_target(cfg: DictConfig) -> list[str]:
 
 def _inner_folds(cfg: DictConfig) -> list[str]:
     """Inferred context's inner folds: null (one per training user) or at least 2 groups."""
-    if "ci" not in _parts(cfg):
+    from surgact.data.features import INFERRED_CONTEXT_PART
+
+    if INFERRED_CONTEXT_PART not in _parts(cfg):
         return []
     value = ((cfg.get("task") or {}).get("context") or {}).get("inner_folds")
     if value is None or isinstance(value, int) and not isinstance(value, bool) and value >= 2:
