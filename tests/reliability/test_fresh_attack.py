@@ -32,6 +32,19 @@ def test_log_and_checkpoint_locations_elsewhere_write_nothing_there(tmp_path: Pa
     assert (run / "train.log").is_file() and (run / "folds" / "fold_B.json").is_file()
 
 
+@pytest.mark.slow
+def test_a_context_model_folder_elsewhere_is_read_never_written(tmp_path: Path) -> None:
+    from surgact.experiment.loop import run
+
+    shared = tmp_path / "shared_context"
+    cfg = compose_cfg(
+        *TINY_RUN, "features=k14_ci", f"task.context.dir={shared}", out=tmp_path / "run"
+    )
+    with pytest.raises(ConfigError, match="fold_B has no finished context model there"):
+        run(cfg)
+    assert not shared.exists() and not (tmp_path / "run" / "folds" / "fold_B.json").exists()
+
+
 # class 2: built from a name by prefix or attribute chain
 @pytest.mark.parametrize(
     ("lookup", "name"),

@@ -113,6 +113,13 @@ def check_context_meta(
         refuse(f"trained on data {str(meta.get('data_hash'))[:12]}, this data is {data_hash[:12]}")
 
 
+def _inside_run(cfg: DictConfig, folder: Path) -> bool:
+    """Whether ``folder`` lies inside this run's ``output_dir`` (links resolved)."""
+    root = Path(str(cfg.output_dir)).resolve()
+    real = folder.resolve()
+    return real == root or root in real.parents
+
+
 def _labels(
     cfg: DictConfig,
     trials: list[Trial],
@@ -132,6 +139,12 @@ def _labels(
     path = fold_dir / CHECKPOINTS / BEST
     trained = not path.is_file() or resume_checkpoint(path.parent) is not None  # interrupted
     ctx_cfg = context_config(cfg, fold_dir.parent)
+    if trained and not _inside_run(cfg, fold_dir):
+        raise ConfigError(
+            f"task.context.dir={settings(cfg)['dir']}: {fold_dir.name} has no finished context "
+            "model there, and a run writes only into its own folder; finish them with the run "
+            "that made that folder, or leave task.context.dir unset (trained in this run)"
+        )
     if trained:
         log.info("training context model %s first (features %s)", path, ctx_cfg.features.name)
         result = context.run_fold(ctx_cfg, trials, test_user, fold_dir, data_hash)
