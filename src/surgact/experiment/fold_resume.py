@@ -59,10 +59,11 @@ def resume_checkpoint(checkpoint_dir: str | Path) -> Path | None:
 
 def saved_epoch(path: Path) -> int | None:
     """The epoch an interrupted fit's ``last.ckpt`` holds (None: unreadable)."""
+    from surgact.experiment.checkpoints import read_checkpoint
+
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-        return int(state["epoch"])
-    except Exception:  # any unreadable state: Lightning names the problem when it loads it
+        return int(read_checkpoint(path)["epoch"])
+    except (DataError, KeyError, TypeError, ValueError):  # Lightning names it when it loads it
         return None
 
 
