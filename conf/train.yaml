@@ -6,8 +6,13 @@ defaults:
   - trainer: default
   - callbacks: default
   - logger: tensorboard
-  # after trainer/callbacks: a model option's training recipe (conf/training/) sets theirs
+  # the model option (conf/model/; the task's name unless model=...): the LightningModule, or
+  # baseline, and its network only
   - model: ${task}
+  # how it trains, conf/training/<model option>.yaml (epochs, model selection, the data module),
+  # over trainer/callbacks/task; `training=<recipe>` picks another. (Without model=..., the
+  # model option is the task's name: Hydra cannot name an interpolated choice, hence oc.select.)
+  - training: ${oc.select:model,${task}}
   - _self_
   # a recipe of several groups (conf/experiment/), e.g. experiment=stream_k14, experiment=smoke
   - experiment: null

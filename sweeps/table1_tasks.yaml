@@ -12,7 +12,7 @@ defaults:
 hydra:
   sweep:
     dir: multirun/recognition_tasks/${data.name}
-    subdir: ${data.task}/${fold_protocol}/${oc.select:model.name,recognition}/${features.name}/seed_${seed}
+    subdir: ${data.task}/${fold_protocol}/${hydra:runtime.choices.model}/${features.name}/seed_${seed}
   sweeper:
     params:
       data.task: Suturing,Needle_Passing,Knot_Tying

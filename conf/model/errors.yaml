@@ -1,10 +1,6 @@
 # Segment mode of task=errors: a shared 1-D convolutional trunk over the resampled segment,
 # one "erroneous" head per gesture and, where the labels have modes, one head per gesture and
 # mode (an auxiliary loss). surgact.models.error_detection.SegmentErrorModule.
-defaults:
-  - /training@_global_: errors
-  - _self_
-
 _target_: surgact.models.error_detection.SegmentErrorModule
 _partial_: true  # in_dim, gestures, modes and the training error rate come from the data
 _convert_: all

@@ -1,10 +1,6 @@
 # Online mode of task=errors: a causal GRU over the trial's frames (features, the current
 # gesture, the time since it began) gives P(current gesture erroneous) at every frame, from the
 # frames so far only. surgact.models.error_detection.OnlineErrorModule.
-defaults:
-  - /training@_global_: errors_online
-  - _self_
-
 _target_: surgact.models.error_detection.OnlineErrorModule
 _partial_: true
 _convert_: all

@@ -1,9 +1,5 @@
 # Transformer encoder (no TCN) + 2-layer / 4-head decoder, gesture and trajectory heads.
 # How it trains (every training trial, weight averaging): conf/training/prediction.yaml.
-defaults:
-  - /training@_global_: prediction
-  - _self_
-
 _target_: surgact.models.prediction.PredictionModule
 _partial_: true  # in_dim, n_classes, windows and target scaling come from the data
 _convert_: all

@@ -4,10 +4,6 @@
 # It trains on whole trials, one a step, every training trial, the last epoch kept
 # (conf/training/recognition_offline.yaml). See src/surgact/models/recognition_offline.py and
 # docs/archive/2026-12-21_offline_recognition.md.
-defaults:
-  - /training@_global_: recognition_offline
-  - _self_
-
 _target_: surgact.models.recognition_offline.OfflineRecognitionModule
 _partial_: true  # in_dim, n_classes and the columns' roles come from the data
 _convert_: all

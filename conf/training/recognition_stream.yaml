@@ -1,30 +1,22 @@
 # @package _global_
-# How model=recognition_stream trains (its model option's defaults list selects this file):
-# whole-trial crops, epochs and model selection.
-# 30 epochs of two 60 s crops per training trial, the last epoch kept: trained on every trial of
-# the training users (task.datamodule.val=none below). Why these:
-# docs/archive/2026-12-15_recognition_log.md.
+# How model=recognition_stream trains: 30 epochs of two 60 s crops per training trial, drawn
+# afresh every epoch; every trial of the training users trains (task.datamodule.val=none) and the
+# last epoch is kept. With validation trials (task.datamodule.val=trial|user) the epoch with the
+# best val/score (accuracy, edit and F1@10 together) is kept.
 # task.datamodule.augmentation: the training crops' augmentation, off (conf/augmentation/)
 defaults:
   - /augmentation@task.datamodule.augmentation: default
+  - /callbacks/monitor@callbacks: val_score
   - _self_
 trainer:
   max_epochs: 30
-# model selection, with validation trials (val=trial|user): accuracy, edit and F1@10 together
-callbacks:
-  model_checkpoint:
-    monitor: val/score
-    mode: max
-  early_stopping:
-    monitor: val/score
-    mode: max
 task:
   datamodule:
     _target_: surgact.data.sequences.SequenceDataModule
-    # training crops of this many frames (null: whole trials), drawn afresh every epoch
+    # training crops of this many frames (null: whole trials)
     chunk: 1800
     chunks_per_trial: 2
-    # every training trial trains (no validation split; the last epoch is kept): trial|user|none
+    # validation split from the training users: trial | user | none (the last epoch is kept)
     val: none
     batch_size: 4
     onehot_context: true

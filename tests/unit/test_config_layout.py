@@ -53,7 +53,7 @@ def test_a_model_option_sets_the_model_and_its_training_recipe_only(option: str)
 
 
 def chosen_recipe(option: str) -> DictConfig:
-    choice = compose_config([f"model={option}"]).hydra.runtime.choices.get("training@_global_")
+    choice = compose_config([f"model={option}"]).hydra.runtime.choices.get("training")
     if not choice:
         return OmegaConf.create({})
     recipe = compose_config(name=f"training/{choice}")

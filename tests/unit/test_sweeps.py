@@ -14,6 +14,7 @@ import pytest
 from factories import REPO, compose_cfg
 from hydra import compose, initialize_config_dir
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf
@@ -44,6 +45,8 @@ def jobs(name: str, *sweep: str) -> tuple[DictConfig, ...]:
 
 
 def job_dir(cfg: DictConfig) -> str:
+    """The job's folder, its ``${hydra:...}`` settings resolved as they are in the job."""
+    HydraConfig.instance().set_config(cfg)
     return f"{cfg.hydra.sweep.dir}/{cfg.hydra.sweep.subdir}"
 
 

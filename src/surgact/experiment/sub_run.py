@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from surgact.config import compose_config
 from surgact.errors import ConfigError
 
-RECIPE_CHOICE = "training@_global_"  # the choice a model option's defaults list makes
+RECIPE_CHOICE = "training"  # the group conf/train.yaml chooses by the model option's name
 
 
 def sub_run_config(
