@@ -333,7 +333,9 @@ def test_bench_writes_into_the_run_folder_or_outputs_never_the_working_folder() 
 
 
 # -- help is instant: no heavy import before the arguments are parsed ------------------------------
-@pytest.mark.parametrize("command", ["predict", "evaluate", "stream", "check-data", "report"])
+@pytest.mark.parametrize(
+    "command", ["predict", "evaluate", "stream", "check-data", "report", "bench"]
+)
 def test_help_imports_neither_torch_nor_lightning(command: str) -> None:
     code = (
         "import sys\n"

@@ -166,7 +166,7 @@ def test_the_live_path_computes_kgeo_from_raw_frames(lookahead):
     pushed directly; ``reset()`` starts the geometry's history again."""
     from factories import make_trial, net_kwargs
 
-    from surgact.commands.bench_stream import random_stream_graph
+    from surgact.commands.bench.stream import random_stream_graph
     from surgact.runtime.pipeline import StreamingPipeline
 
     parts = ["kgeo", "k14", "c"]

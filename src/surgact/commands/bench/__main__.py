@@ -1,0 +1,5 @@
+"""``python -m surgact.commands.bench latency|train|data ...`` (as ``surgact bench``)."""
+
+from surgact.commands.bench.cli import main
+
+raise SystemExit(main())
