@@ -41,7 +41,7 @@ datamodule:
   obs: 10
   pred: 10
   # Training-pair stride in 10 Hz steps (evaluation pairs always use stride pred); with
-  # batch_size, what one epoch costs (docs/archive/2026-12-15_prediction_log.md: the CPU of 2/10).
+  # batch_size, what one epoch costs.
   train_stride: 4
   batch_size: 32
   # Validation/test batch size (eval mode only: affects speed, not results).
