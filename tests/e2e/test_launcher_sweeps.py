@@ -28,9 +28,9 @@ from datetime import datetime
 from pathlib import Path
 
 import pytest
+from factories import REPO
 from omegaconf import OmegaConf
 
-REPO = Path(__file__).resolve().parents[2]
 ROWS = ("k14", "k14_c")  # the jobs of ci_table1
 TRIALS_LINE = "trials of users"  # logged once per run (surgact.experiment.loop)
 RAY = importlib.util.find_spec("hydra_plugins.hydra_ray_launcher") is not None

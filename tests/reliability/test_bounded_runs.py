@@ -15,8 +15,8 @@ from types import SimpleNamespace
 
 import pytest
 import torch
+from factories import REPO, assert_one_line_error, make_cfg, train_py
 from factories import TINY_RUN as TINY
-from factories import assert_one_line_error, make_cfg, train_py
 
 from surgact.commands import bench
 from surgact.commands.evaluate import data_config
@@ -24,8 +24,6 @@ from surgact.config import MAX_WINDOW, problems
 from surgact.errors import ConfigError, DataError
 from surgact.experiment.checkpoints import load_recognition_checkpoint, read_checkpoint
 from surgact.experiment.loop import run
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 # -- bounded settings ------------------------------------------------------------------------------
@@ -220,6 +218,7 @@ def test_evaluate_with_an_unknown_data_option_is_one_line(overrides, needle) -> 
 
 
 # -- the Hydra callback runs -----------------------------------------------------------------------
+@pytest.mark.slow
 def test_the_output_folder_check_runs_without_a_hydra_warning(tmp_path: Path) -> None:
     """The run dir interpolates ``${hydra:runtime.choices.model}``; the check resolves it (it
     used to warn "HydraConfig was not set" and skip the check)."""

@@ -110,6 +110,7 @@ PREDICTION = [
 ]
 
 
+@pytest.mark.slow
 def test_end_to_end_prediction_refuses_a_given_recognition_dir(tmp_path: Path) -> None:
     marker, given = tmp_path / "marker", tmp_path / "other" / "folds"
     plant(given / "fold_B" / "checkpoints" / "best.ckpt", marker)
@@ -120,6 +121,7 @@ def test_end_to_end_prediction_refuses_a_given_recognition_dir(tmp_path: Path) -
     assert not marker.exists()
 
 
+@pytest.mark.slow
 def test_resumed_prediction_run_refuses_its_own_planted_checkpoint(tmp_path: Path) -> None:
     """Resuming reuses the run's recognition checkpoints (``<run>/recognition/k14/folds``)."""
     marker, run = tmp_path / "marker", tmp_path / "run"

@@ -60,6 +60,7 @@ def test_prediction_model_has_its_own_ranges(tmp_path: Path) -> None:
     ]
 
 
+@pytest.mark.slow
 def test_every_problem_at_once_one_line_each_before_data(tmp_path: Path) -> None:
     """Through ``python train.py``: all lines, exit 2, no traceback, no run folder (the names
     that become the run dir are checked before Hydra creates it)."""

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from factories import REPO, TINY_RUN, compose_cfg
+from factories import REPO, TINY_RUN, compose_cfg, recorded_accuracy
 from omegaconf import DictConfig
 
 from surgact.errors import ConfigError
@@ -50,7 +50,8 @@ def first(tmp_path_factory: pytest.TempPathFactory) -> tuple[DictConfig, Path, d
 def test_same_seed_and_config_give_identical_results(first, tmp_path: Path) -> None:
     _, out, a = first
     b = run(make_cfg(tmp_path))
-    assert a["per_fold"] == b["per_fold"] and a["per_fold"]["B"]["acc"] > 0
+    assert a["per_fold"] == b["per_fold"]
+    assert a["per_fold"]["B"]["acc"] == pytest.approx(recorded_accuracy(out, "B"))
     assert (a["config_key"], a["data_hash"]) == (b["config_key"], b["data_hash"])
     fa, fb = read(out / "folds/fold_B.json"), read(tmp_path / "folds/fold_B.json")
     assert fa["predictions"] == fb["predictions"]

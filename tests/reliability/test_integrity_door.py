@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from factories import REPO
 from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig
 
@@ -38,7 +39,6 @@ from surgact.utils.files import (
 )
 from surgact.utils.registry import module_class
 
-REPO = Path(__file__).resolve().parents[2]
 TINY = [
     "++data.source.users=BCD",
     "++data.source.trials_per_user=[2,2]",

@@ -26,6 +26,7 @@ from surgact.experiment.output import OutputFolderCheck, locked
 WITH_LOGGERS = [o for o in TINY_RUN if o != "~logger"] + ["logger=many"]  # TensorBoard + CSV
 
 
+@pytest.mark.slow
 def test_second_run_into_a_locked_folder_is_refused(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     (run_dir / "folds").mkdir(parents=True)

@@ -41,6 +41,7 @@ def snapshot(folder: Path) -> dict[str, tuple[bytes, int]]:
 
 
 # -- data roots through `python train.py` --------------------------------------------------------
+@pytest.mark.slow
 def test_train_py_bad_data_root_one_line(tmp_path: Path) -> None:
     """The whole entry point: exit 2, one ``error:`` line naming the root, no traceback."""
     root, run_dir = tmp_path / "nope", tmp_path / "run"

@@ -150,6 +150,7 @@ def test_a_bounded_future_run_trains_on_every_task_and_is_labelled(task, tmp_pat
     torch.testing.assert_close(stream_trial(step, x, program), whole, rtol=0, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_the_latency_curve_sweep_runs_every_future_on_both_rows():
     from test_sweeps import job_dir, jobs
 

@@ -46,6 +46,7 @@ def _example(step: BoundedFutureStep) -> list[np.ndarray]:
     return [x, n, end, *(s.numpy() for s in step.initial_state())]
 
 
+@pytest.mark.slow
 def test_the_exported_step_streams_the_same():
     net = make_ensemble(12, 3)
     step = BoundedFutureStep(net)

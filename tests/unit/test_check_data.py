@@ -128,6 +128,7 @@ def test_registered_in_cli(jigsaws_mini: Path, capsys: pytest.CaptureFixture[str
     assert "4 clean" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 @pytest.mark.realdata
 def test_real_data_all_38_clean(shared_data: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(args(shared_data)) == 0

@@ -303,6 +303,7 @@ def test_live_pipeline_with_the_streaming_context_recognizer_matches_offline(
             np.testing.assert_array_equal(np.concatenate(gestures), expected, err_msg=what)
 
 
+@pytest.mark.slow
 def test_bench_times_the_live_pipeline_with_either_context_recognizer() -> None:
     from surgact.commands import bench
 
@@ -312,6 +313,7 @@ def test_bench_times_the_live_pipeline_with_either_context_recognizer() -> None:
         assert_latency_row(rows[model])
 
 
+@pytest.mark.slow
 def test_bench_times_the_live_pipeline_with_the_stream_gesture_recognizer() -> None:
     from surgact.commands import bench
 

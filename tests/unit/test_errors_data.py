@@ -225,6 +225,7 @@ def test_synthetic_labels_round_trip_through_the_released_layout(
         write_error_labels(labels, tmp_path, "Suturing", layout=layout)
 
 
+@pytest.mark.slow
 def test_real_labels_match_the_transcripts(shared_data: Path) -> None:
     if not (shared_data / "ERRORS/Suturing").is_dir():
         pytest.skip("real error labels not found")

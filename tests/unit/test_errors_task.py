@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+from factories import compose_cfg
 from sklearn.metrics import balanced_accuracy_score, f1_score, roc_auc_score
 
 from surgact.data.error_segments import ErrorDataModule, resample
@@ -19,13 +19,6 @@ from surgact.data.synthetic import SyntheticSource
 from surgact.experiment.tasks.errors import run_fold
 from surgact.metrics.errors import alarm_scores, alarm_threshold, best_f1_threshold, error_scores
 from surgact.models.error_detection import OnlineErrorNet
-
-REPO = Path(__file__).resolve().parents[2]
-
-
-def compose_cfg(overrides: list[str], out: Path):
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-        return compose("train", overrides=[*overrides, f"output_dir={out}"])
 
 
 @pytest.fixture(scope="module")
@@ -138,7 +131,7 @@ def _flip_test_user(trials, user: str):
 @pytest.mark.parametrize("model", ["errors_prior", "errors_hgb"])
 def test_baseline_thresholds_ignore_the_test_user(trials, tmp_path: Path, model: str) -> None:
     cfg = compose_cfg(
-        ["task=errors", f"model={model}", "features=k14", "latency_windows=0"], tmp_path
+        "task=errors", f"model={model}", "features=k14", "latency_windows=0", out=tmp_path
     )
     a = run_fold(cfg, trials, "B", tmp_path / "a", "h")
     b = run_fold(cfg, _flip_test_user(trials, "B"), "B", tmp_path / "b", "h")
@@ -151,7 +144,7 @@ def test_baseline_thresholds_ignore_the_test_user(trials, tmp_path: Path, model:
 def test_online_thresholds_ignore_the_test_user(trials, tmp_path: Path) -> None:
     over = ["task=errors", "model=errors_online", "features=k14", "latency_windows=3"]
     over += ["trainer.max_epochs=1", "logger=csv", "trainer.enable_progress_bar=false"]
-    cfg = compose_cfg(over, tmp_path)
+    cfg = compose_cfg(*over, out=tmp_path)
     a = run_fold(cfg, trials, "C", tmp_path / "a", "h")
     b = run_fold(cfg, _flip_test_user(trials, "C"), "C", tmp_path / "b", "h")
     assert a["thresholds"] == b["thresholds"] and "alarm" in a["thresholds"]
@@ -170,7 +163,7 @@ def test_train_py_runs_task_errors_on_synthetic_data(tmp_path: Path, model: str)
     over = ["task=errors", f"model={model}", "features=k14", "fold=[B,C]", "trainer.max_epochs=1"]
     over += ["logger=csv", "trainer.enable_progress_bar=false", "latency_windows=0"]
     over += ["data.source.users=BCD", "data.source.trials_per_user=[2,2]"]
-    results = run(compose_cfg(over, tmp_path))
+    results = run(compose_cfg(*over, out=tmp_path))
     assert results["folds"] == ["B", "C"] and results["model"] == model
     fold = json.loads((tmp_path / "folds/fold_B.json").read_text())
     assert fold["segments"] and {"G3/auc", "mode/attempts/auc"} & set(fold["groups"])

@@ -59,11 +59,13 @@ def assert_parity(graph: torch.nn.Module, inputs: tuple) -> None:
         assert max(diffs.values()) <= TOL, (backend, diffs)
 
 
+@pytest.mark.slow
 def test_parity_random_inputs() -> None:
     for graph in graphs(14).values():  # batch 3: the exported batch axis is dynamic
         assert_parity(graph, example_inputs(graph, 14, batch=3, seed=1))
 
 
+@pytest.mark.slow
 def test_parity_variants() -> None:
     """Window scoring, and a prediction model without observed gestures (pruned input)."""
     assert_parity(
@@ -73,6 +75,7 @@ def test_parity_variants() -> None:
     assert_parity(pred, example_inputs(pred, 19, batch=3))
 
 
+@pytest.mark.slow
 def test_parity_real_windows(jigsaws_mini: Path) -> None:
     source = JigsawsSource(
         root=str(jigsaws_mini / "JIGSAWS"), compass_root=str(jigsaws_mini / "COMPASS")
@@ -93,6 +96,7 @@ def test_parity_real_windows(jigsaws_mini: Path) -> None:
         assert_parity(g["pipeline"], (x[i : i + 1], x_obs[i : i + 1], pos_last[i : i + 1]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["export", "onnx", "aoti"])
 def test_bound_runner_reads_buffers_in_place(backend: str) -> None:
     if backend == "aoti" and shutil.which(os.environ.get("CXX", "g++")) is None:
@@ -234,6 +238,7 @@ def _form_variants() -> dict[str, torch.nn.Module]:
     }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(_form_variants()))
 def test_batch1_forms_compute_what_the_graphs_compute(name: str) -> None:
     """The batch-1 graph forms (weights folded, rows throughout) equal the graphs, eager and
@@ -259,6 +264,7 @@ def test_batch1_forms_compute_what_the_graphs_compute(name: str) -> None:
         form(*(torch.from_numpy(a) for a in example_inputs(graph, 14, batch=2)))
 
 
+@pytest.mark.slow
 def test_unsupported_graphs_keep_the_layer_forms() -> None:
     """A strided TCN (its output is interpolated back to frame rate) has no batch-1 form: the
     export keeps the graph with its layers in export form, and stays exact."""
@@ -279,6 +285,7 @@ def test_unsupported_graphs_keep_the_layer_forms() -> None:
     assert_parity(graph, example_inputs(graph, 14))
 
 
+@pytest.mark.slow
 def test_aoti_runner_takes_any_batch() -> None:
     """The AOTInductor runner of :func:`make_runner` is compiled with a symbolic batch axis."""
     if shutil.which(os.environ.get("CXX", "g++")) is None:

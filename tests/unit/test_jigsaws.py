@@ -195,6 +195,7 @@ def test_unknown_modality(jigsaws_mini: Path) -> None:
 
 
 # -- the full real data -------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.realdata
 def test_load_all_real_trials(shared_data: Path) -> None:
     src = JigsawsSource(str(shared_data / "JIGSAWS"), compass_root=str(shared_data / "COMPASS"))

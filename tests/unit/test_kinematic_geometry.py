@@ -289,6 +289,7 @@ def test_other_tasks_and_models_take_kgeo(tmp_path, task, overrides):
     assert len(meta["scaler_mean"]) == 14 + kg.WIDTH + (5 if "c" in meta["features"] else 0)
 
 
+@pytest.mark.slow
 def test_the_latency_bench_pushes_raw_kinematics_for_kgeo_groups():
     from surgact.commands import bench
 

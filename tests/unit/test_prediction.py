@@ -364,6 +364,7 @@ def history_batch(n: int = 8, pred: int = 10, change_at: int = 3, seed: int = 0)
     return (x, g_obs, g_fut, y, pos, torch.zeros(n, pred, 6), g_obs[:, -1], elapsed, past, pace)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("history", [[], ["elapsed"], ["past"], ["pace"], ["elapsed", "past"]])
 def test_transition_head_starts_at_no_change_and_learns_when_and_what(history):
     from surgact.models.prediction import PredictionModule
@@ -397,6 +398,7 @@ def test_transition_head_starts_at_no_change_and_learns_when_and_what(history):
     assert (classes == batch[2]).all()  # learned: change at step 3, to G5 (class 4)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("history", [[], ["pace"]])
 def test_pace_tells_a_slow_surgeon_from_a_fast_one(history):
     """The same window and the same elapsed time, two surgeons: the fast one (completed gestures

@@ -217,6 +217,7 @@ def test_user_skills_of_jigsaws_from_the_meta_file(jigsaws_mini: Path) -> None:
     assert skills and set(skills.values()) <= {"N", "I", "E"}
 
 
+@pytest.mark.slow
 def test_results_notebook_executes(
     synthetic_results: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -236,6 +237,7 @@ def test_results_notebook_executes(
     assert "Table I" in text and f"| recognition k14_c {R} | C | I |" in text
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kernel_dir", ["notebooks", "tmp"])
 def test_results_notebook_takes_a_relative_results_folder_from_where_it_was_typed(
     synthetic_results: Path, monkeypatch: pytest.MonkeyPatch, kernel_dir: str

@@ -197,6 +197,7 @@ def test_the_runtime_streams_an_ensemble_through_the_contract_graph(
         np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.slow
 def test_bench_times_an_ensemble_of_the_config_with_overrides() -> None:
     from surgact.commands import bench
     from surgact.errors import ConfigError

@@ -184,6 +184,7 @@ def test_recognize_then_predict_with_stateful_recognizer(
     np.testing.assert_array_equal(tail.gestures, labels[90:])
 
 
+@pytest.mark.slow
 def test_export_stateful_files_match_eager_over_windows(tmp_path) -> None:
     pytest.importorskip("onnxruntime")
     from surgact.commands.export import EXPORT_FILES, export_stateful

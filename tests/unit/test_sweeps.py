@@ -261,6 +261,7 @@ def test_prediction_horizons_sweep_half_one_and_two_seconds() -> None:
     assert dirs[2] == "multirun/prediction_horizons/synthetic/k14_g/gt/pred_20/seed_0"
 
 
+@pytest.mark.slow
 def test_table1_tasks_sweeps_every_task_and_the_baseline() -> None:
     import surgact  # noqa: F401  (registers the per-task resolver, as train.py does)
 
