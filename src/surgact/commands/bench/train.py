@@ -10,7 +10,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 from lightning.pytorch.callbacks import Timer
-from omegaconf import open_dict
+from omegaconf import DictConfig, open_dict
 
 from surgact.config import compose_checked
 from surgact.experiment import fold_data, loop
@@ -46,21 +46,28 @@ class EpochTimes(Timer):
 
 def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
     """Train the first fold of ``fold`` (or, with ``row``, every fold) with Hydra ``overrides``
-    through the fold runner; time it."""
+    through the fold runner, into a temporary folder removed afterwards; time it."""
     cfg = compose_checked(overrides, "bench train", fixed=[*QUIET, "output_dir=BENCH_OUT"])
-    cfg.output_dir = tempfile.mkdtemp(prefix="surgact-bench-")
+    with tempfile.TemporaryDirectory(prefix="surgact-bench-") as out:
+        cfg.output_dir = out
+        return _timed_row(cfg, overrides) if row else _timed_fold(cfg, overrides)
+
+
+def _timed_row(cfg: DictConfig, overrides: list[str]) -> dict[str, Any]:
     started = time.perf_counter()
-    if row:
-        result = loop.run(cfg)
-        return {
-            "kind": "train_row",
-            "machine": machine(),
-            "overrides": overrides,
-            "wall_time_s": time.perf_counter() - started,
-            "folds": result["folds"],
-            "data_hash": result["data_hash"],
-            "summary": result["summary"],
-        }
+    result = loop.run(cfg)
+    return {
+        "kind": "train_row",
+        "machine": machine(),
+        "overrides": overrides,
+        "wall_time_s": time.perf_counter() - started,
+        "folds": result["folds"],
+        "data_hash": result["data_hash"],
+        "summary": result["summary"],
+    }
+
+
+def _timed_fold(cfg: DictConfig, overrides: list[str]) -> dict[str, Any]:
     from surgact.data.folds import resolve_fold_users
 
     _, _, trials, _ = fold_data.load_data(cfg)
@@ -69,6 +76,7 @@ def bench_train(overrides: list[str], row: bool = False) -> dict[str, Any]:
     with open_dict(cfg.callbacks):
         cfg.callbacks.epoch_times = {"_target_": f"{EpochTimes.__module__}.EpochTimes"}
     EpochTimes.seen.clear()
+    started = time.perf_counter()
     result = loop.run(cfg)
     record = EpochTimes.seen[-1]
     epochs, train = np.asarray(record["epochs"]), np.asarray(record["train"])
