@@ -45,9 +45,14 @@ def jobs(name: str, *sweep: str) -> tuple[DictConfig, ...]:
 
 
 def job_dir(cfg: DictConfig) -> str:
-    """The job's folder, its ``${hydra:...}`` settings resolved as they are in the job."""
-    HydraConfig.instance().set_config(cfg)
-    return f"{cfg.hydra.sweep.dir}/{cfg.hydra.sweep.subdir}"
+    """The job's folder, its ``${hydra:...}`` settings resolved as they are in the job (Hydra's
+    global config set for that, then cleared again: later tests run outside a Hydra app)."""
+    hydra_config = HydraConfig.instance()
+    hydra_config.set_config(cfg)
+    try:
+        return f"{cfg.hydra.sweep.dir}/{cfg.hydra.sweep.subdir}"
+    finally:
+        hydra_config.cfg = None
 
 
 def test_table1_has_the_14_rows_over_all_folds() -> None:
