@@ -14,6 +14,7 @@ import pytest
 from factories import REPO, compose_cfg
 from hydra import compose, initialize_config_dir
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.utils import get_class
 from omegaconf import DictConfig, OmegaConf
@@ -44,7 +45,14 @@ def jobs(name: str, *sweep: str) -> tuple[DictConfig, ...]:
 
 
 def job_dir(cfg: DictConfig) -> str:
-    return f"{cfg.hydra.sweep.dir}/{cfg.hydra.sweep.subdir}"
+    """The job's folder, its ``${hydra:...}`` settings resolved as they are in the job (Hydra's
+    global config set for that, then cleared again: later tests run outside a Hydra app)."""
+    hydra_config = HydraConfig.instance()
+    hydra_config.set_config(cfg)
+    try:
+        return f"{cfg.hydra.sweep.dir}/{cfg.hydra.sweep.subdir}"
+    finally:
+        hydra_config.cfg = None
 
 
 def test_table1_has_the_14_rows_over_all_folds() -> None:
@@ -258,6 +266,7 @@ def test_prediction_horizons_sweep_half_one_and_two_seconds() -> None:
     assert dirs[2] == "multirun/prediction_horizons/synthetic/k14_g/gt/pred_20/seed_0"
 
 
+@pytest.mark.slow
 def test_table1_tasks_sweeps_every_task_and_the_baseline() -> None:
     import surgact  # noqa: F401  (registers the per-task resolver, as train.py does)
 
