@@ -135,10 +135,9 @@ def test_a_bounded_future_run_trains_on_every_task_and_is_labelled(task, tmp_pat
     older = tmp_path / "older.ckpt"
     torch.save(state, older)
     assert load_module(OfflineRecognitionModule, older).net.members[0].futures is None
-    # the streaming commands do not take it yet: one line that says so
-    with pytest.raises(ConfigError, match="bounded-future") as refused:
-        StreamingPipeline.from_run(tmp_path, "B")
-    assert len(str(refused.value).splitlines()) == 1
+    # the live pipeline streams it (tests/e2e/test_bounded_stream_run.py: stream, predict, bench)
+    pipe = StreamingPipeline.from_run(tmp_path, "B")
+    assert pipe.bounded and pipe.lag == 6
     # surgact export writes its step, parity-checked against eager
     out = tmp_path / "export"
     assert cli_main(["export", "--run", str(tmp_path), "--fold", "B", "--out", str(out)]) == 0

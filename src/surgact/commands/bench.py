@@ -181,6 +181,11 @@ def bench_latency(
         from surgact.runtime.pipeline import StreamingPipeline
 
         pipe = StreamingPipeline.from_run(run, str(fold), threads=threads)
+        if pipe.bounded:  # a bounded-future offline recognizer: block steps
+            from surgact.commands.bench_bounded import bounded_rows
+
+            rows = bounded_rows(pipe, backends, n_runs, _model_kwargs)
+            return {"kind": "latency", "machine": machine(), "threads": threads, "rows": rows}
     if model == "recognition_stream" or (run and pipe.stateful):
         rows = bench_stream(groups, backends, n_runs, pipe if run else None, overrides)
         return {"kind": "latency", "machine": machine(), "threads": threads, "rows": rows}

@@ -27,13 +27,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from surgact.errors import ConfigError
-from surgact.experiment.checkpoints import load_module, read_checkpoint
-from surgact.models.recognition_offline import (
-    OfflineEnsemble,
-    OfflineRecognitionModule,
-    OfflineRecognizer,
-)
-from surgact.runtime.run_folder import checkpoint_meta
+from surgact.experiment.checkpoints import read_checkpoint
+from surgact.models.recognition_offline import OfflineEnsemble, OfflineRecognizer
+from surgact.runtime.run_folder import load_recognition
+from surgact.runtime.state import StateRunner
 
 NOT_ENDED = 2**40  # ``end`` while the trial is still running
 
@@ -156,6 +153,47 @@ def stream_trial(step: nn.Module, features: np.ndarray | torch.Tensor, run=None)
     return torch.cat(out)[:length]
 
 
+class BlockRunner:
+    """A :class:`BoundedFutureStep` over fixed buffers, for the streaming pipeline: the caller
+    fills :attr:`x` (``[1, frame_step, F]``, normalized) with a block and calls the runner,
+    which returns the classes ``[frame_step]`` of the block ``delay`` blocks earlier (None while
+    fewer than ``delay + 1`` blocks came in); :meth:`finish` ends the trial and returns the
+    classes of the blocks still owed. The rings live in a
+    :class:`~surgact.runtime.state.StateRunner` (every backend; ONNX through I/O binding)."""
+
+    def __init__(self, step: BoundedFutureStep, backend: str, in_dim: int) -> None:
+        self.step = step
+        self.x = np.zeros((1, step.frame_step, in_dim), dtype=np.float32)
+        self.n = np.zeros(1, dtype=np.int64)
+        self.end = np.full(1, NOT_ENDED, dtype=np.int64)
+        self.runner = StateRunner(step, backend, (self.x, self.n, self.end))
+        self.reset()
+
+    def reset(self) -> None:
+        self.runner.reset()
+        self.blocks = 0
+        self.end[0] = NOT_ENDED
+
+    def __call__(self) -> np.ndarray | None:
+        self.n[0] = self.blocks
+        classes = self.runner()[1]
+        self.blocks += 1
+        return classes[0] if self.blocks > self.step.delay else None
+
+    def finish(self) -> list[np.ndarray]:
+        """The classes of the last ``delay`` blocks (fewer when fewer came in) of a trial that
+        ended after :attr:`blocks` blocks: ``delay`` more calls with the end set, whose inputs
+        are masked out."""
+        self.end[0] = ended = self.blocks
+        out = []
+        for n in range(ended, ended + self.step.delay):
+            self.n[0] = n
+            classes = self.runner()[1][0].copy()
+            if n >= self.step.delay:  # a trial shorter than the delay owes fewer blocks
+                out.append(classes)
+        return out
+
+
 def checkpoint_future(path: str | Path) -> int | None:
     """``model.net.future`` of a ``model=recognition_offline`` checkpoint (None: the whole trial,
     or another model)."""
@@ -167,7 +205,9 @@ def checkpoint_future(path: str | Path) -> int | None:
 
 def load_bounded_step(path: str | Path) -> tuple[BoundedFutureStep, dict[str, Any]]:
     """The streaming step and meta (the fold's normalizer: ``scaler_mean`` / ``scaler_scale``,
-    features, classes) of a bounded-future ``model=recognition_offline`` checkpoint."""
-    meta = checkpoint_meta(path)
-    module = load_module(OfflineRecognitionModule, path)
-    return BoundedFutureStep(module.net).eval(), meta
+    features, classes) of a bounded-future ``model=recognition_offline`` checkpoint, through the
+    runtime's one loader (:func:`surgact.runtime.run_folder.load_recognition`)."""
+    graph, meta = load_recognition(path)
+    if not isinstance(graph, BoundedFutureStep):
+        raise ConfigError(f"checkpoint {path}: not a bounded-future offline recognizer")
+    return graph, meta

@@ -32,6 +32,14 @@ offline evaluation of a stateful model ends the trial with the partial window of
 after the last full one, which ``flush`` runs from the carried state (``lookahead=0``: those
 frames were labeled on arrival, ``flush`` returns their labels).
 
+A bounded-future offline recognizer (``model=recognition_offline`` with a finite
+``model.net.future``: a :class:`~surgact.runtime.bounded_stream.BoundedFutureStep`) runs once
+per frame block (``frame_step`` frames) from its rings
+(:class:`~surgact.runtime.bounded_stream.BlockRunner`); a block's labels come out ``future``
+frames after it, so window ``k`` is returned by the push of frame ``(k + 1) W - 1 + future``
+(``lag``), its forecast from its own frames and labels; ``flush`` ends the trial and returns
+the labels of every frame not yet returned (the whole-trial forward's labels, frame for frame).
+
 ``surgact stream --run DIR --fold B --trial Suturing_B001`` replays a recorded trial (see
 ``surgact.commands.stream``).
 """
@@ -51,6 +59,7 @@ from surgact.data import jigsaws_format
 from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS, KINEMATIC_WIDTHS
 from surgact.errors import ConfigError
 from surgact.runtime.backends import bind, check_device, example_inputs
+from surgact.runtime.bounded_stream import BlockRunner, BoundedFutureStep
 from surgact.runtime.frame_inputs import FrameInputs
 from surgact.runtime.frame_stepper import FrameStepper, step_runner
 from surgact.runtime.graphs import (
@@ -90,7 +99,7 @@ class StreamingPipeline:
 
     def __init__(
         self,
-        recognition: RecognitionGraph | StatefulRecognitionGraph,
+        recognition: RecognitionGraph | StatefulRecognitionGraph | BoundedFutureStep,
         rec_meta: Mapping[str, Any],
         prediction: PredictionGraph | None = None,
         pred_meta: Mapping[str, Any] | None = None,
@@ -106,7 +115,9 @@ class StreamingPipeline:
         and window models; the stateful recognizers run on the CPU)."""
         self.frames = frames
         self.device = check_device(device, backend)
-        if self.device.type != "cpu" and isinstance(recognition, StatefulRecognitionGraph):
+        if self.device.type != "cpu" and isinstance(
+            recognition, (StatefulRecognitionGraph, BoundedFutureStep)
+        ):
             raise ConfigError(f"device={device}: the stateful recognizer streams on the CPU only")
         if threads:
             torch.set_num_threads(int(threads))
@@ -119,10 +130,18 @@ class StreamingPipeline:
         self._rec_scale = np.asarray(rec_meta["scaler_scale"], dtype=np.float64)
         self.in_dim = D = len(self._rec_mean)
         self._pos_index = self._position_columns()
-        self._raw = np.zeros((2 * W, D), dtype=np.float32)  # ring of two windows
-        self._pos = np.zeros((2 * W, 6), dtype=np.float32)
+        self.bounded = isinstance(recognition, BoundedFutureStep)
+        # frames a window's labels wait after its last frame (a bounded future's)
+        self.lag = recognition.future_frames if self.bounded else 0
+        ring = W * (2 + -(-self.lag // W))  # rows of raw frames kept: two windows + the lag
+        self._raw = np.zeros((ring, D), dtype=np.float32)
+        self._pos = np.zeros((ring, 6), dtype=np.float32)
         self.stateful = isinstance(recognition, StatefulRecognitionGraph)
-        self.step = recognition.window if self.stateful else W  # frames per recognition call
+        # frames per recognition call
+        self.step = recognition.window if self.stateful else W
+        if self.bounded:
+            self.step = recognition.frame_step
+            self._ring_labels = np.zeros(ring, dtype=np.int64)  # labels by frame, as _raw
         if W % self.step:
             raise ConfigError(f"recognition step of {self.step} frames in a {W}-frame window")
         self._x = np.zeros((1, self.step, D), dtype=np.float32)
@@ -141,7 +160,13 @@ class StreamingPipeline:
             self._pred_scale = np.asarray(self.pred_meta["scaler_scale"], dtype=np.float64)
             self._x_obs = np.zeros((1, self.obs, D), dtype=np.float32)
             self._pos_last = np.zeros((1, 6), dtype=np.float32)
-            if not self.stateful:
+            if self.bounded:  # labels come block by block: the forecast graph alone
+                self._run = BlockRunner(recognition, backend, D)
+                self._g_obs = np.zeros((1, self.obs), dtype=np.int64)
+                self._predict = bind(
+                    prediction, backend, (self._x_obs, self._g_obs, self._pos_last)
+                )
+            elif not self.stateful:
                 self.pipeline = PipelineGraph(recognition, prediction, self.downsample).eval()
                 self._run = bind(
                     self.pipeline, backend, (self._x, self._x_obs, self._pos_last), device
@@ -155,6 +180,8 @@ class StreamingPipeline:
                 self._predict = bind(
                     prediction, backend, (self._x_obs, self._g_obs, self._pos_last)
                 )
+        elif self.bounded:
+            self._run = BlockRunner(recognition, backend, D)
         elif self.stateful:
             self._run = step_runner(self, backend, (self._x,))
         else:
@@ -248,7 +275,7 @@ class StreamingPipeline:
         self.n_frames = 0
         self.n_windows = 0
         self.last_gesture = -1
-        if isinstance(self._run, (StateRunner, FrameStepper)):
+        if isinstance(self._run, (StateRunner, FrameStepper, BlockRunner)):
             self._run.reset()
         self._inputs.reset()
 
@@ -264,7 +291,7 @@ class StreamingPipeline:
         """
         started = time.perf_counter()
         W = self.window
-        row = (self.n_windows % 2) * W + self.n_frames % W
+        row = self.n_frames % len(self._raw)  # the ring holds whole windows
         if isinstance(frame, np.ndarray):
             self._raw[row] = frame
             positions = None
@@ -277,6 +304,8 @@ class StreamingPipeline:
                 np.take(self._raw[row], self._pos_index, out=self._pos[row])
             else:
                 raise ConfigError("prediction needs the tool-tip 'positions' in every frame")
+        if self.bounded:
+            return self._block(row, started)
         if self.step == 1:
             self._frame(row)
         elif isinstance(self._run, FrameStepper):  # the causal stages on this frame now
@@ -298,7 +327,32 @@ class StreamingPipeline:
         self._labels[self.n_frames % self.window] = classes[0, 0]
         self.last_gesture = int(classes[0, 0])
 
-    def _window(self, base: int, started: float) -> WindowResult:
+    def _block(self, row: int, started: float) -> WindowResult | None:
+        """A bounded-future recognizer: run each completed block; return the window whose last
+        block's labels came out (``lag`` frames after the window)."""
+        self.n_frames += 1
+        fs = self.step
+        if self.n_frames % fs:
+            return None
+        assert isinstance(self._run, BlockRunner)
+        x = self._run.x[0]
+        np.subtract(self._raw[row + 1 - fs : row + 1], self._rec_mean, out=x)
+        np.divide(x, self._rec_scale, out=x)
+        classes = self._run()
+        if classes is None:
+            return None
+        end = (self._run.blocks - self._run.step.delay) * fs  # after the block that came out
+        base = (end - fs) % len(self._raw)
+        self._ring_labels[base : base + fs] = classes
+        if end % self.window:
+            return None
+        first = (end - self.window) % len(self._raw)
+        np.copyto(self._labels, self._ring_labels[first : first + self.window])
+        return self._window(first, started, end - self.window)
+
+    def _window(self, base: int, started: float, start: int | None = None) -> WindowResult:
+        """The window of rows ``base ..`` of the ring (frames ``start ..``: by default the
+        last ``W`` pushed)."""
         raw = self._raw[base : base + self.window]
         if self.step == self.window and not isinstance(self._run, FrameStepper):
             x = self._x[0]
@@ -315,7 +369,7 @@ class StreamingPipeline:
             _, f_classes, positions = self._predict()
             future_g, future_p = f_classes[0].copy(), positions[0].copy()
             gestures = self._labels.copy()
-        elif self.step == 1:
+        elif self.step == 1 or self.bounded:
             gestures = self._labels.copy()
         elif self.pipeline is not None:
             _, classes, _, f_classes, positions = self._run()
@@ -325,7 +379,7 @@ class StreamingPipeline:
             gestures = self._run()[1][0].copy()
         result = WindowResult(
             index=self.n_windows,
-            start=self.n_frames - self.window,
+            start=self.n_frames - self.window if start is None else start,
             gestures=gestures,
             gesture_ids=self.classes[gestures],
             ms=(time.perf_counter() - started) * 1e3,
@@ -340,6 +394,8 @@ class StreamingPipeline:
         window (as the offline evaluation's tail window); ``gestures`` holds the labels of
         those remaining frames only. None when nothing remains or no full window was seen."""
         W, left = self.window, self.n_frames % self.window
+        if self.bounded:
+            return self._flush_bounded()
         if self.stateful:
             return self._flush_stateful(left) if left else None
         if left == 0 or self.n_frames < W:
@@ -358,6 +414,34 @@ class StreamingPipeline:
             _, classes = graph(torch.from_numpy(self._x).to(self.device))
         gestures = classes[0, W - left :].cpu().numpy().copy()
         return self._tail_result(left, gestures, started)
+
+    def _flush_bounded(self) -> WindowResult | None:
+        """End the trial: the partial last block (padded with its last frame, as the
+        whole-trial forward), then the blocks still owed; the labels of every frame after the
+        last returned window (None when there is none). Call ``reset()`` before the next."""
+        left = self.n_frames - self.n_windows * self.window
+        if left == 0:
+            return None
+        started = time.perf_counter()
+        assert isinstance(self._run, BlockRunner)
+        fs, ring = self.step, len(self._raw)
+        outputs = []
+        partial = self.n_frames % fs
+        if partial:
+            rows = np.arange(self.n_frames - partial, self.n_frames) % ring
+            block = self._raw[np.concatenate([rows, np.full(fs - partial, rows[-1])])]
+            x = self._run.x[0]
+            np.subtract(block, self._rec_mean, out=x)
+            np.divide(x, self._rec_scale, out=x)
+            if (classes := self._run()) is not None:
+                outputs.append(classes.copy())
+        outputs += self._run.finish()
+        first = self._run.blocks - len(outputs)  # the block of outputs[0]
+        for i, classes in enumerate(outputs):
+            base = ((first + i) * fs) % ring
+            self._ring_labels[base : base + fs] = classes
+        frames = np.arange(self.n_frames - left, self.n_frames) % ring
+        return self._tail_result(left, self._ring_labels[frames].copy(), started)
 
     def _tail_result(self, left: int, gestures: np.ndarray, started: float) -> WindowResult:
         """The flushed tail window of the last ``left`` frames, timed from ``started``."""
@@ -403,6 +487,8 @@ class StreamingPipeline:
         """Random inputs of graph ``name``; a stateful graph's (batch 1) end with its initial
         state."""
         graph = self.graphs()[name]
+        if isinstance(graph, BoundedFutureStep):
+            return tuple(graph.example_inputs(self.in_dim))
         if hasattr(graph, "initial_state"):
             return (*example_windows(graph, self.in_dim, 1)[0], *initial_state(graph))
         return example_inputs(graph, self.in_dim, batch)
@@ -415,6 +501,12 @@ class StreamingPipeline:
             keys_p = (*keys[:4], "downsample", "obs", "pred", "scaler_mean", "scaler_scale")
             info["prediction"] = {k: self.pred_meta.get(k) for k in keys_p}
             info["positions_from_features"] = self._pos_index is not None
+        if self.bounded:
+            info["recognition"]["bounded_future"] = {
+                "frame_step": self.step,
+                "future_frames": self.lag,
+                "state": self.recognition.state_names,
+            }
         if self.stateful:
             info["recognition"]["stateful"] = {
                 "step": self.step,

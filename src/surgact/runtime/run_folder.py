@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from surgact.data.features import GESTURE_PART
 from surgact.errors import ConfigError, DataError
@@ -16,6 +16,9 @@ from surgact.experiment.identity import module_causality
 from surgact.experiment.run_folder import RunFolder, fold_name
 from surgact.models.recognition_stream import is_stateful
 from surgact.runtime.graphs import PredictionGraph, RecognitionGraph, StatefulRecognitionGraph
+
+if TYPE_CHECKING:
+    from surgact.runtime.bounded_stream import BoundedFutureStep
 
 
 def check_fold_name(fold: str) -> str:
@@ -83,9 +86,11 @@ def checkpoint_meta(path: str | Path) -> dict[str, Any]:
 
 def load_recognition(
     path: str | Path,
-) -> tuple[RecognitionGraph | StatefulRecognitionGraph, dict[str, Any]]:
+) -> tuple[RecognitionGraph | StatefulRecognitionGraph | BoundedFutureStep, dict[str, Any]]:
     """The recognition graph (eval mode) and meta of a recognition checkpoint: a
-    :class:`StatefulRecognitionGraph` for a network that streams with carried state."""
+    :class:`StatefulRecognitionGraph` for a network that streams with carried state, a
+    :class:`~surgact.runtime.bounded_stream.BoundedFutureStep` for a bounded-future offline
+    recognizer (``model.net.future`` set: one call per frame block)."""
     from surgact.experiment.checkpoints import recognition_class
 
     meta = checkpoint_meta(path)
@@ -94,16 +99,16 @@ def load_recognition(
     cls = recognition_class(path, meta)
     if module_causality(f"{cls.__module__}.{cls.__qualname__}") == "offline":
         future = (read_checkpoint(path)["hyper_parameters"].get("net") or {}).get("future")
-        if future is not None:
+        if future is None:
             raise ConfigError(
-                f"checkpoint {path}: a bounded-future offline recognizer (model.net.future="
-                f"{future}) streams through surgact.runtime.bounded_stream.load_bounded_step "
-                "and `surgact export`; the stream, predict and bench commands do not take it yet"
+                f"checkpoint {path}: an offline recognizer (model.net.future=null: it sees the "
+                "whole trial, not real time) cannot be streamed or exported; train it with a "
+                "finite model.net.future, or use a model=recognition_stream run"
             )
-        raise ConfigError(
-            f"checkpoint {path}: an offline recognizer (it sees the whole trial, not real time) "
-            "cannot be streamed or exported; use a model=recognition_stream run"
-        )
+        from surgact.runtime.bounded_stream import BoundedFutureStep
+
+        module = load_module(cls, path)
+        return BoundedFutureStep(module.net).eval(), {"window": 30, **meta}
     module = load_module(cls, path)
     net, window = getattr(module, "net", module), int(meta.get("window", 30))
     if is_stateful(net):
