@@ -12,3 +12,6 @@ speed: 0.0
 arm_scale: 0.0
 # Gaussian noise of this many standard deviations on the standardized numeric columns
 noise: 0.0
+# the probability that a crop's two hands are swapped and the workspace mirrored (x = 0) in
+# every kinematic part (k14, k38, k76; the JIGSAWS column map's hand_inversion)
+hand_inversion: 0.0

@@ -32,6 +32,7 @@ COLUMNS = CropColumns(width=18, k14=0, categorical=(14, 15, 16, 17))
 POSITIONS = [0, 1, 2, 7, 8, 9]
 VELOCITIES = [3, 4, 5, 10, 11, 12]
 ALL_ON = dict(rotation_deg=20.0, speed=0.3, arm_scale=0.2, noise=0.1)
+OFF = {"hand_inversion": 0.0}  # its own tests: tests/unit/test_hand_inversion.py
 
 
 def crop(n: int = 120, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -79,14 +80,14 @@ def test_rotation_keeps_distances_and_speeds_and_moves_nothing_at_0_degrees():
     np.testing.assert_array_equal(out[:, others], x[:, others])
     still = rotate(x, COLUMNS, rotation_matrix(np.array([1.0, 2.0, 3.0]), 0.0))
     np.testing.assert_allclose(still, x, rtol=0, atol=1e-7)
-    off = CropAugmentation(rotation_deg=0.0, speed=0.0, arm_scale=0.0, noise=0.0)
+    off = CropAugmentation(rotation_deg=0.0, speed=0.0, arm_scale=0.0, noise=0.0, **OFF)
     same, _ = off.raw(x, np.zeros(len(x), dtype=np.int64), COLUMNS)
     assert same is x
 
 
 def test_a_drawn_rotation_stays_within_rotation_deg():
     x, labels = crop()
-    augmentation = CropAugmentation(rotation_deg=10.0, speed=0.0, arm_scale=0.0, noise=0.0)
+    augmentation = CropAugmentation(rotation_deg=10.0, speed=0.0, arm_scale=0.0, noise=0.0, **OFF)
     generator = torch.Generator().manual_seed(3)
     for _ in range(20):
         out, same = augmentation.raw(x, labels, COLUMNS, generator)
@@ -147,7 +148,7 @@ def test_per_arm_scaling_scales_each_arms_path_by_its_factor():
 
 def test_noise_touches_the_numeric_columns_only():
     x, _ = crop(4000)
-    augmentation = CropAugmentation(rotation_deg=0.0, speed=0.0, arm_scale=0.0, noise=0.3)
+    augmentation = CropAugmentation(rotation_deg=0.0, speed=0.0, arm_scale=0.0, noise=0.3, **OFF)
     out = augmentation.add_noise(x, COLUMNS, torch.Generator().manual_seed(0))
     assert out.dtype == x.dtype
     np.testing.assert_array_equal(out[:, 14:], x[:, 14:])
@@ -159,7 +160,7 @@ def test_noise_touches_the_numeric_columns_only():
 
 def test_category_columns_keep_their_values_through_everything():
     x, labels = crop(300)
-    augmentation = CropAugmentation(**ALL_ON)
+    augmentation = CropAugmentation(**ALL_ON, **OFF)
     generator = torch.Generator().manual_seed(1)
     for _ in range(10):
         out, out_labels = augmentation.crop(x, labels, COLUMNS, lambda a: a, generator)
@@ -173,7 +174,7 @@ def test_category_columns_keep_their_values_through_everything():
 
 def test_a_fixed_seed_gives_the_same_crop():
     x, labels = crop(300)
-    augmentation = CropAugmentation(**ALL_ON)
+    augmentation = CropAugmentation(**ALL_ON, **OFF)
 
     def draw(seed: int) -> tuple[np.ndarray, np.ndarray]:
         return augmentation.crop(
@@ -200,7 +201,7 @@ def test_a_fixed_seed_gives_the_same_crop():
     ],
 )
 def test_k14_transforms_refuse_a_group_they_cannot_transform(setting, parts, named):
-    augmentation = CropAugmentation(**{**dict.fromkeys(ALL_ON, 0.0), setting: 0.5})
+    augmentation = CropAugmentation(**{**dict.fromkeys(ALL_ON, 0.0), **OFF, setting: 0.5})
     with pytest.raises(ConfigError) as error:
         augmentation.check_parts(parts)
     message = str(error.value)
@@ -212,12 +213,14 @@ def test_k14_transforms_refuse_a_group_they_cannot_transform(setting, parts, nam
 
 
 def test_noise_alone_takes_any_group_and_bad_settings_are_refused():
-    CropAugmentation(rotation_deg=0.0, speed=0.0, arm_scale=0.0, noise=0.2).check_parts(["k76"])
-    CropAugmentation(**ALL_ON).check_parts(["k14", "c", "vspatial"])
+    CropAugmentation(rotation_deg=0.0, speed=0.0, arm_scale=0.0, noise=0.2, **OFF).check_parts(
+        ["k76"]
+    )
+    CropAugmentation(**ALL_ON, **OFF).check_parts(["k14", "c", "vspatial"])
     with pytest.raises(ConfigError, match="arm_scale"):
-        CropAugmentation(rotation_deg=0.0, speed=0.0, arm_scale=1.0, noise=0.0)
+        CropAugmentation(rotation_deg=0.0, speed=0.0, arm_scale=1.0, noise=0.0, **OFF)
     with pytest.raises(ConfigError, match="speed"):
-        CropAugmentation(rotation_deg=0.0, speed=-0.1, arm_scale=0.0, noise=0.0)
+        CropAugmentation(rotation_deg=0.0, speed=-0.1, arm_scale=0.0, noise=0.0, **OFF)
 
 
 def composed(*overrides: str):
@@ -261,7 +264,7 @@ def batches(dm: SequenceDataModule, seed: int = 0) -> list[tuple[torch.Tensor, t
 
 
 def test_every_setting_0_gives_the_crops_of_no_augmentation():
-    off = CropAugmentation(rotation_deg=0.0, speed=0.0, arm_scale=0.0, noise=0.0)
+    off = CropAugmentation(rotation_deg=0.0, speed=0.0, arm_scale=0.0, noise=0.0, **OFF)
     plain, zero = datamodule(None), datamodule(off)
     assert zero.augmentation is None
     for (x, y), (x0, y0) in zip(batches(plain), batches(zero), strict=True):
@@ -270,8 +273,10 @@ def test_every_setting_0_gives_the_crops_of_no_augmentation():
 
 def test_only_training_crops_are_augmented_and_noise_spares_the_codes():
     plain = datamodule(None)
-    noisy = datamodule(CropAugmentation(rotation_deg=0.0, speed=0.0, arm_scale=0.0, noise=0.5))
-    on = datamodule(CropAugmentation(**ALL_ON))
+    noisy = datamodule(
+        CropAugmentation(rotation_deg=0.0, speed=0.0, arm_scale=0.0, noise=0.5, **OFF)
+    )
+    on = datamodule(CropAugmentation(**ALL_ON, **OFF))
     for dm in (noisy, on):
         np.testing.assert_array_equal(dm.scaler.mean_, plain.scaler.mean_)  # raw, un-augmented
         for a, b in zip(dm.test_sequences, plain.test_sequences, strict=True):

@@ -3,6 +3,10 @@
 One crop at a time, training crops only (validation and test trials are never touched). On the
 crop's RAW features (before the fold's scaler), in this order:
 
+* ``hand_inversion``: with this probability, the two hands swapped and the workspace mirrored
+  (:func:`surgact.data.jigsaws_format.hand_inversion`, the one column map) in every kinematic
+  part (``k14``, ``k38``, ``k76``); it refuses parts it cannot invert (``kgeo``, the per-hand
+  COMPASS states ``c`` / ``ci``, video);
 * ``speed``: the crop resampled in time by a factor ``f`` drawn log-uniformly from
   ``[1/(1+speed), 1+speed]`` (``f`` > 1: faster, ``len / f`` frames): numeric columns linearly
   interpolated, labels and category columns (``c``, ``ci``) taken from the nearest frame, the k14
@@ -36,6 +40,8 @@ import numpy as np
 import torch
 
 from surgact.config import Bounds
+from surgact.data import jigsaws_format
+from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS
 from surgact.errors import ConfigError
 
 K14 = "k14"
@@ -58,6 +64,8 @@ class CropColumns:
     width: int
     k14: int | None = None
     categorical: tuple[int, ...] = ()
+    # (part, first column) of every kinematic part (k14, k38, k76: their JIGSAWS columns)
+    kinematic: tuple[tuple[str, int], ...] = ()
 
     def positions(self, arm: int) -> list[int]:
         """Columns of one arm's tool position x, y, z (0: left, 1: right)."""
@@ -83,6 +91,15 @@ class CropColumns:
 def refusal(settings: Mapping[str, Any], parts: Sequence[str]) -> str | None:
     """Why ``settings`` (of ``task.datamodule.augmentation``) cannot augment features of
     ``parts``, as one line; None if they can."""
+    if settings.get("hand_inversion"):
+        frame = [p for p in parts if p != GESTURE_PART]
+        others = [p for p in frame if p not in KINEMATIC_PARTS]
+        if others or not frame:
+            return (
+                f"task.datamodule.augmentation.hand_inversion={settings['hand_inversion']} "
+                f"swaps and mirrors the arms' kinematic columns ({list(KINEMATIC_PARTS)}): "
+                f"features {list(parts)} hold {others or 'none of them'}, which it cannot invert"
+            )
     wanted = [k for k in K14_SETTINGS if settings.get(k)]
     if not wanted:
         return None
@@ -97,6 +114,28 @@ def refusal(settings: Mapping[str, Any], parts: Sequence[str]) -> str | None:
             "parts, or set it to 0)"
         )
     return None
+
+
+def inversion_columns(columns: CropColumns) -> tuple[np.ndarray, np.ndarray]:
+    """``(source [width], sign [width])`` of hand inversion over a crop's columns: every column
+    of a kinematic part taken from its mirrored column of the other hand in the same part
+    (:func:`surgact.data.jigsaws_format.hand_inversion`), every other column kept."""
+    source_of, sign_of = jigsaws_format.hand_inversion()
+    source = np.arange(columns.width)
+    sign = np.ones(columns.width)
+    for part, start in columns.kinematic:
+        local = {c: i for i, c in enumerate(KINEMATIC_PARTS[part])}
+        for i, c in enumerate(KINEMATIC_PARTS[part]):
+            source[start + i] = start + local[source_of[c]]
+            sign[start + i] = sign_of[c]
+    return source, sign
+
+
+def invert_hands(x: np.ndarray, columns: CropColumns) -> np.ndarray:
+    """``x [T, F]`` with the two hands swapped and mirrored (:func:`inversion_columns`); a new
+    array of ``x``'s dtype. Applied twice, the crop as it was."""
+    source, sign = inversion_columns(columns)
+    return (x[:, source] * sign).astype(x.dtype)
 
 
 def rotation_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -173,10 +212,12 @@ class CropAugmentation:
         speed: Annotated[float, Bounds(ge=0.0, le=9.0)],
         arm_scale: Annotated[float, Bounds(ge=0.0, lt=1.0)],
         noise: Annotated[float, Bounds(ge=0.0, le=100.0)],
+        hand_inversion: Annotated[float, Bounds(ge=0.0, le=1.0)],
     ) -> None:
         """``rotation_deg``: the largest workspace rotation (degrees); ``speed``: factors in
         ``[1/(1+speed), 1+speed]``; ``arm_scale``: per-arm factors ``1 ± arm_scale``;
-        ``noise``: standard deviations of Gaussian noise on the standardized numeric columns."""
+        ``noise``: standard deviations of Gaussian noise on the standardized numeric columns;
+        ``hand_inversion``: the probability that a crop's hands are swapped and mirrored."""
         settings = {"rotation_deg": rotation_deg, "speed": speed, "arm_scale": arm_scale}
         for name, value in {**settings, "noise": noise}.items():
             if not value >= 0:
@@ -191,11 +232,18 @@ class CropAugmentation:
         self.speed = float(speed)
         self.arm_scale = float(arm_scale)
         self.noise = float(noise)
+        if not 0 <= hand_inversion <= 1:
+            raise ConfigError(
+                f"task.datamodule.augmentation.hand_inversion={hand_inversion}: a probability "
+                "in [0, 1]"
+            )
+        self.hand_inversion = float(hand_inversion)
 
     @property
     def active(self) -> bool:
         """Whether any setting is on."""
-        return bool(self.rotation_deg or self.speed or self.arm_scale or self.noise)
+        active = self.rotation_deg or self.speed or self.arm_scale or self.noise
+        return bool(active or self.hand_inversion)
 
     def settings(self) -> dict[str, float]:
         return {
@@ -203,6 +251,7 @@ class CropAugmentation:
             "speed": self.speed,
             "arm_scale": self.arm_scale,
             "noise": self.noise,
+            "hand_inversion": self.hand_inversion,
         }
 
     def check_parts(self, parts: Sequence[str]) -> None:
@@ -218,8 +267,12 @@ class CropAugmentation:
         columns: CropColumns,
         generator: torch.Generator | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Speed change, per-arm scaling and rotation of a raw crop ``x [T, F]`` and its labels
-        (the settings that are on, in that order)."""
+        """Hand inversion, speed change, per-arm scaling and rotation of a raw crop ``x [T, F]``
+        and its labels (the settings that are on, in that order)."""
+        if self.hand_inversion:
+            draw = float(torch.rand(1, generator=generator, dtype=torch.float64)[0])
+            if draw < self.hand_inversion:
+                x = invert_hands(x, columns)
         if self.speed:
             factor = math.exp(float(_uniform(generator)[0]) * math.log1p(self.speed))
             x, labels = resample(x, labels, columns, factor)

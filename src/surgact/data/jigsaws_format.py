@@ -60,6 +60,30 @@ TOOLTIP_POSITIONS: tuple[int, ...] = _arm_cols("psm_left", ("pos_x", "pos_y", "p
 )
 TRAJECTORY_NAMES = ("x1", "y1", "z1", "x2", "y2", "z2")
 
+# Hand inversion (swap the two hands and mirror the workspace, an augmentation): every column
+# takes the same field of the other hand (MTM-L <-> MTM-R, PSM1 <-> PSM2), mirrored in the
+# plane x = 0: x of positions and linear velocities negated, the rotation matrix R -> M R M
+# (M = diag(-1, 1, 1): R12, R13, R21, R31 negated) and the rotational velocity, a pseudovector,
+# -> -M w (its y and z negated); the gripper angle kept.
+_OTHER_HAND = {"mtm_left": "mtm_right", "mtm_right": "mtm_left"}
+_OTHER_HAND |= {"psm_left": "psm_right", "psm_right": "psm_left"}
+_MIRRORED_FIELDS = frozenset(
+    {"pos_x", "lin_vel_x", "rot_r12", "rot_r13", "rot_r21", "rot_r31", "rot_vel_y", "rot_vel_z"}
+)
+
+
+def hand_inversion() -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """For each of the 76 columns, the column it is taken from when the hands are swapped and
+    mirrored, and its sign (``inverted[:, i] = sign[i] * x[:, source[i]]``); an involution."""
+    source, sign = [], []
+    for name in COLUMNS:
+        arm = next(a for a in _ARMS if name.startswith(f"{a}_"))
+        field = name[len(arm) + 1 :]
+        source.append(_INDEX[f"{_OTHER_HAND[arm]}_{field}"])
+        sign.append(-1.0 if field in _MIRRORED_FIELDS else 1.0)
+    return tuple(source), tuple(sign)
+
+
 GESTURES = frozenset(range(1, 16))  # G1..G15 exist in JIGSAWS overall
 SKILLS = ("N", "I", "E")
 _GESTURE = re.compile(r"^G(\d+)$")

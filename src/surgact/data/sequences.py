@@ -36,6 +36,7 @@ from surgact.data.datamodule import LOUODataModule, PreparedTrial, TestTrial
 from surgact.data.features import (
     GESTURE_PART,
     INFERRED_CONTEXT_PART,
+    KINEMATIC_PARTS,
     KINEMATIC_WIDTHS,
     categorical_columns,
 )
@@ -241,7 +242,9 @@ class SequenceDataModule(LOUODataModule):
         first = self._trials[self.fold.train[0]]
         one_hot = np.flatnonzero(categorical_columns(first, self.parts)).tolist()
         categorical = tuple(sorted({*self._context_columns(), *one_hot}))
-        return CropColumns(width, self._part_offsets().get("k14"), categorical)
+        offsets = self._part_offsets()
+        kinematic = tuple((p, o) for p, o in offsets.items() if p in KINEMATIC_PARTS)
+        return CropColumns(width, offsets.get("k14"), categorical, kinematic)
 
     def _augmenter(self, width: int) -> CropTransform:
         """Raw crop -> augmented, standardized crop (see the module docstring)."""
