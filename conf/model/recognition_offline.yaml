@@ -49,3 +49,14 @@ smooth_tau: 4.0
 # model.decoder=hysteresis 'model.decoder_params={k: 30, lag: 29}' (967 ms more lag)
 decoder: none
 decoder_params: null
+# distillation from the fold's offline teacher (surgact.experiment.tasks.teacher): teacher null
+# = off; a list of overrides (dotlist, e.g. [] or [model.net.channels=64]) of the whole-trial
+# recognition_offline recipe of this run's data and features (model.net.future=null), trained
+# once per fold on that fold's training users and cached in `dir` under its config key; its
+# per-frame probabilities at `temperature` supervise every stage (KL x T^2, times `weight`)
+# beside the cross-entropy and smoothing
+distill:
+  teacher: null
+  weight: 1.0
+  temperature: 2.0
+  dir: outputs/teachers

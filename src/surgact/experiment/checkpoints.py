@@ -48,6 +48,7 @@ ADDED_SETTINGS = {
     "surgact.models.recognition_offline.OfflineRecognitionModule": {
         "decoder": "none",
         "decoder_params": None,
+        "distill": None,
     },
     "surgact.models.recognition_offline.OfflineEnsemble": {"future": None, "future_spread": "even"},
 }

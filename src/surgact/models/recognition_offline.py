@@ -324,6 +324,7 @@ class OfflineRecognitionModule(GestureSequenceModule):
         smooth_tau: Annotated[float, Bounds(gt=0.0)],
         decoder: str,
         decoder_params: dict | None,
+        distill: dict | None,
         categorical: Sequence[Sequence] = (),
         position_columns: Sequence[int] = (),
         meta: dict | None = None,
@@ -332,11 +333,65 @@ class OfflineRecognitionModule(GestureSequenceModule):
         """``net``: ``model.net``, an :class:`OfflineEnsemble` partial. ``position_columns``:
         passed by the fold runner to every sequence model; unused. ``val_metrics``, ``decoder``
         (the fold runner's online decoder, for a bounded-future network; ``none`` by default):
-        as :class:`surgact.models.recognition_stream.StreamRecognitionModule`."""
+        as :class:`surgact.models.recognition_stream.StreamRecognitionModule`. ``distill``:
+        ``model.distill`` (:meth:`set_teacher`); its ``weight`` and ``temperature`` are used
+        here, the teacher is given by the fold runner."""
         super().__init__()
         self.save_hyperparameters(ignore=["net", "val_metrics"])
         self._build_backbone(net, in_dim, n_classes)
         self._init_gestures(n_classes, val_metrics)
+        self._teacher: list[nn.Module] = []  # a list: not a submodule, not in the checkpoint
+        if distill and distill.get("teacher") is not None:
+            weight, temperature = distill.get("weight"), distill.get("temperature")
+            if not (isinstance(weight, (int, float)) and weight >= 0):
+                raise ConfigError(f"model.distill.weight={weight!r}: a number >= 0")
+            if not (isinstance(temperature, (int, float)) and temperature > 0):
+                raise ConfigError(f"model.distill.temperature={temperature!r}: a number > 0")
+
+    @property
+    def distilling(self) -> bool:
+        d = self.hparams.get("distill") or {}
+        return d.get("teacher") is not None and bool(d.get("weight"))
+
+    def set_teacher(self, teacher: nn.Module) -> None:
+        """The fold's offline teacher (frozen, eval mode): its per-frame probabilities at the
+        temperature supervise every stage of every member (a KL term beside the cross-entropy
+        and smoothing)."""
+        teacher.eval().requires_grad_(False)
+        self._teacher = [teacher]
+
+    def training_step(self, batch: tuple[torch.Tensor, torch.Tensor], _: int) -> torch.Tensor:
+        x, y = batch
+        outputs = self.net(x)
+        loss = self._loss(outputs, y)
+        if self.distilling:
+            if not self._teacher:
+                raise ConfigError("model.distill.teacher is set but no teacher was given")
+            teacher = self._teacher[0].to(x.device)
+            with torch.no_grad():
+                target = teacher.predict(x)  # [B, T, C] logits of every frame
+            kd = self._distill_loss(outputs, target, y)
+            self.log("train/distill", kd, on_step=False, on_epoch=True)
+            loss = loss + self.hparams.distill["weight"] * kd
+        self.log("train/loss", loss, on_step=False, on_epoch=True, prog_bar=True)
+        return loss
+
+    def _distill_loss(
+        self, outputs: list[list[torch.Tensor]], target: torch.Tensor, y: torch.Tensor
+    ) -> torch.Tensor:
+        """KL(teacher || student) of the tempered per-frame distributions, times ``T^2`` (the
+        gradient scale of the cross-entropy), over the labelled frames, every member's every
+        stage, averaged over the members."""
+        temperature = float(self.hparams.distill["temperature"])
+        mask = (y != IGNORE).to(target.dtype)
+        teacher = F.log_softmax(target / temperature, dim=-1)
+        loss = torch.zeros((), device=y.device)
+        for member, stages in zip(self.net.members, outputs, strict=True):
+            for logits in stages:
+                student = F.log_softmax(member.upsample(logits, y.shape[1]) / temperature, -1)
+                kl = F.kl_div(student, teacher, log_target=True, reduction="none").sum(-1)
+                loss = loss + (kl * mask).sum() / mask.sum().clamp(min=1.0)
+        return loss * temperature**2 / len(outputs)
 
     def _loss(self, outputs: list[list[torch.Tensor]], y: torch.Tensor) -> torch.Tensor:
         hp = self.hparams

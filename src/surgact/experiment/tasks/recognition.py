@@ -11,6 +11,7 @@ from omegaconf import DictConfig
 
 from surgact.data.datamodule import LOUODataModule
 from surgact.data.trial import Trial
+from surgact.experiment.tasks import teacher
 from surgact.experiment.tasks.common import (
     build_datamodule,
     build_module,
@@ -43,6 +44,9 @@ def run_fold(
     cfg: DictConfig, trials: list[Trial], user: str, fold_dir: Path, data_hash: str
 ) -> dict[str, Any]:
     trials, ctx_info = with_inferred_context(cfg, trials, user, data_hash)  # feature part ci
+    distilled: dict[str, Any] = {}
+    if teacher.enabled(cfg):  # the fold's offline teacher, cached: before the student's seed
+        teacher_net, distilled["teacher"] = teacher.fold_teacher(cfg, trials, user, data_hash)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     dm = build_datamodule(cfg, trials, user, "recognition")
     ctx_metrics: dict[str, float] = {}
@@ -50,6 +54,7 @@ def run_fold(
         **checkpoint_meta(cfg, dm, data_hash, "recognition"),
         "window": dm.window,
         **record_context(ctx_info, ctx_metrics),
+        **distilled,
     }
     module = build_module(
         cfg,
@@ -59,6 +64,8 @@ def run_fold(
         n_classes=len(dm.classes),
         meta=meta,
     )
+    if distilled:
+        module.set_teacher(teacher_net)
     trainer, loggers = build_trainer(cfg, fold_dir, user, validated=dm.val_set is not None)
     module, choice = fit_and_restore_best(trainer, module, dm)
 
