@@ -112,11 +112,14 @@ def test_a_distilled_run_trains_its_teacher_once_and_the_next_student_reuses_it(
     assert [p.name for p in teachers.iterdir()] == [key] and ckpt.stat().st_mtime_ns == made
     meta = read_checkpoint(tmp_path / "second/folds/fold_B/checkpoints/best.ckpt")
     assert meta["hyper_parameters"]["meta"]["teacher"]["trained_now"] is False
-    # the distilled student differs from the same student without distillation
-    plain = run(student(tmp_path / "plain", teachers, "model.distill.teacher=null"))
-    fold = json.loads((tmp_path / "first/folds/fold_B.json").read_text())
-    alone = json.loads((tmp_path / "plain/folds/fold_B.json").read_text())
-    assert fold["predictions"] != alone["predictions"] or first != plain
+    # the KL term trained it: the same student (same seed) without distillation ends elsewhere
+    run(student(tmp_path / "plain", teachers, "model.distill.teacher=null"))
+    weights = [
+        torch.load(tmp_path / name / "folds/fold_B/checkpoints/best.ckpt")["state_dict"]
+        for name in ("first", "plain")
+    ]
+    assert weights[0].keys() == weights[1].keys()
+    assert any(not torch.equal(weights[0][k], weights[1][k]) for k in weights[0])
     # a cached teacher of another fold, or one that saw the test user, is refused
     cfg = student(tmp_path / "x", teachers)
     with pytest.raises(ConfigError, match="belongs to fold 'B'"):
