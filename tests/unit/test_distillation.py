@@ -4,7 +4,6 @@ training users and cached under its config key, supervises the bounded-future st
 from __future__ import annotations
 
 import functools
-import json
 from pathlib import Path
 
 import pytest
