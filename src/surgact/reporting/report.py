@@ -20,7 +20,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", help="write report.md / report.tex / *.csv into this folder")
     parser.add_argument("--format", default="md,csv,tex", help="comma list of md, csv, tex")
     parser.add_argument("--overwrite", action="store_true", help="replace files already there")
+    parser.add_argument(
+        "--curve",
+        action="store_true",
+        help="the folders are recognition_offline runs that differ in model.net.future: write "
+        "the latency-accuracy curve (latency_curve.md and .png into --out)",
+    )
     args = parser.parse_args(argv)
+    if args.curve:
+        return _curve(args.results_dir, args.out, args.overwrite)
     formats = tuple(f.strip() for f in args.format.split(",") if f.strip())
     unknown = sorted(set(formats) - set(FORMATS))
     if unknown:
@@ -31,4 +39,25 @@ def main(argv: list[str] | None = None) -> int:
             print(path)
     else:
         print(render_markdown(report))
+    return 0
+
+
+def _curve(runs: list[str], out: str | None, overwrite: bool) -> int:
+    from pathlib import Path
+
+    from surgact.reporting.latency_curve import curve_markdown, curve_png, curve_points
+    from surgact.utils.files import write_atomic
+    from surgact.utils.provenance import refuse_existing
+
+    if not out:
+        raise ReportError("--curve: name the folder of the table and plot with --out")
+    table, png = Path(out) / "latency_curve.md", Path(out) / "latency_curve.png"
+    if not overwrite:
+        refuse_existing([table, png])
+    points = curve_points(runs)
+    Path(out).mkdir(parents=True, exist_ok=True)
+    write_atomic(table, curve_markdown(points))
+    curve_png(points, png)
+    print(table)
+    print(png)
     return 0
