@@ -1,6 +1,7 @@
 # Offline recognizer: an acausal multi-stage TCN over whole trials (MS-TCN++ manner), NOT real
 # time: every label sees the whole trial, past and future. Its rows are marked
-# "offline (not real time)"; it has no streaming graph (export / stream refuse it).
+# "offline (not real time)"; it has no streaming graph (export / stream refuse it). With a
+# finite net.future it is real time: stream, predict, export and bench latency take it.
 # It trains on whole trials, one a step, every training trial, the last epoch kept
 # (conf/training/recognition_offline.yaml). See src/surgact/models/recognition_offline.py and
 # docs/archive/2026-12-21_offline_recognition.md.
