@@ -37,18 +37,23 @@ STATE_WINDOWS = 5  # consecutive windows of a stateful graph's parity check
 
 
 def export_run(
-    run_dir: str | Path, fold: str, out: str | Path, overwrite: bool = False
+    run_dir: str | Path,
+    fold: str,
+    out: str | Path,
+    overwrite: bool = False,
+    errors_run: str | Path | None = None,
 ) -> dict[str, Any]:
     """Write the fold's graphs as ``<name>.pt2`` (``torch.export`` program, dynamic batch:
     ``torch.export.load(path).module()`` runs it), ``<name>.onnx`` (dynamic batch)
     and ``<name>.b1.onnx`` (batch 1, static shapes: the streaming path's form), plus
     ``meta.json`` (normalizers, features, windows) and the parity of the written files against
-    eager. Existing files are not replaced unless ``overwrite``. A bounded-future offline
-    recognizer: :func:`export_bounded`."""
+    eager. Existing files are not replaced unless ``overwrite``. ``errors_run``: a
+    ``model=errors_online`` run whose fold's error detector is written beside (``errors.*``). A
+    bounded-future offline recognizer: :func:`export_bounded`."""
     checkpoint = fold_checkpoint(run_dir, fold)
     if checkpoint.is_file() and checkpoint_future(checkpoint) is not None:
         return export_bounded(checkpoint, Path(out), overwrite)
-    pipe = StreamingPipeline.from_run(run_dir, fold, backend="eager")
+    pipe = StreamingPipeline.from_run(run_dir, fold, backend="eager", errors_run=errors_run)
     out = Path(out)
     graphs = pipe.graphs()
     widths = {name: pipe.in_dim for name in graphs}
@@ -193,9 +198,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fold", required=True, help="test user of the fold, e.g. B")
     parser.add_argument("--out", required=True, help="folder for the exported files")
     parser.add_argument("--overwrite", action="store_true", help="replace files already there")
+    parser.add_argument(
+        "--errors-run", default=None, help="a model=errors_online run: export its detector too"
+    )
     args = parser.parse_args(argv)
     require_extra("export", "surgact export (ONNX files)")  # before anything is read or written
-    report = export_run(args.run, args.fold, args.out, args.overwrite)
+    report = export_run(args.run, args.fold, args.out, args.overwrite, args.errors_run)
     failed = []
     for name, backends in report["parity"].items():
         for backend, diffs in backends.items():

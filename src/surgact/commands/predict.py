@@ -13,7 +13,10 @@ the run, the folds used, the decoder and the files. The labels are those the run
 fold's, ``--fold U``) through the online decoder the run's folds chose (``model.decoder``);
 ``--raw``: their argmax, undecoded (also a run without a decoder). A run with inferred
 context (``ci``) infers it with each fold's own context model; a run that reads the annotated
-COMPASS context (``c``) or video features is refused in one line.
+COMPASS context (``c``) or video features is refused in one line. ``--errors-run``: a
+``model=errors_online`` run of the same folds detects executional errors from the recognized
+gestures: P(the current gesture is erroneous) at every frame (the fold detectors' mean with
+``--ensemble``) goes into the CSV as column ``error`` and onto the timeline as a band.
 """
 
 from __future__ import annotations
@@ -60,9 +63,13 @@ def transcript_text(labels: np.ndarray, classes: list[int]) -> str:
     return "".join(f"{s} {e} G{classes[c]}\n" for s, e, c in segments(labels))
 
 
-def probabilities_csv(probs: np.ndarray, classes: list[int]) -> str:
-    header = "frame," + ",".join(f"G{c}" for c in classes)
-    rows = [f"{i + 1}," + ",".join(f"{p:.5f}" for p in row) for i, row in enumerate(probs)]
+def probabilities_csv(
+    probs: np.ndarray, classes: list[int], error: np.ndarray | None = None
+) -> str:
+    """A row per frame: ``frame``, one column per class and, with ``error``, its column."""
+    header = "frame," + ",".join(f"G{c}" for c in classes) + (",error" if error is not None else "")
+    table = probs if error is None else np.concatenate([probs, error[:, None]], axis=1)
+    rows = [f"{i + 1}," + ",".join(f"{p:.5f}" for p in row) for i, row in enumerate(table)]
     return "\n".join([header, *rows]) + "\n"
 
 
@@ -73,11 +80,12 @@ def timeline_png(
     title: str,
     labels: np.ndarray | None = None,
     truth: np.ndarray | None = None,
+    error: np.ndarray | None = None,
 ) -> None:
     from surgact.utils.figures import prediction_timeline_figure, save_figure
 
     names = [f"G{c}" for c in classes]
-    fig = prediction_timeline_figure(probs, names, title, FPS, labels, truth)
+    fig = prediction_timeline_figure(probs, names, title, FPS, labels, truth, error)
     save_figure(fig, path)
 
 
@@ -132,9 +140,10 @@ def predict(
     out: Path,
     mode: str,
     decoder: Decoder | None = None,
+    errors: list[tuple[Any, dict]] | None = None,
 ) -> dict[str, Any]:
     """Label every file (all read and checked first; through ``decoder`` if given), then write
-    the outputs."""
+    the outputs; ``errors``: error detectors (graph, meta) run on the recognized gestures."""
     from surgact.experiment.identity import model_label
     from surgact.runtime.trained_run import ensemble_probabilities, frame_probabilities
     from surgact.utils.provenance import write_json_atomic
@@ -155,10 +164,11 @@ def predict(
     for file, recording, probs in results:  # each file replaced whole (--overwrite) or new
         transcript, table, png = outputs_of(out, [file])[file]
         labels = probs.argmax(1) if decoder is None else decoder.decode(probs)
+        error = None if not errors else error_probabilities(errors, recording, labels, classes)
         write_atomic(transcript, transcript_text(labels, classes), root=out)
-        write_atomic(table, probabilities_csv(probs, classes), root=out)
+        write_atomic(table, probabilities_csv(probs, classes, error), root=out)
         truth = ground_truth(file, len(labels), classes)
-        timeline_png(png, probs, classes, f"{recording.name} ({label})", labels, truth)
+        timeline_png(png, probs, classes, f"{recording.name} ({label})", labels, truth, error)
         written[str(file)] = {
             "frames": int(len(labels)),
             "segments": len(segments(labels)),
@@ -177,10 +187,29 @@ def predict(
         "decoder": decoder.describe() if decoder is not None else None,
         "classes": [f"G{c}" for c in classes],
         "checkpoints": [str(m.path) for m in models],
+        "errors": [m["test_user"] for _, m in errors] if errors else None,
         "files": written,
     }
     write_json_atomic(out / "predict.json", summary)
     return summary
+
+
+def error_probabilities(
+    errors: list[tuple[Any, dict]], recording: Recording, labels: np.ndarray, classes: list[int]
+) -> np.ndarray:
+    """P(current gesture erroneous) ``[T]`` from the recognized labels: the detectors' mean."""
+    from surgact.runtime.error_stream import kinematic_frames, recording_probabilities
+
+    ids = np.asarray(classes, dtype=np.int64)[labels]
+    return np.mean(
+        [
+            recording_probabilities(
+                graph, meta, kinematic_frames(meta, recording.kinematics, recording.source), ids
+            )
+            for graph, meta in errors
+        ],
+        axis=0,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -203,6 +232,11 @@ def main(argv: list[str] | None = None) -> int:
         help="write the probabilities' argmax, without the run's online decoder",
     )
     parser.add_argument("--overwrite", action="store_true", help="replace files already there")
+    parser.add_argument(
+        "--errors-run",
+        default=None,
+        help="a model=errors_online run of the same folds: an error column and band",
+    )
     args = parser.parse_args(argv)
     from surgact.experiment.identity import model_label
     from surgact.runtime.decoders import run_decoder
@@ -223,7 +257,12 @@ def main(argv: list[str] | None = None) -> int:
     decoder = None if args.raw else run_decoder(run, [m.fold for m in models])
     if decoder is not None:
         mode += f", decoder {decoder.kind} (lag {decoder.lag_ms:.0f} ms)"
-    summary = predict(run, models, files, out, mode, decoder)
+    errors = None
+    if args.errors_run:
+        from surgact.runtime.error_stream import error_models
+
+        errors = error_models(args.errors_run, [m.fold for m in models])
+    summary = predict(run, models, files, out, mode, decoder, errors)
     for name, entry in summary["files"].items():
         print(
             f"{name}: {entry['frames']} frames, {entry['segments']} segments -> "

@@ -1,11 +1,15 @@
 """Replay a recorded trial through the streaming API and compare it with the offline evaluation.
 
     surgact stream --run DIR --fold B --trial Suturing_B001 [--backend onnx] [--realtime]
+                   [--errors-run DIR]
 
 The trial is loaded through the run's own data config (its data hash must still match), pushed
 frame by frame into a ``surgact.runtime.pipeline.StreamingPipeline`` and flushed; the per-window
 latency and the agreement of the streamed gestures (and, for a prediction run, future gestures and
 positions) with the fold JSONs' stitched offline predictions are printed (``--out``: JSON).
+``--errors-run``: a ``model=errors_online`` run whose fold detects errors beside; the streamed
+error probabilities are compared with one causal pass over the whole trial (the same gestures),
+and the frames at or above the fold's alarm threshold are counted.
 """
 
 from __future__ import annotations
@@ -107,8 +111,10 @@ def agreement(
     results: list[WindowResult],
     tail: WindowResult | None,
     run_dir: str | Path,
+    features: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """Stream vs offline evaluation (the fold JSONs' stitched predictions) of the same trial."""
+    """Stream vs offline evaluation (the fold JSONs' stitched predictions) of the same trial
+    (``features``: the replayed raw frames, for the error detector's check)."""
     fold = str(pipe.rec_meta["test_user"])
     rec_json = RunFolder.of_folds(pipe.checkpoints["recognition"].parents[2]).fold_record(fold)
     offline = np.asarray(_fold_record(rec_json)["predictions"][trial]["pred"])
@@ -123,10 +129,37 @@ def agreement(
         "offline_recognition": str(rec_json),
     }
     report["gestures_match"] = report["full_window_matches"] == n
+    if pipe.errors is not None and features is not None:
+        report["errors"] = error_agreement(pipe, results, tail, features)
     if pipe.has_prediction and "prediction" in pipe.checkpoints:
         entry = _fold_record(RunFolder(run_dir).fold_record(fold))
         report["prediction"] = prediction_agreement(pipe, results, entry, trial, len(offline))
     return report
+
+
+def error_agreement(
+    pipe: StreamingPipeline,
+    results: list[WindowResult],
+    tail: WindowResult | None,
+    features: np.ndarray,
+) -> dict[str, Any]:
+    """Streamed error probabilities vs one causal pass over the replayed frames with the
+    streamed gestures; frames at or above the errors run's alarm threshold."""
+    from surgact.runtime.error_stream import alarm_threshold_of, recording_probabilities
+
+    done = [*results, *([tail] if tail is not None else [])]
+    streamed = np.concatenate([r.error_probs for r in done])
+    ids = np.concatenate([r.gesture_ids for r in done])
+    raw = features[: len(ids)]
+    offline = recording_probabilities(pipe.errors.graph, pipe.errors.meta, raw, ids)
+    alarm = alarm_threshold_of(pipe.checkpoints["errors"], str(pipe.errors.meta["test_user"]))
+    return {
+        "frames": int(len(streamed)),
+        "max_diff_vs_pass": float(np.abs(streamed - offline).max(initial=0.0)),
+        "alarm_threshold": alarm,
+        "alarm_frames": None if alarm is None else int((streamed >= alarm).sum()),
+        "mean_probability": float(streamed.mean()) if len(streamed) else None,
+    }
 
 
 def prediction_agreement(
@@ -171,6 +204,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--backend", default="eager", choices=BACKENDS)
     parser.add_argument("--realtime", action="store_true", help="pace the frames at 30 Hz")
     parser.add_argument("--recognition-run", default=None, help="recognition run to pair with")
+    parser.add_argument(
+        "--errors-run", default=None, help="a model=errors_online run: detect errors beside"
+    )
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
         "--device",
@@ -198,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
         args.threads,
         recognition_run=args.recognition_run,
         device=args.device,
+        errors_run=args.errors_run,
     )
     check_test_trial(args.run, args.fold, args.trial)  # before the trial is loaded or replayed
     features, positions = load_trial(args.run, args.fold, args.trial)
@@ -215,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
         "threads": torch.get_num_threads(),
         "prediction": pipe.has_prediction,
         "latency": percentiles([r.ms for r in results]),
-        "agreement": agreement(pipe, args.trial, results, tail, args.run),
+        "agreement": agreement(pipe, args.trial, results, tail, args.run, features),
     }
     lat, agr = report["latency"], report["agreement"]
     print(
@@ -238,6 +275,13 @@ def main(argv: list[str] | None = None) -> int:
             f"{p['compared_windows']} windows' gestures match, max position diff "
             f"{p.get('max_position_diff_mm', float('nan')):.4f} mm "
             f"(offline observed gestures: {p.get('offline_gestures')})"
+        )
+    if "errors" in agr:
+        e = agr["errors"]
+        print(
+            f"errors: {e['frames']} frames, streamed vs one causal pass max diff "
+            f"{e['max_diff_vs_pass']:.2e}; frames at or above the alarm threshold "
+            f"({e['alarm_threshold']}): {e['alarm_frames']}"
         )
     if args.out:
         write_json_atomic(args.out, report)

@@ -32,6 +32,11 @@ offline evaluation of a stateful model ends the trial with the partial window of
 after the last full one, which ``flush`` runs from the carried state (``lookahead=0``: those
 frames were labeled on arrival, ``flush`` returns their labels).
 
+With an online error detector (``errors=``: a ``model=errors_online`` fold,
+:mod:`surgact.runtime.error_stream`) every window also gives ``error_probs``: P(the current
+gesture is erroneous) at each of its frames, from the window's recognized gestures and the
+frames so far (causal; the detector's state carried across windows).
+
 ``surgact stream --run DIR --fold B --trial Suturing_B001`` replays a recorded trial (see
 ``surgact.commands.stream``).
 """
@@ -51,6 +56,7 @@ from surgact.data import jigsaws_format
 from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS, KINEMATIC_WIDTHS
 from surgact.errors import ConfigError
 from surgact.runtime.backends import bind, check_device, example_inputs
+from surgact.runtime.error_stream import ErrorGraph, ErrorStage, load_error_model
 from surgact.runtime.frame_inputs import FrameInputs
 from surgact.runtime.frame_stepper import FrameStepper, step_runner
 from surgact.runtime.graphs import (
@@ -83,6 +89,12 @@ class WindowResult:
     future_positions: np.ndarray | None = None  # [pred, 6] tool-tip positions, metres
     tail: bool = False  # from flush(): ``gestures`` covers only the frames after the last window
     context: np.ndarray | None = None  # [W, 5] inferred COMPASS states (context_stream only)
+    error_probs: np.ndarray | None = None  # [W] P(current gesture erroneous) (error detector)
+
+    @property
+    def error_probability(self) -> float | None:
+        """P(the current gesture is erroneous) at the window's last frame."""
+        return None if self.error_probs is None else float(self.error_probs[-1])
 
 
 class StreamingPipeline:
@@ -98,12 +110,15 @@ class StreamingPipeline:
         threads: int | None = 1,
         frames: bool = True,
         device: str | None = None,
+        errors: ErrorGraph | None = None,
+        err_meta: Mapping[str, Any] | None = None,
     ) -> None:
         """``frames``: a stateful TCN with a 1 s lookahead runs its causal stages on each frame
         as it arrives and the window's refiner (+ forecast) when it completes
         (:mod:`surgact.runtime.frame_stepper`); False: one call per window. ``device``: where
         the graphs run (None: the CPU, buffers read in place; ``cuda`` with ``backend=eager``
-        and window models; the stateful recognizers run on the CPU)."""
+        and window models; the stateful recognizers run on the CPU). ``errors``, ``err_meta``:
+        an online error detector and its meta (trained on the recognizer's features)."""
         self.frames = frames
         self.device = check_device(device, backend)
         if self.device.type != "cpu" and isinstance(recognition, StatefulRecognitionGraph):
@@ -159,6 +174,9 @@ class StreamingPipeline:
             self._run = step_runner(self, backend, (self._x,))
         else:
             self._run = bind(recognition, backend, (self._x,), device)
+        self.errors = (
+            None if errors is None else ErrorStage(errors, err_meta, self.parts, W, backend)
+        )
         self.reset()
 
     # ----- construction ---------------------------------------------------------------------
@@ -170,13 +188,32 @@ class StreamingPipeline:
         backend: str = "eager",
         threads: int | None = 1,
         device: str | None = None,
+        errors: str | Path | None = None,
     ) -> StreamingPipeline:
         rec, rec_meta = load_recognition(recognition)
         pred, pred_meta = load_prediction(prediction) if prediction else (None, None)
-        pipe = cls(rec, rec_meta, pred, pred_meta, backend, threads, device=device)
+        err, err_meta = load_error_model(errors) if errors else (None, None)
+        if err_meta is not None and err_meta.get("test_user") != rec_meta.get("test_user"):
+            raise ConfigError(
+                f"error detector of fold {err_meta.get('test_user')}, recognizer of fold "
+                f"{rec_meta.get('test_user')}: pair the same fold"
+            )
+        pipe = cls(
+            rec,
+            rec_meta,
+            pred,
+            pred_meta,
+            backend,
+            threads,
+            device=device,
+            errors=err,
+            err_meta=err_meta,
+        )
         pipe.checkpoints = {"recognition": Path(recognition)}
         if prediction:
             pipe.checkpoints["prediction"] = Path(prediction)
+        if errors:
+            pipe.checkpoints["errors"] = Path(errors)
         return pipe
 
     @classmethod
@@ -189,23 +226,30 @@ class StreamingPipeline:
         prediction: bool = True,
         recognition_run: str | Path | None = None,
         device: str | None = None,
+        errors_run: str | Path | None = None,
     ) -> StreamingPipeline:
         """Load fold ``fold`` of a recognition run, or of a prediction run together with its
         recognition checkpoint (``recognition_run`` overrides where that one is looked for).
-        ``prediction=False`` streams recognition only."""
+        ``prediction=False`` streams recognition only; ``errors_run``: a ``model=errors_online``
+        run whose fold ``fold`` detects errors beside."""
         run_dir = Path(run_dir)
+        errors = None
+        if errors_run is not None:
+            errors = fold_checkpoint(errors_run, fold)
+            if not errors.is_file():
+                raise ConfigError(f"{errors}: no checkpoint (did fold {fold} of this run finish?)")
         path = fold_checkpoint(run_dir, fold)
         if not path.is_file():
             raise ConfigError(f"{path}: no checkpoint (did fold {fold} of this run finish?)")
         meta = checkpoint_meta(path)
         if meta.get("task") == "recognition":
-            return cls.from_checkpoints(path, None, backend, threads, device)
+            return cls.from_checkpoints(path, None, backend, threads, device, errors)
         if recognition_run is not None:
             rec_path = fold_checkpoint(recognition_run, fold)
         else:
             rec_path = recognition_checkpoint_of(run_dir, fold, meta)
         return cls.from_checkpoints(
-            rec_path, path if prediction else None, backend, threads, device
+            rec_path, path if prediction else None, backend, threads, device, errors
         )
 
     def _check_prediction(self, meta: Mapping[str, Any]) -> None:
@@ -251,6 +295,8 @@ class StreamingPipeline:
         if isinstance(self._run, (StateRunner, FrameStepper)):
             self._run.reset()
         self._inputs.reset()
+        if self.errors is not None:
+            self.errors.reset()
 
     def push(self, frame: Mapping[str, np.ndarray] | np.ndarray) -> WindowResult | None:
         """Add one synchronized frame; return the window's result when it completes.
@@ -323,6 +369,9 @@ class StreamingPipeline:
             gestures = classes[0].copy()
         else:
             gestures = self._run()[1][0].copy()
+        error_p = None
+        if self.errors is not None:
+            error_p = self.errors.window_probabilities(raw, self.classes[gestures]).copy()
         result = WindowResult(
             index=self.n_windows,
             start=self.n_frames - self.window,
@@ -331,6 +380,7 @@ class StreamingPipeline:
             ms=(time.perf_counter() - started) * 1e3,
             future_gestures=future_g,
             future_positions=future_p,
+            error_probs=error_p,
         )
         self.n_windows += 1
         return result
@@ -361,6 +411,11 @@ class StreamingPipeline:
 
     def _tail_result(self, left: int, gestures: np.ndarray, started: float) -> WindowResult:
         """The flushed tail window of the last ``left`` frames, timed from ``started``."""
+        error_p = None
+        if self.errors is not None:  # the frames after the last full window, in the ring
+            current = (self.n_windows % 2) * self.window
+            raw = self._raw[current : current + left]
+            error_p = self.errors.tail_probabilities(raw, self.classes[gestures])
         return WindowResult(
             index=self.n_windows,
             start=self.n_frames - left,
@@ -368,6 +423,7 @@ class StreamingPipeline:
             gesture_ids=self.classes[gestures],
             ms=(time.perf_counter() - started) * 1e3,
             tail=True,
+            error_probs=error_p,
         )
 
     def _flush_stateful(self, left: int) -> WindowResult:
@@ -397,6 +453,8 @@ class StreamingPipeline:
             out["prediction"] = self.prediction
         if self.pipeline is not None:
             out["pipeline"] = self.pipeline
+        if self.errors is not None:
+            out["errors"] = self.errors.graph
         return out
 
     def example_inputs(self, name: str, batch: int = 1) -> tuple[np.ndarray, ...]:
@@ -420,4 +478,7 @@ class StreamingPipeline:
                 "step": self.step,
                 "state": self.recognition.state_names,
             }
+        if self.errors is not None:
+            keys_e = ("features", "test_user", "gestures", "scaler_mean", "scaler_scale")
+            info["errors"] = {k: self.errors.meta.get(k) for k in keys_e}
         return info

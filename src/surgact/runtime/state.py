@@ -176,4 +176,6 @@ def example_windows(
             pos = rng.standard_normal((1, 6), dtype=np.float32) * np.float32(0.05)
             out.append((x, np.ascontiguousarray(x[:, :: graph.downsample]), pos))
         return out
+    if hasattr(graph, "example_window"):  # graphs with inputs besides the frames (errors)
+        return [graph.example_window(in_dim, seed=seed + i) for i in range(n)]
     return [example_inputs(graph, in_dim, 1, seed + i)[:1] for i in range(n)]

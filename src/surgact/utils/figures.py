@@ -79,16 +79,20 @@ def prediction_timeline_figure(
     fps: float = 30,
     labels: np.ndarray | None = None,
     truth: np.ndarray | None = None,
+    error: np.ndarray | None = None,
 ) -> Figure:
     """The recognized gestures of a recording (``labels``, class indices; default: the argmax of
     ``probs``, ``[T, C]``), above them the ground truth when a transcript gives it (``truth``,
-    class indices, -1 where no segment covers the frame, shown blank) and, below, the
-    probability of the chosen gesture over time."""
+    class indices, -1 where no segment covers the frame, shown blank), below them a band of
+    P(current gesture erroneous) when ``error`` (``[T]``) is given (white 0, red 1) and, last,
+    the probability of the chosen gesture over time."""
     n_classes = len(class_names)
     cmap = ListedColormap(plt.get_cmap("tab20")(np.linspace(0, 1, 20))[:n_classes])
     cmap.set_bad("white")
     pred = probs.argmax(1) if labels is None else np.asarray(labels)
     rows = ([("truth", truth)] if truth is not None else []) + [("predicted", pred)]
+    if error is not None:
+        rows.append(("error", np.asarray(error, dtype=float)))
     fig, axes = plt.subplots(
         len(rows) + 1,
         1,
@@ -98,6 +102,19 @@ def prediction_timeline_figure(
     )
     seconds = len(pred) / fps
     for ax, (name, row) in zip(axes, rows, strict=False):
+        if name == "error":
+            ax.imshow(
+                row[None, :],
+                aspect="auto",
+                cmap="Reds",
+                vmin=0.0,
+                vmax=1.0,
+                interpolation="nearest",
+                extent=(0, seconds, 0, 1),
+            )
+            ax.set_yticks([])
+            ax.set_ylabel("P(error)", rotation=0, ha="right", va="center")
+            continue
         shown = np.ma.masked_less(np.asarray(row, dtype=float), 0)
         ax.imshow(
             shown[None, :],

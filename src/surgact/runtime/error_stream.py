@@ -1,0 +1,236 @@
+"""The online error detector (``model=errors_online``) as a streaming stage.
+
+:class:`ErrorGraph` is one step of the trained causal GRU (:class:`OnlineErrorNet`) with its
+state explicit: ``(x [1, S, D], gesture [1, S], elapsed [1, S], h) -> (prob [1, S], next_h)``
+(``x`` normalized with the error model's own scaler; ``gesture`` the error head of each frame's
+gesture, -1 for a gesture without one; ``elapsed`` seconds since that gesture began). Feeding a
+trial's frames in steps from ``initial_state()`` gives the offline per-frame probabilities.
+
+:class:`ErrorStage` is what :class:`surgact.runtime.pipeline.StreamingPipeline` runs on each
+completed window: the window's raw frames and recognized gesture ids in, P(the current gesture
+is erroneous) at each of its frames out, over fixed buffers (a
+:class:`~surgact.runtime.state.StateRunner`: nothing allocated per window). The time since the
+gesture began is counted from the recognized gestures, across windows, as the training counted
+it from the transcript's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from surgact.data.trial import FPS
+from surgact.errors import ConfigError
+from surgact.runtime.state import StateRunner, initial_state
+
+
+class ErrorGraph(nn.Module):
+    """One step of the online error detector with its GRU state as input and output."""
+
+    state_names = ("h",)
+    input_names = ("x", "gesture", "elapsed", "h")
+    output_names = ("prob", "next_h")
+    # static shapes: torch.export specializes the GRU's step length; a full window per call,
+    # the stream's tail runs eager (ErrorStage.tail_probabilities)
+    dynamic_axes: dict[str, dict[int, str]] = {}
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net.eval()
+        gru = net.gru
+        self.n_gestures = int(net.n_gestures)
+        self._initial = torch.zeros(gru.num_layers, 1, gru.hidden_size)
+
+    def initial_state(self) -> tuple[torch.Tensor, ...]:
+        return (self._initial.clone(),)
+
+    def forward(
+        self, x: torch.Tensor, gesture: torch.Tensor, elapsed: torch.Tensor, h: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        logits, next_h = self.net(x, gesture, elapsed, h)
+        return torch.sigmoid(logits), next_h
+
+    def example_window(
+        self, in_dim: int, frames: int = 30, seed: int = 0
+    ) -> tuple[np.ndarray, ...]:
+        """Random inputs of one step of ``frames`` frames (without the state)."""
+        rng = np.random.default_rng(seed)
+        x = rng.standard_normal((1, frames, in_dim), dtype=np.float32)
+        gesture = rng.integers(-1, self.n_gestures, size=(1, frames), dtype=np.int64)
+        elapsed = (np.arange(frames, dtype=np.float32) / FPS)[None] + np.float32(seed)
+        return x, gesture, np.ascontiguousarray(elapsed)
+
+
+def load_error_model(path: str | Path) -> tuple[ErrorGraph, dict[str, Any]]:
+    """The error graph (eval mode) and meta of a ``model=errors_online`` fold checkpoint."""
+    from surgact.experiment.checkpoints import load_module
+    from surgact.models.error_detection import OnlineErrorModule
+    from surgact.runtime.run_folder import checkpoint_meta
+
+    meta = checkpoint_meta(path)
+    module_name = str(meta.get("module", ""))
+    if meta.get("task") != "errors" or not module_name.endswith("OnlineErrorModule"):
+        raise ConfigError(
+            f"checkpoint {path}: not an online error detector (task {meta.get('task')!r}, "
+            f"{module_name or 'no module'}); use a model=errors_online run"
+        )
+    module = load_module(OnlineErrorModule, path)
+    return ErrorGraph(module.net).eval(), meta
+
+
+def gesture_heads(meta: Mapping[str, Any], max_id: int = 64) -> np.ndarray:
+    """Lookup ``[max_id]``: gesture id (k of Gk) -> the error model's head index, -1 for none."""
+    table = np.full(max_id, -1, np.int64)
+    for i, g in enumerate(meta["gestures"]):
+        table[int(g)] = i
+    return table
+
+
+class ErrorStage:
+    """The error detector over a stream's windows: raw frames and recognized gesture ids of
+    each window in, P(current gesture erroneous) per frame out (the state carried)."""
+
+    def __init__(
+        self,
+        graph: ErrorGraph,
+        meta: Mapping[str, Any],
+        parts: Sequence[str],
+        window: int,
+        backend: str = "eager",
+    ) -> None:
+        own = [str(p) for p in meta["features"]]
+        if own != list(parts):
+            raise ConfigError(
+                f"error model features {own} vs the stream's {list(parts)}: train the error "
+                "detector on the recognizer's features"
+            )
+        self.graph, self.meta = graph, dict(meta)
+        self.mean = np.asarray(meta["scaler_mean"], np.float32)
+        self.scale = np.asarray(meta["scaler_scale"], np.float32)
+        self.heads = gesture_heads(meta)
+        self.window = int(window)
+        d = len(self.mean)
+        self._x = np.zeros((1, self.window, d), np.float32)
+        self._g = np.zeros((1, self.window), np.int64)
+        self._e = np.zeros((1, self.window), np.float32)
+        self._index = np.arange(self.window, dtype=np.int64)
+        self._runner = StateRunner(graph, backend, (self._x, self._g, self._e))
+        self.reset()
+
+    def reset(self) -> None:
+        """A new recording: initial state, no gesture running."""
+        self._runner.reset()
+        self._last_id = -1  # gesture id of the last frame seen
+        self._run = 0  # frames of that gesture before the next frame
+
+    def _fill(
+        self, raw: np.ndarray, ids: np.ndarray, x: np.ndarray, g: np.ndarray, e: np.ndarray
+    ) -> None:
+        np.subtract(raw, self.mean, out=x)
+        np.divide(x, self.scale, out=x)
+        np.take(self.heads, ids, out=g)
+        frames = frames_in_gesture(ids, self._last_id, self._run, self._index[: len(ids)])
+        np.multiply(frames, 1.0 / FPS, out=e, casting="unsafe")
+        e[g < 0] = 0.0  # as the training: no time outside a gesture with a head
+        self._last_id, self._run = int(ids[-1]), int(frames[-1]) + 1
+
+    def window_probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """``[W]`` probabilities of one full window (raw frames ``[W, D]``, gesture ids ``[W]``);
+        the array is reused by the next call."""
+        self._fill(raw, ids, self._x[0], self._g[0], self._e[0])
+        return self._runner()[0][0]
+
+    def tail_probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """Probabilities of a partial window (the stream's tail), from the carried state."""
+        n = len(ids)
+        x = np.zeros((1, n, len(self.mean)), np.float32)
+        g, e = np.zeros((1, n), np.int64), np.zeros((1, n), np.float32)
+        self._fill(raw, ids, x[0], g[0], e[0])
+        state = tuple(torch.from_numpy(s.copy()) for s in self._runner.state)
+        with torch.inference_mode():
+            prob = self.graph(*map(torch.from_numpy, (x, g, e)), *state)[0]
+        return prob[0].numpy().copy()
+
+
+def frames_in_gesture(
+    ids: np.ndarray, last_id: int, run: int, index: np.ndarray | None = None
+) -> np.ndarray:
+    """Frames since each frame's gesture began (0 on its first frame), from the last change
+    of gesture id in ``ids`` or, before any, continuing a run of ``run`` frames of ``last_id``
+    (the previous window's)."""
+    n = len(ids)
+    index = np.arange(n, dtype=np.int64) if index is None else index
+    prev = np.empty(n, np.int64)
+    prev[0] = last_id
+    prev[1:] = ids[:-1]
+    began = np.maximum.accumulate(np.where(ids != prev, index, -1))
+    return np.where(began < 0, run + index, index - began)
+
+
+def recording_probabilities(
+    graph: ErrorGraph, meta: Mapping[str, Any], raw: np.ndarray, ids: np.ndarray
+) -> np.ndarray:
+    """P(current gesture erroneous) ``[T]`` of a whole recording (raw frames ``[T, D]``, gesture
+    ids ``[T]``) in one causal pass: what the stream gives window by window."""
+    mean = np.asarray(meta["scaler_mean"], np.float32)
+    scale = np.asarray(meta["scaler_scale"], np.float32)
+    ids = np.asarray(ids, np.int64)
+    x = ((np.asarray(raw, np.float32) - mean) / scale).astype(np.float32)[None]
+    g = gesture_heads(meta)[ids][None]
+    e = (frames_in_gesture(ids, -1, 0) / FPS).astype(np.float32)[None]
+    e[g < 0] = 0.0
+    with torch.inference_mode():
+        prob = graph(
+            *map(torch.from_numpy, (x, g, e)), *map(torch.from_numpy, initial_state(graph))
+        )[0]
+    return prob[0].numpy().copy()
+
+
+def alarm_threshold_of(checkpoint: str | Path, fold: str) -> float | None:
+    """The alarm threshold fold ``fold`` of an errors run chose on its training users (the
+    ``thresholds.alarm`` of the fold record beside ``checkpoint``), None without one."""
+    from surgact.experiment.run_folder import RunFolder
+
+    folds = RunFolder.of_folds(Path(checkpoint).parents[2])
+    if not folds.fold_record(fold).is_file():
+        return None
+    alarm = (folds.read_fold(fold).get("thresholds") or {}).get("alarm")
+    return None if alarm is None else float(alarm)
+
+
+def error_models(run_dir: str | Path, folds: Sequence[str]) -> list[tuple[ErrorGraph, dict]]:
+    """The error detectors of ``folds`` of a ``model=errors_online`` run (one line when a fold
+    has none)."""
+    from surgact.runtime.run_folder import fold_checkpoint
+
+    out = []
+    for fold in folds:
+        path = fold_checkpoint(run_dir, fold)
+        if not path.is_file():
+            raise ConfigError(
+                f"--errors-run {run_dir}: no checkpoint of fold {fold} ({path}); the errors run "
+                "needs the folds the recognizer uses"
+            )
+        out.append(load_error_model(path))
+    return out
+
+
+def kinematic_frames(meta: Mapping[str, Any], kinematics: np.ndarray, source: str) -> np.ndarray:
+    """The error detector's raw frame features ``[T, D]`` from a recording's 76 kinematic
+    columns (kinematic feature parts only)."""
+    from surgact.data.features import KINEMATIC_PARTS
+
+    parts = [str(p) for p in meta["features"]]
+    other = [p for p in parts if p not in KINEMATIC_PARTS]
+    if other:
+        raise ConfigError(
+            f"{source}: the error detector reads {other}, which a kinematics file does not have"
+        )
+    return np.concatenate([kinematics[:, list(KINEMATIC_PARTS[p])] for p in parts], axis=1).astype(
+        np.float32
+    )

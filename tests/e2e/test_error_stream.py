@@ -1,0 +1,128 @@
+"""The online error detector in the live path: a tiny recognition run and a tiny
+``model=errors_online`` run on the same synthetic data, streamed together, exported and applied
+by ``surgact predict``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from factories import TINY_RUN, compose_cfg
+
+from surgact.commands.export import export_run
+from surgact.commands.stream import agreement, load_trial, replay
+from surgact.errors import ConfigError
+from surgact.experiment import loop
+from surgact.runtime.backends import PARITY_TOLERANCE
+from surgact.runtime.error_stream import recording_probabilities
+from surgact.runtime.pipeline import StreamingPipeline
+
+pytestmark = pytest.mark.slow
+FOLD = "B"
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    out = tmp_path_factory.mktemp("error_stream_runs")
+    rec, err = out / "rec", out / "err"
+    small = ["model.net.d_model=16", "model.net.n_layers=1", "model.net.ff_dim=32"]
+    loop.run(compose_cfg(*TINY_RUN, "features=k14", *small, "model.net.tcn_channels=[16]", out=rec))
+    loop.run(compose_cfg(*TINY_RUN, "task=errors", "model=errors_online", "features=k14", out=err))
+    return {"rec": rec, "err": err}
+
+
+def _test_trial(run: Path) -> str:
+    from surgact.runtime.run_folder import run_header
+
+    return str(run_header(run, FOLD)["fold"]["test"][0])
+
+
+def _stream(runs: dict[str, Path], backend: str = "eager"):  # noqa: ANN202
+    pipe = StreamingPipeline.from_run(runs["rec"], FOLD, backend, errors_run=runs["err"])
+    trial = _test_trial(runs["rec"])
+    features, positions = load_trial(runs["rec"], FOLD, trial)
+    results, tail = replay(pipe, features, positions)
+    return pipe, trial, features, results, tail
+
+
+@pytest.mark.parametrize("backend", ["eager", "export", "onnx"])
+def test_stream_gives_the_error_probability_of_one_causal_pass(
+    runs: dict[str, Path], backend: str
+) -> None:
+    pipe, trial, features, results, tail = _stream(runs, backend)
+    assert all(r.error_probs is not None and len(r.error_probs) == pipe.window for r in results)
+    assert results[0].error_probability == pytest.approx(float(results[0].error_probs[-1]))
+    done = [*results, *([tail] if tail is not None else [])]
+    streamed = np.concatenate([r.error_probs for r in done])
+    ids = np.concatenate([r.gesture_ids for r in done])
+    assert len(streamed) == len(features)
+    offline = recording_probabilities(pipe.errors.graph, pipe.errors.meta, features, ids)
+    np.testing.assert_allclose(streamed, offline, atol=1e-5)
+    assert np.ptp(streamed) > 0  # a trace that moves, not a constant
+    report = agreement(pipe, trial, results, tail, runs["rec"], features)["errors"]
+    assert report["max_diff_vs_pass"] <= 1e-5 and report["alarm_threshold"] is not None
+
+
+def test_error_probability_at_t_ignores_later_frames(runs: dict[str, Path]) -> None:
+    """Frames after a window do not change that window's error probabilities (the
+    recognizer's labels of a window depend on the window's frames only; the detector is
+    causal)."""
+    pipe, _, features, results, _ = _stream(runs)
+    cut = 2 * pipe.window
+    changed = features.copy()
+    changed[cut:] = changed[cut:][::-1] * 3.0 + 1.0
+    pipe.reset()
+    again = [pipe.push(f) for f in changed]
+    again = [r for r in again if r is not None]
+    before = np.concatenate([r.error_probs for r in results[:2]])
+    np.testing.assert_array_equal(np.concatenate([r.error_probs for r in again[:2]]), before)
+    later = np.concatenate([r.error_probs for r in again[2:]])
+    assert not np.allclose(later, np.concatenate([r.error_probs for r in results[2:]]))
+
+
+def test_detector_of_another_fold_is_refused(runs: dict[str, Path], tmp_path: Path) -> None:
+    from surgact.runtime.run_folder import fold_checkpoint
+
+    other = compose_cfg(
+        *TINY_RUN, "task=errors", "model=errors_online", "features=k14", "fold=C", out=tmp_path
+    )
+    loop.run(other)
+    with pytest.raises(ConfigError, match="pair the same fold"):
+        StreamingPipeline.from_checkpoints(
+            fold_checkpoint(runs["rec"], FOLD), errors=fold_checkpoint(tmp_path, "C")
+        )
+
+
+def test_export_writes_the_detector_with_parity(runs: dict[str, Path], tmp_path: Path) -> None:
+    report = export_run(runs["rec"], FOLD, tmp_path / "x", errors_run=runs["err"])
+    assert {"errors.pt2", "errors.onnx", "errors.b1.onnx"} <= set(report["files"])
+    parity = report["parity"]["errors"]
+    assert set(parity) == {"export", "onnx", "onnx_static"}
+    assert max(max(d.values()) for d in parity.values()) <= PARITY_TOLERANCE
+    assert report["meta"]["errors"]["test_user"] == FOLD
+
+
+def test_predict_writes_the_error_column_and_band(runs: dict[str, Path], tmp_path: Path) -> None:
+    from surgact.commands.predict import main as predict_main
+    from surgact.runtime.error_stream import error_models, kinematic_frames
+    from surgact.runtime.run_folder import run_header
+    from surgact.utils.registry import build_source
+
+    header = run_header(runs["rec"], FOLD)
+    trial = _test_trial(runs["rec"])
+    source = build_source(header["config"]["data"]["source"], "test")
+    kin = next(t for t in source.load(["kinematics"]) if t.name == trial).kinematics
+    path = tmp_path / f"{trial}.txt"
+    np.savetxt(path, kin, fmt="%.6f")
+    out = tmp_path / "out"
+    args = ["--run", str(runs["rec"]), "--kinematics", str(path), "--out", str(out)]
+    assert predict_main([*args, "--fold", FOLD, "--raw", "--errors-run", str(runs["err"])]) == 0
+    table = np.genfromtxt(out / f"{trial}_probabilities.csv", delimiter=",", names=True)
+    assert "error" in table.dtype.names
+    labels = np.loadtxt(out / f"{trial}.txt", dtype=str)
+    ids = np.concatenate([[int(g[1:])] * (int(e) - int(s) + 1) for s, e, g in labels])
+    graph, meta = error_models(runs["err"], [FOLD])[0]
+    expect = recording_probabilities(graph, meta, kinematic_frames(meta, kin, str(path)), ids)
+    np.testing.assert_allclose(table["error"], expect, atol=1e-5)
+    assert (out / f"{trial}.png").stat().st_size > 0
