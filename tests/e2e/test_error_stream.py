@@ -126,3 +126,24 @@ def test_predict_writes_the_error_column_and_band(runs: dict[str, Path], tmp_pat
     expect = recording_probabilities(graph, meta, kinematic_frames(meta, kin, str(path)), ids)
     np.testing.assert_allclose(table["error"], expect, atol=1e-5)
     assert (out / f"{trial}.png").stat().st_size > 0
+
+
+def test_end_to_end_scores_with_the_training_users_thresholds(runs: dict[str, Path]) -> None:
+    """The e2e evaluation's transcript pass reproduces the errors run's own test scores; the
+    recognized pass uses the same thresholds, which the fold record says were chosen on the
+    training users' trials."""
+    from surgact.commands.errors_e2e import evaluate, fold_thresholds
+    from surgact.experiment.run_folder import RunFolder
+
+    report = evaluate(runs["err"], runs["rec"])
+    record = RunFolder(runs["err"]).read_fold(FOLD)
+    fold = report["folds"][FOLD]
+    assert fold["transcript"]["metrics"]["auc"] == pytest.approx(record["metrics"]["auc"], abs=1e-6)
+    for key in ("alarm/flagged", "alarm/false_alarms"):
+        assert fold["transcript"]["metrics"][key] == pytest.approx(record["metrics"][key])
+    decision, _ = fold_thresholds(record)
+    assert all(s["pred"] == int(s["prob"] >= decision) for s in fold["recognized"]["segments"])
+    shares = [s["recognized_share"] for s in fold["recognized"]["segments"]]
+    assert 0.0 <= min(shares) and max(shares) <= 1.0
+    with pytest.raises(ConfigError, match="training-user thresholds"):
+        fold_thresholds({**record, "thresholds": {"decision": 0.5, "alarm": 0.5, "chosen_on": "x"}})

@@ -1,0 +1,112 @@
+"""What the online error detector adds to a streaming push.
+
+    python -m surgact.commands.bench_errors --run REC --errors-run ERR --fold B [--n 300]
+
+Per backend, the same recognition run's pipeline without and with the fold's error detector
+(``model=errors_online``), fed the same random frames, in interleaved blocks (so a change of the
+machine's load hits both alike): wall-clock and CPU-time percentiles of the pushes that complete
+a window (where the detector runs, over the window's 30 frames) and of all pushes; then the
+detector's window step alone. Prints a row per measurement; ``--out`` writes them as JSON with
+the machine (CPU, load average, versions, commit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+import numpy as np
+
+from surgact.runtime.backend_names import BACKENDS
+
+
+def _push_times(pipe: Any, frames: np.ndarray) -> tuple[list[float], list[float], list[float]]:
+    """Wall ms of every push, wall ms and CPU ms of the pushes that complete a window."""
+    every, window, cpu = [], [], []
+    for frame in frames:
+        t0, c0 = time.perf_counter(), time.thread_time_ns()
+        done = pipe.push(frame)
+        ms, cpu_ms = (time.perf_counter() - t0) * 1e3, (time.thread_time_ns() - c0) / 1e6
+        every.append(ms)
+        if done is not None:
+            window.append(ms)
+            cpu.append(cpu_ms)
+    return every, window, cpu
+
+
+def rows(run: str, errors_run: str, fold: str, backend: str, n_windows: int) -> list[dict]:
+    from surgact.runtime.pipeline import StreamingPipeline
+    from surgact.utils.latency import percentiles, timed
+
+    plain = StreamingPipeline.from_run(run, fold, backend, 1)
+    with_errors = StreamingPipeline.from_run(run, fold, backend, 1, errors_run=errors_run)
+    W = plain.window
+    rng = np.random.default_rng(0)
+    scale = np.asarray(plain.rec_meta["scaler_scale"], np.float32)
+    mean = np.asarray(plain.rec_meta["scaler_mean"], np.float32)
+    times: dict[str, dict[str, list[float]]] = {
+        k: {"every": [], "window": [], "cpu": []} for k in ("plain", "errors")
+    }
+    block = 20 * W
+    for pipe in (plain, with_errors):  # warm-up
+        _push_times(pipe, mean + scale * rng.standard_normal((2 * W, plain.in_dim), np.float32))
+    while len(times["errors"]["window"]) < n_windows:
+        frames = mean + scale * rng.standard_normal((block, plain.in_dim), np.float32)
+        for name, pipe in (("plain", plain), ("errors", with_errors)):
+            for key, got in zip(("every", "window", "cpu"), _push_times(pipe, frames), strict=True):
+                times[name][key] += got
+    out = []
+    for name in ("plain", "errors"):
+        t = times[name]
+        out.append(
+            {
+                "backend": backend,
+                "pipeline": "recognition" if name == "plain" else "recognition + errors",
+                "window_push": percentiles(t["window"]),
+                "window_push_cpu_p50_ms": float(np.percentile(t["cpu"], 50)),
+                "every_push": percentiles(t["every"]),
+            }
+        )
+    stage = with_errors.errors
+    raw = mean + scale * rng.standard_normal((W, plain.in_dim), np.float32)
+    ids = np.full(W, int(plain.classes[0]), np.int64)
+    alone = timed(lambda: stage.window_probabilities(raw, ids), n_runs=max(n_windows, 50))
+    out.append({"backend": backend, "pipeline": "error stage alone (one window)", **alone})
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="bench_errors", description=__doc__.split("\n")[0])
+    parser.add_argument("--run", required=True, help="a recognition run (the stream's recognizer)")
+    parser.add_argument("--errors-run", required=True, help="a model=errors_online run")
+    parser.add_argument("--fold", required=True)
+    parser.add_argument("--backends", default="eager,onnx", help=f"comma list of {BACKENDS}")
+    parser.add_argument("--n", type=int, default=300, help="windows timed per pipeline")
+    parser.add_argument("--out", default=None, help="write the rows as JSON here")
+    args = parser.parse_args(argv)
+    from surgact.utils.provenance import machine, write_json_atomic
+
+    report = []
+    for backend in args.backends.split(","):
+        for row in rows(args.run, args.errors_run, args.fold, backend, args.n):
+            report.append(row)
+            if "window_push" in row:
+                w, e = row["window_push"], row["every_push"]
+                print(
+                    f"{backend:<6} {row['pipeline']:<22} window push p50 {w['p50_ms']:.3f} ms "
+                    f"(cpu {row['window_push_cpu_p50_ms']:.3f}), p90 {w['p90_ms']:.3f}; "
+                    f"every push p50 {e['p50_ms']:.4f} mean {e['mean_ms']:.4f} ms"
+                )
+            else:
+                print(
+                    f"{backend:<6} {row['pipeline']:<22} p50 {row['p50_ms']:.3f} ms "
+                    f"(cpu {row['cpu_p50_ms']:.3f}), p90 {row['p90_ms']:.3f}"
+                )
+    if args.out:
+        write_json_atomic(args.out, {"machine": machine(), "rows": report})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

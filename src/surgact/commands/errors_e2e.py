@@ -1,0 +1,207 @@
+"""End-to-end online error detection: the gestures a fold's real-time recognizer recognized, not
+the transcript's, drive the fold's online error detector.
+
+    python -m surgact.commands.errors_e2e --errors-run ERR --recognition-run REC --out FILE.json
+
+For every fold both runs finished: the test trials' per-frame gestures are the recognition
+run's recorded offline predictions (its fold record; a causal recognizer's offline predictions
+are what it streams), -1 outside the transcript's span; the error detector runs over each whole
+test trial in one causal pass (:func:`surgact.runtime.error_stream.recording_probabilities`,
+what the stream gives window by window). Each labelled segment (transcript boundaries, as in
+``task=errors``) is scored with its probability at its last frame (AUC, F1, balanced accuracy at
+the fold's decision threshold) and frame by frame against the fold's alarm threshold (flagged
+before the end, false alarms, time to alarm). Both thresholds are those the errors run chose on
+its training users' validation trials (its fold record): nothing of the test user reaches
+them. The same pass with the transcript's gestures is scored beside, as a check of the path
+(it reproduces the errors run's own scores).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from surgact.errors import ConfigError
+
+
+def fold_thresholds(record: dict[str, Any]) -> tuple[float, float]:
+    """The decision and alarm thresholds of an errors_online fold record (chosen on its
+    training users' trials: the record says where)."""
+    thresholds = record.get("thresholds") or {}
+    if "alarm" not in thresholds or "training users" not in str(thresholds.get("chosen_on")):
+        raise ConfigError("not an errors_online fold record with training-user thresholds")
+    return float(thresholds["decision"]), float(thresholds["alarm"])
+
+
+def recognized_ids(trial: Any, pred: list[int], classes: list[int]) -> np.ndarray:
+    """Gesture ids ``[T]`` of a whole trial from a recognizer's predictions over its labelled
+    frames (class indices), -1 elsewhere."""
+    mask = trial.labeled_mask()
+    if int(mask.sum()) != len(pred):
+        raise ConfigError(
+            f"{trial.name}: {len(pred)} recognized frames for {int(mask.sum())} labelled ones "
+            "(the recognition run saw other data)"
+        )
+    ids = np.full(trial.n_frames, -1, np.int64)
+    ids[mask] = np.asarray(classes, np.int64)[np.asarray(pred, np.int64)]
+    return ids
+
+
+def score_fold(
+    graph: Any,
+    meta: dict[str, Any],
+    trials: list[Any],
+    recognized: dict[str, np.ndarray],
+    thresholds: tuple[float, float],
+) -> dict[str, Any]:
+    """Scores of one fold's test trials with recognized and with transcript gestures."""
+    from surgact.data.features import frame_features
+    from surgact.metrics.errors import alarm_scores, error_scores, first_alarm
+    from surgact.runtime.error_stream import recording_probabilities
+
+    decision, alarm = thresholds
+    parts = [str(p) for p in meta["features"]]
+    out: dict[str, Any] = {}
+    for source in ("recognized", "transcript"):
+        traces, labels, gestures, segments = [], [], [], []
+        for t in trials:
+            ids = recognized[t.name] if source == "recognized" else transcript_ids(t)
+            prob = recording_probabilities(graph, meta, frame_features(t, parts), ids)
+            for s in t.error_labels or []:
+                if s.gesture not in meta["gestures"]:
+                    continue
+                trace = prob[s.start - 1 : s.end]
+                traces.append(trace)
+                labels.append(int(s.erroneous))
+                gestures.append(int(s.gesture))
+                segments.append(
+                    {
+                        "trial": t.name,
+                        "gesture": int(s.gesture),
+                        "start": s.start,
+                        "end": s.end,
+                        "label": int(s.erroneous),
+                        "prob": float(prob[s.end - 1]),
+                        "pred": int(prob[s.end - 1] >= decision),
+                        "recognized_share": float(np.mean(ids[s.start - 1 : s.end] == s.gesture)),
+                        "alarm_frame": first_alarm(trace, alarm),
+                    }
+                )
+        ends = np.array([tr[-1] for tr in traces])
+        scores = error_scores(ends, np.array(labels), decision, np.array(gestures))
+        scores.update({f"alarm/{k}": v for k, v in alarm_scores(traces, labels, alarm).items()})
+        out[source] = {"metrics": scores, "segments": segments}
+    return out
+
+
+def transcript_ids(trial: Any) -> np.ndarray:
+    """The transcript's gesture ids ``[T]``, -1 outside its segments (as the training saw)."""
+    ids = np.asarray(trial.gestures, np.int64).copy()
+    ids[~trial.labeled_mask()] = -1
+    return ids
+
+
+def evaluate(errors_run: Path, recognition_run: Path) -> dict[str, Any]:
+    from surgact.data.features import modalities_for
+    from surgact.experiment.run_folder import RunFolder
+    from surgact.runtime.error_stream import load_error_model
+    from surgact.runtime.run_folder import fold_checkpoint, run_header
+    from surgact.utils.registry import build_source
+
+    err_folder, rec_folder = RunFolder(errors_run), RunFolder(recognition_run)
+    folds = sorted(
+        f.name.removeprefix("fold_").removesuffix(".json")
+        for f in (errors_run / "folds").glob("fold_*.json")
+    )
+    folds = [f for f in folds if rec_folder.fold_record(f).is_file()]
+    if not folds:
+        raise ConfigError(f"{errors_run} and {recognition_run}: no fold both finished")
+    header = run_header(errors_run, folds[0])
+    config = header["config"]
+    source = build_source(config["data"]["source"], f"{header['_path']}: config.data.source")
+    parts = list(config["features"]["parts"])
+    trials = {t.name: t for t in source.load([*modalities_for(parts), "errors"])}
+    report: dict[str, Any] = {
+        "errors_run": str(errors_run),
+        "recognition_run": str(recognition_run),
+    }
+    report["folds"] = {}
+    for fold in folds:
+        record = err_folder.read_fold(fold)
+        rec = rec_folder.read_fold(fold)
+        if rec["test_user"] != fold or list(rec["fold"]["test"]) != list(record["fold"]["test"]):
+            raise ConfigError(f"fold {fold}: the two runs test different trials")
+        graph, meta = load_error_model(fold_checkpoint(errors_run, fold))
+        classes = (
+            [int(c) for c in rec["classes"]] if "classes" in rec else config["data"]["classes"]
+        )
+        test = [trials[n] for n in record["fold"]["test"]]
+        recognized = {
+            t.name: recognized_ids(t, rec["predictions"][t.name]["pred"], classes) for t in test
+        }
+        scored = score_fold(graph, meta, test, recognized, fold_thresholds(record))
+        scored["thresholds"] = record["thresholds"]
+        scored["errors_run_auc"] = record["metrics"].get("auc")
+        report["folds"][fold] = scored
+    return report
+
+
+def pooled_alarms(segments: list[dict[str, Any]]) -> dict[str, float]:
+    """Alarm scores over the segments of several folds (each at its own fold's threshold)."""
+    from surgact.data.trial import FPS
+
+    err = [s for s in segments if s["label"]]
+    norm = [s for s in segments if not s["label"]]
+    hit = [s for s in err if s["alarm_frame"] is not None]
+    return {
+        "alarm/flagged": len(hit) / len(err) if err else float("nan"),
+        "alarm/false_alarms": (
+            sum(s["alarm_frame"] is not None for s in norm) / len(norm) if norm else float("nan")
+        ),
+        "alarm/alarm_ms": float(np.mean([s["alarm_frame"] * 1000.0 / FPS for s in hit]))
+        if hit
+        else float("nan"),
+        "alarm/alarm_share": float(
+            np.mean([(s["alarm_frame"] + 1) / (s["end"] - s["start"] + 1) for s in hit])
+        )
+        if hit
+        else float("nan"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="errors_e2e", description=__doc__.split("\n")[0])
+    parser.add_argument("--errors-run", required=True, help="a model=errors_online run")
+    parser.add_argument("--recognition-run", required=True, help="a causal recognition run")
+    parser.add_argument("--out", required=True, help="the report (JSON)")
+    args = parser.parse_args(argv)
+    from surgact.metrics.errors import pooled_scores
+    from surgact.utils.provenance import provenance, refuse_existing, write_json_atomic
+
+    refuse_existing([args.out])
+    report = evaluate(Path(args.errors_run), Path(args.recognition_run))
+    report["provenance"] = provenance()
+    for source in ("recognized", "transcript"):
+        segs = [s for f in report["folds"].values() for s in f[source]["segments"]]
+        report[f"pooled_{source}"] = {**pooled_scores(segs), **pooled_alarms(segs)}
+        for fold, f in report["folds"].items():
+            m = f[source]["metrics"]
+            print(
+                f"{source:<10} fold {fold}: AUC {m['auc']:.3f} F1 {m['f1']:.3f} flagged "
+                f"{m['alarm/flagged']:.2f} false alarms {m['alarm/false_alarms']:.2f} "
+                f"alarm {m['alarm/alarm_ms']:.0f} ms"
+            )
+        pooled = report[f"pooled_{source}"]
+        print(
+            f"{source:<10} pooled AUC {pooled['auc']:.3f} F1 {pooled['f1']:.3f} flagged "
+            f"{pooled['alarm/flagged']:.2f} false alarms {pooled['alarm/false_alarms']:.2f}"
+        )
+    write_json_atomic(args.out, report)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
