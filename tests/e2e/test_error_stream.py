@@ -147,3 +147,26 @@ def test_end_to_end_scores_with_the_training_users_thresholds(runs: dict[str, Pa
     assert 0.0 <= min(shares) and max(shares) <= 1.0
     with pytest.raises(ConfigError, match="training-user thresholds"):
         fold_thresholds({**record, "thresholds": {"decision": 0.5, "alarm": 0.5, "chosen_on": "x"}})
+
+
+def test_end_to_end_thresholds_ignore_the_test_users_gestures(
+    runs: dict[str, Path], tmp_path: Path
+) -> None:
+    """Other recognized gestures of the test user change its scores, not the thresholds."""
+    import json
+    import shutil
+
+    from surgact.commands.errors_e2e import evaluate
+
+    rec = tmp_path / "rec"
+    shutil.copytree(runs["rec"], rec, symlinks=True)
+    path = rec / "folds" / f"fold_{FOLD}.json"
+    record = json.loads(path.read_text())
+    for entry in record["predictions"].values():
+        entry["pred"] = [(p + 1) % len(record["classes"]) for p in entry["pred"]]
+    path.write_text(json.dumps(record))
+    a = evaluate(runs["err"], runs["rec"])["folds"][FOLD]
+    b = evaluate(runs["err"], rec)["folds"][FOLD]
+    assert a["thresholds"] == b["thresholds"]
+    probs = [[s["prob"] for s in f["recognized"]["segments"]] for f in (a, b)]
+    assert probs[0] != probs[1]
