@@ -41,8 +41,13 @@ class SegmentErrorNet(nn.Module):
         n_layers: int,
         hidden: int,
         dropout: float,
+        input_stats: bool = False,
     ) -> None:
+        """``input_stats``: the segment's per-feature mean, std, min, max, first and last value
+        (of the resampled input, as the HGB baseline's summary) go to the heads beside the
+        trunk's pooled features."""
         super().__init__()
+        self.input_stats = bool(input_stats)
         layers: list[nn.Module] = []
         width = in_dim
         for i in range(n_layers):
@@ -62,7 +67,9 @@ class SegmentErrorNet(nn.Module):
             width = channels
         self.trunk = nn.Sequential(*layers)
         self.embed = nn.Sequential(
-            nn.Linear(2 * channels + 1 + n_gestures, hidden), nn.ReLU(), nn.Dropout(dropout)
+            nn.Linear(2 * channels + 1 + n_gestures + 6 * in_dim * self.input_stats, hidden),
+            nn.ReLU(),
+            nn.Dropout(dropout),
         )
         self.n_gestures, self.n_modes = n_gestures, n_modes
         self.error_head = nn.Linear(hidden, n_gestures)
@@ -74,6 +81,9 @@ class SegmentErrorNet(nn.Module):
         """``x [B, L, D]`` -> error logits ``[B]`` and mode logits ``[B, M]`` (or None)."""
         h = self.trunk(x.transpose(1, 2))
         pooled = torch.cat([h.mean(2), h.amax(2), log_duration[:, None]], dim=1)
+        if self.input_stats:
+            stats = (x.mean(1), x.std(1), x.amin(1), x.amax(1), x[:, 0], x[:, -1])
+            pooled = torch.cat([pooled, *stats], dim=1)
         onehot = F.one_hot(gesture, self.n_gestures).to(x.dtype)
         z = self.embed(torch.cat([pooled, onehot], dim=1))
         rows = torch.arange(len(gesture))
