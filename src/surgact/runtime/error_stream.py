@@ -8,8 +8,8 @@ trial's frames in steps from ``initial_state()`` gives the offline per-frame pro
 
 :class:`ErrorStage` is what :class:`surgact.runtime.pipeline.StreamingPipeline` runs on each
 completed window: the window's raw frames and recognized gesture ids in, P(the current gesture
-is erroneous) at each of its frames out, over fixed buffers (a
-:class:`~surgact.runtime.state.StateRunner`: nothing allocated per window). The time since the
+is erroneous) at each of its frames out; the graph reads fixed input and state buffers (a
+:class:`~surgact.runtime.state.StateRunner`), filled in place. The time since the
 gesture began is counted from the recognized gestures, across windows, as the training counted
 it from the transcript's.
 """
