@@ -19,8 +19,9 @@ from surgact.models.recognition_offline import (
     layer_futures,
     stage_futures,
 )
-from surgact.runtime.bounded_stream import load_bounded_step, stream_trial
+from surgact.runtime.bounded_stream import stream_trial
 from surgact.runtime.pipeline import StreamingPipeline
+from surgact.runtime.run_folder import load_bounded_step
 
 
 def make_net(

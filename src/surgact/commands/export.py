@@ -140,7 +140,7 @@ def export_bounded(checkpoint: Path, out: Path, overwrite: bool = False) -> dict
     ``recognition.pt2`` (``torch.export``) and ``recognition.b1.onnx`` (static shapes), plus
     ``meta.json``: the fold's meta and the parity of the written files against eager over a
     streamed random trial (every block, the tail flushed)."""
-    from surgact.runtime.bounded_stream import load_bounded_step
+    from surgact.runtime.run_folder import load_bounded_step
 
     step, meta = load_bounded_step(checkpoint)
     path = {"export": out / "recognition.pt2", "onnx_static": out / "recognition.b1.onnx"}

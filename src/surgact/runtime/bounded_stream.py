@@ -19,7 +19,6 @@ probability, as :meth:`~surgact.models.recognition_offline.OfflineEnsemble.predi
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -29,7 +28,6 @@ from torch import nn
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import read_checkpoint
 from surgact.models.recognition_offline import OfflineEnsemble, OfflineRecognizer
-from surgact.runtime.run_folder import load_recognition
 from surgact.runtime.state import StateRunner
 
 NOT_ENDED = 2**40  # ``end`` while the trial is still running
@@ -201,13 +199,3 @@ def checkpoint_future(path: str | Path) -> int | None:
     if not str(net.get("_target_", "")).startswith("surgact.models.recognition_offline."):
         return None
     return None if net.get("future") is None else int(net["future"])
-
-
-def load_bounded_step(path: str | Path) -> tuple[BoundedFutureStep, dict[str, Any]]:
-    """The streaming step and meta (the fold's normalizer: ``scaler_mean`` / ``scaler_scale``,
-    features, classes) of a bounded-future ``model=recognition_offline`` checkpoint, through the
-    runtime's one loader (:func:`surgact.runtime.run_folder.load_recognition`)."""
-    graph, meta = load_recognition(path)
-    if not isinstance(graph, BoundedFutureStep):
-        raise ConfigError(f"checkpoint {path}: not a bounded-future offline recognizer")
-    return graph, meta

@@ -129,3 +129,15 @@ def load_prediction(path: str | Path) -> tuple[PredictionGraph, dict[str, Any]]:
         module.net, module.target_mean, module.target_std, offset, int(module.hparams.obs)
     ).eval()
     return graph, meta
+
+
+def load_bounded_step(path: str | Path) -> tuple[BoundedFutureStep, dict[str, Any]]:
+    """The streaming step and meta (the fold's normalizer: ``scaler_mean`` / ``scaler_scale``,
+    features, classes) of a bounded-future ``model=recognition_offline`` checkpoint, through the
+    runtime's one loader (:func:`load_recognition`)."""
+    from surgact.runtime.bounded_stream import BoundedFutureStep
+
+    graph, meta = load_recognition(path)
+    if not isinstance(graph, BoundedFutureStep):
+        raise ConfigError(f"checkpoint {path}: not a bounded-future offline recognizer")
+    return graph, meta

@@ -77,7 +77,9 @@ def rows(run: str, errors_run: str, fold: str, backend: str, n_windows: int) -> 
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m surgact.commands.bench.errors", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m surgact.commands.bench.errors", description=__doc__.split("\n")[0]
+    )
     parser.add_argument("--run", required=True, help="a recognition run (the stream's recognizer)")
     parser.add_argument("--errors-run", required=True, help="a model=errors_online run")
     parser.add_argument("--fold", required=True)

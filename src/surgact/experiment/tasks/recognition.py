@@ -46,7 +46,9 @@ def run_fold(
     trials, ctx_info = with_inferred_context(cfg, trials, user, data_hash)  # feature part ci
     distilled: dict[str, Any] = {}
     if teacher.enabled(cfg):  # the fold's offline teacher, cached: before the student's seed
-        teacher_net, distilled["teacher"] = teacher.fold_teacher(cfg, trials, user, data_hash)
+        teacher_net, distilled["teacher"] = teacher.fold_teacher(
+            cfg, trials, user, data_hash, run_fold
+        )
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     dm = build_datamodule(cfg, trials, user, "recognition")
     ctx_metrics: dict[str, float] = {}

@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -75,13 +76,13 @@ def teacher_config(cfg: DictConfig, data_hash: str) -> tuple[DictConfig, str]:
 
 
 def fold_teacher(
-    cfg: DictConfig, trials: list[Trial], user: str, data_hash: str
+    cfg: DictConfig, trials: list[Trial], user: str, data_hash: str, run_fold: Callable[..., Any]
 ) -> tuple[nn.Module, dict[str, Any]]:
-    """The fold's teacher network (eval mode, frozen), trained first when it is not cached, and
-    what was used (checkpoint, key, whether it was trained now)."""
+    """The fold's teacher network (eval mode, frozen), trained first by ``run_fold`` (the
+    recognition task's fold runner) when it is not cached, and what was used (checkpoint, key,
+    whether it was trained now)."""
     from surgact.experiment.checkpoints import load_module
     from surgact.experiment.fold_resume import resume_checkpoint
-    from surgact.experiment.tasks import recognition
     from surgact.models.recognition_offline import OfflineRecognitionModule
 
     teacher_cfg, key = teacher_config(cfg, data_hash)
@@ -93,7 +94,7 @@ def fold_teacher(
         log.info("fold %s: training the offline teacher %s first", user, fold_dir)
         folder.root.mkdir(parents=True, exist_ok=True)
         write_json_atomic(folder.root / "teacher.json", {"key": key, "config": _plain(teacher_cfg)})
-        result = recognition.run_fold(teacher_cfg, trials, user, fold_dir, data_hash)
+        result = run_fold(teacher_cfg, trials, user, fold_dir, data_hash)
         write_json_atomic(folder.fold_record(user), result)
         if not path.is_file():
             raise ConfigError(f"offline teacher {fold_dir} kept no checkpoint at {path}")
