@@ -15,7 +15,7 @@ from omegaconf import OmegaConf
 
 from surgact.errors import ConfigError
 from surgact.experiment.loop import run
-from surgact.experiment.tasks import fold_runner
+from surgact.experiment.preflight import preflight
 from surgact.experiment.tasks.baselines import run_fold
 
 SMALL = [
@@ -103,7 +103,7 @@ def test_hgb_on_the_mini_fixture(jigsaws_mini: Path, tmp_path: Path) -> None:
 
 def test_hgb_is_refused_for_prediction_and_bad_settings(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="recognition_hgb"):
-        fold_runner("prediction", "recognition_hgb")
+        preflight(compose_cfg("task=prediction", "model=recognition_hgb", out=tmp_path))
     bad = ["model.eval_every=0", "model.frame_stride=-1", "model.patience=-2"]
     cfg = compose_cfg(*SMALL, "fold=B", "features=k14", *bad, out=tmp_path)
     with pytest.raises(ConfigError) as refused:  # before any data is read

@@ -15,6 +15,7 @@ from surgact.data.synthetic import SyntheticSource
 from surgact.errors import ConfigError, DataError
 from surgact.experiment.checkpoints import read_checkpoint
 from surgact.experiment.loop import run
+from surgact.experiment.preflight import preflight
 from surgact.reporting.tables import build_report
 
 SMALL = [
@@ -38,11 +39,11 @@ def test_states_become_class_indices_and_one_hot_blocks() -> None:
         context_indices(np.array([[1, 0, 0, 0, 0]]))
 
 
-@pytest.mark.parametrize("parts", [["k14", "c"], ["k14", "ci"], ["k14", "g"]])
-def test_context_task_refuses_context_or_gesture_inputs(parts) -> None:
-    trials = SyntheticSource(users="BCD", trials_per_user=(2, 2)).load(["kinematics", "context"])
+@pytest.mark.parametrize("features", ["k14_c", "k14_ci", "k14_g"])
+def test_context_task_refuses_context_or_gesture_inputs(features: str, tmp_path) -> None:
+    cfg = compose_cfg("task=context", "model=context", f"features={features}", out=tmp_path)
     with pytest.raises(ConfigError, match="task=context recognizes the context"):
-        LOUODataModule(trials, parts, list(range(1, 12)), "B", task="context")
+        preflight(cfg)  # the rule's one place: before any data is read or folder claimed
 
 
 def test_context_datamodule_labels_are_the_states_of_the_labeled_frames() -> None:

@@ -9,7 +9,6 @@ import json
 import os
 import re
 import shutil
-import stat
 from pathlib import Path
 from typing import Any
 
@@ -270,8 +269,8 @@ RUN_DAMAGE = st.tuples(
 def damage_run(run: Path, outside: Path, entry: str, kind: str, where: float, value: str) -> None:
     """One damage of a copy of a finished run folder; ``outside`` is a folder beside it."""
     path = run / entry
-    if not os.path.lexists(path) or stat.S_ISFIFO(os.lstat(path).st_mode):  # damaged already
-        return
+    if not os.path.lexists(path) or not (path.is_dir() or path.is_file()) or path.is_symlink():
+        return  # damaged already (a link, a FIFO): never read through it here
     if kind in ("link_outside", "link_up", "fifo", "dev_zero", "delete"):
         copy = outside / f"copy_{len(list(outside.iterdir()))}"
         if path.is_dir() and not path.is_symlink():
@@ -380,6 +379,31 @@ def test_random_damage_of_a_run_folder_ends_in_a_result_or_one_clear_error(
     """Links (outside, up), FIFOs, /dev/zero, bad bytes, 200,000-deep and mistyped JSON in a
     finished run folder: resume, predict, stream and report each end in a result or one line,
     never a traceback or a hang; nothing outside the folder changes, nor the earlier records."""
+    check_damaged_run(sandbox, tmp_path_factory, damages, monkeypatch)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["dev_zero", "fifo"])
+@pytest.mark.parametrize("entry", RUN_ENTRIES)
+def test_each_entry_of_a_run_folder_as_dev_zero_or_a_fifo_is_one_clear_error(
+    sandbox: Path,
+    tmp_path_factory: pytest.TempPathFactory,
+    entry: str,
+    kind: str,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Every entry of the random damage, each as a link to /dev/zero and as a FIFO (a fold file
+    linked to /dev/zero once grew predict's memory without bound, through its decoder's read)."""
+    check_damaged_run(sandbox, tmp_path_factory, [(entry, kind, 0.0, "0")], monkeypatch)
+
+
+def check_damaged_run(
+    sandbox: Path,
+    tmp_path_factory: pytest.TempPathFactory,
+    damages: list,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The damages applied to a copy of the finished run; every reader checked."""
     import signal
 
     place = tmp_path_factory.mktemp("damaged_run")

@@ -183,5 +183,5 @@ def test_segment_net_input_stats_reach_the_heads() -> None:
     dur, gesture = torch.zeros(2), torch.tensor([0, 1])
     logit, modes = net(x, dur, gesture)
     assert logit.shape == (2,) and modes is None
-    plain = SegmentErrorNet(**sizes, hidden=8, dropout=0.0).eval()
+    plain = SegmentErrorNet(**sizes, hidden=8, dropout=0.0, input_stats=False).eval()
     assert plain.embed[0].in_features == 2 * 4 + 1 + 2

@@ -41,7 +41,7 @@ class SegmentErrorNet(nn.Module):
         n_layers: int,
         hidden: int,
         dropout: float,
-        input_stats: bool = False,
+        input_stats: bool,
     ) -> None:
         """``input_stats``: the segment's per-feature mean, std, min, max, first and last value
         (of the resampled input, as the HGB baseline's summary) go to the heads beside the

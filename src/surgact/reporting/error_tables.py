@@ -9,10 +9,10 @@ difference.
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
 from surgact.reporting.cells import Row, RowKey, Table
+from surgact.utils.files import read_json
 
 # work, protocol, result: from the works' own papers (see docs/RESULTS.md)
 PUBLISHED = (
@@ -52,7 +52,9 @@ def segment_records(row: Row) -> list[dict[str, Any]]:
     records = []
     for (s, _), path in sorted(row.paths.items()):
         if s == seed and path.name.startswith("fold_"):
-            records += json.loads(path.read_text()).get("segments", [])
+            record = read_json(path, "fold result")  # capped: never a FIFO or /dev/zero
+            segments = record.get("segments", []) if isinstance(record, dict) else []
+            records += segments if isinstance(segments, list) else []
     return records
 
 

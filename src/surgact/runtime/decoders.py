@@ -5,23 +5,22 @@ score are those the run itself printed as ``decoded_*``."""
 from __future__ import annotations
 
 import json
+import os
 from typing import Any
 
-from surgact.errors import ConfigError, DataError
+from surgact.errors import ConfigError
 from surgact.models.decoding import Decoder
 from surgact.runtime.trained_run import Run
+from surgact.utils.files import read_json
 
 
 def fold_decoder(run: Run, fold: str) -> Decoder | None:
     """The decoder fold ``fold`` of ``run`` chose (``decoder.chosen`` of its result); None when
     it has none (a model without ``model.decoder``, or ``none`` chosen)."""
     path = run.path / "folds" / f"fold_{fold}.json"
-    try:
-        record = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
+    if not os.path.lexists(path):
         return None  # a run whose fold files were not kept: its results.json only
-    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as error:
-        raise DataError(path, f"unreadable fold result ({type(error).__name__})") from None
+    record = read_json(path, "fold result", root=run.path)  # capped: never a FIFO or /dev/zero
     decoding: Any = record.get("decoder") if isinstance(record, dict) else None
     chosen = decoding.get("chosen") if isinstance(decoding, dict) else None
     if not isinstance(chosen, dict) or chosen.get("kind") in (None, "none"):
