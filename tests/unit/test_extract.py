@@ -173,8 +173,12 @@ def test_resnet_shape_cache_resume(tmp_path: Path, resnet) -> None:
     assert resnet.calls == ["Suturing_C001_capture2.avi"]
     assert paths[0].stat().st_mtime_ns == stamps[0]
 
-    resnet.calls.clear()  # a settings change invalidates the cache
-    resnet.extract_resnet(videos, out, None, **{**kwargs, "image_size": 40})
+    resnet.calls.clear()  # other settings never replace recorded features: another folder
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(ConfigError, match="other settings"):
+        resnet.extract_resnet(videos, out, None, **{**kwargs, "image_size": 40})
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    resnet.extract_resnet(videos, tmp_path / "feat40", None, **{**kwargs, "image_size": 40})
     assert resnet.calls == [v.name for v in videos]
     assert not list(out.glob(".*.tmp"))
 
