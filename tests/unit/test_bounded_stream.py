@@ -11,7 +11,7 @@ from test_recognition_offline import SMALL
 from surgact.errors import ConfigError
 from surgact.models.recognition_offline import OfflineEnsemble
 from surgact.runtime.backends import OnnxRunner, to_exported, to_onnx
-from surgact.runtime.bounded_stream import NOT_ENDED, BoundedFutureStep, stream_trial
+from surgact.runtime.bounded_stream import BoundedFutureStep, stream_trial
 
 
 def make_ensemble(future: int | None, frame_step: int, n_models: int = 1) -> OfflineEnsemble:
@@ -41,9 +41,7 @@ def test_streaming_gives_the_whole_trial_forward(future, frame_step, n_models):
 
 
 def _example(step: BoundedFutureStep) -> list[np.ndarray]:
-    x = np.random.default_rng(0).standard_normal((1, step.frame_step, 5)).astype(np.float32)
-    n, end = np.array([3], dtype=np.int64), np.array([NOT_ENDED], dtype=np.int64)
-    return [x, n, end, *(s.numpy() for s in step.initial_state())]
+    return step.example_inputs(5)
 
 
 @pytest.mark.slow

@@ -1,23 +1,41 @@
 """Streaming form of a bounded-future offline recognizer (``model.net.future`` set).
 
-:class:`BoundedFutureStep` runs the network once per frame block (``frame_step`` frames, one
-model frame): it takes the block's frames and the state, and returns the log-probabilities of
-the block ``delay`` model frames earlier (``delay`` = the network's model-frame budget) with the
-next state. The state of a dilated layer is a ring of the last ``(kernel_size - 1) * dilation``
-frames of its input; a layer with future ``f`` outputs the frame ``f`` behind its newest input,
-so layer ``l``'s input at step ``n`` is its frame ``n - D_l`` (``D_l``: the futures of the layers
-before it, over every stage). Frames before the trial's start or past its end (``end``, the
-trial's model frames; a large number while it runs) enter each layer as zeros, which is the
-whole-trial forward's zero padding: fed a trial's blocks in order (the last one padded with its
-last frame), then ``delay`` more blocks, the step gives the whole-trial forward's output of every
-block (``tests/unit/test_bounded_stream.py`` checks it, eager, ``torch.export`` and ONNX).
+The network runs once per frame block (``frame_step`` frames, one model frame). A dilated layer
+with future ``f`` outputs the frame ``f`` behind its newest input, so layer ``l``'s input at
+step ``n`` is its frame ``t = n - D_l`` (``D_l``: the futures of the layers before it, over
+every stage) and block ``n`` in gives block ``n - delay`` out (``delay``: the network's
+model-frame budget). Its kernel's taps are the frames ``t - (k - 1 - j) * dilation`` of its
+input and its residual the frame ``t - f``: every tap but the newest lies in the past.
 
-A seed ensemble's members each keep their own rings; the output is the log of their mean
+The ring form (as :mod:`surgact.runtime.tcn_ring` for the causal TCN): the past of every layer
+is one flat numpy ring per stream (:class:`BlockRing`, ``[sum of spans, M * C]``: slot
+``base_l + t mod span_l`` holds layer ``l``'s input of frame ``t``), never copied. Before a step
+the ring gathers every layer's past taps into one buffer (one ``np.take``); the graph
+(:class:`BoundedFutureStep`) turns them into each layer's tap contribution with one batched
+MatMul for all layers, so a layer in the graph is two Gemms and a Relu (the residual layers'
+biases are folded forward: the ring holds each layer's input minus the constant sum of the
+biases before it), and returns every layer's new input, which the ring writes into its slot.
+
+Zero padding: the whole-trial forward pads every layer's input with zeros outside the trial's
+frames ``0 .. end - 1``. The ring starts as the padding (each layer's folded zero) and the
+inputs of frames outside the trial are written as padding (:meth:`BlockRing.write`: only in
+the first ``D_max`` steps and the ``delay`` end-flush steps), so the taps read from the ring
+need no mask. In the graph, a frame before the start only reaches outputs of frames before the
+start (discarded); a frame past the end only matters where a layer with ``f > 0`` reads its
+newest input past the end while its output frame ``t - f`` is still in the trial (the
+end flush): those few layers (5 of 40 at the recipe's ``future=30``) multiply it by ``keep``
+(1 while the trial runs). Fed a trial's blocks in order (the last one padded with its last
+frame), then ``delay`` more blocks with the end set, the step gives the whole-trial forward's
+output of every block (``tests/unit/test_bounded_stream.py``: eager, ``torch.export``, ONNX).
+
+A seed ensemble's ``M`` members run as one graph: their channels side by side (``M * C`` wide
+rows, block-diagonal weights), one pass for all; the output is the log of their mean
 probability, as :meth:`~surgact.models.recognition_offline.OfflineEnsemble.predict`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -28,126 +46,242 @@ from torch import nn
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import read_checkpoint
 from surgact.models.recognition_offline import OfflineEnsemble, OfflineRecognizer
-from surgact.runtime.state import StateRunner
+from surgact.runtime.backends import bind
 
 NOT_ENDED = 2**40  # ``end`` while the trial is still running
 
 
-class _MemberStep(nn.Module):
-    """One member's step: the block's model frame in, its stages' layers over their rings
-    (``n``, ``end``: ``[1]``, broadcast over the channels)."""
-
-    def __init__(self, member: OfflineRecognizer) -> None:
-        super().__init__()
-        if member.futures is None:
-            raise ConfigError(
-                "a whole-trial offline recognizer (model.net.future=null) cannot stream: "
-                "train with a finite model.net.future"
-            )
-        self.member = member
-        self.layers: list[tuple[int, int, int, int]] = []  # (stage, layer, span, future)
-        self.offsets: list[int] = []  # D_l: the delay of each layer's input
-        delay = 0
-        for s, (stage, futures) in enumerate(zip(member.stages, member.futures, strict=True)):
-            for i, (layer, f) in enumerate(zip(stage.layers, futures, strict=True)):
-                span = (layer.conv.kernel_size[0] - 1) * layer.conv.dilation[0]
-                self.layers.append((s, i, span, f))
-                self.offsets.append(delay)
-                delay += f
-        self.delay = delay
-
-    def initial_state(self) -> list[torch.Tensor]:
-        channels = self.member.stages[0].layers[0].conv.in_channels
-        return [torch.zeros(1, channels, span) for _, _, span, _ in self.layers]
-
-    def forward(
-        self, x: torch.Tensor, n: torch.Tensor, end: torch.Tensor, rings: list[torch.Tensor]
-    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        """``x [1, frame_step, F]`` (block ``n``) -> logits ``[1, C]`` of block ``n - delay``."""
-        member = self.member
-        h = member.inputs(x.mean(dim=1, keepdim=True)).transpose(1, 2)  # [1, F', 1]
-        new_rings: list[torch.Tensor] = []
-        k = 0
-        logits = h
-        for s, stage in enumerate(member.stages):
-            h = stage.inp(h if s == 0 else F.softmax(logits, dim=1))
-            for layer in stage.layers:
-                _, _, span, f = self.layers[k]
-                t = n - self.offsets[k]  # the frame of h
-                h = h * ((t >= 0) & (t < end)).to(h.dtype)  # the whole-trial zero padding
-                window = torch.cat([rings[k], h], dim=2)  # frames t - span .. t
-                new_rings.append(window[:, :, 1:])
-                conv = F.conv1d(
-                    window, layer.conv.weight, layer.conv.bias, dilation=layer.conv.dilation
-                )
-                h = window[:, :, span - f : span - f + 1] + layer.mix(F.relu(conv))
-                k += 1
-            logits = stage.out(h)
-        return logits[:, :, 0], new_rings
+def _block_diagonal(blocks: Sequence[torch.Tensor]) -> torch.Tensor:
+    return torch.block_diag(*blocks).contiguous()
 
 
 class BoundedFutureStep(nn.Module):
-    """``(x [1, frame_step, F], n [1], end [1], *rings) -> (log_probs [1, frame_step, C],
-    classes [1, frame_step], *next_rings)``: block ``n`` in, block ``n - delay`` out (module
-    doc). ``n`` and ``end`` are int64 ``[1]``: the block's index and the trial's block count
-    (:data:`NOT_ENDED` while it runs)."""
+    """``(x [1, frame_step, F], past [L, 1, (k-1) M C][, res [R, M C], keep [R, 1]]) ->
+    (log_probs [1, frame_step, C], classes [1, frame_step], inputs [L, M C])``: block ``n``
+    in, block ``n - delay`` out (module doc). ``past``: every layer's past conv taps, ``res``
+    the residual taps of the ``R`` layers with a future, ``keep`` whether their newest input is
+    in the trial; ``inputs``: every layer's input of this step (folded), for the ring.
+    :class:`BlockRing` fills the inputs and writes ``inputs`` back."""
 
     def __init__(self, net: OfflineEnsemble | OfflineRecognizer) -> None:
         super().__init__()
         members = list(net.members) if isinstance(net, OfflineEnsemble) else [net]
-        self.steps = nn.ModuleList(_MemberStep(m.eval()) for m in members)
-        self.frame_step = int(members[0].frame_step)
-        self.delay = self.steps[0].delay  # model frames
-        self.future_frames = self.delay * self.frame_step  # 30 Hz frames past the block's end
-        self.sizes = [len(s.layers) for s in self.steps]
-        self.state_names = [f"ring_{m}_{i}" for m, n in enumerate(self.sizes) for i in range(n)]
-        self.input_names = ("x", "n", "end", *self.state_names)
-        self.output_names = ("log_probs", "classes", *(f"next_{s}" for s in self.state_names))
-        self.dynamic_axes: dict[str, dict[int, str]] = {}  # static: one block a call
+        if any(m.futures is None for m in members):
+            raise ConfigError(
+                "a whole-trial offline recognizer (model.net.future=null) cannot stream: "
+                "train with a finite model.net.future"
+            )
+        members = [m.eval() for m in members]
+        first = members[0]
+        self.inputs = first.inputs  # no weights: the same columns for every member
+        self.frame_step = int(first.frame_step)
+        self.n_members = len(members)
+        conv0 = first.stages[0].layers[0].conv
+        self.C, self.k = conv0.out_channels, conv0.kernel_size[0]
+        self.n_classes = first.stages[-1].out.out_channels
+        # the layers in order over the stages: (dilation, span, future, D_l)
+        self.layers: list[tuple[int, int, int, int]] = []
+        delay = 0
+        for stage, futures in zip(first.stages, first.futures, strict=True):
+            for layer, f in zip(stage.layers, futures, strict=True):
+                d = layer.conv.dilation[0]
+                self.layers.append((d, (self.k - 1) * d, int(f), delay))
+                delay += int(f)
+        self.delay = delay  # model frames
+        self.future_frames = delay * self.frame_step  # 30 Hz frames past the block's end
+        self.stage_sizes = [len(s.layers) for s in first.stages]
+        self.with_future = [i for i, (_, _, f, _) in enumerate(self.layers) if f > 0]
+        self._build(members)
+        self.input_names = ("x", "past", *(("res", "keep") if self.with_future else ()))
+        self.output_names = ("log_probs", "classes", "inputs")
 
-    def initial_state(self) -> tuple[torch.Tensor, ...]:
-        return tuple(r for s in self.steps for r in s.initial_state())
+    def _build(self, members: list[OfflineRecognizer]) -> None:
+        """Block-diagonal weights of the members, biases folded (module doc)."""
+        M, C, k = self.n_members, self.C, self.k
+        W = M * C
+        tap_w, tap_b, cur, mix, fold = [], [], [], [], []
+        self.stage_in: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self.stage_out: list[tuple[torch.Tensor, torch.Tensor]] = []
+        for s in range(len(self.stage_sizes)):
+            stages = [m.stages[s] for m in members]
+            self.stage_in.append(
+                (
+                    _block_diagonal([st.inp.weight.detach()[:, :, 0].T for st in stages])
+                    if s
+                    else torch.cat([st.inp.weight.detach()[:, :, 0].T for st in stages], 1),
+                    torch.cat([st.inp.bias.detach() for st in stages]),
+                )
+            )
+            total = torch.zeros(W)  # the sum of the mix biases before the layer (its fold)
+            for i in range(self.stage_sizes[s]):
+                layers = [st.layers[i] for st in stages]
+                weights = [layer.conv.weight.detach() for layer in layers]  # [C, C, k] each
+                # tap j (frame t - (k-1-j) d): rows j * W + m * C of member m
+                rows = torch.zeros(k - 1, W, W)
+                for m, w in enumerate(weights):
+                    for j in range(k - 1):
+                        rows[j, m * C : (m + 1) * C, m * C : (m + 1) * C] = w[:, :, j].T
+                whole = _block_diagonal([w.sum(2).T for w in weights])
+                bias = torch.cat([layer.conv.bias.detach() for layer in layers]) + total @ whole
+                current = _block_diagonal([w[:, :, -1].T for w in weights])
+                if self.layers[len(fold)][2] > 0:  # the newest tap unfolded (keep multiplies)
+                    bias = bias - total @ current
+                tap_w.append(rows.reshape((k - 1) * W, W))
+                tap_b.append(bias)
+                cur.append(current)
+                mix.append(
+                    _block_diagonal([layer.mix.weight.detach()[:, :, 0].T for layer in layers])
+                )
+                fold.append(total.clone())
+                total = total + torch.cat([layer.mix.bias.detach() for layer in layers])
+            weight = _block_diagonal([st.out.weight.detach()[:, :, 0].T for st in stages])
+            bias = torch.cat([st.out.bias.detach() for st in stages])
+            self.stage_out.append((weight, bias + total @ weight))
+        self.register_buffer("tap_weight", torch.stack(tap_w))  # [L, (k-1) W, W]
+        self.register_buffer("tap_bias", torch.stack(tap_b).unsqueeze(1))  # [L, 1, W]
+        self.cur, self.mix = cur, mix
+        # each layer's folded zero (the ring's padding) and the fold of the layers with a future
+        self.register_buffer("padding", -torch.stack(fold), persistent=False)  # [L, W]
+        self.future_fold = [fold[i][None] for i in self.with_future]
+
+    def forward(self, x: torch.Tensor, past: torch.Tensor, *rest: torch.Tensor):
+        M, K = self.n_members, self.n_classes
+        res_taps: Sequence[torch.Tensor] = ()
+        keeps: Sequence[torch.Tensor] = ()
+        if self.with_future:
+            res, keep = rest
+            res_taps, keeps = res.split(1), keep.split(1)
+        taps = torch.baddbmm(self.tap_bias, past, self.tap_weight)
+        taps = taps.reshape(len(self.layers), -1).split(1)  # [1, W] each
+        rows = self.inputs(x.mean(dim=1, keepdim=True))[0]  # [1, F']
+        new: list[torch.Tensor] = []
+        logits = rows
+        i = r = 0
+        for s, size in enumerate(self.stage_sizes):
+            w_in, b_in = self.stage_in[s]
+            if s == 0:
+                h = torch.addmm(b_in, rows, w_in)
+            else:
+                p = (
+                    F.softmax(logits.reshape(M, K), dim=1).reshape(1, M * K)
+                    if M > 1
+                    else (F.softmax(logits, dim=1))
+                )
+                h = torch.addmm(b_in, p, w_in)
+            for _ in range(size):
+                new.append(h)
+                if self.layers[i][2] > 0:  # residual from the ring, newest tap masked
+                    newest = (h + self.future_fold[r]) * keeps[r]
+                    z = torch.addmm(taps[i], newest, self.cur[i]).relu()
+                    h = torch.addmm(res_taps[r], z, self.mix[i])
+                    r += 1
+                else:
+                    z = torch.addmm(taps[i], h, self.cur[i]).relu()
+                    h = torch.addmm(h, z, self.mix[i])
+                i += 1
+            w_out, b_out = self.stage_out[s]
+            logits = torch.addmm(b_out, h, w_out)  # [1, M K]
+        log_probs = F.log_softmax(logits.reshape(M, K), dim=1)
+        if M > 1:
+            log_probs = torch.logsumexp(log_probs, dim=0, keepdim=True) - float(np.log(M))
+        block = log_probs.unsqueeze(1).expand(-1, self.frame_step, -1)
+        return block, block.argmax(-1), torch.cat(new)
 
     def example_inputs(self, in_dim: int, seed: int = 0) -> list[np.ndarray]:
-        """One call's inputs (a random block, ``n`` = 0, the trial running, the initial state)."""
+        """One call's inputs: a random block at the trial's start (``n`` = 0), the padding."""
         x = np.random.default_rng(seed).standard_normal((1, self.frame_step, in_dim))
-        n, end = np.array([0], dtype=np.int64), np.array([NOT_ENDED], dtype=np.int64)
-        return [x.astype(np.float32), n, end, *(r.numpy() for r in self.initial_state())]
-
-    def forward(
-        self, x: torch.Tensor, n: torch.Tensor, end: torch.Tensor, *rings: torch.Tensor
-    ) -> tuple[torch.Tensor, ...]:
-        log_probs, next_rings, start = [], [], 0
-        for step, size in zip(self.steps, self.sizes, strict=True):
-            logits, new = step(x, n, end, list(rings[start : start + size]))
-            log_probs.append(F.log_softmax(logits, dim=-1))
-            next_rings.extend(new)
-            start += size
-        mean = torch.logsumexp(torch.stack(log_probs), dim=0) - float(np.log(len(log_probs)))
-        block = mean.unsqueeze(1).expand(-1, self.frame_step, -1)
-        return (block, block.argmax(-1), *next_rings)
+        ring = BlockRing(self, in_dim)
+        ring.x[...] = x
+        ring.gather(0, NOT_ENDED)
+        return [a.copy() for a in ring.feeds]
 
 
-def stream_trial(step: nn.Module, features: np.ndarray | torch.Tensor, run=None) -> torch.Tensor:
+class BlockRing:
+    """The numpy side of a :class:`BoundedFutureStep` stream: the flat ring of every layer's
+    past inputs and the fixed buffers the graph reads (``x``, filled by the caller, and the
+    gathered taps: :attr:`feeds`). Per step: :meth:`gather` (block ``n``; ``end``: the trial's
+    block count, :data:`NOT_ENDED` while it runs), the graph, :meth:`write` its ``inputs``."""
+
+    def __init__(self, step: BoundedFutureStep, in_dim: int) -> None:
+        k, W = step.k, step.n_members * step.C
+        d, span, f, D = (np.asarray(c, dtype=np.int64) for c in zip(*step.layers, strict=True))
+        self.base = np.concatenate([[0], np.cumsum(span)[:-1]]).astype(np.int64)
+        self.span, self.offsets = span, D
+        self.max_offset = int(D.max())
+        self.padding = step.padding.numpy()
+        self.ring = np.repeat(self.padding, span, axis=0)  # [sum of spans, W]
+        self._fill = self.ring.copy()
+        # the taps, in the order of the gathered rows: every layer's k-1 conv taps (frames
+        # t - (k-1-j) d), then the residual taps (frame t - f) of the layers with a future
+        j = np.arange(k - 1)
+        futures = np.asarray(step.with_future, dtype=np.int64)
+        back = np.concatenate(
+            [(D[:, None] + (k - 1 - j)[None] * d[:, None]).ravel(), D[futures] + f[futures]]
+        )
+        layer = np.concatenate([np.repeat(np.arange(len(D)), k - 1), futures])
+        self._back, self._len, self._base = back, span[layer], self.base[layer]
+        self._future_offsets = D[futures]
+        self._read = np.zeros(len(back), dtype=np.int64)
+        self._slots = np.zeros(len(D), dtype=np.int64)
+        self.x = np.zeros((1, step.frame_step, in_dim), dtype=np.float32)
+        self.gathered = np.zeros((len(back), W), dtype=np.float32)
+        n_conv = len(D) * (k - 1)
+        self.past = self.gathered[:n_conv].reshape(len(D), 1, (k - 1) * W)
+        self.keep = np.ones((len(futures), 1), dtype=np.float32)
+        self.feeds: tuple[np.ndarray, ...] = (self.x, self.past)
+        if len(futures):
+            self.feeds += (self.gathered[n_conv:], self.keep)
+
+    def reset(self) -> None:
+        np.copyto(self.ring, self._fill)
+
+    def gather(self, n: int, end: int) -> None:
+        np.subtract(n, self._back, out=self._read)
+        np.remainder(self._read, self._len, out=self._read)
+        self._read += self._base
+        # mode="clip": in range by construction ("raise" buffers ``out``)
+        np.take(self.ring, self._read, axis=0, out=self.gathered, mode="clip")
+        if n >= end:  # the end flush: newest inputs past the end enter as zeros
+            np.less(n - self._future_offsets, end, out=self.keep[:, 0], casting="unsafe")
+        elif self.keep.size and not self.keep[0, 0]:
+            self.keep[...] = 1.0
+
+    def write(self, n: int, end: int, inputs: np.ndarray) -> None:
+        """Write the step's ``inputs`` ``[L, W]`` (frame ``n - D_l`` of layer ``l``), frames
+        outside the trial as padding."""
+        np.subtract(n, self.offsets, out=self._slots)
+        if n < self.max_offset or n >= end:
+            outside = (self._slots < 0) | (self._slots >= end)
+            inputs = np.where(outside[:, None], self.padding, inputs)
+        np.remainder(self._slots, self.span, out=self._slots)
+        self._slots += self.base
+        self.ring[self._slots] = inputs
+
+
+def stream_trial(
+    step: BoundedFutureStep, features: np.ndarray | torch.Tensor, run: Callable | None = None
+) -> torch.Tensor:
     """Log-probabilities ``[T, C]`` of a trial ``[T, F]`` streamed block by block through
-    ``step`` (a :class:`BoundedFutureStep`, or ``run(*inputs)`` of one of its exports), then
-    ``delay`` blocks more to flush the tail: what the whole-trial forward gives."""
+    ``step`` (or ``run(*inputs)``, one of its exports, torch tensors in), then ``delay`` blocks
+    more to flush the tail: what the whole-trial forward gives."""
     x = torch.as_tensor(np.asarray(features, dtype=np.float32))
     length, fs = x.shape[0], step.frame_step
     extra = -length % fs
     if extra:  # the last block padded with its last frame, as the whole-trial forward
         x = torch.cat([x, x[-1:].expand(extra, -1)])
-    blocks = x.reshape(-1, fs, x.shape[1])
-    running, ended = torch.tensor([NOT_ENDED]), torch.tensor([len(blocks)])
+    blocks = x.reshape(-1, fs, x.shape[1]).numpy()
+    ring = BlockRing(step, x.shape[1])
     call = run or step
-    state, out = step.initial_state(), []
+    out = []
     with torch.inference_mode():
         for n in range(len(blocks) + step.delay):
-            block = blocks[min(n, len(blocks) - 1)][None]  # the flush blocks are masked out
-            end = running if n < len(blocks) else ended
-            log_probs, _, *state = call(block, torch.tensor([n]), end, *state)
+            end = NOT_ENDED if n < len(blocks) else len(blocks)
+            ring.x[0] = blocks[min(n, len(blocks) - 1)]  # the flush blocks are not read
+            ring.gather(n, end)
+            log_probs, _, inputs = call(*(torch.from_numpy(a.copy()) for a in ring.feeds))
+            ring.write(n, end, np.asarray(inputs))
             if n >= step.delay:
-                out.append(log_probs[0])
+                out.append(torch.as_tensor(np.asarray(log_probs))[0])
     return torch.cat(out)[:length]
 
 
@@ -156,37 +290,40 @@ class BlockRunner:
     fills :attr:`x` (``[1, frame_step, F]``, normalized) with a block and calls the runner,
     which returns the classes ``[frame_step]`` of the block ``delay`` blocks earlier (None while
     fewer than ``delay + 1`` blocks came in); :meth:`finish` ends the trial and returns the
-    classes of the blocks still owed. The rings live in a
-    :class:`~surgact.runtime.state.StateRunner` (every backend; ONNX through I/O binding)."""
+    classes of the blocks still owed. The graph reads the :class:`BlockRing`'s buffers in place
+    (:func:`~surgact.runtime.backends.bind`: every backend, ONNX through I/O binding)."""
 
     def __init__(self, step: BoundedFutureStep, backend: str, in_dim: int) -> None:
         self.step = step
-        self.x = np.zeros((1, step.frame_step, in_dim), dtype=np.float32)
-        self.n = np.zeros(1, dtype=np.int64)
-        self.end = np.full(1, NOT_ENDED, dtype=np.int64)
-        self.runner = StateRunner(step, backend, (self.x, self.n, self.end))
+        self.ring = BlockRing(step, in_dim)
+        self.x = self.ring.x
+        self._run = bind(step, backend, self.ring.feeds)
         self.reset()
 
     def reset(self) -> None:
-        self.runner.reset()
+        self.ring.reset()
         self.blocks = 0
-        self.end[0] = NOT_ENDED
+        self.end = NOT_ENDED
+
+    def _step(self, n: int) -> np.ndarray:
+        self.ring.gather(n, self.end)
+        _, classes, inputs = self._run()
+        self.ring.write(n, self.end, inputs)
+        return classes[0]
 
     def __call__(self) -> np.ndarray | None:
-        self.n[0] = self.blocks
-        classes = self.runner()[1]
+        classes = self._step(self.blocks)
         self.blocks += 1
-        return classes[0] if self.blocks > self.step.delay else None
+        return classes if self.blocks > self.step.delay else None
 
     def finish(self) -> list[np.ndarray]:
         """The classes of the last ``delay`` blocks (fewer when fewer came in) of a trial that
-        ended after :attr:`blocks` blocks: ``delay`` more calls with the end set, whose inputs
-        are masked out."""
-        self.end[0] = ended = self.blocks
+        ended after :attr:`blocks` blocks: ``delay`` more steps with the end set, whose
+        blocks are not read."""
+        self.end = ended = self.blocks
         out = []
         for n in range(ended, ended + self.step.delay):
-            self.n[0] = n
-            classes = self.runner()[1][0].copy()
+            classes = self._step(n).copy()
             if n >= self.step.delay:  # a trial shorter than the delay owes fewer blocks
                 out.append(classes)
         return out

@@ -568,7 +568,7 @@ class StreamingPipeline:
             info["recognition"]["bounded_future"] = {
                 "frame_step": self.step,
                 "future_frames": self.lag,
-                "state": self.recognition.state_names,
+                "inputs": list(self.recognition.input_names),  # the ring's gathered taps
             }
         if self.stateful:
             info["recognition"]["stateful"] = {
