@@ -11,7 +11,13 @@ from test_recognition_offline import SMALL
 from surgact.errors import ConfigError
 from surgact.models.recognition_offline import OfflineEnsemble
 from surgact.runtime.backends import OnnxRunner, to_exported, to_onnx
-from surgact.runtime.bounded_stream import BoundedFutureStep, stream_trial
+from surgact.runtime.bounded_stream import (
+    NOT_ENDED,
+    BlockRing,
+    BlockRunner,
+    BoundedFutureStep,
+    stream_trial,
+)
 
 
 def make_ensemble(future: int | None, frame_step: int, n_models: int = 1) -> OfflineEnsemble:
@@ -64,3 +70,81 @@ def test_the_exported_step_streams_the_same():
 def test_a_whole_trial_network_does_not_stream():
     with pytest.raises(ConfigError, match="model.net.future=null"):
         BoundedFutureStep(make_ensemble(None, 6))
+
+
+def _onnx_ops(step: BoundedFutureStep) -> list[str]:
+    import onnx
+
+    model = to_onnx(step, step.example_inputs(5), dynamic_batch=False)
+    return [node.op_type for node in onnx.load_from_string(model).graph.node]
+
+
+@pytest.mark.slow
+def test_an_ensemble_is_one_pass_of_the_graph():
+    """The members' channels side by side: a 3-member ensemble has the matrix products of one
+    member (block-diagonal weights), not three times as many, and streams its mean."""
+    one, three = make_ensemble(12, 3), make_ensemble(12, 3, n_models=3)
+    step = BoundedFutureStep(three)
+    assert step.n_members == 3 and step.tap_weight.shape[-1] == 3 * SMALL["channels"]
+    ops = {name: _onnx_ops(BoundedFutureStep(net)) for name, net in (("1", one), ("3", three))}
+    assert ops["3"].count("Gemm") == ops["1"].count("Gemm") == 2 * 15 + 2 * 3
+    x = torch.randn(40, 5)
+    torch.testing.assert_close(stream_trial(step, x), whole_trial(three, x), rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("length", [1, 4, 7, 30])
+def test_the_end_flush_gives_the_tail_whatever_the_flush_blocks(length):
+    """Trials shorter and longer than the delay: the flush blocks are not read (garbage in
+    gives the same tail), and only the layers with a future whose newest input is past the
+    end are masked."""
+    net = make_ensemble(30, 3, n_models=2)  # 10 blocks of delay
+    step = BoundedFutureStep(net)
+    x = torch.randn(length, 5)
+    reference = whole_trial(net, x)
+    torch.testing.assert_close(stream_trial(step, x), reference, rtol=0, atol=1e-5)
+    blocks = -(-length // 3)
+    ring = BlockRing(step, 5)
+    garbage = np.random.default_rng(1).standard_normal(ring.x.shape) * 100
+    for n in range(blocks + step.delay):
+        end = NOT_ENDED if n < blocks else blocks
+        padded = np.concatenate([x.numpy(), x[-1:].expand(-length % 3, -1).numpy()])
+        ring.x[0] = padded[3 * n : 3 * n + 3] if n < blocks else garbage[0]
+        ring.gather(n, end)
+        offsets = np.asarray([step.layers[i][3] for i in step.with_future])
+        assert ring.keep[:, 0].tolist() == (n - offsets < end).tolist()
+        log_probs, _, inputs = step(*(torch.from_numpy(a.copy()) for a in ring.feeds))
+        ring.write(n, end, inputs.numpy())
+        if n >= step.delay:
+            torch.testing.assert_close(
+                log_probs[0, 0], reference[3 * (n - step.delay)], rtol=0, atol=1e-5
+            )
+
+
+def test_the_mask_is_needed_and_the_ring_starts_as_padding():
+    """Without the end mask (``keep`` left at 1) the tail differs: the test above can fail;
+    ``reset`` refills the ring with each layer's folded zero, so a second trial streams as
+    the first."""
+    net = make_ensemble(30, 6)
+    step = BoundedFutureStep(net)
+    x = torch.randn(50, 5)
+    reference = whole_trial(net, x)
+
+    class Unmasked(torch.nn.Module):
+        def forward(self, x, past, res, keep):
+            return step(x, past, res, torch.ones_like(keep))
+
+    tail = stream_trial(step, x, Unmasked())
+    assert not torch.allclose(tail[-6:], reference[-6:], atol=1e-3)
+    runner = BlockRunner(step, "eager", 5)
+    labels = []
+    for _ in range(2):
+        runner.reset()
+        out = []
+        for n in range(50 // 6):
+            runner.x[0] = x[6 * n : 6 * n + 6].numpy()
+            if (classes := runner()) is not None:
+                out.append(classes.copy())
+        out += runner.finish()
+        labels.append(np.concatenate(out))
+    np.testing.assert_array_equal(labels[0], labels[1])
+    np.testing.assert_array_equal(labels[0], whole_trial(net, x[:48]).argmax(-1).numpy())
