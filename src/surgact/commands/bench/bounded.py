@@ -6,7 +6,8 @@ Per backend: one block step (:class:`~surgact.runtime.bounded_stream.BlockRunner
 ``frame_step`` frames in, the labels of the block ``delay`` blocks earlier out); then the
 streaming API, frames pushed one at a time: the pushes that return nothing, split into those
 that only copy the frame and those that complete a block (one in ``frame_step``: the block
-step runs), and the pushes that return a window (its last block's step, plus the forecast graph
+step runs), every push together (its ``mean_ms``: the cost per frame, amortised), and the
+pushes that return a window (its last block's step, plus the forecast graph
 where there is one). A recognition run has no forecast: the ``+pred`` row adds a random-weight
 prediction graph of ``conf/model/prediction.yaml`` (its latency depends on its shapes only).
 Wall-clock percentiles and the thread's CPU time (``cpu_p50_ms``).
@@ -88,5 +89,7 @@ def bounded_rows(
             if pred is None:
                 row(f"{name}: API push, frame copied", backend, *timings["frame"])
                 row(f"{name}: API push, block step", backend, *timings["block"])
+                every = [sum((timings[k][i] for k in timings), []) for i in (0, 1)]
+                row(f"{name}: API push, every push", backend, *every)  # mean_ms: amortised
             row(f"{name}: API window{what}", backend, *timings["window"])
     return rows
