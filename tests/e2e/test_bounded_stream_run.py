@@ -165,6 +165,7 @@ def test_bench_latency_times_the_block_step_and_the_api(mini_run: Path, tmp_path
         f"{name}: block step (3 frames)",
         f"{name}: API push, frame copied",
         f"{name}: API push, block step",
+        f"{name}: API push, every push",
         f"{name}: API window",
         f"{name}: API window+pred",
     }
@@ -173,6 +174,8 @@ def test_bench_latency_times_the_block_step_and_the_api(mini_run: Path, tmp_path
     # 20 windows of 30 pushes: 20 return one, 180 more run a block, the other 400 copy a frame
     assert rows[f"{name}: API push, frame copied"]["n"] == 400
     assert rows[f"{name}: API push, block step"]["n"] == 180
+    every = rows[f"{name}: API push, every push"]  # its mean: the cost per frame, amortised
+    assert every["n"] == 600 and every["p50_ms"] <= every["max_ms"]
 
 
 @pytest.mark.slow
