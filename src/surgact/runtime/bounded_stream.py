@@ -142,7 +142,8 @@ class BoundedFutureStep(nn.Module):
         self.cur, self.mix = cur, mix
         # each layer's folded zero (the ring's padding) and the fold of the layers with a future
         self.register_buffer("padding", -torch.stack(fold), persistent=False)  # [L, W]
-        self.future_fold = [fold[i][None] for i in self.with_future]
+        # (None where nothing is folded: a stage's first layer)
+        self.future_fold = [fold[i][None] if fold[i].any() else None for i in self.with_future]
 
     def forward(self, x: torch.Tensor, past: torch.Tensor, *rest: torch.Tensor):
         M, K = self.n_members, self.n_classes
@@ -161,17 +162,14 @@ class BoundedFutureStep(nn.Module):
             w_in, b_in = self.stage_in[s]
             if s == 0:
                 h = torch.addmm(b_in, rows, w_in)
-            else:
-                p = (
-                    F.softmax(logits.reshape(M, K), dim=1).reshape(1, M * K)
-                    if M > 1
-                    else (F.softmax(logits, dim=1))
-                )
-                h = torch.addmm(b_in, p, w_in)
+            else:  # each member's softmax of its logits (no reshape for one member)
+                p = F.softmax(logits.reshape(M, K), dim=1).reshape(1, M * K) if M > 1 else None
+                h = torch.addmm(b_in, F.softmax(logits, dim=1) if p is None else p, w_in)
             for _ in range(size):
                 new.append(h)
                 if self.layers[i][2] > 0:  # residual from the ring, newest tap masked
-                    newest = (h + self.future_fold[r]) * keeps[r]
+                    folded = self.future_fold[r]
+                    newest = (h if folded is None else h + folded) * keeps[r]
                     z = torch.addmm(taps[i], newest, self.cur[i]).relu()
                     h = torch.addmm(res_taps[r], z, self.mix[i])
                     r += 1
