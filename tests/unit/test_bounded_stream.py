@@ -148,3 +148,26 @@ def test_the_mask_is_needed_and_the_ring_starts_as_padding():
         labels.append(np.concatenate(out))
     np.testing.assert_array_equal(labels[0], labels[1])
     np.testing.assert_array_equal(labels[0], whole_trial(net, x[:48]).argmax(-1).numpy())
+
+
+def test_the_ring_work_done_ahead_gives_the_same_labels():
+    """``prepare`` (the pipeline's call on a push that completes no block: the last step's
+    inputs written, the next step's taps gathered) changes nothing, however often it runs."""
+    net = make_ensemble(12, 3, n_models=2)
+    step = BoundedFutureStep(net)
+    x = torch.randn(40, 5).numpy()
+    labels = []
+    for ahead in (0, 1, 3):
+        runner = BlockRunner(step, "eager", 5)
+        out = []
+        for n in range(40 // 3):
+            for _ in range(ahead):
+                runner.prepare()
+            runner.x[0] = x[3 * n : 3 * n + 3]
+            if (classes := runner()) is not None:
+                out.append(classes.copy())
+        out += runner.finish()
+        labels.append(np.concatenate(out))
+    np.testing.assert_array_equal(labels[0], labels[1])
+    np.testing.assert_array_equal(labels[0], labels[2])
+    np.testing.assert_array_equal(labels[0], whole_trial(net, torch.from_numpy(x[:39])).argmax(-1))

@@ -289,7 +289,12 @@ class BlockRunner:
     which returns the classes ``[frame_step]`` of the block ``delay`` blocks earlier (None while
     fewer than ``delay + 1`` blocks came in); :meth:`finish` ends the trial and returns the
     classes of the blocks still owed. The graph reads the :class:`BlockRing`'s buffers in place
-    (:func:`~surgact.runtime.backends.bind`: every backend, ONNX through I/O binding)."""
+    (:func:`~surgact.runtime.backends.bind`: every backend, ONNX through I/O binding).
+
+    The ring's work around a step (writing the last step's inputs, gathering the next step's
+    taps: neither needs the block's frames) is :meth:`prepare`, which the pipeline calls on a
+    push that completes no block, so the push that does runs the graph only; a call finds it
+    done, or does it first."""
 
     def __init__(self, step: BoundedFutureStep, backend: str, in_dim: int) -> None:
         self.step = step
@@ -302,11 +307,24 @@ class BlockRunner:
         self.ring.reset()
         self.blocks = 0
         self.end = NOT_ENDED
+        self._pending: tuple[int, int, np.ndarray] | None = None  # a step's unwritten inputs
+        self._gathered: tuple[int, int] | None = None  # the (n, end) the taps are gathered for
+
+    def prepare(self, n: int | None = None) -> None:
+        """Write the last step's inputs into the ring and gather the taps of step ``n`` (by
+        default the next block's); nothing when that is done."""
+        if self._pending is not None:
+            self.ring.write(*self._pending)
+            self._pending = None
+        key = (self.blocks if n is None else n, self.end)
+        if self._gathered != key:
+            self.ring.gather(*key)
+            self._gathered = key
 
     def _step(self, n: int) -> np.ndarray:
-        self.ring.gather(n, self.end)
-        _, classes, inputs = self._run()
-        self.ring.write(n, self.end, inputs)
+        self.prepare(n)
+        _, classes, inputs = self._run()  # inputs: the runner's buffer, written before the next
+        self._pending, self._gathered = (n, self.end, inputs), None
         return classes[0]
 
     def __call__(self) -> np.ndarray | None:

@@ -383,9 +383,10 @@ class StreamingPipeline:
         block's labels came out (``lag`` frames after the window)."""
         self.n_frames += 1
         fs = self.step
-        if self.n_frames % fs:
-            return None
         assert isinstance(self._run, BlockRunner)
+        if self.n_frames % fs:
+            self._run.prepare()  # the ring's work of the next step, before its block is in
+            return None
         x = self._run.x[0]
         np.subtract(self._raw[row + 1 - fs : row + 1], self._rec_mean, out=x)
         np.divide(x, self._rec_scale, out=x)
