@@ -5,11 +5,13 @@
 Per backend: one block step (:class:`~surgact.runtime.bounded_stream.BlockRunner`: a block of
 ``frame_step`` frames in, the labels of the block ``delay`` blocks earlier out); then the
 streaming API, frames pushed one at a time: the pushes that return nothing, split into those
-that only copy the frame and those that complete a block (one in ``frame_step``: the block
-step runs), every push together (its ``mean_ms``: the cost per frame, amortised), and the
-pushes that return a window (its last block's step, plus the forecast graph
-where there is one). A recognition run has no forecast: the ``+pred`` row adds a random-weight
-prediction graph of ``conf/model/prediction.yaml`` (its latency depends on its shapes only).
+that only copy the frame (the first of a block also does the ring's work of the next step,
+:meth:`~surgact.runtime.bounded_stream.BlockRunner.prepare`) and those that complete a
+block (one in ``frame_step``: the block step runs), every push together (its ``mean_ms``:
+the cost per frame, amortised), and the pushes that return a window (its last block's step,
+plus the forecast graph where there is one). A recognition run has no forecast: the
+``+pred`` row adds a random-weight prediction graph of ``conf/model/prediction.yaml`` (its
+latency depends on its shapes only).
 Wall-clock percentiles and the thread's CPU time (``cpu_p50_ms``).
 """
 
