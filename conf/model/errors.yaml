@@ -1,6 +1,10 @@
 # Segment mode of task=errors: a shared 1-D convolutional trunk over the resampled segment,
 # one "erroneous" head per gesture and, where the labels have modes, one head per gesture and
 # mode (an auxiliary loss). surgact.models.error_detection.SegmentErrorModule.
+defaults:
+  # the HGB baseline's settings (conf/model/errors_hgb.yaml) under model.blend
+  - errors_hgb@blend
+  - _self_
 _target_: surgact.models.error_detection.SegmentErrorModule
 _partial_: true  # in_dim, gestures, modes and the training error rate come from the data
 _convert_: all
@@ -19,3 +23,8 @@ lr: 1.0e-3
 weight_decay: 1.0e-3
 # weight of the per-mode heads' loss (0: no mode heads trained)
 mode_weight: 0.3
+# The segment's P(erroneous) scored and thresholded: (1 - blend.weight) * the network's +
+# blend.weight * the errors_hgb baseline's (fit on the same training trials, its settings below;
+# 0: the network alone). The fold runner does the blend; the module never sees this block.
+blend:
+  weight: 0.5

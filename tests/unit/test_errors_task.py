@@ -185,3 +185,26 @@ def test_segment_net_input_stats_reach_the_heads() -> None:
     assert logit.shape == (2,) and modes is None
     plain = SegmentErrorNet(**sizes, hidden=8, dropout=0.0, input_stats=False).eval()
     assert plain.embed[0].in_features == 2 * 4 + 1 + 2
+
+
+@pytest.mark.slow
+def test_segment_blend_mixes_the_network_and_hgb(trials, tmp_path: Path) -> None:
+    """``model.blend.weight`` w scores (1 - w) * the network's P(erroneous) + w * the errors_hgb
+    baseline's (same training trials, same classifier settings): 0 is the network alone, 1 the
+    baseline's probabilities; the threshold is chosen on the blend."""
+    over = ["task=errors", "model=errors", "features=k14", "latency_windows=0"]
+    over += ["trainer.max_epochs=1", "logger=csv", "trainer.enable_progress_bar=false"]
+    probs = {}
+    for w in (0.0, 0.5, 1.0):
+        cfg = compose_cfg(*over, f"model.blend.weight={w}", out=tmp_path / str(w))
+        fold = run_fold(cfg, trials, "B", tmp_path / str(w), "h")
+        probs[w] = np.array([s["prob"] for s in fold["segments"]])
+    hgb_cfg = compose_cfg("task=errors", "model=errors_hgb", "features=k14", out=tmp_path / "h")
+    hgb_fold = run_fold(hgb_cfg, trials, "B", tmp_path / "h", "h")
+    hgb = np.array([s["prob"] for s in hgb_fold["segments"]])
+    np.testing.assert_allclose(probs[1.0], hgb, atol=1e-6)
+    np.testing.assert_allclose(probs[0.5], 0.5 * probs[0.0] + 0.5 * hgb, atol=1e-6)
+    assert not np.allclose(probs[0.0], hgb)
+    cfg = compose_cfg(*over, "model.blend.weight=1.5", out=tmp_path / "bad")
+    with pytest.raises(Exception, match="blend.weight"):
+        run_fold(cfg, trials, "B", tmp_path / "bad", "h")

@@ -133,6 +133,18 @@ def _hgb_inputs(dm: ErrorDataModule, split: str) -> np.ndarray:
     return np.concatenate([x, onehot], axis=1)
 
 
+def hgb_probabilities(
+    cfg: DictConfig, classifier: DictConfig, dm: ErrorDataModule, splits: tuple[str, ...]
+) -> tuple[dict[str, np.ndarray], Any]:
+    """The HGB classifier fit on the training segments: P(erroneous) of each split's segments,
+    and a call predicting one test segment (the latency probe)."""
+    with threadpool_limits(limits=cfg.get("threads") or None):
+        clf = instantiate(classifier).fit(_hgb_inputs(dm, "train"), _labels(dm.segments["train"]))
+        probs = {k: clf.predict_proba(_hgb_inputs(dm, k))[:, 1] for k in splits}
+    example = _hgb_inputs(dm, "test")[:1]
+    return probs, lambda: clf.predict_proba(example)
+
+
 def _run_baseline(cfg: DictConfig, dm: ErrorDataModule) -> tuple[dict[str, Any], Any]:
     name = str(cfg.model.name)
     choose = choose_split(dm)
@@ -140,13 +152,7 @@ def _run_baseline(cfg: DictConfig, dm: ErrorDataModule) -> tuple[dict[str, Any],
         probs = {k: prior_probabilities(dm, k) for k in (choose, "test")}
         predict = None
     else:
-        with threadpool_limits(limits=cfg.get("threads") or None):
-            clf = instantiate(cfg.model.classifier).fit(
-                _hgb_inputs(dm, "train"), _labels(dm.segments["train"])
-            )
-            probs = {k: clf.predict_proba(_hgb_inputs(dm, k))[:, 1] for k in (choose, "test")}
-        example = _hgb_inputs(dm, "test")[:1]
-        predict = lambda: clf.predict_proba(example)  # noqa: E731
+        probs, predict = hgb_probabilities(cfg, cfg.model.classifier, dm, (choose, "test"))
     threshold = best_f1_threshold(probs[choose], _labels(dm.segments[choose]))
     return {"threshold": threshold, "chosen_on": choose, "probs": probs["test"]}, predict
 
@@ -173,18 +179,27 @@ def _run_segment(
     cfg: DictConfig, dm: ErrorDataModule, fold_dir: Path, user: str, data_hash: str
 ) -> tuple[dict[str, Any], Any, dict[str, Any], list[Any]]:
     rate = float(_labels(dm.segments["train"]).mean())
-    module = instantiate(cfg.model)(
+    model_cfg = OmegaConf.masked_copy(cfg.model, [k for k in cfg.model if k != "blend"])
+    blend = cfg.model.get("blend")
+    weight = float(blend.weight) if blend is not None else 0.0
+    if not 0.0 <= weight <= 1.0:
+        raise ConfigError(f"model.blend.weight={weight}: a weight in [0, 1]")
+    module = instantiate(model_cfg)(
         in_dim=dm.n_features, **dm.model_inputs(), error_rate=rate, meta=_meta(cfg, dm, data_hash)
     )
     module, choice, loggers = _fit(cfg, dm, module, fold_dir, user)
     choose = choose_split(dm)
-    prob_choose, _ = module.probabilities(dm.tensors(choose))
-    prob_test, _ = module.probabilities(dm.tensors("test"))
-    threshold = best_f1_threshold(prob_choose.numpy(), _labels(dm.segments[choose]))
+    probs = {k: module.probabilities(dm.tensors(k))[0].numpy() for k in (choose, "test")}
     example = dm.tensors("test")[:1]
     with torch.inference_mode():
         predict = lambda: module(*example[:3])  # noqa: E731
-    out = {"threshold": threshold, "chosen_on": choose, "probs": prob_test.numpy()}
+    if weight > 0:
+        hgb, hgb_predict = hgb_probabilities(cfg, blend.classifier, dm, (choose, "test"))
+        probs = {k: (1.0 - weight) * p + weight * hgb[k] for k, p in probs.items()}
+        net_predict = predict
+        predict = lambda: (net_predict(), hgb_predict())  # noqa: E731
+    threshold = best_f1_threshold(probs[choose], _labels(dm.segments[choose]))
+    out = {"threshold": threshold, "chosen_on": choose, "probs": probs["test"]}
     return out, predict, choice, loggers
 
 
