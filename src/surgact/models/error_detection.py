@@ -110,9 +110,14 @@ class SegmentErrorModule(L.LightningModule):
         mode_weight: float,
         error_rate: float | None = None,
         meta: dict | None = None,
+        blend: dict | None = None,
     ) -> None:
+        """``blend``: ``model.blend`` of the config (the segment's probability mixed with the
+        errors_hgb baseline's), a setting of the fold runner
+        (:mod:`surgact.experiment.tasks.errors`), which takes it out before building the module:
+        declared here so that the config check knows the key; never used by the module."""
         super().__init__()
-        self.save_hyperparameters(ignore=["net"])
+        self.save_hyperparameters(ignore=["net", "blend"])
         sizes = {"in_dim": in_dim, "n_gestures": len(gestures), "n_modes": len(modes)}
         self.net, self.hparams["net"] = build_net(net, **sizes)
         self.register_buffer(
