@@ -17,8 +17,6 @@ net:
   n_layers: 3
   hidden: 64
   dropout: 0.3
-  # the segment's per-feature summary statistics beside the trunk (as HGB's inputs)
-  input_stats: false
 lr: 1.0e-3
 weight_decay: 1.0e-3
 # weight of the per-mode heads' loss (0: no mode heads trained)

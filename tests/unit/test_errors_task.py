@@ -170,23 +170,6 @@ def test_train_py_runs_task_errors_on_synthetic_data(tmp_path: Path, model: str)
     assert 0.0 <= fold["metrics"]["auc"] <= 1.0
 
 
-def test_segment_net_input_stats_reach_the_heads() -> None:
-    """With ``input_stats`` the heads read 6 summary statistics per feature besides the
-    trunk's pooled features; without, only the pooled features."""
-    from surgact.models.error_detection import SegmentErrorNet
-
-    torch.manual_seed(0)
-    sizes = dict(in_dim=3, n_gestures=2, n_modes=0, channels=4, kernel_size=3, n_layers=1)
-    net = SegmentErrorNet(**sizes, hidden=8, dropout=0.0, input_stats=True).eval()
-    assert net.embed[0].in_features == 2 * 4 + 1 + 2 + 6 * 3
-    x = torch.randn(2, 10, 3)
-    dur, gesture = torch.zeros(2), torch.tensor([0, 1])
-    logit, modes = net(x, dur, gesture)
-    assert logit.shape == (2,) and modes is None
-    plain = SegmentErrorNet(**sizes, hidden=8, dropout=0.0, input_stats=False).eval()
-    assert plain.embed[0].in_features == 2 * 4 + 1 + 2
-
-
 @pytest.mark.slow
 def test_segment_blend_mixes_the_network_and_hgb(trials, tmp_path: Path) -> None:
     """``model.blend.weight`` w scores (1 - w) * the network's P(erroneous) + w * the errors_hgb

@@ -41,13 +41,8 @@ class SegmentErrorNet(nn.Module):
         n_layers: int,
         hidden: int,
         dropout: float,
-        input_stats: bool,
     ) -> None:
-        """``input_stats``: the segment's per-feature mean, std, min, max, first and last value
-        (of the resampled input, as the HGB baseline's summary) go to the heads beside the
-        trunk's pooled features."""
         super().__init__()
-        self.input_stats = bool(input_stats)
         layers: list[nn.Module] = []
         width = in_dim
         for i in range(n_layers):
@@ -67,7 +62,7 @@ class SegmentErrorNet(nn.Module):
             width = channels
         self.trunk = nn.Sequential(*layers)
         self.embed = nn.Sequential(
-            nn.Linear(2 * channels + 1 + n_gestures + 6 * in_dim * self.input_stats, hidden),
+            nn.Linear(2 * channels + 1 + n_gestures, hidden),
             nn.ReLU(),
             nn.Dropout(dropout),
         )
@@ -81,9 +76,6 @@ class SegmentErrorNet(nn.Module):
         """``x [B, L, D]`` -> error logits ``[B]`` and mode logits ``[B, M]`` (or None)."""
         h = self.trunk(x.transpose(1, 2))
         pooled = torch.cat([h.mean(2), h.amax(2), log_duration[:, None]], dim=1)
-        if self.input_stats:
-            stats = (x.mean(1), x.std(1), x.amin(1), x.amax(1), x[:, 0], x[:, -1])
-            pooled = torch.cat([pooled, *stats], dim=1)
         onehot = F.one_hot(gesture, self.n_gestures).to(x.dtype)
         z = self.embed(torch.cat([pooled, onehot], dim=1))
         rows = torch.arange(len(gesture))
@@ -108,16 +100,16 @@ class SegmentErrorModule(L.LightningModule):
         lr: float,
         weight_decay: float,
         mode_weight: float,
+        blend: dict,
         error_rate: float | None = None,
         meta: dict | None = None,
-        blend: dict | None = None,
     ) -> None:
         """``blend``: ``model.blend`` of the config (the segment's probability mixed with the
-        errors_hgb baseline's), a setting of the fold runner
-        (:mod:`surgact.experiment.tasks.errors`), which takes it out before building the module:
-        declared here so that the config check knows the key; never used by the module."""
+        errors_hgb baseline's, as a plain mapping): the fold runner
+        (:mod:`surgact.experiment.tasks.errors`) does the blend; the module only records it in
+        its hyperparameters."""
         super().__init__()
-        self.save_hyperparameters(ignore=["net", "blend"])
+        self.save_hyperparameters(ignore=["net"])
         sizes = {"in_dim": in_dim, "n_gestures": len(gestures), "n_modes": len(modes)}
         self.net, self.hparams["net"] = build_net(net, **sizes)
         self.register_buffer(

@@ -185,7 +185,11 @@ def _run_segment(
     if not 0.0 <= weight <= 1.0:
         raise ConfigError(f"model.blend.weight={weight}: a weight in [0, 1]")
     module = instantiate(model_cfg)(
-        in_dim=dm.n_features, **dm.model_inputs(), error_rate=rate, meta=_meta(cfg, dm, data_hash)
+        in_dim=dm.n_features,
+        **dm.model_inputs(),
+        blend=OmegaConf.to_container(blend, resolve=True) if blend is not None else {},
+        error_rate=rate,
+        meta=_meta(cfg, dm, data_hash),
     )
     module, choice, loggers = _fit(cfg, dm, module, fold_dir, user)
     choose = choose_split(dm)
