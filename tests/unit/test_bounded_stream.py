@@ -171,3 +171,88 @@ def test_the_ring_work_done_ahead_gives_the_same_labels():
     np.testing.assert_array_equal(labels[0], labels[1])
     np.testing.assert_array_equal(labels[0], labels[2])
     np.testing.assert_array_equal(labels[0], whole_trial(net, torch.from_numpy(x[:39])).argmax(-1))
+
+
+def _error_pipeline(future: int, frame_step: int):  # noqa: ANN202
+    """A pipeline of an untrained bounded recognizer (5 features, 4 classes) and an untrained
+    online error detector (heads for gestures 1..3: gesture 4 has none)."""
+    from surgact.models.error_detection import OnlineErrorNet
+    from surgact.runtime.error_stream import ErrorGraph
+    from surgact.runtime.pipeline import StreamingPipeline
+
+    net = make_ensemble(future, frame_step, n_models=2)
+    step = BoundedFutureStep(net)
+    rec_meta = {
+        "features": ["toy"],
+        "classes": [1, 2, 3, 4],
+        "window": 30,
+        "scaler_mean": [0.5] * 5,
+        "scaler_scale": [2.0] * 5,
+        "test_user": "B",
+    }
+    torch.manual_seed(1)
+    detector = OnlineErrorNet(in_dim=5, n_gestures=3, hidden=16, layers=1, dropout=0.0)
+    err_meta = {
+        "features": ["toy"],
+        "gestures": [1, 2, 3],
+        "scaler_mean": [-0.2] * 5,
+        "scaler_scale": [1.5] * 5,
+        "test_user": "B",
+    }
+    pipe = StreamingPipeline(step, rec_meta, errors=ErrorGraph(detector), err_meta=err_meta)
+    return pipe, net
+
+
+def _pushes(pipe, x: np.ndarray) -> tuple[list, object]:  # noqa: ANN001
+    """(the push index, result) of every window, and the flushed tail."""
+    pipe.reset()
+    out = [(i, r) for i, f in enumerate(x) if (r := pipe.push(f)) is not None]
+    return out, pipe.flush()
+
+
+@pytest.mark.parametrize(("future", "frame_step"), [(12, 3), (30, 6), (45, 3)])
+def test_the_error_detector_streams_beside_a_bounded_recognizer(future, frame_step):
+    """Beside a bounded recognizer the error probabilities are the detector's one causal pass
+    over the gestures the stream recognized, window ``k`` returned ``lag`` frames late."""
+    from surgact.runtime.error_stream import recording_probabilities
+
+    pipe, net = _error_pipeline(future, frame_step)
+    x = (np.random.default_rng(0).standard_normal((97, 5)) * 3).astype(np.float32)
+    pushes, tail = _pushes(pipe, x)
+    assert [i for i, _ in pushes] == [30 * (k + 1) - 1 + pipe.lag for k in range(len(pushes))]
+    results = [r for _, r in pushes]
+    assert all(r.error_probs is not None and len(r.error_probs) == 30 for r in results)
+    assert tail is not None and len(tail.error_probs) == len(tail.gestures)
+    done = [*results, tail]
+    ids = np.concatenate([r.gesture_ids for r in done])
+    labels = whole_trial(net, torch.from_numpy((x - 0.5) / 2.0)).argmax(-1).numpy()
+    np.testing.assert_array_equal(ids, np.asarray([1, 2, 3, 4])[labels])
+    streamed = np.concatenate([r.error_probs for r in done])
+    offline = recording_probabilities(pipe.errors.graph, pipe.errors.meta, x, ids)
+    assert len(streamed) == len(x)
+    np.testing.assert_allclose(streamed, offline, rtol=0, atol=1e-5)
+    assert np.ptp(streamed) > 0
+    # reset() between trials: the same trial again gives the same probabilities
+    again, tail2 = _pushes(pipe, x)
+    np.testing.assert_array_equal(
+        np.concatenate([*(r.error_probs for _, r in again), tail2.error_probs]), streamed
+    )
+
+
+@pytest.mark.parametrize(("future", "frame_step"), [(12, 3), (45, 3)])
+def test_the_error_probability_never_reads_a_frame_not_yet_pushed(future, frame_step):
+    pipe, _ = _error_pipeline(future, frame_step)
+    x = (np.random.default_rng(2).standard_normal((130, 5)) * 3).astype(np.float32)
+    pushes, tail = _pushes(pipe, x)
+    for k in (60 + pipe.lag - 1, 60 + pipe.lag, 95):
+        changed = x.copy()
+        changed[k + 1 :] = changed[k + 1 :][::-1] * 3.0 + 1.0
+        again, tail2 = _pushes(pipe, changed)
+        upto = [r.error_probs for i, r in pushes if i <= k]
+        assert upto and len(upto) == len([i for i, _ in again if i <= k])
+        for want, (_, got) in zip(upto, again, strict=False):
+            np.testing.assert_array_equal(got.error_probs, want)
+        # the frames after k do reach the probabilities returned after push k
+        later = [r.error_probs for i, r in again if i > k] + [tail2.error_probs]
+        before = [r.error_probs for i, r in pushes if i > k] + [tail.error_probs]
+        assert not np.allclose(np.concatenate(later), np.concatenate(before))

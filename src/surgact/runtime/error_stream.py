@@ -134,7 +134,9 @@ class ErrorStage:
         np.subtract(raw, self.mean, out=x)
         np.divide(x, self.scale, out=x)
         np.take(self.heads, ids, out=g)
-        frames = frames_in_gesture(ids, self._last_id, self._run, self._index[: len(ids)])
+        # a bounded recognizer's tail can be longer than a window
+        index = self._index[: len(ids)] if len(ids) <= self.window else None
+        frames = frames_in_gesture(ids, self._last_id, self._run, index)
         np.multiply(frames, 1.0 / FPS, out=e, casting="unsafe")
         e[g < 0] = 0.0  # as the training: no time outside a gesture with a head
         self._last_id, self._run = int(ids[-1]), int(frames[-1]) + 1
@@ -146,7 +148,9 @@ class ErrorStage:
         return self._runner()[0][0]
 
     def tail_probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
-        """Probabilities of a partial window (the stream's tail), from the carried state."""
+        """Probabilities of the stream's tail (the frames after the last returned window: a
+        partial window, or with a bounded recognizer up to its ``lag`` more), from the carried
+        state."""
         n = len(ids)
         x = np.zeros((1, n, len(self.mean)), np.float32)
         g, e = np.zeros((1, n), np.int64), np.zeros((1, n), np.float32)

@@ -43,7 +43,9 @@ the labels of every frame not yet returned (the whole-trial forward's labels, fr
 With an online error detector (``errors=``: a ``model=errors_online`` fold,
 :mod:`surgact.runtime.error_stream`) every window also gives ``error_probs``: P(the current
 gesture is erroneous) at each of its frames, from the window's recognized gestures and the
-frames so far (causal; the detector's state carried across windows).
+frames so far (causal; the detector's state carried across windows). It runs when the window's
+labels are out: with a bounded-future recognizer ``lag`` frames after the window, over the
+window's own frames (never a frame past the newest pushed); ``flush`` gives the tail's.
 
 ``surgact stream --run DIR --fold B --trial Suturing_B001`` replays a recorded trial (see
 ``surgact.commands.stream``).
@@ -201,11 +203,6 @@ class StreamingPipeline:
             self._run = step_runner(self, backend, (self._x,))
         else:
             self._run = bind(recognition, backend, (self._x,), device)
-        if errors is not None and self.bounded:
-            raise ConfigError(
-                "errors=: the online error detector streams beside the window and stateful "
-                "recognizers; a bounded-future recognizer does not take one yet"
-            )
         self.errors = (
             None if errors is None else ErrorStage(errors, err_meta, self.parts, W, backend)
         )
@@ -502,10 +499,9 @@ class StreamingPipeline:
     def _tail_result(self, left: int, gestures: np.ndarray, started: float) -> WindowResult:
         """The flushed tail window of the last ``left`` frames, timed from ``started``."""
         error_p = None
-        if self.errors is not None:  # the frames after the last full window, in the ring
-            current = (self.n_windows % 2) * self.window
-            raw = self._raw[current : current + left]
-            error_p = self.errors.tail_probabilities(raw, self.classes[gestures])
+        if self.errors is not None:  # the frames after the last returned window, in the ring
+            rows = np.arange(self.n_frames - left, self.n_frames) % len(self._raw)
+            error_p = self.errors.tail_probabilities(self._raw[rows], self.classes[gestures])
         return WindowResult(
             index=self.n_windows,
             start=self.n_frames - left,
