@@ -32,6 +32,26 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"rec": rec, "err": err}
 
 
+# a bounded-future offline recognizer (frame_step 3, future 6: a window's labels 6 frames late)
+BOUNDED = [
+    "model=recognition_offline",
+    "model.net.channels=8",
+    "model.net.n_layers=5",
+    "model.net.n_stages=2",
+    "model.net.frame_step=3",
+    "model.net.future=6",
+    "features=k14",
+]
+
+
+@pytest.fixture(scope="module")
+def bounded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A bounded-future recognition run on the errors run's data and fold."""
+    out = tmp_path_factory.mktemp("error_stream_bounded") / "rec"
+    loop.run(compose_cfg(*TINY_RUN, *BOUNDED, out=out))
+    return out
+
+
 def _test_trial(run: Path) -> str:
     from surgact.runtime.run_folder import run_header
 
@@ -103,20 +123,53 @@ def test_export_writes_the_detector_with_parity(runs: dict[str, Path], tmp_path:
     assert report["meta"]["errors"]["test_user"] == FOLD
 
 
-def test_predict_writes_the_error_column_and_band(runs: dict[str, Path], tmp_path: Path) -> None:
+def test_surgact_stream_replays_the_detector_beside_a_bounded_recognizer(
+    runs: dict[str, Path], bounded: Path, tmp_path: Path
+) -> None:
+    """``surgact stream --errors-run`` with a bounded-future recognizer: the windows' error
+    probabilities (each ``lag`` frames late) and the tail's are the one causal pass over the
+    streamed gestures, which are the offline evaluation's."""
+    import json
+
+    from surgact.commands.cli import main as cli_main
+
+    trial = _test_trial(bounded)
+    out = tmp_path / "stream.json"
+    argv = ["stream", "--run", str(bounded), "--fold", FOLD, "--trial", trial]
+    assert cli_main([*argv, "--errors-run", str(runs["err"]), "--out", str(out)]) == 0
+    report = json.loads(out.read_text())["agreement"]
+    assert report["gestures_match"] and report["tail_matches"] == report["tail_frames"] > 0
+    errors = report["errors"]
+    assert errors["frames"] == report["frames"] and errors["max_diff_vs_pass"] <= 1e-5
+    pipe = StreamingPipeline.from_run(bounded, FOLD, errors_run=runs["err"])
+    assert pipe.bounded and pipe.lag == 6
+    features, positions = load_trial(bounded, FOLD, trial)
+    results, tail = replay(pipe, features, positions)
+    assert tail is not None and len(tail.error_probs) == len(tail.gestures) > 6
+    streamed = np.concatenate([*(r.error_probs for r in results), tail.error_probs])
+    ids = np.concatenate([*(r.gesture_ids for r in results), tail.gesture_ids])
+    offline = recording_probabilities(pipe.errors.graph, pipe.errors.meta, features, ids)
+    np.testing.assert_allclose(streamed, offline, atol=1e-5)
+
+
+@pytest.mark.parametrize("recognizer", ["rec", "bounded"])
+def test_predict_writes_the_error_column_and_band(
+    runs: dict[str, Path], recognizer: str, request: pytest.FixtureRequest, tmp_path: Path
+) -> None:
     from surgact.commands.predict import main as predict_main
     from surgact.runtime.error_stream import error_models, kinematic_frames
     from surgact.runtime.run_folder import run_header
     from surgact.utils.registry import build_source
 
-    header = run_header(runs["rec"], FOLD)
-    trial = _test_trial(runs["rec"])
+    rec = runs["rec"] if recognizer == "rec" else request.getfixturevalue("bounded")
+    header = run_header(rec, FOLD)
+    trial = _test_trial(rec)
     source = build_source(header["config"]["data"]["source"], "test")
     kin = next(t for t in source.load(["kinematics"]) if t.name == trial).kinematics
     path = tmp_path / f"{trial}.txt"
     np.savetxt(path, kin, fmt="%.6f")
     out = tmp_path / "out"
-    args = ["--run", str(runs["rec"]), "--kinematics", str(path), "--out", str(out)]
+    args = ["--run", str(rec), "--kinematics", str(path), "--out", str(out)]
     assert predict_main([*args, "--fold", FOLD, "--raw", "--errors-run", str(runs["err"])]) == 0
     table = np.genfromtxt(out / f"{trial}_probabilities.csv", delimiter=",", names=True)
     assert "error" in table.dtype.names
@@ -126,6 +179,14 @@ def test_predict_writes_the_error_column_and_band(runs: dict[str, Path], tmp_pat
     expect = recording_probabilities(graph, meta, kinematic_frames(meta, kin, str(path)), ids)
     np.testing.assert_allclose(table["error"], expect, atol=1e-5)
     assert (out / f"{trial}.png").stat().st_size > 0
+    # the live path pushed the same kinematic rows gives the same error column
+    pipe = StreamingPipeline.from_run(rec, FOLD, errors_run=runs["err"])
+    done = [r for row in kin if (r := pipe.push({"kinematics": row})) is not None]
+    done += [tail] if (tail := pipe.flush()) is not None else []
+    np.testing.assert_array_equal(np.concatenate([r.gesture_ids for r in done]), ids)
+    np.testing.assert_allclose(
+        np.concatenate([r.error_probs for r in done]), table["error"], atol=1e-5
+    )
 
 
 def test_end_to_end_scores_with_the_training_users_thresholds(runs: dict[str, Path]) -> None:
