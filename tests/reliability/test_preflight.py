@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 from factories import TINY_RUN, compose_cfg, make_cfg, train_py
+from omegaconf import OmegaConf
 
 from surgact.config import ConfigProblems
 from surgact.experiment import preflight as preflight_module
@@ -93,3 +94,60 @@ def test_where_loggers_write_is_checked_with_the_rest(tmp_path: Path) -> None:
         "trainer.default_root_dir=/tmp",
     ]
     assert preflight_module.RULES  # the rules are one tuple, in one module
+
+
+class _Stop(Exception):
+    """Raised where the run goes on after its preflight: the test needs nothing further."""
+
+
+def _count_preflights(monkeypatch) -> list[int]:
+    """Count the preflight's runs (its first rule, the schema) and stop each run right after."""
+    calls: list[int] = []
+    real = preflight_module.problems
+    monkeypatch.setattr(preflight_module, "problems", lambda cfg: calls.append(1) or real(cfg))
+
+    def stop(*args, **kwargs):
+        raise _Stop
+
+    monkeypatch.setattr("surgact.experiment.loop.resume_folder", stop)
+    return calls
+
+
+def test_a_train_py_job_runs_the_preflight_once(tmp_path: Path, monkeypatch) -> None:
+    """The Hydra callback runs the rules before the run dir exists; the job's run then checks
+    only where its outputs go, not every rule again."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from surgact import train
+
+    calls = _count_preflights(monkeypatch)
+    hydra_config = HydraConfig.instance()  # the stopped job leaves its config set: restore it
+    monkeypatch.setattr(hydra_config, "cfg", hydra_config.cfg)
+    monkeypatch.setenv("HYDRA_FULL_ERROR", "1")
+    argv = [*TINY_RUN, f"output_dir={tmp_path / 'run'}", f"hydra.run.dir={tmp_path / 'hydra'}"]
+    monkeypatch.setattr("sys.argv", ["train.py", *argv])
+    with pytest.raises(_Stop):
+        train.main()
+    assert len(calls) == 1
+    assert preflight_module._passed_by_callback is None  # used up by the job it was made for
+
+
+def test_a_direct_run_of_the_loop_runs_the_preflight(tmp_path: Path, monkeypatch) -> None:
+    """Without ``train.py`` (tests, the benchmarks) the loop runs every rule itself, each time."""
+    calls = _count_preflights(monkeypatch)
+    cfg = make_cfg(tmp_path / "run")
+    for expected in (1, 2):
+        with pytest.raises(_Stop):
+            run(cfg)
+        assert len(calls) == expected
+
+
+def test_the_mark_of_another_config_checks_every_rule(tmp_path: Path, monkeypatch) -> None:
+    """The mark the callback leaves names one config: any other config gets every rule, and
+    the mark is gone after the first run that looked at it."""
+    passed = OmegaConf.to_yaml(make_cfg(tmp_path / "run"))
+    monkeypatch.setattr(preflight_module, "_passed_by_callback", passed)
+    with pytest.raises(ConfigProblems) as error:
+        preflight(make_cfg(tmp_path / "run", "seed=-1"))
+    assert error.value.problems == ["seed=-1: must be >= 0"]
+    assert preflight_module._passed_by_callback is None

@@ -260,9 +260,28 @@ def preflight_problems(cfg: DictConfig, outputs: bool = True) -> list[str]:
     return list(dict.fromkeys(found))
 
 
+# The job config (its YAML, unresolved) that :class:`OutputFolderCheck` passed, until the run
+# of that job takes it (or the job ends): that run then checks only where its outputs go, so the
+# rules run once per ``python train.py``. One job's mark at most, never another config's.
+_passed_by_callback: str | None = None
+
+
+def _take_mark(cfg: DictConfig) -> bool:
+    """Whether the Hydra callback passed this very config; the mark is used up either way."""
+    global _passed_by_callback
+    mark, _passed_by_callback = _passed_by_callback, None
+    return mark is not None and mark == OmegaConf.to_yaml(cfg)
+
+
 def preflight(cfg: DictConfig, outputs: bool = True) -> None:
-    """Raise :class:`ConfigProblems` (every problem in one message) unless ``cfg`` may run."""
-    found = preflight_problems(cfg, outputs)
+    """Raise :class:`ConfigProblems` (every problem in one message) unless ``cfg`` may run. A
+    job whose config the Hydra callback already passed (``python train.py``) is checked only
+    where its outputs go; every other call (tests, benchmarks, a multirun's jobs) runs every
+    rule."""
+    if _take_mark(cfg):
+        found = _lines(_outputs, cfg) if outputs else []
+    else:
+        found = preflight_problems(cfg, outputs)
     if found:
         raise ConfigProblems(found)
 
@@ -283,6 +302,12 @@ class OutputFolderCheck(Callback):
             report(ConfigProblems(found))
             raise SystemExit(2)
         _refuse_unwritable(_hydra_select(config, "hydra.run.dir"), "hydra.run.dir")
+        global _passed_by_callback
+        _passed_by_callback = OmegaConf.to_yaml(task_cfg)  # the job's run skips these rules
+
+    def on_run_end(self, config: DictConfig, **kwargs: Any) -> None:
+        global _passed_by_callback
+        _passed_by_callback = None  # a job that failed before its preflight leaves no mark
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         from surgact.experiment.output import _hydra_select, _refuse_unwritable
