@@ -26,10 +26,10 @@ from typing import Any
 
 import numpy as np
 from hydra import compose, initialize_config_dir
-from hydra.utils import get_class
+from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig
 
-from surgact.config import model_settings
+from surgact.config import compose_config, model_settings
 from surgact.data.trial import Trial
 
 REPO = Path(__file__).resolve().parents[1]
@@ -178,9 +178,15 @@ def module_kwargs(option: str, net: dict[str, Any] | None = None, **changes: Any
     a partial of the option's network with the ``net`` changes."""
     settings = model_settings(option)
     target = get_class(settings["net"]["_target_"])
-    kept = {k: v for k, v in settings.items() if not k.startswith("_") and k != "net"}
+    built = ("net", "optimizer", "scheduler")
+    kept = {k: v for k, v in settings.items() if not k.startswith("_") and k not in built}
+    composed = compose_config([f"model={option}"]).model  # its optimizer and schedule resolved
+    injected = {
+        k: instantiate(composed.get(k), _convert_="all") for k in ("optimizer", "scheduler")
+    }
     return {
         **kept,
         "net": functools.partial(target, **net_kwargs(option, **(net or {}))),
+        **injected,
         **changes,
     }

@@ -1,6 +1,10 @@
 # Segment mode of task=errors: a shared 1-D convolutional trunk over the resampled segment,
 # one "erroneous" head per gesture and, where the labels have modes, one head per gesture and
 # mode (an auxiliary loss). surgact.models.error_detection.SegmentErrorModule.
+defaults:
+  - shared/adamw@_here_
+  - _self_
+
 _target_: surgact.models.error_detection.SegmentErrorModule
 _partial_: true  # in_dim, gestures, modes and the training error rate come from the data
 _convert_: all
@@ -15,7 +19,9 @@ net:
   dropout: 0.3
   # the segment's per-feature summary statistics beside the trunk (as HGB's inputs)
   input_stats: false
-lr: 1.0e-3
-weight_decay: 1.0e-3
+# AdamW at a fixed rate (conf/model/shared/adamw.yaml)
+optimizer:
+  lr: 1.0e-3
+  weight_decay: 1.0e-3
 # weight of the per-mode heads' loss (0: no mode heads trained)
 mode_weight: 0.3

@@ -1,5 +1,9 @@
 # Transformer encoder (no TCN) + 2-layer / 4-head decoder, gesture and trajectory heads.
 # How it trains (every training trial, weight averaging): conf/training/prediction.yaml.
+defaults:
+  - shared/noam@_here_
+  - _self_
+
 _target_: surgact.models.prediction.PredictionModule
 _partial_: true  # in_dim, n_classes, windows and target scaling come from the data
 _convert_: all
@@ -28,6 +32,10 @@ net:
   no_change_init: 3.0
 # lambda: loss = CE + traj_weight * cumulative L2 (normalized targets, summed over the window)
 traj_weight: 0.05
-lr_factor: 1.0
-warmup_steps: 400
-weight_decay: 0.0
+# Adam (betas 0.9 / 0.98, eps 1e-9; foreach: its parameter updates batched) at rate 1.0, scaled
+# every step by the Noam schedule (conf/model/shared/noam.yaml)
+optimizer:
+  weight_decay: 0.0
+scheduler:
+  warmup_steps: 400
+  lr_factor: 1.0

@@ -1,5 +1,9 @@
 # The paper's recognizer (Section III): TCN feature transform -> transformer encoder -> linear
 # head per frame, trained with Adam and the Noam schedule.
+defaults:
+  - shared/noam@_here_
+  - _self_
+
 _target_: surgact.models.recognition.RecognitionModule
 _partial_: true  # in_dim and n_classes come from the data
 _convert_: all
@@ -18,6 +22,10 @@ net:
   pool_stride: 1
   # frame: a label per frame (the paper) | window: one label per window (the public code)
   scoring: frame
-lr_factor: 1.0
-warmup_steps: 400
-weight_decay: 0.0
+# Adam (betas 0.9 / 0.98, eps 1e-9; foreach: its parameter updates batched) at rate 1.0, scaled
+# every step by the Noam schedule (conf/model/shared/noam.yaml)
+optimizer:
+  weight_decay: 0.0
+scheduler:
+  warmup_steps: 400
+  lr_factor: 1.0

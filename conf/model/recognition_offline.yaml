@@ -5,6 +5,10 @@
 # It trains on whole trials, one a step, every training trial, the last epoch kept
 # (conf/training/recognition_offline.yaml). See src/surgact/models/recognition_offline.py and
 # docs/archive/2026-12-21_offline_recognition.md.
+defaults:
+  - shared/adamw_cosine@_here_
+  - _self_
+
 _target_: surgact.models.recognition_offline.OfflineRecognitionModule
 _partial_: true  # in_dim, n_classes and the columns' roles come from the data
 _convert_: all
@@ -35,10 +39,11 @@ net:
   future: null
   # how the budget is shared among the stages: even | first (all in the prediction stage)
   future_spread: even
-# AdamW's initial learning rate, cosine-annealed over trainer.max_epochs (chosen with 30
-# epochs: docs/archive/2026-12-21_generalization.md)
-lr: 0.004
-weight_decay: 0.0001
+# AdamW (conf/model/shared/adamw_cosine.yaml); its initial learning rate, cosine-annealed over
+# trainer.max_epochs (chosen with 30 epochs: docs/archive/2026-12-21_generalization.md)
+optimizer:
+  lr: 0.004
+  weight_decay: 0.0001
 smooth_weight: 0.15
 smooth_tau: 4.0
 # online segment decoding of the labels (surgact.models.decoding; as model=recognition_stream):

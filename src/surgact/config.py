@@ -452,6 +452,8 @@ def check_target(node: Any, prefix: str) -> list[str]:
     (e.g. ``model.net``) likewise."""
     if not isinstance(node, DictConfig):
         return []
+    if str(node.get("_target_", "")).startswith("torch.optim."):
+        return _optimizer_problems(node, prefix)
     cls = _target_class(node.get("_target_"))
     if cls is None:
         return []
@@ -478,6 +480,8 @@ def check_target(node: Any, prefix: str) -> list[str]:
         if isinstance(value, DictConfig):
             found += check_target(value, f"{where}.")
             continue
+        if OmegaConf.is_interpolation(node, key):  # a copy, checked where it is declared
+            continue
         hint = hints.get(key)
         if hint is None:
             continue
@@ -494,6 +498,26 @@ def check_target(node: Any, prefix: str) -> list[str]:
             found.append(f"{where}={_show(value)}: {problem}")
     cross = CROSS_CHECKS.get(f"{cls.__module__}.{cls.__qualname__}")
     return found + (cross(node, prefix) if cross is not None else [])
+
+
+def _optimizer_problems(node: DictConfig, prefix: str) -> list[str]:
+    """A torch optimizer's or schedule's numbers (``model.optimizer``, ``model.scheduler``):
+    finite and >= 0, the learning rate > 0 (torch itself checks the rest when it builds them)."""
+    found = []
+    for key in node:
+        if str(key).startswith("_") or OmegaConf.is_missing(node, key):
+            continue
+        try:
+            value = node[key]
+        except Exception as error:  # an interpolation that does not resolve
+            found.append(f"{prefix}{key}: {str(error).splitlines()[0]}")
+            continue
+        if OmegaConf.is_interpolation(node, key):  # a copy, checked where it is declared
+            continue
+        problem = _range_problem(value, {"gt": 0.0} if key == "lr" else {"ge": 0.0})
+        if problem:
+            found.append(f"{prefix}{key}={_show(value)}: {problem}")
+    return found
 
 
 def saved_window_problem(hparams: Mapping[str, Any]) -> str | None:

@@ -61,7 +61,11 @@ def test_optuna_search_optimizes_the_validation_score(tmp_path: Path) -> None:
     # the validation trials of the fold are training users' trials, never the test user's
     fold = json.loads(next(tmp_path.glob("trial_0/folds/fold_B.json")).read_text())
     assert fold["fold"]["val"] and not any("_B0" in name for name in fold["fold"]["val"])
-    assert set(best["best_params"]) >= {"model.net.d_model", "model.net.dropout", "model.lr_factor"}
+    assert set(best["best_params"]) >= {
+        "model.net.d_model",
+        "model.net.dropout",
+        "model.scheduler.lr_factor",
+    }
 
 
 def test_optuna_sweep_refuses_a_test_metric(tmp_path: Path) -> None:

@@ -33,8 +33,8 @@ from surgact.experiment.loop import run
         ("model.net.d_model=100000", "model.net.d_model=100000: must be <= 4096"),
         ("model.net.kernel_size=100000", "model.net.kernel_size=100000: must be <= 255"),
         ("data.source.mean_duration_s=1e9", "data.source.mean_duration_s=1000000000.0: must be <="),
-        ("model.lr_factor=inf", "model.lr_factor=inf: must be a finite number"),
-        ("model.lr_factor=nan", "model.lr_factor=nan: must be a finite number"),
+        ("model.scheduler.lr_factor=inf", "model.scheduler.lr_factor=inf: must be a finite number"),
+        ("model.scheduler.lr_factor=nan", "model.scheduler.lr_factor=nan: must be a finite number"),
         ("task.datamodule.window=1000000000", "task.datamodule.window=1000000000: must be <="),
         ("task.datamodule.batch_size=1000000000", "task.datamodule.batch_size=1000000000"),
         ("trainer.max_epochs=1000000000", "trainer.max_epochs=1000000000: must be <="),
@@ -86,6 +86,14 @@ def test_settings_within_their_bounds_that_multiply_past_the_size_cap_are_refuse
     assert not (tmp_path / "out").exists()
 
 
+NOAM = {
+    "_target_": "surgact.models.optim.NoamSchedule",
+    "d_model": 8,
+    "warmup_steps": 10,
+    "lr_factor": 1.0,
+}
+
+
 def _saved(path: Path, net: dict, meta: dict | None = None, **hparams) -> Path:
     net = {
         "_target_": "surgact.models.recognition.GestureRecognizer",
@@ -104,9 +112,8 @@ def _saved(path: Path, net: dict, meta: dict | None = None, **hparams) -> Path:
     saved = {
         "in_dim": 14,
         "n_classes": 10,
-        "lr_factor": 1.0,
-        "warmup_steps": 10,
-        "weight_decay": 0.0,
+        "optimizer": {"_target_": "torch.optim.Adam", "lr": 1.0, "weight_decay": 0.0},
+        "scheduler": NOAM,
         "net": net,
         "meta": {"task": "recognition", "window": 30, **(meta or {})},
         **hparams,
@@ -121,7 +128,12 @@ def _saved(path: Path, net: dict, meta: dict | None = None, **hparams) -> Path:
         ({"d_model": 100000}, {}, {}, "hyper_parameters.net.d_model=100000: must be <= 4096"),
         ({"kernel_size": 100000}, {}, {}, "hyper_parameters.net.kernel_size=100000"),
         ({}, {}, {"in_dim": 10**9}, "hyper_parameters.in_dim=1000000000"),
-        ({}, {}, {"lr_factor": float("inf")}, "hyper_parameters.lr_factor=inf"),
+        (
+            {},
+            {},
+            {"scheduler": {**NOAM, "lr_factor": float("inf")}},
+            "hyper_parameters.scheduler.lr_f",
+        ),
     ],
 )
 def test_a_checkpoint_with_unbounded_sizes_is_refused_before_it_is_built(
@@ -176,8 +188,8 @@ def test_no_validation_batch_is_fine_without_a_validation_split(tmp_path: Path) 
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        (["model.lr_factor=1e30"], "training diverged: the training loss is nan"),
-        (["model.lr_factor=1e35", "model.warmup_steps=1"], "training diverged"),
+        (["model.scheduler.lr_factor=1e30"], "training diverged: the training loss is nan"),
+        (["model.scheduler.lr_factor=1e35", "model.scheduler.warmup_steps=1"], "training diverged"),
         (
             ["+trainer.limit_train_batches=2"],
             "training took 2 optimizer steps, fewer than one epoch",

@@ -32,7 +32,7 @@ BAD = [
     ("model.net.dropout=-0.1", "model.net.dropout=-0.1: must be >= 0.0"),
     ("model.net.n_heads=7", "model.net.n_heads=7: must divide model.net.d_model=60"),
     ("threads=0", "threads=0: must be >= 1"),
-    ("model.lr_factor=0", "model.lr_factor=0: must be > 0.0"),
+    ("model.scheduler.lr_factor=0", "model.scheduler.lr_factor=0: must be > 0.0"),
     ("latency_windows=-1", "latency_windows=-1: must be >= 0"),
     ("fold_workers=0", "fold_workers=0: must be >= 1"),
     ("model.net.d_model=abc", "model.net.d_model='abc': must be int"),

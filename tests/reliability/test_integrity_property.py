@@ -346,9 +346,9 @@ BOUNDED_SIZES = [
     "fold_workers",
 ]
 BOUNDED_AMOUNTS = [  # floats and long loops: only values that are refused or cheap
-    "model.lr_factor",
-    "model.warmup_steps",
-    "model.weight_decay",
+    "model.scheduler.lr_factor",
+    "model.scheduler.warmup_steps",
+    "model.optimizer.weight_decay",
     "data.source.mean_duration_s",
     "data.source.difficulty",
     "trainer.max_epochs",

@@ -238,7 +238,7 @@ def test_k14_kgeo_trains_the_causal_recognizer_end_to_end(tmp_path):
             "data.source.mean_duration_s=40",
             "model.net.channels=16",
             "model.net.n_layers=6",
-            "model.lr=0.005",
+            "model.optimizer.lr=0.005",
             "task.datamodule.chunk=600",
             "task.datamodule.batch_size=2",
             "task.datamodule.chunks_per_trial=2",

@@ -103,7 +103,7 @@ def offline_run(out: Path, *extra: str) -> dict:
         "model.net.channels=16",
         "model.net.n_layers=6",
         "model.net.n_stages=2",
-        "model.lr=0.005",
+        "model.optimizer.lr=0.005",
         "model.net.dropout=0.2",
         *extra,
         f"output_dir={out}",

@@ -199,7 +199,7 @@ def test_short_training_run_learns(tmp_path):
         "model.net.channels=16",
         "model.net.n_layers=6",
         "model.decoder=hmm",
-        "model.lr=0.005",
+        "model.optimizer.lr=0.005",
         "model.decoder_params=null",
         "task.datamodule.val=trial",
         "task.datamodule.chunk=600",

@@ -21,6 +21,7 @@ from torchmetrics.classification import MulticlassAccuracy
 
 from surgact.config import Bounds
 from surgact.models.network import NetFactory
+from surgact.models.optim import Factory, injected
 from surgact.models.recognition_stream import IGNORE, StreamModule, smoothing_loss
 
 
@@ -43,8 +44,8 @@ class ContextStreamModule(StreamModule):
         in_dim: int,
         n_classes: Sequence[int],
         net: NetFactory,
-        lr: Annotated[float, Bounds(gt=0.0)],
-        weight_decay: Annotated[float, Bounds(ge=0.0)],
+        optimizer: Factory,
+        scheduler: Factory | None,
         smooth_weight: Annotated[float, Bounds(ge=0.0)],
         smooth_tau: Annotated[float, Bounds(gt=0.0)],
         relative_positions: bool,
@@ -60,7 +61,8 @@ class ContextStreamModule(StreamModule):
         updated with one validation trial's ``[T, V]`` predictions and targets whose ``compute``
         gives ``acc``, ``f1``, ``edit`` (``surgact.metrics.ContextMetrics``; default: accuracy)."""
         super().__init__()
-        self.save_hyperparameters(ignore=["net", "val_metrics"])
+        self.save_hyperparameters(ignore=["net", "val_metrics", "optimizer", "scheduler"])
+        self.hparams["optimizer"], self.hparams["scheduler"] = injected(optimizer, scheduler)
         self.n_states = [int(k) for k in n_classes]  # one class count per state variable
         self._build_backbone(net, in_dim, self.n_states)
         counts = class_counts or [[1] * k for k in self.n_states]

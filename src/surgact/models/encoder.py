@@ -31,30 +31,3 @@ def transformer_encoder(
         d_model, n_heads, dim_feedforward=ff_dim, dropout=dropout, batch_first=True
     )
     return nn.TransformerEncoder(layer, n_layers, enable_nested_tensor=False)
-
-
-def noam_lambda(d_model: int, warmup_steps: int, factor: float = 1.0):
-    """Warm-up then inverse-square-root decay (Vaswani et al.), as a LambdaLR multiplier."""
-
-    def rate(step: int) -> float:
-        step = max(step, 1)
-        return factor * d_model**-0.5 * min(step**-0.5, step * warmup_steps**-1.5)
-
-    return rate
-
-
-def adam_with_noam(
-    params, d_model: int, warmup_steps: int, lr_factor: float, weight_decay: float
-) -> dict:
-    """Adam (betas 0.9/0.98, eps 1e-9) stepped by the Noam schedule, as Lightning expects it.
-
-    ``foreach=True`` batches the parameter updates: on CPU it is about a third faster per step
-    for models this small (the default there is the per-parameter loop).
-    """
-    optimizer = torch.optim.Adam(
-        params, lr=1.0, betas=(0.9, 0.98), eps=1e-9, weight_decay=weight_decay, foreach=True
-    )
-    schedule = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, noam_lambda(d_model, warmup_steps, lr_factor)
-    )
-    return {"optimizer": optimizer, "lr_scheduler": {"scheduler": schedule, "interval": "step"}}

@@ -20,6 +20,7 @@ from torch import nn
 from torchmetrics.classification import BinaryAUROC
 
 from surgact.models.network import NetFactory, build_net
+from surgact.models.optim import Factory, configure, injected
 
 
 def _pos_weight(rate: float | None) -> torch.Tensor | None:
@@ -105,14 +106,15 @@ class SegmentErrorModule(L.LightningModule):
         gestures: list[int],
         modes: list[str],
         net: NetFactory,
-        lr: float,
-        weight_decay: float,
+        optimizer: Factory,
+        scheduler: Factory | None,
         mode_weight: float,
         error_rate: float | None = None,
         meta: dict | None = None,
     ) -> None:
         super().__init__()
-        self.save_hyperparameters(ignore=["net"])
+        self.save_hyperparameters(ignore=["net", "optimizer", "scheduler"])
+        self.hparams["optimizer"], self.hparams["scheduler"] = injected(optimizer, scheduler)
         sizes = {"in_dim": in_dim, "n_gestures": len(gestures), "n_modes": len(modes)}
         self.net, self.hparams["net"] = build_net(net, **sizes)
         self.register_buffer(
@@ -159,9 +161,7 @@ class SegmentErrorModule(L.LightningModule):
         return torch.sigmoid(logit), mode_p
 
     def configure_optimizers(self):  # noqa: ANN201
-        return torch.optim.AdamW(
-            self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay
-        )
+        return configure(self.parameters(), self.hparams.optimizer, self.hparams.scheduler)
 
 
 class OnlineErrorNet(nn.Module):
@@ -205,8 +205,8 @@ class OnlineErrorModule(L.LightningModule):
         gestures: list[int],
         modes: list[str],
         net: NetFactory,
-        lr: float,
-        weight_decay: float,
+        optimizer: Factory,
+        scheduler: Factory | None,
         max_false_alarms: float,
         error_rate: float | None = None,
         meta: dict | None = None,
@@ -216,7 +216,8 @@ class OnlineErrorModule(L.LightningModule):
         super().__init__()
         if not 0.0 <= max_false_alarms <= 1.0:
             raise ValueError(f"max_false_alarms={max_false_alarms}: a share in [0, 1]")
-        self.save_hyperparameters(ignore=["net"])
+        self.save_hyperparameters(ignore=["net", "optimizer", "scheduler"])
+        self.hparams["optimizer"], self.hparams["scheduler"] = injected(optimizer, scheduler)
         self.net, self.hparams["net"] = build_net(net, in_dim=in_dim, n_gestures=len(gestures))
         self.register_buffer(
             "pos_weight", _pos_weight(error_rate) if error_rate else torch.tensor(1.0)
@@ -249,6 +250,4 @@ class OnlineErrorModule(L.LightningModule):
         return torch.sigmoid(logits[0])
 
     def configure_optimizers(self):  # noqa: ANN201
-        return torch.optim.AdamW(
-            self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay
-        )
+        return configure(self.parameters(), self.hparams.optimizer, self.hparams.scheduler)

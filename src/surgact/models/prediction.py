@@ -50,7 +50,6 @@ from torch import nn
 from torchmetrics.classification import MulticlassAccuracy
 
 from surgact.config import (
-    MAX_COUNT,
     MAX_HEADS,
     MAX_LAYERS,
     MAX_WIDTH,
@@ -60,8 +59,9 @@ from surgact.config import (
     register_checks,
 )
 from surgact.data.forecast import first_change, history_of
-from surgact.models.encoder import SinusoidalPositions, adam_with_noam, transformer_encoder
+from surgact.models.encoder import SinusoidalPositions, transformer_encoder
 from surgact.models.network import NetFactory, build_net
+from surgact.models.optim import Factory, configure, injected
 
 TARGET_MODES = ("offset", "absolute")
 HISTORY_INPUTS = ("elapsed", "past", "pace")
@@ -237,9 +237,8 @@ class PredictionModule(L.LightningModule):
         n_classes: int,
         net: NetFactory,
         traj_weight: Annotated[float, Bounds(ge=0.0)],
-        lr_factor: Annotated[float, Bounds(gt=0.0)],
-        warmup_steps: Annotated[int, Bounds(ge=1, le=MAX_COUNT)],
-        weight_decay: Annotated[float, Bounds(ge=0.0)],
+        optimizer: Factory,
+        scheduler: Factory | None,
         obs: int = 10,
         pred: int = 10,
         use_gestures: bool = True,
@@ -254,7 +253,8 @@ class PredictionModule(L.LightningModule):
         if target_mode not in TARGET_MODES:
             raise ValueError(f"target_mode={target_mode!r}: choose one of {TARGET_MODES}")
         # meta (features, classes, fold, scalers) travels in the checkpoint for safe reuse.
-        self.save_hyperparameters(ignore=["net"])
+        self.save_hyperparameters(ignore=["net", "optimizer", "scheduler"])
+        self.hparams["optimizer"], self.hparams["scheduler"] = injected(optimizer, scheduler)
         self.net, self.hparams["net"] = build_net(
             net, in_dim=in_dim, n_classes=n_classes, pred=pred, use_gestures=use_gestures
         )
@@ -337,7 +337,4 @@ class PredictionModule(L.LightningModule):
         return self.predict_positions(batch[0], batch[1], batch[4], history_of(batch))
 
     def configure_optimizers(self):
-        hp = self.hparams
-        return adam_with_noam(
-            self.parameters(), self.net.d_model, hp.warmup_steps, hp.lr_factor, hp.weight_decay
-        )
+        return configure(self.parameters(), self.hparams.optimizer, self.hparams.scheduler)

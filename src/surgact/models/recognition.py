@@ -12,7 +12,6 @@ from torch import nn
 from torchmetrics.classification import MulticlassAccuracy
 
 from surgact.config import (
-    MAX_COUNT,
     MAX_HEADS,
     MAX_KERNEL,
     MAX_LAYERS,
@@ -22,8 +21,9 @@ from surgact.config import (
     register_checks,
 )
 from surgact.errors import ConfigError
-from surgact.models.encoder import SinusoidalPositions, adam_with_noam, transformer_encoder
+from surgact.models.encoder import SinusoidalPositions, transformer_encoder
 from surgact.models.network import NetFactory, build_net
+from surgact.models.optim import Factory, configure, injected
 from surgact.models.tcn import TemporalConvTransform
 
 SCORING = ("frame", "window")
@@ -92,14 +92,14 @@ class RecognitionModule(L.LightningModule):
         in_dim: int,
         n_classes: int | Sequence[int],
         net: NetFactory,
-        lr_factor: Annotated[float, Bounds(gt=0.0)],
-        warmup_steps: Annotated[int, Bounds(ge=1, le=MAX_COUNT)],
-        weight_decay: Annotated[float, Bounds(ge=0.0)],
+        optimizer: Factory,
+        scheduler: Factory | None,
         meta: dict | None = None,
     ) -> None:
         super().__init__()
         # meta (features, classes, fold, scaler) travels in the checkpoint for safe reuse.
-        self.save_hyperparameters(ignore=["net"])
+        self.save_hyperparameters(ignore=["net", "optimizer", "scheduler"])
+        self.hparams["optimizer"], self.hparams["scheduler"] = injected(optimizer, scheduler)
         self.per_variable = not isinstance(n_classes, int)
         self.blocks = [int(k) for k in n_classes] if self.per_variable else [int(n_classes)]
         self.net, self.hparams["net"] = build_net(net, in_dim=in_dim, n_classes=sum(self.blocks))
@@ -163,7 +163,4 @@ class RecognitionModule(L.LightningModule):
         return self.frame_predictions(batch[0])
 
     def configure_optimizers(self):
-        hp = self.hparams
-        return adam_with_noam(
-            self.parameters(), self.net.d_model, hp.warmup_steps, hp.lr_factor, hp.weight_decay
-        )
+        return configure(self.parameters(), self.hparams.optimizer, self.hparams.scheduler)

@@ -36,6 +36,7 @@ from torchmetrics import MetricCollection
 from surgact.config import MAX_KERNEL, MAX_LAYERS, MAX_WIDTH, MAX_WINDOW, Bounds
 from surgact.errors import ConfigError
 from surgact.models.network import NetFactory
+from surgact.models.optim import Factory, injected
 from surgact.models.recognition_stream import (
     IGNORE,
     CategoricalInputs,
@@ -318,8 +319,8 @@ class OfflineRecognitionModule(GestureSequenceModule):
         in_dim: int,
         n_classes: int,
         net: NetFactory,
-        lr: Annotated[float, Bounds(gt=0.0)],
-        weight_decay: Annotated[float, Bounds(ge=0.0)],
+        optimizer: Factory,
+        scheduler: Factory | None,
         smooth_weight: Annotated[float, Bounds(ge=0.0)],
         smooth_tau: Annotated[float, Bounds(gt=0.0)],
         decoder: str,
@@ -337,7 +338,8 @@ class OfflineRecognitionModule(GestureSequenceModule):
         ``model.distill`` (:meth:`set_teacher`); its ``weight`` and ``temperature`` are used
         here, the teacher is given by the fold runner."""
         super().__init__()
-        self.save_hyperparameters(ignore=["net", "val_metrics"])
+        self.save_hyperparameters(ignore=["net", "val_metrics", "optimizer", "scheduler"])
+        self.hparams["optimizer"], self.hparams["scheduler"] = injected(optimizer, scheduler)
         self._build_backbone(net, in_dim, n_classes)
         self._init_gestures(n_classes, val_metrics)
         self._teacher: list[nn.Module] = []  # a list: not a submodule, not in the checkpoint

@@ -37,6 +37,7 @@ from torchmetrics.classification import MulticlassAccuracy
 from surgact.config import MAX_KERNEL, MAX_LAYERS, MAX_WIDTH, MAX_WINDOW, Bounds
 from surgact.errors import ConfigError
 from surgact.models.network import NetFactory, build_net
+from surgact.models.optim import Factory, configure, injected
 from surgact.models.stream_layers import CausalStage, RelativeToStart, WindowRefiner
 
 BACKBONES = ("tcn", "gru")
@@ -393,12 +394,7 @@ class StreamModule(L.LightningModule):
         return loss
 
     def configure_optimizers(self):
-        optimizer = torch.optim.AdamW(
-            self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay
-        )
-        epochs = max(1, int(self.trainer.max_epochs or 1))
-        schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=epochs)
-        return {"optimizer": optimizer, "lr_scheduler": schedule}
+        return configure(self.parameters(), self.hparams.optimizer, self.hparams.scheduler)
 
 
 class GestureSequenceModule(StreamModule):
@@ -465,8 +461,8 @@ class StreamRecognitionModule(GestureSequenceModule):
         in_dim: int,
         n_classes: int,
         net: NetFactory,
-        lr: Annotated[float, Bounds(gt=0.0)],
-        weight_decay: Annotated[float, Bounds(ge=0.0)],
+        optimizer: Factory,
+        scheduler: Factory | None,
         smooth_weight: Annotated[float, Bounds(ge=0.0)],
         smooth_tau: Annotated[float, Bounds(gt=0.0)],
         decoder: str,
@@ -482,7 +478,8 @@ class StreamRecognitionModule(GestureSequenceModule):
         the online decoder the fold runner chooses on validation (``surgact.models.decoding``),
         or fixes to ``decoder_params``."""
         super().__init__()
-        self.save_hyperparameters(ignore=["net", "val_metrics"])
+        self.save_hyperparameters(ignore=["net", "val_metrics", "optimizer", "scheduler"])
+        self.hparams["optimizer"], self.hparams["scheduler"] = injected(optimizer, scheduler)
         self._build_backbone(net, in_dim, n_classes)
         self._init_gestures(n_classes, val_metrics)
 

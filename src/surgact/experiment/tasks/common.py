@@ -138,8 +138,9 @@ def check_accelerator(trainer: DictConfig) -> None:
 
 class LearningCheck(Callback):
     """Stop a fit whose training loss or validation metrics are no longer finite numbers (e.g.
-    ``model.lr_factor=1e30``): ConfigError at once, instead of a NaN model that records scores
-    (EarlyStopping would only stop quietly, and the epoch kept would look like a result)."""
+    ``model.scheduler.lr_factor=1e30``): ConfigError at once, instead of a NaN model that
+    records scores (EarlyStopping would only stop quietly, and the epoch kept would look like a
+    result)."""
 
     def on_train_batch_end(
         self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any, i: int
@@ -149,7 +150,8 @@ class LearningCheck(Callback):
             raise ConfigError(
                 f"training diverged: the training loss is {float(loss.detach().float().mean())} "
                 f"at epoch {trainer.current_epoch}, step {trainer.global_step} (too high a "
-                "learning rate, e.g. model.lr_factor / model.lr?); no result is recorded"
+                "learning rate, e.g. model.scheduler.lr_factor / model.optimizer.lr?); no result "
+                "is recorded"
             )
 
     def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
