@@ -123,6 +123,7 @@ def test_a_train_py_job_runs_the_preflight_once(tmp_path: Path, monkeypatch) -> 
     calls = _count_preflights(monkeypatch)
     hydra_config = HydraConfig.instance()  # the stopped job leaves its config set: restore it
     monkeypatch.setattr(hydra_config, "cfg", hydra_config.cfg)
+    monkeypatch.setattr("surgact.experiment.output._CREATED_BELOW", [])  # what the job made
     monkeypatch.setenv("HYDRA_FULL_ERROR", "1")
     argv = [*TINY_RUN, f"output_dir={tmp_path / 'run'}", f"hydra.run.dir={tmp_path / 'hydra'}"]
     monkeypatch.setattr("sys.argv", ["train.py", *argv])

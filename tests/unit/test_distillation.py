@@ -47,7 +47,8 @@ def _module(distill: dict | None) -> OfflineRecognitionModule:
 
     net = functools.partial(OfflineEnsemble, **settings)
 
-    return OfflineRecognitionModule(5, 4, net, 1e-3, 0.0, 0.15, 4.0, "none", None, distill)
+    adamw = functools.partial(torch.optim.AdamW, lr=1e-3, weight_decay=0.0)
+    return OfflineRecognitionModule(5, 4, net, adamw, None, 0.15, 4.0, "none", None, distill)
 
 
 def test_the_kl_term_is_zero_for_the_teachers_own_distribution_and_positive_otherwise():
