@@ -81,6 +81,7 @@ def test_every_problem_at_once_one_line_each_before_data(tmp_path: Path) -> None
     assert not run_dir.exists() and not (tmp_path / "escape").exists()
 
 
+@pytest.mark.slow
 def test_data_root_required_is_one_line(tmp_path: Path) -> None:
     proc = train_py("data=jigsaws", f"hydra.run.dir={tmp_path / 'run'}")
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]

@@ -16,6 +16,7 @@ from surgact.experiment.loop import run
 from surgact.experiment.preflight import preflight, preflight_problems
 
 
+@pytest.mark.slow
 def test_three_problems_are_one_message_and_leave_no_folder(tmp_path: Path) -> None:
     root = tmp_path / "outputs"
     proc = train_py(

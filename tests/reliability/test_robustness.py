@@ -77,6 +77,7 @@ def test_bad_data_root_in_experiment(tmp_path: Path, make, problem: str) -> None
 
 
 # -- config errors (Hydra's own messages for groups and strict keys) ------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("override", "needles"),
     [

@@ -66,6 +66,7 @@ def test_later_stages_refine_each_variables_own_softmax() -> None:
     torch.testing.assert_close(sums, torch.ones(len(STATES), 2, 11))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["eager", "onnx"])
 def test_ring_form_of_the_context_step_equals_the_contract_graph(backend: str) -> None:
     if backend == "onnx":

@@ -113,6 +113,7 @@ def test_bound_runner_reads_buffers_in_place(backend: str) -> None:
             np.testing.assert_allclose(a, b, atol=TOL)
 
 
+@pytest.mark.slow
 def test_bound_runner_keeps_its_buffers_alive() -> None:
     """The ONNX binding reads raw pointers: the runner must hold the buffers it was given."""
     import gc

@@ -151,6 +151,7 @@ def onnx_stream(graph: StatefulRecognitionGraph, x: np.ndarray) -> np.ndarray:
     return np.concatenate(out)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lookahead", [30, 0])
 def test_the_exported_ensemble_graph_equals_the_offline_forward(lookahead: int) -> None:
     pytest.importorskip("onnxruntime")
@@ -164,6 +165,7 @@ def test_the_exported_ensemble_graph_equals_the_offline_forward(lookahead: int) 
     assert np.abs(got - offline).max() <= 1e-5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["eager", "onnx"])
 @pytest.mark.parametrize("lookahead", [30, 0])
 def test_the_runtime_streams_an_ensemble_through_the_contract_graph(

@@ -250,6 +250,7 @@ def test_bench_rows_of_the_stream_model(runs: dict[str, Path]) -> None:
     assert "stream W=1: API push" in bench.table(trained)
 
 
+@pytest.mark.slow
 def test_the_fused_ring_graph_exports_the_batch_1_forms(monkeypatch) -> None:
     """The ring form's gathered past is ``[far layers, W, (k-1) C]``: its first axis is not the
     batch, and the fused call must still get the prediction graph's batch-1 form."""

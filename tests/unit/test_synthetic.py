@@ -132,6 +132,7 @@ def test_bad_settings() -> None:
         SyntheticSource().load(["depth"])
 
 
+@pytest.mark.slow
 def test_learnable_not_trivial(trials) -> None:
     """Single-frame logistic regression on K14, leave user E out: clearly above majority."""
     from sklearn.linear_model import LogisticRegression
