@@ -119,6 +119,7 @@ def test_bad_settings_are_refused():
         StreamRecognizer(6, 4, categorical=[[9, [0, 1]]], **member_kwargs("recognition_stream"))
 
 
+@pytest.mark.slow
 def test_streaming_graph_exports_to_onnx_with_its_state():
     pytest.importorskip("onnx")
     ort = pytest.importorskip("onnxruntime")
