@@ -2,6 +2,7 @@
 # one "erroneous" head per gesture and, where the labels have modes, one head per gesture and
 # mode (an auxiliary loss). surgact.models.error_detection.SegmentErrorModule.
 defaults:
+  - shared/adamw@_here_
   # the HGB baseline's settings (conf/model/errors_hgb.yaml) under model.blend
   - errors_hgb@blend
   - _self_
@@ -17,8 +18,10 @@ net:
   n_layers: 3
   hidden: 64
   dropout: 0.3
-lr: 1.0e-3
-weight_decay: 1.0e-3
+# AdamW at a fixed rate (conf/model/shared/adamw.yaml)
+optimizer:
+  lr: 1.0e-3
+  weight_decay: 1.0e-3
 # weight of the per-mode heads' loss (0: no mode heads trained)
 mode_weight: 0.3
 # The segment's P(erroneous) scored and thresholded: (1 - blend.weight) * the network's +

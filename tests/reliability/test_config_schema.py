@@ -32,7 +32,7 @@ BAD = [
     ("model.net.dropout=-0.1", "model.net.dropout=-0.1: must be >= 0.0"),
     ("model.net.n_heads=7", "model.net.n_heads=7: must divide model.net.d_model=60"),
     ("threads=0", "threads=0: must be >= 1"),
-    ("model.lr_factor=0", "model.lr_factor=0: must be > 0.0"),
+    ("model.scheduler.lr_factor=0", "model.scheduler.lr_factor=0: must be > 0.0"),
     ("latency_windows=-1", "latency_windows=-1: must be >= 0"),
     ("fold_workers=0", "fold_workers=0: must be >= 1"),
     ("model.net.d_model=abc", "model.net.d_model='abc': must be int"),
@@ -81,6 +81,7 @@ def test_every_problem_at_once_one_line_each_before_data(tmp_path: Path) -> None
     assert not run_dir.exists() and not (tmp_path / "escape").exists()
 
 
+@pytest.mark.slow
 def test_data_root_required_is_one_line(tmp_path: Path) -> None:
     proc = train_py("data=jigsaws", f"hydra.run.dir={tmp_path / 'run'}")
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]

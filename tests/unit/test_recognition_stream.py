@@ -119,6 +119,7 @@ def test_bad_settings_are_refused():
         StreamRecognizer(6, 4, categorical=[[9, [0, 1]]], **member_kwargs("recognition_stream"))
 
 
+@pytest.mark.slow
 def test_streaming_graph_exports_to_onnx_with_its_state():
     pytest.importorskip("onnx")
     ort = pytest.importorskip("onnxruntime")
@@ -199,7 +200,7 @@ def test_short_training_run_learns(tmp_path):
         "model.net.channels=16",
         "model.net.n_layers=6",
         "model.decoder=hmm",
-        "model.lr=0.005",
+        "model.optimizer.lr=0.005",
         "model.decoder_params=null",
         "task.datamodule.val=trial",
         "task.datamodule.chunk=600",
