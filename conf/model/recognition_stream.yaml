@@ -8,8 +8,8 @@ defaults:
 
 _target_: surgact.models.recognition_stream.StreamRecognitionModule
 net:
-  # a seed ensemble of StreamRecognizer members (surgact.models.recognition_stream.StreamEnsemble)
-  _target_: surgact.models.recognition_stream.StreamEnsemble
+  # a seed ensemble of StreamRecognizer members (surgact.models.stream_network.StreamEnsemble)
+  _target_: surgact.models.stream_network.StreamEnsemble
   # members trained side by side (each its own loss), prediction = log of the mean of their
   # probabilities, streamed as one graph; N members: about N x the training CPU and the per-push
   # latency (1: the plain recognizer)

@@ -19,7 +19,7 @@ from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import load_context_checkpoint
 from surgact.experiment.loop import run
 from surgact.models.context_stream import ContextStreamModule, balanced_weights
-from surgact.models.recognition_stream import stream_trial
+from surgact.models.stream_graph import stream_trial
 
 STATES = [4, 4, 4, 4, 3]
 SMALL = [

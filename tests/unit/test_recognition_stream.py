@@ -14,7 +14,8 @@ from factories import compose_cfg, make_dataset, member_kwargs
 from surgact.data.sequences import IGNORE, SequenceDataModule
 from surgact.errors import ConfigError
 from surgact.experiment.loop import run
-from surgact.models.recognition_stream import StreamRecognizer, stream_trial
+from surgact.models.stream_graph import stream_trial
+from surgact.models.stream_network import StreamRecognizer
 
 CATEGORICAL = [[3, [0.0, 1.0, 2.0]], [4, [0.0, 2.0]]]
 

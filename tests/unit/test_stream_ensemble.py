@@ -15,13 +15,9 @@ import torch
 import torch.nn.functional as F
 from factories import compose_cfg, member_kwargs, module_kwargs, net_kwargs
 
-from surgact.models.recognition_stream import (
-    StreamEnsemble,
-    StreamRecognitionModule,
-    StreamRecognizer,
-    plain_recognizer,
-    stream_trial,
-)
+from surgact.models.recognition_stream import StreamRecognitionModule
+from surgact.models.stream_graph import stream_trial
+from surgact.models.stream_network import StreamEnsemble, StreamRecognizer, plain_recognizer
 from surgact.runtime import tcn_ring
 from surgact.runtime.frame_stepper import FrameStepper
 from surgact.runtime.graphs import StatefulRecognitionGraph

@@ -15,7 +15,7 @@ from factories import MINI, TINY_TRAINING, assert_latency_row, compose_cfg, memb
 
 from surgact.commands.stream import agreement, load_trial, main, replay
 from surgact.experiment import loop
-from surgact.models.recognition_stream import StreamRecognizer
+from surgact.models.stream_network import StreamRecognizer
 from surgact.runtime import tcn_ring
 from surgact.runtime.frame_stepper import FrameStepper
 from surgact.runtime.graphs import StatefulRecognitionGraph

@@ -1,5 +1,5 @@
 # What model=recognition_stream and model=context_stream share: the causal backbone
-# (surgact.models.recognition_stream.StreamRecognizer, built with the data's sizes and column
+# (surgact.models.stream_network.StreamRecognizer, built with the data's sizes and column
 # roles) and how its loss and optimizer are set. Each option includes this file and adds its own.
 defaults:
   - adamw_cosine@_here_
@@ -8,7 +8,7 @@ defaults:
 _partial_: true  # in_dim, n_classes and the columns' roles come from the data
 _convert_: all
 net:
-  _target_: surgact.models.recognition_stream.StreamRecognizer
+  _target_: surgact.models.stream_network.StreamRecognizer
   _partial_: true
   # tcn: causal dilated multi-stage TCN (MS-TCN with causal convolutions) | gru
   backbone: tcn

@@ -37,13 +37,9 @@ from surgact.config import MAX_KERNEL, MAX_LAYERS, MAX_WIDTH, MAX_WINDOW, Bounds
 from surgact.errors import ConfigError
 from surgact.models.network import NetFactory
 from surgact.models.optim import Factory, injected
-from surgact.models.recognition_stream import (
-    IGNORE,
-    CategoricalInputs,
-    GestureSequenceModule,
-    log_mean_probabilities,
-    smoothing_loss,
-)
+from surgact.models.recognition_stream import IGNORE, GestureSequenceModule, smoothing_loss
+from surgact.models.stream_layers import CategoricalInputs
+from surgact.models.stream_network import log_mean_probabilities
 
 FIRST_STAGES = ("tcn", "bigru")
 # how a finite future budget is shared among the stages (stage_futures)

@@ -5,6 +5,7 @@ sequence (training, offline evaluation), and ``step(x, state) -> (y, new_state)`
 ``W`` frames given the carried state (streaming, ONNX export). The state of a causal convolution
 is the last ``(k - 1) * dilation`` frames of its input, so feeding a sequence in pieces of any
 length through ``step`` gives the same outputs as ``forward`` over the whole of it.
+``CategoricalInputs`` works frame by frame (``[B, T, F]``, no state): one form serves both.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from surgact.errors import ConfigError
 
 
 class CausalConv1d(nn.Conv1d):
@@ -157,3 +160,57 @@ class RelativeToStart(nn.Module):
         origin, started = state
         origin = started * origin + (1 - started) * x[:, :1] * self.mask
         return x - origin, [origin, torch.ones_like(started)]
+
+
+class CategoricalInputs(nn.Module):
+    """Numeric columns pass through; columns of category codes become one-hot blocks.
+
+    ``categorical`` lists ``(column, codes)`` pairs (e.g. the COMPASS states, which the data
+    module leaves unscaled). ``[B, T, F] -> [B, T, F']``, as gathers and comparisons only.
+    """
+
+    def __init__(self, in_dim: int, categorical: Sequence[Sequence] = ()) -> None:
+        super().__init__()
+        columns = {int(c): [float(v) for v in codes] for c, codes in categorical}
+        if any(not 0 <= c < in_dim for c in columns):
+            raise ConfigError(f"categorical columns {sorted(columns)} outside 0..{in_dim - 1}")
+        numeric = [c for c in range(in_dim) if c not in columns]
+        self.register_buffer("numeric", torch.tensor(numeric, dtype=torch.long), persistent=False)
+        self.register_buffer(
+            "cat_columns",
+            torch.tensor([c for c, codes in columns.items() for _ in codes], dtype=torch.long),
+            persistent=False,
+        )
+        self.register_buffer(
+            "cat_codes",
+            torch.tensor([v for codes in columns.values() for v in codes]),
+            persistent=False,
+        )
+        self.out_dim = len(numeric) + len(self.cat_codes)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if len(self.cat_codes) == 0:
+            return x
+        onehot = (x.index_select(2, self.cat_columns) == self.cat_codes).to(x.dtype)
+        return torch.cat([x.index_select(2, self.numeric), onehot], dim=2)
+
+
+class GRUStage(nn.Module):
+    """A causal recurrent first stage: GRU over the frames, 1x1 to logits."""
+
+    def __init__(self, in_dim: int, hidden: int, n_classes: int, n_layers: int) -> None:
+        super().__init__()
+        self.gru = nn.GRU(in_dim, hidden, n_layers, batch_first=True)
+        self.out = nn.Conv1d(hidden, n_classes, 1)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.gru(x.transpose(1, 2))[0].transpose(1, 2)
+        return h, self.out(h)
+
+    def initial_state(self, batch: int = 1) -> list[torch.Tensor]:
+        return [torch.zeros(self.gru.num_layers, batch, self.gru.hidden_size)]
+
+    def step(self, x: torch.Tensor, state: Sequence[torch.Tensor]):
+        h, new = self.gru(x.transpose(1, 2), state[0])
+        h = h.transpose(1, 2)
+        return h, self.out(h), [new]

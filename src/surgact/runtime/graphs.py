@@ -16,7 +16,8 @@ import torch
 from torch import nn
 
 from surgact.errors import ConfigError
-from surgact.models.recognition_stream import is_stateful, plain_recognizer
+from surgact.models.stream_graph import is_stateful
+from surgact.models.stream_network import plain_recognizer
 
 
 class RecognitionGraph(nn.Module):

@@ -14,7 +14,7 @@ from surgact.errors import ConfigError, DataError
 from surgact.experiment.checkpoints import load_module, read_checkpoint
 from surgact.experiment.identity import module_causality
 from surgact.experiment.run_folder import RunFolder, fold_name
-from surgact.models.recognition_stream import is_stateful
+from surgact.models.stream_graph import is_stateful
 from surgact.runtime.graphs import PredictionGraph, RecognitionGraph, StatefulRecognitionGraph
 
 if TYPE_CHECKING:

@@ -18,7 +18,7 @@ the past kept in numpy ring buffers that are never copied:
   biases before them), so a far layer is two Gemms;
 - a network with several output blocks (``model=context_stream``: one per COMPASS variable)
   feeds each later stage the softmax of each block, as
-  :class:`~surgact.models.recognition_stream.StreamRecognizer` does, with the blocks padded to
+  :class:`~surgact.models.stream_network.StreamRecognizer` does, with the blocks padded to
   one width inside the graph (one Softmax for all; ``step`` returns the padded logits, from
   which the context graph takes every block's argmax at once).
 

@@ -43,8 +43,8 @@ TASK_MODULES: dict[str, tuple[str, ...]] = {
 NETWORKS = (
     "surgact.models.recognition.GestureRecognizer",
     "surgact.models.prediction.GesturePredictor",
-    "surgact.models.recognition_stream.StreamRecognizer",
-    "surgact.models.recognition_stream.StreamEnsemble",
+    "surgact.models.stream_network.StreamRecognizer",
+    "surgact.models.stream_network.StreamEnsemble",
     "surgact.models.recognition_offline.OfflineRecognizer",
     "surgact.models.recognition_offline.OfflineEnsemble",
     "surgact.models.error_detection.SegmentErrorNet",

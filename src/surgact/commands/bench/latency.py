@@ -119,7 +119,7 @@ def bench_stream(
     its ``conf/model`` settings with Hydra ``overrides`` (1 s window and ``lookahead=0``, with a
     random prediction graph), or a trained ``pipe``."""
     from surgact.commands.bench.stream import random_rows, trained_rows
-    from surgact.models.recognition_stream import StreamEnsemble
+    from surgact.models.stream_network import StreamEnsemble
 
     if pipe is not None:
         return trained_rows(pipe, backends, n_runs)

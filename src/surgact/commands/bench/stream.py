@@ -37,10 +37,10 @@ def random_stream_graph(
     widths: dict[str, int], settings: dict[str, Any], n_classes: int = 10, seed: int = 0
 ) -> StatefulRecognitionGraph:
     """A random-weight recognizer of ``model=recognition_stream`` (``settings``: its network's
-    config, :class:`~surgact.models.recognition_stream.StreamEnsemble`) over frame parts of
+    config, :class:`~surgact.models.stream_network.StreamEnsemble`) over frame parts of
     ``widths``; COMPASS columns one-hot as the sequence data module gives them."""
     from surgact.data.compass import CONTEXT_CLASSES
-    from surgact.models.recognition_stream import StreamEnsemble
+    from surgact.models.stream_network import StreamEnsemble
 
     parts, categorical = list(widths), []
     if "c" in parts:
@@ -57,7 +57,7 @@ def random_context_graph(in_dim: int, model: str, settings_of: Any, seed: int = 
     cls)`` gives the network's settings of ``conf/model/<name>.yaml``."""
     from surgact.data.compass import CONTEXT_CLASSES
     from surgact.models.recognition import GestureRecognizer
-    from surgact.models.recognition_stream import StreamRecognizer
+    from surgact.models.stream_network import StreamRecognizer
     from surgact.runtime.context_pipeline import ContextGraph, StatefulContextGraph
 
     states = [len(c) for c in CONTEXT_CLASSES]

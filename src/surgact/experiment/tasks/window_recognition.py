@@ -29,7 +29,7 @@ from surgact.data.datamodule import PreparedTrial, prepare_trials
 from surgact.data.forecast import WindowGestures, eval_spans
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
-from surgact.models.recognition_stream import is_stateful
+from surgact.models.stream_graph import is_stateful
 
 
 def window_size(module: L.LightningModule, meta: dict[str, Any]) -> int:
