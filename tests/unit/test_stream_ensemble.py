@@ -15,6 +15,8 @@ import torch
 import torch.nn.functional as F
 from factories import compose_cfg, member_kwargs, module_kwargs, net_kwargs
 
+from surgact.errors import DataError
+from surgact.experiment.checkpoints import load_module
 from surgact.models.recognition_stream import StreamRecognitionModule
 from surgact.models.stream_graph import stream_trial
 from surgact.models.stream_network import StreamEnsemble, StreamRecognizer, plain_recognizer
@@ -108,6 +110,27 @@ def test_every_member_gets_its_own_loss_and_the_module_predicts_the_ensemble() -
         assert torch.equal(module.frame_predictions(x), module.net.predict(x).argmax(-1))
     assert module.hparams.net["n_models"] == 2
     assert module.hparams.net["_target_"].endswith("StreamEnsemble")
+
+
+def test_a_checkpoint_naming_the_networks_old_module_is_refused_in_one_line(
+    tmp_path: Path,
+) -> None:
+    """The recognizer moved to ``surgact.models.stream_network``: a checkpoint whose
+    ``hyper_parameters.net`` names the old place is refused, naming the file and today's names."""
+    module = StreamRecognitionModule(D, C, **module_kwargs("recognition_stream", net=SMALL))
+    hparams = dict(module.hparams)
+    hparams["net"] = {
+        **hparams["net"],
+        "_target_": "surgact.models.recognition_stream.StreamEnsemble",
+    }
+    path = tmp_path / "old.ckpt"
+    torch.save({"hyper_parameters": hparams, "state_dict": module.state_dict()}, path)
+    with pytest.raises(DataError) as refused:
+        load_module(StreamRecognitionModule, path)
+    message = str(refused.value)
+    assert "\n" not in message and message.startswith(str(path))
+    assert "'surgact.models.recognition_stream.StreamEnsemble' is no surgact network" in message
+    assert "surgact.models.stream_network.StreamEnsemble" in message
 
 
 @pytest.mark.parametrize("backbone", ["tcn", "gru"])

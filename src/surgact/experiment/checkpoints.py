@@ -29,7 +29,7 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from surgact.config import saved_settings_problems, saved_window_problem
 from surgact.errors import ConfigError, DataError
-from surgact.utils.registry import module_class
+from surgact.utils.registry import NETWORKS, module_class
 
 if TYPE_CHECKING:
     from surgact.models.recognition import RecognitionModule
@@ -136,6 +136,14 @@ def load_module(cls: type, path: str | Path, state: Mapping[str, Any] | None = N
             path,
             "saved by an earlier surgact (no network settings under hyper_parameters.net): "
             "train it again, i.e. rerun the command that made it with a new output_dir",
+        )
+    net = hparams.get("net")
+    if isinstance(net, Mapping) and net.get("_target_") not in NETWORKS:
+        raise DataError(
+            path,
+            f"saved by an earlier surgact (hyper_parameters.net._target_={net.get('_target_')!r} "
+            f"is no surgact network today: {list(NETWORKS)}): train it again, i.e. rerun the "
+            "command that made it with a new output_dir",
         )
     meta = hparams.get("meta")
     if isinstance(meta, Mapping) and meta.get("module") in RENAMED_MODULES:

@@ -67,10 +67,7 @@ def network_class(name: Any, where: str) -> type:
     ``where`` (the setting or file it came from) otherwise (no prefix: an attribute chain such as
     ``surgact.models.recognition.torch.nn.Identity`` is refused)."""
     if name not in NETWORKS:
-        raise ConfigError(
-            f"{where}={name!r}: not a surgact network (allowed: "
-            f"{[n.rsplit('.', 1)[-1] for n in NETWORKS]})"
-        )
+        raise ConfigError(f"{where}={name!r}: not a surgact network (allowed: {list(NETWORKS)})")
     return _import(str(name))
 
 
