@@ -171,6 +171,28 @@ def test_frame_accuracy_pools_frames() -> None:
     assert m.compute().item() == pytest.approx(62.5)
 
 
+def test_frame_accuracy_is_the_masked_mean_and_torchmetrics_micro_accuracy() -> None:
+    # random trials with ignored frames: the pooled masked mean (numpy, float64), and
+    # torchmetrics' micro MulticlassAccuracy with the same ignore_index up to its float32 division
+    from torchmetrics.classification import MulticlassAccuracy
+
+    rng = np.random.default_rng(7)
+    ours = FrameAccuracy()
+    theirs = MulticlassAccuracy(10, average="micro", ignore_index=-100)
+    correct = total = 0
+    for length in rng.integers(50, 400, size=6):
+        pred, target = rng.integers(0, 10, length), rng.integers(0, 10, length)
+        target[rng.random(length) < 0.2] = -100
+        valid = target != -100
+        correct += int((pred[valid] == target[valid]).sum())
+        total += int(valid.sum())
+        ours.update(t(pred.tolist()), t(target.tolist()))
+        theirs.update(t(pred.tolist()), t(target.tolist()))
+    assert 0 < correct < total < 6 * 400
+    assert ours.compute().item() == np.float32(100.0 * correct / total)
+    assert 100 * theirs.compute().item() == pytest.approx(ours.compute().item(), rel=1e-6)
+
+
 def test_edit_metric_averages_sequences() -> None:
     # A: 100, O: 33.333 -> mean 66.667
     m = EditScore()

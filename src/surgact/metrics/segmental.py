@@ -197,7 +197,11 @@ class _SequenceMetric(Metric):
 
 
 class FrameAccuracy(_SequenceMetric):
-    """Frame-wise accuracy in percent, pooled over all frames of all sequences."""
+    """Frame-wise accuracy in percent, pooled over all frames of all sequences.
+
+    It counts what torchmetrics' ``MulticlassAccuracy(average="micro", ignore_index=...)``
+    counts, but needs no class count and divides in float64 (torchmetrics divides in float32,
+    which changes the last float32 digit of some recorded accuracies)."""
 
     def __init__(self, ignore_index: int | None = -100, **kwargs: Any) -> None:
         super().__init__(ignore_index=ignore_index, **kwargs)
