@@ -1,6 +1,6 @@
 # @package _global_
-# A quick end-to-end check (10.5 s of CPU time on our 2-core machine): one fold of a small synthetic data set,
-# one epoch, every output written as a full run writes it. `python train.py experiment=smoke`
+# A quick end-to-end check (seconds of CPU; README.md, "Smoke test"): one fold of a small
+# synthetic data set, one epoch, every output written as a full run writes it. `python train.py experiment=smoke`
 # (any other override still applies, e.g. `experiment=smoke features=k14`).
 defaults:
   - override /data: synthetic
