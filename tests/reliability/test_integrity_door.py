@@ -595,3 +595,24 @@ def test_a_write_into_a_folder_that_is_something_else_is_one_line(tmp_path: Path
         write_atomic(blocker / "attempt.json", "{}")
     assert len(str(error.value).splitlines()) == 1
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["fold_B", "folds"]
+
+
+def test_a_run_folder_names_its_finished_folds_and_a_fold_folders_checkpoints(
+    tmp_path: Path,
+) -> None:
+    from surgact.experiment.run_folder import best_checkpoint_in, interrupted_fits
+
+    folder = RunFolder(tmp_path)
+    assert folder.finished_folds() == []
+    for fold in ("C", "B"):
+        folder.write_fold(fold, {"test_user": fold, "metrics": {"acc": 0.5}})
+    folder.fold_dir("D").mkdir()  # a started fold without a record is not finished
+    assert folder.finished_folds() == ["B", "C"]
+    assert folder.best_checkpoint("B") == best_checkpoint_in(folder.fold_dir("B"))
+    assert best_checkpoint_in(folder.fold_dir("B")).parent == folder.checkpoints("B")
+    inner = folder.fold_dir("B") / "inner_CD"
+    last = inner / "checkpoints" / "last.ckpt"
+    last.parent.mkdir(parents=True)
+    last.write_bytes(b"")
+    assert interrupted_fits(folder.fold_dir("B")) == [last]
+    assert interrupted_fits(folder.fold_dir("E")) == []

@@ -112,10 +112,7 @@ def evaluate(errors_run: Path, recognition_run: Path) -> dict[str, Any]:
     from surgact.utils.registry import build_source
 
     err_folder, rec_folder = RunFolder(errors_run), RunFolder(recognition_run)
-    folds = sorted(
-        f.name.removeprefix("fold_").removesuffix(".json")
-        for f in (errors_run / "folds").glob("fold_*.json")
-    )
+    folds = sorted(err_folder.finished_folds())
     folds = [f for f in folds if rec_folder.fold_record(f).is_file()]
     if not folds:
         raise ConfigError(f"{errors_run} and {recognition_run}: no fold both finished")

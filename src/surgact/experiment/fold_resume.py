@@ -25,8 +25,14 @@ import torch
 from lightning.pytorch.callbacks import Callback
 
 from surgact.errors import DataError
-from surgact.experiment.run_folder import ATTEMPT, CHECKPOINTS, LAST, Attempt
-from surgact.utils.files import find, read_json, write_atomic
+from surgact.experiment.run_folder import (
+    Attempt,
+    attempt_in,
+    checkpoints_in,
+    interrupted_fits,
+    last_checkpoint_in,
+)
+from surgact.utils.files import read_json, write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +59,7 @@ class RandomState(Callback):
 
 def resume_checkpoint(checkpoint_dir: str | Path) -> Path | None:
     """The interrupted fit's ``last.ckpt`` in ``checkpoint_dir``, if there is one."""
-    path = Path(checkpoint_dir) / LAST
+    path = last_checkpoint_in(checkpoint_dir)
     return path if path.is_file() and not path.is_symlink() else None
 
 
@@ -71,12 +77,12 @@ def prepare_attempt(fold_dir: Path, key: str, data_hash: str, resume: bool) -> b
     """Before an unfinished fold (re)starts: keep its interrupted fits' ``last.ckpt`` when they
     were trained with this config and data (``resume``), else remove every leftover checkpoint;
     then record this attempt's config. True when the fold continues where it stopped."""
-    marker = fold_dir / ATTEMPT
+    marker = attempt_in(fold_dir)
     try:
         before = read_json(marker, "attempt", Attempt) if marker.exists() else {}
     except DataError:  # unreadable or mistyped: not this config's attempt
         before = {}
-    leftovers = find(fold_dir, LAST) if fold_dir.is_dir() else []
+    leftovers = interrupted_fits(fold_dir)
     same = before.get("config_key") == key and before.get("data_hash") == data_hash
     if leftovers and resume and same:
         epoch = saved_epoch(leftovers[0])
@@ -87,7 +93,7 @@ def prepare_attempt(fold_dir: Path, key: str, data_hash: str, resume: bool) -> b
     if leftovers:
         why = "resume=false" if not resume else "another config or data"
         log.info("fold %s: interrupted attempt of %s discarded", fold_dir.name, why)
-    shutil.rmtree(fold_dir / CHECKPOINTS, ignore_errors=True)  # never a result
+    shutil.rmtree(checkpoints_in(fold_dir), ignore_errors=True)  # never a result
     for path in leftovers:
         path.unlink(missing_ok=True)
     write_atomic(marker, json.dumps({"config_key": key, "data_hash": data_hash}, indent=2))

@@ -138,6 +138,33 @@ def fold_name(fold: Any, where: str = "--fold") -> str:
     return str(fold)
 
 
+def checkpoints_in(fold_dir: str | Path) -> Path:
+    """The checkpoints folder of a fold's folder (``<fold_dir>/checkpoints``), also of a folder a
+    fold trains inside its own (``inner_<users>``), for the code given only that folder."""
+    return Path(fold_dir) / CHECKPOINTS
+
+
+def best_checkpoint_in(fold_dir: str | Path) -> Path:
+    """The fold's chosen checkpoint (``<fold_dir>/checkpoints/best.ckpt``)."""
+    return checkpoints_in(fold_dir) / BEST
+
+
+def last_checkpoint_in(checkpoint_dir: str | Path) -> Path:
+    """An interrupted fit's training state in a checkpoints folder (``last.ckpt``)."""
+    return Path(checkpoint_dir) / LAST
+
+
+def attempt_in(fold_dir: str | Path) -> Path:
+    """The config of the fold's current attempt (``<fold_dir>/attempt.json``)."""
+    return Path(fold_dir) / ATTEMPT
+
+
+def interrupted_fits(fold_dir: str | Path) -> list[Path]:
+    """Every interrupted fit's ``last.ckpt`` below a fold's folder (its nested fits' too),
+    sorted; none when the folder is missing."""
+    return find(fold_dir, LAST) if Path(fold_dir).is_dir() else []
+
+
 class RunFolder:
     """The folder of one run (``output_dir``), its paths and its records."""
 
@@ -178,13 +205,13 @@ class RunFolder:
         return self.folds / f"fold_{fold_name(fold)}.json"
 
     def attempt(self, fold: Any) -> Path:
-        return self.fold_dir(fold) / ATTEMPT
+        return attempt_in(self.fold_dir(fold))
 
     def checkpoints(self, fold: Any) -> Path:
-        return self.fold_dir(fold) / CHECKPOINTS
+        return checkpoints_in(self.fold_dir(fold))
 
     def best_checkpoint(self, fold: Any) -> Path:
-        return self.checkpoints(fold) / BEST
+        return best_checkpoint_in(self.fold_dir(fold))
 
     def nested(self, kind: str, name: str) -> RunFolder:
         """The run folder of a model this run trains first (``recognition/<name>``, ...)."""
@@ -197,6 +224,10 @@ class RunFolder:
         if not self.folds.is_dir():
             return []
         return [p for p in find(self.folds, "fold_*.json", max_depth=0) if p.parent == self.folds]
+
+    def finished_folds(self) -> list[str]:
+        """The folds with a record (``folds/fold_<U>.json``), sorted by record name."""
+        return [self.fold_of(p) for p in self.recorded_folds()]
 
     def fold_of(self, record: Path) -> str:
         """The fold a ``folds/fold_<U>.json`` is filed as."""

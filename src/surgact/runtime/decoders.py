@@ -9,6 +9,7 @@ import os
 from typing import Any
 
 from surgact.errors import ConfigError
+from surgact.experiment.run_folder import RunFolder
 from surgact.models.decoding import Decoder
 from surgact.runtime.trained_run import Run
 from surgact.utils.files import read_json
@@ -17,7 +18,7 @@ from surgact.utils.files import read_json
 def fold_decoder(run: Run, fold: str) -> Decoder | None:
     """The decoder fold ``fold`` of ``run`` chose (``decoder.chosen`` of its result); None when
     it has none (a model without ``model.decoder``, or ``none`` chosen)."""
-    path = run.path / "folds" / f"fold_{fold}.json"
+    path = RunFolder(run.path).fold_record(fold)
     if not os.path.lexists(path):
         return None  # a run whose fold files were not kept: its results.json only
     record = read_json(path, "fold result", root=run.path)  # capped: never a FIFO or /dev/zero

@@ -28,7 +28,7 @@ from surgact.experiment.checkpoints import AtomicCheckpointIO, read_checkpoint
 from surgact.experiment.fold_resume import RandomState, resume_checkpoint
 from surgact.experiment.identity import identity, model_label
 from surgact.experiment.output import clear_fold_logs
-from surgact.experiment.run_folder import CHECKPOINTS
+from surgact.experiment.run_folder import checkpoints_in
 from surgact.metrics import segmentation_metrics, window_metrics
 from surgact.utils.figures import timeline_figure
 from surgact.utils.latency import measure_latency
@@ -203,7 +203,7 @@ def build_trainer(
     The checkpoint callback also keeps the last epoch's training state (``last.ckpt``) and the
     random states travel with it (:mod:`surgact.experiment.fold_resume`): an interrupted fit
     continues where it stopped."""
-    checkpoints = fold_dir / CHECKPOINTS
+    checkpoints = checkpoints_in(fold_dir)
     resuming = resume_checkpoint(checkpoints) is not None
     loggers = build_loggers(cfg, user, resuming)
     callbacks: list[Any] = [LearningCheck(), RandomState()]

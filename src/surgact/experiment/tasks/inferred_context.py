@@ -31,7 +31,7 @@ from surgact.data.features import INFERRED_CONTEXT_PART, context_recognizer_part
 from surgact.data.folds import users_of
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
-from surgact.experiment.run_folder import BEST, CHECKPOINTS, RunFolder
+from surgact.experiment.run_folder import RunFolder, best_checkpoint_in
 from surgact.experiment.sub_run import sub_run_config
 from surgact.utils.files import write_once
 from surgact.utils.provenance import json_safe
@@ -136,7 +136,7 @@ def _labels(
     from surgact.experiment.fold_resume import resume_checkpoint
     from surgact.experiment.tasks import context
 
-    path = fold_dir / CHECKPOINTS / BEST
+    path = best_checkpoint_in(fold_dir)
     trained = not path.is_file() or resume_checkpoint(path.parent) is not None  # interrupted
     ctx_cfg = context_config(cfg, fold_dir.parent)
     if trained and not _inside_run(cfg, fold_dir):

@@ -29,7 +29,7 @@ from torch import nn
 
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
-from surgact.experiment.run_folder import BEST, CHECKPOINTS, RunFolder
+from surgact.experiment.run_folder import RunFolder, best_checkpoint_in
 from surgact.experiment.sub_run import sub_run_config
 from surgact.utils.provenance import write_json_atomic
 
@@ -88,7 +88,7 @@ def fold_teacher(
     teacher_cfg, key = teacher_config(cfg, data_hash)
     folder = RunFolder(teacher_cfg.output_dir)
     fold_dir = folder.fold_dir(user)
-    path = fold_dir / CHECKPOINTS / BEST
+    path = best_checkpoint_in(fold_dir)
     trained = not path.is_file() or resume_checkpoint(path.parent) is not None  # interrupted
     if trained:
         log.info("fold %s: training the offline teacher %s first", user, fold_dir)
