@@ -28,7 +28,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from surgact.errors import ConfigError, DataError, report
-from surgact.experiment.run_folder import ATTEMPT, FOLDS, HYDRA, OWN_ENTRIES, RunFolder
+from surgact.experiment.run_folder import OWN_ENTRIES, RunFolder, attempt_in
 from surgact.utils.files import probe_writable, write_atomic
 
 
@@ -154,7 +154,7 @@ def claim(out: Path, cfg: DictConfig, resumed: bool = False) -> logging.Handler 
     hydra_cfg = HydraConfig.get()
     if Path(hydra_cfg.runtime.output_dir).resolve() != out.resolve() and not resumed:
         return None
-    record = out / HYDRA
+    record = RunFolder(out).hydra
     files = {
         "config.yaml": cfg,
         "hydra.yaml": HydraConfig.instance().cfg,  # {hydra: ...}, as Hydra writes it
@@ -183,7 +183,7 @@ class FolderState:
 
 
 def _folders(out: Path) -> list[Path]:
-    folds = out / FOLDS
+    folds = RunFolder(out).folds
     inner = (
         sorted(p for p in folds.iterdir() if p.is_dir() and not p.is_symlink())
         if (folds.is_dir() and not folds.is_symlink())
@@ -201,9 +201,9 @@ def _entries(out: Path) -> set[Path]:
 
 
 def folder_state(out: Path) -> FolderState:
-    record = out / HYDRA
+    record = RunFolder(out).hydra
     files = sorted(record.glob("*.yaml")) if record.is_dir() else []
-    files += [f / ATTEMPT for f in _folders(out)[2:]]
+    files += [attempt_in(f) for f in _folders(out)[2:]]
     return FolderState(
         _entries(out),
         {p: p.read_bytes() for p in files if p.is_file() and not p.is_symlink()},
