@@ -34,6 +34,9 @@ def test_three_problems_are_one_message_and_leave_no_folder(tmp_path: Path) -> N
     assert not root.exists()  # nothing claimed, no empty folder
 
 
+E2E = ["task=prediction", "features=k14_g", "task.gestures=recognized"]
+
+
 @pytest.mark.parametrize(
     ("overrides", "problem"),
     [
@@ -50,12 +53,23 @@ def test_three_problems_are_one_message_and_leave_no_folder(tmp_path: Path) -> N
             "a recognition model, not for task=context",
         ),
         (["objective=foo"], "objective='foo': not a metric name"),
+        (
+            E2E + ["task.recognition.model=recognition_offline"],
+            "model.net.future is null (the whole trial, not real time)",
+        ),
+        (E2E + ["task.recognition.overrides=['seed=3']"], "the recognizer's model only"),
         (["+trainer.fast_dev_run=true"], "trainer.fast_dev_run=True"),
     ],
 )
 def test_each_rule_is_in_the_preflight(overrides: list[str], problem: str) -> None:
     found = preflight_problems(compose_cfg(*TINY_RUN, *overrides), outputs=False)
     assert len(found) == 1 and problem in found[0], found
+
+
+def test_a_real_time_recognizer_of_end_to_end_prediction_passes_the_preflight() -> None:
+    future = ["task.recognition.model=recognition_offline"]
+    for ok in (["task.recognition.overrides=['model.net.future=0']"], ["task.recognition.dir=x"]):
+        assert preflight_problems(compose_cfg(*TINY_RUN, *E2E, *future, *ok), outputs=False) == []
 
 
 def test_a_missing_extra_is_one_line_with_the_install_command(monkeypatch) -> None:

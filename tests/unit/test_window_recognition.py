@@ -1,5 +1,5 @@
 """End to end without leaks: each observation window is recognized from its own frames and the
-past only, for a window model and for the streaming recognizer."""
+past only, for a window model, the streaming recognizer and a bounded-future offline one."""
 
 from __future__ import annotations
 
@@ -14,10 +14,12 @@ from surgact.data.datamodule import LOUODataModule
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 from surgact.experiment.tasks.window_recognition import (
+    normalized_trials,
     observed_accuracy,
     recognize_windows,
     timeline,
 )
+from surgact.models.recognition_offline import OfflineRecognitionModule
 from surgact.models.recognition_stream import StreamRecognitionModule
 
 CLASSES = [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
@@ -77,10 +79,33 @@ def stream_module(seed: int = 0) -> StreamRecognitionModule:
     return module.eval()
 
 
+def offline_module(future: int | None = 0, seed: int = 0) -> OfflineRecognitionModule:
+    """An untrained ``model=recognition_offline`` network (5 Hz blocks of 6 frames), its
+    weights tripled so that its labels vary with its input (at their initial scale it gives one
+    class to every frame of a noise trial)."""
+    torch.manual_seed(seed)
+    net = dict(channels=8, n_layers=4, n_stages=2, frame_step=6, future=future)
+    module = OfflineRecognitionModule(
+        14, 10, meta=META, **module_kwargs("recognition_offline", net=net)
+    )
+    with torch.no_grad():
+        for p in module.parameters():
+            p.mul_(3.0)
+    return module.eval()
+
+
+MODELS = {
+    "window": lambda: LastFrameRecognizer(),
+    "stream": lambda: stream_module(),
+    "offline_future_0": lambda: offline_module(0),
+    "offline_future_12": lambda: offline_module(12),
+}
+
+
 @pytest.mark.parametrize("pred", [5, 10, 20])  # windows every 15 / 30 / 60 frames
-@pytest.mark.parametrize("model", ["window", "stream"])
+@pytest.mark.parametrize("model", list(MODELS))
 def test_no_observed_label_uses_a_frame_after_its_window(model, pred):
-    module = LastFrameRecognizer() if model == "window" else stream_module()
+    module = MODELS[model]()
     make = indexed_trial if model == "window" else noise_trial
     trial = make("Suturing_B001", 300)
     recognized, _ = recognize_windows(module, META, [trial], CLASSES, 3, 10, pred)
@@ -154,6 +179,45 @@ def test_stream_window_labels_match_its_own_evaluation_on_aligned_windows():
     for start, labels in zip(seen.starts[:-1], seen.windows[:-1], strict=True):
         assert start % 30 == 0
         assert (labels == seen.timeline[start : start + 30]).all()
+
+
+@pytest.mark.parametrize("future", [0, 12])
+def test_offline_window_labels_are_its_own_labels_where_the_window_ends_a_block(future):
+    """A window that ends at a block's end (every 30 frames, 5 blocks) gets at ``future=0`` the
+    labels of the whole-trial forward (a causal network: the trial's later frames change
+    nothing before them); a window that ends inside a block (every other one at 15-frame
+    strides) does not wait for the block's missing frames: the whole-trial forward's labels of
+    its last frames see frames after its end, and changing them changes those labels."""
+    module, trial = offline_module(future, seed=1), noise_trial("Suturing_B001", 600, seed=2)
+
+    def features(t: Trial) -> np.ndarray:  # the recognizer's input (k14, scaled)
+        return normalized_trials(META, [t], CLASSES)[0].features
+
+    for pred in (10, 5):
+        seen = recognize_windows(module, META, [trial], CLASSES, 3, 10, pred)[0][trial.name]
+        assert len(np.unique(seen.timeline)) > 1
+        assert (seen.timeline == timeline(module, features(trial), 0)).all()  # whole-trial forward
+        leaked = 0
+        for start, labels in zip(seen.starts, seen.windows, strict=True):
+            end = int(start) + 30
+            if end % 6 == 0 and future == 0:
+                assert (labels == seen.timeline[start:end]).all(), start
+            whole = timeline(module, features(changed_after(trial, end)), 0)[start:end]
+            leaked += int((whole != seen.timeline[start:end]).any())
+        if future or pred == 5:  # the whole-trial labels of some window see past its end
+            assert leaked > 0, (future, pred)
+        else:
+            assert leaked == 0
+
+
+@pytest.mark.parametrize(
+    ("future", "match"),
+    [(None, "model.net.future is null"), (30, "30 frames of future .* at most 25 frames")],
+)
+def test_an_offline_recognizer_that_would_see_past_the_window_is_refused(future, match):
+    trial = noise_trial("Suturing_B001", 300)
+    with pytest.raises(ConfigError, match=match):
+        recognize_windows(offline_module(future), META, [trial], CLASSES, 3, 10, 10)
 
 
 def test_a_window_shorter_than_the_recognizers_is_refused():

@@ -11,8 +11,8 @@ surgical task (:mod:`surgact.data.jigsaws_tasks`), the feature group a task may 
 must not see the context it recognizes), the prediction target
 (:data:`surgact.data.forecast.TARGET_MODES`), the inner folds of inferred context, the crop
 augmentation, the trainer (a GPU that is not there, a fit that would prove nothing), the
-objective, and where loggers and the profiler write. Data is checked after loading
-(:mod:`surgact.experiment.fold_data`).
+recognizer of end-to-end prediction (a real-time one), the objective, and where loggers and
+the profiler write. Data is checked after loading (:mod:`surgact.experiment.fold_data`).
 """
 
 from __future__ import annotations
@@ -207,6 +207,14 @@ def _trainer(cfg: DictConfig) -> list[str]:
     return found
 
 
+def _end_to_end_recognizer(cfg: DictConfig) -> list[str]:
+    """End-to-end prediction's recognizer (task.recognition): its overrides touch its model
+    only, and one trained here is real time (recognition_offline needs a finite future)."""
+    from surgact.experiment.tasks.prediction import recognizer_problems
+
+    return recognizer_problems(cfg)
+
+
 def _objective(cfg: DictConfig) -> list[str]:
     check_objective(str(cfg.get("objective") or "acc"), tuning())
     return []
@@ -230,6 +238,7 @@ RULES: tuple[Rule, ...] = (
     _inner_folds,
     _augmentation,
     _trainer,
+    _end_to_end_recognizer,
 )
 
 

@@ -18,6 +18,7 @@ model on the validation trials (training users): what model choices are made on.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import shutil
 from pathlib import Path
@@ -75,13 +76,29 @@ def recognition_dir(cfg: DictConfig) -> Path:
     return Path(configured) if configured else own_recognition_dir(cfg)
 
 
+def recognition_overrides(cfg: DictConfig) -> list[str]:
+    """``task.recognition.overrides``: a dotlist over the recognizer's model (``model.*``)."""
+    overrides = [str(o) for o in cfg.task.get("recognition", {}).get("overrides") or []]
+    bad = [o for o in overrides if not o.startswith("model.")]
+    if bad:
+        raise ConfigError(
+            f"task.recognition.overrides={overrides}: overrides of the recognizer's model only "
+            f"(model.*): {bad}"
+        )
+    return overrides
+
+
 def own_recognition_dir(cfg: DictConfig) -> Path:
     """This run's own recognition folder: ``<output_dir>/recognition/<parts>/folds``, or
-    ``<parts>_<model>`` for a ``task.recognition.model`` other than ``recognition``."""
+    ``<parts>_<model>`` for a ``task.recognition.model`` other than ``recognition``, with a key
+    of ``task.recognition.overrides`` when there are some (another setting, another folder)."""
     name = "_".join(recognition_parts(list(cfg.features.parts)))
     model = str(cfg.task.get("recognition", {}).get("model", "recognition"))
     if model != "recognition":
         name = f"{name}_{model}"
+    overrides = recognition_overrides(cfg)
+    if overrides:
+        name = f"{name}_{hashlib.sha256(repr(overrides).encode()).hexdigest()[:8]}"
     return RunFolder(cfg.output_dir).nested("recognition", name).folds
 
 
@@ -131,12 +148,43 @@ def check_recognition_meta(
 def recognition_config(cfg: DictConfig, out_dir: Path) -> DictConfig:
     """The config of the fold's recognizer: this run's with ``task.recognition``'s task and model
     groups and the frame features (:func:`surgact.experiment.sub_run.sub_run_config`), then
-    ``task.recognition.trainer`` (if given) over the trainer."""
+    ``task.recognition.trainer`` (if given) over the trainer and ``task.recognition.overrides``
+    over the model."""
     rec = cfg.task.get("recognition", {})
     task, model = str(rec.get("task", "recognition")), str(rec.get("model", "recognition"))
     parts = recognition_parts(list(cfg.features.parts))
     last = {"trainer": rec.trainer} if rec.get("trainer") else {}
-    return sub_run_config(cfg, task, model, parts, out_dir, last, chosen_by="task.recognition")
+    overrides = OmegaConf.from_dotlist(recognition_overrides(cfg))
+    return sub_run_config(
+        cfg, task, model, parts, out_dir, last, overrides, chosen_by="task.recognition"
+    )
+
+
+def check_real_time(rec_cfg: DictConfig) -> None:
+    """Refuse, before training it, a ``recognition_offline`` recognizer of the whole trial
+    (:func:`recognizer_problems`, the preflight, refuses it before the run starts)."""
+    target = str(rec_cfg.model.get("_target_", ""))
+    if target.startswith("surgact.models.recognition_offline.") and (
+        rec_cfg.model.net.get("future") is None
+    ):
+        raise ConfigError(
+            "task.recognition.model=recognition_offline: model.net.future is null (the whole "
+            "trial, not real time); end-to-end prediction needs a finite future: "
+            "\"task.recognition.overrides=['model.net.future=0']\", or task.recognition.dir of "
+            "such a run"
+        )
+
+
+def recognizer_problems(cfg: DictConfig) -> list[str]:
+    """The preflight's rule (config only) of an end-to-end run's recognizer: overrides of its
+    model only, and, trained here (no ``task.recognition.dir``), a real-time one."""
+    if cfg.task.get("name") != "prediction" or cfg.task.get("gestures") != "recognized":
+        return []
+    recognition_overrides(cfg)
+    if cfg.task.get("recognition", {}).get("dir"):
+        return []  # the checkpoints decide (window_recognition.check_bounded_offline)
+    check_real_time(recognition_config(cfg, Path(".")))  # the folder is not read
+    return []
 
 
 def ensure_recognition_checkpoint(
@@ -165,6 +213,7 @@ def ensure_recognition_checkpoint(
     from surgact.experiment.tasks import recognition
 
     rec_cfg = recognition_config(cfg, folds.parent)
+    check_real_time(rec_cfg)
     log.info(
         "training recognition model for fold %s first (features %s) -> %s",
         user,

@@ -8,10 +8,18 @@ frame, never labels that a later frame informed (``forecast.eval_spans``):
   its size inside the span, the last one aligned to the span's end);
 - a stateful model (``model=recognition_stream``): its causal state after the trial's whole past
   up to the span's first frame, then its streaming steps over the span (its in-window lookahead
-  refines the span's frames together, as in its own streaming evaluation).
+  refines the span's frames together, as in its own streaming evaluation);
+- a bounded-future offline model (``model=recognition_offline`` with a finite ``model.net.future``,
+  e.g. 0): its whole-trial forward over the trial's frames up to the span's last one only, as if
+  the trial ended there (what its stream gives when flushed at that frame): a frame block not
+  complete at the span's end is padded with the span's last frame, and a label's future past
+  the span's end is the forward's end padding. A whole-trial one (``future=null``) is refused: it is
+  not real time. So is a future that would let the history (below) see past a span's end
+  (``future + frame_step - 1`` > the span's frames: 24 frames at 1 s and 5 Hz).
 
 Each trial's ``timeline`` (read only before a span, for the gesture history) is the recognizer's
-own offline labeling: tumbling windows from the trial's first frame, or the whole trial. The
+own offline labeling: tumbling windows from the trial's first frame, or the whole trial (a
+bounded-future model's label of a frame before a span then sees at most the span's frames). The
 stream model's labels are its raw per-frame argmax (no online decoder: its lag would reach past
 the span's end).
 """
@@ -29,20 +37,47 @@ from surgact.data.datamodule import PreparedTrial, prepare_trials
 from surgact.data.forecast import WindowGestures, eval_spans
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
+from surgact.models.recognition_offline import OfflineEnsemble
 from surgact.models.recognition_stream import is_stateful
+
+
+def is_bounded_offline(module: L.LightningModule) -> bool:
+    """Whether the recognizer is a ``model=recognition_offline`` network (bounded future or not)."""
+    return isinstance(getattr(module, "net", None), OfflineEnsemble)
+
+
+def check_bounded_offline(module: L.LightningModule, length: int) -> None:
+    """Refuse an offline recognizer that would see past an observation span of ``length``
+    frames: a whole-trial one, or one whose history labels would (module doc)."""
+    net = module.net
+    future, step = net.members[0].future_frames, int(net.frame_step)
+    if future is None:
+        raise ConfigError(
+            "task.recognition.model=recognition_offline: the recognizer's model.net.future is "
+            "null (it sees the whole trial, not real time); end-to-end prediction needs a "
+            "finite future, e.g. model.net.future=0 (task.recognition.overrides or .dir)"
+        )
+    if future + step - 1 > length:
+        raise ConfigError(
+            f"task.recognition: a recognition_offline recognizer with {future} frames of future "
+            f"(frame_step {step}) would label the history before an observation window of "
+            f"{length} frames from frames after its end; at most {length - step + 1} frames"
+        )
 
 
 def window_size(module: L.LightningModule, meta: dict[str, Any]) -> int:
     """Frames the recognizer labels together: its window, or its lookahead (stream; 0: none)."""
     if is_stateful(getattr(module, "net", None)):
         return int(module.net.lookahead)
+    if is_bounded_offline(module):
+        return 0  # whole trials, or their prefixes
     return int(meta["window"])
 
 
 def timeline(module: L.LightningModule, features: np.ndarray, size: int) -> np.ndarray:
     """Class indices ``[T]`` of a trial as the recognizer's own evaluation labels it."""
     x = torch.from_numpy(features)
-    if is_stateful(getattr(module, "net", None)):
+    if is_stateful(getattr(module, "net", None)) or is_bounded_offline(module):
         return module.frame_predictions(x[None])[0].numpy()
     starts = windows.eval_starts(len(features), size)
     labels = module.frame_predictions(torch.from_numpy(windows.cut(features, starts, size)))
@@ -81,6 +116,19 @@ def stateful_spans(
     return np.stack(out).astype(np.int64) if out else np.zeros((0, length), dtype=np.int64)
 
 
+def bounded_offline_spans(
+    module: L.LightningModule, features: np.ndarray, starts: np.ndarray, length: int
+) -> np.ndarray:
+    """``[N, length]`` labels of the spans, each from the trial's frames up to its last one:
+    the network's forward over that prefix (module doc)."""
+    x = torch.from_numpy(features)[None]
+    out = []
+    for start in (int(s) for s in starts):
+        end = start + length
+        out.append(module.frame_predictions(x[:, :end])[0, start:end].numpy())
+    return np.stack(out).astype(np.int64) if out else np.zeros((0, length), dtype=np.int64)
+
+
 def normalized_trials(
     meta: dict[str, Any], trials: list[Trial], classes: list[int]
 ) -> list[PreparedTrial]:
@@ -106,6 +154,8 @@ def recognize_windows(
     with the ground-truth class indices of its labeled frames."""
     size = window_size(module, meta)
     length = obs * factor
+    if is_bounded_offline(module):
+        check_bounded_offline(module, length)
     if size > length:
         raise ConfigError(
             f"task.datamodule: an observation window of obs * downsample = {length} frames is "
@@ -118,6 +168,8 @@ def recognize_windows(
         starts, _ = eval_spans(len(t.labels), factor, obs, pred)
         if is_stateful(getattr(module, "net", None)):
             spans = stateful_spans(module, t.features, starts, length)
+        elif is_bounded_offline(module):
+            spans = bounded_offline_spans(module, t.features, starts, length)
         else:
             spans = window_model_spans(module, t.features, starts, length, size)
         recognized[t.name] = WindowGestures(timeline(module, t.features, size), spans, starts)
