@@ -278,3 +278,46 @@ def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
     )
     with pytest.raises(ConfigError, match="StreamRecognitionModule model, task.recognition"):
         prediction.recognized_gestures(window, trials, "B", data_hash)
+
+
+@pytest.mark.slow
+def test_end_to_end_trains_a_bounded_future_offline_recognizer_per_override_list(tmp_path):
+    """task.recognition.model=recognition_offline with task.recognition.overrides: the overrides
+    reach the recognizer's model, it trains into a folder of its own for that list (another list:
+    another folder, so a checkpoint of other settings is never reused) and its window labels
+    are observed."""
+    from test_prediction import load, make_cfg
+
+    from surgact.experiment.loop import run
+    from surgact.experiment.tasks import prediction
+
+    small = ["model.net.channels=8", "model.net.n_layers=3", "model.net.n_stages=2"]
+
+    def cfg_of(future: int):
+        overrides = ",".join(f"'{o}'" for o in [*small, f"model.net.future={future}"])
+        return make_cfg(
+            tmp_path,
+            "features=k14_g",
+            "task.gestures=recognized",
+            "trainer.max_epochs=1",
+            "figures=false",
+            "task.datamodule.train_stride=5",
+            "task.recognition.model=recognition_offline",
+            f"task.recognition.overrides=[{overrides}]",
+            "+task.recognition.trainer.max_epochs=1",
+        )
+
+    cfg = cfg_of(0)
+    rec_cfg = prediction.recognition_config(cfg, tmp_path / "rec")
+    assert rec_cfg.model.net.future == 0 and rec_cfg.model.net.channels == 8
+    folds = prediction.own_recognition_dir(cfg)
+    assert folds.parent.name.startswith("k14_recognition_offline_")
+    assert prediction.own_recognition_dir(cfg_of(6)) != folds
+    results = run(cfg)["per_fold"]["B"]
+    record = json.loads((folds / "fold_B.json").read_text())
+    assert record["config"]["model"]["net"]["future"] == 0
+    assert results["recognition_observed_acc"] >= 0
+    trials, data_hash = load(cfg)
+    _, info = prediction.recognized_gestures(cfg, trials, "B", data_hash)
+    assert not info["trained_now"]
+    assert info["checkpoint"] == str(folds / "fold_B" / "checkpoints" / "best.ckpt")
