@@ -15,18 +15,19 @@ recognition:
   # checkpoint is trained there first. Point it at a recognition run's folds/ to reuse it.
   dir: null
   # Config groups composed (by Hydra) into this run's config when it has to be trained (model:
-  # recognition, the paper's window model | recognition_stream | recognition_offline; a
-  # checkpoint of another model than this one is refused). Another model than recognition
-  # trains into <parts>_<model>/.
+  # recognition_offline, the real-time recognizer (with overrides below) | recognition, the
+  # paper's window model | recognition_stream; a checkpoint of another model than this one is
+  # refused). Another model than recognition trains into <parts>_<model>/.
   task: recognition
-  model: recognition
+  model: recognition_offline
   # recognition_offline: end to end it needs a finite model.net.future (0: a label at most one
   # 0.2 s block late; an observation window's labels come from the frames up to its end only),
   # from `dir`'s runs or, when trained here, from `overrides` (the preflight refuses null).
-  # Overrides (dotlist, model.* only) merged over the recognizer's model when it is trained
-  # here: "task.recognition.overrides=['model.net.future=0']"; each list trains into its own
-  # folder (<parts>_<model>_<a key of the list>).
-  overrides: []
+  # Overrides (dotlist, model.* only, settings the model has) merged over the recognizer's
+  # model: another model needs its own, e.g. task.recognition.model=recognition_stream
+  # task.recognition.overrides=[]; each list trains into its own folder
+  # (<parts>_<model>_<a key of the list>).
+  overrides: ["model.net.future=0"]
   # Trainer settings merged over the recognition run's last (e.g. {max_epochs: 3}); null: the
   # model option's training recipe (conf/training/), else this run's trainer.
   trainer: null

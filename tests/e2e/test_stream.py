@@ -52,6 +52,8 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
             "task=prediction",
             "features=k14_g",
             "task.gestures=recognized",
+            "task.recognition.model=recognition",  # the window run above
+            "task.recognition.overrides=[]",
             f"task.recognition.dir={rec / 'folds'}",
             f"output_dir={pred}",
             "model.net.d_model=16",

@@ -17,6 +17,7 @@ from factories import (
     REPO,
     TINY_RUN,
     assert_one_line_error,
+    compose_cfg,
     make_cfg,
     make_dataset,
     module_kwargs,
@@ -28,6 +29,7 @@ from surgact.commands.cli import main as cli
 from surgact.errors import DataError
 from surgact.experiment.checkpoints import load_recognition_checkpoint, read_checkpoint
 from surgact.experiment.tasks.common import build_datamodule, fit_and_restore_best
+from surgact.experiment.tasks.prediction import own_recognition_dir
 from surgact.models.recognition import RecognitionModule
 
 
@@ -123,9 +125,10 @@ def test_end_to_end_prediction_refuses_a_given_recognition_dir(tmp_path: Path) -
 
 @pytest.mark.slow
 def test_resumed_prediction_run_refuses_its_own_planted_checkpoint(tmp_path: Path) -> None:
-    """Resuming reuses the run's recognition checkpoints (``<run>/recognition/k14/folds``)."""
+    """Resuming reuses the run's recognition checkpoints (``<run>/recognition/<k14_...>/folds``)."""
     marker, run = tmp_path / "marker", tmp_path / "run"
-    plant(run / "recognition" / "k14" / "folds" / "fold_B" / "checkpoints" / "best.ckpt", marker)
+    own = own_recognition_dir(compose_cfg(*PREDICTION, f"output_dir={run}"))
+    plant(own / "fold_B" / "checkpoints" / "best.ckpt", marker)
     proc = train_py(*PREDICTION, f"hydra.run.dir={run}")
     assert_one_line_error(proc, "refused", "best.ckpt")
     assert not marker.exists()

@@ -23,6 +23,7 @@ from surgact.experiment import output
 from surgact.experiment.loop import ResumeError, config_key, run
 from surgact.experiment.output import locked
 from surgact.experiment.preflight import OutputFolderCheck
+from surgact.experiment.tasks.prediction import own_recognition_dir
 
 WITH_LOGGERS = [o for o in TINY_RUN if o != "~logger"] + ["logger=many"]  # TensorBoard + CSV
 
@@ -179,10 +180,11 @@ def test_a_recognition_dir_given_for_reading_is_never_written(tmp_path: Path) ->
         "features=k14_g",
         "task.gestures=recognized",
         f"task.recognition.dir={given}",
+        "+task.recognition.trainer.max_epochs=1",  # the default recognizer, not its 30 epochs
     )
     run(cfg)
     assert snapshot(given.parent) == before
-    own = out / "recognition" / "k14" / "folds"
+    own = own_recognition_dir(cfg)
     assert (own / "fold_B" / "checkpoints" / "best.ckpt").is_file()
     record = json.loads((own / "fold_B.json").read_text())
     assert len(record["data_hash"]) == 64 and record["config"]["features"]["parts"] == ["k14"]

@@ -54,8 +54,12 @@ E2E = ["task=prediction", "features=k14_g", "task.gestures=recognized"]
         ),
         (["objective=foo"], "objective='foo': not a metric name"),
         (
-            E2E + ["task.recognition.model=recognition_offline"],
+            E2E + ["task.recognition.overrides=[]"],  # the default model, its default future
             "model.net.future is null (the whole trial, not real time)",
+        ),
+        (
+            E2E + ["task.recognition.model=recognition_stream"],  # the default overrides
+            "['model.net.future=0'] not settings of task.recognition.model=recognition_stream",
         ),
         (E2E + ["task.recognition.overrides=['seed=3']"], "the recognizer's model only"),
         (["+trainer.fast_dev_run=true"], "trainer.fast_dev_run=True"),
@@ -67,9 +71,8 @@ def test_each_rule_is_in_the_preflight(overrides: list[str], problem: str) -> No
 
 
 def test_a_real_time_recognizer_of_end_to_end_prediction_passes_the_preflight() -> None:
-    future = ["task.recognition.model=recognition_offline"]
-    for ok in (["task.recognition.overrides=['model.net.future=0']"], ["task.recognition.dir=x"]):
-        assert preflight_problems(compose_cfg(*TINY_RUN, *E2E, *future, *ok), outputs=False) == []
+    for ok in ([], ["task.recognition.overrides=[]", "task.recognition.dir=x"]):  # default: 0
+        assert preflight_problems(compose_cfg(*TINY_RUN, *E2E, *ok), outputs=False) == []
 
 
 def test_a_missing_extra_is_one_line_with_the_install_command(monkeypatch) -> None:

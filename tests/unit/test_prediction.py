@@ -233,11 +233,13 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
         "figures=false",
         "task.datamodule.train_stride=5",
         "task.datamodule.val=trial",
+        "+task.recognition.trainer.max_epochs=2",  # the default recognizer, not its 30 epochs
     )
     with caplog.at_level("INFO"):
         results = run(cfg)
     assert "training recognition model for fold B first" in caplog.text
-    ckpt = tmp_path / "recognition" / "k14" / "folds" / "fold_B" / "checkpoints" / "best.ckpt"
+    ckpt = prediction.own_recognition_dir(cfg) / "fold_B" / "checkpoints" / "best.ckpt"
+    assert ckpt.parents[3].name.startswith("k14_recognition_offline_")  # the default recognizer
     assert ckpt.is_file()
     assert "recognition_acc" in results["per_fold"]["B"]
     # the same model scored with ground-truth observed gestures equals the gt-mode run

@@ -141,6 +141,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
             "features=k14_g_c",
             "task.gestures=recognized",
             "task.recognition.model=recognition_stream",
+            "task.recognition.overrides=[]",
             f"task.recognition.dir={out / 'window' / 'folds'}",
             f"output_dir={out / 'pred'}",
             "model.net.d_model=16",

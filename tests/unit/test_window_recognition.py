@@ -246,6 +246,7 @@ def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
         "figures=false",
         "task.datamodule.train_stride=5",
         "task.recognition.model=recognition_stream",
+        "task.recognition.overrides=[]",
         "+task.recognition.trainer.max_epochs=2",
     )
     rec_cfg = prediction.recognition_config(cfg, tmp_path / "rec")
@@ -269,7 +270,7 @@ def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
     trials, data_hash = load(cfg)
     observed, info = prediction.recognized_gestures(cfg, trials, "B", data_hash)
     assert not info["trained_now"] and info["checkpoint"] == str(ckpt)
-    # the window model asked for, the stream checkpoint given: refused
+    # the default model (recognition_offline) asked for, the stream checkpoint given: refused
     window = make_cfg(
         tmp_path / "w",
         "features=k14_g",

@@ -145,19 +145,33 @@ def check_recognition_meta(
         refuse(f"it is a {have} model, task.recognition.model builds a {module}")
 
 
+def has_setting(cfg: DictConfig, key: str) -> bool:
+    """Whether the dotted ``key`` is a setting of ``cfg`` (its value may be null)."""
+    parent, _, leaf = key.rpartition(".")
+    node = OmegaConf.select(cfg, parent) if parent else cfg
+    return isinstance(node, DictConfig) and leaf in node
+
+
 def recognition_config(cfg: DictConfig, out_dir: Path) -> DictConfig:
     """The config of the fold's recognizer: this run's with ``task.recognition``'s task and model
     groups and the frame features (:func:`surgact.experiment.sub_run.sub_run_config`), then
     ``task.recognition.trainer`` (if given) over the trainer and ``task.recognition.overrides``
-    over the model."""
+    over the model (settings it has only: another model's are refused)."""
     rec = cfg.task.get("recognition", {})
     task, model = str(rec.get("task", "recognition")), str(rec.get("model", "recognition"))
     parts = recognition_parts(list(cfg.features.parts))
     last = {"trainer": rec.trainer} if rec.get("trainer") else {}
-    overrides = OmegaConf.from_dotlist(recognition_overrides(cfg))
-    return sub_run_config(
-        cfg, task, model, parts, out_dir, last, overrides, chosen_by="task.recognition"
-    )
+    composed = sub_run_config(cfg, task, model, parts, out_dir, last, chosen_by="task.recognition")
+    overrides = recognition_overrides(cfg)
+    foreign = [o for o in overrides if not has_setting(composed, o.split("=", 1)[0])]
+    if foreign:
+        raise ConfigError(
+            f"task.recognition.overrides: {foreign} not settings of task.recognition.model="
+            f"{model} (with another model, set task.recognition.overrides=[] or its own)"
+        )
+    merged = OmegaConf.merge(composed, OmegaConf.from_dotlist(overrides))
+    assert isinstance(merged, DictConfig)
+    return merged
 
 
 def check_real_time(rec_cfg: DictConfig) -> None:
