@@ -63,6 +63,24 @@ SMALL_NET = [
     "model.net.ff_dim=32",
     "model.net.tcn_channels=[16]",
 ]
+# End-to-end prediction (gestures recognized by the fold's recognizer), one short epoch.
+TINY_END_TO_END = [
+    "features=k14_g",
+    "task.gestures=recognized",
+    "trainer.max_epochs=1",
+    "figures=false",
+    "task.datamodule.train_stride=5",
+]
+# A bounded-future offline recognizer (model=recognition_offline) that trains in seconds: frame
+# step 3, future 6 (two model frames of future: a window's labels 6 frames late).
+SMALL_BOUNDED = [
+    "model=recognition_offline",
+    "model.net.channels=8",
+    "model.net.n_layers=5",
+    "model.net.n_stages=2",
+    "model.net.frame_step=3",
+    "model.net.future=6",
+]
 
 
 def compose_cfg(*overrides: str, out: Path | None = None) -> DictConfig:

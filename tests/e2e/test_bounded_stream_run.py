@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from factories import MINI, TINY_TRAINING, assert_latency_row, compose_cfg
+from factories import MINI, SMALL_BOUNDED, TINY_TRAINING, assert_latency_row, compose_cfg
 
 from surgact.commands.cli import main as cli_main
 from surgact.commands.stream import agreement, load_trial, replay
@@ -21,14 +21,8 @@ from surgact.runtime.run_folder import fold_checkpoint, load_recognition
 
 JIGSAWS = MINI / "JIGSAWS"
 FOLD, TRIAL = "E", "Suturing_E003"
-# frame_step 3, future 6: two model frames of future, a window's labels 6 frames late
 BOUNDED = [
-    "model=recognition_offline",
-    "model.net.channels=8",
-    "model.net.n_layers=5",
-    "model.net.n_stages=2",
-    "model.net.frame_step=3",
-    "model.net.future=6",
+    *SMALL_BOUNDED,
     "model.net.feature_dropout=0.0",
     "trainer.max_epochs=2",
 ]

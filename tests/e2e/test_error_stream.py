@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from factories import TINY_RUN, compose_cfg
+from factories import SMALL_BOUNDED, TINY_RUN, compose_cfg
 
 from surgact.commands.export import export_run
 from surgact.commands.stream import agreement, load_trial, replay
@@ -32,23 +32,11 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"rec": rec, "err": err}
 
 
-# a bounded-future offline recognizer (frame_step 3, future 6: a window's labels 6 frames late)
-BOUNDED = [
-    "model=recognition_offline",
-    "model.net.channels=8",
-    "model.net.n_layers=5",
-    "model.net.n_stages=2",
-    "model.net.frame_step=3",
-    "model.net.future=6",
-    "features=k14",
-]
-
-
 @pytest.fixture(scope="module")
 def bounded(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A bounded-future recognition run on the errors run's data and fold."""
     out = tmp_path_factory.mktemp("error_stream_bounded") / "rec"
-    loop.run(compose_cfg(*TINY_RUN, *BOUNDED, out=out))
+    loop.run(compose_cfg(*TINY_RUN, *SMALL_BOUNDED, "features=k14", out=out))
     return out
 
 

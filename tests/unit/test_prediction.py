@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from factories import compose_cfg, module_kwargs, net_kwargs
+from factories import TINY_END_TO_END, compose_cfg, module_kwargs, net_kwargs
 from hydra.utils import instantiate
 
 from surgact.data import forecast, windows
@@ -227,11 +227,7 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
 
     cfg = make_cfg(
         tmp_path,
-        "features=k14_g",
-        "task.gestures=recognized",
-        "trainer.max_epochs=1",
-        "figures=false",
-        "task.datamodule.train_stride=5",
+        *TINY_END_TO_END,
         "task.datamodule.val=trial",
         "+task.recognition.trainer.max_epochs=2",  # the default recognizer, not its 30 epochs
     )
@@ -258,11 +254,7 @@ def test_end_to_end_uses_only_the_same_folds_recognition_model(tmp_path, caplog)
     # end to end again, scoring the gt run's models (task.model_dir) instead of training: the
     # same numbers; a run whose model settings differ is refused
     reuse = (
-        "features=k14_g",
-        "task.gestures=recognized",
-        "trainer.max_epochs=1",
-        "figures=false",
-        "task.datamodule.train_stride=5",
+        *TINY_END_TO_END,
         "task.datamodule.val=trial",
         f"task.model_dir={tmp_path / 'gt' / 'folds'}",
         f"task.recognition.dir={ckpt.parents[2]}",

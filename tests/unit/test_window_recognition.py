@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from factories import module_kwargs
+from factories import TINY_END_TO_END, module_kwargs
 
 from surgact.data.datamodule import LOUODataModule
 from surgact.data.trial import Trial
@@ -240,11 +240,7 @@ def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
 
     cfg = make_cfg(
         tmp_path,
-        "features=k14_g",
-        "task.gestures=recognized",
-        "trainer.max_epochs=1",
-        "figures=false",
-        "task.datamodule.train_stride=5",
+        *TINY_END_TO_END,
         "task.recognition.model=recognition_stream",
         "task.recognition.overrides=[]",
         "+task.recognition.trainer.max_epochs=2",
@@ -298,11 +294,7 @@ def test_end_to_end_trains_a_bounded_future_offline_recognizer_per_override_list
         overrides = ",".join(f"'{o}'" for o in [*small, f"model.net.future={future}"])
         return make_cfg(
             tmp_path,
-            "features=k14_g",
-            "task.gestures=recognized",
-            "trainer.max_epochs=1",
-            "figures=false",
-            "task.datamodule.train_stride=5",
+            *TINY_END_TO_END,
             "task.recognition.model=recognition_offline",
             f"task.recognition.overrides=[{overrides}]",
             "+task.recognition.trainer.max_epochs=1",
