@@ -6,8 +6,8 @@ defaults:
   - _self_
 
 hydra:
-  sweep:
-    dir: multirun/ci/recognition/${data.name}
+  job:
+    name: ci/recognition
   sweeper:
     params:
       features: k14,k14_c

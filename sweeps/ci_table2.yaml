@@ -6,8 +6,8 @@ defaults:
   - _self_
 
 hydra:
-  sweep:
-    dir: multirun/ci/prediction/${data.name}
+  job:
+    name: ci/prediction
   sweeper:
     params:
       features: k14_g_c

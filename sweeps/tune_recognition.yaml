@@ -5,7 +5,7 @@
 #   python train.py -m --config-dir sweeps --config-name tune_recognition
 #   ... fold=B                  # tune for one test fold only (see sweeps/README.md)
 #   ... hydra.sweeper.n_trials=50 objective=val_edit
-# Results: multirun/tune/recognition/<data>/<features>/<time>/, best trial in
+# Results: multirun/tune/<data>/<data.task>/<fold_protocol>/recognition/<features>/<time>/, best trial in
 # optimization_results.yaml there.
 defaults:
   - train
@@ -17,8 +17,12 @@ objective: val_acc
 figures: false
 
 hydra:
+  job:
+    name: tune
   sweep:
-    dir: multirun/tune/recognition/${data.name}/${features.name}/${now:%Y-%m-%d_%H-%M-%S}
+    # the scheme of sweeps/folders.yaml (tree: hydra.job.name) with the study's start time: the
+    # study is in memory, so a re-run starts a new one beside the old
+    dir: multirun/${hydra.job.name}/${data.name}/${oc.select:data.task,tasks}/${fold_protocol}/${hydra:runtime.choices.model}/${features.name}/${now:%Y-%m-%d_%H-%M-%S}
     subdir: trial_${hydra.job.num}
   sweeper:
     direction: maximize

@@ -162,4 +162,7 @@ def test_the_latency_curve_sweep_runs_every_future_on_both_rows():
     assert {c.model._target_.rsplit(".", 1)[-1] for c in cfgs} == {"OfflineRecognitionModule"}
     assert {c.trainer.max_epochs for c in cfgs} == {30} and {c.fold for c in cfgs} == {"all"}
     assert {c.model.decoder for c in cfgs} == {"hysteresis"}
-    assert job_dir(cfgs[3]) == "multirun/latency_curve/synthetic/k14/future_30/seed_0"
+    assert (
+        job_dir(cfgs[3])
+        == "multirun/latency_curve/synthetic/Suturing/louo/recognition_offline/k14/future_30/seed_0"
+    )

@@ -60,7 +60,7 @@ def test_table1_has_the_14_rows_over_all_folds() -> None:
     assert [c.features.name for c in cfgs] == TABLE1.split(",")
     assert {c.task.name for c in cfgs} == {"recognition"} and {c.fold for c in cfgs} == {"all"}
     assert {c.trainer.max_epochs for c in cfgs} == {20}
-    assert job_dir(cfgs[1]) == "multirun/recognition/synthetic/k14/seed_0"
+    assert job_dir(cfgs[1]) == "multirun/recognition/synthetic/Suturing/louo/recognition/k14/seed_0"
     # the sweep adds nothing to the job config: a cell equals the plain `train.py features=...` run
     plain = compose_cfg("features=k38")
     job = OmegaConf.to_container(cfgs[0])
@@ -75,7 +75,10 @@ def test_table2_rows_times_gesture_sources() -> None:
     ]
     assert {c.task.name for c in cfgs} == {"prediction"}
     assert {c.model._target_.rsplit(".", 1)[-1] for c in cfgs} == {"PredictionModule"}
-    assert job_dir(cfgs[1]) == "multirun/prediction/synthetic/k14_g/recognized/seed_0"
+    assert (
+        job_dir(cfgs[1])
+        == "multirun/prediction/synthetic/Suturing/louo/prediction/k14_g/recognized/seed_0"
+    )
 
 
 def test_table3_reuses_the_recognized_cells_of_table2() -> None:
@@ -91,10 +94,53 @@ def test_seeds_get_their_own_folders_and_real_data_its_own_tree() -> None:
     assert len(job_overrides("table1_recognition", "seed=0,1,2")) == 42
     cfgs = jobs("table1_recognition", "features=k14", "seed=0,1,2")
     assert [job_dir(c) for c in cfgs] == [
-        f"multirun/recognition/synthetic/k14/seed_{s}" for s in range(3)
+        f"multirun/recognition/synthetic/Suturing/louo/recognition/k14/seed_{s}" for s in range(3)
     ]
     real = _compose("table1_recognition", "data=jigsaws", "data.root=/x")
-    assert real.hydra.sweep.dir == "multirun/recognition/jigsaws"
+    assert job_dir(real) == "multirun/recognition/jigsaws/Suturing/louo/recognition/k14_c/seed_0"
+
+
+SCHEMED = sorted(p.stem for p in SWEEPS.glob("*.yaml") if p.stem not in ("folders",))
+
+
+@pytest.mark.parametrize("name", SCHEMED)
+def test_every_sweep_files_its_jobs_under_the_one_scheme(name: str) -> None:
+    """multirun/<tree>/<data.name>/<data.task>/<fold_protocol>/<model option>/<features>/...: the
+    model option named by the job's own choice (a sweep over models never mixes them)."""
+    import surgact  # noqa: F401  (registers the per-task resolver, as train.py does)
+
+    tune = name.startswith("tune_")  # Optuna's search space: the defaults stand for a trial
+    overrides = [[]] if tune else job_overrides(name)
+    for job in (overrides[0], overrides[-1]):
+        cfg = _compose(name, *job, "hydra.job.num=0")
+        tree = cfg.hydra.job.name
+        parts = job_dir(cfg).removeprefix(f"multirun/{tree}/").split("/")
+        model = cfg.hydra.runtime.choices.model
+        assert parts[:5] == [
+            cfg.data.name,
+            cfg.data.task,
+            cfg.fold_protocol,
+            model,
+            cfg.features.name,
+        ]
+        assert parts[-1] == ("trial_0" if tune else f"seed_{cfg.seed}")
+
+
+def test_table1_tasks_shares_the_suturing_cells_of_table1() -> None:
+    import surgact  # noqa: F401
+
+    table1 = {job_dir(c): c for c in jobs("table1_recognition")}
+    suturing = [
+        job
+        for job in job_overrides("table1_tasks")
+        if "data.task=Suturing" in job and "model=recognition" in job
+    ]
+    assert len(suturing) == 4
+    for job in suturing:
+        cfg = _compose("table1_tasks", *job)
+        mine, theirs = OmegaConf.to_container(cfg), OmegaConf.to_container(table1[job_dir(cfg)])
+        mine.pop("hydra"), theirs.pop("hydra")
+        assert mine == theirs  # the same cell: trained once, resumed by the other sweep
 
 
 def test_ci_variants_are_small() -> None:
@@ -131,12 +177,18 @@ def test_launcher_configs_resolve(
     for var in ("SURGACT_JOBS", "RAY_ADDRESS", "SLURM_PARTITION", "SLURM_ACCOUNT"):
         monkeypatch.delenv(var, raising=False)
     cfg = _compose("table1_recognition", f"hydra/launcher={launcher}")
-    resolved = OmegaConf.create(OmegaConf.to_container(cfg.hydra.launcher, resolve=True))
+    HydraConfig.instance().set_config(cfg)  # the folder names the job's model choice
+    try:
+        resolved = OmegaConf.create(OmegaConf.to_container(cfg.hydra.launcher, resolve=True))
+    finally:
+        HydraConfig.instance().cfg = None
     assert {key: OmegaConf.select(resolved, key) for key in check} == check
     if launcher != "ray_cluster":  # importing the Ray launcher imports ray: slow, skipped here
         get_class(resolved["_target_"])
     if launcher in ("slurm", "submitit_local"):
-        assert resolved["submitit_folder"].startswith("multirun/recognition/synthetic/.submitit")
+        assert resolved["submitit_folder"].startswith(
+            "multirun/recognition/synthetic/Suturing/louo/recognition/.submitit"
+        )
 
 
 # ----- end to end ---------------------------------------------------------------------------------
@@ -243,15 +295,20 @@ def test_inferred_context_sweeps_share_the_oracle_trees() -> None:
     assert {c.task.name for c in ctx} == {"context"}
     # the 1 s window model (model=context): the recognizer with one block per state variable
     assert {c.model._target_.rsplit(".", 1)[-1] for c in ctx} == {"RecognitionModule"}
-    assert job_dir(ctx[0]) == "multirun/context/synthetic/k14/seed_0"
+    assert job_dir(ctx[0]) == "multirun/context/synthetic/Suturing/louo/context/k14/seed_0"
     t1 = jobs("table1_inferred_context")
     assert [c.features.name for c in t1] == ["ci", "k14_ci", "k14_ci_vspatial", "k14_vseg_ci"]
-    assert job_dir(t1[1]) == "multirun/recognition/synthetic/k14_ci/seed_0"  # beside k14_c
+    assert (
+        job_dir(t1[1]) == "multirun/recognition/synthetic/Suturing/louo/recognition/k14_ci/seed_0"
+    )  # beside k14_c
     t2 = jobs("table2_inferred_context")
     assert [(c.features.name, c.task.gestures) for c in t2] == [
         (f, g) for f in ("k14_g_ci", "k14_g_vspatial_ci") for g in ("gt", "recognized")
     ]
-    assert job_dir(t2[1]) == "multirun/prediction/synthetic/k14_g_ci/recognized/seed_0"
+    assert (
+        job_dir(t2[1])
+        == "multirun/prediction/synthetic/Suturing/louo/prediction/k14_g_ci/recognized/seed_0"
+    )
 
 
 def test_prediction_horizons_sweep_half_one_and_two_seconds() -> None:
@@ -263,7 +320,10 @@ def test_prediction_horizons_sweep_half_one_and_two_seconds() -> None:
     assert {c.fold for c in cfgs} == {"all"} and {c.task.datamodule.downsample for c in cfgs} == {3}
     dirs = [job_dir(c) for c in cfgs]
     assert len(set(dirs)) == len(dirs)
-    assert dirs[2] == "multirun/prediction_horizons/synthetic/k14_g/gt/pred_20/seed_0"
+    assert (
+        dirs[2]
+        == "multirun/prediction_horizons/synthetic/Suturing/louo/prediction/k14_g/gt/pred_20/seed_0"
+    )
 
 
 @pytest.mark.slow
@@ -277,7 +337,7 @@ def test_table1_tasks_sweeps_every_task_and_the_baseline() -> None:
     assert all(list(c.data.classes) == [1, 11, 12, 13, 14, 15] for c in knots)
     dirs = {job_dir(c) for c in configs}
     assert len(dirs) == len(configs)  # one folder per (task, model, row): resume never clashes
-    hgb = "multirun/recognition_tasks/synthetic/Needle_Passing/louo/recognition_hgb/k14_c/seed_0"
+    hgb = "multirun/recognition/synthetic/Needle_Passing/louo/recognition_hgb/k14_c/seed_0"
     assert hgb in dirs
     loso = jobs("table1_tasks", "fold_protocol=loso")
     assert all("/loso/" in job_dir(c) for c in loso)
