@@ -7,9 +7,11 @@
 # horizon, the future) adds them to `subdir` and nothing else. The folders are fixed, never
 # time-stamped, so re-running a command resumes it. Own tree for changed settings:
 # `hydra.job.name=<name>`.
+# The model option is read as ${hydra.runtime.choices.model}, not ${hydra:...}: the launcher
+# resolves `dir` before Hydra's config is set (multirun.yaml lands in the defaults' folder).
 hydra:
   job:
     name: ???
   sweep:
-    dir: multirun/${hydra.job.name}/${data.name}/${oc.select:data.task,tasks}/${fold_protocol}/${hydra:runtime.choices.model}
+    dir: multirun/${hydra.job.name}/${data.name}/${oc.select:data.task,tasks}/${fold_protocol}/${hydra.runtime.choices.model}
     subdir: ${features.name}/seed_${seed}

@@ -114,6 +114,9 @@ def test_every_sweep_files_its_jobs_under_the_one_scheme(name: str) -> None:
     for job in (overrides[0], overrides[-1]):
         cfg = _compose(name, *job, "hydra.job.num=0")
         tree = cfg.hydra.job.name
+        # the launcher resolves the sweep dir before Hydra's config is set: no ${hydra:...} there
+        HydraConfig.instance().cfg = None
+        assert cfg.hydra.sweep.dir.startswith(f"multirun/{tree}/{cfg.data.name}/")
         parts = job_dir(cfg).removeprefix(f"multirun/{tree}/").split("/")
         model = cfg.hydra.runtime.choices.model
         assert parts[:5] == [
