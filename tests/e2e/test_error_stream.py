@@ -231,3 +231,69 @@ def test_end_to_end_thresholds_ignore_the_test_users_gestures(
     assert a["thresholds"] == b["thresholds"]
     probs = [[s["prob"] for s in f["recognized"]["segments"]] for f in (a, b)]
     assert probs[0] != probs[1]
+
+
+def test_end_to_end_with_a_bounded_recognizer_scores_the_live_stream(
+    runs: dict[str, Path], bounded: Path
+) -> None:
+    """With a bounded-future recognizer the e2e evaluation replays each test trial through the
+    live pipeline: its gestures are the stream's (which are the recorded offline
+    predictions), every frame's result comes out at least the recognizer's lag later, and the
+    probability a segment is scored with is the newest one the stream had returned by then."""
+    from surgact.commands.errors_e2e import evaluate, live_stream, live_trace, recognized_ids
+    from surgact.data.features import modalities_for
+    from surgact.experiment.run_folder import RunFolder
+    from surgact.runtime.run_folder import run_header
+    from surgact.utils.registry import build_source
+
+    report = evaluate(runs["err"], bounded)
+    fold = report["folds"][FOLD]
+    assert fold["recognizer_future"] == 6
+    config = run_header(runs["err"], FOLD)["config"]
+    source = build_source(config["data"]["source"], "test")
+    trials = {t.name: t for t in source.load([*modalities_for(["k14"]), "errors"])}
+    name = _test_trial(bounded)
+    trial = trials[name]
+    ids, prob, known = live_stream(bounded, runs["err"], FOLD, trial)
+    # the live pipeline's own replay of the trial gives the same gestures
+    pipe = StreamingPipeline.from_run(bounded, FOLD, errors_run=runs["err"])
+    features, positions = load_trial(bounded, FOLD, name)
+    results, tail = replay(pipe, features, positions)
+    frames = np.flatnonzero(trial.labeled_mask())
+    streamed = np.concatenate([*(r.gesture_ids for r in results), tail.gesture_ids])
+    np.testing.assert_array_equal(ids[frames], streamed)
+    np.testing.assert_array_equal(
+        prob[frames], np.concatenate([*(r.error_probs for r in results), tail.error_probs])
+    )
+    rec = RunFolder(bounded).read_fold(FOLD)
+    offline = recognized_ids(trial, rec["predictions"][name]["pred"], rec["classes"])
+    np.testing.assert_array_equal(ids, offline)
+    # causal: a frame's result comes out at least the lag later (the tail at the trial's end)
+    returned = sum(len(r.gesture_ids) for r in results)
+    assert np.all(known[frames[:returned]] - frames[:returned] >= pipe.lag)
+    assert np.all(known[frames[returned:]] == frames[-1])
+    trace = live_trace(prob, known, frames)
+    assert np.all(trace[: pipe.lag] == 0.0)
+    for seg in (s for s in fold["recognized"]["segments"] if s["trial"] == name):
+        end = int(np.flatnonzero(frames == seg["end"] - 1)[0])
+        newest = int(np.flatnonzero(known[frames] <= frames[end]).max())
+        if end < returned:  # not the tail: the newest result is of a frame >= lag earlier
+            assert newest <= end - pipe.lag
+        assert seg["prob"] == pytest.approx(float(prob[frames[newest]]))
+        share = float(np.mean(ids[seg["start"] - 1 : seg["end"]] == seg["gesture"]))
+        assert seg["recognized_share"] == pytest.approx(share)
+    # the transcript pass is the errors run's own, whatever the recognizer
+    record = RunFolder(runs["err"]).read_fold(FOLD)
+    assert fold["transcript"]["metrics"]["auc"] == pytest.approx(record["metrics"]["auc"], abs=1e-6)
+
+
+def test_end_to_end_refuses_a_whole_trial_recognizer(runs: dict[str, Path], tmp_path: Path) -> None:
+    from surgact.commands.errors_e2e import main as e2e_main
+
+    rec = tmp_path / "whole"
+    loop.run(compose_cfg(*TINY_RUN, *BOUNDED, "model.net.future=null", out=rec))
+    out = tmp_path / "e2e.json"
+    argv = ["--errors-run", str(runs["err"]), "--recognition-run", str(rec), "--out", str(out)]
+    with pytest.raises(ConfigError, match=r"whole-trial offline recognizer.*not real time"):
+        e2e_main(argv)
+    assert not out.exists()

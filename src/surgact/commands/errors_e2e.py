@@ -3,17 +3,28 @@ the transcript's, drive the fold's online error detector.
 
     python -m surgact.commands.errors_e2e --errors-run ERR --recognition-run REC --out FILE.json
 
-For every fold both runs finished: the test trials' per-frame gestures are the recognition
-run's recorded offline predictions (its fold record; a causal recognizer's offline predictions
-are what it streams), -1 outside the transcript's span; the error detector runs over each whole
-test trial in one causal pass (:func:`surgact.runtime.error_stream.recording_probabilities`,
-what the stream gives window by window). Each labelled segment (transcript boundaries, as in
-``task=errors``) is scored with its probability at its last frame (AUC, F1, balanced accuracy at
-the fold's decision threshold) and frame by frame against the fold's alarm threshold (flagged
-before the end, false alarms, time to alarm). Both thresholds are those the errors run chose on
-its training users' validation trials (its fold record): nothing of the test user reaches
-them. The same pass with the transcript's gestures is scored beside, as a check of the path
-(it reproduces the errors run's own scores).
+For every fold both runs finished, with a window or stateful recognizer: the test trials'
+per-frame gestures are the recognition run's recorded offline predictions (its fold record; a causal
+recognizer's offline predictions are what it streams), -1 outside the transcript's span; the
+error detector runs over each whole test trial in one causal pass
+(:func:`surgact.runtime.error_stream.recording_probabilities`, what the stream gives window by
+window).
+
+A bounded-future offline recognizer (``model=recognition_offline`` with a finite
+``model.net.future``) gives a frame's gesture ``lag`` frames late, so each test trial is
+replayed through the live pipeline (:class:`~surgact.runtime.pipeline.StreamingPipeline` with
+the errors run's fold beside it, the replay of ``surgact stream``): its gestures and error
+probabilities are the stream's, and the probability a frame is scored with is the newest one
+the stream had returned by that frame (:func:`live_trace`: the recognizer's lag and the
+pipeline's 1 s windows included; 0 before the first). A whole-trial offline recognizer
+(``model.net.future=null``) is refused: it is not real time.
+
+Each labelled segment (transcript boundaries, as in ``task=errors``) is scored with its
+probability at its last frame (AUC, F1, balanced accuracy at the fold's decision threshold) and
+frame by frame against the fold's alarm threshold (flagged before the end, false alarms, time to
+alarm). Both thresholds are those the errors run chose on its training users' validation trials
+(its fold record): nothing of the test user reaches them. The same pass with the transcript's
+gestures is scored beside, as a check of the path (it reproduces the errors run's own scores).
 """
 
 from __future__ import annotations
@@ -50,14 +61,82 @@ def recognized_ids(trial: Any, pred: list[int], classes: list[int]) -> np.ndarra
     return ids
 
 
+def recognizer_future(recognition_run: Path, fold: str) -> int | None:
+    """``model.net.future`` of a bounded-future recognition run's fold (None: another
+    recognizer); a whole-trial offline recognizer is refused (ConfigError)."""
+    from surgact.experiment.checkpoints import read_checkpoint
+    from surgact.runtime.run_folder import fold_checkpoint
+
+    path = fold_checkpoint(recognition_run, fold)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no checkpoint (did fold {fold} of this run finish?)")
+    net = read_checkpoint(path)["hyper_parameters"].get("net") or {}
+    if not str(net.get("_target_", "")).startswith("surgact.models.recognition_offline."):
+        return None
+    if net.get("future") is None:
+        raise ConfigError(
+            f"{recognition_run}: a whole-trial offline recognizer (model.net.future=null) is not "
+            "real time: train it with a finite model.net.future"
+        )
+    return int(net["future"])
+
+
+def live_stream(
+    recognition_run: Path, errors_run: Path, fold: str, trial: Any
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A test trial replayed through the live pipeline (recognizer + the errors run's
+    detector): the gesture ids ``[T]`` and error probabilities ``[T]`` it returned (the
+    trial's labelled frames, -1 / 0 elsewhere) and the frame ``[T]`` at whose push each came
+    out (the flushed tail: the trial's last labelled frame)."""
+    from surgact.commands.stream import load_trial
+    from surgact.runtime.pipeline import StreamingPipeline
+
+    pipe = StreamingPipeline.from_run(recognition_run, fold, errors_run=errors_run)
+    features, positions = load_trial(recognition_run, fold, trial.name)
+    frames = np.flatnonzero(trial.labeled_mask())
+    if len(frames) != len(features):
+        raise ConfigError(
+            f"{trial.name}: {len(features)} replayed frames for {len(frames)} labelled ones "
+            "(the recognition run saw other data)"
+        )
+    ids = np.full(trial.n_frames, -1, np.int64)
+    prob = np.zeros(trial.n_frames)
+    known = np.zeros(trial.n_frames, np.int64)
+    pipe.reset()
+    done = []
+    for i in range(len(features)):
+        result = pipe.push({"features": features[i], "positions": positions[i]})
+        if result is not None:
+            done.append((result, i))
+    if (tail := pipe.flush()) is not None:
+        done.append((tail, len(features) - 1))
+    for result, i in done:
+        at = frames[result.start : result.start + len(result.gesture_ids)]
+        ids[at], prob[at], known[at] = result.gesture_ids, result.error_probs, frames[i]
+    if sum(len(r.gesture_ids) for r, _ in done) != len(frames):
+        raise ConfigError(f"{trial.name}: the stream did not return every frame")
+    return ids, prob, known
+
+
+def live_trace(prob: np.ndarray, known: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """The error probability the stream had given at each of ``frames`` (increasing): that
+    of the newest frame whose result came out (``known``, nondecreasing) by then, 0 before the
+    first."""
+    newest = np.searchsorted(known[frames], frames, side="right") - 1
+    return np.where(newest >= 0, prob[frames][np.maximum(newest, 0)], 0.0)
+
+
 def score_fold(
     graph: Any,
     meta: dict[str, Any],
     trials: list[Any],
     recognized: dict[str, np.ndarray],
     thresholds: tuple[float, float],
+    live: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> dict[str, Any]:
-    """Scores of one fold's test trials with recognized and with transcript gestures."""
+    """Scores of one fold's test trials with recognized and with transcript gestures
+    (``live``: per trial the stream's error probabilities and when each came out, for the
+    recognized pass; :func:`live_stream`)."""
     from surgact.data.features import frame_features
     from surgact.metrics.errors import alarm_scores, error_scores, first_alarm
     from surgact.runtime.error_stream import recording_probabilities
@@ -69,7 +148,12 @@ def score_fold(
         traces, labels, gestures, segments = [], [], [], []
         for t in trials:
             ids = recognized[t.name] if source == "recognized" else transcript_ids(t)
-            prob = recording_probabilities(graph, meta, frame_features(t, parts), ids)
+            if source == "recognized" and live is not None:
+                prob = np.zeros(t.n_frames)
+                frames = np.flatnonzero(t.labeled_mask())
+                prob[frames] = live_trace(*live[t.name], frames)
+            else:
+                prob = recording_probabilities(graph, meta, frame_features(t, parts), ids)
             for s in t.error_labels or []:
                 if s.gesture not in meta["gestures"]:
                     continue
@@ -136,10 +220,18 @@ def evaluate(errors_run: Path, recognition_run: Path) -> dict[str, Any]:
             [int(c) for c in rec["classes"]] if "classes" in rec else config["data"]["classes"]
         )
         test = [trials[n] for n in record["fold"]["test"]]
-        recognized = {
-            t.name: recognized_ids(t, rec["predictions"][t.name]["pred"], classes) for t in test
-        }
-        scored = score_fold(graph, meta, test, recognized, fold_thresholds(record))
+        live = None
+        future = recognizer_future(recognition_run, fold)
+        if future is None:
+            recognized = {
+                t.name: recognized_ids(t, rec["predictions"][t.name]["pred"], classes) for t in test
+            }
+        else:
+            streams = {t.name: live_stream(recognition_run, errors_run, fold, t) for t in test}
+            recognized = {name: s[0] for name, s in streams.items()}
+            live = {name: s[1:] for name, s in streams.items()}
+        scored = score_fold(graph, meta, test, recognized, fold_thresholds(record), live)
+        scored["recognizer_future"] = future
         scored["thresholds"] = record["thresholds"]
         scored["errors_run_auc"] = record["metrics"].get("auc")
         report["folds"][fold] = scored
