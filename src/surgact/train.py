@@ -132,11 +132,30 @@ def exit_now(code: int) -> None:
     os._exit(code)
 
 
+# submitit's own config (the plugin's submitit_local; conf/hydra/launcher/slurm.yaml sets it in
+# the file) with surgact's launcher class, which reports a refused job in one line
+# (src/hydra_plugins/surgact_launchers): a file of the same name would shadow the plugin's schema.
+ONE_LINE_LAUNCHERS = {"submitit_local": "hydra_plugins.surgact_launchers.LocalLauncher"}
+
+
+def launcher_overrides(argv: list[str]) -> list[str]:
+    """The ``hydra.launcher._target_`` override of a ``hydra/launcher=<option>`` that has a
+    one-line launcher class (none when the command sets the target itself)."""
+    if any(arg.lstrip("+~").startswith("hydra.launcher._target_=") for arg in argv):
+        return []
+    for arg in argv:
+        key, _, option = arg.lstrip("+~").partition("=")
+        if key.removeprefix("override ") == "hydra/launcher" and option in ONE_LINE_LAUNCHERS:
+            return [f"hydra.launcher._target_={ONE_LINE_LAUNCHERS[option]}"]
+    return []
+
+
 def main() -> None:
     problem = missing_launcher(sys.argv[1:])
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         sys.exit(2)
+    sys.argv += launcher_overrides(sys.argv[1:])
     _main()
 
 

@@ -117,6 +117,25 @@ def test_sweep_jobs_keep_to_their_folders_and_share_one_table(
     print(f"\n$ surgact report <{launcher} sweep>\n{report}")
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(
+    importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
+    reason="hydra_plugins.hydra_submitit_launcher not installed (the dev extra has it)",
+)
+def test_submitit_job_refused_in_one_line(tmp_path: Path) -> None:
+    """A job surgact refuses exits without a result; the sweep reports its error line, not
+    submitit's traceback."""
+    sweep = tmp_path / "sweep"
+    done = run_sweep(sweep, "hydra/launcher=submitit_local", "fold=[Z]")
+    assert done.returncode == 1, done.stderr[-3000:]
+    output = done.stdout + done.stderr
+    assert "Traceback" not in output and "UncompletedJobError" not in output, output[-3000:]
+    errors = [line for line in done.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and "fold=['Z']: no such user" in errors[0], done.stderr
+    assert f"(job log: {sweep}/.submitit/" in errors[0]
+    assert not list(sweep.rglob("*.json"))
+
+
 # ----- Ray: a head on 127.0.0.1 with 2 CPUs, started and stopped here ---------------------------
 def free_port() -> int:
     with socket.socket() as s:

@@ -96,3 +96,31 @@ def test_ray_workers_enter_the_sweep_folder(tmp_path: Path, monkeypatch) -> None
     assert get_method(ray_cluster.ray.init.runtime_env.worker_process_setup_hook) is (
         train.enter_sweep_cwd
     )
+
+
+SUBMITIT_REFUSED = """Job 30137 (task: 0) with path /s/.submitit/30137/30137_0_result.pkl
+has not produced any output (state: FINISHED)
+Error stream produced:
+----------------------------------------
+error: fold=['ZZ']: no such user in the data (louo); have ['B', 'C', 'D']
+"""
+
+
+def test_submitit_refused_job_is_its_own_error_line() -> None:
+    from hydra_plugins.surgact_launchers import refused
+
+    assert refused(SUBMITIT_REFUSED) == (
+        "error: fold=['ZZ']: no such user in the data (louo); have ['B', 'C', 'D'] "
+        "(job log: /s/.submitit/30137)"
+    )
+    crash = SUBMITIT_REFUSED.replace("error: fold", "Traceback (most recent call last):\n  fold")
+    assert refused(crash) is None  # a crash keeps submitit's report
+
+
+def test_submitit_local_gets_the_one_line_launcher() -> None:
+    target = "hydra.launcher._target_=hydra_plugins.surgact_launchers.LocalLauncher"
+    assert train.launcher_overrides(["-m", "hydra/launcher=submitit_local"]) == [target]
+    assert train.launcher_overrides(["-m", "hydra/launcher=parallel"]) == []
+    assert train.launcher_overrides(["-m", "hydra/launcher=submitit_local", "x=1", target]) == []
+    slurm = OmegaConf.load(REPO / "conf" / "hydra" / "launcher" / "slurm.yaml")
+    assert slurm._target_ == "hydra_plugins.surgact_launchers.SlurmLauncher"

@@ -7,6 +7,8 @@
 defaults:
   - submitit_slurm
 
+_target_: hydra_plugins.surgact_launchers.SlurmLauncher  # a refused job in one line (src/hydra_plugins/surgact_launchers)
+
 partition: ${oc.env:SLURM_PARTITION,null}
 account: ${oc.env:SLURM_ACCOUNT,null}
 timeout_min: 240
