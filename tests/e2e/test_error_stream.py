@@ -4,11 +4,13 @@ by ``surgact predict``."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from factories import TINY_RUN, compose_cfg
+from factories import TINY_RUN, assert_one_line_error, compose_cfg
 
 from surgact.commands.export import export_run
 from surgact.commands.stream import agreement, load_trial, replay
@@ -296,4 +298,10 @@ def test_end_to_end_refuses_a_whole_trial_recognizer(runs: dict[str, Path], tmp_
     argv = ["--errors-run", str(runs["err"]), "--recognition-run", str(rec), "--out", str(out)]
     with pytest.raises(ConfigError, match=r"whole-trial offline recognizer.*not real time"):
         e2e_main(argv)
+    assert not out.exists()
+    # from the command line: one line, no traceback
+    command = [sys.executable, "-m", "surgact.commands.errors_e2e", *argv]
+    proc = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert_one_line_error(proc, "whole-trial offline recognizer", "not real time")
     assert not out.exists()

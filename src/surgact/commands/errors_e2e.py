@@ -293,4 +293,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from surgact.errors import SurgactError, report
+
+    try:
+        raise SystemExit(main())
+    except SurgactError as error:  # bad runs or arguments: one line each, no traceback
+        report(error)
+        raise SystemExit(2) from None
