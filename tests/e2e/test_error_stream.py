@@ -281,7 +281,9 @@ def test_end_to_end_refuses_a_whole_trial_recognizer(runs: dict[str, Path], tmp_
     from surgact.commands.errors_e2e import main as e2e_main
 
     rec = tmp_path / "whole"
-    loop.run(compose_cfg(*TINY_RUN, *SMALL_BOUNDED, "features=k14", "model.net.future=null", out=rec))
+    loop.run(
+        compose_cfg(*TINY_RUN, *SMALL_BOUNDED, "features=k14", "model.net.future=null", out=rec)
+    )
     out = tmp_path / "e2e.json"
     argv = ["--errors-run", str(runs["err"]), "--recognition-run", str(rec), "--out", str(out)]
     with pytest.raises(ConfigError, match=r"whole-trial offline recognizer.*not real time"):
