@@ -9,13 +9,14 @@ import json
 import os
 import re
 import shutil
+import stat
 from pathlib import Path
 from typing import Any
 
 import pytest
 from factories import TINY_TRAINING, make_cfg
 from hydra.errors import HydraException
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from omegaconf.errors import OmegaConfBaseException
 
@@ -23,8 +24,10 @@ from surgact.commands.check_data import main as check_data
 from surgact.errors import SurgactError
 from surgact.experiment.loop import run
 
-# A few examples per test in the suite; SURGACT_PROPERTY_EXAMPLES=200 for a thorough search.
+# A few examples per test in the suite, the same ones on every run (derandomized, so a CI run
+# is reproducible); SURGACT_PROPERTY_EXAMPLES=200 for a thorough search with fresh random draws.
 EXAMPLES = int(os.environ.get("SURGACT_PROPERTY_EXAMPLES", "8"))
+SEARCH = "SURGACT_PROPERTY_EXAMPLES" in os.environ
 KEYS = [
     "seed",
     "trainer.max_epochs",
@@ -122,6 +125,7 @@ def _fold_record(folder: Path) -> tuple[bytes, Any]:
 @pytest.mark.slow
 @settings(
     max_examples=EXAMPLES,
+    derandomize=not SEARCH,
     deadline=None,
     database=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
@@ -202,6 +206,7 @@ DAMAGE = st.tuples(
 @pytest.mark.slow
 @settings(
     max_examples=EXAMPLES,
+    derandomize=not SEARCH,
     deadline=None,
     database=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
@@ -266,6 +271,14 @@ RUN_DAMAGE = st.tuples(
 )
 
 
+def _copy_entry(source: str, target: str) -> None:
+    """Copy one entry of a damaged folder: a FIFO is made anew, never opened (that would block)."""
+    if stat.S_ISFIFO(os.lstat(source).st_mode):
+        os.mkfifo(target)
+    else:
+        shutil.copy2(source, target)
+
+
 def damage_run(run: Path, outside: Path, entry: str, kind: str, where: float, value: str) -> None:
     """One damage of a copy of a finished run folder; ``outside`` is a folder beside it."""
     path = run / entry
@@ -274,7 +287,8 @@ def damage_run(run: Path, outside: Path, entry: str, kind: str, where: float, va
     if kind in ("link_outside", "link_up", "fifo", "dev_zero", "delete"):
         copy = outside / f"copy_{len(list(outside.iterdir()))}"
         if path.is_dir() and not path.is_symlink():
-            shutil.copytree(path, copy, symlinks=True)  # a link in it stays a link
+            # a link in it stays a link, a FIFO (an earlier damage) stays a FIFO
+            shutil.copytree(path, copy, symlinks=True, copy_function=_copy_entry)
             shutil.rmtree(path)
         else:
             shutil.copy(path, copy, follow_symlinks=False)
@@ -365,11 +379,19 @@ EXTREME_SETTING = st.one_of(
 @pytest.mark.slow
 @settings(
     max_examples=EXAMPLES,
+    derandomize=not SEARCH,
     deadline=None,
     database=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
 @given(damages=st.lists(RUN_DAMAGE, min_size=1, max_size=2))
+# found by a random draw on 2026-12-24: a fold folder that holds a FIFO, then moved outside
+@example(
+    damages=[
+        ("folds/fold_B/attempt.json", "fifo", 0.0, '"abc"'),
+        ("folds/fold_B", "link_outside", 0.0, '"abc"'),
+    ]
+)
 def test_random_damage_of_a_run_folder_ends_in_a_result_or_one_clear_error(
     sandbox: Path,
     tmp_path_factory: pytest.TempPathFactory,
@@ -444,6 +466,7 @@ def check_damaged_run(
 @pytest.mark.slow
 @settings(
     max_examples=EXAMPLES,
+    derandomize=not SEARCH,
     deadline=None,
     database=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
