@@ -2,9 +2,8 @@
 # from frame features a live system has (features must not hold c, ci or g; e.g. features=k14).
 name: context
 datamodule:
-  _target_: surgact.data.datamodule.LOUODataModule
+  _target_: surgact.data.recognition_data.ContextDataModule
   _partial_: true
-  task: context
   window: 30
   # Training-window stride in frames: 30 = tumbling, smaller = overlapping (strided) windows.
   train_stride: 30

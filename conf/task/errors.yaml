@@ -8,7 +8,6 @@ name: errors
 datamodule:
   _target_: surgact.data.error_segments.ErrorDataModule
   _partial_: true
-  task: errors
   # segment mode: every segment resampled to this many steps
   length: 48
   batch_size: 32

@@ -42,9 +42,8 @@ change_gate: null
 # features, classes, seed, fold split and data match. null: train.
 model_dir: null
 datamodule:
-  _target_: surgact.data.datamodule.LOUODataModule
+  _target_: surgact.data.prediction_data.PredictionDataModule
   _partial_: true
-  task: prediction
   # 30 Hz -> 10 Hz: keep every 3rd labeled frame.
   downsample: 3
   obs: 10

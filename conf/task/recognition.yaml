@@ -6,9 +6,8 @@ defaults:
 
 name: recognition
 datamodule:
-  _target_: surgact.data.datamodule.LOUODataModule
+  _target_: surgact.data.recognition_data.RecognitionDataModule
   _partial_: true
-  task: recognition
   window: 30
   # Training-window stride in frames: 30 = tumbling, smaller = overlapping (strided) windows.
   train_stride: 30

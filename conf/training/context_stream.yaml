@@ -10,4 +10,6 @@ trainer:
   max_epochs: 20
 task:
   datamodule:
+    # whole trials labeled with the five COMPASS states
+    _target_: surgact.data.sequences.ContextSequenceDataModule
     val: trial

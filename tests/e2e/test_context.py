@@ -10,7 +10,7 @@ import torch
 from factories import compose_cfg
 
 from surgact.data.compass import CONTEXT_WIDTH, context_indices, context_one_hot
-from surgact.data.datamodule import LOUODataModule
+from surgact.data.recognition_data import ContextDataModule
 from surgact.data.synthetic import SyntheticSource
 from surgact.errors import ConfigError, DataError
 from surgact.experiment.checkpoints import read_checkpoint
@@ -51,7 +51,7 @@ def test_context_datamodule_labels_are_the_states_of_the_labeled_frames() -> Non
         ["kinematics", "context"]
     )
     classes = sorted({int(g) for t in trials for g in np.unique(t.gestures) if g})
-    dm = LOUODataModule(trials, ["k14"], classes, "B", task="context")
+    dm = ContextDataModule(trials, ["k14"], classes, "B")
     dm.setup("fit")
     x, y = dm.train_set.tensors
     assert x.shape[1:] == (30, 14) and y.shape[1:] == (30, 5) and y.dtype == torch.int64

@@ -10,8 +10,8 @@ import pytest
 from factories import compose_cfg
 
 from surgact.data.compass import CONTEXT_WIDTH, context_indices
-from surgact.data.datamodule import LOUODataModule
 from surgact.data.features import context_recognizer_parts, frame_features, modalities_for
+from surgact.data.recognition_data import RecognitionDataModule
 from surgact.data.synthetic import SyntheticSource
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import read_checkpoint
@@ -56,7 +56,7 @@ def test_ci_is_one_hot_and_left_unscaled() -> None:
     for t in trials:  # stand-in for recognized states: the annotated ones
         t.inferred_context = context_indices(t.context)
     classes = sorted({int(g) for t in trials for g in np.unique(t.gestures) if g})
-    dm = LOUODataModule(trials, ["k14", "ci"], classes, "B")
+    dm = RecognitionDataModule(trials, ["k14", "ci"], classes, "B")
     dm.setup("fit")
     assert dm.n_features == 14 + CONTEXT_WIDTH
     assert np.all(dm.scaler.mean_[14:] == 0) and np.all(dm.scaler.scale_[14:] == 1)

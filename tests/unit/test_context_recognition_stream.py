@@ -13,7 +13,7 @@ import torch
 from factories import assert_latency_row, compose_cfg, module_kwargs
 
 from surgact.data.compass import context_indices
-from surgact.data.sequences import IGNORE, SequenceDataModule, pad_batch
+from surgact.data.sequences import IGNORE, ContextSequenceDataModule, pad_batch
 from surgact.data.synthetic import SyntheticSource
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import load_context_checkpoint
@@ -121,7 +121,7 @@ def test_sequence_datamodule_of_context_targets_and_padding() -> None:
         ["kinematics", "context"]
     )
     classes = sorted({int(g) for t in trials for g in np.unique(t.gestures) if g})
-    dm = SequenceDataModule(trials, ["k14"], classes, "B", task="context", chunk=60)
+    dm = ContextSequenceDataModule(trials, ["k14"], classes, "B", chunk=60)
     dm.setup("fit")
     test = dm.test_sequences[0]
     trial = next(t for t in trials if t.name == test.name)

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 from factories import make_dataset, make_trial, module_kwargs
 
-from surgact.data.datamodule import LOUODataModule
 from surgact.data.folds import fold_keys, make_fold, resolve_fold_users
+from surgact.data.recognition_data import RecognitionDataModule
 from surgact.errors import ConfigError, DataError
 
 CLASSES = [1, 2, 3]
@@ -40,7 +40,7 @@ def test_unknown_fold_user_is_a_config_error():
 
 
 def _datamodule(trials, user="B", **kwargs):
-    dm = LOUODataModule(trials, ["k14"], CLASSES, user, **kwargs)
+    dm = RecognitionDataModule(trials, ["k14"], CLASSES, user, **kwargs)
     dm.setup()
     return dm
 

@@ -14,8 +14,8 @@ from factories import TINY_END_TO_END, compose_cfg, module_kwargs, net_kwargs
 from hydra.utils import instantiate
 
 from surgact.data import forecast, windows
-from surgact.data.datamodule import LOUODataModule
 from surgact.data.features import modalities_for
+from surgact.data.prediction_data import PredictionDataModule
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError, DataError
 from surgact.experiment.tasks import forecast_scores, prediction
@@ -36,9 +36,9 @@ def indexed_trial(name: str, n_frames: int) -> Trial:
     return Trial(name=name, user=name.split("_")[1][0], kinematics=kinematics, gestures=gestures)
 
 
-def indexed_dm(trials: list[Trial], **kwargs) -> LOUODataModule:
-    dm = LOUODataModule(
-        trials, ["k14", "g"], CLASSES, "B", task="prediction", train_stride=1, val="none", **kwargs
+def indexed_dm(trials: list[Trial], **kwargs) -> PredictionDataModule:
+    dm = PredictionDataModule(
+        trials, ["k14", "g"], CLASSES, "B", train_stride=1, val="none", **kwargs
     )
     dm.setup("fit")
     return dm
@@ -95,9 +95,7 @@ def test_val_user_holds_out_one_training_user_for_validation():
     the test user (C), and that user trains nothing; the test user stays out of both."""
     lengths = {"B": 95, "C": 125, "D": 155, "E": 185}  # 32 / 42 / 52 / 62 steps at 10 Hz
     trials = [indexed_trial(f"Suturing_{u}001", n) for u, n in lengths.items()]
-    dm = LOUODataModule(
-        trials, ["k14", "g"], CLASSES, "B", task="prediction", train_stride=1, val="user"
-    )
+    dm = PredictionDataModule(trials, ["k14", "g"], CLASSES, "B", train_stride=1, val="user")
     dm.setup("fit")
     assert dm.fold.val == ("Suturing_C001",) and dm.fold.train == ("Suturing_D001", "Suturing_E001")
     pos_val = dm.val_set.tensors[5][..., 0].numpy()  # raw future positions = frame indices

@@ -10,7 +10,7 @@ import pytest
 import torch
 from factories import TINY_END_TO_END, module_kwargs
 
-from surgact.data.datamodule import LOUODataModule
+from surgact.data.prediction_data import PredictionDataModule
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 from surgact.experiment.tasks.window_recognition import (
@@ -145,12 +145,11 @@ def test_the_datamodule_observes_the_window_labels_and_their_causal_history(mode
 
     def test_tensors(data: list[Trial]):
         observed, _ = recognize_windows(module, META, data[:1], CLASSES, 3, 10, 5)
-        dm = LOUODataModule(
+        dm = PredictionDataModule(
             data,
             ["k14", "g"],
             CLASSES,
             "B",
-            task="prediction",
             pred=5,
             val="none",
             test_observed_gestures=observed,

@@ -1,11 +1,15 @@
-"""The LightningDataModule of every task (recognition, prediction, context): one LOUO fold at a
-time."""
+"""The shared pieces of every learning task's LightningDataModule: one fold of trials (built by
+``surgact.data.folds``), its labeled frames prepared, a scaler fit on the training split only,
+seeded loaders whose shuffling resumes with a checkpoint, and evaluation windows stitched back
+per trial. Each learning task's module builds its datasets from them
+(:mod:`surgact.data.recognition_data`, :mod:`surgact.data.prediction_data`,
+:mod:`surgact.data.sequences`, :mod:`surgact.data.error_segments`)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import lightning as L
 import numpy as np
@@ -13,7 +17,7 @@ import torch
 from sklearn.preprocessing import StandardScaler
 from torch.utils.data import DataLoader, TensorDataset
 
-from surgact.data import compass, forecast, windows
+from surgact.data import compass, windows
 from surgact.data.features import (
     GESTURE_PART,
     categorical_columns,
@@ -24,8 +28,6 @@ from surgact.data.features import (
 from surgact.data.folds import Fold, make_fold
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError, DataError
-
-TASKS = ("recognition", "prediction", "context")
 
 
 @dataclass
@@ -91,30 +93,19 @@ def prepare_trials(
     return prepared
 
 
-class LOUODataModule(L.LightningDataModule):
-    """Windows of one fold: leave-one-user-out, or the ``protocol`` given (``data.folds``), with
-    ``test_user`` the fold key (user, trial number or task).
+class FoldDataModule(L.LightningDataModule):
+    """One fold of trials (``test_user``: the fold key of ``protocol``, a user, trial number or
+    surgical task; ``val``: the validation split of the training users) and what every learning
+    task does with it: its trials' labeled frames prepared (:func:`prepare_trials`; the class's
+    ``context_labels`` picks the labels), a scaler fit on the training split only (never on
+    validation or test frames), loaders of ``batch_size`` (training, shuffled by a generator of
+    ``seed``) and ``eval_batch_size`` (evaluation: size changes speed, not results).
 
-    The scaler is fit on the training split only (never on validation or test users' frames).
-    Recognition: windows of ``window`` frames at 30 Hz, training stride ``train_stride``
-    (= ``window`` for tumbling), tumbling evaluation windows stitched back per trial.
+    A learning task's module declares its ``task`` and builds its datasets in :meth:`build`
+    from the prepared splits (called once, by :meth:`setup`)."""
 
-    Prediction (see ``surgact.data.forecast``): each trial's labeled frames are downsampled by
-    ``downsample`` (30 -> 10 Hz), then cut into pairs of ``obs`` observed steps followed by the
-    ``pred`` steps to predict; training pairs every ``train_stride`` steps, validation and test
-    pairs every ``pred`` steps (plus one ending at the trial's end). Batches are
-    ``forecast.FIELDS``: observed features ``[B, obs, D]``, observed gestures ``[B, obs]``,
-    future gestures ``[B, pred]``, normalized regression targets ``[B, pred, 6]``, observed and
-    future tool-tip positions in metres ``[B, obs, 6]`` / ``[B, pred, 6]``. ``target_scaler``
-    (training pairs only) normalizes the targets: ``offset`` = future position minus the last
-    observed one, ``absolute`` = the position. The scored timeline of a test trial is its 10 Hz
-    steps ``obs .. S-1`` (the first ``obs`` steps have no past to predict them from), each
-    predicted by exactly one window (``stitch_test``). ``test_observed_gestures`` (trial name ->
-    30 Hz class indices of its labeled frames, or ``forecast.WindowGestures``: labels per
-    observation window, e.g. recognized ones) replaces the ground-truth observed gestures of the
-    test trials only; targets stay ground truth. Trials too short for
-    ``obs + pred`` steps are skipped with a warning (``DataError`` if a user loses them all).
-    """
+    task: ClassVar[str] = ""
+    context_labels: ClassVar[bool] = False  # labels: COMPASS states instead of gestures
 
     def __init__(
         self,
@@ -122,42 +113,20 @@ class LOUODataModule(L.LightningDataModule):
         parts: Sequence[str],
         classes: Sequence[int],
         test_user: str,
-        task: str = "recognition",
-        window: int = 30,
-        train_stride: int = 30,
         batch_size: int = 10,
         eval_batch_size: int = 256,
         val: str = "trial",
         seed: int = 0,
         num_workers: int = 0,
-        downsample: int = 3,
-        obs: int = 10,
-        pred: int = 10,
-        trajectory_target: str = "offset",
-        test_observed_gestures: Mapping[str, np.ndarray | forecast.WindowGestures] | None = None,
         protocol: str = "louo",
     ) -> None:
         super().__init__()
-        if task not in TASKS:
-            raise ConfigError(f"task={task!r}: choose one of {TASKS}")
-        self.task = task
         self.parts = validate_parts(parts)  # which parts a task may read: experiment.preflight
         self.classes = list(classes)
-        self.window = window
-        self.train_stride = train_stride
         self.batch_size = batch_size
-        # Validation/test batches only run the model in eval mode: size changes speed, not results
         self.eval_batch_size = eval_batch_size
         self.seed = seed
         self.num_workers = num_workers
-        self.downsample = int(downsample)
-        self.obs = int(obs)
-        self.pred = int(pred)
-        self.trajectory_target = trajectory_target  # one of forecast.TARGET_MODES (preflight)
-        self.test_observed_gestures = (
-            None if test_observed_gestures is None else dict(test_observed_gestures)
-        )
-        self.target_scaler: forecast.TargetScaler | None = None
         self.fold: Fold = make_fold(trials, test_user, val, protocol)
         self._trials = {t.name: t for t in trials}
         # one context index space for every trial of the data (all of its tasks)
@@ -175,108 +144,42 @@ class LOUODataModule(L.LightningDataModule):
     def _prepared(self, names: Sequence[str]) -> list[PreparedTrial]:
         chosen = [self._trials[n] for n in names]
         return prepare_trials(
-            chosen, self.parts, self.classes, self.task == "context", self.context_classes
+            chosen, self.parts, self.classes, self.context_labels, self.context_classes
         )
 
     def _fit_scaler(self, train: Sequence[PreparedTrial]) -> StandardScaler:
-        """Standardize on the training frames; one-hot (categorical) columns stay as they are."""
-        scaler = StandardScaler().fit(np.concatenate([t.features for t in train]))
         categorical = categorical_columns(self._trials[train[0].name], self.parts)
-        scaler.mean_[categorical], scaler.scale_[categorical] = 0.0, 1.0
-        return scaler
+        return fit_scaler([t.features for t in train], categorical)
+
+    def _standardize(self, *splits: Sequence[PreparedTrial]) -> None:
+        """Every trial's features standardized with the fold's scaler, in place (float32)."""
+        assert self.scaler is not None
+        for split in splits:
+            for t in split:
+                t.features = self.scaler.transform(t.features).astype(np.float32)
 
     def setup(self, stage: str | None = None) -> None:
         if self._built:
             return
-        train = self._prepared(self.fold.train)
-        val = self._prepared(self.fold.val)
-        test = self._prepared(self.fold.test)
-        if self.task == "prediction":
-            self._setup_prediction(train, val, test)
-            self._built = True
-            return
-        for t in (*train, *val, *test):
-            if len(t.labels) < self.window:
-                raise DataError(
-                    t.source,
-                    f"{t.name} has {len(t.labels)} labeled frames, fewer than one window "
-                    f"({self.window}); remove it or shorten the window",
-                )
-        self.scaler = self._fit_scaler(train)
-        for t in (*train, *val, *test):
-            t.features = self.scaler.transform(t.features).astype(np.float32)
-        self.train_set = self._recognition_set(train, self.train_stride)
-        self.val_set = self._recognition_set(val, self.window) if val else None
-        # the validation trials cut like the test ones, to score them the same way (val_* metrics)
-        self.val_eval_set, self.val_trials = self._recognition_eval_set(val) if val else (None, [])
-        self.test_set, self.test_trials = self._recognition_eval_set(test)
+        self.build(
+            self._prepared(self.fold.train),
+            self._prepared(self.fold.val),
+            self._prepared(self.fold.test),
+        )
         self._built = True
 
-    def _setup_prediction(
+    def build(
         self,
         train: list[PreparedTrial],
         val: list[PreparedTrial],
         test: list[PreparedTrial],
     ) -> None:
-        factor, obs, pred = self.downsample, self.obs, self.pred
-        train, val, test = (
-            forecast.drop_short(split, factor, obs, pred) for split in (train, val, test)
-        )
-        self.scaler = self._fit_scaler(train)
-        for t in (*train, *val, *test):
-            t.features = self.scaler.transform(t.features).astype(np.float32)
-        override = self.test_observed_gestures
-        if override is not None:
-            missing = [t.name for t in test if t.name not in override]
-            if missing:
-                raise ConfigError(
-                    f"test_observed_gestures: no gestures for test trial(s) {missing}"
-                )
-        train_ft = [forecast.downsample_trial(t, factor) for t in train]
-        val_ft = [forecast.downsample_trial(t, factor) for t in val]
-        test_ft = [
-            forecast.downsample_trial(t, factor, None if override is None else override[t.name])
-            for t in test
-        ]
-        train_pairs = forecast.build_pairs(train_ft, obs, pred, self.train_stride)
-        self.target_scaler = forecast.TargetScaler.fit(train_pairs, self.trajectory_target)
-        self.train_set = forecast.to_dataset(train_pairs, self.target_scaler)
-        val_pairs = forecast.build_pairs(val_ft, obs, pred, None)
-        self.val_set = forecast.to_dataset(val_pairs, self.target_scaler) if val_ft else None
-        test_pairs = forecast.build_pairs(test_ft, obs, pred, None)
-        self.test_set = forecast.to_dataset(test_pairs, self.target_scaler)
-        self.test_trials = [
-            TestTrial(t.name, p["starts"], len(t.labels) - obs, t.labels[obs:], t.positions[obs:])
-            for t, p in zip(test_ft, test_pairs, strict=True)
-        ]
+        """The datasets of the learning task from the fold's prepared splits."""
+        raise NotImplementedError
 
     @property
     def n_features(self) -> int:
         return int(self.train_set.tensors[0].shape[-1])
-
-    def _recognition_set(self, trials: Sequence[PreparedTrial], stride: int) -> TensorDataset:
-        xs, ys = [], []
-        for t in trials:
-            starts = windows.train_starts(len(t.labels), self.window, stride)
-            xs.append(windows.cut(t.features, starts, self.window))
-            ys.append(windows.cut(t.labels, starts, self.window))
-        return TensorDataset(
-            torch.from_numpy(np.concatenate(xs)), torch.from_numpy(np.concatenate(ys))
-        )
-
-    def _recognition_eval_set(
-        self, trials: Sequence[PreparedTrial]
-    ) -> tuple[TensorDataset, list[TestTrial]]:
-        xs, ys, index = [], [], []
-        for t in trials:
-            starts = windows.eval_starts(len(t.labels), self.window)
-            xs.append(windows.cut(t.features, starts, self.window))
-            ys.append(windows.cut(t.labels, starts, self.window))
-            index.append(TestTrial(t.name, starts, len(t.labels), t.labels))
-        dataset = TensorDataset(
-            torch.from_numpy(np.concatenate(xs)), torch.from_numpy(np.concatenate(ys))
-        )
-        return dataset, index
 
     def _generator(self, shuffle: bool) -> torch.Generator | None:
         """The training loader's shuffling generator (seeded; a resumed fit's continues where the
@@ -359,3 +262,21 @@ class LOUODataModule(L.LightningDataModule):
         if offset != len(window_outputs):
             raise ValueError(f"stitch: got {len(window_outputs)} windows, expected {offset}")
         return out
+
+
+def fit_scaler(train_frames: Sequence[np.ndarray], categorical: np.ndarray) -> StandardScaler:
+    """Standardize on the training frames; one-hot (``categorical``) columns stay as they are."""
+    scaler = StandardScaler().fit(np.concatenate(train_frames))
+    scaler.mean_[categorical], scaler.scale_[categorical] = 0.0, 1.0
+    return scaler
+
+
+def check_windows(trials: Sequence[PreparedTrial], window: int) -> None:
+    """DataError unless every trial holds at least one window of labeled frames."""
+    for t in trials:
+        if len(t.labels) < window:
+            raise DataError(
+                t.source,
+                f"{t.name} has {len(t.labels)} labeled frames, fewer than one window "
+                f"({window}); remove it or shorten the window",
+            )

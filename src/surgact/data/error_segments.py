@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import lightning as L
 import numpy as np
@@ -26,6 +26,7 @@ import torch
 from sklearn.preprocessing import StandardScaler
 from torch.utils.data import DataLoader, Dataset, TensorDataset
 
+from surgact.data.datamodule import fit_scaler
 from surgact.data.error_labels import SegmentLabel, error_modes
 from surgact.data.features import GESTURE_PART, categorical_columns, frame_features, validate_parts
 from surgact.data.folds import Fold, make_fold
@@ -83,12 +84,16 @@ def summary_features(segment: Segment) -> np.ndarray:
 
 
 class ErrorDataModule(L.LightningDataModule):
-    """The labelled segments (and trials) of one fold for ``task=errors``.
+    """The labelled segments (and trials) of one fold for ``task=errors`` (the fold of
+    ``surgact.data.folds`` and the scaler of ``surgact.data.datamodule.fit_scaler``, as every
+    learning task's).
 
     ``gestures``: the gesture ids given a head, in order (the data's labelled gestures);
     ``modes``: the error modes rated in the data (a head each per gesture). Trials without error
     labels are left out of every split. The scaler is fit on the training trials only.
     """
+
+    task: ClassVar[str] = "errors"
 
     def __init__(
         self,
@@ -96,7 +101,6 @@ class ErrorDataModule(L.LightningDataModule):
         parts: Sequence[str],
         classes: Sequence[int],
         test_user: str,
-        task: str = "errors",
         length: int = 48,
         batch_size: int = 32,
         eval_batch_size: int = 256,
@@ -108,17 +112,12 @@ class ErrorDataModule(L.LightningDataModule):
         chunk: int | None = 900,
     ) -> None:
         super().__init__()
-        if task != "errors":
-            raise ConfigError(
-                f"ErrorDataModule serves task=errors, not task.datamodule.task={task}"
-            )
         labelled = [t for t in trials if t.error_labels]
         if not labelled:
             raise ConfigError(
                 "task=errors needs error labels: none of the trials has any (data.errors_root; "
                 "the synthetic data has them)"
             )
-        self.task = task
         self.parts = [p for p in validate_parts(parts) if p != GESTURE_PART]
         self.classes = list(classes)
         self.length = int(length)
@@ -153,11 +152,9 @@ class ErrorDataModule(L.LightningDataModule):
         if self._built:
             return
         train = [self._trials[n] for n in self.fold.train]
-        self.scaler = StandardScaler().fit(
-            np.concatenate([self._labelled_frames(t) for t in train])
+        self.scaler = fit_scaler(
+            [self._labelled_frames(t) for t in train], categorical_columns(train[0], self.parts)
         )
-        categorical = categorical_columns(train[0], self.parts)
-        self.scaler.mean_[categorical], self.scaler.scale_[categorical] = 0.0, 1.0
         self.splits = {
             name: [self._trials[n] for n in names]
             for name, names in (

@@ -1,12 +1,14 @@
 """Whole-trial recognition data: long training chunks, whole validation and test trials.
 
 The sequence mode of one LOUO fold for models with long causal context
-(``model=recognition_stream``). Same trials, folds, labels and scaler as ``LOUODataModule``
+(``model=recognition_stream``). Same trials, folds, labels and scaler as the window models'
+(``surgact.data.recognition_data``)
 (the scaler is fit on the training split only); what differs is the unit: training samples are
 random crops of ``chunk`` frames (``chunk: null``: whole trials), drawn afresh every epoch;
 validation and test trials are whole (batch 1). The model labels every frame of a test trial
 once, on the trial's own timeline, so its per-frame outputs are the stitched timeline.
-With ``task="context"`` (``model=context_stream``) the labels are the COMPASS states ``[T, 5]``.
+:class:`ContextSequenceDataModule` (``model=context_stream``): the labels are the COMPASS
+states ``[T, 5]``.
 
 ``onehot_context``: the COMPASS columns are category codes, not quantities; they are left
 unscaled (scaler mean 0, scale 1) and listed in ``categorical`` for the model to one-hot.
@@ -32,7 +34,7 @@ from torch.utils.data import DataLoader, Dataset
 from surgact.data import windows
 from surgact.data.augmentation import CropAugmentation, CropColumns
 from surgact.data.compass import N_CONTEXT, context_classes
-from surgact.data.datamodule import LOUODataModule, PreparedTrial, TestTrial
+from surgact.data.datamodule import FoldDataModule, PreparedTrial, TestTrial, check_windows
 from surgact.data.features import (
     GESTURE_PART,
     INFERRED_CONTEXT_PART,
@@ -41,7 +43,7 @@ from surgact.data.features import (
     categorical_columns,
 )
 from surgact.data.trial import Trial
-from surgact.errors import ConfigError, DataError
+from surgact.errors import ConfigError
 
 IGNORE = -100  # label of padding frames (cross-entropy's ignore_index)
 
@@ -107,8 +109,10 @@ def pad_batch(batch: list[tuple[torch.Tensor, torch.Tensor]]) -> tuple[torch.Ten
     return xs, ys
 
 
-class SequenceDataModule(LOUODataModule):
-    """One LOUO fold of whole trials for recognition (see the module docstring)."""
+class SequenceDataModule(FoldDataModule):
+    """One fold of whole trials for recognition (see the module docstring)."""
+
+    task = "recognition"
 
     def __init__(
         self,
@@ -116,7 +120,6 @@ class SequenceDataModule(LOUODataModule):
         parts: Sequence[str],
         classes: Sequence[int],
         test_user: str,
-        task: str = "recognition",
         window: int = 30,
         chunk: int | None = 1800,
         chunks_per_trial: int = 4,
@@ -131,27 +134,12 @@ class SequenceDataModule(LOUODataModule):
         augmentation: CropAugmentation | None = None,
     ) -> None:
         """``augmentation``: of the training crops (None or every setting 0: none)."""
-        if task not in ("recognition", "context"):
-            raise ConfigError(
-                f"SequenceDataModule is for task=recognition or context (got {task!r})"
-            )
         if chunk is not None and chunk < window:
             raise ConfigError(f"datamodule.chunk={chunk}: at least one window ({window}) or null")
         super().__init__(
-            trials,
-            parts,
-            classes,
-            test_user,
-            task,
-            window,
-            window,
-            batch_size,
-            1,
-            val,
-            seed,
-            num_workers,
-            protocol=protocol,
+            trials, parts, classes, test_user, batch_size, 1, val, seed, num_workers, protocol
         )
+        self.window = window
         self.chunk = chunk
         self.chunks_per_trial = int(chunks_per_trial)
         self.onehot_context = onehot_context
@@ -196,19 +184,13 @@ class SequenceDataModule(LOUODataModule):
             return sum(len(c) for c in context_classes([first.task]))
         return int(first.video[part].shape[1])
 
-    def setup(self, stage: str | None = None) -> None:
-        if self._built:
-            return
-        train = self._prepared(self.fold.train)
-        val = self._prepared(self.fold.val)
-        test = self._prepared(self.fold.test)
-        for t in (*train, *val, *test):
-            if len(t.labels) < self.window:
-                raise DataError(
-                    t.source,
-                    f"{t.name} has {len(t.labels)} labeled frames, fewer than one window "
-                    f"({self.window}); remove it or shorten the window",
-                )
+    def build(
+        self,
+        train: list[PreparedTrial],
+        val: list[PreparedTrial],
+        test: list[PreparedTrial],
+    ) -> None:
+        check_windows([*train, *val, *test], self.window)
         raw = [t.features for t in train]  # the augmentation's input
         self.scaler = self._fit_scaler(train)  # ci (one-hot) columns stay unscaled
         columns = self._context_columns()
@@ -234,7 +216,6 @@ class SequenceDataModule(LOUODataModule):
             for t in test
             for n in [len(t.labels)]
         ]
-        self._built = True
 
     def crop_columns(self, width: int) -> CropColumns:
         """The roles of the frame features' columns for the augmentation: the k14 part, and the
@@ -281,3 +262,10 @@ class SequenceDataModule(LOUODataModule):
             num_workers=self.num_workers,
             collate_fn=pad_batch,
         )
+
+
+class ContextSequenceDataModule(SequenceDataModule):
+    """The same whole trials labeled with the COMPASS states ``[T, 5]`` (``task=context``)."""
+
+    task = "context"
+    context_labels = True

@@ -3,7 +3,7 @@
 Every fit keeps the last epoch's full training state in ``<fold_dir>/checkpoints/last.ckpt``
 (Lightning's ``ModelCheckpoint(save_last=True)``, written atomically): weights, optimizer, loop
 and callback states (early stopping, best checkpoint), the training loader's shuffling generator
-(``LOUODataModule.state_dict``) and the process's random states (:class:`RandomState`: dropout,
+(``FoldDataModule.state_dict``) and the process's random states (:class:`RandomState`: dropout,
 augmentation). A fit that finishes removes it, so a ``last.ckpt`` on disk always means "stopped
 before the end". ``attempt.json`` beside it names the config and data it was trained with: the
 next run of the same config continues from it; any other config starts the fold afresh.

@@ -17,7 +17,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig
 from threadpoolctl import threadpool_limits
 
-from surgact.data.datamodule import LOUODataModule, PreparedTrial, prepare_trials
+from surgact.data.datamodule import FoldDataModule, PreparedTrial, prepare_trials
 from surgact.data.trial import Trial
 from surgact.experiment.tasks.common import (
     build_datamodule,
@@ -31,7 +31,7 @@ from surgact.utils.latency import measure_latency
 log = logging.getLogger(__name__)
 
 
-def scaled_trials(dm: LOUODataModule, trials: list[Trial], names: list[str]) -> list[PreparedTrial]:
+def scaled_trials(dm: FoldDataModule, trials: list[Trial], names: list[str]) -> list[PreparedTrial]:
     """The named trials' labeled frames, normalized with the fold's (training-split) scaler."""
     assert dm.scaler is not None
     by_name = {t.name: t for t in trials}

@@ -20,7 +20,7 @@ from lightning.pytorch.loggers import Logger, MLFlowLogger, TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
 from surgact.config import MAX_PARAMETERS
-from surgact.data.datamodule import LOUODataModule
+from surgact.data.datamodule import FoldDataModule
 from surgact.data.sequences import SequenceDataModule
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
@@ -44,7 +44,7 @@ def run_identity(cfg: DictConfig) -> dict[str, Any]:
 
 def build_datamodule(
     cfg: DictConfig, trials: list[Trial], user: str, task: str, **extra: Any
-) -> LOUODataModule:
+) -> FoldDataModule:
     """The fold's data module of ``task.datamodule`` (set up for fitting); ``extra``: further
     arguments (e.g. prediction's ``test_observed_gestures``)."""
     dm = instantiate(cfg.task.datamodule)(
@@ -57,16 +57,19 @@ def build_datamodule(
         **extra,
     )
     if dm.task != task:
-        raise ConfigError(f"task={task} needs task.datamodule.task: {task}")
+        raise ConfigError(
+            f"task={task}: task.datamodule._target_ {type(dm).__name__} is the data of "
+            f"task={dm.task or '?'}"
+        )
     dm.setup("fit")
     return dm
 
 
 def build_module(
-    cfg: DictConfig, dm: LOUODataModule, offered: dict[str, Callable[[], Any]], **inputs: Any
+    cfg: DictConfig, dm: FoldDataModule, offered: dict[str, Callable[[], Any]], **inputs: Any
 ) -> L.LightningModule:
     """The model of ``cfg.model`` (a partial: its settings) given ``inputs``, the data module's
-    :meth:`~surgact.data.datamodule.LOUODataModule.model_inputs` and, of the ``offered`` ones
+    :meth:`~surgact.data.datamodule.FoldDataModule.model_inputs` and, of the ``offered`` ones
     (name -> how to make it), those its constructor declares (e.g. a sequence model's
     ``val_metrics``)."""
     factory = instantiate(cfg.model)

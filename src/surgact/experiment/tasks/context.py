@@ -21,7 +21,7 @@ from omegaconf import DictConfig
 
 from surgact.data import windows
 from surgact.data.compass import CONTEXT_CLASSES, CONTEXT_NAMES, Classes, context_indices
-from surgact.data.datamodule import LOUODataModule, PreparedTrial, prepare_trials
+from surgact.data.datamodule import FoldDataModule, PreparedTrial, prepare_trials
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 from surgact.experiment.tasks.common import (
@@ -97,7 +97,7 @@ def trial_states(
     return out
 
 
-def validation_metrics(module: L.LightningModule, dm: LOUODataModule) -> dict[str, float]:
+def validation_metrics(module: L.LightningModule, dm: FoldDataModule) -> dict[str, float]:
     """``val_acc``, ``val_f1``, ``val_edit`` of the restored model on the validation trials of
     the training users, scored like the test trials (empty without validation trials)."""
     if not dm.val_trials:
@@ -109,7 +109,7 @@ def validation_metrics(module: L.LightningModule, dm: LOUODataModule) -> dict[st
     return {f"val_{k}": scores[k] for k in ("acc", "f1", "edit")}
 
 
-def state_counts(dm: LOUODataModule) -> list[list[int]]:
+def state_counts(dm: FoldDataModule) -> list[list[int]]:
     """Training frames per state of each variable (for a class-balanced loss)."""
     labels = np.concatenate([t.labels for t in dm.train_set.trials])
     return [

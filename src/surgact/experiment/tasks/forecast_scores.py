@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from surgact.data import forecast
-from surgact.data.datamodule import LOUODataModule
+from surgact.data.datamodule import FoldDataModule
 from surgact.errors import ConfigError
 from surgact.experiment.tasks.common import score_sequences, score_trials
 from surgact.metrics import TrajectoryErrors, TransitionScores
@@ -31,7 +31,7 @@ def trajectory_metrics(
 
 @torch.inference_mode()
 def window_outputs(
-    module: L.LightningModule, dm: LOUODataModule, loader: Any = None
+    module: L.LightningModule, dm: FoldDataModule, loader: Any = None
 ) -> dict[str, np.ndarray]:
     """Model and baseline outputs of every test window (or of ``loader``'s), in loader order,
     with the windows' true futures (``target``) and ground-truth current gestures (``current``)."""
@@ -68,7 +68,7 @@ def gated(outputs: dict[str, np.ndarray], threshold: float) -> np.ndarray:
 GATE_GRID = np.round(np.arange(0.0, 1.0001, 0.05), 2)
 
 
-def change_gate(setting: Any, module: L.LightningModule, dm: LOUODataModule) -> float | None:
+def change_gate(setting: Any, module: L.LightningModule, dm: FoldDataModule) -> float | None:
     """``task.change_gate``: null (off), a threshold, or ``auto``: the threshold of
     :data:`GATE_GRID` with the best window accuracy on the validation pairs (training users;
     ties: the lower one)."""
@@ -86,7 +86,7 @@ def change_gate(setting: Any, module: L.LightningModule, dm: LOUODataModule) -> 
 
 
 def validation_scores(
-    module: L.LightningModule, dm: LOUODataModule, gate: float | None = None
+    module: L.LightningModule, dm: FoldDataModule, gate: float | None = None
 ) -> dict[str, float]:
     """Window accuracy and change-aware scores of the chosen model (and, with a change gate,
     of the gated model: ``gated_*``) and of "the last observed gesture continues" on the
@@ -124,7 +124,7 @@ def transition_metrics(
 
 
 def score(
-    dm: LOUODataModule, outputs: dict[str, np.ndarray], gate: float | None = None
+    dm: FoldDataModule, outputs: dict[str, np.ndarray], gate: float | None = None
 ) -> tuple[dict[str, float], dict]:
     """Metrics of the model and the baselines: on the stitched test timelines, and the
     change-aware scores (``surgact.metrics.transitions``) on the test windows; with a change

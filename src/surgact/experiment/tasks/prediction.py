@@ -28,7 +28,7 @@ import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from surgact.data.datamodule import LOUODataModule
+from surgact.data.datamodule import FoldDataModule
 from surgact.data.features import GESTURE_PART
 from surgact.data.folds import PROTOCOLS
 from surgact.data.forecast import WindowGestures, history_of
@@ -286,7 +286,7 @@ def recognized_gestures(
 
 # ----- the prediction fold -----------------------------------------------------------------------
 def prediction_meta(
-    cfg: DictConfig, dm: LOUODataModule, data_hash: str, source: str, rec: dict[str, Any]
+    cfg: DictConfig, dm: FoldDataModule, data_hash: str, source: str, rec: dict[str, Any]
 ) -> dict[str, Any]:
     assert dm.target_scaler is not None
     return {
@@ -300,7 +300,7 @@ def prediction_meta(
 
 
 def fold_figures(
-    cfg: DictConfig, dm: LOUODataModule, stitched: dict, names: list[str]
+    cfg: DictConfig, dm: FoldDataModule, stitched: dict, names: list[str]
 ) -> dict[str, Any]:
     figures = {}
     cols = list(RIGHT_TOOL_XZ)

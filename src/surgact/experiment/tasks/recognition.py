@@ -9,7 +9,7 @@ import lightning as L
 import torch
 from omegaconf import DictConfig
 
-from surgact.data.datamodule import LOUODataModule
+from surgact.data.datamodule import FoldDataModule
 from surgact.data.trial import Trial
 from surgact.experiment.tasks import teacher
 from surgact.experiment.tasks.common import (
@@ -29,7 +29,7 @@ from surgact.metrics import segmentation_metrics
 from surgact.models.recognition_offline import OfflineRecognitionModule
 
 
-def validation_metrics(module: L.LightningModule, dm: LOUODataModule) -> dict[str, float]:
+def validation_metrics(module: L.LightningModule, dm: FoldDataModule) -> dict[str, float]:
     """``val_<metric>`` of the restored model on the validation trials (training users), scored
     like the test trials (on each trial's timeline); empty without validation trials."""
     if not dm.val_trials:
