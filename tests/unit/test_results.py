@@ -40,3 +40,23 @@ def test_report_of_a_one_fold_row_says_std_is_undefined(tmp_path: Path) -> None:
     acc = next(r for r in t1.records if r["metric"] == "acc")
     assert acc["std"] is None and acc["n_folds"] == 1
     assert t1.rows[0][1].startswith("70.0 ± n/a (n=1) / ")
+
+
+def test_the_run_folders_of_a_results_tree(tmp_path: Path) -> None:
+    """The report finds its cells through RunFolder: every run's folds/fold_<U>.json (a nested
+    run's too, with its own folder), every results.json; a fold_<U>.json outside folds/ (a
+    logger's) is none."""
+    from surgact.experiment.run_folder import RunFolder
+
+    outer, nested = tmp_path / "run", tmp_path / "run" / "recognition" / "k14"
+    for run in (outer, nested):
+        RunFolder(run).write_fold("B", {"test_user": "B", "metrics": {"acc": 1.0}})
+        RunFolder(run).write_results({"per_fold": {}})
+    (outer / "csv").mkdir()
+    (outer / "csv" / "fold_C.json").write_text("{}")
+    found = [(folder.root, path) for folder, path in RunFolder.fold_records_under(tmp_path)]
+    assert found == [
+        (outer, outer / "folds" / "fold_B.json"),
+        (nested, nested / "folds" / "fold_B.json"),
+    ]
+    assert [folder.root for folder in RunFolder.results_under(tmp_path)] == [nested, outer]

@@ -181,6 +181,23 @@ class RunFolder:
     def __repr__(self) -> str:
         return f"RunFolder({str(self.root)!r})"
 
+    # ----- the run folders of a tree (a results folder read as a report) -------------------
+    @classmethod
+    def fold_records_under(cls, tree: str | Path) -> list[tuple[RunFolder, Path]]:
+        """Every fold record (``folds/fold_<U>.json``) of every run folder below ``tree``, with
+        its run folder, sorted by path; links not followed, a too deep tree refused
+        (``DataError``)."""
+        return [
+            (cls(path.parent.parent), path)
+            for path in find(tree, "fold_*.json")
+            if path.parent.name == FOLDS
+        ]
+
+    @classmethod
+    def results_under(cls, tree: str | Path) -> list[RunFolder]:
+        """Every run folder below ``tree`` that holds a ``results.json``, sorted by its path."""
+        return [cls(path.parent) for path in find(tree, RESULTS)]
+
     # ----- paths ---------------------------------------------------------------------------
     @property
     def results(self) -> Path:

@@ -23,8 +23,8 @@ from surgact.experiment.identity import (
     model_name,
     paper_has,
 )
-from surgact.experiment.run_folder import FOLDS, RESULTS, RunFolder
-from surgact.utils.files import find, read_json
+from surgact.experiment.run_folder import RunFolder
+from surgact.utils.files import read_json
 
 PAPER_FILE = Path(__file__).with_name("paper_results.json")
 GESTURE_METRICS = ("acc", "edit", "f1@10", "f1@25", "f1@50")
@@ -102,6 +102,7 @@ class Cell:
     config_key: str
     path: Path
     config: dict[str, Any] = field(default_factory=dict, repr=False)
+    folder: RunFolder | None = None  # the run folder of a cell read from its fold record
 
 
 @dataclass
@@ -112,6 +113,9 @@ class Row:
     data_hash: str
     folds: dict[int, dict[str, dict[str, float | None]]] = field(default_factory=dict)
     paths: dict[tuple[int, str], Path] = field(default_factory=dict)
+    # (seed, fold) -> the run folder holding the cell's fold record (cells of a results.json
+    # only: none)
+    records: dict[tuple[int, str], RunFolder] = field(default_factory=dict)
 
     def stat(self, metric: str) -> dict[str, float] | None:
         """mean, std over folds (averaged over seeds; ``None`` when every seed has one fold: a
@@ -219,51 +223,54 @@ def _horizon_s(config: dict[str, Any]) -> float | None:
     return None if abs(seconds - 1.0) < 1e-9 else seconds
 
 
-def _read(path: Path) -> dict[str, Any] | None:
-    """A fold record or ``results.json``, read through its run folder (regular file, caps,
-    UTF-8, typed); None for a record without header (the recognition models trained inside an
-    end-to-end prediction run)."""
+def _header(read: Any, *args: Any) -> dict[str, Any] | None:
+    """A fold record or ``results.json`` read by ``read(*args)`` (a :class:`RunFolder` reader:
+    regular file, caps, UTF-8, typed); None for a record without header (the recognition models
+    trained inside an end-to-end prediction run)."""
     try:
-        if path.name == RESULTS:
-            result = RunFolder(path.parent).read_results()
-        else:
-            result = RunFolder.of_folds(path.parent).read_fold_file(path)
+        result = read(*args)
     except (DataError, ConfigError) as error:
         raise ReportError(f"unreadable result: {error}") from None
     return result if result.get("config_key") is not None and result.get("config") else None
 
 
 def find_cells(root: str | Path) -> list[Cell]:
-    """Every cell under ``root``: fold files first, then folds only a results.json still lists."""
+    """Every cell under ``root``: fold records first, then folds only a results.json still
+    lists (the run folders of the tree: :class:`RunFolder`)."""
     root = Path(root)
     if not root.is_dir():
         raise ReportError(f"{root}: no such results folder")
     cells: list[Cell] = []
     seen: set[tuple[Path, str]] = set()
     try:  # links not followed, bounded depth: the tree's own files only
-        fold_files, results_files = find(root, "fold_*.json"), find(root, RESULTS)
+        fold_records, with_results = (
+            RunFolder.fold_records_under(root),
+            RunFolder.results_under(root),
+        )
     except DataError as error:
         raise ReportError(str(error)) from None
-    for path in fold_files:
-        result = _read(path) if path.parent.name == FOLDS else None
+    for folder, path in fold_records:
+        result = _header(folder.read_fold_file, path)
         if result is None:
             continue
         key, seed = _row_key(result)
-        fold = str(result.get("test_user", path.stem.removeprefix("fold_")))
+        fold = str(result["test_user"])
         metrics, data_hash, config_key = (
             result["metrics"],
             result["data_hash"],
             result["config_key"],
         )
-        cells.append(Cell(key, seed, fold, metrics, data_hash, config_key, path, result["config"]))
-        seen.add((path.parent.parent, fold))
-    for path in results_files:
-        result = _read(path)
+        cells.append(
+            Cell(key, seed, fold, metrics, data_hash, config_key, path, result["config"], folder)
+        )
+        seen.add((folder.root, fold))
+    for folder in with_results:
+        result = _header(folder.read_results)
         if result is None:
             continue
         key, seed = _row_key(result)
         for fold, metrics in result.get("per_fold", {}).items():
-            if (path.parent, fold) not in seen:
+            if (folder.root, fold) not in seen:
                 cells.append(
                     Cell(
                         key,
@@ -272,7 +279,7 @@ def find_cells(root: str | Path) -> list[Cell]:
                         metrics,
                         result["data_hash"],
                         result["config_key"],
-                        path,
+                        folder.results,
                         result["config"],
                     )
                 )
@@ -316,6 +323,8 @@ def collect_rows(cells: list[Cell]) -> dict[RowKey, Row]:
             )
         per_fold[cell.fold] = cell.metrics
         row.paths.setdefault((cell.seed, cell.fold), cell.path)
+        if cell.folder is not None:
+            row.records.setdefault((cell.seed, cell.fold), cell.folder)
     return rows
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 from typing import Any
 
 from surgact.reporting.cells import Row, RowKey, Table
-from surgact.utils.files import read_json
 
 # work, protocol, result: from the works' own papers (see docs/RESULTS.md)
 PUBLISHED = (
@@ -50,9 +49,9 @@ def segment_records(row: Row) -> list[dict[str, Any]]:
     """Every scored segment of a row's folds (first seed), from its fold files."""
     seed = min(row.folds)
     records = []
-    for (s, _), path in sorted(row.paths.items()):
-        if s == seed and path.name.startswith("fold_"):
-            record = read_json(path, "fold result")  # capped: never a FIFO or /dev/zero
+    for (s, fold), folder in sorted(row.records.items()):
+        if s == seed:
+            record = folder.read_fold(fold)  # capped: never a FIFO or /dev/zero
             segments = record.get("segments", []) if isinstance(record, dict) else []
             records += segments if isinstance(segments, list) else []
     return records
