@@ -1,5 +1,9 @@
 """Rendering of report tables: Markdown, LaTeX and long-format CSV, and the files
-``surgact report --out`` writes (report.md, report.tex, one CSV per table + per_fold.csv)."""
+``surgact report --out`` writes (report.md, report.tex, one CSV per table + per_fold.csv).
+
+Written with the standard library: pandas is no dependency of the package, its Markdown needs
+tabulate too, its LaTeX still needs the width wrapper and the ±/Δ/– spelling by hand, and its
+CSV turns an integer column with a missing value into floats."""
 
 from __future__ import annotations
 
