@@ -78,7 +78,7 @@ def test_short_context_run_beats_the_majority_state(tmp_path) -> None:
     assert metrics["f1"] == pytest.approx(np.mean(per_variable))
     state = read_checkpoint(fold["model_selection"]["checkpoint"])  # weights_only: plain meta
     meta = state["hyper_parameters"]["meta"]
-    assert meta["task"] == "context" and meta["test_user"] == "B"
+    assert meta["task"] == "context" and meta["held_out"] == "B"
     assert not {n for n in meta["train_trials"] + meta["val_trials"] if "_B" in n}
 
     report = build_report(tmp_path)

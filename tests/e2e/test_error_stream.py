@@ -110,7 +110,7 @@ def test_export_writes_the_detector_with_parity(runs: dict[str, Path], tmp_path:
     parity = report["parity"]["errors"]
     assert set(parity) == {"export", "onnx", "onnx_static"}
     assert max(max(d.values()) for d in parity.values()) <= PARITY_TOLERANCE
-    assert report["meta"]["errors"]["test_user"] == FOLD
+    assert report["meta"]["errors"]["held_out"] == FOLD
 
 
 def test_surgact_stream_replays_the_detector_beside_a_bounded_recognizer(

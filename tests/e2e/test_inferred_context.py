@@ -72,7 +72,7 @@ def _meta(**kw):
     meta = dict(
         task="context",
         features=["k14"],
-        test_user="C",
+        held_out="C",
         data_hash="h",
         train_trials=["S_D001"],
         val_trials=["S_E002"],
@@ -85,7 +85,7 @@ def _meta(**kw):
     [
         (_meta(task="recognition"), "not a context one"),
         (_meta(features=["k14", "vspatial"]), "trained on features"),
-        (_meta(test_user="D"), "belongs to fold"),
+        (_meta(held_out="D"), "belongs to fold"),
         (_meta(data_hash="other"), "trained on data"),
         (_meta(train_trials=["S_B001", "S_D001"]), r"must not see: \['S_B001'\]"),
         (_meta(val_trials=["S_C001"]), r"must not see: \['S_C001'\]"),
@@ -107,7 +107,7 @@ def test_k14_ci_run_out_of_fold_labels_then_reuse(tmp_path) -> None:
     for user, inner in [("B", ctx), *ctx["inner"].items()]:
         meta = read_checkpoint(inner["checkpoint"])["hyper_parameters"]["meta"]
         seen = {n.split("_")[-1][0] for n in meta["train_trials"] + meta["val_trials"]}
-        assert meta["test_user"] == user and "B" not in seen and user not in seen
+        assert meta["held_out"] == user and "B" not in seen and user not in seen
     rec = read_checkpoint(fold["model_selection"]["checkpoint"])["hyper_parameters"]
     assert rec["in_dim"] == 14 + CONTEXT_WIDTH
     assert rec["meta"]["context_checkpoint"] == ctx["checkpoint"]

@@ -102,7 +102,7 @@ def test_only_an_interrupted_run_of_the_same_key_is_continued(tmp_path: Path) ->
     finished = tmp_path / "12-00-03"
     _attempt(finished, "k")
     (finished / "folds" / "fold_B.json").write_text(
-        json.dumps({"config_key": "k", "data_hash": "h", "test_user": "B", "metrics": {}})
+        json.dumps({"config_key": "k", "data_hash": "h", "held_out": "B", "metrics": {}})
     )
     (finished / "results.json").write_text("{}")
     (tmp_path / "12-00-04").symlink_to(tmp_path / "12-00-02")  # a link is never followed
@@ -112,7 +112,7 @@ def test_only_an_interrupted_run_of_the_same_key_is_continued(tmp_path: Path) ->
     between = tmp_path / "12-00-05"
     (between / "folds").mkdir(parents=True)
     (between / "folds" / "fold_B.json").write_text(
-        json.dumps({"config_key": "k", "data_hash": "h", "test_user": "B", "metrics": {}})
+        json.dumps({"config_key": "k", "data_hash": "h", "held_out": "B", "metrics": {}})
     )
     assert interrupted_run(tmp_path, "k", new) == between
     assert RunFolder(between).recorded_folds()

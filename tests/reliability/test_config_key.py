@@ -46,7 +46,7 @@ def _record(cfg, out: Path) -> dict:
         "config": config,
         "config_key": config_key(cfg),
         "data_hash": "h" * 64,
-        "test_user": "B",
+        "held_out": "B",
         "metrics": {"acc": 50.0},
     }
 

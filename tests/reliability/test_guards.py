@@ -95,7 +95,7 @@ def test_checkpoint_meta_matches_the_fold(first) -> None:
     cfg, out, _ = first
     fold = read(out / "folds/fold_B.json")
     expect = {
-        "test_user": "B",
+        "held_out": "B",
         "features": list(cfg.features.parts),
         "classes": list(cfg.data.classes),
         "data_hash": fold["data_hash"],
@@ -103,7 +103,7 @@ def test_checkpoint_meta_matches_the_fold(first) -> None:
         "val_trials": fold["fold"]["val"],
     }
     module = load_recognition_checkpoint(fold["model_selection"]["checkpoint"], expect)
-    assert module.hparams.meta["test_user"] == "B"
+    assert module.hparams.meta["held_out"] == "B"
 
 
 @pytest.mark.slow

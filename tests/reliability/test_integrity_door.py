@@ -150,7 +150,7 @@ def attack(path: Path, kind: str, outside: Path) -> None:
         raise AssertionError(kind)
 
 
-FOLD: dict[str, Any] = {**HEADER, "test_user": "B", "metrics": {"acc": 50.0}}
+FOLD: dict[str, Any] = {**HEADER, "held_out": "B", "metrics": {"acc": 50.0}}
 ATTACKS = [
     "fifo",
     "dev_zero",
@@ -202,8 +202,8 @@ def test_a_bad_results_json_is_one_line_for_every_reader(tmp_path: Path, kind: s
     "kind",
     [
         *ATTACKS[:9],
-        'field:test_user="B/../../../x"',
-        "field:test_user=2",
+        'field:held_out="B/../../../x"',
+        "field:held_out=2",
         'field:metrics={"acc": "70"}',
         "field:metrics=[1]",
         'field:classes="abc"',
@@ -545,7 +545,7 @@ def test_an_identical_rerun_after_a_new_commit_rewrites_nothing(
 def test_a_finished_fold_record_is_never_rewritten(run_copy: Path) -> None:
     record = run_copy / "folds" / "fold_B.json"
     with pytest.raises(DataError, match="written once"):
-        RunFolder(run_copy).write_fold("B", {"test_user": "B", "metrics": {"acc": 100.0}})
+        RunFolder(run_copy).write_fold("B", {"held_out": "B", "metrics": {"acc": 100.0}})
     assert json.loads(record.read_text())["metrics"]["acc"] != 100.0
 
 
@@ -605,7 +605,7 @@ def test_a_run_folder_names_its_finished_folds_and_a_fold_folders_checkpoints(
     folder = RunFolder(tmp_path)
     assert folder.finished_folds() == []
     for fold in ("C", "B"):
-        folder.write_fold(fold, {"test_user": fold, "metrics": {"acc": 0.5}})
+        folder.write_fold(fold, {"held_out": fold, "metrics": {"acc": 0.5}})
     folder.fold_dir("D").mkdir()  # a started fold without a record is not finished
     assert folder.finished_folds() == ["B", "C"]
     assert folder.best_checkpoint("B") == best_checkpoint_in(folder.fold_dir("B"))

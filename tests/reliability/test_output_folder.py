@@ -144,7 +144,7 @@ def test_rerunning_one_fold_keeps_every_finished_fold_in_the_summary(tmp_path: P
     cfg = make_cfg(tmp_path, "fold=all")
     plant_fold(cfg, tmp_path)  # B
     c = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
-    c.update(test_user="C", metrics={"acc": 70.0, "edit": 50.0})
+    c.update(held_out="C", metrics={"acc": 70.0, "edit": 50.0})
     (tmp_path / "folds" / "fold_C.json").write_text(json.dumps(c))
     results = run(make_cfg(tmp_path, "fold=B"))
     b, c = {"acc": 55.5, "edit": 40.0}, {"acc": 70.0, "edit": 50.0}
@@ -158,7 +158,7 @@ def test_rerunning_one_fold_keeps_every_finished_fold_in_the_summary(tmp_path: P
 def test_a_foreign_fold_not_asked_for_is_refused(tmp_path: Path) -> None:
     plant_fold(make_cfg(tmp_path), tmp_path)
     other = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
-    other.update(test_user="C", config_key="0" * 64)
+    other.update(held_out="C", config_key="0" * 64)
     (tmp_path / "folds" / "fold_C.json").write_text(json.dumps(other))
     before = snapshot(tmp_path)
     with pytest.raises(ResumeError, match="fold_C.json: this output folder holds results"):

@@ -223,7 +223,7 @@ def save_checkpoint(path: Path, in_dim: int = 14, classes: list[int] = CLASSES) 
         "task": "recognition",
         "features": ["k14"],
         "classes": classes,
-        "test_user": "B",
+        "held_out": "B",
         "train_trials": ["Suturing_C001"],
         "val_trials": ["Suturing_C002"],
         "data_hash": "abc",
@@ -243,7 +243,7 @@ def save_checkpoint(path: Path, in_dim: int = 14, classes: list[int] = CLASSES) 
 
 def test_checkpoint_loads_when_it_matches(tmp_path: Path) -> None:
     path = save_checkpoint(tmp_path / "best.ckpt")
-    expect = {"in_dim": 14, "classes": CLASSES, "features": ["k14"], "test_user": "B"}
+    expect = {"in_dim": 14, "classes": CLASSES, "features": ["k14"], "held_out": "B"}
     module = load_recognition_checkpoint(path, expect)
     assert isinstance(module, RecognitionModule) and not module.training
     assert module(torch.zeros(1, 30, 14)).shape == (1, 30, len(CLASSES))
@@ -294,7 +294,7 @@ def _drop_meta(path: Path) -> None:
         pytest.param(
             None, {"features": ["k14", "c"]}, ConfigError, "checkpoint features", id="features"
         ),
-        pytest.param(None, {"test_user": "C"}, ConfigError, "test_user is 'B'", id="fold"),
+        pytest.param(None, {"held_out": "C"}, ConfigError, "held_out is 'B'", id="fold"),
     ],
 )
 def test_bad_checkpoint(tmp_path: Path, damage, expect: dict, error: type, problem: str) -> None:
@@ -316,7 +316,7 @@ def plant_fold(cfg: DictConfig, out: Path, **changes: object) -> Path:
     result = {
         "config_key": config_key(cfg),
         "data_hash": data_hash,
-        "test_user": "B",
+        "held_out": "B",
         "metrics": {"acc": 55.5, "edit": 40.0},
         **changes,
     }

@@ -188,7 +188,7 @@ def _error_pipeline(future: int, frame_step: int):  # noqa: ANN202
         "window": 30,
         "scaler_mean": [0.5] * 5,
         "scaler_scale": [2.0] * 5,
-        "test_user": "B",
+        "held_out": "B",
     }
     torch.manual_seed(1)
     detector = OnlineErrorNet(in_dim=5, n_gestures=3, hidden=16, layers=1, dropout=0.0)
@@ -197,7 +197,7 @@ def _error_pipeline(future: int, frame_step: int):  # noqa: ANN202
         "gestures": [1, 2, 3],
         "scaler_mean": [-0.2] * 5,
         "scaler_scale": [1.5] * 5,
-        "test_user": "B",
+        "held_out": "B",
     }
     pipe = StreamingPipeline(step, rec_meta, errors=ErrorGraph(detector), err_meta=err_meta)
     return pipe, net

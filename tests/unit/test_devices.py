@@ -63,7 +63,7 @@ def _random_pipe(backend: str = "eager", device: str | None = None):
         "window": 30,
         "scaler_mean": [0.0] * in_dim,
         "scaler_scale": [1.0] * in_dim,
-        "test_user": "-",
+        "held_out": "-",
     }
     pred_meta = {**meta, "downsample": 3, "obs": 10, "pred": 10}
     return StreamingPipeline(

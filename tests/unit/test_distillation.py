@@ -106,7 +106,7 @@ def test_a_distilled_run_trains_its_teacher_once_and_the_next_student_reuses_it(
     # the teacher never saw the test user: trained and validated on C and D only
     teacher_meta = read_checkpoint(ckpt)["hyper_parameters"]["meta"]
     seen = [*teacher_meta["train_trials"], *teacher_meta["val_trials"]]
-    assert seen and all("_B0" not in t for t in seen) and teacher_meta["test_user"] == "B"
+    assert seen and all("_B0" not in t for t in seen) and teacher_meta["held_out"] == "B"
     # a second student (another weight and temperature) reuses it, untouched
     run(student(tmp_path / "second", teachers, "model.distill.temperature=4"))
     assert [p.name for p in teachers.iterdir()] == [key] and ckpt.stat().st_mtime_ns == made

@@ -80,7 +80,7 @@ def test_cli_writes_per_fold_vseg(tmp_path: Path) -> None:
         assert seg_pca.main([str(src), "--out", str(out), "--n-components", "4"]) == 0
     assert vseg_folds(out_a) == list(USERS)
     meta = json.loads((out_a / "fold_D" / "pca.json").read_text())
-    assert meta["train_users"] == ["B", "C"] and meta["test_user"] == "D"
+    assert meta["train_users"] == ["B", "C"] and meta["held_out"] == "D"
     for name in mask_set():
         assert (out_a / "fold_D" / f"{name}.csv").read_text() != ""
     train_csv = "Suturing_B001.csv"

@@ -183,7 +183,7 @@ def test_the_live_path_computes_kgeo_from_raw_frames(lookahead):
         "features": parts,
         "classes": list(range(10)),
         "window": 30,
-        "test_user": "B",
+        "held_out": "B",
         "scaler_mean": features.mean(0).tolist(),
         "scaler_scale": (features.std(0) + 1.0).tolist(),
     }

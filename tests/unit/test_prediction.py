@@ -201,7 +201,7 @@ def test_recognition_meta_mismatch_is_refused():
         "task": "recognition",
         "features": ["k14"],
         "classes": CLASSES,
-        "test_user": "B",
+        "held_out": "B",
         "train_trials": ["Suturing_C001"],
         "val_trials": [],
         "data_hash": "abc",
@@ -211,7 +211,7 @@ def test_recognition_meta_mismatch_is_refused():
     for key, value, message in (
         ("features", ["k14", "c"], "features"),
         ("classes", CLASSES[:-1], "classes"),
-        ("test_user", "C", "fold 'C'"),
+        ("held_out", "C", "fold 'C'"),
         ("data_hash", "def", "data"),
         ("train_trials", ["Suturing_B001"], "test trial"),
     ):

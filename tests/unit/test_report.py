@@ -67,7 +67,7 @@ def write_cell(
         "config": config,
         "config_key": config_key or f"{task}-{features}-{gestures}-{seed}",
         "data_hash": data_hash,
-        "test_user": user,
+        "held_out": user,
         "metrics": metrics_for(task, base),
         "predictions": {f"Suturing_{user}001": pred},
         "classes": [1, 2, 3, 4],
@@ -91,7 +91,7 @@ def make_results(root: Path, data: str) -> Path:
     # a recognition helper inside an end-to-end run (no header): not a cell
     helper = root / "k14_g_c/recognized/seed_0/recognition/k14_c/folds/fold_B.json"
     helper.parent.mkdir(parents=True)
-    helper.write_text(json.dumps({"test_user": "B", "metrics": {"acc": 1.0}}))
+    helper.write_text(json.dumps({"held_out": "B", "metrics": {"acc": 1.0}}))
     return root
 
 

@@ -44,7 +44,7 @@ def write_cell(
         "config": config,
         "config_key": f"{features}-{model}",
         "data_hash": data_hash,
-        "test_user": user,
+        "held_out": user,
         "metrics": metrics,
         "predictions": {},
     }

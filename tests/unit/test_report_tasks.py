@@ -28,7 +28,7 @@ def write_cell(
         "config": config,
         "config_key": f"{task}-{protocol}-{model}",
         "data_hash": f"{task}" * 8,
-        "test_user": fold,
+        "held_out": fold,
         "metrics": metrics,
     }
     path = root / f"{task}_{protocol}{model}" / "folds" / f"fold_{fold}.json"

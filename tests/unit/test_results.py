@@ -50,7 +50,7 @@ def test_the_run_folders_of_a_results_tree(tmp_path: Path) -> None:
 
     outer, nested = tmp_path / "run", tmp_path / "run" / "recognition" / "k14"
     for run in (outer, nested):
-        RunFolder(run).write_fold("B", {"test_user": "B", "metrics": {"acc": 1.0}})
+        RunFolder(run).write_fold("B", {"held_out": "B", "metrics": {"acc": 1.0}})
         RunFolder(run).write_results({"per_fold": {}})
     (outer / "csv").mkdir()
     (outer / "csv" / "fold_C.json").write_text("{}")

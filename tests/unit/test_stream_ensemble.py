@@ -202,7 +202,7 @@ def test_the_runtime_streams_an_ensemble_through_the_contract_graph(
         "window": 30,
         "scaler_mean": [0.0] * D,
         "scaler_scale": [1.0] * D,
-        "test_user": "B",
+        "held_out": "B",
     }
     pipe = StreamingPipeline(StatefulRecognitionGraph(net, 30), meta, backend=backend)
     assert type(pipe._run) is StateRunner

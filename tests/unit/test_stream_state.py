@@ -33,7 +33,7 @@ def meta(mean: float = 0.5, scale: float = 2.0) -> dict:
         "window": W,
         "scaler_mean": [mean] * D,
         "scaler_scale": [scale] * D,
-        "test_user": "B",
+        "held_out": "B",
     }
 
 

@@ -101,7 +101,7 @@ def test_stream_of_the_model_matches_its_offline_labels(lookahead: int, backbone
         "window": 30,
         "scaler_mean": [0.0] * 16,
         "scaler_scale": [1.0] * 16,
-        "test_user": "B",
+        "held_out": "B",
     }
     for by_frame in (True, False) if backbone == "tcn" and lookahead else (True,):
         pipe = StreamingPipeline(

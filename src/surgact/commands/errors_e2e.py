@@ -213,7 +213,7 @@ def evaluate(errors_run: Path, recognition_run: Path) -> dict[str, Any]:
     for fold in folds:
         record = err_folder.read_fold(fold)
         rec = rec_folder.read_fold(fold)
-        if rec["test_user"] != fold or list(rec["fold"]["test"]) != list(record["fold"]["test"]):
+        if rec["held_out"] != fold or list(rec["fold"]["test"]) != list(record["fold"]["test"]):
             raise ConfigError(f"fold {fold}: the two runs test different trials")
         graph, meta = load_error_model(fold_checkpoint(errors_run, fold))
         classes = (

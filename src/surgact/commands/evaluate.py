@@ -145,7 +145,7 @@ def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = Non
         per_fold[model.fold] = metrics
         fold_files[model.fold] = {
             **header,
-            "test_user": model.fold,
+            "held_out": model.fold,
             "metrics": metrics,
             "checkpoint": str(model.path),
             "fold": {"test": sorted(stitched)},

@@ -103,7 +103,7 @@ def _export_graphs(
 
     report: dict[str, Any] = {"meta": pipe.describe(), "files": [], "parity": {}}
     if live is not None:
-        keys = ("features", "test_user", "window", "scaler_mean", "scaler_scale")
+        keys = ("features", "held_out", "window", "scaler_mean", "scaler_scale")
         ci = {"ci_columns": [live.a, live.b], "n_states": live.context.n_states}
         report["meta"]["context"] = {**{k: live.ctx_meta.get(k) for k in keys}, **ci}
     for name, graph in graphs.items():
@@ -179,7 +179,7 @@ def _export_step(step: Any, meta: dict[str, Any], path: dict[str, Path], out: Pa
         backend: {"log_probs": float((stream_trial(step, trial, run) - reference).abs().max())}
         for backend, run in (("export", program), ("onnx_static", onnx_step))
     }
-    keys = ("features", "classes", "test_user", "scaler_mean", "scaler_scale")
+    keys = ("features", "classes", "held_out", "scaler_mean", "scaler_scale")
     report: dict[str, Any] = {
         "meta": {
             **{k: meta.get(k) for k in keys},

@@ -187,7 +187,7 @@ def predict(
         "decoder": decoder.describe() if decoder is not None else None,
         "classes": [f"G{c}" for c in classes],
         "checkpoints": [str(m.path) for m in models],
-        "errors": [m["test_user"] for _, m in errors] if errors else None,
+        "errors": [m["held_out"] for _, m in errors] if errors else None,
         "files": written,
     }
     write_json_atomic(out / "predict.json", summary)

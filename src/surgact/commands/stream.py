@@ -115,7 +115,7 @@ def agreement(
 ) -> dict[str, Any]:
     """Stream vs offline evaluation (the fold JSONs' stitched predictions) of the same trial
     (``features``: the replayed raw frames, for the error detector's check)."""
-    fold = str(pipe.rec_meta["test_user"])
+    fold = str(pipe.rec_meta["held_out"])
     rec_json = RunFolder.of_folds(pipe.checkpoints["recognition"].parents[2]).fold_record(fold)
     offline = np.asarray(_fold_record(rec_json)["predictions"][trial]["pred"])
     stream = np.concatenate([r.gestures for r in results]) if results else np.zeros(0, int)
@@ -152,7 +152,7 @@ def error_agreement(
     ids = np.concatenate([r.gesture_ids for r in done])
     raw = features[: len(ids)]
     offline = recording_probabilities(pipe.errors.graph, pipe.errors.meta, raw, ids)
-    alarm = alarm_threshold_of(pipe.checkpoints["errors"], str(pipe.errors.meta["test_user"]))
+    alarm = alarm_threshold_of(pipe.checkpoints["errors"], str(pipe.errors.meta["held_out"]))
     return {
         "frames": int(len(streamed)),
         "max_diff_vs_pass": float(np.abs(streamed - offline).max(initial=0.0)),

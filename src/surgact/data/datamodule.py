@@ -94,7 +94,7 @@ def prepare_trials(
 
 
 class FoldDataModule(L.LightningDataModule):
-    """One fold of trials (``test_user``: the fold key of ``protocol``, a user, trial number or
+    """One fold of trials (``held_out``: the fold key of ``protocol``, a user, trial number or
     surgical task; ``val``: the validation split of the training users) and what every learning
     task does with it: its trials' labeled frames prepared (:func:`prepare_trials`; the class's
     ``context_labels`` picks the labels), a scaler fit on the training split only (never on
@@ -112,7 +112,7 @@ class FoldDataModule(L.LightningDataModule):
         trials: Sequence[Trial],
         parts: Sequence[str],
         classes: Sequence[int],
-        test_user: str,
+        held_out: str,
         batch_size: int = 10,
         eval_batch_size: int = 256,
         val: str = "trial",
@@ -127,7 +127,7 @@ class FoldDataModule(L.LightningDataModule):
         self.eval_batch_size = eval_batch_size
         self.seed = seed
         self.num_workers = num_workers
-        self.fold: Fold = make_fold(trials, test_user, val, protocol)
+        self.fold: Fold = make_fold(trials, held_out, val, protocol)
         self._trials = {t.name: t for t in trials}
         # one context index space for every trial of the data (all of its tasks)
         self.context_classes = compass.context_classes(sorted({t.task for t in trials}))
@@ -138,8 +138,8 @@ class FoldDataModule(L.LightningDataModule):
         self._built = False
 
     @property
-    def test_user(self) -> str:
-        return self.fold.test_user
+    def held_out(self) -> str:
+        return self.fold.held_out
 
     def _prepared(self, names: Sequence[str]) -> list[PreparedTrial]:
         chosen = [self._trials[n] for n in names]

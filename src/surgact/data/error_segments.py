@@ -100,7 +100,7 @@ class ErrorDataModule(L.LightningDataModule):
         trials: Sequence[Trial],
         parts: Sequence[str],
         classes: Sequence[int],
-        test_user: str,
+        held_out: str,
         length: int = 48,
         batch_size: int = 32,
         eval_batch_size: int = 256,
@@ -128,7 +128,7 @@ class ErrorDataModule(L.LightningDataModule):
         self.sequences = bool(sequences)
         self.chunk = None if chunk is None else int(chunk)
         self._trials = {t.name: t for t in labelled}
-        self.fold: Fold = make_fold(labelled, test_user, val, protocol)
+        self.fold: Fold = make_fold(labelled, held_out, val, protocol)
         every = [s for t in labelled for s in t.error_labels or []]
         self.gestures = sorted({s.gesture for s in every})
         self.modes = error_modes(every)
@@ -136,8 +136,8 @@ class ErrorDataModule(L.LightningDataModule):
         self._built = False
 
     @property
-    def test_user(self) -> str:
-        return self.fold.test_user
+    def held_out(self) -> str:
+        return self.fold.held_out
 
     @property
     def n_features(self) -> int:

@@ -32,10 +32,10 @@ _WHAT = {"louo": "user", "loso": "trial number", "loto": "task"}
 
 @dataclass(frozen=True)
 class Fold:
-    """Trial names of one fold. ``test_user`` is the fold key: the held-out user (LOUO), trial
+    """Trial names of one fold. ``held_out`` is the fold key: the held-out user (LOUO), trial
     number (LOSO) or task (LOTO)."""
 
-    test_user: str
+    held_out: str
     train: tuple[str, ...]
     val: tuple[str, ...]
     test: tuple[str, ...]
@@ -76,7 +76,7 @@ def resolve_fold_users(
 
 
 def make_fold(
-    trials: Sequence[Trial], test_user: str, val: str = "trial", protocol: str = "louo"
+    trials: Sequence[Trial], held_out: str, val: str = "trial", protocol: str = "louo"
 ) -> Fold:
     """Split trials into train / validation (training trials only) / test (the held-out key).
 
@@ -89,13 +89,13 @@ def make_fold(
         raise ConfigError(f"datamodule.val={val!r}: choose one of {VAL_STRATEGIES}")
     key_of = PROTOCOLS[check_protocol(protocol)]
     keys = fold_keys(trials, protocol)
-    test_user = str(test_user)
-    if test_user not in keys:
+    held_out = str(held_out)
+    if held_out not in keys:
         raise ConfigError(
-            f"fold={test_user!r}: no such {_WHAT[protocol]} in the data ({protocol}); have {keys}"
+            f"fold={held_out!r}: no such {_WHAT[protocol]} in the data ({protocol}); have {keys}"
         )
-    test = tuple(sorted(t.name for t in trials if key_of(t) == test_user))
-    rest = [t for t in trials if key_of(t) != test_user]
+    test = tuple(sorted(t.name for t in trials if key_of(t) == held_out))
+    rest = [t for t in trials if key_of(t) != held_out]
     if not rest:
         raise ConfigError(f"{protocol.upper()} needs at least two {_WHAT[protocol]}s in the data")
     val_names: list[str] = []
@@ -106,13 +106,13 @@ def make_fold(
         val_names = [sorted(n)[-1] for n in groups.values() if len(n) >= 2]
         if not val_names and len(keys) >= 3:
             warnings.warn(
-                f"fold {test_user}: every training user has a single trial, so val=trial leaves "
+                f"fold {held_out}: every training user has a single trial, so val=trial leaves "
                 "no validation trial; validating on a whole training fold key instead (val=user)",
                 stacklevel=2,
             )
-            return make_fold(trials, test_user, "user", protocol)
+            return make_fold(trials, held_out, "user", protocol)
     elif val == "user":
-        after = [k for k in keys[keys.index(test_user) + 1 :] + keys if k != test_user]
+        after = [k for k in keys[keys.index(held_out) + 1 :] + keys if k != held_out]
         val_names = [t.name for t in rest if key_of(t) == after[0]]
     train = tuple(sorted(t.name for t in rest if t.name not in set(val_names)))
     if val != "none" and not (train and val_names):
@@ -121,8 +121,8 @@ def make_fold(
         for t in rest:
             counts[key_of(t)] = counts.get(key_of(t), 0) + 1
         raise ConfigError(
-            f"fold {test_user}: task.datamodule.val={val} leaves no {left} trial (training "
+            f"fold {held_out}: task.datamodule.val={val} leaves no {left} trial (training "
             f"{_WHAT[protocol]}s {counts} trials); use task.datamodule.val=none "
             "(keeps the last epoch) or add trials"
         )
-    return Fold(test_user, train, tuple(sorted(val_names)), test, protocol)
+    return Fold(held_out, train, tuple(sorted(val_names)), test, protocol)

@@ -119,7 +119,7 @@ class SequenceDataModule(FoldDataModule):
         trials: Sequence[Trial],
         parts: Sequence[str],
         classes: Sequence[int],
-        test_user: str,
+        held_out: str,
         window: int = 30,
         chunk: int | None = 1800,
         chunks_per_trial: int = 4,
@@ -137,7 +137,7 @@ class SequenceDataModule(FoldDataModule):
         if chunk is not None and chunk < window:
             raise ConfigError(f"datamodule.chunk={chunk}: at least one window ({window}) or null")
         super().__init__(
-            trials, parts, classes, test_user, batch_size, 1, val, seed, num_workers, protocol
+            trials, parts, classes, held_out, batch_size, 1, val, seed, num_workers, protocol
         )
         self.window = window
         self.chunk = chunk

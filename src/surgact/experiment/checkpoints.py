@@ -54,7 +54,7 @@ ADDED_SETTINGS = {
 }
 # expect keys compared with the model's hyper-parameters rather than with meta
 HPARAM_KEYS = ("in_dim", "n_classes")
-META_KEYS = ("task", "features", "classes", "test_user", "data_hash", "window")
+META_KEYS = ("task", "features", "classes", "held_out", "data_hash", "window")
 
 
 def _unpickling_detail(error: Exception) -> tuple[str | None, str]:
@@ -212,7 +212,7 @@ def load_recognition_checkpoint(
     """The ``RecognitionModule`` of a checkpoint, in eval mode, after validating its meta.
 
     ``expect`` maps settings to required values: ``in_dim`` (feature width) and ``n_classes``
-    are checked against the hyper-parameters; ``features``, ``classes``, ``test_user``,
+    are checked against the hyper-parameters; ``features``, ``classes``, ``held_out``,
     ``data_hash``, ``window`` (or any other meta key) against ``hyper_parameters.meta``.
     """
     path = Path(path)

@@ -95,7 +95,7 @@ class Attempt(_Record):
 class FoldRecord(_Record):
     """``folds/fold_<U>.json`` (a nested recognition run's record may carry no header)."""
 
-    test_user: FoldName
+    held_out: FoldName
     metrics: dict[str, Metric]
     config_key: str | None = None
     data_hash: str | None = None
@@ -291,11 +291,11 @@ class RunFolder:
     def read_fold_file(self, path: Path) -> dict[str, Any]:
         record = read_json(path, "fold result", FoldRecord, root=self.root)
         filed_as = self.fold_of(path)
-        if str(record["test_user"]) != filed_as:
+        if str(record["held_out"]) != filed_as:
             raise DataError(
                 path,
                 f"filed as fold {filed_as} but holds the result of fold "
-                f"{record['test_user']!r}; move it away",
+                f"{record['held_out']!r}; move it away",
             )
         return record
 

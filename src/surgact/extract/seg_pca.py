@@ -104,14 +104,14 @@ def project_masks(pca: PCA, masks: np.ndarray, shrink: int = 10) -> np.ndarray:
 
 def fit_fold(
     masks: Mapping[str, np.ndarray],
-    test_user: str,
+    held_out: str,
     *,
     n_components: int = 128,
     shrink: int = 10,
     seed: int = 0,
 ) -> PCA:
-    """Fit the PCA of the fold holding out ``test_user`` (its trials are never seen)."""
-    train = [m for name, m in sorted(masks.items()) if trial_user(name) != test_user]
+    """Fit the PCA of the fold holding out ``held_out`` (its trials are never seen)."""
+    train = [m for name, m in sorted(masks.items()) if trial_user(name) != held_out]
     return fit_seg_pca(train, n_components=n_components, shrink=shrink, seed=seed)
 
 
@@ -218,7 +218,7 @@ def extract_seg_pca(
             write_vseg_csv(fold_dir / f"{name}.csv", pca.transform(x).astype(np.float32))
         meta = {
             "extractor": "seg_pca",
-            "test_user": user,
+            "held_out": user,
             "train_users": [u for u in present if u != user],
             "trials": sorted(frames),
             "n_components": n_components,

@@ -254,7 +254,7 @@ def find_cells(root: str | Path) -> list[Cell]:
         if result is None:
             continue
         key, seed = _row_key(result)
-        fold = str(result["test_user"])
+        fold = str(result["held_out"])
         metrics, data_hash, config_key = (
             result["metrics"],
             result["data_hash"],

@@ -237,7 +237,7 @@ class ContextStreamingPipeline:
         problems = []
         if [str(p) for p in ctx_meta["features"]] != inputs:
             problems.append(f"context features {list(ctx_meta['features'])} vs run {inputs}")
-        fold, run_fold = ctx_meta.get("test_user"), inner.rec_meta.get("test_user")
+        fold, run_fold = ctx_meta.get("held_out"), inner.rec_meta.get("held_out")
         if fold != run_fold:
             problems.append(f"fold {fold} vs {run_fold}")
         if int(ctx_meta.get("window", W)) != W:

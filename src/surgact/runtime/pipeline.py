@@ -222,10 +222,10 @@ class StreamingPipeline:
         rec, rec_meta = load_recognition(recognition)
         pred, pred_meta = load_prediction(prediction) if prediction else (None, None)
         err, err_meta = load_error_model(errors) if errors else (None, None)
-        if err_meta is not None and err_meta.get("test_user") != rec_meta.get("test_user"):
+        if err_meta is not None and err_meta.get("held_out") != rec_meta.get("held_out"):
             raise ConfigError(
-                f"error detector of fold {err_meta.get('test_user')}, recognizer of fold "
-                f"{rec_meta.get('test_user')}: pair the same fold"
+                f"error detector of fold {err_meta.get('held_out')}, recognizer of fold "
+                f"{rec_meta.get('held_out')}: pair the same fold"
             )
         pipe = cls(
             rec,
@@ -286,8 +286,8 @@ class StreamingPipeline:
         problems = []
         if parts != self.parts:
             problems.append(f"frame features {parts} vs recognition {self.parts}")
-        if meta.get("test_user") != self.rec_meta.get("test_user"):
-            problems.append(f"fold {meta.get('test_user')} vs {self.rec_meta.get('test_user')}")
+        if meta.get("held_out") != self.rec_meta.get("held_out"):
+            problems.append(f"fold {meta.get('held_out')} vs {self.rec_meta.get('held_out')}")
         if [int(c) for c in meta["classes"]] != self.classes.tolist():
             problems.append("different classes")
         if problems:
@@ -555,7 +555,7 @@ class StreamingPipeline:
 
     def describe(self) -> dict[str, Any]:
         """Features, classes, windows and normalizers: what a deployment needs besides graphs."""
-        keys = ("features", "classes", "test_user", "window", "scaler_mean", "scaler_scale")
+        keys = ("features", "classes", "held_out", "window", "scaler_mean", "scaler_scale")
         info: dict[str, Any] = {"recognition": {k: self.rec_meta.get(k) for k in keys}}
         if self.pred_meta:
             keys_p = (*keys[:4], "downsample", "obs", "pred", "scaler_mean", "scaler_scale")
@@ -573,6 +573,6 @@ class StreamingPipeline:
                 "state": self.recognition.state_names,
             }
         if self.errors is not None:
-            keys_e = ("features", "test_user", "gestures", "scaler_mean", "scaler_scale")
+            keys_e = ("features", "held_out", "gestures", "scaler_mean", "scaler_scale")
             info["errors"] = {k: self.errors.meta.get(k) for k in keys_e}
         return info

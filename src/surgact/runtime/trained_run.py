@@ -140,7 +140,7 @@ def fold_models(run: Run, folds: list[str] | None = None) -> list[FoldModel]:
         expect = {
             "features": list(run.config["features"]["parts"]),
             "classes": run.classes,
-            "test_user": fold,
+            "held_out": fold,
         }
         module = load_recognition_checkpoint(path, expect)
         meta = dict(module.hparams["meta"])
@@ -170,7 +170,7 @@ def _context_model(run: Run, fold: str, meta: dict[str, Any]) -> tuple[Any, dict
         )
     module = load_context_checkpoint(path)
     ctx_meta = dict(module.hparams.get("meta") or {})
-    if ctx_meta.get("task") != "context" or ctx_meta.get("test_user") != fold:
+    if ctx_meta.get("task") != "context" or ctx_meta.get("held_out") != fold:
         raise ConfigError(f"{path}: not the context model of fold {fold}; refusing to use it")
     return module, ctx_meta
 

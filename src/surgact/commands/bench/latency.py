@@ -75,7 +75,7 @@ def _stream_ms(
         "window": 30,
         "scaler_mean": [0.0] * in_dim,
         "scaler_scale": [1.0] * in_dim,
-        "test_user": "-",
+        "held_out": "-",
     }
     pred_meta = {**rec_meta, "downsample": 3, "obs": 10, "pred": 10}
     pipe = StreamingPipeline(

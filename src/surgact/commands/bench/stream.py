@@ -132,7 +132,7 @@ def live_rows(
         "window": 30,
         "scaler_mean": [0.0] * full,
         "scaler_scale": [1.0] * full,
-        "test_user": "-",
+        "held_out": "-",
     }
     pred_meta = {**meta, "downsample": 3, "obs": 10, "pred": 10} if prediction else None
     ctx_meta = {
@@ -267,7 +267,7 @@ def stream_rows(
         "window": 30,
         "scaler_mean": [0.0] * in_dim,
         "scaler_scale": [1.0] * in_dim,
-        "test_user": "-",
+        "held_out": "-",
     }
     if prediction is not None and pred_meta is None:
         pred_meta = {**meta, "downsample": 3, "obs": 10, "pred": 10}

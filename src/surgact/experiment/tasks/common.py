@@ -51,7 +51,7 @@ def build_datamodule(
         trials=trials,
         parts=list(cfg.features.parts),
         classes=list(cfg.data.classes),
-        test_user=user,
+        held_out=user,
         seed=cfg.seed,
         protocol=cfg.get("fold_protocol", "louo"),
         **extra,
@@ -377,7 +377,7 @@ def checkpoint_meta(cfg: DictConfig, dm: Any, data_hash: str, task: str) -> dict
         "module": str(cfg.model.get("_target_", "")),  # the LightningModule class to load it
         "features": list(cfg.features.parts),
         "classes": list(cfg.data.classes),
-        "test_user": dm.test_user,
+        "held_out": dm.held_out,
         "fold_protocol": dm.fold.protocol,
         "train_trials": list(dm.fold.train),
         "val_trials": list(dm.fold.val),
@@ -474,7 +474,7 @@ def recognition_result(
     )
     log_final(loggers, cfg, metrics, figures)
     return {
-        "test_user": user,
+        "held_out": user,
         "metrics": metrics,
         "model_selection": choice,
         **{key: value for key, value in extra.items() if value},

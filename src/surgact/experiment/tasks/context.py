@@ -152,7 +152,7 @@ def run_fold(
         metrics["ms_per_window"] = window_latency(module, dm, int(cfg.latency_windows))
     log_final(loggers, cfg, metrics, {})
     return {
-        "test_user": user,
+        "held_out": user,
         "metrics": metrics,
         "model_selection": choice,
         "fold": fold_split(dm),

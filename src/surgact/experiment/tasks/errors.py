@@ -62,7 +62,7 @@ def build_error_datamodule(
         trials=trials,
         parts=list(cfg.features.parts),
         classes=list(cfg.data.classes),
-        test_user=user,
+        held_out=user,
         seed=cfg.seed,
         protocol=cfg.get("fold_protocol", "louo"),
         sequences=sequences,
@@ -290,7 +290,7 @@ def run_fold(
         for record, trace in zip(records, out["traces"], strict=True):
             record["trace"] = [round(p, 5) for p in trace]
     result = {
-        "test_user": user,
+        "held_out": user,
         "metrics": metrics,
         "model_selection": choice,
         "fold": fold_split(dm),

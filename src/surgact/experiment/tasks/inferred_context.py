@@ -104,8 +104,8 @@ def check_context_meta(
         refuse(f"it is a {meta.get('module')} model, task.context.model builds {module}")
     if list(meta.get("features", [])) != parts:
         refuse(f"trained on features {meta.get('features')}, this run needs {parts}")
-    if meta.get("test_user") != user:
-        refuse(f"it belongs to fold {meta.get('test_user')!r}, this is fold {user!r}")
+    if meta.get("held_out") != user:
+        refuse(f"it belongs to fold {meta.get('held_out')!r}, this is fold {user!r}")
     seen = set(meta.get("train_trials", [])) | set(meta.get("val_trials", []))
     if seen & set(forbidden):
         refuse(f"it was trained on trial(s) it must not see: {sorted(seen & set(forbidden))}")
@@ -123,13 +123,13 @@ def _inside_run(cfg: DictConfig, folder: Path) -> bool:
 def _labels(
     cfg: DictConfig,
     trials: list[Trial],
-    test_user: str,
+    held_out: str,
     fold_dir: Path,
     labeled: list[Trial],
     data_hash: str,
     unseen: list[str],
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Labels of ``labeled`` by the context model trained on ``trials`` minus ``test_user``'s
+    """Labels of ``labeled`` by the context model trained on ``trials`` minus ``held_out``'s
     (``fold_dir/checkpoints/best.ckpt``, trained there when missing), which must have seen
     neither them nor the ``unseen`` trials (the outer fold's test trials)."""
     from surgact.experiment.checkpoints import load_context_checkpoint
@@ -147,7 +147,7 @@ def _labels(
         )
     if trained:
         log.info("training context model %s first (features %s)", path, ctx_cfg.features.name)
-        result = context.run_fold(ctx_cfg, trials, test_user, fold_dir, data_hash)
+        result = context.run_fold(ctx_cfg, trials, held_out, fold_dir, data_hash)
         record = json.dumps(json_safe(result), indent=2)  # written once, as the outer folds'
         write_once(fold_dir.with_suffix(".json"), record, root=fold_dir.parent)
         if not path.is_file():
@@ -160,7 +160,7 @@ def _labels(
     parts = settings(cfg)["features"]
     forbidden = sorted({t.name for t in labeled} | set(unseen))
     target = str(ctx_cfg.model.get("_target_", ""))
-    check_context_meta(meta, path, parts, test_user, data_hash, forbidden, target)
+    check_context_meta(meta, path, parts, held_out, data_hash, forbidden, target)
     classes = [int(c) for c in cfg.data.classes]
     states = context.recognize_context(module, meta, labeled, classes)
     truth = {t.name: context.true_states(t) for t in labeled if t.context is not None}

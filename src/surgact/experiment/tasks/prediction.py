@@ -131,8 +131,8 @@ def check_recognition_meta(
         refuse(f"trained on features {meta.get('features')}, this run needs {parts}")
     if [int(c) for c in meta.get("classes", [])] != classes:
         refuse(f"trained on classes {meta.get('classes')}, this run uses {classes}")
-    if meta.get("test_user") != user:
-        refuse(f"it belongs to fold {meta.get('test_user')!r}, this is fold {user!r}")
+    if meta.get("held_out") != user:
+        refuse(f"it belongs to fold {meta.get('held_out')!r}, this is fold {user!r}")
     if meta.get("fold_protocol", "louo") != protocol:
         refuse(f"it is a {meta.get('fold_protocol', 'louo')} fold, this run is {protocol}")
     seen = set(meta.get("train_trials", [])) | set(meta.get("val_trials", []))
@@ -404,7 +404,7 @@ def run_fold(
     figures = fold_figures(cfg, dm, stitched, names) if cfg.figures else {}
     log_final(loggers, cfg, metrics, figures)
     return {
-        "test_user": user,
+        "held_out": user,
         "metrics": metrics,
         "model_selection": choice,
         "validation": validation,

@@ -74,6 +74,6 @@ def reused_model(
             refuse(f"its {split} trials differ from this fold's")
     module = load_module(PredictionModule, checkpoint)
     meta = dict(module.hparams.get("meta") or {})
-    if meta.get("test_user") != user or meta.get("data_hash") != data_hash:
-        refuse(f"its checkpoint {checkpoint} is of fold {meta.get('test_user')!r} or other data")
+    if meta.get("held_out") != user or meta.get("data_hash") != data_hash:
+        refuse(f"its checkpoint {checkpoint} is of fold {meta.get('held_out')!r} or other data")
     return module, {**record.get("model_selection", {}), "reused": str(checkpoint)}

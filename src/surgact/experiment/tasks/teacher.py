@@ -121,8 +121,8 @@ def check_teacher_meta(
 
     if meta.get("task") != "recognition":
         refuse(f"a {meta.get('task')!r} checkpoint, not recognition")
-    if meta.get("test_user") != user:
-        refuse(f"it belongs to fold {meta.get('test_user')!r}, this is fold {user!r}")
+    if meta.get("held_out") != user:
+        refuse(f"it belongs to fold {meta.get('held_out')!r}, this is fold {user!r}")
     if list(meta.get("features", [])) != list(cfg.features.parts):
         refuse(f"trained on features {meta.get('features')}, this run reads {cfg.features.parts}")
     if meta.get("data_hash") != data_hash:
