@@ -350,6 +350,30 @@ def test_plain_fold_names_pass() -> None:
         assert RunFolder("/r").fold_record(fold) == Path(f"/r/folds/fold_{fold}.json")
 
 
+def test_records_with_the_old_fold_key_are_refused_in_one_line(tmp_path: Path) -> None:
+    """A fold record or a checkpoint written before the fold key was held_out is refused,
+    naming the new key; a record with held_out is read."""
+    import torch
+
+    from surgact.experiment.checkpoints import read_checkpoint
+    from surgact.experiment.run_folder import OLD_FOLD_KEY
+
+    folder = RunFolder(tmp_path / "run")
+    folder.write_fold("B", {OLD_FOLD_KEY: "B", "metrics": {"acc": 1.0}})
+    with pytest.raises(DataError, match="now 'held_out'") as refused:
+        folder.read_fold("B")
+    assert len(str(refused.value).splitlines()) == 1
+    folder.write_fold("C", {"held_out": "C", "metrics": {"acc": 1.0}})
+    assert folder.read_fold("C")["held_out"] == "C"
+    checkpoint = tmp_path / "old.ckpt"
+    meta = {"task": "recognition", OLD_FOLD_KEY: "B"}
+    torch.save({"state_dict": {}, "hyper_parameters": {"meta": meta}}, checkpoint)
+    with pytest.raises(DataError, match="checkpoint meta .*now 'held_out'"):
+        read_checkpoint(checkpoint)
+    torch.save({"state_dict": {}, "hyper_parameters": {"meta": {"held_out": "B"}}}, checkpoint)
+    assert read_checkpoint(checkpoint)["hyper_parameters"]["meta"] == {"held_out": "B"}
+
+
 @pytest.mark.parametrize(
     "target",
     [

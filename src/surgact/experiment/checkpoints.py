@@ -29,6 +29,7 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from surgact.config import saved_settings_problems, saved_window_problem
 from surgact.errors import ConfigError, DataError
+from surgact.experiment.run_folder import OLD_FOLD_KEY, old_fold_key
 from surgact.utils.registry import NETWORKS, module_class
 
 if TYPE_CHECKING:
@@ -95,6 +96,9 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     window = saved_window_problem(state["hyper_parameters"])
     if window:  # every reader sizes its buffers by the window
         raise DataError(path, window)
+    meta = state["hyper_parameters"].get("meta")
+    if isinstance(meta, Mapping) and OLD_FOLD_KEY in meta:
+        raise DataError(path, old_fold_key("checkpoint meta"))
     return dict(state)
 
 

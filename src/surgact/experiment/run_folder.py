@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, StringConstraints
 from surgact.config import NAME
 from surgact.errors import ConfigError, DataError
 from surgact.utils.files import (
+    check_schema,
     check_tree,
     clean_temporaries,
     find,
@@ -48,6 +49,10 @@ LAST = "last.ckpt"
 # Entries only a surgact run writes at the top of its folder (a folder holding none of them and
 # something else is not a run folder).
 OWN_ENTRIES = (RESULTS, FOLDS, HYDRA, LOG)
+
+# The fold key's name before it was held_out; a record or checkpoint meta that still holds it is
+# refused (no older run folder is read).
+OLD_FOLD_KEY = "test_user"  # old-key
 
 FoldName = Annotated[str, StringConstraints(pattern=NAME.pattern)]
 Metric = float | None  # NaN is written as null
@@ -128,6 +133,14 @@ class Results(_Record):
     causality: str | None = None
     task: str | None = None
     features: str | None = None
+
+
+def old_fold_key(what: str) -> str:
+    """The refusal of a record that names the fold key by its old name."""
+    return (
+        f"{what} of an older surgact: its fold key is {OLD_FOLD_KEY!r}, now 'held_out'; "  # old-key
+        "rerun the fold (old run folders are not read)"
+    )
 
 
 def fold_name(fold: Any, where: str = "--fold") -> str:
@@ -289,7 +302,10 @@ class RunFolder:
         return self.read_fold_file(self.fold_record(fold))
 
     def read_fold_file(self, path: Path) -> dict[str, Any]:
-        record = read_json(path, "fold result", FoldRecord, root=self.root)
+        record = read_json(path, "fold result", root=self.root)
+        if isinstance(record, dict) and OLD_FOLD_KEY in record:
+            raise DataError(path, old_fold_key("fold result"))
+        check_schema(record, FoldRecord, path, "fold result")
         filed_as = self.fold_of(path)
         if str(record["held_out"]) != filed_as:
             raise DataError(

@@ -500,8 +500,13 @@ def build_report(root: str | Path | Sequence[str | Path]) -> Report:
 
 # ----- for notebooks -----------------------------------------------------------------------------
 def fold_result(report: Report, key: RowKey, seed: int, fold: str) -> dict[str, Any]:
-    """The full fold JSON of a cell (predictions included)."""
-    return read_json(report.rows[key].paths[(seed, fold)], "fold result")
+    """The full fold JSON of a cell (predictions included; a cell of a results.json only: that
+    file)."""
+    row = report.rows[key]
+    folder = row.records.get((seed, fold))
+    if folder is not None:
+        return folder.read_fold(fold)
+    return read_json(row.paths[(seed, fold)], "fold result")
 
 
 def user_skills(config: dict[str, Any]) -> dict[str, str]:
