@@ -45,10 +45,10 @@ objective: acc
 # different models (e.g. model=recognition and model=recognition_stream) never share a folder.
 hydra:
   run:
-    dir: outputs/${task.name}/${data.name}/${oc.select:data.task,tasks}/${hydra:runtime.choices.model}/${features.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/${task.name}/${data.name}/${oc.select:data.surgical_task,tasks}/${hydra:runtime.choices.model}/${features.name}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra.job.num}_${task.name}_${oc.select:data.task,tasks}_${hydra:runtime.choices.model}_${features.name}
+    subdir: ${hydra.job.num}_${task.name}_${oc.select:data.surgical_task,tasks}_${hydra:runtime.choices.model}_${features.name}
   job:
     chdir: false
   # Hydra's record (.hydra/) and train.log are written by surgact.experiment.output.claim once

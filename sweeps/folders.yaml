@@ -1,6 +1,6 @@
 # @package _global_
 # The one folder scheme of every sweep (each sweep lists `- folders` in its defaults):
-#   multirun/<tree>/<data.name>/<data.task>/<fold_protocol>/<model option>/<features>/
+#   multirun/<tree>/<data.name>/<data.surgical_task>/<fold_protocol>/<model option>/<features>/
 #     [<axes>/]seed_<seed>/
 # <tree> is hydra.job.name, which each sweep sets (sweeps that share a tree share their folders,
 # e.g. Tables II and III); a sweep with axes of its own (the observed-gesture source, the
@@ -13,5 +13,5 @@ hydra:
   job:
     name: ???
   sweep:
-    dir: multirun/${hydra.job.name}/${data.name}/${oc.select:data.task,tasks}/${fold_protocol}/${hydra.runtime.choices.model}
+    dir: multirun/${hydra.job.name}/${data.name}/${oc.select:data.surgical_task,tasks}/${fold_protocol}/${hydra.runtime.choices.model}
     subdir: ${features.name}/seed_${seed}

@@ -3,7 +3,7 @@
 # beyond the label's 0.2 s block) and null (the whole trial), K14 and K14+C, the online
 # hysteresis decoder scored beside the raw labels (k = 30, 967 ms more). One job = one
 # (features, future), all 8 LOUO folds, into
-#   multirun/latency_curve/<data.name>/<data.task>/<fold_protocol>/recognition_offline/<features>/future_<future>/seed_<seed>/
+#   multirun/latency_curve/<data.name>/<data.surgical_task>/<fold_protocol>/recognition_offline/<features>/future_<future>/seed_<seed>/
 #   python train.py -m --config-dir sweeps --config-name latency_curve
 defaults:
   - train

@@ -1,6 +1,6 @@
 # Table I of the paper: gesture recognition, the 14 feature-group rows of the ablation.
 # One job = one row; each job runs all 8 LOUO folds (fold=all) into
-#   multirun/recognition/<data.name>/<data.task>/<fold_protocol>/recognition/<features>/seed_<seed>/
+#   multirun/recognition/<data.name>/<data.surgical_task>/<fold_protocol>/recognition/<features>/seed_<seed>/
 # A fixed folder, so re-running the same command resumes: finished (row, fold) cells are reused.
 #   python train.py -m --config-dir sweeps --config-name table1_recognition
 # Multi-seed: append seed=0,1,2. Real data: append data=jigsaws data.root=... (see README.md).

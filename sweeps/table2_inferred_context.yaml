@@ -1,7 +1,7 @@
 # Table II / III rows with the inferred context (ci) in place of the annotated C, next to their
 # oracle rows (sweeps/table2_prediction.yaml), x the observed-gesture source. One job = one
 # (row, source), all 8 LOUO folds, into the same tree as Table II:
-#   multirun/prediction/<data.name>/<data.task>/<fold_protocol>/prediction/<features>/<gestures>/seed_<seed>/
+#   multirun/prediction/<data.name>/<data.surgical_task>/<fold_protocol>/prediction/<features>/<gestures>/seed_<seed>/
 #   python train.py -m --config-dir sweeps --config-name table2_inferred_context
 defaults:
   - train

@@ -5,7 +5,7 @@
 #   python train.py -m --config-dir sweeps --config-name tune_recognition
 #   ... fold=B                  # tune for one test fold only (see sweeps/README.md)
 #   ... hydra.sweeper.n_trials=50 objective=val_edit
-# Results: multirun/tune/<data>/<data.task>/<fold_protocol>/recognition/<features>/<time>/, best trial in
+# Results: multirun/tune/<data>/<data.surgical_task>/<fold_protocol>/recognition/<features>/<time>/, best trial in
 # optimization_results.yaml there.
 defaults:
   - train
@@ -22,7 +22,7 @@ hydra:
   sweep:
     # the scheme of sweeps/folders.yaml (tree: hydra.job.name) with the study's start time: the
     # study is in memory, so a re-run starts a new one beside the old
-    dir: multirun/${hydra.job.name}/${data.name}/${oc.select:data.task,tasks}/${fold_protocol}/${hydra.runtime.choices.model}/${features.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: multirun/${hydra.job.name}/${data.name}/${oc.select:data.surgical_task,tasks}/${fold_protocol}/${hydra.runtime.choices.model}/${features.name}/${now:%Y-%m-%d_%H-%M-%S}
     subdir: trial_${hydra.job.num}
   sweeper:
     direction: maximize

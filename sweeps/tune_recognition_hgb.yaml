@@ -18,7 +18,7 @@ hydra:
   sweep:
     # the scheme of sweeps/folders.yaml (tree: hydra.job.name) with the study's start time: the
     # study is in memory, so a re-run starts a new one beside the old
-    dir: multirun/${hydra.job.name}/${data.name}/${oc.select:data.task,tasks}/${fold_protocol}/${hydra.runtime.choices.model}/${features.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: multirun/${hydra.job.name}/${data.name}/${oc.select:data.surgical_task,tasks}/${fold_protocol}/${hydra.runtime.choices.model}/${features.name}/${now:%Y-%m-%d_%H-%M-%S}
     subdir: trial_${hydra.job.num}
   sweeper:
     direction: maximize

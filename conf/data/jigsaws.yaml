@@ -5,7 +5,7 @@ root: ???
 compass_root: null
 # Suturing | Needle_Passing | Knot_Tying: classes and COMPASS states follow it
 # (surgact.data.jigsaws_tasks, the one per-task table).
-task: Suturing
+surgical_task: Suturing
 # Roots of released video-feature files, one per modality (null: not available).
 video:
   vres: null
@@ -19,7 +19,7 @@ vspatial_splits: null
 video_tolerance: 5
 # Gesture ids of the classes; default: the task's (Suturing G1-G6, G8-G11). A gesture of the data
 # missing here is refused before training, naming every file that has it.
-classes: ${surgact_task:${data.task},classes}
+classes: ${surgact_task:${data.surgical_task},classes}
 # Folder caching the parsed kinematics (one .npy per trial, keyed by the file's content) to
 # skip re-parsing the text files on every load; null parses every time. Never changes results.
 cache_dir: null
@@ -33,7 +33,7 @@ errors_root: null
 source:
   _target_: surgact.data.jigsaws.JigsawsSource
   root: ${data.root}
-  task: ${data.task}
+  surgical_task: ${data.surgical_task}
   compass_root: ${data.compass_root}
   video: ${data.video}
   video_tolerance: ${data.video_tolerance}

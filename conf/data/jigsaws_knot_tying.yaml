@@ -4,4 +4,4 @@ defaults:
   - jigsaws
   - _self_
 
-task: Knot_Tying
+surgical_task: Knot_Tying

@@ -4,4 +4,4 @@ defaults:
   - jigsaws
   - _self_
 
-task: Needle_Passing
+surgical_task: Needle_Passing

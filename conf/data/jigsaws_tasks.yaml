@@ -3,13 +3,13 @@
 name: jigsaws_tasks
 root: ???
 compass_root: null
-tasks: [Suturing, Needle_Passing, Knot_Tying]
+surgical_tasks: [Suturing, Needle_Passing, Knot_Tying]
 # Gesture ids: the union of the tasks' classes (the gesture vocabularies differ between tasks).
-classes: ${surgact_task:${data.tasks},classes}
+classes: ${surgact_task:${data.surgical_tasks},classes}
 cache_dir: null
 source:
   _target_: surgact.data.multitask.MultiTaskSource
-  tasks: ${data.tasks}
+  surgical_tasks: ${data.surgical_tasks}
   per_task:
     _target_: surgact.data.jigsaws.JigsawsSource
     _partial_: true

@@ -2,15 +2,15 @@
 name: synthetic
 # Suturing | Needle_Passing | Knot_Tying: the generated grammar (classes, gesture order, context
 # states) and users follow the task (surgact.data.jigsaws_tasks).
-task: Suturing
+surgical_task: Suturing
 # Gesture ids of the task's classes (default: the task's; Suturing G1-G6, G8-G11).
-classes: ${surgact_task:${data.task},classes}
+classes: ${surgact_task:${data.surgical_task},classes}
 source:
   _target_: surgact.data.synthetic.SyntheticSource
   seed: 0
-  task: ${data.task}
+  surgical_task: ${data.surgical_task}
   # The task's users (Needle_Passing has no user G); any distinct letters work.
-  users: ${surgact_task:${data.task},users}
+  users: ${surgact_task:${data.surgical_task},users}
   trials_per_user: [4, 5]
   mean_duration_s: 50.0
   # Scales noise and user-style variation: higher is harder.

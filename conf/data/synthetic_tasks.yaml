@@ -1,12 +1,12 @@
 # The embedded dataset with several tasks at once (for fold_protocol=loto: test on one task, train
 # on the others): one SyntheticSource per task, each with its task's users and grammar.
 name: synthetic_tasks
-tasks: [Suturing, Needle_Passing, Knot_Tying]
+surgical_tasks: [Suturing, Needle_Passing, Knot_Tying]
 # Gesture ids: the union of the tasks' classes (the gesture vocabularies differ between tasks).
-classes: ${surgact_task:${data.tasks},classes}
+classes: ${surgact_task:${data.surgical_tasks},classes}
 source:
   _target_: surgact.data.multitask.MultiTaskSource
-  tasks: ${data.tasks}
+  surgical_tasks: ${data.surgical_tasks}
   per_task:
     _target_: surgact.data.synthetic.SyntheticSource
     _partial_: true

@@ -230,7 +230,7 @@ class Names:
 class Data:
     video_tolerance: int = setting(ge=0)
     classes: list[int] = setting(ge=1, unique=True)  # gesture ids: [1, 2], not [G1, G2]
-    task: str = setting()  # its choices: surgact.data.jigsaws_tasks (the preflight)
+    surgical_task: str = setting()  # its choices: surgact.data.jigsaws_tasks (the preflight)
 
 
 class Bounds(dict):

@@ -355,7 +355,9 @@ def test_evaluate_writes_beside_the_training_layout_by_default() -> None:
         Path("outputs/recognition/synthetic/Suturing/recognition_stream/k14/t"),
         {"config": config, "folds": ["B"]},
     )
-    cfg = data_config(run, ["data=synthetic", "data.task=Needle_Passing", "data.classes=[1,2]"])
+    cfg = data_config(
+        run, ["data=synthetic", "data.surgical_task=Needle_Passing", "data.classes=[1,2]"]
+    )
     parts = default_out(run, cfg).parts
     assert parts[:7] == (
         "outputs",

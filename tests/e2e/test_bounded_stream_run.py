@@ -177,7 +177,7 @@ def test_bench_latency_times_the_block_step_and_the_api(mini_run: Path, tmp_path
 def test_a_bounded_run_streams_on_the_synthetic_tasks(task: str, tmp_path: Path) -> None:
     run = _train(
         tmp_path / "run",
-        f"data.task={task}",
+        f"data.surgical_task={task}",
         "++data.source.users=BCD",
         "++data.source.trials_per_user=[2,2]",
         "++data.source.mean_duration_s=10",

@@ -48,7 +48,7 @@ KEYS = [
     "model.net.n_heads",
     "model.net.dropout",
     "threads",
-    "data.task",
+    "data.surgical_task",
 ]
 VALUES = st.one_of(
     st.sampled_from(

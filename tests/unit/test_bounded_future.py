@@ -106,7 +106,7 @@ def test_every_ensemble_member_gets_the_bound():
 def test_a_bounded_future_run_trains_on_every_task_and_is_labelled(task, tmp_path):
     results = offline_run(
         tmp_path,
-        f"data.task={task}",
+        f"data.surgical_task={task}",
         "data.source.users=BCD",
         "trainer.max_epochs=2",
         "model.net.frame_step=3",

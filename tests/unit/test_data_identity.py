@@ -48,7 +48,7 @@ def _file_as(root: Path, trial: str, name: str, rewrite=None) -> None:
 )
 def test_a_trial_name_outside_ascii_is_refused_naming_the_file(mini_copy: Path, name) -> None:
     _file_as(mini_copy, "Suturing_C005", name)
-    source = JigsawsSource(str(mini_copy / "JIGSAWS"), task="Suturing")
+    source = JigsawsSource(str(mini_copy / "JIGSAWS"), surgical_task="Suturing")
     with pytest.raises(DataError) as error:
         source.load(("kinematics",))
     message = str(error.value)
@@ -60,7 +60,7 @@ def test_a_trial_name_outside_ascii_is_refused_naming_the_file(mini_copy: Path, 
 def test_a_stray_file_is_still_only_ignored(mini_copy: Path) -> None:
     (mini_copy / TRS / "notes.txt").write_text("not a trial\n")
     with pytest.warns(UserWarning, match="not a Suturing trial name, ignored"):
-        names = JigsawsSource(str(mini_copy / "JIGSAWS"), task="Suturing").trial_names()
+        names = JigsawsSource(str(mini_copy / "JIGSAWS"), surgical_task="Suturing").trial_names()
     assert "notes" not in names
 
 
@@ -93,7 +93,9 @@ def _reprint(text: str, digits: int) -> str:
 )
 def test_a_near_copy_under_another_users_name_is_a_leak(mini_copy: Path, rewrite, kind) -> None:
     _file_as(mini_copy, "Suturing_B001", "Suturing_D001", rewrite)
-    trials = JigsawsSource(str(mini_copy / "JIGSAWS"), task="Suturing").load(("kinematics",))
+    trials = JigsawsSource(str(mini_copy / "JIGSAWS"), surgical_task="Suturing").load(
+        ("kinematics",)
+    )
     with pytest.raises(DataError, match=r"Suturing_B001.txt = .*Suturing_D001.txt") as error:
         refuse_duplicate_recordings(trials)
     assert "identical kinematics under different trial names" in str(error.value), kind

@@ -273,7 +273,7 @@ def test_other_tasks_and_models_take_kgeo(tmp_path, task, overrides):
         tmp_path,
         [
             *overrides,
-            f"data.task={task}",
+            f"data.surgical_task={task}",
             "trainer.max_epochs=1",
             "++data.source.users=BCD",
             "++data.source.trials_per_user=[2,2]",

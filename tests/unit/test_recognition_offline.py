@@ -177,7 +177,7 @@ def test_an_offline_run_cannot_be_streamed_or_exported(trained, tmp_path, capsys
 def test_every_jigsaws_task_trains(task, tmp_path):
     results = offline_run(
         tmp_path,
-        f"data.task={task}",
+        f"data.surgical_task={task}",
         "data.source.users=BCD",
         "trainer.max_epochs=2",
         "model.net.frame_step=2",

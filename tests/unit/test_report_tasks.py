@@ -37,7 +37,7 @@ def write_cell(
 
 
 def test_rows_are_grouped_by_task_and_protocol(tmp_path: Path) -> None:
-    for user in "BCDEFGHI":  # an old result: no data.task, no fold_protocol
+    for user in "BCDEFGHI":  # an old result: no data.surgical_task, no fold_protocol
         write_cell(tmp_path, None, None, user, 80.0)
     for user in "BCDEFHI":  # Needle_Passing LOUO: its 7 users are a full row
         write_cell(tmp_path, "Needle_Passing", "louo", user, 60.0)

@@ -105,7 +105,7 @@ SCHEMED = sorted(p.stem for p in SWEEPS.glob("*.yaml") if p.stem not in ("folder
 
 @pytest.mark.parametrize("name", SCHEMED)
 def test_every_sweep_files_its_jobs_under_the_one_scheme(name: str) -> None:
-    """multirun/<tree>/<data.name>/<data.task>/<fold_protocol>/<model option>/<features>/...: the
+    """multirun/<tree>/<data.name>/<data.surgical_task>/<fold_protocol>/<model option>/<features>/...: the
     model option named by the job's own choice (a sweep over models never mixes them)."""
     import surgact  # noqa: F401  (registers the per-task resolver, as train.py does)
 
@@ -121,7 +121,7 @@ def test_every_sweep_files_its_jobs_under_the_one_scheme(name: str) -> None:
         model = cfg.hydra.runtime.choices.model
         assert parts[:5] == [
             cfg.data.name,
-            cfg.data.task,
+            cfg.data.surgical_task,
             cfg.fold_protocol,
             model,
             cfg.features.name,
@@ -136,7 +136,7 @@ def test_table1_tasks_shares_the_suturing_cells_of_table1() -> None:
     suturing = [
         job
         for job in job_overrides("table1_tasks")
-        if "data.task=Suturing" in job and "model=recognition" in job
+        if "data.surgical_task=Suturing" in job and "model=recognition" in job
     ]
     assert len(suturing) == 4
     for job in suturing:
@@ -335,8 +335,8 @@ def test_table1_tasks_sweeps_every_task_and_the_baseline() -> None:
 
     configs = jobs("table1_tasks")
     assert len(configs) == 3 * 2 * 4
-    assert {c.data.task for c in configs} == {"Suturing", "Needle_Passing", "Knot_Tying"}
-    knots = [c for c in configs if c.data.task == "Knot_Tying"]
+    assert {c.data.surgical_task for c in configs} == {"Suturing", "Needle_Passing", "Knot_Tying"}
+    knots = [c for c in configs if c.data.surgical_task == "Knot_Tying"]
     assert all(list(c.data.classes) == [1, 11, 12, 13, 14, 15] for c in knots)
     dirs = {job_dir(c) for c in configs}
     assert len(dirs) == len(configs)  # one folder per (task, model, row): resume never clashes

@@ -35,9 +35,13 @@ def test_table_holds_the_release_facts() -> None:
     ("overrides", "task", "classes"),
     [
         (["data=synthetic"], "Suturing", [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]),
-        (["data=synthetic", "data.task=Knot_Tying"], "Knot_Tying", [1, 11, 12, 13, 14, 15]),
         (
-            ["data=jigsaws", "data.root=x", "data.task=Needle_Passing"],
+            ["data=synthetic", "data.surgical_task=Knot_Tying"],
+            "Knot_Tying",
+            [1, 11, 12, 13, 14, 15],
+        ),
+        (
+            ["data=jigsaws", "data.root=x", "data.surgical_task=Needle_Passing"],
             "Needle_Passing",
             [1, 2, 3, 4, 5, 6, 8, 9, 10, 11],
         ),
@@ -47,17 +51,21 @@ def test_table_holds_the_release_facts() -> None:
             "Needle_Passing",
             [1, 2, 3, 4, 5, 6, 8, 9, 10, 11],
         ),
-        (["data=synthetic", "data.task=Knot_Tying", "data.classes=[1,12]"], "Knot_Tying", [1, 12]),
+        (
+            ["data=synthetic", "data.surgical_task=Knot_Tying", "data.classes=[1,12]"],
+            "Knot_Tying",
+            [1, 12],
+        ),
     ],
 )
 def test_classes_follow_the_task(overrides: list[str], task: str, classes: list[int]) -> None:
     cfg = compose_cfg(*overrides)
-    assert cfg.data.task == task and cfg.data.source.task == task
+    assert cfg.data.surgical_task == task and cfg.data.source.surgical_task == task
     assert list(cfg.data.classes) == classes
 
 
 def test_synthetic_users_follow_the_task() -> None:
-    assert compose_cfg("data.task=Needle_Passing").data.source.users == "BCDEFHI"
+    assert compose_cfg("data.surgical_task=Needle_Passing").data.source.users == "BCDEFHI"
     assert compose_cfg().data.source.users == "BCDEFGHI"
 
 
@@ -80,10 +88,10 @@ def test_wrong_classes_name_every_file_and_gesture() -> None:
 @pytest.mark.parametrize("task", list(TASKS))
 def test_synthetic_generates_the_task_grammar(task: str) -> None:
     spec, grammar = TASKS[task], GRAMMARS[task]
-    source = SyntheticSource(task=task, users=spec.users[:4], trials_per_user=(2, 3))
+    source = SyntheticSource(surgical_task=task, users=spec.users[:4], trials_per_user=(2, 3))
     trials = source.load(("kinematics", "context"))
     assert {t.user for t in trials} == set(spec.users[:4])
-    assert all(t.name.startswith(f"{task}_") and t.task == task for t in trials)
+    assert all(t.name.startswith(f"{task}_") and t.surgical_task == task for t in trials)
     allowed = grammar.allowed_transitions()
     seen: set[int] = set()
     for t in trials:
@@ -102,11 +110,11 @@ def test_synthetic_generates_the_task_grammar(task: str) -> None:
 def test_synthetic_tasks_differ_and_suturing_keeps_its_settings() -> None:
     suturing = SyntheticSource()
     assert "task" not in suturing.settings()  # the v1 data hash of the default data
-    knots = SyntheticSource(task="Knot_Tying")
+    knots = SyntheticSource(surgical_task="Knot_Tying")
     assert knots.settings()["task"] == "Knot_Tying"
     assert knots.fingerprint() != suturing.fingerprint()
     with pytest.raises(ConfigError, match="synthetic dataset has"):
-        SyntheticSource(task="Peg_Transfer")
+        SyntheticSource(surgical_task="Peg_Transfer")
 
 
 def _write(path: Path, rows: list[str]) -> Path:
@@ -166,7 +174,9 @@ def test_knot_tying_loso_run_records_task_and_protocol(tmp_path: Path) -> None:
 
     from surgact.experiment.loop import run
 
-    cfg = _compose_run([*SMALL, "data.task=Knot_Tying", "fold_protocol=loso", "fold=2"], tmp_path)
+    cfg = _compose_run(
+        [*SMALL, "data.surgical_task=Knot_Tying", "fold_protocol=loso", "fold=2"], tmp_path
+    )
     results = run(cfg)
     assert results["fold_protocol"] == "loso" and results["folds"] == ["2"]
     assert results["config"]["data"]["task"] == "Knot_Tying"
@@ -181,7 +191,9 @@ def test_knot_tying_loso_run_records_task_and_protocol(tmp_path: Path) -> None:
 def test_a_wrong_class_list_fails_before_training(tmp_path: Path) -> None:
     from surgact.experiment.loop import run
 
-    cfg = _compose_run([*SMALL, "data.task=Knot_Tying", "data.classes=[1,12,13,14,15]"], tmp_path)
+    cfg = _compose_run(
+        [*SMALL, "data.surgical_task=Knot_Tying", "data.classes=[1,12,13,14,15]"], tmp_path
+    )
     with pytest.raises(ConfigError, match=r"lacks gesture\(s\) of the data: G11 in synthetic"):
         run(cfg)
     assert not (tmp_path / "folds").exists()
@@ -196,7 +208,9 @@ def test_multitask_source_and_shared_context() -> None:
         ["Suturing", "Knot_Tying"], partial(SyntheticSource, users="BC", trials_per_user=(2, 2))
     )
     trials = source.load(("kinematics", "context"))
-    assert sorted({t.task for t in trials}) == ["Knot_Tying", "Suturing"] and len(trials) == 8
+    assert (
+        sorted({t.surgical_task for t in trials}) == ["Knot_Tying", "Suturing"] and len(trials) == 8
+    )
     assert source.shared_context() == (
         "left_holding",
         "left_contact",
@@ -218,7 +232,7 @@ def test_leave_one_task_out_run(tmp_path: Path) -> None:
 
     overrides = [
         "data=synthetic_tasks",
-        "data.tasks=[Suturing,Needle_Passing]",
+        "data.surgical_tasks=[Suturing,Needle_Passing]",
         "+data.source.per_task.users=BCD",
         "data.source.per_task.trials_per_user=[2,2]",
         "data.source.per_task.mean_duration_s=20",
@@ -244,7 +258,7 @@ def test_context_recognizer_leave_one_task_out(tmp_path: Path) -> None:
 
     overrides = [
         "data=synthetic_tasks",
-        "data.tasks=[Suturing,Needle_Passing]",
+        "data.surgical_tasks=[Suturing,Needle_Passing]",
         "+data.source.per_task.users=BC",
         "data.source.per_task.trials_per_user=[2,2]",
         "data.source.per_task.mean_duration_s=20",

@@ -117,7 +117,7 @@ def check_trial(
     report.modalities["kin"] = "yes" if kin_path.is_file() else "-"
     cpath = None
     if source.compass_root is not None:
-        cpath = compass.context_path(source.compass_root, source.task, name)
+        cpath = compass.context_path(source.compass_root, source.surgical_task, name)
         report.modalities["ctx"] = "yes" if cpath.is_file() else "-"
     if not kin_path.is_file():
         if kin_path.exists():  # a FIFO, socket, device or folder: refused, never opened
@@ -139,7 +139,7 @@ def check_trial(
             if unknown:
                 report.problems.append(
                     f"{tr_path}: gesture(s) {[f'G{g}' for g in unknown]} are not classes of "
-                    f"{source.task} ({', '.join(f'G{c}' for c in classes)}; data.classes)"
+                    f"{source.surgical_task} ({', '.join(f'G{c}' for c in classes)}; data.classes)"
                 )
             if report.labeled < window:
                 report.problems.append(
@@ -161,7 +161,9 @@ def check_trial(
             report.problems.append(f"{cpath}: context file for trial {name} not found")
         elif report.frames is not None:
             try:
-                problems = compass.context_problems(cpath, report.frames, source.task, report.used)
+                problems = compass.context_problems(
+                    cpath, report.frames, source.surgical_task, report.used
+                )
                 report.problems += problems
                 if not problems:
                     rows, last = compass.context_rows(cpath)
@@ -181,7 +183,7 @@ def check_root(
     ``classes``: the gesture classes every transcript is checked against (default: the task's,
     ``surgact.data.jigsaws_tasks``).
     """
-    classes = task_spec(source.task).classes if classes is None else tuple(classes)
+    classes = task_spec(source.surgical_task).classes if classes is None else tuple(classes)
     source.require_root()
     notes: list[str] = []
     problems: list[str] = []
@@ -189,7 +191,7 @@ def check_root(
     kdir = source.kinematics_path("x").parent
     if not source.task_dir.is_dir():
         problems.append(
-            f"{source.task_dir}: task folder {source.task!r} not found in the data root"
+            f"{source.task_dir}: task folder {source.surgical_task!r} not found in the data root"
         )
         return DataReport([], notes, problems)
     if not tdir.is_dir():
@@ -205,19 +207,19 @@ def check_root(
         notes.append(f"{source.meta_path}: meta file not found (skill levels unknown)")
 
     def pattern(name: str) -> bool:
-        return trial_name_match(name, source.task) is not None
+        return trial_name_match(name, source.surgical_task) is not None
 
     names = sorted(p.stem for p in tdir.glob("*.txt") if pattern(p.stem))
     for path in sorted(tdir.glob("*.txt")):
         if misnamed_trial(path.stem):
             problems.append(
-                f"{path}: not an ASCII trial name (JIGSAWS names are {source.task}_<letter A-Z>"
+                f"{path}: not an ASCII trial name (JIGSAWS names are {source.surgical_task}_<letter A-Z>"
                 "<3 digits 0-9>); rename or remove the file"
             )
         elif not pattern(path.stem):
-            notes.append(f"{path}: not a {source.task} trial name (ignored)")
+            notes.append(f"{path}: not a {source.surgical_task} trial name (ignored)")
     if source.compass_root is not None:
-        cdir = compass.context_dir(source.compass_root, source.task)
+        cdir = compass.context_dir(source.compass_root, source.surgical_task)
         if not cdir.is_dir():
             problems.append(f"{cdir}: COMPASS context folder not found (check --compass-root)")
             source.compass_root = None
@@ -265,7 +267,7 @@ def _check_error_labels(
     frames match no transcript line is a problem; a trial without any label is named (task=errors
     leaves it out); a summary line counts the labels."""
     assert source.errors_root is not None
-    labels, found = read_error_labels(source.errors_root, source.task, collect=True)
+    labels, found = read_error_labels(source.errors_root, source.surgical_task, collect=True)
     problems += found
     lines = {}
     for t in usable:

@@ -1,6 +1,6 @@
 """``surgact evaluate``: score a finished recognition run's fold models on another data root.
 
-    surgact evaluate --run RUN [--out DIR] data=jigsaws data.root=... [data.task=...]
+    surgact evaluate --run RUN [--out DIR] data=jigsaws data.root=... [data.surgical_task=...]
 
 Nothing trains. Each fold model scores the trials of its own fold key in the new data (LOUO: the
 held-out user's trials), exactly as the run's offline evaluation scored its test trials (the
@@ -70,7 +70,7 @@ def recording_of(trial: Any) -> Recording:
 def default_out(run: Run, cfg: DictConfig) -> Path:
     """``outputs/evaluate/recognition/<data>/<surgical task>/<model>/<features>/<time>``, of the
     data evaluated on."""
-    surgical = str(cfg.data.get("task") or "tasks")
+    surgical = str(cfg.data.get("surgical_task") or "tasks")
     return (
         Path("outputs")
         / "evaluate"
@@ -196,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg.output_dir = str(out)
     folds = args.fold.split(",") if args.fold else None
     results = evaluate(run, cfg, out, folds)
-    where = f"{cfg.data.name} {cfg.data.get('task', '')}".strip()
+    where = f"{cfg.data.name} {cfg.data.get('surgical_task', '')}".strip()
     print(
         f"\nevaluate {run.path} ({model_label(run.model, run.causality)}) on {where} | "
         f"{run.config['features']['name']} | {len(results['per_fold'])} fold(s)"

@@ -130,7 +130,7 @@ class FoldDataModule(L.LightningDataModule):
         self.fold: Fold = make_fold(trials, held_out, val, protocol)
         self._trials = {t.name: t for t in trials}
         # one context index space for every trial of the data (all of its tasks)
-        self.context_classes = compass.context_classes(sorted({t.task for t in trials}))
+        self.context_classes = compass.context_classes(sorted({t.surgical_task for t in trials}))
         self.scaler: StandardScaler | None = None
         self.test_trials: list[TestTrial] = []
         self.val_trials: list[TestTrial] = []

@@ -95,7 +95,7 @@ def _block(trial: Trial, part: str) -> np.ndarray:
                 f"feature 'ci' requested but {trial.name} has no inferred context (the fold "
                 "runner fills it with the fold's context recognizer)"
             )
-        return context_one_hot(trial.inferred_context, context_classes([trial.task]))
+        return context_one_hot(trial.inferred_context, context_classes([trial.surgical_task]))
     if part not in trial.video:
         raise ConfigError(f"feature '{part}' requested but {trial.name} has no {part}")
     return trial.video[part]
@@ -114,7 +114,7 @@ def categorical_columns(trial: Trial, parts: Sequence[str]) -> np.ndarray:
         if part == GESTURE_PART:
             continue
         width = (
-            sum(len(c) for c in context_classes([trial.task]))
+            sum(len(c) for c in context_classes([trial.surgical_task]))
             if part == INFERRED_CONTEXT_PART
             else _block(trial, part).shape[1]
         )

@@ -25,7 +25,7 @@ VAL_STRATEGIES = ("trial", "user", "none")
 PROTOCOLS: dict[str, Callable[[Trial], str]] = {
     "louo": lambda t: t.user,
     "loso": lambda t: t.supertrial,
-    "loto": lambda t: t.task,
+    "loto": lambda t: t.surgical_task,
 }
 _WHAT = {"louo": "user", "loso": "trial number", "loto": "task"}
 
@@ -102,7 +102,7 @@ def make_fold(
     if val == "trial":
         groups: dict[tuple[str, str], list[str]] = {}
         for t in rest:
-            groups.setdefault((t.task, t.user), []).append(t.name)
+            groups.setdefault((t.surgical_task, t.user), []).append(t.name)
         val_names = [sorted(n)[-1] for n in groups.values() if len(n) >= 2]
         if not val_names and len(keys) >= 3:
             warnings.warn(

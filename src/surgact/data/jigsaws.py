@@ -74,7 +74,7 @@ class JigsawsSource:
     def __init__(
         self,
         root: str,
-        task: str = "Suturing",
+        surgical_task: str = "Suturing",
         compass_root: str | None = None,
         video: dict[str, str | None] | None = None,
         video_tolerance: int = 5,
@@ -87,7 +87,7 @@ class JigsawsSource:
         self.errors_root = None if errors_root is None else Path(errors_root)
         self.excluded = _excluded(exclude)
         self.vspatial_splits = _check_splits(vspatial_splits)
-        self.task = task_spec(task).name
+        self.surgical_task = task_spec(surgical_task).name
         self.compass_root = None if compass_root is None else Path(compass_root)
         self.video = dict(video or {})
         self.video_tolerance = video_tolerance
@@ -103,7 +103,7 @@ class JigsawsSource:
     # -- layout ---------------------------------------------------------------------------
     @property
     def task_dir(self) -> Path:
-        return self.root / self.task
+        return self.root / self.surgical_task
 
     def kinematics_path(self, name: str) -> Path:
         return self.task_dir / "kinematics" / "AllGestures" / f"{name}.txt"
@@ -113,7 +113,7 @@ class JigsawsSource:
 
     @property
     def meta_path(self) -> Path:
-        return self.task_dir / f"meta_file_{self.task}.txt"
+        return self.task_dir / f"meta_file_{self.surgical_task}.txt"
 
     def _check_modalities(self, modalities: Collection[str]) -> list[str]:
         mods = list(dict.fromkeys(modalities))
@@ -126,7 +126,7 @@ class JigsawsSource:
                     "feature c needs data.compass_root (the COMPASS folder containing "
                     "Datasets/dV); it is not set"
                 )
-            cdir = compass.context_dir(self.compass_root, self.task)
+            cdir = compass.context_dir(self.compass_root, self.surgical_task)
             if Path(self.compass_root).is_file():
                 raise DataError(
                     self.compass_root, "COMPASS root is a file, not a folder (data.compass_root)"
@@ -137,11 +137,11 @@ class JigsawsSource:
             if self.errors_root is None:
                 raise ConfigError(
                     "task=errors needs data.errors_root (the folder holding "
-                    f"{self.task}/error_*_G<k>.csv); it is not set"
+                    f"{self.surgical_task}/error_*_G<k>.csv); it is not set"
                 )
-            if not (self.errors_root / self.task).is_dir():
+            if not (self.errors_root / self.surgical_task).is_dir():
                 raise DataError(
-                    self.errors_root / self.task,
+                    self.errors_root / self.surgical_task,
                     "error-label folder not found (check data.errors_root)",
                 )
         for m in mods:
@@ -163,20 +163,22 @@ class JigsawsSource:
         """Names of the usable trials (transcript and kinematics present), sorted."""
         self.require_root()
         if not self.task_dir.is_dir():
-            raise DataError(self.task_dir, f"task folder {self.task!r} not found in the data root")
+            raise DataError(
+                self.task_dir, f"task folder {self.surgical_task!r} not found in the data root"
+            )
         tdir = self.task_dir / "transcriptions"
         if not tdir.is_dir():
             raise DataError(tdir, "transcriptions folder not found")
         names: list[str] = []
         for path in sorted(tdir.glob("*.txt")):
-            if trial_name_match(path.stem, self.task) is None:
+            if trial_name_match(path.stem, self.surgical_task) is None:
                 if misnamed_trial(path.stem):  # e.g. Suturing_C + Arabic-Indic digits
                     raise DataError(
                         path,
-                        f"not an ASCII trial name: JIGSAWS names are {self.task}_<letter A-Z>"
+                        f"not an ASCII trial name: JIGSAWS names are {self.surgical_task}_<letter A-Z>"
                         "<3 digits 0-9>; rename or remove the file",
                     )
-                self._warn_once(f"{path}: not a {self.task} trial name, ignored")
+                self._warn_once(f"{path}: not a {self.surgical_task} trial name, ignored")
                 continue
             kin = self.kinematics_path(path.stem)
             if kin.exists():  # a FIFO, socket or device in place of a file: refused
@@ -192,7 +194,7 @@ class JigsawsSource:
         unknown = sorted(set(self.excluded) - set(names))
         if unknown:
             raise ConfigError(
-                f"data.exclude: {unknown} are not usable {self.task} trials of {tdir}"
+                f"data.exclude: {unknown} are not usable {self.surgical_task} trials of {tdir}"
             )
         names = [n for n in names if n not in self.excluded]
         if not names:
@@ -257,7 +259,7 @@ class JigsawsSource:
             )
             trial = Trial(
                 name=name,
-                user=trial_name_match(name, self.task)["user"],  # type: ignore[index]
+                user=trial_name_match(name, self.surgical_task)["user"],  # type: ignore[index]
                 kinematics=kin,
                 gestures=read_transcript(tr_path, kin.shape[0]),
                 skill=meta[name][0] if name in meta else None,
@@ -267,17 +269,17 @@ class JigsawsSource:
                 trial.sources["meta"] = str(self.meta_path)
             if "context" in mods:
                 assert self.compass_root is not None
-                cpath = compass.context_path(self.compass_root, self.task, name)
+                cpath = compass.context_path(self.compass_root, self.surgical_task, name)
                 if not cpath.is_file():
                     raise DataError(cpath, f"context file for trial {name} not found")
                 trial.context = compass.read_context(
-                    cpath, trial.n_frames, self.task, trial.used_frames
+                    cpath, trial.n_frames, self.surgical_task, trial.used_frames
                 )
                 trial.sources["context"] = str(cpath)
             trials.append(trial)
         if "errors" in mods:
             assert self.errors_root is not None
-            labels, _ = read_error_labels(self.errors_root, self.task)
+            labels, _ = read_error_labels(self.errors_root, self.surgical_task)
             # labels of a trial skipped above (excluded, or a transcript without kinematics)
             skipped = {s.trial for s in labels if s.trial not in names}
             skipped = {
@@ -286,7 +288,7 @@ class JigsawsSource:
             attach_error_labels(trials, [s for s in labels if s.trial not in skipped])
             for trial in trials:
                 if trial.error_labels is not None:
-                    trial.sources["errors"] = str(self.errors_root / self.task)
+                    trial.sources["errors"] = str(self.errors_root / self.surgical_task)
         for m in mods:
             if m in VIDEO_MODALITIES:
                 from surgact.data.video import attach_video
@@ -308,10 +310,10 @@ class JigsawsSource:
             files += [self.kinematics_path(name), self.transcript_path(name)]
             if "context" in mods:
                 assert self.compass_root is not None
-                files.append(compass.context_path(self.compass_root, self.task, name))
+                files.append(compass.context_path(self.compass_root, self.surgical_task, name))
         if "errors" in mods:
             assert self.errors_root is not None
-            files += label_files(self.errors_root, self.task)
+            files += label_files(self.errors_root, self.surgical_task)
         if os.path.lexists(self.meta_path):  # a FIFO or folder there: refused when read
             files.append(self.meta_path)
         return files

@@ -2,7 +2,7 @@
 
 Every task-dependent fact lives here; the parsers (``jigsaws_format``, ``compass``), the sources
 (``jigsaws``, ``synthetic``), ``check-data`` and the data configs (``data.classes`` defaults to
-``${surgact_task:${data.task},classes}``) read it.
+``${surgact_task:${data.surgical_task},classes}``) read it.
 
 Sources of the facts:
 - Gestures per task: the JIGSAWS release (Gao et al., M2CAI 2014, gesture vocabulary table; the
@@ -116,7 +116,7 @@ def task_spec(task: str) -> TaskSpec:
     try:
         return TASKS[str(task)]
     except KeyError:
-        problem = f"data.task={task!r}: not a JIGSAWS task; choose one of {list(TASKS)}"
+        problem = f"data.surgical_task={task!r}: not a JIGSAWS task; choose one of {list(TASKS)}"
         raise ConfigError(problem) from None
 
 

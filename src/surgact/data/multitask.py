@@ -31,16 +31,16 @@ class MultiTaskSource:
         per_task: called as ``per_task(task=<name>)`` to build each task's source.
     """
 
-    def __init__(self, tasks: Sequence[str], per_task: Callable[..., Any]) -> None:
-        tasks = [task_spec(t).name for t in tasks]
-        if len(set(tasks)) != len(tasks) or not tasks:
-            raise ConfigError(f"data.tasks={tasks}: give distinct JIGSAWS tasks")
-        self.tasks = tasks
-        self.sources = {t: per_task(task=t) for t in tasks}
+    def __init__(self, surgical_tasks: Sequence[str], per_task: Callable[..., Any]) -> None:
+        surgical_tasks = [task_spec(t).name for t in surgical_tasks]
+        if len(set(surgical_tasks)) != len(surgical_tasks) or not surgical_tasks:
+            raise ConfigError(f"data.surgical_tasks={surgical_tasks}: give distinct JIGSAWS tasks")
+        self.surgical_tasks = surgical_tasks
+        self.sources = {t: per_task(surgical_task=t) for t in surgical_tasks}
 
     def shared_context(self) -> tuple[str, ...]:
         """Context variables with one meaning in every task (the shared LOTO label space)."""
-        names = [task_spec(t).context_names for t in self.tasks]
+        names = [task_spec(t).context_names for t in self.surgical_tasks]
         return tuple(n for i, n in enumerate(names[0]) if all(m[i] == n for m in names))
 
     def fold_modalities(self, modalities: Collection[str]) -> list[str]:
@@ -61,6 +61,6 @@ class MultiTaskSource:
     def fingerprint(self, modalities: Collection[str]) -> str:
         """sha256 over the tasks and each task source's fingerprint."""
         digest = hashlib.sha256()
-        for task, source in self.sources.items():
-            digest.update(f"{task}\0{source.fingerprint(modalities)}\0".encode())
+        for surgical_task, source in self.sources.items():
+            digest.update(f"{surgical_task}\0{source.fingerprint(modalities)}\0".encode())
         return digest.hexdigest()

@@ -181,7 +181,7 @@ class SequenceDataModule(FoldDataModule):
     def _width_of(self, part: str) -> int:
         first = next(iter(self._trials.values()))
         if part == INFERRED_CONTEXT_PART:  # one-hot over the task's states
-            return sum(len(c) for c in context_classes([first.task]))
+            return sum(len(c) for c in context_classes([first.surgical_task]))
         return int(first.video[part].shape[1])
 
     def build(

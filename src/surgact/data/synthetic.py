@@ -212,7 +212,7 @@ def _arm_block(pos: np.ndarray, rot: np.ndarray, grip: np.ndarray) -> np.ndarray
 class SyntheticSource:
     """Deterministic JIGSAWS-like trials of one task (the default dataset, no download needed).
 
-    ``task`` picks the grammar (``synthetic_grammar``: classes, gesture order, context states);
+    ``surgical_task`` picks the grammar (``synthetic_grammar``: classes, gesture order, context states);
     trials are named ``<task>_<user><NNN>``.
 
     ``difficulty`` scales every source of variability (user style, jitter, noise, context label
@@ -222,7 +222,7 @@ class SyntheticSource:
     def __init__(
         self,
         seed: int = 0,
-        task: str = "Suturing",
+        surgical_task: str = "Suturing",
         users: str | None = None,
         trials_per_user: tuple[int, int] = (4, 5),
         mean_duration_s: Annotated[float, Bounds(ge=10.0, le=MAX_DURATION_S)] = 50.0,
@@ -230,9 +230,13 @@ class SyntheticSource:
         pre_post_frames: Annotated[Sequence[int], Bounds(ge=0, le=MAX_WINDOW)] = (10, 60),
     ) -> None:
         lo, hi = (int(v) for v in trials_per_user)
-        if task not in GRAMMARS:
-            raise ConfigError(f"data.task={task!r}: the synthetic dataset has {list(GRAMMARS)}")
-        users = task_spec(task).users if users is None else users  # default: the task's users
+        if surgical_task not in GRAMMARS:
+            raise ConfigError(
+                f"data.surgical_task={surgical_task!r}: the synthetic dataset has {list(GRAMMARS)}"
+            )
+        users = (
+            task_spec(surgical_task).users if users is None else users
+        )  # default: the task's users
         if not users or len(set(users)) != len(users) or not users.isalpha():
             raise ConfigError(f"synthetic.users must be distinct letters, got {users!r}")
         if not 1 <= lo <= hi <= 999:
@@ -246,8 +250,8 @@ class SyntheticSource:
             raise ConfigError(
                 f"data.source.pre_post_frames={list(pre_post_frames)}: each in [0, {MAX_WINDOW}]"
             )
-        self.task = task
-        self.grammar = GRAMMARS[task]
+        self.surgical_task = surgical_task
+        self.grammar = GRAMMARS[surgical_task]
         self.seed = int(seed)
         self.users = users
         self.trials_per_user = (lo, hi)
@@ -270,7 +274,11 @@ class SyntheticSource:
             "pre_post_frames": list(self.pre_post_frames),
         }
         # Suturing's settings (and so its data hash) are those of v1, before tasks existed
-        return settings if self.task == "Suturing" else {**settings, "task": self.task}
+        return (
+            settings
+            if self.surgical_task == "Suturing"
+            else {**settings, "task": self.surgical_task}
+        )
 
     def load(self, modalities: Collection[str] = ("kinematics",)) -> list[Trial]:
         """Generate all trials; context / video are filled only when requested."""
@@ -320,7 +328,7 @@ class SyntheticSource:
         return tuple(m for m in MODALITIES if m in modalities or m == "kinematics")
 
     def _rng(self, *key: int) -> np.random.Generator:
-        stream = TASK_STREAM[self.task]
+        stream = TASK_STREAM[self.surgical_task]
         return np.random.default_rng(np.random.SeedSequence([self.seed, *stream, *key]))
 
     def _library(self) -> _Library:
@@ -338,7 +346,7 @@ class SyntheticSource:
 
     def _style(self, ui: int, user: str) -> _Style:
         rng, d, n = self._rng(11, ui), self.difficulty, len(self.grammar.rows)
-        real_users = self.users == "BCDEFGHI" or self.task != "Suturing"
+        real_users = self.users == "BCDEFGHI" or self.surgical_task != "Suturing"
         skill = JIGSAWS_SKILL.get(user, "NIE"[ui % 3]) if real_users else "NIE"[ui % 3]
         delta = np.concatenate(
             [rng.normal(0, 0.008 * d, (n, 2, 3)), rng.normal(0, 0.15 * d, (n, 2, 3))], axis=2
@@ -462,7 +470,7 @@ class SyntheticSource:
             blocks.append(_arm_block(path[:, a, :3], prot, grip[:, a]))
         kin = np.round(np.concatenate(blocks, axis=1), 8)
 
-        name = f"{self.task}_{user}{ti + 1:03d}"
+        name = f"{self.surgical_task}_{user}{ti + 1:03d}"
         tag = f"synthetic:{GENERATOR_VERSION}:seed={self.seed}"
         trial = Trial(
             name=name,

@@ -23,11 +23,11 @@ TRIAL_NAME = re.compile(r"^(?P<task>[A-Za-z_]+)_(?P<user>[A-Z])(?P<number>[0-9]{
 _LOOKS_LIKE_TRIAL = re.compile(r"^(?P<task>\w+)_(?P<user>\w)(?P<number>\d{3})$")
 
 
-def trial_name_match(name: str, task: str | None = None) -> re.Match[str] | None:
-    """The parts (task, user, number) of a JIGSAWS trial name in ASCII, of ``task`` if given;
+def trial_name_match(name: str, surgical_task: str | None = None) -> re.Match[str] | None:
+    """The parts (task, user, number) of a JIGSAWS trial name in ASCII, of ``surgical_task`` if given;
     None for any other name."""
     match = TRIAL_NAME.match(name)
-    if match is None or task is not None and match["task"] != task:
+    if match is None or surgical_task is not None and match["task"] != surgical_task:
         return None
     return match
 
@@ -72,7 +72,7 @@ class Trial:
     error_labels: list[Any] | None = None  # SegmentLabel (error_labels imports this module)
 
     @property
-    def task(self) -> str:
+    def surgical_task(self) -> str:
         """The JIGSAWS task, from the name (``Suturing_B001`` -> ``Suturing``)."""
         return self.name.rsplit("_", 1)[0]
 

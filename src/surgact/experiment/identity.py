@@ -61,7 +61,7 @@ CAUSALITY_LABELS = {
 }
 # the paper's model of each task (its Tables I-III): other models are not compared with it
 PAPER_MODELS = {"recognition": "recognition", "prediction": "prediction"}
-PAPER_DATA = ("jigsaws", "Suturing", "louo")  # data.name, data.task, fold_protocol
+PAPER_DATA = ("jigsaws", "Suturing", "louo")  # data.name, data.surgical_task, fold_protocol
 
 
 def model_name(config: Mapping[str, Any], recorded: Any = None) -> str:

@@ -280,7 +280,7 @@ def _print_results(cfg: DictConfig, out: Path, results: dict[str, Any]) -> None:
     ]
     table = wrapped_table(per_fold, summary, columns)
     protocol = results.get("fold_protocol", "louo")
-    where = f"{cfg.data.name} {cfg.data.get('task', '')}".strip()
+    where = f"{cfg.data.name} {cfg.data.get('surgical_task', '')}".strip()
     folds = f"{protocol}, {len(per_fold)} fold(s)"
     model = model_label(results["model"], results["causality"])
     print(f"\n{cfg.task.name} | {where} | {model} | {cfg.features.name} | {folds}")

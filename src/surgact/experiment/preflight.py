@@ -103,9 +103,9 @@ def _learning_task(cfg: DictConfig) -> list[str]:
 def _surgical_task(cfg: DictConfig) -> list[str]:
     from surgact.data.jigsaws_tasks import TASKS
 
-    task = (cfg.get("data") or {}).get("task")
+    task = (cfg.get("data") or {}).get("surgical_task")
     if task is not None and task not in TASKS:
-        return [f"data.task={task!r}: not a JIGSAWS task; choose one of {list(TASKS)}"]
+        return [f"data.surgical_task={task!r}: not a JIGSAWS task; choose one of {list(TASKS)}"]
     return []
 
 

@@ -71,8 +71,8 @@ class _Features(_Record):
 
 class _Data(_Record):
     name: str | None = None
-    task: str | None = None
-    tasks: list[str] | None = None
+    surgical_task: str | None = None
+    surgical_tasks: list[str] | None = None
     classes: list[int] | None = None
     root: str | None = None
 

@@ -55,7 +55,9 @@ class RowKey:
     gestures: str | None
     data: str
     horizon_s: float | None = None  # prediction: the predicted horizon (None: the paper's 1 s)
-    surgical_task: str = "Suturing"  # data.task (tasks joined by + for a multi-task source)
+    surgical_task: str = (
+        "Suturing"  # data.surgical_task (tasks joined by + for a multi-task source)
+    )
     protocol: str = "louo"  # fold_protocol
     model: str = ""  # the model option (surgact.experiment.identity.model_name)
     causality: str | None = None  # offline | lookahead | causal (None: unknown)
@@ -199,7 +201,7 @@ def _row_key(header: dict[str, Any]) -> tuple[RowKey, int]:
     model = model_name(config, header.get("model"))
     how = causality(config, header.get("causality"), model)
     data = config.get("data", {})
-    surgical = data.get("task") or "+".join(data.get("tasks") or []) or "Suturing"
+    surgical = data.get("surgical_task") or "+".join(data.get("surgical_tasks") or []) or "Suturing"
     protocol = str(config.get("fold_protocol", "louo"))  # results before protocols: louo
     key = RowKey(
         task,

@@ -519,7 +519,9 @@ def user_skills(config: dict[str, Any]) -> dict[str, str]:
     if data.get("name") == "jigsaws":
         from surgact.data.jigsaws_format import read_meta
 
-        meta = read_meta(Path(data["root"]) / data["task"] / f"meta_file_{data['task']}.txt")
+        meta = read_meta(
+            Path(data["root"]) / data["surgical_task"] / f"meta_file_{data['surgical_task']}.txt"
+        )
         return {name.rsplit("_", 1)[-1][0]: skill for name, (skill, _) in sorted(meta.items())}
     from surgact.utils.registry import build_source
 

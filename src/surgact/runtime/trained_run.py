@@ -92,7 +92,7 @@ class Run:
 
     @property
     def surgical_task(self) -> str:
-        return str(self.config["data"].get("task") or "Suturing")
+        return str(self.config["data"].get("surgical_task") or "Suturing")
 
 
 def finished_run(path: str | Path) -> Run:
