@@ -13,7 +13,7 @@ from omegaconf import DictConfig
 
 from surgact.config import CONFIG_DIR
 from surgact.errors import ConfigError, SurgactError, error_lines, report
-from surgact.experiment.preflight import check_objective, tuning
+from surgact.experiment.preflight import check_objective, renamed_override, tuning
 
 __all__ = ["check_objective", "main", "objective_value"]  # check_objective: the preflight's
 
@@ -151,7 +151,7 @@ def launcher_overrides(argv: list[str]) -> list[str]:
 
 
 def main() -> None:
-    problem = missing_launcher(sys.argv[1:])
+    problem = missing_launcher(sys.argv[1:]) or renamed_override(sys.argv[1:])
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         sys.exit(2)

@@ -105,8 +105,9 @@ SCHEMED = sorted(p.stem for p in SWEEPS.glob("*.yaml") if p.stem not in ("folder
 
 @pytest.mark.parametrize("name", SCHEMED)
 def test_every_sweep_files_its_jobs_under_the_one_scheme(name: str) -> None:
-    """multirun/<tree>/<data.name>/<data.surgical_task>/<fold_protocol>/<model option>/<features>/...: the
-    model option named by the job's own choice (a sweep over models never mixes them)."""
+    """multirun/<tree>/<data.name>/<data.surgical_task>/<fold_protocol>/<model option>/
+    <features>/...: the model option named by the job's own choice (a sweep over models never
+    mixes them)."""
     import surgact  # noqa: F401  (registers the per-task resolver, as train.py does)
 
     tune = name.startswith("tune_")  # Optuna's search space: the defaults stand for a trial

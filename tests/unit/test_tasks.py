@@ -292,3 +292,32 @@ def test_inferred_context_is_refused_outside_louo(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="feature ci .* per LOUO fold"):
         run(cfg)
     assert not (tmp_path / "folds").exists()
+
+
+def test_the_old_names_of_the_surgical_task_are_refused_naming_the_new_key(tmp_path: Path) -> None:
+    """The surgical task's keys under their old names (OLD_DATA_KEYS, in data and data.source)
+    are data.surgical_task(s) now: an override of an old key, a config that still holds one and a
+    run folder that records one are refused in one line naming the new key, no shim."""
+    from surgact.experiment.preflight import preflight_problems, renamed_override
+    from surgact.experiment.run_folder import OLD_DATA_KEYS, RunFolder
+
+    old_task, old_tasks = (f"data.{k}" for k in OLD_DATA_KEYS)
+    assert renamed_override(["model=recognition", f"{old_task}=Knot_Tying"]) == (
+        f"{old_task}: renamed data.surgical_task (the surgical task; task= is the learning task)"
+    )
+    assert "data.surgical_tasks" in renamed_override([f"+{old_tasks}=[Suturing]"])
+    assert renamed_override(["data.surgical_task=Knot_Tying", "task=context"]) is None
+    cfg = compose_cfg("data.surgical_task=Knot_Tying")
+    assert cfg.data.surgical_task == cfg.data.source.surgical_task == "Knot_Tying"
+    OmegaConf.set_struct(cfg, False)
+    cfg.data[OLD_DATA_KEYS[0]] = "Knot_Tying"
+    found = preflight_problems(cfg, outputs=False)
+    assert [p for p in found if "renamed" in p] == [
+        f"{old_task}: renamed data.surgical_task (the surgical task; task= is the learning task)"
+    ]
+    folder = RunFolder(tmp_path / "run")
+    record = {"held_out": "B", "metrics": {}, "config": {"data": {OLD_DATA_KEYS[0]: "Suturing"}}}
+    folder.write_fold("B", record)
+    with pytest.raises(DataError, match="now data.surgical_task") as refused:
+        folder.read_fold("B")
+    assert len(str(refused.value).splitlines()) == 1

@@ -213,8 +213,8 @@ def check_root(
     for path in sorted(tdir.glob("*.txt")):
         if misnamed_trial(path.stem):
             problems.append(
-                f"{path}: not an ASCII trial name (JIGSAWS names are {source.surgical_task}_<letter A-Z>"
-                "<3 digits 0-9>); rename or remove the file"
+                f"{path}: not an ASCII trial name (JIGSAWS names are "
+                f"{source.surgical_task}_<letter A-Z><3 digits 0-9>); rename or remove the file"
             )
         elif not pattern(path.stem):
             notes.append(f"{path}: not a {source.surgical_task} trial name (ignored)")

@@ -175,8 +175,9 @@ class JigsawsSource:
                 if misnamed_trial(path.stem):  # e.g. Suturing_C + Arabic-Indic digits
                     raise DataError(
                         path,
-                        f"not an ASCII trial name: JIGSAWS names are {self.surgical_task}_<letter A-Z>"
-                        "<3 digits 0-9>; rename or remove the file",
+                        "not an ASCII trial name: JIGSAWS names are "
+                        f"{self.surgical_task}_<letter A-Z><3 digits 0-9>; rename or remove the "
+                        "file",
                     )
                 self._warn_once(f"{path}: not a {self.surgical_task} trial name, ignored")
                 continue

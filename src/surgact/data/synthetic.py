@@ -212,8 +212,8 @@ def _arm_block(pos: np.ndarray, rot: np.ndarray, grip: np.ndarray) -> np.ndarray
 class SyntheticSource:
     """Deterministic JIGSAWS-like trials of one task (the default dataset, no download needed).
 
-    ``surgical_task`` picks the grammar (``synthetic_grammar``: classes, gesture order, context states);
-    trials are named ``<task>_<user><NNN>``.
+    ``surgical_task`` picks the grammar (``synthetic_grammar``: classes, gesture order, context
+    states); trials are named ``<surgical_task>_<user><NNN>``.
 
     ``difficulty`` scales every source of variability (user style, jitter, noise, context label
     noise, video noise): 1.0 gives a learnable but not trivially separable problem.

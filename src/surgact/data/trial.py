@@ -24,8 +24,8 @@ _LOOKS_LIKE_TRIAL = re.compile(r"^(?P<task>\w+)_(?P<user>\w)(?P<number>\d{3})$")
 
 
 def trial_name_match(name: str, surgical_task: str | None = None) -> re.Match[str] | None:
-    """The parts (task, user, number) of a JIGSAWS trial name in ASCII, of ``surgical_task`` if given;
-    None for any other name."""
+    """The parts (task, user, number) of a JIGSAWS trial name in ASCII, of ``surgical_task`` if
+    given; None for any other name."""
     match = TRIAL_NAME.match(name)
     if match is None or surgical_task is not None and match["task"] != surgical_task:
         return None

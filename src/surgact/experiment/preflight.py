@@ -100,9 +100,41 @@ def _learning_task(cfg: DictConfig) -> list[str]:
     return []
 
 
+# Config keys renamed: the surgical task is data.surgical_task (task= is the learning task). A
+# config or an override that still names an old key is refused naming the new one, no shim.
+RENAMED_KEYS = {
+    "data.task": "data.surgical_task",  # old-key
+    "data.tasks": "data.surgical_tasks",  # old-key
+    "data.source.task": "data.source.surgical_task",  # old-key
+    "data.source.tasks": "data.source.surgical_tasks",  # old-key
+}
+
+
+def renamed(old: str) -> str:
+    """The refusal of a renamed config key (one line)."""
+    return f"{old}: renamed {RENAMED_KEYS[old]} (the surgical task; task= is the learning task)"
+
+
+def renamed_override(argv: list[str]) -> str | None:
+    """The problem of a command-line override that names a renamed key (Hydra would refuse it
+    in several lines, without the new name)."""
+    for arg in argv:
+        key = arg.lstrip("+~").partition("=")[0]
+        if key in RENAMED_KEYS:
+            return renamed(key)
+    return None
+
+
 def _surgical_task(cfg: DictConfig) -> list[str]:
     from surgact.data.jigsaws_tasks import TASKS
 
+    old = [
+        k
+        for k in RENAMED_KEYS
+        if OmegaConf.select(cfg, k, default=None, throw_on_resolution_failure=False) is not None
+    ]
+    if old:
+        return [renamed(k) for k in old]
     task = (cfg.get("data") or {}).get("surgical_task")
     if task is not None and task not in TASKS:
         return [f"data.surgical_task={task!r}: not a JIGSAWS task; choose one of {list(TASKS)}"]

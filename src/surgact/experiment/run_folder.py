@@ -135,6 +135,28 @@ class Results(_Record):
     features: str | None = None
 
 
+# The surgical task's keys of a record's config.data before they were surgical_task(s).
+OLD_DATA_KEYS = ("task", "tasks")  # old-key
+
+
+def refuse_old_keys(record: Any, path: Path, what: str) -> None:
+    """DataError (one line naming the new key) for a record of an older surgact: the fold key
+    or the surgical task under their old names."""
+    if not isinstance(record, dict):
+        return
+    if OLD_FOLD_KEY in record:
+        raise DataError(path, old_fold_key(what))
+    config = record.get("config")
+    data = config.get("data") if isinstance(config, dict) else None
+    for key in OLD_DATA_KEYS if isinstance(data, dict) else ():
+        if key in data:
+            raise DataError(
+                path,
+                f"{what} of an older surgact: its config names the surgical task data.{key}, "
+                f"now data.surgical_{key}; rerun it (old run folders are not read)",
+            )
+
+
 def old_fold_key(what: str) -> str:
     """The refusal of a record that names the fold key by its old name."""
     return (
@@ -296,15 +318,17 @@ class RunFolder:
 
     # ----- records -------------------------------------------------------------------------
     def read_results(self) -> dict[str, Any]:
-        return read_json(self.results, "results", Results, root=self.root)
+        results = read_json(self.results, "results", root=self.root)
+        refuse_old_keys(results, self.results, "results")
+        check_schema(results, Results, self.results, "results")
+        return results
 
     def read_fold(self, fold: Any) -> dict[str, Any]:
         return self.read_fold_file(self.fold_record(fold))
 
     def read_fold_file(self, path: Path) -> dict[str, Any]:
         record = read_json(path, "fold result", root=self.root)
-        if isinstance(record, dict) and OLD_FOLD_KEY in record:
-            raise DataError(path, old_fold_key("fold result"))
+        refuse_old_keys(record, path, "fold result")
         check_schema(record, FoldRecord, path, "fold result")
         filed_as = self.fold_of(path)
         if str(record["held_out"]) != filed_as:
