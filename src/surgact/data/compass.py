@@ -33,10 +33,10 @@ ROW_STEP = 10  # one context row every 10 frames
 Classes = tuple[tuple[int, ...], ...]
 
 
-def context_classes(tasks: Sequence[str] = ("Suturing",)) -> Classes:
-    """The states of each variable in class-index order for data of ``tasks``: per variable the
+def context_classes(surgical_tasks: Sequence[str] = ("Suturing",)) -> Classes:
+    """The states of each variable in class-index order for data of ``surgical_tasks``: per variable the
     union of the tasks' states (``jigsaws_tasks``), so one index space serves every task."""
-    specs = [task_spec(t) for t in tasks]
+    specs = [task_spec(t) for t in surgical_tasks]
     return tuple(
         tuple(sorted(set().union(*(s.context_states[j] for s in specs)))) for j in range(N_CONTEXT)
     )
@@ -67,14 +67,14 @@ def compass_to_jigsaws(name: str) -> str:
     return f"{m['task']}_{user}{int(m['trial']):03d}"
 
 
-def context_dir(compass_root: str | Path, task: str) -> Path:
-    """The folder holding the context files of ``task``."""
-    return Path(compass_root) / "Datasets" / "dV" / task / "transcriptions"
+def context_dir(compass_root: str | Path, surgical_task: str) -> Path:
+    """The folder holding the context files of ``surgical_task``."""
+    return Path(compass_root) / "Datasets" / "dV" / surgical_task / "transcriptions"
 
 
-def context_path(compass_root: str | Path, task: str, trial_name: str) -> Path:
+def context_path(compass_root: str | Path, surgical_task: str, trial_name: str) -> Path:
     """Expected context file of a JIGSAWS-named trial."""
-    return context_dir(compass_root, task) / f"{jigsaws_to_compass(trial_name)}.txt"
+    return context_dir(compass_root, surgical_task) / f"{jigsaws_to_compass(trial_name)}.txt"
 
 
 def _parse_rows(
@@ -137,7 +137,7 @@ def _parse_rows(
 
 
 def _check(
-    path: Path, n_frames: int, task: str, collect: bool, used_frames: int | None = None
+    path: Path, n_frames: int, surgical_task: str, collect: bool, used_frames: int | None = None
 ) -> tuple[np.ndarray, Problems]:
     problems = Problems(path, collect)
     if n_frames < 1:
@@ -148,7 +148,7 @@ def _check(
         raise DataError(path, "context file not found") from None
     except UnicodeDecodeError as err:
         raise DataError(path, f"not an ASCII text file ({err})") from None
-    frames, states, line_nos = _parse_rows(text, task_spec(task), problems)
+    frames, states, line_nos = _parse_rows(text, task_spec(surgical_task), problems)
     if not len(frames):
         problems.add("context file has no rows")
         return np.zeros((n_frames, N_CONTEXT), np.int64), problems
@@ -172,7 +172,7 @@ def _check(
 
 
 def read_context(
-    path: str | Path, n_frames: int, task: str = "Suturing", used_frames: int | None = None
+    path: str | Path, n_frames: int, surgical_task: str = "Suturing", used_frames: int | None = None
 ) -> np.ndarray:
     """Read a COMPASS context file, forward-filled to ``[n_frames, 5]`` int64.
 
@@ -183,7 +183,7 @@ def read_context(
     ``used_frames`` (the transcript's last labelled frame + 1; an unlabelled tail after it is
     never trained or scored) or, when None, the kinematics end.
     """
-    return _check(Path(path), n_frames, task, collect=False, used_frames=used_frames)[0]
+    return _check(Path(path), n_frames, surgical_task, collect=False, used_frames=used_frames)[0]
 
 
 def context_rows(path: str | Path) -> tuple[int, int]:
@@ -194,11 +194,13 @@ def context_rows(path: str | Path) -> tuple[int, int]:
 
 
 def context_problems(
-    path: str | Path, n_frames: int, task: str = "Suturing", used_frames: int | None = None
+    path: str | Path, n_frames: int, surgical_task: str = "Suturing", used_frames: int | None = None
 ) -> list[str]:
     """Every problem ``read_context`` would raise for this file (the first of them), as lines
     ``<file>: <problem>``; empty when the file is clean."""
-    return _check(Path(path), n_frames, task, collect=True, used_frames=used_frames)[1].found
+    return _check(Path(path), n_frames, surgical_task, collect=True, used_frames=used_frames)[
+        1
+    ].found
 
 
 def context_indices(

@@ -139,14 +139,14 @@ def _files(task_dir: Path) -> tuple[dict[int, Path], dict[int, dict[str, Path]]]
     return gestures, modes
 
 
-def label_files(root: str | Path, task: str) -> list[Path]:
+def label_files(root: str | Path, surgical_task: str) -> list[Path]:
     """Every label file of a task under a labels root (gesture files, then mode files)."""
-    gestures, modes = _files(Path(root) / task)
+    gestures, modes = _files(Path(root) / surgical_task)
     return [*gestures.values(), *(p for g in sorted(modes) for p in modes[g].values())]
 
 
 def read_error_labels(
-    root: str | Path, task: str = "Suturing", collect: bool = False
+    root: str | Path, surgical_task: str = "Suturing", collect: bool = False
 ) -> tuple[list[SegmentLabel], list[str]]:
     """The segment labels of a task under ``root`` (``<root>/<task>/error_*_G<k>.csv``, modes
     from ``Error_specific/``), sorted by trial and start, and the problems found.
@@ -155,9 +155,9 @@ def read_error_labels(
     (a missing folder, a malformed line, a label twice, a mode row of no labelled segment);
     ``collect=True`` returns every problem (``surgact check-data``).
     """
-    task_dir = Path(root) / task
+    task_dir = Path(root) / surgical_task
     if not task_dir.is_dir():
-        problem = f"error-label folder of task {task} not found (data.errors_root/{task})"
+        problem = f"error-label folder of task {surgical_task} not found (data.errors_root/{surgical_task})"
         if not collect:
             raise DataError(task_dir, problem)
         return [], [f"{task_dir}: {problem}"]
@@ -204,15 +204,15 @@ def read_error_labels(
 
 
 def write_error_labels(
-    labels: Iterable[SegmentLabel], root: str | Path, task: str, layout: str = "files"
+    labels: Iterable[SegmentLabel], root: str | Path, surgical_task: str, layout: str = "files"
 ) -> list[Path]:
     """Write labels in a released layout under ``<root>/<task>/`` (``layout``: ``files`` for
     ``,files,label_err1_nor0``, ``name`` for ``name,label_err1_nor0``); mode files go to
     ``Error_specific/``. Returns the files written. Existing files are refused, not replaced."""
     if layout not in NAME_COLUMNS:
         raise ValueError(f"layout must be one of {NAME_COLUMNS}, got {layout!r}")
-    task_dir = Path(root) / task
-    letter = task[0].upper()
+    task_dir = Path(root) / surgical_task
+    letter = surgical_task[0].upper()
     by_file: dict[Path, list[tuple[SegmentLabel, int | None]]] = {}
     for s in labels:
         by_file.setdefault(task_dir / f"error_{letter}_G{s.gesture}.csv", []).append(
@@ -235,7 +235,9 @@ def write_error_labels(
             clip = f"{s.trial}_{s.start}_{s.end}"
             cell = "" if value is None else str(value)
             if layout == "files":
-                writer.writerow([index, f"Gesture_Clips/{task}/G{s.gesture}/{clip}.avi", cell])
+                writer.writerow(
+                    [index, f"Gesture_Clips/{surgical_task}/G{s.gesture}/{clip}.avi", cell]
+                )
             else:
                 writer.writerow([clip, cell])
         path.write_text(out.getvalue())

@@ -111,12 +111,14 @@ TASKS: dict[str, TaskSpec] = {
 }
 
 
-def task_spec(task: str) -> TaskSpec:
-    """The table row of ``task``; ConfigError naming the known tasks otherwise."""
+def task_spec(surgical_task: str) -> TaskSpec:
+    """The table row of ``surgical_task``; ConfigError naming the known tasks otherwise."""
     try:
-        return TASKS[str(task)]
+        return TASKS[str(surgical_task)]
     except KeyError:
-        problem = f"data.surgical_task={task!r}: not a JIGSAWS task; choose one of {list(TASKS)}"
+        problem = (
+            f"data.surgical_task={surgical_task!r}: not a JIGSAWS task; choose one of {list(TASKS)}"
+        )
         raise ConfigError(problem) from None
 
 
@@ -141,15 +143,15 @@ def check_classes(trials: Sequence[Trial], classes: Sequence[int]) -> None:
         )
 
 
-def _resolve(task: str | Sequence[str], what: str) -> object:
+def _resolve(surgical_task: str | Sequence[str], what: str) -> object:
     """``${surgact_task:<task>,<field>}`` in the data configs (``classes`` or ``users``); a list
     of tasks gives the union (sorted classes, users in order)."""
     if what not in ("classes", "users"):
         raise ConfigError(f"${{surgact_task:...,{what}}}: the field is classes or users")
-    tasks = [task] if isinstance(task, str) else list(task)
+    surgical_tasks = [surgical_task] if isinstance(surgical_task, str) else list(surgical_task)
     if what == "classes":
-        return sorted({c for t in tasks for c in task_spec(t).classes})
-    return "".join(dict.fromkeys(u for t in tasks for u in task_spec(t).users))
+        return sorted({c for t in surgical_tasks for c in task_spec(t).classes})
+    return "".join(dict.fromkeys(u for t in surgical_tasks for u in task_spec(t).users))
 
 
 OmegaConf.register_new_resolver("surgact_task", _resolve, replace=True)

@@ -28,7 +28,7 @@ class MultiTaskSource:
 
     Args:
         tasks: JIGSAWS task names (at least two for LOTO; duplicates refused).
-        per_task: called as ``per_task(task=<name>)`` to build each task's source.
+        per_task: called as ``per_task(surgical_task=<name>)`` to build each task's source.
     """
 
     def __init__(self, surgical_tasks: Sequence[str], per_task: Callable[..., Any]) -> None:
