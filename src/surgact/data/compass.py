@@ -34,8 +34,9 @@ Classes = tuple[tuple[int, ...], ...]
 
 
 def context_classes(surgical_tasks: Sequence[str] = ("Suturing",)) -> Classes:
-    """The states of each variable in class-index order for data of ``surgical_tasks``: per variable the
-    union of the tasks' states (``jigsaws_tasks``), so one index space serves every task."""
+    """The states of each variable in class-index order for data of ``surgical_tasks``: per
+    variable the union of the tasks' states (``jigsaws_tasks``), so one index space serves every
+    task."""
     specs = [task_spec(t) for t in surgical_tasks]
     return tuple(
         tuple(sorted(set().union(*(s.context_states[j] for s in specs)))) for j in range(N_CONTEXT)

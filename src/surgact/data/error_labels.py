@@ -157,7 +157,10 @@ def read_error_labels(
     """
     task_dir = Path(root) / surgical_task
     if not task_dir.is_dir():
-        problem = f"error-label folder of task {surgical_task} not found (data.errors_root/{surgical_task})"
+        problem = (
+            f"error-label folder of task {surgical_task} not found "
+            f"(data.errors_root/{surgical_task})"
+        )
         if not collect:
             raise DataError(task_dir, problem)
         return [], [f"{task_dir}: {problem}"]
