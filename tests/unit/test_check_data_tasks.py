@@ -18,7 +18,7 @@ ROOT, COMPASS = FIXTURE / "JIGSAWS", FIXTURE / "COMPASS"
 
 
 def _args(task: str, root: Path = ROOT, compass: Path = COMPASS) -> list[str]:
-    return ["--root", str(root), "--compass-root", str(compass), "--task", task]
+    return ["--root", str(root), "--compass-root", str(compass), "--surgical-task", task]
 
 
 def test_loader_reads_every_task_with_its_context_states() -> None:

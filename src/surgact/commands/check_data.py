@@ -446,7 +446,9 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="surgact check-data", description=__doc__.split("\n")[0])
     p.add_argument("--root", required=True, help="JIGSAWS root (the folder containing <Task>/)")
     p.add_argument("--compass-root", help="COMPASS root (containing Datasets/dV)")
-    p.add_argument("--task", default="Suturing", help="Suturing, Needle_Passing or Knot_Tying")
+    p.add_argument(
+        "--surgical-task", default="Suturing", help="Suturing, Needle_Passing or Knot_Tying"
+    )
     p.add_argument(
         "--classes",
         metavar="1,2,...",
@@ -488,7 +490,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         source = JigsawsSource(
             args.root,
-            args.task,
+            args.surgical_task,
             args.compass_root,
             video=video,
             video_tolerance=args.video_tolerance,
