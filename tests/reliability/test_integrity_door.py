@@ -103,7 +103,7 @@ HEADER: dict[str, Any] = {
     "config": {
         "task": {"name": "recognition"},
         "features": {"name": "k14", "parts": ["k14", "g"]},
-        "data": {"name": "synthetic", "task": "Suturing", "classes": [1, 2]},
+        "data": {"name": "synthetic", "surgical_task": "Suturing", "classes": [1, 2]},
         "model": {"_target_": "surgact.models.recognition.RecognitionModule"},
         "seed": 0,
     },

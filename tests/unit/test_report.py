@@ -56,7 +56,7 @@ def write_cell(
         "task": task_cfg,
         "features": {"name": features},
         "seed": seed,
-        "data": {"name": data, "task": "Suturing", "source": SOURCE},
+        "data": {"name": data, "surgical_task": "Suturing", "source": SOURCE},
     }
     labels = [0, 0, 1, 1, 2, 2, 2, 3]
     pred = {"pred": labels[1:] + [3], "target": labels}
@@ -213,7 +213,9 @@ def test_user_skills_of_the_synthetic_data() -> None:
 
 def test_user_skills_of_jigsaws_from_the_meta_file(jigsaws_mini: Path) -> None:
     root = jigsaws_mini / "JIGSAWS"
-    skills = user_skills({"data": {"name": "jigsaws", "root": str(root), "task": "Suturing"}})
+    skills = user_skills(
+        {"data": {"name": "jigsaws", "root": str(root), "surgical_task": "Suturing"}}
+    )
     assert skills and set(skills.values()) <= {"N", "I", "E"}
 
 

@@ -279,7 +279,7 @@ def test_the_preflight_offers_the_tasks_and_protocols_of_the_data_layer() -> Non
     from surgact.data.folds import PROTOCOLS
     from surgact.experiment.preflight import _protocol, _surgical_task
 
-    (task,) = _surgical_task(OmegaConf.create({"data": {"task": "Sewing"}}))
+    (task,) = _surgical_task(OmegaConf.create({"data": {"surgical_task": "Sewing"}}))
     assert task.endswith(f"choose one of {list(TASKS)}")
     (protocol,) = _protocol(OmegaConf.create({"fold_protocol": "lopo"}))
     assert protocol.endswith(f"choose one of {list(PROTOCOLS)}")
