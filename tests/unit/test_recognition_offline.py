@@ -189,4 +189,4 @@ def test_every_jigsaws_task_trains(task, tmp_path):
     assert set(np.concatenate([p["pred"] for p in fold["predictions"].values()])) <= set(
         range(len(classes))
     )
-    assert fold["config"]["data"]["task"] == task
+    assert fold["config"]["data"]["surgical_task"] == task

@@ -347,7 +347,7 @@ def test_paper_values_only_beside_the_papers_rows(tmp_path: Path, synthetic_resu
     for user, base in (("B", 70.0), ("C", 74.0)):
         path = write_cell(root, "recognition", "k14_c", user, base)
         result = json.loads(path.read_text())
-        result["config"]["data"]["task"] = "Needle_Passing"
+        result["config"]["data"]["surgical_task"] = "Needle_Passing"
         path.write_text(json.dumps(result))
     t1 = next(t for t in build_report(root).tables if t.name == "table1")
     assert [r["paper"] for r in t1.records] == [None] * len(t1.records)

@@ -14,7 +14,7 @@ def write_cell(
     root: Path, task: str | None, protocol: str | None, fold: str, acc: float, model: str = ""
 ) -> None:
     """A recognition fold file; ``None`` leaves the key out (results written before tasks)."""
-    data = {"name": "synthetic", **({"task": task} if task else {})}
+    data = {"name": "synthetic", **({"surgical_task": task} if task else {})}
     config = {
         "task": {"name": "recognition"},
         "features": {"name": "k14"},

@@ -179,7 +179,7 @@ def test_knot_tying_loso_run_records_task_and_protocol(tmp_path: Path) -> None:
     )
     results = run(cfg)
     assert results["fold_protocol"] == "loso" and results["folds"] == ["2"]
-    assert results["config"]["data"]["task"] == "Knot_Tying"
+    assert results["config"]["data"]["surgical_task"] == "Knot_Tying"
     fold = json.loads((tmp_path / "folds" / "fold_2.json").read_text())
     assert fold["fold_protocol"] == "loso"
     assert sorted(fold["fold"]["test"]) == ["Knot_Tying_B002", "Knot_Tying_C002", "Knot_Tying_D002"]

@@ -47,7 +47,7 @@ class TrialReport:
     notes: list[str] = field(default_factory=list)  # worth knowing, not problems
 
     @property
-    def task(self) -> str:
+    def surgical_task(self) -> str:
         """The task of the trial name (``make_fold`` groups validation trials by task, user)."""
         return self.name.rsplit("_", 1)[0]
 
