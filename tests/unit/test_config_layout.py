@@ -157,3 +157,43 @@ def test_a_checkpoint_saved_before_model_net_is_refused_in_one_line(tmp_path: Pa
         load_recognition_checkpoint(path)
     message = str(error.value)
     assert str(path) in message and "train it again" in message and "\n" not in message
+
+
+@pytest.mark.parametrize(
+    ("overrides", "datamodule"),
+    [
+        (["task=recognition"], "RecognitionDataModule"),
+        (["task=recognition", "model=recognition_stream"], "SequenceDataModule"),
+        (["task=recognition", "model=recognition_offline"], "SequenceDataModule"),
+        (["task=context", "features=k14"], "ContextDataModule"),
+        (["task=context", "model=context_stream", "features=k14"], "ContextSequenceDataModule"),
+        (["task=prediction"], "PredictionDataModule"),
+        (["task=errors", "model=errors"], "ErrorDataModule"),
+    ],
+)
+def test_each_learning_task_names_its_own_data_module(overrides, datamodule) -> None:
+    """One data module class per learning task (and per sequence recipe), declaring the task it
+    serves; no data module takes the task as a setting."""
+    cfg = composed(*overrides)
+    cls = get_class(cfg.task.datamodule._target_)
+    assert cls.__name__ == datamodule and cls.task == cfg.task.name
+    assert "task" not in cfg.task.datamodule
+    assert "task" not in inspect.signature(cls).parameters
+
+
+def test_a_data_module_of_another_task_is_refused(tmp_path: Path) -> None:
+    from factories import make_dataset
+
+    from surgact.errors import ConfigError
+    from surgact.experiment.tasks.common import build_datamodule
+
+    cfg = composed(
+        "task=prediction",
+        "task.datamodule._target_=surgact.data.recognition_data.RecognitionDataModule",
+        "~task.datamodule.downsample",
+        "~task.datamodule.obs",
+        "~task.datamodule.pred",
+        "~task.datamodule.trajectory_target",
+    )
+    with pytest.raises(ConfigError, match="RecognitionDataModule is the data of task=recognition"):
+        build_datamodule(cfg, make_dataset("BCD", 2), "B", "prediction")
