@@ -43,9 +43,9 @@ MINI = FIXTURES / "jigsaws_mini"
 # (data=jigsaws, several tasks) takes TINY_TRAINING alone. ``~logger`` comes last: a test that
 # picks loggers drops it.
 TINY_DATA = [
-    "++data.source.users=BCD",
-    "++data.source.trials_per_user=[2,2]",
-    "++data.source.mean_duration_s=10",
+    "++data.users=BCD",
+    "++data.trials_per_user=[2,2]",
+    "++data.mean_duration_s=10",
     "fold=B",
 ]
 TINY_TRAINING = [

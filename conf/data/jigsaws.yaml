@@ -1,5 +1,8 @@
-# Real JIGSAWS (+ COMPASS context, + released video features). Point root at the folder that
-# holds <Task>/ (e.g. ../shared/data/JIGSAWS) and compass_root at the COMPASS checkout.
+# Real JIGSAWS (+ COMPASS context, + released video features). The node is the source it builds,
+# surgact.data.jigsaws.JigsawsSource (its settings, each declared once here), plus `name` and
+# `classes` (the run's, not the source's). Point root at the folder that holds <Task>/ (e.g.
+# ../shared/data/JIGSAWS) and compass_root at the COMPASS checkout.
+_target_: surgact.data.jigsaws.JigsawsSource
 name: jigsaws
 root: ???
 compass_root: null
@@ -30,14 +33,3 @@ exclude: null
 # Folder of the executional-error labels (holding <task>/error_*_G<k>.csv, e.g.
 # ../shared/data/ERRORS): needed by task=errors only (surgact.data.error_labels).
 errors_root: null
-source:
-  _target_: surgact.data.jigsaws.JigsawsSource
-  root: ${data.root}
-  task: ${data.task}
-  compass_root: ${data.compass_root}
-  video: ${data.video}
-  video_tolerance: ${data.video_tolerance}
-  cache_dir: ${data.cache_dir}
-  vspatial_splits: ${data.vspatial_splits}
-  exclude: ${data.exclude}
-  errors_root: ${data.errors_root}

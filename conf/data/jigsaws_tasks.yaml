@@ -1,18 +1,13 @@
 # Real JIGSAWS tasks at once (+ COMPASS context), for fold_protocol=loto: test on one task, train
-# on the others. data.root holds <Task>/ folders, data.compass_root Datasets/dV/<Task>/.
+# on the others. The node is the source it builds, surgact.data.multitask.MultiTaskSource: one
+# per_task source per task, each given the settings below (data.root holds <Task>/ folders,
+# data.compass_root Datasets/dV/<Task>/), plus `name` and `classes` (the run's).
+_target_: surgact.data.multitask.MultiTaskSource
 name: jigsaws_tasks
-root: ???
-compass_root: null
 tasks: [Suturing, Needle_Passing, Knot_Tying]
+per_task: surgact.data.jigsaws.JigsawsSource
 # Gesture ids: the union of the tasks' classes (the gesture vocabularies differ between tasks).
 classes: ${surgact_task:${data.tasks},classes}
+root: ???
+compass_root: null
 cache_dir: null
-source:
-  _target_: surgact.data.multitask.MultiTaskSource
-  tasks: ${data.tasks}
-  per_task:
-    _target_: surgact.data.jigsaws.JigsawsSource
-    _partial_: true
-    root: ${data.root}
-    compass_root: ${data.compass_root}
-    cache_dir: ${data.cache_dir}

@@ -1,17 +1,15 @@
 # The embedded dataset with several tasks at once (for fold_protocol=loto: test on one task, train
-# on the others): one SyntheticSource per task, each with its task's users and grammar.
+# on the others). The node is the source it builds, surgact.data.multitask.MultiTaskSource: one
+# per_task source per task, each with its task's users and grammar and the settings below, plus
+# `name` and `classes` (the run's).
+_target_: surgact.data.multitask.MultiTaskSource
 name: synthetic_tasks
 tasks: [Suturing, Needle_Passing, Knot_Tying]
+per_task: surgact.data.synthetic.SyntheticSource
 # Gesture ids: the union of the tasks' classes (the gesture vocabularies differ between tasks).
 classes: ${surgact_task:${data.tasks},classes}
-source:
-  _target_: surgact.data.multitask.MultiTaskSource
-  tasks: ${data.tasks}
-  per_task:
-    _target_: surgact.data.synthetic.SyntheticSource
-    _partial_: true
-    seed: 0
-    trials_per_user: [4, 5]
-    mean_duration_s: 50.0
-    difficulty: 1.0
-    pre_post_frames: [10, 60]
+seed: 0
+trials_per_user: [4, 5]
+mean_duration_s: 50.0
+difficulty: 1.0
+pre_post_frames: [10, 60]

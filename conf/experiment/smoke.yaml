@@ -6,10 +6,9 @@ defaults:
   - override /data: synthetic
 
 data:
-  source:
-    users: BCDE
-    trials_per_user: [2, 2]
-    mean_duration_s: 20.0
+  users: BCDE
+  trials_per_user: [2, 2]
+  mean_duration_s: 20.0
 fold: B
 latency_windows: 20
 trainer:

@@ -228,9 +228,14 @@ class Names:
 
 @dataclasses.dataclass
 class Data:
-    video_tolerance: int = setting(ge=0)
+    """The data node's own keys; its other keys are the settings of the source it builds (its
+    ``_target_``), checked against that class's constructor (:func:`check_target`)."""
+
+    name: str = setting(name=True)  # a part of the run folder's path
     classes: list[int] = setting(ge=1, unique=True)  # gesture ids: [1, 2], not [G1, G2]
-    task: str = setting()  # its choices: surgact.data.jigsaws_tasks (the preflight)
+
+
+DATA_KEYS = tuple(f.name for f in dataclasses.fields(Data))
 
 
 class Bounds(dict):
@@ -445,16 +450,19 @@ def _declared(cls: type) -> tuple[Mapping[str, inspect.Parameter], dict[str, Any
     return params, hints
 
 
-def check_target(node: Any, prefix: str) -> list[str]:
-    """Problems of a config node that builds a surgact class (``_target_``), checked against the
-    class's constructor: a setting it does not take, a value of another type than its
-    annotation or outside its :class:`Bounds`, a cross check of the class; nested nodes
-    (e.g. ``model.net``) likewise."""
+def check_target(
+    node: Any, prefix: str, skip: Sequence[str] = (), target: str | None = None
+) -> list[str]:
+    """Problems of a config node that builds a surgact class (``_target_``, or ``target``),
+    checked against the class's constructor: a setting it does not take, a value of another
+    type than its annotation or outside its :class:`Bounds`, a cross check of the class; nested
+    nodes (e.g. ``model.net``) likewise. ``skip``: keys of the node that are not the class's
+    (the data node's ``name`` and ``classes``)."""
     if not isinstance(node, DictConfig):
         return []
     if str(node.get("_target_", "")).startswith("torch.optim."):
         return _optimizer_problems(node, prefix)
-    cls = _target_class(node.get("_target_"))
+    cls = _target_class(target or node.get("_target_"))
     if cls is None:
         return []
     params, hints = _declared(cls)
@@ -462,7 +470,7 @@ def check_target(node: Any, prefix: str) -> list[str]:
     found = []
     for key in node:
         key = str(key)
-        if key.startswith("_"):
+        if key.startswith("_") or key in skip:
             continue
         where = f"{prefix}{key}"
         if key not in params and not takes_any:
@@ -496,7 +504,7 @@ def check_target(node: Any, prefix: str) -> list[str]:
         problem = _range_problem(value, meta)
         if problem:
             found.append(f"{where}={_show(value)}: {problem}")
-    cross = CROSS_CHECKS.get(f"{cls.__module__}.{cls.__qualname__}")
+    cross = None if target else CROSS_CHECKS.get(f"{cls.__module__}.{cls.__qualname__}")
     return found + (cross(node, prefix) if cross is not None else [])
 
 
@@ -567,11 +575,9 @@ def problems(cfg: DictConfig) -> list[str]:
         found += check_node(datamodule, DataModule, "task.datamodule.")
         if isinstance(datamodule, DictConfig):  # e.g. the sequence models' crop augmentation
             found += check_target(datamodule.get("augmentation"), "task.datamodule.augmentation.")
-    found += check_node(cfg.get("data"), Names, "data.")
-    found += check_node(cfg.get("data"), Data, "data.")
     data = cfg.get("data")
-    if isinstance(data, DictConfig):  # the source's sizes (e.g. a generated trial's duration)
-        found += check_target(data.get("source"), "data.source.")
+    found += check_node(data, Data, "data.")
+    found += _data_source_problems(data)
     found += check_node(cfg.get("features"), Names, "features.")
     for name, logger in (cfg.get("logger") or {}).items():
         found += check_node(logger, Names, f"logger.{name}.")
@@ -587,6 +593,23 @@ def problems(cfg: DictConfig) -> list[str]:
         if cross is not None:
             found += cross(model, "model.")
     return found
+
+
+def _data_source_problems(data: Any) -> list[str]:
+    """The data node builds its source (``_target_``): its settings other than
+    :data:`DATA_KEYS` are the source's, checked against its constructor (a removed key, such as
+    the old ``data.source``, is named in one line)."""
+    if not isinstance(data, DictConfig):
+        return []
+    found = []
+    if "source" in data:
+        found.append(
+            "data.source: removed; the source's settings are the data node's own "
+            "(data.users=..., not data.source.users=...), data._target_ names the source"
+        )
+    if _target_class(data.get("_target_")) is None:
+        return [*found, f"data._target_={data.get('_target_')!r}: name a surgact data source"]
+    return found + check_target(data, "data.", skip=(*DATA_KEYS, "source"))
 
 
 def validate(cfg: DictConfig) -> None:

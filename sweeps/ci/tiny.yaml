@@ -3,10 +3,9 @@
 # shorter fit is refused: it would not be a result), no figures, few latency windows. Results
 # land under multirun/ci/, never mixed with the full sweeps (the data hash differs anyway).
 data:
-  source:
-    users: BCD
-    trials_per_user: [2, 2]
-    mean_duration_s: 12.0
+  users: BCD
+  trials_per_user: [2, 2]
+  mean_duration_s: 12.0
 fold: [B, C]
 latency_windows: 5
 figures: false

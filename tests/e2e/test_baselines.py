@@ -10,18 +10,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 from factories import compose_cfg, recorded_accuracy
-from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from surgact.errors import ConfigError
+from surgact.experiment.fold_data import config_source
 from surgact.experiment.loop import run
 from surgact.experiment.preflight import preflight
 from surgact.experiment.tasks.baselines import run_fold
 
 SMALL = [
-    "data.source.users=BCDE",
-    "data.source.trials_per_user=[3,3]",
-    "data.source.mean_duration_s=40",
+    "data.users=BCDE",
+    "data.trials_per_user=[3,3]",
+    "data.mean_duration_s=40",
     "latency_windows=5",
     "figures=false",
     "model=recognition_hgb",
@@ -55,7 +55,7 @@ def test_hgb_fold_writes_the_usual_results(tmp_path: Path) -> None:
 
 def test_hgb_ignores_the_test_user_and_is_deterministic(tmp_path: Path) -> None:
     cfg = compose_cfg(*SMALL, "features=k14", "latency_windows=0", "~logger", out=tmp_path)
-    trials = instantiate(cfg.data.source).load({"kinematics"})
+    trials = config_source(cfg).load({"kinematics"})
     first = run_fold(cfg, trials, "C", tmp_path / "a", "hash")
     again = run_fold(cfg, trials, "C", tmp_path / "b", "hash")
     assert first["predictions"] == again["predictions"]

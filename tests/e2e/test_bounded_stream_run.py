@@ -178,9 +178,9 @@ def test_a_bounded_run_streams_on_the_synthetic_tasks(task: str, tmp_path: Path)
     run = _train(
         tmp_path / "run",
         f"data.task={task}",
-        "++data.source.users=BCD",
-        "++data.source.trials_per_user=[2,2]",
-        "++data.source.mean_duration_s=10",
+        "++data.users=BCD",
+        "++data.trials_per_user=[2,2]",
+        "++data.mean_duration_s=10",
         "fold=B",
     )
     record = json.loads((run / "folds" / "fold_B.json").read_text())

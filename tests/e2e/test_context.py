@@ -19,9 +19,9 @@ from surgact.experiment.preflight import preflight
 from surgact.reporting.tables import build_report
 
 SMALL = [
-    "data.source.users=BCDE",
-    "data.source.trials_per_user=[3,3]",
-    "data.source.mean_duration_s=40",
+    "data.users=BCDE",
+    "data.trials_per_user=[3,3]",
+    "data.mean_duration_s=40",
     "latency_windows=5",
     "figures=false",
 ]

@@ -19,9 +19,9 @@ from surgact.runtime.context_pipeline import ContextGraph, ContextStreamingPipel
 
 SOURCE = dict(users="BCDE", trials_per_user=(3, 3), mean_duration_s=40)
 SMALL = [
-    "data.source.users=BCDE",
-    "data.source.trials_per_user=[3,3]",
-    "data.source.mean_duration_s=40",
+    "data.users=BCDE",
+    "data.trials_per_user=[3,3]",
+    "data.mean_duration_s=40",
     "latency_windows=0",
     "figures=false",
     "task.context.model=context",  # the window recognizer (context_stream: tests of its own)

@@ -20,9 +20,9 @@ from surgact.models.decoding import Decoder, GestureGrammar
 from surgact.reporting.tables import build_report
 
 DATA = [
-    "++data.source.users=BCD",
-    "++data.source.trials_per_user=[2,2]",
-    "++data.source.mean_duration_s=20",
+    "++data.users=BCD",
+    "++data.trials_per_user=[2,2]",
+    "++data.mean_duration_s=20",
 ]
 
 

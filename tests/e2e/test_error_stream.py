@@ -154,7 +154,7 @@ def test_predict_writes_the_error_column_and_band(
     rec = runs["rec"] if recognizer == "rec" else request.getfixturevalue("bounded")
     header = run_header(rec, FOLD)
     trial = _test_trial(rec)
-    source = build_source(header["config"]["data"]["source"], "test")
+    source = build_source(header["config"]["data"], "test")
     kin = next(t for t in source.load(["kinematics"]) if t.name == trial).kinematics
     path = tmp_path / f"{trial}.txt"
     np.savetxt(path, kin, fmt="%.6f")
@@ -240,7 +240,7 @@ def test_end_to_end_with_a_bounded_recognizer_scores_the_live_stream(
     fold = report["folds"][FOLD]
     assert fold["recognizer_future"] == 6
     config = run_header(runs["err"], FOLD)["config"]
-    source = build_source(config["data"]["source"], "test")
+    source = build_source(config["data"], "test")
     trials = {t.name: t for t in source.load([*modalities_for(["k14"]), "errors"])}
     name = _test_trial(bounded)
     trial = trials[name]

@@ -20,9 +20,9 @@ from surgact.experiment.preflight import preflight_problems
 from surgact.experiment.tasks.inferred_context import check_context_meta, inner_groups
 
 SMALL = [
-    "data.source.users=BCDE",
-    "data.source.trials_per_user=[3,3]",
-    "data.source.mean_duration_s=40",
+    "data.users=BCDE",
+    "data.trials_per_user=[3,3]",
+    "data.mean_duration_s=40",
     "latency_windows=0",
     "figures=false",
     "task.context.model=context",  # the window recognizer (context_stream: tests of its own)

@@ -15,7 +15,7 @@ from surgact.experiment.loop import run
 
 # the tiny run with the loggers left to each test
 TINY = [o for o in TINY_RUN if o != "~logger"]
-TINY += ["++data.source.mean_duration_s=20", *SMALL_NET, "features=k14"]
+TINY += ["++data.mean_duration_s=20", *SMALL_NET, "features=k14"]
 OPTIONS = {
     "tensorboard": ["tensorboard"],
     "csv": ["csv"],

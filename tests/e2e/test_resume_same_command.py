@@ -21,9 +21,9 @@ from surgact.experiment.output import interrupted_run
 from surgact.experiment.run_folder import RunFolder
 
 RUN = [
-    "data.source.users=BCD",
-    "data.source.trials_per_user=[2,2]",
-    "data.source.mean_duration_s=20",
+    "data.users=BCD",
+    "data.trials_per_user=[2,2]",
+    "data.mean_duration_s=20",
     "fold=[B,C]",
     *TINY_TRAINING,
     "trainer.max_epochs=3",

@@ -14,9 +14,9 @@ from surgact.experiment.loop import run
 from surgact.metrics import window_labels
 
 SMALL = [
-    "data.source.users=BCDE",
-    "data.source.trials_per_user=[3,3]",
-    "data.source.mean_duration_s=40",
+    "data.users=BCDE",
+    "data.trials_per_user=[3,3]",
+    "data.mean_duration_s=40",
     "latency_windows=5",
     "figures=false",
 ]

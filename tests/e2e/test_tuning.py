@@ -17,9 +17,9 @@ from surgact.train import check_objective, objective_value
 
 pytest.importorskip("hydra_plugins.hydra_optuna_sweeper")
 TINY = [
-    "data.source.users=BCDE",
-    "data.source.trials_per_user=[3,3]",
-    "data.source.mean_duration_s=40",
+    "data.users=BCDE",
+    "data.trials_per_user=[3,3]",
+    "data.mean_duration_s=40",
     "latency_windows=0",
     "fold=B",
     "trainer.max_epochs=1",

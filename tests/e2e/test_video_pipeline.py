@@ -87,9 +87,9 @@ def test_video_groups_on_the_embedded_dataset(tmp_path, features):
     cfg = compose_cfg(
         f"features={features}",
         f"output_dir={tmp_path}",
-        "data.source.users=BCD",
-        "data.source.trials_per_user=[2,2]",
-        "data.source.mean_duration_s=20",
+        "data.users=BCD",
+        "data.trials_per_user=[2,2]",
+        "data.mean_duration_s=20",
         *FAST,
     )
     assert "B" in run(cfg)["per_fold"]

@@ -32,14 +32,14 @@ from surgact.experiment.loop import run
     [
         ("model.net.d_model=100000", "model.net.d_model=100000: must be <= 4096"),
         ("model.net.kernel_size=100000", "model.net.kernel_size=100000: must be <= 255"),
-        ("data.source.mean_duration_s=1e9", "data.source.mean_duration_s=1000000000.0: must be <="),
+        ("data.mean_duration_s=1e9", "data.mean_duration_s=1000000000.0: must be <="),
         ("model.scheduler.lr_factor=inf", "model.scheduler.lr_factor=inf: must be a finite number"),
         ("model.scheduler.lr_factor=nan", "model.scheduler.lr_factor=nan: must be a finite number"),
         ("task.datamodule.window=1000000000", "task.datamodule.window=1000000000: must be <="),
         ("task.datamodule.batch_size=1000000000", "task.datamodule.batch_size=1000000000"),
         ("trainer.max_epochs=1000000000", "trainer.max_epochs=1000000000: must be <="),
         ("latency_windows=1000000000", "latency_windows=1000000000: must be <="),
-        ("data.source.pre_post_frames=[0,1000000000]", "data.source.pre_post_frames="),
+        ("data.pre_post_frames=[0,1000000000]", "data.pre_post_frames="),
         ("model=recognition_stream model.net.kernel_size=100000", "model.net.kernel_size"),
         ("model=recognition_stream model.net.n_models=100000", "model.net.n_models=100000"),
         ("model=recognition_offline model.net.channels=1000000", "model.net.channels=1000000"),
@@ -49,8 +49,8 @@ from surgact.experiment.loop import run
             "task.datamodule.augmentation.speed=1000000000.0: must be <= 9.0",
         ),
         (
-            "data=synthetic_tasks data.source.per_task.mean_duration_s=1e9",
-            "data.source.per_task.mean_duration_s=1000000000.0",
+            "data=synthetic_tasks data.mean_duration_s=1e9",
+            "data.mean_duration_s=1000000000.0",
         ),
     ],
 )
@@ -72,7 +72,7 @@ def test_a_generated_source_refuses_an_unbounded_duration_itself() -> None:
 
     node = {"_target_": "surgact.data.synthetic.SyntheticSource", "mean_duration_s": 1e9}
     with pytest.raises(ConfigError, match="mean_duration_s=1000000000.0"):
-        build_source(node, "config.data.source")
+        build_source(node, "config.data")
     with pytest.raises(ConfigError, match="pre_post_frames"):
         build_source({**node, "mean_duration_s": 20, "pre_post_frames": [0, 10**9]}, "x")
 

@@ -85,6 +85,12 @@ PLANTED = [
     {
         "_target_": "surgact.data.multitask.MultiTaskSource",
         "tasks": ["Suturing"],
+        "per_task": "os.makedirs",
+        "name": "PWNED",
+    },
+    {
+        "_target_": "surgact.data.multitask.MultiTaskSource",
+        "tasks": ["Suturing"],
         "per_task": {"_target_": "os.makedirs", "_partial_": True, "name": "PWNED"},
     },
     {
@@ -100,9 +106,9 @@ def test_a_planted_data_source_is_refused_not_built(
 ) -> None:
     monkeypatch.chdir(tmp_path)
     with pytest.raises(ConfigError, match="not a|unexpected"):
-        build_source(node, "config.data.source")
+        build_source(node, "config.data")
     with pytest.raises(ConfigError):
-        user_skills({"data": {"name": "synthetic", "source": node}})
+        user_skills({"data": {**node, "name": "synthetic"}})
     assert not list(tmp_path.iterdir())  # nothing ran
 
 
@@ -114,7 +120,7 @@ def test_replay_rebuilds_the_source_from_the_registry(run_copy: Path, tmp_path: 
     features, positions = load_trial(run_copy, "B", trial)  # the registered source: loads
     assert len(features) == len(positions) > 0
     target = tmp_path / "PWNED"
-    record["config"]["data"]["source"] = {"_target_": "os.makedirs", "name": str(target)}
+    record["config"]["data"] = {"_target_": "os.makedirs", "name": str(target)}
     fold_file.write_text(json.dumps(record))
     with pytest.raises(ConfigError, match="not a surgact data source"):
         load_trial(run_copy, "B", trial)

@@ -40,9 +40,9 @@ from surgact.utils.files import (
 from surgact.utils.registry import module_class
 
 TINY = [
-    "++data.source.users=BCD",
-    "++data.source.trials_per_user=[2,2]",
-    "++data.source.mean_duration_s=10",
+    "++data.users=BCD",
+    "++data.trials_per_user=[2,2]",
+    "++data.mean_duration_s=10",
     "trainer.max_epochs=1",
     "trainer.enable_progress_bar=false",
     "latency_windows=0",

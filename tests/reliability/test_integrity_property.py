@@ -363,8 +363,8 @@ BOUNDED_AMOUNTS = [  # floats and long loops: only values that are refused or ch
     "model.scheduler.lr_factor",
     "model.scheduler.warmup_steps",
     "model.optimizer.weight_decay",
-    "data.source.mean_duration_s",
-    "data.source.difficulty",
+    "data.mean_duration_s",
+    "data.difficulty",
     "trainer.max_epochs",
 ]
 EXTREME = ["-1", "0", "1e9", "100000", "2147483648", "-1e9", "inf", "-inf", "nan", "1e-320"]

@@ -22,9 +22,9 @@ from surgact.experiment.loop import ResumeError, run
 
 # dropout, shuffling and early stopping state all have to survive the kill
 RUN = [
-    "data.source.users=BCD",
-    "data.source.trials_per_user=[3,3]",
-    "data.source.mean_duration_s=30",
+    "data.users=BCD",
+    "data.trials_per_user=[3,3]",
+    "data.mean_duration_s=30",
     "latency_windows=0",
     "figures=false",
     "logger=csv",

@@ -107,7 +107,7 @@ def test_a_bounded_future_run_trains_on_every_task_and_is_labelled(task, tmp_pat
     results = offline_run(
         tmp_path,
         f"data.task={task}",
-        "data.source.users=BCD",
+        "data.users=BCD",
         "trainer.max_epochs=2",
         "model.net.frame_step=3",
         "model.net.future=6",

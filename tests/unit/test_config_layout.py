@@ -157,3 +157,102 @@ def test_a_checkpoint_saved_before_model_net_is_refused_in_one_line(tmp_path: Pa
         load_recognition_checkpoint(path)
     message = str(error.value)
     assert str(path) in message and "train it again" in message and "\n" not in message
+
+
+# ----- the data source, declared once -------------------------------------------------------------
+DATA_OPTIONS = sorted(p.stem for p in (Path(CONFIG_DIR) / "data").glob("*.yaml"))
+ROOTED = ("data.root=/data/jigsaws",)
+
+
+def data_overrides(option: str) -> list[str]:
+    return [f"data={option}", *(ROOTED if option.startswith("jigsaws") else ())]
+
+
+@pytest.mark.parametrize("option", DATA_OPTIONS)
+def test_the_data_node_is_the_source_it_builds_each_setting_once(option: str) -> None:
+    """Every key of a data option is a setting of the source class it names (``_target_``; a
+    multi-task source's per-task settings: of its ``per_task`` class) or one of the run's own
+    keys (``name``, ``classes``), and none is a copy of another (``${data.<key>}``)."""
+    from surgact.config import DATA_KEYS
+    from surgact.experiment.fold_data import config_source
+
+    data = composed(*data_overrides(option)).data
+    cls = get_class(data._target_)
+    takes = set(inspect.signature(cls).parameters)
+    if "per_task" in takes:  # the multi-task source: the others are each task's source's
+        takes |= set(inspect.signature(get_class(data.per_task)).parameters) - {"task"}
+    own = {"_target_", *DATA_KEYS}
+    assert set(data) - own <= takes, set(data) - own - takes
+    node = OmegaConf.to_container(data, resolve=False)
+    copies = [k for k, v in node.items() if isinstance(v, str) and v.startswith("${data.")]
+    assert not copies, copies
+    assert type(config_source(composed(*data_overrides(option)))) is cls
+
+
+def test_the_documented_data_settings_reach_the_source() -> None:
+    from surgact.experiment.fold_data import config_source
+
+    source = config_source(
+        composed(
+            "data=jigsaws",
+            "data.root=/j",
+            "data.compass_root=/c",
+            "data.cache_dir=/k",
+            "data.task=Needle_Passing",
+            "data.errors_root=/e",
+        )
+    )
+    assert (str(source.root), str(source.compass_root), str(source.cache_dir)) == ("/j", "/c", "/k")
+    assert (source.task, str(source.errors_root)) == ("Needle_Passing", "/e")
+    tasks = config_source(composed("data=jigsaws_tasks", "data.root=/j", "data.tasks=[Suturing]"))
+    assert [str(s.root) for s in tasks.sources.values()] == ["/j"]
+    synthetic = config_source(composed("data=synthetic_tasks", "+data.users=BC"))
+    assert {s.users for s in synthetic.sources.values()} == {"BC"}
+
+
+@pytest.mark.parametrize(
+    ("override", "line"),
+    [
+        ("++data.source.users=BCD", "data.source: removed; the source's settings are the data"),
+        ("+data.user=BCD", "data.user: SyntheticSource takes no such setting (it takes seed,"),
+        ("data.mean_duration_s=1e9", "data.mean_duration_s=1000000000.0: must be <= 3600.0"),
+        ("+data.users=BCD data=synthetic_tasks", None),
+        ("data=synthetic_tasks +data.task=Suturing", "data.task: a multi-task source takes"),
+        ("data=synthetic_tasks data.difficulty=-1", "data.difficulty=-1: must be >= 0.0"),
+        ("data=jigsaws data.root=x data.video_tolerance=-1", "data.video_tolerance=-1: must be >="),
+    ],
+)
+def test_a_data_setting_the_source_does_not_take_is_one_line(
+    override: str, line: str | None
+) -> None:
+    from surgact.config import problems
+
+    found = problems(composed(*override.split()))
+    if line is None:
+        assert found == []
+    else:
+        assert len(found) == 1 and found[0].startswith(line), found
+
+
+def test_the_preflight_names_several_problems_at_once() -> None:
+    """A config with three problems (an old data key, a bad bound, an unknown objective): one
+    message, a line each, before anything is read."""
+    from surgact.experiment.preflight import preflight_problems
+
+    found = preflight_problems(
+        composed("++data.source.users=BCD", "seed=-1", "objective=foo"), outputs=False
+    )
+    assert len(found) == 3, found
+    assert found[0].startswith("seed=-1: must be >= 0")
+    assert found[1].startswith("data.source: removed")
+    assert found[2].startswith("objective='foo': not a metric name")
+
+
+def test_a_recorded_config_of_the_old_data_layout_is_refused_in_one_line() -> None:
+    from surgact.errors import ConfigError
+    from surgact.utils.registry import build_source
+
+    old = {"name": "synthetic", "source": {"_target_": "surgact.data.synthetic.SyntheticSource"}}
+    with pytest.raises(ConfigError, match=r"config.data.source: a config of the old layout") as e:
+        build_source(old, "config.data")
+    assert "\n" not in str(e.value)

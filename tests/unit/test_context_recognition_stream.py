@@ -23,9 +23,9 @@ from surgact.models.stream_graph import stream_trial
 
 STATES = [4, 4, 4, 4, 3]
 SMALL = [
-    "data.source.users=BCDE",
-    "data.source.trials_per_user=[3,3]",
-    "data.source.mean_duration_s=40",
+    "data.users=BCDE",
+    "data.trials_per_user=[3,3]",
+    "data.mean_duration_s=40",
     "figures=false",
 ]
 

@@ -57,7 +57,7 @@ def test_result_files_get_the_umask_mode(tmp_path) -> None:
 def test_smoke_preset_is_one_short_fold_over_the_defaults() -> None:
     cfg = compose_cfg("experiment=smoke")
     assert (cfg.fold, cfg.trainer.max_epochs, cfg.data.name) == ("B", 1, "synthetic")
-    assert cfg.data.source.trials_per_user == [2, 2]
+    assert cfg.data.trials_per_user == [2, 2]
     assert compose_cfg("experiment=smoke", "features=k14").features.name == "k14"
 
 

@@ -132,14 +132,14 @@ def test_report_keeps_other_data_settings_apart_and_still_refuses_changed_data(
         write_cell(root / "full", "recognition", "k14", user, base, data="synthetic")
         tiny = write_cell(root / "tiny", "recognition", "k14", user, base - 30, data="synthetic")
         result = json.loads(tiny.read_text())
-        result["config"]["data"]["source"] = {**result["config"]["data"]["source"], "users": "BC"}
+        result["config"]["data"]["users"] = "BC"
         result["data_hash"] = "e" * 64
         tiny.write_text(json.dumps(result))
     report = build_report(root)
     assert len(report.rows) == 2  # one row per data set, never one mixed row
     firsts = [t for t in report.tables if t.name.startswith("table1_synthetic")]
     assert len(firsts) == 2 and len({t.name for t in firsts}) == 2
-    assert all("source.users=" in t.title for t in firsts), [t.title for t in firsts]
+    assert all("(users=" in t.title for t in firsts), [t.title for t in firsts]
     moved = json.loads(tiny.read_text())
     moved["config"]["data"]["root"] = "/elsewhere"  # a place, not a setting: the same data set
     tiny.write_text(json.dumps(moved))

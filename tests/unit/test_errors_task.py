@@ -162,7 +162,7 @@ def test_train_py_runs_task_errors_on_synthetic_data(tmp_path: Path, model: str)
 
     over = ["task=errors", f"model={model}", "features=k14", "fold=[B,C]", "trainer.max_epochs=1"]
     over += ["logger=csv", "trainer.enable_progress_bar=false", "latency_windows=0"]
-    over += ["data.source.users=BCD", "data.source.trials_per_user=[2,2]"]
+    over += ["data.users=BCD", "data.trials_per_user=[2,2]"]
     results = run(compose_cfg(*over, out=tmp_path))
     assert results["folds"] == ["B", "C"] and results["model"] == model
     fold = json.loads((tmp_path / "folds/fold_B.json").read_text())

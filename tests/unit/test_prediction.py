@@ -11,20 +11,20 @@ import numpy as np
 import pytest
 import torch
 from factories import TINY_END_TO_END, compose_cfg, module_kwargs, net_kwargs
-from hydra.utils import instantiate
 
 from surgact.data import forecast, windows
 from surgact.data.datamodule import LOUODataModule
 from surgact.data.features import modalities_for
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError, DataError
+from surgact.experiment.fold_data import config_source
 from surgact.experiment.tasks import forecast_scores, prediction
 
 CLASSES = [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
 SMALL_DATA = [
-    "++data.source.users=BCD",
-    "++data.source.trials_per_user=[2,2]",
-    "++data.source.mean_duration_s=30",
+    "++data.users=BCD",
+    "++data.trials_per_user=[2,2]",
+    "++data.mean_duration_s=30",
 ]
 
 
@@ -185,7 +185,7 @@ def make_cfg(tmp_path: Path, *overrides: str):
 
 def load(cfg) -> tuple[list[Trial], str]:
     """Trials and data hash of a composed config."""
-    source = instantiate(cfg.data.source)
+    source = config_source(cfg)
     modalities = modalities_for(list(cfg.features.parts))
     return source.load(modalities), source.fingerprint(modalities)
 
@@ -314,8 +314,8 @@ def test_short_run_against_the_naive_baselines(tmp_path):
         "model.scheduler.warmup_steps=100",
         "model.scheduler.lr_factor=0.2",
         "model.traj_weight=0.01",
-        "++data.source.users=BCDEFG",
-        "++data.source.mean_duration_s=25",
+        "++data.users=BCDEFG",
+        "++data.mean_duration_s=25",
     )
     metrics = run(cfg)["per_fold"]["B"]
     assert metrics["rmse_mean"] < metrics["baseline_still_rmse_mean"]

@@ -95,9 +95,9 @@ def offline_run(out: Path, *extra: str) -> dict:
         "model=recognition_offline",
         "fold=B",
         "features=k14_c",
-        "data.source.users=BCDE",
-        "data.source.trials_per_user=[3,3]",
-        "data.source.mean_duration_s=40",
+        "data.users=BCDE",
+        "data.trials_per_user=[3,3]",
+        "data.mean_duration_s=40",
         "latency_windows=5",
         "figures=false",
         "model.net.channels=16",
@@ -178,7 +178,7 @@ def test_every_jigsaws_task_trains(task, tmp_path):
     results = offline_run(
         tmp_path,
         f"data.task={task}",
-        "data.source.users=BCD",
+        "data.users=BCD",
         "trainer.max_epochs=2",
         "model.net.frame_step=2",
     )

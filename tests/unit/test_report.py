@@ -56,7 +56,7 @@ def write_cell(
         "task": task_cfg,
         "features": {"name": features},
         "seed": seed,
-        "data": {"name": data, "task": "Suturing", "source": SOURCE},
+        "data": {**SOURCE, "name": data, "task": "Suturing"},
     }
     labels = [0, 0, 1, 1, 2, 2, 2, 3]
     pred = {"pred": labels[1:] + [3], "target": labels}
@@ -204,7 +204,7 @@ def test_results_json_without_fold_files(tmp_path: Path) -> None:
 
 
 def test_user_skills_of_the_synthetic_data() -> None:
-    assert user_skills({"data": {"name": "synthetic", "source": SOURCE}}) == {
+    assert user_skills({"data": {**SOURCE, "name": "synthetic"}}) == {
         "B": "N",
         "C": "I",
         "D": "E",

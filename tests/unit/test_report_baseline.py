@@ -37,7 +37,7 @@ def write_cell(
         "task": {"name": "recognition"},
         "features": {"name": features},
         "seed": 0,
-        "data": {"name": "jigsaws", "task": "Suturing", "source": SOURCE},
+        "data": {**SOURCE, "name": "jigsaws", "task": "Suturing"},
         "model": {"name": model} if model else {"d_model": 60},
     }
     result = {

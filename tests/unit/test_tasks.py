@@ -15,6 +15,7 @@ from surgact.data.synthetic import SyntheticSource
 from surgact.data.synthetic_grammar import GRAMMARS
 from surgact.data.trial import UNLABELED
 from surgact.errors import ConfigError, DataError
+from surgact.experiment.fold_data import config_source
 
 
 def test_table_holds_the_release_facts() -> None:
@@ -52,13 +53,13 @@ def test_table_holds_the_release_facts() -> None:
 )
 def test_classes_follow_the_task(overrides: list[str], task: str, classes: list[int]) -> None:
     cfg = compose_cfg(*overrides)
-    assert cfg.data.task == task and cfg.data.source.task == task
+    assert cfg.data.task == task and config_source(cfg).task == task  # the built source's
     assert list(cfg.data.classes) == classes
 
 
 def test_synthetic_users_follow_the_task() -> None:
-    assert compose_cfg("data.task=Needle_Passing").data.source.users == "BCDEFHI"
-    assert compose_cfg().data.source.users == "BCDEFGHI"
+    assert compose_cfg("data.task=Needle_Passing").data.users == "BCDEFHI"
+    assert compose_cfg().data.users == "BCDEFGHI"
 
 
 def test_wrong_classes_name_every_file_and_gesture() -> None:
@@ -149,9 +150,9 @@ TINY = [
 
 
 SMALL = [
-    "data.source.users=BCD",
-    "data.source.trials_per_user=[2,3]",
-    "data.source.mean_duration_s=20",
+    "data.users=BCD",
+    "data.trials_per_user=[2,3]",
+    "data.mean_duration_s=20",
 ]
 
 
@@ -219,9 +220,9 @@ def test_leave_one_task_out_run(tmp_path: Path) -> None:
     overrides = [
         "data=synthetic_tasks",
         "data.tasks=[Suturing,Needle_Passing]",
-        "+data.source.per_task.users=BCD",
-        "data.source.per_task.trials_per_user=[2,2]",
-        "data.source.per_task.mean_duration_s=20",
+        "+data.users=BCD",
+        "data.trials_per_user=[2,2]",
+        "data.mean_duration_s=20",
         "fold_protocol=loto",
         "fold=Needle_Passing",
     ]
@@ -245,9 +246,9 @@ def test_context_recognizer_leave_one_task_out(tmp_path: Path) -> None:
     overrides = [
         "data=synthetic_tasks",
         "data.tasks=[Suturing,Needle_Passing]",
-        "+data.source.per_task.users=BC",
-        "data.source.per_task.trials_per_user=[2,2]",
-        "data.source.per_task.mean_duration_s=20",
+        "+data.users=BC",
+        "data.trials_per_user=[2,2]",
+        "data.mean_duration_s=20",
         "fold_protocol=loto",
         "fold=Needle_Passing",
         "task=context",

@@ -202,7 +202,7 @@ def evaluate(errors_run: Path, recognition_run: Path) -> dict[str, Any]:
         raise ConfigError(f"{errors_run} and {recognition_run}: no fold both finished")
     header = run_header(errors_run, folds[0])
     config = header["config"]
-    source = build_source(config["data"]["source"], f"{header['_path']}: config.data.source")
+    source = build_source(config["data"], f"{header['_path']}: config.data")
     parts = list(config["features"]["parts"])
     trials = {t.name: t for t in source.load([*modalities_for(parts), "errors"])}
     report: dict[str, Any] = {

@@ -85,8 +85,7 @@ def default_out(run: Run, cfg: DictConfig) -> Path:
 
 def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = None) -> dict:
     """Score the run's fold models on ``cfg``'s data; write the results folder ``out``."""
-    from hydra.utils import instantiate
-
+    from surgact.experiment.fold_data import config_source
     from surgact.experiment.tasks.common import score_sequences
     from surgact.runtime.decoders import fold_decoder
     from surgact.runtime.trained_run import check_applicable, fold_models
@@ -97,7 +96,7 @@ def evaluate(run: Run, cfg: DictConfig, out: Path, folds: list[str] | None = Non
     modalities = {"kinematics"} | {m for m in modalities_for(run.parts) if m != "context"}
     if CONTEXT_PART in run.parts:
         modalities.add("context")
-    source = instantiate(cfg.data.source)  # this command's own data config (conf/)
+    source = config_source(cfg)  # this command's own data config (conf/)
     trials = source.load(modalities)
     data_hash = source.fingerprint(modalities)
     class_index = {g: i for i, g in enumerate(run.classes)}

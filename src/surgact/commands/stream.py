@@ -42,7 +42,7 @@ def load_trial(run_dir: str | Path, fold: str, trial: str) -> tuple[np.ndarray, 
     config = header["config"]
     parts = list(config["features"]["parts"])
     # rebuilt from surgact's registry: a run folder's config never reaches instantiate
-    source = build_source(config["data"]["source"], f"{header['_path']}: config.data.source")
+    source = build_source(config["data"], f"{header['_path']}: config.data")
     modalities = modalities_for(parts)
     if header.get("data_hash") and source.fingerprint(modalities) != header["data_hash"]:
         raise ConfigError(

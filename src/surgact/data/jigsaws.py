@@ -10,7 +10,9 @@ import re
 import warnings
 from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
+from typing import Annotated
 
+from surgact.config import Bounds
 from surgact.data import compass
 from surgact.data.cache import ArrayCache
 from surgact.data.error_labels import attach_error_labels, label_files, read_error_labels
@@ -77,7 +79,7 @@ class JigsawsSource:
         task: str = "Suturing",
         compass_root: str | None = None,
         video: dict[str, str | None] | None = None,
-        video_tolerance: int = 5,
+        video_tolerance: Annotated[int, Bounds(ge=0)] = 5,
         cache_dir: str | None = None,
         vspatial_splits: Mapping[str, str] | None = None,
         exclude: Sequence[str] | Mapping[str, str] | None = None,

@@ -1,7 +1,8 @@
 """Trials of several JIGSAWS tasks as one source: the data side of leave-one-task-out (LOTO).
 
-``MultiTaskSource`` builds one source per task from a factory (a Hydra ``_partial_`` config of a
-single-task source: ``SyntheticSource`` or ``JigsawsSource``) and concatenates their trials; trial
+``MultiTaskSource`` builds one source per task from a single-task source class (``per_task``:
+``SyntheticSource`` or ``JigsawsSource``, given the same settings for every task) and concatenates
+their trials; trial
 names carry the task (``Knot_Tying_B001``), so ``fold_protocol=loto`` (``surgact.data.folds``)
 holds out one task and trains on the others.
 
@@ -15,9 +16,10 @@ vocabularies differ between tasks (Knot_Tying's G12-G15 occur nowhere else).
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Collection, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any
 
+from surgact.config import register_checks
 from surgact.data.jigsaws_tasks import task_spec
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
@@ -28,15 +30,17 @@ class MultiTaskSource:
 
     Args:
         tasks: JIGSAWS task names (at least two for LOTO; duplicates refused).
-        per_task: called as ``per_task(task=<name>)`` to build each task's source.
+        per_task: called as ``per_task(task=<name>, **settings)`` to build each task's source
+            (a single-task source class; the config names it, ``data.per_task``).
+        settings: the per-task source's other settings, the same for every task.
     """
 
-    def __init__(self, tasks: Sequence[str], per_task: Callable[..., Any]) -> None:
+    def __init__(self, tasks: Sequence[str], per_task: Callable[..., Any], **settings: Any) -> None:
         tasks = [task_spec(t).name for t in tasks]
         if len(set(tasks)) != len(tasks) or not tasks:
             raise ConfigError(f"data.tasks={tasks}: give distinct JIGSAWS tasks")
         self.tasks = tasks
-        self.sources = {t: per_task(task=t) for t in tasks}
+        self.sources = {t: per_task(task=t, **settings) for t in tasks}
 
     def shared_context(self) -> tuple[str, ...]:
         """Context variables with one meaning in every task (the shared LOTO label space)."""
@@ -64,3 +68,23 @@ class MultiTaskSource:
         for task, source in self.sources.items():
             digest.update(f"{task}\0{source.fingerprint(modalities)}\0".encode())
         return digest.hexdigest()
+
+
+def _per_task_problems(node: Mapping[str, Any], prefix: str) -> list[str]:
+    """The per-task settings of a multi-task data config, checked against the ``per_task``
+    class's constructor (as a single-task source's are against its own)."""
+    from surgact.config import DATA_KEYS, check_target
+    from surgact.utils.registry import MULTI_TASK_SOURCE, SOURCES
+
+    inner = node.get("per_task")
+    if inner not in SOURCES or inner == MULTI_TASK_SOURCE:
+        singles = [s for s in SOURCES if s != MULTI_TASK_SOURCE]
+        return [f"{prefix}per_task={inner!r}: not a single-task surgact data source ({singles})"]
+    found = []
+    if "task" in node:
+        found.append(f"{prefix}task: a multi-task source takes {prefix}tasks=[...]")
+    own = ("tasks", "per_task", "task", *DATA_KEYS)  # each task's source gets its own task
+    return found + check_target(node, prefix, skip=own, target=str(inner))
+
+
+register_checks(MultiTaskSource, _per_task_problems)

@@ -239,12 +239,12 @@ class SyntheticSource:
             raise ConfigError(f"synthetic.trials_per_user must be 1 <= lo <= hi, got {(lo, hi)}")
         if not 10 <= mean_duration_s <= MAX_DURATION_S or not 0 <= difficulty <= 100:
             raise ConfigError(
-                f"data.source.mean_duration_s={mean_duration_s}, difficulty={difficulty}: "
+                f"data.mean_duration_s={mean_duration_s}, difficulty={difficulty}: "
                 f"the duration must be in [10, {MAX_DURATION_S:g}] s, the difficulty in [0, 100]"
             )
         if not all(0 <= int(f) <= MAX_WINDOW for f in pre_post_frames):
             raise ConfigError(
-                f"data.source.pre_post_frames={list(pre_post_frames)}: each in [0, {MAX_WINDOW}]"
+                f"data.pre_post_frames={list(pre_post_frames)}: each in [0, {MAX_WINDOW}]"
             )
         self.task = task
         self.grammar = GRAMMARS[task]

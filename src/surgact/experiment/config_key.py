@@ -28,8 +28,6 @@ NOT_IN_CONFIG_KEY = (
     "logger",
     "data.root",
     "data.cache_dir",
-    "data.source.root",
-    "data.source.cache_dir",
     "task.datamodule.eval_batch_size",
     "task.datamodule.num_workers",
     "trainer.enable_progress_bar",
@@ -70,11 +68,11 @@ def result_settings(config: dict[str, Any]) -> dict[str, Any]:
     kept = _placed(json.loads(json.dumps(config, default=str)), out)
     for dotted in NOT_IN_CONFIG_KEY:
         _drop(kept, dotted)
-    for branch in (kept.get("data"), (kept.get("data") or {}).get("source")):
-        if isinstance(branch, dict) and not branch.get("exclude", True):
-            branch.pop("exclude")  # nothing excluded: the key of runs from before data.exclude
-        if isinstance(branch, dict) and branch.get("errors_root", True) is None:
-            branch.pop("errors_root")  # no error labels: the key of runs from before them
+    data = kept.get("data")
+    if isinstance(data, dict) and not data.get("exclude", True):
+        data.pop("exclude")  # nothing excluded: the key of runs from before data.exclude
+    if isinstance(data, dict) and data.get("errors_root", True) is None:
+        data.pop("errors_root")  # no error labels: the key of runs from before them
     return kept
 
 

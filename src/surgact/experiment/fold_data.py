@@ -25,10 +25,10 @@ def needed_modalities(cfg: DictConfig) -> set[str]:
 
 
 def config_source(cfg: DictConfig) -> Any:
-    """The run's dataset source, built from the registry (``data.source._target_`` must be a
-    registered surgact source; see :mod:`surgact.utils.registry`)."""
-    node = OmegaConf.to_container(cfg.data.source, resolve=True)
-    return build_source(node, "data.source")  # type: ignore[arg-type]
+    """The run's dataset source, built from the data node by the registry (``data._target_``
+    must be a registered surgact source; see :mod:`surgact.utils.registry`)."""
+    node = OmegaConf.to_container(cfg.data, resolve=True)
+    return build_source(node, "data")  # type: ignore[arg-type]
 
 
 def load_data(cfg: DictConfig) -> tuple[Any, set[str], list, str]:

@@ -163,7 +163,7 @@ DATA_PLACES = ("root", "compass_root", "errors_root", "cache_dir", "video")
 
 
 def data_settings(data: dict[str, Any]) -> dict[str, Any]:
-    """The settings that make a data set what it is, as dotted names (``source.users``, ...):
+    """The settings that make a data set what it is, as dotted names (``users``, ...):
     ``config.data`` without the places (:data:`DATA_PLACES`) and the output name."""
     flat: dict[str, Any] = {}
 

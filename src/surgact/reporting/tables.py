@@ -518,5 +518,5 @@ def user_skills(config: dict[str, Any]) -> dict[str, str]:
         return {name.rsplit("_", 1)[-1][0]: skill for name, (skill, _) in sorted(meta.items())}
     from surgact.utils.registry import build_source
 
-    trials = build_source(data["source"], "config.data.source").load(("kinematics",))
+    trials = build_source(data, "config.data").load(("kinematics",))
     return {t.user: t.skill for t in trials if t.skill}

@@ -10,16 +10,19 @@ so an attribute chain under ``surgact.`` is refused too.
 from __future__ import annotations
 
 import importlib
+import inspect
 from collections.abc import Mapping
 from typing import Any
 
 from surgact.errors import ConfigError
 
-# Dataset sources: the data config's ``source._target_``.
+# Dataset sources: the data config's ``_target_`` (a multi-task source's ``per_task`` one of the
+# others).
+MULTI_TASK_SOURCE = "surgact.data.multitask.MultiTaskSource"
 SOURCES = (
     "surgact.data.jigsaws.JigsawsSource",
     "surgact.data.synthetic.SyntheticSource",
-    "surgact.data.multitask.MultiTaskSource",
+    MULTI_TASK_SOURCE,
 )
 # LightningModules per task: the model config's ``_target_`` and a checkpoint's ``meta.module``.
 TASK_MODULES: dict[str, tuple[str, ...]] = {
@@ -114,36 +117,52 @@ def _plain(value: Any, where: str) -> Any:
     return value
 
 
+def _taken(cls: type, node: Mapping[str, Any], where: str, skip: tuple[str, ...] = ()) -> dict:
+    """The settings of ``node`` that ``cls``'s constructor takes (by its signature, ``skip``
+    left out): the data node's own keys (``name``, ``classes``) are no source's settings."""
+    params = inspect.signature(cls).parameters
+    taken = {k: v for k, v in node.items() if k in params and k not in skip}
+    return _plain(taken, where)  # type: ignore[no-any-return]
+
+
 def build_source(node: Mapping[str, Any], where: str) -> Any:
-    """The dataset source a (resolved, plain) ``data.source`` config describes, built from the
-    registry: its ``_target_`` must be one of :data:`SOURCES`; its settings are plain values
-    (a multi-task source's ``per_task`` factory is itself a registered source config)."""
+    """The dataset source a (resolved, plain) data config describes, built from the registry:
+    its ``_target_`` must be one of :data:`SOURCES`; the settings its constructor's signature
+    takes are passed to it (plain values), the node's other keys (``name``, ``classes``) are
+    the run's. A multi-task source's ``per_task`` names a registered single-task source, which
+    gets the node's settings that it takes, per task."""
     if not isinstance(node, Mapping):
         raise ConfigError(f"{where}: not a data source config (expected a mapping)")
     target = node.get("_target_")
+    if target is None and "source" in node:
+        raise ConfigError(
+            f"{where}.source: a config of the old layout (the source's settings are the data "
+            "node's own now, e.g. data.users=..., not data.source.users=...): not read"
+        )
     if target not in SOURCES:
         raise ConfigError(
             f"{where}._target_={target!r}: not a surgact data source (allowed: {list(SOURCES)})"
         )
-    settings = {k: v for k, v in node.items() if k != "_target_"}
     cls = _import(str(target))
-    if target.endswith("MultiTaskSource"):
-        factory = settings.pop("per_task", None)
-        if not isinstance(factory, Mapping) or factory.get("_partial_") is not True:
-            raise ConfigError(f"{where}.per_task: expected a partial source config")
-        inner = {k: v for k, v in factory.items() if k != "_partial_"}
-        per_task_where = f"{where}.per_task"
-        if inner.get("_target_") not in SOURCES or inner["_target_"] == target:
+    if target == MULTI_TASK_SOURCE:
+        inner_target = node.get("per_task")
+        if inner_target not in SOURCES or inner_target == target:
             raise ConfigError(
-                f"{per_task_where}._target_={inner.get('_target_')!r}: not a single-task "
-                f"surgact data source (allowed: {[s for s in SOURCES if s != target]})"
+                f"{where}.per_task={inner_target!r}: not a single-task surgact data source "
+                f"(allowed: {[s for s in SOURCES if s != target]})"
             )
+        inner = _import(str(inner_target))
+        settings = _taken(inner, node, where, skip=("task",))
 
-        def per_task(**given: Any) -> Any:
-            return build_source({**inner, **given}, per_task_where)
+        def per_task(task: str) -> Any:
+            return _construct(inner, {**settings, "task": task}, str(inner_target), where)
 
-        return cls(per_task=per_task, **_plain(settings, where))
+        return cls(tasks=_plain(node.get("tasks"), f"{where}.tasks"), per_task=per_task)
+    return _construct(cls, _taken(cls, node, where), str(target), where)
+
+
+def _construct(cls: type, settings: dict[str, Any], target: str, where: str) -> Any:
     try:
-        return cls(**_plain(settings, where))
+        return cls(**settings)
     except TypeError as error:
         raise ConfigError(f"{where}: settings do not fit {target}: {error}") from None
