@@ -13,7 +13,7 @@ from omegaconf import DictConfig
 
 from surgact.config import CONFIG_DIR
 from surgact.errors import ConfigError, SurgactError, error_lines, report
-from surgact.experiment.preflight import check_objective, tuning
+from surgact.experiment.preflight import DEFAULT_OBJECTIVE, check_objective, tuning
 
 __all__ = ["check_objective", "main", "objective_value"]  # check_objective: the preflight's
 
@@ -21,7 +21,7 @@ __all__ = ["check_objective", "main", "objective_value"]  # check_objective: the
 def objective_value(results: dict[str, Any], objective: str, tuning: bool) -> float | None:
     """The fold mean of ``objective`` (None when a plain run did not record it)."""
     stat = results["summary"].get(objective)
-    if stat is None and (tuning or objective != "acc"):
+    if stat is None and (tuning or objective != DEFAULT_OBJECTIVE):
         raise ConfigError(
             f"objective={objective!r}: the run recorded no such metric (recorded: "
             f"{sorted(results['summary'])}); validation scores need task.datamodule.val != none"

@@ -82,7 +82,8 @@ def test_objective_of_plain_runs_and_missing_metrics() -> None:
     assert objective_value({"summary": {}}, "acc", tuning=False) is None
     with pytest.raises(ConfigError, match="val_edit.*no such metric"):
         objective_value(results, "val_edit", tuning=False)
-    check_objective("val_edit", tuning=True)
-    check_objective("acc", tuning=False)
+    names = ("acc", "f1@10", "val_edit")
+    check_objective("val_edit", True, names)
+    check_objective("acc", False, names)
     with pytest.raises(ConfigError, match="never a test metric"):
-        check_objective("f1@10", tuning=True)
+        check_objective("f1@10", True, names)

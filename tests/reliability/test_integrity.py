@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-from factories import REPO, TINY_RUN, TINY_TRAINING, make_cfg
+from factories import REPO, TINY_RUN, TINY_TRAINING, compose_cfg, make_cfg
 
 from surgact.commands.check_data import main as check_data
 from surgact.commands.stream import check_test_trial, load_trial
@@ -33,6 +33,7 @@ from surgact.experiment.checkpoints import (
 )
 from surgact.experiment.fold_data import load_data
 from surgact.experiment.loop import ResumeError, finished_fold, run
+from surgact.experiment.metric_names import recorded_metric_names
 from surgact.experiment.output import check_writable
 from surgact.reporting.render import write_report
 from surgact.reporting.tables import build_report, user_skills
@@ -434,7 +435,37 @@ def test_an_unwritable_folder_is_refused_by_trying_to_write(tmp_path: Path) -> N
 
 @pytest.mark.parametrize("objective", ["foo", "val_foo", "acc; rm -rf /", "ACC"])
 def test_an_objective_that_names_no_metric_is_refused_first(objective: str) -> None:
-    with pytest.raises(ConfigError, match="not a metric name"):
-        check_objective(objective, tuning=False)
-    for fine in ("acc", "val_acc", "gt_f1@10", "needle_state/f1", "change_time_err_ms"):
-        check_objective(fine, tuning=False)
+    names = recorded_metric_names(compose_cfg())
+    with pytest.raises(ConfigError, match="not a metric name of task=recognition"):
+        check_objective(objective, False, names, "recognition")
+
+
+@pytest.mark.parametrize(
+    ("overrides", "fine", "refused"),
+    [
+        ((), ("acc", "val_acc", "f1@50", "decoded_edit", "window_acc"), ("auc", "rmse_mean")),
+        (("task=context", "features=k14"), ("needle_state/f1", "val_f1"), ("val_needle_state/f1",)),
+        (("task=prediction",), ("gt_f1@10", "change_time_err_ms", "acc_step_10"), ("acc_step_11",)),
+        (
+            ("task=errors",),
+            ("auc", "bacc", "alarm/flagged", "val_alarm/alarm_ms"),
+            ("val_acc", "f1@10"),
+        ),
+    ],
+)
+def test_the_objective_names_come_from_the_task_s_metrics(
+    overrides: tuple[str, ...], fine: tuple[str, ...], refused: tuple[str, ...]
+) -> None:
+    """The names the metric code reports (e.g. errors' ``auc``, which an ending-based guess
+    refused), for the task of the config; a name of another task's metrics is refused."""
+    cfg = compose_cfg(*overrides)
+    names = recorded_metric_names(cfg)
+    for objective in fine:
+        check_objective(objective, False, names, str(cfg.task.name))
+    for objective in refused:
+        with pytest.raises(ConfigError, match="not a metric name"):
+            check_objective(objective, False, names, str(cfg.task.name))
+    if "acc" not in names:  # the default objective: a plain run returns nothing, a sweep refuses
+        check_objective("acc", False, names, str(cfg.task.name))
+        with pytest.raises(ConfigError, match="not a metric name"):
+            check_objective("acc", True, names, str(cfg.task.name))

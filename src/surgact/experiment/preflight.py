@@ -11,14 +11,14 @@ surgical task (:mod:`surgact.data.jigsaws_tasks`), the feature group a task may 
 must not see the context it recognizes), the prediction target
 (:data:`surgact.data.forecast.TARGET_MODES`), the inner folds of inferred context, the crop
 augmentation, the trainer (a GPU that is not there, a fit that would prove nothing), the
-recognizer of end-to-end prediction (a real-time one), the objective, and where loggers and
-the profiler write. Data is checked after loading (:mod:`surgact.experiment.fold_data`).
+recognizer of end-to-end prediction (a real-time one), the objective (a metric name the task
+records, :mod:`surgact.experiment.metric_names`), and where loggers and the profiler write. Data
+is checked after loading (:mod:`surgact.experiment.fold_data`).
 """
 
 from __future__ import annotations
 
-import re
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any
 
@@ -32,28 +32,7 @@ Rule = Callable[[DictConfig], list[str]]
 
 
 # ----- the objective ------------------------------------------------------------------------------
-# The last word of every metric name surgact records (acc, val_edit, gt_f1@10, rmse_mean,
-# change_time_err_ms, needle_state/f1, ...): an objective ending otherwise names no metric.
-METRIC_ENDINGS = frozenset(
-    (
-        "acc",
-        "edit",
-        "f1",
-        "f1@10",
-        "f1@25",
-        "f1@50",
-        "mean",
-        "ms",
-        "rate",
-        "recall",
-        "share",
-        "windows",
-        "count",
-        "gate",
-        "steps",
-        "window",
-    )
-)
+DEFAULT_OBJECTIVE = "acc"  # conf/train.yaml's objective
 
 
 def tuning() -> bool:
@@ -66,14 +45,17 @@ def tuning() -> bool:
     return "optuna" in str(sweeper.get("_target_", "")).lower()
 
 
-def check_objective(objective: str, tuning: bool) -> None:
-    """An objective that names no metric (``objective=foo``); in a hyper-parameter search,
-    anything but a validation score (never the test user's)."""
-    ending = re.split(r"[_/]", objective)[-1]
-    if ending not in METRIC_ENDINGS or not re.fullmatch(r"[a-z0-9_@/]+", objective):
+def check_objective(objective: str, tuning: bool, names: Collection[str], task: str = "") -> None:
+    """An objective that names no metric the run's learning task records (``names``: from the
+    metric code, :func:`surgact.experiment.metric_names.recorded_metric_names`); in a
+    hyper-parameter search, anything but a validation score (never the test user's). The
+    default ``acc`` passes a plain run of a task without it (``task=errors``): the run then
+    returns nothing (``surgact.train.objective_value``)."""
+    if objective not in names and (tuning or objective != DEFAULT_OBJECTIVE):
+        examples = ", ".join(n for n in ("acc", "val_acc", "edit", "f1@10", "auc") if n in names)
         raise ConfigError(
-            f"objective={objective!r}: not a metric name (e.g. acc, edit, f1@10, val_acc; a "
-            "metric of the run's summary)"
+            f"objective={objective!r}: not a metric name of task={task} ({len(names)} names, "
+            f"e.g. {examples or ', '.join(sorted(names)[:4])}: surgact.experiment.metric_names)"
         )
     if tuning and not objective.startswith("val_"):
         raise ConfigError(
@@ -216,7 +198,10 @@ def _end_to_end_recognizer(cfg: DictConfig) -> list[str]:
 
 
 def _objective(cfg: DictConfig) -> list[str]:
-    check_objective(str(cfg.get("objective") or "acc"), tuning())
+    from surgact.experiment.metric_names import recorded_metric_names
+
+    names = recorded_metric_names(cfg)
+    check_objective(str(cfg.get("objective") or "acc"), tuning(), names, _task(cfg))
     return []
 
 
