@@ -38,7 +38,8 @@ threads: 1
 fold_workers: 1
 # What the entry point returns (the fold mean of this metric), e.g. for the Optuna sweeper:
 # acc (test accuracy, plain runs) | val_acc, val_edit, ... (validation trials of the training
-# users; a sweep refuses anything else).
+# users; a sweep refuses anything else) | any name the task's metrics report, e.g. auc for
+# task=errors (surgact.experiment.metric_names).
 objective: acc
 
 # Run folders: outputs/<task>/<data>/<surgical task>/<model option>/<features>/<time>, so runs of
