@@ -342,6 +342,15 @@ def _range_problem(value: Any, meta: Mapping[str, Any]) -> str | None:
     return None
 
 
+def _read(node: DictConfig, key: Any, where: str) -> tuple[Any, str | None]:
+    """``node[key]``, or (None and) the one-line problem of ``where`` when it is an
+    interpolation that does not resolve."""
+    try:
+        return node[key], None
+    except Exception as error:  # an interpolation that does not resolve
+        return None, f"{where}: {str(error).splitlines()[0]}"
+
+
 def check_node(node: Any, schema: type, prefix: str) -> list[str]:
     """Problems of the settings in ``node`` that ``schema`` declares (absent ones are skipped)."""
     if not isinstance(node, DictConfig):
@@ -355,10 +364,9 @@ def check_node(node: Any, schema: type, prefix: str) -> list[str]:
         if OmegaConf.is_missing(node, field.name):
             problems.append(f"{key}: required, give {key}=...")
             continue
-        try:
-            value = node[field.name]
-        except Exception as error:  # an interpolation that does not resolve
-            problems.append(f"{key}: {str(error).splitlines()[0]}")
+        value, problem = _read(node, field.name, key)
+        if problem:
+            problems.append(problem)
             continue
         if isinstance(value, DictConfig):
             continue
@@ -412,10 +420,9 @@ def _file_name_problems(node: Any, key: str, prefix: str) -> list[str]:
     ``filename`` under ``fold_<U>/checkpoints``): relative, without ``..`` parts."""
     if not isinstance(node, DictConfig) or key not in node:
         return []
-    try:
-        value = node[key]
-    except Exception as error:  # an interpolation that does not resolve
-        return [f"{prefix}{key}: {str(error).splitlines()[0]}"]
+    value, problem = _read(node, key, f"{prefix}{key}")
+    if problem:
+        return [problem]
     if value is None:
         return []
     if not isinstance(value, str):
@@ -480,10 +487,9 @@ def check_target(
         if OmegaConf.is_missing(node, key):
             found.append(f"{where}: required, give {where}=...")
             continue
-        try:
-            value = node[key]
-        except Exception as error:  # an interpolation that does not resolve
-            found.append(f"{where}: {str(error).splitlines()[0]}")
+        value, problem = _read(node, key, where)
+        if problem:
+            found.append(problem)
             continue
         if isinstance(value, DictConfig):
             found += check_target(value, f"{where}.")
@@ -515,10 +521,9 @@ def _optimizer_problems(node: DictConfig, prefix: str) -> list[str]:
     for key in node:
         if str(key).startswith("_") or OmegaConf.is_missing(node, key):
             continue
-        try:
-            value = node[key]
-        except Exception as error:  # an interpolation that does not resolve
-            found.append(f"{prefix}{key}: {str(error).splitlines()[0]}")
+        value, problem = _read(node, key, f"{prefix}{key}")
+        if problem:
+            found.append(problem)
             continue
         if OmegaConf.is_interpolation(node, key):  # a copy, checked where it is declared
             continue

@@ -132,3 +132,18 @@ def test_an_option_without_a_class_brings_its_schema_by_name() -> None:
 def test_check_data_refuses_a_negative_window(jigsaws_mini: Path, capsys) -> None:
     code = check_data(["--root", str(jigsaws_mini / "JIGSAWS"), "--window", "-5"])
     assert code == 2 and "argument --window: -5 must be >= 1" in capsys.readouterr().err
+
+
+def test_an_unresolved_interpolation_is_one_line_wherever_it_is(tmp_path: Path) -> None:
+    """The same line for a constructor's setting, an optimizer's and a schema's (one reader)."""
+    cfg = make_cfg(
+        tmp_path / "out",
+        "model.net.dropout=${nope}",
+        "model.optimizer.lr=${nope}",
+        "trainer.max_epochs=${nope}",
+    )
+    found = problems(cfg)
+    for key in ("model.net.dropout", "model.optimizer.lr", "trainer.max_epochs"):
+        assert [p for p in found if p.startswith(f"{key}: ")] == [
+            f"{key}: Interpolation key 'nope' not found"
+        ], found
