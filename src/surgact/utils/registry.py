@@ -154,10 +154,11 @@ def build_source(node: Mapping[str, Any], where: str) -> Any:
         inner = _import(str(inner_target))
         settings = _taken(inner, node, where, skip=("task",))
 
-        def per_task(task: str) -> Any:
-            return _construct(inner, {**settings, "task": task}, str(inner_target), where)
+        def per_task(**given: Any) -> Any:
+            return _construct(inner, given, str(inner_target), where)
 
-        return cls(tasks=_plain(node.get("tasks"), f"{where}.tasks"), per_task=per_task)
+        tasks = _plain(node.get("tasks"), f"{where}.tasks")
+        return cls(tasks=tasks, per_task=per_task, **settings)
     return _construct(cls, _taken(cls, node, where), str(target), where)
 
 
