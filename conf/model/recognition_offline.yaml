@@ -39,8 +39,9 @@ net:
   future: null
   # how the budget is shared among the stages: even | first (all in the prediction stage)
   future_spread: even
-# AdamW (conf/model/shared/adamw_cosine.yaml); its initial learning rate, cosine-annealed over
-# trainer.max_epochs (chosen with 30 epochs: docs/archive/2026-12-21_generalization.md)
+# AdamW (conf/model/shared/adamw_cosine.yaml): its initial learning rate, cosine-annealed to 0
+# over trainer.max_epochs (the recipe's 30, conf/training/recognition_offline.yaml, with which
+# this rate was chosen: docs/archive/2026-12-21_generalization.md)
 optimizer:
   lr: 0.004
   weight_decay: 0.0001
