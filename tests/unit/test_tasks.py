@@ -15,6 +15,7 @@ from surgact.data.synthetic import SyntheticSource
 from surgact.data.synthetic_grammar import GRAMMARS
 from surgact.data.trial import UNLABELED
 from surgact.errors import ConfigError, DataError
+from surgact.experiment.fold_data import config_source
 
 
 def test_table_holds_the_release_facts() -> None:
@@ -60,13 +61,13 @@ def test_table_holds_the_release_facts() -> None:
 )
 def test_classes_follow_the_task(overrides: list[str], task: str, classes: list[int]) -> None:
     cfg = compose_cfg(*overrides)
-    assert cfg.data.surgical_task == task and cfg.data.source.surgical_task == task
+    assert cfg.data.surgical_task == task and config_source(cfg).task == task  # the built source's
     assert list(cfg.data.classes) == classes
 
 
 def test_synthetic_users_follow_the_task() -> None:
-    assert compose_cfg("data.surgical_task=Needle_Passing").data.source.users == "BCDEFHI"
-    assert compose_cfg().data.source.users == "BCDEFGHI"
+    assert compose_cfg("data.surgical_task=Needle_Passing").data.users == "BCDEFHI"
+    assert compose_cfg().data.users == "BCDEFGHI"
 
 
 def test_wrong_classes_name_every_file_and_gesture() -> None:
@@ -157,9 +158,9 @@ TINY = [
 
 
 SMALL = [
-    "data.source.users=BCD",
-    "data.source.trials_per_user=[2,3]",
-    "data.source.mean_duration_s=20",
+    "data.users=BCD",
+    "data.trials_per_user=[2,3]",
+    "data.mean_duration_s=20",
 ]
 
 
@@ -233,9 +234,9 @@ def test_leave_one_task_out_run(tmp_path: Path) -> None:
     overrides = [
         "data=synthetic_tasks",
         "data.surgical_tasks=[Suturing,Needle_Passing]",
-        "+data.source.per_task.users=BCD",
-        "data.source.per_task.trials_per_user=[2,2]",
-        "data.source.per_task.mean_duration_s=20",
+        "+data.users=BCD",
+        "data.trials_per_user=[2,2]",
+        "data.mean_duration_s=20",
         "fold_protocol=loto",
         "fold=Needle_Passing",
     ]
@@ -259,9 +260,9 @@ def test_context_recognizer_leave_one_task_out(tmp_path: Path) -> None:
     overrides = [
         "data=synthetic_tasks",
         "data.surgical_tasks=[Suturing,Needle_Passing]",
-        "+data.source.per_task.users=BC",
-        "data.source.per_task.trials_per_user=[2,2]",
-        "data.source.per_task.mean_duration_s=20",
+        "+data.users=BC",
+        "data.trials_per_user=[2,2]",
+        "data.mean_duration_s=20",
         "fold_protocol=loto",
         "fold=Needle_Passing",
         "task=context",
@@ -292,32 +293,3 @@ def test_inferred_context_is_refused_outside_louo(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="feature ci .* per LOUO fold"):
         run(cfg)
     assert not (tmp_path / "folds").exists()
-
-
-def test_the_old_names_of_the_surgical_task_are_refused_naming_the_new_key(tmp_path: Path) -> None:
-    """The surgical task's keys under their old names (OLD_DATA_KEYS, in data and data.source)
-    are data.surgical_task(s) now: an override of an old key, a config that still holds one and a
-    run folder that records one are refused in one line naming the new key, no shim."""
-    from surgact.experiment.preflight import preflight_problems, renamed_override
-    from surgact.experiment.run_folder import OLD_DATA_KEYS, RunFolder
-
-    old_task, old_tasks = (f"data.{k}" for k in OLD_DATA_KEYS)
-    assert renamed_override(["model=recognition", f"{old_task}=Knot_Tying"]) == (
-        f"{old_task}: renamed data.surgical_task (the surgical task; task= is the learning task)"
-    )
-    assert "data.surgical_tasks" in renamed_override([f"+{old_tasks}=[Suturing]"])
-    assert renamed_override(["data.surgical_task=Knot_Tying", "task=context"]) is None
-    cfg = compose_cfg("data.surgical_task=Knot_Tying")
-    assert cfg.data.surgical_task == cfg.data.source.surgical_task == "Knot_Tying"
-    OmegaConf.set_struct(cfg, False)
-    cfg.data[OLD_DATA_KEYS[0]] = "Knot_Tying"
-    found = preflight_problems(cfg, outputs=False)
-    assert [p for p in found if "renamed" in p] == [
-        f"{old_task}: renamed data.surgical_task (the surgical task; task= is the learning task)"
-    ]
-    folder = RunFolder(tmp_path / "run")
-    record = {"held_out": "B", "metrics": {}, "config": {"data": {OLD_DATA_KEYS[0]: "Suturing"}}}
-    folder.write_fold("B", record)
-    with pytest.raises(DataError, match="now data.surgical_task") as refused:
-        folder.read_fold("B")
-    assert len(str(refused.value).splitlines()) == 1
