@@ -61,7 +61,8 @@ def test_table_holds_the_release_facts() -> None:
 )
 def test_classes_follow_the_task(overrides: list[str], task: str, classes: list[int]) -> None:
     cfg = compose_cfg(*overrides)
-    assert cfg.data.surgical_task == task and config_source(cfg).task == task  # the built source's
+    assert cfg.data.surgical_task == task
+    assert config_source(cfg).surgical_task == task  # the built source's
     assert list(cfg.data.classes) == classes
 
 
