@@ -16,8 +16,8 @@ Causality says when a frame's label is known:
   observed past; ``recognition_offline`` with ``model.net.future=0``: at the end of its frame
   block).
 
-``recognition_offline`` is offline unless ``model.net.future`` bounds its future (then
-``lookahead``, or ``causal`` at 0).
+``recognition_offline`` and ``context_offline`` are offline unless ``model.net.future`` bounds
+their future (then ``lookahead``, or ``causal`` at 0).
 """
 
 from __future__ import annotations
@@ -35,17 +35,22 @@ MODEL_CLASSES = {
     "surgact.models.context.ContextModule": "context",  # results written before the merge below
     "surgact.models.context_stream.ContextStreamModule": "context_stream",
     "surgact.models.recognition_offline.OfflineRecognitionModule": "recognition_offline",
+    "surgact.models.context_offline.OfflineContextModule": "context_offline",
     "surgact.models.error_detection.SegmentErrorModule": "errors",
     "surgact.models.error_detection.OnlineErrorModule": "errors_online",
 }
 # models whose labels wait for a lookahead window unless it is 0 (then: causal)
 STREAMING_MODELS = ("recognition_stream", "context_stream")
+# the offline network's options: offline unless model.net.future bounds the future (then
+# lookahead, or causal at 0)
+BOUNDED_MODELS = ("recognition_offline", "context_offline")
 DEFAULT_CAUSALITY = {
     "recognition": "lookahead",
     "recognition_hgb": "causal",
     "prediction": "causal",
     "context": "lookahead",
     "recognition_offline": "offline",  # whole trials, both directions
+    "context_offline": "offline",
     # error detection: segment models judge a gesture once it has ended (its whole segment);
     # the online model at every frame, from the frames so far
     "errors": "lookahead",
@@ -97,7 +102,7 @@ def causality(
         # the network's setting (model.net.lookahead); results written before model.net: flat
         lookahead = (model_cfg.get("net") or {}).get("lookahead", model_cfg.get("lookahead", 30))
         return "causal" if lookahead == 0 else "lookahead"
-    if name == "recognition_offline":
+    if name in BOUNDED_MODELS:
         future = ((config.get("model") or {}).get("net") or {}).get("future")
         if future is not None:
             return "causal" if future == 0 else "lookahead"

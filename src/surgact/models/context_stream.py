@@ -20,20 +20,10 @@ from torchmetrics import Metric
 from torchmetrics.classification import MulticlassAccuracy
 
 from surgact.config import Bounds
+from surgact.models.context_offline import balanced_weights
 from surgact.models.network import NetFactory
 from surgact.models.optim import Factory, injected
 from surgact.models.recognition_stream import IGNORE, StreamModule, smoothing_loss
-
-
-def balanced_weights(counts: Sequence[int], power: float) -> torch.Tensor:
-    """Class weights ``(count / mean count) ** -power`` (classes never seen: weight 0), mean 1
-    over the seen classes; ``power=0``: all ones."""
-    c = torch.as_tensor([float(n) for n in counts])
-    seen = c > 0
-    w = torch.zeros_like(c)
-    w[seen] = (c[seen] / c[seen].mean()) ** -power
-    w[seen] = w[seen] / w[seen].mean()
-    return w
 
 
 class ContextStreamModule(StreamModule):

@@ -19,6 +19,10 @@ depends on the input frames up to the end of its block plus ``b * frame_step`` f
 ``t + frame_step - 1 + future``: ``future=0`` waits only for the end of its block (0.2 s at
 ``frame_step`` 6). The block mean uses only its own block's frames.
 
+``n_classes`` may be a list of class counts: one output block per variable
+(``model=context_offline``: one per COMPASS state), each with its own softmax (a refinement
+stage reads the softmax of every block, the ensemble mean is taken per block).
+
 A whole-trial run (``future=None``) has no streaming graph: it cannot be streamed or exported
 (``surgact.runtime.run_folder.load_recognition`` refuses it).
 """
@@ -72,6 +76,18 @@ def stage_futures(
     else:
         shares = [budget // n_stages + (i < budget % n_stages) for i in range(n_stages)]
     return [layer_futures(n_layers, kernel_size, share) for share in shares]
+
+
+def output_blocks(n_classes: int | Sequence[int]) -> list[int]:
+    """The class count of each output block: ``[n_classes]``, or one per variable."""
+    return [int(n_classes)] if isinstance(n_classes, int) else [int(k) for k in n_classes]
+
+
+def block_softmax(logits: torch.Tensor, blocks: Sequence[int], dim: int) -> torch.Tensor:
+    """The softmax of each output block of ``logits`` along ``dim``."""
+    if len(blocks) == 1:
+        return F.softmax(logits, dim=dim)
+    return torch.cat([F.softmax(b, dim=dim) for b in logits.split(list(blocks), dim)], dim)
 
 
 class AcausalResidualLayer(nn.Module):
@@ -160,7 +176,7 @@ class OfflineRecognizer(nn.Module):
     def __init__(
         self,
         in_dim: int,
-        n_classes: int,
+        n_classes: int | Sequence[int],
         first_stage: str,
         channels: int,
         n_layers: int,
@@ -193,6 +209,8 @@ class OfflineRecognizer(nn.Module):
             raise ConfigError(f"model.net.future={future}: must be >= 0 or null (whole trial)")
         self.frame_step = int(frame_step)
         self.future = future
+        self.blocks = output_blocks(n_classes)
+        n_classes = sum(self.blocks)
         self.futures: list[list[int]] | None = (
             None
             if future is None
@@ -243,7 +261,7 @@ class OfflineRecognizer(nn.Module):
         h = self.feature_dropout(self.inputs(self.downsample(x)).transpose(1, 2))
         outputs: list[torch.Tensor] = []
         for i, stage in enumerate(self.stages):
-            outputs.append(stage(h if i == 0 else F.softmax(outputs[-1], dim=1)))
+            outputs.append(stage(h if i == 0 else block_softmax(outputs[-1], self.blocks, 1)))
         return [o.transpose(1, 2) for o in outputs]
 
     def predict(self, x: torch.Tensor) -> torch.Tensor:
@@ -254,12 +272,12 @@ class OfflineEnsemble(nn.Module):
     """``n_models`` independent recognizers (``model.net``); ``forward`` gives each member's
     stage logits (for its own loss), :meth:`predict` the log of the mean of their probabilities
     ``[B, T, C]``. ``future`` / ``future_spread``: :class:`OfflineRecognizer`'s, the same for
-    every member."""
+    every member; ``n_classes``: theirs (a list: one output block per variable)."""
 
     def __init__(
         self,
         in_dim: int,
-        n_classes: int,
+        n_classes: int | Sequence[int],
         n_models: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
         first_stage: Annotated[str, Bounds(choices=FIRST_STAGES)],
         channels: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
@@ -278,6 +296,7 @@ class OfflineEnsemble(nn.Module):
         super().__init__()
         self.frame_step = int(frame_step)
         self.future = future
+        self.blocks = output_blocks(n_classes)
         self.members = nn.ModuleList(
             OfflineRecognizer(
                 in_dim,
@@ -303,7 +322,12 @@ class OfflineEnsemble(nn.Module):
         return [member(x) for member in self.members]
 
     def predict(self, x: torch.Tensor) -> torch.Tensor:
-        return log_mean_probabilities([m.predict(x) for m in self.members], dim=-1)
+        """The log of the members' mean probability ``[B, T, sum(blocks)]``, per block."""
+        logits = [m.predict(x) for m in self.members]
+        if len(self.blocks) == 1:
+            return log_mean_probabilities(logits, dim=-1)
+        per_block = zip(*(x.split(self.blocks, dim=-1) for x in logits), strict=True)
+        return torch.cat([log_mean_probabilities(list(b), dim=-1) for b in per_block], dim=-1)
 
 
 class OfflineRecognitionModule(GestureSequenceModule):

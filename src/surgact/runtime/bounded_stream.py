@@ -45,7 +45,7 @@ from torch import nn
 
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import read_checkpoint
-from surgact.models.recognition_offline import OfflineEnsemble, OfflineRecognizer
+from surgact.models.recognition_offline import OfflineEnsemble, OfflineRecognizer, block_softmax
 from surgact.runtime.backends import bind
 
 NOT_ENDED = 2**40  # ``end`` while the trial is still running
@@ -61,7 +61,9 @@ class BoundedFutureStep(nn.Module):
     in, block ``n - delay`` out (module doc). ``past``: every layer's past conv taps, ``res``
     the residual taps of the ``R`` layers with a future, ``keep`` whether their newest input is
     in the trial; ``inputs``: every layer's input of this step (folded), for the ring.
-    :class:`BlockRing` fills the inputs and writes ``inputs`` back."""
+    :class:`BlockRing` fills the inputs and writes ``inputs`` back. A network of several output
+    blocks (one per context state variable) gives each block's log-probabilities side by side
+    and ``classes [1, frame_step, V]``, one per block."""
 
     def __init__(self, net: OfflineEnsemble | OfflineRecognizer) -> None:
         super().__init__()
@@ -79,6 +81,7 @@ class BoundedFutureStep(nn.Module):
         conv0 = first.stages[0].layers[0].conv
         self.C, self.k = conv0.out_channels, conv0.kernel_size[0]
         self.n_classes = first.stages[-1].out.out_channels
+        self.blocks = list(first.blocks)  # one per variable of a multi-block network
         # the layers in order over the stages: (dilation, span, future, D_l)
         self.layers: list[tuple[int, int, int, int]] = []
         delay = 0
@@ -162,9 +165,11 @@ class BoundedFutureStep(nn.Module):
             w_in, b_in = self.stage_in[s]
             if s == 0:
                 h = torch.addmm(b_in, rows, w_in)
-            else:  # each member's softmax of its logits (no reshape for one member)
-                p = F.softmax(logits.reshape(M, K), dim=1).reshape(1, M * K) if M > 1 else None
-                h = torch.addmm(b_in, F.softmax(logits, dim=1) if p is None else p, w_in)
+            elif M == 1 and len(self.blocks) == 1:  # no reshape for one member, one block
+                h = torch.addmm(b_in, F.softmax(logits, dim=1), w_in)
+            else:  # each member's softmax of each of its blocks
+                p = block_softmax(logits.reshape(M, K), self.blocks, 1).reshape(1, M * K)
+                h = torch.addmm(b_in, p, w_in)
             for _ in range(size):
                 new.append(h)
                 if self.layers[i][2] > 0:  # residual from the ring, newest tap masked
@@ -179,11 +184,19 @@ class BoundedFutureStep(nn.Module):
                 i += 1
             w_out, b_out = self.stage_out[s]
             logits = torch.addmm(b_out, h, w_out)  # [1, M K]
-        log_probs = F.log_softmax(logits.reshape(M, K), dim=1)
+        if len(self.blocks) == 1:
+            log_probs = F.log_softmax(logits.reshape(M, K), dim=1)
+        else:
+            log_probs = torch.cat(
+                [F.log_softmax(b, dim=1) for b in logits.reshape(M, K).split(self.blocks, 1)], 1
+            )
         if M > 1:
             log_probs = torch.logsumexp(log_probs, dim=0, keepdim=True) - float(np.log(M))
         block = log_probs.unsqueeze(1).expand(-1, self.frame_step, -1)
-        return block, block.argmax(-1), torch.cat(new)
+        if len(self.blocks) == 1:
+            return block, block.argmax(-1), torch.cat(new)
+        classes = torch.stack([b.argmax(-1) for b in block.split(self.blocks, -1)], dim=-1)
+        return block, classes, torch.cat(new)
 
     def example_inputs(self, in_dim: int, seed: int = 0) -> list[np.ndarray]:
         """One call's inputs: a random block at the trial's start (``n`` = 0), the padding."""

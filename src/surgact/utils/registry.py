@@ -32,6 +32,7 @@ TASK_MODULES: dict[str, tuple[str, ...]] = {
     "context": (
         "surgact.models.recognition.RecognitionModule",  # the window model, one head per state
         "surgact.models.context_stream.ContextStreamModule",
+        "surgact.models.context_offline.OfflineContextModule",
     ),
     "errors": (
         "surgact.models.error_detection.SegmentErrorModule",
