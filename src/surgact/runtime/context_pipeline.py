@@ -19,7 +19,19 @@ form (:mod:`surgact.runtime.tcn_ring`, as the gesture recognizer: the past of th
 layers in numpy rings, not concatenated and sliced per call); the tail step runs the contract
 graph from the state the rings rebuild.
 
-The gesture recognizer is a window model or a stateful one with the 1 s window
+A bounded-future context recognizer (``task.context.model=context_offline``, its
+``model.net.future`` below its ``frame_step``: a :class:`~surgact.runtime.bounded_stream.
+BoundedFutureStep` of delay 0) runs once per frame block from its rings
+(:class:`~surgact.runtime.bounded_stream.BlockRunner`): the push that completes a block labels
+its frames' states, writes their one-hot into the ``ci`` columns and pushes the block's frames
+into the gesture pipeline, so the gesture recognizer (any: a window model, a stateful one, a
+bounded-future one whose frame step is a multiple of the context's) sees each frame's context
+as the whole-trial evaluation computed it, at no added lag beyond the block. ``flush`` labels
+the partial last block (padded with its last frame, as the whole-trial forward), pushes it, and
+flushes the gesture pipeline.
+
+With a window or stateful context recognizer, the gesture recognizer is a window model or a
+stateful one with the 1 s window
 (``model=recognition_stream``: one fused ring-form call per window after the context's), not
 one with ``lookahead=0`` (its frames need their context before the window ends). The ``ci``
 part must follow only kinematic parts or be the last part (every ``*_ci*`` group of
@@ -42,6 +54,7 @@ from surgact.data.features import INFERRED_CONTEXT_PART, KINEMATIC_WIDTHS
 from surgact.errors import ConfigError
 from surgact.runtime import tcn_ring
 from surgact.runtime.backends import bind
+from surgact.runtime.bounded_stream import BlockRunner, BoundedFutureStep
 from surgact.runtime.frame_stepper import FrameGraph, FrameStepper
 from surgact.runtime.pipeline import StreamingPipeline, WindowResult
 from surgact.runtime.state import StateRunner
@@ -175,15 +188,25 @@ def frame_forms(
     return FrameContextGraph(form).eval(), WindowContextGraph(form, context.n_states).eval()
 
 
-def load_context(path: str | Path) -> tuple[ContextGraph, dict[str, Any]]:
-    """The context graph (eval mode) and meta of a context checkpoint."""
+def load_context(path: str | Path) -> tuple[ContextGraph | BoundedFutureStep, dict[str, Any]]:
+    """The context graph (eval mode) and meta of a context checkpoint: a
+    :class:`~surgact.runtime.bounded_stream.BoundedFutureStep` for a bounded-future one
+    (``model=context_offline``)."""
     from surgact.experiment.checkpoints import load_context_checkpoint
+    from surgact.models.context_offline import OfflineContextModule
 
     module = load_context_checkpoint(path)
     meta = dict(module.hparams.get("meta") or {})
     if meta.get("task") != "context":
         raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not context")
     window = int(meta.get("window", 30))
+    if isinstance(module, OfflineContextModule):
+        if module.net.future is None:
+            raise ConfigError(
+                f"checkpoint {path}: a whole-trial context recognizer (model.net.future=null) "
+                "cannot stream; train model=context_offline with a finite model.net.future"
+            )
+        return BoundedFutureStep(module.net).eval(), meta
     if hasattr(module.net, "streaming_graph"):  # model=context_stream: the state is carried
         stateful = StatefulContextGraph(module.net.streaming_graph(), module.n_states, window)
         return stateful.eval(), meta
@@ -212,7 +235,7 @@ class ContextStreamingPipeline:
 
     def __init__(
         self,
-        context: ContextGraph,
+        context: ContextGraph | BoundedFutureStep,
         ctx_meta: Mapping[str, Any],
         inner: StreamingPipeline,
         backend: str = "eager",
@@ -224,7 +247,10 @@ class ContextStreamingPipeline:
         per window (the same states; ``ring`` and ``contract`` to time what each form buys)."""
         if mode not in CONTEXT_MODES:
             raise ConfigError(f"mode={mode!r}: choose one of {CONTEXT_MODES}")
-        if inner.step != inner.window or isinstance(inner._run, FrameStepper):
+        self.bounded = isinstance(context, BoundedFutureStep)
+        if self.bounded:
+            check_bounded_context(context, inner)
+        elif inner.step != inner.window or isinstance(inner._run, FrameStepper):
             raise ConfigError(
                 "inferred-context streaming labels whole windows: a gesture "
                 "recognizer with lookahead=0, or stepped frame by frame "
@@ -256,7 +282,18 @@ class ContextStreamingPipeline:
         self._state: StateRunner | None = None  # the carried state (a frame's, or a window's)
         self._h: np.ndarray | None = None  # mode "frames": the window's causal features
         staged = frame_forms(context) if self.stateful and mode == "frames" else None
-        if staged is not None:
+        if self.bounded:
+            assert isinstance(context, BoundedFutureStep)
+            self._blocks = BlockRunner(context, backend, D)
+            fs = context.frame_step
+            self._block_rows = np.zeros((fs, inner.in_dim), dtype=np.float32)  # with their ci
+            self._block_pos = np.zeros((fs, 6), dtype=np.float32)
+            self._given_pos = False
+            # each frame's states, by frame as the gesture pipeline's ring (its lag included)
+            self._states = np.zeros((len(inner._raw), len(context.blocks)), dtype=np.int64)
+            self._hot_index = np.cumsum([0, *context.blocks[:-1]])  # each block's first column
+            self._n_frames = 0  # frames pushed (the gesture pipeline's lag behind by a block)
+        elif staged is not None:
             self._frame_x = np.zeros((1, 1, D), dtype=np.float32)
             self._state = tcn_ring.RingRunner(staged[0], backend, (self._frame_x,))
             self._h = np.zeros((1, W, staged[0].recognition.C), dtype=np.float32)
@@ -307,6 +344,9 @@ class ContextStreamingPipeline:
         self.inner.reset()
         if self._state is not None:
             self._state.reset()
+        if self.bounded:
+            self._blocks.reset()
+            self._n_frames = 0
 
     def _context(self, window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x = self._x[0]
@@ -329,6 +369,8 @@ class ContextStreamingPipeline:
         """Add one frame (the context inputs ``[D]``, raw; ``positions`` when the features hold no
         tool-tip positions); return the window's result when it completes."""
         started = time.perf_counter()
+        if self.bounded:
+            return self._push_bounded(frame, positions, started)
         W, inner = self.window, self.inner
         k = inner.n_frames % W
         base = (inner.n_windows % 2) * W
@@ -359,6 +401,8 @@ class ContextStreamingPipeline:
     def flush(self) -> WindowResult | None:
         """The offline tail window (see :meth:`StreamingPipeline.flush`), its frames' context
         from the context window ending at the last frame."""
+        if self.bounded:
+            return self._flush_bounded()
         W, inner = self.window, self.inner
         left = inner.n_frames % W
         carried = self._state is not None and inner.stateful  # no earlier window needed
@@ -385,3 +429,97 @@ class ContextStreamingPipeline:
         result.context = states.copy()
         result.ms = (time.perf_counter() - started) * 1e3
         return result
+
+    # ----- a bounded-future context recognizer -------------------------------------------------
+    def _push_bounded(
+        self, frame: np.ndarray, positions: np.ndarray | None, started: float
+    ) -> WindowResult | None:
+        """Keep the frame in the block; when the block completes, its states, their one-hot
+        into the ``ci`` columns, and the block's frames into the gesture pipeline."""
+        runner = self._blocks
+        fs = runner.step.frame_step
+        r = self._n_frames % fs
+        self._n_frames += 1
+        np.copyto(runner.x[0, r], frame)  # raw: normalized once the block is complete
+        row = self._block_rows[r]
+        row[: self.a] = frame[: self.a]
+        row[self.b :] = frame[self.a :]
+        if positions is not None:
+            self._block_pos[r] = positions
+            self._given_pos = True
+        if r < fs - 1:
+            runner.prepare()  # the ring's work of the next step, before its block is in
+            return None
+        return self._run_block(fs, started)
+
+    def _run_block(self, n: int, started: float) -> WindowResult | None:
+        """The completed block (``runner.x``, raw; its first ``n`` frames real) through the
+        context step, its one-hot into the ci columns, its ``n`` frames into the gesture
+        pipeline; the window that completes among them (at most one)."""
+        runner, inner = self._blocks, self.inner
+        x = runner.x[0]
+        np.subtract(x, self._mean, out=x)  # as StandardScaler.transform: in place
+        np.divide(x, self._scale, out=x)
+        states = runner()  # [fs, V]: delay 0, this block's
+        assert states is not None
+        hot = self._block_rows[:, self.a : self.b]
+        hot[...] = 0.0
+        np.put_along_axis(hot, states + self._hot_index, 1.0, axis=1)
+        first = inner.n_frames
+        rows = (first + np.arange(n)) % len(self._states)
+        self._states[rows] = states[:n]
+        result = None
+        for i in range(n):
+            item: Any = self._block_rows[i]
+            if self._given_pos:
+                item = {"features": item, "positions": self._block_pos[i]}
+            out = inner.push(item)
+            if out is not None:
+                result = out
+        if result is not None:
+            self._finish(result, started)
+        return result
+
+    def _finish(self, result: WindowResult, started: float) -> None:
+        frames = (result.start + np.arange(len(result.gestures))) % len(self._states)
+        result.context = self._states[frames].copy()
+        result.ms = (time.perf_counter() - started) * 1e3
+
+    def _flush_bounded(self) -> WindowResult | None:
+        """The partial last block (padded with its last frame, as the whole-trial forward)
+        through the context step and into the gesture pipeline, then its flush."""
+        started = time.perf_counter()
+        runner = self._blocks
+        fs = runner.step.frame_step
+        left = self._n_frames % fs
+        if left:
+            x = runner.x[0]
+            x[left:] = x[left - 1]
+            self._block_rows[left:] = self._block_rows[left - 1]
+            if self._run_block(left, started) is not None:  # excluded by check_bounded_context
+                raise RuntimeError("a window completed inside the partial last block")
+        runner.finish()
+        result = self.inner.flush()
+        if result is not None:
+            self._finish(result, started)
+        return result
+
+
+def check_bounded_context(context: BoundedFutureStep, inner: StreamingPipeline) -> None:
+    """Refuse what the live path cannot stream with a bounded-future context recognizer: one
+    whose states come out later than their own block (a future of a frame block or more), a
+    frame step that does not divide the window, or a bounded-future gesture recognizer whose
+    frame step is not a multiple of the context's (a window could complete inside the partial
+    last block)."""
+    fs = context.frame_step
+    if context.delay:
+        raise ConfigError(
+            f"context recognizer with model.net.future={context.future_frames}: the live path "
+            f"needs each block's states at its end (a future below its frame step, {fs}); "
+            "train model=context_offline with model.net.future=0"
+        )
+    if inner.window % fs or (inner.bounded and inner.step % fs):
+        raise ConfigError(
+            f"context frame step {fs}: it must divide the {inner.window}-frame window"
+            + (f" and the gesture recognizer's frame step {inner.step}" if inner.bounded else "")
+        )
