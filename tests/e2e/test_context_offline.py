@@ -23,7 +23,6 @@ DATA = [
     "data.source.users=BCDE",
     "data.source.trials_per_user=[3,3]",
     "data.source.mean_duration_s=40",
-    "latency_windows=0",
     "figures=false",
     "fold=B",
 ]
@@ -39,12 +38,12 @@ SMALL_CONTEXT = [
 
 @pytest.mark.slow
 def test_a_context_run_records_its_states_and_causality(tmp_path) -> None:
-    cfg = compose_cfg(
-        *DATA, "task=context", "model=context_offline", "features=k14", *SMALL_CONTEXT, out=tmp_path
-    )
+    context = [*DATA, "task=context", "model=context_offline", "features=k14", *SMALL_CONTEXT]
+    cfg = compose_cfg(*context, "latency_windows=5", out=tmp_path)
     results = run(cfg)
     assert results["model"] == "context_offline" and results["causality"] == "causal"
     fold = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
+    assert "ms_per_window" not in fold["metrics"]  # it streams by blocks, not 1 s windows
     module = load_context_checkpoint(fold["model_selection"]["checkpoint"])
     assert isinstance(module, OfflineContextModule) and module.net.future == 0
     trials = {t.name: t for t in SyntheticSource(**SOURCE).load(["kinematics", "context"])}
@@ -65,6 +64,7 @@ def test_k14_ci_with_the_bounded_recognizers_streams_as_evaluated(tmp_path) -> N
         "task.context.model=context_offline",
         f"task.context.overrides=[{context}]",
         "task.context.inner_folds=2",
+        "latency_windows=0",
         out=tmp_path,
     )
     run(cfg)

@@ -152,7 +152,8 @@ def run_fold(
     targets = {t.name: t.labels for t in dm.test_trials}
     metrics = score_states(stitched, targets, dm.context_classes)
     metrics.update(validation_metrics(module, dm))
-    if cfg.latency_windows:
+    if cfg.latency_windows and not isinstance(module, OfflineContextModule):
+        # (the bounded-future network streams by frame blocks: surgact bench latency --run)
         metrics["ms_per_window"] = window_latency(module, dm, int(cfg.latency_windows))
     log_final(loggers, cfg, metrics, {})
     return {
