@@ -14,7 +14,7 @@ defaults:
   # model option is the task's name: Hydra cannot name an interpolated choice, hence oc.select.)
   - training: ${oc.select:model,${task}}
   - _self_
-  # a recipe of several groups (conf/experiment/), e.g. experiment=stream_k14, experiment=smoke
+  # a recipe of several groups (conf/experiment/), e.g. experiment=smoke, experiment=prediction_e2e
   - experiment: null
 
 # all | one fold key | a list, e.g. "[B,C]": a user letter (louo), a trial number (loso), a task (loto)
@@ -42,7 +42,7 @@ fold_workers: 1
 objective: acc
 
 # Run folders: outputs/<task>/<data>/<surgical task>/<model option>/<features>/<time>, so runs of
-# different models (e.g. model=recognition and model=recognition_stream) never share a folder.
+# different models (e.g. model=recognition and model=recognition_offline) never share a folder.
 hydra:
   run:
     dir: outputs/${task.name}/${data.name}/${oc.select:data.task,tasks}/${hydra:runtime.choices.model}/${features.name}/${now:%Y-%m-%d_%H-%M-%S}

@@ -3,8 +3,8 @@
 #   multirun/context/<data.name>/<data.task>/<fold_protocol>/<model>/<features>/seed_<seed>/
 # Its folds/fold_<U>/checkpoints are the fold models that label the test trials of the ci rows
 # (pass task.context.dir=<that folder>/folds to reuse them there, e.g.
-# multirun/context/synthetic/Suturing/louo/context_stream/k14/seed_0/folds; the ci rows' default
-# recognizer is model=context_stream: give it here too, or task.context.model=context).
+# multirun/context/synthetic/Suturing/louo/context_offline/k14/seed_0/folds; the ci rows' default
+# recognizer is model=context_offline: give it here too, or task.context.model=context).
 #   python train.py -m --config-dir sweeps --config-name context_recognition
 defaults:
   - train

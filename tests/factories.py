@@ -187,7 +187,7 @@ def net_kwargs(option: str, **changes: Any) -> dict[str, Any]:
 
 def member_kwargs(option: str, **changes: Any) -> dict[str, Any]:
     """:func:`net_kwargs` of a seed-ensemble option without ``n_models``: the settings of one
-    member (e.g. the ``StreamRecognizer`` of ``model=recognition_stream``)."""
+    member (e.g. the ``OfflineRecognizer`` of ``model=recognition_offline``)."""
     return {k: v for k, v in net_kwargs(option, **changes).items() if k != "n_models"}
 
 

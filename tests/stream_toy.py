@@ -1,4 +1,5 @@
-"""A toy stateful recognizer honouring the streaming contract of ``model=recognition_stream``.
+"""A toy stateful recognizer: what :class:`~surgact.runtime.state.StateRunner` and the stateful
+export (``surgact.commands.export.export_stateful``) take, the online error detector's contract.
 
 ``streaming_graph()`` is ``(x [1, W, F], *state) -> (logits [1, W, C], *next_state)``, with
 ``initial_state()`` and ``state_names()``. The toy has a causal dilated convolution (state: its
@@ -79,3 +80,26 @@ class ToyStep(nn.Module):
         logits = self.net.head(torch.cat([h, running, local], dim=2))
         next_past = frames[:, :, frames.shape[2] - self.net.past :]
         return logits, next_past, total + h.sum(1), count + h.shape[1]
+
+
+class ToyGraph(nn.Module):
+    """The toy as a stateful graph: ``(x [1, W, F], *state) -> (logits [1, W, C], classes
+    [1, W], *next_state)``, with ``initial_state()`` and its inputs' and outputs' names."""
+
+    def __init__(self, net: ToyStreamNet, window: int = 30) -> None:
+        super().__init__()
+        self.step = net.streaming_graph().eval()
+        self.state_names = [str(n) for n in net.state_names()]
+        self._initial = tuple(s.detach().clone().float() for s in net.initial_state())
+        self.window = int(window)
+        self.input_names = ("x", *self.state_names)
+        self.output_names = ("logits", "classes", *(f"next_{n}" for n in self.state_names))
+        # ONNX with a dynamic window length: the same file runs full windows and the tail.
+        self.dynamic_axes = {n: {1: "frames"} for n in ("x", "logits", "classes")}
+
+    def initial_state(self) -> tuple[torch.Tensor, ...]:
+        return tuple(s.clone() for s in self._initial)
+
+    def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        logits, *next_state = self.step(x, *state)
+        return (logits, logits.argmax(-1), *next_state)

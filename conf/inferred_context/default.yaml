@@ -8,10 +8,11 @@ features: null
 # Inner folds over the training users: null = one per training user, or a number of groups.
 inner_folds: null
 # Config groups composed (by Hydra) into this run's config when a recognizer has to be trained
-# (model: context_stream = the streaming one, whose training recipe conf/training/ sets its
-# epochs, checkpoint monitor and data module | context = the 1 s window model, trained with
-# this run's trainer).
+# (model: context_offline = the bounded-future offline network, future 0: a frame's states at
+# the end of its 0.2 s frame block, whose training recipe conf/training/ sets its epochs,
+# checkpoint monitor and data module | context = the 1 s window model, trained with this run's
+# trainer).
 task: context
-model: context_stream
+model: context_offline
 # Settings of the context config applied last (dotlist), e.g. '["trainer.max_epochs=30"]'.
 overrides: []

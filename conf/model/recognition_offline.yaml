@@ -46,8 +46,7 @@ optimizer:
   weight_decay: 0.0001
 smooth_weight: 0.15
 smooth_tau: 4.0
-# online segment decoding of the labels (surgact.models.decoding; as model=recognition_stream):
-# none (raw labels) | hysteresis | hmm | auto; a bounded-future run may take e.g.
+# online segment decoding of the labels (surgact.models.decoding): none (raw labels) | hysteresis | hmm | auto; a bounded-future run may take e.g.
 # model.decoder=hysteresis 'model.decoder_params={k: 30, lag: 29}' (967 ms more lag)
 decoder: none
 decoder_params: null

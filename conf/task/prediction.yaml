@@ -16,15 +16,14 @@ recognition:
   dir: null
   # Config groups composed (by Hydra) into this run's config when it has to be trained (model:
   # recognition_offline, the real-time recognizer (with overrides below) | recognition, the
-  # paper's window model | recognition_stream; a checkpoint of another model than this one is
-  # refused). Another model than recognition trains into <parts>_<model>/.
+  # paper's window model; a checkpoint of another model than this one is refused). Another model than recognition trains into <parts>_<model>/.
   task: recognition
   model: recognition_offline
   # recognition_offline: end to end it needs a finite model.net.future (0: a label at most one
   # 0.2 s block late; an observation window's labels come from the frames up to its end only),
   # from `dir`'s runs or, when trained here, from `overrides` (the preflight refuses null).
   # Overrides (dotlist, model.* only, settings the model has) merged over the recognizer's
-  # model: another model needs its own, e.g. task.recognition.model=recognition_stream
+  # model: another model needs its own, e.g. task.recognition.model=recognition
   # task.recognition.overrides=[]; each list trains into its own folder
   # (<parts>_<model>_<a key of the list>).
   overrides: ["model.net.future=0"]

@@ -150,8 +150,25 @@ def launcher_overrides(argv: list[str]) -> list[str]:
     return []
 
 
+def removed_option(argv: list[str]) -> str | None:
+    """The one-line refusal of a removed model option named on the command line (``model=``,
+    ``task.context.model=``, ``task.recognition.model=``, or an experiment built on one)."""
+    from surgact.utils.registry import REPLACED_OPTIONS, removed_model
+
+    experiments = {"stream_k14": "recognition_stream", "context_stream_k14": "context_stream"}
+    for arg in argv:
+        key, _, value = arg.lstrip("+~").partition("=")
+        key = key.removeprefix("override ")
+        if key in ("model", "task.context.model", "task.recognition.model"):
+            if value in REPLACED_OPTIONS:
+                return str(removed_model(value, f"the command line ({arg})"))
+        elif key == "experiment" and value in experiments:
+            return str(removed_model(experiments[value], f"the command line ({arg})"))
+    return None
+
+
 def main() -> None:
-    problem = missing_launcher(sys.argv[1:])
+    problem = missing_launcher(sys.argv[1:]) or removed_option(sys.argv[1:])
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         sys.exit(2)

@@ -36,12 +36,13 @@ WINDOW = [
     "model.net.ff_dim=32",
     "model.net.tcn_channels=[16]",
 ]
-STREAM = [
-    "model=recognition_stream",
+STREAM = [  # the real-time recognizer: the offline network with 1 s of future
+    "model=recognition_offline",
     "model.net.channels=8",
     "model.net.n_layers=3",
-    "model.net.refine_hidden=8",
-    "task.datamodule.chunk=null",
+    "model.net.n_stages=2",
+    "model.net.frame_step=3",
+    "model.net.future=30",
 ]
 
 
@@ -74,38 +75,39 @@ def test_results_record_the_model_and_its_causality(runs: dict[str, Path]) -> No
     window = json.loads((runs["window"] / "results.json").read_text())
     stream = json.loads((runs["stream"] / "results.json").read_text())
     assert (window["model"], window["causality"]) == ("recognition", "lookahead")
-    assert (stream["model"], stream["causality"]) == ("recognition_stream", "lookahead")
+    assert (stream["model"], stream["causality"]) == ("recognition_offline", "lookahead")
     fold = json.loads((runs["stream"] / "folds" / f"fold_{FOLD}.json").read_text())
-    assert fold["model"] == "recognition_stream"
+    assert fold["model"] == "recognition_offline"
     # both runs side by side in one report, one row each
     both = runs["window"].parent
     t1 = next(t for t in build_report(both).tables if t.name == "table1")
     assert [r[0] for r in t1.rows] == [
         "k14 [recognition, lookahead]",
-        "k14 [recognition_stream, lookahead]",
+        "k14 [recognition_offline, lookahead]",
     ]
 
 
 def test_identity_of_older_results_and_options() -> None:
-    stream = {"_target_": "surgact.models.recognition_stream.StreamRecognitionModule"}
-    assert model_name({"model": stream}) == "recognition_stream"
-    assert causality({"model": {**stream, "lookahead": 0}}) == "causal"
-    assert causality({"model": stream}) == "lookahead"
+    stream = {"_target_": "surgact.models.recognition_offline.OfflineRecognitionModule"}
+    assert model_name({"model": stream}) == "recognition_offline"
+    assert causality({"model": {**stream, "net": {"future": 0}}}) == "causal"
+    assert causality({"model": {**stream, "net": {"future": 30}}}) == "lookahead"
+    assert causality({"model": stream}) == "offline"
     assert model_name({"model": {"name": "recognition_hgb"}}) == "recognition_hgb"
     assert causality({"model": {"name": "recognition_hgb"}}) == "causal"
     assert model_name({"task": {"name": "recognition"}, "model": {"d_model": 60}}) == "recognition"
     # a result file's own record wins (e.g. an offline option of the same class)
-    assert causality({"model": stream}, recorded="offline") == "offline"
-    assert model_name({"model": stream}, recorded="recognition_offline") == "recognition_offline"
+    assert causality({"model": stream}, recorded="causal") == "causal"
+    assert model_name({"model": stream}, recorded="recognition_hgb") == "recognition_hgb"
 
 
 def test_run_folders_carry_the_model() -> None:
-    cfg, paper = compose_config(["model=recognition_stream"]), compose_config()
+    cfg, paper = compose_config(["model=recognition_offline"]), compose_config()
     from hydra.core.hydra_config import HydraConfig
 
     before = HydraConfig.instance().cfg
     try:
-        for config, model in ((cfg, "recognition_stream"), (paper, "recognition")):
+        for config, model in ((cfg, "recognition_offline"), (paper, "recognition")):
             with open_dict(config):
                 config.hydra.job.num = 3  # set by the launcher of a multirun
             HydraConfig.instance().set_config(config)  # what resolves ${hydra:...}
@@ -280,9 +282,8 @@ def ci_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
         "trainer.max_epochs=1",
         "model.net.channels=8",
         "model.net.n_layers=3",
-        "model.net.refine_hidden=8",
-        "task.datamodule.chunk=null",
-        "task.datamodule.val=none",
+        "model.net.n_stages=2",
+        "model.net.frame_step=3",
     ]
     _run(
         [
@@ -344,7 +345,7 @@ def test_evaluate_writes_beside_the_training_layout_by_default() -> None:
     from surgact.commands.evaluate import data_config, default_out
     from surgact.runtime.trained_run import Run
 
-    stream = {"_target_": "surgact.models.recognition_stream.StreamRecognitionModule"}
+    stream = {"_target_": "surgact.models.recognition_offline.OfflineRecognitionModule"}
     config = {
         "task": {"name": "recognition"},
         "model": stream,
@@ -352,7 +353,7 @@ def test_evaluate_writes_beside_the_training_layout_by_default() -> None:
         "features": {"name": "k14", "parts": ["k14"]},
     }
     run = Run(
-        Path("outputs/recognition/synthetic/Suturing/recognition_stream/k14/t"),
+        Path("outputs/recognition/synthetic/Suturing/recognition_offline/k14/t"),
         {"config": config, "folds": ["B"]},
     )
     cfg = data_config(run, ["data=synthetic", "data.task=Needle_Passing", "data.classes=[1,2]"])
@@ -363,7 +364,7 @@ def test_evaluate_writes_beside_the_training_layout_by_default() -> None:
         "recognition",
         "synthetic",
         "Needle_Passing",
-        "recognition_stream",
+        "recognition_offline",
         "k14",
     )
     with pytest.raises(Exception, match="differ from the run's"):

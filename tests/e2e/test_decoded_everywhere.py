@@ -1,7 +1,7 @@
 """Decoded everywhere (issue 32): the online decoder's metrics a run prints (``decoded_*``) are in
 ``evaluate``'s results and ``report``'s tables and CSVs, and ``predict`` labels through the run's
-decoder unless ``--raw``. One tiny model=recognition_stream run (its default decoder: hysteresis
-k=30) is trained once for the module."""
+decoder unless ``--raw``. One tiny bounded-future model=recognition_offline run (decoder:
+hysteresis k=30) is trained once for the module."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from factories import make_cfg
+from factories import SMALL_BOUNDED, make_cfg
 
 from surgact.commands.cli import main as cli
 from surgact.experiment.loop import run
@@ -29,7 +29,8 @@ DATA = [
 @pytest.fixture(scope="module")
 def stream_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("decoded") / "run"
-    overrides = ["model=recognition_stream", "features=k14", "trainer.max_epochs=2", *DATA]
+    decoder = ["model.decoder=hysteresis", "model.decoder_params={k: 30, lag: 29}"]
+    overrides = [*SMALL_BOUNDED, *decoder, "features=k14", "trainer.max_epochs=2", *DATA]
     results = run(make_cfg(out, *overrides))
     assert "decoded_acc" in results["summary"]  # what the run prints
     return out

@@ -25,7 +25,7 @@ SMALL = [
     "data.source.mean_duration_s=40",
     "latency_windows=0",
     "figures=false",
-    "task.context.model=context",  # the window recognizer (context_stream: tests of its own)
+    "task.context.model=context",  # the window recognizer (context_offline: tests of its own)
     "trainer.max_epochs=2",
 ]
 

@@ -66,7 +66,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 @pytest.mark.parametrize("backend", ["eager", "export", "onnx"])
-def test_recognition_stream_matches_offline(runs: dict[str, Path], backend: str) -> None:
+def test_recognition_matches_offline(runs: dict[str, Path], backend: str) -> None:
     if backend == "onnx":
         pytest.importorskip("onnxruntime")
     pipe = StreamingPipeline.from_run(runs["rec"], FOLD, backend=backend)

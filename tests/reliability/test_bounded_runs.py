@@ -40,12 +40,12 @@ from surgact.experiment.loop import run
         ("trainer.max_epochs=1000000000", "trainer.max_epochs=1000000000: must be <="),
         ("latency_windows=1000000000", "latency_windows=1000000000: must be <="),
         ("data.source.pre_post_frames=[0,1000000000]", "data.source.pre_post_frames="),
-        ("model=recognition_stream model.net.kernel_size=100000", "model.net.kernel_size"),
-        ("model=recognition_stream model.net.n_models=100000", "model.net.n_models=100000"),
+        ("model=recognition_offline model.net.kernel_size=100001", "model.net.kernel_size"),
+        ("model=recognition_offline model.net.n_models=100000", "model.net.n_models=100000"),
         ("model=recognition_offline model.net.channels=1000000", "model.net.channels=1000000"),
         ("task=prediction model.net.d_model=1000000", "model.net.d_model=1000000"),
         (
-            "model=recognition_stream task.datamodule.augmentation.speed=1e9",
+            "model=recognition_offline task.datamodule.augmentation.speed=1e9",
             "task.datamodule.augmentation.speed=1000000000.0: must be <= 9.0",
         ),
         (

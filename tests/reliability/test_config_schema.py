@@ -95,8 +95,9 @@ def test_a_valid_config_has_no_problems(tmp_path: Path) -> None:
         ["task=prediction"],
         ["fold=[B,C]", "threads=null"],
         ["model=recognition_hgb"],
-        ["model=recognition_stream"],
+        ["model=recognition_offline"],
         ["task=context"],
+        ["task=context", "model=context_offline", "features=k14"],
     ):
         assert problems(make_cfg(tmp_path, *overrides)) == [], overrides
 

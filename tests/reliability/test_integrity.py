@@ -396,7 +396,7 @@ def test_seed_out_of_range_is_one_problem(tmp_path: Path) -> None:
     [
         (("task=prediction", "model=recognition"), "a recognition model, not for task=prediction"),
         (
-            ("task=recognition", "model=context_stream"),
+            ("task=recognition", "model=context_offline"),
             "a context model, not for task=recognition",
         ),
         (("task=context", "model=recognition_hgb"), "a recognition model, not for task=context"),

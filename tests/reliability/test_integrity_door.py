@@ -357,7 +357,7 @@ def test_plain_fold_names_pass() -> None:
         "surgact.models.recognition.nn.Identity",
         "torch.nn.Identity",
         "surgact.models.recognition.GestureRecognizer.__init__",
-        "surgact.models.stream_network.StreamRecognizer.forward",
+        "surgact.models.recognition_offline.OfflineRecognizer.forward",
         "surgact.models.recognition.RecognitionModule",  # a module, not a network
         "os.system",
         None,

@@ -60,8 +60,8 @@ E2E = ["task=prediction", "features=k14_g", "task.gestures=recognized"]
             "model.net.future is null (the whole trial, not real time)",
         ),
         (
-            E2E + ["task.recognition.model=recognition_stream"],  # the default overrides
-            "['model.net.future=0'] not settings of task.recognition.model=recognition_stream",
+            E2E + ["task.recognition.model=recognition"],  # the default overrides
+            "['model.net.future=0'] not settings of task.recognition.model=recognition",
         ),
         (E2E + ["task.recognition.overrides=['seed=3']"], "the recognizer's model only"),
         (["+trainer.fast_dev_run=true"], "trainer.fast_dev_run=True"),

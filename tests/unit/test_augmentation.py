@@ -25,7 +25,7 @@ from surgact.data.sequences import SequenceDataModule
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import load_module
 from surgact.experiment.loop import run
-from surgact.models.recognition_stream import StreamRecognitionModule
+from surgact.models.recognition_offline import OfflineRecognitionModule
 
 # a crop of k14 (columns 0-13), two COMPASS-like codes (14, 15) and a one-hot pair (16, 17)
 COLUMNS = CropColumns(width=18, k14=0, categorical=(14, 15, 16, 17))
@@ -241,7 +241,7 @@ def test_the_config_checks_the_settings_and_refuses_before_reading_data(tmp_path
         "task.datamodule.augmentation.noise=-1: must be >= 0.0",
     ]
     cfg = composed(
-        "model=recognition_stream", "features=k14_kgeo", "task.datamodule.augmentation.speed=0.2"
+        "model=recognition_offline", "features=k14_kgeo", "task.datamodule.augmentation.speed=0.2"
     )
     cfg.output_dir = str(tmp_path / "run")
     with pytest.raises(ConfigError, match=r"augmentation.speed=0.2 .*\['kgeo'\]"):
@@ -297,19 +297,18 @@ def test_only_training_crops_are_augmented_and_noise_spares_the_codes():
 
 
 def test_a_checkpoint_with_the_old_model_augmentation_settings_still_loads():
-    kwargs = module_kwargs("recognition_stream", net={"channels": 8, "n_layers": 2})
-    module = StreamRecognitionModule(14, 3, **kwargs)
+    kwargs = module_kwargs("recognition_offline", net={"channels": 8, "n_layers": 2})
+    module = OfflineRecognitionModule(14, 3, **kwargs)
     hparams = {**dict(module.hparams), "aug_noise": 0.1, "aug_scale": 0.05}
     state = {"hyper_parameters": hparams, "state_dict": module.state_dict()}
-    loaded = load_module(StreamRecognitionModule, "old.ckpt", state)
+    loaded = load_module(OfflineRecognitionModule, "old.ckpt", state)
     assert "aug_noise" not in loaded.hparams
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("model", ["recognition_stream", "recognition_offline"])
+@pytest.mark.parametrize("model", ["recognition_offline"])
 def test_a_short_run_with_every_augmentation_on_trains_and_writes_results(model, tmp_path):
     small = {
-        "recognition_stream": ["model.net.channels=8", "model.net.n_layers=3"],
         "recognition_offline": [
             "model.net.channels=8",
             "model.net.n_layers=3",

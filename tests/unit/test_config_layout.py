@@ -14,8 +14,6 @@ from surgact.config import CONFIG_DIR, compose_config
 from surgact.experiment.tasks import inferred_context
 
 RECIPES = {
-    "stream_k14": ["model=recognition_stream", "features=k14"],
-    "context_stream_k14": ["task=context", "model=context_stream", "features=k14"],
     "prediction_e2e": ["task=prediction", "features=k14_g", "task.gestures=recognized"],
 }
 MODEL_OPTIONS = sorted(p.stem for p in (Path(CONFIG_DIR) / "model").glob("*.yaml"))
@@ -89,10 +87,10 @@ def test_every_setting_of_a_model_option_is_declared_once(option: str) -> None:
             )
 
 
-@pytest.mark.parametrize("option", ["recognition_stream", "recognition_offline", "context_stream"])
+@pytest.mark.parametrize("option", ["recognition_offline", "context_offline"])
 def test_the_crop_augmentation_is_declared_once(option: str) -> None:
     """The sequence models' recipes take ``task.datamodule.augmentation`` from
-    conf/augmentation/ (every setting off, but speed perturbation for the offline recognizer);
+    conf/augmentation/ (every setting off, but speed perturbation);
     its class defaults none of them."""
     node = composed(f"model={option}").task.datamodule.augmentation
     targets = list(_targets(node, "task.datamodule.augmentation."))
@@ -101,16 +99,16 @@ def test_the_crop_augmentation_is_declared_once(option: str) -> None:
     params = inspect.signature(cls).parameters
     assert sorted(keys) == sorted(p for p in params if p != "self")
     assert all(params[k].default is inspect.Parameter.empty for k in keys)
-    on = {"speed": 0.15} if option == "recognition_offline" else {}
+    on = {"speed": 0.15}
     assert {k: node[k] for k in keys} == {k: on.get(k, 0.0) for k in keys}
 
 
 def test_the_context_recognizer_of_ci_is_composed_like_its_groups(tmp_path: Path) -> None:
-    """The ci sub-run (task.context: task=context model=context_stream on the group's k14) is
-    what `python train.py task=context model=context_stream features=k14` composes."""
+    """The ci sub-run (task.context: task=context model=context_offline on the group's k14) is
+    what `python train.py task=context model=context_offline features=k14` composes."""
     parent = composed("features=k14_ci")
     sub = inferred_context.context_config(parent, tmp_path)
-    alone = composed("task=context", "model=context_stream", "features=k14")
+    alone = composed("task=context", "model=context_offline", "features=k14")
     alone.output_dir = str(tmp_path)
     assert sub == alone
 

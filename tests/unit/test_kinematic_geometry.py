@@ -159,23 +159,23 @@ def test_the_part_is_a_frame_feature_and_bad_input_is_refused():
         kg.GeometryStream().push(np.zeros(14, dtype=np.float32))
 
 
-@pytest.mark.parametrize("lookahead", [30, 0])
-def test_the_live_path_computes_kgeo_from_raw_frames(lookahead):
+@pytest.mark.parametrize("future", [0, 6])
+def test_the_live_path_computes_kgeo_from_raw_frames(future):
     """Raw 76-column frames into the streaming API: every pushed frame's feature vector equals
     the offline one (parts in any order), so the gestures equal those of the offline vectors
     pushed directly; ``reset()`` starts the geometry's history again."""
+    import torch
     from factories import make_trial, net_kwargs
 
-    from surgact.commands.bench.stream import random_stream_graph
+    from surgact.models.recognition_offline import OfflineEnsemble
+    from surgact.runtime.bounded_stream import BoundedFutureStep
     from surgact.runtime.pipeline import StreamingPipeline
 
     parts = ["kgeo", "k14", "c"]
-    graph = random_stream_graph(
-        {"kgeo": kg.WIDTH, "k14": 14, "c": 5},
-        net_kwargs(
-            "recognition_stream", channels=8, n_layers=3, refine_hidden=8, lookahead=lookahead
-        ),
-    )
+    torch.manual_seed(0)
+    small = dict(channels=8, n_layers=3, n_stages=2, frame_step=3, future=future)
+    net = OfflineEnsemble(kg.WIDTH + 14 + 5, 10, **net_kwargs("recognition_offline", **small))
+    graph = BoundedFutureStep(net.eval())
     trial = make_trial("Suturing_B001", n_frames=95)
     trial.kinematics = random_kinematics(95, 5)
     features = frame_features(trial, parts)
@@ -193,7 +193,7 @@ def test_the_live_path_computes_kgeo_from_raw_frames(lookahead):
         pipe.reset()
         gestures = []
         for i, vector in enumerate(features):
-            row = (pipe.n_windows % 2) * pipe.window + pipe.n_frames % pipe.window
+            row = pipe.n_frames % len(pipe._raw)
             frame = (
                 {"kinematics": trial.kinematics[i], "c": vector[-5:]}
                 if raw
@@ -206,7 +206,7 @@ def test_the_live_path_computes_kgeo_from_raw_frames(lookahead):
         return np.concatenate(gestures)
 
     offline = stream(raw=False)
-    assert len(offline) == 90
+    assert len(offline) == (90 if future == 0 else 60)  # the last window waits for its future
     np.testing.assert_array_equal(stream(raw=True), offline)
     np.testing.assert_array_equal(stream(raw=True), offline)
     with pytest.raises(ConfigError, match="76 raw columns"):
@@ -230,7 +230,7 @@ def test_k14_kgeo_trains_the_causal_recognizer_end_to_end(tmp_path):
     results = compose_run(
         tmp_path,
         [
-            "model=recognition_stream",
+            "model=recognition_offline",
             "features=k14_kgeo",
             "trainer.max_epochs=8",
             "data.source.users=BCDE",
@@ -238,10 +238,9 @@ def test_k14_kgeo_trains_the_causal_recognizer_end_to_end(tmp_path):
             "data.source.mean_duration_s=40",
             "model.net.channels=16",
             "model.net.n_layers=6",
-            "model.optimizer.lr=0.005",
-            "task.datamodule.chunk=600",
-            "task.datamodule.batch_size=2",
-            "task.datamodule.chunks_per_trial=2",
+            "model.net.n_stages=2",
+            "model.net.frame_step=3",
+            "model.net.future=30",
         ],
     )
     fold = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
@@ -287,14 +286,3 @@ def test_other_tasks_and_models_take_kgeo(tmp_path, task, overrides):
     meta = checkpoint_meta(ckpt)
     assert [p for p in meta["features"] if p != "g"][:2] == ["k14", "kgeo"]
     assert len(meta["scaler_mean"]) == 14 + kg.WIDTH + (5 if "c" in meta["features"] else 0)
-
-
-@pytest.mark.slow
-def test_the_latency_bench_pushes_raw_kinematics_for_kgeo_groups():
-    from surgact.commands import bench
-
-    report = bench.bench_latency(["k14_kgeo"], ["eager"], n_runs=3, model="recognition_stream")
-    models = {row["model"] for row in report["rows"]}
-    for given in ("raw kinematics in, kgeo per push", "feature vectors in"):
-        assert f"stream W=1: API push, 1 frame ({given})" in models
-        assert f"stream W=30: API push within a window (frames) ({given})" in models

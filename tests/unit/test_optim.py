@@ -10,7 +10,7 @@ from hydra.utils import instantiate
 
 from surgact.models.optim import NoamSchedule, configure, noam_lambda
 
-SEQUENCE_MODELS = ["recognition_stream", "context_stream", "recognition_offline"]
+SEQUENCE_MODELS = ["recognition_offline", "context_offline"]
 
 
 @pytest.mark.parametrize(
@@ -61,15 +61,15 @@ def test_the_noam_schedule_steps_every_batch_at_the_noam_rate() -> None:
 def test_a_module_keeps_plain_settings_and_builds_them_again() -> None:
     """The checkpoint keeps the optimizer's and schedule's class and settings (plain values),
     from which configure_optimizers builds them."""
-    from surgact.models.recognition_stream import StreamRecognitionModule
+    from surgact.models.recognition_offline import OfflineRecognitionModule
 
-    kwargs = module_kwargs("recognition_stream", {"channels": 8, "n_layers": 2})
-    module = StreamRecognitionModule(in_dim=4, n_classes=3, **kwargs)
+    kwargs = module_kwargs("recognition_offline", {"channels": 8, "n_layers": 2})
+    module = OfflineRecognitionModule(in_dim=4, n_classes=3, **kwargs)
     saved = module.hparams["optimizer"]
-    assert saved["_target_"].endswith(".AdamW") and saved["lr"] == 0.003
+    assert saved["_target_"].endswith(".AdamW") and saved["lr"] == 0.004
     assert module.hparams["scheduler"]["_target_"].endswith("CosineAnnealingLR")
-    again = StreamRecognitionModule(
+    again = OfflineRecognitionModule(
         in_dim=4, n_classes=3, **{**kwargs, "optimizer": saved, "scheduler": None}
     )
     built = configure(again.parameters(), again.hparams.optimizer, again.hparams.scheduler)
-    assert type(built) is torch.optim.AdamW and built.defaults["lr"] == 0.003
+    assert type(built) is torch.optim.AdamW and built.defaults["lr"] == 0.004

@@ -137,8 +137,8 @@ def test_the_report_marks_offline_rows_and_sets_them_beside_causal_ones(trained,
     rows = tmp_path / "rows"
     made = (
         ("recognition_offline", "offline", 80.0),
-        ("recognition_stream", "lookahead", 70.0),
-        ("recognition_stream", "causal", 60.0),
+        ("recognition_offline", "lookahead", 70.0),
+        ("recognition_offline", "causal", 60.0),
     )
     for model, kind, base in made:
         path = write_cell(rows / kind, "recognition", "k14", "B", base, config_key=kind)
@@ -148,14 +148,14 @@ def test_the_report_marks_offline_rows_and_sets_them_beside_causal_ones(trained,
     table1 = next(t for t in report.tables if t.name == "table1")
     assert [r[0] for r in table1.rows] == [
         f"k14 [recognition_offline, {OFFLINE}]",
-        "k14 [recognition_stream, causal]",
-        "k14 [recognition_stream, lookahead]",
+        "k14 [recognition_offline, causal]",
+        "k14 [recognition_offline, lookahead]",
     ]
     price = next(t for t in report.tables if t.name == "causality")
     assert price.columns[1:4] == ["offline acc", "offline edit", "offline f1@10"]
     assert price.rows[0][0] == (
-        "k14 [offline: recognition_offline; lookahead: recognition_stream; causal: "
-        "recognition_stream]"
+        "k14 [offline: recognition_offline; lookahead: recognition_offline; causal: "
+        "recognition_offline]"
     )
     assert [c.split(" ")[0] for c in price.rows[0][1::3]] == ["80.0", "70.0", "60.0"]
     # a real run's report: its row is named offline

@@ -353,12 +353,12 @@ def test_paper_values_only_beside_the_papers_rows(tmp_path: Path, synthetic_resu
 
 
 def test_two_models_side_by_side(tmp_path: Path) -> None:
-    """The paper model and recognition_stream with the same features and data: two rows of one
+    """The paper model and recognition_offline with the same features and data: two rows of one
     table (the paper's numbers beside the paper model's only), never "different configs"."""
     root = tmp_path / "two"
     stream = {
-        "_target_": "surgact.models.recognition_stream.StreamRecognitionModule",
-        "net": {"lookahead": 0},
+        "_target_": "surgact.models.recognition_offline.OfflineRecognitionModule",
+        "net": {"future": 0},
     }
     for user, base in (("B", 70.0), ("C", 74.0)):
         write_cell(root / "paper", "recognition", "k14_c", user, base)
@@ -367,11 +367,11 @@ def test_two_models_side_by_side(tmp_path: Path) -> None:
         )
         result = json.loads(path.read_text())
         result["config"]["model"] = stream
-        result.update(model="recognition_stream")  # as the loop records it
+        result.update(model="recognition_offline")  # as the loop records it
         path.write_text(json.dumps(result))
     report = build_report(root)
     t1 = next(t for t in report.tables if t.name == "table1")
-    assert [r[0] for r in t1.rows] == [f"k14_c {R}", "k14_c [recognition_stream, causal]"]
+    assert [r[0] for r in t1.rows] == [f"k14_c {R}", "k14_c [recognition_offline, causal]"]
     assert t1.rows[0][1] == "72.0 ± 2.8 (n=2) / 78.6 (-6.6)"
     assert t1.rows[1][1] == "78.0 ± 2.8 (n=2)"
     # the same from the two run folders named one by one (one given twice counts once)
@@ -382,8 +382,8 @@ def test_two_models_side_by_side(tmp_path: Path) -> None:
     # naming what differs
     path = write_cell(root / "again", "recognition", "k14_c", "B", 10.0, config_key="again")
     result = json.loads(path.read_text())
-    result["config"]["model"] = {**stream, "net": {"lookahead": 0, "channels": 64}}
-    result.update(model="recognition_stream")
+    result["config"]["model"] = {**stream, "net": {"future": 0, "channels": 64}}
+    result.update(model="recognition_offline")
     path.write_text(json.dumps(result))
     with pytest.raises(ReportError, match=r"different settings \(model.net.channels: 64 vs None"):
         build_report(root)

@@ -20,7 +20,6 @@ from surgact.experiment.tasks.window_recognition import (
     timeline,
 )
 from surgact.models.recognition_offline import OfflineRecognitionModule
-from surgact.models.recognition_stream import StreamRecognitionModule
 
 CLASSES = [1, 2, 3, 4, 5, 6, 8, 9, 10, 11]
 META = {"scaler_mean": [0.0] * 14, "scaler_scale": [1.0] * 14, "window": 30, "features": ["k14"]}
@@ -68,17 +67,6 @@ def changed_after(trial: Trial, frame: int) -> Trial:
     return Trial(trial.name, trial.user, kinematics, trial.gestures)
 
 
-def stream_module(seed: int = 0) -> StreamRecognitionModule:
-    torch.manual_seed(seed)
-    module = StreamRecognitionModule(
-        14,
-        10,
-        meta=META,
-        **module_kwargs("recognition_stream", net=dict(channels=8, n_layers=3, lookahead=30)),
-    )
-    return module.eval()
-
-
 def offline_module(future: int | None = 0, seed: int = 0) -> OfflineRecognitionModule:
     """An untrained ``model=recognition_offline`` network (5 Hz blocks of 6 frames), its
     weights tripled so that its labels vary with its input (at their initial scale it gives one
@@ -96,7 +84,6 @@ def offline_module(future: int | None = 0, seed: int = 0) -> OfflineRecognitionM
 
 MODELS = {
     "window": lambda: LastFrameRecognizer(),
-    "stream": lambda: stream_module(),
     "offline_future_0": lambda: offline_module(0),
     "offline_future_12": lambda: offline_module(12),
 }
@@ -136,9 +123,9 @@ def test_tumbling_labels_would_leak_and_window_labels_do_not():
     assert 0 < observed_accuracy(recognized, truth) < 100
 
 
-@pytest.mark.parametrize("model", ["window", "stream"])
+@pytest.mark.parametrize("model", ["window", "offline_future_0"])
 def test_the_datamodule_observes_the_window_labels_and_their_causal_history(model):
-    module = LastFrameRecognizer() if model == "window" else stream_module()
+    module = MODELS[model]()
     make = indexed_trial if model == "window" else noise_trial
     trials = [make(f"Suturing_{u}001", 400) for u in "BCD"]
     recognized, _ = recognize_windows(module, META, trials[:1], CLASSES, 3, 10, 5)
@@ -166,19 +153,6 @@ def test_the_datamodule_observes_the_window_labels_and_their_causal_history(mode
         g2, e2, p2, pace2 = test_tensors([changed_after(trials[0], end), *trials[1:]])
         assert (g2[i] == g_obs[i]).all() and e2[i] == elapsed[i] and (p2[i] == past[i]).all()
         assert pace2[i] == pace[i]
-
-
-def test_stream_window_labels_match_its_own_evaluation_on_aligned_windows():
-    """With 1 s horizons the windows start every 30 frames, where the model's own offline
-    evaluation (whole trial, tumbling lookahead from frame 0) labels the same frames: the same
-    labels, so the carried state holds the trial's whole past."""
-    module, trial = stream_module(0), noise_trial("Suturing_B001", 400, seed=3)
-    recognized, _ = recognize_windows(module, META, [trial], CLASSES, 3, 10, 10)
-    seen = recognized[trial.name]
-    assert len(np.unique(seen.timeline)) > 1  # the random model's labels vary
-    for start, labels in zip(seen.starts[:-1], seen.windows[:-1], strict=True):
-        assert start % 30 == 0
-        assert (labels == seen.timeline[start : start + 30]).all()
 
 
 @pytest.mark.parametrize("future", [0, 12])
@@ -225,56 +199,6 @@ def test_a_window_shorter_than_the_recognizers_is_refused():
         recognize_windows(
             LastFrameRecognizer(), META, [indexed_trial("Suturing_B001", 200)], CLASSES, 3, 5, 5
         )
-
-
-@pytest.mark.slow
-def test_end_to_end_trains_and_reuses_a_streaming_recognizer(tmp_path):
-    """task.recognition.model=recognition_stream: the sub-run composes the stream model's global
-    settings (sequence data module, its validation and decoder settings), trains it per fold,
-    the prediction run observes its window labels; the checkpoint is reused, and refused for
-    another model."""
-    from test_prediction import load, make_cfg
-
-    from surgact.experiment.loop import run
-    from surgact.experiment.tasks import prediction
-
-    cfg = make_cfg(
-        tmp_path,
-        *TINY_END_TO_END,
-        "task.recognition.model=recognition_stream",
-        "task.recognition.overrides=[]",
-        "+task.recognition.trainer.max_epochs=2",
-    )
-    rec_cfg = prediction.recognition_config(cfg, tmp_path / "rec")
-    assert rec_cfg.task.datamodule._target_.endswith("SequenceDataModule")
-    assert rec_cfg.callbacks.model_checkpoint.monitor == "val/score"
-    assert rec_cfg.trainer.max_epochs == 2 and rec_cfg.model.decoder == "hysteresis"
-    assert rec_cfg.task.datamodule.val == "none"  # the stream model's own data settings
-    assert rec_cfg.features.parts == ["k14"]
-    results = run(cfg)["per_fold"]["B"]
-    folds = tmp_path / "recognition" / "k14_recognition_stream" / "folds"
-    ckpt = folds / "fold_B" / "checkpoints" / "best.ckpt"
-    assert ckpt.is_file()
-    record = json.loads((folds / "fold_B.json").read_text())
-    assert record["model_selection"]["epochs_run"] == 2
-    assert record["config"]["model"]["_target_"].endswith("StreamRecognitionModule")
-    # the recognizer's own test accuracy, recomputed from the loaded checkpoint (a 2-epoch model
-    # has near-tied logits that float rounding may flip on a few frames; on the real data the
-    # two agree to 0.01, docs/archive/2026-12-15_prediction_log.md)
-    assert results["recognition_acc"] == pytest.approx(record["metrics"]["acc"], abs=0.5)
-    # a second run reuses it (nothing trained), from its own folder or a given one
-    trials, data_hash = load(cfg)
-    observed, info = prediction.recognized_gestures(cfg, trials, "B", data_hash)
-    assert not info["trained_now"] and info["checkpoint"] == str(ckpt)
-    # the default model (recognition_offline) asked for, the stream checkpoint given: refused
-    window = make_cfg(
-        tmp_path / "w",
-        "features=k14_g",
-        "task.gestures=recognized",
-        f"task.recognition.dir={folds}",
-    )
-    with pytest.raises(ConfigError, match="StreamRecognitionModule model, task.recognition"):
-        prediction.recognized_gestures(window, trials, "B", data_hash)
 
 
 @pytest.mark.slow

@@ -3,7 +3,7 @@ the transcript's, drive the fold's online error detector.
 
     python -m surgact.commands.errors_e2e --errors-run ERR --recognition-run REC --out FILE.json
 
-For every fold both runs finished, with a window or stateful recognizer: the test trials'
+For every fold both runs finished, with a window recognizer: the test trials'
 per-frame gestures are the recognition run's recorded offline predictions (its fold record; a causal
 recognizer's offline predictions are what it streams), -1 outside the transcript's span; the
 error detector runs over each whole test trial in one causal pass

@@ -1,12 +1,12 @@
 """Whole-trial recognition data: long training chunks, whole validation and test trials.
 
-The sequence mode of one LOUO fold for models with long causal context
-(``model=recognition_stream``). Same trials, folds, labels and scaler as ``LOUODataModule``
+The sequence mode of one LOUO fold for the models of whole trials
+(``model=recognition_offline``). Same trials, folds, labels and scaler as ``LOUODataModule``
 (the scaler is fit on the training split only); what differs is the unit: training samples are
 random crops of ``chunk`` frames (``chunk: null``: whole trials), drawn afresh every epoch;
 validation and test trials are whole (batch 1). The model labels every frame of a test trial
 once, on the trial's own timeline, so its per-frame outputs are the stitched timeline.
-With ``task="context"`` (``model=context_stream``) the labels are the COMPASS states ``[T, 5]``.
+With ``task="context"`` (``model=context_offline``) the labels are the COMPASS states ``[T, 5]``.
 
 ``onehot_context``: the COMPASS columns are category codes, not quantities; they are left
 unscaled (scaler mean 0, scale 1) and listed in ``categorical`` for the model to one-hot.

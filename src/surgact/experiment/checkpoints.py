@@ -236,7 +236,7 @@ def recognition_class(path: str | Path, meta: Mapping[str, Any] | None) -> type:
 
 def load_context_checkpoint(path: str | Path) -> RecognitionModule:
     """The context LightningModule of a checkpoint (the registered class its meta ``module``
-    names, e.g. ``ContextStreamModule``; none named: the window model, ``RecognitionModule``), in
+    names, e.g. ``OfflineContextModule``; none named: the window model, ``RecognitionModule``), in
     eval mode. Its meta is checked by the caller:
     ``surgact.experiment.tasks.inferred_context.check_context_meta``."""
     from surgact.models.recognition import RecognitionModule

@@ -1,7 +1,7 @@
 """Which model a run trained, and how much of the future its labels see: one place for both.
 
 The model is the ``model=<option>`` the run composed (``recognition``: the paper's window model,
-``recognition_stream``, ``recognition_hgb``, ``prediction``, ``context``, ``context_stream``,
+``recognition_offline``, ``recognition_hgb``, ``prediction``, ``context``, ``context_offline``,
 ...). A run records it in its result files (``model``, ``causality``); results written before
 that are read by their config: ``model.name`` where the option sets one, else the
 LightningModule class (``model._target_``), else the task's default model.
@@ -10,11 +10,10 @@ Causality says when a frame's label is known:
 
 * ``offline``: after the whole recording (the label may use every later frame; reports say
   "offline (not real time)"),
-* ``lookahead``: a fixed time after the frame (the window models and streaming models with a 1 s
-  lookahead: a label once its 1 s window is complete),
-* ``causal``: on the frame's arrival (per-frame baselines, ``lookahead=0``, prediction from the
-  observed past; ``recognition_offline`` with ``model.net.future=0``: at the end of its frame
-  block).
+* ``lookahead``: a fixed time after the frame (the window models: a label once its 1 s window
+  is complete; the offline network with a finite ``model.net.future`` > 0),
+* ``causal``: on the frame's arrival (per-frame baselines, prediction from the observed past;
+  the offline network with ``model.net.future=0``: at the end of its frame block).
 
 ``recognition_offline`` and ``context_offline`` are offline unless ``model.net.future`` bounds
 their future (then ``lookahead``, or ``causal`` at 0).
@@ -30,17 +29,13 @@ CAUSALITY = ("offline", "lookahead", "causal")
 # LightningModule class -> the model option that builds it
 MODEL_CLASSES = {
     "surgact.models.recognition.RecognitionModule": "recognition",
-    "surgact.models.recognition_stream.StreamRecognitionModule": "recognition_stream",
     "surgact.models.prediction.PredictionModule": "prediction",
     "surgact.models.context.ContextModule": "context",  # results written before the merge below
-    "surgact.models.context_stream.ContextStreamModule": "context_stream",
     "surgact.models.recognition_offline.OfflineRecognitionModule": "recognition_offline",
     "surgact.models.context_offline.OfflineContextModule": "context_offline",
     "surgact.models.error_detection.SegmentErrorModule": "errors",
     "surgact.models.error_detection.OnlineErrorModule": "errors_online",
 }
-# models whose labels wait for a lookahead window unless it is 0 (then: causal)
-STREAMING_MODELS = ("recognition_stream", "context_stream")
 # the offline network's options: offline unless model.net.future bounds the future (then
 # lookahead, or causal at 0)
 BOUNDED_MODELS = ("recognition_offline", "context_offline")
@@ -97,11 +92,6 @@ def causality(
         if given in CAUSALITY:
             return str(given)
     name = model or model_name(config)
-    if name in STREAMING_MODELS:
-        model_cfg = config.get("model") or {}
-        # the network's setting (model.net.lookahead); results written before model.net: flat
-        lookahead = (model_cfg.get("net") or {}).get("lookahead", model_cfg.get("lookahead", 30))
-        return "causal" if lookahead == 0 else "lookahead"
     if name in BOUNDED_MODELS:
         future = ((config.get("model") or {}).get("net") or {}).get("future")
         if future is not None:
@@ -128,13 +118,13 @@ def identity(config: Mapping[str, Any]) -> dict[str, Any]:
 
 def module_causality(target: str) -> str | None:
     """The causality a LightningModule class (its full name) always has, when it has one (e.g.
-    ``offline`` for the offline recognizer; None for a streaming model, whose lookahead says)."""
+    ``offline`` for the offline network, unless its ``model.net.future`` bounds it)."""
     name = MODEL_CLASSES.get(target)
-    return None if name is None or name in STREAMING_MODELS else DEFAULT_CAUSALITY.get(name)
+    return None if name is None else DEFAULT_CAUSALITY.get(name)
 
 
 def model_label(model: str, how: str | None) -> str:
-    """``recognition_stream, lookahead``: the model and its causality, as rows are labelled
+    """``recognition_offline, lookahead``: the model and its causality, as rows are labelled
     (``recognition_offline, offline (not real time)``)."""
     return f"{model}, {CAUSALITY_LABELS.get(how, how)}" if how else model
 

@@ -26,7 +26,7 @@ from torchmetrics.classification import MulticlassAccuracy
 from surgact.config import Bounds
 from surgact.models.network import NetFactory
 from surgact.models.optim import Factory, injected
-from surgact.models.recognition_stream import IGNORE, StreamModule, smoothing_loss
+from surgact.models.recognition_offline import IGNORE, SequenceModule, smoothing_loss
 
 
 def balanced_weights(counts: Sequence[int], power: float) -> torch.Tensor:
@@ -40,7 +40,7 @@ def balanced_weights(counts: Sequence[int], power: float) -> torch.Tensor:
     return w
 
 
-class OfflineContextModule(StreamModule):
+class OfflineContextModule(SequenceModule):
     """``[B, T, F]`` frame features -> per-variable log-probabilities side by side
     ``[B, T, sum(n_states)]``; predictions ``[B, T, V]``."""
 

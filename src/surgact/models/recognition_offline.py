@@ -32,18 +32,18 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Annotated
 
+import lightning as L
 import torch
 import torch.nn.functional as F
 from torch import nn
 from torchmetrics import MetricCollection
+from torchmetrics.classification import MulticlassAccuracy
 
 from surgact.config import MAX_KERNEL, MAX_LAYERS, MAX_WIDTH, MAX_WINDOW, Bounds
+from surgact.data.sequences import IGNORE
 from surgact.errors import ConfigError
-from surgact.models.network import NetFactory
-from surgact.models.optim import Factory, injected
-from surgact.models.recognition_stream import IGNORE, GestureSequenceModule, smoothing_loss
-from surgact.models.stream_layers import CategoricalInputs
-from surgact.models.stream_network import log_mean_probabilities
+from surgact.models.network import NetFactory, build_net
+from surgact.models.optim import Factory, configure, injected
 
 FIRST_STAGES = ("tcn", "bigru")
 # how a finite future budget is shared among the stages (stage_futures)
@@ -76,6 +76,58 @@ def stage_futures(
     else:
         shares = [budget // n_stages + (i < budget % n_stages) for i in range(n_stages)]
     return [layer_futures(n_layers, kernel_size, share) for share in shares]
+
+
+def smoothing_loss(logits: torch.Tensor, mask: torch.Tensor, tau: float) -> torch.Tensor:
+    """MS-TCN's truncated MSE between consecutive frames' log-probabilities ``[B, T, C]``."""
+    logp = F.log_softmax(logits, dim=2)
+    diff = (logp[:, 1:] - logp[:, :-1].detach()) ** 2
+    both = (mask[:, 1:] & mask[:, :-1]).unsqueeze(2)
+    loss = diff.clamp(max=tau**2) * both
+    return loss.sum() / (both.sum() * logits.shape[2]).clamp(min=1)
+
+
+def log_mean_probabilities(logits: Sequence[torch.Tensor], dim: int = -1) -> torch.Tensor:
+    """A seed ensemble's prediction: the log of the mean of the members' softmax probabilities
+    (``logits``: one tensor per member, same shapes) along ``dim``; one member: its
+    log-softmax."""
+    logp = [F.log_softmax(x, dim=dim) for x in logits]
+    if len(logp) == 1:
+        return logp[0]
+    return torch.logsumexp(torch.stack(logp), dim=0) - torch.log(torch.tensor(float(len(logp))))
+
+
+class CategoricalInputs(nn.Module):
+    """Numeric columns pass through; columns of category codes become one-hot blocks.
+
+    ``categorical`` lists ``(column, codes)`` pairs (e.g. the COMPASS states, which the data
+    module leaves unscaled). ``[B, T, F] -> [B, T, F']``, as gathers and comparisons only.
+    """
+
+    def __init__(self, in_dim: int, categorical: Sequence[Sequence] = ()) -> None:
+        super().__init__()
+        columns = {int(c): [float(v) for v in codes] for c, codes in categorical}
+        if any(not 0 <= c < in_dim for c in columns):
+            raise ConfigError(f"categorical columns {sorted(columns)} outside 0..{in_dim - 1}")
+        numeric = [c for c in range(in_dim) if c not in columns]
+        self.register_buffer("numeric", torch.tensor(numeric, dtype=torch.long), persistent=False)
+        self.register_buffer(
+            "cat_columns",
+            torch.tensor([c for c, codes in columns.items() for _ in codes], dtype=torch.long),
+            persistent=False,
+        )
+        self.register_buffer(
+            "cat_codes",
+            torch.tensor([v for codes in columns.values() for v in codes]),
+            persistent=False,
+        )
+        self.out_dim = len(numeric) + len(self.cat_codes)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if len(self.cat_codes) == 0:
+            return x
+        onehot = (x.index_select(2, self.cat_columns) == self.cat_codes).to(x.dtype)
+        return torch.cat([x.index_select(2, self.numeric), onehot], dim=2)
 
 
 def output_blocks(n_classes: int | Sequence[int]) -> list[int]:
@@ -330,7 +382,34 @@ class OfflineEnsemble(nn.Module):
         return torch.cat([log_mean_probabilities(list(b), dim=-1) for b in per_block], dim=-1)
 
 
-class OfflineRecognitionModule(GestureSequenceModule):
+class SequenceModule(L.LightningModule):
+    """What the offline network's LightningModules share (gestures here, the COMPASS states in
+    :mod:`surgact.models.context_offline`): the network, built from the saved hyper-parameters;
+    the training step (``_loss`` over every member's every stage; the training trials come
+    augmented from the data module, ``task.datamodule.augmentation``); the optimizer and its
+    schedule (``model.optimizer``, ``model.scheduler``)."""
+
+    def _build_backbone(self, net: NetFactory, in_dim: int, outputs: int | Sequence[int]) -> None:
+        """``self.net``: ``net`` (``model.net``, the network's class and settings) built with
+        the data's sizes and column roles."""
+        self.net, self.hparams["net"] = build_net(
+            net, in_dim=in_dim, n_classes=outputs, categorical=self.hparams.categorical
+        )
+
+    def _loss(self, outputs: list[list[torch.Tensor]], y: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def training_step(self, batch: tuple[torch.Tensor, torch.Tensor], _: int) -> torch.Tensor:
+        x, y = batch
+        loss = self._loss(self.net(x), y)
+        self.log("train/loss", loss, on_step=False, on_epoch=True, prog_bar=True)
+        return loss
+
+    def configure_optimizers(self):
+        return configure(self.parameters(), self.hparams.optimizer, self.hparams.scheduler)
+
+
+class OfflineRecognitionModule(SequenceModule):
     """Lightning wrapper of :class:`OfflineEnsemble` (one member by default): every member's
     every stage gets cross-entropy on every frame + the smoothing loss at the model's rate."""
 
@@ -352,16 +431,22 @@ class OfflineRecognitionModule(GestureSequenceModule):
         val_metrics: MetricCollection | None = None,
     ) -> None:
         """``net``: ``model.net``, an :class:`OfflineEnsemble` partial. ``position_columns``:
-        passed by the fold runner to every sequence model; unused. ``val_metrics``, ``decoder``
-        (the fold runner's online decoder, for a bounded-future network; ``none`` by default):
-        as :class:`surgact.models.recognition_stream.StreamRecognitionModule`. ``distill``:
+        passed by the fold runner to every sequence model; unused. ``val_metrics``: per-trial
+        segmental metrics for validation (the fold runner passes
+        ``surgact.metrics.segmentation_metrics()``; default: frame accuracy only). ``decoder``:
+        the online decoder of a bounded-future network's labels (``surgact.models.decoding``;
+        ``none`` by default), chosen by the fold runner on validation or fixed to
+        ``decoder_params``. ``distill``:
         ``model.distill`` (:meth:`set_teacher`); its ``weight`` and ``temperature`` are used
         here, the teacher is given by the fold runner."""
         super().__init__()
         self.save_hyperparameters(ignore=["net", "val_metrics", "optimizer", "scheduler"])
         self.hparams["optimizer"], self.hparams["scheduler"] = injected(optimizer, scheduler)
         self._build_backbone(net, in_dim, n_classes)
-        self._init_gestures(n_classes, val_metrics)
+        self.n_classes = n_classes
+        self.val_metrics = val_metrics or MetricCollection(
+            {"acc": MulticlassAccuracy(n_classes, average="micro")}
+        )
         self._teacher: list[nn.Module] = []  # a list: not a submodule, not in the checkpoint
         if distill and distill.get("teacher") is not None:
             weight, temperature = distill.get("weight"), distill.get("temperature")
@@ -429,3 +514,30 @@ class OfflineRecognitionModule(GestureSequenceModule):
                 if hp.smooth_weight:
                     loss = loss + hp.smooth_weight * smoothing_loss(logits, mask, hp.smooth_tau)
         return loss / len(outputs)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Final log-probabilities ``[B, T, C]``: the log of the members' mean probability
+        (argmax: the labels)."""
+        return self.net.predict(x)
+
+    def validation_step(self, batch: tuple[torch.Tensor, torch.Tensor], _: int) -> None:
+        x, y = batch  # one whole validation trial
+        logits = self(x)
+        loss = F.cross_entropy(logits.reshape(-1, self.n_classes), y.reshape(-1))
+        self.log("val/loss", loss, on_epoch=True, prog_bar=True, batch_size=y.numel())
+        self.val_metrics.update(logits[0].argmax(-1), y[0])
+
+    def on_validation_epoch_end(self) -> None:
+        if self.trainer.sanity_checking:
+            self.val_metrics.reset()
+            return
+        scores = {k: float(v) for k, v in self.val_metrics.compute().items()}
+        self.val_metrics.reset()
+        for name, value in scores.items():
+            self.log(f"val/{name}", value, prog_bar=name == "acc")
+        if {"edit", "f1@10"} <= set(scores):
+            # one number for model selection: frame accuracy and segment quality, equal weights
+            self.log("val/score", (scores["acc"] + scores["edit"] + scores["f1@10"]) / 3)
+
+    def frame_predictions(self, x: torch.Tensor) -> torch.Tensor:
+        return self(x).argmax(-1)

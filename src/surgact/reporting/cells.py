@@ -70,7 +70,7 @@ class RowKey:
 
     @property
     def model_tag(self) -> str:
-        """``[recognition_stream, lookahead]``: the model and its causality."""
+        """``[recognition_offline, lookahead]``: the model and its causality."""
         return f"[{model_label(self.model, self.causality)}]" if self.model else ""
 
     @property

@@ -7,9 +7,9 @@ every stage) and block ``n`` in gives block ``n - delay`` out (``delay``: the ne
 model-frame budget). Its kernel's taps are the frames ``t - (k - 1 - j) * dilation`` of its
 input and its residual the frame ``t - f``: every tap but the newest lies in the past.
 
-The ring form (as :mod:`surgact.runtime.tcn_ring` for the causal TCN): the past of every layer
-is one flat numpy ring per stream (:class:`BlockRing`, ``[sum of spans, M * C]``: slot
-``base_l + t mod span_l`` holds layer ``l``'s input of frame ``t``), never copied. Before a step
+The ring form: the past of every layer is one flat numpy ring per stream (:class:`BlockRing`,
+``[sum of spans, M * C]``: slot ``base_l + t mod span_l`` holds layer ``l``'s input of frame
+``t``), never copied. Before a step
 the ring gathers every layer's past taps into one buffer (one ``np.take``); the graph
 (:class:`BoundedFutureStep`) turns them into each layer's tap contribution with one batched
 MatMul for all layers, so a layer in the graph is two Gemms and a Relu (the residual layers'

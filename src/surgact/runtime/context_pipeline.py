@@ -2,39 +2,30 @@
 
 For a run whose features hold the inferred context ``ci`` (``features=k14_ci``, ``k14_g_ci``, ...),
 :class:`ContextStreamingPipeline` takes frames of the context recognizer's inputs only (the run's
-parts without ``ci``, in order: what a live system has), and per completed 1 s window makes one
-``push`` call run the fold's context recognizer on the window (:class:`ContextGraph`: normalized
-window -> states and their one-hot), write the one-hot into the ``ci`` columns of the window's
-frames, and run the gesture recognizer (+ forecast) of the wrapped :class:`StreamingPipeline` on
-them. That is the offline evaluation's order: ``ci`` of a window's frames comes from that window
-(tumbling windows, stitched), and ``ci`` columns are never normalized (scaler mean 0, scale 1).
-``flush`` runs the context recognizer on the window ending at the last frame, labels the frames
-after the last full window with it (as the offline tail window), then the gesture tail window.
+parts without ``ci``, in order: what a live system has), labels their COMPASS states with the
+fold's context recognizer, writes the states' one-hot into the ``ci`` columns and runs the
+gesture recognizer (+ forecast) of the wrapped :class:`StreamingPipeline` on the frames. That is
+the offline evaluation's order, and ``ci`` columns are never normalized (scaler mean 0, scale 1).
 
-A streaming context recognizer (``task.context.model=context_stream``) runs as
-:class:`StatefulContextGraph`: its state (the causal past) is carried from window to window
-(``reset`` for a new trial), and ``flush`` labels the frames after the last full window with one
-shorter step, as the offline evaluation does. A causal TCN (the default) steps through its ring
-form (:mod:`surgact.runtime.tcn_ring`, as the gesture recognizer: the past of the long-dilation
-layers in numpy rings, not concatenated and sliced per call); the tail step runs the contract
-graph from the state the rings rebuild.
-
-A bounded-future context recognizer (``task.context.model=context_offline``, its
-``model.net.future`` below its ``frame_step``: a :class:`~surgact.runtime.bounded_stream.
-BoundedFutureStep` of delay 0) runs once per frame block from its rings
-(:class:`~surgact.runtime.bounded_stream.BlockRunner`): the push that completes a block labels
-its frames' states, writes their one-hot into the ``ci`` columns and pushes the block's frames
-into the gesture pipeline, so the gesture recognizer (any: a window model, a stateful one, a
-bounded-future one whose frame step is a multiple of the context's) sees each frame's context
+The real-time context recognizer (``task.context.model=context_offline``, the default: the
+bounded-future offline network, its ``model.net.future`` below its ``frame_step``, a
+:class:`~surgact.runtime.bounded_stream.BoundedFutureStep` of delay 0) runs once per frame block
+from its rings (:class:`~surgact.runtime.bounded_stream.BlockRunner`): the push that completes a
+block labels its frames' states, writes their one-hot into the ``ci`` columns and pushes the
+block's frames into the gesture pipeline, so the gesture recognizer (the window model, or the
+bounded-future one when its frame step is a multiple of the context's) sees each frame's context
 as the whole-trial evaluation computed it, at no added lag beyond the block. ``flush`` labels
 the partial last block (padded with its last frame, as the whole-trial forward), pushes it, and
 flushes the gesture pipeline.
 
-With a window or stateful context recognizer, the gesture recognizer is a window model or a
-stateful one with the 1 s window
-(``model=recognition_stream``: one fused ring-form call per window after the context's), not
-one with ``lookahead=0`` (its frames need their context before the window ends). The ``ci``
-part must follow only kinematic parts or be the last part (every ``*_ci*`` group of
+The 1 s window context recognizer (``task.context.model=context``, :class:`ContextGraph`:
+normalized window -> states and their one-hot) runs once per completed window, its one-hot into
+the window's frames before the gesture recognizer (a window model) runs on them: ``ci`` of a
+window's frames comes from that window (tumbling windows, stitched). ``flush`` runs it on the
+window ending at the last frame, labels the frames after the last full window with it (as the
+offline tail window), then the gesture tail window.
+
+The ``ci`` part must follow only kinematic parts or be the last part (every ``*_ci*`` group of
 ``conf/features``).
 """
 
@@ -52,18 +43,14 @@ from torch import nn
 from surgact.data.compass import CONTEXT_WIDTH
 from surgact.data.features import INFERRED_CONTEXT_PART, KINEMATIC_WIDTHS
 from surgact.errors import ConfigError
-from surgact.runtime import tcn_ring
 from surgact.runtime.backends import bind
 from surgact.runtime.bounded_stream import BlockRunner, BoundedFutureStep
-from surgact.runtime.frame_stepper import FrameGraph, FrameStepper
 from surgact.runtime.pipeline import StreamingPipeline, WindowResult
-from surgact.runtime.state import StateRunner
-
-CONTEXT_MODES = ("frames", "ring", "contract")  # how a streaming context recognizer steps
 
 
 class ContextGraph(nn.Module):
-    """Normalized window ``[B, W, D]`` -> ``(states [B, W, V], one_hot [B, W, sum(n_states)])``."""
+    """The window context recognizer (``model=context``): normalized window ``[B, W, D]`` ->
+    ``(states [B, W, V], one_hot [B, W, sum(n_states)])``."""
 
     input_names = ("x_ctx",)
     output_names = ("states", "one_hot")
@@ -89,109 +76,10 @@ class ContextGraph(nn.Module):
         return torch.stack(states, dim=-1), torch.cat(hot, dim=-1)
 
 
-class StatefulContextGraph(ContextGraph):
-    """A streaming context recognizer's step: ``(x [1, W, D], *state) -> (states, one_hot,
-    *new_state)`` (``net``: its ``streaming_graph()``)."""
-
-    def __init__(self, net: nn.Module, n_states: Sequence[int], window: int = 30) -> None:
-        super().__init__(net, n_states, window)
-        names = list(net.state_names())
-        self.input_names = ("x_ctx", *names)
-        self.output_names = ("states", "one_hot", *(f"next_{n}" for n in names))
-
-    def initial_state(self) -> tuple[torch.Tensor, ...]:
-        return self.net.initial_state()
-
-    def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        logits, *new_state = self.net(x, *state)
-        return (*self.states(logits), *new_state)
-
-
-class RingContextGraph(ContextGraph):
-    """A streaming context recognizer's step through the TCN ring form
-    (:class:`~surgact.runtime.tcn_ring.TCNRingForm`, as ``recognition`` for
-    :class:`~surgact.runtime.tcn_ring.RingRunner`): ``(x [1, W, D], far_past, *near) ->
-    (states, one_hot, far_inputs, *next_near)``: the states of :class:`StatefulContextGraph`."""
-
-    def __init__(self, form: tcn_ring.TCNRingForm, n_states: Sequence[int]) -> None:
-        super().__init__(form, n_states, form.window)
-        if form.blocks != self.n_states:
-            raise ConfigError(f"ring form of blocks {form.blocks} for states {self.n_states}")
-        self.recognition = form
-        self.input_names = ("x_ctx", *form.state_names)
-        self.output_names = ("states", "one_hot", *form.output_names[2:])
-        self.register_buffer("codes", torch.arange(form.width), persistent=False)
-
-    def initial_state(self) -> tuple[torch.Tensor, ...]:
-        return self.net.initial_state()
-
-    def forward(self, x: torch.Tensor, *state: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        padded, new, next_near = self.net.step(x, *state)  # [W, V * width]: blocks side by side
-        return (*self.padded_states(padded), new, *next_near)
-
-    def padded_states(self, padded: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Padded logits ``[L, V * width]`` -> ``(states [1, L, V], one_hot [1, L, 19])``."""
-        states = padded.reshape(1, padded.shape[0], len(self.n_states), -1).argmax(-1)
-        hot = (states.unsqueeze(-1) == self.codes).float().flatten(2)  # [1, L, V * width]
-        return states, hot.index_select(2, self.net.slots)
-
-
-class FrameContextGraph(FrameGraph):
-    """The causal stages of a streaming context recognizer over one frame, in the ring form at
-    ``W = 1`` (every layer's past taps lie before the frame): ``(x_ctx [1, 1, D], far_past) ->
-    (h [1, C], far_inputs)``; :class:`WindowContextGraph` labels a window of these features."""
-
-    def __init__(self, form: tcn_ring.TCNRingForm) -> None:
-        super().__init__(form, input_name="x_ctx")
-
-
-class WindowContextGraph(RingContextGraph):
-    """The lookahead refiner over a window of :class:`FrameContextGraph` features: ``h [1, L, C]
-    -> (states [1, L, V], one_hot [1, L, 19])``, any ``L`` up to the window."""
-
-    input_names = ("h_window",)
-    output_names = ("states", "one_hot")
-
-    def __init__(self, form: tcn_ring.TCNRingForm, n_states: Sequence[int]) -> None:
-        super().__init__(form, n_states)
-        self.input_names, self.output_names = WindowContextGraph.input_names, ("states", "one_hot")
-
-    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # type: ignore[override]
-        return self.padded_states(self.net.refined(h[0]))
-
-
-def ring_runner(
-    context: StatefulContextGraph, backend: str, inputs: Sequence[np.ndarray]
-) -> StateRunner:
-    """The runner of a streaming context recognizer's step: the ring form when the network is
-    a TCN it knows (:meth:`~surgact.runtime.tcn_ring.TCNRingForm.supports`), else the contract
-    graph."""
-    net = getattr(context.net, "net", context.net)  # the StreamRecognizer of its StreamingGraph
-    if tcn_ring.TCNRingForm.supports(net):
-        form = tcn_ring.TCNRingForm(net, context.window).eval()
-        if form.n_far:
-            graph = RingContextGraph(form, context.n_states).eval()
-            return tcn_ring.RingRunner(graph, backend, inputs)
-    return StateRunner(context, backend, inputs)
-
-
-def frame_forms(
-    context: StatefulContextGraph,
-) -> tuple[FrameContextGraph, WindowContextGraph] | None:
-    """A streaming context recognizer split for ``mode="frames"``: its causal stages for one
-    frame and its lookahead refiner for a window (None: no TCN with a refiner the ring form
-    knows)."""
-    net = getattr(context.net, "net", context.net)
-    if not tcn_ring.TCNRingForm.supports(net) or not getattr(net, "lookahead", 0):
-        return None
-    form = tcn_ring.TCNRingForm(net, 1).eval()
-    return FrameContextGraph(form).eval(), WindowContextGraph(form, context.n_states).eval()
-
-
 def load_context(path: str | Path) -> tuple[ContextGraph | BoundedFutureStep, dict[str, Any]]:
     """The context graph (eval mode) and meta of a context checkpoint: a
-    :class:`~surgact.runtime.bounded_stream.BoundedFutureStep` for a bounded-future one
-    (``model=context_offline``)."""
+    :class:`~surgact.runtime.bounded_stream.BoundedFutureStep` for the bounded-future one
+    (``model=context_offline``), a :class:`ContextGraph` for the window model."""
     from surgact.experiment.checkpoints import load_context_checkpoint
     from surgact.models.context_offline import OfflineContextModule
 
@@ -199,7 +87,6 @@ def load_context(path: str | Path) -> tuple[ContextGraph | BoundedFutureStep, di
     meta = dict(module.hparams.get("meta") or {})
     if meta.get("task") != "context":
         raise ConfigError(f"checkpoint {path}: a {meta.get('task')!r} checkpoint, not context")
-    window = int(meta.get("window", 30))
     if isinstance(module, OfflineContextModule):
         if module.net.future is None:
             raise ConfigError(
@@ -207,9 +94,7 @@ def load_context(path: str | Path) -> tuple[ContextGraph | BoundedFutureStep, di
                 "cannot stream; train model=context_offline with a finite model.net.future"
             )
         return BoundedFutureStep(module.net).eval(), meta
-    if hasattr(module.net, "streaming_graph"):  # model=context_stream: the state is carried
-        stateful = StatefulContextGraph(module.net.streaming_graph(), module.n_states, window)
-        return stateful.eval(), meta
+    window = int(meta.get("window", 30))
     return ContextGraph(module.net, module.n_states, window).eval(), meta
 
 
@@ -231,7 +116,7 @@ def ci_columns(parts: Sequence[str], in_dim: int) -> tuple[int, int]:
 
 class ContextStreamingPipeline:
     """Push frames of the context recognizer's inputs; get gestures, forecast and context per
-    completed window (``WindowResult.context``: ``[W, 5]`` state class indices)."""
+    window (``WindowResult.context``: the state class indices of its frames ``[W, 5]``)."""
 
     def __init__(
         self,
@@ -239,22 +124,15 @@ class ContextStreamingPipeline:
         ctx_meta: Mapping[str, Any],
         inner: StreamingPipeline,
         backend: str = "eager",
-        mode: str = "frames",
     ) -> None:
-        """``mode`` of a streaming context recognizer: ``frames``: its causal stages run each
-        frame as it arrives (the ring form at ``W = 1``), its lookahead refiner the completed
-        window; ``ring``: one ring-form call per window; ``contract``: one contract-graph call
-        per window (the same states; ``ring`` and ``contract`` to time what each form buys)."""
-        if mode not in CONTEXT_MODES:
-            raise ConfigError(f"mode={mode!r}: choose one of {CONTEXT_MODES}")
         self.bounded = isinstance(context, BoundedFutureStep)
         if self.bounded:
             check_bounded_context(context, inner)
-        elif inner.step != inner.window or isinstance(inner._run, FrameStepper):
+        elif inner.step != inner.window:
             raise ConfigError(
-                "inferred-context streaming labels whole windows: a gesture "
-                "recognizer with lookahead=0, or stepped frame by frame "
-                "(StreamingPipeline frames=True), needs each frame's context first"
+                "the window context recognizer labels whole windows: a gesture recognizer "
+                "stepped by frame blocks needs each frame's context first "
+                "(task.context.model=context_offline)"
             )
         self.inner, self.ctx_meta, self.context = inner, dict(ctx_meta), context
         self.window = W = inner.window
@@ -275,15 +153,7 @@ class ContextStreamingPipeline:
         self.in_dim = D = len(self._mean)
         if D != inner.in_dim - CONTEXT_WIDTH:
             raise ConfigError(f"context inputs {D} wide, run features {inner.in_dim} (ci 19)")
-        self._raw = np.zeros((2 * W, D), dtype=np.float32)  # ring of two windows, as inner's
-        self._full = np.zeros(inner.in_dim, dtype=np.float32)
-        self._x = np.zeros((1, W, D), dtype=np.float32)
-        self.stateful = isinstance(context, StatefulContextGraph)
-        self._state: StateRunner | None = None  # the carried state (a frame's, or a window's)
-        self._h: np.ndarray | None = None  # mode "frames": the window's causal features
-        staged = frame_forms(context) if self.stateful and mode == "frames" else None
-        if self.bounded:
-            assert isinstance(context, BoundedFutureStep)
+        if isinstance(context, BoundedFutureStep):
             self._blocks = BlockRunner(context, backend, D)
             fs = context.frame_step
             self._block_rows = np.zeros((fs, inner.in_dim), dtype=np.float32)  # with their ci
@@ -293,57 +163,30 @@ class ContextStreamingPipeline:
             self._states = np.zeros((len(inner._raw), len(context.blocks)), dtype=np.int64)
             self._hot_index = np.cumsum([0, *context.blocks[:-1]])  # each block's first column
             self._n_frames = 0  # frames pushed (the gesture pipeline's lag behind by a block)
-        elif staged is not None:
-            self._frame_x = np.zeros((1, 1, D), dtype=np.float32)
-            self._state = tcn_ring.RingRunner(staged[0], backend, (self._frame_x,))
-            self._h = np.zeros((1, W, staged[0].recognition.C), dtype=np.float32)
-            self._window_graph = staged[1]
-            self._run = bind(staged[1], backend, (self._h,))
-        elif self.stateful:
-            runner = StateRunner if mode == "contract" else ring_runner
-            self._state = self._run = runner(context, backend, (self._x,))
         else:
+            self._raw = np.zeros((2 * W, D), dtype=np.float32)  # ring of two windows, as inner's
+            self._full = np.zeros(inner.in_dim, dtype=np.float32)
+            self._x = np.zeros((1, W, D), dtype=np.float32)
             self._run = bind(context, backend, (self._x,))
         self.checkpoints = dict(inner.checkpoints)
 
     @classmethod
     def from_run(
-        cls,
-        run_dir: str | Path,
-        fold: str,
-        backend: str = "eager",
-        threads: int | None = 1,
-        mode: str = "frames",
+        cls, run_dir: str | Path, fold: str, backend: str = "eager", threads: int | None = 1
     ) -> ContextStreamingPipeline:
         """Fold ``fold`` of a ``ci`` recognition or prediction run, with its context model (the
-        ``context_checkpoint`` its checkpoints name); ``mode`` as in the constructor."""
+        ``context_checkpoint`` its checkpoints name)."""
         inner = StreamingPipeline.from_run(run_dir, fold, backend, threads)
-        if isinstance(inner._run, FrameStepper):  # its frames need their context first
-            checkpoints, inner = (
-                inner.checkpoints,
-                StreamingPipeline(
-                    inner.recognition,
-                    inner.rec_meta,
-                    inner.prediction,
-                    inner.pred_meta or None,
-                    backend,
-                    threads,
-                    frames=False,
-                ),
-            )
-            inner.checkpoints = checkpoints
         path = inner.pred_meta.get("context_checkpoint") or inner.rec_meta.get("context_checkpoint")
         if not path:
             raise ConfigError(f"{run_dir}: fold {fold} checkpoints name no context_checkpoint")
         context, meta = load_context(path)
-        pipe = cls(context, meta, inner, backend, mode)
+        pipe = cls(context, meta, inner, backend)
         pipe.checkpoints["context"] = Path(path)
         return pipe
 
     def reset(self) -> None:
         self.inner.reset()
-        if self._state is not None:
-            self._state.reset()
         if self.bounded:
             self._blocks.reset()
             self._n_frames = 0
@@ -354,16 +197,6 @@ class ContextStreamingPipeline:
         np.divide(x, self._scale, out=x)
         states, hot = self._run()
         return states[0], hot[0]
-
-    @torch.inference_mode()
-    def _tail_step(self, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The stateful recognizer on the last ``left < W`` frames (once per trial: eager)."""
-        assert self._state is not None
-        x = torch.from_numpy(((frames - self._mean) / self._scale).astype(np.float32))[None]
-        contract = getattr(self._state, "contract_state", None)
-        state = contract() if contract else [torch.from_numpy(s) for s in self._state.state]
-        states, hot, *_ = self.context(x, *state)
-        return states[0].numpy(), hot[0].numpy()
 
     def push(self, frame: np.ndarray, positions: np.ndarray | None = None) -> WindowResult | None:
         """Add one frame (the context inputs ``[D]``, raw; ``positions`` when the features hold no
@@ -379,16 +212,8 @@ class ContextStreamingPipeline:
         full[: self.a] = frame[: self.a]
         full[self.b :] = frame[self.a :]
         states = None
-        if self._h is not None:  # mode "frames": this frame through the causal stages now
-            x1 = self._frame_x[0, 0]
-            np.subtract(frame, self._mean, out=x1)
-            np.divide(x1, self._scale, out=x1)
-            self._h[0, k] = self._state()[0][0]
         if k == W - 1:  # the window is complete: its context first, into the ci columns
-            if self._h is not None:
-                states, hot = (out[0] for out in self._run())
-            else:
-                states, hot = self._context(self._raw[base : base + W])
+            states, hot = self._context(self._raw[base : base + W])
             inner._raw[base : base + W - 1, self.a : self.b] = hot[:-1]
             full[self.a : self.b] = hot[-1]
         item = full if positions is None else {"features": full, "positions": positions}
@@ -400,29 +225,22 @@ class ContextStreamingPipeline:
 
     def flush(self) -> WindowResult | None:
         """The offline tail window (see :meth:`StreamingPipeline.flush`), its frames' context
-        from the context window ending at the last frame."""
+        from the context window ending at the last frame (a bounded-future context recognizer:
+        from the partial last block)."""
         if self.bounded:
             return self._flush_bounded()
         W, inner = self.window, self.inner
         left = inner.n_frames % W
-        carried = self._state is not None and inner.stateful  # no earlier window needed
-        if left == 0 or (inner.n_frames < W and not carried):
+        if left == 0 or inner.n_frames < W:
             return None
         started = time.perf_counter()
         current = (inner.n_windows % 2) * W
-        if self._h is not None:  # the refiner over the frames after the last full window
-            with torch.inference_mode():
-                out = self._window_graph(torch.from_numpy(self._h[:, :left].copy()))
-            states, hot = (o[0].numpy() for o in out)
-        elif self._state is not None:  # one shorter step from the carried state (offline's tail)
-            states, hot = self._tail_step(self._raw[current : current + left])
-        else:
-            previous = W - current
-            last = np.concatenate(
-                [self._raw[previous + left : previous + W], self._raw[current : current + left]]
-            )
-            states, hot = self._context(last)
-            states, hot = states[W - left :], hot[W - left :]
+        previous = W - current
+        last = np.concatenate(
+            [self._raw[previous + left : previous + W], self._raw[current : current + left]]
+        )
+        states, hot = self._context(last)
+        states, hot = states[W - left :], hot[W - left :]
         inner._raw[current : current + left, self.a : self.b] = hot
         result = inner.flush()
         assert result is not None

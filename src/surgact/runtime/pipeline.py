@@ -19,19 +19,6 @@ is normalized into fixed input arrays and run through one bound graph (see
 aligned to the last frame, which the offline evaluation adds when frames remain after the last full
 window: a live stream cannot know that window until the recording stops.
 
-Stateful recognizers (``model=recognition_stream``: a
-:class:`~surgact.runtime.graphs.StatefulRecognitionGraph`) carry the trial's past between calls
-in fixed state buffers (:class:`~surgact.runtime.state.StateRunner`), restored to the
-initial state by ``reset()`` (call it between trials). With a 1 s window a TCN runs its causal
-stages on each pushed frame and the completed window its refiner (+ forecast)
-(``frames=True``, :mod:`surgact.runtime.frame_stepper`); otherwise each completed window is one
-call (fused with the prediction graph when there is one); with ``lookahead=0`` every
-``push`` runs the recognizer on that frame (its label: ``last_gesture``) and a completed window
-runs the prediction graph on the window's labels. Their tail is no overlapping window: the
-offline evaluation of a stateful model ends the trial with the partial window of the frames
-after the last full one, which ``flush`` runs from the carried state (``lookahead=0``: those
-frames were labeled on arrival, ``flush`` returns their labels).
-
 A bounded-future offline recognizer (``model=recognition_offline`` with a finite
 ``model.net.future``: a :class:`~surgact.runtime.bounded_stream.BoundedFutureStep`) runs once
 per frame block (``frame_step`` frames) from its rings
@@ -69,14 +56,7 @@ from surgact.runtime.backends import bind, check_device, example_inputs
 from surgact.runtime.bounded_stream import BlockRunner, BoundedFutureStep
 from surgact.runtime.error_stream import ErrorGraph, ErrorStage, load_error_model
 from surgact.runtime.frame_inputs import FrameInputs
-from surgact.runtime.frame_stepper import FrameStepper, step_runner
-from surgact.runtime.graphs import (
-    PipelineGraph,
-    PredictionGraph,
-    RecognitionGraph,
-    StatefulPipelineGraph,
-    StatefulRecognitionGraph,
-)
+from surgact.runtime.graphs import PipelineGraph, PredictionGraph, RecognitionGraph
 from surgact.runtime.run_folder import (
     checkpoint_meta,
     fold_checkpoint,
@@ -84,7 +64,6 @@ from surgact.runtime.run_folder import (
     load_recognition,
     recognition_checkpoint_of,
 )
-from surgact.runtime.state import StateRunner, example_windows, initial_state
 
 
 @dataclass
@@ -99,7 +78,7 @@ class WindowResult:
     future_gestures: np.ndarray | None = None  # [pred] class indices of the next second, 10 Hz
     future_positions: np.ndarray | None = None  # [pred, 6] tool-tip positions, metres
     tail: bool = False  # from flush(): ``gestures`` covers only the frames after the last window
-    context: np.ndarray | None = None  # [W, 5] inferred COMPASS states (context_stream only)
+    context: np.ndarray | None = None  # [W, 5] inferred COMPASS states (the live context path)
     error_probs: np.ndarray | None = None  # [W] P(current gesture erroneous) (error detector)
 
     @property
@@ -113,29 +92,25 @@ class StreamingPipeline:
 
     def __init__(
         self,
-        recognition: RecognitionGraph | StatefulRecognitionGraph | BoundedFutureStep,
+        recognition: RecognitionGraph | BoundedFutureStep,
         rec_meta: Mapping[str, Any],
         prediction: PredictionGraph | None = None,
         pred_meta: Mapping[str, Any] | None = None,
         backend: str = "eager",
         threads: int | None = 1,
-        frames: bool = True,
         device: str | None = None,
         errors: ErrorGraph | None = None,
         err_meta: Mapping[str, Any] | None = None,
     ) -> None:
-        """``frames``: a stateful TCN with a 1 s lookahead runs its causal stages on each frame
-        as it arrives and the window's refiner (+ forecast) when it completes
-        (:mod:`surgact.runtime.frame_stepper`); False: one call per window. ``device``: where
-        the graphs run (None: the CPU, buffers read in place; ``cuda`` with ``backend=eager``
-        and window models; the stateful recognizers run on the CPU). ``errors``, ``err_meta``:
-        an online error detector and its meta (trained on the recognizer's features)."""
-        self.frames = frames
+        """``device``: where the graphs run (None: the CPU, buffers read in place; ``cuda`` with
+        ``backend=eager`` and window models; a bounded-future recognizer runs on the CPU).
+        ``errors``, ``err_meta``: an online error detector and its meta (trained on the
+        recognizer's features)."""
         self.device = check_device(device, backend)
-        if self.device.type != "cpu" and isinstance(
-            recognition, (StatefulRecognitionGraph, BoundedFutureStep)
-        ):
-            raise ConfigError(f"device={device}: the stateful recognizer streams on the CPU only")
+        if self.device.type != "cpu" and isinstance(recognition, BoundedFutureStep):
+            raise ConfigError(
+                f"device={device}: the bounded-future recognizer streams on the CPU only"
+            )
         if threads:
             torch.set_num_threads(int(threads))
         self.backend = backend
@@ -153,9 +128,7 @@ class StreamingPipeline:
         ring = W * (2 + -(-self.lag // W))  # rows of raw frames kept: two windows + the lag
         self._raw = np.zeros((ring, D), dtype=np.float32)
         self._pos = np.zeros((ring, 6), dtype=np.float32)
-        self.stateful = isinstance(recognition, StatefulRecognitionGraph)
-        # frames per recognition call
-        self.step = recognition.window if self.stateful else W
+        self.step = W  # frames per recognition call
         if self.bounded:
             self.step = recognition.frame_step
             self._ring_labels = np.zeros(ring, dtype=np.int64)  # labels by frame, as _raw
@@ -163,10 +136,9 @@ class StreamingPipeline:
             raise ConfigError(f"recognition step of {self.step} frames in a {W}-frame window")
         self._x = np.zeros((1, self.step, D), dtype=np.float32)
         self._labels = np.zeros(W, dtype=np.int64)  # a window's labels, frame by frame
-        self.last_gesture = -1  # class index of the last pushed frame (step 1 only)
         self.recognition, self.prediction = recognition, prediction
-        self.pipeline: PipelineGraph | StatefulPipelineGraph | None = None
-        self._predict = None  # the prediction graph alone (stateful step 1)
+        self.pipeline: PipelineGraph | None = None
+        self._predict = None  # the prediction graph alone (a bounded-future recognizer's)
         self._inputs = FrameInputs(self.parts, D)  # frames given as dicts
         self.checkpoints: dict[str, Path] = {}
         if prediction is not None:
@@ -183,24 +155,13 @@ class StreamingPipeline:
                 self._predict = bind(
                     prediction, backend, (self._x_obs, self._g_obs, self._pos_last)
                 )
-            elif not self.stateful:
+            else:
                 self.pipeline = PipelineGraph(recognition, prediction, self.downsample).eval()
                 self._run = bind(
                     self.pipeline, backend, (self._x, self._x_obs, self._pos_last), device
                 )
-            elif self.step == W:
-                self.pipeline = StatefulPipelineGraph(recognition, prediction, self.downsample)
-                self._run = step_runner(self, backend, (self._x, self._x_obs, self._pos_last))
-            else:
-                self._run = step_runner(self, backend, (self._x,), fused=False)
-                self._g_obs = np.zeros((1, self.obs), dtype=np.int64)
-                self._predict = bind(
-                    prediction, backend, (self._x_obs, self._g_obs, self._pos_last)
-                )
         elif self.bounded:
             self._run = BlockRunner(recognition, backend, D)
-        elif self.stateful:
-            self._run = step_runner(self, backend, (self._x,))
         else:
             self._run = bind(recognition, backend, (self._x,), device)
         self.errors = (
@@ -320,8 +281,7 @@ class StreamingPipeline:
         back to its initial state."""
         self.n_frames = 0
         self.n_windows = 0
-        self.last_gesture = -1
-        if isinstance(self._run, (StateRunner, FrameStepper, BlockRunner)):
+        if isinstance(self._run, BlockRunner):
             self._run.reset()
         self._inputs.reset()
         if self.errors is not None:
@@ -354,26 +314,10 @@ class StreamingPipeline:
                 raise ConfigError("prediction needs the tool-tip 'positions' in every frame")
         if self.bounded:
             return self._block(row, started)
-        if self.step == 1:
-            self._frame(row)
-        elif isinstance(self._run, FrameStepper):  # the causal stages on this frame now
-            x1 = self._run.x1[0, 0]
-            np.subtract(self._raw[row], self._rec_mean, out=x1)
-            np.divide(x1, self._rec_scale, out=x1)
-            self._run.frame(self.n_frames % W)
         self.n_frames += 1
         if self.n_frames % W:
             return None
         return self._window(row + 1 - W, started)
-
-    def _frame(self, row: int) -> None:
-        """Label one frame on arrival (a stateful recognizer with ``lookahead=0``)."""
-        x = self._x[0, 0]
-        np.subtract(self._raw[row], self._rec_mean, out=x)
-        np.divide(x, self._rec_scale, out=x)
-        classes = self._run()[1]
-        self._labels[self.n_frames % self.window] = classes[0, 0]
-        self.last_gesture = int(classes[0, 0])
 
     def _block(self, row: int, started: float) -> WindowResult | None:
         """A bounded-future recognizer: run each completed block; return the window whose last
@@ -403,7 +347,7 @@ class StreamingPipeline:
         """The window of rows ``base ..`` of the ring (frames ``start ..``: by default the
         last ``W`` pushed)."""
         raw = self._raw[base : base + self.window]
-        if self.step == self.window and not isinstance(self._run, FrameStepper):
+        if not self.bounded:
             x = self._x[0]
             np.subtract(raw, self._rec_mean, out=x)  # as StandardScaler.transform: in place
             np.divide(x, self._rec_scale, out=x)
@@ -413,12 +357,12 @@ class StreamingPipeline:
             np.subtract(raw[:: self.downsample], self._pred_mean, out=xo)
             np.divide(xo, self._pred_scale, out=xo)
             self._pos_last[0] = self._pos[base + (self.obs - 1) * self.downsample]
-        if self._predict is not None:  # labels came frame by frame
+        if self._predict is not None:  # labels came block by block
             np.copyto(self._g_obs[0], self._labels[:: self.downsample])
             _, f_classes, positions = self._predict()
             future_g, future_p = f_classes[0].copy(), positions[0].copy()
             gestures = self._labels.copy()
-        elif self.step == 1 or self.bounded:
+        elif self.bounded:
             gestures = self._labels.copy()
         elif self.pipeline is not None:
             _, classes, _, f_classes, positions = self._run()
@@ -449,8 +393,6 @@ class StreamingPipeline:
         W, left = self.window, self.n_frames % self.window
         if self.bounded:
             return self._flush_bounded()
-        if self.stateful:
-            return self._flush_stateful(left) if left else None
         if left == 0 or self.n_frames < W:
             return None
         started = time.perf_counter()
@@ -512,25 +454,6 @@ class StreamingPipeline:
             error_probs=error_p,
         )
 
-    def _flush_stateful(self, left: int) -> WindowResult:
-        """The partial window of the ``left`` frames after the last full one, run from the
-        carried state (eager: a shorter window than the bound buffers); with ``lookahead=0``
-        the labels those frames got on arrival."""
-        started = time.perf_counter()
-        if self.step == 1:
-            gestures = self._labels[:left].copy()
-        elif isinstance(self._run, FrameStepper):  # its frames went through the causal stages
-            gestures = self._run.tail(left)
-        else:
-            current = (self.n_windows % 2) * self.window
-            x = (self._raw[current : current + left] - self._rec_mean) / self._rec_scale
-            contract = getattr(self._run, "contract_state", None)
-            state = contract() if contract else tuple(map(torch.from_numpy, self._run.state))
-            with torch.inference_mode():
-                inputs = (torch.from_numpy(x.astype(np.float32)[None]), *state)
-                gestures = self.recognition(*inputs)[1][0].numpy().copy()
-        return self._tail_result(left, gestures, started)
-
     # ----- for export and benchmarks --------------------------------------------------------
     def graphs(self) -> dict[str, torch.nn.Module]:
         """The inference graphs of this pipeline by name."""
@@ -544,13 +467,10 @@ class StreamingPipeline:
         return out
 
     def example_inputs(self, name: str, batch: int = 1) -> tuple[np.ndarray, ...]:
-        """Random inputs of graph ``name``; a stateful graph's (batch 1) end with its initial
-        state."""
+        """Random inputs of graph ``name`` (a bounded-future step's: one call's, batch 1)."""
         graph = self.graphs()[name]
         if isinstance(graph, BoundedFutureStep):
             return tuple(graph.example_inputs(self.in_dim))
-        if hasattr(graph, "initial_state"):
-            return (*example_windows(graph, self.in_dim, 1)[0], *initial_state(graph))
         return example_inputs(graph, self.in_dim, batch)
 
     def describe(self) -> dict[str, Any]:
@@ -566,11 +486,6 @@ class StreamingPipeline:
                 "frame_step": self.step,
                 "future_frames": self.lag,
                 "inputs": list(self.recognition.input_names),  # the ring's gathered taps
-            }
-        if self.stateful:
-            info["recognition"]["stateful"] = {
-                "step": self.step,
-                "state": self.recognition.state_names,
             }
         if self.errors is not None:
             keys_e = ("features", "test_user", "gestures", "scaler_mean", "scaler_scale")

@@ -14,8 +14,7 @@ from surgact.errors import ConfigError, DataError
 from surgact.experiment.checkpoints import load_module, read_checkpoint
 from surgact.experiment.identity import module_causality
 from surgact.experiment.run_folder import RunFolder, fold_name
-from surgact.models.stream_graph import is_stateful
-from surgact.runtime.graphs import PredictionGraph, RecognitionGraph, StatefulRecognitionGraph
+from surgact.runtime.graphs import PredictionGraph, RecognitionGraph
 
 if TYPE_CHECKING:
     from surgact.runtime.bounded_stream import BoundedFutureStep
@@ -86,11 +85,11 @@ def checkpoint_meta(path: str | Path) -> dict[str, Any]:
 
 def load_recognition(
     path: str | Path,
-) -> tuple[RecognitionGraph | StatefulRecognitionGraph | BoundedFutureStep, dict[str, Any]]:
+) -> tuple[RecognitionGraph | BoundedFutureStep, dict[str, Any]]:
     """The recognition graph (eval mode) and meta of a recognition checkpoint: a
-    :class:`StatefulRecognitionGraph` for a network that streams with carried state, a
     :class:`~surgact.runtime.bounded_stream.BoundedFutureStep` for a bounded-future offline
-    recognizer (``model.net.future`` set: one call per frame block)."""
+    recognizer (``model.net.future`` set: one call per frame block), a
+    :class:`RecognitionGraph` for the window model."""
     from surgact.experiment.checkpoints import recognition_class
 
     meta = checkpoint_meta(path)
@@ -103,7 +102,7 @@ def load_recognition(
             raise ConfigError(
                 f"checkpoint {path}: an offline recognizer (model.net.future=null: it sees the "
                 "whole trial, not real time) cannot be streamed or exported; train it with a "
-                "finite model.net.future, or use a model=recognition_stream run"
+                "finite model.net.future (e.g. 30: 1 s; 0: none)"
             )
         from surgact.runtime.bounded_stream import BoundedFutureStep
 
@@ -111,8 +110,6 @@ def load_recognition(
         return BoundedFutureStep(module.net).eval(), {"window": 30, **meta}
     module = load_module(cls, path)
     net, window = getattr(module, "net", module), int(meta.get("window", 30))
-    if is_stateful(net):
-        return StatefulRecognitionGraph(net.eval(), window).eval(), meta
     return RecognitionGraph(net, window).eval(), meta
 
 

@@ -1,16 +1,12 @@
-"""Running stateful recognition graphs over preallocated buffers, and their parity over windows.
+"""Running stateful graphs over preallocated buffers, and their parity over windows.
 
-A stateful graph (:class:`~surgact.runtime.graphs.StatefulRecognitionGraph`,
-:class:`~surgact.runtime.graphs.StatefulPipelineGraph`) takes the carried state as its last
-inputs and returns the next state as its last outputs. :class:`StateRunner` keeps that state in
-fixed numpy buffers between calls: ONNX Runtime reads one set and writes the other through I/O
-binding (two bindings, swapped every call: no copy, no allocation); the torch backends run
-:func:`surgact.runtime.backends.bind` over the inputs and the state and copy the next state back
-into the same buffers. ``reset()`` restores the initial state (a new trial).
-
-:class:`StepRunner` is what every state runner offers a pipeline: :class:`StateRunner`, its ring
-form :class:`~surgact.runtime.tcn_ring.RingRunner`, and the frame-by-frame
-:class:`~surgact.runtime.frame_stepper.FrameStepper`.
+A stateful graph (the online error detector's, :class:`~surgact.runtime.error_stream.ErrorGraph`)
+takes the carried state as its last inputs and returns the next state as its last outputs.
+:class:`StateRunner` keeps that state in fixed numpy buffers between calls: ONNX Runtime reads
+one set and writes the other through I/O binding (two bindings, swapped every call: no copy,
+no allocation); the torch backends run :func:`surgact.runtime.backends.bind` over the inputs
+and the state and copy the next state back into the same buffers. ``reset()`` restores the
+initial state (a new trial).
 """
 
 from __future__ import annotations

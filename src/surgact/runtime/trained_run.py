@@ -117,7 +117,7 @@ def finished_run(path: str | Path) -> Run:
     if (run.config.get("model") or {}).get("_target_") not in TASK_MODULES["recognition"]:
         raise ConfigError(
             f"--run {path}: model {run.model} keeps no Lightning checkpoint to apply (use a run of "
-            "model=recognition or recognition_stream)"
+            "model=recognition or recognition_offline)"
         )
     return run
 

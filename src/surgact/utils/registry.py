@@ -25,13 +25,11 @@ SOURCES = (
 TASK_MODULES: dict[str, tuple[str, ...]] = {
     "recognition": (
         "surgact.models.recognition.RecognitionModule",
-        "surgact.models.recognition_stream.StreamRecognitionModule",
         "surgact.models.recognition_offline.OfflineRecognitionModule",
     ),
     "prediction": ("surgact.models.prediction.PredictionModule",),
     "context": (
         "surgact.models.recognition.RecognitionModule",  # the window model, one head per state
-        "surgact.models.context_stream.ContextStreamModule",
         "surgact.models.context_offline.OfflineContextModule",
     ),
     "errors": (
@@ -44,13 +42,35 @@ TASK_MODULES: dict[str, tuple[str, ...]] = {
 NETWORKS = (
     "surgact.models.recognition.GestureRecognizer",
     "surgact.models.prediction.GesturePredictor",
-    "surgact.models.stream_network.StreamRecognizer",
-    "surgact.models.stream_network.StreamEnsemble",
     "surgact.models.recognition_offline.OfflineRecognizer",
     "surgact.models.recognition_offline.OfflineEnsemble",
     "surgact.models.error_detection.SegmentErrorNet",
     "surgact.models.error_detection.OnlineErrorNet",
 )
+# Classes of removed models -> what replaces them: a checkpoint or run folder that names one is
+# refused in one line (no class of that name is importable any more)
+REMOVED = {
+    "surgact.models.recognition_stream.StreamRecognitionModule": "recognition_stream",
+    "surgact.models.context_stream.ContextStreamModule": "context_stream",
+    "surgact.models.stream_network.StreamRecognizer": "recognition_stream",
+    "surgact.models.stream_network.StreamEnsemble": "recognition_stream",
+}
+# The model options removed, and the command that replaces each
+REPLACED_OPTIONS = {
+    "recognition_stream": "model=recognition_offline model.net.future=30 (1 s of future; 0: none)",
+    "context_stream": "model=context_offline (task.context.model=context_offline for ci)",
+}
+
+
+def removed_model(name: str, where: str) -> ConfigError:
+    """The one-line refusal of a removed model option (``name``: the option, e.g.
+    ``recognition_stream``), naming its replacement."""
+    return ConfigError(
+        f"{where}: model={name} was removed; its runs and checkpoints no longer load. "
+        f"Use {REPLACED_OPTIONS[name]} and train again"
+    )
+
+
 # Models that are no LightningModule, by ``model.name``, and the task each serves.
 NAMED_MODELS = {"recognition_hgb": "recognition", "errors_prior": "errors", "errors_hgb": "errors"}
 
@@ -67,6 +87,8 @@ def network_class(name: Any, where: str) -> type:
     """The network class ``name`` if it is exactly one of :data:`NETWORKS`; ConfigError naming
     ``where`` (the setting or file it came from) otherwise (no prefix: an attribute chain such as
     ``surgact.models.recognition.torch.nn.Identity`` is refused)."""
+    if name in REMOVED:
+        raise removed_model(REMOVED[str(name)], where)
     if name not in NETWORKS:
         raise ConfigError(f"{where}={name!r}: not a surgact network (allowed: {list(NETWORKS)})")
     return _import(str(name))
@@ -76,6 +98,8 @@ def module_class(name: str, task: str, where: str) -> type:
     """The LightningModule class ``name`` if it is registered for ``task``; ConfigError (naming
     ``where``: the file or setting it came from) otherwise."""
     allowed = TASK_MODULES.get(task, ())
+    if name in REMOVED:
+        raise removed_model(REMOVED[name], where)
     if name not in allowed:
         raise ConfigError(
             f"{where}: module {name!r} is not a surgact {task} model (allowed: {list(allowed)})"

@@ -1,12 +1,12 @@
 """Benchmarks (scripts, not tests): ``surgact bench latency|train|data ...``, one module each.
 
-- ``latency`` (:mod:`.latency`; the stateful recognizer's rows: :mod:`.stream`): time of one
+- ``latency`` (:mod:`.latency`; a bounded-future run's block steps: :mod:`.bounded`): time of one
   1 s window at batch 1, p50/p90/p99, for recognition, prediction and both (one fused graph), on
   eager / torch.export / ONNX Runtime (and AOTInductor with ``--backends ...,aoti``: it compiles
   each graph first, about a minute each), per feature group; ``stream`` adds the streaming API's
   whole window (normalization, buffers, fused graph); a group with ``ci`` (e.g. ``k14_ci``) adds
-  ``stream+context`` (the window context recognizer) and ``stream+context_stream`` (the
-  streaming one): the live pipeline kinematics -> context -> gestures -> forecast
+  ``stream+context`` (the window context recognizer) and ``stream+context_offline`` (the
+  bounded-future one, future 0): the live pipeline kinematics -> context -> gestures -> forecast
   (``surgact.runtime.context_pipeline``) per window. Models are built from ``conf/model/*.yaml``
   with random weights (latency depends on shapes only), or taken from a trained run with
   ``--run DIR --fold U``.
@@ -29,7 +29,7 @@ from surgact.commands.bench.cli import GROUPS, QUICK_BACKENDS, default_out, main
 # What each benchmark module provides, loaded on first use (``bench.bench_latency``): importing
 # the package (``surgact bench --help``) loads neither torch nor Lightning.
 _LAZY = {
-    "latency": ("bench_latency", "bench_stream", "group_graphs", "_model_kwargs", "LADDER"),
+    "latency": ("bench_latency", "group_graphs", "_model_kwargs", "LADDER"),
     "train": ("bench_train", "EpochTimes"),
     "data": ("bench_data",),
 }

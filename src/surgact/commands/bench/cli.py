@@ -70,17 +70,6 @@ def main(argv: list[str] | None = None) -> int:
     lat.add_argument("--run", default=None, help="time a trained run's models instead")
     lat.add_argument("--fold", default=None, help="the fold of --run, e.g. B")
     lat.add_argument("--ladder", action="store_true", help="also time each ONNX export step")
-    lat.add_argument(
-        "--model",
-        default="recognition",
-        choices=("recognition", "recognition_stream"),
-        help="recognition_stream: the stateful recognizer",
-    )
-    lat.add_argument(
-        "overrides",
-        nargs="*",
-        help="Hydra overrides of --model recognition_stream's settings, e.g. model.net.n_models=3",
-    )
     tr = sub.add_parser("train", formatter_class=shows, help="seconds per epoch of one fold")
     tr.add_argument("--row", action="store_true", help="time every fold of the row")
     tr.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. fold=B features=k14")
@@ -117,8 +106,6 @@ def main(argv: list[str] | None = None) -> int:
             args.run,
             args.fold,
             args.ladder,
-            args.model,
-            args.overrides,
         )
     elif args.kind == "train":
         from surgact.commands.bench.train import bench_train

@@ -14,7 +14,6 @@ import numpy as np
 import torch
 
 from surgact.data.features import KINEMATIC_WIDTHS
-from surgact.errors import ConfigError
 from surgact.runtime.backends import bind, example_inputs
 from surgact.runtime.graphs import PipelineGraph, PredictionGraph, RecognitionGraph
 from surgact.utils.latency import percentiles, timed
@@ -83,7 +82,6 @@ def _stream_ms(
     )
     push: Any = lambda frame, pos: pipe.push({"features": frame, "positions": pos})  # noqa: E731
     if parts and "ci" in parts:
-        from surgact.commands.bench.stream import random_context_graph
         from surgact.runtime.context_pipeline import ContextStreamingPipeline
 
         in_dim -= PART_WIDTHS["ci"]
@@ -93,7 +91,7 @@ def _stream_ms(
             "scaler_mean": [0.0] * in_dim,
             "scaler_scale": [1.0] * in_dim,
         }
-        graph = random_context_graph(in_dim, context, _model_kwargs)
+        graph = random_context_graph(in_dim, context)
         live = ContextStreamingPipeline(graph, ctx_meta, pipe, backend)
         push = live.push
     rng = np.random.default_rng(0)
@@ -108,24 +106,23 @@ def _stream_ms(
     return {**percentiles(ms[5:]), "cpu_p50_ms": float(np.median(cpu[5:]))}
 
 
-def bench_stream(
-    groups: list[str],
-    backends: list[str],
-    n_runs: int,
-    pipe: Any = None,
-    overrides: Sequence[str] = (),
-) -> list[dict[str, Any]]:
-    """The stateful recognizer's rows (:mod:`surgact.commands.bench.stream`): random weights of
-    its ``conf/model`` settings with Hydra ``overrides`` (1 s window and ``lookahead=0``, with a
-    random prediction graph), or a trained ``pipe``."""
-    from surgact.commands.bench.stream import random_rows, trained_rows
-    from surgact.models.stream_network import StreamEnsemble
+def random_context_graph(in_dim: int, model: str, seed: int = 0) -> torch.nn.Module:
+    """A random-weight context recognizer of ``model=<model>`` (``context``: the 1 s window
+    model; ``context_offline``: the bounded-future one, its streaming step) as the live
+    pipeline runs it, with the settings of ``conf/model/<model>.yaml``."""
+    from surgact.data.compass import CONTEXT_CLASSES
+    from surgact.models.recognition import GestureRecognizer
+    from surgact.models.recognition_offline import OfflineEnsemble
+    from surgact.runtime.bounded_stream import BoundedFutureStep
+    from surgact.runtime.context_pipeline import ContextGraph
 
-    if pipe is not None:
-        return trained_rows(pipe, backends, n_runs)
-    kwargs = _model_kwargs("recognition_stream", StreamEnsemble, overrides)
-    sets = {g: (_widths(g), group_graphs(g)[0]["prediction"]) for g in groups}
-    return random_rows(sets, kwargs, backends, n_runs, _model_kwargs)
+    states = [len(c) for c in CONTEXT_CLASSES]
+    torch.manual_seed(seed)
+    if model == "context_offline":
+        net = OfflineEnsemble(in_dim, states, **_model_kwargs(model, OfflineEnsemble)).eval()
+        return BoundedFutureStep(net).eval()
+    net = GestureRecognizer(in_dim, sum(states), **_model_kwargs("context", GestureRecognizer))
+    return ContextGraph(net, states).eval()
 
 
 def bench_latency(
@@ -136,18 +133,10 @@ def bench_latency(
     run: str | None = None,
     fold: str | None = None,
     ladder: bool = False,
-    model: str = "recognition",
-    overrides: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Latency rows ``{group, model, backend, p50_ms, p90_ms, p99_ms, mean_ms}``; ``ladder``
-    adds the fused graph through each ONNX export step of ``LADDER``; ``model=
-    recognition_stream`` (or a run of it) times the stateful recognizer instead, its settings
-    changed by Hydra ``overrides`` (e.g. ``model.net.n_models=3``)."""
-    if overrides and (run or model != "recognition_stream"):
-        raise ConfigError(
-            f"bench latency {' '.join(overrides)}: overrides change the settings of "
-            "--model recognition_stream only (a --run times its own)"
-        )
+    adds the fused graph through each ONNX export step of ``LADDER``; a ``run`` of a
+    bounded-future recognizer times its block steps (:mod:`surgact.commands.bench.bounded`)."""
     torch.set_num_threads(threads)
     if run:
         from surgact.runtime.pipeline import StreamingPipeline
@@ -158,9 +147,6 @@ def bench_latency(
 
             rows = bounded_rows(pipe, backends, n_runs, _model_kwargs)
             return {"kind": "latency", "machine": machine(), "threads": threads, "rows": rows}
-    if model == "recognition_stream" or (run and pipe.stateful):
-        rows = bench_stream(groups, backends, n_runs, pipe if run else None, overrides)
-        return {"kind": "latency", "machine": machine(), "threads": threads, "rows": rows}
     if run:
         named = {"recognition": "recognition", "prediction": "prediction", "pipeline": "both"}
         sets = {
@@ -179,7 +165,7 @@ def bench_latency(
             if {"recognition", "prediction"} <= set(graphs):
                 stats = _stream_ms(graphs, in_dim, backend, max(10, n_runs // 10))
                 rows.append({"group": group, "model": "stream", "backend": backend, **stats})
-                for ctx in ("context", "context_stream") if "ci" in group.split("_") else ():
+                for ctx in ("context", "context_offline") if "ci" in group.split("_") else ():
                     parts = [p for p in group.split("_") if p != "g"]
                     stats = _stream_ms(graphs, in_dim, backend, max(10, n_runs // 10), parts, ctx)
                     rows.append(

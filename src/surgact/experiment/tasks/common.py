@@ -21,7 +21,6 @@ from omegaconf import DictConfig, OmegaConf
 
 from surgact.config import MAX_PARAMETERS
 from surgact.data.datamodule import LOUODataModule
-from surgact.data.sequences import SequenceDataModule
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 from surgact.experiment.checkpoints import AtomicCheckpointIO, read_checkpoint
@@ -329,14 +328,8 @@ def fit_and_restore_best(
 
 
 def window_latency(module: L.LightningModule, dm: Any, n_runs: int) -> float:
-    """p50 ms of one 1 s window at batch 1 (a stateful model, on whole trials: one streaming
-    step)."""
-    if isinstance(dm, SequenceDataModule):
-        graph = module.net.streaming_graph().eval()
-        window = torch.from_numpy(dm.test_sequences[0].features[None, : graph.window])
-        state = graph.initial_state()
-        with torch.inference_mode():
-            return measure_latency(lambda: graph(window, *state), n_runs=n_runs)["p50_ms"]
+    """p50 ms of one 1 s window at batch 1 (a window model; the offline network streams by
+    frame blocks, which ``surgact bench latency --run`` times)."""
     example = dm.test_set.tensors[0][:1]
     return measure_latency(lambda: module(example), n_runs=n_runs)["p50_ms"]
 

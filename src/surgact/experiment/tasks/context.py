@@ -5,8 +5,8 @@ Same protocol as gesture recognition: validation trials of the training users ch
 test trials are cut into tumbling 1 s windows and stitched back, the scored frames are those
 inside the gesture transcript (the timeline every other task uses). Metrics per state variable:
 accuracy, macro-F1, edit score (``surgact.metrics.ContextMetrics``), and their means. A
-sequence model (``model=context_offline`` or ``context_stream``, ``SequenceDataModule``)
-labels whole trials from their first frame instead of windows; its scored frames are the same.
+sequence model (``model=context_offline``, ``SequenceDataModule``) labels whole trials from
+their first frame instead of windows; its scored frames are the same.
 """
 
 from __future__ import annotations
@@ -37,10 +37,6 @@ from surgact.experiment.tasks.common import (
 )
 from surgact.metrics import ContextMetrics
 from surgact.models.context_offline import OfflineContextModule
-from surgact.models.context_stream import ContextStreamModule
-
-# the context models that label a whole trial at once (the others: 1 s windows)
-SEQUENCE_MODELS = (ContextStreamModule, OfflineContextModule)
 
 
 def context_metrics(classes: Classes = CONTEXT_CLASSES) -> ContextMetrics:
@@ -92,7 +88,7 @@ def trial_states(
     trial, a window model over its tumbling windows (plus the tail window), stitched."""
     out = {}
     for t in trials:
-        if isinstance(module, SEQUENCE_MODELS):
+        if isinstance(module, OfflineContextModule):
             out[t.name] = module.frame_predictions(torch.from_numpy(t.features)[None])[0].numpy()
             continue
         starts = windows.eval_starts(len(t.labels), window)

@@ -6,9 +6,6 @@ frame, never labels that a later frame informed (``forecast.eval_spans``):
 
 - a window model (``model=recognition``): applied to the span's own frames (tumbling windows of
   its size inside the span, the last one aligned to the span's end);
-- a stateful model (``model=recognition_stream``): its causal state after the trial's whole past
-  up to the span's first frame, then its streaming steps over the span (its in-window lookahead
-  refines the span's frames together, as in its own streaming evaluation);
 - a bounded-future offline model (``model=recognition_offline`` with a finite ``model.net.future``,
   e.g. 0): its whole-trial forward over the trial's frames up to the span's last one only, as if
   the trial ended there (what its stream gives when flushed at that frame): a frame block not
@@ -19,9 +16,7 @@ frame, never labels that a later frame informed (``forecast.eval_spans``):
 
 Each trial's ``timeline`` (read only before a span, for the gesture history) is the recognizer's
 own offline labeling: tumbling windows from the trial's first frame, or the whole trial (a
-bounded-future model's label of a frame before a span then sees at most the span's frames). The
-stream model's labels are its raw per-frame argmax (no online decoder: its lag would reach past
-the span's end).
+bounded-future model's label of a frame before a span then sees at most the span's frames).
 """
 
 from __future__ import annotations
@@ -38,7 +33,6 @@ from surgact.data.forecast import WindowGestures, eval_spans
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 from surgact.models.recognition_offline import OfflineEnsemble
-from surgact.models.stream_graph import is_stateful
 
 
 def is_bounded_offline(module: L.LightningModule) -> bool:
@@ -66,9 +60,7 @@ def check_bounded_offline(module: L.LightningModule, length: int) -> None:
 
 
 def window_size(module: L.LightningModule, meta: dict[str, Any]) -> int:
-    """Frames the recognizer labels together: its window, or its lookahead (stream; 0: none)."""
-    if is_stateful(getattr(module, "net", None)):
-        return int(module.net.lookahead)
+    """Frames the recognizer labels together: its window (0: a bounded-future one's prefixes)."""
     if is_bounded_offline(module):
         return 0  # whole trials, or their prefixes
     return int(meta["window"])
@@ -77,7 +69,7 @@ def window_size(module: L.LightningModule, meta: dict[str, Any]) -> int:
 def timeline(module: L.LightningModule, features: np.ndarray, size: int) -> np.ndarray:
     """Class indices ``[T]`` of a trial as the recognizer's own evaluation labels it."""
     x = torch.from_numpy(features)
-    if is_stateful(getattr(module, "net", None)) or is_bounded_offline(module):
+    if is_bounded_offline(module):
         return module.frame_predictions(x[None])[0].numpy()
     starts = windows.eval_starts(len(features), size)
     labels = module.frame_predictions(torch.from_numpy(windows.cut(features, starts, size)))
@@ -93,27 +85,6 @@ def window_model_spans(
     cut = torch.from_numpy(windows.cut(features, index, size))
     labels = module.frame_predictions(cut).numpy().reshape(len(starts), len(offsets), size)
     return np.stack([windows.stitch(v, offsets, length) for v in labels]).astype(np.int64)
-
-
-def stateful_spans(
-    module: L.LightningModule, features: np.ndarray, starts: np.ndarray, length: int
-) -> np.ndarray:
-    """``[N, length]`` labels of the spans (in increasing start order): the carried state of
-    the frames before each span, then the span in steps of the model's lookahead."""
-    graph = module.net.streaming_graph().eval()
-    chunk = int(module.net.lookahead) or length
-    x = torch.from_numpy(features)[None]
-    state, done, out = graph.initial_state(), 0, []
-    for start in (int(s) for s in starts):
-        if start > done:  # advance the carried state over the frames before this span
-            _, *state = graph(x[:, done:start], *state)
-            done = start
-        span_state, labels = state, []
-        for a in range(start, start + length, chunk):
-            logits, *span_state = graph(x[:, a : min(a + chunk, start + length)], *span_state)
-            labels.append(logits[0].argmax(-1))
-        out.append(torch.cat(labels).numpy())
-    return np.stack(out).astype(np.int64) if out else np.zeros((0, length), dtype=np.int64)
 
 
 def bounded_offline_spans(
@@ -166,9 +137,7 @@ def recognize_windows(
         if len(t.labels) < max(size, 1):
             continue  # too short for prediction too (obs + pred steps > one recognition window)
         starts, _ = eval_spans(len(t.labels), factor, obs, pred)
-        if is_stateful(getattr(module, "net", None)):
-            spans = stateful_spans(module, t.features, starts, length)
-        elif is_bounded_offline(module):
+        if is_bounded_offline(module):
             spans = bounded_offline_spans(module, t.features, starts, length)
         else:
             spans = window_model_spans(module, t.features, starts, length, size)
