@@ -341,6 +341,34 @@ def test_inferred_context_comes_from_the_folds_context_model(ci_run: Path, tmp_p
     assert ours["predictions"][TRIAL]["pred"] == offline["predictions"][TRIAL]["pred"]
 
 
+def test_a_ci_run_streams_and_exports_its_bounded_context_recognizer(ci_run, tmp_path) -> None:
+    """The default ci recognizer (model=context_offline, future 0) ahead of the window gesture
+    model: the live replay of the test trial gives the run's labels, and export writes its
+    block step with its parity."""
+    pytest.importorskip("onnxruntime")
+    from surgact.commands.export import export_run
+    from surgact.data.features import frame_features
+    from surgact.data.jigsaws import JigsawsSource
+    from surgact.runtime.backends import PARITY_TOLERANCE
+    from surgact.runtime.context_pipeline import ContextStreamingPipeline
+
+    pipe = ContextStreamingPipeline.from_run(ci_run, FOLD)
+    assert pipe.bounded and not pipe.inner.bounded
+    (trial,) = [t for t in JigsawsSource(str(JIGSAWS)).load({"kinematics"}) if t.name == TRIAL]
+    results = [
+        r for f in frame_features(trial, ["k14"])[trial.labeled_mask()] if (r := pipe.push(f))
+    ]
+    tail = pipe.flush()
+    gestures = np.concatenate([r.gestures for r in results + ([tail] if tail else [])])
+    offline = json.loads((ci_run / "folds" / f"fold_{FOLD}.json").read_text())
+    np.testing.assert_array_equal(gestures, offline["predictions"][TRIAL]["pred"])
+    report = export_run(ci_run, FOLD, tmp_path / "exported")
+    assert {"context.pt2", "context.b1.onnx"} <= set(report["files"])
+    assert len(report["meta"]["context"]["n_states"]) == 5
+    for diffs in report["parity"]["context"].values():
+        assert max(diffs.values()) <= PARITY_TOLERANCE
+
+
 def test_evaluate_writes_beside_the_training_layout_by_default() -> None:
     from surgact.commands.evaluate import data_config, default_out
     from surgact.runtime.trained_run import Run

@@ -146,10 +146,10 @@ def test_the_report_marks_offline_rows_and_sets_them_beside_causal_ones(trained,
         path.write_text(json.dumps({**cell, "model": model, "causality": kind}))
     report = build_report(rows)
     table1 = next(t for t in report.tables if t.name == "table1")
-    assert [r[0] for r in table1.rows] == [
-        f"k14 [recognition_offline, {OFFLINE}]",
+    assert [r[0] for r in table1.rows] == [  # one model: by causality
         "k14 [recognition_offline, causal]",
         "k14 [recognition_offline, lookahead]",
+        f"k14 [recognition_offline, {OFFLINE}]",
     ]
     price = next(t for t in report.tables if t.name == "causality")
     assert price.columns[1:4] == ["offline acc", "offline edit", "offline f1@10"]

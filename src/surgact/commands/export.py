@@ -104,10 +104,16 @@ def _export_graphs(
     report: dict[str, Any] = {"meta": pipe.describe(), "files": [], "parity": {}}
     if live is not None:
         keys = ("features", "test_user", "window", "scaler_mean", "scaler_scale")
-        ci = {"ci_columns": [live.a, live.b], "n_states": live.context.n_states}
+        n_states = live.context.blocks if live.bounded else live.context.n_states
+        ci = {"ci_columns": [live.a, live.b], "n_states": list(n_states)}
         report["meta"]["context"] = {**{k: live.ctx_meta.get(k) for k in keys}, **ci}
     for name, graph in graphs.items():
         path = {backend: out / f"{name}{suffix}" for backend, suffix in EXPORT_FILES.items()}
+        if live is not None and name == "context" and live.bounded:  # its block step
+            files = {b: path[b] for b in ("export", "onnx_static")}
+            report["parity"][name] = write_step(graph, widths[name], files)
+            report["files"] += [p.name for p in files.values()]
+            continue
         if hasattr(graph, "initial_state"):  # stateful: state as explicit inputs / outputs
             report["parity"][name] = export_stateful(graph, pipe.in_dim, path)
             report["files"] += [p.name for p in path.values()]
@@ -154,15 +160,16 @@ def export_bounded(checkpoint: Path, out: Path, overwrite: bool = False) -> dict
         return _export_step(step, meta, path, out)
 
 
-def _export_step(step: Any, meta: dict[str, Any], path: dict[str, Path], out: Path) -> dict:
+def write_step(step: Any, in_dim: int, path: dict[str, Path]) -> dict[str, dict[str, float]]:
+    """A bounded-future streaming step as ``path["export"]`` (``torch.export``) and
+    ``path["onnx_static"]`` (static shapes); the parity of the written files against eager over
+    a streamed random trial (every block, the tail flushed)."""
     import numpy as np
     import torch
 
     from surgact.runtime.backends import OnnxRunner, to_exported, to_onnx
     from surgact.runtime.bounded_stream import stream_trial
-    from surgact.utils.files import write_atomic
 
-    in_dim = len(meta["scaler_mean"])
     example = step.example_inputs(in_dim)
     torch.export.save(to_exported(step, example, dynamic_batch=False), path["export"])
     to_onnx(step, example, path["onnx_static"], dynamic_batch=False, export_forms=False)
@@ -175,10 +182,16 @@ def _export_step(step: Any, meta: dict[str, Any], path: dict[str, Path], out: Pa
 
     trial = np.random.default_rng(0).standard_normal((20 * step.frame_step + 1, in_dim))
     reference = stream_trial(step, trial)
-    parity = {
+    return {
         backend: {"log_probs": float((stream_trial(step, trial, run) - reference).abs().max())}
         for backend, run in (("export", program), ("onnx_static", onnx_step))
     }
+
+
+def _export_step(step: Any, meta: dict[str, Any], path: dict[str, Path], out: Path) -> dict:
+    from surgact.utils.files import write_atomic
+
+    parity = write_step(step, len(meta["scaler_mean"]), path)
     keys = ("features", "classes", "test_user", "scaler_mean", "scaler_scale")
     report: dict[str, Any] = {
         "meta": {
