@@ -241,6 +241,7 @@ def test_k14_kgeo_trains_the_causal_recognizer_end_to_end(tmp_path):
             "model.net.n_stages=2",
             "model.net.frame_step=3",
             "model.net.future=30",
+            "task.datamodule.augmentation.speed=0",  # it would leave kgeo as it was: refused
         ],
     )
     fold = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
