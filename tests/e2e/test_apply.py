@@ -36,12 +36,13 @@ WINDOW = [
     "model.net.ff_dim=32",
     "model.net.tcn_channels=[16]",
 ]
-STREAM = [
-    "model=recognition_stream",
+STREAM = [  # the real-time recognizer: the offline network with 1 s of future
+    "model=recognition_offline",
     "model.net.channels=8",
     "model.net.n_layers=3",
-    "model.net.refine_hidden=8",
-    "task.datamodule.chunk=null",
+    "model.net.n_stages=2",
+    "model.net.frame_step=3",
+    "model.net.future=30",
 ]
 
 
@@ -74,38 +75,39 @@ def test_results_record_the_model_and_its_causality(runs: dict[str, Path]) -> No
     window = json.loads((runs["window"] / "results.json").read_text())
     stream = json.loads((runs["stream"] / "results.json").read_text())
     assert (window["model"], window["causality"]) == ("recognition", "lookahead")
-    assert (stream["model"], stream["causality"]) == ("recognition_stream", "lookahead")
+    assert (stream["model"], stream["causality"]) == ("recognition_offline", "lookahead")
     fold = json.loads((runs["stream"] / "folds" / f"fold_{FOLD}.json").read_text())
-    assert fold["model"] == "recognition_stream"
+    assert fold["model"] == "recognition_offline"
     # both runs side by side in one report, one row each
     both = runs["window"].parent
     t1 = next(t for t in build_report(both).tables if t.name == "table1")
     assert [r[0] for r in t1.rows] == [
         "k14 [recognition, lookahead]",
-        "k14 [recognition_stream, lookahead]",
+        "k14 [recognition_offline, lookahead]",
     ]
 
 
 def test_identity_of_older_results_and_options() -> None:
-    stream = {"_target_": "surgact.models.recognition_stream.StreamRecognitionModule"}
-    assert model_name({"model": stream}) == "recognition_stream"
-    assert causality({"model": {**stream, "lookahead": 0}}) == "causal"
-    assert causality({"model": stream}) == "lookahead"
+    stream = {"_target_": "surgact.models.recognition_offline.OfflineRecognitionModule"}
+    assert model_name({"model": stream}) == "recognition_offline"
+    assert causality({"model": {**stream, "net": {"future": 0}}}) == "causal"
+    assert causality({"model": {**stream, "net": {"future": 30}}}) == "lookahead"
+    assert causality({"model": stream}) == "offline"
     assert model_name({"model": {"name": "recognition_hgb"}}) == "recognition_hgb"
     assert causality({"model": {"name": "recognition_hgb"}}) == "causal"
     assert model_name({"task": {"name": "recognition"}, "model": {"d_model": 60}}) == "recognition"
     # a result file's own record wins (e.g. an offline option of the same class)
-    assert causality({"model": stream}, recorded="offline") == "offline"
-    assert model_name({"model": stream}, recorded="recognition_offline") == "recognition_offline"
+    assert causality({"model": stream}, recorded="causal") == "causal"
+    assert model_name({"model": stream}, recorded="recognition_hgb") == "recognition_hgb"
 
 
 def test_run_folders_carry_the_model() -> None:
-    cfg, paper = compose_config(["model=recognition_stream"]), compose_config()
+    cfg, paper = compose_config(["model=recognition_offline"]), compose_config()
     from hydra.core.hydra_config import HydraConfig
 
     before = HydraConfig.instance().cfg
     try:
-        for config, model in ((cfg, "recognition_stream"), (paper, "recognition")):
+        for config, model in ((cfg, "recognition_offline"), (paper, "recognition")):
             with open_dict(config):
                 config.hydra.job.num = 3  # set by the launcher of a multirun
             HydraConfig.instance().set_config(config)  # what resolves ${hydra:...}
@@ -280,9 +282,8 @@ def ci_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
         "trainer.max_epochs=1",
         "model.net.channels=8",
         "model.net.n_layers=3",
-        "model.net.refine_hidden=8",
-        "task.datamodule.chunk=null",
-        "task.datamodule.val=none",
+        "model.net.n_stages=2",
+        "model.net.frame_step=3",
     ]
     _run(
         [
@@ -340,11 +341,39 @@ def test_inferred_context_comes_from_the_folds_context_model(ci_run: Path, tmp_p
     assert ours["predictions"][TRIAL]["pred"] == offline["predictions"][TRIAL]["pred"]
 
 
+def test_a_ci_run_streams_and_exports_its_bounded_context_recognizer(ci_run, tmp_path) -> None:
+    """The default ci recognizer (model=context_offline, future 0) ahead of the window gesture
+    model: the live replay of the test trial gives the run's labels, and export writes its
+    block step with its parity."""
+    pytest.importorskip("onnxruntime")
+    from surgact.commands.export import export_run
+    from surgact.data.features import frame_features
+    from surgact.data.jigsaws import JigsawsSource
+    from surgact.runtime.backends import PARITY_TOLERANCE
+    from surgact.runtime.context_pipeline import ContextStreamingPipeline
+
+    pipe = ContextStreamingPipeline.from_run(ci_run, FOLD)
+    assert pipe.bounded and not pipe.inner.bounded
+    (trial,) = [t for t in JigsawsSource(str(JIGSAWS)).load({"kinematics"}) if t.name == TRIAL]
+    results = [
+        r for f in frame_features(trial, ["k14"])[trial.labeled_mask()] if (r := pipe.push(f))
+    ]
+    tail = pipe.flush()
+    gestures = np.concatenate([r.gestures for r in results + ([tail] if tail else [])])
+    offline = json.loads((ci_run / "folds" / f"fold_{FOLD}.json").read_text())
+    np.testing.assert_array_equal(gestures, offline["predictions"][TRIAL]["pred"])
+    report = export_run(ci_run, FOLD, tmp_path / "exported")
+    assert {"context.pt2", "context.b1.onnx"} <= set(report["files"])
+    assert len(report["meta"]["context"]["n_states"]) == 5
+    for diffs in report["parity"]["context"].values():
+        assert max(diffs.values()) <= PARITY_TOLERANCE
+
+
 def test_evaluate_writes_beside_the_training_layout_by_default() -> None:
     from surgact.commands.evaluate import data_config, default_out
     from surgact.runtime.trained_run import Run
 
-    stream = {"_target_": "surgact.models.recognition_stream.StreamRecognitionModule"}
+    stream = {"_target_": "surgact.models.recognition_offline.OfflineRecognitionModule"}
     config = {
         "task": {"name": "recognition"},
         "model": stream,
@@ -352,7 +381,7 @@ def test_evaluate_writes_beside_the_training_layout_by_default() -> None:
         "features": {"name": "k14", "parts": ["k14"]},
     }
     run = Run(
-        Path("outputs/recognition/synthetic/Suturing/recognition_stream/k14/t"),
+        Path("outputs/recognition/synthetic/Suturing/recognition_offline/k14/t"),
         {"config": config, "folds": ["B"]},
     )
     cfg = data_config(
@@ -365,7 +394,7 @@ def test_evaluate_writes_beside_the_training_layout_by_default() -> None:
         "recognition",
         "synthetic",
         "Needle_Passing",
-        "recognition_stream",
+        "recognition_offline",
         "k14",
     )
     with pytest.raises(Exception, match="differ from the run's"):

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from factories import make_cfg
+from factories import SMALL_BOUNDED, make_cfg
 
 from surgact.experiment.loop import run
 from surgact.experiment.metric_names import recorded_metric_names
@@ -15,7 +15,7 @@ from surgact.experiment.metric_names import recorded_metric_names
 @pytest.mark.parametrize(
     "overrides",
     [
-        ("model=recognition_stream", "latency_windows=3"),
+        (*SMALL_BOUNDED, "trainer.max_epochs=1"),
         ("task=context", "features=k14"),
         ("task=prediction",),
         ("task=errors", "model=errors_online"),

@@ -381,7 +381,7 @@ def test_records_with_the_old_fold_key_are_refused_in_one_line(tmp_path: Path) -
         "surgact.models.recognition.nn.Identity",
         "torch.nn.Identity",
         "surgact.models.recognition.GestureRecognizer.__init__",
-        "surgact.models.stream_network.StreamRecognizer.forward",
+        "surgact.models.recognition_offline.OfflineRecognizer.forward",
         "surgact.models.recognition.RecognitionModule",  # a module, not a network
         "os.system",
         None,

@@ -5,8 +5,8 @@ Same protocol as gesture recognition: validation trials of the training users ch
 test trials are cut into tumbling 1 s windows and stitched back, the scored frames are those
 inside the gesture transcript (the timeline every other task uses). Metrics per state variable:
 accuracy, macro-F1, edit score (``surgact.metrics.ContextMetrics``), and their means. A
-sequence model (``model=context_stream``, ``SequenceDataModule``) labels whole trials from their
-first frame instead of windows; its scored frames are the same.
+sequence model (``model=context_offline``, ``SequenceDataModule``) labels whole trials from
+their first frame instead of windows; its scored frames are the same.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from surgact.experiment.tasks.common import (
     window_latency,
 )
 from surgact.metrics import ContextMetrics
-from surgact.models.context_stream import ContextStreamModule
+from surgact.models.context_offline import OfflineContextModule
 
 
 def context_metrics(classes: Classes = CONTEXT_CLASSES) -> ContextMetrics:
@@ -88,7 +88,7 @@ def trial_states(
     trial, a window model over its tumbling windows (plus the tail window), stitched."""
     out = {}
     for t in trials:
-        if isinstance(module, ContextStreamModule):
+        if isinstance(module, OfflineContextModule):
             out[t.name] = module.frame_predictions(torch.from_numpy(t.features)[None])[0].numpy()
             continue
         starts = windows.eval_starts(len(t.labels), window)
@@ -148,7 +148,8 @@ def run_fold(
     targets = {t.name: t.labels for t in dm.test_trials}
     metrics = score_states(stitched, targets, dm.context_classes)
     metrics.update(validation_metrics(module, dm))
-    if cfg.latency_windows:
+    if cfg.latency_windows and not isinstance(module, OfflineContextModule):
+        # (the bounded-future network streams by frame blocks: surgact bench latency --run)
         metrics["ms_per_window"] = window_latency(module, dm, int(cfg.latency_windows))
     log_final(loggers, cfg, metrics, {})
     return {

@@ -1,12 +1,16 @@
-"""Streaming context recognition: the streaming gesture recognizer's backbone
-(``StreamRecognizer``: a causal TCN over the trial's whole past, 1 s lookahead) with one block of
-logits per COMPASS state variable.
+"""Context recognition on the bounded-future offline network (``model=context_offline``).
 
-The holding, contact and needle states last many seconds and follow from what came before, which
-the 1 s window model (``model=context``) cannot see. Loss: on every stage, the mean of the
-variables' cross-entropies (optionally class-balanced) plus the MS-TCN smoothing loss of each
-variable's block. Streaming (``net.streaming_graph()``) is the gesture recognizer's contract: the
-logits of all blocks side by side, ``[1, W, sum(n_states)]``.
+The five COMPASS states of every frame from the frame features a live system has, by the
+gesture recognizer's network (:class:`~surgact.models.recognition_offline.OfflineEnsemble`:
+the multi-stage TCN at ``frame_step``, its future bounded by ``model.net.future``) with one
+output block per state variable, each its own softmax. A finite future streams
+(:class:`~surgact.runtime.bounded_stream.BoundedFutureStep`, one call per frame block), which
+the live context path (:mod:`surgact.runtime.context_pipeline`) runs before the gesture
+recognizer: with ``future=0`` a frame's states are known at the end of its frame block.
+
+Loss: on every member's every stage, the mean of the variables' cross-entropies (optionally
+class-balanced) on every frame, plus the smoothing loss of each variable's block at the model's
+frame rate; the members' mean.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from torchmetrics.classification import MulticlassAccuracy
 from surgact.config import Bounds
 from surgact.models.network import NetFactory
 from surgact.models.optim import Factory, injected
-from surgact.models.recognition_stream import IGNORE, StreamModule, smoothing_loss
+from surgact.models.recognition_offline import IGNORE, SequenceModule, smoothing_loss
 
 
 def balanced_weights(counts: Sequence[int], power: float) -> torch.Tensor:
@@ -36,8 +40,9 @@ def balanced_weights(counts: Sequence[int], power: float) -> torch.Tensor:
     return w
 
 
-class ContextStreamModule(StreamModule):
-    """``[B, T, F]`` frame features -> per-variable logits; predictions ``[B, T, V]``."""
+class OfflineContextModule(SequenceModule):
+    """``[B, T, F]`` frame features -> per-variable log-probabilities side by side
+    ``[B, T, sum(n_states)]``; predictions ``[B, T, V]``."""
 
     def __init__(
         self,
@@ -48,7 +53,6 @@ class ContextStreamModule(StreamModule):
         scheduler: Factory | None,
         smooth_weight: Annotated[float, Bounds(ge=0.0)],
         smooth_tau: Annotated[float, Bounds(gt=0.0)],
-        relative_positions: bool,
         class_balance: Annotated[float, Bounds(ge=0.0)],
         categorical: Sequence[Sequence] = (),
         position_columns: Sequence[int] = (),
@@ -56,14 +60,17 @@ class ContextStreamModule(StreamModule):
         meta: dict | None = None,
         val_metrics: Metric | None = None,
     ) -> None:
-        """``class_counts``: training frames per state of each variable (the fold runner passes
-        them), weighted by ``class_balance`` (0: plain cross-entropy). ``val_metrics``: a metric
-        updated with one validation trial's ``[T, V]`` predictions and targets whose ``compute``
-        gives ``acc``, ``f1``, ``edit`` (``surgact.metrics.ContextMetrics``; default: accuracy)."""
+        """``net``: ``model.net``, an :class:`~surgact.models.recognition_offline.OfflineEnsemble`
+        partial, built with one output block per variable (``n_classes``: their class counts).
+        ``class_counts``: training frames per state of each variable (the fold runner passes
+        them), weighted by ``class_balance`` (0: plain cross-entropy). ``position_columns``:
+        passed by the fold runner to every sequence model; unused. ``val_metrics``: updated with
+        one validation trial's ``[T, V]`` predictions and targets, its ``compute`` giving
+        ``acc``, ``f1``, ``edit`` (``surgact.metrics.ContextMetrics``; default: accuracy)."""
         super().__init__()
         self.save_hyperparameters(ignore=["net", "val_metrics", "optimizer", "scheduler"])
         self.hparams["optimizer"], self.hparams["scheduler"] = injected(optimizer, scheduler)
-        self.n_states = [int(k) for k in n_classes]  # one class count per state variable
+        self.n_states = [int(k) for k in n_classes]
         self._build_backbone(net, in_dim, self.n_states)
         counts = class_counts or [[1] * k for k in self.n_states]
         for j, c in enumerate(counts):
@@ -74,8 +81,8 @@ class ContextStreamModule(StreamModule):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Final logits of every variable side by side ``[B, T, sum(n_states)]``."""
-        return self.net(x)[-1]
+        """Every variable's log-probabilities of every frame side by side (the members' mean)."""
+        return self.net.predict(x)
 
     def split(self, logits: torch.Tensor) -> tuple[torch.Tensor, ...]:
         return torch.split(logits, self.n_states, dim=-1)
@@ -84,32 +91,34 @@ class ContextStreamModule(StreamModule):
         """State class index of every variable per frame ``[B, T, V]``."""
         return torch.stack([block.argmax(-1) for block in self.split(self(x))], dim=-1)
 
-    def _loss(self, outputs: list[torch.Tensor], y: torch.Tensor) -> torch.Tensor:
-        mask = y[..., 0] != IGNORE
+    def _loss(self, outputs: list[list[torch.Tensor]], y: torch.Tensor) -> torch.Tensor:
         hp = self.hparams
+        step = self.net.frame_step
+        mask = (y[..., 0] != IGNORE)[:, ::step]  # a block counts when its first frame does
         loss = torch.zeros((), device=y.device)
-        for logits in outputs:
-            blocks = self.split(logits)
-            ce = [
-                F.cross_entropy(
-                    b.reshape(-1, b.shape[-1]),
-                    y[..., j].reshape(-1),
-                    weight=getattr(self, f"weight_{j}"),
-                    ignore_index=IGNORE,
-                )
-                for j, b in enumerate(blocks)
-            ]
-            loss = loss + torch.stack(ce).mean()
-            if hp.smooth_weight:
-                smooth = torch.stack([smoothing_loss(b, mask, hp.smooth_tau) for b in blocks])
-                loss = loss + hp.smooth_weight * smooth.mean()
-        return loss
+        for member, stages in zip(self.net.members, outputs, strict=True):
+            for logits in stages:
+                full = self.split(member.upsample(logits, y.shape[1]))
+                ce = [
+                    F.cross_entropy(
+                        b.reshape(-1, b.shape[-1]),
+                        y[..., j].reshape(-1),
+                        weight=getattr(self, f"weight_{j}"),
+                        ignore_index=IGNORE,
+                    )
+                    for j, b in enumerate(full)
+                ]
+                loss = loss + torch.stack(ce).mean()
+                if hp.smooth_weight:
+                    blocks = self.split(logits)
+                    smooth = torch.stack([smoothing_loss(b, mask, hp.smooth_tau) for b in blocks])
+                    loss = loss + hp.smooth_weight * smooth.mean()
+        return loss / len(outputs)
 
     def validation_step(self, batch: tuple[torch.Tensor, torch.Tensor], _: int) -> None:
         x, y = batch  # one whole validation trial
-        outputs = self.net(x)
-        self.log("val/loss", self._loss(outputs[-1:], y), on_epoch=True, batch_size=y.shape[1])
-        pred = torch.stack([b.argmax(-1) for b in self.split(outputs[-1])], dim=-1)[0]
+        self.log("val/loss", self._loss(self.net(x), y), on_epoch=True, batch_size=y.shape[1])
+        pred = self.frame_predictions(x)[0]
         if self.val_metrics is not None:
             self.val_metrics.update(pred, y[0])
         for j, acc in enumerate(self.val_acc):
