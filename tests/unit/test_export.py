@@ -296,3 +296,38 @@ def test_aoti_runner_takes_any_batch() -> None:
     for batch in (1, 5):
         diffs = parity(graph, example_inputs(graph, 14, batch=batch, seed=batch), ["aoti"])
         assert max(diffs["aoti"].values()) <= TOL, diffs
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("layers", [1, 2])
+def test_error_form_computes_what_the_error_graph_computes(layers: int) -> None:
+    """The online error detector's batch-1 form (gesture table, sequence-first GRU) equals its
+    graph, eager and as the static ONNX export, frames without a gesture head included; a
+    batch of several is refused."""
+    from surgact.models.error_detection import OnlineErrorNet
+    from surgact.runtime.backends import OnnxRunner, to_onnx
+    from surgact.runtime.error_stream import ErrorGraph
+    from surgact.runtime.export_forms import ErrorForm, export_form
+
+    torch.manual_seed(layers)
+    graph = ErrorGraph(OnlineErrorNet(14, 9, 16, layers, 0.2)).eval()
+    form = export_form(graph, single=True)
+    assert isinstance(form, ErrorForm)
+    for seed in range(3):
+        x, gesture, elapsed = graph.example_window(14, seed=seed)
+        gesture[0, :5] = -1  # no head
+        h = np.random.default_rng(seed).standard_normal((layers, 1, 16), dtype=np.float32)
+        inputs = (x, gesture, elapsed, h)
+        with torch.no_grad():
+            want = graph(*(torch.from_numpy(a) for a in inputs))
+            got = form(*(torch.from_numpy(a) for a in inputs))
+        for a, b in zip(got, want, strict=True):
+            torch.testing.assert_close(a, b, atol=TOL, rtol=0)
+        # as the stream's state runner exports it (batch 1 whatever the state's first axis)
+        onnx = OnnxRunner(to_onnx(graph, inputs, dynamic_batch=False, single=True))
+        for a, b in zip(onnx(*inputs, names=graph.input_names), want, strict=True):
+            np.testing.assert_allclose(a, b.numpy(), atol=TOL, rtol=0)
+    x, gesture, elapsed = graph.example_window(14)
+    twice = [np.concatenate([a, a]) for a in (x, gesture, elapsed)]
+    with pytest.raises(ValueError, match="batch of 2"), torch.no_grad():
+        form(*(torch.from_numpy(a) for a in twice), torch.zeros(layers, 2, 16))

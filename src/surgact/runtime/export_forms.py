@@ -14,6 +14,8 @@ what can be computed once:
 - the decoder layers' cross-attention keys and values of the memory are one Gemm;
 - both heads are one Gemm, the target de-normalization is folded into the trajectory head,
   and the persistence skip is a lookup of the head's bias by the last observed gesture.
+- the online error detector's one-hot gesture input and input bias are one table lookup, and its
+  GRU runs sequence-first (:class:`ErrorForm`).
 
 :func:`export_form` returns a copy of a graph with every supported graph replaced (others keep
 the layer forms of :func:`~surgact.runtime.export_layers.compact`).
@@ -210,11 +212,74 @@ class PredictionForm(nn.Module):
         return logits, logits.argmax(-1), positions
 
 
+class ErrorForm(nn.Module):
+    """Batch-1 form of an :class:`~surgact.runtime.error_stream.ErrorGraph` (the online error
+    detector's step; same inputs, outputs and arithmetic) on frame rows ``[S, ...]``: the
+    one-hot gesture input and the input layer's bias are one lookup of a table (its last row,
+    which index -1 reads, for a gesture without a head), the GRU runs sequence-first (at batch
+    1 a reshape, not a transpose), and the head's row of a frame without a head is head 0's,
+    as the graph's clamped index picks it."""
+
+    input_names, output_names = ("x", "gesture", "elapsed", "h"), ("prob", "next_h")
+
+    def __init__(self, graph: nn.Module) -> None:
+        super().__init__()
+        net = graph.net
+        linear, gru = net.inp[0], net.gru
+        d, g = linear.in_features - net.n_gestures - 1, int(net.n_gestures)
+        w, b = _frozen(linear.weight), _frozen(linear.bias)
+        self.register_buffer("x_w", w[:, :d].t().contiguous())  # [D, H]
+        table = torch.cat([w[:, d : d + g].t() + b, b[None]])  # [G + 1, H]: row G for none
+        self.register_buffer("table", table.contiguous())
+        self.register_buffer("elapsed_w", w[:, d + g].contiguous())  # [H]
+        self.gru = nn.GRU(gru.input_size, gru.hidden_size, gru.num_layers, batch_first=False)
+        self.gru.load_state_dict(gru.state_dict())
+        self.gru.eval()
+        self.register_buffer("head_w", _frozen(net.head.weight).t().contiguous())  # [H, G]
+        self.register_buffer("head_b", _frozen(net.head.bias))
+
+    @staticmethod
+    def supports(graph: nn.Module) -> bool:
+        """An ErrorGraph whose net is the online error network of known layers."""
+        from surgact.runtime.error_stream import ErrorGraph
+
+        if not isinstance(graph, ErrorGraph):
+            return False
+        net = graph.net
+        inp = list(getattr(net, "inp", []))
+        return (
+            len(inp) >= 2
+            and isinstance(inp[0], nn.Linear)
+            and isinstance(inp[1], nn.ReLU)
+            and all(isinstance(m, nn.Dropout) for m in inp[2:])  # identity in eval mode
+            and isinstance(getattr(net, "gru", None), nn.GRU)
+            and net.gru.batch_first
+            and not net.gru.bidirectional
+            and net.gru.bias
+            and isinstance(getattr(net, "head", None), nn.Linear)
+        )
+
+    def forward(
+        self, x: torch.Tensor, gesture: torch.Tensor, elapsed: torch.Tensor, h: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        _one(x.shape[0])
+        steps = x.shape[1]
+        g = gesture.reshape(steps)
+        z = torch.addmm(self.table[g], x.reshape(steps, -1), self.x_w)
+        z = torch.relu(z + torch.log1p(elapsed.reshape(steps, 1)) * self.elapsed_w)
+        out, next_h = self.gru(z.unsqueeze(1), h)  # [S, 1, H]
+        logits = torch.addmm(self.head_b, out.reshape(steps, -1), self.head_w)  # [S, G]
+        picked = logits.gather(1, g.clamp(min=0).unsqueeze(1))  # [S, 1]
+        return torch.sigmoid(picked).reshape(1, steps), next_h
+
+
 def _form(module: nn.Module, conv2d: bool) -> nn.Module | None:
     if RecognitionForm.supports(module):
         return RecognitionForm(module, conv2d).eval()
     if PredictionForm.supports(module):
         return PredictionForm(module).eval()
+    if ErrorForm.supports(module):
+        return ErrorForm(module).eval()
     return None
 
 
