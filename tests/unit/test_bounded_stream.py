@@ -177,7 +177,7 @@ def _error_pipeline(future: int, frame_step: int):  # noqa: ANN202
     """A pipeline of an untrained bounded recognizer (5 features, 4 classes) and an untrained
     online error detector (heads for gestures 1..3: gesture 4 has none)."""
     from surgact.models.error_detection import OnlineErrorNet
-    from surgact.runtime.error_stream import ErrorGraph
+    from surgact.runtime.graphs import ErrorGraph
     from surgact.runtime.pipeline import StreamingPipeline
 
     net = make_ensemble(future, frame_step, n_models=2)

@@ -306,8 +306,8 @@ def test_error_form_computes_what_the_error_graph_computes(layers: int) -> None:
     batch of several is refused."""
     from surgact.models.error_detection import OnlineErrorNet
     from surgact.runtime.backends import OnnxRunner, to_onnx
-    from surgact.runtime.error_stream import ErrorGraph
     from surgact.runtime.export_forms import ErrorForm, export_form
+    from surgact.runtime.graphs import ErrorGraph
 
     torch.manual_seed(layers)
     graph = ErrorGraph(OnlineErrorNet(14, 9, 16, layers, 0.2)).eval()

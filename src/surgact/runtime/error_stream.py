@@ -22,48 +22,11 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
 from surgact.data.trial import FPS
 from surgact.errors import ConfigError
+from surgact.runtime.graphs import ErrorGraph
 from surgact.runtime.state import StateRunner, initial_state
-
-
-class ErrorGraph(nn.Module):
-    """One step of the online error detector with its GRU state as input and output."""
-
-    state_names = ("h",)
-    input_names = ("x", "gesture", "elapsed", "h")
-    output_names = ("prob", "next_h")
-    # static shapes: torch.export specializes the GRU's step length; a full window per call,
-    # the stream's tail runs eager (ErrorStage.tail_probabilities)
-    dynamic_axes: dict[str, dict[int, str]] = {}
-
-    def __init__(self, net: nn.Module) -> None:
-        super().__init__()
-        self.net = net.eval()
-        gru = net.gru
-        self.n_gestures = int(net.n_gestures)
-        self._initial = torch.zeros(gru.num_layers, 1, gru.hidden_size)
-
-    def initial_state(self) -> tuple[torch.Tensor, ...]:
-        return (self._initial.clone(),)
-
-    def forward(
-        self, x: torch.Tensor, gesture: torch.Tensor, elapsed: torch.Tensor, h: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        logits, next_h = self.net(x, gesture, elapsed, h)
-        return torch.sigmoid(logits), next_h
-
-    def example_window(
-        self, in_dim: int, frames: int = 30, seed: int = 0
-    ) -> tuple[np.ndarray, ...]:
-        """Random inputs of one step of ``frames`` frames (without the state)."""
-        rng = np.random.default_rng(seed)
-        x = rng.standard_normal((1, frames, in_dim), dtype=np.float32)
-        gesture = rng.integers(-1, self.n_gestures, size=(1, frames), dtype=np.int64)
-        elapsed = (np.arange(frames, dtype=np.float32) / FPS)[None] + np.float32(seed)
-        return x, gesture, np.ascontiguousarray(elapsed)
 
 
 def load_error_model(path: str | Path) -> tuple[ErrorGraph, dict[str, Any]]:

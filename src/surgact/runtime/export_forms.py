@@ -36,7 +36,7 @@ from surgact.runtime.export_layers import (
     compact,
     supported_layer,
 )
-from surgact.runtime.graphs import PredictionGraph, RecognitionGraph
+from surgact.runtime.graphs import ErrorGraph, PredictionGraph, RecognitionGraph
 
 
 def _frozen(t: torch.Tensor) -> torch.Tensor:
@@ -213,7 +213,7 @@ class PredictionForm(nn.Module):
 
 
 class ErrorForm(nn.Module):
-    """Batch-1 form of an :class:`~surgact.runtime.error_stream.ErrorGraph` (the online error
+    """Batch-1 form of an :class:`~surgact.runtime.graphs.ErrorGraph` (the online error
     detector's step; same inputs, outputs and arithmetic) on frame rows ``[S, ...]``: the
     one-hot gesture input and the input layer's bias are one lookup of a table (its last row,
     which index -1 reads, for a gesture without a head), the GRU runs sequence-first (at batch
@@ -241,8 +241,6 @@ class ErrorForm(nn.Module):
     @staticmethod
     def supports(graph: nn.Module) -> bool:
         """An ErrorGraph whose net is the online error network of known layers."""
-        from surgact.runtime.error_stream import ErrorGraph
-
         if not isinstance(graph, ErrorGraph):
             return False
         net = graph.net

@@ -7,14 +7,18 @@ stream normalizes exactly like the offline evaluation:
 - :class:`PredictionGraph`: ``x_obs [B, obs, D]``, ``g_obs [B, obs]``, ``pos_last [B, 6]`` ->
   future ``logits [B, pred, C]``, ``classes [B, pred]``, ``positions [B, pred, 6]`` (metres);
 - :class:`PipelineGraph`: both in one call; the prediction model observes the recognized
-  classes of the window, downsampled like the offline evaluation (``classes[:, ::downsample]``).
+  classes of the window, downsampled like the offline evaluation (``classes[:, ::downsample]``);
+- :class:`ErrorGraph`: one step of the online error detector, its GRU state in and out
+  (run by :mod:`surgact.runtime.error_stream`).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
+from surgact.data.trial import FPS
 from surgact.errors import ConfigError
 
 
@@ -108,3 +112,40 @@ class PipelineGraph(nn.Module):
         g_obs = classes[:, :: self.downsample]
         f_logits, f_classes, positions = self.prediction(x_obs, g_obs, pos_last)
         return logits, classes, f_logits, f_classes, positions
+
+
+class ErrorGraph(nn.Module):
+    """One step of the online error detector with its GRU state as input and output."""
+
+    state_names = ("h",)
+    input_names = ("x", "gesture", "elapsed", "h")
+    output_names = ("prob", "next_h")
+    # static shapes: torch.export specializes the GRU's step length; a full window per call,
+    # the stream's tail runs eager (ErrorStage.tail_probabilities)
+    dynamic_axes: dict[str, dict[int, str]] = {}
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net.eval()
+        gru = net.gru
+        self.n_gestures = int(net.n_gestures)
+        self._initial = torch.zeros(gru.num_layers, 1, gru.hidden_size)
+
+    def initial_state(self) -> tuple[torch.Tensor, ...]:
+        return (self._initial.clone(),)
+
+    def forward(
+        self, x: torch.Tensor, gesture: torch.Tensor, elapsed: torch.Tensor, h: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        logits, next_h = self.net(x, gesture, elapsed, h)
+        return torch.sigmoid(logits), next_h
+
+    def example_window(
+        self, in_dim: int, frames: int = 30, seed: int = 0
+    ) -> tuple[np.ndarray, ...]:
+        """Random inputs of one step of ``frames`` frames (without the state)."""
+        rng = np.random.default_rng(seed)
+        x = rng.standard_normal((1, frames, in_dim), dtype=np.float32)
+        gesture = rng.integers(-1, self.n_gestures, size=(1, frames), dtype=np.int64)
+        elapsed = (np.arange(frames, dtype=np.float32) / FPS)[None] + np.float32(seed)
+        return x, gesture, np.ascontiguousarray(elapsed)

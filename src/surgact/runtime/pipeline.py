@@ -54,9 +54,9 @@ from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS, KINEMATIC_WIDTH
 from surgact.errors import ConfigError
 from surgact.runtime.backends import bind, check_device, example_inputs
 from surgact.runtime.bounded_stream import BlockRunner, BoundedFutureStep
-from surgact.runtime.error_stream import ErrorGraph, ErrorStage, load_error_model
+from surgact.runtime.error_stream import ErrorStage, load_error_model
 from surgact.runtime.frame_inputs import FrameInputs
-from surgact.runtime.graphs import PipelineGraph, PredictionGraph, RecognitionGraph
+from surgact.runtime.graphs import ErrorGraph, PipelineGraph, PredictionGraph, RecognitionGraph
 from surgact.runtime.run_folder import (
     checkpoint_meta,
     fold_checkpoint,

@@ -1,6 +1,6 @@
 """Running stateful graphs over preallocated buffers, and their parity over windows.
 
-A stateful graph (the online error detector's, :class:`~surgact.runtime.error_stream.ErrorGraph`)
+A stateful graph (the online error detector's, :class:`~surgact.runtime.graphs.ErrorGraph`)
 takes the carried state as its last inputs and returns the next state as its last outputs.
 :class:`StateRunner` keeps that state in fixed numpy buffers between calls: ONNX Runtime reads
 one set and writes the other through I/O binding (two bindings, swapped every call: no copy,
