@@ -12,17 +12,17 @@ from surgact.errors import ConfigError
 from surgact.experiment.run_folder import RunFolder
 from surgact.models.decoding import Decoder
 from surgact.runtime.trained_run import Run
-from surgact.utils.files import read_json
 
 
 def fold_decoder(run: Run, fold: str) -> Decoder | None:
     """The decoder fold ``fold`` of ``run`` chose (``decoder.chosen`` of its result); None when
     it has none (a model without ``model.decoder``, or ``none`` chosen)."""
-    path = RunFolder(run.path).fold_record(fold)
+    folder = RunFolder(run.path)
+    path = folder.fold_record(fold)
     if not os.path.lexists(path):
         return None  # a run whose fold files were not kept: its results.json only
-    record = read_json(path, "fold result", root=run.path)  # capped: never a FIFO or /dev/zero
-    decoding: Any = record.get("decoder") if isinstance(record, dict) else None
+    record = folder.read_fold(fold)  # the guarded door: capped, schema-checked
+    decoding: Any = record.get("decoder")
     chosen = decoding.get("chosen") if isinstance(decoding, dict) else None
     if not isinstance(chosen, dict) or chosen.get("kind") in (None, "none"):
         return None
