@@ -104,13 +104,35 @@ def test_detector_of_another_fold_is_refused(runs: dict[str, Path], tmp_path: Pa
         )
 
 
-def test_export_writes_the_detector_with_parity(runs: dict[str, Path], tmp_path: Path) -> None:
-    report = export_run(runs["rec"], FOLD, tmp_path / "x", errors_run=runs["err"])
+def _exported_detector(report: dict, out: Path, frames: int) -> None:
+    """The detector's files are written, match eager, and take ``frames`` frames a call."""
+    from surgact.runtime.backends import OnnxRunner
+
     assert {"errors.pt2", "errors.onnx", "errors.b1.onnx"} <= set(report["files"])
     parity = report["parity"]["errors"]
     assert set(parity) == {"export", "onnx", "onnx_static"}
     assert max(max(d.values()) for d in parity.values()) <= PARITY_TOLERANCE
     assert report["meta"]["errors"]["held_out"] == FOLD
+    assert report["meta"]["errors"]["frames"] == frames
+    for name in ("errors.onnx", "errors.b1.onnx"):
+        shapes = {i.name: i.shape for i in OnnxRunner(out / name).session.get_inputs()}
+        assert shapes["x"][:2] == shapes["gesture"] == shapes["elapsed"] == [1, frames]
+
+
+def test_export_writes_the_detector_with_parity(runs: dict[str, Path], tmp_path: Path) -> None:
+    report = export_run(runs["rec"], FOLD, tmp_path / "x", errors_run=runs["err"])
+    _exported_detector(report, tmp_path / "x", 30)  # a window recognizer's step: the window
+
+
+def test_export_writes_the_detector_at_the_block_beside_a_bounded_recognizer(
+    runs: dict[str, Path], bounded: Path, tmp_path: Path
+) -> None:
+    """Beside a bounded recognizer the detector runs block by block: its files take a block."""
+    report = export_run(bounded, FOLD, tmp_path / "x", errors_run=runs["err"])
+    assert {"recognition.pt2", "recognition.b1.onnx"} <= set(report["files"])
+    assert max(report["parity"]["recognition"]["onnx_static"].values()) <= PARITY_TOLERANCE
+    _exported_detector(report, tmp_path / "x", report["meta"]["frame_step"])
+    assert StreamingPipeline.from_run(bounded, FOLD, errors_run=runs["err"]).errors.frames == 6
 
 
 def test_surgact_stream_replays_the_detector_beside_a_bounded_recognizer(

@@ -173,7 +173,7 @@ def test_the_ring_work_done_ahead_gives_the_same_labels():
     np.testing.assert_array_equal(labels[0], whole_trial(net, torch.from_numpy(x[:39])).argmax(-1))
 
 
-def _error_pipeline(future: int, frame_step: int):  # noqa: ANN202
+def _error_pipeline(future: int, frame_step: int, backend: str = "eager"):  # noqa: ANN202
     """A pipeline of an untrained bounded recognizer (5 features, 4 classes) and an untrained
     online error detector (heads for gestures 1..3: gesture 4 has none)."""
     from surgact.models.error_detection import OnlineErrorNet
@@ -199,7 +199,8 @@ def _error_pipeline(future: int, frame_step: int):  # noqa: ANN202
         "scaler_scale": [1.5] * 5,
         "held_out": "B",
     }
-    pipe = StreamingPipeline(step, rec_meta, errors=ErrorGraph(detector), err_meta=err_meta)
+    graph = ErrorGraph(detector)
+    pipe = StreamingPipeline(step, rec_meta, backend=backend, errors=graph, err_meta=err_meta)
     return pipe, net
 
 
@@ -256,3 +257,39 @@ def test_the_error_probability_never_reads_a_frame_not_yet_pushed(future, frame_
         later = [r.error_probs for i, r in again if i > k] + [tail2.error_probs]
         before = [r.error_probs for i, r in pushes if i > k] + [tail.error_probs]
         assert not np.allclose(np.concatenate(later), np.concatenate(before))
+
+
+@pytest.mark.parametrize("backend", ["eager", "onnx"])
+def test_the_error_stage_runs_on_each_block_as_its_labels_come_out(backend):
+    """Beside a bounded recognizer the detector's step is the block: it runs on each block as
+    soon as its labels are out, so after a push the newest probability is the newest labeled
+    frame's (``lag`` frames behind, one block at a time); a window's probabilities are what the
+    window-sized stage gives over the window (within float rounding), the state carried."""
+    from surgact.runtime.error_stream import ErrorStage, recording_probabilities
+
+    pipe, _ = _error_pipeline(30, 6, backend)
+    assert pipe.errors.frames == pipe.step == 6
+    x = (np.random.default_rng(4).standard_normal((97, 5)) * 3).astype(np.float32)
+    pipe.reset()
+    results, newest = [], []
+    for frame in x:
+        if (r := pipe.push(frame)) is not None:
+            results.append(r)
+        newest.append(pipe.newest_error)
+    tail = pipe.flush()
+    ids = np.concatenate([*(r.gesture_ids for r in results), tail.gesture_ids])
+    offline = recording_probabilities(pipe.errors.graph, pipe.errors.meta, x, ids)
+    for i, got in enumerate(newest):
+        labeled = (i + 1 - pipe.lag) // 6 * 6  # frames whose labels are out after push i
+        if labeled <= 0:
+            assert got is None
+        else:
+            assert got[0] == labeled - 1 and got[1] == pytest.approx(offline[labeled - 1], abs=1e-5)
+    out = {got for got in newest if got is not None}
+    assert len(out) == (len(x) - pipe.lag) // 6  # a new one each block
+    assert pipe.newest_error[0] == len(x) - 1  # the flush's last block: the last real frame
+    assert pipe.newest_error[1] == pytest.approx(offline[-1], abs=1e-5)
+    window = ErrorStage(pipe.errors.graph, pipe.errors.meta, ["toy"], 30, backend)
+    for r in results:
+        want = window.probabilities(x[r.start : r.start + 30], r.gesture_ids)
+        np.testing.assert_allclose(r.error_probs, want, rtol=0, atol=1e-6)

@@ -37,17 +37,21 @@ def export_run(
     and ``<name>.b1.onnx`` (batch 1, static shapes: the streaming path's form), plus
     ``meta.json`` (normalizers, features, windows) and the parity of the written files against
     eager. Existing files are not replaced unless ``overwrite``. ``errors_run``: a
-    ``model=errors_online`` run whose fold's error detector is written beside (``errors.*``). A
-    bounded-future offline recognizer: :func:`export_bounded`."""
+    ``model=errors_online`` run whose fold's error detector is written beside (``errors.*``, the
+    step the stream runs: a window, or a bounded recognizer's block). A bounded-future offline
+    recognizer: :func:`export_bounded`."""
     from surgact.data.features import INFERRED_CONTEXT_PART
     from surgact.runtime.bounded_stream import checkpoint_future
     from surgact.runtime.pipeline import StreamingPipeline
     from surgact.runtime.run_folder import fold_checkpoint
 
     checkpoint = fold_checkpoint(run_dir, fold)
-    if checkpoint.is_file() and checkpoint_future(checkpoint) is not None:
+    bounded = checkpoint.is_file() and checkpoint_future(checkpoint) is not None
+    if bounded and errors_run is None:
         return export_bounded(checkpoint, Path(out), overwrite)
     pipe = StreamingPipeline.from_run(run_dir, fold, backend="eager", errors_run=errors_run)
+    if bounded:  # with the detector as the stream runs it: block by block
+        return export_bounded(checkpoint, Path(out), overwrite, pipe)
     out = Path(out)
     graphs = pipe.graphs()
     widths = {name: pipe.in_dim for name in graphs}
@@ -108,14 +112,15 @@ def _export_graphs(
         ci = {"ci_columns": [live.a, live.b], "n_states": list(n_states)}
         report["meta"]["context"] = {**{k: live.ctx_meta.get(k) for k in keys}, **ci}
     for name, graph in graphs.items():
-        path = {backend: out / f"{name}{suffix}" for backend, suffix in EXPORT_FILES.items()}
+        path = _files(out, name)
         if live is not None and name == "context" and live.bounded:  # its block step
             files = {b: path[b] for b in ("export", "onnx_static")}
             report["parity"][name] = write_step(graph, widths[name], files)
             report["files"] += [p.name for p in files.values()]
             continue
-        if hasattr(graph, "initial_state"):  # stateful: state as explicit inputs / outputs
-            report["parity"][name] = export_stateful(graph, pipe.in_dim, path)
+        if hasattr(graph, "initial_state"):  # stateful (errors): at the stream's step length
+            assert pipe.errors is not None
+            report["parity"][name] = export_stateful(graph, pipe.in_dim, path, pipe.errors.frames)
             report["files"] += [p.name for p in path.values()]
             continue
         if name == "context":
@@ -141,23 +146,43 @@ def _export_graphs(
     return report
 
 
-def export_bounded(checkpoint: Path, out: Path, overwrite: bool = False) -> dict[str, Any]:
+def export_bounded(
+    checkpoint: Path, out: Path, overwrite: bool = False, errors: StreamingPipeline | None = None
+) -> dict[str, Any]:
     """A bounded-future fold's streaming step (:mod:`surgact.runtime.bounded_stream`) as
     ``recognition.pt2`` (``torch.export``) and ``recognition.b1.onnx`` (static shapes), plus
     ``meta.json``: the fold's meta and the parity of the written files against eager over a
-    streamed random trial (every block, the tail flushed)."""
+    streamed random trial (every block, the tail flushed). ``errors``: this fold's pipeline
+    with an error detector, written beside (``errors.*``) with the block as its step."""
     from surgact.runtime.run_folder import load_bounded_step
+    from surgact.utils.files import write_atomic
 
     step, meta = load_bounded_step(checkpoint)
     path = {"export": out / "recognition.pt2", "onnx_static": out / "recognition.b1.onnx"}
-    names = [p.name for p in (*path.values(), out / "meta.json")]
+    err_path = {} if errors is None else _files(out, "errors")
+    names = [p.name for p in (*path.values(), *err_path.values(), out / "meta.json")]
     existing = [n for n in names if (out / n).exists()]
     if existing and not overwrite:
         raise ConfigError(
             f"{out}: already holds {existing}; export to another folder, or pass --overwrite"
         )
     with _no_leftovers(out, names):
-        return _export_step(step, meta, path, out)
+        report = _export_step(step, meta, path)
+        if errors is not None:
+            assert errors.errors is not None
+            report["meta"]["errors"] = errors.describe()["errors"]
+            stage = errors.errors
+            report["parity"]["errors"] = export_stateful(
+                stage.graph, errors.in_dim, err_path, stage.frames
+            )
+            report["files"] += [p.name for p in err_path.values()]
+        write_atomic(out / "meta.json", json.dumps(report, indent=2))
+        return report
+
+
+def _files(out: Path, name: str) -> dict[str, Path]:
+    """The files of graph ``name`` in ``out``, by the backend that runs them."""
+    return {backend: out / f"{name}{suffix}" for backend, suffix in EXPORT_FILES.items()}
 
 
 def write_step(step: Any, in_dim: int, path: dict[str, Path]) -> dict[str, dict[str, float]]:
@@ -188,9 +213,7 @@ def write_step(step: Any, in_dim: int, path: dict[str, Path]) -> dict[str, dict[
     }
 
 
-def _export_step(step: Any, meta: dict[str, Any], path: dict[str, Path], out: Path) -> dict:
-    from surgact.utils.files import write_atomic
-
+def _export_step(step: Any, meta: dict[str, Any], path: dict[str, Path]) -> dict:
     parity = write_step(step, len(meta["scaler_mean"]), path)
     keys = ("features", "classes", "held_out", "scaler_mean", "scaler_scale")
     report: dict[str, Any] = {
@@ -205,23 +228,26 @@ def _export_step(step: Any, meta: dict[str, Any], path: dict[str, Path], out: Pa
         "files": [p.name for p in path.values()],
         "parity": {"recognition": parity},
     }
-    write_atomic(out / "meta.json", json.dumps(report, indent=2))
     return report
 
 
 def export_stateful(
-    graph: torch.nn.Module, in_dim: int, path: dict[str, Path], windows: int = STATE_WINDOWS
+    graph: torch.nn.Module,
+    in_dim: int,
+    path: dict[str, Path],
+    frames: int | None = None,
+    windows: int = STATE_WINDOWS,
 ) -> dict[str, dict[str, float]]:
-    """Write a stateful graph (batch 1; the state its last inputs and outputs; ``.onnx`` with a
-    dynamic window length, for the tail window) and return the parity of the written files
-    against eager over ``windows`` consecutive windows, each fed the state the previous
-    returned."""
+    """Write a stateful graph (batch 1; the state its last inputs and outputs) and return the
+    parity of the written files against eager over ``windows`` consecutive steps, each fed the
+    state the previous returned. ``frames``: the step length of a graph whose inputs hold
+    more than the frames (the error detector's: the stream's window or block)."""
     import torch
 
     from surgact.runtime.backends import OnnxRunner, _tensors, to_exported, to_onnx
     from surgact.runtime.state import example_windows, initial_state, window_parity
 
-    steps = example_windows(graph, in_dim, windows)
+    steps = example_windows(graph, in_dim, windows, frames=frames)
     first = (*steps[0], *initial_state(graph))
     torch.export.save(to_exported(graph, first), path["export"])
     to_onnx(graph, first, path["onnx"])

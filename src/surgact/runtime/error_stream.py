@@ -7,10 +7,12 @@ gesture, -1 for a gesture without one; ``elapsed`` seconds since that gesture be
 trial's frames in steps from ``initial_state()`` gives the offline per-frame probabilities.
 
 :class:`ErrorStage` is what :class:`surgact.runtime.pipeline.StreamingPipeline` runs on each
-completed window: the window's raw frames and recognized gesture ids in, P(the current gesture
-is erroneous) at each of its frames out; the graph reads fixed input and state buffers (a
+step of frames whose gestures are out: a completed window (a window recognizer), or each
+frame block of a bounded-future recognizer as soon as its labels come out. The step's raw frames
+and recognized gesture ids in, P(the current gesture is erroneous) at each of its frames out;
+the graph reads fixed input and state buffers of the step's size (a
 :class:`~surgact.runtime.state.StateRunner`), filled in place. The time since the
-gesture began is counted from the recognized gestures, across windows, as the training counted
+gesture began is counted from the recognized gestures, across steps, as the training counted
 it from the transcript's.
 """
 
@@ -55,15 +57,16 @@ def gesture_heads(meta: Mapping[str, Any], max_id: int = 64) -> np.ndarray:
 
 
 class ErrorStage:
-    """The error detector over a stream's windows: raw frames and recognized gesture ids of
-    each window in, P(current gesture erroneous) per frame out (the state carried)."""
+    """The error detector over a stream's steps of ``frames`` frames (a window, or a bounded
+    recognizer's block): raw frames and recognized gesture ids of each step in, P(current
+    gesture erroneous) per frame out (the state carried)."""
 
     def __init__(
         self,
         graph: ErrorGraph,
         meta: Mapping[str, Any],
         parts: Sequence[str],
-        window: int,
+        frames: int,
         backend: str = "eager",
     ) -> None:
         own = [str(p) for p in meta["features"]]
@@ -76,12 +79,12 @@ class ErrorStage:
         self.mean = np.asarray(meta["scaler_mean"], np.float32)
         self.scale = np.asarray(meta["scaler_scale"], np.float32)
         self.heads = gesture_heads(meta)
-        self.window = int(window)
+        self.frames = int(frames)  # frames per call: the static shape of the graph's inputs
         d = len(self.mean)
-        self._x = np.zeros((1, self.window, d), np.float32)
-        self._g = np.zeros((1, self.window), np.int64)
-        self._e = np.zeros((1, self.window), np.float32)
-        self._index = np.arange(self.window, dtype=np.int64)
+        self._x = np.zeros((1, self.frames, d), np.float32)
+        self._g = np.zeros((1, self.frames), np.int64)
+        self._e = np.zeros((1, self.frames), np.float32)
+        self._index = np.arange(self.frames, dtype=np.int64)
         self._runner = StateRunner(graph, backend, (self._x, self._g, self._e))
         self.reset()
 
@@ -97,23 +100,20 @@ class ErrorStage:
         np.subtract(raw, self.mean, out=x)
         np.divide(x, self.scale, out=x)
         np.take(self.heads, ids, out=g)
-        # a bounded recognizer's tail can be longer than a window
-        index = self._index[: len(ids)] if len(ids) <= self.window else None
-        frames = frames_in_gesture(ids, self._last_id, self._run, index)
+        frames = frames_in_gesture(ids, self._last_id, self._run, self._index[: len(ids)])
         np.multiply(frames, 1.0 / FPS, out=e, casting="unsafe")
         e[g < 0] = 0.0  # as the training: no time outside a gesture with a head
         self._last_id, self._run = int(ids[-1]), int(frames[-1]) + 1
 
-    def window_probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
-        """``[W]`` probabilities of one full window (raw frames ``[W, D]``, gesture ids ``[W]``);
-        the array is reused by the next call."""
+    def probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """``[frames]`` probabilities of one step (raw frames ``[frames, D]``, gesture ids
+        ``[frames]``); the array is reused by the next call."""
         self._fill(raw, ids, self._x[0], self._g[0], self._e[0])
         return self._runner()[0][0]
 
     def tail_probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
-        """Probabilities of the stream's tail (the frames after the last returned window: a
-        partial window, or with a bounded recognizer up to its ``lag`` more), from the carried
-        state."""
+        """Probabilities of a window stream's tail (the fewer than ``frames`` frames after the
+        last window), from the carried state (eager: the static graph takes full steps)."""
         n = len(ids)
         x = np.zeros((1, n, len(self.mean)), np.float32)
         g, e = np.zeros((1, n), np.int64), np.zeros((1, n), np.float32)
@@ -129,7 +129,7 @@ def frames_in_gesture(
 ) -> np.ndarray:
     """Frames since each frame's gesture began (0 on its first frame), from the last change
     of gesture id in ``ids`` or, before any, continuing a run of ``run`` frames of ``last_id``
-    (the previous window's)."""
+    (the previous step's)."""
     n = len(ids)
     index = np.arange(n, dtype=np.int64) if index is None else index
     prev = np.empty(n, np.int64)
@@ -143,7 +143,7 @@ def recording_probabilities(
     graph: ErrorGraph, meta: Mapping[str, Any], raw: np.ndarray, ids: np.ndarray
 ) -> np.ndarray:
     """P(current gesture erroneous) ``[T]`` of a whole recording (raw frames ``[T, D]``, gesture
-    ids ``[T]``) in one causal pass: what the stream gives window by window."""
+    ids ``[T]``) in one causal pass: what the stream gives step by step."""
     mean = np.asarray(meta["scaler_mean"], np.float32)
     scale = np.asarray(meta["scaler_scale"], np.float32)
     ids = np.asarray(ids, np.int64)

@@ -120,8 +120,9 @@ class ErrorGraph(nn.Module):
     state_names = ("h",)
     input_names = ("x", "gesture", "elapsed", "h")
     output_names = ("prob", "next_h")
-    # static shapes: torch.export specializes the GRU's step length; a full window per call,
-    # the stream's tail runs eager (ErrorStage.tail_probabilities)
+    # static shapes: torch.export specializes the GRU's step length; one stream step per call
+    # (a window, or a bounded recognizer's block: ErrorStage.frames), a window stream's partial
+    # tail runs eager (ErrorStage.tail_probabilities)
     dynamic_axes: dict[str, dict[int, str]] = {}
 
     def __init__(self, net: nn.Module) -> None:

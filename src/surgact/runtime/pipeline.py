@@ -29,10 +29,14 @@ the labels of every frame not yet returned (the whole-trial forward's labels, fr
 
 With an online error detector (``errors=``: a ``model=errors_online`` fold,
 :mod:`surgact.runtime.error_stream`) every window also gives ``error_probs``: P(the current
-gesture is erroneous) at each of its frames, from the window's recognized gestures and the
-frames so far (causal; the detector's state carried across windows). It runs when the window's
-labels are out: with a bounded-future recognizer ``lag`` frames after the window, over the
-window's own frames (never a frame past the newest pushed); ``flush`` gives the tail's.
+gesture is erroneous) at each of its frames, from the recognized gestures and the frames so far
+(causal; the detector's state carried from step to step). It runs on frames as soon as their
+labels are out: with a window recognizer over each completed window; with a bounded-future
+recognizer over each block, when its labels come out (``lag`` frames after it, never a frame
+past the newest pushed), into a ring beside the labels', from which the returned window (and
+the tail) reads its frames' probabilities; ``flush`` gives the tail's. After every push,
+:attr:`StreamingPipeline.newest_error` is the newest frame's probability that is out: an alarm
+can fire each block (0.2 s at ``frame_step`` 6), not only each window.
 
 ``surgact stream --run DIR --fold B --trial Suturing_B001`` replays a recorded trial (see
 ``surgact.commands.stream``).
@@ -132,6 +136,8 @@ class StreamingPipeline:
         if self.bounded:
             self.step = recognition.frame_step
             self._ring_labels = np.zeros(ring, dtype=np.int64)  # labels by frame, as _raw
+            self._ring_probs = np.zeros(ring, dtype=np.float32)  # P(erroneous) by frame
+            self._block_ids = np.zeros(self.step, dtype=np.int64)  # a block's gesture ids
         if W % self.step:
             raise ConfigError(f"recognition step of {self.step} frames in a {W}-frame window")
         self._x = np.zeros((1, self.step, D), dtype=np.float32)
@@ -164,8 +170,8 @@ class StreamingPipeline:
             self._run = BlockRunner(recognition, backend, D)
         else:
             self._run = bind(recognition, backend, (self._x,), device)
-        self.errors = (
-            None if errors is None else ErrorStage(errors, err_meta, self.parts, W, backend)
+        self.errors = (  # one call per recognition step: a window, or a bounded block
+            None if errors is None else ErrorStage(errors, err_meta, self.parts, self.step, backend)
         )
         self.reset()
 
@@ -281,6 +287,8 @@ class StreamingPipeline:
         back to its initial state."""
         self.n_frames = 0
         self.n_windows = 0
+        # (stream index, P(erroneous)) of the newest frame whose probability is out
+        self.newest_error: tuple[int, float] | None = None
         if isinstance(self._run, BlockRunner):
             self._run.reset()
         self._inputs.reset()
@@ -335,13 +343,25 @@ class StreamingPipeline:
         if classes is None:
             return None
         end = (self._run.blocks - self._run.step.delay) * fs  # after the block that came out
-        base = (end - fs) % len(self._raw)
-        self._ring_labels[base : base + fs] = classes
+        self._labeled(classes, end)
         if end % self.window:
             return None
         first = (end - self.window) % len(self._raw)
         np.copyto(self._labels, self._ring_labels[first : first + self.window])
         return self._window(first, started, end - self.window)
+
+    def _labeled(self, classes: np.ndarray, end: int) -> None:
+        """The labels of the block of frames ``end - frame_step .. end - 1`` came out: keep
+        them, and run the error stage on the block's frames."""
+        fs, ring = self.step, len(self._raw)
+        base = (end - fs) % ring
+        self._ring_labels[base : base + fs] = classes
+        if self.errors is not None:
+            np.take(self.classes, classes, out=self._block_ids)
+            probs = self.errors.probabilities(self._raw[base : base + fs], self._block_ids)
+            self._ring_probs[base : base + fs] = probs
+            last = min(end, self.n_frames) - 1  # the padded last block: its last real frame
+            self.newest_error = (last, float(self._ring_probs[last % ring]))
 
     def _window(self, base: int, started: float, start: int | None = None) -> WindowResult:
         """The window of rows ``base ..`` of the ring (frames ``start ..``: by default the
@@ -371,8 +391,11 @@ class StreamingPipeline:
         else:
             gestures = self._run()[1][0].copy()
         error_p = None
-        if self.errors is not None:
-            error_p = self.errors.window_probabilities(raw, self.classes[gestures]).copy()
+        if self.errors is not None and self.bounded:  # ran block by block
+            error_p = self._ring_probs[base : base + self.window].copy()
+        elif self.errors is not None:
+            error_p = self.errors.probabilities(raw, self.classes[gestures]).copy()
+            self.newest_error = (self.n_frames - 1, float(error_p[-1]))
         result = WindowResult(
             index=self.n_windows,
             start=self.n_frames - self.window if start is None else start,
@@ -408,7 +431,11 @@ class StreamingPipeline:
         with torch.inference_mode():
             _, classes = graph(torch.from_numpy(self._x).to(self.device))
         gestures = classes[0, W - left :].cpu().numpy().copy()
-        return self._tail_result(left, gestures, started)
+        error_p = None
+        if self.errors is not None:
+            tail = self._raw[current : current + left]
+            error_p = self.errors.tail_probabilities(tail, self.classes[gestures])
+        return self._tail_result(left, gestures, started, error_p)
 
     def _flush_bounded(self) -> WindowResult | None:
         """End the trial: the partial last block (padded with its last frame, as the
@@ -422,9 +449,9 @@ class StreamingPipeline:
         fs, ring = self.step, len(self._raw)
         outputs = []
         partial = self.n_frames % fs
-        if partial:
-            rows = np.arange(self.n_frames - partial, self.n_frames) % ring
-            block = self._raw[np.concatenate([rows, np.full(fs - partial, rows[-1])])]
+        if partial:  # padded in the ring (the rows after the last frame are free)
+            block = self._raw[(self.n_frames - partial) % ring :][:fs]
+            block[partial:] = block[partial - 1]
             x = self._run.x[0]
             np.subtract(block, self._rec_mean, out=x)
             np.divide(x, self._rec_scale, out=x)
@@ -433,17 +460,15 @@ class StreamingPipeline:
         outputs += self._run.finish()
         first = self._run.blocks - len(outputs)  # the block of outputs[0]
         for i, classes in enumerate(outputs):
-            base = ((first + i) * fs) % ring
-            self._ring_labels[base : base + fs] = classes
+            self._labeled(classes, (first + i + 1) * fs)
         frames = np.arange(self.n_frames - left, self.n_frames) % ring
-        return self._tail_result(left, self._ring_labels[frames].copy(), started)
+        error_p = None if self.errors is None else self._ring_probs[frames]
+        return self._tail_result(left, self._ring_labels[frames].copy(), started, error_p)
 
-    def _tail_result(self, left: int, gestures: np.ndarray, started: float) -> WindowResult:
+    def _tail_result(
+        self, left: int, gestures: np.ndarray, started: float, error_p: np.ndarray | None
+    ) -> WindowResult:
         """The flushed tail window of the last ``left`` frames, timed from ``started``."""
-        error_p = None
-        if self.errors is not None:  # the frames after the last returned window, in the ring
-            rows = np.arange(self.n_frames - left, self.n_frames) % len(self._raw)
-            error_p = self.errors.tail_probabilities(self._raw[rows], self.classes[gestures])
         return WindowResult(
             index=self.n_windows,
             start=self.n_frames - left,
@@ -490,4 +515,5 @@ class StreamingPipeline:
         if self.errors is not None:
             keys_e = ("features", "held_out", "gestures", "scaler_mean", "scaler_scale")
             info["errors"] = {k: self.errors.meta.get(k) for k in keys_e}
+            info["errors"]["frames"] = self.errors.frames  # per call: a window, or a block
         return info

@@ -158,9 +158,11 @@ def window_parity(
 
 
 def example_windows(
-    graph: nn.Module, in_dim: int, n: int = 5, seed: int = 0
+    graph: nn.Module, in_dim: int, n: int = 5, seed: int = 0, frames: int | None = None
 ) -> list[tuple[np.ndarray, ...]]:
-    """``n`` consecutive random windows of inputs (without the state) for a stateful graph."""
+    """``n`` consecutive random windows of inputs (without the state) for a stateful graph;
+    ``frames``: the step length of a graph with inputs besides the frames (the error
+    detector's; its example's own by default)."""
     from surgact.runtime.backends import example_inputs
 
     inner = getattr(graph, "recognition", None)
@@ -173,5 +175,6 @@ def example_windows(
             out.append((x, np.ascontiguousarray(x[:, :: graph.downsample]), pos))
         return out
     if hasattr(graph, "example_window"):  # graphs with inputs besides the frames (errors)
-        return [graph.example_window(in_dim, seed=seed + i) for i in range(n)]
+        length = {} if frames is None else {"frames": frames}
+        return [graph.example_window(in_dim, seed=seed + i, **length) for i in range(n)]
     return [example_inputs(graph, in_dim, 1, seed + i)[:1] for i in range(n)]

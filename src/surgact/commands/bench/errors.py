@@ -4,10 +4,12 @@
 
 Per backend, the same recognition run's pipeline without and with the fold's error detector
 (``model=errors_online``), fed the same random frames, in interleaved blocks (so a change of the
-machine's load hits both alike): wall-clock and CPU-time percentiles of the pushes that complete
-a window (where the detector runs, over the window's 30 frames) and of all pushes; then the
-detector's window step alone. Prints a row per measurement; ``--out`` writes them as JSON with
-the machine (CPU, load average, versions, commit).
+machine's load hits both alike): wall-clock and CPU-time percentiles of the pushes that return
+a window, of the other pushes that run a recognition step (a bounded recognizer's block: the
+detector runs on each block whose labels come out, a window recognizer's on each window), and
+of all pushes; then the detector's step alone (a window's frames, or a block's). Prints a row per
+measurement; ``--out`` writes them as JSON with the machine (CPU, load average, versions,
+commit).
 """
 
 from __future__ import annotations
@@ -20,10 +22,13 @@ import numpy as np
 
 from surgact.runtime.backend_names import BACKENDS
 
+KEYS = ("every", "window", "cpu", "step")
 
-def _push_times(pipe: Any, frames: np.ndarray) -> tuple[list[float], list[float], list[float]]:
-    """Wall ms of every push, wall ms and CPU ms of the pushes that complete a window."""
-    every, window, cpu = [], [], []
+
+def _push_times(pipe: Any, frames: np.ndarray) -> tuple[list[float], ...]:
+    """Wall ms of every push, wall ms and CPU ms of the pushes that return a window, wall ms of
+    the other pushes that run a recognition step (as :data:`KEYS`)."""
+    every, window, cpu, step = [], [], [], []
     for frame in frames:
         t0, c0 = time.perf_counter(), time.thread_time_ns()
         done = pipe.push(frame)
@@ -32,7 +37,9 @@ def _push_times(pipe: Any, frames: np.ndarray) -> tuple[list[float], list[float]
         if done is not None:
             window.append(ms)
             cpu.append(cpu_ms)
-    return every, window, cpu
+        elif pipe.n_frames % pipe.step == 0:
+            step.append(ms)
+    return every, window, cpu, step
 
 
 def rows(run: str, errors_run: str, fold: str, backend: str, n_windows: int) -> list[dict]:
@@ -46,7 +53,7 @@ def rows(run: str, errors_run: str, fold: str, backend: str, n_windows: int) -> 
     scale = np.asarray(plain.rec_meta["scaler_scale"], np.float32)
     mean = np.asarray(plain.rec_meta["scaler_mean"], np.float32)
     times: dict[str, dict[str, list[float]]] = {
-        k: {"every": [], "window": [], "cpu": []} for k in ("plain", "errors")
+        k: {key: [] for key in KEYS} for k in ("plain", "errors")
     }
     block = 20 * W
     for pipe in (plain, with_errors):  # warm-up
@@ -54,7 +61,7 @@ def rows(run: str, errors_run: str, fold: str, backend: str, n_windows: int) -> 
     while len(times["errors"]["window"]) < n_windows:
         frames = mean + scale * rng.standard_normal((block, plain.in_dim), np.float32)
         for name, pipe in (("plain", plain), ("errors", with_errors)):
-            for key, got in zip(("every", "window", "cpu"), _push_times(pipe, frames), strict=True):
+            for key, got in zip(KEYS, _push_times(pipe, frames), strict=True):
                 times[name][key] += got
     out = []
     for name in ("plain", "errors"):
@@ -65,14 +72,17 @@ def rows(run: str, errors_run: str, fold: str, backend: str, n_windows: int) -> 
                 "pipeline": "recognition" if name == "plain" else "recognition + errors",
                 "window_push": percentiles(t["window"]),
                 "window_push_cpu_p50_ms": float(np.percentile(t["cpu"], 50)),
+                "step_push": percentiles(t["step"]),
                 "every_push": percentiles(t["every"]),
             }
         )
     stage = with_errors.errors
-    raw = mean + scale * rng.standard_normal((W, plain.in_dim), np.float32)
-    ids = np.full(W, int(plain.classes[0]), np.int64)
-    alone = timed(lambda: stage.window_probabilities(raw, ids), n_runs=max(n_windows, 50))
-    out.append({"backend": backend, "pipeline": "error stage alone (one window)", **alone})
+    raw = mean + scale * rng.standard_normal((stage.frames, plain.in_dim), np.float32)
+    ids = np.full(stage.frames, int(plain.classes[0]), np.int64)
+    alone = timed(lambda: stage.probabilities(raw, ids), n_runs=max(n_windows, 50))
+    on = "a block" if with_errors.bounded else "a window"
+    name = f"the error stage on {on} ({stage.frames} frames)"
+    out.append({"backend": backend, "pipeline": name, "frames": stage.frames, **alone})
     return out
 
 
@@ -94,10 +104,11 @@ def main(argv: list[str] | None = None) -> int:
         for row in rows(args.run, args.errors_run, args.fold, backend, args.n):
             report.append(row)
             if "window_push" in row:
-                w, e = row["window_push"], row["every_push"]
+                w, e, s = row["window_push"], row["every_push"], row["step_push"]
+                step = f"other step push p50 {s['p50_ms']:.3f} ms; " if s else ""
                 print(
                     f"{backend:<6} {row['pipeline']:<22} window push p50 {w['p50_ms']:.3f} ms "
-                    f"(cpu {row['window_push_cpu_p50_ms']:.3f}), p90 {w['p90_ms']:.3f}; "
+                    f"(cpu {row['window_push_cpu_p50_ms']:.3f}), p90 {w['p90_ms']:.3f}; {step}"
                     f"every push p50 {e['p50_ms']:.4f} mean {e['mean_ms']:.4f} ms"
                 )
             else:
