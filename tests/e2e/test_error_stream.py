@@ -132,7 +132,8 @@ def test_export_writes_the_detector_at_the_block_beside_a_bounded_recognizer(
     assert {"recognition.pt2", "recognition.b1.onnx"} <= set(report["files"])
     assert max(report["parity"]["recognition"]["onnx_static"].values()) <= PARITY_TOLERANCE
     _exported_detector(report, tmp_path / "x", report["meta"]["frame_step"])
-    assert StreamingPipeline.from_run(bounded, FOLD, errors_run=runs["err"]).errors.frames == 6
+    pipe = StreamingPipeline.from_run(bounded, FOLD, errors_run=runs["err"])
+    assert pipe.errors.frames == pipe.step == report["meta"]["frame_step"] < pipe.window
 
 
 def test_surgact_stream_replays_the_detector_beside_a_bounded_recognizer(
