@@ -84,7 +84,6 @@ class ErrorStage:
         self._x = np.zeros((1, self.frames, d), np.float32)
         self._g = np.zeros((1, self.frames), np.int64)
         self._e = np.zeros((1, self.frames), np.float32)
-        self._index = np.arange(self.frames, dtype=np.int64)
         self._runner = StateRunner(graph, backend, (self._x, self._g, self._e))
         self.reset()
 
@@ -100,10 +99,10 @@ class ErrorStage:
         np.subtract(raw, self.mean, out=x)
         np.divide(x, self.scale, out=x)
         np.take(self.heads, ids, out=g)
-        frames = frames_in_gesture(ids, self._last_id, self._run, self._index[: len(ids)])
+        frames = frames_in_gesture(ids, self._last_id, self._run)
         np.multiply(frames, 1.0 / FPS, out=e, casting="unsafe")
         e[g < 0] = 0.0  # as the training: no time outside a gesture with a head
-        self._last_id, self._run = int(ids[-1]), int(frames[-1]) + 1
+        self._last_id, self._run = int(ids[-1]), frames[-1] + 1
 
     def probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """``[frames]`` probabilities of one step (raw frames ``[frames, D]``, gesture ids
@@ -124,19 +123,18 @@ class ErrorStage:
         return prob[0].numpy().copy()
 
 
-def frames_in_gesture(
-    ids: np.ndarray, last_id: int, run: int, index: np.ndarray | None = None
-) -> np.ndarray:
+def frames_in_gesture(ids: np.ndarray, last_id: int = -1, run: int = 0) -> list[int]:
     """Frames since each frame's gesture began (0 on its first frame), from the last change
     of gesture id in ``ids`` or, before any, continuing a run of ``run`` frames of ``last_id``
-    (the previous step's)."""
-    n = len(ids)
-    index = np.arange(n, dtype=np.int64) if index is None else index
-    prev = np.empty(n, np.int64)
-    prev[0] = last_id
-    prev[1:] = ids[:-1]
-    began = np.maximum.accumulate(np.where(ids != prev, index, -1))
-    return np.where(began < 0, run + index, index - began)
+    (the previous step's). A loop over a list: a stream's step is a few frames (a block: ~1 us,
+    where a dozen numpy calls took ~7 us)."""
+    counts, count, current = [], run, last_id
+    for gid in ids.tolist():
+        if gid != current:
+            count, current = 0, gid
+        counts.append(count)
+        count += 1
+    return counts
 
 
 def recording_probabilities(
@@ -149,7 +147,7 @@ def recording_probabilities(
     ids = np.asarray(ids, np.int64)
     x = ((np.asarray(raw, np.float32) - mean) / scale).astype(np.float32)[None]
     g = gesture_heads(meta)[ids][None]
-    e = (frames_in_gesture(ids, -1, 0) / FPS).astype(np.float32)[None]
+    e = (np.asarray(frames_in_gesture(ids), np.int64) / FPS).astype(np.float32)[None]
     e[g < 0] = 0.0
     with torch.inference_mode():
         prob = graph(
