@@ -70,6 +70,7 @@ def test_stream_gives_the_error_probability_of_one_causal_pass(
     offline = recording_probabilities(pipe.errors.graph, pipe.errors.meta, features, ids)
     np.testing.assert_allclose(streamed, offline, atol=1e-5)
     assert np.ptp(streamed) > 0  # a trace that moves, not a constant
+    assert pipe.newest_error == (len(features) - 1, float(streamed[-1]))  # the flushed tail's
     report = agreement(pipe, trial, results, tail, runs["rec"], features)["errors"]
     assert report["max_diff_vs_pass"] <= 1e-5 and report["alarm_threshold"] is not None
 

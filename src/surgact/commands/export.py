@@ -51,7 +51,7 @@ def export_run(
         return export_bounded(checkpoint, Path(out), overwrite)
     pipe = StreamingPipeline.from_run(run_dir, fold, backend="eager", errors_run=errors_run)
     if bounded:  # with the detector as the stream runs it: block by block
-        return export_bounded(checkpoint, Path(out), overwrite, pipe)
+        return export_bounded(checkpoint, Path(out), overwrite, errors=pipe)
     out = Path(out)
     graphs = pipe.graphs()
     widths = {name: pipe.in_dim for name in graphs}
@@ -153,7 +153,8 @@ def export_bounded(
     ``recognition.pt2`` (``torch.export``) and ``recognition.b1.onnx`` (static shapes), plus
     ``meta.json``: the fold's meta and the parity of the written files against eager over a
     streamed random trial (every block, the tail flushed). ``errors``: this fold's pipeline
-    with an error detector, written beside (``errors.*``) with the block as its step."""
+    with its error detector, which is written beside (``errors.*``) with the block as its
+    step."""
     from surgact.runtime.run_folder import load_bounded_step
     from surgact.utils.files import write_atomic
 
@@ -169,9 +170,9 @@ def export_bounded(
     with _no_leftovers(out, names):
         report = _export_step(step, meta, path)
         if errors is not None:
-            assert errors.errors is not None
-            report["meta"]["errors"] = errors.describe()["errors"]
             stage = errors.errors
+            assert stage is not None
+            report["meta"]["errors"] = errors.describe()["errors"]
             report["parity"]["errors"] = export_stateful(
                 stage.graph, errors.in_dim, err_path, stage.frames
             )

@@ -435,6 +435,7 @@ class StreamingPipeline:
         if self.errors is not None:
             tail = self._raw[current : current + left]
             error_p = self.errors.tail_probabilities(tail, self.classes[gestures])
+            self.newest_error = (self.n_frames - 1, float(error_p[-1]))
         return self._tail_result(left, gestures, started, error_p)
 
     def _flush_bounded(self) -> WindowResult | None:
