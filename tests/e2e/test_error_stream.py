@@ -319,3 +319,24 @@ def test_end_to_end_refuses_a_whole_trial_recognizer(runs: dict[str, Path], tmp_
     assert proc.returncode == 2
     assert_one_line_error(proc, "whole-trial offline recognizer", "not real time")
     assert not out.exists()
+
+
+def test_bench_times_the_error_stage_at_the_step_the_stream_runs(
+    runs: dict[str, Path], bounded: Path
+) -> None:
+    """``bench.errors`` times the stage on the step the stream runs it on: a window recognizer's
+    window, a bounded recognizer's block (whose other block pushes it times apart)."""
+    from surgact.commands.bench.errors import rows
+
+    for rec in (runs["rec"], bounded):
+        pipe = StreamingPipeline.from_run(rec, FOLD, errors_run=runs["err"])
+        out = rows(str(rec), str(runs["err"]), FOLD, "eager", 3)
+        on = "a block" if pipe.bounded else "a window"
+        names = [
+            "recognition",
+            "recognition + errors",
+            f"the error stage on {on} ({pipe.step} frames)",
+        ]
+        assert [r["pipeline"] for r in out] == names
+        assert out[-1]["frames"] == pipe.errors.frames == pipe.step
+        assert all(bool(r["step_push"]) == pipe.bounded for r in out[:2])
