@@ -11,3 +11,12 @@ classifier:
   l2_regularization: 1.0
   early_stopping: false
   random_state: ${seed}
+# Online (null: off, each segment judged whole): the classifier applied causally to the gesture
+# so far at every window push (the trial frames ending a window of this many frames, 30 = the
+# stream's 1 s windows), the value held until the next push; a segment is scored with the value
+# it holds at its last frame, and alarms as model=errors_online's (causal).
+online_window: null
+# With online_window: the alarm threshold is the lowest flagging at most this share of the
+# normal gestures of the validation trials (training users only). 0.1 (errors_online: 0.2):
+# chosen on validation users, where 0.2 flagged 32 % of the normal gestures.
+max_false_alarms: 0.1

@@ -95,6 +95,9 @@ def test_identity_of_older_results_and_options() -> None:
     assert causality({"model": stream}) == "offline"
     assert model_name({"model": {"name": "recognition_hgb"}}) == "recognition_hgb"
     assert causality({"model": {"name": "recognition_hgb"}}) == "causal"
+    hgb = {"name": "errors_hgb", "online_window": None}
+    assert causality({"model": hgb}) == "lookahead"  # each segment judged whole
+    assert causality({"model": {**hgb, "online_window": 30}}) == "causal"  # at the pushes
     assert model_name({"task": {"name": "recognition"}, "model": {"d_model": 60}}) == "recognition"
     # a result file's own record wins (e.g. an offline option of the same class)
     assert causality({"model": stream}, recorded="causal") == "causal"

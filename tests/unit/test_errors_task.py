@@ -13,10 +13,10 @@ import torch
 from factories import compose_cfg
 from sklearn.metrics import balanced_accuracy_score, f1_score, roc_auc_score
 
-from surgact.data.error_segments import ErrorDataModule, resample
+from surgact.data.error_segments import ErrorDataModule, frames_summary, resample
 from surgact.data.features import frame_features
 from surgact.data.synthetic import SyntheticSource
-from surgact.experiment.tasks.errors import run_fold
+from surgact.experiment.tasks.errors import hgb_push_traces, push_frames, run_fold
 from surgact.metrics.errors import alarm_scores, alarm_threshold, best_f1_threshold, error_scores
 from surgact.models.error_detection import OnlineErrorNet
 
@@ -111,6 +111,41 @@ def test_datamodule_scaler_sees_training_trials_only(trials) -> None:
     assert np.allclose(resample(ramp, 9)[:, 0], np.linspace(0, 4, 9))
 
 
+class _MeanClassifier:
+    """A stand-in classifier: P(erroneous) = sigmoid(the mean of the inputs)."""
+
+    def predict_proba(self, x: np.ndarray) -> np.ndarray:
+        p = 1.0 / (1.0 + np.exp(-np.asarray(x, np.float64).mean(1)))
+        return np.stack([1.0 - p, p], axis=1)
+
+
+def test_hgb_online_reads_the_gesture_so_far_at_the_pushes(trials) -> None:
+    dm = ErrorDataModule(trials, ["k14"], list(range(1, 12)), "B")
+    dm.setup()
+    cfg = compose_cfg("task=errors", "model=errors_hgb", "features=k14")
+    clf = _MeanClassifier()
+    seg = max(dm.segments["test"], key=lambda s: len(s.frames))
+    ends = push_frames(seg, 30)
+    assert ends and all((seg.label.start - 1 + k) % 30 == 0 for k in ends)
+    trace = hgb_push_traces(cfg, clf, dm, "test", 30)[dm.segments["test"].index(seg)]
+    assert len(trace) == len(seg.frames) and np.all(trace[: ends[0] - 1] == 0.0)
+    onehot = np.eye(len(dm.gestures))[dm.gestures.index(seg.label.gesture)]
+    at = ends[0]  # the value at a push: the classifier on the frames up to it, held after it
+    expected = clf.predict_proba(np.concatenate([frames_summary(seg.frames[:at]), onehot])[None])
+    upto = ends[1] - 1 if len(ends) > 1 else len(trace)
+    np.testing.assert_allclose(trace[at - 1 : upto], expected[0, 1], atol=1e-6)
+    # causal: later frames changed, the values up to the first push do not move
+    seg.frames = seg.frames.copy()
+    seg.frames[at:] += 5.0
+    after = hgb_push_traces(cfg, clf, dm, "test", 30)[dm.segments["test"].index(seg)]
+    np.testing.assert_allclose(after[:at], trace[:at], rtol=1e-6)
+    assert not np.allclose(after[at:], trace[at:])
+    # a push every frame: the last value is the whole segment's (errors_hgb's segment input)
+    last = hgb_push_traces(cfg, clf, dm, "test", 1)[dm.segments["test"].index(seg)][-1]
+    whole = np.concatenate([frames_summary(seg.frames), onehot])[None]
+    assert last == pytest.approx(clf.predict_proba(whole)[0, 1])
+
+
 def _flip_test_user(trials, user: str):
     """The same trials with the test user's labels flipped and kinematics perturbed."""
     import copy
@@ -138,6 +173,26 @@ def test_baseline_thresholds_ignore_the_test_user(trials, tmp_path: Path, model:
     assert a["thresholds"] == b["thresholds"]
     assert a["thresholds"]["chosen_on"] == "val trials of the training users"
     assert a["metrics"]["auc"] != b["metrics"]["auc"]  # the test user did change: its scores
+
+
+@pytest.mark.slow
+def test_hgb_online_thresholds_ignore_the_test_user(trials, tmp_path: Path) -> None:
+    over = ["task=errors", "model=errors_hgb", "model.online_window=30", "features=k14"]
+    cfg = compose_cfg(*over, "latency_windows=3", out=tmp_path)
+    a = run_fold(cfg, trials, "B", tmp_path / "a", "h")
+    b = run_fold(cfg, _flip_test_user(trials, "B"), "B", tmp_path / "b", "h")
+    assert a["thresholds"] == b["thresholds"] and "alarm" in a["thresholds"]
+    assert a["thresholds"]["chosen_on"] == "val trials of the training users"
+    assert a["metrics"]["auc"] != b["metrics"]["auc"] and a["max_false_alarms"] == 0.1
+    assert {"alarm/flagged", "alarm/false_alarms", "val_alarm/flagged", "ms_per_segment"} <= set(
+        a["metrics"]
+    )
+    seg = a["segments"][0]  # scored with the value it holds at its last frame
+    assert len(seg["trace"]) == seg["end"] - seg["start"] + 1
+    assert seg["prob"] == pytest.approx(seg["trace"][-1], abs=1e-5)
+    cfg = compose_cfg(*over, "model.max_false_alarms=2", out=tmp_path / "bad")
+    with pytest.raises(Exception, match="max_false_alarms"):
+        run_fold(cfg, trials, "B", tmp_path / "bad", "h")
 
 
 @pytest.mark.slow

@@ -76,11 +76,17 @@ def resample(frames: np.ndarray, length: int) -> np.ndarray:
     return (frames[lo] * (1.0 - w) + frames[hi] * w).astype(np.float32)
 
 
-def summary_features(segment: Segment) -> np.ndarray:
-    """Per-feature mean, std, min, max, first and last value, then the duration (s)."""
-    f = segment.frames
+def frames_summary(frames: np.ndarray) -> np.ndarray:
+    """Per-feature mean, std, min, max, first and last value of ``[n, D]`` frames, then their
+    duration (s)."""
+    f = frames
     stats = [f.mean(0), f.std(0), f.min(0), f.max(0), f[0], f[-1]]
-    return np.concatenate([*stats, [segment.duration_s]]).astype(np.float32)
+    return np.concatenate([*stats, [len(f) / FPS]]).astype(np.float32)
+
+
+def summary_features(segment: Segment) -> np.ndarray:
+    """:func:`frames_summary` of a whole segment (its duration: the label's frames)."""
+    return frames_summary(segment.frames)
 
 
 class ErrorDataModule(L.LightningDataModule):

@@ -96,6 +96,8 @@ def causality(
         future = ((config.get("model") or {}).get("net") or {}).get("future")
         if future is not None:
             return "causal" if future == 0 else "lookahead"
+    if name == "errors_hgb" and (config.get("model") or {}).get("online_window"):
+        return "causal"  # applied to the gesture so far at the window pushes
     return DEFAULT_CAUSALITY.get(name)
 
 

@@ -27,7 +27,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from threadpoolctl import threadpool_limits
 
-from surgact.data.error_segments import ErrorDataModule, ErrorTrial, Segment
+from surgact.data.error_segments import ErrorDataModule, ErrorTrial, Segment, frames_summary
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 from surgact.experiment.identity import MODEL_CLASSES
@@ -133,16 +133,52 @@ def _hgb_inputs(dm: ErrorDataModule, split: str) -> np.ndarray:
     return np.concatenate([x, onehot], axis=1)
 
 
+def _fit_hgb(cfg: DictConfig, classifier: DictConfig, dm: ErrorDataModule) -> Any:
+    with threadpool_limits(limits=cfg.get("threads") or None):
+        return instantiate(classifier).fit(_hgb_inputs(dm, "train"), _labels(dm.segments["train"]))
+
+
 def hgb_probabilities(
     cfg: DictConfig, classifier: DictConfig, dm: ErrorDataModule, splits: tuple[str, ...]
 ) -> tuple[dict[str, np.ndarray], Any]:
     """The HGB classifier fit on the training segments: P(erroneous) of each split's segments,
     and a call predicting one test segment (the latency probe)."""
+    clf = _fit_hgb(cfg, classifier, dm)
     with threadpool_limits(limits=cfg.get("threads") or None):
-        clf = instantiate(classifier).fit(_hgb_inputs(dm, "train"), _labels(dm.segments["train"]))
         probs = {k: clf.predict_proba(_hgb_inputs(dm, k))[:, 1] for k in splits}
     example = _hgb_inputs(dm, "test")[:1]
     return probs, lambda: clf.predict_proba(example)
+
+
+def push_frames(segment: Segment, window: int) -> list[int]:
+    """The prefix lengths of a segment at the window pushes inside it: its frames ending a
+    stream window (trial frame f, 0-based, with (f + 1) % window == 0)."""
+    first = segment.label.start - 1
+    return [f - first + 1 for f in range(first, segment.label.end) if (f + 1) % window == 0]
+
+
+def hgb_push_traces(
+    cfg: DictConfig, clf: Any, dm: ErrorDataModule, split: str, window: int
+) -> list[np.ndarray]:
+    """Per labelled segment of a split, P(erroneous) at each of its frames from the HGB
+    classifier applied causally to the gesture so far: at each window push the summary of the
+    segment's frames up to it (:func:`frames_summary`, as the whole segment's at its end),
+    the value held until the next push; 0 before the first push of the segment."""
+    traces = []
+    onehot = np.eye(len(dm.gestures), dtype=np.float32)
+    index = {g: i for i, g in enumerate(dm.gestures)}
+    with threadpool_limits(limits=cfg.get("threads") or None):
+        for s in dm.segments[split]:
+            trace = np.zeros(len(s.frames), np.float64)
+            ends = push_frames(s, window)
+            if ends:
+                x = np.stack([frames_summary(s.frames[:k]) for k in ends])
+                g = np.repeat(onehot[index[s.label.gesture]][None], len(ends), axis=0)
+                prob = clf.predict_proba(np.concatenate([x, g], axis=1))[:, 1]
+                for k, p in zip(ends, prob, strict=True):
+                    trace[k - 1 :] = p
+            traces.append(trace)
+    return traces
 
 
 def _run_baseline(cfg: DictConfig, dm: ErrorDataModule) -> tuple[dict[str, Any], Any]:
@@ -151,10 +187,55 @@ def _run_baseline(cfg: DictConfig, dm: ErrorDataModule) -> tuple[dict[str, Any],
     if name == PRIOR_MODEL:
         probs = {k: prior_probabilities(dm, k) for k in (choose, "test")}
         predict = None
+    elif cfg.model.get("online_window"):
+        return _run_hgb_online(cfg, dm, int(cfg.model.online_window))
     else:
         probs, predict = hgb_probabilities(cfg, cfg.model.classifier, dm, (choose, "test"))
     threshold = best_f1_threshold(probs[choose], _labels(dm.segments[choose]))
     return {"threshold": threshold, "chosen_on": choose, "probs": probs["test"]}, predict
+
+
+def _alarms(
+    chosen: list[np.ndarray], test: list[np.ndarray], dm: ErrorDataModule, choose: str, share: float
+) -> dict[str, Any]:
+    """Decision threshold (at the gestures' ends) and alarm threshold (at most ``share`` of the
+    normal gestures flagged) chosen on ``choose``'s traces, the test traces scored."""
+    chosen_labels = _labels(dm.segments[choose])
+    end_threshold = best_f1_threshold(np.array([t[-1] for t in chosen]), chosen_labels)
+    alarm = alarm_threshold(chosen, chosen_labels.tolist(), share)
+    alarms = alarm_scores(test, _labels(dm.segments["test"]).tolist(), alarm)
+    train_alarms = alarm_scores(chosen, chosen_labels.tolist(), alarm)
+    return {
+        "threshold": end_threshold,
+        "alarm_threshold": alarm,
+        "chosen_on": choose,
+        "probs": np.array([t[-1] for t in test]),
+        "alarm_metrics": {
+            **{f"alarm/{k}": v for k, v in alarms.items()},
+            **{f"val_alarm/{k}": v for k, v in train_alarms.items()},
+        },
+        "traces": [t.tolist() for t in test],
+    }
+
+
+def _run_hgb_online(
+    cfg: DictConfig, dm: ErrorDataModule, window: int
+) -> tuple[dict[str, Any], Any]:
+    """errors_hgb online (``model.online_window``): the classifier applied causally to the
+    gesture so far at the window pushes (:func:`hgb_push_traces`); a segment's probability is
+    the one it holds at its last frame; alarms as the online model's. The latency probe: one
+    push (one summary through the classifier)."""
+    share = float(cfg.model.max_false_alarms)
+    if window < 1 or not 0.0 <= share <= 1.0:
+        raise ConfigError(
+            f"model.online_window={window} (frames, >= 1), model.max_false_alarms={share} "
+            "(a share in [0, 1])"
+        )
+    clf = _fit_hgb(cfg, cfg.model.classifier, dm)
+    choose = choose_split(dm)
+    chosen, test = (hgb_push_traces(cfg, clf, dm, k, window) for k in (choose, "test"))
+    example = _hgb_inputs(dm, "test")[:1]
+    return _alarms(chosen, test, dm, choose, share), lambda: clf.predict_proba(example)
 
 
 # ----- the segment network -----------------------------------------------------------------------
@@ -230,11 +311,7 @@ def _run_online(
     choose = choose_split(dm)
     chosen = online_traces(module, dm.error_trials(choose))
     test = online_traces(module, dm.error_trials("test"))
-    chosen_labels = _labels(dm.segments[choose])
-    end_threshold = best_f1_threshold(np.array([t[-1] for t in chosen]), chosen_labels)
-    alarm = alarm_threshold(chosen, chosen_labels.tolist(), float(cfg.model.max_false_alarms))
-    alarms = alarm_scores(test, _labels(dm.segments["test"]).tolist(), alarm)
-    train_alarms = alarm_scores(chosen, chosen_labels.tolist(), alarm)
+    extra = _alarms(chosen, test, dm, choose, float(cfg.model.max_false_alarms))
     t0 = dm.error_trials("test")[0]
     x = torch.from_numpy(t0.features[:1])[None]
     g = torch.from_numpy(t0.gesture[:1]).clamp(min=0)[None]
@@ -245,17 +322,6 @@ def _run_online(
         with torch.inference_mode():
             return module(x, g, e, state)
 
-    extra = {
-        "threshold": end_threshold,
-        "alarm_threshold": alarm,
-        "chosen_on": choose,
-        "probs": np.array([t[-1] for t in test]),
-        "alarm_metrics": {
-            **{f"alarm/{k}": v for k, v in alarms.items()},
-            **{f"val_alarm/{k}": v for k, v in train_alarms.items()},
-        },
-        "traces": [t.tolist() for t in test],
-    }
     return extra, step, choice, loggers
 
 
@@ -304,6 +370,6 @@ def run_fold(
         "modes": list(dm.modes),
         "segments": records,
     }
-    if name == ONLINE_MODEL:
+    if "alarm_threshold" in out:
         result["max_false_alarms"] = float(OmegaConf.select(cfg, "model.max_false_alarms"))
     return result
