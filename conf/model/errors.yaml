@@ -3,7 +3,8 @@
 # mode (an auxiliary loss). surgact.models.error_detection.SegmentErrorModule.
 defaults:
   - shared/adamw@_here_
-  # the HGB baseline's settings (conf/model/errors_hgb.yaml) under model.blend
+  # the HGB baseline's settings (conf/model/errors_hgb.yaml) under model.blend (the blend reads
+  # its classifier; online_window and max_false_alarms are not read here)
   - errors_hgb@blend
   - _self_
 _target_: surgact.models.error_detection.SegmentErrorModule
