@@ -37,8 +37,7 @@ net:
   # 30 = 1 s. A finite budget (future // frame_step model frames) is spread over the layers:
   # centred kernels in the first layers of a stage until its share is spent, causal after
   future: null
-  # how the budget is shared among the stages: even | first (all in the prediction stage) |
-  # last (all in the last refinement stage)
+  # how the budget is shared among the stages: even | first (all in the prediction stage)
   future_spread: even
 # AdamW (conf/model/shared/adamw_cosine.yaml): its initial learning rate, cosine-annealed to 0
 # over trainer.max_epochs (the recipe's 30, conf/training/recognition_offline.yaml, with which

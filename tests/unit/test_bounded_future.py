@@ -45,13 +45,11 @@ def test_the_budget_is_spent_on_the_first_layers_of_the_stages():
     assert layer_futures(3, 5, 100) == [2, 4, 8]  # capped at centred kernels
     assert stage_futures(4, 6, 3, 5, "even") == [[1, 1, 0, 0, 0, 0]] + [[1, 0, 0, 0, 0, 0]] * 3
     assert stage_futures(3, 6, 3, 5, "first") == [[1, 2, 2, 0, 0, 0]] + [[0] * 6] * 2
-    assert stage_futures(3, 6, 3, 5, "last") == [[0] * 6] * 2 + [[1, 2, 2, 0, 0, 0]]
-    assert stage_futures(1, 3, 3, 2, "last") == [[1, 1, 0]]
     with pytest.raises(ConfigError, match="future_spread"):
-        stage_futures(2, 3, 3, 1, "middle")
+        stage_futures(2, 3, 3, 1, "last")
 
 
-@pytest.mark.parametrize("spread", ["even", "first", "last"])
+@pytest.mark.parametrize("spread", ["even", "first"])
 @pytest.mark.parametrize(
     ("future", "frame_step"), [(0, 1), (0, 6), (6, 6), (13, 6), (30, 6), (30, 1)]
 )

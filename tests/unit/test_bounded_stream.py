@@ -20,14 +20,12 @@ from surgact.runtime.bounded_stream import (
 )
 
 
-def make_ensemble(
-    future: int | None, frame_step: int, n_models: int = 1, spread: str = "even"
-) -> OfflineEnsemble:
+def make_ensemble(future: int | None, frame_step: int, n_models: int = 1) -> OfflineEnsemble:
     torch.manual_seed(0)
     settings = {**SMALL, "n_layers": 5, "n_stages": 3, "frame_step": frame_step}
     settings["feature_dropout"] = 0.2
     ensemble = OfflineEnsemble(
-        5, 4, n_models=n_models, **settings, future=future, future_spread=spread
+        5, 4, n_models=n_models, **settings, future=future, future_spread="even"
     )
     return ensemble.eval()
 
@@ -38,17 +36,10 @@ def whole_trial(net: OfflineEnsemble, x: torch.Tensor) -> torch.Tensor:
 
 
 @pytest.mark.parametrize(
-    ("future", "frame_step", "n_models", "spread"),
-    [
-        (30, 6, 1, "even"),
-        (0, 6, 1, "even"),
-        (13, 1, 1, "even"),
-        (12, 3, 2, "even"),
-        (30, 6, 1, "last"),
-    ],
+    ("future", "frame_step", "n_models"), [(30, 6, 1), (0, 6, 1), (13, 1, 1), (12, 3, 2)]
 )
-def test_streaming_gives_the_whole_trial_forward(future, frame_step, n_models, spread):
-    net = make_ensemble(future, frame_step, n_models, spread)
+def test_streaming_gives_the_whole_trial_forward(future, frame_step, n_models):
+    net = make_ensemble(future, frame_step, n_models)
     x = torch.randn(97, 5)  # not a whole number of blocks: the tail block is padded
     step = BoundedFutureStep(net)
     assert step.delay == future // frame_step and step.future_frames == step.delay * frame_step

@@ -47,7 +47,7 @@ from surgact.models.optim import Factory, configure, injected
 
 FIRST_STAGES = ("tcn", "bigru")
 # how a finite future budget is shared among the stages (stage_futures)
-FUTURE_SPREADS = ("even", "first", "last")
+FUTURE_SPREADS = ("even", "first")
 
 
 def layer_futures(n_layers: int, kernel_size: int, budget: int) -> list[int]:
@@ -68,14 +68,11 @@ def stage_futures(
 ) -> list[list[int]]:
     """Each stage's :func:`layer_futures` for a model-frame ``budget`` over all stages (they run
     one after the other, so their futures add up): ``even`` splits it over the stages (the
-    remainder to the first ones), ``first`` gives it all to the prediction stage, ``last`` all to
-    the last refinement stage (every earlier stage causal)."""
+    remainder to the first ones), ``first`` gives it all to the prediction stage."""
     if spread not in FUTURE_SPREADS:
         raise ConfigError(f"model.net.future_spread={spread!r}: choose one of {FUTURE_SPREADS}")
     if spread == "first":
         shares = [budget] + [0] * (n_stages - 1)
-    elif spread == "last":
-        shares = [0] * (n_stages - 1) + [budget]
     else:
         shares = [budget // n_stages + (i < budget % n_stages) for i in range(n_stages)]
     return [layer_futures(n_layers, kernel_size, share) for share in shares]
