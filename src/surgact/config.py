@@ -122,6 +122,26 @@ MAX_WORKERS = 256  # processes / data-loader workers
 # (200 M float32 weights: 0.8 GB; the models here have 0.1-2 M).
 MAX_PARAMETERS = 200_000_000
 MAX_TIMED_WINDOWS = 100_000  # latency_windows: each is one timed forward pass
+MAX_THREADS = 4096  # torch.set_num_threads takes a C int; far more threads crash OpenMP
+MAX_SEED = 2**32 - 1  # the range seed_everything and numpy's generators accept
+
+
+def count_arg(low: int, high: int) -> Callable[[str], int]:
+    """An argparse ``type``: a whole number in ``[low, high]`` (the same limits as a setting's),
+    so a command-line count (``--n``, ``--threads``, ``--repeats``) is bounded like a config's;
+    argparse prints the one-line usage error otherwise."""
+    import argparse
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{value} is not in [{low}, {high}]")
+        return value
+
+    return parse
 
 
 # ----- the optional extras ------------------------------------------------------------------------
@@ -169,11 +189,11 @@ def _logger_extras(loggers: Any) -> list[str]:
 # ----- the schemas --------------------------------------------------------------------------------
 @dataclasses.dataclass
 class TopLevel:
-    seed: int = setting(ge=0, le=2**32 - 1)  # the range seed_everything accepts
+    seed: int = setting(ge=0, le=MAX_SEED)  # the range seed_everything accepts
     latency_windows: int = setting(ge=0, le=MAX_TIMED_WINDOWS)
     figures: bool = setting()
     resume: bool = setting()
-    threads: int | None = setting(ge=1, le=4096)  # torch.set_num_threads takes a C int
+    threads: int | None = setting(ge=1, le=MAX_THREADS)
     fold_workers: int = setting(ge=1, le=MAX_WORKERS)
     fold_protocol: str = setting()  # its choices: surgact.data.folds (the preflight)
     objective: str = setting()

@@ -264,6 +264,8 @@ RUN_DAMAGE = st.tuples(
             "truncate",
             "mistype",
             "delete",
+            "hardlink_outside",
+            "duplicate_key",
         ]
     ),
     st.floats(0, 1),
@@ -284,6 +286,12 @@ def damage_run(run: Path, outside: Path, entry: str, kind: str, where: float, va
     path = run / entry
     if not os.path.lexists(path) or not (path.is_dir() or path.is_file()) or path.is_symlink():
         return  # damaged already (a link, a FIFO): never read through it here
+    if kind == "hardlink_outside" and path.is_file():  # the file's one content, two names
+        copy = outside / f"copy_{len(list(outside.iterdir()))}"
+        shutil.copy(path, copy)
+        path.unlink()
+        os.link(copy, path)
+        return
     if kind in ("link_outside", "link_up", "fifo", "dev_zero", "delete"):
         copy = outside / f"copy_{len(list(outside.iterdir()))}"
         if path.is_dir() and not path.is_symlink():
@@ -317,6 +325,10 @@ def damage_run(run: Path, outside: Path, entry: str, kind: str, where: float, va
         fields = sorted(record)
         record[fields[int(where * (len(fields) - 1))]] = json.loads(value)
         path.write_text(json.dumps(record))
+    elif kind == "duplicate_key" and path.suffix == ".json":  # a field given twice
+        record = json.loads(data)
+        field = sorted(record)[int(where * (len(record) - 1))]
+        path.write_text("{" + f"{json.dumps(field)}: {value}, " + json.dumps(record)[1:])
 
 
 def readers_of(folder: Path) -> dict[str, Any]:
@@ -365,6 +377,10 @@ BOUNDED_AMOUNTS = [  # floats and long loops: only values that are refused or ch
     "model.optimizer.weight_decay",
     "data.mean_duration_s",
     "data.difficulty",
+    "data.seed",
+    "model.net.dropout",
+    "model.optimizer.eps",
+    "model.optimizer.lr",
     "trainer.max_epochs",
 ]
 EXTREME = ["-1", "0", "1e9", "100000", "2147483648", "-1e9", "inf", "-inf", "nan", "1e-320"]
@@ -398,9 +414,10 @@ def test_random_damage_of_a_run_folder_ends_in_a_result_or_one_clear_error(
     damages: list,
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """Links (outside, up), FIFOs, /dev/zero, bad bytes, 200,000-deep and mistyped JSON in a
-    finished run folder: resume, predict, stream and report each end in a result or one line,
-    never a traceback or a hang; nothing outside the folder changes, nor the earlier records."""
+    """Links (outside, up, hard), FIFOs, /dev/zero, bad bytes, 200,000-deep and mistyped JSON, a
+    JSON key given twice in a finished run folder: resume, predict, stream and report each end
+    in a result or one line, never a traceback or a hang; nothing outside the folder changes,
+    nor the earlier records."""
     check_damaged_run(sandbox, tmp_path_factory, damages, monkeypatch)
 
 

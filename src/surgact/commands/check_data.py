@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from surgact.config import MAX_WINDOW, count_arg
 from surgact.data import compass, jigsaws_format
 from surgact.data.error_labels import read_error_labels
 from surgact.data.jigsaws import JigsawsSource
@@ -427,21 +428,6 @@ def format_report(report: DataReport) -> str:
     return "\n".join(lines)
 
 
-def count(low: int):
-    """An argparse type: an integer >= ``low`` (argparse prints the one-line usage error)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"{value} must be >= {low}")
-        return value
-
-    return parse
-
-
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="surgact check-data", description=__doc__.split("\n")[0])
     p.add_argument("--root", required=True, help="JIGSAWS root (the folder containing <Task>/)")
@@ -468,8 +454,10 @@ def parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="executional-error labels (holding <Task>/error_*_G<k>.csv; data.errors_root)",
     )
-    p.add_argument("--video-tolerance", type=count(0), default=5)
-    p.add_argument("--window", type=count(1), default=30, help="frames per window (W_obs)")
+    p.add_argument("--video-tolerance", type=count_arg(0, MAX_WINDOW), default=5)
+    p.add_argument(
+        "--window", type=count_arg(1, MAX_WINDOW), default=30, help="frames per window (W_obs)"
+    )
     return p
 
 

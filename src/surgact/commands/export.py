@@ -72,9 +72,11 @@ def _no_leftovers(out: Path, names: list[str]) -> Iterator[None]:
     """Create ``out`` if needed; if the block fails, remove the files of ``names`` it wrote
     (and ``out`` when it made it and it is empty): a failed export leaves nothing that would
     block its rerun."""
+    from surgact.utils.files import make_folder
+
     created = not out.exists()
     before = {n for n in names if os.path.lexists(out / n)}
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out, "--out")
     try:
         yield
     except BaseException:
@@ -253,6 +255,9 @@ def main(argv: list[str] | None = None) -> int:
     from surgact.config import require_extra
 
     require_extra("export", "surgact export (ONNX files)")  # before anything is read or written
+    from surgact.utils.files import check_folder
+
+    check_folder(args.out, "--out")  # not a file, a FIFO or a device, before the run loads
     from surgact.runtime.backends import PARITY_TOLERANCE
 
     report = export_run(args.run, args.fold, args.out, args.overwrite, args.errors_run)

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from surgact.errors import ConfigError
-from surgact.utils.files import clean_temporaries, write_atomic
+from surgact.utils.files import check_folder, clean_temporaries, make_folder, write_atomic
 
 if TYPE_CHECKING:  # imported where used: ``surgact predict --help`` loads no torch
     from surgact.models.decoding import Decoder
@@ -159,7 +159,7 @@ def predict(
         else:
             probs = ensemble_probabilities(models, recording, task)
         results.append((file, recording, probs))
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out, "--out")
     clean_temporaries(out, max_depth=0)  # a killed earlier write's
     for file, recording, probs in results:  # each file replaced whole (--overwrite) or new
         transcript, table, png = outputs_of(out, [file])[file]
@@ -246,6 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     run = finished_run(args.run)
     files = kinematics_files(args.kinematics)
     out = Path(args.out)
+    check_folder(out, "--out")  # not a file, a FIFO or a device, before anything is computed
     if out.resolve() == run.path.resolve() or run.path.resolve() in out.resolve().parents:
         raise ConfigError(f"--out {out}: inside the run folder {run.path}; choose another folder")
     planned = [p for paths in outputs_of(out, files).values() for p in paths]

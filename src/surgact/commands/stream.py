@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from surgact.config import require_extra
+from surgact.config import MAX_THREADS, count_arg, require_extra
 from surgact.data.features import GESTURE_PART
 from surgact.errors import ConfigError, DataError
 from surgact.experiment.run_folder import RunFolder
@@ -207,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--errors-run", default=None, help="a model=errors_online run: detect errors beside"
     )
-    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--threads", type=count_arg(1, MAX_THREADS), default=1)
     parser.add_argument(
         "--device",
         default=None,

@@ -22,7 +22,7 @@ from typing import Annotated
 
 import numpy as np
 
-from surgact.config import MAX_DURATION_S, MAX_WINDOW, Bounds
+from surgact.config import MAX_DURATION_S, MAX_SEED, MAX_WINDOW, Bounds
 from surgact.data.error_labels import SegmentLabel
 from surgact.data.jigsaws_tasks import task_spec
 from surgact.data.source import MODALITIES, VIDEO_MODALITIES
@@ -221,7 +221,7 @@ class SyntheticSource:
 
     def __init__(
         self,
-        seed: int = 0,
+        seed: Annotated[int, Bounds(ge=0, le=MAX_SEED)] = 0,
         surgical_task: str = "Suturing",
         users: str | None = None,
         trials_per_user: tuple[int, int] = (4, 5),
@@ -240,7 +240,11 @@ class SyntheticSource:
         if not users or len(set(users)) != len(users) or not users.isalpha():
             raise ConfigError(f"synthetic.users must be distinct letters, got {users!r}")
         if not 1 <= lo <= hi <= 999:
-            raise ConfigError(f"synthetic.trials_per_user must be 1 <= lo <= hi, got {(lo, hi)}")
+            raise ConfigError(
+                f"synthetic.trials_per_user must be 1 <= lo <= hi <= 999, got {(lo, hi)}"
+            )
+        if not 0 <= int(seed) <= MAX_SEED:
+            raise ConfigError(f"data.seed={seed}: must be in [0, {MAX_SEED}]")
         if not 10 <= mean_duration_s <= MAX_DURATION_S or not 0 <= difficulty <= 100:
             raise ConfigError(
                 f"data.mean_duration_s={mean_duration_s}, difficulty={difficulty}: "

@@ -221,6 +221,38 @@ def _trainer(cfg: DictConfig) -> list[str]:
     return found
 
 
+def _optimizer(cfg: DictConfig) -> list[str]:
+    """The optimizer and its schedule as torch builds them, over one stand-in parameter (no
+    model, no data): a setting torch refuses (``model.optimizer.betas=[1.5,0.9]``, a
+    schedule's argument) is one line here, not a traceback once the first fold trains."""
+    import torch
+
+    from surgact.models.optim import configure
+
+    model = cfg.get("model")
+    if not isinstance(model, DictConfig) or not isinstance(model.get("optimizer"), DictConfig):
+        return []
+    settings = {}
+    for key in ("optimizer", "scheduler"):
+        node = model.get(key)
+        if isinstance(node, DictConfig):
+            value = OmegaConf.to_container(node, resolve=True)
+            assert isinstance(value, dict)
+            if not str(value.get("_target_", "")).startswith(("torch.optim.", "surgact.models.")):
+                return []  # built by Hydra from the user's own config, never called here
+            settings[key] = {
+                k: v for k, v in value.items() if not k.startswith("_") or k == "_target_"
+            }
+    try:
+        configure(
+            [torch.nn.Parameter(torch.zeros(1))], settings["optimizer"], settings.get("scheduler")
+        )
+    except (ValueError, TypeError, AttributeError, ImportError) as error:
+        shown = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        return [f"model.optimizer / model.scheduler: torch refuses them: {shown}"]
+    return []
+
+
 def _end_to_end_recognizer(cfg: DictConfig) -> list[str]:
     """End-to-end prediction's recognizer (task.recognition): its overrides touch its model
     only, and one trained here is real time (recognition_offline needs a finite future)."""
@@ -255,6 +287,7 @@ RULES: tuple[Rule, ...] = (
     _inner_folds,
     _augmentation,
     _trainer,
+    _optimizer,
     _end_to_end_recognizer,
 )
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from surgact.utils.files import inside, plain_name, write_atomic
+from surgact.utils.files import check_folder, inside, make_folder, plain_name, write_atomic
 from surgact.utils.provenance import refuse_existing
 
 if TYPE_CHECKING:
@@ -94,6 +94,7 @@ def write_report(
     """Write report.md, report.tex and one CSV per table (+ per_fold.csv) into ``out``; files
     already there are refused (nothing written) unless ``overwrite``."""
     out = Path(out)
+    check_folder(out, "--out")
     files: dict[Path, str] = {}
     if "md" in formats:
         files[out / "report.md"] = render_markdown(report)
@@ -110,7 +111,7 @@ def write_report(
         inside(out, path.name, "--out file")
     if not overwrite:
         refuse_existing(list(files), "--out")
-    out.mkdir(parents=True, exist_ok=True)
+    make_folder(out, "--out")
     for path, text in files.items():
         write_atomic(path, text)
     return list(files)

@@ -33,6 +33,10 @@ def main(argv: list[str] | None = None) -> int:
     unknown = sorted(set(formats) - set(FORMATS))
     if unknown:
         raise ReportError(f"--format: unknown {unknown}; choose from {list(FORMATS)}")
+    if args.out:
+        from surgact.utils.files import check_folder
+
+        check_folder(args.out, "--out")  # before any run is read
     report = build_report(args.results_dir)
     if args.out:
         for path in write_report(report, args.out, formats, args.overwrite):
@@ -46,16 +50,17 @@ def _curve(runs: list[str], out: str | None, overwrite: bool) -> int:
     from pathlib import Path
 
     from surgact.reporting.latency_curve import curve_markdown, curve_png, curve_points
-    from surgact.utils.files import write_atomic
+    from surgact.utils.files import check_folder, make_folder, write_atomic
     from surgact.utils.provenance import refuse_existing
 
     if not out:
         raise ReportError("--curve: name the folder of the table and plot with --out")
+    check_folder(out, "--out")
     table, png = Path(out) / "latency_curve.md", Path(out) / "latency_curve.png"
     if not overwrite:
         refuse_existing([table, png])
     points = curve_points(runs)
-    Path(out).mkdir(parents=True, exist_ok=True)
+    make_folder(out, "--out")
     write_atomic(table, curve_markdown(points))
     curve_png(points, png)
     print(table)

@@ -3,9 +3,9 @@
 - Reading: only regular files (:func:`read_regular`); a FIFO, socket, device or folder named as
   a file is refused in one line (opened non-blocking: a FIFO never hangs), and so is a file larger
   than the reader's cap (``/dev/zero`` or a huge file never fills memory). Text is strict UTF-8
-  (:func:`read_text`); JSON is nested at most :data:`MAX_JSON_DEPTH` deep and, when the reader
-  gives a schema, typed (:func:`read_json`: a field of the wrong type is one line naming the file
-  and the field).
+  (:func:`read_text`); JSON is nested at most :data:`MAX_JSON_DEPTH` deep, gives no key twice
+  in one object and, when the reader gives a schema, is typed (:func:`read_json`: a field of
+  the wrong type is one line naming the file and the field).
 - Roots: a path read or written under a root (a run folder, a data root, an output folder) must
   stay inside it once links are resolved (:func:`within`); names taken from settings or JSON
   fields stay plain (:func:`plain_name`, :func:`inside`).
@@ -83,12 +83,29 @@ def within(root: str | Path, path: str | Path, what: str = "file") -> Path:
 
 def check_tree(root: str | Path, what: str = "run folder") -> None:
     """DataError when any link below ``root`` (not followed) leads outside it, or the tree is
-    deeper than :data:`MAX_WALK_DEPTH`: what is written into the folder stays in it."""
+    deeper than :data:`MAX_WALK_DEPTH`: what is written into the folder stays in it. A hard
+    link counts too: a regular file with more names than the tree holds shares its content with
+    a file elsewhere, which a file written in place (``train.log``, a logger's ``metrics.csv``,
+    ``mlflow.db``) would change."""
+    names_of: dict[tuple[int, int], list[Path]] = {}
     for folder, names in walk(root):
         for name in names:
             path = folder / name
             if path.is_symlink():
                 within(root, path, f"inside the {what}")
+                continue
+            info = os.lstat(path)
+            if stat.S_ISREG(info.st_mode) and info.st_nlink > 1:
+                names_of.setdefault((info.st_dev, info.st_ino), []).append(path)
+    for paths in names_of.values():
+        links = os.lstat(paths[0]).st_nlink
+        if links > len(paths):
+            raise DataError(
+                paths[0],
+                f"inside the {what}: a hard link ({links} names, {len(paths)} of them in "
+                f"{Path(root).resolve()}): it shares its content with a file outside the folder; "
+                "replace it by a copy",
+            )
 
 
 def walk(
@@ -226,6 +243,21 @@ def json_depth(text: str) -> int:
     return int(np.cumsum(steps).max(initial=0))
 
 
+class _DuplicateKey(Exception):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object as a dict; a key given twice is refused (``json`` would keep the last one
+    silently, another reader the first: ``{"folds": [...], "folds": [...]}`` is ambiguous)."""
+    value = dict(pairs)
+    if len(value) != len(pairs):
+        seen: set[str] = set()
+        twice = next(k for k, _ in pairs if k in seen or seen.add(k))
+        raise _DuplicateKey(twice)
+    return value
+
+
 def parse_json(text: str, path: str | Path, what: str = "JSON", schema: Any = None) -> Any:
     """``text`` parsed as JSON of at most :data:`MAX_JSON_DEPTH` levels and, with ``schema`` (a
     pydantic model or type), checked against it: DataError (path + problem) otherwise."""
@@ -233,7 +265,13 @@ def parse_json(text: str, path: str | Path, what: str = "JSON", schema: Any = No
     if depth > MAX_JSON_DEPTH:
         raise DataError(path, f"{what} file nested {depth} levels deep (at most {MAX_JSON_DEPTH})")
     try:
-        value = json.loads(text)
+        value = json.loads(text, object_pairs_hook=_unique_keys)
+    except _DuplicateKey as error:
+        raise DataError(
+            path,
+            f"{what} file: key {error.args[0]!r} given twice in one object (which one "
+            "counts depends on the reader)",
+        ) from None
     except (ValueError, RecursionError) as error:
         raise DataError(path, f"unreadable {what} file ({error})") from None
     if schema is not None:
@@ -277,15 +315,52 @@ def read_json(
 
 
 # ----- writing --------------------------------------------------------------------------------
-def _make_folder(folder: Path) -> None:
-    """``folder`` and its parents; one that exists as something else (a FIFO, a file) is a
-    one-line error naming it."""
+def _not_a_folder(folder: Path) -> tuple[Path, str] | None:
+    """The first of ``folder`` and its parents that exists as something else than a folder (a
+    file, a FIFO, a device, a link to one), and what it is; None when there is none."""
     for place in (*reversed(folder.parents), folder):
         if os.path.lexists(place) and not place.is_dir():
             mode = os.lstat(place).st_mode
             kind = "a file" if stat.S_ISREG(mode) else _kind(mode)
-            raise DataError(place, f"should be a folder but is {kind}")
-    folder.mkdir(parents=True, exist_ok=True)
+            if stat.S_ISLNK(mode):
+                kind = "a link to no folder"
+            return place, kind
+    return None
+
+
+def _make_folder(folder: Path) -> None:
+    """``folder`` and its parents; one that exists as something else (a FIFO, a file) is a
+    one-line error naming it."""
+    found = _not_a_folder(folder)
+    if found is not None:
+        raise DataError(found[0], f"should be a folder but is {found[1]}")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise DataError(folder, f"cannot create the folder ({error.strerror})") from None
+
+
+def check_folder(folder: str | Path, setting: str) -> None:
+    """ConfigError naming ``setting`` unless ``folder`` is a folder or can be made one: neither
+    it nor a parent exists as a file, a FIFO, a device (``--out /dev/null``, ``--out
+    results.json``). Checked before a command computes anything; :func:`make_folder` makes it."""
+    found = _not_a_folder(Path(folder))
+    if found is not None:
+        place, kind = found
+        where = "" if place == Path(folder) else f" ({place} is {kind})"
+        shown = kind if place == Path(folder) else "not a folder"
+        raise ConfigError(f"{setting}={folder}: {shown}{where}; name a folder")
+
+
+def make_folder(folder: str | Path, setting: str) -> Path:
+    """``folder`` (and its parents) created when missing; ConfigError naming ``setting`` when
+    it or a parent is something else (:func:`check_folder`) or cannot be created."""
+    check_folder(folder, setting)
+    try:
+        Path(folder).mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f"{setting}={folder}: cannot create it ({error.strerror})") from None
+    return Path(folder)
 
 
 def _temporary(path: Path, data: bytes | str) -> str:

@@ -9,7 +9,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from surgact.config import require_extra
+from surgact.config import MAX_COUNT, MAX_THREADS, MAX_TIMED_WINDOWS, count_arg, require_extra
+from surgact.errors import ConfigError
 from surgact.runtime.backend_names import BACKENDS
 from surgact.utils.provenance import refuse_existing, write_json_atomic
 
@@ -65,8 +66,9 @@ def main(argv: list[str] | None = None) -> int:
         help=f"comma list of {', '.join(BACKENDS)}; aoti (AOTInductor) compiles each "
         "graph first, about a minute each, so it runs only when named",
     )
-    lat.add_argument("--n", type=int, default=300, help="timed windows per row")
-    lat.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    windows, threads = count_arg(1, MAX_TIMED_WINDOWS), count_arg(1, MAX_THREADS)
+    lat.add_argument("--n", type=windows, default=300, help="timed windows per row")
+    lat.add_argument("--threads", type=threads, default=1, help="torch intra-op threads")
     lat.add_argument("--run", default=None, help="time a trained run's models instead")
     lat.add_argument("--fold", default=None, help="the fold of --run, e.g. B")
     lat.add_argument("--ladder", action="store_true", help="also time each ONNX export step")
@@ -79,7 +81,9 @@ def main(argv: list[str] | None = None) -> int:
     da.add_argument("--root", required=True, help="folder holding <Task>/ (JIGSAWS)")
     da.add_argument("--compass-root", default=None, help="COMPASS root (for context parts)")
     da.add_argument("--parts", default="k14", help="feature parts, e.g. k14_c")
-    da.add_argument("--repeats", type=int, default=3, help="timed loads of each kind")
+    da.add_argument(
+        "--repeats", type=count_arg(1, MAX_COUNT), default=3, help="timed loads of each kind"
+    )
     da.add_argument("--cache-dir", default=None, help="parse cache (default: a temporary one)")
     for p in (lat, tr, da):
         p.add_argument(
@@ -93,6 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or default_out(args.kind, getattr(args, "run", None))
     if not args.overwrite:
         refuse_existing([out])  # before anything is timed
+    unknown = sorted(set(getattr(args, "backends", "eager").split(",")) - set(BACKENDS))
+    if unknown:
+        raise ConfigError(f"--backends: unknown {unknown}; choose from {list(BACKENDS)}")
     if args.kind == "latency" and "onnx" in args.backends.split(","):
         require_extra("export", "--backends onnx")  # before anything is built or timed
     if args.kind == "latency":

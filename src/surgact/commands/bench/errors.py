@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from surgact.config import MAX_TIMED_WINDOWS, count_arg
 from surgact.runtime.backend_names import BACKENDS
 
 
@@ -84,7 +85,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--errors-run", required=True, help="a model=errors_online run")
     parser.add_argument("--fold", required=True)
     parser.add_argument("--backends", default="eager,onnx", help=f"comma list of {BACKENDS}")
-    parser.add_argument("--n", type=int, default=300, help="windows timed per pipeline")
+    parser.add_argument(
+        "--n",
+        type=count_arg(1, MAX_TIMED_WINDOWS),
+        default=300,
+        help="windows timed per pipeline",
+    )
     parser.add_argument("--out", default=None, help="write the rows as JSON here")
     args = parser.parse_args(argv)
     from surgact.utils.provenance import machine, write_json_atomic

@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from surgact.data.features import KINEMATIC_WIDTHS
+from surgact.errors import ConfigError
 from surgact.runtime.backends import bind, example_inputs
 from surgact.runtime.graphs import PipelineGraph, PredictionGraph, RecognitionGraph
 from surgact.utils.latency import percentiles, timed
@@ -37,6 +38,13 @@ def _model_kwargs(name: str, cls: type, overrides: Sequence[str] = ()) -> dict[s
 def _widths(group: str) -> dict[str, int]:
     """Width of each frame part of a feature group (``k14_c`` -> k14: 14, c: 5)."""
     parts = [p for p in group.split("_") if p != "g"]
+    known = {**PART_WIDTHS, **KINEMATIC_WIDTHS}
+    unknown = [p for p in parts if p not in known]
+    if unknown or not parts:
+        raise ConfigError(
+            f"--groups {group!r}: unknown feature part(s) {unknown}; a group joins parts of "
+            f"{sorted(known)} with '_' (e.g. k14_c)"
+        )
     return {p: KINEMATIC_WIDTHS.get(p) or PART_WIDTHS[p] for p in parts}
 
 

@@ -15,7 +15,8 @@ import numpy as np
 import torch
 from hydra.errors import InstantiationException
 from hydra.utils import get_class, instantiate
-from lightning.pytorch.callbacks import Callback, ModelCheckpoint, TQDMProgressBar
+from lightning.fabric.utilities.exceptions import MisconfigurationException
+from lightning.pytorch.callbacks import Callback, EarlyStopping, ModelCheckpoint, TQDMProgressBar
 from lightning.pytorch.loggers import Logger, MLFlowLogger, TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
@@ -287,6 +288,27 @@ def check_trained(trainer: L.Trainer, epoch_steps: int | None = None, failed: bo
     )
 
 
+def library_refusal(trainer: L.Trainer, error: BaseException) -> str | None:
+    """The one line of a fit Lightning refused for its settings (None: another failure, which
+    stays a traceback): a ``MisconfigurationException`` (``limit_train_batches=0.01`` of 4
+    batches, a ``ModelCheckpoint`` monitor that is never logged) or an ``EarlyStopping`` whose
+    ``monitor`` names no logged metric, with the callbacks' settings that name it."""
+    text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    watching = [
+        f"{type(c).__name__}(monitor={c.monitor!r})"
+        for c in trainer.callbacks
+        if isinstance(c, (EarlyStopping, ModelCheckpoint)) and c.monitor and c.monitor in str(error)
+    ]
+    if isinstance(error, MisconfigurationException):
+        return f"trainer and callbacks: Lightning refused the fit: {text}"
+    if watching and "not available" in text:
+        return (
+            f"{', '.join(watching)}: the metric is never logged ({text}); monitor one the "
+            "model logs (callbacks.<name>.monitor)"
+        )
+    return None
+
+
 def fit_and_restore_best(
     trainer: L.Trainer, module: L.LightningModule, datamodule: L.LightningDataModule
 ) -> tuple[L.LightningModule, dict[str, Any]]:
@@ -300,8 +322,12 @@ def fit_and_restore_best(
     interrupted = resume_checkpoint(where) if where else None
     try:
         trainer.fit(module, datamodule=datamodule, ckpt_path=interrupted)
-    except RuntimeError:  # e.g. EarlyStopping's metric missing after a fit cut short: say why
+    except (RuntimeError, MisconfigurationException) as error:
+        # e.g. EarlyStopping's metric missing after a fit cut short: say why
         check_trained(trainer, one_epoch_steps(trainer, datamodule), failed=True)
+        refused = library_refusal(trainer, error)
+        if refused is not None:
+            raise ConfigError(refused) from None
         raise
     check_trained(trainer, one_epoch_steps(trainer, datamodule))
     if checkpoint is not None and checkpoint.last_model_path:
