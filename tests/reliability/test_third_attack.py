@@ -157,3 +157,27 @@ def test_a_json_key_given_twice_is_refused(tmp_path: Path) -> None:
     with pytest.raises(DataError, match="key 'folds' given twice"):
         parse_json(text, tmp_path / "results.json", "results")
     assert parse_json('{"a": {"b": 1}, "b": 2}', tmp_path / "r.json") == {"a": {"b": 1}, "b": 2}
+
+
+# class 1: a relative run folder (``--run outputs/x``): its paths were checked at the wrong place
+def test_paths_under_a_relative_root_are_checked_where_they_are(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``surgact predict --run outputs/x`` looked for ``outputs/x/outputs/x/folds/...`` (and a
+    link on the real path was not seen)."""
+    from surgact.utils.files import read_regular, within
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "outputs" / "x" / "folds").mkdir(parents=True)
+    (tmp_path / "outside").mkdir()
+    (tmp_path / "outside" / "best.ckpt").write_text("not yours")
+    (tmp_path / "outputs" / "x" / "folds" / "fold_B").symlink_to(tmp_path / "outside")
+    root = Path("outputs/x")
+    (root / "results.json").write_text("{}")
+    assert within(root, root / "results.json") == (tmp_path / "outputs/x/results.json").resolve()
+    assert read_regular(root / "results.json", root=root) == b"{}"
+    with pytest.raises(DataError, match="leads outside its folder"):
+        within(root, root / "folds" / "fold_B" / "best.ckpt")
+    with pytest.raises(DataError, match="leads outside its folder"):
+        RunFolder(root).inside(RunFolder(root).best_checkpoint("B").parent.parent / "best.ckpt")
+    assert within(root, "folds") == (tmp_path / "outputs/x/folds").resolve()  # a name inside

@@ -71,9 +71,18 @@ def normal_mode(target: int | str | Path) -> None:
 # ----- roots ----------------------------------------------------------------------------------
 def within(root: str | Path, path: str | Path, what: str = "file") -> Path:
     """``path`` with its links resolved, when that lies inside ``root`` (links resolved too);
-    DataError naming ``path`` and where it leads otherwise (a link to another folder, ``..``)."""
+    DataError naming ``path`` and where it leads otherwise (a link to another folder, ``..``).
+    A relative ``path`` is a name inside ``root``, unless ``root`` is relative too and ``path``
+    was built from it (``root / name``: then both are relative to the working folder, as
+    ``--run outputs/x`` and its ``outputs/x/folds/...`` are)."""
     base = Path(root).resolve()
-    target = Path(path) if Path(path).is_absolute() else base / path
+    given, start = Path(path), Path(root)
+    if given.is_absolute():
+        target = given
+    elif not start.is_absolute() and given.parts[: len(start.parts)] == start.parts:
+        target = Path(os.path.abspath(given))
+    else:
+        target = base / given
     real = target.resolve()
     if real != base and base not in real.parents:
         how = "a link" if real != Path(os.path.abspath(target)) else "a path"
