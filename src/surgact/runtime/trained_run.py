@@ -114,9 +114,11 @@ def finished_run(path: str | Path) -> Run:
     task = (run.config.get("task") or {}).get("name")
     if task != "recognition":
         raise ConfigError(f"--run {path}: a {task!r} run; only recognition runs are applied")
-    if (run.config.get("model") or {}).get("_target_") not in TASK_MODULES["recognition"]:
+    target = (run.config.get("model") or {}).get("_target_")
+    if target not in TASK_MODULES["recognition"]:
         raise ConfigError(
-            f"--run {path}: model {run.model} keeps no Lightning checkpoint to apply (use a run of "
+            f"--run {path}: model {run.model} (model._target_={target!r}) is no recognition "
+            "LightningModule of surgact: it keeps no Lightning checkpoint to apply (use a run of "
             "model=recognition or recognition_offline)"
         )
     return run
