@@ -226,6 +226,30 @@ class Trainer:
 
 
 @dataclasses.dataclass
+class EarlyStopping:
+    """Lightning's ``EarlyStopping`` (``callbacks.early_stopping``): a negative patience or a
+    NaN ``min_delta`` would stop or never stop a fit for no reason a run records."""
+
+    patience: int = setting(ge=0, le=MAX_COUNT)
+    min_delta: int | float = setting(ge=0)
+    stopping_threshold: int | float | None = setting()
+    divergence_threshold: int | float | None = setting()
+
+
+@dataclasses.dataclass
+class ModelCheckpoint:
+    """Lightning's ``ModelCheckpoint`` (``callbacks.model_checkpoint``)."""
+
+    save_top_k: int = setting(ge=-1, le=MAX_COUNT)
+    every_n_epochs: int | None = setting(ge=0, le=MAX_COUNT)
+    every_n_train_steps: int | None = setting(ge=0, le=MAX_COUNT)
+
+
+# The Lightning callbacks whose counts are checked, by the end of their ``_target_``.
+CALLBACK_SCHEMAS = {"EarlyStopping": EarlyStopping, "ModelCheckpoint": ModelCheckpoint}
+
+
+@dataclasses.dataclass
 class DataModule:
     window: int = setting(ge=1, le=MAX_WINDOW)
     train_stride: int = setting(ge=1, le=MAX_WINDOW)
@@ -609,6 +633,9 @@ def problems(cfg: DictConfig) -> list[str]:
     found += _logger_extras(cfg.get("logger"))  # logger=mlflow without mlflow: before any data
     for name, callback in (cfg.get("callbacks") or {}).items():
         found += _file_name_problems(callback, "filename", f"callbacks.{name}.")
+        if isinstance(callback, DictConfig):
+            schema = CALLBACK_SCHEMAS.get(str(callback.get("_target_", "")).rpartition(".")[2])
+            found += check_node(callback, schema, f"callbacks.{name}.") if schema else []
     model = cfg.get("model")
     found += check_target(model, "model.")
     schema = MODEL_SCHEMAS.get(str(model.get("name"))) if isinstance(model, DictConfig) else None

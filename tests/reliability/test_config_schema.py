@@ -132,7 +132,7 @@ def test_an_option_without_a_class_brings_its_schema_by_name() -> None:
 
 def test_check_data_refuses_a_negative_window(jigsaws_mini: Path, capsys) -> None:
     code = check_data(["--root", str(jigsaws_mini / "JIGSAWS"), "--window", "-5"])
-    assert code == 2 and "argument --window: -5 must be >= 1" in capsys.readouterr().err
+    assert code == 2 and "argument --window: -5 is not in [1, 3000]" in capsys.readouterr().err
 
 
 def test_an_unresolved_interpolation_is_one_line_wherever_it_is(tmp_path: Path) -> None:

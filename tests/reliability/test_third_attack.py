@@ -181,3 +181,20 @@ def test_paths_under_a_relative_root_are_checked_where_they_are(
     with pytest.raises(DataError, match="leads outside its folder"):
         RunFolder(root).inside(RunFolder(root).best_checkpoint("B").parent.parent / "best.ckpt")
     assert within(root, "folds") == (tmp_path / "outputs/x/folds").resolve()  # a name inside
+
+
+# class 5: the counts of Lightning's callbacks, bounded as the Trainer's are
+@pytest.mark.parametrize(
+    ("override", "problem"),
+    [
+        (
+            "callbacks.early_stopping.patience=-1",
+            "callbacks.early_stopping.patience=-1: must be >=",
+        ),
+        ("+callbacks.early_stopping.min_delta=nan", "callbacks.early_stopping.min_delta=nan: must"),
+        ("callbacks.model_checkpoint.save_top_k=-5", "callbacks.model_checkpoint.save_top_k=-5"),
+    ],
+)
+def test_callback_counts_are_checked_in_the_preflight(override: str, problem: str) -> None:
+    found = _problems(override)
+    assert len(found) == 1 and found[0].startswith(problem), found
