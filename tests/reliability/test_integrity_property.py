@@ -320,13 +320,18 @@ def damage_run(run: Path, outside: Path, entry: str, kind: str, where: float, va
         path.write_text("[" * 200_000 + "]" * 200_000)
     elif kind == "truncate":
         path.write_bytes(data[:at])
-    elif kind == "mistype" and path.suffix == ".json":
-        record = json.loads(data)
+    elif kind in ("mistype", "duplicate_key") and path.suffix == ".json":
+        try:
+            record = json.loads(data)
+        except (ValueError, RecursionError):
+            return  # damaged already (truncated, bad bytes, deep): nothing to mistype
+        if not isinstance(record, dict) or not record:
+            return
+    if kind == "mistype" and path.suffix == ".json":
         fields = sorted(record)
         record[fields[int(where * (len(fields) - 1))]] = json.loads(value)
         path.write_text(json.dumps(record))
     elif kind == "duplicate_key" and path.suffix == ".json":  # a field given twice
-        record = json.loads(data)
         field = sorted(record)[int(where * (len(record) - 1))]
         path.write_text("{" + f"{json.dumps(field)}: {value}, " + json.dumps(record)[1:])
 
