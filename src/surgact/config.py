@@ -122,6 +122,26 @@ MAX_WORKERS = 256  # processes / data-loader workers
 # (200 M float32 weights: 0.8 GB; the models here have 0.1-2 M).
 MAX_PARAMETERS = 200_000_000
 MAX_TIMED_WINDOWS = 100_000  # latency_windows: each is one timed forward pass
+MAX_THREADS = 4096  # torch.set_num_threads takes a C int; far more threads crash OpenMP
+MAX_SEED = 2**32 - 1  # the range seed_everything and numpy's generators accept
+
+
+def count_arg(low: int, high: int) -> Callable[[str], int]:
+    """An argparse ``type``: a whole number in ``[low, high]`` (the same limits as a setting's),
+    so a command-line count (``--n``, ``--threads``, ``--repeats``) is bounded like a config's;
+    argparse prints the one-line usage error otherwise."""
+    import argparse
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{value} is not in [{low}, {high}]")
+        return value
+
+    return parse
 
 
 # ----- the optional extras ------------------------------------------------------------------------
@@ -169,11 +189,11 @@ def _logger_extras(loggers: Any) -> list[str]:
 # ----- the schemas --------------------------------------------------------------------------------
 @dataclasses.dataclass
 class TopLevel:
-    seed: int = setting(ge=0, le=2**32 - 1)  # the range seed_everything accepts
+    seed: int = setting(ge=0, le=MAX_SEED)  # the range seed_everything accepts
     latency_windows: int = setting(ge=0, le=MAX_TIMED_WINDOWS)
     figures: bool = setting()
     resume: bool = setting()
-    threads: int | None = setting(ge=1, le=4096)  # torch.set_num_threads takes a C int
+    threads: int | None = setting(ge=1, le=MAX_THREADS)
     fold_workers: int = setting(ge=1, le=MAX_WORKERS)
     fold_protocol: str = setting()  # its choices: surgact.data.folds (the preflight)
     objective: str = setting()
@@ -203,6 +223,30 @@ class Trainer:
     limit_test_batches: int | float | None = setting(ge=0, le=MAX_COUNT)
     limit_predict_batches: int | float | None = setting(ge=0, le=MAX_COUNT)
     overfit_batches: int | float = setting(ge=0, le=MAX_COUNT)
+
+
+@dataclasses.dataclass
+class EarlyStopping:
+    """Lightning's ``EarlyStopping`` (``callbacks.early_stopping``): a negative patience or a
+    NaN ``min_delta`` would stop or never stop a fit for no reason a run records."""
+
+    patience: int = setting(ge=0, le=MAX_COUNT)
+    min_delta: int | float = setting(ge=0)
+    stopping_threshold: int | float | None = setting()
+    divergence_threshold: int | float | None = setting()
+
+
+@dataclasses.dataclass
+class ModelCheckpoint:
+    """Lightning's ``ModelCheckpoint`` (``callbacks.model_checkpoint``)."""
+
+    save_top_k: int = setting(ge=-1, le=MAX_COUNT)
+    every_n_epochs: int | None = setting(ge=0, le=MAX_COUNT)
+    every_n_train_steps: int | None = setting(ge=0, le=MAX_COUNT)
+
+
+# The Lightning callbacks whose counts are checked, by the end of their ``_target_``.
+CALLBACK_SCHEMAS = {"EarlyStopping": EarlyStopping, "ModelCheckpoint": ModelCheckpoint}
 
 
 @dataclasses.dataclass
@@ -589,6 +633,9 @@ def problems(cfg: DictConfig) -> list[str]:
     found += _logger_extras(cfg.get("logger"))  # logger=mlflow without mlflow: before any data
     for name, callback in (cfg.get("callbacks") or {}).items():
         found += _file_name_problems(callback, "filename", f"callbacks.{name}.")
+        if isinstance(callback, DictConfig):
+            schema = CALLBACK_SCHEMAS.get(str(callback.get("_target_", "")).rpartition(".")[2])
+            found += check_node(callback, schema, f"callbacks.{name}.") if schema else []
     model = cfg.get("model")
     found += check_target(model, "model.")
     schema = MODEL_SCHEMAS.get(str(model.get("name"))) if isinstance(model, DictConfig) else None
