@@ -37,6 +37,7 @@ def test_three_problems_are_one_message_and_leave_no_folder(tmp_path: Path) -> N
 
 
 E2E = ["task=prediction", "features=k14_g", "task.gestures=recognized"]
+ERR_HGB = ["task=errors", "model=errors_hgb", "features=k14"]
 
 
 @pytest.mark.parametrize(
@@ -65,6 +66,12 @@ E2E = ["task=prediction", "features=k14_g", "task.gestures=recognized"]
         ),
         (E2E + ["task.recognition.overrides=['seed=3']"], "the recognizer's model only"),
         (["+trainer.fast_dev_run=true"], "trainer.fast_dev_run=True"),
+        (ERR_HGB + ["model.online_window=-3"], "model.online_window=-3: null or a whole number"),
+        (ERR_HGB + ["model.online_window=1e9"], "model.online_window=1000000000.0: null or"),
+        (
+            ERR_HGB + ["model.online_window=30", "model.max_false_alarms=nan"],
+            "model.max_false_alarms=nan: a share in [0, 1]",
+        ),
     ],
 )
 def test_each_rule_is_in_the_preflight(overrides: list[str], problem: str) -> None:

@@ -16,6 +16,7 @@ from sklearn.metrics import balanced_accuracy_score, f1_score, roc_auc_score
 from surgact.data.error_segments import ErrorDataModule, frames_summary, resample
 from surgact.data.features import frame_features
 from surgact.data.synthetic import SyntheticSource
+from surgact.experiment.preflight import preflight_problems
 from surgact.experiment.tasks.errors import hgb_push_traces, push_frames, run_fold
 from surgact.metrics.errors import alarm_scores, alarm_threshold, best_f1_threshold, error_scores
 from surgact.models.error_detection import OnlineErrorNet
@@ -190,9 +191,8 @@ def test_hgb_online_thresholds_ignore_the_test_user(trials, tmp_path: Path) -> N
     seg = a["segments"][0]  # scored with the value it holds at its last frame
     assert len(seg["trace"]) == seg["end"] - seg["start"] + 1
     assert seg["prob"] == pytest.approx(seg["trace"][-1], abs=1e-5)
-    cfg = compose_cfg(*over, "model.max_false_alarms=2", out=tmp_path / "bad")
-    with pytest.raises(Exception, match="max_false_alarms"):
-        run_fold(cfg, trials, "B", tmp_path / "bad", "h")
+    bad = compose_cfg(*over, "model.max_false_alarms=2", out=tmp_path / "bad")
+    assert preflight_problems(bad, outputs=False) == ["model.max_false_alarms=2: a share in [0, 1]"]
 
 
 @pytest.mark.slow

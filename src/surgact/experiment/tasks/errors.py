@@ -27,6 +27,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from threadpoolctl import threadpool_limits
 
+from surgact.config import MAX_WINDOW
 from surgact.data.error_segments import ErrorDataModule, ErrorTrial, Segment, frames_summary
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
@@ -218,6 +219,30 @@ def _alarms(
     }
 
 
+def hgb_online_problems(cfg: DictConfig) -> list[str]:
+    """errors_hgb's online settings out of range (the preflight's rule): ``model.online_window``
+    null or a whole number of frames in [1, MAX_WINDOW], ``model.max_false_alarms`` a share."""
+    model = cfg.get("model")
+    if not isinstance(model, DictConfig) or model.get("name") != HGB_ERRORS_MODEL:
+        return []
+    found = []
+    window = model.get("online_window")
+    if window is not None and (
+        isinstance(window, bool) or not isinstance(window, int) or not 1 <= window <= MAX_WINDOW
+    ):
+        found.append(
+            f"model.online_window={window!r}: null or a whole number of frames in [1, {MAX_WINDOW}]"
+        )
+    share = model.get("max_false_alarms")
+    if window is not None and (
+        isinstance(share, bool)
+        or not isinstance(share, (int, float))
+        or not 0.0 <= float(share) <= 1.0  # NaN fails too
+    ):
+        found.append(f"model.max_false_alarms={share!r}: a share in [0, 1]")
+    return found
+
+
 def _run_hgb_online(
     cfg: DictConfig, dm: ErrorDataModule, window: int
 ) -> tuple[dict[str, Any], Any]:
@@ -226,11 +251,6 @@ def _run_hgb_online(
     the one it holds at its last frame; alarms as the online model's. The latency probe: one
     push (one summary through the classifier)."""
     share = float(cfg.model.max_false_alarms)
-    if window < 1 or not 0.0 <= share <= 1.0:
-        raise ConfigError(
-            f"model.online_window={window} (frames, >= 1), model.max_false_alarms={share} "
-            "(a share in [0, 1])"
-        )
     clf = _fit_hgb(cfg, cfg.model.classifier, dm)
     choose = choose_split(dm)
     chosen, test = (hgb_push_traces(cfg, clf, dm, k, window) for k in (choose, "test"))
