@@ -21,6 +21,11 @@ class DataError(SurgactError, ValueError):
         self.problem = problem
         super().__init__(f"{self.path}: {problem}" if self.path is not None else problem)
 
+    def __reduce__(self) -> tuple[type[DataError], tuple[Path | None, str]]:
+        # rebuilt from its own arguments: a fold worker's error reaches the parent as it is
+        # (the default rebuilds from the message alone, which fails and stalls the fold pool)
+        return type(self), (self.path, self.problem)
+
 
 class ConfigError(SurgactError, ValueError):
     """A configuration value is unknown or inconsistent (names the setting)."""
