@@ -78,11 +78,12 @@ def curve_markdown(points: list[dict[str, Any]]) -> str:
 
 def curve_png(points: list[dict[str, Any]], path: str | Path) -> None:
     """Each metric against the latest input, one line per feature group (decoded solid where
-    recorded, raw dashed); the whole trial at the right end."""
+    recorded, raw dashed); the whole trial at the right end. The axis is logarithmic: the
+    points crowd below 1 s (0.2, 0.4, 0.7 s) and spread to several seconds."""
     from surgact.utils.figures import plt, save_figure  # the Agg backend, set there
 
     finite = [p["latest_s"] for p in points if p["latest_s"] is not None]
-    whole_x = (max(finite) if finite else 0.0) * 1.3 + 0.5
+    whole_x = (max(finite) if finite else 1.0) * 2.5  # every latest input is >= one block
     fig, axes = plt.subplots(1, len(METRICS), figsize=(4 * len(METRICS), 3.6), sharex=True)
     for ax, metric in zip(axes, METRICS, strict=True):
         for features in sorted({p["features"] for p in points}):
@@ -102,7 +103,9 @@ def curve_png(points: list[dict[str, Any]], path: str | Path) -> None:
         ax.grid(alpha=0.3)
     ticks = sorted(set(finite)) + [whole_x]
     for ax in axes:
+        ax.set_xscale("log")
         ax.set_xticks(ticks, [f"{t:.1f}" for t in ticks[:-1]] + ["whole"])
+        ax.minorticks_off()
     axes[0].legend(fontsize=7)
     fig.tight_layout()
     save_figure(fig, path)
