@@ -66,12 +66,9 @@ ERR_HGB = ["task=errors", "model=errors_hgb", "features=k14"]
         ),
         (E2E + ["task.recognition.overrides=['seed=3']"], "the recognizer's model only"),
         (["+trainer.fast_dev_run=true"], "trainer.fast_dev_run=True"),
-        (ERR_HGB + ["model.online_window=-3"], "model.online_window=-3: null or a whole number"),
-        (ERR_HGB + ["model.online_window=1e9"], "model.online_window=1000000000.0: null or"),
-        (
-            ERR_HGB + ["model.online_window=30", "model.max_false_alarms=nan"],
-            "model.max_false_alarms=nan: a share in [0, 1]",
-        ),
+        (ERR_HGB + ["model.online_window=-3"], "model.online_window=-3: must be >= 1"),
+        (ERR_HGB + ["model.online_window=1e9"], "model.online_window=1000000000.0: must be int"),
+        (ERR_HGB + ["model.max_false_alarms=nan"], "model.max_false_alarms=nan: must be a finite"),
     ],
 )
 def test_each_rule_is_in_the_preflight(overrides: list[str], problem: str) -> None:

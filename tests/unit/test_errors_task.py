@@ -192,7 +192,7 @@ def test_hgb_online_thresholds_ignore_the_test_user(trials, tmp_path: Path) -> N
     assert len(seg["trace"]) == seg["end"] - seg["start"] + 1
     assert seg["prob"] == pytest.approx(seg["trace"][-1], abs=1e-5)
     bad = compose_cfg(*over, "model.max_false_alarms=2", out=tmp_path / "bad")
-    assert preflight_problems(bad, outputs=False) == ["model.max_false_alarms=2: a share in [0, 1]"]
+    assert preflight_problems(bad, outputs=False) == ["model.max_false_alarms=2: must be <= 1.0"]
 
 
 @pytest.mark.slow

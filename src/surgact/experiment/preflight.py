@@ -261,12 +261,6 @@ def _end_to_end_recognizer(cfg: DictConfig) -> list[str]:
     return recognizer_problems(cfg)
 
 
-def _errors_hgb_online(cfg: DictConfig) -> list[str]:
-    from surgact.experiment.tasks.errors import hgb_online_problems
-
-    return hgb_online_problems(cfg)
-
-
 def _objective(cfg: DictConfig) -> list[str]:
     from surgact.experiment.metric_names import recorded_metric_names
 
@@ -295,7 +289,6 @@ RULES: tuple[Rule, ...] = (
     _trainer,
     _optimizer,
     _end_to_end_recognizer,
-    _errors_hgb_online,
 )
 
 

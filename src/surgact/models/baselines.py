@@ -1,5 +1,6 @@
-"""The per-frame HistGradientBoosting baseline (``model=recognition_hgb``): its config schema and
-the choice of the number of boosting iterations on validation frames.
+"""The HistGradientBoosting baselines' config schemas (``model=recognition_hgb``, per frame;
+``model=errors_hgb``, per gesture segment) and the per-frame one's choice of the number of
+boosting iterations on validation frames.
 
 scikit-learn is imported inside the functions (this module is imported with the fold loop, to
 register the schema before any data is read).
@@ -14,9 +15,10 @@ import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 
-from surgact.config import MAX_COUNT, MAX_KERNEL, register_model_schema, setting
+from surgact.config import MAX_COUNT, MAX_KERNEL, MAX_WINDOW, register_model_schema, setting
 
 HGB_MODEL = "recognition_hgb"
+ERRORS_HGB_MODEL = "errors_hgb"
 
 
 @register_model_schema(HGB_MODEL)
@@ -28,6 +30,16 @@ class HGBSchema:
     eval_every: int = setting(ge=1, le=MAX_COUNT)
     patience: int = setting(ge=0, le=MAX_COUNT)
     frame_stride: int = setting(ge=1, le=MAX_KERNEL)
+
+
+@register_model_schema(ERRORS_HGB_MODEL)
+@dataclasses.dataclass
+class ErrorsHGBSchema:
+    """The settings of ``model=errors_hgb`` surgact reads (the classifier's own are sklearn's):
+    online, the window pushes every ``online_window`` frames and the alarm's false-alarm share."""
+
+    online_window: int | None = setting(ge=1, le=MAX_WINDOW)
+    max_false_alarms: float = setting(ge=0.0, le=1.0)
 
 
 def accuracy_per_stage(clf: Any, x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -27,7 +27,6 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from threadpoolctl import threadpool_limits
 
-from surgact.config import MAX_WINDOW
 from surgact.data.error_segments import ErrorDataModule, ErrorTrial, Segment, frames_summary
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
@@ -46,13 +45,14 @@ from surgact.metrics.errors import (
     best_f1_threshold,
     error_scores,
 )
+from surgact.models.baselines import ERRORS_HGB_MODEL  # its schema: model.online_window, ...
 from surgact.models.error_detection import OnlineErrorModule
 from surgact.utils.latency import measure_latency
 
 log = logging.getLogger(__name__)
 
 SEGMENT_MODEL, ONLINE_MODEL = "errors", "errors_online"
-PRIOR_MODEL, HGB_ERRORS_MODEL = "errors_prior", "errors_hgb"
+PRIOR_MODEL, HGB_ERRORS_MODEL = "errors_prior", ERRORS_HGB_MODEL
 ERROR_MODELS = (SEGMENT_MODEL, ONLINE_MODEL, PRIOR_MODEL, HGB_ERRORS_MODEL)
 
 
@@ -217,30 +217,6 @@ def _alarms(
         },
         "traces": [t.tolist() for t in test],
     }
-
-
-def hgb_online_problems(cfg: DictConfig) -> list[str]:
-    """errors_hgb's online settings out of range (the preflight's rule): ``model.online_window``
-    null or a whole number of frames in [1, MAX_WINDOW], ``model.max_false_alarms`` a share."""
-    model = cfg.get("model")
-    if not isinstance(model, DictConfig) or model.get("name") != HGB_ERRORS_MODEL:
-        return []
-    found = []
-    window = model.get("online_window")
-    if window is not None and (
-        isinstance(window, bool) or not isinstance(window, int) or not 1 <= window <= MAX_WINDOW
-    ):
-        found.append(
-            f"model.online_window={window!r}: null or a whole number of frames in [1, {MAX_WINDOW}]"
-        )
-    share = model.get("max_false_alarms")
-    if window is not None and (
-        isinstance(share, bool)
-        or not isinstance(share, (int, float))
-        or not 0.0 <= float(share) <= 1.0  # NaN fails too
-    ):
-        found.append(f"model.max_false_alarms={share!r}: a share in [0, 1]")
-    return found
 
 
 def _run_hgb_online(
