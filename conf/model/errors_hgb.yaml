@@ -11,6 +11,14 @@ classifier:
   l2_regularization: 1.0
   early_stopping: false
   random_state: ${seed}
+# Segment mode: where the decision threshold (highest F1) is chosen. users: on the out-of-fold
+# predictions of one inner fold per training user (leave one training user out), the classifier
+# then fit on all the training users' trials (validation trials included); val: on the
+# validation trials of the training users, the classifier fit on the other training trials.
+# users: chosen on validation users (F1 0.70 -> 0.75 pooled, AUC 0.835 -> 0.848;
+# docs/archive/2026-12-24_errors.md, "2026-12-25 (segment features)"). Online (online_window):
+# both thresholds are the validation trials' traces', whatever this says.
+threshold_on: users
 # Online (null: off, each segment judged whole): the classifier applied causally to the gesture
 # so far at every window push (the trial frames ending a window of this many frames, 30 = the
 # stream's 1 s windows), the value held until the next push; a segment is scored with the value

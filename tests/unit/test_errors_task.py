@@ -16,8 +16,16 @@ from sklearn.metrics import balanced_accuracy_score, f1_score, roc_auc_score
 from surgact.data.error_segments import ErrorDataModule, frames_summary, resample
 from surgact.data.features import frame_features
 from surgact.data.synthetic import SyntheticSource
+from surgact.errors import ConfigError
 from surgact.experiment.preflight import preflight_problems
-from surgact.experiment.tasks.errors import hgb_push_traces, push_frames, run_fold
+from surgact.experiment.tasks.errors import (
+    CHOSEN_ON,
+    _hgb_inputs,
+    hgb_push_traces,
+    hgb_user_folds,
+    push_frames,
+    run_fold,
+)
 from surgact.metrics.errors import alarm_scores, alarm_threshold, best_f1_threshold, error_scores
 from surgact.models.error_detection import OnlineErrorNet
 
@@ -164,16 +172,72 @@ def _flip_test_user(trials, user: str):
     return out
 
 
-@pytest.mark.parametrize("model", ["errors_prior", "errors_hgb"])
-def test_baseline_thresholds_ignore_the_test_user(trials, tmp_path: Path, model: str) -> None:
+@pytest.mark.parametrize(
+    ("model", "chosen_on"),
+    [
+        ("errors_prior", "val trials of the training users"),
+        # errors_hgb's default: model.threshold_on=users
+        pytest.param("errors_hgb", CHOSEN_ON["users"], marks=pytest.mark.slow),
+        pytest.param(
+            "errors_hgb model.threshold_on=val",
+            "val trials of the training users",
+            marks=pytest.mark.slow,
+        ),
+    ],
+)
+def test_baseline_thresholds_ignore_the_test_user(
+    trials, tmp_path: Path, model: str, chosen_on: str
+) -> None:
+    name, *over = model.split()
     cfg = compose_cfg(
-        "task=errors", f"model={model}", "features=k14", "latency_windows=0", out=tmp_path
+        "task=errors", f"model={name}", *over, "features=k14", "latency_windows=0", out=tmp_path
     )
     a = run_fold(cfg, trials, "B", tmp_path / "a", "h")
     b = run_fold(cfg, _flip_test_user(trials, "B"), "B", tmp_path / "b", "h")
     assert a["thresholds"] == b["thresholds"]
-    assert a["thresholds"]["chosen_on"] == "val trials of the training users"
+    assert a["thresholds"]["chosen_on"] == chosen_on
     assert a["metrics"]["auc"] != b["metrics"]["auc"]  # the test user did change: its scores
+
+
+@pytest.mark.slow
+def test_hgb_threshold_on_users_uses_out_of_fold_predictions(trials) -> None:
+    """threshold_on=users: the threshold of highest F1 on the training users' out-of-fold
+    probabilities (each from a classifier fit without that user), the test segments scored by
+    one fit on every training segment (the validation trials' included)."""
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    cfg = compose_cfg("task=errors", "model=errors_hgb", "features=k14")
+    assert cfg.model.threshold_on == "users"
+    dm = ErrorDataModule(trials, ["k14"], list(range(1, 12)), "B")
+    dm.setup()
+    assert dm.segments["val"]  # else the test could not tell the two fits apart
+    threshold, prob, predict = hgb_user_folds(cfg, cfg.model.classifier, dm)
+    segs = dm.segments["train"] + dm.segments["val"]
+    x = np.concatenate([_hgb_inputs(dm, "train"), _hgb_inputs(dm, "val")])
+    y = np.array([s.label.erroneous for s in segs])
+    users = np.array([s.user for s in segs])
+    assert set(users) == {"C", "D"}
+    params = dict(cfg.model.classifier)
+    params.pop("_target_")
+    oof = np.zeros(len(y))
+    for u in ("C", "D"):
+        clf = HistGradientBoostingClassifier(**params).fit(x[users != u], y[users != u])
+        oof[users == u] = clf.predict_proba(x[users == u])[:, 1]
+    assert threshold == best_f1_threshold(oof, y)
+    whole = HistGradientBoostingClassifier(**params).fit(x, y)
+    test = _hgb_inputs(dm, "test")
+    np.testing.assert_allclose(prob, whole.predict_proba(test)[:, 1])
+    train_only = HistGradientBoostingClassifier(**params).fit(
+        _hgb_inputs(dm, "train"), y[: len(dm.segments["train"])]
+    )
+    assert not np.allclose(prob, train_only.predict_proba(test)[:, 1])
+    assert predict().shape == (1, 2)
+    one_user = ErrorDataModule(
+        [t for t in trials if t.user != "D"], ["k14"], list(range(1, 12)), "B"
+    )
+    one_user.setup()
+    with pytest.raises(ConfigError, match="threshold_on=users needs two training users"):
+        hgb_user_folds(cfg, cfg.model.classifier, one_user)
 
 
 @pytest.mark.slow

@@ -19,6 +19,11 @@ from surgact.config import MAX_COUNT, MAX_KERNEL, MAX_WINDOW, register_model_sch
 
 HGB_MODEL = "recognition_hgb"
 ERRORS_HGB_MODEL = "errors_hgb"
+# errors_hgb's decision threshold (segment mode): ``val``, the highest F1 on the validation trials
+# of the training users (the classifier fit on the other training trials); ``users``, the highest
+# F1 on the out-of-fold predictions of one inner fold per training user (the classifier then fit
+# on all the training users' trials)
+ERRORS_HGB_THRESHOLDS = ("val", "users")
 
 
 @register_model_schema(HGB_MODEL)
@@ -36,8 +41,11 @@ class HGBSchema:
 @dataclasses.dataclass
 class ErrorsHGBSchema:
     """The settings of ``model=errors_hgb`` surgact reads (the classifier's own are sklearn's):
-    online, the window pushes every ``online_window`` frames and the alarm's false-alarm share."""
+    where the segment mode's decision threshold is chosen (``threshold_on``, one of
+    :data:`ERRORS_HGB_THRESHOLDS`); online, the window pushes every ``online_window`` frames and
+    the alarm's false-alarm share."""
 
+    threshold_on: str = setting(choices=ERRORS_HGB_THRESHOLDS)
     online_window: int | None = setting(ge=1, le=MAX_WINDOW)
     max_false_alarms: float = setting(ge=0.0, le=1.0)
 

@@ -11,7 +11,8 @@ folds, features and training-split scaler (:class:`surgact.data.error_segments.E
   each segment (per-feature mean, std, min, max, first, last; duration; the gesture).
 
 Decision and alarm thresholds are chosen on the validation trials of the training users (the
-training trials when there are none); the test user only scores.
+training trials when there are none), or, for ``errors_hgb`` with ``model.threshold_on=users``,
+on out-of-fold predictions of the training users; the test user only scores.
 """
 
 from __future__ import annotations
@@ -54,6 +55,8 @@ log = logging.getLogger(__name__)
 SEGMENT_MODEL, ONLINE_MODEL = "errors", "errors_online"
 PRIOR_MODEL, HGB_ERRORS_MODEL = "errors_prior", ERRORS_HGB_MODEL
 ERROR_MODELS = (SEGMENT_MODEL, ONLINE_MODEL, PRIOR_MODEL, HGB_ERRORS_MODEL)
+# where a fold's thresholds were chosen, in its result file (else "<split> trials of the ...")
+CHOSEN_ON = {"users": "out-of-fold predictions of the training users (one inner fold a user)"}
 
 
 def build_error_datamodule(
@@ -151,6 +154,37 @@ def hgb_probabilities(
     return probs, lambda: clf.predict_proba(example)
 
 
+def hgb_user_folds(
+    cfg: DictConfig, classifier: DictConfig, dm: ErrorDataModule
+) -> tuple[float, np.ndarray, Any]:
+    """``model.threshold_on=users``: the decision threshold of highest F1 on the out-of-fold
+    P(erroneous) of the training users' segments (validation trials included), one inner fold a
+    training user (the classifier fit on the other training users); then the classifier fit on
+    all of them scores the test segments. Returns the threshold, the test probabilities and the
+    latency probe. The test user is read only to be scored."""
+    splits = ("train", "val")
+    segs = [s for k in splits for s in dm.segments[k]]
+    x = np.concatenate([_hgb_inputs(dm, k) for k in splits if dm.segments[k]])
+    y = _labels(segs)
+    users = np.array([s.user for s in segs])
+    if len(set(users)) < 2:
+        raise ConfigError(
+            f"fold {dm.held_out}: model.threshold_on=users needs two training users or more; "
+            "use model.threshold_on=val"
+        )
+    oof = np.zeros(len(y), np.float64)
+    with threadpool_limits(limits=cfg.get("threads") or None):
+        for user in sorted(set(users)):
+            inner = users == user
+            clf = instantiate(classifier).fit(x[~inner], y[~inner])
+            oof[inner] = clf.predict_proba(x[inner])[:, 1]
+        clf = instantiate(classifier).fit(x, y)
+        test = _hgb_inputs(dm, "test")
+        prob = clf.predict_proba(test)[:, 1]
+    example = test[:1]
+    return best_f1_threshold(oof, y), prob, lambda: clf.predict_proba(example)
+
+
 def push_frames(segment: Segment, window: int) -> list[int]:
     """The prefix lengths of a segment at the window pushes inside it: its frames ending a
     stream window (trial frame f, 0-based, with (f + 1) % window == 0)."""
@@ -190,6 +224,9 @@ def _run_baseline(cfg: DictConfig, dm: ErrorDataModule) -> tuple[dict[str, Any],
         predict = None
     elif cfg.model.get("online_window"):
         return _run_hgb_online(cfg, dm, int(cfg.model.online_window))
+    elif cfg.model.get("threshold_on", "val") == "users":
+        threshold, prob, predict = hgb_user_folds(cfg, cfg.model.classifier, dm)
+        return {"threshold": threshold, "chosen_on": "users", "probs": prob}, predict
     else:
         probs, predict = hgb_probabilities(cfg, cfg.model.classifier, dm, (choose, "test"))
     threshold = best_f1_threshold(probs[choose], _labels(dm.segments[choose]))
@@ -359,7 +396,9 @@ def run_fold(
         "thresholds": {
             "decision": float(out["threshold"]),
             **({"alarm": float(out["alarm_threshold"])} if "alarm_threshold" in out else {}),
-            "chosen_on": f"{out['chosen_on']} trials of the training users",
+            "chosen_on": CHOSEN_ON.get(
+                out["chosen_on"], f"{out['chosen_on']} trials of the training users"
+            ),
         },
         "groups": groups,
         "gestures": list(dm.gestures),
