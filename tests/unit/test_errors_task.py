@@ -238,6 +238,10 @@ def test_hgb_threshold_on_users_uses_out_of_fold_predictions(trials) -> None:
     one_user.setup()
     with pytest.raises(ConfigError, match="threshold_on=users needs two training users"):
         hgb_user_folds(cfg, cfg.model.classifier, one_user)
+    bad = compose_cfg("task=errors", "model=errors_hgb", "model.threshold_on=test", "features=k14")
+    assert preflight_problems(bad, outputs=False) == [
+        "model.threshold_on='test': choose one of ['val', 'users']"
+    ]
 
 
 @pytest.mark.slow
@@ -301,7 +305,10 @@ def test_segment_blend_mixes_the_network_and_hgb(trials, tmp_path: Path) -> None
         cfg = compose_cfg(*over, f"model.blend.weight={w}", out=tmp_path / str(w))
         fold = run_fold(cfg, trials, "B", tmp_path / str(w), "h")
         probs[w] = np.array([s["prob"] for s in fold["segments"]])
-    hgb_cfg = compose_cfg("task=errors", "model=errors_hgb", "features=k14", out=tmp_path / "h")
+    # the blend's HGB is fit on the training trials without the validation trials, as
+    # errors_hgb's with model.threshold_on=val (its default, users, fits on both)
+    hgb_over = ["task=errors", "model=errors_hgb", "model.threshold_on=val", "features=k14"]
+    hgb_cfg = compose_cfg(*hgb_over, out=tmp_path / "h")
     hgb_fold = run_fold(hgb_cfg, trials, "B", tmp_path / "h", "h")
     hgb = np.array([s["prob"] for s in hgb_fold["segments"]])
     np.testing.assert_allclose(probs[1.0], hgb, atol=1e-6)
