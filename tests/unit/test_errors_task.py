@@ -176,6 +176,15 @@ def test_baseline_thresholds_ignore_the_test_user(trials, tmp_path: Path, model:
     assert a["metrics"]["auc"] != b["metrics"]["auc"]  # the test user did change: its scores
 
 
+def load_hgb_file(fold_dir: Path):  # noqa: ANN201
+    """The classifier a fold directory holds, read as the stream reads it."""
+    import skops.io as sio
+
+    from surgact.experiment.hgb_store import MODEL_FILE, TRUSTED
+
+    return sio.loads((fold_dir / MODEL_FILE).read_bytes(), trusted=list(TRUSTED))
+
+
 @pytest.mark.slow
 def test_hgb_online_thresholds_ignore_the_test_user(trials, tmp_path: Path) -> None:
     over = ["task=errors", "model=errors_hgb", "model.online_window=30", "features=k14"]
@@ -188,6 +197,8 @@ def test_hgb_online_thresholds_ignore_the_test_user(trials, tmp_path: Path) -> N
     assert {"alarm/flagged", "alarm/false_alarms", "val_alarm/flagged", "ms_per_segment"} <= set(
         a["metrics"]
     )
+    clf = load_hgb_file(tmp_path / "a")  # the fitted classifier kept for the stream
+    assert clf.predict_proba(np.zeros((1, clf.n_features_in_))).shape == (1, 2)
     seg = a["segments"][0]  # scored with the value it holds at its last frame
     assert len(seg["trace"]) == seg["end"] - seg["start"] + 1
     assert seg["prob"] == pytest.approx(seg["trace"][-1], abs=1e-5)

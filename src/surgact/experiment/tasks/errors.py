@@ -30,6 +30,7 @@ from threadpoolctl import threadpool_limits
 from surgact.data.error_segments import ErrorDataModule, ErrorTrial, Segment, frames_summary
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
+from surgact.experiment.hgb_store import save_hgb
 from surgact.experiment.identity import MODEL_CLASSES
 from surgact.experiment.tasks.common import (
     build_loggers,
@@ -182,14 +183,20 @@ def hgb_push_traces(
     return traces
 
 
+def window_of(cfg: DictConfig) -> int | None:
+    """errors_hgb's ``model.online_window`` (None: each segment judged whole)."""
+    window = cfg.model.get("online_window")
+    return int(window) if window else None
+
+
 def _run_baseline(cfg: DictConfig, dm: ErrorDataModule) -> tuple[dict[str, Any], Any]:
     name = str(cfg.model.name)
     choose = choose_split(dm)
     if name == PRIOR_MODEL:
         probs = {k: prior_probabilities(dm, k) for k in (choose, "test")}
         predict = None
-    elif cfg.model.get("online_window"):
-        return _run_hgb_online(cfg, dm, int(cfg.model.online_window))
+    elif window_of(cfg):
+        return _run_hgb_online(cfg, dm, window_of(cfg))
     else:
         probs, predict = hgb_probabilities(cfg, cfg.model.classifier, dm, (choose, "test"))
     threshold = best_f1_threshold(probs[choose], _labels(dm.segments[choose]))
@@ -231,7 +238,8 @@ def _run_hgb_online(
     choose = choose_split(dm)
     chosen, test = (hgb_push_traces(cfg, clf, dm, k, window) for k in (choose, "test"))
     example = _hgb_inputs(dm, "test")[:1]
-    return _alarms(chosen, test, dm, choose, share), lambda: clf.predict_proba(example)
+    out = {**_alarms(chosen, test, dm, choose, share), "classifier": clf}
+    return out, lambda: clf.predict_proba(example)
 
 
 # ----- the segment network -----------------------------------------------------------------------
@@ -366,6 +374,9 @@ def run_fold(
         "modes": list(dm.modes),
         "segments": records,
     }
+    if "classifier" in out:  # errors_hgb online: the stream's error stage
+        meta = {**_meta(cfg, dm, data_hash), "model": name, "online_window": window_of(cfg)}
+        save_hgb(fold_dir, out["classifier"], meta)
     if "alarm_threshold" in out:
         result["max_false_alarms"] = float(OmegaConf.select(cfg, "model.max_false_alarms"))
     return result
