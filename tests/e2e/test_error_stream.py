@@ -93,6 +93,7 @@ def test_error_probability_at_t_ignores_later_frames(runs: dict[str, Path]) -> N
 
 
 def test_detector_of_another_fold_is_refused(runs: dict[str, Path], tmp_path: Path) -> None:
+    from surgact.runtime.error_stream import error_stage_model
     from surgact.runtime.run_folder import fold_checkpoint
 
     other = compose_cfg(
@@ -101,7 +102,7 @@ def test_detector_of_another_fold_is_refused(runs: dict[str, Path], tmp_path: Pa
     loop.run(other)
     with pytest.raises(ConfigError, match="pair the same fold"):
         StreamingPipeline.from_checkpoints(
-            fold_checkpoint(runs["rec"], FOLD), errors=fold_checkpoint(tmp_path, "C")
+            fold_checkpoint(runs["rec"], FOLD), errors=error_stage_model(tmp_path, "C")
         )
 
 

@@ -191,8 +191,8 @@ def transcript_ids(trial: Any) -> np.ndarray:
 def evaluate(errors_run: Path, recognition_run: Path) -> dict[str, Any]:
     from surgact.data.features import modalities_for
     from surgact.experiment.run_folder import RunFolder
-    from surgact.runtime.error_stream import load_error_model
-    from surgact.runtime.run_folder import fold_checkpoint, run_header
+    from surgact.runtime.error_stream import error_stage_model
+    from surgact.runtime.run_folder import run_header
     from surgact.utils.registry import build_source
 
     err_folder, rec_folder = RunFolder(errors_run), RunFolder(recognition_run)
@@ -215,7 +215,7 @@ def evaluate(errors_run: Path, recognition_run: Path) -> dict[str, Any]:
         rec = rec_folder.read_fold(fold)
         if rec["held_out"] != fold or list(rec["fold"]["test"]) != list(record["fold"]["test"]):
             raise ConfigError(f"fold {fold}: the two runs test different trials")
-        graph, meta = load_error_model(fold_checkpoint(errors_run, fold))
+        graph, meta, _ = error_stage_model(errors_run, fold)
         classes = (
             [int(c) for c in rec["classes"]] if "classes" in rec else config["data"]["classes"]
         )

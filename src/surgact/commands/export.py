@@ -38,8 +38,10 @@ def export_run(
     ``meta.json`` (normalizers, features, windows) and the parity of the written files against
     eager. Existing files are not replaced unless ``overwrite``. ``errors_run``: a
     ``model=errors_online`` run whose fold's error detector is written beside (``errors.*``, the
-    step the stream runs: a window, or a bounded recognizer's block). A bounded-future offline
-    recognizer: :func:`export_bounded`."""
+    step the stream runs: a window, or a bounded recognizer's block); an errors_hgb online run's
+    classifier is not exportable (scikit-learn): the graphs are written without it and
+    ``meta.json``'s ``errors`` says so and what the stream needs beside (its file, scaler,
+    gestures and push window). A bounded-future offline recognizer: :func:`export_bounded`."""
     from surgact.data.features import INFERRED_CONTEXT_PART
     from surgact.runtime.bounded_stream import checkpoint_future
     from surgact.runtime.pipeline import StreamingPipeline
@@ -171,10 +173,10 @@ def export_bounded(
         )
     with _no_leftovers(out, names):
         report = _export_step(step, meta, path)
+        stage = None if errors is None else errors.errors
         if errors is not None:
-            stage = errors.errors
-            assert stage is not None
             report["meta"]["errors"] = errors.describe()["errors"]
+        if errors is not None and stage is not None and stage.graph is not None:
             report["parity"]["errors"] = export_stateful(
                 stage.graph, errors.in_dim, err_path, stage.frames
             )
@@ -276,7 +278,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", required=True, help="folder for the exported files")
     parser.add_argument("--overwrite", action="store_true", help="replace files already there")
     parser.add_argument(
-        "--errors-run", default=None, help="a model=errors_online run: export its detector too"
+        "--errors-run",
+        default=None,
+        help="a model=errors_online run: export its detector too (an errors_hgb online "
+        "run's classifier stays in its run folder: not exportable)",
     )
     args = parser.parse_args(argv)
     from surgact.config import require_extra
@@ -296,6 +301,9 @@ def main(argv: list[str] | None = None) -> int:
             if worst > PARITY_TOLERANCE:
                 failed.append(f"{name} ({backend})")
     print(f"wrote {', '.join(report['files'])} and meta.json to {args.out}")
+    stage = (report["meta"].get("errors") or {}).get("stage")
+    if stage:  # errors_hgb: not exported, run beside
+        print(f"{stage}; meta.json's errors has its scaler, gestures and window")
     if failed:
         print(f"parity above {PARITY_TOLERANCE:g}: {', '.join(failed)}")
     return 1 if failed else 0

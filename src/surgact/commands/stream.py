@@ -145,13 +145,13 @@ def error_agreement(
 ) -> dict[str, Any]:
     """Streamed error probabilities vs one causal pass over the replayed frames with the
     streamed gestures; frames at or above the errors run's alarm threshold."""
-    from surgact.runtime.error_stream import alarm_threshold_of, recording_probabilities
+    from surgact.runtime.error_stream import alarm_threshold_of
 
     done = [*results, *([tail] if tail is not None else [])]
     streamed = np.concatenate([r.error_probs for r in done])
     ids = np.concatenate([r.gesture_ids for r in done])
     raw = features[: len(ids)]
-    offline = recording_probabilities(pipe.errors.graph, pipe.errors.meta, raw, ids)
+    offline = pipe.errors.recording(raw, ids)
     alarm = alarm_threshold_of(pipe.checkpoints["errors"], str(pipe.errors.meta["held_out"]))
     return {
         "frames": int(len(streamed)),

@@ -84,6 +84,13 @@ def frames_summary(frames: np.ndarray) -> np.ndarray:
     return np.concatenate([*stats, [len(f) / FPS]]).astype(np.float32)
 
 
+def summary_inputs(summaries: np.ndarray, heads: np.ndarray, n_heads: int) -> np.ndarray:
+    """The errors_hgb classifier's inputs ``[N, 6D + 1 + n_heads]``: each row of
+    :func:`frames_summary` ``[N, 6D + 1]`` then the one-hot of its gesture's head ``[N]``."""
+    onehot = (np.asarray(heads)[:, None] == np.arange(n_heads)[None]).astype(np.float32)
+    return np.concatenate([summaries, onehot], axis=1)
+
+
 def summary_features(segment: Segment) -> np.ndarray:
     """:func:`frames_summary` of a whole segment (its duration: the label's frames)."""
     return frames_summary(segment.frames)

@@ -14,6 +14,16 @@ the graph reads fixed input and state buffers of the step's size (a
 :class:`~surgact.runtime.state.StateRunner`), filled in place. The time since the
 gesture began is counted from the recognized gestures, across steps, as the training counted
 it from the transcript's.
+
+:class:`HGBErrorStage` is the same stage for a ``model=errors_hgb`` online fold: the fold's
+fitted scikit-learn classifier (no graph: it runs in numpy / scikit-learn, outside
+``torch.export`` and ONNX), applied as the offline run applied it
+(:func:`surgact.experiment.tasks.errors.hgb_push_traces`): at every stream frame ending a
+window of ``online_window`` frames, the summary (:func:`~surgact.data.error_segments.
+frames_summary`) of the current recognized gesture's frames so far (a run of one gesture id;
+a new id restarts it) through the classifier; the value held until the next push, 0 from a
+gesture's first frame to its first push and on frames of a gesture without a head.
+:func:`error_stage_model` finds either kind in an errors run's fold.
 """
 
 from __future__ import annotations
@@ -25,6 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from surgact.data.error_segments import frames_summary, summary_inputs
 from surgact.data.trial import FPS
 from surgact.errors import ConfigError
 from surgact.runtime.graphs import ErrorGraph
@@ -110,6 +121,10 @@ class ErrorStage:
         self._fill(raw, ids, self._x[0], self._g[0], self._e[0])
         return self._runner()[0][0]
 
+    def recording(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """What the stream gives for a whole recording, in one pass (the state untouched)."""
+        return recording_probabilities(self.graph, self.meta, raw, ids)
+
     def tail_probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """Probabilities of a window stream's tail (the fewer than ``frames`` frames after the
         last window), from the carried state (eager: the static graph takes full steps)."""
@@ -121,6 +136,98 @@ class ErrorStage:
         with torch.inference_mode():
             prob = self.graph(*map(torch.from_numpy, (x, g, e)), *state)[0]
         return prob[0].numpy().copy()
+
+
+class HGBErrorStage:
+    """An errors_hgb online fold as the stream's error stage: raw frames and recognized gesture
+    ids of each step in (any number of frames), P(current gesture erroneous) per frame out;
+    the classifier is called at the window pushes inside the step."""
+
+    graph = None  # no graph to export: the classifier runs in scikit-learn
+
+    def __init__(
+        self, classifier: Any, meta: Mapping[str, Any], parts: Sequence[str], frames: int
+    ) -> None:
+        own = [str(p) for p in meta["features"]]
+        if own != [str(p) for p in parts]:
+            raise ConfigError(
+                f"error model features {own} vs the stream's {list(parts)}: train the error "
+                "detector on the recognizer's features"
+            )
+        self.classifier, self.meta = classifier, dict(meta)
+        self.window = int(meta["online_window"])
+        self.frames = int(frames)  # frames per call of the stream (a window, or a block)
+        self.mean = np.asarray(meta["scaler_mean"], np.float64)
+        self.scale = np.asarray(meta["scaler_scale"], np.float64)
+        self.heads = gesture_heads(meta)
+        self.n_heads = len(meta["gestures"])
+        self._x = np.zeros((self.frames, len(self.mean)), np.float32)
+        self._out = np.zeros(self.frames, np.float32)
+        self._gesture = np.zeros((max(self.window, 64), len(self.mean)), np.float32)
+        self.reset()
+
+    def reset(self) -> None:
+        """A new recording: no frame seen, no gesture running."""
+        self._seen = 0  # stream frames seen
+        self._id, self._n, self._p = -1, 0, 0.0  # current gesture, its frames kept, its value
+
+    def _push(self, head: int) -> float:
+        """P(erroneous) of the current gesture from its frames so far."""
+        x = frames_summary(self._gesture[: self._n])[None]
+        return float(self.classifier.predict_proba(summary_inputs(x, [head], self.n_heads))[0, 1])
+
+    def probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """``[n]`` probabilities of one step's ``n`` frames (raw ``[n, D]``, gesture ids
+        ``[n]``); the array is reused by the next call of the stream's step length."""
+        n = len(ids)
+        x = self._x[:n] if n <= self.frames else np.zeros((n, len(self.mean)), np.float32)
+        out = self._out[:n] if n <= self.frames else np.zeros(n, np.float32)
+        np.subtract(raw, self.mean, out=x)  # as StandardScaler.transform of float32 frames
+        np.divide(x, self.scale, out=x)
+        for i, gid in enumerate(ids.tolist()):
+            if gid != self._id:
+                self._id, self._n, self._p = gid, 0, 0.0
+            head = int(self.heads[gid]) if gid >= 0 else -1
+            if head >= 0:
+                if self._n == len(self._gesture):  # a long gesture: the buffer doubles
+                    self._gesture = np.concatenate([self._gesture, np.zeros_like(self._gesture)])
+                self._gesture[self._n] = x[i]
+                self._n += 1
+                if (self._seen + 1) % self.window == 0:
+                    self._p = self._push(head)
+            self._seen += 1
+            out[i] = self._p
+        return out
+
+    def tail_probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """A window stream's tail (the frames after the last window): as any step."""
+        return self.probabilities(raw, ids).copy()
+
+    def recording(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
+        """What the stream gives for a whole recording, in one pass (a fresh stage's)."""
+        stage = HGBErrorStage(self.classifier, self.meta, self.meta["features"], len(ids))
+        return stage.probabilities(np.asarray(raw, np.float32), np.asarray(ids, np.int64)).copy()
+
+
+def error_stage_model(run_dir: str | Path, fold: str) -> tuple[Any, dict[str, Any], Path]:
+    """The error detector of fold ``fold`` of an errors run: an online error graph
+    (``model=errors_online``) or a fitted classifier (``model=errors_hgb`` online), its meta
+    and the file it came from; one line naming the file when the fold has neither."""
+    from surgact.experiment.hgb_store import hgb_paths, load_hgb
+    from surgact.runtime.run_folder import fold_checkpoint
+
+    model_path, meta_path = hgb_paths(run_dir, fold)
+    if meta_path.is_file() or model_path.is_file():
+        classifier, meta = load_hgb(run_dir, fold)
+        return classifier, meta, model_path
+    path = fold_checkpoint(run_dir, fold)
+    if not path.is_file():
+        raise ConfigError(
+            f"--errors-run {run_dir}: fold {fold} has no error detector (neither {path} nor "
+            f"{model_path}); use a model=errors_online or errors_hgb online run with that fold"
+        )
+    graph, meta = load_error_model(path)
+    return graph, meta, path
 
 
 def frames_in_gesture(ids: np.ndarray, last_id: int = -1, run: int = 0) -> list[int]:
@@ -138,10 +245,13 @@ def frames_in_gesture(ids: np.ndarray, last_id: int = -1, run: int = 0) -> list[
 
 
 def recording_probabilities(
-    graph: ErrorGraph, meta: Mapping[str, Any], raw: np.ndarray, ids: np.ndarray
+    graph: ErrorGraph | Any, meta: Mapping[str, Any], raw: np.ndarray, ids: np.ndarray
 ) -> np.ndarray:
     """P(current gesture erroneous) ``[T]`` of a whole recording (raw frames ``[T, D]``, gesture
-    ids ``[T]``) in one causal pass: what the stream gives step by step."""
+    ids ``[T]``) in one causal pass: what the stream gives step by step (``graph``: an online
+    error graph, or an errors_hgb fold's classifier)."""
+    if not isinstance(graph, ErrorGraph):
+        return HGBErrorStage(graph, meta, meta["features"], len(ids)).recording(raw, ids)
     mean = np.asarray(meta["scaler_mean"], np.float32)
     scale = np.asarray(meta["scaler_scale"], np.float32)
     ids = np.asarray(ids, np.int64)
@@ -158,31 +268,22 @@ def recording_probabilities(
 
 def alarm_threshold_of(checkpoint: str | Path, fold: str) -> float | None:
     """The alarm threshold fold ``fold`` of an errors run chose on its training users (the
-    ``thresholds.alarm`` of the fold record beside ``checkpoint``), None without one."""
+    ``thresholds.alarm`` of the fold record of the ``fold_<fold>`` folder ``checkpoint`` is
+    in: its best.ckpt, or its errors_hgb model), None without one."""
     from surgact.experiment.run_folder import RunFolder
 
-    folds = RunFolder.of_folds(Path(checkpoint).parents[2])
+    fold_dir = next(p for p in Path(checkpoint).parents if p.name == f"fold_{fold}")
+    folds = RunFolder.of_folds(fold_dir.parent)
     if not folds.fold_record(fold).is_file():
         return None
     alarm = (folds.read_fold(fold).get("thresholds") or {}).get("alarm")
     return None if alarm is None else float(alarm)
 
 
-def error_models(run_dir: str | Path, folds: Sequence[str]) -> list[tuple[ErrorGraph, dict]]:
-    """The error detectors of ``folds`` of a ``model=errors_online`` run (one line when a fold
-    has none)."""
-    from surgact.runtime.run_folder import fold_checkpoint
-
-    out = []
-    for fold in folds:
-        path = fold_checkpoint(run_dir, fold)
-        if not path.is_file():
-            raise ConfigError(
-                f"--errors-run {run_dir}: no checkpoint of fold {fold} ({path}); the errors run "
-                "needs the folds the recognizer uses"
-            )
-        out.append(load_error_model(path))
-    return out
+def error_models(run_dir: str | Path, folds: Sequence[str]) -> list[tuple[Any, dict]]:
+    """The error detectors of ``folds`` of a ``model=errors_online`` or errors_hgb online run
+    (:func:`error_stage_model`; one line when a fold has none)."""
+    return [error_stage_model(run_dir, fold)[:2] for fold in folds]
 
 
 def kinematic_frames(meta: Mapping[str, Any], kinematics: np.ndarray, source: str) -> np.ndarray:

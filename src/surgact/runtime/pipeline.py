@@ -58,7 +58,7 @@ from surgact.data.features import GESTURE_PART, KINEMATIC_PARTS, KINEMATIC_WIDTH
 from surgact.errors import ConfigError
 from surgact.runtime.backends import bind, check_device, example_inputs
 from surgact.runtime.bounded_stream import BlockRunner, BoundedFutureStep
-from surgact.runtime.error_stream import ErrorStage, load_error_model
+from surgact.runtime.error_stream import ErrorStage, HGBErrorStage, error_stage_model
 from surgact.runtime.frame_inputs import FrameInputs
 from surgact.runtime.graphs import ErrorGraph, PipelineGraph, PredictionGraph, RecognitionGraph
 from surgact.runtime.run_folder import (
@@ -67,6 +67,12 @@ from surgact.runtime.run_folder import (
     load_prediction,
     load_recognition,
     recognition_checkpoint_of,
+)
+
+# What a deployment runs for an errors_hgb online fold (said by describe() and export).
+HGB_STAGE_NOTE = (
+    "errors_hgb: the fold's fitted scikit-learn classifier (errors_hgb.skops), run in Python "
+    "beside the graphs at each window push; not exportable to torch.export / ONNX"
 )
 
 
@@ -103,12 +109,13 @@ class StreamingPipeline:
         backend: str = "eager",
         threads: int | None = 1,
         device: str | None = None,
-        errors: ErrorGraph | None = None,
+        errors: ErrorGraph | Any | None = None,
         err_meta: Mapping[str, Any] | None = None,
     ) -> None:
         """``device``: where the graphs run (None: the CPU, buffers read in place; ``cuda`` with
         ``backend=eager`` and window models; a bounded-future recognizer runs on the CPU).
-        ``errors``, ``err_meta``: an online error detector and its meta (trained on the
+        ``errors``, ``err_meta``: an online error detector (a ``model=errors_online`` graph, or
+        an errors_hgb online fold's fitted classifier) and its meta (trained on the
         recognizer's features)."""
         self.device = check_device(device, backend)
         if self.device.type != "cpu" and isinstance(recognition, BoundedFutureStep):
@@ -170,9 +177,12 @@ class StreamingPipeline:
             self._run = BlockRunner(recognition, backend, D)
         else:
             self._run = bind(recognition, backend, (self._x,), device)
-        self.errors = (  # one call per recognition step: a window, or a bounded block
-            None if errors is None else ErrorStage(errors, err_meta, self.parts, self.step, backend)
-        )
+        # one call per recognition step: a window, or a bounded block
+        self.errors: ErrorStage | HGBErrorStage | None = None
+        if isinstance(errors, ErrorGraph):
+            self.errors = ErrorStage(errors, err_meta, self.parts, self.step, backend)
+        elif errors is not None:
+            self.errors = HGBErrorStage(errors, err_meta, self.parts, self.step)
         self.reset()
 
     # ----- construction ---------------------------------------------------------------------
@@ -184,11 +194,13 @@ class StreamingPipeline:
         backend: str = "eager",
         threads: int | None = 1,
         device: str | None = None,
-        errors: str | Path | None = None,
+        errors: tuple[Any, Mapping[str, Any], Path] | None = None,
     ) -> StreamingPipeline:
+        """``errors``: an error detector, its meta and its file
+        (:func:`~surgact.runtime.error_stream.error_stage_model`)."""
         rec, rec_meta = load_recognition(recognition)
         pred, pred_meta = load_prediction(prediction) if prediction else (None, None)
-        err, err_meta = load_error_model(errors) if errors else (None, None)
+        err, err_meta, err_path = errors if errors else (None, None, None)
         if err_meta is not None and err_meta.get("held_out") != rec_meta.get("held_out"):
             raise ConfigError(
                 f"error detector of fold {err_meta.get('held_out')}, recognizer of fold "
@@ -208,8 +220,8 @@ class StreamingPipeline:
         pipe.checkpoints = {"recognition": Path(recognition)}
         if prediction:
             pipe.checkpoints["prediction"] = Path(prediction)
-        if errors:
-            pipe.checkpoints["errors"] = Path(errors)
+        if err_path is not None:
+            pipe.checkpoints["errors"] = Path(err_path)
         return pipe
 
     @classmethod
@@ -227,13 +239,9 @@ class StreamingPipeline:
         """Load fold ``fold`` of a recognition run, or of a prediction run together with its
         recognition checkpoint (``recognition_run`` overrides where that one is looked for).
         ``prediction=False`` streams recognition only; ``errors_run``: a ``model=errors_online``
-        run whose fold ``fold`` detects errors beside."""
+        or errors_hgb online run whose fold ``fold`` detects errors beside."""
         run_dir = Path(run_dir)
-        errors = None
-        if errors_run is not None:
-            errors = fold_checkpoint(errors_run, fold)
-            if not errors.is_file():
-                raise ConfigError(f"{errors}: no checkpoint (did fold {fold} of this run finish?)")
+        errors = None if errors_run is None else error_stage_model(errors_run, fold)
         path = fold_checkpoint(run_dir, fold)
         if not path.is_file():
             raise ConfigError(f"{path}: no checkpoint (did fold {fold} of this run finish?)")
@@ -488,7 +496,7 @@ class StreamingPipeline:
             out["prediction"] = self.prediction
         if self.pipeline is not None:
             out["pipeline"] = self.pipeline
-        if self.errors is not None:
+        if isinstance(self.errors, ErrorStage):  # the errors_hgb stage has no graph
             out["errors"] = self.errors.graph
         return out
 
@@ -517,4 +525,8 @@ class StreamingPipeline:
             keys_e = ("features", "held_out", "gestures", "scaler_mean", "scaler_scale")
             info["errors"] = {k: self.errors.meta.get(k) for k in keys_e}
             info["errors"]["frames"] = self.errors.frames  # per call: a window, or a block
+            if isinstance(self.errors, HGBErrorStage):
+                info["errors"]["stage"] = HGB_STAGE_NOTE
+                info["errors"]["online_window"] = self.errors.window
+                info["errors"]["file"] = str(self.checkpoints.get("errors", ""))
         return info

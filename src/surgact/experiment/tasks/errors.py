@@ -27,7 +27,13 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from threadpoolctl import threadpool_limits
 
-from surgact.data.error_segments import ErrorDataModule, ErrorTrial, Segment, frames_summary
+from surgact.data.error_segments import (
+    ErrorDataModule,
+    ErrorTrial,
+    Segment,
+    frames_summary,
+    summary_inputs,
+)
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 from surgact.experiment.hgb_store import save_hgb
@@ -131,8 +137,8 @@ def prior_probabilities(dm: ErrorDataModule, split: str) -> np.ndarray:
 
 def _hgb_inputs(dm: ErrorDataModule, split: str) -> np.ndarray:
     x, gestures, _ = dm.summaries(split)
-    onehot = (gestures[:, None] == np.array(dm.gestures)[None]).astype(np.float32)
-    return np.concatenate([x, onehot], axis=1)
+    index = {g: i for i, g in enumerate(dm.gestures)}
+    return summary_inputs(x, np.array([index[g] for g in gestures]), len(dm.gestures))
 
 
 def _fit_hgb(cfg: DictConfig, classifier: DictConfig, dm: ErrorDataModule) -> Any:
@@ -167,7 +173,6 @@ def hgb_push_traces(
     segment's frames up to it (:func:`frames_summary`, as the whole segment's at its end),
     the value held until the next push; 0 before the first push of the segment."""
     traces = []
-    onehot = np.eye(len(dm.gestures), dtype=np.float32)
     index = {g: i for i, g in enumerate(dm.gestures)}
     with threadpool_limits(limits=cfg.get("threads") or None):
         for s in dm.segments[split]:
@@ -175,8 +180,8 @@ def hgb_push_traces(
             ends = push_frames(s, window)
             if ends:
                 x = np.stack([frames_summary(s.frames[:k]) for k in ends])
-                g = np.repeat(onehot[index[s.label.gesture]][None], len(ends), axis=0)
-                prob = clf.predict_proba(np.concatenate([x, g], axis=1))[:, 1]
+                heads = np.full(len(ends), index[s.label.gesture])
+                prob = clf.predict_proba(summary_inputs(x, heads, len(dm.gestures)))[:, 1]
                 for k, p in zip(ends, prob, strict=True):
                     trace[k - 1 :] = p
             traces.append(trace)
