@@ -162,7 +162,8 @@ class HGBErrorStage:
         self.heads = gesture_heads(meta)
         self.n_heads = len(meta["gestures"])
         self._x = np.zeros((self.frames, len(self.mean)), np.float32)
-        self._out = np.zeros(self.frames, np.float32)
+        self._out = np.zeros(self.frames, np.float64)  # as the offline traces (ties at the
+        # alarm threshold, one float64 step above a probability, stay ties)
         self._gesture = np.zeros((max(self.window, 64), len(self.mean)), np.float32)
         self.reset()
 
@@ -181,7 +182,7 @@ class HGBErrorStage:
         ``[n]``); the array is reused by the next call of the stream's step length."""
         n = len(ids)
         x = self._x[:n] if n <= self.frames else np.zeros((n, len(self.mean)), np.float32)
-        out = self._out[:n] if n <= self.frames else np.zeros(n, np.float32)
+        out = self._out[:n] if n <= self.frames else np.zeros(n, np.float64)
         np.subtract(raw, self.mean, out=x)  # as StandardScaler.transform of float32 frames
         np.divide(x, self.scale, out=x)
         for i, gid in enumerate(ids.tolist()):

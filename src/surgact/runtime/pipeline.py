@@ -143,7 +143,7 @@ class StreamingPipeline:
         if self.bounded:
             self.step = recognition.frame_step
             self._ring_labels = np.zeros(ring, dtype=np.int64)  # labels by frame, as _raw
-            self._ring_probs = np.zeros(ring, dtype=np.float32)  # P(erroneous) by frame
+            self._ring_probs = np.zeros(ring, dtype=np.float64)  # P(erroneous) by frame
             self._block_ids = np.zeros(self.step, dtype=np.int64)  # a block's gesture ids
         if W % self.step:
             raise ConfigError(f"recognition step of {self.step} frames in a {W}-frame window")
