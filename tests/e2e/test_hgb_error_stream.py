@@ -179,3 +179,13 @@ def test_bad_errors_runs_are_one_line_naming_the_file(
     model.write_bytes(b"not a skops file")
     with pytest.raises(ConfigError, match=rf"{model}: not a readable skops file"):
         error_stage_model(other, FOLD)
+
+
+def test_bench_times_one_hgb_push_beside_the_pipelines(runs: dict[str, Path]) -> None:
+    from surgact.commands.bench.errors import HGB_GESTURES, rows
+
+    out = rows(str(runs["rec"]), str(runs["err"]), FOLD, "eager", 3)
+    names = [r["pipeline"] for r in out]
+    assert names[:2] == ["recognition", "recognition + errors"]
+    assert names[3:] == [f"one errors_hgb push ({n}-frame gesture)" for n in HGB_GESTURES]
+    assert all(r["p50_ms"] > 0 for r in out[3:])

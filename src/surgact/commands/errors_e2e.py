@@ -1,5 +1,6 @@
 """End-to-end online error detection: the gestures a fold's real-time recognizer recognized, not
-the transcript's, drive the fold's online error detector.
+the transcript's, drive the fold's online error detector (``model=errors_online``, or an
+errors_hgb online run's classifier at each window push).
 
     python -m surgact.commands.errors_e2e --errors-run ERR --recognition-run REC --out FILE.json
 
@@ -39,11 +40,11 @@ from surgact.errors import ConfigError
 
 
 def fold_thresholds(record: dict[str, Any]) -> tuple[float, float]:
-    """The decision and alarm thresholds of an errors_online fold record (chosen on its
+    """The decision and alarm thresholds of an online errors fold record (chosen on its
     training users' trials: the record says where)."""
     thresholds = record.get("thresholds") or {}
     if "alarm" not in thresholds or "training users" not in str(thresholds.get("chosen_on")):
-        raise ConfigError("not an errors_online fold record with training-user thresholds")
+        raise ConfigError("not an online errors fold record with training-user thresholds")
     return float(thresholds["decision"]), float(thresholds["alarm"])
 
 
@@ -263,7 +264,9 @@ def pooled_alarms(segments: list[dict[str, Any]]) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="errors_e2e", description=__doc__.split("\n")[0])
-    parser.add_argument("--errors-run", required=True, help="a model=errors_online run")
+    parser.add_argument(
+        "--errors-run", required=True, help="a model=errors_online or errors_hgb online run"
+    )
     parser.add_argument("--recognition-run", required=True, help="a causal recognition run")
     parser.add_argument("--out", required=True, help="the report (JSON)")
     args = parser.parse_args(argv)

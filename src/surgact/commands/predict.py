@@ -14,9 +14,10 @@ fold's, ``--fold U``) through the online decoder the run's folds chose (``model.
 ``--raw``: their argmax, undecoded (also a run without a decoder). A run with inferred
 context (``ci``) infers it with each fold's own context model; a run that reads the annotated
 COMPASS context (``c``) or video features is refused in one line. ``--errors-run``: a
-``model=errors_online`` run of the same folds detects executional errors from the recognized
-gestures: P(the current gesture is erroneous) at every frame (the fold detectors' mean with
-``--ensemble``) goes into the CSV as column ``error`` and onto the timeline as a band.
+``model=errors_online`` run (or errors_hgb online run) of the same folds detects executional
+errors from the recognized gestures: P(the current gesture is erroneous) at every frame (the
+fold detectors' mean with ``--ensemble``) goes into the CSV as column ``error`` and onto the
+timeline as a band.
 """
 
 from __future__ import annotations
@@ -235,7 +236,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--errors-run",
         default=None,
-        help="a model=errors_online run of the same folds: an error column and band",
+        help="a model=errors_online or errors_hgb online run of the same folds: an error column "
+        "and band",
     )
     args = parser.parse_args(argv)
     from surgact.experiment.identity import model_label

@@ -7,7 +7,8 @@ The trial is loaded through the run's own data config (its data hash must still 
 frame by frame into a ``surgact.runtime.pipeline.StreamingPipeline`` and flushed; the per-window
 latency and the agreement of the streamed gestures (and, for a prediction run, future gestures and
 positions) with the fold JSONs' stitched offline predictions are printed (``--out``: JSON).
-``--errors-run``: a ``model=errors_online`` run whose fold detects errors beside; the streamed
+``--errors-run``: a ``model=errors_online`` run (or an errors_hgb online run: its fold's
+scikit-learn classifier at each window push) whose fold detects errors beside; the streamed
 error probabilities are compared with one causal pass over the whole trial (the same gestures),
 and the frames at or above the fold's alarm threshold are counted.
 """
@@ -205,7 +206,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--realtime", action="store_true", help="pace the frames at 30 Hz")
     parser.add_argument("--recognition-run", default=None, help="recognition run to pair with")
     parser.add_argument(
-        "--errors-run", default=None, help="a model=errors_online run: detect errors beside"
+        "--errors-run",
+        default=None,
+        help="a model=errors_online or errors_hgb online run: detect errors beside",
     )
     parser.add_argument("--threads", type=count_arg(1, MAX_THREADS), default=1)
     parser.add_argument(

@@ -172,8 +172,9 @@ class HGBErrorStage:
         self._seen = 0  # stream frames seen
         self._id, self._n, self._p = -1, 0, 0.0  # current gesture, its frames kept, its value
 
-    def _push(self, head: int) -> float:
-        """P(erroneous) of the current gesture from its frames so far."""
+    def gesture_probability(self, head: int) -> float:
+        """P(erroneous) of the current gesture (head ``head``) from its frames so far: one
+        push's work (the summary, then the classifier)."""
         x = frames_summary(self._gesture[: self._n])[None]
         return float(self.classifier.predict_proba(summary_inputs(x, [head], self.n_heads))[0, 1])
 
@@ -195,7 +196,7 @@ class HGBErrorStage:
                 self._gesture[self._n] = x[i]
                 self._n += 1
                 if (self._seen + 1) % self.window == 0:
-                    self._p = self._push(head)
+                    self._p = self.gesture_probability(head)
             self._seen += 1
             out[i] = self._p
         return out

@@ -7,9 +7,11 @@ Per backend, the same recognition run's pipeline without and with the fold's err
 machine's load hits both alike): wall-clock and CPU-time percentiles of the pushes that return
 a window, of the other pushes that run a recognition step (a bounded recognizer's block: the
 detector runs on each block whose labels come out, a window recognizer's on each window), and
-of all pushes; then the detector's step alone (a window's frames, or a block's). Prints a row per
-measurement; ``--out`` writes them as JSON with the machine (CPU, load average, versions,
-commit).
+of all pushes; then the detector's step alone (a window's frames, or a block's). An errors_hgb
+online run's stage (the classifier at each window push, ``surgact.runtime.error_stream``) is
+also timed on one push alone, with a gesture of :data:`HGB_GESTURES` frames so far (its cost
+grows with the gesture: the summary reads all its frames). Prints a row per measurement;
+``--out`` writes them as JSON with the machine (CPU, load average, versions, commit).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from surgact.config import MAX_TIMED_WINDOWS, count_arg
 from surgact.runtime.backend_names import BACKENDS
 
 KEYS = ("every", "window", "cpu", "step")
+HGB_GESTURES = (30, 90, 300)  # frames of the gesture so far at a timed errors_hgb push
 
 
 def _push_times(pipe: Any, frames: np.ndarray) -> tuple[list[float], ...]:
@@ -84,6 +87,32 @@ def rows(run: str, errors_run: str, fold: str, backend: str, n_windows: int) -> 
     on = "a block" if with_errors.bounded else "a window"
     name = f"the error stage on {on} ({stage.frames} frames)"
     out.append({"backend": backend, "pipeline": name, "frames": stage.frames, **alone})
+    if stage.graph is None:  # an errors_hgb online stage
+        out += hgb_push_rows(stage, mean, scale, int(plain.classes[0]), backend, n_windows)
+    return out
+
+
+def hgb_push_rows(
+    stage: Any,
+    mean: np.ndarray,
+    scale: np.ndarray,
+    gesture: int,
+    backend: str,
+    n_runs: int,
+) -> list[dict]:
+    """One errors_hgb push alone (summary + classifier), a gesture of each of
+    :data:`HGB_GESTURES` frames held."""
+    from surgact.utils.latency import timed
+
+    rng, out = np.random.default_rng(1), []
+    head = int(stage.heads[gesture])
+    for frames in HGB_GESTURES:
+        stage.reset()
+        raw = mean + scale * rng.standard_normal((frames, len(mean)), np.float32)
+        stage.probabilities(raw, np.full(frames, gesture, np.int64))
+        alone = timed(lambda: stage.gesture_probability(head), n_runs=max(n_runs, 50))
+        name = f"one errors_hgb push ({frames}-frame gesture)"
+        out.append({"backend": backend, "pipeline": name, "frames": frames, **alone})
     return out
 
 
@@ -92,7 +121,9 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m surgact.commands.bench.errors", description=__doc__.split("\n")[0]
     )
     parser.add_argument("--run", required=True, help="a recognition run (the stream's recognizer)")
-    parser.add_argument("--errors-run", required=True, help="a model=errors_online run")
+    parser.add_argument(
+        "--errors-run", required=True, help="a model=errors_online or errors_hgb online run"
+    )
     parser.add_argument("--fold", required=True)
     parser.add_argument("--backends", default="eager,onnx", help=f"comma list of {BACKENDS}")
     parser.add_argument(
