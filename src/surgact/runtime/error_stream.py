@@ -146,8 +146,19 @@ class HGBErrorStage:
     graph = None  # no graph to export: the classifier runs in scikit-learn
 
     def __init__(
-        self, classifier: Any, meta: Mapping[str, Any], parts: Sequence[str], frames: int
+        self,
+        classifier: Any,
+        meta: Mapping[str, Any],
+        parts: Sequence[str],
+        frames: int,
+        threads: int | None = None,
     ) -> None:
+        """``threads``: OpenMP threads of the classifier, set for the process (as the pipeline
+        sets torch's; one call per push predicts one row, where threads only add overhead)."""
+        if threads:
+            from threadpoolctl import threadpool_limits
+
+            threadpool_limits(limits=int(threads), user_api="openmp")
         own = [str(p) for p in meta["features"]]
         if own != [str(p) for p in parts]:
             raise ConfigError(

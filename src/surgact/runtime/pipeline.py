@@ -182,7 +182,7 @@ class StreamingPipeline:
         if isinstance(errors, ErrorGraph):
             self.errors = ErrorStage(errors, err_meta, self.parts, self.step, backend)
         elif errors is not None:
-            self.errors = HGBErrorStage(errors, err_meta, self.parts, self.step)
+            self.errors = HGBErrorStage(errors, err_meta, self.parts, self.step, threads)
         self.reset()
 
     # ----- construction ---------------------------------------------------------------------
