@@ -164,6 +164,7 @@ def _flip_test_user(trials, user: str):
     return out
 
 
+@pytest.mark.slow  # errors_hgb fits its classifier
 @pytest.mark.parametrize("model", ["errors_prior", "errors_hgb"])
 def test_baseline_thresholds_ignore_the_test_user(trials, tmp_path: Path, model: str) -> None:
     cfg = compose_cfg(
