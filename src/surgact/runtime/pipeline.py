@@ -36,7 +36,9 @@ recognizer over each block, when its labels come out (``lag`` frames after it, n
 past the newest pushed), into a ring beside the labels', from which the returned window (and
 the tail) reads its frames' probabilities; ``flush`` gives the tail's. After every push,
 :attr:`StreamingPipeline.newest_error` is the newest frame's probability that is out: an alarm
-can fire each block (0.2 s at ``frame_step`` 6), not only each window.
+can fire each block (0.2 s at ``frame_step`` 6), not only each window. An errors_hgb online
+fold (:class:`~surgact.runtime.error_stream.HGBErrorStage`) is the same stage, run on the same
+steps: its classifier is called at each frame ending a window of its ``online_window`` frames.
 
 ``surgact stream --run DIR --fold B --trial Suturing_B001`` replays a recorded trial (see
 ``surgact.commands.stream``).
