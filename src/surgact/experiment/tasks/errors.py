@@ -28,9 +28,16 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from threadpoolctl import threadpool_limits
 
-from surgact.data.error_segments import ErrorDataModule, ErrorTrial, Segment, frames_summary
+from surgact.data.error_segments import (
+    ErrorDataModule,
+    ErrorTrial,
+    Segment,
+    frames_summary,
+    summary_inputs,
+)
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
+from surgact.experiment.hgb_store import save_hgb
 from surgact.experiment.identity import MODEL_CLASSES
 from surgact.experiment.tasks.common import (
     build_loggers,
@@ -133,8 +140,8 @@ def prior_probabilities(dm: ErrorDataModule, split: str) -> np.ndarray:
 
 def _hgb_inputs(dm: ErrorDataModule, split: str) -> np.ndarray:
     x, gestures, _ = dm.summaries(split)
-    onehot = (gestures[:, None] == np.array(dm.gestures)[None]).astype(np.float32)
-    return np.concatenate([x, onehot], axis=1)
+    index = {g: i for i, g in enumerate(dm.gestures)}
+    return summary_inputs(x, np.array([index[g] for g in gestures]), len(dm.gestures))
 
 
 def _fit_hgb(cfg: DictConfig, classifier: DictConfig, dm: ErrorDataModule) -> Any:
@@ -200,7 +207,6 @@ def hgb_push_traces(
     segment's frames up to it (:func:`frames_summary`, as the whole segment's at its end),
     the value held until the next push; 0 before the first push of the segment."""
     traces = []
-    onehot = np.eye(len(dm.gestures), dtype=np.float32)
     index = {g: i for i, g in enumerate(dm.gestures)}
     with threadpool_limits(limits=cfg.get("threads") or None):
         for s in dm.segments[split]:
@@ -208,12 +214,18 @@ def hgb_push_traces(
             ends = push_frames(s, window)
             if ends:
                 x = np.stack([frames_summary(s.frames[:k]) for k in ends])
-                g = np.repeat(onehot[index[s.label.gesture]][None], len(ends), axis=0)
-                prob = clf.predict_proba(np.concatenate([x, g], axis=1))[:, 1]
+                heads = np.full(len(ends), index[s.label.gesture])
+                prob = clf.predict_proba(summary_inputs(x, heads, len(dm.gestures)))[:, 1]
                 for k, p in zip(ends, prob, strict=True):
                     trace[k - 1 :] = p
             traces.append(trace)
     return traces
+
+
+def window_of(cfg: DictConfig) -> int | None:
+    """errors_hgb's ``model.online_window`` (None: each segment judged whole)."""
+    window = cfg.model.get("online_window")
+    return int(window) if window else None
 
 
 def _run_baseline(cfg: DictConfig, dm: ErrorDataModule) -> tuple[dict[str, Any], Any]:
@@ -222,8 +234,8 @@ def _run_baseline(cfg: DictConfig, dm: ErrorDataModule) -> tuple[dict[str, Any],
     if name == PRIOR_MODEL:
         probs = {k: prior_probabilities(dm, k) for k in (choose, "test")}
         predict = None
-    elif cfg.model.get("online_window"):
-        return _run_hgb_online(cfg, dm, int(cfg.model.online_window))
+    elif window_of(cfg):
+        return _run_hgb_online(cfg, dm, window_of(cfg))
     elif cfg.model.get("threshold_on", "val") == "users":
         threshold, prob, predict = hgb_user_folds(cfg, cfg.model.classifier, dm)
         return {"threshold": threshold, "chosen_on": "users", "probs": prob}, predict
@@ -268,7 +280,8 @@ def _run_hgb_online(
     choose = choose_split(dm)
     chosen, test = (hgb_push_traces(cfg, clf, dm, k, window) for k in (choose, "test"))
     example = _hgb_inputs(dm, "test")[:1]
-    return _alarms(chosen, test, dm, choose, share), lambda: clf.predict_proba(example)
+    out = {**_alarms(chosen, test, dm, choose, share), "classifier": clf}
+    return out, lambda: clf.predict_proba(example)
 
 
 # ----- the segment network -----------------------------------------------------------------------
@@ -405,6 +418,9 @@ def run_fold(
         "modes": list(dm.modes),
         "segments": records,
     }
+    if "classifier" in out:  # errors_hgb online: the stream's error stage
+        meta = {**_meta(cfg, dm, data_hash), "model": name, "online_window": window_of(cfg)}
+        save_hgb(fold_dir, out["classifier"], meta)
     if "alarm_threshold" in out:
         result["max_false_alarms"] = float(OmegaConf.select(cfg, "model.max_false_alarms"))
     return result
