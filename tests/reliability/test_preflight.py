@@ -36,6 +36,26 @@ def test_three_problems_are_one_message_and_leave_no_folder(tmp_path: Path) -> N
     assert not root.exists()  # nothing claimed, no empty folder
 
 
+
+@pytest.mark.slow
+def test_a_name_keyed_model_schema_is_checked_by_train_py(tmp_path: Path) -> None:
+    """errors_hgb's settings have a schema registered by its module (no class is built): a
+    fresh ``python train.py`` refuses a bad one before any folder, not only a process that
+    happened to import that module first."""
+    root = tmp_path / "outputs"
+    proc = train_py(
+        "task=errors",
+        "model=errors_hgb",
+        "features=k14",
+        "model.max_false_alarms=2",
+        f"hydra.run.dir={root}",
+    )
+    lines = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    assert proc.returncode == 2 and lines == [
+        "error: model.max_false_alarms=2: must be <= 1.0"
+    ], proc.stderr[-2000:]
+    assert not root.exists()
+
 E2E = ["task=prediction", "features=k14_g", "task.gestures=recognized"]
 ERR_HGB = ["task=errors", "model=errors_hgb", "features=k14"]
 

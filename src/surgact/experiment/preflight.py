@@ -25,6 +25,7 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+import surgact.models.baselines  # noqa: F401  registers the name-keyed model schemas (errors_hgb, ...)
 from surgact.config import ConfigProblems, problems
 from surgact.errors import ConfigError, SurgactError, report
 

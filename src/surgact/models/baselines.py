@@ -2,7 +2,7 @@
 ``model=errors_hgb``, per gesture segment) and the per-frame one's choice of the number of
 boosting iterations on validation frames.
 
-scikit-learn is imported inside the functions (this module is imported with the fold loop, to
+scikit-learn is imported inside the functions (the preflight imports this module, to
 register the schema before any data is read).
 """
 
