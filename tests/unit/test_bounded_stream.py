@@ -150,15 +150,18 @@ def test_the_mask_is_needed_and_the_ring_starts_as_padding():
     np.testing.assert_array_equal(labels[0], whole_trial(net, x[:48]).argmax(-1).numpy())
 
 
-def test_the_ring_work_done_ahead_gives_the_same_labels():
+@pytest.mark.parametrize("backend", ["eager", "onnx"])
+def test_the_ring_work_done_ahead_gives_the_same_labels(backend):
     """``prepare`` (the pipeline's call on a push that completes no block: the last step's
-    inputs written, the next step's taps gathered) changes nothing, however often it runs."""
+    inputs written, the next step's taps gathered and summed) changes nothing, however often
+    it runs; the runner's two graphs (the tap sums, the rest of the step) give the step's
+    labels on every backend."""
     net = make_ensemble(12, 3, n_models=2)
     step = BoundedFutureStep(net)
     x = torch.randn(40, 5).numpy()
     labels = []
     for ahead in (0, 1, 3):
-        runner = BlockRunner(step, "eager", 5)
+        runner = BlockRunner(step, backend, 5)
         out = []
         for n in range(40 // 3):
             for _ in range(ahead):

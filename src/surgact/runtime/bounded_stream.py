@@ -149,14 +149,22 @@ class BoundedFutureStep(nn.Module):
         self.future_fold = [fold[i][None] if fold[i].any() else None for i in self.with_future]
 
     def forward(self, x: torch.Tensor, past: torch.Tensor, *rest: torch.Tensor):
+        return self.from_taps(x, self.tap_sums(past), *rest)
+
+    def tap_sums(self, past: torch.Tensor) -> torch.Tensor:
+        """Every layer's past conv taps ``[L, 1, (k-1) M C]`` -> their contribution (bias
+        included) ``[L, 1, M C]``: the part of a step that needs no frame of its block."""
+        return torch.baddbmm(self.tap_bias, past, self.tap_weight)
+
+    def from_taps(self, x: torch.Tensor, tap_sums: torch.Tensor, *rest: torch.Tensor):
+        """The step from the block and :meth:`tap_sums`' output (``forward`` less it)."""
         M, K = self.n_members, self.n_classes
         res_taps: Sequence[torch.Tensor] = ()
         keeps: Sequence[torch.Tensor] = ()
         if self.with_future:
             res, keep = rest
             res_taps, keeps = res.split(1), keep.split(1)
-        taps = torch.baddbmm(self.tap_bias, past, self.tap_weight)
-        taps = taps.reshape(len(self.layers), -1).split(1)  # [1, W] each
+        taps = tap_sums.reshape(len(self.layers), -1).split(1)  # [1, W] each
         rows = self.inputs(x.mean(dim=1, keepdim=True))[0]  # [1, F']
         new: list[torch.Tensor] = []
         logits = rows
@@ -296,24 +304,56 @@ def stream_trial(
     return torch.cat(out)[:length]
 
 
+class TapSums(nn.Module):
+    """:meth:`BoundedFutureStep.tap_sums` as a graph: ``past`` -> ``tap_sums``."""
+
+    input_names, output_names = ("past",), ("tap_sums",)
+
+    def __init__(self, step: BoundedFutureStep) -> None:
+        super().__init__()
+        self.step = step
+
+    def forward(self, past: torch.Tensor) -> tuple[torch.Tensor]:
+        return (self.step.tap_sums(past),)  # a tuple, as every graph's outputs
+
+
+class StepFromTaps(nn.Module):
+    """:meth:`BoundedFutureStep.from_taps` as a graph: the step's inputs with ``tap_sums`` in
+    place of ``past``, its outputs."""
+
+    def __init__(self, step: BoundedFutureStep) -> None:
+        super().__init__()
+        self.step = step
+        self.input_names = ("x", "tap_sums", *step.input_names[2:])
+        self.output_names = step.output_names
+
+    def forward(self, x: torch.Tensor, tap_sums: torch.Tensor, *rest: torch.Tensor):
+        return self.step.from_taps(x, tap_sums, *rest)
+
+
 class BlockRunner:
     """A :class:`BoundedFutureStep` over fixed buffers, for the streaming pipeline: the caller
     fills :attr:`x` (``[1, frame_step, F]``, normalized) with a block and calls the runner,
     which returns the classes ``[frame_step]`` of the block ``delay`` blocks earlier (None while
     fewer than ``delay + 1`` blocks came in); :meth:`finish` ends the trial and returns the
-    classes of the blocks still owed. The graph reads the :class:`BlockRing`'s buffers in place
+    classes of the blocks still owed. The graphs read the :class:`BlockRing`'s buffers in place
     (:func:`~surgact.runtime.backends.bind`: every backend, ONNX through I/O binding).
 
-    The ring's work around a step (writing the last step's inputs, gathering the next step's
-    taps: neither needs the block's frames) is :meth:`prepare`, which the pipeline calls on a
-    push that completes no block, so the push that does runs the graph only; a call finds it
-    done, or does it first."""
+    The work of a step that needs none of the block's frames (writing the last step's inputs
+    into the ring, gathering the next step's taps, and their contribution,
+    :meth:`BoundedFutureStep.tap_sums`: a graph of its own) is :meth:`prepare`, which the
+    pipeline calls on a push that completes no block, so the push that does runs the rest of
+    the step only (:meth:`BoundedFutureStep.from_taps`, the same arithmetic: the same outputs);
+    a call finds it done, or does it first."""
 
     def __init__(self, step: BoundedFutureStep, backend: str, in_dim: int) -> None:
         self.step = step
         self.ring = BlockRing(step, in_dim)
         self.x = self.ring.x
-        self._run = bind(step, backend, self.ring.feeds)
+        feeds = self.ring.feeds
+        self.tap_sums = np.zeros(tuple(step.tap_bias.shape), np.float32)  # [L, 1, M C]
+        self._sum = bind(TapSums(step), backend, (self.ring.past,))
+        self._run = bind(StepFromTaps(step), backend, (self.x, self.tap_sums, *feeds[2:]))
         self.reset()
 
     def reset(self) -> None:
@@ -332,6 +372,7 @@ class BlockRunner:
         key = (self.blocks if n is None else n, self.end)
         if self._gathered != key:
             self.ring.gather(*key)
+            np.copyto(self.tap_sums, self._sum()[0])
             self._gathered = key
 
     def _step(self, n: int) -> np.ndarray:
