@@ -93,22 +93,35 @@ class ErrorStage:
         self._last_id = -1  # gesture id of the last frame seen
         self._run = 0  # frames of that gesture before the next frame
 
-    def _fill(
-        self, raw: np.ndarray, ids: np.ndarray, x: np.ndarray, g: np.ndarray, e: np.ndarray
-    ) -> None:
-        np.subtract(raw, self.mean, out=x)
-        np.divide(x, self.scale, out=x)
+    def _fill(self, ids: np.ndarray, g: np.ndarray, e: np.ndarray) -> None:
+        """The gesture heads ``g`` and the seconds since each gesture began ``e`` of a step's
+        frames (gesture ids ``ids``), the run of the last gesture carried across steps."""
         np.take(self.heads, ids, out=g)
         frames = frames_in_gesture(ids, self._last_id, self._run)
         np.multiply(frames, 1.0 / FPS, out=e, casting="unsafe")
         e[g < 0] = 0.0  # as the training: no time outside a gesture with a head
         self._last_id, self._run = int(ids[-1]), frames[-1] + 1
 
+    def set_frames(self, raw: np.ndarray) -> None:
+        """Normalize the next step's raw frames ``[frames, D]`` into the graph's input (they
+        can come in before the step's gestures: :meth:`labeled` then runs the rest)."""
+        self._normalize(raw, self._x[0])
+
+    def _normalize(self, raw: np.ndarray, x: np.ndarray) -> None:
+        np.subtract(raw, self.mean, out=x)
+        np.divide(x, self.scale, out=x)
+
+    def labeled(self, ids: np.ndarray) -> np.ndarray:
+        """``[frames]`` probabilities of the step whose frames :meth:`set_frames` gave, its
+        gesture ids ``[frames]`` in; the array is reused by the next call."""
+        self._fill(ids, self._g[0], self._e[0])
+        return self._runner()[0][0]
+
     def probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """``[frames]`` probabilities of one step (raw frames ``[frames, D]``, gesture ids
         ``[frames]``); the array is reused by the next call."""
-        self._fill(raw, ids, self._x[0], self._g[0], self._e[0])
-        return self._runner()[0][0]
+        self.set_frames(raw)
+        return self.labeled(ids)
 
     def tail_probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """Probabilities of a window stream's tail (the fewer than ``frames`` frames after the
@@ -116,7 +129,8 @@ class ErrorStage:
         n = len(ids)
         x = np.zeros((1, n, len(self.mean)), np.float32)
         g, e = np.zeros((1, n), np.int64), np.zeros((1, n), np.float32)
-        self._fill(raw, ids, x[0], g[0], e[0])
+        self._normalize(raw, x[0])
+        self._fill(ids, g[0], e[0])
         state = tuple(torch.from_numpy(s.copy()) for s in self._runner.state)
         with torch.inference_mode():
             prob = self.graph(*map(torch.from_numpy, (x, g, e)), *state)[0]

@@ -294,6 +294,7 @@ class StreamingPipeline:
         self._inputs.reset()
         if self.errors is not None:
             self.errors.reset()
+        self._error_start = -1  # the first frame of the block the error stage's frames hold
 
     def push(self, frame: Mapping[str, np.ndarray] | np.ndarray) -> WindowResult | None:
         """Add one synchronized frame; return the window's result when it completes.
@@ -335,6 +336,10 @@ class StreamingPipeline:
         assert isinstance(self._run, BlockRunner)
         if self.n_frames % fs:
             self._run.prepare()  # the ring's work of the next step, before its block is in
+            if self.errors is not None:  # the frames of the block whose labels come out next
+                start = (self._run.blocks - self._run.step.delay) * fs
+                if 0 <= start and start + fs <= self.n_frames:
+                    self._error_frames(start)
             return None
         x = self._run.x[0]
         np.subtract(self._raw[row + 1 - fs : row + 1], self._rec_mean, out=x)
@@ -358,10 +363,21 @@ class StreamingPipeline:
         self._ring_labels[base : base + fs] = classes
         if self.errors is not None:
             np.take(self.classes, classes, out=self._block_ids)
-            probs = self.errors.probabilities(self._raw[base : base + fs], self._block_ids)
+            self._error_frames(end - fs)
+            probs = self.errors.labeled(self._block_ids)
             self._ring_probs[base : base + fs] = probs
             last = min(end, self.n_frames) - 1  # the padded last block: its last real frame
             self.newest_error = (last, float(self._ring_probs[last % ring]))
+
+    def _error_frames(self, start: int) -> None:
+        """Give the error stage the frames of the block from stream frame ``start`` (all
+        pushed), once: on a push that completes no block when they are in before their
+        labels."""
+        assert self.errors is not None
+        if self._error_start != start:
+            base = start % len(self._raw)
+            self.errors.set_frames(self._raw[base : base + self.step])
+            self._error_start = start
 
     def _window(self, base: int, started: float, start: int | None = None) -> WindowResult:
         """The window of rows ``base ..`` of the ring (frames ``start ..``: by default the
