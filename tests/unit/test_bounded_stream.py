@@ -16,6 +16,8 @@ from surgact.runtime.bounded_stream import (
     BlockRing,
     BlockRunner,
     BoundedFutureStep,
+    StepFromTaps,
+    TapSums,
     stream_trial,
 )
 
@@ -174,6 +176,36 @@ def test_the_ring_work_done_ahead_gives_the_same_labels(backend):
     np.testing.assert_array_equal(labels[0], labels[1])
     np.testing.assert_array_equal(labels[0], labels[2])
     np.testing.assert_array_equal(labels[0], whole_trial(net, torch.from_numpy(x[:39])).argmax(-1))
+
+
+@pytest.mark.parametrize("backend", ["eager", "onnx"])
+def test_the_runner_graphs_are_the_step(backend):
+    """The runner's graphs, the tap sums then the rest of the step (unmasked while the trial
+    runs, masked in the end flush), give the step's outputs: eager bit for bit."""
+    from surgact.runtime.backends import bind
+
+    step = BoundedFutureStep(make_ensemble(30, 6))
+    ring = BlockRing(step, 5)
+    rng = np.random.default_rng(3)
+    ring.ring[...] = rng.standard_normal(ring.ring.shape)
+    ring.x[...] = rng.standard_normal(ring.x.shape)
+    sums = np.zeros(tuple(step.tap_bias.shape), np.float32)
+    tap_sums = bind(TapSums(step), backend, (ring.past,))
+    runs = {
+        masked: bind(
+            StepFromTaps(step, masked), backend, (ring.x, sums, *ring.feeds[2 : 4 if masked else 3])
+        )
+        for masked in (False, True)
+    }
+    for n, end in ((40, NOT_ENDED), (41, 38)):
+        ring.gather(n, end)
+        np.copyto(sums, tap_sums()[0])
+        with torch.no_grad():
+            want = step(*(torch.from_numpy(a.copy()) for a in ring.feeds))
+        for got, ref in zip(runs[n >= end](), want, strict=True):
+            tolerance = 0 if backend == "eager" else 1e-5
+            np.testing.assert_allclose(got, ref.numpy(), rtol=0, atol=tolerance)
+    assert not ring.keep.all()  # the flush step above masked a newest input
 
 
 def _error_pipeline(future: int, frame_step: int, backend: str = "eager"):  # noqa: ANN202

@@ -157,13 +157,15 @@ class BoundedFutureStep(nn.Module):
         return torch.baddbmm(self.tap_bias, past, self.tap_weight)
 
     def from_taps(self, x: torch.Tensor, tap_sums: torch.Tensor, *rest: torch.Tensor):
-        """The step from the block and :meth:`tap_sums`' output (``forward`` less it)."""
+        """The step from the block and :meth:`tap_sums`' output (``forward`` less it);
+        ``rest``: ``res, keep``, or ``res`` alone while the trial runs (``keep`` all 1: no
+        mask, the same outputs)."""
         M, K = self.n_members, self.n_classes
         res_taps: Sequence[torch.Tensor] = ()
-        keeps: Sequence[torch.Tensor] = ()
+        keeps: Sequence[torch.Tensor] | None = None
         if self.with_future:
-            res, keep = rest
-            res_taps, keeps = res.split(1), keep.split(1)
+            res_taps = rest[0].split(1)
+            keeps = rest[1].split(1) if len(rest) > 1 else None
         taps = tap_sums.reshape(len(self.layers), -1).split(1)  # [1, W] each
         rows = self.inputs(x.mean(dim=1, keepdim=True))[0]  # [1, F']
         new: list[torch.Tensor] = []
@@ -182,7 +184,9 @@ class BoundedFutureStep(nn.Module):
                 new.append(h)
                 if self.layers[i][2] > 0:  # residual from the ring, newest tap masked
                     folded = self.future_fold[r]
-                    newest = (h if folded is None else h + folded) * keeps[r]
+                    newest = h if folded is None else h + folded
+                    if keeps is not None:
+                        newest = newest * keeps[r]
                     z = torch.addmm(taps[i], newest, self.cur[i]).relu()
                     h = torch.addmm(res_taps[r], z, self.mix[i])
                     r += 1
@@ -319,12 +323,13 @@ class TapSums(nn.Module):
 
 class StepFromTaps(nn.Module):
     """:meth:`BoundedFutureStep.from_taps` as a graph: the step's inputs with ``tap_sums`` in
-    place of ``past``, its outputs."""
+    place of ``past``, its outputs; ``masked=False``: without ``keep`` (while the trial runs,
+    where it is all 1: fewer nodes, the same outputs)."""
 
-    def __init__(self, step: BoundedFutureStep) -> None:
+    def __init__(self, step: BoundedFutureStep, masked: bool = True) -> None:
         super().__init__()
         self.step = step
-        self.input_names = ("x", "tap_sums", *step.input_names[2:])
+        self.input_names = ("x", "tap_sums", *step.input_names[2 : 4 if masked else 3])
         self.output_names = step.output_names
 
     def forward(self, x: torch.Tensor, tap_sums: torch.Tensor, *rest: torch.Tensor):
@@ -344,7 +349,8 @@ class BlockRunner:
     :meth:`BoundedFutureStep.tap_sums`: a graph of its own) is :meth:`prepare`, which the
     pipeline calls on a push that completes no block, so the push that does runs the rest of
     the step only (:meth:`BoundedFutureStep.from_taps`, the same arithmetic: the same outputs);
-    a call finds it done, or does it first."""
+    a call finds it done, or does it first. While the trial runs that rest has no end mask
+    (``keep`` is all 1 then); the end flush's steps run it with the mask."""
 
     def __init__(self, step: BoundedFutureStep, backend: str, in_dim: int) -> None:
         self.step = step
@@ -353,7 +359,11 @@ class BlockRunner:
         feeds = self.ring.feeds
         self.tap_sums = np.zeros(tuple(step.tap_bias.shape), np.float32)  # [L, 1, M C]
         self._sum = bind(TapSums(step), backend, (self.ring.past,))
-        self._run = bind(StepFromTaps(step), backend, (self.x, self.tap_sums, *feeds[2:]))
+        self._run = self._flush = bind(
+            StepFromTaps(step, masked=False), backend, (self.x, self.tap_sums, *feeds[2:3])
+        )
+        if step.with_future:  # the end flush: the mask (``keep``) of the newest inputs
+            self._flush = bind(StepFromTaps(step), backend, (self.x, self.tap_sums, *feeds[2:]))
         self.reset()
 
     def reset(self) -> None:
@@ -377,7 +387,8 @@ class BlockRunner:
 
     def _step(self, n: int) -> np.ndarray:
         self.prepare(n)
-        _, classes, inputs = self._run()  # inputs: the runner's buffer, written before the next
+        run = self._run if n < self.end else self._flush  # keep is all 1 before the end
+        _, classes, inputs = run()  # inputs: the runner's buffer, written before the next
         self._pending, self._gathered = (n, self.end, inputs), None
         return classes[0]
 
