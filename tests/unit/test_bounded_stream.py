@@ -328,3 +328,23 @@ def test_the_error_stage_runs_on_each_block_as_its_labels_come_out(backend):
     for r in results:
         want = window.probabilities(x[r.start : r.start + 30], r.gesture_ids)
         np.testing.assert_allclose(r.error_probs, want, rtol=0, atol=1e-6)
+
+
+def test_a_block_of_one_gesture_fills_the_detector_as_its_frames_ids():
+    """``ErrorStage.labeled`` with one gesture id for the block (the bounded pipeline's call)
+    gives what the block's ids give, bit for bit: over gesture changes, runs carried across
+    blocks and a gesture without a head (4)."""
+    from surgact.runtime.error_stream import ErrorStage
+
+    pipe, _ = _error_pipeline(12, 3)
+    stages = [ErrorStage(pipe.errors.graph, pipe.errors.meta, ["toy"], 3) for _ in range(2)]
+    raw = (np.random.default_rng(5).standard_normal((3, 5)) * 3).astype(np.float32)
+    for gid in (1, 1, 2, 4, 4, 1, 3, 3, 3):
+        got = [
+            stage.probabilities(raw, arg).copy()
+            for stage, arg in zip(stages, (gid, np.full(3, gid, np.int64)), strict=True)
+        ]
+        np.testing.assert_array_equal(got[0], got[1])
+        np.testing.assert_array_equal(stages[0]._e, stages[1]._e)
+        assert (stages[0]._last_id, stages[0]._run) == (stages[1]._last_id, stages[1]._run)
+    assert stages[0]._e.max() > 0.25  # gesture 3 ran three blocks: its time went on

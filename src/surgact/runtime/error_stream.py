@@ -85,6 +85,8 @@ class ErrorStage:
         self._g = np.zeros((1, self.frames), np.int64)
         self._e = np.zeros((1, self.frames), np.float32)
         self._runner = StateRunner(graph, backend, (self._x, self._g, self._e))
+        self._ramp = np.arange(self.frames, dtype=np.int64)  # a step's frame offsets
+        self._counts = np.zeros(self.frames, np.int64)
         self.reset()
 
     def reset(self) -> None:
@@ -93,9 +95,21 @@ class ErrorStage:
         self._last_id = -1  # gesture id of the last frame seen
         self._run = 0  # frames of that gesture before the next frame
 
-    def _fill(self, ids: np.ndarray, g: np.ndarray, e: np.ndarray) -> None:
+    def _fill(self, ids: np.ndarray | int, g: np.ndarray, e: np.ndarray) -> None:
         """The gesture heads ``g`` and the seconds since each gesture began ``e`` of a step's
-        frames (gesture ids ``ids``), the run of the last gesture carried across steps."""
+        frames (gesture ids ``ids``, or one id for all of a full step's frames: the same values
+        in fewer numpy calls), the run of the last gesture carried across steps."""
+        if isinstance(ids, int):
+            head = int(self.heads[ids])
+            g.fill(head)
+            start = self._run if ids == self._last_id else 0
+            if head < 0:  # as the training: no time outside a gesture with a head
+                e.fill(0.0)
+            else:  # (start + j) / FPS, as frames_in_gesture counts them
+                np.add(self._ramp, start, out=self._counts)
+                np.multiply(self._counts, 1.0 / FPS, out=e, casting="unsafe")
+            self._last_id, self._run = ids, start + self.frames
+            return
         np.take(self.heads, ids, out=g)
         frames = frames_in_gesture(ids, self._last_id, self._run)
         np.multiply(frames, 1.0 / FPS, out=e, casting="unsafe")
@@ -111,9 +125,10 @@ class ErrorStage:
         np.subtract(raw, self.mean, out=x)
         np.divide(x, self.scale, out=x)
 
-    def labeled(self, ids: np.ndarray) -> np.ndarray:
+    def labeled(self, ids: np.ndarray | int) -> np.ndarray:
         """``[frames]`` probabilities of the step whose frames :meth:`set_frames` gave, its
-        gesture ids ``[frames]`` in; the array is reused by the next call."""
+        gesture ids ``[frames]`` (or one id: every frame's) in; the array is reused by the
+        next call."""
         self._fill(ids, self._g[0], self._e[0])
         return self._runner()[0][0]
 

@@ -137,7 +137,6 @@ class StreamingPipeline:
             self.step = recognition.frame_step
             self._ring_labels = np.zeros(ring, dtype=np.int64)  # labels by frame, as _raw
             self._ring_probs = np.zeros(ring, dtype=np.float32)  # P(erroneous) by frame
-            self._block_ids = np.zeros(self.step, dtype=np.int64)  # a block's gesture ids
         if W % self.step:
             raise ConfigError(f"recognition step of {self.step} frames in a {W}-frame window")
         self._x = np.zeros((1, self.step, D), dtype=np.float32)
@@ -361,10 +360,9 @@ class StreamingPipeline:
         fs, ring = self.step, len(self._raw)
         base = (end - fs) % ring
         self._ring_labels[base : base + fs] = classes
-        if self.errors is not None:
-            np.take(self.classes, classes, out=self._block_ids)
+        if self.errors is not None:  # a block's frames share one label (one model frame)
             self._error_frames(end - fs)
-            probs = self.errors.labeled(self._block_ids)
+            probs = self.errors.labeled(int(self.classes[classes[0]]))
             self._ring_probs[base : base + fs] = probs
             last = min(end, self.n_frames) - 1  # the padded last block: its last real frame
             self.newest_error = (last, float(self._ring_probs[last % ring]))
