@@ -154,27 +154,27 @@ def test_the_mask_is_needed_and_the_ring_starts_as_padding():
 
 @pytest.mark.parametrize("backend", ["eager", "onnx"])
 def test_the_ring_work_done_ahead_gives_the_same_labels(backend):
-    """``prepare`` (the pipeline's call on a push that completes no block, a piece a push:
-    the last step's inputs written, the next step's taps gathered, then summed) changes
-    nothing, however often it runs and wherever the block's step finds it; the runner's two
-    graphs (the tap sums, the rest of the step) give the step's labels on every backend."""
+    """``prepare`` (the pipeline's call on a push that completes no block: the last step's
+    inputs written, the next step's taps gathered and summed) changes nothing, however often
+    it runs; the runner's two graphs (the tap sums, the rest of the step) give the step's
+    labels on every backend."""
     net = make_ensemble(12, 3, n_models=2)
     step = BoundedFutureStep(net)
     x = torch.randn(40, 5).numpy()
     labels = []
-    for ahead in (0, 1, 2, 4):
+    for ahead in (0, 1, 3):
         runner = BlockRunner(step, backend, 5)
         out = []
         for n in range(40 // 3):
-            done = [runner.prepare(pieces=1) for _ in range(ahead)]
-            assert not any(done[3:])  # three pieces at most
+            for _ in range(ahead):
+                runner.prepare()
             runner.x[0] = x[3 * n : 3 * n + 3]
             if (classes := runner()) is not None:
                 out.append(classes.copy())
         out += runner.finish()
         labels.append(np.concatenate(out))
-    for other in labels[1:]:
-        np.testing.assert_array_equal(labels[0], other)
+    np.testing.assert_array_equal(labels[0], labels[1])
+    np.testing.assert_array_equal(labels[0], labels[2])
     np.testing.assert_array_equal(labels[0], whole_trial(net, torch.from_numpy(x[:39])).argmax(-1))
 
 

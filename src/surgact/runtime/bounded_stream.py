@@ -372,31 +372,24 @@ class BlockRunner:
         self.end = NOT_ENDED
         self._pending: tuple[int, int, np.ndarray] | None = None  # a step's unwritten inputs
         self._gathered: tuple[int, int] | None = None  # the (n, end) the taps are gathered for
-        self._summed: tuple[int, int] | None = None  # the (n, end) the tap sums are of
 
-    def prepare(self, n: int | None = None, pieces: int | None = None) -> bool:
-        """Write the last step's inputs into the ring, gather the taps of step ``n`` (by
-        default the next block's) and sum them, each piece once; ``pieces``: do at most that
-        many of those not done (the pipeline does one a push). Whether any was left to do."""
-        key = (self.blocks if n is None else n, self.end)
-        todo = pieces if pieces is not None else 3
-        done = 0
-        if self._pending is not None and done < todo:
+    def prepare(self, n: int | None = None) -> None:
+        """Write the last step's inputs into the ring and gather the taps of step ``n`` (by
+        default the next block's); nothing when that is done."""
+        if self._pending is not None:
             self.ring.write(*self._pending)
-            self._pending, done = None, done + 1
-        if self._gathered != key and done < todo:
+            self._pending = None
+        key = (self.blocks if n is None else n, self.end)
+        if self._gathered != key:
             self.ring.gather(*key)
-            self._gathered, done = key, done + 1
-        if self._summed != key and done < todo:
             np.copyto(self.tap_sums, self._sum()[0])
-            self._summed, done = key, done + 1
-        return done > 0
+            self._gathered = key
 
     def _step(self, n: int) -> np.ndarray:
         self.prepare(n)
         run = self._run if n < self.end else self._flush  # keep is all 1 before the end
         _, classes, inputs = run()  # inputs: the runner's buffer, written before the next
-        self._pending, self._gathered, self._summed = (n, self.end, inputs), None, None
+        self._pending, self._gathered = (n, self.end, inputs), None
         return classes[0]
 
     def __call__(self) -> np.ndarray | None:

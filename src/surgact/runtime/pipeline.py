@@ -333,9 +333,9 @@ class StreamingPipeline:
         self.n_frames += 1
         fs = self.step
         assert isinstance(self._run, BlockRunner)
-        if self.n_frames % fs:  # the next step's work before its block is in, a piece a push
-            if not self._run.prepare(pieces=1) and self.errors is not None:
-                # then the frames of the block whose labels come out next
+        if self.n_frames % fs:
+            self._run.prepare()  # the ring's work of the next step, before its block is in
+            if self.errors is not None:  # the frames of the block whose labels come out next
                 start = (self._run.blocks - self._run.step.delay) * fs
                 if 0 <= start and start + fs <= self.n_frames:
                     self._error_frames(start)
