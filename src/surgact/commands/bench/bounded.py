@@ -3,11 +3,12 @@
 --run DIR --fold U`` of such a run.
 
 Per backend: one block step (:class:`~surgact.runtime.bounded_stream.BlockRunner`: a block of
-``frame_step`` frames in, the labels of the block ``delay`` blocks earlier out); then the
-streaming API, frames pushed one at a time: the pushes that return nothing, split into those
-that only copy the frame (the first of a block also does the ring's work of the next step,
-:meth:`~surgact.runtime.bounded_stream.BlockRunner.prepare`) and those that complete a
-block (one in ``frame_step``: the block step runs), every push together (its ``mean_ms``:
+``frame_step`` frames in, the labels of the block ``delay`` blocks earlier out; its
+:meth:`~surgact.runtime.bounded_stream.BlockRunner.prepare` included); then the streaming API,
+frames pushed one at a time: the pushes that return nothing, split into those that only copy
+the frame (the first of a block also does the next step's work that needs none of its frames,
+``prepare``: the ring's and the tap sums) and those that complete a block (one in
+``frame_step``: the rest of the step runs), every push together (its ``mean_ms``:
 the cost per frame, amortised), and the pushes that return a window (its last block's step,
 plus the forecast graph where there is one). A recognition run has no forecast: the
 ``+pred`` row adds a random-weight prediction graph of ``conf/model/prediction.yaml`` (its
