@@ -16,6 +16,8 @@ from surgact.runtime.bounded_stream import (
     BlockRing,
     BlockRunner,
     BoundedFutureStep,
+    StepFromTaps,
+    TapSums,
     stream_trial,
 )
 
@@ -150,15 +152,18 @@ def test_the_mask_is_needed_and_the_ring_starts_as_padding():
     np.testing.assert_array_equal(labels[0], whole_trial(net, x[:48]).argmax(-1).numpy())
 
 
-def test_the_ring_work_done_ahead_gives_the_same_labels():
+@pytest.mark.parametrize("backend", ["eager", "onnx"])
+def test_the_ring_work_done_ahead_gives_the_same_labels(backend):
     """``prepare`` (the pipeline's call on a push that completes no block: the last step's
-    inputs written, the next step's taps gathered) changes nothing, however often it runs."""
+    inputs written, the next step's taps gathered and summed) changes nothing, however often
+    it runs; the runner's two graphs (the tap sums, the rest of the step) give the step's
+    labels on every backend."""
     net = make_ensemble(12, 3, n_models=2)
     step = BoundedFutureStep(net)
     x = torch.randn(40, 5).numpy()
     labels = []
     for ahead in (0, 1, 3):
-        runner = BlockRunner(step, "eager", 5)
+        runner = BlockRunner(step, backend, 5)
         out = []
         for n in range(40 // 3):
             for _ in range(ahead):
@@ -171,6 +176,36 @@ def test_the_ring_work_done_ahead_gives_the_same_labels():
     np.testing.assert_array_equal(labels[0], labels[1])
     np.testing.assert_array_equal(labels[0], labels[2])
     np.testing.assert_array_equal(labels[0], whole_trial(net, torch.from_numpy(x[:39])).argmax(-1))
+
+
+@pytest.mark.parametrize("backend", ["eager", "onnx"])
+def test_the_runner_graphs_are_the_step(backend):
+    """The runner's graphs, the tap sums then the rest of the step (unmasked while the trial
+    runs, masked in the end flush), give the step's outputs: eager bit for bit."""
+    from surgact.runtime.backends import bind
+
+    step = BoundedFutureStep(make_ensemble(30, 6))
+    ring = BlockRing(step, 5)
+    rng = np.random.default_rng(3)
+    ring.ring[...] = rng.standard_normal(ring.ring.shape)
+    ring.x[...] = rng.standard_normal(ring.x.shape)
+    sums = np.zeros(tuple(step.tap_bias.shape), np.float32)
+    tap_sums = bind(TapSums(step), backend, (ring.past,))
+    runs = {
+        masked: bind(
+            StepFromTaps(step, masked), backend, (ring.x, sums, *ring.feeds[2 : 4 if masked else 3])
+        )
+        for masked in (False, True)
+    }
+    for n, end in ((40, NOT_ENDED), (41, 38)):
+        ring.gather(n, end)
+        np.copyto(sums, tap_sums()[0])
+        with torch.no_grad():
+            want = step(*(torch.from_numpy(a.copy()) for a in ring.feeds))
+        for got, ref in zip(runs[n >= end](), want, strict=True):
+            tolerance = 0 if backend == "eager" else 1e-5
+            np.testing.assert_allclose(got, ref.numpy(), rtol=0, atol=tolerance)
+    assert not ring.keep.all()  # the flush step above masked a newest input
 
 
 def _error_pipeline(future: int, frame_step: int, backend: str = "eager"):  # noqa: ANN202
@@ -293,3 +328,23 @@ def test_the_error_stage_runs_on_each_block_as_its_labels_come_out(backend):
     for r in results:
         want = window.probabilities(x[r.start : r.start + 30], r.gesture_ids)
         np.testing.assert_allclose(r.error_probs, want, rtol=0, atol=1e-6)
+
+
+def test_a_block_of_one_gesture_fills_the_detector_as_its_frames_ids():
+    """``ErrorStage.labeled`` with one gesture id for the block (the bounded pipeline's call)
+    gives what the block's ids give, bit for bit: over gesture changes, runs carried across
+    blocks and a gesture without a head (4)."""
+    from surgact.runtime.error_stream import ErrorStage
+
+    pipe, _ = _error_pipeline(12, 3)
+    stages = [ErrorStage(pipe.errors.graph, pipe.errors.meta, ["toy"], 3) for _ in range(2)]
+    raw = (np.random.default_rng(5).standard_normal((3, 5)) * 3).astype(np.float32)
+    for gid in (1, 1, 2, 4, 4, 1, 3, 3, 3):
+        got = [
+            stage.probabilities(raw, arg).copy()
+            for stage, arg in zip(stages, (gid, np.full(3, gid, np.int64)), strict=True)
+        ]
+        np.testing.assert_array_equal(got[0], got[1])
+        np.testing.assert_array_equal(stages[0]._e, stages[1]._e)
+        assert (stages[0]._last_id, stages[0]._run) == (stages[1]._last_id, stages[1]._run)
+    assert stages[0]._e.max() > 0.25  # gesture 3 ran three blocks: its time went on

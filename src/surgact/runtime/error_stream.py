@@ -96,6 +96,8 @@ class ErrorStage:
         self._g = np.zeros((1, self.frames), np.int64)
         self._e = np.zeros((1, self.frames), np.float32)
         self._runner = StateRunner(graph, backend, (self._x, self._g, self._e))
+        self._ramp = np.arange(self.frames, dtype=np.int64)  # a step's frame offsets
+        self._counts = np.zeros(self.frames, np.int64)
         self.reset()
 
     def reset(self) -> None:
@@ -104,22 +106,48 @@ class ErrorStage:
         self._last_id = -1  # gesture id of the last frame seen
         self._run = 0  # frames of that gesture before the next frame
 
-    def _fill(
-        self, raw: np.ndarray, ids: np.ndarray, x: np.ndarray, g: np.ndarray, e: np.ndarray
-    ) -> None:
-        np.subtract(raw, self.mean, out=x)
-        np.divide(x, self.scale, out=x)
+    def _fill(self, ids: np.ndarray | int, g: np.ndarray, e: np.ndarray) -> None:
+        """The gesture heads ``g`` and the seconds since each gesture began ``e`` of a step's
+        frames (gesture ids ``ids``, or one id for all of a full step's frames: the same values
+        in fewer numpy calls), the run of the last gesture carried across steps."""
+        if isinstance(ids, int):
+            head = int(self.heads[ids])
+            g.fill(head)
+            start = self._run if ids == self._last_id else 0
+            if head < 0:  # as the training: no time outside a gesture with a head
+                e.fill(0.0)
+            else:  # (start + j) / FPS, as frames_in_gesture counts them
+                np.add(self._ramp, start, out=self._counts)
+                np.multiply(self._counts, 1.0 / FPS, out=e, casting="unsafe")
+            self._last_id, self._run = ids, start + self.frames
+            return
         np.take(self.heads, ids, out=g)
         frames = frames_in_gesture(ids, self._last_id, self._run)
         np.multiply(frames, 1.0 / FPS, out=e, casting="unsafe")
         e[g < 0] = 0.0  # as the training: no time outside a gesture with a head
         self._last_id, self._run = int(ids[-1]), frames[-1] + 1
 
+    def set_frames(self, raw: np.ndarray) -> None:
+        """Normalize the next step's raw frames ``[frames, D]`` into the graph's input (they
+        can come in before the step's gestures: :meth:`labeled` then runs the rest)."""
+        self._normalize(raw, self._x[0])
+
+    def _normalize(self, raw: np.ndarray, x: np.ndarray) -> None:
+        np.subtract(raw, self.mean, out=x)
+        np.divide(x, self.scale, out=x)
+
+    def labeled(self, ids: np.ndarray | int) -> np.ndarray:
+        """``[frames]`` probabilities of the step whose frames :meth:`set_frames` gave, its
+        gesture ids ``[frames]`` (or one id: every frame's) in; the array is reused by the
+        next call."""
+        self._fill(ids, self._g[0], self._e[0])
+        return self._runner()[0][0]
+
     def probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """``[frames]`` probabilities of one step (raw frames ``[frames, D]``, gesture ids
         ``[frames]``); the array is reused by the next call."""
-        self._fill(raw, ids, self._x[0], self._g[0], self._e[0])
-        return self._runner()[0][0]
+        self.set_frames(raw)
+        return self.labeled(ids)
 
     def recording(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """What the stream gives for a whole recording, in one pass (the state untouched)."""
@@ -131,7 +159,8 @@ class ErrorStage:
         n = len(ids)
         x = np.zeros((1, n, len(self.mean)), np.float32)
         g, e = np.zeros((1, n), np.int64), np.zeros((1, n), np.float32)
-        self._fill(raw, ids, x[0], g[0], e[0])
+        self._normalize(raw, x[0])
+        self._fill(ids, g[0], e[0])
         state = tuple(torch.from_numpy(s.copy()) for s in self._runner.state)
         with torch.inference_mode():
             prob = self.graph(*map(torch.from_numpy, (x, g, e)), *state)[0]
@@ -176,6 +205,7 @@ class HGBErrorStage:
         self._out = np.zeros(self.frames, np.float64)  # as the offline traces (ties at the
         # alarm threshold, one float64 step above a probability, stay ties)
         self._gesture = np.zeros((max(self.window, 64), len(self.mean)), np.float32)
+        self._step_raw = np.zeros((self.frames, len(self.mean)), np.float32)
         self.reset()
 
     def reset(self) -> None:
@@ -211,6 +241,18 @@ class HGBErrorStage:
             self._seen += 1
             out[i] = self._p
         return out
+
+    def set_frames(self, raw: np.ndarray) -> None:
+        """Keep the next step's raw frames ``[frames, D]`` (they can come in before the
+        step's gestures: :meth:`labeled` then runs the step)."""
+        np.copyto(self._step_raw, raw)
+
+    def labeled(self, ids: np.ndarray | int) -> np.ndarray:
+        """:meth:`probabilities` of the step :meth:`set_frames` gave, its gesture ids
+        ``[frames]`` (or one id: every frame's) in."""
+        if isinstance(ids, int):
+            ids = np.full(self.frames, ids, np.int64)
+        return self.probabilities(self._step_raw, ids)
 
     def tail_probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """A window stream's tail (the frames after the last window): as any step."""
