@@ -52,9 +52,10 @@ smooth_tau: 4.0
 decoder: none
 decoder_params: null
 # distillation from the fold's offline teacher (surgact.experiment.tasks.teacher): teacher null
-# = off; a list of overrides (dotlist, e.g. [] or [model.net.channels=64]) of the whole-trial
-# recognition_offline recipe of this run's data and features (model.net.future=null), trained
-# once per fold on that fold's training users and cached in `dir` under its config key; its
+# = off; a list of overrides (dotlist, e.g. [] or [model.net.future=30,model.net.n_models=3])
+# of the recognition_offline recipe of this run's data and features (by default the whole trial,
+# model.net.future=null), trained once per fold on that fold's training users (its last epoch
+# kept) and cached in `dir` under its config key; its
 # per-frame probabilities at `temperature` supervise every stage (KL x T^2, times `weight`)
 # beside the cross-entropy and smoothing
 distill:

@@ -4,6 +4,7 @@ training users and cached under its config key, supervises the bounded-future st
 from __future__ import annotations
 
 import functools
+import json
 from pathlib import Path
 
 import pytest
@@ -30,6 +31,7 @@ def student(out: Path, teachers: Path, *extra: str):
         "model.net.future=6",
         "model.net.frame_step=3",
         "trainer.max_epochs=2",
+        "task.datamodule.val=trial",  # the student picks its epoch on them, the teacher not
         TEACHER,
         f"model.distill.dir={teachers}",
         *extra,
@@ -80,11 +82,22 @@ def test_the_teacher_key_follows_what_decides_the_teacher(tmp_path):
     assert a.model.net.future is None and a.model.distill.teacher is None
     assert a.model.net.channels == 8 and a.model.net.frame_step == 6  # the recipe + overrides
     assert a.output_dir == str(tmp_path / "t" / key_a)
-    with pytest.raises(ConfigError, match="whole-trial"):
-        teacher_config(
-            student(tmp_path / "e", tmp_path / "t", "model.distill.teacher=['model.net.future=6']"),
-            "hash",
-        )
+    # the teacher keeps its last epoch: nothing chosen on the student's validation trials
+    assert a.callbacks.model_checkpoint.monitor is None and a.callbacks.early_stopping is None
+    assert a.task.datamodule.val == "trial"  # the student's split
+    user = student(tmp_path / "u", tmp_path / "t", "task.datamodule.val=user")
+    assert teacher_config(user, "hash")[0].task.datamodule.val == "user"
+    # a bounded-future seed ensemble as the teacher: another key
+    ensemble, key_e = teacher_config(
+        student(
+            tmp_path / "e",
+            tmp_path / "t",
+            "model.distill.teacher=['model.net.future=6','model.net.n_models=3']",
+        ),
+        "hash",
+    )
+    assert ensemble.model.net.future == 6 and ensemble.model.net.n_models == 3
+    assert ensemble.model.net.channels == 32 and key_e not in {key_a, key_c, key_d}
     with pytest.raises(ConfigError, match="model only"):
         teacher_config(
             student(tmp_path / "e", tmp_path / "t", "model.distill.teacher=['seed=3']"), "hash"
@@ -107,6 +120,9 @@ def test_a_distilled_run_trains_its_teacher_once_and_the_next_student_reuses_it(
     teacher_meta = read_checkpoint(ckpt)["hyper_parameters"]["meta"]
     seen = [*teacher_meta["train_trials"], *teacher_meta["val_trials"]]
     assert seen and all("_B0" not in t for t in seen) and teacher_meta["held_out"] == "B"
+    # it kept its last epoch, not one chosen on its validation trials (the student's)
+    record = json.loads((teachers / key / "folds" / "fold_B.json").read_text())
+    assert record["model_selection"]["selected"] == "last"
     # a second student (another weight and temperature) reuses it, untouched
     run(student(tmp_path / "second", teachers, "model.distill.temperature=4"))
     assert [p.name for p in teachers.iterdir()] == [key] and ckpt.stat().st_mtime_ns == made

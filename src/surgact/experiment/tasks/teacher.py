@@ -1,14 +1,16 @@
-"""The offline teacher of distillation (``model.distill.teacher``): per LOUO fold, the
-whole-trial ``model=recognition_offline`` network (``model.net.future=null``) of the student's
-data, features and fold, trained on that fold's training users only (its own validation split
-of them, as every model of the fold) and cached, so that every student run with the same
-teacher config reuses it.
+"""The offline teacher of distillation (``model.distill.teacher``): per LOUO fold, a
+``model=recognition_offline`` network of the student's data, features and fold (by default the
+whole-trial recipe, ``model.net.future=null``; the overrides may make it another, e.g. a seed
+ensemble with a bounded future), trained on that fold's training users only and cached, so that
+every student run with the same teacher config reuses it.
 
 The teacher's config is this run's with ``task=recognition model=recognition_offline`` composed
 again (:func:`surgact.experiment.sub_run.sub_run_config`: the recipe as on the command line),
-then ``model.distill.teacher`` (a dotlist of overrides), distillation off, and the
+then ``model.distill.teacher`` (a dotlist of overrides of ``model.*``), distillation off, and the
 student's validation split (``task.datamodule.val``: the teacher never trains on a trial the
-student validates on). Its key is a hash of
+student validates on). The teacher keeps its last epoch (no early stopping, no checkpoint chosen
+on ``val/*``): its validation trials are the student's, so nothing of the teacher is chosen on
+the trials that score the student. Its key is a hash of
 what decides the teacher (model, features, data, data module, trainer, seed, the data hash);
 its folds live in ``<model.distill.dir>/<key>/folds/fold_<U>`` (``teacher.json`` beside them:
 the key's config). A missing fold is trained first (the log says so); a cached one of another
@@ -36,6 +38,8 @@ from surgact.utils.provenance import write_json_atomic
 log = logging.getLogger(__name__)
 # the sections of the teacher's config that decide what it learns (its key)
 KEY_SECTIONS = ("model", "features", "data", "task", "trainer", "seed")
+# the teacher's epoch kept (in its key: a teacher chosen otherwise is another teacher)
+KEPT = "last"
 
 
 def enabled(cfg: DictConfig) -> bool:
@@ -57,18 +61,16 @@ def teacher_config(cfg: DictConfig, data_hash: str) -> tuple[DictConfig, str]:
     last = OmegaConf.from_dotlist([*overrides, "model.distill.teacher=null"])
     # the student's validation split: the teacher trains on the student's training trials only
     last.task = {"datamodule": {"val": cfg.task.datamodule.get("val")}}
+    # ... and keeps its last epoch: nothing of it is chosen on the student's validation trials
+    last.callbacks = {"model_checkpoint": {"monitor": None}, "early_stopping": None}
     parts = [str(p) for p in cfg.features.parts]
     teacher = sub_run_config(
         cfg, "recognition", "recognition_offline", parts, Path("."), last, chosen_by="model.distill"
     )
-    if teacher.model.net.get("future") is not None:
-        raise ConfigError(
-            f"model.distill.teacher: the teacher is the whole-trial network (model.net.future="
-            f"null), not {teacher.model.net.future}"
-        )
     decided = OmegaConf.to_container(OmegaConf.masked_copy(teacher, KEY_SECTIONS), resolve=True)
     assert isinstance(decided, dict)
     decided["data_hash"] = data_hash
+    decided["kept"] = KEPT
     text = json.dumps(decided, sort_keys=True, default=str)
     key = hashlib.sha256(text.encode()).hexdigest()[:12]
     teacher.output_dir = str(Path(str(distill.dir)) / key)
