@@ -78,7 +78,10 @@ def test_the_teacher_key_follows_what_decides_the_teacher(tmp_path):
     )
     _, key_c = teacher_config(student(tmp_path / "c", tmp_path / "t"), "other data")
     _, key_d = teacher_config(student(tmp_path / "d", tmp_path / "t", "seed=1"), "hash")
-    assert key_a == key_b and len({key_a, key_c, key_d}) == 3
+    _, key_p = teacher_config(
+        student(tmp_path / "p", tmp_path / "t", "trainer.enable_progress_bar=false"), "hash"
+    )  # fold worker processes turn the progress bar off: the same teacher
+    assert key_a == key_b == key_p and len({key_a, key_c, key_d}) == 3
     assert a.model.net.future is None and a.model.distill.teacher is None
     assert a.model.net.channels == 8 and a.model.net.frame_step == 6  # the recipe + overrides
     assert a.output_dir == str(tmp_path / "t" / key_a)

@@ -31,6 +31,7 @@ from torch import nn
 
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
+from surgact.experiment.config_key import NOT_IN_CONFIG_KEY
 from surgact.experiment.run_folder import RunFolder, best_checkpoint_in
 from surgact.experiment.sub_run import sub_run_config
 from surgact.utils.provenance import write_json_atomic
@@ -38,6 +39,8 @@ from surgact.utils.provenance import write_json_atomic
 log = logging.getLogger(__name__)
 # the sections of the teacher's config that decide what it learns (its key)
 KEY_SECTIONS = ("model", "features", "data", "task", "trainer", "seed")
+# trainer settings that change what a fit shows, not what it learns (not in a run's key either)
+DISPLAY_ONLY = tuple(k.split(".", 1)[1] for k in NOT_IN_CONFIG_KEY if k.startswith("trainer."))
 # the teacher's epoch kept (in its key: a teacher chosen otherwise is another teacher)
 KEPT = "last"
 
@@ -69,6 +72,8 @@ def teacher_config(cfg: DictConfig, data_hash: str) -> tuple[DictConfig, str]:
     )
     decided = OmegaConf.to_container(OmegaConf.masked_copy(teacher, KEY_SECTIONS), resolve=True)
     assert isinstance(decided, dict)
+    for name in DISPLAY_ONLY:  # e.g. the progress bar, off in fold workers: the same teacher
+        decided["trainer"].pop(name, None)
     decided["data_hash"] = data_hash
     decided["kept"] = KEPT
     text = json.dumps(decided, sort_keys=True, default=str)
