@@ -146,6 +146,25 @@ def test_flush_denormals_sets_and_clears_the_thread_flags() -> None:
 
 
 @pytest.mark.slow
+def test_an_onnx_runner_leaves_the_callers_denormals_alone() -> None:
+    """ONNX Runtime sets flush-to-zero on the thread that builds a session with
+    ``session.set_denormal_as_zero`` and leaves it set: the runner must not leave the caller's
+    process computing without denormals (a property test of float settings failed on it)."""
+    from surgact.runtime.backends import OnnxRunner, to_onnx
+
+    if not torch.set_flush_denormal(False):
+        pytest.skip("this CPU cannot flush denormals")
+    graph = graphs(14)["recognition"]
+    buffers = example_inputs(graph, 14)
+    runner = OnnxRunner(to_onnx(graph, buffers, dynamic_batch=False))
+    tiny = np.float64(2.2250738585072014e-308)  # the smallest normal double: half is denormal
+    assert tiny / 2 > 0
+    runner(*buffers, names=graph.input_names)
+    runner.bound(graph.input_names, buffers)()
+    assert tiny / 2 > 0
+
+
+@pytest.mark.slow
 def test_bench_functions_run(jigsaws_mini: Path, tmp_path: Path) -> None:
     report = bench.bench_latency(["k14"], ["eager", "onnx"], n_runs=3, ladder=True)
     models = {(r["model"], r["backend"]) for r in report["rows"]}

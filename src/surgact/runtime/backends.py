@@ -200,12 +200,16 @@ class OnnxRunner:
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         options.add_session_config_entry("session.set_denormal_as_zero", "1")  # pool threads
         source = str(model) if isinstance(model, (str, Path)) else model
-        self.session = ort.InferenceSession(
-            source,
-            options,
-            providers=["CPUExecutionProvider"],
-            disabled_optimizers=list(DISABLED_ORT_OPTIMIZERS),
-        )
+        # ONNX Runtime sets that option on the calling thread too when it builds the session,
+        # and leaves it set: the guard clears it again (the caller's own float arithmetic must
+        # keep its denormals).
+        with flush_denormals():
+            self.session = ort.InferenceSession(
+                source,
+                options,
+                providers=["CPUExecutionProvider"],
+                disabled_optimizers=list(DISABLED_ORT_OPTIMIZERS),
+            )
         self.inputs = [i.name for i in self.session.get_inputs()]
 
     def bound(
@@ -241,7 +245,8 @@ class OnnxRunner:
     def __call__(self, *arrays: np.ndarray, names: Sequence[str] = ()) -> tuple[np.ndarray, ...]:
         names = names or self.inputs
         feeds = {n: a for n, a in zip(names, arrays, strict=False) if n in self.inputs}
-        return tuple(self.session.run(None, feeds))
+        with flush_denormals():
+            return tuple(self.session.run(None, feeds))
 
 
 def make_runner(graph: nn.Module, backend: str, inputs: Sequence[np.ndarray]) -> Runner:
