@@ -142,6 +142,16 @@ def assert_one_line_error(proc: subprocess.CompletedProcess[str], *needles: str)
     return errors[0]
 
 
+def streamed_errors(results: list[Any], tail: Any, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """The error probabilities and gesture ids ``[T]`` a replay gave over a whole recording
+    (its windows, then the flushed tail), the recording's ``n_frames`` checked."""
+    done = [*results, *([tail] if tail is not None else [])]
+    streamed = np.concatenate([r.error_probs for r in done])
+    ids = np.concatenate([r.gesture_ids for r in done])
+    assert len(streamed) == n_frames
+    return streamed, ids
+
+
 def make_trial(
     name: str,
     n_frames: int = 120,

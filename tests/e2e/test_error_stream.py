@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from factories import SMALL_BOUNDED, TINY_RUN, assert_one_line_error, compose_cfg
+from factories import SMALL_BOUNDED, TINY_RUN, assert_one_line_error, compose_cfg, streamed_errors
 
 from surgact.commands.export import export_run
 from surgact.commands.stream import agreement, load_trial, replay
@@ -63,10 +63,7 @@ def test_stream_gives_the_error_probability_of_one_causal_pass(
     pipe, trial, features, results, tail = _stream(runs, backend)
     assert all(r.error_probs is not None and len(r.error_probs) == pipe.window for r in results)
     assert results[0].error_probability == pytest.approx(float(results[0].error_probs[-1]))
-    done = [*results, *([tail] if tail is not None else [])]
-    streamed = np.concatenate([r.error_probs for r in done])
-    ids = np.concatenate([r.gesture_ids for r in done])
-    assert len(streamed) == len(features)
+    streamed, ids = streamed_errors(results, tail, len(features))
     offline = recording_probabilities(pipe.errors.graph, pipe.errors.meta, features, ids)
     np.testing.assert_allclose(streamed, offline, atol=1e-5)
     assert np.ptp(streamed) > 0  # a trace that moves, not a constant

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from factories import SMALL_BOUNDED, SMALL_NET, TINY_RUN, compose_cfg
+from factories import SMALL_BOUNDED, SMALL_NET, TINY_RUN, compose_cfg, streamed_errors
 
 from surgact.commands.stream import agreement, load_trial, replay
 from surgact.errors import ConfigError
@@ -81,10 +81,7 @@ def test_stream_gives_the_error_probability_of_one_causal_pass(
     trial = str(RunFolder(runs["err"]).read_fold(FOLD)["fold"]["test"][0])
     features, positions = load_trial(runs[recognizer], FOLD, trial)
     results, tail = replay(pipe, features, positions)
-    done = [*results, *([tail] if tail is not None else [])]
-    streamed = np.concatenate([r.error_probs for r in done])
-    ids = np.concatenate([r.gesture_ids for r in done])
-    assert len(streamed) == len(features)
+    streamed, ids = streamed_errors(results, tail, len(features))
     offline = recording_probabilities(pipe.errors.classifier, pipe.errors.meta, features, ids)
     np.testing.assert_allclose(streamed, offline, atol=1e-6)
     assert pipe.newest_error is not None and pipe.newest_error[0] == len(features) - 1
