@@ -147,7 +147,7 @@ def test_flush_denormals_sets_and_clears_the_thread_flags() -> None:
 
 @pytest.mark.slow
 def test_an_onnx_runner_leaves_the_callers_denormals_alone() -> None:
-    """ONNX Runtime sets flush-to-zero on the thread that builds a session with
+    """ONNX Runtime sets flush-to-zero on the thread that builds an InferenceSession with
     ``session.set_denormal_as_zero`` and leaves it set: the runner must not leave the caller's
     process computing without denormals (a property test of float settings failed on it)."""
     from surgact.runtime.backends import OnnxRunner, to_onnx

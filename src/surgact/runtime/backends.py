@@ -200,9 +200,9 @@ class OnnxRunner:
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         options.add_session_config_entry("session.set_denormal_as_zero", "1")  # pool threads
         source = str(model) if isinstance(model, (str, Path)) else model
-        # ONNX Runtime sets that option on the calling thread too when it builds the session,
-        # and leaves it set: the guard clears it again (the caller's own float arithmetic must
-        # keep its denormals).
+        # ONNX Runtime applies the denormal option to the calling thread as well when it builds
+        # an InferenceSession, and leaves it on: the guard clears it again (the caller's own
+        # float arithmetic must keep its denormals).
         with flush_denormals():
             self.session = ort.InferenceSession(
                 source,
