@@ -260,8 +260,7 @@ class HGBErrorStage:
 
     def recording(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """What the stream gives for a whole recording, in one pass (a fresh stage's)."""
-        stage = HGBErrorStage(self.classifier, self.meta, self.meta["features"], len(ids))
-        return stage.probabilities(np.asarray(raw, np.float32), np.asarray(ids, np.int64)).copy()
+        return recording_probabilities(self.classifier, self.meta, raw, ids)
 
 
 def error_stage_model(run_dir: str | Path, fold: str) -> tuple[Any, dict[str, Any], Path]:
@@ -305,8 +304,9 @@ def recording_probabilities(
     """P(current gesture erroneous) ``[T]`` of a whole recording (raw frames ``[T, D]``, gesture
     ids ``[T]``) in one causal pass: what the stream gives step by step (``graph``: an online
     error graph, or an errors_hgb fold's classifier)."""
-    if not isinstance(graph, ErrorGraph):
-        return HGBErrorStage(graph, meta, meta["features"], len(ids)).recording(raw, ids)
+    if not isinstance(graph, ErrorGraph):  # a fresh stage over the recording as one step
+        stage = HGBErrorStage(graph, meta, meta["features"], len(ids))
+        return stage.probabilities(np.asarray(raw, np.float32), np.asarray(ids, np.int64)).copy()
     mean = np.asarray(meta["scaler_mean"], np.float32)
     scale = np.asarray(meta["scaler_scale"], np.float32)
     ids = np.asarray(ids, np.int64)
