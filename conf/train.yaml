@@ -17,9 +17,10 @@ defaults:
   # a recipe of several groups (conf/experiment/), e.g. experiment=smoke, experiment=prediction_e2e
   - experiment: null
 
-# all | one fold key | a list, e.g. "[B,C]": a user letter (louo), a trial number (loso), a task (loto)
+# all | one fold key | a list, e.g. "[B,C]": a user letter (louo), a trial number (loso), a
+# surgical task (loto)
 fold: all
-# louo: leave one user out | loso: leave one supertrial (trial number) out | loto: leave one task out
+# louo: leave one user out | loso: leave one supertrial (trial number) out | loto: leave one surgical task out
 fold_protocol: louo
 seed: 0
 # Where results, checkpoints and TensorBoard logs go (Hydra's run dir by default).

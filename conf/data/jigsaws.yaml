@@ -22,7 +22,7 @@ vspatial_splits: null
 video_tolerance: 5
 # Gesture ids of the classes; default: the task's (Suturing G1-G6, G8-G11). A gesture of the data
 # missing here is refused before training, naming every file that has it.
-classes: ${surgact_task:${data.surgical_task},classes}
+classes: ${surgact_surgical_task:${data.surgical_task},classes}
 # Folder caching the parsed kinematics (one .npy per trial, keyed by the file's content) to
 # skip re-parsing the text files on every load; null parses every time. Never changes results.
 cache_dir: null

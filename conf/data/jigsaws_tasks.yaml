@@ -7,7 +7,7 @@ name: jigsaws_tasks
 surgical_tasks: [Suturing, Needle_Passing, Knot_Tying]
 per_task: surgact.data.jigsaws.JigsawsSource
 # Gesture ids: the union of the tasks' classes (the gesture vocabularies differ between tasks).
-classes: ${surgact_task:${data.surgical_tasks},classes}
+classes: ${surgact_surgical_task:${data.surgical_tasks},classes}
 root: ???
 compass_root: null
 cache_dir: null

@@ -7,10 +7,10 @@ name: synthetic
 # states) and users follow the task (surgact.data.jigsaws_tasks).
 surgical_task: Suturing
 # Gesture ids of the task's classes (default: the task's; Suturing G1-G6, G8-G11).
-classes: ${surgact_task:${data.surgical_task},classes}
+classes: ${surgact_surgical_task:${data.surgical_task},classes}
 seed: 0
 # The task's users (Needle_Passing has no user G); any distinct letters work.
-users: ${surgact_task:${data.surgical_task},users}
+users: ${surgact_surgical_task:${data.surgical_task},users}
 trials_per_user: [4, 5]
 mean_duration_s: 50.0
 # Scales noise and user-style variation: higher is harder.

@@ -7,7 +7,7 @@ name: synthetic_tasks
 surgical_tasks: [Suturing, Needle_Passing, Knot_Tying]
 per_task: surgact.data.synthetic.SyntheticSource
 # Gesture ids: the union of the tasks' classes (the gesture vocabularies differ between tasks).
-classes: ${surgact_task:${data.surgical_tasks},classes}
+classes: ${surgact_surgical_task:${data.surgical_tasks},classes}
 seed: 0
 trials_per_user: [4, 5]
 mean_duration_s: 50.0

@@ -1,7 +1,7 @@
 """surgact: real-time surgical activity recognition and prediction."""
 
-# Registers the ``${surgact_task:<task>,<field>}`` config resolver (per-task classes and users)
-# before any config is composed, whatever entry point imports surgact.
+# Registers the ``${surgact_surgical_task:<surgical task>,<field>}`` config resolver (classes and
+# users per surgical task) before any config is composed, whatever entry point imports surgact.
 from surgact.data import jigsaws_tasks as _jigsaws_tasks  # noqa: F401
 
 __version__ = "0.1.0"

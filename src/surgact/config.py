@@ -443,8 +443,11 @@ def _missing(node: Any, prefix: str) -> list[str]:
 
 
 def _fold_problems(fold: Any) -> list[str]:
-    # fold keys: a user letter (louo), a trial number (loso, e.g. fold=2), a task (loto)
-    give = "give all, a fold key (a user letter, e.g. B; a trial number; a task) or a list [B,C]"
+    # fold keys: a user letter (louo), a trial number (loso, e.g. fold=2), a surgical task (loto)
+    give = (
+        "give all, a fold key (a user letter, e.g. B; a trial number; a surgical task) or a list "
+        "[B,C]"
+    )
     if isinstance(fold, int) and not isinstance(fold, bool):
         return []
     if isinstance(fold, str):

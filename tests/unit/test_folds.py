@@ -152,7 +152,7 @@ def test_loto_holds_out_one_task():
     assert all(n.startswith("Knot_Tying") for n in fold.test) and len(fold.test) == 3
     assert all(n.startswith("Suturing") for n in fold.train + fold.val)
     assert fold.val == ("Suturing_B002", "Suturing_C002")
-    with pytest.raises(ConfigError, match="two tasks or more"):
+    with pytest.raises(ConfigError, match="two surgical tasks or more"):
         resolve_fold_users(make_dataset("BC", 2), "all", "loto")
 
 

@@ -13,7 +13,7 @@ from surgact.data import compass
 from surgact.data.jigsaws_tasks import TASKS, check_classes, task_spec
 from surgact.data.synthetic import SyntheticSource
 from surgact.data.synthetic_grammar import GRAMMARS
-from surgact.data.trial import UNLABELED
+from surgact.data.trial import UNLABELED, trial_name_match
 from surgact.errors import ConfigError, DataError
 from surgact.experiment.fold_data import config_source
 
@@ -111,9 +111,9 @@ def test_synthetic_generates_the_task_grammar(task: str) -> None:
 
 def test_synthetic_tasks_differ_and_suturing_keeps_its_settings() -> None:
     suturing = SyntheticSource()
-    assert "task" not in suturing.settings()  # the v1 data hash of the default data
+    assert "surgical_task" not in suturing.settings()  # the v1 data hash of the default data
     knots = SyntheticSource(surgical_task="Knot_Tying")
-    assert knots.settings()["task"] == "Knot_Tying"
+    assert knots.settings()["surgical_task"] == "Knot_Tying" and "task" not in knots.settings()
     assert knots.fingerprint() != suturing.fingerprint()
     with pytest.raises(ConfigError, match="synthetic dataset has"):
         SyntheticSource(surgical_task="Peg_Transfer")
@@ -122,6 +122,49 @@ def test_synthetic_tasks_differ_and_suturing_keeps_its_settings() -> None:
 def _write(path: Path, rows: list[str]) -> Path:
     path.write_text("".join(f"{r}\n" for r in rows))
     return path
+
+
+@pytest.mark.parametrize(
+    ("surgical_task", "recorded"),
+    [
+        ("Knot_Tying", "355d0ffabad2f58c14a2d9aab7cbfc26ae28b62d8d5822cf145961cb148b44c0"),
+        ("Needle_Passing", "577c4d9090262d72c13d3381fc3fd99a6e91fe10796e9a1c0780d3abbf7d5d77"),
+    ],
+)
+def test_the_synthetic_data_hash_of_a_surgical_task_is_the_one_recorded_before_its_rename(
+    surgical_task: str, recorded: str
+) -> None:
+    """The setting is named surgical_task now; the hash still reads it as "task" (its name when
+    the hash was first computed), so run folders of this data made before keep resuming."""
+    source = SyntheticSource(surgical_task=surgical_task, users="BC", trials_per_user=(1, 1))
+    assert source.fingerprint() == recorded
+
+
+def test_a_trial_name_s_parts_name_the_surgical_task() -> None:
+    match = trial_name_match("Knot_Tying_C004", "Knot_Tying")
+    assert match is not None and match.groupdict() == {
+        "surgical_task": "Knot_Tying",
+        "user": "C",
+        "number": "004",
+    }
+    assert trial_name_match("Knot_Tying_C004", "Suturing") is None
+    assert compass.jigsaws_to_compass("Needle_Passing_D002") == "Needle_Passing_S04_T02"
+    assert compass.compass_to_jigsaws("Needle_Passing_S04_T02") == "Needle_Passing_D002"
+
+
+def test_the_data_configs_resolver_names_the_surgical_task() -> None:
+    cfg = OmegaConf.create(
+        {
+            "surgical_task": "Needle_Passing",
+            "classes": "${surgact_surgical_task:${surgical_task},classes}",
+            "users": "${surgact_surgical_task:[Suturing,Needle_Passing],users}",
+        }
+    )
+    assert cfg.classes == list(task_spec("Needle_Passing").classes) and cfg.users == "BCDEFGHI"
+    old = OmegaConf.create({"classes": "${surgact_task:Suturing,classes}"})
+    with pytest.raises(Exception, match=r"the resolver is now surgact_surgical_task") as refused:
+        _ = old.classes
+    assert "surgact_task" in str(refused.value)  # names the key to rename
 
 
 def test_context_states_come_from_the_task(tmp_path: Path) -> None:

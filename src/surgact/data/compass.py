@@ -47,7 +47,9 @@ CONTEXT_CLASSES: Classes = context_classes(("Suturing",))  # the default (Suturi
 CONTEXT_WIDTH = sum(len(c) for c in CONTEXT_CLASSES)  # one-hot width of the five variables
 
 SUBJECTS = "BCDEFGHI"  # JIGSAWS subject letters; COMPASS S02..S09 in this order
-_COMPASS_NAME = re.compile(r"^(?P<task>.+)_S(?P<subject>[0-9]{2})_T(?P<trial>[0-9]{2})$", re.ASCII)
+_COMPASS_NAME = re.compile(
+    r"^(?P<surgical_task>.+)_S(?P<subject>[0-9]{2})_T(?P<trial>[0-9]{2})$", re.ASCII
+)
 
 
 def jigsaws_to_compass(name: str) -> str:
@@ -56,7 +58,7 @@ def jigsaws_to_compass(name: str) -> str:
     if m is None or m["user"] not in SUBJECTS or not 1 <= int(m["number"]) <= 99:
         raise DataError(None, f"not a JIGSAWS trial name (<Task>_<B..I><NNN>): {name!r}")
     subject = SUBJECTS.index(m["user"]) + 2
-    return f"{m['task']}_S{subject:02d}_T{int(m['number']):02d}"
+    return f"{m['surgical_task']}_S{subject:02d}_T{int(m['number']):02d}"
 
 
 def compass_to_jigsaws(name: str) -> str:
@@ -65,7 +67,7 @@ def compass_to_jigsaws(name: str) -> str:
     if m is None or not 2 <= int(m["subject"]) <= 1 + len(SUBJECTS) or int(m["trial"]) < 1:
         raise DataError(None, f"not a COMPASS trial name (<Task>_S02..S09_T<tt>): {name!r}")
     user = SUBJECTS[int(m["subject"]) - 2]
-    return f"{m['task']}_{user}{int(m['trial']):03d}"
+    return f"{m['surgical_task']}_{user}{int(m['trial']):03d}"
 
 
 def context_dir(compass_root: str | Path, surgical_task: str) -> Path:

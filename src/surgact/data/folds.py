@@ -27,7 +27,7 @@ PROTOCOLS: dict[str, Callable[[Trial], str]] = {
     "loso": lambda t: t.supertrial,
     "loto": lambda t: t.surgical_task,
 }
-_WHAT = {"louo": "user", "loso": "trial number", "loto": "task"}
+_WHAT = {"louo": "user", "loso": "trial number", "loto": "surgical task"}
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,9 @@ def resolve_fold_users(
     keys = fold_keys(trials, protocol)
     if fold is None or fold == "all":
         if protocol == "loto" and len(keys) < 2:
-            raise ConfigError(f"fold_protocol=loto needs trials of two tasks or more, got {keys}")
+            raise ConfigError(
+                f"fold_protocol=loto needs trials of two surgical tasks or more, got {keys}"
+            )
         return keys
     wanted = [str(f) for f in ([fold] if isinstance(fold, str | int) else list(fold))]
     unknown = [k for k in wanted if k not in keys]

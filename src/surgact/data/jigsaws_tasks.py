@@ -2,7 +2,7 @@
 
 Every task-dependent fact lives here; the parsers (``jigsaws_format``, ``compass``), the sources
 (``jigsaws``, ``synthetic``), ``check-data`` and the data configs (``data.classes`` defaults to
-``${surgact_task:${data.surgical_task},classes}``) read it.
+``${surgact_surgical_task:${data.surgical_task},classes}``) read it.
 
 Sources of the facts:
 - Gestures per task: the JIGSAWS release (Gao et al., M2CAI 2014, gesture vocabulary table; the
@@ -143,15 +143,30 @@ def check_classes(trials: Sequence[Trial], classes: Sequence[int]) -> None:
         )
 
 
+RESOLVER = "surgact_surgical_task"
+# Its name before ``task`` became the config group of the learning task: a config that still
+# uses it (a data config of one's own, a run's recorded ``.hydra/config.yaml`` composed again) is
+# refused naming the new one.
+OLD_RESOLVER = "surgact_task"
+
+
 def _resolve(surgical_task: str | Sequence[str], what: str) -> object:
-    """``${surgact_task:<task>,<field>}`` in the data configs (``classes`` or ``users``); a list
-    of tasks gives the union (sorted classes, users in order)."""
+    """``${surgact_surgical_task:<surgical task>,<field>}`` in the data configs (``classes`` or
+    ``users``); a list of surgical tasks gives the union (sorted classes, users in order)."""
     if what not in ("classes", "users"):
-        raise ConfigError(f"${{surgact_task:...,{what}}}: the field is classes or users")
+        raise ConfigError(f"${{{RESOLVER}:...,{what}}}: the field is classes or users")
     surgical_tasks = [surgical_task] if isinstance(surgical_task, str) else list(surgical_task)
     if what == "classes":
         return sorted({c for t in surgical_tasks for c in task_spec(t).classes})
     return "".join(dict.fromkeys(u for t in surgical_tasks for u in task_spec(t).users))
 
 
-OmegaConf.register_new_resolver("surgact_task", _resolve, replace=True)
+def _renamed(*_: object) -> object:
+    raise ConfigError(
+        f"${{{OLD_RESOLVER}:...}}: the resolver is now {RESOLVER} "
+        f"(write ${{{RESOLVER}:${{data.surgical_task}},classes}})"
+    )
+
+
+OmegaConf.register_new_resolver(RESOLVER, _resolve, replace=True)
+OmegaConf.register_new_resolver(OLD_RESOLVER, _renamed, replace=True)

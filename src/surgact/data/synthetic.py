@@ -35,6 +35,10 @@ VIDEO_WIDTHS = {"vres": 2048, "vspatial": 128, "vseg": 128}
 JIGSAWS_SKILL = {"B": "N", "C": "I", "D": "E", "E": "E", "F": "I", "G": "N", "H": "N", "I": "N"}
 # Suturing (the default) keeps the seed streams and settings of v1; other tasks get their own.
 TASK_STREAM = {"Suturing": (), "Needle_Passing": (101,), "Knot_Tying": (102,)}
+# Settings the data hash reads under the name they had when it was first computed: the surgical
+# task was hashed as "task", so run folders of Needle_Passing / Knot_Tying synthetic data made
+# before the rename keep their data hash (and resume).
+HASHED_AS = {"surgical_task": "task"}
 # The Suturing grammar (the default), for readers of this module
 GESTURES = SUTURING.gestures
 START_PROBS = SUTURING.start_probs
@@ -281,7 +285,7 @@ class SyntheticSource:
         return (
             settings
             if self.surgical_task == "Suturing"
-            else {**settings, "task": self.surgical_task}
+            else {**settings, "surgical_task": self.surgical_task}
         )
 
     def load(self, modalities: Collection[str] = ("kinematics",)) -> list[Trial]:
@@ -302,8 +306,9 @@ class SyntheticSource:
         """sha256 of the generator settings and of every generated array."""
         mods = self._check(modalities)
         if mods not in self._fingerprints:
+            hashed = {HASHED_AS.get(k, k): v for k, v in self.settings().items()}
             h = hashlib.sha256(
-                json.dumps({**self.settings(), "modalities": list(mods)}, sort_keys=True).encode()
+                json.dumps({**hashed, "modalities": list(mods)}, sort_keys=True).encode()
             )
             for tr in self.load(mods):
                 h.update(tr.name.encode())

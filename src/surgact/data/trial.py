@@ -17,17 +17,19 @@ UNLABELED = 0  # gesture id for frames outside every transcript segment
 # A JIGSAWS trial name, ``<Task>_<user letter><3-digit trial number>``, in ASCII only: Python's
 # ``\d`` and ``str.isdigit`` also take other scripts' digits (``Suturing_C\u0660\u0660\u0661``
 # would be read as trial C001 and given its context).
-TRIAL_NAME = re.compile(r"^(?P<task>[A-Za-z_]+)_(?P<user>[A-Z])(?P<number>[0-9]{3})$", re.ASCII)
+TRIAL_NAME = re.compile(
+    r"^(?P<surgical_task>[A-Za-z_]+)_(?P<user>[A-Z])(?P<number>[0-9]{3})$", re.ASCII
+)
 # What a trial name looks like in any script: a name of this form that is not a TRIAL_NAME is
 # refused (rather than ignored as a stray file).
-_LOOKS_LIKE_TRIAL = re.compile(r"^(?P<task>\w+)_(?P<user>\w)(?P<number>\d{3})$")
+_LOOKS_LIKE_TRIAL = re.compile(r"^(?P<surgical_task>\w+)_(?P<user>\w)(?P<number>\d{3})$")
 
 
 def trial_name_match(name: str, surgical_task: str | None = None) -> re.Match[str] | None:
-    """The parts (task, user, number) of a JIGSAWS trial name in ASCII, of ``surgical_task`` if
-    given; None for any other name."""
+    """The parts (``surgical_task``, ``user``, ``number``) of a JIGSAWS trial name in ASCII, of
+    ``surgical_task`` if given; None for any other name."""
     match = TRIAL_NAME.match(name)
-    if match is None or surgical_task is not None and match["task"] != surgical_task:
+    if match is None or surgical_task is not None and match["surgical_task"] != surgical_task:
         return None
     return match
 

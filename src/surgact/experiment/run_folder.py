@@ -166,10 +166,13 @@ def old_fold_key(what: str) -> str:
 
 
 def fold_name(fold: Any, where: str = "--fold") -> str:
-    """``fold`` when it is a plain fold key (a user letter, trial number, task): it becomes part
-    of file names (``folds/fold_<fold>.json``), so ``/``, ``..`` or a leading dot are refused."""
+    """``fold`` when it is a plain fold key (a user letter, trial number, surgical task): it
+    becomes part of file names (``folds/fold_<fold>.json``), so ``/``, ``..`` or a leading dot
+    are refused."""
     if not isinstance(fold, (str, int)) or isinstance(fold, bool) or not NAME.match(str(fold)):
-        raise ConfigError(f"{where} {fold!r}: not a fold key (a user letter, trial number, task)")
+        raise ConfigError(
+            f"{where} {fold!r}: not a fold key (a user letter, trial number, surgical task)"
+        )
     return str(fold)
 
 
