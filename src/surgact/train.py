@@ -92,6 +92,30 @@ def missing_launcher(argv: list[str]) -> str | None:
 
 @hydra.main(config_path=CONFIG_DIR, config_name="train", version_base="1.3")
 def _main(cfg: DictConfig) -> float | None:
+    from surgact.experiment.output import (
+        Interrupted,
+        claim_interrupts_as_before,
+        forget_new_folder,
+        interrupt_before_claim,
+    )
+
+    interrupt_before_claim()  # set by Hydra's callback already in a single run; a job's here
+    try:
+        return _run(cfg)
+    except Interrupted as stop:  # before the claim: nothing written, the empty new folder goes
+        forget_new_folder()
+        print(
+            f"error: received {stop.signal} before the run wrote anything; the same command "
+            "runs it again",
+            file=sys.stderr,
+        )
+        exit_now(int(stop.code))
+        raise  # not reached: exit_now ends the process
+    finally:
+        claim_interrupts_as_before()
+
+
+def _run(cfg: DictConfig) -> float | None:
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
     from surgact.experiment.loop import run

@@ -281,6 +281,76 @@ def test_sigterm_during_training_ends_the_run_within_seconds_and_it_resumes(
     assert (out / "folds" / "fold_B.json").is_file()
 
 
+# train.py with the synthetic source's load held until a signal comes: it says so on stdout
+# first, so the test signals a run that is loading its data (no sleep race).
+_HELD_LOAD = """
+import sys, time
+from surgact.data.synthetic import SyntheticSource
+from surgact.train import main
+
+def held(self, *args, **kwargs):
+    print("loading the data", flush=True)
+    time.sleep(600)  # ended by the test's signal
+
+SyntheticSource.load = held
+main()
+"""
+
+
+def _signal_while_loading(tmp_path: Path, sig: int, *args: str) -> subprocess.CompletedProcess:
+    script = tmp_path / "held_load.py"
+    script.write_text(_HELD_LOAD)
+    proc = subprocess.Popen(
+        [sys.executable, str(script), *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "HYDRA_FULL_ERROR": "0"},
+    )
+    try:
+        for line in proc.stdout:  # ends at the marker, or at EOF if the run ended before
+            if "loading the data" in line:
+                proc.send_signal(sig)
+                break
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_an_interrupt_while_the_data_loads_leaves_no_empty_run_folder(
+    tmp_path: Path, sig: int
+) -> None:
+    out = tmp_path / "outputs" / "recognition" / "run"  # Hydra makes it and its parents
+    proc = _signal_while_loading(tmp_path, sig, *TINY, f"hydra.run.dir={out}")
+    assert not (tmp_path / "outputs").exists(), proc.stderr[-3000:]  # nor its parents
+    assert proc.returncode == 128 + sig, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [
+        f"error: received {signal.Signals(sig).name} before the run wrote anything; the same "
+        "command runs it again"
+    ]
+
+
+@pytest.mark.slow
+def test_an_interrupt_while_the_data_loads_keeps_a_folder_with_a_finished_fold(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "run"
+    first = train_py(*TINY, f"hydra.run.dir={out}")
+    assert first.returncode == 0, first.stderr[-3000:]
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert out / "folds" / "fold_B.json" in before
+    proc = _signal_while_loading(
+        tmp_path, signal.SIGTERM, *TINY, "fold=[B,C]", f"hydra.run.dir={out}"
+    )
+    assert proc.returncode == 143 and "received SIGTERM" in proc.stderr, proc.stderr[-3000:]
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
 # -- extras ----------------------------------------------------------------------------------------
 @pytest.fixture
 def without(monkeypatch: pytest.MonkeyPatch):

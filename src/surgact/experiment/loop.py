@@ -22,6 +22,7 @@ from surgact.experiment.identity import identity, model_label
 from surgact.experiment.output import (
     check_output_dir,
     claim,
+    claim_interrupts_as_before,
     folder_state,
     locked,
     resume_folder,
@@ -203,6 +204,7 @@ def _run_locked(
             _print_results(cfg, out, recorded)
             return recorded
 
+    claim_interrupts_as_before()  # from the claim on, an interrupt keeps what was written
     before = folder_state(out)
     handler = claim(out, cfg, resumed=continued)
     written: list[str] = []

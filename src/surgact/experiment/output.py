@@ -10,6 +10,9 @@ data, the folder's earlier results) does it :func:`claim` the folder: Hydra's re
 a delayed file handler kept off the root logger), so a refused run changes nothing in the folder.
 A run refused after its claim (by a fold's own check, before any fold result was written) undoes
 it (:func:`unclaim`): what it added to the folder is removed, an earlier run's record restored.
+A SIGTERM or Ctrl-C before the claim (while the data loads) is :class:`Interrupted`: nothing is
+written yet, so the entry point removes the folder Hydra made for the run (still empty) and exits;
+from the claim on, an interrupt keeps what the run wrote, for the same command to resume.
 """
 
 from __future__ import annotations
@@ -18,6 +21,8 @@ import fcntl
 import logging
 import os
 import shutil
+import signal
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -396,11 +401,14 @@ _CREATED_BELOW: list[Path] = []
 
 class NewFolderRecord(Callback):
     """Hydra callback: note whether the run folder exists before Hydra creates it (with its
-    parents), so that a run that wrote nothing into it (refused, or ``output_dir`` set elsewhere)
-    removes them again (:func:`forget_new_folder`): a refused run leaves no empty folder."""
+    parents), so that a run that wrote nothing into it (refused, interrupted before its claim, or
+    ``output_dir`` set elsewhere) removes them again (:func:`forget_new_folder`): such a run
+    leaves no empty folder."""
 
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
         from hydra.core.hydra_config import HydraConfig
+
+        interrupt_before_claim()  # before the folder exists: an interrupt from now removes it
 
         if not HydraConfig.initialized():  # the run dir's ${hydra:...} parts resolve from it
             HydraConfig.instance().set_config(config)
@@ -411,6 +419,42 @@ class NewFolderRecord(Callback):
         while not os.path.lexists(existing) and existing != existing.parent:
             existing = existing.parent
         _CREATED_BELOW.append(existing)
+
+
+class Interrupted(SystemExit):
+    """SIGTERM or SIGINT (Ctrl-C) before the run claimed its folder: nothing was written. Exits
+    with 128 + the signal's number where nothing catches it (as the signal would have)."""
+
+    def __init__(self, signum: int) -> None:
+        self.signal = signal.Signals(signum).name
+        super().__init__(128 + signum)
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise Interrupted(signum)
+
+
+# The handlers of SIGTERM and SIGINT before :func:`interrupt_before_claim` (empty: not set).
+_BEFORE_CLAIM: dict[int, Any] = {}
+
+
+def interrupt_before_claim() -> None:
+    """From now until :func:`claim_interrupts_as_before`, SIGTERM and SIGINT raise
+    :class:`Interrupted` (SIGTERM's default would end the process at once, leaving the empty
+    folder Hydra made). Only in the main thread (where Python runs signal handlers)."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        if signum not in _BEFORE_CLAIM:
+            _BEFORE_CLAIM[signum] = signal.signal(signum, _interrupt)
+
+
+def claim_interrupts_as_before() -> None:
+    """Put back the handlers :func:`interrupt_before_claim` replaced (Lightning stops a fit at
+    its next batch on SIGTERM; a resumed run continues an interrupted fold)."""
+    while _BEFORE_CLAIM:
+        signum, handler = _BEFORE_CLAIM.popitem()
+        signal.signal(signum, handler)
 
 
 def forget_new_folder() -> None:
