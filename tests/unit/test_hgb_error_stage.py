@@ -109,3 +109,166 @@ def test_stage_refuses_other_features(fold) -> None:  # noqa: ANN001
     _, clf, meta = fold
     with pytest.raises(ConfigError, match="train the error detector on the recognizer's"):
         HGBErrorStage(clf, meta, ["k14", "c"], WINDOW)
+
+
+def reference_probabilities(stage: HGBErrorStage, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """What the stage computed before it kept running statistics and flattened the trees, frame
+    by frame: at each window push the summary of the gesture's frames so far
+    (:func:`frames_summary` over all of them), its one-hot, ``predict_proba``."""
+    from surgact.data.error_segments import frames_summary, summary_inputs
+
+    x = ((raw - stage.mean) / stage.scale).astype(np.float32)
+    out, current, kept, p = np.zeros(len(ids)), -1, [], 0.0
+    for i, gid in enumerate(ids.tolist()):
+        if gid != current:
+            current, kept, p = gid, [], 0.0
+        head = int(stage.heads[gid]) if gid >= 0 else -1
+        if head >= 0:
+            kept.append(x[i])
+            if (i + 1) % stage.window == 0:
+                row = summary_inputs(frames_summary(np.stack(kept))[None], [head], stage.n_heads)
+                p = float(stage.classifier.predict_proba(row)[0, 1])
+        out[i] = p
+    return out
+
+
+def _gesture_runs(trial, fold_gestures, rng: np.random.Generator) -> np.ndarray:  # noqa: ANN001
+    """Gesture ids over a trial's frames with short and long runs (up to 700 frames: the
+    stage's buffers grow), gestures without a head (7) and unlabeled frames (-1)."""
+    ids, n = [], len(trial.gestures)
+    choices = [*fold_gestures, 7, -1]
+    while len(ids) < n:
+        ids += [int(rng.choice(choices))] * int(rng.choice([1, 3, 29, 31, 95, 700]))
+    return np.asarray(ids[:n], np.int64)
+
+
+@pytest.mark.parametrize("step", [1, 6, 30, 37])
+def test_stage_gives_the_reference_path_bit_for_bit(fold, step: int) -> None:  # noqa: ANN001
+    """The running statistics and the flattened trees give what frames_summary and
+    predict_proba gave, to the last bit: steps of a frame, a block, a window and an odd size,
+    gesture ids with runs short and long, without a head and unlabeled."""
+    dm, clf, meta = fold
+    stage = HGBErrorStage(clf, meta, ["k14"], step)
+    assert stage.forest is not None, stage.forest_note
+    rng = np.random.default_rng(step)
+    pushes = 0
+    for trial in dm.splits["test"] + dm.splits["train"][:2]:
+        raw = frame_features(trial, ["k14"])
+        for ids in (_transcript(trial), _gesture_runs(trial, dm.gestures, rng)):
+            expected = reference_probabilities(stage, raw, ids)
+            np.testing.assert_array_equal(_stepped(stage, raw, ids, step), expected)
+            pushes += len(np.unique(expected))
+    assert pushes > 20
+
+
+def test_labeled_with_one_id_is_the_general_path(fold) -> None:  # noqa: ANN001
+    dm, clf, meta = fold
+    trial = dm.splits["test"][0]
+    raw, ids = frame_features(trial, ["k14"]), _transcript(trial)
+    one, many = (HGBErrorStage(clf, meta, ["k14"], 6) for _ in range(2))
+    for i in range(0, len(ids) - 6, 6):
+        one.set_frames(raw[i : i + 6])
+        many.set_frames(raw[i : i + 6])
+        gid = int(ids[i])
+        np.testing.assert_array_equal(one.labeled(gid), many.labeled(np.full(6, gid)))
+
+
+def test_flat_forest_gives_predict_proba_bit_for_bit(fold) -> None:  # noqa: ANN001
+    """On probe rows at every split's edge, random rows and rows below / above every threshold;
+    a row with a NaN (a missing value) is left to the classifier."""
+    from surgact.runtime.hgb_forest import flat_forest, probe_rows
+
+    _, clf, _ = fold
+    forest, note = flat_forest(clf)
+    assert forest is not None, note
+    rng = np.random.default_rng(0)
+    rows = np.concatenate(
+        [
+            probe_rows(forest, 500, seed=3),
+            rng.standard_normal((500, forest.n_features)).astype(np.float32) * 3,
+        ]
+    )
+    got = np.asarray([forest.probability(r) for r in rows])
+    np.testing.assert_array_equal(got, clf.predict_proba(rows)[:, 1])
+    assert len(np.unique(got)) > 100
+    rows[0, 3] = np.nan
+    assert forest.probability(rows[0]) is None
+
+
+def test_flat_forest_of_single_leaves_and_missing_values() -> None:
+    """Trees of a single leaf (no split allowed) and splits that learnt where missing values
+    go: the flattened trees agree with predict_proba; a row with a NaN is left to it."""
+    from surgact.runtime.hgb_forest import flat_forest
+
+    rng = np.random.default_rng(1)
+    x = rng.standard_normal((300, 5)).astype(np.float32)
+    y = (x[:, 0] + 0.3 * rng.standard_normal(300) > 0).astype(int)
+    leaves = HistGradientBoostingClassifier(max_iter=5, min_samples_leaf=200).fit(x, y)
+    assert all(len(t[0].nodes) == 1 for t in leaves._predictors)
+    x[rng.random(300) < 0.2, 1] = np.nan
+    missing = HistGradientBoostingClassifier(max_iter=40, max_depth=3, min_samples_leaf=5)
+    missing.fit(x, y)
+    finite = x[~np.isnan(x).any(1)]
+    for clf in (leaves, missing):
+        forest, note = flat_forest(clf)
+        assert forest is not None, note
+        got = np.asarray([forest.probability(r) for r in finite])
+        np.testing.assert_array_equal(got, clf.predict_proba(finite)[:, 1])
+    assert forest.probability(x[np.isnan(x).any(1)][0]) is None
+
+
+def test_a_classifier_it_cannot_flatten_is_asked_as_before(fold) -> None:  # noqa: ANN001
+    """Multiclass, categorical features, or no trees where scikit-learn kept them: no forest,
+    the reason said, and the stage calls predict_proba (the same values)."""
+    from surgact.runtime.hgb_forest import flat_forest
+
+    dm, clf, meta = fold
+    rng = np.random.default_rng(2)
+    x = rng.standard_normal((200, 3))
+    three = HistGradientBoostingClassifier(max_iter=5).fit(x, rng.integers(0, 3, 200))
+    assert "binary" in flat_forest(three)[1]
+    x[:, 2] = rng.integers(0, 4, 200)
+    cat = HistGradientBoostingClassifier(max_iter=5, categorical_features=[2])
+    assert "categorical" in flat_forest(cat.fit(x, rng.integers(0, 2, 200)))[1]
+
+    class Wrapped:  # the fitted classifier behind an object without its private attributes
+        def predict_proba(self, rows: np.ndarray) -> np.ndarray:
+            return clf.predict_proba(rows)
+
+    stage = HGBErrorStage(Wrapped(), meta, ["k14"], WINDOW)
+    assert stage.forest is None and "_predictors" in stage.forest_note
+    trial = dm.splits["test"][0]
+    raw, ids = frame_features(trial, ["k14"]), _transcript(trial)
+    np.testing.assert_array_equal(
+        _stepped(stage, raw, ids, WINDOW), reference_probabilities(stage, raw, ids)
+    )
+
+
+def test_threads_limit_only_the_classifiers_own_calls(fold) -> None:  # noqa: ANN001
+    """``threads`` limits OpenMP around the classifier's calls and puts the caller's limit
+    back: constructing a stage (and running it) leaves the process's limit as it was."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    dm, clf, meta = fold
+
+    def openmp() -> list[int]:
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "openmp"]
+
+    seen: list[list[int]] = []
+
+    class Counted:  # predict_proba notes the OpenMP limit it runs under
+        def predict_proba(self, rows: np.ndarray) -> np.ndarray:
+            seen.append(openmp())
+            return clf.predict_proba(rows)
+
+    trial = dm.splits["test"][0]
+    raw, ids = frame_features(trial, ["k14"]), _transcript(trial)
+    with threadpool_limits(limits=3, user_api="openmp"):
+        assert openmp() and set(openmp()) == {3}
+        stage = HGBErrorStage(clf, meta, ["k14"], WINDOW, threads=1)
+        _stepped(stage, raw, ids, WINDOW)
+        assert set(openmp()) == {3}
+        counted = HGBErrorStage(Counted(), meta, ["k14"], WINDOW, threads=1)
+        _stepped(counted, raw, ids, WINDOW)
+        assert seen and all(set(s) == {1} for s in seen)
+        assert set(openmp()) == {3}

@@ -28,6 +28,8 @@ gesture's first frame to its first push and on frames of a gesture without a hea
 
 from __future__ import annotations
 
+import contextlib
+import weakref
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -35,7 +37,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from surgact.data.error_segments import frames_summary, summary_inputs
 from surgact.data.trial import FPS
 from surgact.errors import ConfigError
 from surgact.runtime.graphs import ErrorGraph
@@ -170,9 +171,19 @@ class ErrorStage:
 class HGBErrorStage:
     """An errors_hgb online fold as the stream's error stage: raw frames and recognized gesture
     ids of each step in (any number of frames), P(current gesture erroneous) per frame out;
-    the classifier is called at the window pushes inside the step."""
+    the classifier is called at the window pushes inside the step.
 
-    graph = None  # no graph to export: the classifier runs in scikit-learn
+    A push costs about 0.03 ms (the fold's 200 trees, a 300-frame gesture), not the 1.3 ms of
+    ``frames_summary`` and ``predict_proba`` (docs/PERFORMANCE.md), for the same values bit for
+    bit: the gesture's sum, minimum, maximum and last frame are kept as its frames come in (the
+    sum row after row in float32, the order in which numpy's ``mean`` over the frame axis adds
+    them), so a push computes the mean, the standard deviation (as ``np.std``: the squared
+    deviations from the mean, summed over the frames) and the duration into a reused row; the
+    row goes through the classifier's trees flattened (:func:`surgact.runtime.hgb_forest.
+    flat_forest`). A classifier whose trees cannot be flattened (another scikit-learn layout,
+    :attr:`forest_note` says why) and a row holding a NaN are asked ``predict_proba``."""
+
+    graph = None  # no graph to export: the classifier runs in numpy / scikit-learn
 
     def __init__(
         self,
@@ -182,12 +193,9 @@ class HGBErrorStage:
         frames: int,
         threads: int | None = None,
     ) -> None:
-        """``threads``: OpenMP threads of the classifier, set for the process (as the pipeline
-        sets torch's; one call per push predicts one row, where threads only add overhead)."""
-        if threads:
-            from threadpoolctl import threadpool_limits
-
-            threadpool_limits(limits=int(threads), user_api="openmp")
+        """``threads``: OpenMP threads of the classifier's own calls (``predict_proba``: the
+        check of the flattened trees, a row it does not take), set around each call and put
+        back after it (the caller's limit is left as it was)."""
         own = [str(p) for p in meta["features"]]
         if own != [str(p) for p in parts]:
             raise ConfigError(
@@ -195,18 +203,37 @@ class HGBErrorStage:
                 "detector on the recognizer's features"
             )
         self.classifier, self.meta = classifier, dict(meta)
+        self.threads = int(threads) if threads else None
         self.window = int(meta["online_window"])
         self.frames = int(frames)  # frames per call of the stream (a window, or a block)
         self.mean = np.asarray(meta["scaler_mean"], np.float64)
         self.scale = np.asarray(meta["scaler_scale"], np.float64)
         self.heads = gesture_heads(meta)
         self.n_heads = len(meta["gestures"])
-        self._x = np.zeros((self.frames, len(self.mean)), np.float32)
+        d = len(self.mean)
+        self._x = np.zeros((self.frames, d), np.float32)
         self._out = np.zeros(self.frames, np.float64)  # as the offline traces (ties at the
         # alarm threshold, one float64 step above a probability, stay ties)
-        self._gesture = np.zeros((max(self.window, 64), len(self.mean)), np.float32)
-        self._step_raw = np.zeros((self.frames, len(self.mean)), np.float32)
+        self._gesture = np.zeros((max(self.window, 64), d), np.float32)  # its frames so far
+        self._work = np.zeros_like(self._gesture)  # their deviations from the mean at a push
+        self._scratch = np.zeros((self.frames + 1, d), np.float32)  # the running sum's rows
+        self._sum = np.zeros(d, np.float32)
+        # the classifier's row: frames_summary's [mean, std, min, max, first, last, duration]
+        # then the head's one-hot (summary_inputs); min, max, first and last kept in place
+        self._row = np.zeros(6 * d + 1 + self.n_heads, np.float32)
+        self._stats = self._row[: 6 * d].reshape(6, d)
+        self._step_raw = np.zeros((self.frames, d), np.float32)
+        with self._limits():
+            self.forest, self.forest_note = cached_forest(classifier)
         self.reset()
+
+    def _limits(self) -> Any:
+        """The OpenMP limit around one of the classifier's calls (none without ``threads``)."""
+        if not self.threads:
+            return contextlib.nullcontext()
+        from threadpoolctl import threadpool_limits
+
+        return threadpool_limits(limits=self.threads, user_api="openmp")
 
     def reset(self) -> None:
         """A new recording: no frame seen, no gesture running."""
@@ -215,9 +242,80 @@ class HGBErrorStage:
 
     def gesture_probability(self, head: int) -> float:
         """P(erroneous) of the current gesture (head ``head``) from its frames so far: one
-        push's work (the summary, then the classifier)."""
-        x = frames_summary(self._gesture[: self._n])[None]
-        return float(self.classifier.predict_proba(summary_inputs(x, [head], self.n_heads))[0, 1])
+        push's work (the summary's mean, standard deviation and duration, then the trees)."""
+        n, row, stats = self._n, self._row, self._stats
+        mean, std = stats[0], stats[1]
+        count = np.intp(n)  # np.mean / np.std divide by the count as an intp
+        np.true_divide(self._sum, count, out=mean, casting="unsafe")
+        deviations = self._work[:n]
+        np.subtract(self._gesture[:n], mean, out=deviations)
+        np.square(deviations, out=deviations)
+        np.add.reduce(deviations, axis=0, out=std)
+        np.true_divide(std, count, out=std, casting="unsafe")
+        np.sqrt(std, out=std)
+        d = len(mean)
+        row[6 * d] = n / FPS
+        row[6 * d + 1 :] = 0.0
+        row[6 * d + 1 + head] = 1.0
+        if self.forest is not None:
+            p = self.forest.probability(row)
+            if p is not None:
+                return p
+        with self._limits():
+            return float(self.classifier.predict_proba(row[None])[0, 1])
+
+    def _keep(self, x: np.ndarray) -> None:
+        """Add frames ``x [k, D]`` (k >= 1) to the current gesture's: the buffer, the running
+        sum (row after row), minimum, maximum and last frame."""
+        n, k = self._n, len(x)
+        if n + k > len(self._gesture):  # a long gesture: the buffers double
+            grown = np.zeros((max(2 * len(self._gesture), n + k), x.shape[1]), np.float32)
+            grown[:n] = self._gesture[:n]
+            self._gesture, self._work = grown, np.zeros_like(grown)
+        self._gesture[n : n + k] = x
+        self._n = n + k
+        stats, total = self._stats, self._sum
+        np.copyto(stats[5], x[-1])
+        if n == 0:  # the first frame: its own sum, minimum, maximum; and the first frame
+            for i in (2, 3, 4):
+                np.copyto(stats[i], x[0])
+            np.copyto(total, x[0])
+            x, k = x[1:], k - 1
+            if not k:
+                return
+        if k + 1 > len(self._scratch):
+            self._scratch = np.zeros((k + 1, x.shape[1]), np.float32)
+        rows = self._scratch[: k + 1]
+        rows[0] = total
+        rows[1:] = x
+        np.add.accumulate(rows, axis=0, out=rows)  # ((sum + x0) + x1) + ...
+        np.copyto(total, rows[k])
+        np.minimum(stats[2], np.minimum.reduce(x, axis=0), out=stats[2])
+        np.maximum(stats[3], np.maximum.reduce(x, axis=0), out=stats[3])
+
+    def _run(self, x: np.ndarray, out: np.ndarray, gid: int) -> None:
+        """Frames ``x [k, D]`` of one gesture id ``gid`` (normalized), their probabilities into
+        ``out [k]``: kept, the classifier called at each window push among them."""
+        if gid != self._id:
+            self._id, self._n, self._p = gid, 0, 0.0
+        head = int(self.heads[gid]) if gid >= 0 else -1
+        k = len(x)
+        if head < 0:  # no head: no frame kept, the value stays 0
+            out.fill(self._p)
+            self._seen += k
+            return
+        done = 0
+        push = (-(self._seen + 1)) % self.window  # the first frame ending a window
+        while push < k:
+            self._keep(x[done : push + 1])
+            out[done:push] = self._p
+            self._p = self.gesture_probability(head)
+            out[push] = self._p
+            done, push = push + 1, push + self.window
+        if done < k:
+            self._keep(x[done:])
+            out[done:] = self._p
+        self._seen += k
 
     def probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """``[n]`` probabilities of one step's ``n`` frames (raw ``[n, D]``, gesture ids
@@ -227,19 +325,11 @@ class HGBErrorStage:
         out = self._out[:n] if n <= self.frames else np.zeros(n, np.float64)
         np.subtract(raw, self.mean, out=x)  # as StandardScaler.transform of float32 frames
         np.divide(x, self.scale, out=x)
-        for i, gid in enumerate(ids.tolist()):
-            if gid != self._id:
-                self._id, self._n, self._p = gid, 0, 0.0
-            head = int(self.heads[gid]) if gid >= 0 else -1
-            if head >= 0:
-                if self._n == len(self._gesture):  # a long gesture: the buffer doubles
-                    self._gesture = np.concatenate([self._gesture, np.zeros_like(self._gesture)])
-                self._gesture[self._n] = x[i]
-                self._n += 1
-                if (self._seen + 1) % self.window == 0:
-                    self._p = self.gesture_probability(head)
-            self._seen += 1
-            out[i] = self._p
+        start, listed = 0, ids.tolist()
+        for i in range(1, n + 1):  # each run of one gesture id
+            if i == n or listed[i] != listed[start]:
+                self._run(x[start:i], out[start:i], listed[start])
+                start = i
         return out
 
     def set_frames(self, raw: np.ndarray) -> None:
@@ -251,7 +341,11 @@ class HGBErrorStage:
         """:meth:`probabilities` of the step :meth:`set_frames` gave, its gesture ids
         ``[frames]`` (or one id: every frame's) in."""
         if isinstance(ids, int):
-            ids = np.full(self.frames, ids, np.int64)
+            x, out = self._x, self._out
+            np.subtract(self._step_raw, self.mean, out=x)
+            np.divide(x, self.scale, out=x)
+            self._run(x, out, ids)
+            return out
         return self.probabilities(self._step_raw, ids)
 
     def tail_probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
@@ -261,6 +355,26 @@ class HGBErrorStage:
     def recording(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """What the stream gives for a whole recording, in one pass (a fresh stage's)."""
         return recording_probabilities(self.classifier, self.meta, raw, ids)
+
+
+_FORESTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def cached_forest(classifier: Any) -> tuple[Any, str | None]:
+    """:func:`~surgact.runtime.hgb_forest.flat_forest` of a classifier, built once per fitted
+    classifier (a stage per recording reuses it; a refit classifier gets its own)."""
+    from surgact.runtime.hgb_forest import flat_forest
+
+    fitted = getattr(classifier, "_predictors", None)
+    try:
+        known = _FORESTS.get(classifier)
+    except TypeError:  # not weakly referable: built every time
+        return flat_forest(classifier)
+    if known is not None and known[0] is fitted:
+        return known[1]
+    built = flat_forest(classifier)
+    _FORESTS[classifier] = (fitted, built)
+    return built
 
 
 def error_stage_model(run_dir: str | Path, fold: str) -> tuple[Any, dict[str, Any], Path]:
