@@ -117,7 +117,9 @@ def reference_probabilities(stage: HGBErrorStage, raw: np.ndarray, ids: np.ndarr
     (:func:`frames_summary` over all of them), its one-hot, ``predict_proba``."""
     from surgact.data.error_segments import frames_summary, summary_inputs
 
-    x = ((raw - stage.mean) / stage.scale).astype(np.float32)
+    x = np.zeros(raw.shape, np.float32)  # the stage's normalization, rounded as it rounds
+    np.subtract(raw, stage.mean, out=x)
+    np.divide(x, stage.scale, out=x)
     out, current, kept, p = np.zeros(len(ids)), -1, [], 0.0
     for i, gid in enumerate(ids.tolist()):
         if gid != current:
