@@ -6,12 +6,13 @@ scikit-learn and numpy defaults, and refuses a file naming any other before buil
 anything); ``folds/fold_<U>/errors_hgb.json``: what the stream needs beside it (features,
 gestures with a head, the training-split scaler, the push window, fold and data). Both are
 written atomically and read through the run folder's door (regular file, size cap, inside the
-run folder).
+run folder; a link, a FIFO or a folder in their place is refused in one line naming it).
 """
 
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -38,13 +39,25 @@ def save_hgb(fold_dir: str | Path, classifier: Any, meta: Mapping[str, Any]) -> 
 
 
 def hgb_paths(run_dir: str | Path, fold: str) -> tuple[Path, Path]:
-    """The model and meta files of fold ``fold`` of an errors_hgb run (inside the run folder)."""
+    """The model and meta files of fold ``fold`` of an errors_hgb run (inside the run folder);
+    ConfigError (one line naming the file) when either is a link: the run writes both as
+    regular files, and a link inside the folder could give the fold another fold's classifier
+    (one trained with this fold's test user), which the meta's ``held_out`` would not show."""
     folder = RunFolder(run_dir)
     fold_dir = folder.fold_dir(fold)
-    return (
-        folder.inside(fold_dir / MODEL_FILE, "errors_hgb model"),
-        folder.inside(fold_dir / META_FILE, "errors_hgb meta"),
-    )
+    paths = []
+    for name, what in ((MODEL_FILE, "errors_hgb model"), (META_FILE, "errors_hgb meta")):
+        path = fold_dir / name
+        if path.is_symlink():
+            raise ConfigError(
+                f"{path}: the fold's {what} is a link (to {os.readlink(path)}); refused: a run "
+                "writes it as a regular file"
+            )
+        try:
+            paths.append(folder.inside(path, what))
+        except DataError as error:
+            raise ConfigError(str(error)) from None
+    return paths[0], paths[1]
 
 
 def load_hgb(run_dir: str | Path, fold: str) -> tuple[Any, dict[str, Any]]:
@@ -55,7 +68,7 @@ def load_hgb(run_dir: str | Path, fold: str) -> tuple[Any, dict[str, Any]]:
     from sklearn.ensemble import HistGradientBoostingClassifier
 
     model_path, meta_path = hgb_paths(run_dir, fold)
-    if not meta_path.is_file() or not model_path.is_file():
+    if not os.path.lexists(meta_path) or not os.path.lexists(model_path):
         raise ConfigError(
             f"{model_path}: no errors_hgb model (an errors_hgb run with model.online_window "
             f"whose fold {fold} finished?)"

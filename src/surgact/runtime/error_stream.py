@@ -29,6 +29,7 @@ gesture's first frame to its first push and on frames of a gesture without a hea
 from __future__ import annotations
 
 import contextlib
+import os
 import weakref
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -385,7 +386,7 @@ def error_stage_model(run_dir: str | Path, fold: str) -> tuple[Any, dict[str, An
     from surgact.runtime.run_folder import fold_checkpoint
 
     model_path, meta_path = hgb_paths(run_dir, fold)
-    if meta_path.is_file() or model_path.is_file():
+    if os.path.lexists(meta_path) or os.path.lexists(model_path):  # a FIFO is refused there
         classifier, meta = load_hgb(run_dir, fold)
         return classifier, meta, model_path
     path = fold_checkpoint(run_dir, fold)
