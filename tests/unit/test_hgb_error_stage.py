@@ -274,3 +274,15 @@ def test_threads_limit_only_the_classifiers_own_calls(fold) -> None:  # noqa: AN
         _stepped(counted, raw, ids, WINDOW)
         assert seen and all(set(s) == {1} for s in seen)
         assert set(openmp()) == {3}
+
+
+def test_stage_normalizes_frames_as_the_offline_run(fold) -> None:  # noqa: ANN001
+    """The frames the stage keeps are the data module's standardized frames to the last bit
+    (StandardScaler.transform in float32), so its summaries are the offline run's."""
+    dm, clf, meta = fold
+    stage = HGBErrorStage(clf, meta, ["k14"], WINDOW)
+    for trial in dm.splits["test"]:
+        raw = frame_features(trial, ["k14"])
+        stage.reset()
+        stage.probabilities(raw, np.full(len(raw), int(dm.gestures[0]), np.int64))
+        np.testing.assert_array_equal(stage._gesture[: len(raw)], dm.scaled(trial))

@@ -207,8 +207,10 @@ class HGBErrorStage:
         self.threads = int(threads) if threads else None
         self.window = int(meta["online_window"])
         self.frames = int(frames)  # frames per call of the stream (a window, or a block)
-        self.mean = np.asarray(meta["scaler_mean"], np.float64)
-        self.scale = np.asarray(meta["scaler_scale"], np.float64)
+        # float32, as StandardScaler.transform casts them for float32 frames (the offline
+        # traces' normalization; float64 ones round differently and flip a split now and then)
+        self.mean = np.asarray(meta["scaler_mean"], np.float64).astype(np.float32)
+        self.scale = np.asarray(meta["scaler_scale"], np.float64).astype(np.float32)
         self.heads = gesture_heads(meta)
         self.n_heads = len(meta["gestures"])
         d = len(self.mean)
@@ -324,7 +326,7 @@ class HGBErrorStage:
         n = len(ids)
         x = self._x[:n] if n <= self.frames else np.zeros((n, len(self.mean)), np.float32)
         out = self._out[:n] if n <= self.frames else np.zeros(n, np.float64)
-        np.subtract(raw, self.mean, out=x)  # as StandardScaler.transform of float32 frames
+        np.subtract(raw, self.mean, out=x)  # as StandardScaler.transform: in float32
         np.divide(x, self.scale, out=x)
         start, listed = 0, ids.tolist()
         for i in range(1, n + 1):  # each run of one gesture id
