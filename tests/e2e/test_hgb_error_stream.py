@@ -8,7 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from factories import SMALL_BOUNDED, SMALL_NET, TINY_RUN, compose_cfg, streamed_errors
+from factories import (
+    SMALL_BOUNDED,
+    SMALL_NET,
+    TINY_RUN,
+    assert_latency_row,
+    compose_cfg,
+    streamed_errors,
+)
 
 from surgact.commands.stream import agreement, load_trial, replay
 from surgact.errors import ConfigError
@@ -184,5 +191,7 @@ def test_bench_times_one_hgb_push_beside_the_pipelines(runs: dict[str, Path]) ->
     out = rows(str(runs["rec"]), str(runs["err"]), FOLD, "eager", 3)
     names = [r["pipeline"] for r in out]
     assert names[:2] == ["recognition", "recognition + errors"]
-    assert names[3:] == [f"one errors_hgb push ({n}-frame gesture)" for n in HGB_GESTURES]
-    assert all(r["p50_ms"] > 0 for r in out[3:])
+    pushes = ("one errors_hgb push", "the same push, frames_summary + predict_proba")
+    assert names[3:] == [f"{k} ({n}-frame gesture)" for n in HGB_GESTURES for k in pushes]
+    for row in out[3:]:  # 50 calls at least, 5 rounds of 10
+        assert_latency_row(row, 50)

@@ -226,17 +226,32 @@ class HGBErrorStage:
         self._row = np.zeros(6 * d + 1 + self.n_heads, np.float32)
         self._stats = self._row[: 6 * d].reshape(6, d)
         self._step_raw = np.zeros((self.frames, d), np.float32)
+        self._controller: Any = None
         with self._limits():
             self.forest, self.forest_note = cached_forest(classifier)
         self.reset()
 
     def _limits(self) -> Any:
-        """The OpenMP limit around one of the classifier's calls (none without ``threads``)."""
+        """The OpenMP limit around one of the classifier's calls (none without ``threads``):
+        a threadpoolctl controller made once (making one scans the loaded libraries, ~8 ms),
+        its limit set and put back per call (~0.01 ms)."""
         if not self.threads:
             return contextlib.nullcontext()
-        from threadpoolctl import threadpool_limits
+        if self._controller is None:
+            from threadpoolctl import ThreadpoolController
 
-        return threadpool_limits(limits=self.threads, user_api="openmp")
+            self._controller = ThreadpoolController()
+        return self._controller.limit(limits=self.threads, user_api="openmp")
+
+    def summary_probability(self, head: int) -> float:
+        """:meth:`gesture_probability` the plain way, under the caller's OpenMP limit: the
+        gesture's kept frames through ``frames_summary``, ``summary_inputs`` and
+        ``predict_proba`` (a push before the running statistics and the flattened trees; the
+        bench times both, and they agree bit for bit)."""
+        from surgact.data.error_segments import frames_summary, summary_inputs
+
+        x = frames_summary(self._gesture[: self._n])[None]
+        return float(self.classifier.predict_proba(summary_inputs(x, [head], self.n_heads))[0, 1])
 
     def reset(self) -> None:
         """A new recording: no frame seen, no gesture running."""

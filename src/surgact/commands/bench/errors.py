@@ -10,7 +10,8 @@ detector runs on each block whose labels come out, a window recognizer's on each
 of all pushes; then the detector's step alone (a window's frames, or a block's). An errors_hgb
 online run's stage (the classifier at each window push, ``surgact.runtime.error_stream``) is
 also timed on one push alone, with a gesture of :data:`HGB_GESTURES` frames so far (its cost
-grows with the gesture: the summary reads all its frames). Prints a row per measurement;
+grows with the gesture: the standard deviation reads all its frames), beside the same push the
+plain way (``frames_summary`` + ``predict_proba``), interleaved. Prints a row per measurement;
 ``--out`` writes them as JSON with the machine (CPU, load average, versions, commit).
 """
 
@@ -100,20 +101,53 @@ def hgb_push_rows(
     backend: str,
     n_runs: int,
 ) -> list[dict]:
-    """One errors_hgb push alone (summary + classifier), a gesture of each of
-    :data:`HGB_GESTURES` frames held."""
-    from surgact.utils.latency import timed
+    """One errors_hgb push alone, a gesture of each of :data:`HGB_GESTURES` frames held: the
+    stage's push (its running statistics and flattened trees) and the same push the plain way
+    (``frames_summary`` + ``predict_proba``, 1 OpenMP thread), interleaved in rounds."""
+    from threadpoolctl import ThreadpoolController
 
     rng, out = np.random.default_rng(1), []
     head = int(stage.heads[gesture])
-    for frames in HGB_GESTURES:
-        stage.reset()
-        raw = mean + scale * rng.standard_normal((frames, len(mean)), np.float32)
-        stage.probabilities(raw, np.full(frames, gesture, np.int64))
-        alone = timed(lambda: stage.gesture_probability(head), n_runs=max(n_runs, 50))
-        name = f"one errors_hgb push ({frames}-frame gesture)"
-        out.append({"backend": backend, "pipeline": name, "frames": frames, **alone})
+    limit = ThreadpoolController().limit(limits=stage.threads or 1, user_api="openmp")
+    with limit:
+        for frames in HGB_GESTURES:
+            stage.reset()
+            raw = mean + scale * rng.standard_normal((frames, len(mean)), np.float32)
+            stage.probabilities(raw, np.full(frames, gesture, np.int64))
+            assert stage.gesture_probability(head) == stage.summary_probability(head)
+            pushes = {
+                "one errors_hgb push": lambda: stage.gesture_probability(head),
+                "the same push, frames_summary + predict_proba": lambda: stage.summary_probability(
+                    head
+                ),
+            }
+            for name, times in interleaved(pushes, max(n_runs, 50)).items():
+                row = {"backend": backend, "pipeline": f"{name} ({frames}-frame gesture)"}
+                out.append({**row, "frames": frames, **times})
     return out
+
+
+def interleaved(fns: dict[str, Any], n_runs: int, rounds: int = 5) -> dict[str, dict]:
+    """Wall and CPU ms percentiles of each of ``fns``, ``n_runs`` calls each, run in
+    ``rounds`` alternating rounds (a change of the machine's load hits all alike)."""
+    from surgact.utils.latency import percentiles
+
+    wall: dict[str, list[float]] = {k: [] for k in fns}
+    cpu: dict[str, list[float]] = {k: [] for k in fns}
+    for fn in fns.values():  # warm-up
+        for _ in range(5):
+            fn()
+    per_round = -(-n_runs // rounds)
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            for _ in range(per_round):
+                t0, c0 = time.perf_counter(), time.thread_time_ns()
+                fn()
+                wall[name].append((time.perf_counter() - t0) * 1e3)
+                cpu[name].append((time.thread_time_ns() - c0) / 1e6)
+    return {
+        k: {**percentiles(wall[k]), "cpu_p50_ms": float(np.percentile(cpu[k], 50))} for k in fns
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
