@@ -193,5 +193,6 @@ def test_bench_times_one_hgb_push_beside_the_pipelines(runs: dict[str, Path]) ->
     assert names[:2] == ["recognition", "recognition + errors"]
     pushes = ("one errors_hgb push", "the same push, frames_summary + predict_proba")
     assert names[3:] == [f"{k} ({n}-frame gesture)" for n in HGB_GESTURES for k in pushes]
+    assert all(r["copy_push"]["n"] == r["every_push"]["n"] - r["window_push"]["n"] for r in out[:2])
     for row in out[3:]:  # 50 calls at least, 5 rounds of 10
         assert_latency_row(row, 50)

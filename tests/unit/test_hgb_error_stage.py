@@ -163,16 +163,35 @@ def test_stage_gives_the_reference_path_bit_for_bit(fold, step: int) -> None:  #
     assert pushes > 20
 
 
-def test_labeled_with_one_id_is_the_general_path(fold) -> None:  # noqa: ANN001
+@pytest.mark.parametrize("ahead", [0, 1, 2])
+def test_blocks_given_before_their_labels_give_the_reference(fold, ahead: int) -> None:  # noqa: ANN001
+    """As beside a bounded recognizer: each 6-frame block's frames come in (set_frames) before
+    its one label (labeled): right before it, or after the next block's frames (``ahead``
+    1: the earlier block run ahead is undone) or mixed with general steps (2). A block
+    holding a window push is run ahead as the current gesture's; its label continuing the
+    gesture or starting another (then undone), the values are the reference's, bit for bit."""
     dm, clf, meta = fold
-    trial = dm.splits["test"][0]
-    raw, ids = frame_features(trial, ["k14"]), _transcript(trial)
-    one, many = (HGBErrorStage(clf, meta, ["k14"], 6) for _ in range(2))
-    for i in range(0, len(ids) - 6, 6):
-        one.set_frames(raw[i : i + 6])
-        many.set_frames(raw[i : i + 6])
-        gid = int(ids[i])
-        np.testing.assert_array_equal(one.labeled(gid), many.labeled(np.full(6, gid)))
+    stage = HGBErrorStage(clf, meta, ["k14"], 6)
+    rng = np.random.default_rng(ahead)
+    for trial in dm.splits["test"]:
+        raw = frame_features(trial, ["k14"])
+        n = len(raw) // 6 * 6
+        for ids in (_transcript(trial), _gesture_runs(trial, dm.gestures, rng)):
+            ids = np.repeat(ids[:n:6], 6)  # a block's frames share one label
+            stage.reset()
+            out = []
+            for i in range(0, n, 6):
+                stage.set_frames(raw[i : i + 6])
+                if ahead == 1 and i + 12 <= n and rng.random() < 0.3:
+                    stage.set_frames(raw[i + 6 : i + 12])  # another block's frames came in
+                    stage.set_frames(raw[i : i + 6])
+                if ahead == 2 and rng.random() < 0.3:
+                    out.append(stage.labeled(ids[i : i + 6].copy()).copy())
+                else:
+                    out.append(stage.labeled(int(ids[i])).copy())
+            np.testing.assert_array_equal(
+                np.concatenate(out), reference_probabilities(stage, raw[:n], ids)
+            )
 
 
 def test_flat_forest_gives_predict_proba_bit_for_bit(fold) -> None:  # noqa: ANN001

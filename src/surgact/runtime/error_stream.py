@@ -226,6 +226,8 @@ class HGBErrorStage:
         self._row = np.zeros(6 * d + 1 + self.n_heads, np.float32)
         self._stats = self._row[: 6 * d].reshape(6, d)
         self._step_raw = np.zeros((self.frames, d), np.float32)
+        self._step_x = np.zeros((self.frames, d), np.float32)  # set_frames' frames, normalized
+        self._ahead_out = np.zeros(self.frames, np.float64)  # a step run ahead: its values
         self._controller: Any = None
         with self._limits():
             self.forest, self.forest_note = cached_forest(classifier)
@@ -257,6 +259,7 @@ class HGBErrorStage:
         """A new recording: no frame seen, no gesture running."""
         self._seen = 0  # stream frames seen
         self._id, self._n, self._p = -1, 0, 0.0  # current gesture, its frames kept, its value
+        self._ahead: tuple | None = None  # a step run before its label came (set_frames)
 
     def gesture_probability(self, head: int) -> float:
         """P(erroneous) of the current gesture (head ``head``) from its frames so far: one
@@ -338,6 +341,7 @@ class HGBErrorStage:
     def probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """``[n]`` probabilities of one step's ``n`` frames (raw ``[n, D]``, gesture ids
         ``[n]``); the array is reused by the next call of the stream's step length."""
+        self._undo_ahead()
         n = len(ids)
         x = self._x[:n] if n <= self.frames else np.zeros((n, len(self.mean)), np.float32)
         out = self._out[:n] if n <= self.frames else np.zeros(n, np.float64)
@@ -352,18 +356,49 @@ class HGBErrorStage:
 
     def set_frames(self, raw: np.ndarray) -> None:
         """Keep the next step's raw frames ``[frames, D]`` (they can come in before the
-        step's gestures: :meth:`labeled` then runs the step)."""
+        step's gestures: :meth:`labeled` then runs the step). Beside a bounded recognizer they
+        come a push or more before their label: a step holding a window push is then run
+        ahead, as if its frames continued the current gesture (the usual case: a gesture is
+        seconds long), its statistics kept to be undone; :meth:`labeled` gives that result
+        when the label is the current gesture's, and otherwise undoes it and runs the step
+        (so the push that returns the window pays the classifier only when a gesture began in
+        its last block)."""
+        self._undo_ahead()
         np.copyto(self._step_raw, raw)
+        x = self._step_x
+        np.subtract(raw, self.mean, out=x)  # as StandardScaler.transform: in float32
+        np.divide(x, self.scale, out=x)
+        if (
+            self._n
+            and self.heads[self._id] >= 0
+            and (-(self._seen + 1)) % self.window < self.frames
+        ):
+            stats = self._stats
+            kept = (self._n, self._p, self._seen, self._sum.copy(), stats[[2, 3, 5]].copy())
+            self._run(x, self._ahead_out, self._id)
+            self._ahead = (self._id, self._seen, kept)
+
+    def _undo_ahead(self) -> None:
+        """Undo a step run ahead (:meth:`set_frames`): the gesture's statistics as before it."""
+        if self._ahead is None:
+            return
+        self._n, self._p, self._seen, total, stats = self._ahead[2]
+        np.copyto(self._sum, total)
+        self._stats[[2, 3, 5]] = stats
+        self._ahead = None
 
     def labeled(self, ids: np.ndarray | int) -> np.ndarray:
         """:meth:`probabilities` of the step :meth:`set_frames` gave, its gesture ids
         ``[frames]`` (or one id: every frame's) in."""
         if isinstance(ids, int):
-            x, out = self._x, self._out
-            np.subtract(self._step_raw, self.mean, out=x)
-            np.divide(x, self.scale, out=x)
-            self._run(x, out, ids)
-            return out
+            if self._ahead is not None:
+                gid, seen, _ = self._ahead
+                self._ahead = None if gid == ids and seen == self._seen else self._ahead
+                if self._ahead is None:  # run ahead with this label: its result
+                    return self._ahead_out
+                self._undo_ahead()
+            self._run(self._step_x, self._out, ids)
+            return self._out
         return self.probabilities(self._step_raw, ids)
 
     def tail_probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:

@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 from scipy.special import expit
 
-MAX_LEAVES = 64  # leaves of one tree: one bit each in a uint64 mask
+MAX_LEAVES = 64  # leaves of one tree: one bit each in a uint64 mask (fewer: a smaller one)
+BITS = (np.uint8, np.uint16, np.uint32, np.uint64)
 NODE_FIELDS = ("value", "feature_idx", "num_threshold", "left", "right", "is_leaf")
 PROBE_ROWS = 64
 
@@ -48,18 +49,22 @@ class FlatForest:
     ) -> None:
         self.feature = feature  # [S] intp: the feature each split reads (all trees', in order)
         self.threshold = threshold  # [S] float64: left when x <= threshold
-        self.left_leaves = left_leaves  # [S] uint64: bits of the leaves left of the split
+        # float32 x > threshold exactly when x > the largest float32 <= threshold
+        below = threshold.astype(np.float32)
+        self.threshold32 = np.where(below > threshold, np.nextafter(below, -np.inf), below)
+        self.left_leaves = left_leaves  # [S] uint8/16/32/64: bits of the leaves left of a split
         self.starts = starts  # [T] intp: each tree's first split in the flat arrays
         self.first_leaf = first_leaf  # [T] intp: each tree's first leaf in values, less 1
         self.values = values  # [L] float64: every tree's leaf values, tree by tree
         self.n_features = int(n_features)
         n_splits, n_trees = len(feature), len(starts)
-        self._row = np.zeros(self.n_features, np.float64)
-        self._x = np.zeros(n_splits, np.float64)
+        bits = left_leaves.dtype
+        self._one = bits.type(1)
+        self._x = np.zeros(n_splits, np.float32)
         self._fails = np.zeros(n_splits, bool)
-        self._out = np.zeros(n_splits, np.uint64)
-        self._removed = np.zeros(n_trees, np.uint64)
-        self._next = np.zeros(n_trees, np.uint64)
+        self._out = np.zeros(n_splits, bits)
+        self._removed = np.zeros(n_trees, bits)
+        self._next = np.zeros(n_trees, bits)
         self._count = np.zeros(n_trees, np.uint8)
         self._leaf = np.zeros(n_trees, np.intp)
         self._sum = np.zeros(n_trees + 1, np.float64)  # [baseline, each tree's leaf value]
@@ -67,17 +72,17 @@ class FlatForest:
         self._acc = np.zeros(n_trees + 1, np.float64)
 
     def probability(self, row: np.ndarray) -> float | None:
-        """P(class 1) of one row ``[n_features]`` (float32 or float64), None when it holds a
-        NaN (a missing value: the caller asks the classifier)."""
-        np.copyto(self._row, row)  # float32 to float64: exact, as check_array casts it
-        if math.isnan(np.add.reduce(self._row)):  # a NaN (or +inf and -inf: asked too)
+        """P(class 1) of one float32 row ``[n_features]`` (the values check_array casts to
+        float64 for predict_proba, exactly), None for another dtype or a row holding a NaN (a
+        missing value): the caller asks the classifier."""
+        if row.dtype != np.float32 or math.isnan(np.add.reduce(row)):  # (+inf and -inf too)
             return None
-        self._row.take(self.feature, out=self._x)
-        np.greater(self._x, self.threshold, out=self._fails)
+        row.take(self.feature, out=self._x)
+        np.greater(self._x, self.threshold32, out=self._fails)
         np.multiply(self.left_leaves, self._fails, out=self._out)
         np.bitwise_or.reduceat(self._out, self.starts, out=self._removed)
         # the ruled-out leaves hold the exit leaf's predecessors: r ^ (r + 1) has bits 0..exit
-        np.add(self._removed, np.uint64(1), out=self._next)
+        np.add(self._removed, self._one, out=self._next)
         np.bitwise_xor(self._removed, self._next, out=self._next)
         np.bitwise_count(self._next, out=self._count)
         np.add(self._count, self.first_leaf, out=self._leaf)
@@ -171,9 +176,10 @@ def flat_forest(classifier: Any) -> tuple[FlatForest | None, str | None]:
     reason = _layout(classifier)
     if reason is not None:
         return None, reason
-    feature, threshold, left, values, starts, first = [], [], [], [], [], []
+    feature, threshold, left, values, starts, first, n_leaves = [], [], [], [], [], [], 1
     for (tree,) in classifier._predictors:
         f, t, lb, v = _tree_arrays(tree.nodes)
+        n_leaves = max(n_leaves, len(v))  # the exit leaf's bit must fit in the mask
         starts.append(len(feature))
         first.append(len(values) - 1)  # + the exit leaf's count of bits 0..exit (>= 1)
         feature += f
@@ -183,7 +189,7 @@ def flat_forest(classifier: Any) -> tuple[FlatForest | None, str | None]:
     forest = FlatForest(
         np.asarray(feature, np.intp),
         np.asarray(threshold, np.float64),
-        np.asarray(left, np.uint64),
+        np.asarray(left, next(t for t in BITS if n_leaves <= np.iinfo(t).bits)),
         np.asarray(starts, np.intp),
         np.asarray(first, np.intp),
         np.asarray(values, np.float64),

@@ -26,14 +26,16 @@ import numpy as np
 from surgact.config import MAX_TIMED_WINDOWS, count_arg
 from surgact.runtime.backend_names import BACKENDS
 
-KEYS = ("every", "window", "cpu", "step")
+KEYS = ("every", "window", "cpu", "step", "copy")
 HGB_GESTURES = (30, 90, 300)  # frames of the gesture so far at a timed errors_hgb push
 
 
 def _push_times(pipe: Any, frames: np.ndarray) -> tuple[list[float], ...]:
     """Wall ms of every push, wall ms and CPU ms of the pushes that return a window, wall ms of
-    the other pushes that run a recognition step (as :data:`KEYS`)."""
-    every, window, cpu, step = [], [], [], []
+    the other pushes that run a recognition step and of the rest (a frame copied; beside a
+    bounded recognizer one of them gives the error stage the frames of the block whose labels
+    come next) (as :data:`KEYS`)."""
+    every, window, cpu, step, copy = [], [], [], [], []
     for frame in frames:
         t0, c0 = time.perf_counter(), time.thread_time_ns()
         done = pipe.push(frame)
@@ -44,7 +46,9 @@ def _push_times(pipe: Any, frames: np.ndarray) -> tuple[list[float], ...]:
             cpu.append(cpu_ms)
         elif pipe.n_frames % pipe.step == 0:
             step.append(ms)
-    return every, window, cpu, step
+        else:
+            copy.append(ms)
+    return every, window, cpu, step, copy
 
 
 def rows(run: str, errors_run: str, fold: str, backend: str, n_windows: int) -> list[dict]:
@@ -78,6 +82,7 @@ def rows(run: str, errors_run: str, fold: str, backend: str, n_windows: int) -> 
                 "window_push": percentiles(t["window"]),
                 "window_push_cpu_p50_ms": float(np.percentile(t["cpu"], 50)),
                 "step_push": percentiles(t["step"]),
+                "copy_push": percentiles(t["copy"]),
                 "every_push": percentiles(t["every"]),
             }
         )
@@ -177,6 +182,10 @@ def main(argv: list[str] | None = None) -> int:
             if "window_push" in row:
                 w, e, s = row["window_push"], row["every_push"], row["step_push"]
                 step = f"other step push p50 {s['p50_ms']:.3f} ms; " if s else ""
+                c = row["copy_push"]
+                step += (
+                    f"frame-copy push p50 {c['p50_ms']:.4f} p99 {c['p99_ms']:.3f}; " if c else ""
+                )
                 print(
                     f"{backend:<6} {row['pipeline']:<22} window push p50 {w['p50_ms']:.3f} ms "
                     f"(cpu {row['window_push_cpu_p50_ms']:.3f}), p90 {w['p90_ms']:.3f}; {step}"
