@@ -305,3 +305,41 @@ def test_stage_normalizes_frames_as_the_offline_run(fold) -> None:  # noqa: ANN0
         stage.reset()
         stage.probabilities(raw, np.full(len(raw), int(dm.gestures[0]), np.int64))
         np.testing.assert_array_equal(stage._gesture[: len(raw)], dm.scaled(trial))
+
+
+@pytest.mark.parametrize("width", [1, 2, 3, 14, 38, 76])
+def test_running_summary_is_frames_summary_bit_for_bit(width: int) -> None:
+    """The row a push gives the classifier is summary_inputs(frames_summary(...)) of the
+    gesture's frames so far, for frames of any width (the running sum adds row after row as
+    numpy's mean over the frames does; one column numpy sums pairwise: summed at the push)."""
+    from surgact.data.error_segments import frames_summary, summary_inputs
+
+    rows: list[np.ndarray] = []
+
+    class Rows:  # no trees to flatten: the stage asks it, with the row
+        def predict_proba(self, row: np.ndarray) -> np.ndarray:
+            rows.append(row[0].copy())
+            return np.array([[0.5, 0.5]])
+
+    rng = np.random.default_rng(width)
+    meta = {
+        "features": ["k14"],
+        "gestures": [1, 2],
+        "online_window": 7,
+        "scaler_mean": rng.normal(0, 1, width).tolist(),
+        "scaler_scale": rng.uniform(0.01, 2, width).tolist(),
+    }
+    stage = HGBErrorStage(Rows(), meta, ["k14"], 5)
+    raw = (rng.normal(0, 3, (1500, width)) * rng.uniform(0.01, 100, width)).astype(np.float32)
+    ids = np.repeat([1, 2, 1], [40, 1300, 160])
+    _stepped(stage, raw, ids, 5)
+    x = np.zeros_like(raw)
+    np.subtract(raw, stage.mean, out=x)
+    np.divide(x, stage.scale, out=x)
+    expected = []
+    for i in range(6, len(ids), 7):
+        start = max(j for j in (0, 40, 1340) if j <= i)
+        head = int(ids[i]) - 1
+        expected.append(summary_inputs(frames_summary(x[start : i + 1])[None], [head], 2)[0])
+    assert len(rows) == len(expected) > 200
+    np.testing.assert_array_equal(np.stack(rows), np.stack(expected))

@@ -221,6 +221,7 @@ class HGBErrorStage:
         self._work = np.zeros_like(self._gesture)  # their deviations from the mean at a push
         self._scratch = np.zeros((self.frames + 1, d), np.float32)  # the running sum's rows
         self._sum = np.zeros(d, np.float32)
+        self._sum_at_push = d < 2
         # the classifier's row: frames_summary's [mean, std, min, max, first, last, duration]
         # then the head's one-hot (summary_inputs); min, max, first and last kept in place
         self._row = np.zeros(6 * d + 1 + self.n_heads, np.float32)
@@ -267,6 +268,8 @@ class HGBErrorStage:
         n, row, stats = self._n, self._row, self._stats
         mean, std = stats[0], stats[1]
         count = np.intp(n)  # np.mean / np.std divide by the count as an intp
+        if self._sum_at_push:  # one column: numpy sums it pairwise, not row after row
+            np.add.reduce(self._gesture[:n], axis=0, out=self._sum)
         np.true_divide(self._sum, count, out=mean, casting="unsafe")
         deviations = self._work[:n]
         np.subtract(self._gesture[:n], mean, out=deviations)
