@@ -174,7 +174,7 @@ class HGBErrorStage:
     ids of each step in (any number of frames), P(current gesture erroneous) per frame out;
     the classifier is called at the window pushes inside the step.
 
-    A push costs about 0.03 ms (the fold's 200 trees, a 300-frame gesture), not the 1.3 ms of
+    A push costs 0.02-0.04 ms (the fold's 200 trees, a 300-frame gesture), not the 1.3 ms of
     ``frames_summary`` and ``predict_proba`` (docs/PERFORMANCE.md), for the same values bit for
     bit: the gesture's sum, minimum, maximum and last frame are kept as its frames come in (the
     sum row after row in float32, the order in which numpy's ``mean`` over the frame axis adds
