@@ -28,6 +28,9 @@ gesture's first frame to its first push and on frames of a gesture without a hea
 
 from __future__ import annotations
 
+import contextlib
+import os
+import weakref
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -35,7 +38,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from surgact.data.error_segments import frames_summary, summary_inputs
 from surgact.data.trial import FPS
 from surgact.errors import ConfigError
 from surgact.runtime.graphs import ErrorGraph
@@ -170,9 +172,19 @@ class ErrorStage:
 class HGBErrorStage:
     """An errors_hgb online fold as the stream's error stage: raw frames and recognized gesture
     ids of each step in (any number of frames), P(current gesture erroneous) per frame out;
-    the classifier is called at the window pushes inside the step."""
+    the classifier is called at the window pushes inside the step.
 
-    graph = None  # no graph to export: the classifier runs in scikit-learn
+    A push costs 0.02-0.04 ms (the fold's 200 trees, a 300-frame gesture), not the 1.3 ms of
+    ``frames_summary`` and ``predict_proba`` (docs/PERFORMANCE.md), for the same values bit for
+    bit: the gesture's sum, minimum, maximum and last frame are kept as its frames come in (the
+    sum row after row in float32, the order in which numpy's ``mean`` over the frame axis adds
+    them), so a push computes the mean, the standard deviation (as ``np.std``: the squared
+    deviations from the mean, summed over the frames) and the duration into a reused row; the
+    row goes through the classifier's trees flattened (:func:`surgact.runtime.hgb_forest.
+    flat_forest`). A classifier whose trees cannot be flattened (another scikit-learn layout,
+    :attr:`forest_note` says why) and a row holding a NaN are asked ``predict_proba``."""
+
+    graph = None  # no graph to export: the classifier runs in numpy / scikit-learn
 
     def __init__(
         self,
@@ -182,12 +194,9 @@ class HGBErrorStage:
         frames: int,
         threads: int | None = None,
     ) -> None:
-        """``threads``: OpenMP threads of the classifier, set for the process (as the pipeline
-        sets torch's; one call per push predicts one row, where threads only add overhead)."""
-        if threads:
-            from threadpoolctl import threadpool_limits
-
-            threadpool_limits(limits=int(threads), user_api="openmp")
+        """``threads``: OpenMP threads of the classifier's own calls (``predict_proba``: the
+        check of the flattened trees, a row it does not take), set around each call and put
+        back after it (the caller's limit is left as it was)."""
         own = [str(p) for p in meta["features"]]
         if own != [str(p) for p in parts]:
             raise ConfigError(
@@ -195,63 +204,204 @@ class HGBErrorStage:
                 "detector on the recognizer's features"
             )
         self.classifier, self.meta = classifier, dict(meta)
+        self.threads = int(threads) if threads else None
         self.window = int(meta["online_window"])
         self.frames = int(frames)  # frames per call of the stream (a window, or a block)
-        self.mean = np.asarray(meta["scaler_mean"], np.float64)
-        self.scale = np.asarray(meta["scaler_scale"], np.float64)
+        # float32, as StandardScaler.transform casts them for float32 frames (the offline
+        # traces' normalization; float64 ones round differently and flip a split now and then)
+        self.mean = np.asarray(meta["scaler_mean"], np.float64).astype(np.float32)
+        self.scale = np.asarray(meta["scaler_scale"], np.float64).astype(np.float32)
         self.heads = gesture_heads(meta)
         self.n_heads = len(meta["gestures"])
-        self._x = np.zeros((self.frames, len(self.mean)), np.float32)
+        d = len(self.mean)
+        self._x = np.zeros((self.frames, d), np.float32)
         self._out = np.zeros(self.frames, np.float64)  # as the offline traces (ties at the
         # alarm threshold, one float64 step above a probability, stay ties)
-        self._gesture = np.zeros((max(self.window, 64), len(self.mean)), np.float32)
-        self._step_raw = np.zeros((self.frames, len(self.mean)), np.float32)
+        self._gesture = np.zeros((max(self.window, 64), d), np.float32)  # its frames so far
+        self._work = np.zeros_like(self._gesture)  # their deviations from the mean at a push
+        self._scratch = np.zeros((self.frames + 1, d), np.float32)  # the running sum's rows
+        self._sum = np.zeros(d, np.float32)
+        self._sum_at_push = d < 2
+        # the classifier's row: frames_summary's [mean, std, min, max, first, last, duration]
+        # then the head's one-hot (summary_inputs); min, max, first and last kept in place
+        self._row = np.zeros(6 * d + 1 + self.n_heads, np.float32)
+        self._stats = self._row[: 6 * d].reshape(6, d)
+        self._step_raw = np.zeros((self.frames, d), np.float32)
+        self._step_x = np.zeros((self.frames, d), np.float32)  # set_frames' frames, normalized
+        self._ahead_out = np.zeros(self.frames, np.float64)  # a step run ahead: its values
+        self._controller: Any = None
+        with self._limits():
+            self.forest, self.forest_note = cached_forest(classifier)
         self.reset()
+
+    def _limits(self) -> Any:
+        """The OpenMP limit around one of the classifier's calls (none without ``threads``):
+        a threadpoolctl controller made once (making one scans the loaded libraries, ~8 ms),
+        its limit set and put back per call (~0.01 ms)."""
+        if not self.threads:
+            return contextlib.nullcontext()
+        if self._controller is None:
+            from threadpoolctl import ThreadpoolController
+
+            self._controller = ThreadpoolController()
+        return self._controller.limit(limits=self.threads, user_api="openmp")
+
+    def summary_probability(self, head: int) -> float:
+        """:meth:`gesture_probability` the plain way, under the caller's OpenMP limit: the
+        gesture's kept frames through ``frames_summary``, ``summary_inputs`` and
+        ``predict_proba`` (a push before the running statistics and the flattened trees; the
+        bench times both, and they agree bit for bit)."""
+        from surgact.data.error_segments import frames_summary, summary_inputs
+
+        x = frames_summary(self._gesture[: self._n])[None]
+        return float(self.classifier.predict_proba(summary_inputs(x, [head], self.n_heads))[0, 1])
 
     def reset(self) -> None:
         """A new recording: no frame seen, no gesture running."""
         self._seen = 0  # stream frames seen
         self._id, self._n, self._p = -1, 0, 0.0  # current gesture, its frames kept, its value
+        self._ahead: tuple | None = None  # a step run before its label came (set_frames)
 
     def gesture_probability(self, head: int) -> float:
         """P(erroneous) of the current gesture (head ``head``) from its frames so far: one
-        push's work (the summary, then the classifier)."""
-        x = frames_summary(self._gesture[: self._n])[None]
-        return float(self.classifier.predict_proba(summary_inputs(x, [head], self.n_heads))[0, 1])
+        push's work (the summary's mean, standard deviation and duration, then the trees)."""
+        n, row, stats = self._n, self._row, self._stats
+        mean, std = stats[0], stats[1]
+        count = np.intp(n)  # np.mean / np.std divide by the count as an intp
+        if self._sum_at_push:  # one column: numpy sums it pairwise, not row after row
+            np.add.reduce(self._gesture[:n], axis=0, out=self._sum)
+        np.true_divide(self._sum, count, out=mean, casting="unsafe")
+        deviations = self._work[:n]
+        np.subtract(self._gesture[:n], mean, out=deviations)
+        np.square(deviations, out=deviations)
+        np.add.reduce(deviations, axis=0, out=std)
+        np.true_divide(std, count, out=std, casting="unsafe")
+        np.sqrt(std, out=std)
+        d = len(mean)
+        row[6 * d] = n / FPS
+        row[6 * d + 1 :] = 0.0
+        row[6 * d + 1 + head] = 1.0
+        if self.forest is not None:
+            p = self.forest.probability(row)
+            if p is not None:
+                return p
+        with self._limits():
+            return float(self.classifier.predict_proba(row[None])[0, 1])
+
+    def _keep(self, x: np.ndarray) -> None:
+        """Add frames ``x [k, D]`` (k >= 1) to the current gesture's: the buffer, the running
+        sum (row after row), minimum, maximum and last frame."""
+        n, k = self._n, len(x)
+        if n + k > len(self._gesture):  # a long gesture: the buffers double
+            grown = np.zeros((max(2 * len(self._gesture), n + k), x.shape[1]), np.float32)
+            grown[:n] = self._gesture[:n]
+            self._gesture, self._work = grown, np.zeros_like(grown)
+        self._gesture[n : n + k] = x
+        self._n = n + k
+        stats, total = self._stats, self._sum
+        np.copyto(stats[5], x[-1])
+        if n == 0:  # the first frame: its own sum, minimum, maximum; and the first frame
+            for i in (2, 3, 4):
+                np.copyto(stats[i], x[0])
+            np.copyto(total, x[0])
+            x, k = x[1:], k - 1
+            if not k:
+                return
+        if k + 1 > len(self._scratch):
+            self._scratch = np.zeros((k + 1, x.shape[1]), np.float32)
+        rows = self._scratch[: k + 1]
+        rows[0] = total
+        rows[1:] = x
+        np.add.accumulate(rows, axis=0, out=rows)  # ((sum + x0) + x1) + ...
+        np.copyto(total, rows[k])
+        np.minimum(stats[2], np.minimum.reduce(x, axis=0), out=stats[2])
+        np.maximum(stats[3], np.maximum.reduce(x, axis=0), out=stats[3])
+
+    def _run(self, x: np.ndarray, out: np.ndarray, gid: int) -> None:
+        """Frames ``x [k, D]`` of one gesture id ``gid`` (normalized), their probabilities into
+        ``out [k]``: kept, the classifier called at each window push among them."""
+        if gid != self._id:
+            self._id, self._n, self._p = gid, 0, 0.0
+        head = int(self.heads[gid]) if gid >= 0 else -1
+        k = len(x)
+        if head < 0:  # no head: no frame kept, the value stays 0
+            out.fill(self._p)
+            self._seen += k
+            return
+        done = 0
+        push = (-(self._seen + 1)) % self.window  # the first frame ending a window
+        while push < k:
+            self._keep(x[done : push + 1])
+            out[done:push] = self._p
+            self._p = self.gesture_probability(head)
+            out[push] = self._p
+            done, push = push + 1, push + self.window
+        if done < k:
+            self._keep(x[done:])
+            out[done:] = self._p
+        self._seen += k
 
     def probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
         """``[n]`` probabilities of one step's ``n`` frames (raw ``[n, D]``, gesture ids
         ``[n]``); the array is reused by the next call of the stream's step length."""
+        self._undo_ahead()
         n = len(ids)
         x = self._x[:n] if n <= self.frames else np.zeros((n, len(self.mean)), np.float32)
         out = self._out[:n] if n <= self.frames else np.zeros(n, np.float64)
-        np.subtract(raw, self.mean, out=x)  # as StandardScaler.transform of float32 frames
+        np.subtract(raw, self.mean, out=x)  # as StandardScaler.transform: in float32
         np.divide(x, self.scale, out=x)
-        for i, gid in enumerate(ids.tolist()):
-            if gid != self._id:
-                self._id, self._n, self._p = gid, 0, 0.0
-            head = int(self.heads[gid]) if gid >= 0 else -1
-            if head >= 0:
-                if self._n == len(self._gesture):  # a long gesture: the buffer doubles
-                    self._gesture = np.concatenate([self._gesture, np.zeros_like(self._gesture)])
-                self._gesture[self._n] = x[i]
-                self._n += 1
-                if (self._seen + 1) % self.window == 0:
-                    self._p = self.gesture_probability(head)
-            self._seen += 1
-            out[i] = self._p
+        start, listed = 0, ids.tolist()
+        for i in range(1, n + 1):  # each run of one gesture id
+            if i == n or listed[i] != listed[start]:
+                self._run(x[start:i], out[start:i], listed[start])
+                start = i
         return out
 
     def set_frames(self, raw: np.ndarray) -> None:
         """Keep the next step's raw frames ``[frames, D]`` (they can come in before the
-        step's gestures: :meth:`labeled` then runs the step)."""
+        step's gestures: :meth:`labeled` then runs the step). Beside a bounded recognizer they
+        come a push or more before their label: a step holding a window push is then run
+        ahead, as if its frames continued the current gesture (the usual case: a gesture is
+        seconds long), its statistics kept to be undone; :meth:`labeled` gives that result
+        when the label is the current gesture's, and otherwise undoes it and runs the step
+        (so the push that returns the window pays the classifier only when a gesture began in
+        its last block)."""
+        self._undo_ahead()
         np.copyto(self._step_raw, raw)
+        x = self._step_x
+        np.subtract(raw, self.mean, out=x)  # as StandardScaler.transform: in float32
+        np.divide(x, self.scale, out=x)
+        if (
+            self._n
+            and self.heads[self._id] >= 0
+            and (-(self._seen + 1)) % self.window < self.frames
+        ):
+            stats = self._stats
+            kept = (self._n, self._p, self._seen, self._sum.copy(), stats[[2, 3, 5]].copy())
+            self._run(x, self._ahead_out, self._id)
+            self._ahead = (self._id, self._seen, kept)
+
+    def _undo_ahead(self) -> None:
+        """Undo a step run ahead (:meth:`set_frames`): the gesture's statistics as before it."""
+        if self._ahead is None:
+            return
+        self._n, self._p, self._seen, total, stats = self._ahead[2]
+        np.copyto(self._sum, total)
+        self._stats[[2, 3, 5]] = stats
+        self._ahead = None
 
     def labeled(self, ids: np.ndarray | int) -> np.ndarray:
         """:meth:`probabilities` of the step :meth:`set_frames` gave, its gesture ids
         ``[frames]`` (or one id: every frame's) in."""
         if isinstance(ids, int):
-            ids = np.full(self.frames, ids, np.int64)
+            if self._ahead is not None:
+                gid, seen, _ = self._ahead
+                self._ahead = None if gid == ids and seen == self._seen else self._ahead
+                if self._ahead is None:  # run ahead with this label: its result
+                    return self._ahead_out
+                self._undo_ahead()
+            self._run(self._step_x, self._out, ids)
+            return self._out
         return self.probabilities(self._step_raw, ids)
 
     def tail_probabilities(self, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
@@ -263,6 +413,26 @@ class HGBErrorStage:
         return recording_probabilities(self.classifier, self.meta, raw, ids)
 
 
+_FORESTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def cached_forest(classifier: Any) -> tuple[Any, str | None]:
+    """:func:`~surgact.runtime.hgb_forest.flat_forest` of a classifier, built once per fitted
+    classifier (a stage per recording reuses it; a refit classifier gets its own)."""
+    from surgact.runtime.hgb_forest import flat_forest
+
+    fitted = getattr(classifier, "_predictors", None)
+    try:
+        known = _FORESTS.get(classifier)
+    except TypeError:  # not weakly referable: built every time
+        return flat_forest(classifier)
+    if known is not None and known[0] is fitted:
+        return known[1]
+    built = flat_forest(classifier)
+    _FORESTS[classifier] = (fitted, built)
+    return built
+
+
 def error_stage_model(run_dir: str | Path, fold: str) -> tuple[Any, dict[str, Any], Path]:
     """The error detector of fold ``fold`` of an errors run: an online error graph
     (``model=errors_online``) or a fitted classifier (``model=errors_hgb`` online), its meta
@@ -271,7 +441,7 @@ def error_stage_model(run_dir: str | Path, fold: str) -> tuple[Any, dict[str, An
     from surgact.runtime.run_folder import fold_checkpoint
 
     model_path, meta_path = hgb_paths(run_dir, fold)
-    if meta_path.is_file() or model_path.is_file():
+    if os.path.lexists(meta_path) or os.path.lexists(model_path):  # a FIFO is refused there
         classifier, meta = load_hgb(run_dir, fold)
         return classifier, meta, model_path
     path = fold_checkpoint(run_dir, fold)
