@@ -250,9 +250,10 @@ def test_end_to_end_with_a_bounded_recognizer_scores_the_live_stream(
 ) -> None:
     """With a bounded-future recognizer the e2e evaluation replays each test trial through the
     live pipeline: its gestures are the stream's (which are the recorded offline
-    predictions), every frame's result comes out at least the recognizer's lag later, and the
-    probability a segment is scored with is the newest one the stream had returned by then."""
-    from surgact.commands.errors_e2e import evaluate, live_stream, live_trace, recognized_ids
+    predictions), and the probability a frame is scored with is the pipeline's
+    ``newest_error`` after that frame's push: block by block, at least the recognizer's lag
+    old, never a whole window's."""
+    from surgact.commands.errors_e2e import evaluate, live_stream, newest_trace, recognized_ids
     from surgact.data.features import modalities_for
     from surgact.experiment.run_folder import RunFolder
     from surgact.runtime.run_folder import run_header
@@ -266,11 +267,17 @@ def test_end_to_end_with_a_bounded_recognizer_scores_the_live_stream(
     trials = {t.name: t for t in source.load([*modalities_for(["k14"]), "errors"])}
     name = _test_trial(bounded)
     trial = trials[name]
-    ids, prob, known = live_stream(bounded, runs["err"], FOLD, trial)
-    # the live pipeline's own replay of the trial gives the same gestures
+    ids, prob, newest = live_stream(bounded, runs["err"], FOLD, trial)
+    # the live pipeline's own replay of the trial gives the same gestures and newest_error
     pipe = StreamingPipeline.from_run(bounded, FOLD, errors_run=runs["err"])
     features, positions = load_trial(bounded, FOLD, name)
-    results, tail = replay(pipe, features, positions)
+    results, held = [], []
+    for f, p in zip(features, positions, strict=True):
+        if (r := pipe.push({"features": f, "positions": p})) is not None:
+            results.append(r)
+        held.append(pipe.newest_error)
+    tail = pipe.flush()
+    held[-1] = pipe.newest_error
     frames = np.flatnonzero(trial.labeled_mask())
     streamed = np.concatenate([*(r.gesture_ids for r in results), tail.gesture_ids])
     np.testing.assert_array_equal(ids[frames], streamed)
@@ -280,18 +287,20 @@ def test_end_to_end_with_a_bounded_recognizer_scores_the_live_stream(
     rec = RunFolder(bounded).read_fold(FOLD)
     offline = recognized_ids(trial, rec["predictions"][name]["pred"], rec["classes"])
     np.testing.assert_array_equal(ids, offline)
-    # causal: a frame's result comes out at least the lag later (the tail at the trial's end)
-    returned = sum(len(r.gesture_ids) for r in results)
-    assert np.all(known[frames[:returned]] - frames[:returned] >= pipe.lag)
-    assert np.all(known[frames[returned:]] == frames[-1])
-    trace = live_trace(prob, known, frames)
+    trace = newest_trace(prob, newest, frames)
+    for i, h in enumerate(held):
+        assert (newest[frames[i]] < 0) if h is None else newest[frames[i]] == frames[h[0]]
+        assert trace[i] == (0.0 if h is None else pytest.approx(h[1]))
+    # causal: a frame's probability is out at least the lag later; block by block, so at
+    # every push after the first the newest is less than a window old beyond the lag
+    stream_newest = np.searchsorted(frames, newest[frames[:-1]])
     assert np.all(trace[: pipe.lag] == 0.0)
+    out = newest[frames[:-1]] >= 0
+    gap = np.arange(len(frames) - 1)[out] - stream_newest[out]
+    assert gap.min() >= pipe.lag and gap.max() < pipe.lag + pipe.window - 1
     for seg in (s for s in fold["recognized"]["segments"] if s["trial"] == name):
         end = int(np.flatnonzero(frames == seg["end"] - 1)[0])
-        newest = int(np.flatnonzero(known[frames] <= frames[end]).max())
-        if end < returned:  # not the tail: the newest result is of a frame >= lag earlier
-            assert newest <= end - pipe.lag
-        assert seg["prob"] == pytest.approx(float(prob[frames[newest]]))
+        assert seg["prob"] == pytest.approx(float(trace[end]))
         share = float(np.mean(ids[seg["start"] - 1 : seg["end"]] == seg["gesture"]))
         assert seg["recognized_share"] == pytest.approx(share)
     # the transcript pass is the errors run's own, whatever the recognizer

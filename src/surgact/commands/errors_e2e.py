@@ -15,10 +15,12 @@ A bounded-future offline recognizer (``model=recognition_offline`` with a finite
 ``model.net.future``) gives a frame's gesture ``lag`` frames late, so each test trial is
 replayed through the live pipeline (:class:`~surgact.runtime.pipeline.StreamingPipeline` with
 the errors run's fold beside it, the replay of ``surgact stream``): its gestures and error
-probabilities are the stream's, and the probability a frame is scored with is the newest one
-the stream had returned by that frame (:func:`live_trace`: the recognizer's lag and the
-pipeline's 1 s windows included; 0 before the first). A whole-trial offline recognizer
-(``model.net.future=null``) is refused: it is not real time.
+probabilities are the stream's, and the probability a frame is scored with is the one the
+stream held after that frame's push, its
+:attr:`~surgact.runtime.pipeline.StreamingPipeline.newest_error` (:func:`newest_trace`: the
+newest frame whose probability is out, block by block, the recognizer's lag included; 0 before
+the first; the trial's last frame: after the flush), what an alarm reads live. A whole-trial
+offline recognizer (``model.net.future=null``) is refused: it is not real time.
 
 Each labelled segment (transcript boundaries, as in ``task=errors``) is scored with its
 probability at its last frame (AUC, F1, balanced accuracy at the fold's decision threshold) and
@@ -87,8 +89,9 @@ def live_stream(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A test trial replayed through the live pipeline (recognizer + the errors run's
     detector): the gesture ids ``[T]`` and error probabilities ``[T]`` it returned (the
-    trial's labelled frames, -1 / 0 elsewhere) and the frame ``[T]`` at whose push each came
-    out (the flushed tail: the trial's last labelled frame)."""
+    trial's labelled frames, -1 / 0 elsewhere) and, per frame ``[T]``, the trial frame of the
+    pipeline's ``newest_error`` after that frame's push (-1: none yet, and outside the
+    labelled frames; the last labelled frame: after the flush)."""
     from surgact.commands.stream import load_trial
     from surgact.runtime.pipeline import StreamingPipeline
 
@@ -102,29 +105,32 @@ def live_stream(
         )
     ids = np.full(trial.n_frames, -1, np.int64)
     prob = np.zeros(trial.n_frames)
-    known = np.zeros(trial.n_frames, np.int64)
+    newest = np.full(trial.n_frames, -1, np.int64)
     pipe.reset()
     done = []
     for i in range(len(features)):
         result = pipe.push({"features": features[i], "positions": positions[i]})
         if result is not None:
-            done.append((result, i))
+            done.append(result)
+        if pipe.newest_error is not None:
+            newest[frames[i]] = frames[pipe.newest_error[0]]
     if (tail := pipe.flush()) is not None:
-        done.append((tail, len(features) - 1))
-    for result, i in done:
+        done.append(tail)
+        if pipe.newest_error is not None:
+            newest[frames[-1]] = frames[pipe.newest_error[0]]
+    for result in done:
         at = frames[result.start : result.start + len(result.gesture_ids)]
-        ids[at], prob[at], known[at] = result.gesture_ids, result.error_probs, frames[i]
-    if sum(len(r.gesture_ids) for r, _ in done) != len(frames):
+        ids[at], prob[at] = result.gesture_ids, result.error_probs
+    if sum(len(r.gesture_ids) for r in done) != len(frames):
         raise ConfigError(f"{trial.name}: the stream did not return every frame")
-    return ids, prob, known
+    return ids, prob, newest
 
 
-def live_trace(prob: np.ndarray, known: np.ndarray, frames: np.ndarray) -> np.ndarray:
-    """The error probability the stream had given at each of ``frames`` (increasing): that
-    of the newest frame whose result came out (``known``, nondecreasing) by then, 0 before the
-    first."""
-    newest = np.searchsorted(known[frames], frames, side="right") - 1
-    return np.where(newest >= 0, prob[frames][np.maximum(newest, 0)], 0.0)
+def newest_trace(prob: np.ndarray, newest: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """The error probability the stream held at each of ``frames``: that of its newest frame
+    whose probability was out (``newest``, :func:`live_stream`), 0 before the first."""
+    at = newest[frames]
+    return np.where(at >= 0, prob[np.maximum(at, 0)], 0.0)
 
 
 def score_fold(
@@ -136,8 +142,8 @@ def score_fold(
     live: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> dict[str, Any]:
     """Scores of one fold's test trials with recognized and with transcript gestures
-    (``live``: per trial the stream's error probabilities and when each came out, for the
-    recognized pass; :func:`live_stream`)."""
+    (``live``: per trial the stream's error probabilities and its newest one at each frame,
+    for the recognized pass; :func:`live_stream`)."""
     from surgact.data.features import frame_features
     from surgact.metrics.errors import alarm_scores, error_scores, first_alarm
     from surgact.runtime.error_stream import recording_probabilities
@@ -152,7 +158,7 @@ def score_fold(
             if source == "recognized" and live is not None:
                 prob = np.zeros(t.n_frames)
                 frames = np.flatnonzero(t.labeled_mask())
-                prob[frames] = live_trace(*live[t.name], frames)
+                prob[frames] = newest_trace(*live[t.name], frames)
             else:
                 prob = recording_probabilities(graph, meta, frame_features(t, parts), ids)
             for s in t.error_labels or []:
