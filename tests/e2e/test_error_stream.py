@@ -298,14 +298,31 @@ def test_end_to_end_with_a_bounded_recognizer_scores_the_live_stream(
     out = newest[frames[:-1]] >= 0
     gap = np.arange(len(frames) - 1)[out] - stream_newest[out]
     assert gap.min() >= pipe.lag and gap.max() < pipe.lag + pipe.window - 1
+    from surgact.commands.errors_e2e import fold_thresholds
+    from surgact.metrics.errors import first_alarm
+
+    alarm = fold_thresholds(RunFolder(runs["err"]).read_fold(FOLD))[1]
+    held_trace = np.zeros(trial.n_frames)
+    held_trace[frames] = trace
+    before = 0  # segments whose first frames hold a value about the gesture before
     for seg in (s for s in fold["recognized"]["segments"] if s["trial"] == name):
-        end = int(np.flatnonzero(frames == seg["end"] - 1)[0])
-        assert seg["prob"] == pytest.approx(float(trace[end]))
+        a, b = seg["start"] - 1, seg["end"]
+        # a value scores the gesture it is about: one about a frame before it began is 0
+        own = np.where(newest[a:b] >= a, held_trace[a:b], 0.0)
+        before += int(np.any(newest[a:b] < a))
+        assert seg["prob"] == pytest.approx(float(own[-1]))
+        assert seg["alarm_frame"] == first_alarm(own, alarm)
+        assert seg["carried_alarm_frame"] == first_alarm(held_trace[a:b], alarm)
         share = float(np.mean(ids[seg["start"] - 1 : seg["end"]] == seg["gesture"]))
         assert seg["recognized_share"] == pytest.approx(share)
+    assert before > 0  # the lag: the gesture before's value opens some segments
     # the transcript pass is the errors run's own, whatever the recognizer
     record = RunFolder(runs["err"]).read_fold(FOLD)
     assert fold["transcript"]["metrics"]["auc"] == pytest.approx(record["metrics"]["auc"], abs=1e-6)
+    for key in ("flagged", "false_alarms"):
+        assert fold["transcript"]["metrics"][f"carried_alarm/{key}"] == pytest.approx(
+            fold["transcript"]["metrics"][f"alarm/{key}"]
+        )
 
 
 def test_end_to_end_refuses_a_whole_trial_recognizer(runs: dict[str, Path], tmp_path: Path) -> None:

@@ -25,9 +25,14 @@ offline recognizer (``model.net.future=null``) is refused: it is not real time.
 Each labelled segment (transcript boundaries, as in ``task=errors``) is scored with its
 probability at its last frame (AUC, F1, balanced accuracy at the fold's decision threshold) and
 frame by frame against the fold's alarm threshold (flagged before the end, false alarms, time to
-alarm). Both thresholds are those the errors run chose on its training users' validation trials
-(its fold record): nothing of the test user reaches them. The same pass with the transcript's
-gestures is scored beside, as a check of the path (it reproduces the errors run's own scores).
+alarm). A live value scores the gesture it is about: the stream's newest probability is that of
+a frame ``lag`` or more frames back, and while that frame is still before the gesture's start
+(its first second or so) the value is the gesture before's, so it counts as 0
+(:func:`attributed`); ``carried_alarm/*`` are the alarm scores with those values counted too
+(the scoring before). Both thresholds are those the errors run chose on its training users'
+validation trials (its fold record): nothing of the test user reaches them. The same pass
+with the transcript's gestures is scored beside, as a check of the path (it reproduces the
+errors run's own scores).
 """
 
 from __future__ import annotations
@@ -152,20 +157,24 @@ def score_fold(
     parts = [str(p) for p in meta["features"]]
     out: dict[str, Any] = {}
     for source in ("recognized", "transcript"):
-        traces, labels, gestures, segments = [], [], [], []
+        traces, carried, labels, gestures, segments = [], [], [], [], []
         for t in trials:
             ids = recognized[t.name] if source == "recognized" else transcript_ids(t)
+            about = np.arange(t.n_frames)  # the frame each frame's probability is about
             if source == "recognized" and live is not None:
                 prob = np.zeros(t.n_frames)
                 frames = np.flatnonzero(t.labeled_mask())
                 prob[frames] = newest_trace(*live[t.name], frames)
+                about = live[t.name][1]
             else:
                 prob = recording_probabilities(graph, meta, frame_features(t, parts), ids)
             for s in t.error_labels or []:
                 if s.gesture not in meta["gestures"]:
                     continue
-                trace = prob[s.start - 1 : s.end]
+                whole = prob[s.start - 1 : s.end]
+                trace = attributed(whole, about[s.start - 1 : s.end], s.start - 1)
                 traces.append(trace)
+                carried.append(whole)
                 labels.append(int(s.erroneous))
                 gestures.append(int(s.gesture))
                 segments.append(
@@ -175,17 +184,29 @@ def score_fold(
                         "start": s.start,
                         "end": s.end,
                         "label": int(s.erroneous),
-                        "prob": float(prob[s.end - 1]),
-                        "pred": int(prob[s.end - 1] >= decision),
+                        "prob": float(trace[-1]),
+                        "pred": int(trace[-1] >= decision),
                         "recognized_share": float(np.mean(ids[s.start - 1 : s.end] == s.gesture)),
                         "alarm_frame": first_alarm(trace, alarm),
+                        "carried_alarm_frame": first_alarm(whole, alarm),
                     }
                 )
         ends = np.array([tr[-1] for tr in traces])
         scores = error_scores(ends, np.array(labels), decision, np.array(gestures))
         scores.update({f"alarm/{k}": v for k, v in alarm_scores(traces, labels, alarm).items()})
+        scores.update(
+            {f"carried_alarm/{k}": v for k, v in alarm_scores(carried, labels, alarm).items()}
+        )
         out[source] = {"metrics": scores, "segments": segments}
     return out
+
+
+def attributed(trace: np.ndarray, about: np.ndarray, start: int) -> np.ndarray:
+    """A gesture's probability trace (from trial frame ``start`` on) as it scores that
+    gesture: a value about a frame before the gesture began (the stream's newest, ``about``,
+    still in the gesture before: the recognizer's lag) is 0, neither an alarm about this
+    gesture nor its score."""
+    return np.where(np.asarray(about) >= start, trace, 0.0)
 
 
 def transcript_ids(trial: Any) -> np.ndarray:
@@ -245,23 +266,25 @@ def evaluate(errors_run: Path, recognition_run: Path) -> dict[str, Any]:
     return report
 
 
-def pooled_alarms(segments: list[dict[str, Any]]) -> dict[str, float]:
-    """Alarm scores over the segments of several folds (each at its own fold's threshold)."""
+def pooled_alarms(segments: list[dict[str, Any]], prefix: str = "alarm") -> dict[str, float]:
+    """Alarm scores over the segments of several folds (each at its own fold's threshold;
+    ``prefix`` ``carried_alarm``: the values about the gesture before counted too)."""
     from surgact.data.trial import FPS
 
+    key = f"{prefix}_frame"
     err = [s for s in segments if s["label"]]
     norm = [s for s in segments if not s["label"]]
-    hit = [s for s in err if s["alarm_frame"] is not None]
+    hit = [s for s in err if s[key] is not None]
     return {
-        "alarm/flagged": len(hit) / len(err) if err else float("nan"),
-        "alarm/false_alarms": (
-            sum(s["alarm_frame"] is not None for s in norm) / len(norm) if norm else float("nan")
+        f"{prefix}/flagged": len(hit) / len(err) if err else float("nan"),
+        f"{prefix}/false_alarms": (
+            sum(s[key] is not None for s in norm) / len(norm) if norm else float("nan")
         ),
-        "alarm/alarm_ms": float(np.mean([s["alarm_frame"] * 1000.0 / FPS for s in hit]))
+        f"{prefix}/alarm_ms": float(np.mean([s[key] * 1000.0 / FPS for s in hit]))
         if hit
         else float("nan"),
-        "alarm/alarm_share": float(
-            np.mean([(s["alarm_frame"] + 1) / (s["end"] - s["start"] + 1) for s in hit])
+        f"{prefix}/alarm_share": float(
+            np.mean([(s[key] + 1) / (s["end"] - s["start"] + 1) for s in hit])
         )
         if hit
         else float("nan"),
@@ -284,7 +307,11 @@ def main(argv: list[str] | None = None) -> int:
     report["provenance"] = provenance()
     for source in ("recognized", "transcript"):
         segs = [s for f in report["folds"].values() for s in f[source]["segments"]]
-        report[f"pooled_{source}"] = {**pooled_scores(segs), **pooled_alarms(segs)}
+        report[f"pooled_{source}"] = {
+            **pooled_scores(segs),
+            **pooled_alarms(segs),
+            **pooled_alarms(segs, "carried_alarm"),
+        }
         for fold, f in report["folds"].items():
             m = f[source]["metrics"]
             print(
@@ -295,7 +322,9 @@ def main(argv: list[str] | None = None) -> int:
         pooled = report[f"pooled_{source}"]
         print(
             f"{source:<10} pooled AUC {pooled['auc']:.3f} F1 {pooled['f1']:.3f} flagged "
-            f"{pooled['alarm/flagged']:.2f} false alarms {pooled['alarm/false_alarms']:.2f}"
+            f"{pooled['alarm/flagged']:.2f} false alarms {pooled['alarm/false_alarms']:.2f} "
+            f"(values about the gesture before counted: {pooled['carried_alarm/flagged']:.2f} / "
+            f"{pooled['carried_alarm/false_alarms']:.2f})"
         )
     write_json_atomic(args.out, report)
     return 0
