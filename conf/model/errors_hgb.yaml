@@ -28,3 +28,9 @@ online_window: null
 # normal gestures of the validation trials (training users only). 0.1 (errors_online: 0.2):
 # chosen on validation users, where 0.2 flagged 32 % of the normal gestures.
 max_false_alarms: 0.1
+# Online only: fit the classifier on jitter_copies copies of each training segment, its first
+# and last frame each moved by up to this many frames (uniform; the label its own, weight
+# 1 / copies), so that it has seen segments that start and end elsewhere, as the gestures a
+# real-time recognizer recognizes do (end to end). null: the transcript's segments as they are.
+boundary_jitter: null
+jitter_copies: 3

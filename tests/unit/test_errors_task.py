@@ -20,9 +20,11 @@ from surgact.errors import ConfigError
 from surgact.experiment.preflight import preflight_problems
 from surgact.experiment.tasks.errors import (
     CHOSEN_ON,
+    MIN_JITTERED_FRAMES,
     _hgb_inputs,
     hgb_push_traces,
     hgb_user_folds,
+    jittered_inputs,
     push_frames,
     run_fold,
 )
@@ -155,6 +157,32 @@ def test_hgb_online_reads_the_gesture_so_far_at_the_pushes(trials) -> None:
     assert last == pytest.approx(clf.predict_proba(whole)[0, 1])
 
 
+def test_jittered_inputs_move_the_training_boundaries_only(trials) -> None:
+    """model.boundary_jitter: copies of every training segment with its ends moved by at most
+    the jitter (the duration column tells), labels their own, each segment weighing one; the
+    same seed the same copies; the test user's segments never enter."""
+    dm = ErrorDataModule(trials, ["k14"], list(range(1, 12)), "B")
+    dm.setup()
+    train = dm.segments["train"]
+    x, y, w = jittered_inputs(dm, 15, 3, seed=0)
+    assert len(x) == 3 * len(train) and x.shape[1] == _hgb_inputs(dm, "train").shape[1]
+    np.testing.assert_array_equal(y, np.repeat([s.label.erroneous for s in train], 3))
+    np.testing.assert_allclose(w, 1 / 3)
+    assert float(w.sum()) == pytest.approx(len(train))
+    duration = x[:, 6 * dm.n_features]  # frames_summary's last column: seconds
+    own = np.repeat([len(s.frames) / 30.0 for s in train], 3)
+    assert np.all(np.abs(duration - own) <= 2 * 15 / 30.0 + 1e-6)
+    assert np.all(duration >= MIN_JITTERED_FRAMES / 30.0 - 1e-6)
+    assert np.mean(np.abs(duration - own) > 1e-6) > 0.5  # most copies moved
+    np.testing.assert_array_equal(jittered_inputs(dm, 15, 3, seed=0)[0], x)
+    assert not np.array_equal(jittered_inputs(dm, 15, 3, seed=1)[0], x)
+    whole = jittered_inputs(dm, 0, 1, seed=0)[0]  # no jitter: the segments' own inputs
+    np.testing.assert_allclose(whole, _hgb_inputs(dm, "train"), rtol=1e-6)
+    flipped = ErrorDataModule(_flip_test_user(trials, "B"), ["k14"], list(range(1, 12)), "B")
+    flipped.setup()
+    np.testing.assert_array_equal(jittered_inputs(flipped, 15, 3, seed=0)[0], x)
+
+
 def _flip_test_user(trials, user: str):
     """The same trials with the test user's labels flipped and kinematics perturbed."""
     import copy
@@ -272,6 +300,28 @@ def test_hgb_online_thresholds_ignore_the_test_user(trials, tmp_path: Path) -> N
     assert seg["prob"] == pytest.approx(seg["trace"][-1], abs=1e-5)
     bad = compose_cfg(*over, "model.max_false_alarms=2", out=tmp_path / "bad")
     assert preflight_problems(bad, outputs=False) == ["model.max_false_alarms=2: must be <= 1.0"]
+
+
+@pytest.mark.slow
+def test_hgb_online_boundary_jitter_fits_on_the_jittered_copies(trials, tmp_path: Path) -> None:
+    over = ["task=errors", "model=errors_hgb", "features=k14", "latency_windows=0"]
+    on = [*over, "model.online_window=30"]
+    plain = run_fold(compose_cfg(*on, out=tmp_path / "a"), trials, "B", tmp_path / "a", "h")
+    cfg = compose_cfg(*on, "model.boundary_jitter=15", out=tmp_path / "b")
+    jittered = run_fold(cfg, trials, "B", tmp_path / "b", "h")
+    clf = load_hgb_file(tmp_path / "b")
+    dm = ErrorDataModule(trials, ["k14"], list(range(1, 12)), "B")
+    dm.setup()
+    x, y, w = jittered_inputs(dm, 15, 3, seed=int(cfg.seed))
+    from hydra.utils import instantiate
+
+    expected = instantiate(cfg.model.classifier).fit(x, y, sample_weight=w)
+    probe = _hgb_inputs(dm, "test")
+    np.testing.assert_allclose(clf.predict_proba(probe), expected.predict_proba(probe))
+    assert [s["prob"] for s in plain["segments"]] != [s["prob"] for s in jittered["segments"]]
+    with pytest.raises(ConfigError, match="boundary_jitter is errors_hgb's online mode"):
+        bad = compose_cfg(*over, "model.boundary_jitter=15", out=tmp_path / "c")
+        run_fold(bad, trials, "B", tmp_path / "c", "h")
 
 
 @pytest.mark.slow

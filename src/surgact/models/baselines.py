@@ -42,12 +42,15 @@ class HGBSchema:
 class ErrorsHGBSchema:
     """The settings of ``model=errors_hgb`` surgact reads (the classifier's own are sklearn's):
     where the segment mode's decision threshold is chosen (``threshold_on``, one of
-    :data:`ERRORS_HGB_THRESHOLDS`); online, the window pushes every ``online_window`` frames and
-    the alarm's false-alarm share."""
+    :data:`ERRORS_HGB_THRESHOLDS`); online, the window pushes every ``online_window`` frames,
+    the alarm's false-alarm share, and the training segments' boundary jitter (frames) and its
+    copies."""
 
     threshold_on: str = setting(choices=ERRORS_HGB_THRESHOLDS)
     online_window: int | None = setting(ge=1, le=MAX_WINDOW)
     max_false_alarms: float = setting(ge=0.0, le=1.0)
+    boundary_jitter: int | None = setting(ge=0, le=MAX_WINDOW)
+    jitter_copies: int = setting(ge=1, le=MAX_COUNT)
 
 
 def accuracy_per_stage(clf: Any, x: np.ndarray, y: np.ndarray) -> np.ndarray:

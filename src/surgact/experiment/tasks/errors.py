@@ -144,8 +144,50 @@ def _hgb_inputs(dm: ErrorDataModule, split: str) -> np.ndarray:
     return summary_inputs(x, np.array([index[g] for g in gestures]), len(dm.gestures))
 
 
-def _fit_hgb(cfg: DictConfig, classifier: DictConfig, dm: ErrorDataModule) -> Any:
+# a jittered training segment keeps at least this many frames
+MIN_JITTERED_FRAMES = 5
+
+
+def jittered_inputs(
+    dm: ErrorDataModule, jitter: int, copies: int, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """errors_hgb's training inputs with perturbed boundaries (``model.boundary_jitter``):
+    ``copies`` copies of every training segment, each with its first and its last frame moved
+    by a uniform integer in ``[-jitter, jitter]`` (its frames then reach into the gestures
+    beside or stop short, as a recognized gesture's do; kept in the trial, at least
+    :data:`MIN_JITTERED_FRAMES` frames), the label its own; inputs ``[N, ...]`` as
+    :func:`summary_inputs`, labels ``[N]`` and weights ``[N]`` (1 / copies: each segment weighs
+    one). Training trials only; the same ``seed``, the same copies."""
+    rng = np.random.default_rng(seed)
+    index = {g: i for i, g in enumerate(dm.gestures)}
+    rows, heads, labels = [], [], []
+    for trial in dm.splits["train"]:
+        feats = dm.scaled(trial)
+        for s in trial.error_labels or []:
+            if s.gesture not in index:
+                continue
+            first, stop = s.start - 1, s.end
+            for _ in range(copies):
+                a, b = (int(v) for v in rng.integers(-jitter, jitter + 1, 2))
+                a = min(max(first + a, 0), max(stop - MIN_JITTERED_FRAMES, 0))
+                b = max(min(stop + b, len(feats)), min(a + MIN_JITTERED_FRAMES, len(feats)))
+                rows.append(frames_summary(feats[a:b]))
+                heads.append(index[s.gesture])
+                labels.append(int(s.erroneous))
+    x = summary_inputs(np.stack(rows), np.array(heads), len(dm.gestures))
+    return x, np.array(labels, np.int64), np.full(len(labels), 1.0 / copies)
+
+
+def _fit_hgb(
+    cfg: DictConfig, classifier: DictConfig, dm: ErrorDataModule, jitter: int | None = None
+) -> Any:
+    """The classifier fit on the training segments (``jitter``: on their copies with perturbed
+    boundaries, :func:`jittered_inputs`)."""
     with threadpool_limits(limits=cfg.get("threads") or None):
+        if jitter:
+            copies = int(cfg.model.get("jitter_copies") or 1)
+            x, y, w = jittered_inputs(dm, int(jitter), copies, int(cfg.seed))
+            return instantiate(classifier).fit(x, y, sample_weight=w)
         return instantiate(classifier).fit(_hgb_inputs(dm, "train"), _labels(dm.segments["train"]))
 
 
@@ -231,6 +273,11 @@ def window_of(cfg: DictConfig) -> int | None:
 def _run_baseline(cfg: DictConfig, dm: ErrorDataModule) -> tuple[dict[str, Any], Any]:
     name = str(cfg.model.name)
     choose = choose_split(dm)
+    if name == HGB_ERRORS_MODEL and cfg.model.get("boundary_jitter") and not window_of(cfg):
+        raise ConfigError(
+            "model.boundary_jitter is errors_hgb's online mode's (model.online_window); "
+            "the segment mode judges the transcript's segments"
+        )
     if name == PRIOR_MODEL:
         probs = {k: prior_probabilities(dm, k) for k in (choose, "test")}
         predict = None
@@ -276,7 +323,7 @@ def _run_hgb_online(
     the one it holds at its last frame; alarms as the online model's. The latency probe: one
     push (one summary through the classifier)."""
     share = float(cfg.model.max_false_alarms)
-    clf = _fit_hgb(cfg, cfg.model.classifier, dm)
+    clf = _fit_hgb(cfg, cfg.model.classifier, dm, cfg.model.get("boundary_jitter"))
     choose = choose_split(dm)
     chosen, test = (hgb_push_traces(cfg, clf, dm, k, window) for k in (choose, "test"))
     example = _hgb_inputs(dm, "test")[:1]
