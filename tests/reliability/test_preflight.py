@@ -87,6 +87,8 @@ ERR_HGB = ["task=errors", "model=errors_hgb", "features=k14"]
         (E2E + ["task.recognition.overrides=['seed=3']"], "the recognizer's model only"),
         (["+trainer.fast_dev_run=true"], "trainer.fast_dev_run=True"),
         (ERR_HGB + ["model.online_window=-3"], "model.online_window=-3: must be >= 1"),
+        (ERR_HGB + ["model.boundary_jitter=-1"], "model.boundary_jitter=-1: must be >= 0"),
+        (ERR_HGB + ["model.jitter_copies=0"], "model.jitter_copies=0: must be >= 1"),
         (ERR_HGB + ["model.online_window=1e9"], "model.online_window=1000000000.0: must be int"),
         (ERR_HGB + ["model.max_false_alarms=nan"], "model.max_false_alarms=nan: must be a finite"),
     ],
