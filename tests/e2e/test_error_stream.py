@@ -325,6 +325,49 @@ def test_end_to_end_with_a_bounded_recognizer_scores_the_live_stream(
         )
 
 
+def test_end_to_end_thresholds_on_recognized_replays_of_the_validation_trials(
+    runs: dict[str, Path], bounded: Path, tmp_path: Path
+) -> None:
+    """--threshold-recognition-run: the recognized pass's thresholds are chosen on the errors
+    run's validation trials replayed live through a recognizer that did not train on them; the
+    transcript pass keeps the run's; a recognizer that trained on them is refused."""
+    from surgact.commands.errors_e2e import evaluate, live_traces
+    from surgact.data.features import modalities_for
+    from surgact.experiment.run_folder import RunFolder
+    from surgact.metrics.errors import alarm_threshold, best_f1_threshold
+    from surgact.runtime.run_folder import run_header
+    from surgact.utils.registry import build_source
+
+    held = tmp_path / "held"
+    cfg = compose_cfg(
+        *TINY_RUN, *SMALL_BOUNDED, "features=k14", "task.datamodule.val=trial", out=held
+    )
+    loop.run(cfg)
+    record = RunFolder(runs["err"]).read_fold(FOLD)
+    val = list(record["fold"]["val"])
+    assert val and not set(val) & set(RunFolder(held).read_fold(FOLD)["fold"]["train"])
+    fold = evaluate(runs["err"], bounded, held)["folds"][FOLD]
+    chosen = fold["recognized_thresholds"]
+    assert all(name in chosen["chosen_on"] for name in val)
+    config = run_header(runs["err"], FOLD)["config"]
+    trials = {
+        t.name: t
+        for t in build_source(config["data"], "test").load([*modalities_for(["k14"]), "errors"])
+    }
+    gestures = [int(g) for g in record["gestures"]]
+    traces, labels = live_traces(held, runs["err"], FOLD, [trials[n] for n in val], gestures)
+    assert chosen["alarm"] == alarm_threshold(traces, labels, record["max_false_alarms"])
+    ends = np.array([t[-1] for t in traces])
+    assert chosen["decision"] == best_f1_threshold(ends, np.array(labels))
+    segs = fold["recognized"]["segments"]
+    assert all(s["pred"] == int(s["prob"] >= chosen["decision"]) for s in segs)
+    plain = evaluate(runs["err"], bounded)["folds"][FOLD]
+    assert fold["transcript"] == plain["transcript"]  # the run's own thresholds
+    assert [s["prob"] for s in segs] == [s["prob"] for s in plain["recognized"]["segments"]]
+    with pytest.raises(ConfigError, match="trained on the errors run's validation trials"):
+        evaluate(runs["err"], bounded, bounded)
+
+
 def test_end_to_end_refuses_a_whole_trial_recognizer(runs: dict[str, Path], tmp_path: Path) -> None:
     from surgact.commands.errors_e2e import main as e2e_main
 

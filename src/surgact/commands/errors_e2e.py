@@ -145,18 +145,24 @@ def score_fold(
     recognized: dict[str, np.ndarray],
     thresholds: tuple[float, float],
     live: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
+    recognized_thresholds: tuple[float, float] | None = None,
 ) -> dict[str, Any]:
     """Scores of one fold's test trials with recognized and with transcript gestures
     (``live``: per trial the stream's error probabilities and its newest one at each frame,
-    for the recognized pass; :func:`live_stream`)."""
+    for the recognized pass; :func:`live_stream`; ``recognized_thresholds``: the recognized
+    pass's, when chosen apart: :func:`replayed_thresholds`)."""
     from surgact.data.features import frame_features
     from surgact.metrics.errors import alarm_scores, error_scores, first_alarm
     from surgact.runtime.error_stream import recording_probabilities
 
-    decision, alarm = thresholds
     parts = [str(p) for p in meta["features"]]
     out: dict[str, Any] = {}
     for source in ("recognized", "transcript"):
+        decision, alarm = (
+            recognized_thresholds
+            if source == "recognized" and recognized_thresholds is not None
+            else thresholds
+        )
         traces, carried, labels, gestures, segments = [], [], [], [], []
         for t in trials:
             ids = recognized[t.name] if source == "recognized" else transcript_ids(t)
@@ -209,6 +215,78 @@ def attributed(trace: np.ndarray, about: np.ndarray, start: int) -> np.ndarray:
     return np.where(np.asarray(about) >= start, trace, 0.0)
 
 
+def live_traces(
+    recognition_run: Path, errors_run: Path, fold: str, trials: list[Any], gestures: list[int]
+) -> tuple[list[np.ndarray], list[int]]:
+    """Per labelled segment (of a gesture with a head) of ``trials``, replayed live
+    (:func:`live_stream`): its probability trace as the recognized pass scores it
+    (:func:`newest_trace`, :func:`attributed`), and its label."""
+    traces, labels = [], []
+    for t in trials:
+        _, prob, newest = live_stream(recognition_run, errors_run, fold, t)
+        frames = np.flatnonzero(t.labeled_mask())
+        held = np.zeros(t.n_frames)
+        held[frames] = newest_trace(prob, newest, frames)
+        for s in t.error_labels or []:
+            if s.gesture in gestures:
+                a = s.start - 1
+                traces.append(attributed(held[a : s.end], newest[a : s.end], a))
+                labels.append(int(s.erroneous))
+    return traces, labels
+
+
+def replayed_thresholds(
+    threshold_run: Path,
+    errors_run: Path,
+    fold: str,
+    record: dict[str, Any],
+    trials: dict[str, Any],
+    gestures: list[int],
+) -> dict[str, Any]:
+    """The recognized pass's thresholds chosen on recognized gestures: the errors fold's
+    validation trials (training users only) replayed live through ``threshold_run``'s fold, a
+    bounded-future recognizer that did not train on them (``task.datamodule.val=trial``, the
+    same validation trials); decision: the highest F1 at the gestures' ends; alarm: the lowest
+    flagging at most the errors run's ``max_false_alarms`` of their normal gestures."""
+    from surgact.experiment.run_folder import RunFolder
+    from surgact.metrics.errors import alarm_threshold, best_f1_threshold
+
+    val = [str(n) for n in record["fold"].get("val") or []]
+    if not val:
+        raise ConfigError(f"fold {fold}: the errors run has no validation trials to replay")
+    folder = RunFolder(threshold_run)
+    if not folder.fold_record(fold).is_file():
+        raise ConfigError(f"--threshold-recognition-run {threshold_run}: no fold {fold}")
+    rec = folder.read_fold(fold)
+    if rec["held_out"] != fold or list(rec["fold"]["test"]) != list(record["fold"]["test"]):
+        raise ConfigError(f"fold {fold}: the threshold recognizer tests other trials")
+    seen = sorted(set(val) & set(rec["fold"]["train"]))
+    if seen:
+        raise ConfigError(
+            f"--threshold-recognition-run {threshold_run}: fold {fold} trained on the errors "
+            f"run's validation trials {seen}: train it with task.datamodule.val=trial"
+        )
+    if recognizer_future(threshold_run, fold) is None:
+        raise ConfigError(
+            f"--threshold-recognition-run {threshold_run}: not a bounded-future recognizer"
+        )
+    traces, labels = live_traces(
+        threshold_run, errors_run, fold, [trials[n] for n in val], gestures
+    )
+    if "max_false_alarms" not in record:
+        raise ConfigError(f"fold {fold}: the errors fold record has no max_false_alarms")
+    share = float(record["max_false_alarms"])
+    ends = np.array([t[-1] for t in traces])
+    return {
+        "decision": best_f1_threshold(ends, np.array(labels)),
+        "alarm": alarm_threshold(traces, labels, share),
+        "chosen_on": (
+            f"live replays of the training users' validation trials {val} through "
+            f"{threshold_run} fold {fold} (not trained on them)"
+        ),
+    }
+
+
 def transcript_ids(trial: Any) -> np.ndarray:
     """The transcript's gesture ids ``[T]``, -1 outside its segments (as the training saw)."""
     ids = np.asarray(trial.gestures, np.int64).copy()
@@ -216,7 +294,9 @@ def transcript_ids(trial: Any) -> np.ndarray:
     return ids
 
 
-def evaluate(errors_run: Path, recognition_run: Path) -> dict[str, Any]:
+def evaluate(
+    errors_run: Path, recognition_run: Path, threshold_run: Path | None = None
+) -> dict[str, Any]:
     from surgact.data.features import modalities_for
     from surgact.experiment.run_folder import RunFolder
     from surgact.runtime.error_stream import error_stage_model
@@ -258,9 +338,19 @@ def evaluate(errors_run: Path, recognition_run: Path) -> dict[str, Any]:
             streams = {t.name: live_stream(recognition_run, errors_run, fold, t) for t in test}
             recognized = {name: s[0] for name, s in streams.items()}
             live = {name: s[1:] for name, s in streams.items()}
-        scored = score_fold(graph, meta, test, recognized, fold_thresholds(record), live)
+        chosen = None
+        if threshold_run is not None:
+            if live is None:
+                raise ConfigError("--threshold-recognition-run needs a bounded-future recognizer")
+            chosen = replayed_thresholds(
+                threshold_run, errors_run, fold, record, trials, [int(g) for g in meta["gestures"]]
+            )
+        pair = None if chosen is None else (float(chosen["decision"]), float(chosen["alarm"]))
+        scored = score_fold(graph, meta, test, recognized, fold_thresholds(record), live, pair)
         scored["recognizer_future"] = future
         scored["thresholds"] = record["thresholds"]
+        if chosen is not None:
+            scored["recognized_thresholds"] = chosen
         scored["errors_run_auc"] = record["metrics"].get("auc")
         report["folds"][fold] = scored
     return report
@@ -298,12 +388,23 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--recognition-run", required=True, help="a causal recognition run")
     parser.add_argument("--out", required=True, help="the report (JSON)")
+    parser.add_argument(
+        "--threshold-recognition-run",
+        help="choose the recognized pass's thresholds on the errors run's validation trials "
+        "replayed through this bounded-future recognition run (task.datamodule.val=trial: it "
+        "did not train on them); default: the errors run's, chosen on transcript gestures",
+    )
     args = parser.parse_args(argv)
     from surgact.metrics.errors import pooled_scores
     from surgact.utils.provenance import provenance, refuse_existing, write_json_atomic
 
     refuse_existing([args.out])
-    report = evaluate(Path(args.errors_run), Path(args.recognition_run))
+    threshold_run = args.threshold_recognition_run
+    report = evaluate(
+        Path(args.errors_run),
+        Path(args.recognition_run),
+        Path(threshold_run) if threshold_run else None,
+    )
     report["provenance"] = provenance()
     for source in ("recognized", "transcript"):
         segs = [s for f in report["folds"].values() for s in f[source]["segments"]]
