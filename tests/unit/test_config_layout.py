@@ -15,6 +15,12 @@ from surgact.experiment.tasks import inferred_context
 
 RECIPES = {
     "prediction_e2e": ["task=prediction", "features=k14_g", "task.gestures=recognized"],
+    "errors_hgb_online": [
+        "task=errors",
+        "model=errors_hgb",
+        "model.online_window=30",
+        "model.boundary_jitter=30",
+    ],
 }
 MODEL_OPTIONS = sorted(p.stem for p in (Path(CONFIG_DIR) / "model").glob("*.yaml"))
 
