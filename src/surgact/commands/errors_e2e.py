@@ -138,6 +138,15 @@ def newest_trace(prob: np.ndarray, newest: np.ndarray, frames: np.ndarray) -> np
     return np.where(at >= 0, prob[np.maximum(at, 0)], 0.0)
 
 
+def held_probabilities(trial: Any, prob: np.ndarray, newest: np.ndarray) -> np.ndarray:
+    """``[T]`` the error probability the stream held at each of the trial's labelled frames
+    (:func:`newest_trace` of a :func:`live_stream` replay), 0 elsewhere."""
+    frames = np.flatnonzero(trial.labeled_mask())
+    held = np.zeros(trial.n_frames)
+    held[frames] = newest_trace(prob, newest, frames)
+    return held
+
+
 def score_fold(
     graph: Any,
     meta: dict[str, Any],
@@ -168,9 +177,7 @@ def score_fold(
             ids = recognized[t.name] if source == "recognized" else transcript_ids(t)
             about = np.arange(t.n_frames)  # the frame each frame's probability is about
             if source == "recognized" and live is not None:
-                prob = np.zeros(t.n_frames)
-                frames = np.flatnonzero(t.labeled_mask())
-                prob[frames] = newest_trace(*live[t.name], frames)
+                prob = held_probabilities(t, *live[t.name])
                 about = live[t.name][1]
             else:
                 prob = recording_probabilities(graph, meta, frame_features(t, parts), ids)
@@ -220,13 +227,11 @@ def live_traces(
 ) -> tuple[list[np.ndarray], list[int]]:
     """Per labelled segment (of a gesture with a head) of ``trials``, replayed live
     (:func:`live_stream`): its probability trace as the recognized pass scores it
-    (:func:`newest_trace`, :func:`attributed`), and its label."""
+    (:func:`held_probabilities`, :func:`attributed`), and its label."""
     traces, labels = [], []
     for t in trials:
         _, prob, newest = live_stream(recognition_run, errors_run, fold, t)
-        frames = np.flatnonzero(t.labeled_mask())
-        held = np.zeros(t.n_frames)
-        held[frames] = newest_trace(prob, newest, frames)
+        held = held_probabilities(t, prob, newest)
         for s in t.error_labels or []:
             if s.gesture in gestures:
                 a = s.start - 1
