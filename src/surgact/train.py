@@ -96,6 +96,7 @@ def _main(cfg: DictConfig) -> float | None:
         Interrupted,
         claim_interrupts_as_before,
         forget_new_folder,
+        hold_interrupts,
         interrupt_before_claim,
     )
 
@@ -103,6 +104,7 @@ def _main(cfg: DictConfig) -> float | None:
     try:
         return _run(cfg)
     except Interrupted as stop:  # before the claim: nothing written, the empty new folder goes
+        hold_interrupts()  # a second signal does not cut the clean-up short
         forget_new_folder()
         print(
             f"error: received {stop.signal} before the run wrote anything; the same command "
@@ -119,7 +121,7 @@ def _run(cfg: DictConfig) -> float | None:
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
     from surgact.experiment.loop import run
-    from surgact.experiment.output import forget_new_folder
+    from surgact.experiment.output import forget_new_folder, hold_interrupts
     from surgact.utils.console import quiet_console
 
     quiet_console()  # after Hydra's job logging is set up
@@ -137,6 +139,7 @@ def _run(cfg: DictConfig) -> float | None:
         forget_new_folder()
         raise
     except SIGTERMException:  # Lightning turns SIGTERM into a code-less SystemExit
+        hold_interrupts()  # a second SIGTERM does not cut the exit handlers short
         print(
             "error: received SIGTERM; finished folds are kept, rerun the same command to resume",
             file=sys.stderr,

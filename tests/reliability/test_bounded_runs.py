@@ -282,9 +282,12 @@ def test_sigterm_during_training_ends_the_run_within_seconds_and_it_resumes(
 
 
 # train.py with the synthetic source's load held until a signal comes: it says so on stdout
-# first, so the test signals a run that is loading its data (no sleep race).
+# first, so the test signals a run that is loading its data (no sleep race). The removal of the
+# empty folder then says so too, and waits for a line on stdin: the test sends a second signal
+# in the middle of the clean-up, then the line.
 _HELD_LOAD = """
 import sys, time
+import surgact.experiment.output as output
 from surgact.data.synthetic import SyntheticSource
 from surgact.train import main
 
@@ -292,17 +295,30 @@ def held(self, *args, **kwargs):
     print("loading the data", flush=True)
     time.sleep(600)  # ended by the test's signal
 
+forget = output.forget_new_folder
+
+def held_forget():
+    print("cleaning up", flush=True)
+    sys.stdin.readline()  # the test's second signal came before this line
+    forget()
+
 SyntheticSource.load = held
+output.forget_new_folder = held_forget
 main()
 """
 
 
-def _signal_while_loading(tmp_path: Path, sig: int, *args: str) -> subprocess.CompletedProcess:
+def _signal_while_loading(
+    tmp_path: Path, sig: int, *args: str, second: int | None = None
+) -> subprocess.CompletedProcess:
+    """Run ``train.py args`` with its data load held, send ``sig`` while it loads, and
+    ``second`` (if any) while it cleans up after the first."""
     script = tmp_path / "held_load.py"
     script.write_text(_HELD_LOAD)
     proc = subprocess.Popen(
         [sys.executable, str(script), *args],
         cwd=REPO,
+        stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -312,11 +328,19 @@ def _signal_while_loading(tmp_path: Path, sig: int, *args: str) -> subprocess.Co
         for line in proc.stdout:  # ends at the marker, or at EOF if the run ended before
             if "loading the data" in line:
                 proc.send_signal(sig)
+            if "cleaning up" in line:
+                if second is not None:
+                    proc.send_signal(second)
                 break
-        out, err = proc.communicate(timeout=60)
+        out, err = proc.communicate("go\n", timeout=60)
     finally:
         proc.kill()
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def _interrupt_line(sig: int) -> list[str]:
+    name = signal.Signals(sig).name
+    return [f"error: received {name} before the run wrote anything; the same command runs it again"]
 
 
 @pytest.mark.slow
@@ -329,10 +353,55 @@ def test_an_interrupt_while_the_data_loads_leaves_no_empty_run_folder(
     assert not (tmp_path / "outputs").exists(), proc.stderr[-3000:]  # nor its parents
     assert proc.returncode == 128 + sig, proc.stderr[-3000:]
     assert "Traceback" not in proc.stderr
-    assert proc.stderr.strip().splitlines() == [
-        f"error: received {signal.Signals(sig).name} before the run wrote anything; the same "
-        "command runs it again"
+    assert proc.stderr.strip().splitlines() == _interrupt_line(sig)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_an_interrupt_while_a_multirun_job_loads_leaves_no_empty_job_folder(
+    tmp_path: Path, sig: int
+) -> None:
+    sweep = tmp_path / "sweep"  # Hydra makes it, then the job's folder jobs/0 in it
+    args = ("-m", *TINY, f"hydra.sweep.dir={sweep}", "hydra.sweep.subdir=jobs/${hydra.job.num}")
+    proc = _signal_while_loading(tmp_path, sig, *args)
+    assert proc.returncode == 128 + sig, proc.stderr[-3000:]
+    assert proc.stderr.strip().splitlines() == _interrupt_line(sig)
+    assert [p.name for p in sweep.iterdir()] == ["multirun.yaml"]  # the sweep's record stays
+
+
+@pytest.mark.slow
+def test_an_interrupted_multirun_job_keeps_what_was_there_before_the_sweep(
+    tmp_path: Path,
+) -> None:
+    sweep = tmp_path / "sweep"
+    (sweep / "jobs" / "0").mkdir(parents=True)  # the job's folder, empty, made by hand
+    (sweep / "jobs" / "notes.txt").write_text("kept")
+    args = ("-m", *TINY, f"hydra.sweep.dir={sweep}", "hydra.sweep.subdir=jobs/${hydra.job.num}")
+    proc = _signal_while_loading(tmp_path, signal.SIGTERM, *args)
+    assert proc.returncode == 143 and "received SIGTERM" in proc.stderr, proc.stderr[-3000:]
+    assert sorted(str(p.relative_to(sweep)) for p in sweep.rglob("*")) == [
+        "jobs",
+        "jobs/0",
+        "jobs/notes.txt",
+        "multirun.yaml",
     ]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("first", "multirun"),
+    [(signal.SIGTERM, False), (signal.SIGINT, False), (signal.SIGTERM, True)],
+)
+def test_a_second_signal_during_the_clean_up_does_not_cut_it_short(
+    tmp_path: Path, first: int, multirun: bool
+) -> None:
+    out = tmp_path / "outputs" / "run"
+    folder = ("-m", f"hydra.sweep.dir={out}") if multirun else (f"hydra.run.dir={out}",)
+    proc = _signal_while_loading(tmp_path, first, *folder, *TINY, second=signal.SIGTERM)
+    assert proc.returncode == 128 + first, proc.stderr[-3000:]  # the first signal's code
+    assert proc.stderr.strip().splitlines() == _interrupt_line(first)
+    left = sorted(p.name for p in tmp_path.joinpath("outputs").rglob("*"))
+    assert left == (["multirun.yaml", "run"] if multirun else []), left
 
 
 @pytest.mark.slow

@@ -82,6 +82,8 @@ def run_parallel(
     """Train ``jobs`` in ``workers`` processes; ``on_result(user, result)`` as each finishes."""
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
+    from surgact.experiment.output import hold_interrupts, interrupts_held
+
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
     listener = logging.handlers.QueueListener(
@@ -90,6 +92,7 @@ def run_parallel(
     worker_cfg = worker_config(cfg)
 
     def stop(signum: int, frame: Any) -> None:
+        hold_interrupts()  # a second SIGTERM does not cut the workers' stop short
         raise SIGTERMException()
 
     previous = signal.signal(signal.SIGTERM, stop)
@@ -110,5 +113,6 @@ def run_parallel(
         raise
     finally:
         pool.join()
-        signal.signal(signal.SIGTERM, previous)
+        if not interrupts_held():
+            signal.signal(signal.SIGTERM, previous)
         listener.stop()

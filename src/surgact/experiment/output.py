@@ -11,8 +11,11 @@ a delayed file handler kept off the root logger), so a refused run changes nothi
 A run refused after its claim (by a fold's own check, before any fold result was written) undoes
 it (:func:`unclaim`): what it added to the folder is removed, an earlier run's record restored.
 A SIGTERM or Ctrl-C before the claim (while the data loads) is :class:`Interrupted`: nothing is
-written yet, so the entry point removes the folder Hydra made for the run (still empty) and exits;
-from the claim on, an interrupt keeps what the run wrote, for the same command to resume.
+written yet, so the entry point removes the folder Hydra made for the run (still empty; in a
+multirun, the job's folder, the sweep's ``multirun.yaml`` kept) and exits; from the claim on, an
+interrupt keeps what the run wrote, for the same command to resume. Once a signal is being
+handled, further ones are ignored (:func:`hold_interrupts`): a second SIGTERM or Ctrl-C cannot
+cut the clean-up short.
 """
 
 from __future__ import annotations
@@ -394,8 +397,8 @@ def _hydra_select(config: DictConfig, key: str) -> Any:
         instance.cfg = before
 
 
-# Where the run folder Hydra is about to create for this process begins: the nearest folder
-# above it that exists at the run's start (None: the run folder existed already).
+# Where the run folder Hydra is about to create for this process (or this multirun job) begins:
+# the nearest folder above it that existed before (empty: the run folder existed already).
 _CREATED_BELOW: list[Path] = []
 
 
@@ -403,13 +406,21 @@ class NewFolderRecord(Callback):
     """Hydra callback: note whether the run folder exists before Hydra creates it (with its
     parents), so that a run that wrote nothing into it (refused, interrupted before its claim, or
     ``output_dir`` set elsewhere) removes them again (:func:`forget_new_folder`): such a run
-    leaves no empty folder."""
+    leaves no empty folder. A multirun's job folder is made by Hydra before any callback of the
+    job runs: the folders below the sweep folder at the sweep's start are noted instead (on this
+    object, which a launcher hands to the processes that run its jobs), and a job removes only
+    what its start added there, never the sweep folder (its ``multirun.yaml`` stays)."""
+
+    def __init__(self) -> None:
+        self.sweep: str | None = None  # the sweep folder (absolute) of a multirun
+        self.existing: frozenset[str] = frozenset()  # the folders below it at its start
 
     def on_run_start(self, config: DictConfig, **kwargs: Any) -> None:
         from hydra.core.hydra_config import HydraConfig
 
         interrupt_before_claim()  # before the folder exists: an interrupt from now removes it
 
+        _CREATED_BELOW.clear()
         if not HydraConfig.initialized():  # the run dir's ${hydra:...} parts resolve from it
             HydraConfig.instance().set_config(config)
         folder = OmegaConf.select(config, "hydra.run.dir")
@@ -419,6 +430,37 @@ class NewFolderRecord(Callback):
         while not os.path.lexists(existing) and existing != existing.parent:
             existing = existing.parent
         _CREATED_BELOW.append(existing)
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        folder = _hydra_select(config, "hydra.sweep.dir")
+        if folder is None:
+            return
+        self.sweep = str(Path(str(folder)).absolute())
+        self.existing = frozenset(_folders_below(Path(self.sweep)))
+
+    def on_job_start(self, config: DictConfig, **kwargs: Any) -> None:
+        if self.sweep is None:  # a single run: on_run_start noted its folder
+            return
+        interrupt_before_claim()  # the job's folder exists: an interrupt from now removes it
+        _CREATED_BELOW.clear()
+        sweep = Path(self.sweep)
+        folder = Path(str(config.hydra.runtime.output_dir)).absolute()
+        if sweep not in folder.parents or str(folder) in self.existing:
+            return  # outside the sweep folder, or there before the sweep: never removed
+        base = folder.parent
+        while base != sweep and str(base) not in self.existing:
+            base = base.parent
+        _CREATED_BELOW.append(base)
+
+
+def _folders_below(root: Path) -> Iterator[str]:
+    """The folders below ``root`` (absolute), not looking inside a claimed run folder (one with
+    Hydra's record ``.hydra/``), which holds no job folder."""
+    for folder, names, _ in os.walk(root):
+        if folder != str(root):
+            yield folder
+        if ".hydra" in names:
+            names[:] = []
 
 
 class Interrupted(SystemExit):
@@ -455,6 +497,28 @@ def claim_interrupts_as_before() -> None:
     while _BEFORE_CLAIM:
         signum, handler = _BEFORE_CLAIM.popitem()
         signal.signal(signum, handler)
+
+
+# Whether :func:`hold_interrupts` ignores SIGTERM and SIGINT (until the process ends).
+_HELD: list[bool] = []
+
+
+def hold_interrupts() -> None:
+    """From now until the process ends, SIGTERM and SIGINT are ignored: the clean-up of a first
+    signal (the empty folder removed, loggers flushed, temporary files removed) is not cut short
+    by a second one, and the process exits with the first one's code. Only in the main thread
+    (where Python runs signal handlers)."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, signal.SIG_IGN)
+    _BEFORE_CLAIM.clear()  # nothing to put back: the process is ending
+    _HELD[:] = [True]
+
+
+def interrupts_held() -> bool:
+    """Whether :func:`hold_interrupts` was called (a handler must then not be put back)."""
+    return bool(_HELD)
 
 
 def forget_new_folder() -> None:
