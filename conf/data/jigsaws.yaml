@@ -7,7 +7,7 @@ name: jigsaws
 root: ???
 compass_root: null
 # Suturing | Needle_Passing | Knot_Tying: classes and COMPASS states follow it
-# (surgact.data.jigsaws_tasks, the one per-task table).
+# (surgact.data.jigsaws_surgical_tasks, the one per-task table).
 surgical_task: Suturing
 # Roots of released video-feature files, one per modality (null: not available).
 video:

@@ -1,5 +1,5 @@
 # Real JIGSAWS Knot_Tying (+ COMPASS context): the jigsaws config with its task; classes and
-# context states come from the per-task table (surgact.data.jigsaws_tasks).
+# context states come from the per-task table (surgact.data.jigsaws_surgical_tasks).
 defaults:
   - jigsaws
   - _self_

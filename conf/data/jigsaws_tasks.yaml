@@ -1,11 +1,11 @@
 # Real JIGSAWS tasks at once (+ COMPASS context), for fold_protocol=loto: test on one task, train
 # on the others. The node is the source it builds, surgact.data.multitask.MultiTaskSource: one
-# per_task source per task, each given the settings below (data.root holds <Task>/ folders,
+# per_surgical_task source per task, each given the settings below (data.root holds <Task>/ folders,
 # data.compass_root Datasets/dV/<Task>/), plus `name` and `classes` (the run's).
 _target_: surgact.data.multitask.MultiTaskSource
 name: jigsaws_tasks
 surgical_tasks: [Suturing, Needle_Passing, Knot_Tying]
-per_task: surgact.data.jigsaws.JigsawsSource
+per_surgical_task: surgact.data.jigsaws.JigsawsSource
 # Gesture ids: the union of the tasks' classes (the gesture vocabularies differ between tasks).
 classes: ${surgact_surgical_task:${data.surgical_tasks},classes}
 root: ???

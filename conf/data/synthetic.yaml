@@ -4,7 +4,7 @@
 _target_: surgact.data.synthetic.SyntheticSource
 name: synthetic
 # Suturing | Needle_Passing | Knot_Tying: the generated grammar (classes, gesture order, context
-# states) and users follow the task (surgact.data.jigsaws_tasks).
+# states) and users follow the task (surgact.data.jigsaws_surgical_tasks).
 surgical_task: Suturing
 # Gesture ids of the task's classes (default: the task's; Suturing G1-G6, G8-G11).
 classes: ${surgact_surgical_task:${data.surgical_task},classes}

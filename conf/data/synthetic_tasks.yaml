@@ -1,11 +1,11 @@
 # The embedded dataset with several tasks at once (for fold_protocol=loto: test on one task, train
 # on the others). The node is the source it builds, surgact.data.multitask.MultiTaskSource: one
-# per_task source per task, each with its task's users and grammar and the settings below, plus
+# per_surgical_task source per task, each with its task's users and grammar and the settings below, plus
 # `name` and `classes` (the run's).
 _target_: surgact.data.multitask.MultiTaskSource
 name: synthetic_tasks
 surgical_tasks: [Suturing, Needle_Passing, Knot_Tying]
-per_task: surgact.data.synthetic.SyntheticSource
+per_surgical_task: surgact.data.synthetic.SyntheticSource
 # Gesture ids: the union of the tasks' classes (the gesture vocabularies differ between tasks).
 classes: ${surgact_surgical_task:${data.surgical_tasks},classes}
 seed: 0

@@ -2,6 +2,6 @@
 
 # Registers the ``${surgact_surgical_task:<surgical task>,<field>}`` config resolver (classes and
 # users per surgical task) before any config is composed, whatever entry point imports surgact.
-from surgact.data import jigsaws_tasks as _jigsaws_tasks  # noqa: F401
+from surgact.data import jigsaws_surgical_tasks as _jigsaws_surgical_tasks  # noqa: F401
 
 __version__ = "0.1.0"

@@ -86,13 +86,13 @@ PLANTED = [
     {
         "_target_": "surgact.data.multitask.MultiTaskSource",
         "tasks": ["Suturing"],
-        "per_task": "os.makedirs",
+        "per_surgical_task": "os.makedirs",
         "name": "PWNED",
     },
     {
         "_target_": "surgact.data.multitask.MultiTaskSource",
         "tasks": ["Suturing"],
-        "per_task": {"_target_": "os.makedirs", "_partial_": True, "name": "PWNED"},
+        "per_surgical_task": {"_target_": "os.makedirs", "_partial_": True, "name": "PWNED"},
     },
     {
         "_target_": "surgact.data.synthetic.SyntheticSource",

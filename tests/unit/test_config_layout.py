@@ -218,16 +218,16 @@ def data_overrides(option: str) -> list[str]:
 @pytest.mark.parametrize("option", DATA_OPTIONS)
 def test_the_data_node_is_the_source_it_builds_each_setting_once(option: str) -> None:
     """Every key of a data option is a setting of the source class it names (``_target_``; a
-    multi-task source's per-task settings: of its ``per_task`` class) or one of the run's own
-    keys (``name``, ``classes``), and none is a copy of another (``${data.<key>}``)."""
+    multi-task source's per-task settings: of its ``per_surgical_task`` class) or one of the
+    run's own keys (``name``, ``classes``), and none is a copy of another (``${data.<key>}``)."""
     from surgact.config import DATA_KEYS
     from surgact.experiment.fold_data import config_source
 
     data = composed(*data_overrides(option)).data
     cls = get_class(data._target_)
     takes = set(inspect.signature(cls).parameters)
-    if "per_task" in takes:  # the multi-task source: the others are each task's source's
-        takes |= set(inspect.signature(get_class(data.per_task)).parameters) - {"task"}
+    if "per_surgical_task" in takes:  # the multi-task source: the others are each task's source's
+        takes |= set(inspect.signature(get_class(data.per_surgical_task)).parameters) - {"task"}
     own = {"_target_", *DATA_KEYS}
     assert set(data) - own <= takes, set(data) - own - takes
     node = OmegaConf.to_container(data, resolve=False)

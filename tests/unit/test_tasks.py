@@ -10,7 +10,7 @@ from factories import compose_cfg, make_trial, recorded_accuracy
 from omegaconf import OmegaConf
 
 from surgact.data import compass
-from surgact.data.jigsaws_tasks import TASKS, check_classes, task_spec
+from surgact.data.jigsaws_surgical_tasks import SURGICAL_TASKS, check_classes, surgical_task_spec
 from surgact.data.synthetic import SyntheticSource
 from surgact.data.synthetic_grammar import GRAMMARS
 from surgact.data.trial import UNLABELED, trial_name_match
@@ -19,17 +19,22 @@ from surgact.experiment.fold_data import config_source
 
 
 def test_table_holds_the_release_facts() -> None:
-    assert sum(len(t) for t in TASKS["Suturing"].trials.values()) == 39
-    assert sum(len(t) for t in TASKS["Needle_Passing"].trials.values()) == 28
-    assert sum(len(t) for t in TASKS["Knot_Tying"].trials.values()) == 36
-    assert "G" not in TASKS["Needle_Passing"].users
-    assert TASKS["Knot_Tying"].classes == (1, 11, 12, 13, 14, 15)
-    assert {9, 10} <= set(TASKS["Needle_Passing"].classes)
-    assert 5 in TASKS["Needle_Passing"].objects and 6 in TASKS["Knot_Tying"].objects
-    assert TASKS["Knot_Tying"].context_names[4] == "knot_state"
-    assert 3 in TASKS["Knot_Tying"].fifth_states and 3 not in TASKS["Suturing"].fifth_states
+    assert sum(len(t) for t in SURGICAL_TASKS["Suturing"].trials.values()) == 39
+    assert sum(len(t) for t in SURGICAL_TASKS["Needle_Passing"].trials.values()) == 28
+    assert sum(len(t) for t in SURGICAL_TASKS["Knot_Tying"].trials.values()) == 36
+    assert "G" not in SURGICAL_TASKS["Needle_Passing"].users
+    assert SURGICAL_TASKS["Knot_Tying"].classes == (1, 11, 12, 13, 14, 15)
+    assert {9, 10} <= set(SURGICAL_TASKS["Needle_Passing"].classes)
+    assert (
+        5 in SURGICAL_TASKS["Needle_Passing"].objects and 6 in SURGICAL_TASKS["Knot_Tying"].objects
+    )
+    assert SURGICAL_TASKS["Knot_Tying"].context_names[4] == "knot_state"
+    assert (
+        3 in SURGICAL_TASKS["Knot_Tying"].fifth_states
+        and 3 not in SURGICAL_TASKS["Suturing"].fifth_states
+    )
     with pytest.raises(ConfigError, match="not a JIGSAWS task"):
-        task_spec("Peg_Transfer")
+        surgical_task_spec("Peg_Transfer")
 
 
 @pytest.mark.parametrize(
@@ -84,12 +89,12 @@ def test_wrong_classes_name_every_file_and_gesture() -> None:
     assert "\n" not in message
     assert "G9 in Needle_Passing_B001, Needle_Passing_D001" in message
     assert "G10 in Needle_Passing_C002" in message and "E001" not in message
-    check_classes(trials, TASKS["Needle_Passing"].classes)  # the task's default passes
+    check_classes(trials, SURGICAL_TASKS["Needle_Passing"].classes)  # the task's default passes
 
 
-@pytest.mark.parametrize("task", list(TASKS))
+@pytest.mark.parametrize("task", list(SURGICAL_TASKS))
 def test_synthetic_generates_the_task_grammar(task: str) -> None:
-    spec, grammar = TASKS[task], GRAMMARS[task]
+    spec, grammar = SURGICAL_TASKS[task], GRAMMARS[task]
     source = SyntheticSource(surgical_task=task, users=spec.users[:4], trials_per_user=(2, 3))
     trials = source.load(("kinematics", "context"))
     assert {t.user for t in trials} == set(spec.users[:4])
@@ -160,11 +165,42 @@ def test_the_data_configs_resolver_names_the_surgical_task() -> None:
             "users": "${surgact_surgical_task:[Suturing,Needle_Passing],users}",
         }
     )
-    assert cfg.classes == list(task_spec("Needle_Passing").classes) and cfg.users == "BCDEFGHI"
+    assert (
+        cfg.classes == list(surgical_task_spec("Needle_Passing").classes)
+        and cfg.users == "BCDEFGHI"
+    )
     old = OmegaConf.create({"classes": "${surgact_task:Suturing,classes}"})
     with pytest.raises(Exception, match=r"the resolver is now surgact_surgical_task") as refused:
         _ = old.classes
     assert "surgact_task" in str(refused.value)  # names the key to rename
+
+
+def test_per_task_is_refused_naming_per_surgical_task_and_old_runs_keep_their_key(
+    tmp_path: Path,
+) -> None:
+    """``data.per_task`` (the source class built per surgical task) is ``per_surgical_task``
+    now: typed, it is refused in one line naming the new key; a run recorded under the old name
+    keeps its config key (it resumes) and its recorded data config still builds its source."""
+    from surgact.data.multitask import MultiTaskSource
+    from surgact.experiment.config_key import config_key
+    from surgact.experiment.preflight import preflight_problems, renamed_override
+    from surgact.utils.registry import build_source
+
+    line = (
+        "data.per_task: renamed data.per_surgical_task (the surgical task; task= is the "
+        "learning task)"
+    )
+    assert renamed_override(["data=synthetic_tasks", "data.per_task=x"]) == line
+    cfg = compose_cfg("data=synthetic_tasks", "fold_protocol=loto", out=tmp_path)
+    assert preflight_problems(cfg, outputs=False) == []
+    old = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
+    old.data.per_task = old.data.pop("per_surgical_task")  # as runs recorded it before
+    assert preflight_problems(old, outputs=False) == [line]  # a config of one's own
+    assert config_key(old) == config_key(cfg)
+    source = build_source(OmegaConf.to_container(old.data, resolve=True), "config.data")
+    assert isinstance(source, MultiTaskSource)
+    assert all(isinstance(s, SyntheticSource) for s in source.sources.values())
+    assert list(source.sources) == ["Suturing", "Needle_Passing", "Knot_Tying"]
 
 
 def test_context_states_come_from_the_task(tmp_path: Path) -> None:
@@ -325,7 +361,7 @@ def test_the_preflight_offers_the_tasks_and_protocols_of_the_data_layer() -> Non
     from surgact.experiment.preflight import _protocol, _surgical_task
 
     (task,) = _surgical_task(OmegaConf.create({"data": {"surgical_task": "Sewing"}}))
-    assert task.endswith(f"choose one of {list(TASKS)}")
+    assert task.endswith(f"choose one of {list(SURGICAL_TASKS)}")
     (protocol,) = _protocol(OmegaConf.create({"fold_protocol": "lopo"}))
     assert protocol.endswith(f"choose one of {list(PROTOCOLS)}")
 

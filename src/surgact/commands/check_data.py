@@ -21,7 +21,7 @@ from surgact.config import MAX_WINDOW, count_arg
 from surgact.data import compass, jigsaws_format
 from surgact.data.error_labels import read_error_labels
 from surgact.data.jigsaws import JigsawsSource
-from surgact.data.jigsaws_tasks import task_spec
+from surgact.data.jigsaws_surgical_tasks import surgical_task_spec
 from surgact.data.source import VIDEO_MODALITIES
 from surgact.data.trial import UNLABELED, misnamed_trial, trial_name_match
 from surgact.errors import SurgactError
@@ -182,17 +182,20 @@ def check_root(
     """Validate every trial of ``source``; raises DataError only when the root does not exist.
 
     ``classes``: the gesture classes every transcript is checked against (default: the task's,
-    ``surgact.data.jigsaws_tasks``).
+    ``surgact.data.jigsaws_surgical_tasks``).
     """
-    classes = task_spec(source.surgical_task).classes if classes is None else tuple(classes)
+    classes = (
+        surgical_task_spec(source.surgical_task).classes if classes is None else tuple(classes)
+    )
     source.require_root()
     notes: list[str] = []
     problems: list[str] = []
-    tdir = source.task_dir / "transcriptions"
+    tdir = source.surgical_task_dir / "transcriptions"
     kdir = source.kinematics_path("x").parent
-    if not source.task_dir.is_dir():
+    if not source.surgical_task_dir.is_dir():
         problems.append(
-            f"{source.task_dir}: task folder {source.surgical_task!r} not found in the data root"
+            f"{source.surgical_task_dir}: task folder {source.surgical_task!r} not found in the "
+            "data root"
         )
         return DataReport([], notes, problems)
     if not tdir.is_dir():

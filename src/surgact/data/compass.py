@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from surgact.data import jigsaws_format
-from surgact.data.jigsaws_tasks import TaskSpec, task_spec
+from surgact.data.jigsaws_surgical_tasks import SurgicalTaskSpec, surgical_task_spec
 from surgact.data.problems import Problems
 from surgact.data.trial import trial_name_match
 from surgact.errors import DataError
@@ -26,7 +26,8 @@ from surgact.utils.files import read_regular
 CONTEXT_NAMES = ("left_holding", "left_contact", "right_holding", "right_contact", "needle_state")
 N_CONTEXT = len(CONTEXT_NAMES)
 ROW_STEP = 10  # one context row every 10 frames
-# The state values each task allows come from the per-task table (surgact.data.jigsaws_tasks).
+# The state values each task allows come from the per-task table
+# (surgact.data.jigsaws_surgical_tasks).
 
 # The states of each variable in class-index order: state ``CONTEXT_CLASSES[j][i]`` is class
 # ``i`` of variable ``j``. States are categories (one-hot / class indices), never numbers to scale.
@@ -35,9 +36,9 @@ Classes = tuple[tuple[int, ...], ...]
 
 def context_classes(surgical_tasks: Sequence[str] = ("Suturing",)) -> Classes:
     """The states of each variable in class-index order for data of ``surgical_tasks``: per
-    variable the union of the tasks' states (``jigsaws_tasks``), so one index space serves every
-    task."""
-    specs = [task_spec(t) for t in surgical_tasks]
+    variable the union of the tasks' states (``jigsaws_surgical_tasks``), so one index space
+    serves every task."""
+    specs = [surgical_task_spec(t) for t in surgical_tasks]
     return tuple(
         tuple(sorted(set().union(*(s.context_states[j] for s in specs)))) for j in range(N_CONTEXT)
     )
@@ -81,7 +82,7 @@ def context_path(compass_root: str | Path, surgical_task: str, trial_name: str) 
 
 
 def _parse_rows(
-    text: str, spec: TaskSpec, problems: Problems
+    text: str, spec: SurgicalTaskSpec, problems: Problems
 ) -> tuple[np.ndarray, np.ndarray, list[int]]:
     """Parse and validate rows; returns frames ``[R]``, states ``[R, 5]``, 1-based line numbers.
 
@@ -151,7 +152,7 @@ def _check(
         raise DataError(path, "context file not found") from None
     except UnicodeDecodeError as err:
         raise DataError(path, f"not an ASCII text file ({err})") from None
-    frames, states, line_nos = _parse_rows(text, task_spec(surgical_task), problems)
+    frames, states, line_nos = _parse_rows(text, surgical_task_spec(surgical_task), problems)
     if not len(frames):
         problems.add("context file has no rows")
         return np.zeros((n_frames, N_CONTEXT), np.int64), problems
@@ -181,7 +182,8 @@ def read_context(
 
     Rows past the kinematics end are validated, then ignored. Raises DataError (file + line) on a
     wrong column count, a non-integer value, an unsorted/duplicate/skipped frame or a state the
-    task's COMPASS definition does not have (``jigsaws_tasks``); and when the first row is not
+    task's COMPASS definition does not have (``jigsaws_surgical_tasks``); and when the first row
+    is not
     frame 0 or the last row is more than 10 frames before the end of the frames that are used:
     ``used_frames`` (the transcript's last labelled frame + 1; an unlabelled tail after it is
     never trained or scored) or, when None, the kinematics end.

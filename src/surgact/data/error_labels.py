@@ -125,14 +125,14 @@ def _rows(path: Path, problems: Problems, allow_empty: bool) -> list[_Row]:
     return rows
 
 
-def _files(task_dir: Path) -> tuple[dict[int, Path], dict[int, dict[str, Path]]]:
+def _files(surgical_task_dir: Path) -> tuple[dict[int, Path], dict[int, dict[str, Path]]]:
     gestures: dict[int, Path] = {}
     modes: dict[int, dict[str, Path]] = {}
-    for path in sorted(task_dir.glob("*.csv")):
+    for path in sorted(surgical_task_dir.glob("*.csv")):
         m = _GESTURE_FILE.match(path.name)
         if m:
             gestures[int(m[1])] = path
-    for path in sorted((task_dir / SPECIFIC_DIR).glob("*.csv")):
+    for path in sorted((surgical_task_dir / SPECIFIC_DIR).glob("*.csv")):
         m = _MODE_FILE.match(path.name)
         if m:
             modes.setdefault(int(m[1]), {})[m[2].lower()] = path
@@ -155,22 +155,22 @@ def read_error_labels(
     (a missing folder, a malformed line, a label twice, a mode row of no labelled segment);
     ``collect=True`` returns every problem (``surgact check-data``).
     """
-    task_dir = Path(root) / surgical_task
-    if not task_dir.is_dir():
+    surgical_task_dir = Path(root) / surgical_task
+    if not surgical_task_dir.is_dir():
         problem = (
             f"error-label folder of task {surgical_task} not found "
             f"(data.errors_root/{surgical_task})"
         )
         if not collect:
-            raise DataError(task_dir, problem)
-        return [], [f"{task_dir}: {problem}"]
-    gestures, modes = _files(task_dir)
+            raise DataError(surgical_task_dir, problem)
+        return [], [f"{surgical_task_dir}: {problem}"]
+    gestures, modes = _files(surgical_task_dir)
     found: list[str] = []
     if not gestures:
         problem = "no error_<X>_G<k>.csv label file"
         if not collect:
-            raise DataError(task_dir, problem)
-        return [], [f"{task_dir}: {problem}"]
+            raise DataError(surgical_task_dir, problem)
+        return [], [f"{surgical_task_dir}: {problem}"]
     labels: dict[tuple[str, int, int], SegmentLabel] = {}
     for gesture, path in gestures.items():
         problems = Problems(path, collect)
@@ -214,15 +214,15 @@ def write_error_labels(
     ``Error_specific/``. Returns the files written. Existing files are refused, not replaced."""
     if layout not in NAME_COLUMNS:
         raise ValueError(f"layout must be one of {NAME_COLUMNS}, got {layout!r}")
-    task_dir = Path(root) / surgical_task
+    surgical_task_dir = Path(root) / surgical_task
     letter = surgical_task[0].upper()
     by_file: dict[Path, list[tuple[SegmentLabel, int | None]]] = {}
     for s in labels:
-        by_file.setdefault(task_dir / f"error_{letter}_G{s.gesture}.csv", []).append(
+        by_file.setdefault(surgical_task_dir / f"error_{letter}_G{s.gesture}.csv", []).append(
             (s, s.erroneous)
         )
         for mode, value in s.modes.items():
-            path = task_dir / SPECIFIC_DIR / f"error_{letter}_G{s.gesture}_{mode}.csv"
+            path = surgical_task_dir / SPECIFIC_DIR / f"error_{letter}_G{s.gesture}_{mode}.csv"
             by_file.setdefault(path, []).append((s, value))
     for path in by_file:
         if path.exists():

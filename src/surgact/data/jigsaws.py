@@ -17,7 +17,7 @@ from surgact.data import compass
 from surgact.data.cache import ArrayCache
 from surgact.data.error_labels import attach_error_labels, label_files, read_error_labels
 from surgact.data.jigsaws_format import N_COLUMNS, read_kinematics, read_meta, read_transcript
-from surgact.data.jigsaws_tasks import task_spec
+from surgact.data.jigsaws_surgical_tasks import surgical_task_spec
 from surgact.data.source import MODALITIES, VIDEO_MODALITIES
 from surgact.data.trial import Trial, misnamed_trial, trial_name_match
 from surgact.errors import ConfigError, DataError
@@ -89,7 +89,7 @@ class JigsawsSource:
         self.errors_root = None if errors_root is None else Path(errors_root)
         self.excluded = _excluded(exclude)
         self.vspatial_splits = _check_splits(vspatial_splits)
-        self.surgical_task = task_spec(surgical_task).name
+        self.surgical_task = surgical_task_spec(surgical_task).name
         self.compass_root = None if compass_root is None else Path(compass_root)
         self.video = dict(video or {})
         self.video_tolerance = video_tolerance
@@ -104,18 +104,18 @@ class JigsawsSource:
 
     # -- layout ---------------------------------------------------------------------------
     @property
-    def task_dir(self) -> Path:
+    def surgical_task_dir(self) -> Path:
         return self.root / self.surgical_task
 
     def kinematics_path(self, name: str) -> Path:
-        return self.task_dir / "kinematics" / "AllGestures" / f"{name}.txt"
+        return self.surgical_task_dir / "kinematics" / "AllGestures" / f"{name}.txt"
 
     def transcript_path(self, name: str) -> Path:
-        return self.task_dir / "transcriptions" / f"{name}.txt"
+        return self.surgical_task_dir / "transcriptions" / f"{name}.txt"
 
     @property
     def meta_path(self) -> Path:
-        return self.task_dir / f"meta_file_{self.surgical_task}.txt"
+        return self.surgical_task_dir / f"meta_file_{self.surgical_task}.txt"
 
     def _check_modalities(self, modalities: Collection[str]) -> list[str]:
         mods = list(dict.fromkeys(modalities))
@@ -164,11 +164,12 @@ class JigsawsSource:
     def trial_names(self) -> list[str]:
         """Names of the usable trials (transcript and kinematics present), sorted."""
         self.require_root()
-        if not self.task_dir.is_dir():
+        if not self.surgical_task_dir.is_dir():
             raise DataError(
-                self.task_dir, f"task folder {self.surgical_task!r} not found in the data root"
+                self.surgical_task_dir,
+                f"task folder {self.surgical_task!r} not found in the data root",
             )
-        tdir = self.task_dir / "transcriptions"
+        tdir = self.surgical_task_dir / "transcriptions"
         if not tdir.is_dir():
             raise DataError(tdir, "transcriptions folder not found")
         names: list[str] = []

@@ -1,6 +1,7 @@
 """Trials of several JIGSAWS tasks as one source: the data side of leave-one-task-out (LOTO).
 
-``MultiTaskSource`` builds one source per task from a single-task source class (``per_task``:
+``MultiTaskSource`` builds one source per task from a single-task source class
+(``per_surgical_task``:
 ``SyntheticSource`` or ``JigsawsSource``, given the same settings for every task) and concatenates
 their trials; trial
 names carry the task (``Knot_Tying_B001``), so ``fold_protocol=loto`` (``surgact.data.folds``)
@@ -20,7 +21,7 @@ from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any
 
 from surgact.config import register_checks
-from surgact.data.jigsaws_tasks import task_spec
+from surgact.data.jigsaws_surgical_tasks import surgical_task_spec
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 
@@ -30,23 +31,24 @@ class MultiTaskSource:
 
     Args:
         surgical_tasks: JIGSAWS task names (at least two for LOTO; duplicates refused).
-        per_task: called as ``per_task(surgical_task=<name>, **settings)`` to build each task's
-            source (a single-task source class; the config names it, ``data.per_task``).
+        per_surgical_task: called as ``per_surgical_task(surgical_task=<name>, **settings)``
+            to build each task's source (a single-task source class; the config names it,
+            ``data.per_surgical_task``).
         settings: the per-task source's other settings, the same for every task.
     """
 
     def __init__(
-        self, surgical_tasks: Sequence[str], per_task: Callable[..., Any], **settings: Any
+        self, surgical_tasks: Sequence[str], per_surgical_task: Callable[..., Any], **settings: Any
     ) -> None:
-        surgical_tasks = [task_spec(t).name for t in surgical_tasks]
+        surgical_tasks = [surgical_task_spec(t).name for t in surgical_tasks]
         if len(set(surgical_tasks)) != len(surgical_tasks) or not surgical_tasks:
             raise ConfigError(f"data.surgical_tasks={surgical_tasks}: give distinct JIGSAWS tasks")
         self.surgical_tasks = surgical_tasks
-        self.sources = {t: per_task(surgical_task=t, **settings) for t in surgical_tasks}
+        self.sources = {t: per_surgical_task(surgical_task=t, **settings) for t in surgical_tasks}
 
     def shared_context(self) -> tuple[str, ...]:
         """Context variables with one meaning in every task (the shared LOTO label space)."""
-        names = [task_spec(t).context_names for t in self.surgical_tasks]
+        names = [surgical_task_spec(t).context_names for t in self.surgical_tasks]
         return tuple(n for i, n in enumerate(names[0]) if all(m[i] == n for m in names))
 
     def fold_modalities(self, modalities: Collection[str]) -> list[str]:
@@ -72,23 +74,31 @@ class MultiTaskSource:
         return digest.hexdigest()
 
 
-def _per_task_problems(node: Mapping[str, Any], prefix: str) -> list[str]:
-    """The per-task settings of a multi-task data config, checked against the ``per_task``
+def _per_surgical_task_problems(node: Mapping[str, Any], prefix: str) -> list[str]:
+    """The per-task settings of a multi-task data config, checked against the ``per_surgical_task``
     class's constructor (as a single-task source's are against its own)."""
     from surgact.config import DATA_KEYS, check_target
     from surgact.utils.registry import MULTI_TASK_SOURCE, SOURCES
 
-    inner = node.get("per_task")
+    if "per_task" in node:  # its name before the rename (as the preflight words it)
+        return [
+            f"{prefix}per_task: renamed {prefix}per_surgical_task (the surgical task; task= is "
+            "the learning task)"
+        ]
+    inner = node.get("per_surgical_task")
     if inner not in SOURCES or inner == MULTI_TASK_SOURCE:
         singles = [s for s in SOURCES if s != MULTI_TASK_SOURCE]
-        return [f"{prefix}per_task={inner!r}: not a single-task surgact data source ({singles})"]
+        return [
+            f"{prefix}per_surgical_task={inner!r}: not a single-task surgact data source "
+            f"({singles})"
+        ]
     found = []
     if "surgical_task" in node:
         found.append(
             f"{prefix}surgical_task: a multi-task source takes {prefix}surgical_tasks=[...]"
         )
-    own = ("surgical_tasks", "per_task", "surgical_task", *DATA_KEYS)  # each its own task
+    own = ("surgical_tasks", "per_surgical_task", "surgical_task", *DATA_KEYS)  # each its own task
     return found + check_target(node, prefix, skip=own, target=str(inner))
 
 
-register_checks(MultiTaskSource, _per_task_problems)
+register_checks(MultiTaskSource, _per_surgical_task_problems)

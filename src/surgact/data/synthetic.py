@@ -24,7 +24,7 @@ import numpy as np
 
 from surgact.config import MAX_DURATION_S, MAX_SEED, MAX_WINDOW, Bounds
 from surgact.data.error_labels import SegmentLabel
-from surgact.data.jigsaws_tasks import task_spec
+from surgact.data.jigsaws_surgical_tasks import surgical_task_spec
 from surgact.data.source import MODALITIES, VIDEO_MODALITIES
 from surgact.data.synthetic_grammar import GRAMMARS, SUTURING
 from surgact.data.trial import FPS, UNLABELED, Trial
@@ -34,7 +34,7 @@ GENERATOR_VERSION = "synthetic-suturing-v1"
 VIDEO_WIDTHS = {"vres": 2048, "vspatial": 128, "vseg": 128}
 JIGSAWS_SKILL = {"B": "N", "C": "I", "D": "E", "E": "E", "F": "I", "G": "N", "H": "N", "I": "N"}
 # Suturing (the default) keeps the seed streams and settings of v1; other tasks get their own.
-TASK_STREAM = {"Suturing": (), "Needle_Passing": (101,), "Knot_Tying": (102,)}
+SURGICAL_TASK_STREAM = {"Suturing": (), "Needle_Passing": (101,), "Knot_Tying": (102,)}
 # Settings the data hash reads under the name they had when it was first computed: the surgical
 # task was hashed as "task", so run folders of Needle_Passing / Knot_Tying synthetic data made
 # before the rename keep their data hash (and resume).
@@ -239,7 +239,7 @@ class SyntheticSource:
                 f"data.surgical_task={surgical_task!r}: the synthetic dataset has {list(GRAMMARS)}"
             )
         users = (
-            task_spec(surgical_task).users if users is None else users
+            surgical_task_spec(surgical_task).users if users is None else users
         )  # default: the task's users
         if not users or len(set(users)) != len(users) or not users.isalpha():
             raise ConfigError(f"synthetic.users must be distinct letters, got {users!r}")
@@ -337,7 +337,7 @@ class SyntheticSource:
         return tuple(m for m in MODALITIES if m in modalities or m == "kinematics")
 
     def _rng(self, *key: int) -> np.random.Generator:
-        stream = TASK_STREAM[self.surgical_task]
+        stream = SURGICAL_TASK_STREAM[self.surgical_task]
         return np.random.default_rng(np.random.SeedSequence([self.seed, *stream, *key]))
 
     def _library(self) -> _Library:

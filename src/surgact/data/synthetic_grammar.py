@@ -3,7 +3,8 @@
 A grammar is a Markov chain between gesture segments (start, transitions, the terminal gesture and
 the gestures it may follow), mean segment durations, and the COMPASS-like context phases each
 gesture drives. Classes and context state values match the per-task table
-(``surgact.data.jigsaws_tasks``); the typical orders follow the task descriptions of JIGSAWS:
+(``surgact.data.jigsaws_surgical_tasks``); the typical orders follow the task descriptions of
+JIGSAWS:
 Suturing and Needle_Passing loop position -> push -> pull -> transfer (G2 -> G3 -> G6 -> G4),
 Knot_Tying loops C-loop -> reach -> pull (G12 -> G13 -> G14 -> G15) once per throw. Nothing here is
 real data.

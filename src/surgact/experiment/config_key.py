@@ -73,6 +73,8 @@ def result_settings(config: dict[str, Any]) -> dict[str, Any]:
         data.pop("exclude")  # nothing excluded: the key of runs from before data.exclude
     if isinstance(data, dict) and data.get("errors_root", True) is None:
         data.pop("errors_root")  # no error labels: the key of runs from before them
+    if isinstance(data, dict) and "per_surgical_task" in data:  # the key of runs from before
+        data["per_task"] = data.pop("per_surgical_task")  # the rename of the setting
     return kept
 
 

@@ -7,7 +7,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from surgact.data.features import modalities_for
-from surgact.data.jigsaws_tasks import check_classes
+from surgact.data.jigsaws_surgical_tasks import check_classes
 from surgact.data.trial import refuse_duplicate_recordings
 from surgact.utils.registry import build_source
 

@@ -24,10 +24,10 @@ def _prefixed(prefix: str, names: Iterable[str]) -> set[str]:
 
 
 def _context_names(data: DictConfig) -> list[str]:
-    from surgact.data.jigsaws_tasks import task_spec
+    from surgact.data.jigsaws_surgical_tasks import surgical_task_spec
 
     tasks = data.get("surgical_tasks") or [data.get("surgical_task") or "Suturing"]
-    return list(dict.fromkeys(n for t in tasks for n in task_spec(str(t)).context_names))
+    return list(dict.fromkeys(n for t in tasks for n in surgical_task_spec(str(t)).context_names))
 
 
 def recorded_metric_names(cfg: DictConfig) -> frozenset[str]:

@@ -7,7 +7,8 @@ missing extras of the loggers), then the rules between settings, each stated onc
 the code that defines its choices: the learning task and the model that serves it
 (:mod:`surgact.utils.registry`), the fold protocol (:data:`surgact.data.folds.PROTOCOLS`) and
 what it can serve (inferred context and per-fold video features are built per LOUO fold), the
-surgical task (:mod:`surgact.data.jigsaws_tasks`), the feature group a task may read (task=context
+surgical task (:mod:`surgact.data.jigsaws_surgical_tasks`), the feature group a task may read
+(task=context
 must not see the context it recognizes), the prediction target
 (:data:`surgact.data.forecast.TARGET_MODES`), the inner folds of inferred context, the crop
 augmentation, the trainer (a GPU that is not there, a fit that would prove nothing), the
@@ -90,6 +91,7 @@ RENAMED_KEYS = {
     "data.tasks": "data.surgical_tasks",  # old-key
     "data.source.task": "data.surgical_task",  # old-key
     "data.source.tasks": "data.surgical_tasks",  # old-key
+    "data.per_task": "data.per_surgical_task",  # old-key
 }
 
 
@@ -109,7 +111,7 @@ def renamed_override(argv: list[str]) -> str | None:
 
 
 def _surgical_task(cfg: DictConfig) -> list[str]:
-    from surgact.data.jigsaws_tasks import TASKS
+    from surgact.data.jigsaws_surgical_tasks import SURGICAL_TASKS
 
     old = [
         k
@@ -119,8 +121,10 @@ def _surgical_task(cfg: DictConfig) -> list[str]:
     if old:
         return [renamed(k) for k in old]
     task = (cfg.get("data") or {}).get("surgical_task")
-    if task is not None and task not in TASKS:
-        return [f"data.surgical_task={task!r}: not a JIGSAWS task; choose one of {list(TASKS)}"]
+    if task is not None and task not in SURGICAL_TASKS:
+        return [
+            f"data.surgical_task={task!r}: not a JIGSAWS task; choose one of {list(SURGICAL_TASKS)}"
+        ]
     return []
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from surgact.data.compass import CONTEXT_NAMES
-from surgact.data.jigsaws_tasks import task_spec
+from surgact.data.jigsaws_surgical_tasks import surgical_task_spec
 from surgact.errors import ConfigError
 from surgact.experiment.identity import CAUSALITY, CAUSALITY_LABELS
 from surgact.reporting.cells import (
@@ -56,7 +56,7 @@ def expected_folds(key: RowKey | None) -> int:
     if key.protocol == "loto":
         return len(tasks)
     try:
-        specs = [task_spec(t) for t in tasks]
+        specs = [surgical_task_spec(t) for t in tasks]
     except ConfigError:
         return LOUO_FOLDS
     if key.protocol == "loso":

@@ -16,8 +16,8 @@ from typing import Any
 
 from surgact.errors import ConfigError
 
-# Dataset sources: the data config's ``_target_`` (a multi-task source's ``per_task`` one of the
-# others).
+# Dataset sources: the data config's ``_target_`` (a multi-task source's ``per_surgical_task``
+# one of the others).
 MULTI_TASK_SOURCE = "surgact.data.multitask.MultiTaskSource"
 SOURCES = (
     "surgact.data.jigsaws.JigsawsSource",
@@ -154,8 +154,8 @@ def build_source(node: Mapping[str, Any], where: str) -> Any:
     """The dataset source a (resolved, plain) data config describes, built from the registry:
     its ``_target_`` must be one of :data:`SOURCES`; the settings its constructor's signature
     takes are passed to it (plain values), the node's other keys (``name``, ``classes``) are
-    the run's. A multi-task source's ``per_task`` names a registered single-task source, which
-    gets the node's settings that it takes, per task."""
+    the run's. A multi-task source's ``per_surgical_task`` names a registered single-task
+    source, which gets the node's settings that it takes, per task."""
     if not isinstance(node, Mapping):
         raise ConfigError(f"{where}: not a data source config (expected a mapping)")
     target = node.get("_target_")
@@ -170,20 +170,22 @@ def build_source(node: Mapping[str, Any], where: str) -> Any:
         )
     cls = _import(str(target))
     if target == MULTI_TASK_SOURCE:
-        inner_target = node.get("per_task")
+        # per_task: the setting's name in the configs runs recorded before its rename
+        inner_target = node.get("per_surgical_task", node.get("per_task"))
         if inner_target not in SOURCES or inner_target == target:
             raise ConfigError(
-                f"{where}.per_task={inner_target!r}: not a single-task surgact data source "
+                f"{where}.per_surgical_task={inner_target!r}: not a single-task surgact data "
+                "source "
                 f"(allowed: {[s for s in SOURCES if s != target]})"
             )
         inner = _import(str(inner_target))
         settings = _taken(inner, node, where, skip=("surgical_task",))
 
-        def per_task(**given: Any) -> Any:
+        def per_surgical_task(**given: Any) -> Any:
             return _construct(inner, given, str(inner_target), where)
 
         surgical_tasks = _plain(node.get("surgical_tasks"), f"{where}.surgical_tasks")
-        return cls(surgical_tasks=surgical_tasks, per_task=per_task, **settings)
+        return cls(surgical_tasks=surgical_tasks, per_surgical_task=per_surgical_task, **settings)
     return _construct(cls, _taken(cls, node, where), str(target), where)
 
 

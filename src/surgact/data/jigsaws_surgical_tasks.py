@@ -45,7 +45,7 @@ HOLD_CONTACT = ("left_holding", "left_contact", "right_holding", "right_contact"
 
 
 @dataclass(frozen=True)
-class TaskSpec:
+class SurgicalTaskSpec:
     """What one JIGSAWS task holds."""
 
     name: str
@@ -73,8 +73,8 @@ class TaskSpec:
 
 
 _ALL5 = (1, 2, 3, 4, 5)
-TASKS: dict[str, TaskSpec] = {
-    "Suturing": TaskSpec(
+SURGICAL_TASKS: dict[str, SurgicalTaskSpec] = {
+    "Suturing": SurgicalTaskSpec(
         "Suturing",
         classes=(1, 2, 3, 4, 5, 6, 8, 9, 10, 11),
         trials={u: _ALL5 for u in "BCDEFG"} | {"H": (1, 3, 4, 5), "I": _ALL5},
@@ -82,7 +82,7 @@ TASKS: dict[str, TaskSpec] = {
         fifth="needle_state",
         fifth_states=frozenset({0, 1, 2}),
     ),
-    "Needle_Passing": TaskSpec(
+    "Needle_Passing": SurgicalTaskSpec(
         "Needle_Passing",
         classes=(1, 2, 3, 4, 5, 6, 8, 9, 10, 11),
         trials={
@@ -98,7 +98,7 @@ TASKS: dict[str, TaskSpec] = {
         fifth="needle_state",
         fifth_states=frozenset({0, 1, 2}),
     ),
-    "Knot_Tying": TaskSpec(
+    "Knot_Tying": SurgicalTaskSpec(
         "Knot_Tying",
         classes=(1, 11, 12, 13, 14, 15),
         trials={"B": (1, 2, 3, 4)}
@@ -111,13 +111,14 @@ TASKS: dict[str, TaskSpec] = {
 }
 
 
-def task_spec(surgical_task: str) -> TaskSpec:
+def surgical_task_spec(surgical_task: str) -> SurgicalTaskSpec:
     """The table row of ``surgical_task``; ConfigError naming the known tasks otherwise."""
     try:
-        return TASKS[str(surgical_task)]
+        return SURGICAL_TASKS[str(surgical_task)]
     except KeyError:
         problem = (
-            f"data.surgical_task={surgical_task!r}: not a JIGSAWS task; choose one of {list(TASKS)}"
+            f"data.surgical_task={surgical_task!r}: not a JIGSAWS task; choose one of "
+            f"{list(SURGICAL_TASKS)}"
         )
         raise ConfigError(problem) from None
 
@@ -157,8 +158,8 @@ def _resolve(surgical_task: str | Sequence[str], what: str) -> object:
         raise ConfigError(f"${{{RESOLVER}:...,{what}}}: the field is classes or users")
     surgical_tasks = [surgical_task] if isinstance(surgical_task, str) else list(surgical_task)
     if what == "classes":
-        return sorted({c for t in surgical_tasks for c in task_spec(t).classes})
-    return "".join(dict.fromkeys(u for t in surgical_tasks for u in task_spec(t).users))
+        return sorted({c for t in surgical_tasks for c in surgical_task_spec(t).classes})
+    return "".join(dict.fromkeys(u for t in surgical_tasks for u in surgical_task_spec(t).users))
 
 
 def _renamed(*_: object) -> object:
