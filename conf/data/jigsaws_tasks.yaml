@@ -1,8 +1,9 @@
 # Real JIGSAWS tasks at once (+ COMPASS context), for fold_protocol=loto: test on one task, train
-# on the others. The node is the source it builds, surgact.data.multitask.MultiTaskSource: one
-# per_surgical_task source per task, each given the settings below (data.root holds <Task>/ folders,
+# on the others. The node is the source it builds,
+# surgact.data.multi_surgical_task.MultiSurgicalTaskSource: one per_surgical_task source per
+# surgical task, each given the settings below (data.root holds <Task>/ folders,
 # data.compass_root Datasets/dV/<Task>/), plus `name` and `classes` (the run's).
-_target_: surgact.data.multitask.MultiTaskSource
+_target_: surgact.data.multi_surgical_task.MultiSurgicalTaskSource
 name: jigsaws_tasks
 surgical_tasks: [Suturing, Needle_Passing, Knot_Tying]
 per_surgical_task: surgact.data.jigsaws.JigsawsSource

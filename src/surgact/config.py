@@ -650,6 +650,15 @@ def problems(cfg: DictConfig) -> list[str]:
     return found
 
 
+# Data sources renamed, old ``_target_`` -> new (surgact.utils.registry.RENAMED_SOURCES, which
+# reads the configs earlier runs recorded, holds the same): a config that names one is refused.
+RENAMED_SOURCES = {
+    "surgact.data.multitask.MultiTaskSource": (
+        "surgact.data.multi_surgical_task.MultiSurgicalTaskSource"
+    ),
+}
+
+
 def _data_source_problems(data: Any) -> list[str]:
     """The data node builds its source (``_target_``): its settings other than
     :data:`DATA_KEYS` are the source's, checked against its constructor (a removed key, such as
@@ -662,6 +671,13 @@ def _data_source_problems(data: Any) -> list[str]:
             "data.source: removed; the source's settings are the data node's own "
             "(data.users=..., not data.source.users=...), data._target_ names the source"
         )
+    old = data.get("_target_")
+    if old in RENAMED_SOURCES:
+        return [
+            *found,
+            f"data._target_={old}: renamed {RENAMED_SOURCES[old]} (several surgical tasks as one "
+            "source; task= is the learning task)",
+        ]
     if _target_class(data.get("_target_")) is None:
         return [*found, f"data._target_={data.get('_target_')!r}: name a surgact data source"]
     return found + check_target(data, "data.", skip=(*DATA_KEYS, "source"))

@@ -84,13 +84,13 @@ PLANTED = [
     {"_target_": "surgact.data.synthetic.np.save", "file": "PWNED.npy", "arr": [1]},
     {"_target_": "surgact.data.synthetic.SyntheticSource.__init__"},
     {
-        "_target_": "surgact.data.multitask.MultiTaskSource",
+        "_target_": "surgact.data.multi_surgical_task.MultiSurgicalTaskSource",
         "tasks": ["Suturing"],
         "per_surgical_task": "os.makedirs",
         "name": "PWNED",
     },
     {
-        "_target_": "surgact.data.multitask.MultiTaskSource",
+        "_target_": "surgact.data.multi_surgical_task.MultiSurgicalTaskSource",
         "tasks": ["Suturing"],
         "per_surgical_task": {"_target_": "os.makedirs", "_partial_": True, "name": "PWNED"},
     },

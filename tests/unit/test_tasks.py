@@ -181,7 +181,7 @@ def test_per_task_is_refused_naming_per_surgical_task_and_old_runs_keep_their_ke
     """``data.per_task`` (the source class built per surgical task) is ``per_surgical_task``
     now: typed, it is refused in one line naming the new key; a run recorded under the old name
     keeps its config key (it resumes) and its recorded data config still builds its source."""
-    from surgact.data.multitask import MultiTaskSource
+    from surgact.data.multi_surgical_task import MultiSurgicalTaskSource
     from surgact.experiment.config_key import config_key
     from surgact.experiment.preflight import preflight_problems, renamed_override
     from surgact.utils.registry import build_source
@@ -198,8 +198,39 @@ def test_per_task_is_refused_naming_per_surgical_task_and_old_runs_keep_their_ke
     assert preflight_problems(old, outputs=False) == [line]  # a config of one's own
     assert config_key(old) == config_key(cfg)
     source = build_source(OmegaConf.to_container(old.data, resolve=True), "config.data")
-    assert isinstance(source, MultiTaskSource)
+    assert isinstance(source, MultiSurgicalTaskSource)
     assert all(isinstance(s, SyntheticSource) for s in source.sources.values())
+    assert list(source.sources) == ["Suturing", "Needle_Passing", "Knot_Tying"]
+
+
+def test_the_old_multi_task_source_is_refused_naming_the_new_and_old_runs_keep_their_key(
+    tmp_path: Path,
+) -> None:
+    """``surgact.data.multitask.MultiTaskSource`` (several surgical tasks as one source, not
+    multi-task learning) is ``multi_surgical_task.MultiSurgicalTaskSource`` now: named in a
+    config, it is refused in one line naming the new one; a run recorded under the old name keeps
+    its config key and its recorded data config still builds its source."""
+    from surgact import config
+    from surgact.data.multi_surgical_task import MultiSurgicalTaskSource
+    from surgact.experiment.config_key import config_key
+    from surgact.experiment.preflight import preflight_problems
+    from surgact.utils import registry
+    from surgact.utils.registry import build_source
+
+    old_target = "surgact.data.multitask.MultiTaskSource"
+    new_target = "surgact.data.multi_surgical_task.MultiSurgicalTaskSource"
+    assert config.RENAMED_SOURCES == registry.RENAMED_SOURCES == {old_target: new_target}
+    cfg = compose_cfg("data=synthetic_tasks", "fold_protocol=loto", out=tmp_path)
+    assert cfg.data._target_ == new_target
+    old = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
+    old.data._target_ = old_target  # as runs recorded it before
+    assert preflight_problems(old, outputs=False) == [
+        f"data._target_={old_target}: renamed {new_target} (several surgical tasks as one "
+        "source; task= is the learning task)"
+    ]
+    assert config_key(old) == config_key(cfg)
+    source = build_source(OmegaConf.to_container(old.data, resolve=True), "config.data")
+    assert isinstance(source, MultiSurgicalTaskSource)
     assert list(source.sources) == ["Suturing", "Needle_Passing", "Knot_Tying"]
 
 
@@ -280,12 +311,12 @@ def test_a_wrong_class_list_fails_before_training(tmp_path: Path) -> None:
     assert not (tmp_path / "folds").exists()
 
 
-def test_multitask_source_and_shared_context() -> None:
+def test_multi_surgical_task_source_and_shared_context() -> None:
     from functools import partial
 
-    from surgact.data.multitask import MultiTaskSource
+    from surgact.data.multi_surgical_task import MultiSurgicalTaskSource
 
-    source = MultiTaskSource(
+    source = MultiSurgicalTaskSource(
         ["Suturing", "Knot_Tying"], partial(SyntheticSource, users="BC", trials_per_user=(2, 2))
     )
     trials = source.load(("kinematics", "context"))
@@ -298,11 +329,11 @@ def test_multitask_source_and_shared_context() -> None:
         "right_holding",
         "right_contact",
     )
-    both_needles = MultiTaskSource(["Suturing", "Needle_Passing"], partial(SyntheticSource))
+    both_needles = MultiSurgicalTaskSource(["Suturing", "Needle_Passing"], partial(SyntheticSource))
     assert both_needles.shared_context()[-1] == "needle_state"
     assert source.fingerprint(("kinematics",)) != both_needles.fingerprint(("kinematics",))
     with pytest.raises(ConfigError, match="distinct JIGSAWS tasks"):
-        MultiTaskSource(["Suturing", "Suturing"], partial(SyntheticSource))
+        MultiSurgicalTaskSource(["Suturing", "Suturing"], partial(SyntheticSource))
 
 
 @pytest.mark.slow

@@ -6,7 +6,7 @@
 - ``loso`` leave-one-supertrial-out: trial number k of every user (key: ``1``..``5``; a user
   without trial k simply has no test trial in that fold);
 - ``loto`` leave-one-task-out: every trial of one task, training on the others (key: the task,
-  ``Needle_Passing``; needs a multi-task source, ``surgact.data.multitask``).
+  ``Needle_Passing``; needs a multi-task source, ``surgact.data.multi_surgical_task``).
 
 Validation data (early stopping, checkpoint choice) always comes from the training trials; the
 held-out trials of a fold are never seen before testing.

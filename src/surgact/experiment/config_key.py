@@ -15,6 +15,8 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from surgact.utils.registry import RENAMED_SOURCES
+
 # Settings (dotted) that do not change a fold's result.
 NOT_IN_CONFIG_KEY = (
     "output_dir",
@@ -75,6 +77,10 @@ def result_settings(config: dict[str, Any]) -> dict[str, Any]:
         data.pop("errors_root")  # no error labels: the key of runs from before them
     if isinstance(data, dict) and "per_surgical_task" in data:  # the key of runs from before
         data["per_task"] = data.pop("per_surgical_task")  # the rename of the setting
+    old_names = {new: old for old, new in RENAMED_SOURCES.items()}
+    target = data.get("_target_") if isinstance(data, dict) else None
+    if isinstance(target, str) and target in old_names:  # and of the source's
+        data["_target_"] = old_names[data["_target_"]]
     return kept
 
 

@@ -18,12 +18,15 @@ from surgact.errors import ConfigError
 
 # Dataset sources: the data config's ``_target_`` (a multi-task source's ``per_surgical_task``
 # one of the others).
-MULTI_TASK_SOURCE = "surgact.data.multitask.MultiTaskSource"
+MULTI_SURGICAL_TASK_SOURCE = "surgact.data.multi_surgical_task.MultiSurgicalTaskSource"
 SOURCES = (
     "surgact.data.jigsaws.JigsawsSource",
     "surgact.data.synthetic.SyntheticSource",
-    MULTI_TASK_SOURCE,
+    MULTI_SURGICAL_TASK_SOURCE,
 )
+# Sources under the names the configs of earlier runs recorded (read as the new one; a config
+# that still names one is refused by the config check, surgact.config.RENAMED_SOURCES, the same).
+RENAMED_SOURCES = {"surgact.data.multitask.MultiTaskSource": MULTI_SURGICAL_TASK_SOURCE}
 # LightningModules per task: the model config's ``_target_`` and a checkpoint's ``meta.module``.
 TASK_MODULES: dict[str, tuple[str, ...]] = {
     "recognition": (
@@ -159,6 +162,7 @@ def build_source(node: Mapping[str, Any], where: str) -> Any:
     if not isinstance(node, Mapping):
         raise ConfigError(f"{where}: not a data source config (expected a mapping)")
     target = node.get("_target_")
+    target = RENAMED_SOURCES.get(target, target) if isinstance(target, str) else target
     if target is None and "source" in node:
         raise ConfigError(
             f"{where}.source: a config of the old layout (the source's settings are the data "
@@ -169,7 +173,7 @@ def build_source(node: Mapping[str, Any], where: str) -> Any:
             f"{where}._target_={target!r}: not a surgact data source (allowed: {list(SOURCES)})"
         )
     cls = _import(str(target))
-    if target == MULTI_TASK_SOURCE:
+    if target == MULTI_SURGICAL_TASK_SOURCE:
         # per_task: the setting's name in the configs runs recorded before its rename
         inner_target = node.get("per_surgical_task", node.get("per_task"))
         if inner_target not in SOURCES or inner_target == target:

@@ -1,10 +1,9 @@
 """Trials of several JIGSAWS tasks as one source: the data side of leave-one-task-out (LOTO).
 
-``MultiTaskSource`` builds one source per task from a single-task source class
-(``per_surgical_task``:
-``SyntheticSource`` or ``JigsawsSource``, given the same settings for every task) and concatenates
-their trials; trial
-names carry the task (``Knot_Tying_B001``), so ``fold_protocol=loto`` (``surgact.data.folds``)
+``MultiSurgicalTaskSource`` builds one source per task from a single-task source class
+(``per_surgical_task``: ``SyntheticSource`` or ``JigsawsSource``, given the same settings for
+every task) and concatenates their trials; trial names carry the task (``Knot_Tying_B001``), so
+``fold_protocol=loto`` (``surgact.data.folds``)
 holds out one task and trains on the others.
 
 The label space shared across tasks is COMPASS context (motion primitives are not in this data):
@@ -26,7 +25,7 @@ from surgact.data.trial import Trial
 from surgact.errors import ConfigError
 
 
-class MultiTaskSource:
+class MultiSurgicalTaskSource:
     """One source per task, loaded together.
 
     Args:
@@ -78,7 +77,7 @@ def _per_surgical_task_problems(node: Mapping[str, Any], prefix: str) -> list[st
     """The per-task settings of a multi-task data config, checked against the ``per_surgical_task``
     class's constructor (as a single-task source's are against its own)."""
     from surgact.config import DATA_KEYS, check_target
-    from surgact.utils.registry import MULTI_TASK_SOURCE, SOURCES
+    from surgact.utils.registry import MULTI_SURGICAL_TASK_SOURCE, SOURCES
 
     if "per_task" in node:  # its name before the rename (as the preflight words it)
         return [
@@ -86,8 +85,8 @@ def _per_surgical_task_problems(node: Mapping[str, Any], prefix: str) -> list[st
             "the learning task)"
         ]
     inner = node.get("per_surgical_task")
-    if inner not in SOURCES or inner == MULTI_TASK_SOURCE:
-        singles = [s for s in SOURCES if s != MULTI_TASK_SOURCE]
+    if inner not in SOURCES or inner == MULTI_SURGICAL_TASK_SOURCE:
+        singles = [s for s in SOURCES if s != MULTI_SURGICAL_TASK_SOURCE]
         return [
             f"{prefix}per_surgical_task={inner!r}: not a single-task surgact data source "
             f"({singles})"
@@ -101,4 +100,4 @@ def _per_surgical_task_problems(node: Mapping[str, Any], prefix: str) -> list[st
     return found + check_target(node, prefix, skip=own, target=str(inner))
 
 
-register_checks(MultiTaskSource, _per_surgical_task_problems)
+register_checks(MultiSurgicalTaskSource, _per_surgical_task_problems)
