@@ -1,4 +1,5 @@
-"""Every JIGSAWS task: the per-task table, classes by config, the class check, the grammars."""
+"""Every JIGSAWS surgical task: the per-surgical-task table, classes by config, the class
+check, the grammars."""
 
 from __future__ import annotations
 

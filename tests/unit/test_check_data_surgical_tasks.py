@@ -1,5 +1,5 @@
-"""check-data and the loader on every task: the Needle_Passing / Knot_Tying fixtures (synthetic
-values in the release layout, tests/fixtures/jigsaws_tasks)."""
+"""check-data and the loader on every surgical task: the Needle_Passing / Knot_Tying fixtures
+(synthetic values in the release layout, tests/fixtures/jigsaws_tasks)."""
 
 from __future__ import annotations
 
