@@ -281,6 +281,63 @@ def test_sigterm_during_training_ends_the_run_within_seconds_and_it_resumes(
     assert (out / "folds" / "fold_B.json").is_file()
 
 
+# train.py with an exit handler that says so on stdout, waits for a line on stdin (the test sends
+# a second SIGTERM first), then writes the file $EXIT_MARK: what a clean-up at exit does.
+_HELD_EXIT = """
+import atexit, os, sys
+from surgact.train import main
+
+def held_exit():
+    print("exit handlers", flush=True)
+    sys.stdin.readline()
+    with open(os.environ["EXIT_MARK"], "w") as mark:
+        mark.write("done")
+
+atexit.register(held_exit)
+main()
+"""
+
+
+@pytest.mark.slow
+def test_a_second_sigterm_during_training_does_not_cut_the_exit_handlers_short(
+    tmp_path: Path,
+) -> None:
+    out, mark = tmp_path / "run", tmp_path / "exit_handlers_ran"
+    script = tmp_path / "held_exit.py"
+    script.write_text(_HELD_EXIT)
+    args = [
+        *[o for o in TINY if not o.startswith("trainer.max_epochs")],
+        "trainer.max_epochs=15",
+        "~callbacks.early_stopping",
+        f"hydra.run.dir={out}",
+    ]
+    proc = subprocess.Popen(
+        [sys.executable, str(script), *args],
+        cwd=REPO,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "HYDRA_FULL_ERROR": "0", "EXIT_MARK": str(mark)},
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not list(out.glob("folds/fold_B/checkpoints/*.ckpt")):  # training is under way
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGTERM)
+        for line in proc.stdout:  # ends at the marker, or at EOF if the run ended before
+            if "exit handlers" in line:
+                proc.send_signal(signal.SIGTERM)
+                break
+        _, err = proc.communicate("go\n", timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 143, err[-3000:]
+    assert mark.read_text() == "done"  # the exit handlers ran to their end
+    assert err.count("received SIGTERM") == 1, err[-3000:]
+
+
 # train.py with the synthetic source's load held until a signal comes: it says so on stdout
 # first, so the test signals a run that is loading its data (no sleep race). The removal of the
 # empty folder then says so too, and waits for a line on stdin: the test sends a second signal
