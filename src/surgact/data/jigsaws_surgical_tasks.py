@@ -1,8 +1,9 @@
-"""The one per-task table of JIGSAWS: gesture classes, users and trials, COMPASS context states.
+"""The one table of JIGSAWS's surgical tasks (Suturing, Needle_Passing, Knot_Tying; ``task=`` is
+the learning task): gesture classes, users and trials, COMPASS context states.
 
-Every task-dependent fact lives here; the parsers (``jigsaws_format``, ``compass``), the sources
-(``jigsaws``, ``synthetic``), ``check-data`` and the data configs (``data.classes`` defaults to
-``${surgact_surgical_task:${data.surgical_task},classes}``) read it.
+Every fact that depends on the surgical task lives here; the parsers (``jigsaws_format``,
+``compass``), the sources (``jigsaws``, ``synthetic``), ``check-data`` and the data configs
+(``data.classes`` defaults to ``${surgact_surgical_task:${data.surgical_task},classes}``) read it.
 
 Sources of the facts:
 - Gestures per task: the JIGSAWS release (Gao et al., M2CAI 2014, gesture vocabulary table; the

@@ -26,8 +26,9 @@ def _prefixed(prefix: str, names: Iterable[str]) -> set[str]:
 def _context_names(data: DictConfig) -> list[str]:
     from surgact.data.jigsaws_surgical_tasks import surgical_task_spec
 
-    tasks = data.get("surgical_tasks") or [data.get("surgical_task") or "Suturing"]
-    return list(dict.fromkeys(n for t in tasks for n in surgical_task_spec(str(t)).context_names))
+    surgical_tasks = data.get("surgical_tasks") or [data.get("surgical_task") or "Suturing"]
+    names = (n for t in surgical_tasks for n in surgical_task_spec(str(t)).context_names)
+    return list(dict.fromkeys(names))
 
 
 def recorded_metric_names(cfg: DictConfig) -> frozenset[str]:

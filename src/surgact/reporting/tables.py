@@ -49,14 +49,15 @@ def _fmt(value: float | None, digits: int = 1) -> str:
 
 
 def expected_folds(key: RowKey | None) -> int:
-    """Folds of a full row: the task's users (LOUO), trial numbers (LOSO) or tasks (LOTO)."""
+    """Folds of a full row: the surgical task's users (LOUO), trial numbers (LOSO) or surgical
+    tasks (LOTO)."""
     if key is None:
         return LOUO_FOLDS
-    tasks = key.surgical_task.split("+")
+    surgical_tasks = key.surgical_task.split("+")
     if key.protocol == "loto":
-        return len(tasks)
+        return len(surgical_tasks)
     try:
-        specs = [surgical_task_spec(t) for t in tasks]
+        specs = [surgical_task_spec(t) for t in surgical_tasks]
     except ConfigError:
         return LOUO_FOLDS
     if key.protocol == "loso":
