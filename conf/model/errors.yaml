@@ -4,7 +4,7 @@
 defaults:
   - shared/adamw@_here_
   # the HGB baseline's settings (conf/model/errors_hgb.yaml) under model.blend (the blend reads
-  # its classifier; online_window, max_false_alarms and threshold_on are not read here)
+  # its classifier; online_window, max_false_alarms, threshold_on and linear_* are not read here)
   - errors_hgb@blend
   - _self_
 _target_: surgact.models.error_detection.SegmentErrorModule

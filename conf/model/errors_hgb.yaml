@@ -19,6 +19,20 @@ classifier:
 # docs/archive/2026-12-24_errors.md, "2026-12-25 (segment features)"). Online (online_window):
 # both thresholds are the validation trials' traces', whatever this says.
 threshold_on: users
+# Segment mode: the segment's P(erroneous) scored and thresholded is (1 - linear_weight) * the
+# classifier's + linear_weight * a logistic regression's (StandardScaler then `linear`, fit on
+# the same segments, out of fold as the classifier where the threshold is), the regression
+# reading the summary, then linear_stats (quantiles: 10/25/50/75/90 %; thirds: the mean of each
+# third of the segment), then the gesture one-hot. 0: the classifier alone (the default). 0.3
+# with k38: chosen on validation users (pooled AUC 0.879 -> 0.887, F1 0.782 -> 0.810; with k14
+# level; docs/archive/2026-12-24_errors.md, "2026-12-25 (segment features)"). Its statistics
+# need the whole segment: the online mode (online_window) refuses a weight.
+linear_weight: 0.0
+linear_stats: [quantiles, thirds]
+linear:
+  _target_: sklearn.linear_model.LogisticRegression
+  C: 0.01
+  max_iter: 2000
 # Online (null: off, each segment judged whole): the classifier applied causally to the gesture
 # so far at every window push (the trial frames ending a window of this many frames, 30 = the
 # stream's 1 s windows), the value held until the next push; a segment is scored with the value

@@ -13,7 +13,7 @@ import torch
 from factories import compose_cfg
 from sklearn.metrics import balanced_accuracy_score, f1_score, roc_auc_score
 
-from surgact.data.error_segments import ErrorDataModule, frames_summary, resample
+from surgact.data.error_segments import ErrorDataModule, extra_summary, frames_summary, resample
 from surgact.data.features import frame_features
 from surgact.data.synthetic import SyntheticSource
 from surgact.errors import ConfigError
@@ -25,6 +25,8 @@ from surgact.experiment.tasks.errors import (
     hgb_push_traces,
     hgb_user_folds,
     jittered_inputs,
+    linear_average,
+    linear_inputs,
     push_frames,
     run_fold,
 )
@@ -211,6 +213,9 @@ def _flip_test_user(trials, user: str):
             "val trials of the training users",
             marks=pytest.mark.slow,
         ),
+        pytest.param(
+            "errors_hgb model.linear_weight=0.3", CHOSEN_ON["users"], marks=pytest.mark.slow
+        ),
     ],
 )
 def test_baseline_thresholds_ignore_the_test_user(
@@ -278,6 +283,87 @@ def test_hgb_threshold_on_users_uses_out_of_fold_predictions(trials) -> None:
     bad = compose_cfg("task=errors", "model=errors_hgb", "model.threshold_on=test", "features=k14")
     assert preflight_problems(bad, outputs=False) == [
         "model.threshold_on='test': choose one of ['val', 'users']"
+    ]
+
+
+def test_extra_summary_appends_quantiles_and_thirds() -> None:
+    """errors_hgb's segment-mode statistics: the summary, then the 10/25/50/75/90 % quantiles
+    (quantile-major), then the means of the segment's first, middle and last third."""
+    rng = np.random.default_rng(0)
+    f = rng.normal(size=(7, 3)).astype(np.float32)
+    out = extra_summary(f, ["quantiles", "thirds"])
+    d = f.shape[1]
+    np.testing.assert_array_equal(out[: 6 * d + 1], frames_summary(f))
+    quantiles = out[6 * d + 1 : 11 * d + 1].reshape(5, d)
+    for q, row in zip((10, 25, 50, 75, 90), quantiles, strict=True):
+        np.testing.assert_allclose(row, np.percentile(f, q, axis=0), rtol=1e-6)
+    thirds = out[11 * d + 1 :].reshape(3, d)
+    for (a, b), row in zip([(0, 2), (2, 4), (4, 7)], thirds, strict=True):
+        np.testing.assert_allclose(row, f[a:b].mean(0), rtol=1e-6)
+    np.testing.assert_array_equal(
+        extra_summary(f, ["thirds", "quantiles"])[6 * d + 1 : 9 * d + 1], out[11 * d + 1 :]
+    )  # in the order given
+    one = extra_summary(f[:1], ["thirds"])  # a third of no frame takes the nearest frame
+    np.testing.assert_array_equal(one[6 * d + 1 :], np.tile(f[0], 3))
+    with pytest.raises(ConfigError, match="linear_stats"):
+        extra_summary(f, ["median"])
+
+
+@pytest.mark.slow
+def test_hgb_linear_weight_averages_hgb_and_a_regression(trials) -> None:
+    """model.linear_weight=w (segment mode): every probability, out of fold (the threshold's)
+    and the test segments', is (1 - w) * HGB's + w * a logistic regression's on the summary,
+    the extra statistics and the gesture one-hot, each fit on the same users' segments."""
+    from sklearn.ensemble import HistGradientBoostingClassifier
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    cfg = compose_cfg("task=errors", "model=errors_hgb", "model.linear_weight=0.3", "features=k14")
+    assert linear_average(compose_cfg("task=errors", "model=errors_hgb", "features=k14")) is None
+    dm = ErrorDataModule(trials, ["k14"], list(range(1, 12)), "B")
+    dm.setup()
+    threshold, prob, predict = hgb_user_folds(cfg, cfg.model.classifier, dm, linear_average(cfg))
+    segs = dm.segments["train"] + dm.segments["val"]
+    x = np.concatenate([_hgb_inputs(dm, "train"), _hgb_inputs(dm, "val")])
+    stats = list(cfg.model.linear_stats)
+    assert stats == ["quantiles", "thirds"]
+    lx = np.concatenate([linear_inputs(dm, "train", stats), linear_inputs(dm, "val", stats)])
+    assert lx.shape[1] == x.shape[1] + 8 * dm.n_features
+    y = np.array([s.label.erroneous for s in segs])
+    users = np.array([s.user for s in segs])
+    params = dict(cfg.model.classifier)
+    params.pop("_target_")
+
+    def both(xa, la, ya, xb, lb):  # noqa: ANN001, ANN202
+        h = HistGradientBoostingClassifier(**params).fit(xa, ya).predict_proba(xb)[:, 1]
+        lr = make_pipeline(StandardScaler(), LogisticRegression(C=0.01, max_iter=2000))
+        return 0.7 * h + 0.3 * lr.fit(la, ya).predict_proba(lb)[:, 1], h
+
+    oof = np.zeros(len(y))
+    for u in ("C", "D"):
+        m = users == u
+        oof[m] = both(x[~m], lx[~m], y[~m], x[m], lx[m])[0]
+    assert threshold == best_f1_threshold(oof, y)
+    mixed, hgb = both(x, lx, y, _hgb_inputs(dm, "test"), linear_inputs(dm, "test", stats))
+    np.testing.assert_allclose(prob, mixed)
+    assert not np.allclose(prob, hgb)
+    assert len(predict()) == 2  # the latency probe runs both
+    online = compose_cfg(
+        "task=errors",
+        "model=errors_hgb",
+        "model.linear_weight=0.3",
+        "model.online_window=30",
+        "features=k14",
+        "latency_windows=0",
+    )
+    with pytest.raises(ConfigError, match="linear_weight is errors_hgb's segment mode's"):
+        run_fold(online, trials, "B", Path("unused"), "h")
+    bad = compose_cfg(
+        "task=errors", "model=errors_hgb", "model.linear_stats=[median]", "features=k14"
+    )
+    assert preflight_problems(bad, outputs=False) == [
+        "model.linear_stats: 'median'; choose from ['quantiles', 'thirds']"
     ]
 
 

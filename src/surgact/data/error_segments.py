@@ -84,6 +84,33 @@ def frames_summary(frames: np.ndarray) -> np.ndarray:
     return np.concatenate([*stats, [len(f) / FPS]]).astype(np.float32)
 
 
+QUANTILES = (10, 25, 50, 75, 90)
+
+
+def extra_summary(frames: np.ndarray, stats: Sequence[str]) -> np.ndarray:
+    """``frames_summary`` of ``[n, D]`` frames, then each of ``stats`` in order (errors_hgb's
+    ``model.linear_stats``, segment mode only: they need the whole segment, or all its frames
+    kept, so no running statistic of the stream's push computes them): ``quantiles``, the
+    per-feature 10/25/50/75/90 % quantiles ``[5 * D]`` (quantile-major); ``thirds``, the
+    per-feature mean of the segment's first, middle and last third ``[3 * D]`` (frames
+    ``[0, n // 3)``, ``[n // 3, 2n // 3)``, ``[2n // 3, n)``; a third of no frame takes the
+    nearest frame)."""
+    out = [frames_summary(frames)]
+    n = len(frames)
+    for stat in stats:
+        if stat == "quantiles":
+            out.append(np.percentile(frames, QUANTILES, axis=0).ravel())
+        elif stat == "thirds":
+            cuts = [0, n // 3, 2 * n // 3, n]
+            firsts = [min(a, n - 1) for a in cuts[:3]]
+            out += [
+                frames[a : max(b, a + 1)].mean(0) for a, b in zip(firsts, cuts[1:], strict=True)
+            ]
+        else:
+            raise ConfigError(f"model.linear_stats: {stat!r}; choose quantiles or thirds")
+    return np.concatenate(out).astype(np.float32)
+
+
 def summary_inputs(summaries: np.ndarray, heads: np.ndarray, n_heads: int) -> np.ndarray:
     """The errors_hgb classifier's inputs ``[N, 6D + 1 + n_heads]``: each row of
     :func:`frames_summary` ``[N, 6D + 1]`` then the one-hot of its gesture's head ``[N]``."""

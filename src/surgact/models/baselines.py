@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 from hydra.utils import instantiate
-from omegaconf import DictConfig
+from omegaconf import DictConfig, ListConfig
 
 from surgact.config import MAX_COUNT, MAX_KERNEL, MAX_WINDOW, register_model_schema, setting
 
@@ -37,20 +37,39 @@ class HGBSchema:
     frame_stride: int = setting(ge=1, le=MAX_KERNEL)
 
 
-@register_model_schema(ERRORS_HGB_MODEL)
+# errors_hgb's ``model.linear_stats``: the statistics its segment-mode regression can read
+# beside the summary (surgact.data.error_segments.extra_summary computes them)
+ERRORS_HGB_EXTRA_STATS = ("quantiles", "thirds")
+
+
+def _known_stats(node: Any, prefix: str) -> list[str]:
+    stats = node.get("linear_stats")
+    if not isinstance(stats, (list, tuple, ListConfig)):
+        return []
+    return [
+        f"{prefix}linear_stats: {s!r}; choose from {list(ERRORS_HGB_EXTRA_STATS)}"
+        for s in stats
+        if s not in ERRORS_HGB_EXTRA_STATS
+    ]
+
+
+@register_model_schema(ERRORS_HGB_MODEL, cross=_known_stats)
 @dataclasses.dataclass
 class ErrorsHGBSchema:
     """The settings of ``model=errors_hgb`` surgact reads (the classifier's own are sklearn's):
     where the segment mode's decision threshold is chosen (``threshold_on``, one of
     :data:`ERRORS_HGB_THRESHOLDS`); online, the window pushes every ``online_window`` frames,
     the alarm's false-alarm share, and the training segments' boundary jitter (frames) and its
-    copies."""
+    copies; the segment mode's average with a logistic regression (its weight, 0: off, and the
+    extra statistics it reads, :data:`ERRORS_HGB_EXTRA_STATS`)."""
 
     threshold_on: str = setting(choices=ERRORS_HGB_THRESHOLDS)
     online_window: int | None = setting(ge=1, le=MAX_WINDOW)
     max_false_alarms: float = setting(ge=0.0, le=1.0)
     boundary_jitter: int | None = setting(ge=0, le=MAX_WINDOW)
     jitter_copies: int = setting(ge=1, le=MAX_COUNT)
+    linear_weight: float = setting(ge=0.0, le=1.0)
+    linear_stats: list[str] = setting(unique=True)
 
 
 def accuracy_per_stage(clf: Any, x: np.ndarray, y: np.ndarray) -> np.ndarray:

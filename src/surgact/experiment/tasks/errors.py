@@ -26,12 +26,15 @@ import numpy as np
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import StandardScaler
 from threadpoolctl import threadpool_limits
 
 from surgact.data.error_segments import (
     ErrorDataModule,
     ErrorTrial,
     Segment,
+    extra_summary,
     frames_summary,
     summary_inputs,
 )
@@ -144,6 +147,43 @@ def _hgb_inputs(dm: ErrorDataModule, split: str) -> np.ndarray:
     return summary_inputs(x, np.array([index[g] for g in gestures]), len(dm.gestures))
 
 
+def linear_inputs(dm: ErrorDataModule, split: str, stats: list[str]) -> np.ndarray:
+    """The inputs of errors_hgb's logistic regression (``model.linear_weight``): each segment's
+    :func:`extra_summary` (the summary, then ``stats``), then its gesture's one-hot."""
+    segs = dm.segments[split]
+    index = {g: i for i, g in enumerate(dm.gestures)}
+    x = np.stack([extra_summary(s.frames, stats) for s in segs])
+    return summary_inputs(x, np.array([index[s.label.gesture] for s in segs]), len(dm.gestures))
+
+
+class LinearAverage:
+    """errors_hgb's segment-mode average (``model.linear_weight`` > 0): P(erroneous) is
+    ``(1 - weight) * HGB's + weight * a logistic regression's``, the regression (a
+    StandardScaler then ``model.linear``, fit on the same segments as HGB) reading
+    :func:`linear_inputs`."""
+
+    def __init__(self, cfg: DictConfig) -> None:
+        self.weight = float(cfg.model.linear_weight)
+        self.stats = [str(v) for v in cfg.model.get("linear_stats") or []]
+        self.classifier = cfg.model.linear
+
+    def inputs(self, dm: ErrorDataModule, splits: tuple[str, ...]) -> np.ndarray:
+        return np.concatenate([linear_inputs(dm, k, self.stats) for k in splits if dm.segments[k]])
+
+    def fit(self, x: np.ndarray, y: np.ndarray) -> Any:
+        return make_pipeline(StandardScaler(), instantiate(self.classifier)).fit(x, y)
+
+    def mix(self, hgb: np.ndarray, linear: np.ndarray) -> np.ndarray:
+        return (1.0 - self.weight) * hgb + self.weight * linear
+
+
+def linear_average(cfg: DictConfig) -> LinearAverage | None:
+    """errors_hgb's :class:`LinearAverage`, None where ``model.linear_weight`` is 0 or unset."""
+    if str(cfg.model.get("name")) != HGB_ERRORS_MODEL or not cfg.model.get("linear_weight"):
+        return None
+    return LinearAverage(cfg)
+
+
 # a jittered training segment keeps at least this many frames
 MIN_JITTERED_FRAMES = 5
 
@@ -192,25 +232,44 @@ def _fit_hgb(
 
 
 def hgb_probabilities(
-    cfg: DictConfig, classifier: DictConfig, dm: ErrorDataModule, splits: tuple[str, ...]
+    cfg: DictConfig,
+    classifier: DictConfig,
+    dm: ErrorDataModule,
+    splits: tuple[str, ...],
+    linear: LinearAverage | None = None,
 ) -> tuple[dict[str, np.ndarray], Any]:
-    """The HGB classifier fit on the training segments: P(erroneous) of each split's segments,
-    and a call predicting one test segment (the latency probe)."""
+    """The HGB classifier fit on the training segments: P(erroneous) of each split's segments
+    (``linear``: averaged with its regression's, fit on the same segments), and a call
+    predicting one test segment (the latency probe)."""
     clf = _fit_hgb(cfg, classifier, dm)
     with threadpool_limits(limits=cfg.get("threads") or None):
         probs = {k: clf.predict_proba(_hgb_inputs(dm, k))[:, 1] for k in splits}
+        if linear is not None:
+            lin = linear.fit(linear.inputs(dm, ("train",)), _labels(dm.segments["train"]))
+            probs = {
+                k: linear.mix(p, lin.predict_proba(linear.inputs(dm, (k,)))[:, 1])
+                for k, p in probs.items()
+            }
     example = _hgb_inputs(dm, "test")[:1]
+    if linear is not None:
+        lin_example = linear.inputs(dm, ("test",))[:1]
+        return probs, lambda: (clf.predict_proba(example), lin.predict_proba(lin_example))
     return probs, lambda: clf.predict_proba(example)
 
 
 def hgb_user_folds(
-    cfg: DictConfig, classifier: DictConfig, dm: ErrorDataModule
+    cfg: DictConfig,
+    classifier: DictConfig,
+    dm: ErrorDataModule,
+    linear: LinearAverage | None = None,
 ) -> tuple[float, np.ndarray, Any]:
     """``model.threshold_on=users``: the decision threshold of highest F1 on the out-of-fold
     P(erroneous) of the training users' segments (validation trials included), one inner fold a
     training user (the classifier fit on the other training users); then the classifier fit on
-    all of them scores the test segments. Returns the threshold, the test probabilities and the
-    latency probe. The test user is read only to be scored."""
+    all of them scores the test segments. ``linear``: every probability, out of fold and of the
+    test segments, averaged with its regression's (fit on the same users' segments). Returns the
+    threshold, the test probabilities and the latency probe. The test user is read only to be
+    scored."""
     splits = ("train", "val")
     segs = [s for k in splits for s in dm.segments[k]]
     x = np.concatenate([_hgb_inputs(dm, k) for k in splits if dm.segments[k]])
@@ -222,15 +281,27 @@ def hgb_user_folds(
             "use model.threshold_on=val"
         )
     oof = np.zeros(len(y), np.float64)
+    lx = linear.inputs(dm, splits) if linear is not None else None
     with threadpool_limits(limits=cfg.get("threads") or None):
         for user in sorted(set(users)):
             inner = users == user
             clf = instantiate(classifier).fit(x[~inner], y[~inner])
             oof[inner] = clf.predict_proba(x[inner])[:, 1]
+            if linear is not None:
+                lin = linear.fit(lx[~inner], y[~inner])
+                oof[inner] = linear.mix(oof[inner], lin.predict_proba(lx[inner])[:, 1])
         clf = instantiate(classifier).fit(x, y)
         test = _hgb_inputs(dm, "test")
         prob = clf.predict_proba(test)[:, 1]
+        if linear is not None:
+            lin = linear.fit(lx, y)
+            lin_test = linear.inputs(dm, ("test",))
+            prob = linear.mix(prob, lin.predict_proba(lin_test)[:, 1])
     example = test[:1]
+    if linear is not None:
+        lin_example = lin_test[:1]
+        predict = lambda: (clf.predict_proba(example), lin.predict_proba(lin_example))  # noqa: E731
+        return best_f1_threshold(oof, y), prob, predict
     return best_f1_threshold(oof, y), prob, lambda: clf.predict_proba(example)
 
 
@@ -278,16 +349,26 @@ def _run_baseline(cfg: DictConfig, dm: ErrorDataModule) -> tuple[dict[str, Any],
             "model.boundary_jitter is errors_hgb's online mode's (model.online_window); "
             "the segment mode judges the transcript's segments"
         )
+    if name == HGB_ERRORS_MODEL and cfg.model.get("linear_weight") and window_of(cfg):
+        raise ConfigError(
+            "model.linear_weight is errors_hgb's segment mode's (its statistics need the whole "
+            "segment); the online mode (model.online_window) is HGB alone: set "
+            "model.linear_weight=0"
+        )
     if name == PRIOR_MODEL:
         probs = {k: prior_probabilities(dm, k) for k in (choose, "test")}
         predict = None
     elif window_of(cfg):
         return _run_hgb_online(cfg, dm, window_of(cfg))
     elif cfg.model.get("threshold_on", "val") == "users":
-        threshold, prob, predict = hgb_user_folds(cfg, cfg.model.classifier, dm)
+        threshold, prob, predict = hgb_user_folds(
+            cfg, cfg.model.classifier, dm, linear_average(cfg)
+        )
         return {"threshold": threshold, "chosen_on": "users", "probs": prob}, predict
     else:
-        probs, predict = hgb_probabilities(cfg, cfg.model.classifier, dm, (choose, "test"))
+        probs, predict = hgb_probabilities(
+            cfg, cfg.model.classifier, dm, (choose, "test"), linear_average(cfg)
+        )
     threshold = best_f1_threshold(probs[choose], _labels(dm.segments[choose]))
     return {"threshold": threshold, "chosen_on": choose, "probs": probs["test"]}, predict
 
