@@ -8,7 +8,9 @@ folds, features and training-split scaler (:class:`surgact.data.error_segments.E
   gesture's last frame is scored as the segment models are, and its alarms frame by frame;
 * ``model=errors_prior``: each gesture's error rate on the training trials;
 * ``model=errors_hgb``: scikit-learn's HistGradientBoostingClassifier on summary statistics of
-  each segment (per-feature mean, std, min, max, first, last; duration; the gesture).
+  each segment (per-feature mean, std, min, max, first, last; duration; the gesture); with
+  ``model.linear_weight`` (segment mode), averaged with a logistic regression's
+  (:class:`LinearAverage`).
 
 Decision and alarm thresholds are chosen on the validation trials of the training users (the
 training trials when there are none), or, for ``errors_hgb`` with ``model.threshold_on=users``,
