@@ -12,6 +12,7 @@ from factories import compose_cfg, recorded_accuracy
 from test_report import write_cell
 
 from surgact.commands.cli import main as cli_main
+from surgact.config import problems
 from surgact.errors import ConfigError
 from surgact.experiment.loop import run
 from surgact.models.recognition_offline import OfflineEnsemble, OfflineRecognizer
@@ -81,6 +82,29 @@ def test_an_ensemble_predicts_the_mean_of_its_members_probabilities():
         mean = ensemble.predict(x).exp()
     assert not torch.allclose(probs[0], probs[1])  # independent members
     torch.testing.assert_close(mean, torch.stack(probs).mean(0))
+
+
+@pytest.mark.parametrize(
+    ("given", "future", "expected"),
+    [
+        (None, None, 0.2),  # the whole trial: the offline recipe's
+        (None, 0, 0.1),  # a finite future: the bounded recipe's
+        (None, 30, 0.1),
+        (0.3, 30, 0.3),  # a number wins for both
+        (0.0, None, 0.0),
+    ],
+)
+def test_feature_dropout_null_is_the_recipe_of_the_future(given, future, expected):
+    settings = {**SMALL, "feature_dropout": given, "future": future, "future_spread": "even"}
+    ensemble = OfflineEnsemble(5, 4, n_models=2, **settings)
+    assert [m.feature_dropout.p for m in ensemble.members] == [expected, expected]
+
+
+def test_the_config_leaves_feature_dropout_to_the_recipe_and_the_check_takes_it():
+    for future in ("null", "30"):
+        cfg = compose_cfg("model=recognition_offline", f"model.net.future={future}")
+        assert cfg.model.net.feature_dropout is None
+        assert not [p for p in problems(cfg) if "feature_dropout" in p]
 
 
 def test_bad_settings_are_refused():
