@@ -78,20 +78,6 @@ def stage_futures(
     return [layer_futures(n_layers, kernel_size, share) for share in shares]
 
 
-# The recipe's feature dropout (``feature_dropout: null``): whole trial 0.2, a finite future 0.1
-# (chosen on validation users at 1 s: docs/archive/2026-12-24_realtime.md, "EMA and
-# regularization")
-FEATURE_DROPOUT = {"whole_trial": 0.2, "bounded": 0.1}
-
-
-def recipe_feature_dropout(feature_dropout: float | None, future: int | None) -> float:
-    """``feature_dropout``, or (None) the recipe's for the network's future:
-    :data:`FEATURE_DROPOUT`."""
-    if feature_dropout is not None:
-        return float(feature_dropout)
-    return FEATURE_DROPOUT["whole_trial" if future is None else "bounded"]
-
-
 def smoothing_loss(logits: torch.Tensor, mask: torch.Tensor, tau: float) -> torch.Tensor:
     """MS-TCN's truncated MSE between consecutive frames' log-probabilities ``[B, T, C]``."""
     logp = F.log_softmax(logits, dim=2)
@@ -251,7 +237,7 @@ class OfflineRecognizer(nn.Module):
         gru_hidden: int,
         gru_layers: int,
         dropout: float,
-        feature_dropout: float | None,
+        feature_dropout: float,
         frame_step: int,
         categorical: Sequence[Sequence] = (),
         future: int | None = None,
@@ -284,8 +270,7 @@ class OfflineRecognizer(nn.Module):
         )
         futures = self.futures or [None] * n_stages
         self.inputs = CategoricalInputs(in_dim, categorical)
-        # whole feature channels
-        self.feature_dropout = nn.Dropout1d(recipe_feature_dropout(feature_dropout, future))
+        self.feature_dropout = nn.Dropout1d(feature_dropout)  # whole feature channels
         width = self.inputs.out_dim
         first: nn.Module
         if first_stage == "bigru":
@@ -354,7 +339,7 @@ class OfflineEnsemble(nn.Module):
         gru_hidden: Annotated[int, Bounds(ge=1, le=MAX_WIDTH)],
         gru_layers: Annotated[int, Bounds(ge=1, le=MAX_LAYERS)],
         dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
-        feature_dropout: Annotated[float | None, Bounds(ge=0.0, lt=1.0)],
+        feature_dropout: Annotated[float, Bounds(ge=0.0, lt=1.0)],
         frame_step: Annotated[int, Bounds(ge=1, le=MAX_KERNEL)],
         future: Annotated[int | None, Bounds(ge=0, le=MAX_WINDOW)],
         future_spread: Annotated[str, Bounds(choices=FUTURE_SPREADS)],
