@@ -57,4 +57,10 @@ datamodule:
   val: trial
   # Regression target: offset (from the last observed position) | absolute (position).
   trajectory_target: offset
+  # Training pairs' observed gestures with every boundary moved by observed_delay plus a uniform
+  # integer in [-observed_jitter, observed_jitter] frames (30 Hz; positive: later), like a
+  # recognizer's, in observed_copies copies of each training trial (0 / 0: ground truth as is).
+  observed_jitter: 0
+  observed_delay: 0
+  observed_copies: 1
   num_workers: 0

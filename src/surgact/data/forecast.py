@@ -129,6 +129,24 @@ def downsample_trial(
     )
 
 
+def perturb_boundaries(
+    labels: np.ndarray, jitter: int, delay: int, rng: np.random.Generator
+) -> np.ndarray:
+    """``labels`` (30 Hz class indices) with every gesture boundary moved by ``delay`` plus a
+    uniform integer in ``[-jitter, jitter]`` frames (later when positive), kept inside the trial
+    and in order (a segment that its neighbours' moved boundaries swallow disappears): training
+    inputs that look like a recognizer's late or early boundaries."""
+    labels = np.asarray(labels)
+    change = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+    if len(change) == 0:
+        return labels.copy()
+    moved = change + int(delay) + rng.integers(-int(jitter), int(jitter) + 1, size=len(change))
+    moved = np.maximum.accumulate(np.clip(moved, 1, len(labels) - 1))
+    seg_labels = labels[np.concatenate(([0], change))]
+    starts = np.concatenate(([0], moved))
+    return seg_labels[np.searchsorted(starts, np.arange(len(labels)), side="right") - 1]
+
+
 def drop_short(prepared: Sequence, factor: int, obs: int, pred: int) -> list:
     """Skip (with a warning naming it) every trial with fewer than ``obs + pred`` 10 Hz steps.
 
