@@ -13,6 +13,7 @@ from omegaconf import OmegaConf
 
 from surgact.experiment.config_key import config_key, differing_settings
 from surgact.experiment.loop import ResumeError, check_folder_record, run
+from surgact.experiment.tasks import prediction_reuse
 from surgact.reporting.cells import Cell, RowKey, collect_rows
 
 OUTSIDE = [
@@ -95,3 +96,24 @@ def test_a_finished_run_resumes_with_another_logger(tmp_path: Path) -> None:
     again = run(make_cfg(tmp_path, "logger=csv", "figures=true", "latency_windows=5"))
     assert again["per_fold"] == first["per_fold"]
     assert (tmp_path / "folds" / "fold_B.json").read_bytes() == record  # reused, not retrained
+
+
+def test_a_setting_added_later_at_its_default_keeps_the_key_of_runs_from_before_it(
+    tmp_path: Path,
+) -> None:
+    """task.datamodule.observed_* (prediction): at their defaults, the key of a config that
+    lacks them (a run recorded before they existed); set, another key."""
+    cfg = make_cfg(tmp_path, "task=prediction", "features=k14_g")
+    before = OmegaConf.create(OmegaConf.to_container(cfg))
+    for name in ("observed_jitter", "observed_delay", "observed_copies"):
+        assert name in cfg.task.datamodule
+        del before.task.datamodule[name]
+    assert config_key(cfg) == config_key(before)
+    # task.model_dir reuses such a run's models (the same training settings)
+    assert prediction_reuse._setting(before, "task.datamodule") == prediction_reuse._setting(
+        cfg, "task.datamodule"
+    )
+    jittered = make_cfg(
+        tmp_path, "task=prediction", "features=k14_g", "task.datamodule.observed_jitter=15"
+    )
+    assert config_key(jittered) != config_key(cfg)

@@ -36,6 +36,13 @@ NOT_IN_CONFIG_KEY = (
     "trainer.profiler",
     "trainer.default_root_dir",
 )
+# Settings added after runs were recorded, with the value that means what their absence meant:
+# at that value they are left out of the key (the key of the runs from before them).
+ABSENT_DEFAULTS = {
+    "task.datamodule.observed_jitter": 0,
+    "task.datamodule.observed_delay": 0,
+    "task.datamodule.observed_copies": 1,
+}
 PLACEHOLDER = "<output_dir>"
 # Metrics that are measured timings, not results: two runs of one config differ in them.
 TIMINGS = ("ms_per_window", "ms_per_segment", "ms_per_frame")
@@ -48,6 +55,18 @@ def _drop(resolved: dict[str, Any], dotted: str) -> None:
         branch = branch.get(part) if isinstance(branch, dict) else None
     if isinstance(branch, dict):
         branch.pop(leaf, None)
+
+
+def drop_absent_defaults(resolved: dict[str, Any]) -> dict[str, Any]:
+    """``resolved`` without the :data:`ABSENT_DEFAULTS` settings that hold their default."""
+    for dotted, default in ABSENT_DEFAULTS.items():
+        *parents, leaf = dotted.split(".")
+        branch: Any = resolved
+        for part in parents:
+            branch = branch.get(part) if isinstance(branch, dict) else None
+        if isinstance(branch, dict) and leaf in branch and branch[leaf] == default:
+            branch.pop(leaf)
+    return resolved
 
 
 def _placed(value: Any, out: str) -> Any:
@@ -68,6 +87,7 @@ def result_settings(config: dict[str, Any]) -> dict[str, Any]:
     kept = _placed(json.loads(json.dumps(config, default=str)), out)
     for dotted in NOT_IN_CONFIG_KEY:
         _drop(kept, dotted)
+    drop_absent_defaults(kept)
     data = kept.get("data")
     if isinstance(data, dict) and not data.get("exclude", True):
         data.pop("exclude")  # nothing excluded: the key of runs from before data.exclude
