@@ -105,7 +105,13 @@ def test_a_setting_added_later_at_its_default_keeps_the_key_of_runs_from_before_
     lacks them (a run recorded before they existed); set, another key."""
     cfg = make_cfg(tmp_path, "task=prediction", "features=k14_g")
     before = OmegaConf.create(OmegaConf.to_container(cfg))
-    for name in ("observed_jitter", "observed_delay", "observed_copies"):
+    for name in (
+        "observed_jitter",
+        "observed_delay",
+        "observed_copies",
+        "observed_swap",
+        "observed_swap_frames",
+    ):
         assert name in cfg.task.datamodule
         del before.task.datamodule[name]
     assert config_key(cfg) == config_key(before)

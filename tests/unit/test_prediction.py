@@ -139,6 +139,20 @@ def test_perturbed_boundaries_move_by_delay_and_jitter_in_order():
         assert moved[change].tolist() == [1, 2, 0]
 
 
+def test_swapped_stretches_take_a_neighbouring_gesture():
+    labels = np.repeat([4, 1, 2, 0], [10, 20, 10, 5])
+    rng = np.random.default_rng(0)
+    assert (forecast.swap_stretches(labels, 0.0, 6, rng) == labels).all()
+    changed = 0
+    for _ in range(20):
+        out = forecast.swap_stretches(labels, 1.0, 6, rng)
+        for first, last, own, near in ((0, 10, 4, {1}), (10, 30, 1, {4, 2}), (40, 45, 0, {2})):
+            other = out[first:last][out[first:last] != own]
+            assert set(other.tolist()) <= near and 1 <= len(other) <= 6  # one stretch each
+        changed += int((out != labels).sum())
+    assert changed > 20 * 4  # stretches of more than one frame
+
+
 def segment_trial(name: str, n_frames: int) -> Trial:
     """Like :func:`indexed_trial`, with a new gesture every 30 frames (1 s)."""
     trial = indexed_trial(name, n_frames)
@@ -149,7 +163,9 @@ def segment_trial(name: str, n_frames: int) -> Trial:
 def test_observed_jitter_moves_training_boundaries_only_in_copies():
     trials = [segment_trial(f"Suturing_{u}001", 300) for u in "BCD"]
     plain = indexed_dm(trials)
-    moved = indexed_dm(trials, observed_jitter=9, observed_delay=3, observed_copies=3)
+    moved = indexed_dm(
+        trials, observed_jitter=9, observed_delay=3, observed_swap=0.3, observed_copies=3
+    )
     g_obs, g_fut = plain.train_set.tensors[1], plain.train_set.tensors[2]
     n = len(g_obs)
     assert len(moved.train_set) == 3 * n
@@ -163,7 +179,9 @@ def test_observed_jitter_moves_training_boundaries_only_in_copies():
     assert (moved.train_set.tensors[7][:n] != plain.train_set.tensors[7]).any()
     for i in range(len(plain.test_set.tensors)):
         assert (moved.test_set.tensors[i] == plain.test_set.tensors[i]).all()
-    again = indexed_dm(trials, observed_jitter=9, observed_delay=3, observed_copies=3)
+    again = indexed_dm(
+        trials, observed_jitter=9, observed_delay=3, observed_swap=0.3, observed_copies=3
+    )
     assert (again.train_set.tensors[1] == moved.train_set.tensors[1]).all()  # seeded
 
 

@@ -42,6 +42,8 @@ ABSENT_DEFAULTS = {
     "task.datamodule.observed_jitter": 0,
     "task.datamodule.observed_delay": 0,
     "task.datamodule.observed_copies": 1,
+    "task.datamodule.observed_swap": 0.0,
+    "task.datamodule.observed_swap_frames": 30,
 }
 PLACEHOLDER = "<output_dir>"
 # Metrics that are measured timings, not results: two runs of one config differ in them.
