@@ -57,14 +57,4 @@ datamodule:
   val: trial
   # Regression target: offset (from the last observed position) | absolute (position).
   trajectory_target: offset
-  # Training pairs' observed gestures with every boundary moved by observed_delay plus a uniform
-  # integer in [-observed_jitter, observed_jitter] frames (30 Hz; positive: later), like a
-  # recognizer's, then, with probability observed_swap per gesture, a stretch of 1 ..
-  # observed_swap_frames frames of it labeled as the gesture before or after, in observed_copies
-  # copies of each training trial (0 / 0 / 0: ground truth as is).
-  observed_jitter: 0
-  observed_delay: 0
-  observed_swap: 0.0
-  observed_swap_frames: 30
-  observed_copies: 1
   num_workers: 0

@@ -273,11 +273,6 @@ class DataModule:
     pred: int = setting(ge=1, le=MAX_WINDOW)
     chunk: int | None = setting(ge=1, le=MAX_WINDOW * 10)
     chunks_per_trial: int = setting(ge=1, le=MAX_BATCH)
-    observed_jitter: int = setting(ge=0, le=MAX_WINDOW)
-    observed_delay: int = setting(ge=-MAX_WINDOW, le=MAX_WINDOW)
-    observed_copies: int = setting(ge=1, le=MAX_KERNEL)
-    observed_swap: int | float = setting(ge=0, le=1)
-    observed_swap_frames: int = setting(ge=1, le=MAX_WINDOW)
 
 
 @dataclasses.dataclass

@@ -13,7 +13,6 @@ from omegaconf import OmegaConf
 
 from surgact.experiment.config_key import config_key, differing_settings
 from surgact.experiment.loop import ResumeError, check_folder_record, run
-from surgact.experiment.tasks import prediction_reuse
 from surgact.reporting.cells import Cell, RowKey, collect_rows
 
 OUTSIDE = [
@@ -101,25 +100,13 @@ def test_a_finished_run_resumes_with_another_logger(tmp_path: Path) -> None:
 def test_a_setting_added_later_at_its_default_keeps_the_key_of_runs_from_before_it(
     tmp_path: Path,
 ) -> None:
-    """task.datamodule.observed_* (prediction): at their defaults, the key of a config that
-    lacks them (a run recorded before they existed); set, another key."""
-    cfg = make_cfg(tmp_path, "task=prediction", "features=k14_g")
+    """errors_hgb's model.linear_* (the segment mode's regression): at their defaults, the key
+    of a config that lacks them (a run recorded before they existed); set, another key."""
+    cfg = make_cfg(tmp_path, "task=errors", "model=errors_hgb")
     before = OmegaConf.create(OmegaConf.to_container(cfg))
-    for name in (
-        "observed_jitter",
-        "observed_delay",
-        "observed_copies",
-        "observed_swap",
-        "observed_swap_frames",
-    ):
-        assert name in cfg.task.datamodule
-        del before.task.datamodule[name]
+    for name in ("linear_weight", "linear_stats", "linear"):
+        assert name in cfg.model
+        del before.model[name]
     assert config_key(cfg) == config_key(before)
-    # task.model_dir reuses such a run's models (the same training settings)
-    assert prediction_reuse._setting(before, "task.datamodule") == prediction_reuse._setting(
-        cfg, "task.datamodule"
-    )
-    jittered = make_cfg(
-        tmp_path, "task=prediction", "features=k14_g", "task.datamodule.observed_jitter=15"
-    )
-    assert config_key(jittered) != config_key(cfg)
+    averaged = make_cfg(tmp_path, "task=errors", "model=errors_hgb", "model.linear_weight=0.3")
+    assert config_key(averaged) != config_key(cfg)

@@ -124,67 +124,6 @@ def test_observed_gesture_override_applies_to_test_trials_only():
     assert (dm.test_set.tensors[2] != 7).any()  # targets stay ground truth
 
 
-def test_perturbed_boundaries_move_by_delay_and_jitter_in_order():
-    labels = np.repeat([0, 1, 2, 0], [10, 7, 10, 3])
-    rng = np.random.default_rng(0)
-    late = forecast.perturb_boundaries(labels, 0, 2, rng)
-    assert late.tolist() == np.repeat([0, 1, 2, 0], [12, 7, 10, 1]).tolist()
-    # far earlier: every boundary clipped to frame 1, in order; the swallowed segments vanish
-    assert forecast.perturb_boundaries(labels, 0, -30, rng).tolist() == [0] * 30
-    for _ in range(20):
-        moved = forecast.perturb_boundaries(labels, 3, 0, rng)
-        change = np.flatnonzero(moved[1:] != moved[:-1]) + 1
-        assert len(moved) == len(labels) and moved[0] == 0
-        assert np.abs(change - np.array([10, 17, 27])).max() <= 3  # segments never vanish here
-        assert moved[change].tolist() == [1, 2, 0]
-
-
-def test_swapped_stretches_take_a_neighbouring_gesture():
-    labels = np.repeat([4, 1, 2, 0], [10, 20, 10, 5])
-    rng = np.random.default_rng(0)
-    assert (forecast.swap_stretches(labels, 0.0, 6, rng) == labels).all()
-    changed = 0
-    for _ in range(20):
-        out = forecast.swap_stretches(labels, 1.0, 6, rng)
-        for first, last, own, near in ((0, 10, 4, {1}), (10, 30, 1, {4, 2}), (40, 45, 0, {2})):
-            other = out[first:last][out[first:last] != own]
-            assert set(other.tolist()) <= near and 1 <= len(other) <= 6  # one stretch each
-        changed += int((out != labels).sum())
-    assert changed > 20 * 4  # stretches of more than one frame
-
-
-def segment_trial(name: str, n_frames: int) -> Trial:
-    """Like :func:`indexed_trial`, with a new gesture every 30 frames (1 s)."""
-    trial = indexed_trial(name, n_frames)
-    trial.gestures = np.array([CLASSES[(f // 30) % 10] for f in range(n_frames)], dtype=np.int64)
-    return trial
-
-
-def test_observed_jitter_moves_training_boundaries_only_in_copies():
-    trials = [segment_trial(f"Suturing_{u}001", 300) for u in "BCD"]
-    plain = indexed_dm(trials)
-    moved = indexed_dm(
-        trials, observed_jitter=9, observed_delay=3, observed_swap=0.3, observed_copies=3
-    )
-    g_obs, g_fut = plain.train_set.tensors[1], plain.train_set.tensors[2]
-    n = len(g_obs)
-    assert len(moved.train_set) == 3 * n
-    for copy in range(3):
-        part = slice(copy * n, (copy + 1) * n)
-        assert (moved.train_set.tensors[2][part] == g_fut).all()  # targets stay ground truth
-        assert (moved.train_set.tensors[1][part] != g_obs).any()  # observed gestures moved
-        assert (moved.train_set.tensors[1][part] == g_obs).float().mean() > 0.6
-    assert (moved.train_set.tensors[1][:n] != moved.train_set.tensors[1][n : 2 * n]).any()
-    # the history follows the moved gestures; evaluation pairs keep ground truth
-    assert (moved.train_set.tensors[7][:n] != plain.train_set.tensors[7]).any()
-    for i in range(len(plain.test_set.tensors)):
-        assert (moved.test_set.tensors[i] == plain.test_set.tensors[i]).all()
-    again = indexed_dm(
-        trials, observed_jitter=9, observed_delay=3, observed_swap=0.3, observed_copies=3
-    )
-    assert (again.train_set.tensors[1] == moved.train_set.tensors[1]).all()  # seeded
-
-
 def test_short_trials_are_skipped_with_a_warning_or_fail():
     trials = [indexed_trial(f"Suturing_{u}001", 95) for u in "BCD"]
     trials.append(indexed_trial("Suturing_C002", 50))  # 17 steps < obs + pred

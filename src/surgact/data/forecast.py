@@ -129,46 +129,6 @@ def downsample_trial(
     )
 
 
-def perturb_boundaries(
-    labels: np.ndarray, jitter: int, delay: int, rng: np.random.Generator
-) -> np.ndarray:
-    """``labels`` (30 Hz class indices) with every gesture boundary moved by ``delay`` plus a
-    uniform integer in ``[-jitter, jitter]`` frames (later when positive), kept inside the trial
-    and in order (a segment that its neighbours' moved boundaries swallow disappears): training
-    inputs that look like a recognizer's late or early boundaries."""
-    labels = np.asarray(labels)
-    change = np.flatnonzero(labels[1:] != labels[:-1]) + 1
-    if len(change) == 0:
-        return labels.copy()
-    moved = change + int(delay) + rng.integers(-int(jitter), int(jitter) + 1, size=len(change))
-    moved = np.maximum.accumulate(np.clip(moved, 1, len(labels) - 1))
-    seg_labels = labels[np.concatenate(([0], change))]
-    starts = np.concatenate(([0], moved))
-    return seg_labels[np.searchsorted(starts, np.arange(len(labels)), side="right") - 1]
-
-
-def swap_stretches(
-    labels: np.ndarray, share: float, longest: int, rng: np.random.Generator
-) -> np.ndarray:
-    """``labels`` (30 Hz class indices) where each gesture segment, with probability ``share``,
-    has one stretch of 1 .. ``longest`` frames (at most the segment) at a random place labeled
-    as the segment before or after it (either, at random; the only one at a trial's ends):
-    a recognizer's stretches of a neighbouring gesture."""
-    out = np.array(labels, copy=True)
-    change = np.flatnonzero(out[1:] != out[:-1]) + 1
-    if len(change) == 0 or share <= 0:
-        return out
-    starts = np.concatenate(([0], change))
-    ends = np.concatenate((change, [len(out)]))
-    seg_labels = out[starts]
-    for i in np.flatnonzero(rng.random(len(starts)) < share):
-        neighbours = [seg_labels[j] for j in (i - 1, i + 1) if 0 <= j < len(starts)]
-        size = int(rng.integers(1, min(int(longest), ends[i] - starts[i]) + 1))
-        first = int(rng.integers(starts[i], ends[i] - size + 1))
-        out[first : first + size] = neighbours[int(rng.integers(len(neighbours)))]
-    return out
-
-
 def drop_short(prepared: Sequence, factor: int, obs: int, pred: int) -> list:
     """Skip (with a warning naming it) every trial with fewer than ``obs + pred`` 10 Hz steps.
 

@@ -30,10 +30,7 @@ class PredictionDataModule(FoldDataModule):
     class indices of its labeled frames, or ``forecast.WindowGestures``: labels per observation
     window, e.g. recognized ones) replaces the ground-truth observed gestures of the test trials
     only; targets stay ground truth. Trials too short for ``obs + pred`` steps are skipped with
-    a warning (``DataError`` if a user loses them all). ``observed_jitter`` / ``observed_delay``
-    / ``observed_swap`` / ``observed_swap_frames`` / ``observed_copies`` (frames at 30 Hz;
-    training pairs only): train on observed gestures whose boundaries are moved and whose
-    stretches are relabeled like a recognizer's (:meth:`training_observed`).
+    a warning (``DataError`` if a user loses them all).
     """
 
     task = "prediction"
@@ -56,11 +53,6 @@ class PredictionDataModule(FoldDataModule):
         trajectory_target: str = "offset",
         test_observed_gestures: Mapping[str, np.ndarray | forecast.WindowGestures] | None = None,
         protocol: str = "louo",
-        observed_jitter: int = 0,
-        observed_delay: int = 0,
-        observed_copies: int = 1,
-        observed_swap: float = 0.0,
-        observed_swap_frames: int = 30,
     ) -> None:
         super().__init__(
             trials,
@@ -83,38 +75,6 @@ class PredictionDataModule(FoldDataModule):
             None if test_observed_gestures is None else dict(test_observed_gestures)
         )
         self.target_scaler: forecast.TargetScaler | None = None
-        self.observed_jitter = int(observed_jitter)
-        self.observed_delay = int(observed_delay)
-        self.observed_copies = int(observed_copies)
-        self.observed_swap = float(observed_swap)
-        self.observed_swap_frames = int(observed_swap_frames)
-        if self.observed_copies < 1:
-            raise ConfigError(f"observed_copies={observed_copies}: at least 1")
-
-    def training_observed(self, train: list[PreparedTrial]) -> list[forecast.ForecastTrial]:
-        """The training trials at 10 Hz; with ``observed_jitter``, ``observed_delay`` or
-        ``observed_swap``, ``observed_copies`` copies of each whose observed gestures have their
-        boundaries moved (:func:`forecast.perturb_boundaries`), then stretches relabeled as a
-        neighbouring gesture (:func:`forecast.swap_stretches`), drawn from the fold's seed;
-        targets stay ground truth."""
-        factor = self.downsample
-        if not (self.observed_jitter or self.observed_delay or self.observed_swap):
-            return [forecast.downsample_trial(t, factor) for t in train]
-        rng = np.random.default_rng([int(self.seed), 1729])
-
-        def observed(labels: np.ndarray) -> np.ndarray:
-            moved = forecast.perturb_boundaries(
-                labels, self.observed_jitter, self.observed_delay, rng
-            )
-            return forecast.swap_stretches(
-                moved, self.observed_swap, self.observed_swap_frames, rng
-            )
-
-        return [
-            forecast.downsample_trial(t, factor, observed(t.labels))
-            for _ in range(self.observed_copies)
-            for t in train
-        ]
 
     def build(
         self,
@@ -135,7 +95,7 @@ class PredictionDataModule(FoldDataModule):
                 raise ConfigError(
                     f"test_observed_gestures: no gestures for test trial(s) {missing}"
                 )
-        train_ft = self.training_observed(train)
+        train_ft = [forecast.downsample_trial(t, factor) for t in train]
         val_ft = [forecast.downsample_trial(t, factor) for t in val]
         test_ft = [
             forecast.downsample_trial(t, factor, None if override is None else override[t.name])

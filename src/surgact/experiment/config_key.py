@@ -41,11 +41,14 @@ NOT_IN_CONFIG_KEY = (
 # Settings added after runs were recorded, with the value that means what their absence meant:
 # at that value they are left out of the key (the key of the runs from before them).
 ABSENT_DEFAULTS = {
-    "task.datamodule.observed_jitter": 0,
-    "task.datamodule.observed_delay": 0,
-    "task.datamodule.observed_copies": 1,
-    "task.datamodule.observed_swap": 0.0,
-    "task.datamodule.observed_swap_frames": 30,
+    # errors_hgb's segment-mode average with a logistic regression (conf/model/errors_hgb.yaml)
+    "model.linear_weight": 0.0,
+    "model.linear_stats": ["quantiles", "thirds"],
+    "model.linear": {
+        "_target_": "sklearn.linear_model.LogisticRegression",
+        "C": 0.01,
+        "max_iter": 2000,
+    },
 }
 PLACEHOLDER = "<output_dir>"
 # Metrics that are measured timings, not results: two runs of one config differ in them.

@@ -17,7 +17,6 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from surgact.errors import ConfigError, DataError
 from surgact.experiment.checkpoints import load_module
-from surgact.experiment.config_key import drop_absent_defaults
 from surgact.experiment.run_folder import RunFolder
 from surgact.experiment.tasks.common import fold_split
 
@@ -39,8 +38,6 @@ def _setting(cfg: DictConfig, key: str) -> Any:
     value = OmegaConf.select(cfg, key)
     if isinstance(value, (DictConfig, ListConfig)):
         value = OmegaConf.to_container(value, resolve=True)
-    if key == "task.datamodule" and isinstance(value, dict):
-        value = drop_absent_defaults({"task": {"datamodule": value}})["task"]["datamodule"]
     if key == "trainer" and isinstance(value, dict):
         value = {k: v for k, v in value.items() if k not in DISPLAY_ONLY}
     return value
