@@ -14,10 +14,6 @@ defaults:
 model:
   decoder: hysteresis
   decoder_params: {k: 30, lag: 29}
-  # the recorded curve (docs/RESULTS.md) ran at feature dropout 0.2 at every point (the model
-  # config's recipe: 0.1 with a finite future, 0.2 for the whole trial)
-  net:
-    feature_dropout: 0.2
 fold_workers: 2
 figures: false
 

@@ -27,10 +27,10 @@ net:
   gru_hidden: 64
   gru_layers: 2
   dropout: 0.5
-  # dropout of whole input feature channels (after standardization on the training users):
-  # 0.2 for the whole trial (future null), 0.1 with a finite future (chosen on validation users
-  # at 1 s: docs/archive/2026-12-24_realtime.md, "EMA and regularization"); a number sets both
-  feature_dropout: ${surgact_whole_or_bounded:${.future},0.2,0.1}
+  # dropout of whole input feature channels (after standardization on the training users); 0.1
+  # with future=30 is a recorded row (docs/RESULTS.md), not the default: at future=0 it
+  # lowered edit on validation users (docs/archive/2026-12-24_realtime.md)
+  feature_dropout: 0.2
   # stages run at 30 / frame_step Hz (each block of frames averaged; labels repeated back):
   # 6 = 5 Hz, the receptive field of a stage 2047 blocks = 6.8 min, the whole of any trial
   frame_step: 6

@@ -34,18 +34,6 @@ from surgact.errors import ConfigError
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
-# ``${surgact_whole_or_bounded:${.future},<whole trial>,<finite future>}``: a network setting
-# whose recipe differs between the whole trial (``future`` null) and a finite future. The resolved
-# config records the value the run used, so a whole-trial run's config key is that of the number.
-WHOLE_OR_BOUNDED = "surgact_whole_or_bounded"
-
-
-def _whole_or_bounded(future: Any, whole_trial: Any, bounded: Any) -> Any:
-    return whole_trial if future is None else bounded
-
-
-OmegaConf.register_new_resolver(WHOLE_OR_BOUNDED, _whole_or_bounded, replace=True)
-
 
 def compose_config(overrides: Sequence[str] = (), name: str = "train") -> DictConfig:
     """``conf/<name>.yaml`` composed by Hydra with ``overrides``, its Hydra node included

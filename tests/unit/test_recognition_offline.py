@@ -9,13 +9,10 @@ import numpy as np
 import pytest
 import torch
 from factories import compose_cfg, recorded_accuracy
-from hydra.utils import instantiate
 from test_report import write_cell
 
 from surgact.commands.cli import main as cli_main
-from surgact.config import problems
 from surgact.errors import ConfigError
-from surgact.experiment.config_key import config_key
 from surgact.experiment.loop import run
 from surgact.models.recognition_offline import OfflineEnsemble, OfflineRecognizer
 from surgact.reporting.render import render_markdown
@@ -84,36 +81,6 @@ def test_an_ensemble_predicts_the_mean_of_its_members_probabilities():
         mean = ensemble.predict(x).exp()
     assert not torch.allclose(probs[0], probs[1])  # independent members
     torch.testing.assert_close(mean, torch.stack(probs).mean(0))
-
-
-@pytest.mark.parametrize(
-    ("overrides", "expected"),
-    [
-        ((), 0.2),  # the whole trial: the offline recipe's
-        (("model.net.future=0",), 0.1),  # a finite future: the bounded recipe's
-        (("model.net.future=30",), 0.1),
-        (("model.net.future=30", "model.net.feature_dropout=0.3"), 0.3),  # a number sets both
-        (("model.net.feature_dropout=0.0",), 0.0),
-    ],
-)
-def test_feature_dropout_is_the_recipe_of_the_future(overrides, expected):
-    cfg = compose_cfg("model=recognition_offline", *overrides)
-    assert cfg.model.net.feature_dropout == expected
-    assert not [p for p in problems(cfg) if "feature_dropout" in p]
-    net = instantiate(cfg.model.net)(in_dim=5, n_classes=4)
-    assert [m.feature_dropout.p for m in net.members] == [expected]
-
-
-def test_the_whole_trial_config_key_is_that_of_its_number():
-    # the resolved config records 0.2: runs recorded before the per-future recipe keep their key
-    recipe = compose_cfg("model=recognition_offline")
-    spelled = compose_cfg("model=recognition_offline", "model.net.feature_dropout=0.2")
-    assert config_key(recipe) == config_key(spelled)
-    bounded = compose_cfg("model=recognition_offline", "model.net.future=30")
-    bounded_02 = compose_cfg(
-        "model=recognition_offline", "model.net.future=30", "model.net.feature_dropout=0.2"
-    )
-    assert config_key(bounded) != config_key(bounded_02)
 
 
 def test_bad_settings_are_refused():
