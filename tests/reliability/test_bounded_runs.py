@@ -298,6 +298,19 @@ main()
 """
 
 
+def _start(script: Path, args: list[str], **env: str) -> subprocess.Popen:
+    """``script args`` started in the repository, its standard streams piped (text)."""
+    return subprocess.Popen(
+        [sys.executable, str(script), *args],
+        cwd=REPO,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "HYDRA_FULL_ERROR": "0", **env},
+    )
+
+
 @pytest.mark.slow
 def test_a_second_sigterm_during_training_does_not_cut_the_exit_handlers_short(
     tmp_path: Path,
@@ -311,15 +324,7 @@ def test_a_second_sigterm_during_training_does_not_cut_the_exit_handlers_short(
         "~callbacks.early_stopping",
         f"hydra.run.dir={out}",
     ]
-    proc = subprocess.Popen(
-        [sys.executable, str(script), *args],
-        cwd=REPO,
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "HYDRA_FULL_ERROR": "0", "EXIT_MARK": str(mark)},
-    )
+    proc = _start(script, args, EXIT_MARK=str(mark))
     try:
         deadline = time.monotonic() + 120
         while not list(out.glob("folds/fold_B/checkpoints/*.ckpt")):  # training is under way
@@ -372,15 +377,7 @@ def _signal_while_loading(
     ``second`` (if any) while it cleans up after the first."""
     script = tmp_path / "held_load.py"
     script.write_text(_HELD_LOAD)
-    proc = subprocess.Popen(
-        [sys.executable, str(script), *args],
-        cwd=REPO,
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "HYDRA_FULL_ERROR": "0"},
-    )
+    proc = _start(script, list(args))
     try:
         for line in proc.stdout:  # ends at the marker, or at EOF if the run ended before
             if "loading the data" in line:
