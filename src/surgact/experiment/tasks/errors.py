@@ -233,6 +233,47 @@ def _fit_hgb(
         return instantiate(classifier).fit(_hgb_inputs(dm, "train"), _labels(dm.segments["train"]))
 
 
+def _segment_inputs(
+    dm: ErrorDataModule, splits: tuple[str, ...], linear: LinearAverage | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The splits' segments' inputs, one row a segment: HGB's (:func:`_hgb_inputs`) and the
+    regression's (:meth:`LinearAverage.inputs`; no column without ``linear``)."""
+    x = np.concatenate([_hgb_inputs(dm, k) for k in splits if dm.segments[k]])
+    lx = linear.inputs(dm, splits) if linear is not None else np.empty((len(x), 0))
+    return x, lx
+
+
+class HGBScorer:
+    """errors_hgb's segment-mode P(erroneous): the HGB classifier fit on inputs ``x`` and labels
+    ``y`` and, with ``linear`` (``model.linear_weight``), averaged with its regression's, fit
+    on the same segments' ``lx`` (:func:`_segment_inputs`)."""
+
+    def __init__(
+        self,
+        classifier: DictConfig,
+        linear: LinearAverage | None,
+        x: np.ndarray,
+        lx: np.ndarray,
+        y: np.ndarray,
+    ) -> None:
+        self.linear = linear
+        self.clf = instantiate(classifier).fit(x, y)
+        self.lin = linear.fit(lx, y) if linear is not None else None
+
+    def proba(self, x: np.ndarray, lx: np.ndarray) -> np.ndarray:
+        p = self.clf.predict_proba(x)[:, 1]
+        if self.linear is None or self.lin is None:
+            return p
+        return self.linear.mix(p, self.lin.predict_proba(lx)[:, 1])
+
+    def probe(self, x: np.ndarray, lx: np.ndarray) -> Any:
+        """The latency probe: a call predicting the first segment (each model it averages)."""
+        one, lin_one, lin = x[:1], lx[:1], self.lin
+        if lin is None:
+            return lambda: self.clf.predict_proba(one)
+        return lambda: (self.clf.predict_proba(one), lin.predict_proba(lin_one))
+
+
 def hgb_probabilities(
     cfg: DictConfig,
     classifier: DictConfig,
@@ -241,22 +282,13 @@ def hgb_probabilities(
     linear: LinearAverage | None = None,
 ) -> tuple[dict[str, np.ndarray], Any]:
     """The HGB classifier fit on the training segments: P(erroneous) of each split's segments
-    (``linear``: averaged with its regression's, fit on the same segments), and a call
-    predicting one test segment (the latency probe)."""
-    clf = _fit_hgb(cfg, classifier, dm)
+    (``linear``: averaged with its regression's, fit on the same segments, :class:`HGBScorer`),
+    and a call predicting one test segment (the latency probe)."""
     with threadpool_limits(limits=cfg.get("threads") or None):
-        probs = {k: clf.predict_proba(_hgb_inputs(dm, k))[:, 1] for k in splits}
-        if linear is not None:
-            lin = linear.fit(linear.inputs(dm, ("train",)), _labels(dm.segments["train"]))
-            probs = {
-                k: linear.mix(p, lin.predict_proba(linear.inputs(dm, (k,)))[:, 1])
-                for k, p in probs.items()
-            }
-    example = _hgb_inputs(dm, "test")[:1]
-    if linear is not None:
-        lin_example = linear.inputs(dm, ("test",))[:1]
-        return probs, lambda: (clf.predict_proba(example), lin.predict_proba(lin_example))
-    return probs, lambda: clf.predict_proba(example)
+        train = _segment_inputs(dm, ("train",), linear)
+        scorer = HGBScorer(classifier, linear, *train, _labels(dm.segments["train"]))
+        probs = {k: scorer.proba(*_segment_inputs(dm, (k,), linear)) for k in splits}
+    return probs, scorer.probe(*_segment_inputs(dm, ("test",), linear))
 
 
 def hgb_user_folds(
@@ -269,12 +301,12 @@ def hgb_user_folds(
     P(erroneous) of the training users' segments (validation trials included), one inner fold a
     training user (the classifier fit on the other training users); then the classifier fit on
     all of them scores the test segments. ``linear``: every probability, out of fold and of the
-    test segments, averaged with its regression's (fit on the same users' segments). Returns the
-    threshold, the test probabilities and the latency probe. The test user is read only to be
-    scored."""
+    test segments, averaged with its regression's (fit on the same users' segments,
+    :class:`HGBScorer`). Returns the threshold, the test probabilities and the latency probe.
+    The test user is read only to be scored."""
     splits = ("train", "val")
     segs = [s for k in splits for s in dm.segments[k]]
-    x = np.concatenate([_hgb_inputs(dm, k) for k in splits if dm.segments[k]])
+    x, lx = _segment_inputs(dm, splits, linear)
     y = _labels(segs)
     users = np.array([s.user for s in segs])
     if len(set(users)) < 2:
@@ -283,28 +315,15 @@ def hgb_user_folds(
             "use model.threshold_on=val"
         )
     oof = np.zeros(len(y), np.float64)
-    lx = linear.inputs(dm, splits) if linear is not None else None
     with threadpool_limits(limits=cfg.get("threads") or None):
         for user in sorted(set(users)):
             inner = users == user
-            clf = instantiate(classifier).fit(x[~inner], y[~inner])
-            oof[inner] = clf.predict_proba(x[inner])[:, 1]
-            if linear is not None:
-                lin = linear.fit(lx[~inner], y[~inner])
-                oof[inner] = linear.mix(oof[inner], lin.predict_proba(lx[inner])[:, 1])
-        clf = instantiate(classifier).fit(x, y)
-        test = _hgb_inputs(dm, "test")
-        prob = clf.predict_proba(test)[:, 1]
-        if linear is not None:
-            lin = linear.fit(lx, y)
-            lin_test = linear.inputs(dm, ("test",))
-            prob = linear.mix(prob, lin.predict_proba(lin_test)[:, 1])
-    example = test[:1]
-    if linear is not None:
-        lin_example = lin_test[:1]
-        predict = lambda: (clf.predict_proba(example), lin.predict_proba(lin_example))  # noqa: E731
-        return best_f1_threshold(oof, y), prob, predict
-    return best_f1_threshold(oof, y), prob, lambda: clf.predict_proba(example)
+            fold = HGBScorer(classifier, linear, x[~inner], lx[~inner], y[~inner])
+            oof[inner] = fold.proba(x[inner], lx[inner])
+        scorer = HGBScorer(classifier, linear, x, lx, y)
+        test = _segment_inputs(dm, ("test",), linear)
+        prob = scorer.proba(*test)
+    return best_f1_threshold(oof, y), prob, scorer.probe(*test)
 
 
 def push_frames(segment: Segment, window: int) -> list[int]:
