@@ -11,8 +11,9 @@ import pytest
 from factories import make_cfg
 from omegaconf import OmegaConf
 
-from surgact.experiment.config_key import config_key, differing_settings
+from surgact.experiment.config_key import config_key, differing_settings, result_settings
 from surgact.experiment.loop import ResumeError, check_folder_record, run
+from surgact.experiment.tasks.errors import linear_average
 from surgact.reporting.cells import Cell, RowKey, collect_rows
 
 OUTSIDE = [
@@ -110,3 +111,27 @@ def test_a_setting_added_later_at_its_default_keeps_the_key_of_runs_from_before_
     assert config_key(cfg) == config_key(before)
     averaged = make_cfg(tmp_path, "task=errors", "model=errors_hgb", "model.linear_weight=0.3")
     assert config_key(averaged) != config_key(cfg)
+
+
+def test_errors_hgb_regression_settings_leave_the_key_where_its_weight_is_off(
+    tmp_path: Path,
+) -> None:
+    """errors_hgb's model.linear_stats and model.linear are unused at model.linear_weight 0 (the
+    model's default, the task's "off") and leave the key whatever they hold; with a weight, all
+    three are in it (the key errors_hgb runs with a weight were recorded under), each changing
+    it. One rule, no default repeated: a default changed in the model's config alone keeps the
+    key of every run with a weight, and of none at 0 that it would change."""
+    base = ("task=errors", "model=errors_hgb")
+    off = make_cfg(tmp_path, *base)
+    assert linear_average(off) is None
+    weighted = make_cfg(tmp_path, *base, "model.linear_weight=0.3")
+    assert linear_average(weighted) is not None
+    for other in ("model.linear.C=0.1", "model.linear_stats=[thirds]"):
+        assert config_key(make_cfg(tmp_path, *base, other)) == config_key(off)
+        changed = make_cfg(tmp_path, *base, "model.linear_weight=0.3", other)
+        assert config_key(changed) != config_key(weighted)
+    kept = result_settings(OmegaConf.to_container(weighted, resolve=True))
+    assert {"linear_weight", "linear_stats", "linear"} <= set(kept["model"])
+    assert not {"linear_weight", "linear_stats", "linear"} & set(
+        result_settings(OmegaConf.to_container(off, resolve=True))["model"]
+    )

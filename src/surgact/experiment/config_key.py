@@ -15,6 +15,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from surgact.models.baselines import ERRORS_HGB_MODEL
 from surgact.utils.registry import RENAMED_SOURCES
 
 # Settings (dotted) that do not change a fold's result.
@@ -40,15 +41,12 @@ NOT_IN_CONFIG_KEY = (
 )
 # Settings added after runs were recorded, with the value that means what their absence meant:
 # at that value they are left out of the key (the key of the runs from before them).
-ABSENT_DEFAULTS = {
-    # errors_hgb's segment-mode average with a logistic regression (conf/model/errors_hgb.yaml)
-    "model.linear_weight": 0.0,
-    "model.linear_stats": ["quantiles", "thirds"],
-    "model.linear": {
-        "_target_": "sklearn.linear_model.LogisticRegression",
-        "C": 0.01,
-        "max_iter": 2000,
-    },
+ABSENT_DEFAULTS: dict[str, Any] = {}
+# Settings that are unused, and leave the key, where another is off: errors_hgb's segment-mode
+# average with a logistic regression (conf/model/errors_hgb.yaml) at model.linear_weight 0 or
+# absent (the runs from before it); a weight set, they are all in the key.
+UNUSED_WHEN_OFF = {
+    (ERRORS_HGB_MODEL, "linear_weight"): ("linear_weight", "linear_stats", "linear"),
 }
 PLACEHOLDER = "<output_dir>"
 # Metrics that are measured timings, not results: two runs of one config differ in them.
@@ -65,7 +63,8 @@ def _drop(resolved: dict[str, Any], dotted: str) -> None:
 
 
 def drop_absent_defaults(resolved: dict[str, Any]) -> dict[str, Any]:
-    """``resolved`` without the :data:`ABSENT_DEFAULTS` settings that hold their default."""
+    """``resolved`` without the :data:`ABSENT_DEFAULTS` settings that hold their default and the
+    :data:`UNUSED_WHEN_OFF` settings of its model where their switch is off."""
     for dotted, default in ABSENT_DEFAULTS.items():
         *parents, leaf = dotted.split(".")
         branch: Any = resolved
@@ -73,6 +72,11 @@ def drop_absent_defaults(resolved: dict[str, Any]) -> dict[str, Any]:
             branch = branch.get(part) if isinstance(branch, dict) else None
         if isinstance(branch, dict) and leaf in branch and branch[leaf] == default:
             branch.pop(leaf)
+    model = resolved.get("model")
+    for (name, switch), unused in UNUSED_WHEN_OFF.items():
+        if isinstance(model, dict) and model.get("name") == name and not model.get(switch):
+            for leaf in unused:
+                model.pop(leaf, None)
     return resolved
 
 
