@@ -343,3 +343,115 @@ def test_running_summary_is_frames_summary_bit_for_bit(width: int) -> None:
         expected.append(summary_inputs(frames_summary(x[start : i + 1])[None], [head], 2)[0])
     assert len(rows) == len(expected) > 200
     np.testing.assert_array_equal(np.stack(rows), np.stack(expected))
+
+
+def _long_gestures(stage: HGBErrorStage, gestures, n: int, rng) -> tuple:  # noqa: ANN001
+    """Random raw frames ``[n, D]`` about the fold's scaler, one feature nearly constant (a
+    large mean, a tiny spread) and one constant, with gesture ids in runs of 600 to 2400 frames
+    (beyond :data:`RUNNING_STD_FROM`)."""
+    d = len(stage.mean)
+    raw = (stage.mean + stage.scale * rng.standard_normal((n, d)) * 0.7).astype(np.float32)
+    raw[:, 1] = stage.mean[1] + 50.0 * stage.scale[1] + rng.standard_normal(n) * 1e-3
+    raw[:, 2] = stage.mean[2]
+    ids: list[int] = []
+    while len(ids) < n:
+        ids += [int(rng.choice(gestures))] * int(rng.integers(600, 2400))
+    return raw, np.asarray(ids[:n], np.int64)
+
+
+@pytest.mark.parametrize("step", [30, 6])
+def test_long_gestures_give_the_reference_bit_for_bit_from_running_sums(fold, step: int) -> None:  # noqa: ANN001
+    """Gestures of thousands of frames, fed window by window or block by block: from
+    RUNNING_STD_FROM frames on a push bounds the standard deviation from running sums (it
+    reads only the frames since the last push) and falls back to reading every frame only
+    where a split's cut lies within the bounds; the values are frames_summary + predict_proba's
+    (hgb_push_traces' summaries), bit for bit."""
+    from surgact.runtime.error_stream import RUNNING_STD_FROM
+
+    dm, clf, meta = fold
+    stage = HGBErrorStage(clf, meta, ["k14"], step)
+    assert stage.forest is not None and len(stage._std_cut) > 0
+    counts = {"exact": 0, "long": 0}
+    exact = stage._exact_std
+
+    def counted(n: int) -> None:
+        counts["exact"] += n >= RUNNING_STD_FROM
+        exact(n)
+
+    stage._exact_std = counted
+    rng = np.random.default_rng(step)
+    raw, ids = _long_gestures(stage, dm.gestures, 9000, rng)
+    expected = reference_probabilities(stage, raw, ids)
+    np.testing.assert_array_equal(_stepped(stage, raw, ids, step), expected)
+    run = np.concatenate([[0], np.flatnonzero(ids[1:] != ids[:-1]) + 1])
+    starts = np.repeat(run, np.diff(np.append(run, len(ids))))
+    pushes = (np.arange(len(ids)) + 1) % WINDOW == 0
+    counts["long"] = int(np.sum(pushes & (np.arange(len(ids)) - starts + 1 >= RUNNING_STD_FROM)))
+    assert counts["long"] > 100 and counts["exact"] < counts["long"] / 2
+    assert len(np.unique(expected)) > 20
+
+
+def test_blocks_run_ahead_and_undone_in_long_gestures_give_the_reference(fold) -> None:  # noqa: ANN001
+    """Beside a bounded recognizer (6-frame blocks given before their labels, a block holding
+    a push run ahead, undone when another block's frames come in first or when its labels come
+    as an array): the running sums are undone with the rest, the values the reference's bit
+    for bit."""
+    dm, clf, meta = fold
+    stage = HGBErrorStage(clf, meta, ["k14"], 6)
+    rng = np.random.default_rng(5)
+    raw, ids = _long_gestures(stage, dm.gestures, 6000, rng)
+    ids = np.repeat(ids[::6], 6)[: len(ids)]
+    x = np.zeros_like(raw)  # the frames the stage keeps
+    np.subtract(raw, stage.mean, out=x)
+    np.divide(x, stage.scale, out=x)
+    stage.reset()
+    out, undone, checked = [], 0, 0
+    for i in range(0, len(ids), 6):
+        stage.set_frames(raw[i : i + 6])
+        if i + 12 <= len(ids) and rng.random() < 0.2:
+            stage.set_frames(raw[i + 6 : i + 12])  # another block's frames came in
+            stage.set_frames(raw[i : i + 6])
+        undone += stage._ahead is not None
+        if rng.random() < 0.3:
+            out.append(stage.labeled(ids[i : i + 6].copy()).copy())
+        else:
+            out.append(stage.labeled(int(ids[i])).copy())
+        start = i + 6 - stage._n  # the current gesture's first frame
+        if stage._m:  # the running sums: of its first _m frames, none counted twice
+            kept = x[start : start + stage._m].astype(np.float64)
+            np.testing.assert_allclose(stage._sums, [kept.sum(0), (kept**2).sum(0)], rtol=1e-9)
+            checked += 1
+    assert undone > 100 and checked > 100
+    np.testing.assert_array_equal(np.concatenate(out), reference_probabilities(stage, raw, ids))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_running_bounds_hold_np_std(fold, seed: int) -> None:  # noqa: ANN001
+    """The float32 value np.std gives (frames_summary's) lies within the bounds a push draws
+    from the running float64 sums, at every push of long gestures: features spread, nearly
+    constant about a large mean, and constant; a window and single frames at a time."""
+    from surgact.data.error_segments import frames_summary
+
+    dm, clf, meta = fold
+    rng = np.random.default_rng(seed)
+    stage = HGBErrorStage(clf, meta, ["k14"], 30)
+    raw, _ = _long_gestures(stage, dm.gestures, 3000, rng)
+    raw *= np.float32(10.0 ** rng.integers(-3, 4))
+    x = np.zeros_like(raw)
+    np.subtract(raw, stage.mean, out=x)
+    np.divide(x, stage.scale, out=x)
+    stage.reset()
+    d, checked = len(stage.mean), 0
+    for n in range(1, len(x) + 1):
+        stage._run(x[n - 1 : n], np.zeros(1), int(dm.gestures[0]))  # (the pushes it makes too)
+        if n % 97 == 0 or n == len(x):
+            stage._bounded_std(n)
+            summary = frames_summary(x[:n])
+            mean, std = summary[:d], summary[d : 2 * d]
+            low, high = stage._bounds32
+            assert np.all(low <= std) and np.all(std <= high), n
+            spread = std > 1e-2 * np.abs(mean)  # there as tight as the rounding it bounds
+            assert spread.sum() >= d - 3
+            assert np.all((high - low)[spread] <= 2 * (n + 16) * 2.0**-24 * std[spread])
+            checked += 1
+    assert checked > 30

@@ -43,6 +43,13 @@ from surgact.errors import ConfigError
 from surgact.runtime.graphs import ErrorGraph
 from surgact.runtime.state import StateRunner, initial_state
 
+# float32's unit roundoff, float64's
+U32, U64 = 2.0**-24, 2.0**-53
+# From this many frames of a gesture on, a push bounds the standard deviation from running
+# float64 sums instead of reading every frame (HGBErrorStage; below it, reading them is as
+# cheap or cheaper: the window push was level at 480-960 frames, fold B's classifier, load 7)
+RUNNING_STD_FROM = 512
+
 
 def load_error_model(path: str | Path) -> tuple[ErrorGraph, dict[str, Any]]:
     """The error graph (eval mode) and meta of a ``model=errors_online`` fold checkpoint."""
@@ -181,8 +188,14 @@ class HGBErrorStage:
     them), so a push computes the mean, the standard deviation (as ``np.std``: the squared
     deviations from the mean, summed over the frames) and the duration into a reused row; the
     row goes through the classifier's trees flattened (:func:`surgact.runtime.hgb_forest.
-    flat_forest`). A classifier whose trees cannot be flattened (another scikit-learn layout,
-    :attr:`forest_note` says why) and a row holding a NaN are asked ``predict_proba``."""
+    flat_forest`). From :data:`RUNNING_STD_FROM` frames of a gesture on, the standard deviation
+    is not read from every frame: float64 sums of the frames and of their squares (the frames
+    since the last push added) bound ``np.std``'s float32 value, and where no split of the
+    trees cuts between the bounds the trees exit as they would with it (:meth:`_bounded_std`;
+    else the frames are read), so a long gesture's push costs a 512-frame one's and gives the
+    same value. A classifier whose trees cannot be flattened (another scikit-learn layout,
+    :attr:`forest_note` says why) and a row holding a NaN are asked ``predict_proba``, with the
+    standard deviation read from the frames."""
 
     graph = None  # no graph to export: the classifier runs in numpy / scikit-learn
 
@@ -222,6 +235,17 @@ class HGBErrorStage:
         self._scratch = np.zeros((self.frames + 1, d), np.float32)  # the running sum's rows
         self._sum = np.zeros(d, np.float32)
         self._sum_at_push = d < 2
+        # the gesture's float64 sum and sum of squares over its first _m frames, the bounds of
+        # np.std's float32 value from them, rounded outward ([2, D]: below, above)
+        self._sums = np.zeros((2, d), np.float64)
+        self._new_sums = np.zeros((2, d), np.float64)
+        self._bounds = np.zeros((2, d), np.float64)
+        self._bounds32 = np.zeros((2, d), np.float32)
+        self._coef = np.zeros((2, 1), np.float64)
+        self._factor = np.zeros((2, 1), np.float64)
+        self._outward = np.array([[-np.inf], [np.inf]], np.float32)
+        self._spread = np.zeros(d, np.float64)
+        self._frames64 = np.zeros((self.window, d), np.float64)
         # the classifier's row: frames_summary's [mean, std, min, max, first, last, duration]
         # then the head's one-hot (summary_inputs); min, max, first and last kept in place
         self._row = np.zeros(6 * d + 1 + self.n_heads, np.float32)
@@ -232,6 +256,14 @@ class HGBErrorStage:
         self._controller: Any = None
         with self._limits():
             self.forest, self.forest_note = cached_forest(classifier)
+        if self.forest is not None:  # the splits reading a standard deviation, and their cuts
+            split = np.flatnonzero((self.forest.feature >= d) & (self.forest.feature < 2 * d))
+            # in the bounds' flat [2 * D]: below, then above
+            feature = self.forest.feature[split] - d
+            self._std_feature = np.concatenate([feature, feature + d])
+            self._std_cut = np.tile(self.forest.threshold32[split], 2)
+            self._std_at_cut = np.zeros(2 * len(split), np.float32)
+            self._std_fails = np.zeros(2 * len(split), bool)
         self.reset()
 
     def _limits(self) -> Any:
@@ -260,33 +292,93 @@ class HGBErrorStage:
         """A new recording: no frame seen, no gesture running."""
         self._seen = 0  # stream frames seen
         self._id, self._n, self._p = -1, 0, 0.0  # current gesture, its frames kept, its value
+        self._m = 0  # its frames in the running sums
         self._ahead: tuple | None = None  # a step run before its label came (set_frames)
 
     def gesture_probability(self, head: int) -> float:
         """P(erroneous) of the current gesture (head ``head``) from its frames so far: one
         push's work (the summary's mean, standard deviation and duration, then the trees)."""
         n, row, stats = self._n, self._row, self._stats
-        mean, std = stats[0], stats[1]
+        mean = stats[0]
         count = np.intp(n)  # np.mean / np.std divide by the count as an intp
         if self._sum_at_push:  # one column: numpy sums it pairwise, not row after row
             np.add.reduce(self._gesture[:n], axis=0, out=self._sum)
         np.true_divide(self._sum, count, out=mean, casting="unsafe")
-        deviations = self._work[:n]
-        np.subtract(self._gesture[:n], mean, out=deviations)
-        np.square(deviations, out=deviations)
-        np.add.reduce(deviations, axis=0, out=std)
-        np.true_divide(std, count, out=std, casting="unsafe")
-        np.sqrt(std, out=std)
         d = len(mean)
         row[6 * d] = n / FPS
         row[6 * d + 1 :] = 0.0
         row[6 * d + 1 + head] = 1.0
+        bounded = self.forest is not None and n >= RUNNING_STD_FROM and self._bounded_std(n)
+        if not bounded:
+            self._exact_std(n)
         if self.forest is not None:
             p = self.forest.probability(row)
             if p is not None:
                 return p
+            if bounded:
+                self._exact_std(n)
         with self._limits():
             return float(self.classifier.predict_proba(row[None])[0, 1])
+
+    def _exact_std(self, n: int) -> None:
+        """The summary's standard deviation as ``np.std`` computes it (float32: the squared
+        deviations from the mean, summed over the gesture's ``n`` frames)."""
+        std = self._stats[1]
+        deviations = self._work[:n]
+        np.subtract(self._gesture[:n], self._stats[0], out=deviations)
+        np.square(deviations, out=deviations)
+        np.add.reduce(deviations, axis=0, out=std)
+        np.true_divide(std, np.intp(n), out=std, casting="unsafe")
+        np.sqrt(std, out=std)
+
+    def _bounded_std(self, n: int) -> bool:
+        """Whether the trees split every standard deviation of the gesture's ``n`` frames as
+        they split ``np.std``'s float32 value, known without reading the frames: the float64
+        sums of the frames and of their squares (the frames since the last push added) bound
+        that value, float32's rounding errors included (each step of ``np.std`` rounds once, a
+        sum of n terms by at most (n - 1) units, Higham's gamma_n); where no split's cut lies
+        within the bounds, the lower one goes into the row (the trees exit as with
+        ``np.std``'s) and True; else False (the caller computes it)."""
+        sums, new = self._sums, self._new_sums
+        if self._m == 0:
+            sums.fill(0.0)
+        k = n - self._m
+        if k > len(self._frames64):
+            self._frames64 = np.zeros((k, len(sums[0])), np.float64)
+        frames = self._frames64[:k]  # the frames since, in float64 (their squares exact)
+        np.copyto(frames, self._gesture[self._m : n])
+        np.add.reduce(frames, axis=0, out=new[0])
+        np.square(frames, out=frames)
+        np.add.reduce(frames, axis=0, out=new[1])
+        np.add(sums, new, out=sums)
+        self._m = n
+        total, squares = sums
+        spread = self._spread  # the sum of squared deviations from the mean, in float64
+        np.multiply(total, total, out=spread)
+        np.multiply(spread, 1.0 / n, out=spread)
+        np.subtract(squares, spread, out=spread)
+        gamma = (n + 8) * U32 / (1.0 - (n + 8) * U32)
+        slack = 8 * (n + 8) * U64  # float64's errors in the spread, times the squares' sum
+        # the float32 mean's error e: e * e <= gamma**2 * squares / n; np.std's float32 value
+        # lies in sqrt([spread, spread + n e^2] / n) times (1 -+ gamma) (1 -+ u)**2
+        self._coef[0, 0], self._coef[1, 0] = -slack, slack + gamma * gamma
+        self._factor[0, 0] = (1.0 - gamma) * (1.0 - U32) ** 2 / n
+        self._factor[1, 0] = (1.0 + gamma) * (1.0 + U32) ** 2 / n
+        bounds, bounds32 = self._bounds, self._bounds32
+        np.multiply(self._coef, squares, out=bounds)
+        np.add(bounds, spread, out=bounds)
+        np.multiply(bounds, self._factor, out=bounds)
+        np.maximum(bounds, 0.0, out=bounds)
+        np.sqrt(bounds, out=bounds)
+        np.copyto(bounds32, bounds, casting="unsafe")
+        np.nextafter(bounds32, self._outward, out=bounds32)  # rounded outward
+        at, fails, half = self._std_at_cut, self._std_fails, len(self._std_cut) // 2
+        np.take(bounds32.reshape(-1), self._std_feature, out=at)
+        np.greater(at, self._std_cut, out=fails)
+        if np.not_equal(fails[:half], fails[half:]).any():  # a cut within the bounds
+            return False
+        np.copyto(self._stats[1], bounds32[0])
+        return True
 
     def _keep(self, x: np.ndarray) -> None:
         """Add frames ``x [k, D]`` (k >= 1) to the current gesture's: the buffer, the running
@@ -321,7 +413,7 @@ class HGBErrorStage:
         """Frames ``x [k, D]`` of one gesture id ``gid`` (normalized), their probabilities into
         ``out [k]``: kept, the classifier called at each window push among them."""
         if gid != self._id:
-            self._id, self._n, self._p = gid, 0, 0.0
+            self._id, self._n, self._p, self._m = gid, 0, 0.0, 0
         head = int(self.heads[gid]) if gid >= 0 else -1
         k = len(x)
         if head < 0:  # no head: no frame kept, the value stays 0
@@ -377,7 +469,10 @@ class HGBErrorStage:
             and (-(self._seen + 1)) % self.window < self.frames
         ):
             stats = self._stats
-            kept = (self._n, self._p, self._seen, self._sum.copy(), stats[[2, 3, 5]].copy())
+            kept = (
+                (self._n, self._p, self._seen, self._m),
+                (self._sum.copy(), stats[[2, 3, 5]].copy(), self._sums.copy()),
+            )
             self._run(x, self._ahead_out, self._id)
             self._ahead = (self._id, self._seen, kept)
 
@@ -385,9 +480,10 @@ class HGBErrorStage:
         """Undo a step run ahead (:meth:`set_frames`): the gesture's statistics as before it."""
         if self._ahead is None:
             return
-        self._n, self._p, self._seen, total, stats = self._ahead[2]
+        (self._n, self._p, self._seen, self._m), (total, stats, sums) = self._ahead[2]
         np.copyto(self._sum, total)
         self._stats[[2, 3, 5]] = stats
+        np.copyto(self._sums, sums)
         self._ahead = None
 
     def labeled(self, ids: np.ndarray | int) -> np.ndarray:

@@ -10,8 +10,9 @@ detector runs on each block whose labels come out, a window recognizer's on each
 of all pushes; then the detector's step alone (a window's frames, or a block's). An errors_hgb
 online run's stage (the classifier at each window push, ``surgact.runtime.error_stream``) is
 also timed on one push alone, with a gesture of :data:`HGB_GESTURES` frames so far (its cost
-grows with the gesture: the standard deviation reads all its frames), beside the same push the
-plain way (``frames_summary`` + ``predict_proba``), interleaved. Prints a row per measurement;
+grows with the gesture up to ``RUNNING_STD_FROM`` frames, where the standard deviation reads all
+of them, and is level beyond), beside the same push the plain way (``frames_summary`` +
+``predict_proba``), interleaved. Prints a row per measurement;
 ``--out`` writes them as JSON with the machine (CPU, load average, versions, commit).
 """
 
@@ -27,7 +28,7 @@ from surgact.config import MAX_TIMED_WINDOWS, count_arg
 from surgact.runtime.backend_names import BACKENDS
 
 KEYS = ("every", "window", "cpu", "step", "copy")
-HGB_GESTURES = (30, 90, 300)  # frames of the gesture so far at a timed errors_hgb push
+HGB_GESTURES = (30, 90, 300, 1000, 3000)  # frames of the gesture so far at a timed push
 
 
 def _push_times(pipe: Any, frames: np.ndarray) -> tuple[list[float], ...]:
