@@ -45,6 +45,7 @@ from surgact.errors import ConfigError
 from surgact.experiment.hgb_store import save_hgb
 from surgact.experiment.identity import MODEL_CLASSES
 from surgact.experiment.tasks.common import (
+    build_datamodule,
     build_loggers,
     build_trainer,
     checkpoint_meta,
@@ -74,18 +75,10 @@ CHOSEN_ON = {"users": "out-of-fold predictions of the training users (one inner 
 def build_error_datamodule(
     cfg: DictConfig, trials: list[Trial], user: str, sequences: bool
 ) -> ErrorDataModule:
-    dm = instantiate(cfg.task.datamodule)(
-        trials=trials,
-        parts=list(cfg.features.parts),
-        classes=list(cfg.data.classes),
-        held_out=user,
-        seed=cfg.seed,
-        protocol=cfg.get("fold_protocol", "louo"),
-        sequences=sequences,
-    )
-    if not isinstance(dm, ErrorDataModule):
-        raise ConfigError("task=errors needs task.datamodule._target_: ErrorDataModule")
-    dm.setup("fit")
+    """The fold's :class:`ErrorDataModule` (:func:`build_datamodule`), its test trials holding a
+    labelled segment."""
+    dm = build_datamodule(cfg, trials, user, "errors", sequences=sequences)
+    assert isinstance(dm, ErrorDataModule)  # the data of task=errors
     if not dm.segments["test"]:
         raise ConfigError(f"fold {user}: the test trials have no labelled segment")
     return dm
