@@ -48,3 +48,9 @@ max_false_alarms: 0.1
 # real-time recognizer recognizes do (end to end). null: the transcript's segments as they are.
 boundary_jitter: null
 jitter_copies: 3
+# Online only: at each push the classifier reads the summary of the last this many frames
+# (whatever gesture they were recognized as: robust to a recognized boundary that is off),
+# the frames since the current gesture began and its one-hot, instead of the summary of the
+# gesture so far; fit on one row per (jittered) training segment at its last frame.
+# null: the gesture so far.
+trailing_window: null

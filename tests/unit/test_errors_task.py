@@ -185,6 +185,39 @@ def test_jittered_inputs_move_the_training_boundaries_only(trials) -> None:
     np.testing.assert_array_equal(jittered_inputs(flipped, 15, 3, seed=0)[0], x)
 
 
+def test_trailing_inputs_read_the_last_frames_up_to_each_copys_end(trials) -> None:
+    """model.trailing_window: one row per (jittered) training copy at its last frame, the
+    summary of the trailing frames up to it (into the gesture before where the copy is
+    shorter), its duration column the copy's length; without jitter the segments' own ends."""
+    from surgact.data.error_segments import trailing_inputs
+
+    dm = ErrorDataModule(trials, ["k14"], list(range(1, 12)), "B")
+    dm.setup()
+    train = dm.segments["train"]
+    d, trailing = dm.n_features, 45
+    x, y, w = jittered_inputs(dm, 0, 1, seed=0, trailing=trailing)
+    assert x.shape == _hgb_inputs(dm, "train").shape
+    np.testing.assert_array_equal(y, [s.label.erroneous for s in train])
+    rows, since, heads = [], [], []
+    for trial in dm.splits["train"]:
+        feats = dm.scaled(trial)
+        for s in trial.error_labels:
+            if s.gesture in dm.gestures:
+                rows.append(feats[max(s.end - trailing, 0) : s.end])
+                since.append(s.end - s.start + 1)
+                heads.append(dm.gestures.index(s.gesture))
+    np.testing.assert_array_equal(x, trailing_inputs(rows, since, heads, len(dm.gestures)))
+    np.testing.assert_allclose(x[:, 6 * d], [len(s.frames) / 30.0 for s in train], rtol=1e-6)
+    short = [i for i, s in enumerate(train) if len(s.frames) < trailing and s.label.start > 1]
+    assert short  # a short segment's window reaches into the frames before it
+    i = short[0]
+    before = rows[i][: trailing - len(train[i].frames)]
+    assert len(before) and not np.allclose(x[i, :d], train[i].frames.mean(0))
+    jittered = jittered_inputs(dm, 15, 3, seed=0, trailing=trailing)[0]
+    assert len(jittered) == 3 * len(train)
+    assert np.all(np.abs(jittered[:, 6 * d] - np.repeat(x[:, 6 * d], 3)) <= 1.0 + 1e-6)
+
+
 def _flip_test_user(trials, user: str):
     """The same trials with the test user's labels flipped and kinematics perturbed."""
     import copy
@@ -407,6 +440,41 @@ def test_hgb_online_boundary_jitter_fits_on_the_jittered_copies(trials, tmp_path
     assert [s["prob"] for s in plain["segments"]] != [s["prob"] for s in jittered["segments"]]
     with pytest.raises(ConfigError, match="boundary_jitter is errors_hgb's online mode"):
         bad = compose_cfg(*over, "model.boundary_jitter=15", out=tmp_path / "c")
+        run_fold(bad, trials, "B", tmp_path / "c", "h")
+
+
+@pytest.mark.slow
+def test_hgb_online_trailing_window_fits_and_scores_the_trailing_rows(
+    trials, tmp_path: Path
+) -> None:
+    """model.trailing_window: the fold's classifier is the one fit on the trailing rows of the
+    jittered copies, its traces hgb_trailing_traces', the stream's meta names the window; the
+    segment mode refuses it; null (the default) leaves the config key as it was."""
+    from hydra.utils import instantiate
+
+    from surgact.experiment.config_key import config_key
+    from surgact.experiment.tasks.errors import hgb_trailing_traces
+
+    over = ["task=errors", "model=errors_hgb", "features=k14", "latency_windows=0"]
+    on = [*over, "model.online_window=30", "model.boundary_jitter=15"]
+    cfg = compose_cfg(*on, "model.trailing_window=45", out=tmp_path / "a")
+    out = run_fold(cfg, trials, "B", tmp_path / "a", "h")
+    clf = load_hgb_file(tmp_path / "a")
+    dm = ErrorDataModule(trials, ["k14"], list(range(1, 12)), "B")
+    dm.setup()
+    x, y, w = jittered_inputs(dm, 15, 3, seed=int(cfg.seed), trailing=45)
+    expected = instantiate(cfg.model.classifier).fit(x, y, sample_weight=w)
+    np.testing.assert_allclose(clf.predict_proba(x), expected.predict_proba(x))
+    traces = hgb_trailing_traces(cfg, expected, dm, "test", 30, 45)
+    for seg, trace in zip(out["segments"], traces, strict=True):
+        np.testing.assert_allclose(seg["trace"], trace, atol=1e-5)
+    meta = json.loads((tmp_path / "a" / "errors_hgb.json").read_text())
+    assert meta["trailing_window"] == 45 and meta["online_window"] == 30
+    plain = compose_cfg(*on, out=tmp_path / "b")
+    assert config_key(plain) == config_key(compose_cfg(*on, "model.trailing_window=null"))
+    assert config_key(plain) != config_key(cfg)
+    with pytest.raises(ConfigError, match="trailing_window is errors_hgb's online mode"):
+        bad = compose_cfg(*over, "model.trailing_window=45", out=tmp_path / "c")
         run_fold(bad, trials, "B", tmp_path / "c", "h")
 
 

@@ -343,3 +343,101 @@ def test_running_summary_is_frames_summary_bit_for_bit(width: int) -> None:
         expected.append(summary_inputs(frames_summary(x[start : i + 1])[None], [head], 2)[0])
     assert len(rows) == len(expected) > 200
     np.testing.assert_array_equal(np.stack(rows), np.stack(expected))
+
+
+TRAILING = 45  # model.trailing_window: longer than a window, so pushes overlap
+
+
+@pytest.fixture(scope="module")
+def trailing_fold(fold):  # noqa: ANN001, ANN201
+    """The fold's classifier refit with model.trailing_window (rows of jittered copies)."""
+    from surgact.experiment.tasks.errors import jittered_inputs
+
+    dm, _, meta = fold
+    x, y, w = jittered_inputs(dm, 15, 3, seed=0, trailing=TRAILING)
+    clf = HistGradientBoostingClassifier(max_iter=30, min_samples_leaf=3, early_stopping=False)
+    clf.fit(x, y, sample_weight=w)
+    return dm, clf, {**meta, "trailing_window": TRAILING}
+
+
+def trailing_reference(stage: HGBErrorStage, raw: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """model.trailing_window frame by frame: at each window push inside a gesture with a head,
+    frames_summary of the last ``trailing`` frames (any gesture), its duration column the
+    frames since the gesture began, the one-hot, predict_proba; held; 0 from a new gesture."""
+    from surgact.data.error_segments import frames_summary
+
+    x = np.zeros(raw.shape, np.float32)
+    np.subtract(raw, stage.mean, out=x)
+    np.divide(x, stage.scale, out=x)
+    out, current, run, p = np.zeros(len(ids)), -1, 0, 0.0
+    for i, gid in enumerate(ids.tolist()):
+        if gid != current:
+            current, run, p = gid, 0, 0.0
+        run += 1
+        head = int(stage.heads[gid]) if gid >= 0 else -1
+        if head >= 0 and (i + 1) % stage.window == 0:
+            summary = frames_summary(x[max(i + 1 - stage.trailing, 0) : i + 1])
+            summary[-1] = np.float32(run / 30.0)
+            row = np.concatenate([summary, np.eye(stage.n_heads, dtype=np.float32)[head]])
+            p = float(stage.classifier.predict_proba(row[None])[0, 1])
+        out[i] = p
+    return out
+
+
+@pytest.mark.parametrize("step", [1, 6, WINDOW, 37])
+def test_trailing_stage_gives_the_offline_traces(trailing_fold, step: int) -> None:  # noqa: ANN001
+    """model.trailing_window: the stage fed window by window, block by block, frame by frame or
+    in odd steps gives the fold runner's traces (hgb_trailing_traces) on the test segments,
+    and the frame-by-frame reference on gesture runs short and long, headless and unlabeled."""
+    from surgact.experiment.tasks.errors import hgb_trailing_traces
+
+    dm, clf, meta = trailing_fold
+    cfg = compose_cfg("task=errors", "model=errors_hgb", "features=k14")
+    offline = hgb_trailing_traces(cfg, clf, dm, "test", WINDOW, TRAILING)
+    stage = HGBErrorStage(clf, meta, ["k14"], step)
+    rng = np.random.default_rng(step)
+    i = 0
+    for trial in dm.splits["test"]:
+        raw, ids = frame_features(trial, ["k14"]), _transcript(trial)
+        streamed = _stepped(stage, raw, ids, step)
+        np.testing.assert_allclose(streamed, stage.recording(raw, ids))
+        for s in trial.error_labels:
+            if s.gesture in dm.gestures:
+                np.testing.assert_allclose(streamed[s.start - 1 : s.end], offline[i], atol=1e-6)
+                i += 1
+        runs = _gesture_runs(trial, dm.gestures, rng)
+        expected = trailing_reference(stage, raw, runs)
+        np.testing.assert_allclose(_stepped(stage, raw, runs, step), expected, atol=1e-12)
+    assert i == len(offline) and max(np.ptp(t) for t in offline) > 0
+
+
+def test_trailing_stage_reads_frames_before_the_gesture(fold, trailing_fold) -> None:  # noqa: ANN001
+    """With model.trailing_window the first push of a gesture reads frames of the gesture
+    before (within the window); without it, only the gesture's own frames; labels given block
+    by block after their frames (set_frames, labeled) give the same values."""
+    dm, clf, meta = trailing_fold
+    trial = dm.splits["test"][0]
+    raw = frame_features(trial, ["k14"])
+    ids = np.full(len(raw), int(dm.gestures[0]))
+    start = 2 * WINDOW - 10  # a gesture starting 10 frames before the push at 2 * WINDOW - 1
+    ids[start:] = int(dm.gestures[1])
+    changed = raw.copy()
+    changed[start - 20 : start] = changed[start - 20 : start] * 3.0 + 1.0
+    push = 2 * WINDOW - 1
+    trailing = HGBErrorStage(clf, meta, ["k14"], 6)
+    a, b = (_stepped(trailing, r, ids, 6) for r in (raw, changed))
+    assert a[push] != b[push]  # the frames before the gesture's start moved its first push
+    np.testing.assert_array_equal(a[start:push], 0.0)  # 0 from the gesture's start to it
+    _, plain_clf, plain_meta = fold
+    plain = HGBErrorStage(plain_clf, plain_meta, ["k14"], 6)
+    c, d = (_stepped(plain, r, ids, 6) for r in (raw, changed))
+    assert c[push] == d[push]
+    n = len(raw) // 6 * 6
+    blocks = HGBErrorStage(clf, meta, ["k14"], 6)
+    out = []
+    for i in range(0, n, 6):
+        blocks.set_frames(raw[i : i + 6])
+        out.append(blocks.labeled(int(ids[i])).copy())
+    np.testing.assert_array_equal(
+        np.concatenate(out), trailing_reference(blocks, raw[:n], np.repeat(ids[:n:6], 6))
+    )

@@ -118,6 +118,20 @@ def summary_inputs(summaries: np.ndarray, heads: np.ndarray, n_heads: int) -> np
     return np.concatenate([summaries, onehot], axis=1)
 
 
+def trailing_inputs(
+    windows: Sequence[np.ndarray], since: Sequence[int], heads: Sequence[int], n_heads: int
+) -> np.ndarray:
+    """errors_hgb online's inputs with ``model.trailing_window`` ``[N, 6D + 1 + n_heads]`` (the
+    layout of :func:`summary_inputs`): per row the :func:`frames_summary` of the last frames up
+    to the push (``windows[i]`` ``[k, D]``, the trailing window, whatever gesture they were
+    recognized as), its duration column replaced by the frames since the current gesture began
+    (``since[i]``, in s), then the one-hot of the gesture's head. The fold runner's training
+    rows and traces and the stream's stage all build their rows here."""
+    rows = np.stack([frames_summary(w) for w in windows])
+    rows[:, -1] = np.asarray(since, np.float64) / FPS
+    return summary_inputs(rows, np.asarray(heads), n_heads)
+
+
 def summary_features(segment: Segment) -> np.ndarray:
     """:func:`frames_summary` of a whole segment (its duration: the label's frames)."""
     return frames_summary(segment.frames)

@@ -41,6 +41,8 @@ NOT_IN_CONFIG_KEY = (
 # Settings added after runs were recorded, with the value that means what their absence meant:
 # at that value they are left out of the key (the key of the runs from before them).
 ABSENT_DEFAULTS = {
+    # errors_hgb online's trailing window (conf/model/errors_hgb.yaml)
+    "model.trailing_window": None,
     # errors_hgb's segment-mode average with a logistic regression (conf/model/errors_hgb.yaml)
     "model.linear_weight": 0.0,
     "model.linear_stats": ["quantiles", "thirds"],

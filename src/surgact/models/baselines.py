@@ -59,15 +59,17 @@ class ErrorsHGBSchema:
     """The settings of ``model=errors_hgb`` surgact reads (the classifier's own are sklearn's):
     where the segment mode's decision threshold is chosen (``threshold_on``, one of
     :data:`ERRORS_HGB_THRESHOLDS`); online, the window pushes every ``online_window`` frames,
-    the alarm's false-alarm share, and the training segments' boundary jitter (frames) and its
-    copies; the segment mode's average with a logistic regression (its weight, 0: off, and the
-    extra statistics it reads, :data:`ERRORS_HGB_EXTRA_STATS`)."""
+    the alarm's false-alarm share, the training segments' boundary jitter (frames) and its
+    copies, and the trailing window the classifier reads (frames); the segment mode's average
+    with a logistic regression (its weight, 0: off, and the extra statistics it reads,
+    :data:`ERRORS_HGB_EXTRA_STATS`)."""
 
     threshold_on: str = setting(choices=ERRORS_HGB_THRESHOLDS)
     online_window: int | None = setting(ge=1, le=MAX_WINDOW)
     max_false_alarms: float = setting(ge=0.0, le=1.0)
     boundary_jitter: int | None = setting(ge=0, le=MAX_WINDOW)
     jitter_copies: int = setting(ge=1, le=MAX_COUNT)
+    trailing_window: int | None = setting(ge=1, le=MAX_WINDOW)
     linear_weight: float = setting(ge=0.0, le=1.0)
     linear_stats: list[str] = setting(unique=True)
 

@@ -22,7 +22,10 @@ fitted scikit-learn classifier (no graph: it runs in numpy / scikit-learn, outsi
 window of ``online_window`` frames, the summary (:func:`~surgact.data.error_segments.
 frames_summary`) of the current recognized gesture's frames so far (a run of one gesture id;
 a new id restarts it) through the classifier; the value held until the next push, 0 from a
-gesture's first frame to its first push and on frames of a gesture without a head.
+gesture's first frame to its first push and on frames of a gesture without a head. A fold run
+with ``model.trailing_window`` reads the summary of the last frames fed instead, whatever
+gesture they were recognized as (:func:`~surgact.data.error_segments.trailing_inputs`, the
+fold runner's builder), beside the frames since the recognized gesture began.
 :func:`error_stage_model` finds either kind in an errors run's fold.
 """
 
@@ -206,6 +209,8 @@ class HGBErrorStage:
         self.classifier, self.meta = classifier, dict(meta)
         self.threads = int(threads) if threads else None
         self.window = int(meta["online_window"])
+        # model.trailing_window: the last this many frames fed (any gesture) at each push
+        self.trailing = int(meta.get("trailing_window") or 0)
         self.frames = int(frames)  # frames per call of the stream (a window, or a block)
         # float32, as StandardScaler.transform casts them for float32 frames (the offline
         # traces' normalization; float64 ones round differently and flip a split now and then)
@@ -229,6 +234,7 @@ class HGBErrorStage:
         self._step_raw = np.zeros((self.frames, d), np.float32)
         self._step_x = np.zeros((self.frames, d), np.float32)  # set_frames' frames, normalized
         self._ahead_out = np.zeros(self.frames, np.float64)  # a step run ahead: its values
+        self._trail = np.zeros((self.trailing, d), np.float32)  # the last frames, oldest first
         self._controller: Any = None
         with self._limits():
             self.forest, self.forest_note = cached_forest(classifier)
@@ -260,6 +266,7 @@ class HGBErrorStage:
         """A new recording: no frame seen, no gesture running."""
         self._seen = 0  # stream frames seen
         self._id, self._n, self._p = -1, 0, 0.0  # current gesture, its frames kept, its value
+        self._trailed = 0  # frames in the trailing window (model.trailing_window)
         self._ahead: tuple | None = None  # a step run before its label came (set_frames)
 
     def gesture_probability(self, head: int) -> float:
@@ -317,12 +324,59 @@ class HGBErrorStage:
         np.minimum(stats[2], np.minimum.reduce(x, axis=0), out=stats[2])
         np.maximum(stats[3], np.maximum.reduce(x, axis=0), out=stats[3])
 
+    def _add_trailing(self, x: np.ndarray) -> None:
+        """Frames ``x [k, D]`` into the trailing window (the last ``trailing`` frames fed)."""
+        k, w = len(x), self.trailing
+        if k >= w:
+            self._trail[:] = x[k - w :]
+        else:
+            self._trail[: w - k] = self._trail[k:].copy()
+            self._trail[w - k :] = x
+        self._trailed = min(self._trailed + k, w)
+
+    def trailing_probability(self, head: int) -> float:
+        """P(erroneous) at a push with ``model.trailing_window``: :func:`~surgact.data.
+        error_segments.trailing_inputs` of the trailing window and the current gesture's frames
+        so far through the classifier."""
+        from surgact.data.error_segments import trailing_inputs
+
+        window = self._trail[self.trailing - self._trailed :]
+        row = trailing_inputs([window], [self._n], [head], self.n_heads)[0]
+        if self.forest is not None:
+            p = self.forest.probability(row)
+            if p is not None:
+                return p
+        with self._limits():
+            return float(self.classifier.predict_proba(row[None])[0, 1])
+
+    def _run_trailing(self, x: np.ndarray, out: np.ndarray, head: int) -> None:
+        """:meth:`_run` with ``model.trailing_window``: every frame enters the trailing window
+        (a gesture without a head too); the current gesture's frames are counted, not kept."""
+        done, k = 0, len(x)
+        if head >= 0:
+            push = (-(self._seen + 1)) % self.window
+            while push < k:
+                self._add_trailing(x[done : push + 1])
+                self._n += push + 1 - done
+                out[done:push] = self._p
+                self._p = self.trailing_probability(head)
+                out[push] = self._p
+                done, push = push + 1, push + self.window
+        if done < k:
+            self._add_trailing(x[done:])
+            self._n += k - done if head >= 0 else 0
+            out[done:] = self._p
+        self._seen += k
+
     def _run(self, x: np.ndarray, out: np.ndarray, gid: int) -> None:
         """Frames ``x [k, D]`` of one gesture id ``gid`` (normalized), their probabilities into
         ``out [k]``: kept, the classifier called at each window push among them."""
         if gid != self._id:
             self._id, self._n, self._p = gid, 0, 0.0
         head = int(self.heads[gid]) if gid >= 0 else -1
+        if self.trailing:
+            self._run_trailing(x, out, head)
+            return
         k = len(x)
         if head < 0:  # no head: no frame kept, the value stays 0
             out.fill(self._p)
@@ -373,6 +427,7 @@ class HGBErrorStage:
         np.divide(x, self.scale, out=x)
         if (
             self._n
+            and not self.trailing
             and self.heads[self._id] >= 0
             and (-(self._seen + 1)) % self.window < self.frames
         ):

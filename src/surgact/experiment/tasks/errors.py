@@ -39,6 +39,7 @@ from surgact.data.error_segments import (
     extra_summary,
     frames_summary,
     summary_inputs,
+    trailing_inputs,
 )
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
@@ -191,7 +192,7 @@ MIN_JITTERED_FRAMES = 5
 
 
 def jittered_inputs(
-    dm: ErrorDataModule, jitter: int, copies: int, seed: int
+    dm: ErrorDataModule, jitter: int, copies: int, seed: int, trailing: int | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """errors_hgb's training inputs with perturbed boundaries (``model.boundary_jitter``):
     ``copies`` copies of every training segment, each with its first and its last frame moved
@@ -199,10 +200,13 @@ def jittered_inputs(
     beside or stop short, as a recognized gesture's do; kept in the trial, at least
     :data:`MIN_JITTERED_FRAMES` frames), the label its own; inputs ``[N, ...]`` as
     :func:`summary_inputs`, labels ``[N]`` and weights ``[N]`` (1 / copies: each segment weighs
-    one). Training trials only; the same ``seed``, the same copies."""
+    one). Training trials only; the same ``seed``, the same copies. ``trailing``
+    (``model.trailing_window``): each copy's row is :func:`trailing_inputs` at its last frame
+    (the ``trailing`` frames up to it, reaching into the gesture before where the copy is
+    shorter, and the copy's length as the frames since the gesture began)."""
     rng = np.random.default_rng(seed)
     index = {g: i for i, g in enumerate(dm.gestures)}
-    rows, heads, labels = [], [], []
+    rows, since, heads, labels = [], [], [], []
     for trial in dm.splits["train"]:
         feats = dm.scaled(trial)
         for s in trial.error_labels or []:
@@ -213,22 +217,30 @@ def jittered_inputs(
                 a, b = (int(v) for v in rng.integers(-jitter, jitter + 1, 2))
                 a = min(max(first + a, 0), max(stop - MIN_JITTERED_FRAMES, 0))
                 b = max(min(stop + b, len(feats)), min(a + MIN_JITTERED_FRAMES, len(feats)))
-                rows.append(frames_summary(feats[a:b]))
+                rows.append(feats[max(b - trailing, 0) : b] if trailing else feats[a:b])
+                since.append(b - a)
                 heads.append(index[s.gesture])
                 labels.append(int(s.erroneous))
-    x = summary_inputs(np.stack(rows), np.array(heads), len(dm.gestures))
+    if trailing:
+        x = trailing_inputs(rows, since, heads, len(dm.gestures))
+    else:
+        x = summary_inputs(np.stack([frames_summary(r) for r in rows]), heads, len(dm.gestures))
     return x, np.array(labels, np.int64), np.full(len(labels), 1.0 / copies)
 
 
 def _fit_hgb(
-    cfg: DictConfig, classifier: DictConfig, dm: ErrorDataModule, jitter: int | None = None
+    cfg: DictConfig,
+    classifier: DictConfig,
+    dm: ErrorDataModule,
+    jitter: int | None = None,
+    trailing: int | None = None,
 ) -> Any:
     """The classifier fit on the training segments (``jitter``: on their copies with perturbed
-    boundaries, :func:`jittered_inputs`)."""
+    boundaries, :func:`jittered_inputs`; ``trailing``: on their trailing-window rows)."""
     with threadpool_limits(limits=cfg.get("threads") or None):
-        if jitter:
-            copies = int(cfg.model.get("jitter_copies") or 1)
-            x, y, w = jittered_inputs(dm, int(jitter), copies, int(cfg.seed))
+        if jitter or trailing:
+            copies = int(cfg.model.get("jitter_copies") or 1) if jitter else 1
+            x, y, w = jittered_inputs(dm, int(jitter or 0), copies, int(cfg.seed), trailing)
             return instantiate(classifier).fit(x, y, sample_weight=w)
         return instantiate(classifier).fit(_hgb_inputs(dm, "train"), _labels(dm.segments["train"]))
 
@@ -337,6 +349,43 @@ def hgb_push_traces(
     return traces
 
 
+def hgb_trailing_traces(
+    cfg: DictConfig, clf: Any, dm: ErrorDataModule, split: str, window: int, trailing: int
+) -> list[np.ndarray]:
+    """:func:`hgb_push_traces` with ``model.trailing_window``: at each window push inside a
+    labelled segment the classifier reads :func:`trailing_inputs` of the ``trailing`` trial
+    frames up to the push (across the segment's start) and the frames since the segment began;
+    the value held until the next push, 0 before the first. The split's segments in order."""
+    traces = []
+    index = {g: i for i, g in enumerate(dm.gestures)}
+    with threadpool_limits(limits=cfg.get("threads") or None):
+        for trial in dm.splits[split]:
+            feats = dm.scaled(trial)
+            for s in trial.error_labels or []:
+                if s.gesture not in index:
+                    continue
+                first = s.start - 1
+                trace = np.zeros(s.end - first, np.float64)
+                ends = [f for f in range(first, s.end) if (f + 1) % window == 0]
+                if ends:
+                    x = trailing_inputs(
+                        [feats[max(f + 1 - trailing, 0) : f + 1] for f in ends],
+                        [f - first + 1 for f in ends],
+                        [index[s.gesture]] * len(ends),
+                        len(dm.gestures),
+                    )
+                    for f, p in zip(ends, clf.predict_proba(x)[:, 1], strict=True):
+                        trace[f - first :] = p
+                traces.append(trace)
+    return traces
+
+
+def trailing_of(cfg: DictConfig) -> int | None:
+    """errors_hgb online's ``model.trailing_window`` (None: the gesture so far alone)."""
+    trailing = cfg.model.get("trailing_window")
+    return int(trailing) if trailing else None
+
+
 def window_of(cfg: DictConfig) -> int | None:
     """errors_hgb's ``model.online_window`` (None: each segment judged whole)."""
     window = cfg.model.get("online_window")
@@ -350,6 +399,11 @@ def _run_baseline(cfg: DictConfig, dm: ErrorDataModule) -> tuple[dict[str, Any],
         raise ConfigError(
             "model.boundary_jitter is errors_hgb's online mode's (model.online_window); "
             "the segment mode judges the transcript's segments"
+        )
+    if name == HGB_ERRORS_MODEL and cfg.model.get("trailing_window") and not window_of(cfg):
+        raise ConfigError(
+            "model.trailing_window is errors_hgb's online mode's (model.online_window); "
+            "the segment mode judges the transcript's segments whole"
         )
     if name == HGB_ERRORS_MODEL and cfg.model.get("linear_weight") and window_of(cfg):
         raise ConfigError(
@@ -403,12 +457,19 @@ def _run_hgb_online(
 ) -> tuple[dict[str, Any], Any]:
     """errors_hgb online (``model.online_window``): the classifier applied causally to the
     gesture so far at the window pushes (:func:`hgb_push_traces`); a segment's probability is
-    the one it holds at its last frame; alarms as the online model's. The latency probe: one
-    push (one summary through the classifier)."""
+    the one it holds at its last frame; alarms as the online model's. ``model.trailing_window``:
+    the classifier reads the trailing window instead (:func:`hgb_trailing_traces`). The latency
+    probe: one push (one summary through the classifier)."""
     share = float(cfg.model.max_false_alarms)
-    clf = _fit_hgb(cfg, cfg.model.classifier, dm, cfg.model.get("boundary_jitter"))
+    trailing = trailing_of(cfg)
+    clf = _fit_hgb(cfg, cfg.model.classifier, dm, cfg.model.get("boundary_jitter"), trailing)
     choose = choose_split(dm)
-    chosen, test = (hgb_push_traces(cfg, clf, dm, k, window) for k in (choose, "test"))
+    if trailing:
+        chosen, test = (
+            hgb_trailing_traces(cfg, clf, dm, k, window, trailing) for k in (choose, "test")
+        )
+    else:
+        chosen, test = (hgb_push_traces(cfg, clf, dm, k, window) for k in (choose, "test"))
     example = _hgb_inputs(dm, "test")[:1]
     out = {**_alarms(chosen, test, dm, choose, share), "classifier": clf}
     return out, lambda: clf.predict_proba(example)
@@ -550,6 +611,8 @@ def run_fold(
     }
     if "classifier" in out:  # errors_hgb online: the stream's error stage
         meta = {**_meta(cfg, dm, data_hash), "model": name, "online_window": window_of(cfg)}
+        if trailing_of(cfg):
+            meta["trailing_window"] = trailing_of(cfg)
         save_hgb(fold_dir, out["classifier"], meta)
     if "alarm_threshold" in out:
         result["max_false_alarms"] = float(OmegaConf.select(cfg, "model.max_false_alarms"))
