@@ -100,13 +100,16 @@ def test_a_finished_run_resumes_with_another_logger(tmp_path: Path) -> None:
 def test_a_setting_added_later_at_its_default_keeps_the_key_of_runs_from_before_it(
     tmp_path: Path,
 ) -> None:
-    """errors_hgb's model.linear_* (the segment mode's regression): at their defaults, the key
-    of a config that lacks them (a run recorded before they existed); set, another key."""
+    """errors_hgb's model.linear_* (the segment mode's regression) and model.trailing_window
+    (the online mode's): at their defaults, the key of a config that lacks them (a run
+    recorded before they existed); set, another key."""
     cfg = make_cfg(tmp_path, "task=errors", "model=errors_hgb")
     before = OmegaConf.create(OmegaConf.to_container(cfg))
-    for name in ("linear_weight", "linear_stats", "linear"):
+    for name in ("linear_weight", "linear_stats", "linear", "trailing_window"):
         assert name in cfg.model
         del before.model[name]
     assert config_key(cfg) == config_key(before)
     averaged = make_cfg(tmp_path, "task=errors", "model=errors_hgb", "model.linear_weight=0.3")
     assert config_key(averaged) != config_key(cfg)
+    trailing = make_cfg(tmp_path, "task=errors", "model=errors_hgb", "model.trailing_window=30")
+    assert config_key(trailing) != config_key(cfg)

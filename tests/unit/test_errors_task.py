@@ -449,7 +449,7 @@ def test_hgb_online_trailing_window_fits_and_scores_the_trailing_rows(
 ) -> None:
     """model.trailing_window: the fold's classifier is the one fit on the trailing rows of the
     jittered copies, its traces hgb_trailing_traces', the stream's meta names the window; the
-    segment mode refuses it; null (the default) leaves the config key as it was."""
+    segment mode refuses it; set, it is in the config key."""
     from hydra.utils import instantiate
 
     from surgact.experiment.config_key import config_key
@@ -470,9 +470,7 @@ def test_hgb_online_trailing_window_fits_and_scores_the_trailing_rows(
         np.testing.assert_allclose(seg["trace"], trace, atol=1e-5)
     meta = json.loads((tmp_path / "a" / "errors_hgb.json").read_text())
     assert meta["trailing_window"] == 45 and meta["online_window"] == 30
-    plain = compose_cfg(*on, out=tmp_path / "b")
-    assert config_key(plain) == config_key(compose_cfg(*on, "model.trailing_window=null"))
-    assert config_key(plain) != config_key(cfg)
+    assert config_key(compose_cfg(*on, out=tmp_path / "b")) != config_key(cfg)
     with pytest.raises(ConfigError, match="trailing_window is errors_hgb's online mode"):
         bad = compose_cfg(*over, "model.trailing_window=45", out=tmp_path / "c")
         run_fold(bad, trials, "B", tmp_path / "c", "h")
