@@ -41,7 +41,10 @@ NOT_IN_CONFIG_KEY = (
 )
 # Settings added after runs were recorded, with the value that means what their absence meant:
 # at that value they are left out of the key (the key of the runs from before them).
-ABSENT_DEFAULTS: dict[str, Any] = {}
+ABSENT_DEFAULTS: dict[str, Any] = {
+    # errors_hgb online's trailing window (conf/model/errors_hgb.yaml)
+    "model.trailing_window": None,
+}
 # Settings that are unused, and leave the key, where another is off: errors_hgb's segment-mode
 # average with a logistic regression (conf/model/errors_hgb.yaml) at model.linear_weight 0 or
 # absent (the runs from before it); a weight set, they are all in the key.
