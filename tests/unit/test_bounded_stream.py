@@ -17,7 +17,6 @@ from surgact.runtime.bounded_stream import (
     BlockRunner,
     BoundedFutureStep,
     StepFromTaps,
-    TapSums,
     stream_trial,
 )
 
@@ -181,31 +180,43 @@ def test_the_ring_work_done_ahead_gives_the_same_labels(backend):
 @pytest.mark.parametrize("backend", ["eager", "onnx"])
 def test_the_runner_graphs_are_the_step(backend):
     """The runner's graphs, the tap sums then the rest of the step (unmasked while the trial
-    runs, masked in the end flush), give the step's outputs: eager bit for bit."""
-    from surgact.runtime.backends import bind
-
+    runs, masked in the end flush), one tensor a row in and out, bound to rows of the runner's
+    buffers, give the step's outputs: eager bit for bit."""
     step = BoundedFutureStep(make_ensemble(30, 6))
-    ring = BlockRing(step, 5)
+    runner = BlockRunner(step, backend, 5)
+    ring = runner.ring
     rng = np.random.default_rng(3)
     ring.ring[...] = rng.standard_normal(ring.ring.shape)
     ring.x[...] = rng.standard_normal(ring.x.shape)
-    sums = np.zeros(tuple(step.tap_bias.shape), np.float32)
-    tap_sums = bind(TapSums(step), backend, (ring.past,))
-    runs = {
-        masked: bind(
-            StepFromTaps(step, masked), backend, (ring.x, sums, *ring.feeds[2 : 4 if masked else 3])
-        )
-        for masked in (False, True)
-    }
     for n, end in ((40, NOT_ENDED), (41, 38)):
-        ring.gather(n, end)
-        np.copyto(sums, tap_sums()[0])
+        runner.end = end
+        runner.prepare(n)  # the taps gathered and summed into the runner's buffer
         with torch.no_grad():
             want = step(*(torch.from_numpy(a.copy()) for a in ring.feeds))
-        for got, ref in zip(runs[n >= end](), want, strict=True):
-            tolerance = 0 if backend == "eager" else 1e-5
-            np.testing.assert_allclose(got, ref.numpy(), rtol=0, atol=tolerance)
+        got = (runner._run if n < end else runner._flush)()
+        assert got[2].base is runner.inputs  # the rows of the ring's next write, in place
+        tolerance = 0 if backend == "eager" else 1e-5
+        for out, ref in zip((*got[:2], runner.inputs), want, strict=True):
+            np.testing.assert_allclose(out, ref.numpy(), rtol=0, atol=tolerance)
+        runner._gathered = None
     assert not ring.keep.all()  # the flush step above masked a newest input
+
+
+def test_a_row_graph_has_no_split_nor_concat():
+    """The step the runner binds reads each layer's tap sums and writes each layer's input as
+    a tensor of its own: no ``Split`` / ``Concat`` of 40 rows in the exported graph."""
+    import onnx
+
+    step = BoundedFutureStep(make_ensemble(30, 6))
+    runner = BlockRunner(step, "eager", 5)
+    rows = [runner.x, *(runner.tap_sums[i] for i in range(len(step.layers)))]
+    rows += [r[None] for r in runner.ring.feeds[2]]
+    graph = StepFromTaps(step, masked=False)
+    model = onnx.load_from_string(to_onnx(graph, rows, dynamic_batch=False))
+    ops = {node.op_type for node in model.graph.node}
+    assert not ops & {"Split", "Concat", "Gather"}, ops
+    assert len(model.graph.input) == 1 + len(step.layers) + len(step.with_future)
+    assert len(model.graph.output) == 2 + len(step.layers)
 
 
 def _error_pipeline(future: int, frame_step: int, backend: str = "eager"):  # noqa: ANN202

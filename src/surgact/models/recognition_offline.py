@@ -101,7 +101,8 @@ class CategoricalInputs(nn.Module):
     """Numeric columns pass through; columns of category codes become one-hot blocks.
 
     ``categorical`` lists ``(column, codes)`` pairs (e.g. the COMPASS states, which the data
-    module leaves unscaled). ``[B, T, F] -> [B, T, F']``, as gathers and comparisons only.
+    module leaves unscaled). ``[..., F] -> [..., F']`` (``[B, T, F]``; the stream's one row
+    ``[1, F]``), as gathers and comparisons only.
     """
 
     def __init__(self, in_dim: int, categorical: Sequence[Sequence] = ()) -> None:
@@ -126,8 +127,8 @@ class CategoricalInputs(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if len(self.cat_codes) == 0:
             return x
-        onehot = (x.index_select(2, self.cat_columns) == self.cat_codes).to(x.dtype)
-        return torch.cat([x.index_select(2, self.numeric), onehot], dim=2)
+        onehot = (x.index_select(-1, self.cat_columns) == self.cat_codes).to(x.dtype)
+        return torch.cat([x.index_select(-1, self.numeric), onehot], dim=-1)
 
 
 def output_blocks(n_classes: int | Sequence[int]) -> list[int]:

@@ -213,14 +213,26 @@ class OnnxRunner:
         self.inputs = [i.name for i in self.session.get_inputs()]
 
     def bound(
-        self, names: Sequence[str], buffers: Sequence[np.ndarray]
+        self,
+        names: Sequence[str],
+        buffers: Sequence[np.ndarray],
+        outputs: Sequence[np.ndarray] | None = None,
     ) -> Callable[[], tuple[np.ndarray, ...]]:
         """A zero-argument runner over preallocated buffers (I/O binding by pointer: no copy,
         no allocation per call). The caller fills ``buffers`` in place; the returned output
-        arrays are reused by the next call. Runs with denormals flushed (:func:`flush_denormals`).
+        arrays (``outputs``, C-contiguous, one per graph output, or the runner's own) are
+        reused by the next call. Runs with denormals flushed (:func:`flush_denormals`).
         """
         first = self(*buffers, names=names)
-        outputs = tuple(np.empty_like(o) for o in first)
+        if outputs is None:
+            outputs = tuple(np.empty_like(o) for o in first)
+        outputs = tuple(outputs)
+        for meta, out, want in zip(self.session.get_outputs(), outputs, first, strict=True):
+            if out.shape != want.shape or out.dtype != want.dtype or not out.flags.c_contiguous:
+                raise ValueError(
+                    f"output {meta.name}: a C-contiguous {want.dtype} {list(want.shape)} "
+                    f"buffer is needed, not {out.dtype} {list(out.shape)}"
+                )
         binding = self.session.io_binding()
         for name, buf in zip(names, buffers, strict=True):
             if name in self.inputs:
@@ -291,32 +303,43 @@ def check_device(device: str | torch.device | None, backend: str) -> torch.devic
 
 
 def bind(
-    graph: nn.Module, backend: str, buffers: Sequence[np.ndarray], device: str | None = None
+    graph: nn.Module,
+    backend: str,
+    buffers: Sequence[np.ndarray],
+    device: str | None = None,
+    outputs: Sequence[np.ndarray] | None = None,
 ) -> Callable[[], tuple[np.ndarray, ...]]:
     """A zero-argument runner of ``graph`` reading its inputs from ``buffers``, which the caller
     fills in place (the streaming path: no tensor or dict built per call). Every backend runs
     with denormals flushed (:func:`flush_denormals`). ``device=None``: on the CPU, reading the
     buffers in place; a named ``device`` (eager only, e.g. ``cuda``; ``cpu`` runs the same path):
-    the graph is moved there, the buffers are copied in and the outputs back on every call."""
+    the graph is moved there, the buffers are copied in and the outputs back on every call.
+    ``outputs``: arrays, one per graph output, that every call writes its outputs into and
+    returns (ONNX: bound by pointer; the torch backends copy into them), e.g. rows of one
+    buffer; by default the outputs come back as new arrays (ONNX: the runner's own, reused)."""
     if backend not in BACKENDS:
         raise ConfigError(f"backend={backend!r}: choose one of {BACKENDS}")
     target = check_device(device, backend)
     if backend == "onnx":  # fixed buffers: shapes can be static
         model = to_onnx(graph, buffers, dynamic_batch=False)
-        return OnnxRunner(model).bound(graph.input_names, buffers)
+        return OnnxRunner(model).bound(graph.input_names, buffers, outputs)
     host = tuple(torch.from_numpy(b) for b in buffers)
     if device is not None:
         graph = graph.to(target)
     module = _torch_module(graph, backend, buffers, dynamic_batch=False)  # fixed buffers
     tensors = host if device is None else tuple(h.to(target, copy=True) for h in host)
+    filled = None if outputs is None else tuple(outputs)
+    views = None if filled is None else [torch.from_numpy(o) for o in filled]
 
     def run() -> tuple[np.ndarray, ...]:
         with torch.inference_mode(), flush_denormals():
             if tensors is not host:
-                for on_device, filled in zip(tensors, host, strict=True):
-                    on_device.copy_(filled)
+                for on_device, given in zip(tensors, host, strict=True):
+                    on_device.copy_(given)
             out = module(*tensors)
-        return tuple(o.cpu().numpy() for o in out)
+            if views is not None:  # one call for every output (the copies in a loop: 2-3x)
+                torch._foreach_copy_(views, list(out))
+        return filled if filled is not None else tuple(o.cpu().numpy() for o in out)
 
     return run
 

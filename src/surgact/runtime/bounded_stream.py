@@ -149,25 +149,31 @@ class BoundedFutureStep(nn.Module):
         self.future_fold = [fold[i][None] if fold[i].any() else None for i in self.with_future]
 
     def forward(self, x: torch.Tensor, past: torch.Tensor, *rest: torch.Tensor):
-        return self.from_taps(x, self.tap_sums(past), *rest)
+        taps = self.tap_sums(past).reshape(len(self.layers), -1).split(1)  # [1, W] each
+        res = rest[0].split(1) if rest else ()
+        keep = rest[1].split(1) if len(rest) > 1 else None
+        log_probs, classes, inputs = self.from_taps(x, taps, res, keep)
+        return log_probs, classes, torch.cat(inputs)
 
     def tap_sums(self, past: torch.Tensor) -> torch.Tensor:
         """Every layer's past conv taps ``[L, 1, (k-1) M C]`` -> their contribution (bias
         included) ``[L, 1, M C]``: the part of a step that needs no frame of its block."""
         return torch.baddbmm(self.tap_bias, past, self.tap_weight)
 
-    def from_taps(self, x: torch.Tensor, tap_sums: torch.Tensor, *rest: torch.Tensor):
-        """The step from the block and :meth:`tap_sums`' output (``forward`` less it);
-        ``rest``: ``res, keep``, or ``res`` alone while the trial runs (``keep`` all 1: no
-        mask, the same outputs)."""
+    def from_taps(
+        self,
+        x: torch.Tensor,
+        taps: Sequence[torch.Tensor],
+        res: Sequence[torch.Tensor] = (),
+        keep: Sequence[torch.Tensor] | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+        """The step from the block and every layer's row of :meth:`tap_sums` (``[1, M C]``
+        each; ``forward`` less the tap sums): the log-probabilities, the classes and every
+        layer's input (``[1, M C]`` each, not concatenated). ``res``: the residual taps of
+        the layers with a future, one row each; ``keep``: their masks (``[1, 1]`` each), or
+        None while the trial runs (all 1: no mask, the same outputs)."""
         M, K = self.n_members, self.n_classes
-        res_taps: Sequence[torch.Tensor] = ()
-        keeps: Sequence[torch.Tensor] | None = None
-        if self.with_future:
-            res_taps = rest[0].split(1)
-            keeps = rest[1].split(1) if len(rest) > 1 else None
-        taps = tap_sums.reshape(len(self.layers), -1).split(1)  # [1, W] each
-        rows = self.inputs(x.mean(dim=1, keepdim=True))[0]  # [1, F']
+        rows = self.inputs(x.mean(dim=1))  # [1, F']
         new: list[torch.Tensor] = []
         logits = rows
         i = r = 0
@@ -185,10 +191,10 @@ class BoundedFutureStep(nn.Module):
                 if self.layers[i][2] > 0:  # residual from the ring, newest tap masked
                     folded = self.future_fold[r]
                     newest = h if folded is None else h + folded
-                    if keeps is not None:
-                        newest = newest * keeps[r]
+                    if keep is not None:
+                        newest = newest * keep[r]
                     z = torch.addmm(taps[i], newest, self.cur[i]).relu()
-                    h = torch.addmm(res_taps[r], z, self.mix[i])
+                    h = torch.addmm(res[r], z, self.mix[i])
                     r += 1
                 else:
                     z = torch.addmm(taps[i], h, self.cur[i]).relu()
@@ -196,7 +202,9 @@ class BoundedFutureStep(nn.Module):
                 i += 1
             w_out, b_out = self.stage_out[s]
             logits = torch.addmm(b_out, h, w_out)  # [1, M K]
-        if len(self.blocks) == 1:
+        if M == 1 and len(self.blocks) == 1:
+            log_probs = F.log_softmax(logits, dim=1)
+        elif len(self.blocks) == 1:
             log_probs = F.log_softmax(logits.reshape(M, K), dim=1)
         else:
             log_probs = torch.cat(
@@ -206,9 +214,9 @@ class BoundedFutureStep(nn.Module):
             log_probs = torch.logsumexp(log_probs, dim=0, keepdim=True) - float(np.log(M))
         block = log_probs.unsqueeze(1).expand(-1, self.frame_step, -1)
         if len(self.blocks) == 1:
-            return block, block.argmax(-1), torch.cat(new)
+            return block, block.argmax(-1), new
         classes = torch.stack([b.argmax(-1) for b in block.split(self.blocks, -1)], dim=-1)
-        return block, classes, torch.cat(new)
+        return block, classes, new
 
     def example_inputs(self, in_dim: int, seed: int = 0) -> list[np.ndarray]:
         """One call's inputs: a random block at the trial's start (``n`` = 0), the padding."""
@@ -322,18 +330,37 @@ class TapSums(nn.Module):
 
 
 class StepFromTaps(nn.Module):
-    """:meth:`BoundedFutureStep.from_taps` as a graph: the step's inputs with ``tap_sums`` in
-    place of ``past``, its outputs; ``masked=False``: without ``keep`` (while the trial runs,
-    where it is all 1: fewer nodes, the same outputs)."""
+    """:meth:`BoundedFutureStep.from_taps` as a graph over one row per tensor: ``x``, every
+    layer's tap sums (``tap_0`` ..), the residual taps of the layers with a future (``res_0``
+    ..) and, ``masked``, their masks (``keep_0`` ..); out the log-probabilities, the classes
+    and every layer's input (``inputs_0`` ..). ``masked=False``: without the masks (while the
+    trial runs, where they are all 1: fewer nodes, the same outputs).
+
+    Why one tensor a row: :class:`BlockRunner` binds each to its row of one buffer (the tap
+    sums ``[L, 1, M C]``, the gathered residual taps, the ring's next write ``[L, M C]``), so
+    the graph needs no ``Split`` of its inputs nor ``Concat`` of its outputs: at 40 layers
+    those two nodes of 40 tensors took about a quarter of ONNX Runtime's step
+    (docs/PERFORMANCE.md)."""
 
     def __init__(self, step: BoundedFutureStep, masked: bool = True) -> None:
         super().__init__()
         self.step = step
-        self.input_names = ("x", "tap_sums", *step.input_names[2 : 4 if masked else 3])
-        self.output_names = step.output_names
+        L, R = len(step.layers), len(step.with_future)
+        self.n_taps, self.n_res = L, R
+        self.masked = masked and R > 0
+        self.input_names = (
+            "x",
+            *(f"tap_{i}" for i in range(L)),
+            *(f"res_{r}" for r in range(R)),
+            *(f"keep_{r}" for r in range(R if self.masked else 0)),
+        )
+        self.output_names = ("log_probs", "classes", *(f"inputs_{i}" for i in range(L)))
 
-    def forward(self, x: torch.Tensor, tap_sums: torch.Tensor, *rest: torch.Tensor):
-        return self.step.from_taps(x, tap_sums, *rest)
+    def forward(self, x: torch.Tensor, *rows: torch.Tensor):
+        L, R = self.n_taps, self.n_res
+        keep = rows[L + R :] if self.masked else None
+        log_probs, classes, inputs = self.step.from_taps(x, rows[:L], rows[L : L + R], keep)
+        return log_probs, classes, *inputs
 
 
 class BlockRunner:
@@ -342,7 +369,9 @@ class BlockRunner:
     which returns the classes ``[frame_step]`` of the block ``delay`` blocks earlier (None while
     fewer than ``delay + 1`` blocks came in); :meth:`finish` ends the trial and returns the
     classes of the blocks still owed. The graphs read the :class:`BlockRing`'s buffers in place
-    (:func:`~surgact.runtime.backends.bind`: every backend, ONNX through I/O binding).
+    and write into the runner's (:func:`~surgact.runtime.backends.bind`: every backend, ONNX
+    through I/O binding): each row of a stacked buffer is its own graph input or output
+    (:class:`StepFromTaps`).
 
     The work of a step that needs none of the block's frames (writing the last step's inputs
     into the ring, gathering the next step's taps, and their contribution,
@@ -354,42 +383,56 @@ class BlockRunner:
 
     def __init__(self, step: BoundedFutureStep, backend: str, in_dim: int) -> None:
         self.step = step
-        self.ring = BlockRing(step, in_dim)
-        self.x = self.ring.x
-        feeds = self.ring.feeds
+        self.ring = ring = BlockRing(step, in_dim)
+        self.x = ring.x
+        L, R = len(step.layers), len(step.with_future)
         self.tap_sums = np.zeros(tuple(step.tap_bias.shape), np.float32)  # [L, 1, M C]
-        self._sum = bind(TapSums(step), backend, (self.ring.past,))
-        self._run = self._flush = bind(
-            StepFromTaps(step, masked=False), backend, (self.x, self.tap_sums, *feeds[2:3])
+        self._sum = bind(TapSums(step), backend, (ring.past,), outputs=(self.tap_sums,))
+        res = ring.gathered[len(ring.gathered) - R :]  # the residual taps, gathered last
+        rows = (
+            self.x,
+            *(self.tap_sums[i] for i in range(L)),
+            *(res[r : r + 1] for r in range(R)),
         )
-        if step.with_future:  # the end flush: the mask (``keep``) of the newest inputs
-            self._flush = bind(StepFromTaps(step), backend, (self.x, self.tap_sums, *feeds[2:]))
+        keep = tuple(ring.keep[r : r + 1] for r in range(R))
+        self.inputs = np.zeros((L, step.n_members * step.C), np.float32)  # the ring's next write
+        graph = StepFromTaps(step, masked=False)
+        with torch.inference_mode():  # the shapes of the block's outputs
+            log_probs, classes = graph(*(torch.from_numpy(a) for a in rows))[:2]
+        outputs = (
+            np.zeros(tuple(log_probs.shape), np.float32),
+            np.zeros(tuple(classes.shape), np.int64),
+            *(self.inputs[i : i + 1] for i in range(L)),
+        )
+        self._run = self._flush = bind(graph, backend, rows, outputs=outputs)
+        if R:  # the end flush: the mask (``keep``) of the newest inputs
+            self._flush = bind(StepFromTaps(step), backend, rows + keep, outputs=outputs)
         self.reset()
 
     def reset(self) -> None:
         self.ring.reset()
         self.blocks = 0
         self.end = NOT_ENDED
-        self._pending: tuple[int, int, np.ndarray] | None = None  # a step's unwritten inputs
+        self._pending: tuple[int, int] | None = None  # a step whose inputs are unwritten
         self._gathered: tuple[int, int] | None = None  # the (n, end) the taps are gathered for
 
     def prepare(self, n: int | None = None) -> None:
         """Write the last step's inputs into the ring and gather the taps of step ``n`` (by
         default the next block's); nothing when that is done."""
         if self._pending is not None:
-            self.ring.write(*self._pending)
+            self.ring.write(*self._pending, self.inputs)
             self._pending = None
         key = (self.blocks if n is None else n, self.end)
         if self._gathered != key:
             self.ring.gather(*key)
-            np.copyto(self.tap_sums, self._sum()[0])
+            self._sum()  # into self.tap_sums
             self._gathered = key
 
     def _step(self, n: int) -> np.ndarray:
         self.prepare(n)
         run = self._run if n < self.end else self._flush  # keep is all 1 before the end
-        _, classes, inputs = run()  # inputs: the runner's buffer, written before the next
-        self._pending, self._gathered = (n, self.end, inputs), None
+        classes = run()[1]  # the inputs go to self.inputs, written before the next step
+        self._pending, self._gathered = (n, self.end), None
         return classes[0]
 
     def __call__(self) -> np.ndarray | None:
