@@ -196,8 +196,12 @@ def test_the_runner_graphs_are_the_step(backend):
         got = (runner._run if n < end else runner._flush)()
         assert got[2].base is runner.inputs  # the rows of the ring's next write, in place
         tolerance = 0 if backend == "eager" else 1e-5
-        for out, ref in zip((*got[:2], runner.inputs), want, strict=True):
-            np.testing.assert_allclose(out, ref.numpy(), rtol=0, atol=tolerance)
+        log_probs, classes, inputs = (w.numpy() for w in want)
+        np.testing.assert_allclose(got[0], log_probs[:, 0], rtol=0, atol=tolerance)
+        np.testing.assert_allclose(runner.inputs, inputs, rtol=0, atol=tolerance)
+        np.testing.assert_array_equal(got[1], classes[:, 0])  # the model frame's
+        np.testing.assert_array_equal(runner._classes, classes[0])  # every frame's
+        assert (log_probs == log_probs[:, :1]).all()  # the step repeats the model frame's
         runner._gathered = None
     assert not ring.keep.all()  # the flush step above masked a newest input
 

@@ -153,7 +153,9 @@ class BoundedFutureStep(nn.Module):
         res = rest[0].split(1) if rest else ()
         keep = rest[1].split(1) if len(rest) > 1 else None
         log_probs, classes, inputs = self.from_taps(x, taps, res, keep)
-        return log_probs, classes, torch.cat(inputs)
+        frames = (-1, self.frame_step, *classes.shape[1:])  # the block's frames share them
+        block = log_probs.unsqueeze(1).expand(-1, self.frame_step, -1)
+        return block, classes.unsqueeze(1).expand(frames), torch.cat(inputs)
 
     def tap_sums(self, past: torch.Tensor) -> torch.Tensor:
         """Every layer's past conv taps ``[L, 1, (k-1) M C]`` -> their contribution (bias
@@ -168,10 +170,12 @@ class BoundedFutureStep(nn.Module):
         keep: Sequence[torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
         """The step from the block and every layer's row of :meth:`tap_sums` (``[1, M C]``
-        each; ``forward`` less the tap sums): the log-probabilities, the classes and every
-        layer's input (``[1, M C]`` each, not concatenated). ``res``: the residual taps of
-        the layers with a future, one row each; ``keep``: their masks (``[1, 1]`` each), or
-        None while the trial runs (all 1: no mask, the same outputs)."""
+        each; ``forward`` less the tap sums): the model frame's log-probabilities ``[1, C]``
+        and classes ``[1]`` (``[1, V]``: one per block), which every frame of the block
+        shares (``forward`` repeats them), and every layer's input (``[1, M C]`` each, not
+        concatenated). ``res``: the residual taps of the layers with a future, one row each;
+        ``keep``: their masks (``[1, 1]`` each), or None while the trial runs (all 1: no
+        mask, the same outputs)."""
         M, K = self.n_members, self.n_classes
         rows = self.inputs(x.mean(dim=1))  # [1, F']
         new: list[torch.Tensor] = []
@@ -212,11 +216,10 @@ class BoundedFutureStep(nn.Module):
             )
         if M > 1:
             log_probs = torch.logsumexp(log_probs, dim=0, keepdim=True) - float(np.log(M))
-        block = log_probs.unsqueeze(1).expand(-1, self.frame_step, -1)
         if len(self.blocks) == 1:
-            return block, block.argmax(-1), new
-        classes = torch.stack([b.argmax(-1) for b in block.split(self.blocks, -1)], dim=-1)
-        return block, classes, new
+            return log_probs, log_probs.argmax(-1), new
+        classes = torch.stack([b.argmax(-1) for b in log_probs.split(self.blocks, -1)], dim=-1)
+        return log_probs, classes, new
 
     def example_inputs(self, in_dim: int, seed: int = 0) -> list[np.ndarray]:
         """One call's inputs: a random block at the trial's start (``n`` = 0), the padding."""
@@ -334,7 +337,9 @@ class StepFromTaps(nn.Module):
     layer's tap sums (``tap_0`` ..), the residual taps of the layers with a future (``res_0``
     ..) and, ``masked``, their masks (``keep_0`` ..); out the log-probabilities, the classes
     and every layer's input (``inputs_0`` ..). ``masked=False``: without the masks (while the
-    trial runs, where they are all 1: fewer nodes, the same outputs).
+    trial runs, where they are all 1: fewer nodes, the same outputs). The log-probabilities
+    and classes are the model frame's (:meth:`BoundedFutureStep.from_taps`), not repeated over
+    the block's frames.
 
     Why one tensor a row: :class:`BlockRunner` binds each to its row of one buffer (the tap
     sums ``[L, 1, M C]``, the gathered residual taps, the ring's next write ``[L, M C]``), so
@@ -367,8 +372,9 @@ class BlockRunner:
     """A :class:`BoundedFutureStep` over fixed buffers, for the streaming pipeline: the caller
     fills :attr:`x` (``[1, frame_step, F]``, normalized) with a block and calls the runner,
     which returns the classes ``[frame_step]`` of the block ``delay`` blocks earlier (None while
-    fewer than ``delay + 1`` blocks came in); :meth:`finish` ends the trial and returns the
-    classes of the blocks still owed. The graphs read the :class:`BlockRing`'s buffers in place
+    fewer than ``delay + 1`` blocks came in; a read-only view of the runner's buffer, which the
+    next call overwrites); :meth:`finish` ends the trial and returns the classes of the blocks
+    still owed. The graphs read the :class:`BlockRing`'s buffers in place
     and write into the runner's (:func:`~surgact.runtime.backends.bind`: every backend, ONNX
     through I/O binding): each row of a stacked buffer is its own graph input or output
     (:class:`StepFromTaps`).
@@ -404,6 +410,8 @@ class BlockRunner:
             np.zeros(tuple(classes.shape), np.int64),
             *(self.inputs[i : i + 1] for i in range(L)),
         )
+        # the block's classes ``[frame_step(, V)]``: the model frame's, repeated (a view)
+        self._classes = np.broadcast_to(outputs[1], (step.frame_step, *outputs[1].shape[1:]))
         self._run = self._flush = bind(graph, backend, rows, outputs=outputs)
         if R:  # the end flush: the mask (``keep``) of the newest inputs
             self._flush = bind(StepFromTaps(step), backend, rows + keep, outputs=outputs)
@@ -431,9 +439,9 @@ class BlockRunner:
     def _step(self, n: int) -> np.ndarray:
         self.prepare(n)
         run = self._run if n < self.end else self._flush  # keep is all 1 before the end
-        classes = run()[1]  # the inputs go to self.inputs, written before the next step
+        run()  # the classes go to self._classes' buffer, the inputs to self.inputs
         self._pending, self._gathered = (n, self.end), None
-        return classes[0]
+        return self._classes
 
     def __call__(self) -> np.ndarray | None:
         classes = self._step(self.blocks)
