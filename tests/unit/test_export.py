@@ -113,6 +113,31 @@ def test_bound_runner_reads_buffers_in_place(backend: str) -> None:
             np.testing.assert_allclose(a, b, atol=TOL)
 
 
+@pytest.mark.parametrize("backend", ["eager", "onnx"])
+def test_bound_runner_writes_into_given_outputs(backend: str) -> None:
+    """``bind(..., outputs=...)``: every call writes the graph's outputs into the given arrays
+    (here rows of one buffer) and returns them; ONNX refuses a buffer of the wrong shape."""
+
+    class Rows(torch.nn.Module):
+        input_names, output_names = ("x",), ("a", "b")
+
+        def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            return x * 2.0, x + 1.0
+
+    x = np.zeros((1, 4), np.float32)
+    stacked = np.full((2, 4), -1.0, np.float32)
+    rows = (stacked[0:1], stacked[1:2])
+    run = bind(Rows(), backend, (x,), outputs=rows)
+    for value in (1.0, 3.0):
+        x[...] = value
+        got = run()
+        assert got[0] is rows[0] and got[1] is rows[1]
+        np.testing.assert_array_equal(stacked, [[2 * value] * 4, [value + 1] * 4])
+    if backend == "onnx":
+        with pytest.raises(ValueError, match="output b"):
+            bind(Rows(), backend, (x,), outputs=(rows[0], np.zeros((1, 5), np.float32)))
+
+
 @pytest.mark.slow
 def test_bound_runner_keeps_its_buffers_alive() -> None:
     """The ONNX binding reads raw pointers: the runner must hold the buffers it was given."""

@@ -337,7 +337,7 @@ def bind(
                     on_device.copy_(given)
             out = module(*tensors)
             if views is not None:  # one call for every output (the copies in a loop: 2-3x)
-                torch._foreach_copy_(views, list(out))
+                torch._foreach_copy_(views, [o.cpu() for o in out] if device else list(out))
         return filled if filled is not None else tuple(o.cpu().numpy() for o in out)
 
     return run
