@@ -7,8 +7,17 @@ defaults:
 name: prediction
 # Observed gestures fed to the model: gt (ground truth) | recognized (end to end: the
 # recognition model of the same fold labels the test trials' observation windows; training and
-# validation always use ground truth).
+# validation use ground truth unless training_gestures says otherwise).
 gestures: gt
+# Observed gestures of the training and validation pairs (the training users' trials; targets
+# stay ground truth), end to end only: truth | recognized_in_sample (the fold's recognizer, which
+# trained on those trials, labels them) | recognized_crossfit (the training users in
+# crossfit_groups groups, sorted and dealt in turn; each group labeled by a recognizer of
+# task.recognition's config trained on the other training users only, trained once and kept in
+# <output_dir>/recognition/<recognizer folder>_crossfit<k>_<fold>/). Each trial labeled whole by
+# the recognizer's offline labeling. See docs/archive/2026-12-25_prediction_e2e.md.
+training_gestures: truth
+crossfit_groups: 3
 recognition:
   # Folder with fold_<user>/checkpoints/best.ckpt of recognition runs on the prediction group's
   # frame features (parts minus g). null: <output_dir>/recognition/<those parts>/folds; a missing
@@ -36,9 +45,10 @@ recognition:
 # validation pairs' window accuracy, training users only).
 change_gate: null
 # Folder of a finished prediction run's folds (fold_<user>/checkpoints/best.ckpt + fold_<user>.json):
-# score its chosen models instead of training (the model always trains on ground truth, so a
-# gt run's models serve an end-to-end run); refused unless model, trainer, callbacks, datamodule,
-# features, classes, seed, fold split and data match. null: train.
+# score its chosen models instead of training (at training_gestures=truth the model trains on
+# ground truth, so a gt run's models serve an end-to-end run); refused unless model, trainer,
+# callbacks, datamodule, training_gestures, features, classes, seed, fold split and data match.
+# null: train.
 model_dir: null
 datamodule:
   _target_: surgact.data.prediction_data.PredictionDataModule

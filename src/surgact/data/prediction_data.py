@@ -29,8 +29,11 @@ class PredictionDataModule(FoldDataModule):
     by exactly one window (``stitch_test``). ``test_observed_gestures`` (trial name -> 30 Hz
     class indices of its labeled frames, or ``forecast.WindowGestures``: labels per observation
     window, e.g. recognized ones) replaces the ground-truth observed gestures of the test trials
-    only; targets stay ground truth. Trials too short for ``obs + pred`` steps are skipped with
-    a warning (``DataError`` if a user loses them all).
+    only; targets stay ground truth. ``train_observed_gestures`` (trial name -> 30 Hz class
+    indices of its labeled frames, e.g. a recognizer's labels: ``task.training_gestures``) does
+    the same for the training and validation trials (the training users'). Trials too short
+    for ``obs + pred`` steps are skipped with a warning (``DataError`` if a user loses them
+    all).
     """
 
     task = "prediction"
@@ -52,6 +55,7 @@ class PredictionDataModule(FoldDataModule):
         num_workers: int = 0,
         trajectory_target: str = "offset",
         test_observed_gestures: Mapping[str, np.ndarray | forecast.WindowGestures] | None = None,
+        train_observed_gestures: Mapping[str, np.ndarray] | None = None,
         protocol: str = "louo",
     ) -> None:
         super().__init__(
@@ -74,6 +78,9 @@ class PredictionDataModule(FoldDataModule):
         self.test_observed_gestures = (
             None if test_observed_gestures is None else dict(test_observed_gestures)
         )
+        self.train_observed_gestures = (
+            None if train_observed_gestures is None else dict(train_observed_gestures)
+        )
         self.target_scaler: forecast.TargetScaler | None = None
 
     def build(
@@ -95,8 +102,19 @@ class PredictionDataModule(FoldDataModule):
                 raise ConfigError(
                     f"test_observed_gestures: no gestures for test trial(s) {missing}"
                 )
-        train_ft = [forecast.downsample_trial(t, factor) for t in train]
-        val_ft = [forecast.downsample_trial(t, factor) for t in val]
+        given = self.train_observed_gestures
+        if given is not None:
+            missing = [t.name for t in (*train, *val) if t.name not in given]
+            if missing:
+                raise ConfigError(
+                    f"train_observed_gestures: no gestures for training trial(s) {missing}"
+                )
+
+        def own(t: PreparedTrial) -> np.ndarray | None:
+            return None if given is None else given[t.name]
+
+        train_ft = [forecast.downsample_trial(t, factor, own(t)) for t in train]
+        val_ft = [forecast.downsample_trial(t, factor, own(t)) for t in val]
         test_ft = [
             forecast.downsample_trial(t, factor, None if override is None else override[t.name])
             for t in test

@@ -49,6 +49,9 @@ ABSENT_DEFAULTS = {
         "C": 0.01,
         "max_iter": 2000,
     },
+    # prediction: the observed gestures of the training trials (conf/task/prediction.yaml)
+    "task.training_gestures": "truth",
+    "task.crossfit_groups": 3,
 }
 PLACEHOLDER = "<output_dir>"
 # Metrics that are measured timings, not results: two runs of one config differ in them.

@@ -5,8 +5,10 @@ Gesture source (``task.gestures``): ``gt`` feeds the ground-truth observed gestu
 gestures that the recognition model *of the same fold* produced for the test trials: each
 observation window labeled at 30 Hz from its own frames and the past only
 (``window_recognition``), then downsampled exactly like the ground truth.
-Training on ground truth is the paper's end-to-end evaluation; recognized labels of training
-trials would come from a model trained on those very trials (near perfect, so no more realistic).
+Training on ground truth is the paper's end-to-end evaluation and the default
+(``task.training_gestures=truth``); ``recognized_in_sample`` trains on the fold recognizer's own
+labels of the training trials (in sample: it trained on them), ``recognized_crossfit`` on labels
+of recognizers each trained on the other training users (:func:`training_observed`).
 
 Scoring (``forecast_scores``): per test trial, the 10 Hz steps ``obs .. S-1`` (every step that
 has a full second of past), each predicted by exactly one evaluation window; gesture metrics per
@@ -192,7 +194,10 @@ def check_real_time(rec_cfg: DictConfig) -> None:
 def recognizer_problems(cfg: DictConfig) -> list[str]:
     """The preflight's rule (config only) of an end-to-end run's recognizer: overrides of its
     model only, and, trained here (no ``task.recognition.dir``), a real-time one."""
-    if cfg.task.get("name") != "prediction" or cfg.task.get("gestures") != "recognized":
+    if cfg.task.get("name") != "prediction":
+        return []
+    training_gestures(cfg)
+    if cfg.task.get("gestures") != "recognized":
         return []
     recognition_overrides(cfg)
     if cfg.task.get("recognition", {}).get("dir"):
@@ -224,9 +229,18 @@ def ensure_recognition_checkpoint(
         if own.is_file():
             return own, False
         path = own
+    return train_recognizer(cfg, trials, user, RunFolder.of_folds(folds), data_hash), True
+
+
+def train_recognizer(
+    cfg: DictConfig, trials: list[Trial], user: str, nested: RunFolder, data_hash: str
+) -> Path:
+    """Train a recognizer of ``task.recognition``'s config on ``trials`` with ``user`` held out,
+    into ``nested`` (its fold record and ``fold_<user>/checkpoints/best.ckpt``, returned)."""
     from surgact.experiment.tasks import recognition
 
-    rec_cfg = recognition_config(cfg, folds.parent)
+    path = nested.best_checkpoint(user)
+    rec_cfg = recognition_config(cfg, nested.root)
     check_real_time(rec_cfg)
     log.info(
         "training recognition model for fold %s first (features %s) -> %s",
@@ -234,7 +248,6 @@ def ensure_recognition_checkpoint(
         rec_cfg.features.name,
         path,
     )
-    nested = RunFolder.of_folds(folds)
     result = recognition.run_fold(rec_cfg, trials, user, nested.fold_dir(user), data_hash)
     record = {"config": OmegaConf.to_container(rec_cfg, resolve=True), "data_hash": data_hash}
     nested.write_fold(user, {**record, **result})
@@ -246,7 +259,136 @@ def ensure_recognition_checkpoint(
         )
     if Path(saved).resolve() != path.resolve():
         shutil.copyfile(saved, path)
-    return path, True
+    return path
+
+
+# ----- the observed gestures of the training trials (task.training_gestures) --------------------
+TRAINING_GESTURES = ("truth", "recognized_in_sample", "recognized_crossfit")
+
+
+def training_gestures(cfg: DictConfig) -> tuple[str, int]:
+    """``task.training_gestures`` and ``task.crossfit_groups``, checked (``ConfigError``)."""
+    mode = str(cfg.task.get("training_gestures", "truth"))
+    if mode not in TRAINING_GESTURES:
+        raise ConfigError(f"task.training_gestures={mode!r}: choose one of {TRAINING_GESTURES}")
+    groups = cfg.task.get("crossfit_groups", 3)
+    if mode == "truth":
+        return mode, 0
+    if cfg.task.get("gestures") != "recognized":
+        raise ConfigError(
+            f"task.training_gestures={mode}: for end-to-end runs only (task.gestures=recognized, "
+            f"whose task.recognition recognizer labels the training trials)"
+        )
+    if mode == "recognized_crossfit" and (
+        isinstance(groups, bool) or not isinstance(groups, int) or groups < 2
+    ):
+        raise ConfigError(
+            f"task.crossfit_groups={groups!r}: an integer >= 2 (the groups of training users, "
+            f"each labeled by a recognizer trained on the other groups)"
+        )
+    return mode, int(groups) if mode == "recognized_crossfit" else 0
+
+
+def crossfit_groups(users: list[str], k: int) -> list[list[str]]:
+    """The fold's training users (fold ids of its protocol) in ``k`` groups: sorted, dealt in
+    turn (``users[i::k]``)."""
+    ordered = sorted(users)
+    if k > len(ordered):
+        raise ConfigError(
+            f"task.crossfit_groups={k}: more groups than the fold's {len(ordered)} training "
+            f"users {ordered}"
+        )
+    return [ordered[i::k] for i in range(k)]
+
+
+def crossfit_folder(cfg: DictConfig, user: str, k: int) -> RunFolder:
+    """Where the cross-fit recognizers of fold ``user`` live: ``<output_dir>/recognition/
+    <the fold recognizer's folder name>_crossfit<k>_<user>``, one fold per group, filed as the
+    group's first user (the user it holds out)."""
+    name = RunFolder.of_folds(own_recognition_dir(cfg)).root.name
+    return RunFolder(cfg.output_dir).nested("recognition", f"{name}_crossfit{k}_{user}")
+
+
+def label_accuracy(labels: dict[str, Any], truth: dict[str, Any]) -> float:
+    """Accuracy (%) of the training trials' recognized labels, every labeled frame."""
+    hits = sum(int((labels[n] == truth[n]).sum()) for n in labels)
+    return 100.0 * hits / max(sum(len(truth[n]) for n in labels), 1)
+
+
+def training_observed(
+    cfg: DictConfig,
+    trials: list[Trial],
+    user: str,
+    data_hash: str,
+    mode: str,
+    k: int,
+    fold_checkpoint: Path,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The observed gestures of the fold's training-user trials (``task.training_gestures``):
+    ``recognized_in_sample``: the fold's own recognizer (``fold_checkpoint``) labels them;
+    ``recognized_crossfit``: the training users in ``k`` groups (:func:`crossfit_groups`), each
+    labeled by a recognizer with the fold recognizer's config trained on the other training
+    users only (never on the group or the fold's test user), trained once and cached
+    (:func:`crossfit_folder`). Each trial labeled whole by the recognizer's offline labeling
+    (``window_recognition.recognized_timelines``). Returns (labels, info)."""
+    from surgact.experiment.checkpoints import load_recognition_checkpoint
+    from surgact.experiment.tasks.window_recognition import recognized_timelines
+
+    parts = recognition_parts(list(cfg.features.parts))
+    classes = [int(c) for c in cfg.data.classes]
+    protocol = str(cfg.get("fold_protocol", "louo"))
+    of = PROTOCOLS[protocol]
+    test = [t.name for t in trials if of(t) == user]
+    target = str(recognition_config(cfg, Path(cfg.output_dir)).model._target_)
+    others = sorted({of(t) for t in trials} - {user})
+    if mode == "recognized_in_sample":
+        plan = [(others, fold_checkpoint, user, None)]
+    else:
+        nested = crossfit_folder(cfg, user, k)
+        plan = [(g, nested.best_checkpoint(g[0]), g[0], nested) for g in crossfit_groups(others, k)]
+    labels: dict[str, Any] = {}
+    truth: dict[str, Any] = {}
+    groups = []
+    for group, path, held, nested in plan:
+        labeled = [t for t in trials if of(t) in group]
+        trained = False
+        if nested is not None:
+            seen = [t for t in trials if of(t) not in group and of(t) != user]
+            if not path.is_file():
+                subset = [*seen, *(t for t in labeled if of(t) == held)]
+                train_recognizer(cfg, subset, held, nested, data_hash)
+                trained = True
+        module = load_recognition_checkpoint(path)
+        meta = dict(module.hparams.get("meta") or {}) or None
+        unseen = test if nested is None else [*test, *(t.name for t in labeled)]
+        check_recognition_meta(
+            meta, path, parts, classes, held, data_hash, unseen, protocol, target
+        )
+        assert meta is not None
+        if nested is not None and set(meta.get("train_trials", [])) != {t.name for t in seen}:
+            raise ConfigError(
+                f"cross-fit recognizer {path}: trained on other trials than the fold's training "
+                f"users outside group {group}; refusing to use it (remove its folder)"
+            )
+        own, own_truth = recognized_timelines(module, meta, labeled, classes)
+        labels.update(own)
+        truth.update(own_truth)
+        groups.append(
+            {
+                "users": list(group),
+                "checkpoint": str(path),
+                "trained_now": trained,
+                "label_acc": label_accuracy(own, own_truth),
+            }
+        )
+    info = {"mode": mode, "groups": groups, "label_acc": label_accuracy(labels, truth)}
+    log.info(
+        "fold %s: training observed gestures %s (labels %.1f %% right)",
+        user,
+        mode,
+        info["label_acc"],
+    )
+    return labels, info
 
 
 def recognized_gestures(
@@ -355,11 +497,24 @@ def run_fold(
     trials, ctx_info = with_inferred_context(cfg, trials, user, data_hash)  # feature part ci
     ctx_metrics: dict[str, float] = {}
     ctx_meta = record_context(ctx_info, ctx_metrics)
+    mode, groups = training_gestures(cfg)
     observed, rec_info = None, {}
     if source == "recognized":
         observed, rec_info = recognized_gestures(cfg, trials, user, data_hash)
+    train_observed, train_info = None, {}
+    if mode != "truth":
+        train_observed, train_info = training_observed(
+            cfg, trials, user, data_hash, mode, groups, Path(rec_info["checkpoint"])
+        )
     L.seed_everything(cfg.seed, workers=True, verbose=False)
-    dm = build_datamodule(cfg, trials, user, "prediction", test_observed_gestures=observed)
+    dm = build_datamodule(
+        cfg,
+        trials,
+        user,
+        "prediction",
+        test_observed_gestures=observed,
+        train_observed_gestures=train_observed,
+    )
     ts = dm.target_scaler
     trainer, loggers = build_trainer(cfg, fold_dir, user, validated=dm.val_set is not None)
     if cfg.task.get("model_dir"):  # a finished run's models (trained on ground truth too)
@@ -374,7 +529,11 @@ def run_fold(
             target_mode=ts.mode,
             target_mean=ts.mean.tolist(),
             target_std=ts.std.tolist(),
-            meta={**prediction_meta(cfg, dm, data_hash, source, rec_info), **ctx_meta},
+            meta={
+                **prediction_meta(cfg, dm, data_hash, source, rec_info),
+                **ctx_meta,
+                **({"training_gestures": mode} if train_info else {}),
+            },
         )
         module, choice = fit_and_restore_best(trainer, module, dm)
 
@@ -390,12 +549,21 @@ def run_fold(
         head = dict(list(metrics.items())[:5])  # acc, edit, f1@10/25/50 stay first
         metrics = {**head, "ms_per_window": timing["p50_ms"], **metrics}
     metrics.update(ctx_metrics)
+    if train_info:
+        metrics["training_observed_acc"] = train_info["label_acc"]
     if rec_info:
         metrics["recognition_acc"] = rec_info["test_metrics"]["acc"]
         metrics["recognition_observed_acc"] = rec_info["test_metrics"]["observed_acc"]
         # The model was trained on ground-truth gestures either way: score it with them too,
         # so one end-to-end run gives both settings of the paper's Table II.
-        gt_dm = build_datamodule(cfg, trials, user, "prediction", test_observed_gestures=None)
+        gt_dm = build_datamodule(
+            cfg,
+            trials,
+            user,
+            "prediction",
+            test_observed_gestures=None,
+            train_observed_gestures=train_observed,
+        )
         gt_metrics, _ = score(gt_dm, window_outputs(module, gt_dm), gate)
         gated_keys = [f"gated_{k}" for k in GATED_VIEW_KEYS] if gate is not None else []
         metrics.update({f"gt_{k}": gt_metrics[k] for k in (*GT_VIEW_KEYS, *gated_keys)})
@@ -411,6 +579,7 @@ def run_fold(
         "fold": {**fold_split(dm), "test_scored": [t.name for t in dm.test_trials]},
         "gestures": source,
         "recognition": rec_info,
+        **({"training_gestures": train_info} if train_info else {}),
         **({"context": ctx_info} if ctx_info else {}),
         "scoring": {
             "rate_hz": 30 / dm.downsample,

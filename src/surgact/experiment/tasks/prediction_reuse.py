@@ -1,7 +1,8 @@
 """Score a finished prediction run's models instead of training them (``task.model_dir``).
 
-The prediction model trains on ground-truth gestures in every mode, so the models of a
-``task.gestures=gt`` run are the ones an end-to-end run with the same settings would train: with
+At the default ``task.training_gestures=truth`` the prediction model trains on ground-truth
+gestures in every mode, so the models of a ``task.gestures=gt`` run are the ones an end-to-end
+run with the same settings would train: with
 ``task.model_dir=<that run>/folds`` an end-to-end run (or a rescoring) loads each fold's chosen
 model and only recognizes and scores. Refused, one line, unless that fold's record shows the
 same training settings (:data:`TRAINING_KEYS`), the same fold split and the same data.
@@ -30,12 +31,16 @@ TRAINING_KEYS = (
     "data.classes",
     "seed",
     "fold_protocol",
+    "task.training_gestures",
+    "task.crossfit_groups",
 )
+# Training keys added after runs were recorded: what their absence meant.
+ABSENT = {"task.training_gestures": "truth", "task.crossfit_groups": 3}
 DISPLAY_ONLY = ("enable_progress_bar", "enable_model_summary", "log_every_n_steps")
 
 
 def _setting(cfg: DictConfig, key: str) -> Any:
-    value = OmegaConf.select(cfg, key)
+    value = OmegaConf.select(cfg, key, default=ABSENT.get(key))
     if isinstance(value, (DictConfig, ListConfig)):
         value = OmegaConf.to_container(value, resolve=True)
     if key == "trainer" and isinstance(value, dict):

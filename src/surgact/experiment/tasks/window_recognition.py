@@ -146,6 +146,23 @@ def recognize_windows(
     return recognized, truth
 
 
+@torch.inference_mode()
+def recognized_timelines(
+    module: L.LightningModule, meta: dict[str, Any], trials: list[Trial], classes: list[int]
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Class indices ``[T]`` of every trial's labeled frames as the recognizer's own offline
+    evaluation labels it (:func:`timeline`), with the ground truth: the observed gestures of
+    training trials (``task.training_gestures``); a trial shorter than a window model's window
+    is left out."""
+    size = window_size(module, meta)
+    labels, truth = {}, {}
+    for t in normalized_trials(meta, trials, classes):
+        if len(t.labels) >= max(size, 1):
+            labels[t.name] = np.asarray(timeline(module, t.features, size), dtype=np.int64)
+            truth[t.name] = t.labels
+    return labels, truth
+
+
 def observed_accuracy(recognized: dict[str, WindowGestures], truth: dict[str, np.ndarray]) -> float:
     """Accuracy (%) of the recognized labels the pairs observe (every span frame, 30 Hz)."""
     hits, total = 0, 0
