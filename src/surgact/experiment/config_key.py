@@ -44,6 +44,9 @@ NOT_IN_CONFIG_KEY = (
 ABSENT_DEFAULTS: dict[str, Any] = {
     # errors_hgb online's trailing window (conf/model/errors_hgb.yaml)
     "model.trailing_window": None,
+    # prediction: the observed gestures of the training trials (conf/task/prediction.yaml)
+    "task.training_gestures": "truth",
+    "task.crossfit_groups": 3,
 }
 # Settings that are unused, and leave the key, where another is off: errors_hgb's segment-mode
 # average with a logistic regression (conf/model/errors_hgb.yaml) at model.linear_weight 0 or
