@@ -18,6 +18,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from surgact.errors import ConfigError, DataError
 from surgact.experiment.checkpoints import load_module
+from surgact.experiment.config_key import ABSENT_DEFAULTS
 from surgact.experiment.run_folder import RunFolder
 from surgact.experiment.tasks.common import fold_split
 
@@ -34,13 +35,12 @@ TRAINING_KEYS = (
     "task.training_gestures",
     "task.crossfit_groups",
 )
-# Training keys added after runs were recorded: what their absence meant.
-ABSENT = {"task.training_gestures": "truth", "task.crossfit_groups": 3}
 DISPLAY_ONLY = ("enable_progress_bar", "enable_model_summary", "log_every_n_steps")
 
 
 def _setting(cfg: DictConfig, key: str) -> Any:
-    value = OmegaConf.select(cfg, key, default=ABSENT.get(key))
+    # a training key added after runs were recorded: what its absence meant
+    value = OmegaConf.select(cfg, key, default=ABSENT_DEFAULTS.get(key))
     if isinstance(value, (DictConfig, ListConfig)):
         value = OmegaConf.to_container(value, resolve=True)
     if key == "trainer" and isinstance(value, dict):
