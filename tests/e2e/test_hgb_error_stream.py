@@ -59,7 +59,9 @@ def test_the_stream_stage_gives_the_runs_own_traces(runs: dict[str, Path]) -> No
     pipe = StreamingPipeline.from_run(runs["rec"], FOLD, errors_run=runs["err"])
     stage = pipe.errors
     assert isinstance(stage, HGBErrorStage) and stage.window == pipe.window == 30
-    assert "not exportable" in pipe.describe()["errors"]["stage"]
+    described = pipe.describe()["errors"]
+    assert "not exportable" in described["stage"]
+    assert described["online_window"] == 30 and described["trailing_window"] is None
     assert "errors" not in pipe.graphs()
     record = RunFolder(runs["err"]).read_fold(FOLD)
     checked = 0

@@ -544,5 +544,7 @@ class StreamingPipeline:
             if isinstance(self.errors, HGBErrorStage):
                 info["errors"]["stage"] = HGB_STAGE_NOTE
                 info["errors"]["online_window"] = self.errors.window
+                # model.trailing_window: the frames each push reads (None: the gesture so far)
+                info["errors"]["trailing_window"] = self.errors.trailing or None
                 info["errors"]["file"] = str(self.checkpoints.get("errors", ""))
         return info
