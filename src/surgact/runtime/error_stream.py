@@ -441,49 +441,41 @@ class HGBErrorStage:
         with self._limits():
             return float(self.classifier.predict_proba(row[None])[0, 1])
 
-    def _run_trailing(self, x: np.ndarray, out: np.ndarray, head: int) -> None:
-        """:meth:`_run` with ``model.trailing_window``: every frame enters the trailing window
-        (a gesture without a head too); the current gesture's frames are counted, not kept."""
-        done, k = 0, len(x)
-        if head >= 0:
-            push = (-(self._seen + 1)) % self.window
-            while push < k:
-                self._add_trailing(x[done : push + 1])
-                self._n += push + 1 - done
-                out[done:push] = self._p
-                self._p = self.trailing_probability(head)
-                out[push] = self._p
-                done, push = push + 1, push + self.window
-        if done < k:
-            self._add_trailing(x[done:])
-            self._n += k - done if head >= 0 else 0
-            out[done:] = self._p
-        self._seen += k
+    def _keep_trailing(self, x: np.ndarray) -> None:
+        """:meth:`_keep` with ``model.trailing_window``: the frames enter the trailing window;
+        the current gesture's are counted, not kept."""
+        self._add_trailing(x)
+        self._n += len(x)
 
     def _run(self, x: np.ndarray, out: np.ndarray, gid: int) -> None:
         """Frames ``x [k, D]`` of one gesture id ``gid`` (normalized), their probabilities into
-        ``out [k]``: kept, the classifier called at each window push among them."""
+        ``out [k]``: kept, the classifier called at each window push among them. With
+        ``model.trailing_window`` every frame enters the trailing window (a gesture without a
+        head too) and a push reads it (:meth:`trailing_probability`)."""
         if gid != self._id:
             self._id, self._n, self._p, self._m = gid, 0, 0.0, 0
         head = int(self.heads[gid]) if gid >= 0 else -1
-        if self.trailing:
-            self._run_trailing(x, out, head)
-            return
         k = len(x)
         if head < 0:  # no head: no frame kept, the value stays 0
+            if self.trailing:
+                self._add_trailing(x)
             out.fill(self._p)
             self._seen += k
             return
+        if self.trailing:
+            keep, probability = self._keep_trailing, self.trailing_probability
+        else:
+            keep, probability = self._keep, self.gesture_probability
         done = 0
         push = (-(self._seen + 1)) % self.window  # the first frame ending a window
         while push < k:
-            self._keep(x[done : push + 1])
+            keep(x[done : push + 1])
             out[done:push] = self._p
-            self._p = self.gesture_probability(head)
+            self._p = probability(head)
             out[push] = self._p
             done, push = push + 1, push + self.window
         if done < k:
-            self._keep(x[done:])
+            keep(x[done:])
             out[done:] = self._p
         self._seen += k
 
