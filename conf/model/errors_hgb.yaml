@@ -52,5 +52,5 @@ jitter_copies: 3
 # (whatever gesture they were recognized as: robust to a recognized boundary that is off),
 # the frames since the current gesture began and its one-hot, instead of the summary of the
 # gesture so far; fit on one row per (jittered) training segment at its last frame.
-# null: the gesture so far.
+# null: the gesture so far (experiment=errors_hgb_online sets 30).
 trailing_window: null

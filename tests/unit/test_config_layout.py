@@ -20,6 +20,7 @@ RECIPES = {
         "model=errors_hgb",
         "model.online_window=30",
         "model.boundary_jitter=30",
+        "model.trailing_window=30",
     ],
 }
 MODEL_OPTIONS = sorted(p.stem for p in (Path(CONFIG_DIR) / "model").glob("*.yaml"))
