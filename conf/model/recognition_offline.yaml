@@ -41,10 +41,6 @@ net:
   future: null
   # how the budget is shared among the stages: even | first (all in the prediction stage)
   future_spread: even
-  # a frame block's embedding before the stages: mean (of its frame_step frames) | conv (a
-  # learned strided Conv1d over the block's own frames, started at the mean; no streaming or
-  # export yet: they refuse it)
-  block_pool: mean
 # AdamW (conf/model/shared/adamw_cosine.yaml): its initial learning rate, cosine-annealed to 0
 # over trainer.max_epochs (the recipe's 30, conf/training/recognition_offline.yaml, with which
 # this rate was chosen: docs/archive/2026-12-21_generalization.md)

@@ -47,8 +47,6 @@ ABSENT_DEFAULTS: dict[str, Any] = {
     # prediction: the observed gestures of the training trials (conf/task/prediction.yaml)
     "task.training_gestures": "truth",
     "task.crossfit_groups": 3,
-    # recognition_offline's frame-block embedding (conf/model/recognition_offline.yaml)
-    "model.net.block_pool": "mean",
 }
 # Settings that are unused, and leave the key, where another is off: errors_hgb's segment-mode
 # average with a logistic regression (conf/model/errors_hgb.yaml) at model.linear_weight 0 or

@@ -48,8 +48,6 @@ from surgact.models.optim import Factory, configure, injected
 FIRST_STAGES = ("tcn", "bigru")
 # how a finite future budget is shared among the stages (stage_futures)
 FUTURE_SPREADS = ("even", "first")
-# a frame block's embedding: mean (of its frames) | conv (a learned strided convolution over them)
-BLOCK_POOLS = ("mean", "conv")
 
 
 def layer_futures(n_layers: int, kernel_size: int, budget: int) -> list[int]:
@@ -245,11 +243,8 @@ class OfflineRecognizer(nn.Module):
         categorical: Sequence[Sequence] = (),
         future: int | None = None,
         future_spread: str = "even",
-        block_pool: str = "mean",
     ) -> None:
         super().__init__()
-        if block_pool not in BLOCK_POOLS:
-            raise ConfigError(f"model.net.block_pool={block_pool!r}: choose one of {BLOCK_POOLS}")
         if first_stage not in FIRST_STAGES:
             raise ConfigError(
                 f"model.net.first_stage={first_stage!r}: choose one of {FIRST_STAGES}"
@@ -290,17 +285,6 @@ class OfflineRecognizer(nn.Module):
             for f in futures[1:]
         )
         self.stages = nn.ModuleList([first, *later])
-        # built after the stages (their initial weights are those of block_pool=mean) and
-        # started at the mean: weight 1 / frame_step on each feature's own taps, no bias
-        self.block_pool = block_pool
-        self.pool: nn.Conv1d | None = None
-        if block_pool == "conv":
-            step = self.frame_step
-            self.pool = nn.Conv1d(width, width, step, stride=step)
-            with torch.no_grad():
-                self.pool.weight.zero_()
-                self.pool.weight[torch.arange(width), torch.arange(width)] = 1.0 / step
-                self.pool.bias.zero_()
 
     @property
     def future_frames(self) -> int | None:
@@ -326,20 +310,8 @@ class OfflineRecognizer(nn.Module):
             return logits
         return logits.repeat_interleave(self.frame_step, dim=1)[:, :length]
 
-    def embed(self, x: torch.Tensor) -> torch.Tensor:
-        """``[B, T, F]`` -> each block's embedding ``[B, F', ceil(T / step)]``: the mean of its
-        frames' inputs, or (``block_pool=conv``) a strided convolution over its own frames only
-        (the last block padded with the last frame, as :meth:`downsample`)."""
-        if self.pool is None:
-            return self.inputs(self.downsample(x)).transpose(1, 2)
-        h = self.inputs(x)
-        extra = -h.shape[1] % self.frame_step
-        if extra:
-            h = torch.cat([h, h[:, -1:].expand(-1, extra, -1)], dim=1)
-        return self.pool(h.transpose(1, 2))
-
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        h = self.feature_dropout(self.embed(x))
+        h = self.feature_dropout(self.inputs(self.downsample(x)).transpose(1, 2))
         outputs: list[torch.Tensor] = []
         for i, stage in enumerate(self.stages):
             outputs.append(stage(h if i == 0 else block_softmax(outputs[-1], self.blocks, 1)))
@@ -373,7 +345,6 @@ class OfflineEnsemble(nn.Module):
         future: Annotated[int | None, Bounds(ge=0, le=MAX_WINDOW)],
         future_spread: Annotated[str, Bounds(choices=FUTURE_SPREADS)],
         categorical: Sequence[Sequence] = (),
-        block_pool: Annotated[str, Bounds(choices=BLOCK_POOLS)] = "mean",
     ) -> None:
         super().__init__()
         self.frame_step = int(frame_step)
@@ -396,7 +367,6 @@ class OfflineEnsemble(nn.Module):
                 categorical,
                 future,
                 future_spread,
-                block_pool,
             )
             for _ in range(n_models)
         )

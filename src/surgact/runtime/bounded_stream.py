@@ -73,11 +73,6 @@ class BoundedFutureStep(nn.Module):
                 "a whole-trial offline recognizer (model.net.future=null) cannot stream: "
                 "train with a finite model.net.future"
             )
-        if any(m.pool is not None for m in members):
-            raise ConfigError(
-                "model.net.block_pool=conv: the learned block embedding has no streaming step "
-                "yet (stream / export refuse it); train with model.net.block_pool=mean"
-            )
         members = [m.eval() for m in members]
         first = members[0]
         self.inputs = first.inputs  # no weights: the same columns for every member
