@@ -14,10 +14,8 @@ gestures: gt
 # trained on those trials, labels them) | recognized_crossfit (the training users in
 # crossfit_groups groups, sorted and dealt in turn; each group labeled by a recognizer of
 # task.recognition's config trained on the other training users only, trained once and kept in
-# <output_dir>/recognition/<recognizer folder>_crossfit<k>_<fold>/) | truth_and_recognized_in_sample
-# (every training and validation pair twice: observing the ground truth, and the labels of
-# recognized_in_sample; the same targets). Each trial labeled whole by the recognizer's offline
-# labeling. See docs/archive/2026-12-25_prediction_e2e.md.
+# <output_dir>/recognition/<recognizer folder>_crossfit<k>_<fold>/). Each trial labeled whole by
+# the recognizer's offline labeling. See docs/archive/2026-12-25_prediction_e2e.md.
 training_gestures: truth
 crossfit_groups: 3
 recognition:

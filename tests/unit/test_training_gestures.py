@@ -1,6 +1,5 @@
 """task.training_gestures: the training pairs observe a recognizer's labels of the training trials
-(the fold's own recognizer, or cross-fit ones that never saw the group they label), or, mixed,
-both those labels and the ground truth."""
+(the fold's own recognizer, or cross-fit ones that never saw the group they label)."""
 
 from __future__ import annotations
 
@@ -8,11 +7,10 @@ import json
 
 import numpy as np
 import pytest
-import torch
 from factories import TINY_END_TO_END, compose_cfg
 from omegaconf import OmegaConf
 
-from surgact.data import forecast, windows
+from surgact.data import windows
 from surgact.data.prediction_data import PredictionDataModule
 from surgact.data.trial import Trial
 from surgact.errors import ConfigError
@@ -81,47 +79,10 @@ def test_training_observed_gestures_replace_train_and_val_trials_only():
         ).setup("fit")
 
 
-def test_mixed_training_pairs_observe_the_truth_and_the_given_gestures():
-    trials = [indexed_trial(f"Suturing_{u}001", 95) for u in "BCDE"]
-    given = {t.name: np.full(95, 7) for t in trials if t.user != "B"}
-
-    def built(**extra):
-        dm = PredictionDataModule(
-            trials, ["k14", "g"], CLASSES, "B", train_stride=1, val="user", **extra
-        )
-        dm.setup("fit")
-        return dm
-
-    truth, recognized = built(), built(train_observed_gestures=given)
-    mixed = built(train_observed_gestures=given, train_observed_mix=True)
-    for split in ("train_set", "val_set"):
-        one, other, both = (getattr(dm, split).tensors for dm in (truth, recognized, mixed))
-        n = len(one[0])
-        assert n > 0 and len(both[0]) == 2 * n
-        # every pair twice: observing the ground truth, then the given gestures ...
-        assert torch.equal(both[1][:n], one[1]) and torch.equal(both[1][n:], other[1])
-        assert not torch.equal(one[1], other[1])
-        # ... with the same features, targets and positions both times (the gesture history,
-        # g_cur / elapsed / past, follows each copy's observed gestures)
-        for name in ("x_obs", "g_fut", "y_fut", "pos_obs", "pos_fut"):
-            field = forecast.FIELDS.index(name)
-            assert torch.equal(both[field][:n], both[field][n:])
-            assert torch.equal(both[field][:n], one[field])
-        for name in ("g_cur", "elapsed", "past"):
-            field = forecast.FIELDS.index(name)
-            assert torch.equal(both[field][:n], one[field])
-            assert torch.equal(both[field][n:], other[field])
-    assert torch.equal(mixed.test_set.tensors[1], truth.test_set.tensors[1])
-    assert np.allclose(mixed.target_scaler.std, truth.target_scaler.std)
-    with pytest.raises(ConfigError, match="needs train_observed_gestures"):
-        built(train_observed_mix=True)
-
-
 def test_options_are_checked(tmp_path):
     for overrides, message in (
         (["task.training_gestures=recognised"], "choose one of"),
         (["task.training_gestures=recognized_in_sample", "task.gestures=gt"], "end-to-end"),
-        (["task.training_gestures=truth_and_recognized_in_sample", "task.gestures=gt"], "end-to"),
         (["task.training_gestures=recognized_crossfit", "task.crossfit_groups=1"], ">= 2"),
     ):
         with pytest.raises(ConfigError, match=message):
@@ -137,11 +98,9 @@ def test_default_keeps_the_config_key(tmp_path):
     for key in ("training_gestures", "crossfit_groups"):
         del before.task[key]  # a run recorded before the option
     assert config_key(cfg) == config_key(before)
-    keys = {
-        config_key(make_cfg(tmp_path, f"task.training_gestures={mode}"))
-        for mode in prediction.TRAINING_GESTURES
-    }
-    assert len(keys) == len(prediction.TRAINING_GESTURES) and config_key(cfg) in keys
+    assert config_key(cfg) != config_key(
+        make_cfg(tmp_path, "task.training_gestures=recognized_in_sample")
+    )
 
 
 def watched_datamodules(monkeypatch) -> list:
@@ -213,28 +172,3 @@ def test_training_pairs_observe_the_recognizers_labels(tmp_path, monkeypatch):
     run(cross)
     again = json.loads((tmp_path / "cross" / "folds" / "fold_B.json").read_text())
     assert not any(g["trained_now"] for g in again["training_gestures"]["groups"])
-
-
-@pytest.mark.slow
-def test_mixed_training_pairs_observe_the_truth_and_the_recognizers_labels(tmp_path, monkeypatch):
-    from surgact.experiment.loop import run
-
-    built = watched_datamodules(monkeypatch)
-    cfg = make_cfg(tmp_path, "task.training_gestures=truth_and_recognized_in_sample")
-    fold = run(cfg)["per_fold"]["B"]
-    dm = built[0]
-    path = prediction.own_recognition_dir(cfg) / "fold_B" / "checkpoints" / "best.ckpt"
-    module = load_recognition_checkpoint(path)
-    trials = [t for t in dm._trials.values() if t.user != "B"]
-    labels, truth = recognized_timelines(module, dict(module.hparams["meta"]), trials, CLASSES)
-    assert any(int((labels[n] != truth[n]).sum()) for n in labels)  # not the truth renamed
-    observed = dm.train_set.tensors[1].numpy()
-    n = len(observed) // 2
-    assert np.array_equal(observed[:n], train_observed(dm, truth))
-    assert np.array_equal(observed[n:], train_observed(dm, labels))
-    for name in ("x_obs", "g_fut", "y_fut"):  # features and targets: the same both times
-        field = forecast.FIELDS.index(name)
-        assert torch.equal(dm.train_set.tensors[field][:n], dm.train_set.tensors[field][n:])
-    assert fold["training_observed_acc"] == pytest.approx(prediction.label_accuracy(labels, truth))
-    record = json.loads((tmp_path / "folds" / "fold_B.json").read_text())
-    assert record["training_gestures"]["mode"] == "truth_and_recognized_in_sample"

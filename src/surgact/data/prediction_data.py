@@ -31,9 +31,7 @@ class PredictionDataModule(FoldDataModule):
     window, e.g. recognized ones) replaces the ground-truth observed gestures of the test trials
     only; targets stay ground truth. ``train_observed_gestures`` (trial name -> 30 Hz class
     indices of its labeled frames, e.g. a recognizer's labels: ``task.training_gestures``) does
-    the same for the training and validation trials (the training users'); with
-    ``train_observed_mix`` each training and validation trial gives its pairs twice, once
-    observing its ground-truth gestures and once the given ones (the same targets). Trials too short
+    the same for the training and validation trials (the training users'). Trials too short
     for ``obs + pred`` steps are skipped with a warning (``DataError`` if a user loses them
     all).
     """
@@ -58,7 +56,6 @@ class PredictionDataModule(FoldDataModule):
         trajectory_target: str = "offset",
         test_observed_gestures: Mapping[str, np.ndarray | forecast.WindowGestures] | None = None,
         train_observed_gestures: Mapping[str, np.ndarray] | None = None,
-        train_observed_mix: bool = False,
         protocol: str = "louo",
     ) -> None:
         super().__init__(
@@ -84,9 +81,6 @@ class PredictionDataModule(FoldDataModule):
         self.train_observed_gestures = (
             None if train_observed_gestures is None else dict(train_observed_gestures)
         )
-        if train_observed_mix and train_observed_gestures is None:
-            raise ConfigError("train_observed_mix: needs train_observed_gestures")
-        self.train_observed_mix = bool(train_observed_mix)
         self.target_scaler: forecast.TargetScaler | None = None
 
     def build(
@@ -116,18 +110,11 @@ class PredictionDataModule(FoldDataModule):
                     f"train_observed_gestures: no gestures for training trial(s) {missing}"
                 )
 
-        sources: list[Mapping[str, np.ndarray] | None] = [given]
-        if self.train_observed_mix:
-            sources = [None, given]  # each trial twice: ground truth, then the given gestures
+        def own(t: PreparedTrial) -> np.ndarray | None:
+            return None if given is None else given[t.name]
 
-        def own(split: list[PreparedTrial]) -> list[forecast.ForecastTrial]:
-            return [
-                forecast.downsample_trial(t, factor, None if src is None else src[t.name])
-                for src in sources
-                for t in split
-            ]
-
-        train_ft, val_ft = own(train), own(val)
+        train_ft = [forecast.downsample_trial(t, factor, own(t)) for t in train]
+        val_ft = [forecast.downsample_trial(t, factor, own(t)) for t in val]
         test_ft = [
             forecast.downsample_trial(t, factor, None if override is None else override[t.name])
             for t in test

@@ -8,9 +8,7 @@ observation window labeled at 30 Hz from its own frames and the past only
 Training on ground truth is the paper's end-to-end evaluation and the default
 (``task.training_gestures=truth``); ``recognized_in_sample`` trains on the fold recognizer's own
 labels of the training trials (in sample: it trained on them), ``recognized_crossfit`` on labels
-of recognizers each trained on the other training users (:func:`training_observed`),
-``truth_and_recognized_in_sample`` on every training window twice: observing the ground truth and
-the in-sample labels.
+of recognizers each trained on the other training users (:func:`training_observed`).
 
 Scoring (``forecast_scores``): per test trial, the 10 Hz steps ``obs .. S-1`` (every step that
 has a full second of past), each predicted by exactly one evaluation window; gesture metrics per
@@ -265,14 +263,7 @@ def train_recognizer(
 
 
 # ----- the observed gestures of the training trials (task.training_gestures) --------------------
-TRAINING_GESTURES = (
-    "truth",
-    "recognized_in_sample",
-    "recognized_crossfit",
-    "truth_and_recognized_in_sample",
-)
-# the values whose training pairs come twice: observing the ground truth and the recognizer's labels
-MIXED = {"truth_and_recognized_in_sample": "recognized_in_sample"}
+TRAINING_GESTURES = ("truth", "recognized_in_sample", "recognized_crossfit")
 
 
 def training_gestures(cfg: DictConfig) -> tuple[str, int]:
@@ -334,8 +325,7 @@ def training_observed(
     fold_checkpoint: Path,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """The observed gestures of the fold's training-user trials (``task.training_gestures``):
-    ``recognized_in_sample`` (and the recognized half of ``truth_and_recognized_in_sample``):
-    the fold's own recognizer (``fold_checkpoint``) labels them;
+    ``recognized_in_sample``: the fold's own recognizer (``fold_checkpoint``) labels them;
     ``recognized_crossfit``: the training users in ``k`` groups (:func:`crossfit_groups`), each
     labeled by a recognizer with the fold recognizer's config trained on the other training
     users only (never on the group or the fold's test user), trained once and cached
@@ -351,7 +341,7 @@ def training_observed(
     test = [t.name for t in trials if of(t) == user]
     target = str(recognition_config(cfg, Path(cfg.output_dir)).model._target_)
     others = sorted({of(t) for t in trials} - {user})
-    if MIXED.get(mode, mode) == "recognized_in_sample":
+    if mode == "recognized_in_sample":
         plan = [(others, fold_checkpoint, user, None)]
     else:
         nested = crossfit_folder(cfg, user, k)
@@ -516,7 +506,6 @@ def run_fold(
         train_observed, train_info = training_observed(
             cfg, trials, user, data_hash, mode, groups, Path(rec_info["checkpoint"])
         )
-    mixed = {"train_observed_mix": True} if mode in MIXED else {}
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     dm = build_datamodule(
         cfg,
@@ -525,7 +514,6 @@ def run_fold(
         "prediction",
         test_observed_gestures=observed,
         train_observed_gestures=train_observed,
-        **mixed,
     )
     ts = dm.target_scaler
     trainer, loggers = build_trainer(cfg, fold_dir, user, validated=dm.val_set is not None)
@@ -575,7 +563,6 @@ def run_fold(
             "prediction",
             test_observed_gestures=None,
             train_observed_gestures=train_observed,
-            **mixed,
         )
         gt_metrics, _ = score(gt_dm, window_outputs(module, gt_dm), gate)
         gated_keys = [f"gated_{k}" for k in GATED_VIEW_KEYS] if gate is not None else []
